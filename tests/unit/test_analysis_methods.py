@@ -261,13 +261,20 @@ def _error(fragments, *args, **kwargs):
 def test_analyse_defaults_and_alias(rec180):
     res = analyse(rec180)
     assert isinstance(res, ISTResult)
-    assert res.method == "tidal"
+    # the default reports the model-based fit with the tidal result beside it
+    assert res.method == "model"
+    assert set(res.methods) == {"model", "tidal"}
+    assert res.methods["tidal"]["elv_l"] != res.elv
     assert res.period == 180.0  # from recording.meta
+    # one period discarded, the two whole periods that remain analysed
     assert res.window == (180.0, 540.0)
     # breaths whose first sample and next inspiration lie in [180, 540] s: 72
+    assert res.methods["tidal"]["n_breaths"] == 72
     assert res.n_breaths == 72 == len(res.breaths)
-    assert res.warnings == []
-    assert "fresh_l" in res.breaths
+    assert res.warnings == [] and res.quality == "good"
+    assert res.delay_s == 0.0 and res.response_time_s == 0.0
+    tidal = analyse(rec180, method="tidal")
+    assert "fresh_l" in tidal.breaths and tidal.n_breaths == 72
     assert analyze is analyse
 
 
@@ -277,7 +284,7 @@ def test_constant_concentration_is_an_error(rec180):
 
 
 def test_no_breaths_is_an_error(rec180):
-    _error(["no breaths detected in flow_l_s"],
+    _error(["no breaths detected in the flow"],
            _with(rec180, flow_l_s=np.zeros_like(rec180.flow_l_s)))
 
 
@@ -305,56 +312,68 @@ def test_missing_period_is_an_error(rec180):
 
 def test_period_shorter_than_four_breaths_is_an_error(rec180):
     _error(["period = 15 s is shorter than 4 breaths", "mean breath 5 s",
-            "at least 20 s"], rec180, period=15.0)
-    analyse(rec180, period=20.0)  # exactly 4 breaths is accepted
+            "at least 20 s"], rec180, period=15.0, method="tidal")
+    analyse(rec180, period=20.0, method="tidal")  # exactly 4 breaths is accepted
 
 
 def test_period_longer_than_window_is_an_error(rec180):
-    _error(["period = 400 s is longer than the analysis window (360 s)"], rec180, period=400.0)
+    _error(["period = 400 s is longer than the analysis window (360 s)"], rec180, period=400.0,
+           discard=180.0, window=360.0, method="tidal")
+    # by default one period is discarded: nothing of a whole period remains
+    _error(["after discarding 400 s the recording holds 140 s, less than one forcing "
+            "period (400 s)"], rec180, period=400.0)
 
 
 def test_unknown_method_and_option_are_errors(rec180):
-    _error(["method = 'bohr' is invalid", "'tidal', 'sinusoid', 'model'"], rec180,
+    _error(["method = 'bohr' is invalid", "'auto', 'model', 'tidal', 'sinusoid'"], rec180,
            method="bohr")
-    _error(["unknown option(s) drift for method 'tidal'", "hysteresis"], rec180, drift=False)
+    _error(["unknown option(s) drift for method 'tidal'", "hysteresis"], rec180, drift=False,
+           method="tidal")
+    _error(["unknown option(s) solver for method 'model'", "max_nfev"], rec180,
+           method="model", solver="x")
 
 
 def test_fewer_than_two_periods_warns(rec180):
-    res = analyse(rec180, period=240.0)
+    res = analyse(rec180, period=240.0, method="tidal", discard=180.0, window=360.0)
     assert any("holds 1.5 forcing periods" in w for w in res.warnings), res.warnings
-    assert analyse(rec180, period=180.0).warnings == []  # exactly 2 periods: no warning
+    # exactly 2 periods: no warning
+    assert analyse(rec180, period=180.0, method="tidal").warnings == []
 
 
 def test_unstable_tidal_volume_warns():
     rec = istlung.simulate("normal", Protocol(period=180.0, vt_cv=0.15), seed=4)
-    res = analyse(rec)
+    res = analyse(rec, method="tidal")
     assert any(w.startswith("unstable tidal volume") and "above 10 %" in w
                for w in res.warnings), res.warnings
+    assert res.quality == "check"
     calm = istlung.simulate("normal", Protocol(period=180.0, vt_cv=0.05), seed=4)
-    assert not any("tidal volume" in w for w in analyse(calm).warnings)
+    assert not any("tidal volume" in w for w in analyse(calm, method="tidal").warnings)
 
 
 def test_poor_fit_warns():
     # N2O noise of 0.01 (a third of the forcing amplitude) swamps the breath-to-breath
     # differences the tidal regression uses: r2 ~ 0.6
     rec = istlung.simulate("normal", Protocol(period=180.0, noise_f=0.01), seed=5)
-    res = analyse(rec)
-    assert any(w.startswith("poor fit: the tidal") for w in res.warnings), res.warnings
+    res = analyse(rec, method="tidal")
+    assert any(w.startswith("unreliable: poor fit: the tidal") for w in res.warnings), \
+        res.warnings
+    assert res.quality == "unreliable"
     # the sinusoid fit averages over the window; it needs far more noise (0.05: r2 ~ 0.84)
     assert not any("poor fit" in w for w in analyse(rec, method="sinusoid").warnings)
     loud = istlung.simulate("normal", Protocol(period=180.0, noise_f=0.05), seed=2)
     res = analyse(loud, method="sinusoid")
-    assert any(w.startswith("poor fit: the end-tidal sine fit") for w in res.warnings)
+    assert any(w.startswith("unreliable: poor fit: the end-tidal sine fit")
+               for w in res.warnings)
 
 
 def test_invalid_breaths_are_dropped_with_a_warning(rec180):
     q = rec180.flow_l_s.copy()
     t = rec180.time_s
     q[(t > 301.0) & (t < 301.3)] = np.nan  # inside the expiration of the breath at 300 s
-    res = analyse(_with(rec180, flow_l_s=q))
+    res = analyse(_with(rec180, flow_l_s=q), method="tidal")
     assert any(w.startswith("1 invalid breath(s) dropped") for w in res.warnings)
     assert res.n_breaths == 71
-    clean = analyse(rec180)
+    clean = analyse(rec180, method="tidal")
     # one breath (and the two equations that use it) fewer: the estimates barely move
     assert res.elv == pytest.approx(clean.elv, rel=0.01)
     assert res.qp == pytest.approx(clean.qp, rel=0.01)
@@ -374,11 +393,14 @@ def test_model_method_dispatches(rec180, monkeypatch):
     mod = types.ModuleType("istlung.analysis.model_fit")
     mod.model_fit = fake_model_fit
     monkeypatch.setitem(sys.modules, "istlung.analysis.model_fit", mod)
-    out = analyse(rec180, method="model", discard=120.0, window=300.0, ostwald=0.5,
-                  solver="x")
-    assert out is sentinel
-    assert calls == dict(recording=rec180, period=180.0, discard=120.0, window=300.0,
-                         ostwald=0.5, solver="x")
+    with pytest.raises(AttributeError):
+        # the sentinel is not an ISTResult: analyse() fails when it judges it
+        analyse(rec180, method="model", discard=120.0, window=300.0, ostwald=0.5,
+                max_nfev=7)
+    rec = calls.pop("recording")
+    np.testing.assert_array_equal(rec.fn2o, rec180.fn2o)
+    assert calls == dict(period=180.0, discard=120.0, window=300.0, ostwald=0.5,
+                         max_nfev=7, response_time=0.0)
 
 
 # --------------------------------------------------------------------------- ISTResult
@@ -388,7 +410,10 @@ def test_result_to_dict_is_json_ready(rec180):
     res = analyse(rec180, method="sinusoid")
     d = res.to_dict()
     assert set(RESULT_KEYS) <= set(d)
-    assert set(d) - set(RESULT_KEYS) == {"period_s", "window_s"}
+    assert set(d) - set(RESULT_KEYS) == {"period_s", "window_s", "quality", "delay_s",
+                                         "response_time_s", "notes", "conditioning",
+                                         "methods"}
+    assert d["quality"] == "good" and d["delay_s"] == 0.0
     assert json.loads(json.dumps(d, allow_nan=False)) == d
     assert d["method"] == "sinusoid" and d["n_breaths"] == 72
     assert d["window_s"] == [180.0, 540.0]
@@ -397,7 +422,7 @@ def test_result_to_dict_is_json_ready(rec180):
 
 
 def test_result_str_is_readable(rec180):
-    res = analyse(rec180)
+    res = analyse(rec180, method="tidal")
     text = str(res)
     assert "tidal method" in text and "72 breaths" in text
     assert f"VD  = {res.vd:.4f}" in text and "L/min" in text

@@ -118,8 +118,8 @@ def test_emphysema_heterogeneity_index_below_normal(recordings):
     # ELV60/ELV180 (tidal): normal 0.945, emphysema 0.907. The slow, poorly
     # ventilated compartments of emphysema fall out of the 60 s test first.
     def ratio(name):
-        return (analyse(recordings[name, 60.0]).elv
-                / analyse(recordings[name, 180.0]).elv)
+        return (analyse(recordings[name, 60.0], method="tidal").elv
+                / analyse(recordings[name, 180.0], method="tidal").elv)
 
     normal, emphysema = ratio("normal"), ratio("emphysema")
     assert emphysema < normal

@@ -32,6 +32,7 @@ from istlung.analysis.breaths import (
     detect_breaths,
     fresh_inspired_integral,
 )
+from istlung.analysis.conditioning import condition
 from istlung.analysis.deadspace import bohr_deadspace
 from istlung.analysis.result import ISTResult
 from istlung.analysis.sinusoid import n_coefficients, sinusoid_fit
@@ -39,7 +40,16 @@ from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
 from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O
 
-METHODS = ("tidal", "sinusoid", "model")
+METHODS = ("auto", "model", "tidal", "sinusoid")
+
+#: Relative disagreement between the model-based and tidal results above which
+#: the result is flagged for checking, and above which it is unreliable.
+CROSS_CHECK = 0.10
+CROSS_CHECK_UNRELIABLE = 0.25
+
+#: Share of a forcing period by which the default window may end beyond the
+#: last sample (see :func:`analysis_window`).
+WINDOW_SLACK = 0.02
 
 #: Shortest forcing period accepted, in mean breath durations: the per-breath
 #: series samples the sine, and below ~4 samples per cycle amplitude and phase
@@ -56,11 +66,68 @@ MAX_VT_CV = 0.10
 #: built-in subjects give >= 0.996 (tidal) and >= 0.9999 (sinusoid).
 MIN_R2 = 0.9
 
+#: Physiological ranges of the results (adults, children and large animals,
+#: wide on purpose): a value outside cannot be a lung's and is refused.
+PLAUSIBLE = {"vd": (0.005, 1.5, "L"), "elv": (0.1, 15.0, "L"), "qp": (0.1, 40.0, "L/min")}
+
+#: Warning prefix that makes a result unreliable (rather than one to check).
+UNRELIABLE = "unreliable:"
+
 _COMMON_OPTIONS = ("hysteresis", "min_phase_s", "end_tidal_fraction", "end_inspired_fraction")
+_MODEL_OPTIONS = ("x0", "body", "max_nfev")
 _OPTIONS = {
     "tidal": _COMMON_OPTIONS,
     "sinusoid": _COMMON_OPTIONS + ("drift", "inspired_time"),
+    "model": _MODEL_OPTIONS,
+    "auto": _COMMON_OPTIONS + _MODEL_OPTIONS,
 }
+
+
+class ImplausibleResult(IstlungError):
+    """The analysis ran but its result cannot be a lung's (see :data:`PLAUSIBLE`).
+
+    ``result`` holds the :class:`ISTResult`, flagged ``quality="unreliable"``.
+    """
+
+    def __init__(self, message: str, result: ISTResult) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+def judge(res: ISTResult, *, strict: bool = True) -> str:
+    """Set ``res.quality`` from the result and its warnings; refuse impossible results.
+
+    ``"unreliable"``: a warning marked unreliable (poor or failed fit, a
+    parameter at the bound of the fit, the methods disagreeing beyond
+    :data:`CROSS_CHECK_UNRELIABLE`), or a value outside :data:`PLAUSIBLE`
+    (then :class:`ImplausibleResult` is raised when ``strict``); ``"check"``:
+    any other warning; ``"good"``: none.
+    """
+    problems = []
+    for name, (lo, hi, unit) in PLAUSIBLE.items():
+        v = float(getattr(res, name))
+        if not (math.isfinite(v) and lo <= v <= hi):
+            problems.append(f"{name} = {v:.4g} {unit} (possible {lo:g}-{hi:g} {unit})")
+    vt = res.diagnostics.get("vt_mean")
+    if vt is not None and math.isfinite(res.vd) and res.vd >= vt:
+        problems.append(f"vd = {res.vd:.3g} L is not below the tidal volume {vt:.3g} L")
+    unreliable = [w for w in res.warnings if w.startswith(UNRELIABLE)]
+    if problems:
+        res.quality = "unreliable"
+        msg = ("the analysis gives a result that cannot be a lung's: " + "; ".join(problems)
+               + (". " + " ".join(res.warnings) if res.warnings else "")
+               + " Check the units, the flow sign and the period of the recording.")
+        if strict:
+            raise ImplausibleResult(msg, res)
+        res.warnings.insert(0, UNRELIABLE + " " + msg)
+    elif unreliable:
+        res.quality = "unreliable"
+    elif res.warnings:
+        res.quality = "check"
+    else:
+        res.quality = "good"
+    return res.quality
+
 
 # time comparisons at the window edges tolerate round-off of sample times
 _EPS = 1e-9
@@ -106,111 +173,265 @@ def _signals(recording) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t, q, f
 
 
-def analyse(recording, period: float | None = None, method: str = "tidal",
-            discard: float = 180.0, window: float = 360.0, *, ostwald: float = OSTWALD_N2O,
-            delay: float | str = 0.0, **options) -> ISTResult:
+def analyse(recording, period: float | None = None, method: str = "auto",
+            discard: float | None = None, window: float | None = None, *,
+            ostwald: float = OSTWALD_N2O, delay: float | str = "auto",
+            response_time: float | str = "auto", flow_correction: str = "auto",
+            strict: bool = True, **options) -> ISTResult:
     """Analyse an Inspired Sinewave Test recording.
 
     Parameters
     ----------
-    recording : Recording
+    recording : Recording, path, pandas.DataFrame or dict of arrays
         Mouth ``time_s`` [s], ``flow_l_s`` [L/s] (positive on inspiration) and
-        ``fn2o`` [fraction]. Simulation ground truth is never used.
+        ``fn2o`` [fraction]; a path or table is read with
+        :func:`istlung.io.read_recording`. Simulation ground truth is never used.
     period : float, optional, [s]
         Forcing period; default ``recording.meta['period']``.
-    method : {"tidal", "sinusoid", "model"}
-        ``"tidal"``: breath-by-breath balloon-on-a-straw mass balance
+    method : {"auto", "model", "tidal", "sinusoid"}
+        ``"auto"`` (default): the model-based fit, with the tidal result
+        beside it in ``methods`` as a cross-check (a disagreement beyond
+        :data:`CROSS_CHECK` is a quality problem); the tidal result is
+        reported, with a warning, when the model fit fails. ``"tidal"``:
+        breath-by-breath balloon-on-a-straw mass balance
         (:func:`~istlung.analysis.tidal.tidal_fit`); ``"sinusoid"``:
         continuous-ventilation amplitude and phase
         (:func:`~istlung.analysis.sinusoid.sinusoid_fit`); both take the
         deadspace from the Bohr regression
         (:func:`~istlung.analysis.deadspace.bohr_deadspace`). ``"model"``:
-        :func:`istlung.analysis.model_fit.model_fit`, which receives
-        ``recording, period, discard, window, ostwald`` and ``options``.
-    discard : float, [s]
-        Time skipped from the start of the recording (transient).
-    window : float, [s]
+        :func:`istlung.analysis.model_fit.model_fit`.
+    discard : float, optional, [s]
+        Time skipped from the start of the recording (transient); default
+        one forcing period.
+    window : float, optional, [s]
         Length of the analysis window ``[t0 + discard, t0 + discard + window]``
-        (``t0`` = first sample time). A breath belongs to the window when the
-        sample times of its first sample and of the first sample of the next
-        breath both lie in it.
+        (``t0`` = first sample time); default: as many whole forcing periods
+        as the rest of the recording holds (see :func:`analysis_window`). A
+        breath belongs to the window when the sample times of its first
+        sample and of the first sample of the next breath both lie in it.
     ostwald : float, [-]
         Blood-gas partition coefficient ``λ`` of the tracer.
     delay : float or "auto", [s]
-        Analyser transport delay removed before the analysis
-        (:func:`~istlung.analysis.preprocess.shift_concentration`); ``"auto"``
-        estimates it from the recording
-        (:func:`~istlung.analysis.preprocess.estimate_delay`). The delay used
-        is reported in ``diagnostics["delay_s"]``.
+        Analyser transport delay; ``"auto"`` (default) estimates it
+        (:func:`~istlung.analysis.conditioning.estimate_analyser`).
+    response_time : float or "auto", [s]
+        First-order analyser time constant; ``"auto"`` (default) estimates it.
+    flow_correction : {"auto", "none"}
+        ``"auto"``: check the flow scale and sign and the concentration unit,
+        correct a flow offset or expiratory leak
+        (:func:`~istlung.analysis.conditioning.condition`); ``"none"``: use
+        the flow as it is.
+    strict : bool
+        Raise :class:`ImplausibleResult` for a physically impossible result
+        (default). With False it is returned with ``quality="unreliable"``.
     **options
         ``hysteresis`` [L/s], ``min_phase_s`` [s] (:func:`detect_breaths`),
         ``end_tidal_fraction``, ``end_inspired_fraction`` [-]
-        (:func:`breath_table`); sinusoid only:
-        ``drift`` (bool, default True), ``inspired_time``.
+        (:func:`breath_table`); sinusoid only: ``drift`` (bool, default
+        True), ``inspired_time``; model only: ``x0``, ``body``, ``max_nfev``.
 
     Returns
     -------
     ISTResult
         ``vd`` [L], ``elv`` [L], ``qp`` [L/min], their standard errors, the
-        window's breath table, diagnostics and warnings.
+        window's breath table, the conditioning applied (``delay_s``,
+        ``response_time_s``, ``conditioning``), ``quality``, diagnostics and
+        warnings.
 
     Raises
     ------
     IstlungError
         See the module notes for the list of checks.
+    ImplausibleResult
+        The result cannot be right (``strict=True``).
 
     Examples
     --------
     >>> import istlung
     >>> from istlung.analysis import analyse
     >>> rec = istlung.simulate("normal", istlung.Protocol(period=180.0))
-    >>> res = analyse(rec)               # tidal method, 180 s discarded, 360 s analysed
+    >>> res = analyse(rec, method="tidal")   # 180 s discarded, 360 s analysed
     >>> round(res.vd, 2), round(res.elv, 1)
     (0.15, 2.6)
     """
     meth = str(method).strip().lower() if isinstance(method, str) else method
     if meth not in METHODS:
         raise fail("method", method, "allowed methods are " + ", ".join(map(repr, METHODS)))
-    if meth in _OPTIONS:
-        unknown = sorted(set(options) - set(_OPTIONS[meth]))
-        if unknown:
-            raise IstlungError(f"unknown option(s) {', '.join(unknown)} for method {meth!r}: "
-                               f"allowed are {', '.join(_OPTIONS[meth])}")
+    allowed = _OPTIONS[meth]
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise IstlungError(f"unknown option(s) {', '.join(unknown)} for method {meth!r}: "
+                           f"allowed are {', '.join(allowed)}")
+    recording = _as_recording(recording)
     p = _period(recording, period)
-    discard = _number("discard", discard, positive=False)
-    window = _number("window", window, positive=True)
+    discard = None if discard is None else _number("discard", discard, positive=False)
+    window = None if window is None else _number("window", window, positive=True)
     lam = float(ostwald)
     if not (math.isfinite(lam) and lam > 0.0):
         raise fail("ostwald", ostwald, "must be a finite number > 0")
-    _signals(recording)
-    from istlung.analysis.preprocess import prepare
-
-    recording, delay_used = prepare(recording, delay)
-    res = _dispatch(recording, meth, p, discard, window, lam, options)
-    if isinstance(res, ISTResult):
-        res.diagnostics["delay_s"] = delay_used
+    t, _, _ = _signals(recording)
+    cond = condition(recording, p, delay=delay, response_time=response_time,
+                     flow_correction=flow_correction)
+    w0, w1, wnotes = analysis_window(t, p, discard, window)
+    rec = cond.recording
+    if meth in ("auto", "model"):
+        # the model-based fit models the analyser response instead of deconvolving
+        tau = cond.info.get("response_time_s", 0.0)
+        model_in = (cond.aligned, tau) if tau > 0.0 else (rec, 0.0)
+        if meth == "auto":
+            res = _auto(rec, model_in, p, (w0, w1), lam, options)
+        else:
+            res = _dispatch(model_in[0], "model", p, (w0, w1), lam,
+                            dict(options, response_time=model_in[1]))
+    else:
+        res = _dispatch(rec, meth, p, (w0, w1), lam, options)
+    res.conditioning = dict(cond.info)
+    res.notes = cond.notes + wnotes + res.notes
+    res.warnings = cond.warnings + res.warnings
+    res.diagnostics["delay_s"] = cond.info.get("delay_s", 0.0)
+    judge(res, strict=strict)
     return res
 
 
-def _dispatch(recording, meth, p, discard, window, lam, options) -> ISTResult:
-    t, q, f = _signals(recording)
+def _as_recording(recording):
+    if hasattr(recording, "time_s") and hasattr(recording, "fn2o"):
+        return recording
+    from istlung.io import read_recording
+
+    return read_recording(recording)
+
+
+def analysis_window(t: np.ndarray, period: float, discard: float | None = None,
+                    window: float | None = None) -> tuple[float, float, list[str]]:
+    """The analysis window ``(start, end)`` [s] for a recording of sample times ``t``.
+
+    Defaults: discard one forcing period; analyse as many whole periods as
+    the rest holds. A recording whose last sample falls just short of a whole
+    period (54,000 samples at 100 Hz end at 539.99 s, not 540 s) still counts
+    that period: the end may lie up to :data:`WINDOW_SLACK` of a period (at
+    least two sample intervals) beyond the last sample, where only the last,
+    incomplete breath is lost, which the analysis drops anyway.
+
+    Parameters
+    ----------
+    t : array, [s]
+        Sample times.
+    period : float, [s]
+        Forcing period.
+    discard, window : float, optional, [s]
+        Given values (each checked against the recording).
+
+    Returns
+    -------
+    (start, end, notes)
+        Window [s] and notes on how it was chosen.
+
+    Raises
+    ------
+    IstlungError
+        Less than one forcing period (or the given window) after the discard.
+    """
     t0, t_last = float(t[0]), float(t[-1])
-    w0, w1 = t0 + discard, t0 + discard + window
     span = t_last - t0
-    if w1 > t_last + _EPS * max(1.0, abs(t_last)):
-        raise IstlungError(f"discard + window = {discard:g} + {window:g} = {discard + window:g} "
-                           f"s exceeds the recording, which lasts {span:g} s (t = {t0:g} to "
-                           f"{t_last:g} s): shorten the window to at most {span - discard:g} s")
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    slack = max(WINDOW_SLACK * period, 2.0 * dt)
+    notes: list[str] = []
+    if discard is None:
+        discard = period
+    if discard >= span:
+        raise IstlungError(f"discard = {discard:g} s leaves nothing of the recording, which "
+                           f"lasts {span:g} s")
+    rest = span - discard
+    if window is None:
+        n = math.floor((rest + slack) / period)
+        if n < 1:
+            raise IstlungError(f"after discarding {discard:g} s the recording holds "
+                               f"{rest:g} s, less than one forcing period ({period:g} s): "
+                               "record longer or discard less (--discard)")
+        window = n * period
+        notes.append(f"analysis window {t0 + discard:g}-{t0 + discard + window:g} s: "
+                     f"{n} whole forcing period(s) after discarding {discard:g} s")
+    elif window > rest + slack:
+        raise IstlungError(f"discard + window = {discard:g} + {window:g} = "
+                           f"{discard + window:g} s exceeds the recording, which lasts "
+                           f"{span:g} s (t = {t0:g} to {t_last:g} s): shorten the window to at "
+                           f"most {rest:g} s")
+    return t0 + discard, t0 + discard + window, notes
+
+
+def _auto(rec, model_in, p, win, lam, options) -> ISTResult:
+    """Model-based result with the tidal one beside it (method ``"auto"``).
+
+    ``model_in`` is the recording the model-based fit gets and the analyser
+    response time it models.
+    """
+    classic = {k: v for k, v in options.items() if k in _COMMON_OPTIONS}
+    model_opts = {k: v for k, v in options.items() if k not in _COMMON_OPTIONS}
+    model_opts["response_time"] = model_in[1]
+    tidal = None
+    try:
+        tidal = _dispatch(rec, "tidal", p, win, lam, classic)
+    except IstlungError as exc:
+        tidal_error = str(exc)
+    if tidal is not None and "x0" not in model_opts:
+        x0 = (tidal.vd, tidal.elv, tidal.qp)
+        if all(math.isfinite(v) and v > 0 for v in x0):
+            model_opts["x0"] = x0
+    try:
+        model = _dispatch(model_in[0], "model", p, win, lam, model_opts)
+    except IstlungError as exc:
+        if tidal is None:
+            raise IstlungError(f"both methods failed: model: {exc}; tidal: "
+                               f"{tidal_error}") from None
+        tidal.warnings.append(f"the model-based fit failed ({exc}); the tidal result is "
+                              "reported")
+        tidal.methods = {"tidal": tidal.summary()}
+        return tidal
+    model.methods = {"model": model.summary()}
+    if tidal is None:
+        model.warnings.append(f"the tidal cross-check failed ({tidal_error})")
+        return model
+    model.methods["tidal"] = tidal.summary()
+    worst = 0.0
+    parts = []
+    for name in ("vd", "elv", "qp"):
+        a, b = getattr(model, name), getattr(tidal, name)
+        rel = abs(b - a) / abs(a) if a else math.inf
+        worst = max(worst, rel)
+        if rel > CROSS_CHECK:
+            parts.append(f"{name} {a:.3g} (model) vs {b:.3g} (tidal)")
+    model.diagnostics["cross_check_max_rel"] = worst
+    if parts:
+        level = UNRELIABLE + " " if worst > CROSS_CHECK_UNRELIABLE else ""
+        model.warnings.append(f"{level}the model-based and tidal methods disagree by more "
+                              f"than {100 * CROSS_CHECK:g} %: " + "; ".join(parts))
+    return model
+
+
+def _dispatch(recording, meth, p, win, lam, options) -> ISTResult:
+    t, q, f = _signals(recording)
+    w0, w1 = win
     if meth == "model":
         from istlung.analysis.model_fit import model_fit
 
-        return model_fit(recording, period=p, discard=discard, window=window, ostwald=lam,
+        t0 = float(t[0])
+        return model_fit(recording, period=p, discard=w0 - t0, window=w1 - w0, ostwald=lam,
                          **options)
-    return _classic(t, q, f, meth, p, (w0, w1), lam, options)
+    guard = int(bool((recording.meta or {}).get("delay_corrected_s")))
+    return _classic(t, q, f, meth, p, (w0, w1), lam, options, _volume(recording, t), guard)
+
+
+def _volume(recording, t):
+    """The recording's volume column when it is usable for the breath integrals."""
+    v = getattr(recording, "volume_l", None)
+    if v is None:
+        return None
+    v = np.asarray(v, dtype=float)
+    return v if v.shape == t.shape and np.isfinite(v).any() else None
 
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
-             options: dict) -> ISTResult:
+             options: dict, v=None, guard: int = 0) -> ISTResult:
     """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings."""
     w0, w1 = win
     warns: list[str] = []
@@ -240,7 +461,8 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     etf = options.get("end_tidal_fraction", END_TIDAL_FRACTION)
     eif = options.get("end_inspired_fraction", END_TIDAL_FRACTION)
     table = breath_table(t, q, f, breaths[inside].reset_index(drop=True),
-                         end_tidal_fraction=etf, end_inspired_fraction=eif)
+                         end_tidal_fraction=etf, end_inspired_fraction=eif, volume_l=v,
+                         end_tidal_guard=guard)
     valid = table["valid"].to_numpy()
     n_valid = int(valid.sum())
     drift = bool(options.get("drift", True))
@@ -260,7 +482,7 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     if period > wlen + tol:
         raise IstlungError(f"period = {period:g} s is longer than the analysis window "
                            f"({wlen:g} s): the window must hold at least one forcing period")
-    if period < MIN_BREATHS_PER_PERIOD * tb_mean:
+    if period < MIN_BREATHS_PER_PERIOD * tb_mean * (1.0 - 1e-9):
         raise IstlungError(f"period = {period:g} s is shorter than "
                            f"{MIN_BREATHS_PER_PERIOD:g} breaths (mean breath {tb_mean:.3g} s, "
                            f"so at least {MIN_BREATHS_PER_PERIOD * tb_mean:.3g} s): the "
@@ -286,18 +508,18 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
                 n_breaths_recording=len(breaths), vt_mean=vt_mean, vt_cv=vt_cv,
                 breath_period_mean=tb_mean, periods_in_window=n_periods)
     if meth == "tidal":
-        fresh = fresh_inspired_integral(t, q, f, table, vd)
+        fresh = fresh_inspired_integral(t, q, f, table, vd, volume_l=v)
         table["fresh_l"] = fresh
         fit = tidal_fit(table, fresh, vd, ostwald=lam)
         if not fit["r2"] >= MIN_R2:
-            warns.append(f"poor fit: the tidal breath-pair regression has r2 = {fit['r2']:.3f} "
+            warns.append(f"{UNRELIABLE} poor fit: the tidal breath-pair regression has r2 = {fit['r2']:.3f} "
                          f"(below {MIN_R2:g})")
     else:
         kw = {"inspired_time": options["inspired_time"]} if "inspired_time" in options else {}
         fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=drift, vd_se=vd_se, **kw)
         for key, label in (("r2_et", "end-tidal"), ("r2_insp", "inspired")):
             if not fit[key] >= MIN_R2:
-                warns.append(f"poor fit: the {label} sine fit has r2 = {fit[key]:.3f} (below "
+                warns.append(f"{UNRELIABLE} poor fit: the {label} sine fit has r2 = {fit[key]:.3f} (below "
                              f"{MIN_R2:g})")
     diag.update({k: v for k, v in fit.items() if k not in ("elv", "qp", "elv_se", "qp_se")})
     return ISTResult(vd=vd, elv=fit["elv"], qp=fit["qp"], vd_se=vd_se, elv_se=fit["elv_se"],

@@ -202,21 +202,41 @@ def detect_breaths(time_s, flow_l_s, *, hysteresis: float | None = None,
 
 
 class _Integrals:
-    """Cumulative trapezoidal integrals of flow and flow*F, with NaNs zeroed.
+    """Cumulative integrals of flow and flow*F, with NaNs zeroed.
 
-    ``cq[k]`` / ``cqf[k]`` integrate from sample 0 to sample k. Partial pieces
-    at a crossing in the interval ``[k-1, k]`` are triangles (zero at the
-    crossing).
+    ``cq[k]`` / ``cqf[k]`` integrate from sample 0 to sample k. Without a
+    volume signal both are trapezoidal in time and the partial pieces at a
+    crossing in the interval ``[k-1, k]`` are triangles (zero at the
+    crossing). With a volume signal ``v`` (the lung volume at the samples)
+    the volume moved is read from it (``cq = v - v[0]``), the tracer is
+    ``∫ F dV`` by the trapezoidal rule in F, and the volume at a crossing is
+    the extreme of its two neighbours (see :meth:`_after`); this is exact for
+    a flow that jumps between samples (a square inspiratory flow sampled at
+    10 Hz), where the trapezoid in time is not.
     """
 
-    def __init__(self, t: np.ndarray, q: np.ndarray, f: np.ndarray) -> None:
+    def __init__(self, t: np.ndarray, q: np.ndarray, f: np.ndarray,
+                 v: np.ndarray | None = None) -> None:
         self.t, self.q, self.f = t, q, f
         bad = ~(np.isfinite(q) & np.isfinite(f))
         self.bad_c = np.concatenate(([0], np.cumsum(bad)))
         qz = np.where(bad, 0.0, q)
         qf = np.where(bad, 0.0, q * np.where(bad, 0.0, f))
         self.qz, self.qfz = qz, qf
+        self.fz = np.where(bad, 0.0, f)
         dt = np.diff(t)
+        self.dv = None
+        if v is not None:
+            v = np.asarray(v, dtype=float)
+            dv = np.diff(v)
+            gap = ~np.isfinite(dv)
+            if v.shape == t.shape and not gap.all():
+                dv = np.where(gap, 0.5 * dt * (qz[1:] + qz[:-1]), dv)
+                self.dv = dv
+                self.cq = np.concatenate(([0.0], np.cumsum(dv)))
+                self.cqf = np.concatenate(([0.0], np.cumsum(0.5 * (self.fz[1:] + self.fz[:-1])
+                                                             * dv)))
+                return
         self.cq = np.concatenate(([0.0], np.cumsum(0.5 * dt * (qz[1:] + qz[:-1]))))
         self.cqf = np.concatenate(([0.0], np.cumsum(0.5 * dt * (qf[1:] + qf[:-1]))))
 
@@ -228,14 +248,40 @@ class _Integrals:
         frac = np.divide(qa, den, out=np.zeros_like(qa), where=den != 0.0)
         return t[k - 1] + (t[k] - t[k - 1]) * np.clip(frac, 0.0, 1.0)
 
+    def at_crossing(self, k: np.ndarray, tc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cumulative flow and flow*F integrals at the crossing ``tc`` in ``[k-1, k]``."""
+        if self.dv is None:
+            w = 0.5 * (self.t[k] - tc)
+            return self.cq[k] - w * self.qz[k], self.cqf[k] - w * self.qfz[k]
+        after = self._after(k)
+        return self.cq[k] - after, self.cqf[k] - after * self.fz[k]
+
+    def _after(self, k: np.ndarray) -> np.ndarray:
+        """Volume moved from the crossing in ``[k-1, k]`` to sample k.
+
+        The volume is extreme at the crossing (a maximum when inspiration
+        ends, a minimum when it starts), so it is taken as the more extreme
+        of the two samples: exact when the flow jumps between them, within
+        ``|V̇| dt / 8`` when it passes zero smoothly.
+        """
+        dv = self.dv[k - 1]
+        return np.where(self.qz[k - 1] > 0.0, np.minimum(dv, 0.0), np.maximum(dv, 0.0))
+
     def between(self, ka: np.ndarray, ta: np.ndarray, kb: np.ndarray, tb: np.ndarray):
         """Integrals of flow and flow*F from the crossing ``ta`` in ``[ka-1, ka]`` to the
         crossing ``tb`` in ``[kb-1, kb]`` (``kb > ka``)."""
-        t, q, qf = self.t, self.qz, self.qfz
-        wa = 0.5 * (t[ka] - ta)
-        wb = 0.5 * (tb - t[kb - 1])
-        vq = wa * q[ka] + (self.cq[kb - 1] - self.cq[ka]) + wb * q[kb - 1]
-        vqf = wa * qf[ka] + (self.cqf[kb - 1] - self.cqf[ka]) + wb * qf[kb - 1]
+        if self.dv is None:
+            t, q, qf = self.t, self.qz, self.qfz
+            wa = 0.5 * (t[ka] - ta)
+            wb = 0.5 * (tb - t[kb - 1])
+            vq = wa * q[ka] + (self.cq[kb - 1] - self.cq[ka]) + wb * q[kb - 1]
+            vqf = wa * qf[ka] + (self.cqf[kb - 1] - self.cqf[ka]) + wb * qf[kb - 1]
+            return vq, vqf
+        # the end piece, from sample kb-1 to the crossing, carries the F of sample kb-1
+        piece_b = self.dv[kb - 1] - self._after(kb)
+        qa, qfa = self.at_crossing(ka, ta)
+        vq = self.cq[kb - 1] + piece_b - qa
+        vqf = self.cqf[kb - 1] + piece_b * self.fz[kb - 1] - qfa
         return vq, vqf
 
     def n_bad(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -253,10 +299,14 @@ def _ranges(starts: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def _tail_mean(ig: _Integrals, a: np.ndarray, b: np.ndarray, base: np.ndarray,
-               volume: np.ndarray, fraction: float, sign: float) -> np.ndarray:
+               volume: np.ndarray, fraction: float, sign: float,
+               guard: int = 0) -> np.ndarray:
     """Mean F of the samples ``a .. b-1`` of each phase lying in its last ``fraction`` of
     volume (``base``: cumulative flow at the phase's start crossing; ``sign`` +1 for an
-    inspiration, -1 for an expiration). The phase's last sample is always included."""
+    inspiration, -1 for an expiration). The last ``guard`` samples are left out, and the
+    last sample kept is always included."""
+    last = np.maximum(b - 1 - guard, a)
+    b = last + 1
     idx, owner = _ranges(a, b)
     moved = sign * (ig.cq[idx] - base[owner])
     sel = (moved >= (1.0 - fraction) * volume[owner]) | (idx == (b - 1)[owner])
@@ -269,7 +319,8 @@ def _tail_mean(ig: _Integrals, a: np.ndarray, b: np.ndarray, base: np.ndarray,
 
 def breath_table(time_s, flow_l_s, fn2o, breaths, *,
                  end_tidal_fraction: float = END_TIDAL_FRACTION,
-                 end_inspired_fraction: float = END_TIDAL_FRACTION) -> pd.DataFrame:
+                 end_inspired_fraction: float = END_TIDAL_FRACTION,
+                 volume_l=None, end_tidal_guard: int = 0) -> pd.DataFrame:
     """Per-breath volumes, times and tracer concentrations.
 
     Parameters
@@ -299,6 +350,16 @@ def breath_table(time_s, flow_l_s, fn2o, breaths, *,
         through the origin attenuates with regressor noise (errors in
         variables); with F sinusoidal over minutes, the window's 0.1 s lag is
         negligible.
+    end_tidal_guard : int
+        Samples left out at the very end of each expiration for ``fet``: after
+        a delay correction that falls between samples, the last expiratory
+        sample is interpolated with the next inspiration's gas (1 then keeps
+        it out; default 0).
+    volume_l : array, optional, [L]
+        Lung volume at the samples (a recording's volume column). When given,
+        volumes are read from it instead of integrating the flow (see
+        :class:`_Integrals`): exact at low sampling rates, where a flow that
+        changes abruptly at the phase switch is poorly integrated.
 
     Returns
     -------
@@ -330,7 +391,7 @@ def breath_table(time_s, flow_l_s, fn2o, breaths, *,
     if n and (i0.min() < 1 or i2.max() >= t.size or np.any(i1 <= i0) or np.any(i2 <= i1)):
         raise IstlungError("breaths do not match the signals: need 1 <= i_insp < i_exp < "
                            f"i_end < {t.size} (the number of samples)")
-    ig = _Integrals(t, q, f)
+    ig = _Integrals(t, q, f, volume_l)
     c0, c1, c2 = ig.crossing(i0), ig.crossing(i1), ig.crossing(i2)
     vi, fi_int = ig.between(i0, c0, i1, c1)
     vq_e, vqf_e = ig.between(i1, c1, i2, c2)
@@ -342,9 +403,9 @@ def breath_table(time_s, flow_l_s, fn2o, breaths, *,
         fi_mean = fi_int / vi
 
     # cumulative flow at the start crossings of inspiration and expiration
-    cq_c0 = ig.cq[i0] - 0.5 * (t[i0] - c0) * ig.qz[i0]
-    cq_c1 = ig.cq[i1] - 0.5 * (t[i1] - c1) * ig.qz[i1]
-    fet = _tail_mean(ig, i1, i2, cq_c1, ve, end_tidal_fraction, -1.0)
+    cq_c0 = ig.at_crossing(i0, c0)[0]
+    cq_c1 = ig.at_crossing(i1, c1)[0]
+    fet = _tail_mean(ig, i1, i2, cq_c1, ve, end_tidal_fraction, -1.0, int(end_tidal_guard))
     fi_end = _tail_mean(ig, i0, i1, cq_c0, vi, end_inspired_fraction, 1.0)
 
     table = pd.DataFrame({
@@ -361,7 +422,8 @@ def breath_table(time_s, flow_l_s, fn2o, breaths, *,
     return table
 
 
-def fresh_inspired_integral(time_s, flow_l_s, fn2o, breaths, vd: float) -> np.ndarray:
+def fresh_inspired_integral(time_s, flow_l_s, fn2o, breaths, vd: float, *,
+                            volume_l=None) -> np.ndarray:
     """Tracer inspired with the first ``V_I - V_D`` litres of each inspiration.
 
     The cumulative inspired volume and tracer (``∫ V̇ F dt``) are known at the
@@ -385,6 +447,8 @@ def fresh_inspired_integral(time_s, flow_l_s, fn2o, breaths, vd: float) -> np.nd
         Output of :func:`detect_breaths` (or :func:`breath_table`).
     vd : float, [L]
         Serial deadspace.
+    volume_l : array, optional, [L]
+        Lung volume at the samples (see :func:`breath_table`).
 
     Returns
     -------
@@ -401,14 +465,12 @@ def fresh_inspired_integral(time_s, flow_l_s, fn2o, breaths, vd: float) -> np.nd
     n = i0.size
     if n == 0:
         return np.zeros(0)
-    ig = _Integrals(t, q, f)
+    ig = _Integrals(t, q, f, volume_l)
     c0, c1 = ig.crossing(i0), ig.crossing(i1)
     vi, fi_int = ig.between(i0, c0, i1, c1)
     # nodes: start crossing, samples i0 .. i1-1, end crossing
     idx, owner = _ranges(i0, i1)
-    wa = 0.5 * (t[i0] - c0)
-    base_q = ig.cq[i0] - wa * ig.qz[i0]   # cumulative integrals at the start crossing
-    base_f = ig.cqf[i0] - wa * ig.qfz[i0]
+    base_q, base_f = ig.at_crossing(i0, c0)   # cumulative integrals at the start crossing
     lens = i1 - i0 + 2
     total = int(lens.sum())
     first = np.concatenate(([0], np.cumsum(lens)[:-1]))

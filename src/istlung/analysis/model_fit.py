@@ -54,7 +54,8 @@ def _tidal_start(recording, period, discard, window, ostwald):
 
     try:
         res = analyse(recording, period=period, method="tidal", discard=discard,
-                      window=window, ostwald=ostwald)
+                      window=window, ostwald=ostwald, delay=0.0, response_time=0.0,
+                      flow_correction="none", strict=False)
         x = (res.vd, res.elv, res.qp)
     except IstlungError:
         return (0.15, 2.5, 5.0)
@@ -66,7 +67,7 @@ def _tidal_start(recording, period, discard, window, ostwald):
 
 def model_fit(recording: Recording, period: float | None = None, discard: float = 180.0,
               window: float = 360.0, *, ostwald: float = 0.47, x0=None, body=None,
-              max_nfev: int = 60, **_ignored):
+              max_nfev: int = 60, response_time: float = 0.0):
     """Fit V_D, ELV and Q_P of a one-compartment lung to a recording.
 
     Parameters
@@ -87,6 +88,13 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         Body compartments (default: standard 70 kg man).
     max_nfev : int
         Most model evaluations of the optimiser.
+    response_time : float, [s]
+        First-order time constant of the analyser. The model's mouth
+        concentration passes through the same response before it is compared
+        with the recording (so the recording is not deconvolved and its noise
+        not amplified); the inspired concentration that drives the model is
+        taken from the deconvolved recording
+        (:func:`~istlung.analysis.conditioning.deconvolve`).
 
     Returns
     -------
@@ -104,16 +112,16 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     from scipy.optimize import least_squares
 
     from istlung.analysis.result import ISTResult
+    from istlung.model.artefacts import analyser
     from istlung.model.engine import simulate_driven
     from istlung.parameters import Subject
 
     t = recording.time_s
     t0 = float(t[0])
     w0, w1 = t0 + discard, t0 + discard + window
-    if w1 > t[-1] + 1e-9:
-        raise IstlungError(f"window of {window:g} s after discarding {discard:g} s needs "
-                           f"{discard + window:g} s but the recording is "
-                           f"{t[-1] - t0:g} s long")
+    if w0 >= t[-1]:
+        raise IstlungError(f"discarding {discard:g} s leaves nothing of the recording, "
+                           f"which is {t[-1] - t0:g} s long")
     end = int(np.searchsorted(t, w1, side="right"))
     t = t[:end]
     flow_raw = recording.flow_l_s[:end]
@@ -157,7 +165,12 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     support = insp & ~edge
     if support.sum() < 2:
         support = insp
-    fi = np.interp(idx, idx[support], f[support])
+    f_in = f
+    if response_time > 0.0:
+        from istlung.analysis.conditioning import deconvolve
+
+        f_in = deconvolve(t, f, float(response_time))
+    fi = np.interp(idx, idx[support], f_in[support])
     fbar = float(np.mean(fi[t >= w0])) if np.any(t >= w0) else float(np.mean(fi))
 
     # residual samples: expiration, inside the window, in breaths without gaps
@@ -185,11 +198,15 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         return Subject(vd=vd, va=elv, vt=2.0 * vd + 0.1, ti=ti, rr=rr, gamma=1.0, shunt=0.0,
                        cardiac_output=qp, body=body, name="fit")
 
+    fs = 1.0 / float(np.median(np.diff(t)))
+
     def residual(x):
         subj = make(x)
         vdrive = vol - vref
         fm, _ = simulate_driven(subj, t, flow, fi, volume_l=vdrive, ostwald=ostwald,
                                 initial_f=fbar)
+        if response_time > 0.0:
+            fm = analyser(fm, fs, 0.0, float(response_time))
         return fm[use] - target
 
     if x0 is None:
@@ -219,20 +236,23 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     except np.linalg.LinAlgError:
         se = np.full(3, np.nan)
         corr = np.full((3, 3), np.nan)
-        warnings.append("the Jacobian is singular: the data do not determine all three "
-                        "parameters")
+        warnings.append("unreliable: the Jacobian is singular: the data do not determine "
+                        "all three parameters")
     rms = float(np.sqrt(2.0 * sol.cost / m))
     span = float(np.ptp(target)) if m else 0.0
     if span > 0 and rms > 0.05 * span:
-        warnings.append(f"poor fit: residual RMS {rms:.2g} is {100 * rms / span:.0f} % of the "
-                        "expired concentration range")
+        warnings.append(f"unreliable: poor fit: residual RMS {rms:.2g} is "
+                        f"{100 * rms / span:.0f} % of the expired concentration range")
     if not sol.success:
-        warnings.append(f"the optimiser stopped without converging ({sol.message})")
+        warnings.append(f"unreliable: the optimiser stopped without converging "
+                        f"({sol.message})")
     at_bound = np.isclose(x, lo, rtol=1e-3) | np.isclose(x, hi, rtol=1e-3)
     for name, hit in zip(("vd", "elv", "qp"), at_bound, strict=True):
         if hit:
-            warnings.append(f"{name} is at the bound of the fit; the estimate is unreliable")
-    inside = (t[breaths["i_insp"].to_numpy()] >= w0) & (t[breaths["i_end"].to_numpy()] <= w1)
+            warnings.append(f"unreliable: {name} is at the bound of the fit")
+    tol = 1e-9 * max(1.0, abs(w1))  # round-off of sample times, as the classic methods
+    inside = ((t[breaths["i_insp"].to_numpy()] >= w0 - tol)
+              & (t[breaths["i_end"].to_numpy()] <= w1 + tol))
     table = breath_table(t, flow_raw, f_raw, breaths[inside].reset_index(drop=True))
     period = period if period is not None else recording.period
     return ISTResult(

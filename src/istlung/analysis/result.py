@@ -50,6 +50,20 @@ class ISTResult:
         Fit diagnostics (r2, rmse, number of equations, ...), method specific.
     warnings : list of str
         Everything the analysis found questionable; empty when all is well.
+        A warning starting ``"unreliable:"`` makes the result unreliable.
+    quality : {"good", "check", "unreliable"}
+        ``"good"``: no warning; ``"check"``: warnings to read before using the
+        result; ``"unreliable"``: the result should not be used (a failed or
+        poor fit, methods that disagree, an impossible value).
+    notes : list of str
+        What was done to the recording (corrections, the window chosen).
+    conditioning : dict
+        The conditioning applied: ``delay_s``, ``response_time_s`` [s],
+        ``flow_offset_l_s`` [L/s], ``expiratory_gain``, ``volume_balance_pct``
+        [%], ... (see :func:`istlung.analysis.conditioning.condition`).
+    methods : dict
+        Method name -> :meth:`summary` of each method run (``"auto"`` runs the
+        model-based and the tidal method).
     """
 
     vd: float
@@ -65,6 +79,29 @@ class ISTResult:
     breaths: Any = None
     diagnostics: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    quality: str = "good"
+    notes: list[str] = field(default_factory=list)
+    conditioning: dict = field(default_factory=dict)
+    methods: dict = field(default_factory=dict)
+
+    @property
+    def delay_s(self) -> float:
+        """Analyser transport delay removed before the analysis [s]."""
+        return float(self.conditioning.get("delay_s", self.diagnostics.get("delay_s", 0.0)))
+
+    @property
+    def response_time_s(self) -> float:
+        """First-order analyser time constant corrected before the analysis [s]."""
+        return float(self.conditioning.get("response_time_s", 0.0))
+
+    def summary(self) -> dict:
+        """The values of this method alone: ``vd_l``, ``elv_l``, ``qp_l_min`` and SEs."""
+        return {
+            "vd_l": _json_float(self.vd), "elv_l": _json_float(self.elv),
+            "qp_l_min": _json_float(self.qp), "vd_se_l": _json_float(self.vd_se),
+            "elv_se_l": _json_float(self.elv_se), "qp_se_l_min": _json_float(self.qp_se),
+            "n_breaths": int(self.n_breaths), "warnings": [str(w) for w in self.warnings],
+        }
 
     def to_dict(self) -> dict:
         """JSON-ready summary.
@@ -75,7 +112,9 @@ class ISTResult:
             ``vd_l``, ``elv_l``, ``qp_l_min``, ``vd_se_l``, ``elv_se_l``,
             ``qp_se_l_min`` (floats, None if not finite), ``n_breaths`` (int),
             ``method`` (str), ``warnings`` (list of str), and the extras
-            ``period_s`` [s] and ``window_s`` ([start, end] [s]).
+            ``period_s`` [s], ``window_s`` ([start, end] [s]), ``quality``,
+            ``delay_s`` and ``response_time_s`` [s], ``notes``,
+            ``conditioning`` (dict) and ``methods`` (method -> summary).
         """
         return {
             "vd_l": _json_float(self.vd),
@@ -89,6 +128,13 @@ class ISTResult:
             "warnings": [str(w) for w in self.warnings],
             "period_s": _json_float(self.period),
             "window_s": [_json_float(self.window[0]), _json_float(self.window[1])],
+            "quality": str(self.quality),
+            "delay_s": _json_float(self.delay_s),
+            "response_time_s": _json_float(self.response_time_s),
+            "notes": [str(n) for n in self.notes],
+            "conditioning": {str(k): (_json_float(v) if isinstance(v, float) else v)
+                             for k, v in self.conditioning.items()},
+            "methods": dict(self.methods),
         }
 
     def __str__(self) -> str:
@@ -99,6 +145,7 @@ class ISTResult:
             f"  VD  = {self.vd:.4f} ± {self.vd_se:.4f} L",
             f"  ELV = {self.elv:.3f} ± {self.elv_se:.3f} L",
             f"  Qp  = {self.qp:.3f} ± {self.qp_se:.3f} L/min",
+            f"  quality: {self.quality}",
         ]
         if self.warnings:
             lines.append("  warnings:")

@@ -125,6 +125,11 @@ def analyse_one(rec, period: float, opts: dict):
     method = opts.pop("method", "tidal")
     discard = opts.pop("discard", DISCARD)
     window = opts.pop("window", WINDOW)
+    # simulated runs are analysed as they are: the conditioning for real
+    # recordings (delay and response estimation, flow checks) is opt-in here
+    opts.setdefault("delay", 0.0)
+    opts.setdefault("response_time", 0.0)
+    opts.setdefault("flow_correction", "none")
     try:
         res = analyse(rec, period=period, method=method, discard=discard, window=window,
                       **opts)

@@ -1,0 +1,703 @@
+"""Signal conditioning of a recording before the IST analysis.
+
+What a laboratory records differs from what the analysis assumes in a handful
+of ordinary ways; each is checked here, in this order, and either corrected
+(the correction is reported) or refused with one message naming the fix:
+
+1. **Time axis.** A sampling rate below :data:`MIN_FS` Hz or above
+   :data:`MAX_FS` Hz is refused (a time column in milliseconds read as
+   seconds gives 0.01-0.1 Hz).
+2. **Concentration unit.** N2O above 1 cannot be a fraction: it is read as
+   percent and divided by 100 (or refused when the unit was given
+   explicitly as a fraction).
+3. **Inspiration sign.** The mouth reads the inspired gas while the subject
+   breathes in, so the phase whose concentration follows the forcing sine
+   with the larger amplitude is the inspiration. Breath phases are cut from
+   the flow sign; if the negative phases carry clearly the larger sine
+   (:data:`SIGN_RATIO`), the flow is inspiration-negative and is inverted.
+4. **Flow scale.** The median inspired volume must be a tidal volume
+   (:data:`VT_RANGE`); a flow in L/min or mL/s read as L/s gives tidal
+   volumes 60 or 1000 times too large, and is refused naming the likely
+   unit. A volume column that disagrees with the integrated flow is replaced
+   by the integral (the flow is the primary measurement).
+5. **Analyser delay and response.** The start of every inspiration is a step
+   of the mouth concentration from expired to inspired gas; the analyser
+   shows it ``delay`` seconds late and smoothed by a first-order response
+   of time constant ``response_time``. Both are estimated jointly from the
+   inspiratory steps (:func:`estimate_analyser`) unless given, then
+   removed: the concentration is advanced by the delay and deconvolved
+   (:func:`deconvolve`, about ``F + tau dF/dt``). Every analysed quantity is
+   an integral or mean over a breath phase, where the noise the derivative
+   amplifies largely cancels.
+6. **Volume balance.** Over whole breaths the inspired and expired volumes
+   of an inert, dilute tracer test are equal. An imbalance is either a flow
+   offset (a constant added to the flow) or an expiratory leak (expired flow
+   read short by a factor). The two are told apart by the end of passive
+   expiration, where the true flow decays towards zero: an offset makes it
+   decay towards the offset instead. The identified cause is corrected; the
+   balance before and after is reported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from istlung.errors import IstlungError
+from istlung.recording import Recording
+
+#: Sampling rates accepted [Hz].
+MIN_FS, MAX_FS = 5.0, 5000.0
+
+#: Physiological tidal volume range [L] used to check the flow scale.
+VT_RANGE = (0.03, 3.0)
+
+#: Amplitude ratio (negative-phase sine / positive-phase sine) above which the
+#: flow is taken to be inspiration-negative.
+SIGN_RATIO = 1.25
+
+#: Relative inspired-expired volume imbalance below which no correction is made.
+BALANCE_TOLERANCE = 0.005
+
+#: Largest analyser delay searched [s].
+MAX_DELAY_S = 2.0
+
+#: Largest analyser time constant searched [s].
+MAX_RESPONSE_S = 1.0
+
+#: A response time below this is not corrected [s].
+MIN_RESPONSE_S = 0.005
+
+_FLOW_UNITS = {"L/min": 1.0 / 60.0, "mL/s": 1e-3, "mL/min": 1e-3 / 60.0}
+
+
+@dataclass
+class Conditioned:
+    """A conditioned recording and what was done to it.
+
+    Attributes
+    ----------
+    recording : Recording
+        Flow in L/s positive on inspiration, concentration as a fraction,
+        aligned and deconvolved, volume balanced.
+    aligned : Recording
+        The same, aligned but not deconvolved (for a method that models the
+        analyser response itself).
+    info : dict
+        ``delay_s`` [s], ``response_time_s`` [s], ``flow_offset_l_s`` [L/s],
+        ``expiratory_gain`` [-], ``volume_balance_pct`` (before) and
+        ``volume_balance_corrected_pct`` (after) [%], ``inspiration_sign``,
+        ``concentration_scale``, and how each was obtained (``*_source``:
+        ``"given"`` or ``"estimated"``).
+    notes : list of str
+        Corrections made (informational).
+    warnings : list of str
+        Findings that put the result in question.
+    """
+
+    recording: Recording
+    aligned: Recording | None = None
+    info: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _read_meta(recording) -> dict:
+    meta = getattr(recording, "meta", None) or {}
+    read = meta.get("read")
+    return read if isinstance(read, dict) else {}
+
+
+def _explicit(recording, role: str) -> bool:
+    """True when the file reader was told (or the header said) the unit of ``role``."""
+    units = _read_meta(recording).get("units", {})
+    entry = units.get(role) if isinstance(units, dict) else None
+    if isinstance(entry, dict):
+        return entry.get("source") in ("option", "header", "units row")
+    return False
+
+
+def _phases(t: np.ndarray, q: np.ndarray):
+    """Breaths (detect_breaths table) of a flow with NaNs treated as zero."""
+    from istlung.analysis.breaths import detect_breaths
+
+    return detect_breaths(t, np.where(np.isfinite(q), q, 0.0))
+
+
+def _phase_means(t, f, starts, stops):
+    """Mean of ``f`` over the middle 60 % of each phase ``[start, stop)`` and its mid time."""
+    n = stops - starts
+    lo = starts + (0.2 * n).astype(np.int64)
+    hi = np.maximum(starts + (0.8 * n).astype(np.int64), lo + 1)
+    fz = np.where(np.isfinite(f), f, 0.0)
+    ok = np.isfinite(f).astype(float)
+    cf = np.concatenate(([0.0], np.cumsum(fz)))
+    co = np.concatenate(([0.0], np.cumsum(ok)))
+    cnt = co[hi] - co[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = (cf[hi] - cf[lo]) / cnt
+    mid = 0.5 * (t[lo] + t[np.minimum(hi, t.size - 1)])
+    good = cnt > 0
+    return mid[good], mean[good]
+
+
+def _sine_amplitude(tm, y, omega) -> float:
+    if tm.size < 6:
+        return float("nan")
+    x = np.column_stack([np.ones_like(tm), np.sin(omega * tm), np.cos(omega * tm),
+                         tm - tm.mean()])
+    coef, *_ = np.linalg.lstsq(x, y, rcond=None)
+    return float(math.hypot(coef[1], coef[2]))
+
+
+def _integrate(t, q):
+    qz = np.where(np.isfinite(q), q, 0.0)
+    return np.concatenate(([0.0], np.cumsum(0.5 * (qz[1:] + qz[:-1]) * np.diff(t))))
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def check_time_axis(t: np.ndarray) -> float:
+    """Sampling rate [Hz] from the median interval; refuse implausible rates."""
+    dt = float(np.median(np.diff(t)))
+    fs = 1.0 / dt if dt > 0 else float("inf")
+    if fs < MIN_FS:
+        hint = (" (is the time column in milliseconds? give the time unit, e.g. "
+                "--time-unit ms / time_unit='ms')") if 1.0 <= dt <= 200.0 else ""
+        raise IstlungError(f"the time axis has a median sample interval of {dt:g} s "
+                           f"({fs:.3g} Hz): allowed are {MIN_FS:g} to {MAX_FS:g} Hz{hint}")
+    if fs > MAX_FS:
+        raise IstlungError(f"the time axis has a median sample interval of {dt:g} s "
+                           f"({fs:.3g} Hz): allowed are {MIN_FS:g} to {MAX_FS:g} Hz "
+                           "(is the time column in minutes or hours?)")
+    return fs
+
+
+def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarray, float]:
+    """Return the concentration as a fraction and the scale applied."""
+    fin = f[np.isfinite(f)]
+    if fin.size == 0:
+        raise IstlungError("fn2o has no finite samples")
+    fmax = float(fin.max())
+    if float(np.median(fin)) < 0.0:
+        raise IstlungError(f"fn2o has a negative median ({float(np.median(fin)):g}): a "
+                           "concentration cannot be negative (allowed: fraction 0-1 or "
+                           "percent 0-100)")
+    if fmax <= 1.0:
+        return f, 1.0
+    if fmax > 100.0:
+        raise IstlungError(f"fn2o reaches {fmax:g}: allowed are a fraction (0-1) or percent "
+                           "(0-100); convert ppm or other units first")
+    if _explicit(recording, "fn2o"):
+        raise IstlungError(f"fn2o reaches {fmax:g}, which cannot be a fraction: the N2O "
+                           "column is in percent (--concentration percent / "
+                           "concentration='percent')")
+    notes.append(f"fn2o reaches {fmax:.3g}, above 1: read as percent and divided by 100")
+    return f * 0.01, 0.01
+
+
+def check_sign(t, q, f, omega: float) -> tuple[int, float]:
+    """Inspiration sign of the flow from where the inspired sine is seen.
+
+    Returns ``(sign, ratio)``: ``sign`` is -1 when the negative-flow phases
+    carry the larger forcing sine by more than :data:`SIGN_RATIO`, and
+    ``ratio`` is that amplitude ratio (negative / positive phases).
+    """
+    breaths = _phases(t, q)
+    if len(breaths) < 6:
+        return 1, float("nan")
+    i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
+    tp, mp = _phase_means(t, f, i0, i1)
+    tn, mn = _phase_means(t, f, i1, i2)
+    ap, an = _sine_amplitude(tp, mp, omega), _sine_amplitude(tn, mn, omega)
+    if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0:
+        return 1, float("nan")
+    ratio = an / ap
+    return (-1 if ratio > SIGN_RATIO else 1), ratio
+
+
+def _unit_hint(vt: float) -> str:
+    lo, hi = VT_RANGE
+    for unit, scale in _FLOW_UNITS.items():
+        if lo <= vt * scale <= hi:
+            return (f": the flow is probably in {unit}, not L/s (tidal volume "
+                    f"{vt * scale:.3g} L); give the flow unit (--flow-unit {unit} / "
+                    f"flow_unit='{unit}')")
+    if lo <= vt * 1000.0 <= hi:
+        return (f": the flow is probably in L/s but was read as mL/s (tidal volume "
+                f"{vt * 1000:.3g} L); give the flow unit (--flow-unit L/s)")
+    if lo <= vt * 60.0 <= hi:
+        return (f": the flow is probably in L/s but was read as L/min (tidal volume "
+                f"{vt * 60:.3g} L); give the flow unit (--flow-unit L/s)")
+    return ": check the flow column and its unit"
+
+
+def check_flow_scale(t, q) -> float:
+    """Median inspired volume [L]; refuse one outside :data:`VT_RANGE` naming the unit."""
+    breaths = _phases(t, q)
+    if len(breaths) < 2:
+        raise IstlungError("no breaths detected in the flow: a breath needs the flow to "
+                           "change sign, with each phase lasting at least 0.2 s")
+    cv = _integrate(t, q)
+    vi = cv[breaths["i_exp"].to_numpy()] - cv[breaths["i_insp"].to_numpy()]
+    vt = float(np.median(vi))
+    lo, hi = VT_RANGE
+    if not (lo <= vt <= hi):
+        raise IstlungError(f"the flow implies a tidal volume of {vt:.3g} L, outside the "
+                           f"physiological {lo:g}-{hi:g} L{_unit_hint(vt)}")
+    return vt
+
+
+# --------------------------------------------------------------------------- analyser
+
+
+def _step_windows(t, q, breaths, max_delay: float):
+    """Step times of the inspirations usable as concentration steps, and their
+    inspiratory durations [s].
+
+    The step time is the middle of the sample interval holding the flow's
+    zero crossing: the gas at the mouth changes somewhere inside it, and a
+    recording cannot tell where (a first-order-hold analyser model, or a
+    switch falling on a sample, both put it at the middle on average).
+    """
+    from istlung.analysis.breaths import _Integrals
+
+    i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
+    ig = _Integrals(t, np.where(np.isfinite(q), q, 0.0), np.zeros_like(t))
+    t0 = 0.5 * (t[i0 - 1] + t[i0])
+    t1 = ig.crossing(i1)
+    keep = (t0 - 0.5 > t[0]) & (t1 + max_delay < t[-1])
+    return t0[keep], (t1 - t0)[keep]
+
+
+def _step_response(x: np.ndarray, tau: float, dt: float) -> np.ndarray:
+    """First-order response (time constant ``tau``) to a unit step whose time is
+    spread uniformly over one sample interval ``dt`` centred on ``x = 0``.
+
+    A sampled recording cannot place a step inside a sample interval, and an
+    analyser (or a delay interpolated between samples) shows a step that fell
+    between two samples as an intermediate value: the spread step fits both.
+    For ``tau = 0`` it is a ramp of width ``dt``.
+    """
+    h = 0.5 * dt
+    a = x + h
+    if tau <= 0.0:
+        return np.clip(a / dt, 0.0, 1.0)
+    inside = (a > 0.0) & (x < h)
+    after = x >= h
+    out = np.zeros_like(x)
+    ai = np.where(inside, a, 0.0)
+    out = np.where(inside, (ai + tau * np.expm1(-ai / tau)) / dt, out)
+    xa = np.where(after, x, h)
+    out = np.where(after, 1.0 - (tau / dt) * (np.exp(-(xa - h) / tau)
+                                             - np.exp(-(xa + h) / tau)), out)
+    return out
+
+
+def estimate_analyser(recording: Recording, *, delay: float | None = None,
+                      response_time: float | None = None,
+                      max_delay: float = MAX_DELAY_S,
+                      max_response: float = MAX_RESPONSE_S) -> tuple[float, float, float]:
+    """Estimate the analyser transport delay and first-order response time.
+
+    At the start of each inspiration the gas at the mouth changes from
+    expired to inspired: a step at the flow's zero crossing ``t0``. The
+    analyser shows it as ``a + c t + b (1 - exp(-(t - t0 - d) / tau))`` after
+    the delay ``d`` (``a + c t`` before it; the slope follows the forcing
+    sine). The estimate minimises the squared residual of that shape at the
+    recorded samples, with ``a``, ``b`` and ``c`` free for every breath, over
+    up to 60 inspirations spread over the recording: a coarse grid of ``d`` and ``tau``, then a fine one around the
+    best pair, refined by parabolas. Evaluating the shape at the samples
+    (not interpolating between them) keeps a step that falls between two
+    samples of a 10 Hz recording from looking like a slow analyser.
+
+    Parameters
+    ----------
+    recording : Recording
+        Flow positive on inspiration [L/s], concentration [fraction].
+    delay, response_time : float, optional, [s]
+        Known values: only the other one is estimated.
+    max_delay, max_response : float, [s]
+        Search ranges.
+
+    Returns
+    -------
+    (delay, response_time, rel_rss) : tuple of float
+        ``delay`` [s], ``response_time`` (first-order time constant) [s] and
+        the relative residual of the step fit (residual over the total
+        variance of the windows; small when the steps are clean).
+
+    Raises
+    ------
+    IstlungError
+        Fewer than 3 usable inspirations.
+    """
+    t = np.asarray(recording.time_s, dtype=float)
+    q = np.asarray(recording.flow_l_s, dtype=float)
+    f = np.asarray(recording.fn2o, dtype=float)
+    breaths = _phases(t, q)
+    if len(breaths) < 3:
+        raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
+    dt = float(np.median(np.diff(t)))
+    ti = t[breaths["i_exp"].to_numpy()] - t[breaths["i_insp"].to_numpy()]
+    t_insp = float(np.median(ti))
+    d_max = min(max_delay, 0.8 * t_insp) if delay is None else float(delay)
+    t0, ti_n = _step_windows(t, q, breaths, d_max)
+    if t0.size < 3:
+        raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
+                           "inspirations")
+    if t0.size > 60:
+        pick = np.linspace(0, t0.size - 1, 60).round().astype(int)
+        t0, ti_n = t0[pick], ti_n[pick]
+    # one fixed window per breath for every candidate (so residuals compare):
+    # the end of the expiration before it, and the inspiration up to where
+    # expired gas could reach the analyser (its end plus the shortest delay)
+    pre = min(0.3, 0.4 * t_insp)
+    end = np.maximum(ti_n, 3 * dt)
+    k0 = np.searchsorted(t, t0)
+    n_pre = int(math.ceil(pre / dt)) + 1
+    n_post = int(math.ceil(float(end.max()) / dt)) + 1
+    idx = np.clip(k0[:, None] + np.arange(-n_pre, n_post + 1)[None, :], 0, t.size - 1)
+    y = f[idx]
+    r = t[idx] - t0[:, None]
+    inside = (r >= -pre) & (r < end[:, None])
+    y = np.where(inside, y, 0.0)
+    rows = np.all(np.isfinite(y), axis=1) & (inside.sum(axis=1) >= 4)
+    y, r, inside = y[rows], r[rows], inside[rows]
+    if y.shape[0] < 3:
+        raise IstlungError("cannot estimate the analyser delay: fewer than 3 inspirations "
+                           "without gaps")
+
+    m = inside.astype(float)
+    # per breath, the levels before and after the step drift with the forcing
+    # sine: project out a constant and a slope (masked least squares)
+    n = m.sum(axis=1)
+    rbar = (m * r).sum(axis=1) / n
+    rc = np.where(inside, r - rbar[:, None], 0.0)
+    srr = (rc * rc).sum(axis=1)
+    ybar = (m * y).sum(axis=1) / n
+    yc = np.where(inside, y - ybar[:, None], 0.0)
+    yp = yc - ((rc * yc).sum(axis=1) / srr)[:, None] * rc
+    syy = (yp * yp).sum(axis=1)
+
+    def rss(d: float, tau: float) -> tuple[float, float]:
+        u = _step_response(r - d, tau, dt)
+        u = u * m
+        su = u.sum(axis=1)
+        sru = (rc * u).sum(axis=1)
+        suu = (u * u).sum(axis=1) - su * su / n - sru * sru / srr
+        suy = (u * yp).sum(axis=1)
+        good = suu > 1e-12
+        res = np.where(good, syy - np.divide(suy * suy, suu, out=np.zeros_like(suu),
+                                             where=good), syy)
+        return float(res.sum()), float(syy.sum())
+
+    def search(d_grid, tau_grid):
+        out = np.array([[rss(d, tau) for tau in tau_grid] for d in d_grid])
+        table = out[..., 0]
+        kd, kt = np.unravel_index(int(np.argmin(table)), table.shape)
+        return table, kd, kt, out[kd, kt, 1]
+
+    tau_all = np.concatenate(([0.0], np.geomspace(0.01, max_response, 24)))
+    taus = tau_all[::2] if response_time is None else np.array([float(response_time)])
+    d_coarse = (np.arange(0.0, d_max + 1e-9, max(0.04, dt)) if delay is None
+                else np.array([float(delay)]))
+    _, kd, kt, _ = search(d_coarse, taus)
+    if delay is None:
+        lo, hi = max(0.0, d_coarse[kd] - 0.05), min(d_max, d_coarse[kd] + 0.05)
+        d_fine = np.linspace(lo, hi, 21)
+    else:
+        d_fine = d_coarse
+    if response_time is None:
+        j = int(np.searchsorted(tau_all, taus[kt]))
+        tau_fine = tau_all[max(0, j - 3):j + 4]
+    else:
+        tau_fine = taus
+    table, kd, kt, total = search(d_fine, tau_fine)
+    d_best, tau_best = float(d_fine[kd]), float(tau_fine[kt])
+    # polish (d, log tau) from the best grid point
+    from scipy.optimize import minimize
+
+    free_d, free_tau = delay is None, response_time is None and tau_best > 0.0
+    if free_d or free_tau:
+        def obj(x):
+            d = x[0] if free_d else d_best
+            tau = math.exp(x[-1]) if free_tau else tau_best
+            if not (0.0 <= d <= d_max) or tau > max_response:
+                return np.inf
+            return rss(d, tau)[0]
+
+        x0 = ([d_best] if free_d else []) + ([math.log(tau_best)] if free_tau else [])
+        steps = ([max(dt, 0.01)] if free_d else []) + ([0.2] if free_tau else [])
+        sim = np.array([x0] + [np.array(x0) + np.eye(len(x0))[i] * steps[i]
+                               for i in range(len(x0))])
+        sol = minimize(obj, x0, method="Nelder-Mead",
+                       options=dict(initial_simplex=sim, xatol=1e-4, fatol=0.0,
+                                    maxfev=200))
+        if sol.fun <= table[kd, kt]:
+            if free_d:
+                d_best = float(sol.x[0])
+            if free_tau:
+                tau_best = float(math.exp(sol.x[-1]))
+    rel = rss(d_best, tau_best)[0] / max(total, 1e-300)
+    # below about half a sample interval a response is not resolved
+    if tau_best < 0.5 * dt and response_time is None:
+        tau_best = 0.0
+    if d_best < 0.25 * dt and delay is None:
+        d_best = 0.0
+    return max(d_best, 0.0), tau_best, float(rel)
+
+
+def deconvolve(t: np.ndarray, f: np.ndarray, tau: float) -> np.ndarray:
+    """Undo a first-order analyser response of time constant ``tau`` [s].
+
+    The exact inverse of the sampled first-order lag
+    ``y[n] = a y[n-1] + (1 - a) x[n]``, ``a = exp(-dt / tau)``:
+    ``x[n] = y[n] + a / (1 - a) (y[n] - y[n-1])``, which tends to
+    ``F + tau dF/dt`` for ``dt << tau``. It looks only backwards, so the last
+    sample of an expiration never borrows gas from the next inspiration.
+    The first sample and gaps stay as they are.
+    """
+    if tau <= 0.0:
+        return f
+    dt = np.diff(t)
+    a = np.exp(-dt / tau)
+    out = f.copy()
+    out[1:] = f[1:] + a / (1.0 - a) * (f[1:] - f[:-1])
+    return out
+
+
+# --------------------------------------------------------------------------- balance
+
+
+def _expiratory_asymptote(t, q, breaths) -> float:
+    """Flow that passive expirations decay towards [L/s] (median over breaths).
+
+    Each expiration's last 60 % is fitted by ``c + a exp(-g (t - t_e))`` with a
+    rate ``g`` common to all breaths (grid search); ``c`` is the asymptote.
+    """
+    i1, i2 = breaths["i_exp"].to_numpy(), breaths["i_end"].to_numpy()
+    n = i2 - i1
+    lo = i1 + (0.4 * n).astype(np.int64)
+    sel = np.flatnonzero((i2 - lo) >= 5)
+    if sel.size < 3:
+        return float("nan")
+    sel = sel[np.linspace(0, sel.size - 1, min(sel.size, 150)).round().astype(int)]
+    segs = [(lo[k], i2[k]) for k in sel]
+    best = (np.inf, float("nan"))
+    for g in np.geomspace(0.1, 10.0, 30):
+        tot = 0.0
+        cs = []
+        for a, b in segs:
+            tt = t[a:b] - t[a]
+            y = q[a:b]
+            e = np.exp(-g * tt)
+            x = np.column_stack((np.ones_like(e), e))
+            coef, res, *_ = np.linalg.lstsq(x, y, rcond=None)
+            r = y - x @ coef
+            tot += float(r @ r)
+            cs.append(coef[0])
+        if tot < best[0]:
+            best = (tot, float(np.median(cs)))
+    return best[1]
+
+
+def _volumes(t, q, vol, breaths):
+    from istlung.analysis.breaths import breath_table
+
+    tab = breath_table(t, q, np.zeros_like(t), breaths, volume_l=vol)
+    return tab["vi_l"].to_numpy(), tab["ve_l"].to_numpy(), tab["duration_s"].to_numpy()
+
+
+def balance_flow(t, q, vol, notes: list, warnings: list, info: dict):
+    """Remove a flow offset or an expiratory leak so that whole breaths balance.
+
+    Returns the corrected flow [L/s] and volume [L] (the same correction
+    applied to both).
+    """
+    breaths = _phases(t, q)
+    info["volume_balance_pct"] = float("nan")
+    info["flow_offset_l_s"] = 0.0
+    info["expiratory_gain"] = 1.0
+    info["balance_correction"] = "none"
+    if len(breaths) < 3:
+        return q, vol
+    vi_n, ve_n, dur = _volumes(t, q, vol, breaths)
+    ok = np.isfinite(vi_n) & np.isfinite(ve_n)
+    vi, ve, total_t = float(vi_n[ok].sum()), float(ve_n[ok].sum()), float(dur[ok].sum())
+    imbalance = (vi - ve) / vi if vi > 0 else float("nan")
+    info["volume_balance_pct"] = 100.0 * imbalance
+    if not math.isfinite(imbalance) or abs(imbalance) < BALANCE_TOLERANCE:
+        info["volume_balance_corrected_pct"] = info["volume_balance_pct"]
+        return q, vol
+    offset = (vi - ve) / total_t
+    asym = _expiratory_asymptote(t, q, breaths)
+    info["expiratory_asymptote_l_s"] = asym
+    dvol = np.diff(vol)
+    # an offset makes expirations decay towards +offset, a leak towards 0
+    if math.isfinite(asym) and abs(asym - offset) < abs(asym):
+        q = q - offset
+        vol = vol - offset * (t - t[0])
+        info["flow_offset_l_s"] = offset
+        info["balance_correction"] = "offset"
+        notes.append(f"inspired volume exceeded expired by {100 * imbalance:.1f} %; the "
+                     f"expirations decay towards {asym:+.3g} L/s: removed a flow offset of "
+                     f"{offset:+.3g} L/s")
+    else:
+        gain = vi / ve
+        q = np.where(q < 0.0, q * gain, q)
+        vol = np.concatenate(([vol[0]], vol[0] + np.cumsum(np.where(dvol < 0.0, gain * dvol,
+                                                                    dvol))))
+        info["expiratory_gain"] = gain
+        info["balance_correction"] = "expiratory gain"
+        notes.append(f"inspired volume exceeded expired by {100 * imbalance:.1f} % with "
+                     "expirations decaying to zero flow (a leak or a gain error, not an "
+                     f"offset): expiratory flow scaled by {gain:.4f}")
+    if abs(imbalance) > 0.10:
+        warnings.append(f"large volume imbalance ({100 * imbalance:.1f} % of the inspired "
+                        "volume): check the flowmeter and for leaks")
+    vi_n, ve_n, _ = _volumes(t, q, vol, breaths)
+    ok = np.isfinite(vi_n) & np.isfinite(ve_n)
+    info["volume_balance_corrected_pct"] = 100.0 * (1.0 - ve_n[ok].sum() / vi_n[ok].sum())
+    return q, vol
+
+
+# --------------------------------------------------------------------------- pipeline
+
+
+def _number_or_auto(name: str, value, hi: float) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, str):
+        if value.strip().lower() == "auto":
+            return None
+        try:
+            value = float(value)
+        except ValueError:
+            raise IstlungError(f"{name} = {value!r} is invalid: give seconds (>= 0) or "
+                               "'auto'") from None
+    v = float(value)
+    if not (math.isfinite(v) and 0.0 <= v <= hi):
+        raise IstlungError(f"{name} = {value!r} is invalid: must be 'auto' or a number of "
+                           f"seconds in [0, {hi:g}]")
+    return v
+
+
+def condition(recording: Recording, period: float, *, delay="auto", response_time="auto",
+              flow_correction: str = "auto") -> Conditioned:
+    """Check and correct a recording for the IST analysis (see the module notes).
+
+    Parameters
+    ----------
+    recording : Recording
+        As read; flow [L/s] nominally positive on inspiration, concentration
+        nominally a fraction.
+    period : float, [s]
+        Forcing period (for the inspiration-sign check).
+    delay : float or "auto", [s]
+        Analyser transport delay; ``"auto"`` estimates it.
+    response_time : float or "auto", [s]
+        First-order analyser time constant; ``"auto"`` estimates it.
+    flow_correction : {"auto", "none"}
+        ``"auto"``: unit, sign and volume-balance checks and corrections;
+        ``"none"``: the flow is used as it is (simulated or already
+        conditioned data).
+
+    Returns
+    -------
+    Conditioned
+
+    Raises
+    ------
+    IstlungError
+        A time axis, unit or flow scale that cannot be right, with the fix.
+    """
+    if flow_correction not in ("auto", "none"):
+        raise IstlungError(f"flow_correction = {flow_correction!r} is invalid: allowed are "
+                           "'auto' and 'none'")
+    d_given = _number_or_auto("delay", delay, 10.0)
+    r_given = _number_or_auto("response_time", response_time, 10.0)
+    notes: list[str] = []
+    warns: list[str] = []
+    info: dict = {}
+    t = np.asarray(recording.time_s, dtype=float)
+    q = np.asarray(recording.flow_l_s, dtype=float)
+    f = np.asarray(recording.fn2o, dtype=float)
+    vol = np.asarray(recording.volume_l, dtype=float)
+    check_time_axis(t)
+    f, fscale = check_concentration(recording, f, notes)
+    info["concentration_scale"] = fscale
+    sign = 1
+    if flow_correction == "auto":
+        sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period)
+        info["sign_ratio"] = ratio
+        if sign < 0:
+            q, vol = -q, -vol
+            notes.append(f"the expiratory (negative-flow) phases carry the inspired sine "
+                         f"({ratio:.2f} times the amplitude of the positive phases): the "
+                         "flow is inspiration-negative and was inverted")
+        info["vt_l"] = check_flow_scale(t, q)
+        vol = _consistent_volume(t, vol, _integrate(t, q), notes)
+        q, vol = balance_flow(t, q, vol, notes, warns, info)
+    info["inspiration_sign"] = sign
+    rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
+    try:
+        if d_given is not None and r_given is not None:
+            d, tau, rel = d_given, r_given, float("nan")
+        else:
+            d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given)
+    except IstlungError as exc:
+        d = d_given or 0.0
+        tau = r_given or 0.0
+        rel = float("nan")
+        warns.append(f"analyser delay and response not estimated ({exc}); "
+                     f"using delay {d:g} s, response time {tau:g} s")
+    info["delay_s"] = float(d)
+    info["delay_source"] = "given" if d_given is not None else "estimated"
+    info["response_time_s"] = float(tau)
+    info["response_source"] = "given" if r_given is not None else "estimated"
+    info["rise_time_10_90_s"] = float(tau * math.log(9.0))
+    info["step_fit_residual"] = rel
+    if tau > 0.5:
+        warns.append(f"slow analyser: response time {tau:.2f} s (10-90 % rise "
+                     f"{tau * math.log(9.0):.2f} s); the correction amplifies noise")
+    from istlung.analysis.preprocess import shift_concentration
+
+    if d > 0.0:
+        rec = shift_concentration(rec, float(d))
+        # the last `d` seconds were never analysed by the analyser: drop them
+        keep = int(np.searchsorted(t, t[-1] - d, side="right"))
+        rec = dataclasses.replace(rec, time_s=t[:keep], flow_l_s=rec.flow_l_s[:keep],
+                                  fn2o=rec.fn2o[:keep], volume_l=rec.volume_l[:keep])
+        t = t[:keep]
+    aligned = rec
+    if tau >= MIN_RESPONSE_S:
+        rec = dataclasses.replace(rec, fn2o=deconvolve(t, rec.fn2o, tau))
+    else:
+        info["response_time_s"] = 0.0
+    return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns)
+
+
+def _consistent_volume(t, vol, vol_flow, notes) -> np.ndarray:
+    """Keep the recorded volume when it moves with the flow, else the flow's integral."""
+    if vol.shape != t.shape or not np.all(np.isfinite(vol)):
+        return vol_flow
+    d_rec = np.diff(vol)
+    d_flow = np.diff(vol_flow)
+    den = float(d_flow @ d_flow)
+    if den <= 0.0:
+        return vol_flow
+    gain = float(d_rec @ d_flow) / den
+    resid = d_rec - gain * d_flow
+    if abs(gain - 1.0) > 0.05 or float(resid @ resid) > 0.1 * den:
+        notes.append(f"the volume column does not follow the integrated flow (it changes "
+                     f"{gain:.3g} times as fast): the integrated flow was used instead")
+        return vol_flow
+    return vol
