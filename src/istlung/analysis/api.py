@@ -512,15 +512,15 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
         table["fresh_l"] = fresh
         fit = tidal_fit(table, fresh, vd, ostwald=lam)
         if not fit["r2"] >= MIN_R2:
-            warns.append(f"{UNRELIABLE} poor fit: the tidal breath-pair regression has r2 = {fit['r2']:.3f} "
-                         f"(below {MIN_R2:g})")
+            warns.append(f"{UNRELIABLE} poor fit: the tidal breath-pair regression has "
+                         f"r2 = {fit['r2']:.3f} (below {MIN_R2:g})")
     else:
         kw = {"inspired_time": options["inspired_time"]} if "inspired_time" in options else {}
         fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=drift, vd_se=vd_se, **kw)
         for key, label in (("r2_et", "end-tidal"), ("r2_insp", "inspired")):
             if not fit[key] >= MIN_R2:
-                warns.append(f"{UNRELIABLE} poor fit: the {label} sine fit has r2 = {fit[key]:.3f} (below "
-                             f"{MIN_R2:g})")
+                warns.append(f"{UNRELIABLE} poor fit: the {label} sine fit has r2 = "
+                             f"{fit[key]:.3f} (below {MIN_R2:g})")
     diag.update({k: v for k, v in fit.items() if k not in ("elv", "qp", "elv_se", "qp_se")})
     return ISTResult(vd=vd, elv=fit["elv"], qp=fit["qp"], vd_se=vd_se, elv_se=fit["elv_se"],
                      qp_se=fit["qp_se"], method=meth, period=period, n_breaths=n_valid,

@@ -313,8 +313,9 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     the delay ``d`` (``a + c t`` before it; the slope follows the forcing
     sine). The estimate minimises the squared residual of that shape at the
     recorded samples, with ``a``, ``b`` and ``c`` free for every breath, over
-    up to 60 inspirations spread over the recording: a coarse grid of ``d`` and ``tau``, then a fine one around the
-    best pair, refined by parabolas. Evaluating the shape at the samples
+    up to 60 inspirations spread over the recording: a coarse grid of ``d``
+    and ``tau``, then a fine one around the best pair, polished by a simplex
+    search. Evaluating the shape at the samples
     (not interpolating between them) keeps a step that falls between two
     samples of a 10 Hz recording from looking like a slow analyser.
 
