@@ -58,8 +58,8 @@ MIN_R2 = 0.9
 
 _COMMON_OPTIONS = ("hysteresis", "min_phase_s", "end_tidal_fraction", "end_inspired_fraction")
 _OPTIONS = {
-    "tidal": _COMMON_OPTIONS,
-    "sinusoid": _COMMON_OPTIONS + ("drift", "inspired_time"),
+    "tidal": _COMMON_OPTIONS + ("recirculation", "body"),
+    "sinusoid": _COMMON_OPTIONS + ("drift", "inspired_time", "recirculation", "body"),
 }
 
 # time comparisons at the window edges tolerate round-off of sample times
@@ -146,7 +146,11 @@ def analyse(recording, period: float | None = None, method: str = "tidal",
         ``hysteresis`` [L/s], ``min_phase_s`` [s] (:func:`detect_breaths`),
         ``end_tidal_fraction``, ``end_inspired_fraction`` [-]
         (:func:`breath_table`); sinusoid only:
-        ``drift`` (bool, default True), ``inspired_time``.
+        ``drift`` (bool, default True), ``inspired_time``; tidal and
+        sinusoid: ``recirculation`` (``"standard"``, default: the mixed-venous
+        tracer returning from the body, or ``"none"``: a constant
+        mixed-venous level, the classic method) and ``body`` (the Body of
+        the recirculation, default the standard 70 kg man).
 
     Returns
     -------
@@ -285,20 +289,23 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
                 end_inspired_fraction=float(eif), n_invalid=n_invalid,
                 n_breaths_recording=len(breaths), vt_mean=vt_mean, vt_cv=vt_cv,
                 breath_period_mean=tb_mean, periods_in_window=n_periods)
+    recirc = {k: options[k] for k in ("recirculation", "body") if k in options}
     if meth == "tidal":
         fresh = fresh_inspired_integral(t, q, f, table, vd)
         table["fresh_l"] = fresh
-        fit = tidal_fit(table, fresh, vd, ostwald=lam)
+        fit = tidal_fit(table, fresh, vd, ostwald=lam, period=period, **recirc)
         if not fit["r2"] >= MIN_R2:
             warns.append(f"poor fit: the tidal breath-pair regression has r2 = {fit['r2']:.3f} "
                          f"(below {MIN_R2:g})")
     else:
         kw = {"inspired_time": options["inspired_time"]} if "inspired_time" in options else {}
-        fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=drift, vd_se=vd_se, **kw)
+        fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=drift, vd_se=vd_se, **kw,
+                           **recirc)
         for key, label in (("r2_et", "end-tidal"), ("r2_insp", "inspired")):
             if not fit[key] >= MIN_R2:
                 warns.append(f"poor fit: the {label} sine fit has r2 = {fit[key]:.3f} (below "
                              f"{MIN_R2:g})")
+    warns.extend(fit.pop("warnings", []))
     diag.update({k: v for k, v in fit.items() if k not in ("elv", "qp", "elv_se", "qp_se")})
     return ISTResult(vd=vd, elv=fit["elv"], qp=fit["qp"], vd_se=vd_se, elv_se=fit["elv_se"],
                      qp_se=fit["qp_se"], method=meth, period=period, n_breaths=n_valid,

@@ -67,7 +67,8 @@ def run_ist(subject: Subject | str = "normal", periods: Sequence[float] = (60.0,
     seed : int, optional
         Seed of the artefacts (each period gets ``[seed, k]``).
     **analysis_options
-        Passed to :func:`istlung.analyse` (``discard``, ``window``, ...).
+        Passed to :func:`istlung.analyse` (``discard``, ``window``,
+        ``recirculation``, ...).
 
     Returns
     -------

@@ -1,4 +1,4 @@
-"""Continuous-ventilation sinusoid method (MODEL.md section 10.5)."""
+"""Continuous-ventilation sinusoid method, with or without venous recirculation."""
 
 from __future__ import annotations
 
@@ -6,6 +6,11 @@ import math
 
 import numpy as np
 
+from istlung.analysis.recirculation import (
+    check_mode,
+    solve_with_recirculation,
+    transfer_diagnostics,
+)
 from istlung.errors import IstlungError
 from istlung.parameters.protocol import OSTWALD_N2O
 
@@ -66,7 +71,8 @@ INSPIRED_TIMES = ("mid_breath", "mid_inspiration")
 
 def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2O,
                  drift: bool = True, vd_se: float = 0.0,
-                 inspired_time: str = "mid_breath") -> dict:
+                 inspired_time: str = "mid_breath", recirculation: str = "standard",
+                 body=None) -> dict:
     """ELV and Qp from the amplitude ratio and phase lag of the end-tidal sine.
 
     The end-tidal series (``fet`` at each breath's end, ``t_end``) and the
@@ -78,12 +84,34 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     .. math::
 
         \\dot V_A = RR (V_T - V_D), \\quad
-        Q_P = \\dot V_A (\\cos φ / R - 1) / λ, \\quad
-        ELV = \\dot V_A \\sin φ / (ω R) - (V_T + V_D) / 2
+        Q_P = \frac{\\dot V_A (\\cos φ / R - 1)}{λ (1 - \\mathrm{Re}\\,H)}, \\quad
+        ELV = \frac{\\dot V_A \\sin φ / R + λ Q_P \\mathrm{Im}\\,H}{ω}
+              - \frac{V_T + V_D}{2}
 
     (the last term is the Sainsbury correction), with ``RR`` the mean breath
-    rate (1 / mean breath duration) and ``V_T`` the mean inspired volume of
-    the valid breaths.
+    rate (1 / mean breath duration), ``V_T`` the mean inspired volume of the
+    valid breaths and ``H`` the body transfer function:
+
+    * ``recirculation="standard"`` (default): ``H = H(ω; Q_P)`` of
+      :func:`~istlung.analysis.recirculation.body_transfer`, the tracer that
+      comes back from the body in the mixed-venous blood. ``H`` depends on
+      ``Q_P``: solved from ``H = 0`` with ``H`` at the last ``Q_P`` until
+      ``Q_P`` changes by less than 1e-6 L/min;
+    * ``recirculation="none"``: ``H = 0``, a constant mixed-venous level, the
+      classic ``Q_P = V̇_A (cos φ / R - 1) / λ`` and
+      ``ELV = V̇_A sin φ / (ω R) - (V_T + V_D) / 2``.
+
+    *Derivation.* With the alveolar gas ``ELV dF_A/dt = V̇_A (F_I - F_A) +
+    λ Q_P (F_v̄ - F_A)`` and, in sinusoidal steady state, complex amplitudes
+    (convention ``e^{iωt}``) ``a_I``, ``a_A`` and ``a_v̄ = H a_A``:
+    ``iω ELV a_A = V̇_A (a_I - a_A) + λ Q_P (H - 1) a_A``. The sine fits give
+    ``a_I / a_A = e^{iφ} / R`` (``φ > 0``: the alveolar sine lags the
+    inspired one). The real part gives
+    ``0 = V̇_A (cos φ / R - 1) - λ Q_P (1 - Re H)``, the imaginary part
+    ``ω ELV = V̇_A sin φ / R + λ Q_P Im H``. The venous return lags
+    (``Im H < 0``), so it lowers the ELV that the phase lag alone implies,
+    and ``Re H > 0`` raises ``Q_P``: without the correction, a recirculating
+    body reads as a larger lung with less blood flow.
 
     Parameters
     ----------
@@ -104,6 +132,11 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
         Time stamp of a breath's inspired value: the middle of the breath,
         ``(t_start + t_end) / 2`` (default), or the middle of its inspiration,
         ``(t_start + t_exp) / 2``. See Notes.
+    recirculation : {"standard", "none"}
+        Mixed-venous model, see above.
+    body : Body, optional
+        Body compartments of the transfer function; default the standard
+        70 kg man.
 
     Returns
     -------
@@ -111,7 +144,10 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
         ``elv`` [L], ``qp`` [L/min], ``elv_se`` [L], ``qp_se`` [L/min],
         ``ratio`` R, ``phase_lag`` φ [rad], ``va_dot`` [L/min], ``rr``
         [breaths/min], ``vt`` [L], ``r2_et``, ``r2_insp``, ``rmse_et``,
-        ``n`` (breaths used), ``amplitude_et``, ``amplitude_insp`` [fraction].
+        ``n`` (breaths used), ``amplitude_et``, ``amplitude_insp`` [fraction],
+        ``recirculation``, ``h_abs``, ``h_phase_deg`` (``arg H`` [deg]),
+        ``recirculation_iterations`` (evaluations of the formulas) and
+        ``warnings`` (list of str: an incomplete correction).
 
     Notes
     -----
@@ -139,7 +175,8 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     Standard errors are first order: the gradients of Qp and ELV with respect
     to the sine and cosine coefficients of both fits, and to ``V_D``, are
     combined with their covariance (the two fits' ``s² (XᵀX)⁻¹`` blocks, taken
-    as independent, and ``vd_se²``). ``RR`` and ``V_T`` are treated as exact.
+    as independent, and ``vd_se²``). ``RR``, ``V_T`` and ``H`` are treated as
+    exact.
 
     References
     ----------
@@ -169,8 +206,16 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     vt = float(np.mean(v["vi_l"]))
     va_dot = (vt - vd) / tb  # [L/s]
     u, w = math.cos(phi) / ratio, math.sin(phi) / ratio
-    qp = va_dot * (u - 1.0) / ostwald  # [L/s]
-    elv = va_dot * w / omega - 0.5 * (vt + vd)
+    mode = check_mode(recirculation)
+
+    def qp_of(h: complex) -> float:  # [L/s]
+        return va_dot * (u - 1.0) / ostwald / (1.0 - h.real)
+
+    _, h, iterations, warning = solve_with_recirculation(lambda h: 60.0 * qp_of(h), omega,
+                                                         body, mode)
+    qp = qp_of(h)
+    scale = 1.0 / (1.0 - h.real)
+    elv = (va_dot * w + ostwald * qp * h.imag) / omega - 0.5 * (vt + vd)
 
     # first-order propagation: parameters (aE, bE, aI, bI, vd)
     ae, be = fe["coef"][1], fe["coef"][2]
@@ -180,9 +225,10 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
                         -ratio * bi / a2i, 0.0])
     d_phi = np.array([be / a2e, -ae / a2e, -bi / a2i, ai / a2i, 0.0])
     d_va = np.array([0.0, 0.0, 0.0, 0.0, -1.0 / tb])
-    g_qp = (-va_dot * u / ratio * d_ratio - va_dot * w * d_phi + (u - 1.0) * d_va) / ostwald
+    g_qp = scale * (-va_dot * u / ratio * d_ratio - va_dot * w * d_phi
+                    + (u - 1.0) * d_va) / ostwald
     g_elv = (-va_dot * w / (omega * ratio) * d_ratio + va_dot * u / omega * d_phi
-             + w / omega * d_va)
+             + w / omega * d_va + ostwald * h.imag / omega * g_qp)
     g_elv[4] -= 0.5
     cov = np.zeros((5, 5))
     cov[0:2, 0:2] = fe["cov"][1:3, 1:3]
@@ -204,4 +250,6 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
         n=fe["n"],
         amplitude_et=fe["amplitude"],
         amplitude_insp=fi["amplitude"],
+        **transfer_diagnostics(mode, h, iterations),
+        warnings=[warning] if warning else [],
     )

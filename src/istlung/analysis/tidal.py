@@ -1,10 +1,18 @@
-"""Tidal ("balloon on a straw") ELV and Qp (MODEL.md section 10.4)."""
+"""Tidal ("balloon on a straw") ELV and Qp, with or without venous recirculation."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from istlung.errors import IstlungError
+from istlung.analysis.recirculation import (
+    check_mode,
+    solve_with_recirculation,
+    transfer_diagnostics,
+)
+from istlung.analysis.sinusoid import fit_sine
+from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O
 
 #: Fewest breath-pair equations the tidal fit accepts (2 unknowns + 1 residual dof).
@@ -26,7 +34,68 @@ def tidal_pairs(table) -> np.ndarray:
     return np.flatnonzero(ok) + 1
 
 
-def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O) -> dict:
+def mixed_venous_levels(table, period: float, h: complex) -> dict:
+    """Mixed-venous tracer level of each breath from the end-tidal sine.
+
+    The end-tidal series (``fet`` at ``t_end`` of the valid breaths) is fitted
+    with ``M_A + a sin ωt + b cos ωt + c (t - t̄)``
+    (:func:`~istlung.analysis.sinusoid.fit_sine` with its drift term); with
+    the complex amplitude ``â_A = b - i a`` (so the sine part is
+    ``Re{â_A e^{iωt}}``) the mixed-venous level of breath ``n`` is
+
+    .. math::
+
+        F_{\bar v,n} = M_A + \\mathrm{Re}\\{H(ω)\\, \\hat a_A e^{iω t_n}\\},
+        \\qquad t_n = (t_{start,n} + t_{end,n}) / 2 .
+
+    Parameters
+    ----------
+    table : DataFrame
+        Breath table (``valid``, ``t_start``, ``t_end``, ``fet``).
+    period : float, [s]
+        Forcing period; ``ω = 2π / period``.
+    h : complex
+        Body transfer function ``H(ω)``
+        (:func:`~istlung.analysis.recirculation.body_transfer`).
+
+    Returns
+    -------
+    dict
+        ``fv`` (array [fraction], one value per row of ``table``, NaN where
+        the times are not finite), ``mean`` ``M_A`` [fraction],
+        ``amplitude`` (complex ``â_A`` [fraction]), ``fit`` (the sine fit).
+
+    Notes
+    -----
+    *Drift.* The drift term is fitted (as in the sinusoid method) so that a
+    slow trend of the end-tidal level does not leak into ``â_A`` over a
+    window of only a few periods, but it is not passed to the venous blood:
+    the body's mean transit time (about 15 min for the standard body) is much
+    longer than any window, so a trend of the last minutes has not yet come
+    back. ``M_A`` is the fitted level at the mean time of the series.
+
+    *Time of the breath.* The tidal equation needs the uptake over the whole
+    breath, ``λ Q_P ∫ (F_v̄ - F_A) dt``: the mean of ``F_v̄`` over the breath
+    is its value at mid-breath up to ``sinc(ω T_n / 2)`` (0.989 for a 5 s
+    breath at a 60 s period; 0.9987 at 180 s, applied to the small
+    oscillation ``|H â_A|`` only), hence ``t_n`` at mid-breath.
+    """
+    omega = 2.0 * math.pi / float(period)
+    fet = np.asarray(table["fet"], dtype=float)
+    ts = np.asarray(table["t_start"], dtype=float)
+    te = np.asarray(table["t_end"], dtype=float)
+    ok = np.asarray(table["valid"], dtype=bool) & np.isfinite(fet) & np.isfinite(te)
+    fit = fit_sine(te[ok], fet[ok], omega, drift=True)
+    m_a, a, b = (float(x) for x in fit["coef"][:3])
+    amp = complex(b, -a)
+    t_mid = 0.5 * (ts + te)
+    phasor = amp * np.exp(1j * omega * t_mid)
+    return dict(fv=m_a + np.real(h * phasor), mean=m_a, amplitude=amp, phasor=phasor, fit=fit)
+
+
+def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
+              period: float | None = None, recirculation: str = "standard",
+              body=None) -> dict:
     """Effective lung volume and pulmonary blood flow from breath-by-breath mass balance.
 
     For each consecutive pair of breaths (n-1, n) the lung is a balloon
@@ -36,12 +105,26 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O) -> dict:
 
     .. math::
 
-        V_A (F_{E'(n-1)} - F_{E'n}) + \\lambda Q_P T_n (F_{\\bar v} - F_{E'n})
+        V_A (F_{E'(n-1)} - F_{E'n}) + \\lambda Q_P T_n (F_{\bar v,n} - F_{E'n})
         = V_{E,n} F_{E'n} - V_D F_{E'(n-1)} - \\int_{fresh} \\dot V F_I dt
 
-    solved for ``(V_A, Q_P)`` by linear least squares. ``F_v̄`` is the mean
-    end-tidal concentration of the table's valid breaths (the analysis
-    window), a constant: recirculation is ignored.
+    solved for ``(V_A, Q_P)`` by linear least squares.
+
+    The mixed-venous level ``F_v̄,n``:
+
+    * ``recirculation="none"``: a constant, the arithmetic mean of the
+      end-tidal values of the table's valid breaths (the classic choice,
+      which ignores the tracer returning from the body);
+    * ``recirculation="standard"`` (default): the recirculating estimate
+      ``M_A + Re{H(ω) â_A e^{iω t_n}}`` of :func:`mixed_venous_levels`, with
+      ``H`` the body transfer function at the fitted ``Q_P``
+      (:func:`~istlung.analysis.recirculation.body_transfer`). ``H``
+      depends on ``Q_P``, so the fit is repeated from ``H = 0`` with ``H`` at
+      the last ``Q_P`` until ``Q_P`` changes by less than 1e-6 L/min
+      (:func:`~istlung.analysis.recirculation.solve_with_recirculation`).
+      Its ``M_A`` is the fitted sine level, not the arithmetic mean: over
+      whole forcing periods the two differ by the sine's projection on the
+      constant, which is small for an evenly breathed window.
 
     Parameters
     ----------
@@ -54,30 +137,52 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O) -> dict:
         Serial deadspace (e.g. from :func:`~istlung.analysis.deadspace.bohr_deadspace`).
     ostwald : float, [-]
         Blood-gas partition coefficient ``λ``.
+    period : float, [s]
+        Forcing period ``T_f`` (``ω = 2π / T_f``); required with
+        ``recirculation="standard"``.
+    recirculation : {"standard", "none"}
+        Mixed-venous model, see above.
+    body : Body, optional
+        Body compartments of the transfer function; default the standard
+        70 kg man.
 
     Returns
     -------
     dict
         ``elv`` [L], ``qp`` [L/min] (fitted in L/s), ``elv_se`` [L], ``qp_se``
         [L/min]: standard errors from ``s² (AᵀA)⁻¹`` with the residual
-        variance ``s² = RSS / (n - 2)``; ``r2`` (1 - RSS / Σ (y - ȳ)², the
-        centred coefficient of determination of the right-hand side),
-        ``rmse`` [L tracer], ``n`` (equations), ``fv`` (the ``F_v̄`` used).
+        variance ``s² = RSS / (n - 2)`` (``H`` held fixed); ``r2`` (1 - RSS /
+        Σ (y - ȳ)², the centred coefficient of determination of the
+        right-hand side), ``rmse`` [L tracer], ``n`` (equations), ``fv`` (the
+        mean ``F_v̄`` of the equations used), ``recirculation``, ``h_abs``,
+        ``h_phase_deg`` (``arg H`` [deg]), ``recirculation_iterations`` (fits
+        run) and ``warnings`` (list of str: an incomplete correction).
 
     Raises
     ------
     IstlungError
-        Fewer than :data:`MIN_EQUATIONS` usable pairs, or a singular system.
+        Fewer than :data:`MIN_EQUATIONS` usable pairs, a singular system, an
+        unknown ``recirculation``, or no ``period`` for the standard
+        correction.
 
     References
     ----------
     Clifton L. et al., IEEE J Transl Eng Health Med 2013 (breath-by-breath
     tidal IST); Hahn C.E.W. & Farmery A.D., Br J Anaesth 2003.
     """
+    mode = check_mode(recirculation)
     fresh = np.asarray(fresh, dtype=float)
     if fresh.shape != (len(table),):
         raise IstlungError(f"fresh has {fresh.size} values but the breath table has "
                            f"{len(table)} rows")
+    omega = float("nan")
+    if mode == "standard":
+        if period is None:
+            raise IstlungError("tidal_fit with recirculation='standard' needs the forcing "
+                               "period [s]; pass period=..., or recirculation='none'")
+        omega = 2.0 * math.pi / float(period)
+        if not (math.isfinite(omega) and omega > 0.0):
+            raise fail("period", period, "must be a finite number > 0 [s]")
     n = tidal_pairs(table)
     fet = np.asarray(table["fet"], dtype=float)
     ve = np.asarray(table["ve_l"], dtype=float)
@@ -89,22 +194,42 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O) -> dict:
         raise IstlungError(f"the tidal fit has {n.size} usable pairs of consecutive valid "
                            f"breaths: it needs at least {MIN_EQUATIONS}")
     valid = np.asarray(table["valid"], dtype=bool) & np.isfinite(fet)
-    fv = float(np.mean(fet[valid]))
-    a = np.column_stack((fet[n - 1] - fet[n], ostwald * dur[n] * (fv - fet[n])))
     y = ve[n] * fet[n] - vd * fet[n - 1] - fresh[n]
-    ata = a.T @ a
-    if np.linalg.cond(ata) > 1e14:
-        raise IstlungError("the tidal fit is singular: the end-tidal concentration does not "
-                           "vary within the window")
-    cov_unit = np.linalg.inv(ata)
-    coef = cov_unit @ (a.T @ y)
-    resid = y - a @ coef
+    col0 = fet[n - 1] - fet[n]
+    if mode == "none":
+        fv_const = float(np.mean(fet[valid]))
+    else:
+        # the end-tidal sine does not depend on H: fitted once, F_v̄,n = M_A + Re{H z_n}
+        venous = mixed_venous_levels(table, float(period), 0j)
+        m_a, z = venous["mean"], venous["phasor"][n]
+
+    def solve(h: complex) -> dict:
+        fv = fv_const if mode == "none" else m_a + np.real(h * z)
+        a = np.column_stack((col0, ostwald * dur[n] * (fv - fet[n])))
+        ata = a.T @ a
+        if np.linalg.cond(ata) > 1e14:
+            raise IstlungError("the tidal fit is singular: the end-tidal concentration does "
+                               "not vary within the window")
+        cov_unit = np.linalg.inv(ata)
+        coef = cov_unit @ (a.T @ y)
+        resid = y - a @ coef
+        return dict(coef=coef, cov_unit=cov_unit, resid=resid, fv=float(np.mean(fv)))
+
+    last: dict = {}
+
+    def solve_qp(h: complex) -> float:
+        last.clear()
+        last.update(solve(h))
+        return float(last["coef"][1]) * 60.0
+
+    _, h, iterations, warning = solve_with_recirculation(solve_qp, omega, body, mode)
+    coef, cov_unit, resid = last["coef"], last["cov_unit"], last["resid"]
     rss = float(resid @ resid)
     dof = n.size - 2
     s2 = rss / dof
     cov = s2 * cov_unit
     sst = float(np.sum((y - y.mean()) ** 2))
-    return dict(
+    out = dict(
         elv=float(coef[0]),
         qp=float(coef[1]) * 60.0,
         elv_se=float(np.sqrt(cov[0, 0])),
@@ -112,5 +237,8 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O) -> dict:
         r2=1.0 - rss / sst if sst > 0.0 else float("nan"),
         rmse=float(np.sqrt(rss / n.size)),
         n=int(n.size),
-        fv=fv,
+        fv=last["fv"],
     )
+    out.update(transfer_diagnostics(mode, h, iterations))
+    out["warnings"] = [warning] if warning else []
+    return out

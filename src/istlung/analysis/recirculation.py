@@ -1,0 +1,193 @@
+"""Recirculation of the tracer through the body: the venous return of an oscillation.
+
+The classic IST equations take the mixed-venous tracer level as constant. In a
+sinusoidal steady state it is not: the arterial oscillation, filtered by the
+body's tissue stores, comes back in the mixed-venous blood, damped and late.
+For the body compartments ``k`` (blood-equivalent volume
+``V*_k = V_b,k + κ_k V_t,k`` [L], share ``q_k`` of the blood flow), with no
+shunt (the total flow equals the pulmonary capillary flow ``Q_P``; a shunt
+cannot be identified from mouth signals), each compartment is a first-order
+mixer, ``V*_k dC_k/dt = q_k Q_P (C_a - C_k)``, and the mixed-venous content is
+``C_v̄ = Σ_k q_k C_k``. For ``C_a = Re{c_a e^{iωt}}`` this gives
+``C_v̄ = Re{H(ω) c_a e^{iωt}}`` with the transfer function
+
+.. math::
+
+    H(ω) = \\sum_k \\frac{q_k}{1 + i ω τ_k}, \\qquad τ_k = \\frac{V^*_k}{q_k Q_P}.
+
+The phase convention is ``e^{+iωt}``: a lag is a negative argument of ``H``
+(``Im H < 0``). For the standard 70 kg man at ``Q_P`` = 5 L/min and a 180 s
+period, ``|H|`` ≈ 0.16 and the venous return lags the arterial oscillation by
+about 78°; at 60 s, ``|H|`` ≈ 0.05.
+
+:func:`solve_with_recirculation` is the fixed-point iteration both classic
+methods use: the correction depends on ``Q_P`` through ``τ_k``, so the fit is
+solved with ``H = 0``, then again with ``H`` at the new ``Q_P``, until ``Q_P``
+changes by less than :data:`QP_TOL`.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from istlung.errors import IstlungError, fail
+
+#: Allowed values of the ``recirculation`` option.
+RECIRCULATION_MODES = ("standard", "none")
+
+#: Convergence tolerance of the Q_P iteration [L/min].
+QP_TOL = 1e-6
+
+#: Most fits of the Q_P iteration (the first, with H = 0, included).
+MAX_ITERATIONS = 50
+
+
+def check_mode(recirculation) -> str:
+    """Return the normalised ``recirculation`` option or raise naming the allowed values."""
+    mode = recirculation.strip().lower() if isinstance(recirculation, str) else recirculation
+    if mode not in RECIRCULATION_MODES:
+        raise fail("recirculation", recirculation,
+                   "allowed are " + ", ".join(repr(m) for m in RECIRCULATION_MODES))
+    return mode
+
+
+def _body(body):
+    from istlung.parameters import Body, standard_body
+
+    if body is None:
+        return standard_body()
+    if isinstance(body, Body):
+        return body
+    if isinstance(body, dict):
+        return Body(**body)
+    raise IstlungError(f"body must be an istlung Body (or its keyword arguments as a dict); "
+                       f"got {type(body).__name__}")
+
+
+def body_transfer(omega: float, qp: float, body=None) -> complex:
+    """Transfer function from arterial to mixed-venous tracer content.
+
+    Parameters
+    ----------
+    omega : float, [rad/s]
+        Angular frequency ``ω = 2π / T_f`` (``ω = 0`` gives ``H = 1``).
+    qp : float, [L/min]
+        Pulmonary capillary blood flow ``Q_P``, taken as the total blood flow
+        through the body (no shunt); must be > 0.
+    body : Body, optional
+        Body compartments (:class:`istlung.Body`, or its keyword arguments as
+        a dict); default the standard 70 kg man
+        (:func:`istlung.parameters.standard_body`).
+
+    Returns
+    -------
+    complex
+        ``H(ω) = Σ_k q_k / (1 + iω τ_k)``, ``τ_k = V*_k / (q_k Q_P)`` [s]
+        (``Q_P`` in L/s here), phase convention ``e^{+iωt}`` (``Im H < 0``:
+        the venous return lags). A compartment with ``q_k = 0`` contributes
+        nothing.
+
+    Raises
+    ------
+    IstlungError
+        ``omega`` negative or not finite, ``qp`` not a finite number > 0, or
+        ``body`` not a Body.
+
+    Examples
+    --------
+    >>> import math
+    >>> h = body_transfer(2 * math.pi / 180.0, 5.0)
+    >>> round(abs(h), 2)
+    0.16
+    """
+    w = float(omega)
+    if not (math.isfinite(w) and w >= 0.0):
+        raise fail("omega", omega, "must be a finite number >= 0 [rad/s]")
+    q = float(qp)
+    if not (math.isfinite(q) and q > 0.0):
+        raise fail("qp", qp, "must be a finite number > 0 [L/min]")
+    b = _body(body)
+    frac = np.asarray(b.flow_fraction, dtype=float)
+    flow = frac * (q / 60.0)  # [L/s] per compartment
+    vstar = np.asarray(b.effective_volume, dtype=float)
+    # q_k / (1 + iω V*_k / (q_k Q_P)) = q_k Q_k / (Q_k + iω V*_k): finite for q_k = 0
+    return complex(np.sum(frac * flow / (flow + 1j * w * vstar)))
+
+
+def solve_with_recirculation(solve: Callable[[complex], float], omega: float, body=None,
+                             mode: str = "standard") -> tuple[float, complex, int, str]:
+    """Fixed-point iteration of a fit whose venous correction depends on its own ``Q_P``.
+
+    Parameters
+    ----------
+    solve : callable
+        ``solve(h) -> qp``: runs the fit with transfer function ``h`` and
+        returns its ``Q_P`` [L/min].
+    omega : float, [rad/s]
+        Angular forcing frequency.
+    body : Body, optional
+        Body of :func:`body_transfer`.
+    mode : {"standard", "none"}
+        ``"none"``: one fit with ``h = 0``.
+
+    Returns
+    -------
+    qp : float, [L/min]
+        ``Q_P`` of the last fit.
+    h : complex
+        ``H`` used by the last fit (0 for ``"none"``).
+    iterations : int
+        Fits run (1 for ``"none"``).
+    warning : str
+        Empty, or why the correction is incomplete: no convergence within
+        :data:`MAX_ITERATIONS` fits, or a ``Q_P <= 0`` for which the body has
+        no transfer function (the last fit then used ``h = 0``).
+
+    Notes
+    -----
+    Starting from ``h = 0``, each step fits with ``h = H(ω; Q_P)`` at the
+    previous ``Q_P``, and stops when ``|ΔQ_P| <`` :data:`QP_TOL` L/min. ``H``
+    varies slowly with ``Q_P`` (``|H|`` ≈ 0.16 at 180 s), so the map is a
+    strong contraction and 3-5 fits suffice.
+    """
+    mode = check_mode(mode)
+    h = 0j
+    qp = float(solve(h))
+    if mode == "none":
+        return qp, h, 1, ""
+    b = _body(body)
+    for it in range(2, MAX_ITERATIONS + 1):
+        if not (math.isfinite(qp) and qp > 0.0):
+            if h != 0j:  # the last fit used a correction: fall back to the uncorrected fit
+                qp, it = float(solve(0j)), it
+            else:
+                it -= 1
+            return qp, 0j, it, (
+                f"recirculation correction not applied: the fit gives Qp = {qp:.4g} L/min, "
+                "for which the body has no transfer function (Qp must be > 0)")
+        h = body_transfer(omega, qp, b)
+        new = float(solve(h))
+        if abs(new - qp) < QP_TOL:
+            return new, h, it, ""
+        qp = new
+    return qp, h, MAX_ITERATIONS, (
+        f"recirculation correction did not converge in {MAX_ITERATIONS} fits (last change "
+        f"of Qp above {QP_TOL:g} L/min): the result is the last iterate")
+
+
+def transfer_diagnostics(mode: str, h: complex, iterations: int) -> dict:
+    """The diagnostics keys of a recirculation-corrected fit.
+
+    Returns
+    -------
+    dict
+        ``recirculation`` (the mode), ``h_abs`` (``|H|``), ``h_phase_deg``
+        (``arg H`` [deg], negative for a lag), ``recirculation_iterations``.
+    """
+    return dict(recirculation=mode, h_abs=abs(h),
+                h_phase_deg=math.degrees(cmath.phase(h)) if h != 0j else 0.0,
+                recirculation_iterations=int(iterations))
