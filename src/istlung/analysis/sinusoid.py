@@ -84,9 +84,9 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     .. math::
 
         \\dot V_A = RR (V_T - V_D), \\quad
-        Q_P = \frac{\\dot V_A (\\cos φ / R - 1)}{λ (1 - \\mathrm{Re}\\,H)}, \\quad
-        ELV = \frac{\\dot V_A \\sin φ / R + λ Q_P \\mathrm{Im}\\,H}{ω}
-              - \frac{V_T + V_D}{2}
+        Q_P = \\frac{\\dot V_A (\\cos φ / R - 1)}{λ (1 - \\mathrm{Re}\\,H)}, \\quad
+        ELV = \\frac{\\dot V_A \\sin φ / R + λ Q_P \\mathrm{Im}\\,H}{ω}
+              - \\frac{V_T + V_D}{2}
 
     (the last term is the Sainsbury correction), with ``RR`` the mean breath
     rate (1 / mean breath duration), ``V_T`` the mean inspired volume of the

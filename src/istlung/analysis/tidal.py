@@ -45,7 +45,7 @@ def mixed_venous_levels(table, period: float, h: complex) -> dict:
 
     .. math::
 
-        F_{\bar v,n} = M_A + \\mathrm{Re}\\{H(ω)\\, \\hat a_A e^{iω t_n}\\},
+        F_{\\bar v,n} = M_A + \\mathrm{Re}\\{H(ω)\\, \\hat a_A e^{iω t_n}\\},
         \\qquad t_n = (t_{start,n} + t_{end,n}) / 2 .
 
     Parameters
@@ -105,7 +105,7 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
 
     .. math::
 
-        V_A (F_{E'(n-1)} - F_{E'n}) + \\lambda Q_P T_n (F_{\bar v,n} - F_{E'n})
+        V_A (F_{E'(n-1)} - F_{E'n}) + \\lambda Q_P T_n (F_{\\bar v,n} - F_{E'n})
         = V_{E,n} F_{E'n} - V_D F_{E'(n-1)} - \\int_{fresh} \\dot V F_I dt
 
     solved for ``(V_A, Q_P)`` by linear least squares.
