@@ -1,8 +1,9 @@
 """Bohr deadspace, tidal and sinusoid fits, analyse(): equations, errors and warnings.
 
 The fits are checked first on synthetic breath tables built to satisfy their
-equations exactly (so the algebra is tested apart from the lung model), then
-through analyse() on simulated recordings.
+classic equations (constant mixed-venous level) exactly, so the algebra is
+tested apart from the lung model, then through analyse() on simulated
+recordings.
 """
 
 from __future__ import annotations
@@ -32,6 +33,11 @@ from istlung.analysis.result import RESULT_KEYS
 from istlung.analysis.tidal import tidal_pairs
 
 LAM = 0.47
+
+#: The synthetic tables below satisfy the classic equations, with a constant
+#: mixed-venous level; the recirculation-corrected fits have their own tests
+#: (test_recirculation.py).
+CLASSIC = dict(recirculation="none")
 
 
 def _table(n=72, tb=5.0, ti=2.0, vt=0.7, t0=180.0, **cols) -> pd.DataFrame:
@@ -110,7 +116,7 @@ def _tidal_case(va=2.5, vd=0.15, qp_l_s=5.0 / 60.0, n=72, noise=0.0, seed=0, inv
 
 def test_tidal_recovers_balloon_on_a_straw_exactly():
     tab, fresh = _tidal_case()
-    fit = tidal_fit(tab, fresh, 0.15, ostwald=LAM)
+    fit = tidal_fit(tab, fresh, 0.15, ostwald=LAM, **CLASSIC)
     assert fit["elv"] == pytest.approx(2.5, rel=1e-9)
     assert fit["qp"] == pytest.approx(5.0, rel=1e-9)  # reported in L/min
     assert fit["n"] == 71
@@ -121,7 +127,7 @@ def test_tidal_standard_errors_match_monte_carlo():
     elv, qp, elv_se, qp_se = [], [], [], []
     for seed in range(300):
         tab, fresh = _tidal_case(noise=2e-4, seed=seed)
-        fit = tidal_fit(tab, fresh, 0.15, ostwald=LAM)
+        fit = tidal_fit(tab, fresh, 0.15, ostwald=LAM, **CLASSIC)
         elv.append(fit["elv"])
         qp.append(fit["qp"])
         elv_se.append(fit["elv_se"])
@@ -140,12 +146,12 @@ def test_tidal_pairs_need_valid_contiguous_predecessors():
     assert 7 not in tidal_pairs(gap)
     # exact recovery needs F_v from the valid breaths only
     tab, fresh = _tidal_case(n=10, invalid=[4])
-    fit = tidal_fit(tab, fresh, 0.15, ostwald=LAM)
+    fit = tidal_fit(tab, fresh, 0.15, ostwald=LAM, **CLASSIC)
     assert fit["n"] == 7
     assert fit["elv"] == pytest.approx(2.5, rel=1e-9)
     assert fit["qp"] == pytest.approx(5.0, rel=1e-9)
     with pytest.raises(IstlungError, match="2 usable pairs"):
-        tidal_fit(tab.iloc[:3], fresh[:3], 0.15)
+        tidal_fit(tab.iloc[:3], fresh[:3], 0.15, **CLASSIC)
 
 
 # --------------------------------------------------------------------------- sinusoid
@@ -171,7 +177,7 @@ def _sine_case(va_dot=0.11, qp_l_s=5.0 / 60.0, vol=2.925, vd=0.15, vt=0.7, tb=5.
 
 def test_sinusoid_recovers_continuous_ventilation_model_exactly():
     tab = _sine_case()
-    fit = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM)
+    fit = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM, **CLASSIC)
     # ELV = V - (V_T + V_D) / 2 (Sainsbury), Qp in L/min
     assert fit["elv"] == pytest.approx(2.925 - 0.425, rel=1e-9)
     assert fit["qp"] == pytest.approx(5.0, rel=1e-9)
@@ -181,9 +187,9 @@ def test_sinusoid_recovers_continuous_ventilation_model_exactly():
 
 def test_sinusoid_inspired_time_stamp_is_honoured():
     tab = _sine_case(stamp="mid_inspiration")
-    fit = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM, inspired_time="mid_inspiration")
+    fit = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM, **CLASSIC, inspired_time="mid_inspiration")
     assert fit["elv"] == pytest.approx(2.5, rel=1e-9)
-    other = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM)  # mid-breath: 1.5 s later stamps
+    other = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM, **CLASSIC)  # mid-breath: 1.5 s later stamps
     assert other["elv"] < 2.4
     with pytest.raises(IstlungError, match="inspired_time = 'start' is invalid"):
         sinusoid_fit(tab, 180.0, 0.15, inspired_time="start")
@@ -191,17 +197,17 @@ def test_sinusoid_inspired_time_stamp_is_honoured():
 
 def test_sinusoid_drift_term():
     tab = _sine_case(drift=(2e-5, 1e-5))
-    with_drift = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM)
+    with_drift = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM, **CLASSIC)
     assert with_drift["elv"] == pytest.approx(2.5, rel=1e-9)
     assert with_drift["qp"] == pytest.approx(5.0, rel=1e-9)
-    without = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM, drift=False)
+    without = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM, **CLASSIC, drift=False)
     assert abs(without["qp"] / 5.0 - 1.0) > 0.05
 
 
 def test_sinusoid_standard_errors_match_monte_carlo():
     elv, qp, elv_se, qp_se = [], [], [], []
     for seed in range(300):
-        fit = sinusoid_fit(_sine_case(noise=3e-4, seed=seed), 180.0, 0.15, ostwald=LAM)
+        fit = sinusoid_fit(_sine_case(noise=3e-4, seed=seed), 180.0, 0.15, ostwald=LAM, **CLASSIC)
         elv.append(fit["elv"])
         qp.append(fit["qp"])
         elv_se.append(fit["elv_se"])
@@ -214,11 +220,11 @@ def test_sinusoid_standard_errors_match_monte_carlo():
 
 def test_sinusoid_propagates_deadspace_uncertainty():
     tab = _sine_case()
-    a = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM)
-    b = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM, vd_se=0.01)
+    a = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM, **CLASSIC)
+    b = sinusoid_fit(tab, 180.0, 0.15, ostwald=LAM, **CLASSIC, vd_se=0.01)
     # d ELV / d V_D and d Qp / d V_D by finite differences
-    lo = sinusoid_fit(tab, 180.0, 0.149, ostwald=LAM)
-    hi = sinusoid_fit(tab, 180.0, 0.151, ostwald=LAM)
+    lo = sinusoid_fit(tab, 180.0, 0.149, ostwald=LAM, **CLASSIC)
+    hi = sinusoid_fit(tab, 180.0, 0.151, ostwald=LAM, **CLASSIC)
     d_elv = (hi["elv"] - lo["elv"]) / 0.002
     d_qp = (hi["qp"] - lo["qp"]) / 0.002
     assert a["elv_se"] < 1e-9

@@ -4,20 +4,30 @@ Truth is the simulation input (MODEL.md section 10.6): V_D, V̄_A and Q_P; the
 tidal ELV is also compared with the periodic end-expiratory volume. Noise-free
 default protocol: 540 s, 180 s discarded, 360 s analysed, 100 Hz.
 
-Recovered values for the record (noise-free, errors against V_D, V̄_A, Q_P):
+Recovered values for the record (noise-free, errors against V_D, V̄_A, Q_P),
+with the venous recirculation of the standard body corrected
+(``recirculation="standard"``, the default) and ignored (``"none"``, the
+classic methods):
 
-===========  ======  =======  ======  ======  ========================
-subject      period  method   VD      ELV     Qp
-===========  ======  =======  ======  ======  ========================
-normal       60 s    tidal    +1.4 %  -2.9 %  +0.9 %
-normal       60 s    sinusoid +1.4 %  +0.9 %  -28.0 %
-normal       180 s   tidal    +3.1 %  +2.7 %  -4.3 %
-normal       180 s   sinusoid +3.1 %  +7.8 %  -5.1 %
-===========  ======  =======  ======  ======  ========================
+===========  ======  =======  ========  ======  =======  ========
+subject      period  method   recirc.   VD      ELV      Qp
+===========  ======  =======  ========  ======  =======  ========
+normal       60 s    tidal    standard  +1.4 %  -3.8 %   +1.3 %
+normal       60 s    tidal    none      +1.4 %  -2.9 %   +0.9 %
+normal       60 s    sinusoid standard  +1.4 %  +0.5 %   -27.8 %
+normal       60 s    sinusoid none      +1.4 %  +0.9 %   -28.0 %
+normal       180 s   tidal    standard  +3.1 %  -4.3 %   -1.1 %
+normal       180 s   tidal    none      +3.1 %  +2.7 %   -4.3 %
+normal       180 s   sinusoid standard  +3.1 %  +1.0 %   -1.9 %
+normal       180 s   sinusoid none      +3.1 %  +7.8 %   -5.1 %
+===========  ======  =======  ========  ======  =======  ========
 """
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
 
 import istlung
@@ -55,24 +65,30 @@ def test_bohr_deadspace_normal(recordings):
     assert res.vd_se < 0.01 * res.vd
 
 
+@pytest.mark.parametrize("recirculation", ["standard", "none"])
 @pytest.mark.parametrize("period", [60.0, 180.0])
-def test_tidal_method_normal(recordings, period):
-    # Balloon on a straw: ignores recirculation (+7 % on ELV at 180 s, see the
-    # sinusoid tests) and takes the uptake at the end-tidal level (about -4 %
-    # on ELV at both periods); recovered within 5 % at both periods.
-    res = analyse(recordings["normal", period], method="tidal")
+def test_tidal_method_normal(recordings, period, recirculation):
+    # Balloon on a straw: takes the uptake at the end-tidal level (about -4 % on
+    # ELV at both periods). Ignoring recirculation adds about +7 % on ELV at 180 s
+    # (less at 60 s), which happens to offset that bias; either way within 5 %.
+    res = analyse(recordings["normal", period], method="tidal", recirculation=recirculation)
     _check(res, load_subject("normal"))
     assert res.warnings == []
     assert res.diagnostics["r2"] > 0.99
+    assert res.diagnostics["recirculation"] == recirculation
 
 
+@pytest.mark.parametrize(("recirculation", "tol"), [("none", TOL), ("standard", 0.06)])
 @pytest.mark.parametrize("period", [60.0, 180.0])
-def test_tidal_elv_against_periodic_end_expiratory_volume(recordings, period):
-    # MODEL.md 10.6: also report against the periodic EEV (2.537 L): -4.3 % at 60 s,
-    # +1.3 % at 180 s
+def test_tidal_elv_against_periodic_end_expiratory_volume(recordings, period, recirculation,
+                                                          tol):
+    # MODEL.md 10.6: also report against the periodic EEV (2.537 L, 1.5 % above
+    # V̄_A). Without the correction: -4.3 % at 60 s, +1.3 % at 180 s. With it the
+    # -4 % bias of the method against V̄_A is left alone at both periods, hence
+    # -5.2 % and -5.7 % against the EEV: 6 % bounds it.
     s = load_subject("normal")
-    res = analyse(recordings["normal", period], method="tidal")
-    assert abs(_err(res.elv, s.periodic_eev)) <= TOL
+    res = analyse(recordings["normal", period], method="tidal", recirculation=recirculation)
+    assert abs(_err(res.elv, s.periodic_eev)) <= tol
 
 
 def test_sinusoid_deadspace_and_fit_quality(recordings):
@@ -81,26 +97,48 @@ def test_sinusoid_deadspace_and_fit_quality(recordings):
     assert res.diagnostics["r2_et"] > 0.999 and res.warnings == []
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "MODEL.md 10.5 assumes a constant mixed venous level; at a 180 s period the "
-    "standard body returns 16 % of the alveolar oscillation, 78 deg late, which the "
-    "continuous-ventilation equations read as extra volume: ELV +7.8 %, Qp -5.1 %. "
-    "Without recirculation the same code gives +0.9 % and -1.8 % (next test)."))
 def test_sinusoid_method_normal_180_within_5_percent(recordings):
+    # At a 180 s period the standard body returns 16 % of the alveolar oscillation,
+    # 78 deg late; corrected for it, ELV +1.0 %, Qp -1.9 %.
     res = analyse(recordings["normal", 180.0], method="sinusoid")
+    assert res.diagnostics["recirculation"] == "standard"
     _check(res, load_subject("normal"))
+    # the transfer function at the recovered Qp (4.9 L/min), a few fits to converge
+    assert res.diagnostics["h_abs"] == pytest.approx(0.16, abs=0.005)
+    assert res.diagnostics["h_phase_deg"] == pytest.approx(-78.0, abs=1.0)
+    assert 2 <= res.diagnostics["recirculation_iterations"] <= 10
+
+
+def test_sinusoid_method_normal_180_without_correction_is_off(recordings):
+    # The classic equations assume a constant mixed venous level and read the
+    # returning tracer as extra volume: ELV +7.8 % (outside 5 %), Qp -5.1 %.
+    res = analyse(recordings["normal", 180.0], method="sinusoid", recirculation="none")
+    assert _err(res.elv, 2.5) > TOL
+    assert res.diagnostics["h_abs"] == 0.0
+
+
+def _inert_body() -> Body:
+    b = standard_body()
+    return Body(names=b.names, blood_volume=b.blood_volume,
+                tissue_volume=tuple(1e4 * v for v in b.tissue_volume),
+                partition=b.partition, flow_fraction=b.flow_fraction)
 
 
 def test_sinusoid_error_at_180_s_is_recirculation():
     """Same subject, body stores 1e4 times larger: mixed venous stays constant, as the
-    continuous-ventilation model assumes, and the sinusoid method is within 5 %."""
+    classic continuous-ventilation model assumes, and the uncorrected sinusoid
+    method is within 5 %; so is the corrected one told about this body, while the
+    standard body's correction (16 % returned, not the 0.002 % of this body) would
+    now be wrong."""
     s = load_subject("normal")
-    b = standard_body()
-    inert = Body(names=b.names, blood_volume=b.blood_volume,
-                 tissue_volume=tuple(1e4 * v for v in b.tissue_volume),
-                 partition=b.partition, flow_fraction=b.flow_fraction)
+    inert = _inert_body()
     rec = istlung.simulate(s.replace(body=inert), Protocol(period=180.0))
-    _check(analyse(rec, method="sinusoid"), s)
+    _check(analyse(rec, method="sinusoid", recirculation="none"), s)
+    told = analyse(rec, method="sinusoid", body=inert)
+    _check(told, s)
+    assert told.diagnostics["h_abs"] < 1e-3
+    wrong = analyse(rec, method="sinusoid")
+    assert _err(wrong.elv, s.va) < -TOL  # over-corrected by about 7 %
 
 
 def test_sinusoid_method_normal_60(recordings):
@@ -114,14 +152,102 @@ def test_sinusoid_method_normal_60(recordings):
     assert -0.35 < _err(res.qp, s.qp) < -0.20
 
 
-def test_emphysema_heterogeneity_index_below_normal(recordings):
-    # ELV60/ELV180 (tidal): normal 0.945, emphysema 0.907. The slow, poorly
-    # ventilated compartments of emphysema fall out of the 60 s test first.
+@pytest.mark.parametrize(("recirculation", "expect_normal", "expect_emphysema"),
+                         [("none", 0.945, 0.907), ("standard", 1.005, 0.962)])
+def test_emphysema_heterogeneity_index_below_normal(recordings, recirculation, expect_normal,
+                                                    expect_emphysema):
+    # ELV60/ELV180 (tidal). The slow, poorly ventilated compartments of emphysema
+    # fall out of the 60 s test first. Without the correction the homogeneous lung
+    # reads 0.945, because recirculation inflates ELV at 180 s more than at 60 s;
+    # corrected, it reads 1 (within 1 %: the remaining per-period differences of the
+    # method) and the emphysema index stays 4 % below it.
     def ratio(name):
-        return (analyse(recordings[name, 60.0]).elv
-                / analyse(recordings[name, 180.0]).elv)
+        return (analyse(recordings[name, 60.0], recirculation=recirculation).elv
+                / analyse(recordings[name, 180.0], recirculation=recirculation).elv)
 
     normal, emphysema = ratio("normal"), ratio("emphysema")
-    assert emphysema < normal
-    assert normal == pytest.approx(0.945, abs=0.01)
-    assert emphysema == pytest.approx(0.907, abs=0.01)
+    assert emphysema < normal - 0.03
+    assert normal == pytest.approx(expect_normal, abs=0.01)
+    assert emphysema == pytest.approx(expect_emphysema, abs=0.01)
+    if recirculation == "standard":
+        assert normal == pytest.approx(1.0, abs=0.01)
+
+
+# ------------------------------------------------------------------ heterogeneity indices
+
+
+@pytest.mark.parametrize("method", ["tidal", "sinusoid"])
+def test_homogeneous_lung_qp_ratio_is_one_with_standard_recirculation(recordings, method):
+    # One compartment: Qp cannot depend on the forcing period, so Qp60/Qp180 and
+    # ELV60/ELV180 must be 1; 5 % is the bound asked of every classic method.
+    r = {p: analyse(recordings["normal", p], method=method) for p in (60.0, 180.0)}
+    assert r[60.0].elv / r[180.0].elv == pytest.approx(1.0, abs=TOL)
+    if method == "sinusoid":
+        # The per-breath sampling bias of the sinusoid method at 60 s (Qp -28 %,
+        # test_sinusoid_method_normal_60) is not a recirculation effect: at 60 s
+        # the body returns only 5 % of the oscillation (Re H = 0.004), so the
+        # correction moves Qp60 by 0.4 % and the ratio stays near 0.74.
+        assert r[60.0].qp / r[180.0].qp == pytest.approx(0.74, abs=0.03)
+        pytest.xfail("sinusoid Qp60/Qp180 = 0.74: per-breath sampling bias at 60 s")
+    assert r[60.0].qp / r[180.0].qp == pytest.approx(1.0, abs=TOL)
+
+
+# ------------------------------------------------------------------ classic regression
+
+
+def _classic_tidal(res) -> tuple[float, float]:
+    """ELV [L] and Qp [L/min] re-solved from the result's breath table, F_v̄ = mean F_E'."""
+    tab = res.breaths
+    fet, ve = tab["fet"].to_numpy(), tab["ve_l"].to_numpy()
+    dur, fresh = tab["duration_s"].to_numpy(), tab["fresh_l"].to_numpy()
+    valid = tab["valid"].to_numpy()
+    n = np.flatnonzero(valid[1:] & valid[:-1]
+                       & (tab["i_end"].to_numpy()[:-1] == tab["i_insp"].to_numpy()[1:])) + 1
+    fv = fet[valid].mean()
+    a = np.column_stack((fet[n - 1] - fet[n], 0.47 * dur[n] * (fv - fet[n])))
+    y = ve[n] * fet[n] - res.vd * fet[n - 1] - fresh[n]
+    coef = np.linalg.lstsq(a, y, rcond=None)[0]
+    return float(coef[0]), float(coef[1]) * 60.0
+
+
+def _classic_sinusoid(res) -> tuple[float, float]:
+    """ELV [L] and Qp [L/min] of the classic continuous-ventilation formulas."""
+    tab = res.breaths[res.breaths["valid"]]
+    w = 2 * math.pi / res.period
+
+    def sine(t, y):
+        x = np.column_stack((np.ones_like(t), np.sin(w * t), np.cos(w * t), t - t.mean()))
+        c = np.linalg.lstsq(x, y, rcond=None)[0]
+        return complex(c[2], -c[1])  # complex amplitude, convention e^{iwt}
+
+    t_end = tab["t_end"].to_numpy()
+    a_e = sine(t_end, tab["fet"].to_numpy())
+    a_i = sine(0.5 * (tab["t_start"].to_numpy() + t_end), tab["fi_mean"].to_numpy())
+    z = a_i / a_e  # = e^{i phi} / R
+    vt, tb = tab["vi_l"].mean(), tab["duration_s"].mean()
+    va_dot = (vt - res.vd) / tb
+    qp = va_dot * (z.real - 1.0) / 0.47
+    elv = va_dot * z.imag / w - 0.5 * (vt + res.vd)
+    return float(elv), float(qp) * 60.0
+
+
+#: Errors [%] of the classic methods, from the table of this module's notes
+#: (recorded before the recirculation correction existed).
+CLASSIC_ERRORS = {
+    (60.0, "tidal"): (-2.9, 0.9), (60.0, "sinusoid"): (0.9, -28.0),
+    (180.0, "tidal"): (2.7, -4.3), (180.0, "sinusoid"): (7.8, -5.1),
+}
+
+
+@pytest.mark.parametrize(("period", "method"), sorted(CLASSIC_ERRORS))
+def test_recirculation_none_is_the_classic_method(recordings, period, method):
+    # recirculation="none" is the classic method: an independent re-solution of its
+    # equations from the same breath table agrees to round-off, and the errors are
+    # the recorded ones (to the 0.05 percentage points of their rounding).
+    res = analyse(recordings["normal", period], method=method, recirculation="none")
+    elv, qp = (_classic_tidal if method == "tidal" else _classic_sinusoid)(res)
+    assert res.elv == pytest.approx(elv, rel=1e-9)
+    assert res.qp == pytest.approx(qp, rel=1e-9)
+    e_elv, e_qp = CLASSIC_ERRORS[period, method]
+    assert 100 * _err(res.elv, 2.5) == pytest.approx(e_elv, abs=0.05)
+    assert 100 * _err(res.qp, 5.0) == pytest.approx(e_qp, abs=0.05)
