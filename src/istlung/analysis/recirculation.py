@@ -110,12 +110,42 @@ def body_transfer(omega: float, qp: float, body=None) -> complex:
     q = float(qp)
     if not (math.isfinite(q) and q > 0.0):
         raise fail("qp", qp, "must be a finite number > 0 [L/min]")
+    frac, tau = _time_constants(q, body)
+    return complex(np.sum(frac / (1.0 + 1j * w * tau)))
+
+
+def _time_constants(qp: float, body) -> tuple[np.ndarray, np.ndarray]:
+    """Flow fractions ``q_k`` > 0 and time constants ``τ_k = V*_k / (q_k Q_P)`` [s]."""
     b = _body(body)
     frac = np.asarray(b.flow_fraction, dtype=float)
-    flow = frac * (q / 60.0)  # [L/s] per compartment
     vstar = np.asarray(b.effective_volume, dtype=float)
-    # q_k / (1 + iω V*_k / (q_k Q_P)) = q_k Q_k / (Q_k + iω V*_k): finite for q_k = 0
-    return complex(np.sum(frac * flow / (flow + 1j * w * vstar)))
+    keep = frac > 0.0  # a compartment without flow returns nothing
+    frac, vstar = frac[keep], vstar[keep]
+    return frac, vstar / (frac * (qp / 60.0))
+
+
+def body_transfer_slope(omega: float, qp: float, body=None) -> complex:
+    """Derivative ``dH/dQ_P`` of :func:`body_transfer` [1/(L/min)].
+
+    With ``dτ_k/dQ_P = -τ_k / Q_P``:
+    ``dH/dQ_P = Σ_k q_k iωτ_k / (Q_P (1 + iωτ_k)²)``. Used to propagate the
+    uncertainty of ``Q_P`` through ``H``.
+
+    Parameters
+    ----------
+    omega : float, [rad/s]
+    qp : float, [L/min]
+    body : Body, optional
+
+    Returns
+    -------
+    complex, [1/(L/min)]
+    """
+    w, q = float(omega), float(qp)
+    body_transfer(w, q, body)  # same checks
+    frac, tau = _time_constants(q, body)
+    x = 1j * w * tau
+    return complex(np.sum(frac * x / (1.0 + x) ** 2)) / q
 
 
 def solve_with_recirculation(solve: Callable[[complex], float], omega: float, body=None,

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from istlung.analysis.recirculation import (
+    body_transfer_slope,
     check_mode,
     solve_with_recirculation,
     transfer_diagnostics,
@@ -175,8 +176,9 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     Standard errors are first order: the gradients of Qp and ELV with respect
     to the sine and cosine coefficients of both fits, and to ``V_D``, are
     combined with their covariance (the two fits' ``s² (XᵀX)⁻¹`` blocks, taken
-    as independent, and ``vd_se²``). ``RR``, ``V_T`` and ``H`` are treated as
-    exact.
+    as independent, and ``vd_se²``), with the dependence of ``H`` on ``Q_P``
+    (:func:`~istlung.analysis.recirculation.body_transfer_slope`) included.
+    ``RR`` and ``V_T`` are treated as exact.
 
     References
     ----------
@@ -214,7 +216,9 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     _, h, iterations, warning = solve_with_recirculation(lambda h: 60.0 * qp_of(h), omega,
                                                          body, mode)
     qp = qp_of(h)
-    scale = 1.0 / (1.0 - h.real)
+    # dH/dQ_P [1/(L/s)]: Q_P (1 - Re H(Q_P)) = V̇_A (u - 1) / λ is solved for Q_P
+    hp = 60.0 * body_transfer_slope(omega, 60.0 * qp, body) if h != 0j else 0j
+    scale = 1.0 / (1.0 - h.real - qp * hp.real)
     elv = (va_dot * w + ostwald * qp * h.imag) / omega - 0.5 * (vt + vd)
 
     # first-order propagation: parameters (aE, bE, aI, bI, vd)
@@ -228,7 +232,7 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     g_qp = scale * (-va_dot * u / ratio * d_ratio - va_dot * w * d_phi
                     + (u - 1.0) * d_va) / ostwald
     g_elv = (-va_dot * w / (omega * ratio) * d_ratio + va_dot * u / omega * d_phi
-             + w / omega * d_va + ostwald * h.imag / omega * g_qp)
+             + w / omega * d_va + ostwald * (h.imag + qp * hp.imag) / omega * g_qp)
     g_elv[4] -= 0.5
     cov = np.zeros((5, 5))
     cov[0:2, 0:2] = fe["cov"][1:3, 1:3]

@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from istlung.analysis.recirculation import (
+    body_transfer_slope,
     check_mode,
     solve_with_recirculation,
     transfer_diagnostics,
@@ -150,8 +151,10 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
     -------
     dict
         ``elv`` [L], ``qp`` [L/min] (fitted in L/s), ``elv_se`` [L], ``qp_se``
-        [L/min]: standard errors from ``s² (AᵀA)⁻¹`` with the residual
-        variance ``s² = RSS / (n - 2)`` (``H`` held fixed); ``r2`` (1 - RSS /
+        [L/min]: standard errors from ``s² (JᵀJ)⁻¹`` with the residual
+        variance ``s² = RSS / (n - 2)`` and ``J`` the Jacobian of the
+        right-hand side model in ``(V_A, Q_P)`` (the design matrix, plus the
+        dependence of ``F_v̄,n`` on ``Q_P`` through ``H``); ``r2`` (1 - RSS /
         Σ (y - ȳ)², the centred coefficient of determination of the
         right-hand side), ``rmse`` [L tracer], ``n`` (equations), ``fv`` (the
         mean ``F_v̄`` of the equations used), ``recirculation``, ``h_abs``,
@@ -213,7 +216,7 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         cov_unit = np.linalg.inv(ata)
         coef = cov_unit @ (a.T @ y)
         resid = y - a @ coef
-        return dict(coef=coef, cov_unit=cov_unit, resid=resid, fv=float(np.mean(fv)))
+        return dict(coef=coef, a=a, cov_unit=cov_unit, resid=resid, fv=float(np.mean(fv)))
 
     last: dict = {}
 
@@ -224,6 +227,14 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
 
     _, h, iterations, warning = solve_with_recirculation(solve_qp, omega, body, mode)
     coef, cov_unit, resid = last["coef"], last["cov_unit"], last["resid"]
+    if h != 0j:
+        # F_v̄ depends on Q_P through H: the Gauss-Newton covariance uses the Jacobian
+        # d(model)/dQ_P = λ T_n (F_v̄,n - F_E'n) + Q_P λ T_n Re{H'(Q_P) z_n}
+        qp_l_s = float(coef[1])
+        hp = 60.0 * body_transfer_slope(omega, 60.0 * qp_l_s, body)  # [1/(L/s)]
+        jac = last["a"].copy()
+        jac[:, 1] += qp_l_s * ostwald * dur[n] * np.real(hp * z)
+        cov_unit = np.linalg.inv(jac.T @ jac)
     rss = float(resid @ resid)
     dof = n.size - 2
     s2 = rss / dof
