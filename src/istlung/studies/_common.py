@@ -10,6 +10,9 @@ happens in the worker, so an invalid sampled combination surfaces as an
 ``IstlungError`` that the runner records as an ``"invalid"`` failure; an
 analysis that fails (``IstlungError``, a singular system, a non-finite
 result) becomes a :class:`~istlung.runner.Failure` of kind ``"analysis"``.
+The studies reproduce the paper's method: the tidal and sinusoid analyses
+take the mixed-venous level as constant (``recirculation="none"``,
+:data:`RECIRCULATION`) unless an analysis asks for the correction.
 
 Output folders
 --------------
@@ -52,6 +55,11 @@ METHODS = ("tidal", "sinusoid", "model")
 #: Default analysis window of MODEL.md section 10: discard [s], window [s].
 DISCARD = 180.0
 WINDOW = 360.0
+
+#: Mixed-venous model of the classic methods in the studies: the paper's, a constant
+#: level (no recirculation), so that the studies keep reproducing its method. An
+#: analysis dict may ask for ``recirculation="standard"`` explicitly.
+RECIRCULATION = "none"
 
 #: Recovered quantities, the Subject attribute that is their truth, and the unit.
 QUANTITIES = (("vd", "vd", "L"), ("elv", "va", "L"), ("qp", "qp", "L/min"))
@@ -118,11 +126,17 @@ def _analysis_failure(exc: BaseException) -> Failure:
 
 
 def analyse_one(rec, period: float, opts: dict):
-    """Analyse ``rec``; a dict of results or a :class:`Failure` (never raises for bad data)."""
+    """Analyse ``rec``; a dict of results or a :class:`Failure` (never raises for bad data).
+
+    The tidal and sinusoid methods get ``recirculation =`` :data:`RECIRCULATION`
+    (the paper's method) unless ``opts`` says otherwise.
+    """
     from istlung.analysis.api import analyse
 
     opts = dict(opts)
     method = opts.pop("method", "tidal")
+    if method in ("tidal", "sinusoid"):
+        opts.setdefault("recirculation", RECIRCULATION)
     discard = opts.pop("discard", DISCARD)
     window = opts.pop("window", WINDOW)
     try:
