@@ -224,7 +224,7 @@ def test_subject_rejects_non_body():
         (dict(mean=0.02, amplitude=0.03), ["amplitude = 0.03 ", "0.02"]),
         (dict(amplitude=-0.01), ["amplitude = -0.01 "]),
         (dict(mean=0.6, amplitude=0.5), ["amplitude = 0.5 ", "exceed 1"]),
-        (dict(mean=1.5), ["mean = 1.5 ", "[0, 1]"]),
+        (dict(mean=1.5), ["mean = 1.5 ", "0–1", "percent? (0.015)"]),
         (dict(noise_f=-0.001), ["noise_f = -0.001 ", ">= 0"]),
         (dict(noise_flow=-0.1), ["noise_flow = -0.1 ", ">= 0"]),
         (dict(noise_f=NAN), ["noise_f = nan ", "finite"]),
@@ -523,3 +523,133 @@ def test_toml_path_that_does_not_exist(tmp_path):
         load_subject(path)
     assert "missing.toml" in str(info.value)
     assert "does not exist" in str(info.value)
+
+
+# --------------------------------------------------------------------------- physiological ranges
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        # the brief's example, in the full message shape: value, range, likely unit
+        (dict(vt=700.0), "vt = 700 L is outside the physiological range 0.04–5 L: was it "
+                         "given in mL? (0.7 L)"),
+        (dict(vd=150.0), "vd = 150 L is outside the physiological range 0.01–1 L: was it "
+                         "given in mL? (0.15 L)"),
+        (dict(va=2500.0), "va = 2500 L is outside the physiological range 0.1–15 L: was it "
+                          "given in mL? (2.5 L)"),
+        (dict(ti=2000.0), "ti = 2000 s is outside the physiological range 0.05–10 s: was it "
+                          "given in ms? (2 s)"),
+        (dict(rr=0.2), "rr = 0.2 breaths/min is outside the physiological range 1–120 "
+                       "breaths/min: was it given in breaths/s? (12 breaths/min)"),
+        (dict(gamma=60.0), "gamma = 60 1/s is outside the physiological range 0.05–20 1/s: "
+                           "was it given in 1/min? (1 1/s)"),
+        (dict(cardiac_output=5000.0), "cardiac_output = 5000 L/min is outside the "
+                                      "physiological range 0.1–40 L/min: was it given in "
+                                      "mL/min? (5 L/min)"),
+        (dict(cardiac_output=0.08), "cardiac_output = 0.08 L/min is outside the "
+                                    "physiological range 0.1–40 L/min: was it given in L/s? "
+                                    "(4.8 L/min)"),
+        (dict(shunt=500.0), "shunt = 500 L/min is outside the physiological range 0–40 "
+                            "L/min: was it given in mL/min? (0.5 L/min)"),
+        # no unit explains it: the range alone
+        (dict(vd=0.001), "vd = 0.001 L is outside the physiological range 0.01–1 L"),
+        (dict(rr=500.0), "rr = 500 breaths/min is outside the physiological range 1–120 "
+                         "breaths/min"),
+    ],
+)
+def test_values_far_outside_physiology_name_the_unit_mistake(changes, message):
+    with pytest.raises(IstlungError) as info:
+        Subject(**dict(NORMAL, **changes))
+    assert str(info.value) == message
+
+
+def test_tidal_volume_in_ml_is_refused_before_the_cross_checks():
+    # all volumes in mL: the first one checked is named, not "vt must exceed vd"
+    with pytest.raises(IstlungError, match=r"vd = 150 L .* mL\? \(0.15 L\)"):
+        Subject(**dict(NORMAL, vd=150.0, va=2500.0, vt=700.0))
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        (dict(mean=6.0, amplitude=3.0), "mean = 6 is outside the range of a fraction 0–1: "
+                                        "was it given in percent? (0.06)"),
+        (dict(amplitude=3.0), "amplitude = 3 is outside the range of a fraction 0–1: was it "
+                              "given in percent? (0.03)"),
+        (dict(period=3.0), "period = 3 s is outside the plausible range 10–3600 s: was it "
+                           "given in minutes? (180 s)"),
+        (dict(period=180000.0), "period = 180000 s is outside the plausible range 10–3600 "
+                                "s: was it given in ms? (180 s)"),
+        (dict(noise_f=0.5), "noise_f = 0.5 is outside the plausible range of a fraction "
+                            "0–0.1: was it given in percent? (0.005)"),
+        (dict(delay=300.0), "delay = 300 s is outside the plausible range 0–10 s: was it "
+                            "given in ms? (0.3 s)"),
+        (dict(noise_flow=5.0), "noise_flow = 5 L/s is outside the plausible range 0–1 L/s: "
+                               "was it given in mL/s? (0.005 L/s)"),
+    ],
+)
+def test_protocol_unit_mistakes_are_named(changes, message):
+    with pytest.raises(IstlungError) as info:
+        Protocol(**changes)
+    assert str(info.value) == message
+
+
+def test_range_edges_are_accepted():
+    from istlung.parameters.subject import RANGES
+
+    # every range edge is accepted (inclusive bounds), one parameter at a time
+    for name in ("vd", "va", "vt", "gamma", "cardiac_output"):
+        lo, hi, *_ = RANGES[name]
+        base = dict(NORMAL, vd=0.01, vt=0.7, shunt=0.0)
+        for v in (lo, hi):
+            if name == "vt" and v <= base["vd"]:
+                continue
+            if name == "vd" and v >= base["vt"]:
+                base["vt"] = 5.0
+            Subject(**dict(base, **{name: v}))
+    Subject(**dict(NORMAL, rr=1.0, ti=10.0))
+    Subject(**dict(NORMAL, rr=120.0, ti=0.05))
+    Protocol(period=10.0, duration=20.0)
+    Protocol(period=3600.0, noise_f=0.1, noise_flow=1.0, delay=10.0, response_time=10.0)
+
+
+def test_toml_subject_gets_the_same_ranges(tmp_path):
+    path = _write(tmp_path, NORMAL_TOML.replace("vt = 0.7", "vt = 700"))
+    with pytest.raises(IstlungError, match=r"vt = 700 L .* was it given in mL\? \(0.7 L\)"):
+        load_subject(path)
+
+
+def test_study_samplers_stay_inside_the_ranges():
+    """The studies' virtual subjects are never refused for being unphysiological.
+
+    Morris and regression draw uniformly from MORRIS_RANGES; the heterogeneity
+    populations scale every scalar of a built-in subject by 1 + jitter e with
+    |e| <= TRUNCATION and jitter at most 0.45 (its check); the synthetic pigs
+    are built by example_data.animal."""
+    from istlung.parameters import MORRIS_RANGES, SUBJECTS
+    from istlung.parameters import protocol as pr
+    from istlung.parameters import subject as sj
+    from istlung.studies import example_data, heterogeneity
+
+    for name, (lo, hi) in MORRIS_RANGES.items():
+        rlo, rhi = (pr.RANGES if name == "period" else sj.RANGES)[name][:2]
+        assert rlo <= lo <= hi <= rhi, name
+    extremes = (1.0 - 0.45 * heterogeneity.TRUNCATION, 1.0 + 0.45 * heterogeneity.TRUNCATION)
+    for subject in SUBJECTS.values():
+        for name in heterogeneity.SCALARS:
+            rlo, rhi = sj.RANGES[name][:2]
+            for f in extremes:
+                assert rlo <= subject[name] * f <= rhi, (name, subject[name], f)
+    # the jitter bound the extremes above assume
+    with pytest.raises(IstlungError, match="jitter"):
+        heterogeneity.heterogeneity_study(per_group=2, jitter=0.46)
+    for i in range(20):  # 2024: the seed of the shipped dataset
+        a = example_data.animal(i, 2024)
+        for g in example_data.GROUPS:
+            p = dict(a[g])
+            body = p.pop("body")
+            Subject(**p, body=Body(**body))
+    for k, v in example_data.PROTOCOL.items():
+        if k in pr.RANGES:
+            assert pr.RANGES[k][0] <= v <= pr.RANGES[k][1], k

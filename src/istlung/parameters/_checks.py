@@ -48,6 +48,54 @@ def in_range(name: str, value: object, lo: float, hi: float, unit: str = "",
     return v
 
 
+def physiological(name: str, value: float, lo: float, hi: float, unit: str = "", *,
+                  mistakes: Sequence[tuple[float, str]] = (),
+                  what: str = "physiological range") -> float:
+    """Refuse a value outside ``[lo, hi]``, naming the likely unit mistake.
+
+    Parameters
+    ----------
+    name : str
+        Parameter name.
+    value : float
+        The value, already checked to be a finite number.
+    lo, hi : float
+        Inclusive bounds, in ``unit``.
+    unit : str
+        Unit of the value and the bounds ("" for a plain fraction).
+    mistakes : sequence of (factor, unit)
+        Likely unit mistakes, in the order they are tried: a value given in
+        ``unit`` of the pair reads ``factor`` times too large here (mL for L:
+        1000; percent for a fraction: 100; breaths/s for breaths/min: 1/60).
+        The first whose corrected value ``value / factor`` lies in range is
+        named in the message.
+    what : str
+        How the range is called in the message.
+
+    Returns
+    -------
+    float
+        ``value``.
+
+    Raises
+    ------
+    IstlungError
+        ``vt = 700 L is outside the physiological range 0.05–5 L: was it
+        given in mL? (0.7 L)``.
+    """
+    v = float(value)
+    if lo <= v <= hi:
+        return v
+    u = f" {unit}" if unit else ""
+    msg = f"{name} = {v:g}{u} is outside the {what} {lo:g}–{hi:g}{u}"
+    for factor, given in mistakes:
+        c = v / factor
+        if lo <= c <= hi:
+            msg += f": was it given in {given}? ({c:.4g}{u})"
+            break
+    raise IstlungError(msg)
+
+
 def vector(name: str, value: object, *, length: int | None = None,
            strictly_positive: bool = False, sums_to_one: bool = False) -> tuple[float, ...]:
     """Validate a sequence of non-negative finite numbers."""

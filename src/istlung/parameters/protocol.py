@@ -14,10 +14,38 @@ INITIAL_STATES = ("equilibrated", "washin")
 #: Blood-gas Ostwald coefficient of N2O at 37 degC (MODEL.md section 1).
 OSTWALD_N2O = 0.47
 
+_PERCENT = ((100.0, "percent"),)
+_MS = ((1000.0, "ms"),)
+#: Plausible ranges of the protocol's settings: (low, high, unit, likely unit
+#: mistakes as (factor, unit given)), checked after the basic checks (finite,
+#: sign). Concentrations are fractions (0.06 = 6 %).
+RANGES: dict[str, tuple[float, float, str, tuple[tuple[float, str], ...]]] = {
+    "period": (10.0, 3600.0, "s", ((1.0 / 60.0, "minutes"), (1000.0, "ms"))),
+    "mean": (0.0, 1.0, "", _PERCENT),
+    "amplitude": (0.0, 1.0, "", _PERCENT),
+    "noise_f": (0.0, 0.1, "", _PERCENT),
+    "noise_flow": (0.0, 1.0, "L/s", ((1000.0, "mL/s"), (60.0, "L/min"))),
+    "delay": (0.0, 10.0, "s", _MS),
+    "response_time": (0.0, 10.0, "s", _MS),
+}
+
+
+def _plausible(name: str, value: float) -> float:
+    lo, hi, unit, mistakes = RANGES[name]
+    what = "range" if name in ("mean", "amplitude") else "plausible range"
+    if not unit:
+        what += " of a fraction"
+    return ck.physiological(name, value, lo, hi, unit, mistakes=mistakes, what=what)
+
 
 @dataclass(frozen=True)
 class Protocol:
     """How the test is run and recorded.
+
+    Values outside the plausible ranges of :data:`RANGES` (e.g. a period of
+    10-3600 s, concentrations as fractions) are refused naming the likely unit
+    mistake: ``mean = 6 is outside the range of a fraction 0–1: was it given
+    in percent? (0.06)``.
 
     Parameters
     ----------
@@ -66,10 +94,12 @@ class Protocol:
 
     def __post_init__(self) -> None:
         s = object.__setattr__
-        s(self, "period", ck.positive("period", self.period, "s"))
+        s(self, "period", _plausible("period", ck.positive("period", self.period, "s")))
         s(self, "duration", ck.positive("duration", self.duration, "s"))
         s(self, "fs", ck.in_range("fs", self.fs, 1.0, 10000.0, "Hz"))
-        s(self, "mean", ck.in_range("mean", self.mean, 0.0, 1.0, "fraction"))
+        s(self, "mean", _plausible("mean", ck.nonnegative("mean", self.mean, "fraction")))
+        s(self, "amplitude", _plausible("amplitude", ck.nonnegative("amplitude", self.amplitude,
+                                                                    "fraction")))
         s(self, "amplitude", ck.in_range("amplitude", self.amplitude, 0.0, self.mean,
                                          "fraction (at most mean)"))
         if self.mean + self.amplitude > 1.0:
@@ -80,9 +110,10 @@ class Protocol:
         s(self, "max_step", ck.in_range("max_step", self.max_step, 1e-5, 0.1, "s"))
         s(self, "noise_f", ck.nonnegative("noise_f", self.noise_f, "fraction"))
         s(self, "noise_flow", ck.nonnegative("noise_flow", self.noise_flow, "L/s"))
-        s(self, "delay", ck.in_range("delay", self.delay, 0.0, 10.0, "s"))
-        s(self, "response_time", ck.in_range("response_time", self.response_time, 0.0, 10.0,
-                                             "s"))
+        s(self, "delay", ck.nonnegative("delay", self.delay, "s"))
+        s(self, "response_time", ck.nonnegative("response_time", self.response_time, "s"))
+        for name in ("noise_f", "noise_flow", "delay", "response_time"):
+            _plausible(name, getattr(self, name))
         s(self, "vt_cv", ck.in_range("vt_cv", self.vt_cv, 0.0, 0.3))
         if self.duration * self.fs > 5e7:
             raise fail("duration", self.duration,

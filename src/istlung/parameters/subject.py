@@ -13,6 +13,31 @@ from istlung.parameters import _checks as ck
 #: Number of serial deadspace compartments (MODEL.md section 3).
 N_DEADSPACE = 10
 
+_ML = (1000.0, "mL")
+#: Physiological ranges of the subject's scalars: (low, high, unit, likely unit
+#: mistakes as (factor, unit given)). Wide enough for adults at the Morris
+#: ranges ± 3 SD, the built-in emphysema and embolism subjects, children,
+#: ventilated pigs and the heterogeneity study's populations (jitter up to
+#: 0.45, truncated at 2 SD: every parameter of a built-in subject times 0.1 to
+#: 1.9); not for neonates (tidal volumes below 40 mL).
+RANGES: dict[str, tuple[float, float, str, tuple[tuple[float, str], ...]]] = {
+    "vd": (0.01, 1.0, "L", (_ML,)),
+    "va": (0.1, 15.0, "L", (_ML,)),
+    "vt": (0.04, 5.0, "L", (_ML,)),
+    "ti": (0.05, 10.0, "s", ((1000.0, "ms"),)),
+    "rr": (1.0, 120.0, "breaths/min", ((1.0 / 60.0, "breaths/s"),)),
+    "gamma": (0.05, 20.0, "1/s", ((60.0, "1/min"),)),
+    "cardiac_output": (0.1, 40.0, "L/min",
+                       ((1000.0, "mL/min"), (1.0 / 60.0, "L/s"), (1000.0 / 60.0, "mL/s"))),
+    "shunt": (0.0, 40.0, "L/min",
+              ((1000.0, "mL/min"), (1.0 / 60.0, "L/s"), (1000.0 / 60.0, "mL/s"))),
+}
+
+
+def _physiological(name: str, value: float) -> float:
+    lo, hi, unit, mistakes = RANGES[name]
+    return ck.physiological(name, value, lo, hi, unit, mistakes=mistakes)
+
 
 @dataclass(frozen=True)
 class Body:
@@ -106,7 +131,9 @@ class Subject:
     ------
     IstlungError
         If any value is invalid; the message names the parameter, its value and
-        the allowed range.
+        the allowed range. Values far outside physiology (:data:`RANGES`) are
+        refused naming the likely unit mistake, e.g. ``vt = 700 L is outside
+        the physiological range 0.04–5 L: was it given in mL? (0.7 L)``.
     """
 
     vd: float
@@ -134,6 +161,8 @@ class Subject:
         s(self, "gamma", ck.positive("gamma", self.gamma, "1/s"))
         s(self, "cardiac_output", ck.positive("cardiac_output", self.cardiac_output, "L/min"))
         s(self, "shunt", ck.nonnegative("shunt", self.shunt, "L/min"))
+        for name in RANGES:
+            _physiological(name, getattr(self, name))
         if self.vt <= self.vd:
             raise fail("vt", self.vt, f"must be greater than vd = {self.vd:g} [L]")
         tb = 60.0 / self.rr
