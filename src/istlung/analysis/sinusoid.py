@@ -180,6 +180,19 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     (:func:`~istlung.analysis.recirculation.body_transfer_slope`) included.
     ``RR`` and ``V_T`` are treated as exact.
 
+    *Short periods.* At a 60 s period a 5 s breath is ``θ = ω T_b`` = 30° of
+    forcing, and ``Q_P`` (from the small difference ``cos φ / R - 1``) comes
+    out about 28 % low for the ``normal`` subject, with or without the
+    recirculation correction (the body returns only 5 % of the oscillation
+    at 60 s, ``Re H`` ≈ 0.004). Two approximations of the continuous model
+    add up to it: the lung is sampled once per breath (the per-breath
+    recurrence of the balloon on a straw gives ``cos φ / R = cos(θ/2)
+    (1 + λ Q_P / V̇_A)``, about -13 %), and the alveoli receive only the
+    first ``V_T - V_D`` of each inspiration, which is ``ω t_I V_D / (2 V_T)``
+    (1.3° at 60 s) earlier than the mid-inspiration value the inspired series
+    holds (about -15 %). Both vanish as ``ω T_b → 0``: at 180 s the bias is
+    within the 5 % asked of the method.
+
     References
     ----------
     Hahn C.E.W. et al., J Appl Physiol 1993; Gavaghan D.J. & Hahn C.E.W.,
