@@ -186,12 +186,17 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     recirculation correction (the body returns only 5 % of the oscillation
     at 60 s, ``Re H`` ≈ 0.004). Two approximations of the continuous model
     add up to it: the lung is sampled once per breath (the per-breath
-    recurrence of the balloon on a straw gives ``cos φ / R = cos(θ/2)
-    (1 + λ Q_P / V̇_A)``, about -13 %), and the alveoli receive only the
-    first ``V_T - V_D`` of each inspiration, which is ``ω t_I V_D / (2 V_T)``
+    recurrence of the balloon on a straw gives ``cos φ / R ≈ cos(θ/2)
+    (1 + λ Q_P / V̇_A)``), and the alveoli receive only the first
+    ``V_T - V_D`` of each inspiration, whose centre is ``ω t_I V_D / (2 V_T)``
     (1.3° at 60 s) earlier than the mid-inspiration value the inspired series
-    holds (about -15 %). Both vanish as ``ω T_b → 0``: at 180 s the bias is
-    within the 5 % asked of the method.
+    holds; ``Q_P`` is so sensitive to the phase that this small lag matters.
+    For the ``normal`` recording at 60 s, solving the per-breath recurrence
+    in sinusoidal steady state instead of the continuous model removes about
+    12 of the 28 percentage points, and taking the fresh-gas integral of each
+    breath as the inspired series the remaining 17 (Qp +1.4 %). Both effects
+    vanish as ``ω T_b → 0``: at 180 s the bias is within the 5 % asked of the
+    method.
 
     References
     ----------
