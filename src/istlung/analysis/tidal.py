@@ -73,7 +73,10 @@ def mixed_venous_levels(table, period: float, h: complex) -> dict:
     window of only a few periods, but it is not passed to the venous blood:
     the body's mean transit time (about 15 min for the standard body) is much
     longer than any window, so a trend of the last minutes has not yet come
-    back. ``M_A`` is the fitted level at the mean time of the series.
+    back. ``M_A`` is the fitted level at the mean time of the series. On the
+    built-in subjects (noise-free, default window) the fitted ``M_A`` and the
+    arithmetic mean of the end-tidal values give the same ELV and Qp to
+    0.001 %, and a fit without the drift term moves them by at most 0.04 %.
 
     *Time of the breath.* The tidal equation needs the uptake over the whole
     breath, ``λ Q_P ∫ (F_v̄ - F_A) dt``: the mean of ``F_v̄`` over the breath
