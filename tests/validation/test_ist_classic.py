@@ -82,7 +82,7 @@ def test_tidal_method_normal(recordings, period, recirculation):
 @pytest.mark.parametrize("period", [60.0, 180.0])
 def test_tidal_elv_against_periodic_end_expiratory_volume(recordings, period, recirculation,
                                                           tol):
-    # MODEL.md 10.6: also report against the periodic EEV (2.537 L, 1.5 % above
+    # Also reported against the periodic EEV (2.537 L, 1.5 % above
     # V̄_A). Without the correction: -4.3 % at 60 s, +1.3 % at 180 s. With it the
     # -4 % bias of the method against V̄_A is left alone at both periods, hence
     # -5.2 % and -5.7 % against the EEV: 6 % bounds it.
