@@ -75,11 +75,12 @@ UNRELIABLE = "unreliable:"
 
 _COMMON_OPTIONS = ("hysteresis", "min_phase_s", "end_tidal_fraction", "end_inspired_fraction")
 _MODEL_OPTIONS = ("x0", "body", "max_nfev")
+_RECIRCULATION_OPTIONS = ("recirculation", "body")
 _OPTIONS = {
-    "tidal": _COMMON_OPTIONS,
-    "sinusoid": _COMMON_OPTIONS + ("drift", "inspired_time"),
+    "tidal": _COMMON_OPTIONS + _RECIRCULATION_OPTIONS,
+    "sinusoid": _COMMON_OPTIONS + ("drift", "inspired_time") + _RECIRCULATION_OPTIONS,
     "model": _MODEL_OPTIONS,
-    "auto": _COMMON_OPTIONS + _MODEL_OPTIONS,
+    "auto": _COMMON_OPTIONS + ("recirculation",) + _MODEL_OPTIONS,
 }
 
 
@@ -228,7 +229,12 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         ``hysteresis`` [L/s], ``min_phase_s`` [s] (:func:`detect_breaths`),
         ``end_tidal_fraction``, ``end_inspired_fraction`` [-]
         (:func:`breath_table`); sinusoid only: ``drift`` (bool, default
-        True), ``inspired_time``; model only: ``x0``, ``body``, ``max_nfev``.
+        True), ``inspired_time``; tidal and sinusoid: ``recirculation``
+        (``"standard"``, default: the mixed-venous tracer returning from the
+        body, or ``"none"``: a constant mixed-venous level, the classic
+        method); ``body`` (the Body of the recirculation and of the
+        model-based fit, default the standard 70 kg man); model only:
+        ``x0``, ``max_nfev``.
 
     Returns
     -------
@@ -365,8 +371,8 @@ def _auto(rec, model_in, p, win, lam, options) -> ISTResult:
     ``model_in`` is the recording the model-based fit gets and the analyser
     response time it models.
     """
-    classic = {k: v for k, v in options.items() if k in _COMMON_OPTIONS}
-    model_opts = {k: v for k, v in options.items() if k not in _COMMON_OPTIONS}
+    classic = {k: v for k, v in options.items() if k in _OPTIONS["tidal"]}
+    model_opts = {k: v for k, v in options.items() if k in _MODEL_OPTIONS}
     model_opts["response_time"] = model_in[1]
     tidal = None
     try:
@@ -507,20 +513,23 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
                 end_inspired_fraction=float(eif), n_invalid=n_invalid,
                 n_breaths_recording=len(breaths), vt_mean=vt_mean, vt_cv=vt_cv,
                 breath_period_mean=tb_mean, periods_in_window=n_periods)
+    recirc = {k: options[k] for k in ("recirculation", "body") if k in options}
     if meth == "tidal":
         fresh = fresh_inspired_integral(t, q, f, table, vd, volume_l=v)
         table["fresh_l"] = fresh
-        fit = tidal_fit(table, fresh, vd, ostwald=lam)
+        fit = tidal_fit(table, fresh, vd, ostwald=lam, period=period, **recirc)
         if not fit["r2"] >= MIN_R2:
             warns.append(f"{UNRELIABLE} poor fit: the tidal breath-pair regression has "
                          f"r2 = {fit['r2']:.3f} (below {MIN_R2:g})")
     else:
         kw = {"inspired_time": options["inspired_time"]} if "inspired_time" in options else {}
-        fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=drift, vd_se=vd_se, **kw)
+        fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=drift, vd_se=vd_se, **kw,
+                           **recirc)
         for key, label in (("r2_et", "end-tidal"), ("r2_insp", "inspired")):
             if not fit[key] >= MIN_R2:
                 warns.append(f"{UNRELIABLE} poor fit: the {label} sine fit has r2 = "
                              f"{fit[key]:.3f} (below {MIN_R2:g})")
+    warns.extend(fit.pop("warnings", []))
     diag.update({k: v for k, v in fit.items() if k not in ("elv", "qp", "elv_se", "qp_se")})
     return ISTResult(vd=vd, elv=fit["elv"], qp=fit["qp"], vd_se=vd_se, elv_se=fit["elv_se"],
                      qp_se=fit["qp_se"], method=meth, period=period, n_breaths=n_valid,

@@ -55,7 +55,7 @@ def _tidal_start(recording, period, discard, window, ostwald):
     try:
         res = analyse(recording, period=period, method="tidal", discard=discard,
                       window=window, ostwald=ostwald, delay=0.0, response_time=0.0,
-                      flow_correction="none", strict=False)
+                      flow_correction="none", strict=False, recirculation="none")
         x = (res.vd, res.elv, res.qp)
     except IstlungError:
         return (0.15, 2.5, 5.0)

@@ -1,4 +1,4 @@
-"""Continuous-ventilation sinusoid method (MODEL.md section 10.5)."""
+"""Continuous-ventilation sinusoid method, with or without venous recirculation."""
 
 from __future__ import annotations
 
@@ -6,6 +6,12 @@ import math
 
 import numpy as np
 
+from istlung.analysis.recirculation import (
+    body_transfer_slope,
+    check_mode,
+    solve_with_recirculation,
+    transfer_diagnostics,
+)
 from istlung.errors import IstlungError
 from istlung.parameters.protocol import OSTWALD_N2O
 
@@ -66,7 +72,8 @@ INSPIRED_TIMES = ("mid_breath", "mid_inspiration")
 
 def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2O,
                  drift: bool = True, vd_se: float = 0.0,
-                 inspired_time: str = "mid_breath") -> dict:
+                 inspired_time: str = "mid_breath", recirculation: str = "standard",
+                 body=None) -> dict:
     """ELV and Qp from the amplitude ratio and phase lag of the end-tidal sine.
 
     The end-tidal series (``fet`` at each breath's end, ``t_end``) and the
@@ -78,12 +85,34 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     .. math::
 
         \\dot V_A = RR (V_T - V_D), \\quad
-        Q_P = \\dot V_A (\\cos φ / R - 1) / λ, \\quad
-        ELV = \\dot V_A \\sin φ / (ω R) - (V_T + V_D) / 2
+        Q_P = \\frac{\\dot V_A (\\cos φ / R - 1)}{λ (1 - \\mathrm{Re}\\,H)}, \\quad
+        ELV = \\frac{\\dot V_A \\sin φ / R + λ Q_P \\mathrm{Im}\\,H}{ω}
+              - \\frac{V_T + V_D}{2}
 
     (the last term is the Sainsbury correction), with ``RR`` the mean breath
-    rate (1 / mean breath duration) and ``V_T`` the mean inspired volume of
-    the valid breaths.
+    rate (1 / mean breath duration), ``V_T`` the mean inspired volume of the
+    valid breaths and ``H`` the body transfer function:
+
+    * ``recirculation="standard"`` (default): ``H = H(ω; Q_P)`` of
+      :func:`~istlung.analysis.recirculation.body_transfer`, the tracer that
+      comes back from the body in the mixed-venous blood. ``H`` depends on
+      ``Q_P``: solved from ``H = 0`` with ``H`` at the last ``Q_P`` until
+      ``Q_P`` changes by less than 1e-6 L/min;
+    * ``recirculation="none"``: ``H = 0``, a constant mixed-venous level, the
+      classic ``Q_P = V̇_A (cos φ / R - 1) / λ`` and
+      ``ELV = V̇_A sin φ / (ω R) - (V_T + V_D) / 2``.
+
+    *Derivation.* With the alveolar gas ``ELV dF_A/dt = V̇_A (F_I - F_A) +
+    λ Q_P (F_v̄ - F_A)`` and, in sinusoidal steady state, complex amplitudes
+    (convention ``e^{iωt}``) ``a_I``, ``a_A`` and ``a_v̄ = H a_A``:
+    ``iω ELV a_A = V̇_A (a_I - a_A) + λ Q_P (H - 1) a_A``. The sine fits give
+    ``a_I / a_A = e^{iφ} / R`` (``φ > 0``: the alveolar sine lags the
+    inspired one). The real part gives
+    ``0 = V̇_A (cos φ / R - 1) - λ Q_P (1 - Re H)``, the imaginary part
+    ``ω ELV = V̇_A sin φ / R + λ Q_P Im H``. The venous return lags
+    (``Im H < 0``), so it lowers the ELV that the phase lag alone implies,
+    and ``Re H > 0`` raises ``Q_P``: without the correction, a recirculating
+    body reads as a larger lung with less blood flow.
 
     Parameters
     ----------
@@ -104,6 +133,11 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
         Time stamp of a breath's inspired value: the middle of the breath,
         ``(t_start + t_end) / 2`` (default), or the middle of its inspiration,
         ``(t_start + t_exp) / 2``. See Notes.
+    recirculation : {"standard", "none"}
+        Mixed-venous model, see above.
+    body : Body, optional
+        Body compartments of the transfer function; default the standard
+        70 kg man.
 
     Returns
     -------
@@ -111,7 +145,10 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
         ``elv`` [L], ``qp`` [L/min], ``elv_se`` [L], ``qp_se`` [L/min],
         ``ratio`` R, ``phase_lag`` φ [rad], ``va_dot`` [L/min], ``rr``
         [breaths/min], ``vt`` [L], ``r2_et``, ``r2_insp``, ``rmse_et``,
-        ``n`` (breaths used), ``amplitude_et``, ``amplitude_insp`` [fraction].
+        ``n`` (breaths used), ``amplitude_et``, ``amplitude_insp`` [fraction],
+        ``recirculation``, ``h_abs``, ``h_phase_deg`` (``arg H`` [deg]),
+        ``recirculation_iterations`` (evaluations of the formulas) and
+        ``warnings`` (list of str: an incomplete correction).
 
     Notes
     -----
@@ -139,7 +176,27 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     Standard errors are first order: the gradients of Qp and ELV with respect
     to the sine and cosine coefficients of both fits, and to ``V_D``, are
     combined with their covariance (the two fits' ``s² (XᵀX)⁻¹`` blocks, taken
-    as independent, and ``vd_se²``). ``RR`` and ``V_T`` are treated as exact.
+    as independent, and ``vd_se²``), with the dependence of ``H`` on ``Q_P``
+    (:func:`~istlung.analysis.recirculation.body_transfer_slope`) included.
+    ``RR`` and ``V_T`` are treated as exact.
+
+    *Short periods.* At a 60 s period a 5 s breath is ``θ = ω T_b`` = 30° of
+    forcing, and ``Q_P`` (from the small difference ``cos φ / R - 1``) comes
+    out about 28 % low for the ``normal`` subject, with or without the
+    recirculation correction (the body returns only 5 % of the oscillation
+    at 60 s, ``Re H`` ≈ 0.004). Two approximations of the continuous model
+    add up to it: the lung is sampled once per breath (the per-breath
+    recurrence of the balloon on a straw gives ``cos φ / R ≈ cos(θ/2)
+    (1 + λ Q_P / V̇_A)``), and the alveoli receive only the first
+    ``V_T - V_D`` of each inspiration, whose centre is ``ω t_I V_D / (2 V_T)``
+    (1.3° at 60 s) earlier than the mid-inspiration value the inspired series
+    holds; ``Q_P`` is so sensitive to the phase that this small lag matters.
+    For the ``normal`` recording at 60 s, solving the per-breath recurrence
+    in sinusoidal steady state instead of the continuous model removes about
+    12 of the 28 percentage points, and taking the fresh-gas integral of each
+    breath as the inspired series the remaining 17 (Qp +1.4 %). Both effects
+    vanish as ``ω T_b → 0``: at 180 s the bias is within the 5 % asked of the
+    method.
 
     References
     ----------
@@ -169,8 +226,18 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     vt = float(np.mean(v["vi_l"]))
     va_dot = (vt - vd) / tb  # [L/s]
     u, w = math.cos(phi) / ratio, math.sin(phi) / ratio
-    qp = va_dot * (u - 1.0) / ostwald  # [L/s]
-    elv = va_dot * w / omega - 0.5 * (vt + vd)
+    mode = check_mode(recirculation)
+
+    def qp_of(h: complex) -> float:  # [L/s]
+        return va_dot * (u - 1.0) / ostwald / (1.0 - h.real)
+
+    _, h, iterations, warning = solve_with_recirculation(lambda h: 60.0 * qp_of(h), omega,
+                                                         body, mode)
+    qp = qp_of(h)
+    # dH/dQ_P [1/(L/s)]: Q_P (1 - Re H(Q_P)) = V̇_A (u - 1) / λ is solved for Q_P
+    hp = 60.0 * body_transfer_slope(omega, 60.0 * qp, body) if h != 0j else 0j
+    scale = 1.0 / (1.0 - h.real - qp * hp.real)
+    elv = (va_dot * w + ostwald * qp * h.imag) / omega - 0.5 * (vt + vd)
 
     # first-order propagation: parameters (aE, bE, aI, bI, vd)
     ae, be = fe["coef"][1], fe["coef"][2]
@@ -180,9 +247,10 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
                         -ratio * bi / a2i, 0.0])
     d_phi = np.array([be / a2e, -ae / a2e, -bi / a2i, ai / a2i, 0.0])
     d_va = np.array([0.0, 0.0, 0.0, 0.0, -1.0 / tb])
-    g_qp = (-va_dot * u / ratio * d_ratio - va_dot * w * d_phi + (u - 1.0) * d_va) / ostwald
+    g_qp = scale * (-va_dot * u / ratio * d_ratio - va_dot * w * d_phi
+                    + (u - 1.0) * d_va) / ostwald
     g_elv = (-va_dot * w / (omega * ratio) * d_ratio + va_dot * u / omega * d_phi
-             + w / omega * d_va)
+             + w / omega * d_va + ostwald * (h.imag + qp * hp.imag) / omega * g_qp)
     g_elv[4] -= 0.5
     cov = np.zeros((5, 5))
     cov[0:2, 0:2] = fe["cov"][1:3, 1:3]
@@ -204,4 +272,6 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
         n=fe["n"],
         amplitude_et=fe["amplitude"],
         amplitude_insp=fi["amplitude"],
+        **transfer_diagnostics(mode, h, iterations),
+        warnings=[warning] if warning else [],
     )
