@@ -117,3 +117,110 @@ class Recording:
         from istlung.io import write_recording
 
         write_recording(self, path)
+
+    @classmethod
+    def from_arrays(cls, time_s, flow_l_s, fn2o, volume_l=None, *, meta: dict | None = None,
+                    period: float | None = None, fs: float | None = None) -> Recording:
+        """Build a validated Recording from arrays already in istlung's units.
+
+        Parameters
+        ----------
+        time_s : array_like, [s]
+            Sample times: 1-D, finite, strictly increasing.
+        flow_l_s : array_like, [L/s]
+            Mouth flow, positive on inspiration; NaN marks a gap.
+        fn2o : array_like, [fraction]
+            N2O concentration at the mouth; NaN marks a gap.
+        volume_l : array_like, optional, [L]
+            Volume; by default the running trapezoidal integral of flow from 0
+            (gaps in flow count as zero flow).
+        meta : dict, optional
+            Metadata (copied).
+        period : float, optional, [s]
+            Forcing period, stored as ``meta["period"]``.
+        fs : float, optional, [Hz]
+            Sampling rate, stored as ``meta["fs"]``.
+
+        Returns
+        -------
+        Recording
+            Arrays are float64 (not copied when they already are).
+
+        Raises
+        ------
+        IstlungError
+            Arrays not 1-D, of unequal length or empty, a time axis that is not
+            finite and strictly increasing, infinite values, bad period or fs.
+        """
+        from istlung.errors import fail
+
+        meta = dict(meta or {})
+        for name, value in (("period", period), ("fs", fs)):
+            if value is None:
+                continue
+            v = float(value)
+            if not np.isfinite(v) or v <= 0:
+                raise fail(name, value, "a positive finite number")
+            meta[name] = v
+        t, q, v, f = _checked_signals(time_s, flow_l_s, fn2o, volume_l, source="from_arrays",
+                                      where="index")
+        return cls(time_s=t, flow_l_s=q, volume_l=v, fn2o=f, meta=meta)
+
+
+def _checked_signals(time_s, flow_l_s, fn2o, volume_l=None, *, source: str, where: str):
+    """Validate the signals; return float64 (time, flow, volume, fn2o).
+
+    ``where`` names a position in messages: "data row" counts from 1,
+    "index" from 0. The volume is integrated from flow when None.
+    """
+    from istlung.errors import IstlungError
+
+    base = 1 if where == "data row" else 0
+    arrays = {}
+    for name, value in (("time", time_s), ("flow", flow_l_s), ("N2O", fn2o),
+                        ("volume", volume_l)):
+        if value is None:
+            continue
+        try:
+            a = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise IstlungError(f"{source}: {name} is not numeric") from None
+        if a.ndim != 1:
+            raise IstlungError(f"{source}: {name} must be 1-D, got shape {a.shape}")
+        arrays[name] = a
+    n = arrays["time"].size
+    for name, a in arrays.items():
+        if a.size != n:
+            raise IstlungError(f"{source}: {name} has {a.size} samples but time has {n}; "
+                               "every signal needs one value per sample")
+    if n == 0:
+        raise IstlungError(f"{source}: no samples")
+    t = arrays["time"]
+    bad = ~np.isfinite(t)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise IstlungError(f"{source}: time is missing or not finite at {where} {i + base}")
+    if n >= 2:
+        dt = np.diff(t)
+        nonpos = dt <= 0
+        if nonpos.any():
+            i = int(np.flatnonzero(nonpos)[0])
+            raise IstlungError(
+                f"{source}: time is not strictly increasing at {where} {i + 1 + base} "
+                f"({t[i]:g} s then {t[i + 1]:g} s)")
+        del dt, nonpos
+    for name in ("flow", "N2O", "volume"):
+        a = arrays.get(name)
+        if a is not None and np.isinf(a).any():
+            i = int(np.flatnonzero(np.isinf(a))[0])
+            raise IstlungError(f"{source}: {name} is infinite at {where} {i + base}; "
+                               "use NaN (an empty cell) for a gap")
+    q, f = arrays["flow"], arrays["N2O"]
+    v = arrays.get("volume")
+    if v is None:
+        v = np.empty_like(q)
+        v[0] = 0.0
+        if n >= 2:
+            q0 = np.nan_to_num(q)
+            np.cumsum(0.5 * (q0[1:] + q0[:-1]) * np.diff(t), out=v[1:])
+    return t, q, v, f

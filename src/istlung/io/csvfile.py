@@ -1,7 +1,12 @@
-"""The istlung CSV recording format.
+"""Text tables: the istlung CSV format and what laboratories export.
 
-Optional leading metadata lines ``# key: value`` (value as JSON or plain text),
-then the header ``time_s,flow_l_s,volume_l,fn2o`` and one row per sample.
+istlung writes optional leading metadata lines ``# key: value`` (value as JSON
+or plain text), then the header ``time_s,flow_l_s,volume_l,fn2o`` and one row
+per sample. It reads that and the usual exports: comma, semicolon, tab or
+space separated, decimal point or comma, free-text lines above the header, a
+units row under it, BOM and CRLF, LabChart text exports. The layout is found
+from the first 64 KB (:mod:`istlung.io.sniff`); the numbers are parsed by
+pandas' C parser, only the columns needed.
 """
 
 from __future__ import annotations
@@ -33,35 +38,160 @@ def write_csv(rec: Recording, path: str | PathLike) -> None:
         fh.write(buf.getvalue())
 
 
-def read_metadata_lines(path: Path) -> tuple[dict, int]:
-    """Parse the leading ``# key: value`` lines; return (meta, number of lines)."""
+def metadata_from_preamble(lines: list[str]) -> dict:
+    """Parse the ``# key: value`` lines of a preamble into a dict (JSON values)."""
     meta: dict = {}
-    n = 0
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        for line in fh:
-            if not line.startswith("#"):
-                break
-            n += 1
-            body = line[1:].strip()
-            if ":" in body:
-                k, v = body.split(":", 1)
-                meta[k.strip()] = decode(v)
-    return meta, n
+    for line in lines:
+        if not line.startswith("#"):
+            continue
+        body = line[1:].strip()
+        if ":" in body:
+            k, v = body.split(":", 1)
+            meta[k.strip()] = decode(v)
+    return meta
+
+
+TEXT_OPTIONS = ("delimiter", "decimal")
 
 
 def read_csv(path: str | PathLike, **options) -> Recording:
-    """Read a CSV recording; see :func:`istlung.io.tables.frame_to_recording` for options."""
-    import pandas as pd
+    """Read a text table; options as :func:`istlung.io.tables.frame_to_recording`.
 
-    from istlung.io.tables import frame_to_recording
+    Also ``delimiter`` (``','``, ``';'``, ``'tab'``, ``'whitespace'``) and
+    ``decimal`` (``'.'`` or ``','``) override the detection.
+    """
+    from istlung.io import columns as C
+    from istlung.io.sniff import WHITESPACE, sniff
+    from istlung.io.tables import TABLE_OPTIONS, build_recording, check_options, unit_options
 
     p = Path(path)
-    meta, nskip = read_metadata_lines(p)
+    options = check_options(options, TABLE_OPTIONS + TEXT_OPTIONS)
+    unit_options(options)
+    dec = options.pop("decimal")
+    if dec not in (None, ".", ","):
+        raise IstlungError(f"decimal {dec!r} is invalid: allowed are '.' and ','")
+    lay = sniff(p, delimiter=options.pop("delimiter"), decimal=dec)
+    meta = metadata_from_preamble(lay.preamble)
+    lab = lay.labchart
+    header = lay.header
+    if lab is not None:
+        found, units = C.map_columns(header, {**options, "time_col": options["time_col"]
+                                              if lab["time_column"] else None},
+                                     source=p.name, units_row=lay.units_row,
+                                     roles=C.ROLES if lab["time_column"] else C.ROLES[1:])
+        meta.setdefault("fs", 1.0 / lab["interval_s"])
+    else:
+        found, units = C.map_columns(header, options, source=p.name, units_row=lay.units_row)
+    warnings: list[str] = []
+    roles = [r for r, i in found.items() if i is not None]
+    idx = [found[r] for r in roles]
+    data = _parse(p, lay, roles, idx, header, warnings)
+    read = {
+        "format": "labchart" if lab else "text",
+        "encoding": lay.encoding,
+        "delimiter": "whitespace" if lay.delimiter == WHITESPACE else lay.delimiter,
+        "decimal": lay.decimal,
+        "header_line": lay.header_line + 1,
+        "header": header,
+        "units_row": lay.units_row if lab is None else None,
+        "preamble_lines": len(lay.preamble),
+        "preamble": [line[:200] for line in lay.preamble[:50]],
+        "warnings": warnings,
+    }
+    time_s = None
+    if lab is not None:
+        read["labchart"] = lab
+        if not lab["time_column"]:
+            n = next(iter(data.values())).size
+            time_s = np.arange(n, dtype=np.float64) * lab["interval_s"]
+        elif lab["time_format"] and lab["time_format"] != "StartOfBlock":
+            warnings.append(f"LabChart TimeFormat={lab['time_format']}: the time column is read "
+                            "as seconds")
+    ignored = [h for j, h in enumerate(header) if j not in idx]
+    return build_recording(data, {r: header[found[r]] for r in roles}, units, options,
+                           source=p.name, meta=meta, read=read, ignored=ignored, time_s=time_s)
+
+
+def _parse(p: Path, lay, roles: list[str], idx: list[int], header: list[str],
+           warnings: list[str]) -> dict:
+    """Parse the needed columns as float64 with pandas' C parser."""
+    import pandas as pd
+
+    from istlung.io.sniff import WHITESPACE
+
+    kw = dict(sep=lay.delimiter, decimal=lay.decimal, header=None, skiprows=lay.first_data_line,
+              usecols=idx, encoding=lay.encoding, engine="c", skip_blank_lines=True,
+              quotechar='"', skipinitialspace=lay.delimiter != WHITESPACE)
+    for r, i in zip(roles, idx, strict=True):
+        if i >= lay.n_fields:
+            raise IstlungError(
+                f"{p.name}: column {header[i]!r} ({r}) is field {i + 1} of the header but the "
+                f"data rows have {lay.n_fields} fields; check the delimiter "
+                "(delimiter=...) or the header")
     try:
-        frame = pd.read_csv(p, skiprows=nskip, skipinitialspace=True)
-    except pd.errors.EmptyDataError:
-        raise IstlungError(f"{p.name}: no header or data rows after the metadata") from None
-    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
-        raise IstlungError(f"{p.name}: not a readable CSV table ({exc})".replace("\n", " ")) \
-            from None
-    return frame_to_recording(frame, meta, source=p.name, **options)
+        frame = pd.read_csv(p, dtype=np.float64, **kw)
+    except ValueError as exc:
+        if isinstance(exc, pd.errors.EmptyDataError):
+            raise IstlungError(f"{p.name}: the table has a header but no data rows") from None
+        if isinstance(exc, pd.errors.ParserError):
+            raise IstlungError(f"{p.name}: not a readable table "
+                               f"({str(exc).strip()})".replace("\n", " ")) from None
+        frame = _parse_slow(p, lay, roles, idx, header, warnings, kw)
+    except UnicodeDecodeError as exc:
+        raise IstlungError(f"{p.name}: not readable as {lay.encoding} text ({exc.reason} at "
+                           f"byte {exc.start})") from None
+    if len(frame) == 0:
+        raise IstlungError(f"{p.name}: the table has a header but no data rows")
+    if _last_line_short(p, lay):
+        frame = frame.iloc[:-1]
+        warnings.append(f"the last line has fewer than {lay.n_fields} fields (a truncated "
+                        "export?) and was dropped")
+        if len(frame) == 0:
+            raise IstlungError(f"{p.name}: the table has a header but no complete data rows")
+    return {r: frame[i].to_numpy(dtype=np.float64, copy=False)
+            for r, i in zip(roles, idx, strict=True)}
+
+
+def _parse_slow(p, lay, roles, idx, header, warnings, kw):
+    """Re-read as text to name the first non-numeric cell (or a second LabChart block)."""
+    import pandas as pd
+
+    from istlung.io.sniff import LABCHART_KEYS
+    from istlung.io.tables import numeric_column
+
+    frame = pd.read_csv(p, dtype=str, keep_default_na=False, **kw)
+    if lay.labchart is not None:
+        first = frame[frame.columns[0]].astype(str)
+        block = first.str.startswith(LABCHART_KEYS)
+        if block.any():
+            k = int(np.flatnonzero(block.to_numpy())[0])
+            warnings.append(f"the LabChart export holds more than one block; only block 1 "
+                            f"({k} samples) was read, the next starts at data row {k + 1}")
+            frame = frame.iloc[:k]
+    out = {}
+    for i in idx:
+        col = frame[i].replace("", None)
+        out[i] = numeric_column(col, header[i], p.name, lay.decimal)
+    return pd.DataFrame(out)
+
+
+def _last_line_short(p: Path, lay) -> bool:
+    """True if the file's last non-empty line has fewer fields than the data rows."""
+    from istlung.io.sniff import _is_num, split_line
+
+    with open(p, "rb") as fh:
+        fh.seek(0, 2)
+        size = fh.tell()
+        fh.seek(max(0, size - 4096))
+        tail = fh.read()
+    enc = "utf-16" if lay.encoding == "utf-16" else lay.encoding
+    if enc == "utf-16":
+        return False
+    text = tail.decode(enc.replace("-sig", ""), errors="replace")
+    lines = [line for line in text.splitlines() if line.strip()]
+    if len(lines) < 2:
+        return False
+    cells = split_line(lines[-1], lay.delimiter)
+    if len(cells) >= lay.n_fields:
+        return False
+    return bool(cells) and _is_num(cells[0], lay.decimal)

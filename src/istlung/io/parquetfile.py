@@ -41,4 +41,5 @@ def read_parquet(path: str | PathLike, **options) -> Recording:
         raise IstlungError(f"{p.name}: not a readable Parquet file ({exc})") from None
     raw = (table.schema.metadata or {}).get(META_KEY)
     meta = json.loads(raw) if raw else {}
-    return frame_to_recording(table.to_pandas(), meta, source=p.name, **options)
+    return frame_to_recording(table.to_pandas(), meta, source=p.name, read={"format": "parquet"},
+                              **options)

@@ -1,107 +1,245 @@
-"""Turn a table read from a file into a validated Recording, with unit options."""
+"""Turn columns read from a file or table into a validated Recording, with units.
+
+Every reader (text, Parquet, DataFrame, EDF, WFDB, LabChart) ends here: the
+columns chosen for each role, the units the file states, and the options
+decide the conversion to istlung's units (s, L/s positive on inspiration, L,
+fraction), and what was decided is recorded in ``meta["read"]``.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from istlung.errors import IstlungError
-from istlung.recording import Recording
+from istlung.io import columns as C
+from istlung.recording import Recording, _checked_signals
 
+# kept for callers of the old module-level tables
 FLOW_UNITS = {"L/s": 1.0, "l/s": 1.0, "L/min": 1.0 / 60.0, "l/min": 1.0 / 60.0,
-              "mL/s": 1e-3, "ml/s": 1e-3}
+              "mL/s": 1e-3, "ml/s": 1e-3, "mL/min": 1e-3 / 60.0, "ml/min": 1e-3 / 60.0}
 CONCENTRATION_UNITS = {"fraction": 1.0, "percent": 0.01, "%": 0.01}
+
+COLUMN_OPTIONS = ("time_col", "flow_col", "volume_col", "fn2o_col")
+UNIT_OPTIONS = ("time_unit", "flow_unit", "volume_unit", "concentration", "inspiration_sign")
+TABLE_OPTIONS = COLUMN_OPTIONS + UNIT_OPTIONS
+
+
+def check_options(options: dict, allowed=TABLE_OPTIONS) -> dict:
+    """Reject unknown option names; fill the defaults (None; ``volume_col`` "auto")."""
+    unknown = [k for k in options if k not in allowed]
+    if unknown:
+        raise IstlungError(f"unknown reading option {unknown[0]!r}: allowed are "
+                           f"{', '.join(allowed)}")
+    out = {k: options.get(k) for k in allowed}
+    if "volume_col" in out and "volume_col" not in options:
+        out["volume_col"] = "auto"
+    return out
+
+
+def unit_options(options: dict) -> dict:
+    """Validate the unit options; return role -> canonical unit (only those given)."""
+    given = {}
+    for role, key in C.UNIT_OPTION.items():
+        value = options.get(key)
+        if value is not None:
+            given[role] = C.option_unit(role, value)
+    sign = options.get("inspiration_sign")
+    if sign is not None and sign not in (1, -1):
+        raise IstlungError(f"inspiration sign {sign!r} is invalid: allowed 1 or -1")
+    return given
 
 
 def frame_to_recording(frame, meta: dict | None = None, *, source: str = "recording",
-                       time_col: str = "time_s", flow_col: str = "flow_l_s",
-                       volume_col: str | None = "volume_l", fn2o_col: str = "fn2o",
-                       flow_unit: str = "L/s", concentration: str = "fraction",
-                       inspiration_sign: int = 1) -> Recording:
+                       read: dict | None = None, **options) -> Recording:
     """Validate a table of signals and convert it to a :class:`Recording`.
 
     Parameters
     ----------
     frame : pandas.DataFrame
-        The table as read.
+        The table as read; extra columns are ignored.
     meta : dict, optional
         Metadata from the file.
     source : str
-        File name for messages.
-    time_col, flow_col, volume_col, fn2o_col : str
-        Column names; ``volume_col`` may be absent from the file (volume is
-        then the running integral of flow, trapezoidal) or None.
-    flow_unit : {"L/s", "L/min", "mL/s"}
-        Unit of the flow column.
-    concentration : {"fraction", "percent"}
-        Unit of the concentration column.
-    inspiration_sign : {1, -1}
-        Sign of inspiratory flow in the file (istlung uses +1).
+        File name for messages and ``meta["source"]``.
+    read : dict, optional
+        What the file reader detected, merged into ``meta["read"]``.
+    time_col, flow_col, fn2o_col : str, optional
+        Column names; by default detected from the header (``time_s``,
+        ``Time (ms)``, ``Flow (L/min)``, ``V'``, ``N2O [%]``, ``FN2O`` ...).
+    volume_col : str or None, optional
+        Volume column; by default detected, and if there is none the volume is
+        the running (trapezoidal) integral of flow. None: ignore any volume
+        column and integrate.
+    time_unit : {"s", "ms", "min"}, optional
+        Default: from the header, else guessed from the sample interval.
+    flow_unit : {"L/s", "L/min", "mL/s", "mL/min"}, optional
+        Default: from the header or units row, else L/s.
+    volume_unit : {"L", "mL"}, optional
+        Default: from the header or units row, else the volume of the flow
+        unit (mL for mL/s and mL/min, otherwise L).
+    concentration : {"fraction", "percent"}, optional
+        Default: from the header or units row, else percent if the values
+        exceed 1 (a fraction cannot), else fraction.
+    inspiration_sign : {1, -1}, optional
+        Sign of inspiratory flow in the file (default 1, istlung's).
 
     Returns
     -------
     Recording
-        Flow in L/s positive on inspiration, concentration as a fraction.
-        Empty cells become NaN (left for the analysis to handle); time must be
-        finite and strictly increasing.
+        Time [s], flow [L/s] positive on inspiration, volume [L], N2O
+        [fraction]. Empty cells become NaN; time must be finite and strictly
+        increasing.
 
     Raises
     ------
     IstlungError
-        Missing columns, non-numeric cells, bad time axis, unknown units.
+        Missing or ambiguous columns, non-numeric cells, bad time axis,
+        unknown units.
     """
-    import pandas as pd
-
-    if flow_unit not in FLOW_UNITS:
-        raise IstlungError(f"flow unit {flow_unit!r} is invalid: allowed are L/s, L/min, mL/s")
-    if concentration not in CONCENTRATION_UNITS:
-        raise IstlungError(f"concentration unit {concentration!r} is invalid: allowed are "
-                           "fraction, percent")
-    if inspiration_sign not in (1, -1):
-        raise IstlungError(f"inspiration sign {inspiration_sign!r} is invalid: allowed 1 or -1")
-    cols = [str(c).strip() for c in frame.columns]
-    frame = frame.set_axis(cols, axis=1)
-    required = [time_col, flow_col, fn2o_col]
-    missing = [c for c in required if c not in cols]
-    if missing:
-        raise IstlungError(
-            f"{source}: missing column {missing[0]!r}; found columns {', '.join(cols) or '(none)'}"
-            f"; expected {', '.join(required)} (use the column options to map other names)"
-        )
+    options = check_options(options)
+    unit_options(options)
+    names = [str(c).strip() for c in frame.columns]
+    if frame.shape[1] == 0:
+        raise IstlungError(f"{source}: the table has no columns; expected time, flow and N2O")
+    found, file_units = C.map_columns(names, options, source=source)
     if len(frame) == 0:
         raise IstlungError(f"{source}: the table has a header but no data rows")
-    arrays = {}
-    use_volume = volume_col is not None and volume_col in cols
-    for name in required + ([volume_col] if use_volume else []):
-        col = frame[name]
-        num = pd.to_numeric(col, errors="coerce")
-        bad = num.isna() & col.notna() & (col.astype(str).str.strip() != "")
-        if bad.any():
-            i = int(np.flatnonzero(bad.to_numpy())[0])
-            raise IstlungError(
-                f"{source}: column {name!r} has a non-numeric cell {str(col.iloc[i])!r} at data "
-                f"row {i + 1}; every cell must be a number (empty cells are read as gaps)"
-            )
-        arrays[name] = num.to_numpy(dtype=float)
-    t = arrays[time_col]
-    if not np.all(np.isfinite(t)):
-        i = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise IstlungError(f"{source}: time is missing or not finite at data row {i + 1}")
-    if t.size >= 2:
-        dt = np.diff(t)
-        if np.any(dt <= 0):
-            i = int(np.flatnonzero(dt <= 0)[0])
-            raise IstlungError(
-                f"{source}: time is not strictly increasing at data row {i + 2} "
-                f"({t[i]:g} s then {t[i + 1]:g} s)"
-            )
-    flow = arrays[flow_col] * FLOW_UNITS[flow_unit] * inspiration_sign
-    fn2o = arrays[fn2o_col] * CONCENTRATION_UNITS[concentration]
-    if use_volume:
-        vol = arrays[volume_col] * (FLOW_UNITS[flow_unit] if flow_unit != "L/min" else 1.0)
-        vol = vol * inspiration_sign
-    else:
-        f0 = np.nan_to_num(flow)
-        vol = np.concatenate([[0.0], np.cumsum(0.5 * (f0[1:] + f0[:-1]) * np.diff(t))])
+    data = {}
+    for role, i in found.items():
+        if i is not None:
+            data[role] = numeric_column(frame.iloc[:, i], names[i], source)
+    return build_recording(data, {r: names[i] for r, i in found.items() if i is not None},
+                           file_units, options, source=source, meta=meta, read=read,
+                           ignored=[n for j, n in enumerate(names) if j not in found.values()])
+
+
+def numeric_column(col, name: str, source: str, decimal: str = ".") -> np.ndarray:
+    """A column as float64; IstlungError naming the first non-numeric cell."""
+    import pandas as pd
+
+    if col.dtype == np.float64:
+        return col.to_numpy()
+    if col.dtype.kind in "iufb":
+        return col.to_numpy(dtype=np.float64)
+    text = col.astype(str).str.strip()
+    if decimal == ",":
+        text = text.str.replace(",", ".", regex=False)
+    num = pd.to_numeric(text.where(col.notna(), None), errors="coerce")
+    bad = num.isna() & col.notna() & (text != "") & (text.str.lower() != "nan")
+    if bad.any():
+        i = int(np.flatnonzero(bad.to_numpy())[0])
+        raise IstlungError(
+            f"{source}: column {name!r} has a non-numeric cell {str(col.iloc[i])!r} at data "
+            f"row {i + 1}; every cell must be a number (empty cells are read as gaps)")
+    return num.to_numpy(dtype=np.float64)
+
+
+def _resolve_units(data: dict, file_units: dict, given: dict, source: str):
+    """role -> (unit, source of the unit, note or None)."""
+    out = {}
+    for role in data:
+        if role in given:
+            out[role] = (given[role], "option", None)
+        elif role in file_units:
+            out[role] = (file_units[role][0], file_units[role][1], None)
+    if "time" not in out:
+        t = data["time"]
+        dt = float(np.median(np.diff(t[:20001]))) if t.size >= 2 else 0.0
+        if 1.0 <= dt <= 100.0:
+            out["time"] = ("ms", "guess",
+                           f"time read in ms: the column gives no unit and its median sample "
+                           f"interval is {dt:g}, which in ms is {1000.0 / dt:g} Hz (in s it "
+                           f"would be {1.0 / dt:g} Hz); give time_unit='s' if it is in seconds")
+        else:
+            out["time"] = ("s", "default", None)
+    if "flow" not in out:
+        out["flow"] = ("L/s", "default", None)
+    if "volume" in data and "volume" not in out:
+        out["volume"] = ("mL" if out["flow"][0].startswith("mL") else "L", "default", None)
+    if "fn2o" not in out:
+        f = data["fn2o"]
+        finite = f[np.isfinite(f)]
+        if finite.size and float(np.max(finite)) > 1.0 and \
+                float(np.quantile(finite, 0.95)) > 1.0:
+            out["fn2o"] = ("percent", "guess",
+                           f"N2O read in percent: the column gives no unit and its values reach "
+                           f"{float(np.max(finite)):g}, impossible for a fraction; give "
+                           "concentration='fraction' to refuse this")
+        else:
+            out["fn2o"] = ("fraction", "default", None)
+    return out
+
+
+def build_recording(data: dict, names: dict, file_units: dict, options: dict, *,
+                    source: str, meta: dict | None = None, read: dict | None = None,
+                    ignored: list | None = None, time_s: np.ndarray | None = None
+                    ) -> Recording:
+    """Convert role arrays in file units into a Recording and record what was done.
+
+    Parameters
+    ----------
+    data : dict
+        role -> float64 array in the file's units (``time`` may be absent if
+        ``time_s`` is given).
+    names : dict
+        role -> column name or channel label as in the file.
+    file_units : dict
+        role -> (canonical unit, where it was found) for units the file states.
+    options : dict
+        The reading options (see :func:`frame_to_recording`).
+    source : str
+        File name.
+    meta, read : dict, optional
+        Metadata from the file; detection notes of the reader.
+    ignored : list of str, optional
+        Columns not used.
+    time_s : ndarray, optional
+        Time axis [s] built by the reader (EDF, WFDB).
+    """
+    given = unit_options(options)
+    if time_s is not None:
+        data = {"time": time_s, **data}
+        file_units = {"time": ("s", "header"), **file_units}
+        given.pop("time", None)
+    units = _resolve_units(data, file_units, given, source)
+    read = dict(read or {})
+    warnings = list(read.get("warnings", []))
+    for role in data:
+        note = units[role][2]
+        if note:
+            warnings.append(note)
+    t = data["time"]
+    tf = C.TIME_UNITS[units["time"][0]]
+    if tf != 1.0:
+        t = t * tf
+    flow = data["flow"]
+    sign = options.get("inspiration_sign")
+    scale = C.FLOW_UNITS[units["flow"][0]] * (1 if sign is None else sign)
+    if scale != 1.0:
+        flow = flow * scale
+    fn2o = data["fn2o"]
+    cf = C.CONCENTRATION_UNITS[units["fn2o"][0]]
+    if cf != 1.0:
+        fn2o = fn2o * cf
+    vol = data.get("volume")
+    if vol is not None:
+        vscale = C.VOLUME_UNITS[units["volume"][0]] * (1 if sign is None else sign)
+        if vscale != 1.0:
+            vol = vol * vscale
+    t, flow, vol, fn2o = _checked_signals(t, flow, fn2o, vol, source=source, where="data row")
     meta = dict(meta or {})
-    meta.setdefault("source", source)
+    meta["source"] = source
+    read.update({
+        "columns": {r: names.get(r) for r in C.ROLES},
+        "units": {r: {"unit": units[r][0], "source": units[r][1]} for r in units},
+        "inspiration_sign": {"value": 1 if sign is None else int(sign),
+                             "source": "default" if sign is None else "option"},
+        "volume": "column" if "volume" in data else "integrated from flow",
+        "ignored_columns": list(ignored or []),
+        "rows": int(t.size),
+        "warnings": warnings,
+    })
+    if "volume" not in data:
+        read["units"]["volume"] = {"unit": "L", "source": "integrated"}
+    meta["read"] = read
     return Recording(time_s=t, flow_l_s=flow, volume_l=vol, fn2o=fn2o, meta=meta)

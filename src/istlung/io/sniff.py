@@ -1,0 +1,255 @@
+"""Find the layout of a text export from its first few kilobytes.
+
+Encoding (UTF-8 with or without BOM, UTF-16 with BOM, else Latin-1), line ends,
+delimiter (comma, semicolon, tab, whitespace), decimal mark (point or comma),
+free-text preamble lines, the header line, an optional units row under it, and
+whether the file is a LabChart text export.
+"""
+
+from __future__ import annotations
+
+import codecs
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from istlung.errors import IstlungError
+from istlung.io import columns
+
+SAMPLE_BYTES = 64 * 1024
+WHITESPACE = r"\s+"
+# (delimiter, decimal) pairs in order of preference on a tie
+_CANDIDATES = ((",", "."), (";", "."), ("\t", "."), (";", ","), ("\t", ","),
+               (WHITESPACE, "."), (WHITESPACE, ","))
+_NAN = {"nan", "na", "n/a", "-", "--", "*", "null", "none", "inf", "-inf", "+inf"}
+_NUM = {d: re.compile(r"^[+-]?(\d+(" + re.escape(d) + r"\d*)?|" + re.escape(d)
+                      + r"\d+)([eE][+-]?\d+)?$") for d in (".", ",")}
+LABCHART_KEYS = ("Interval=", "ChannelTitle=", "UnitName=", "TimeFormat=", "ExcelDateTime=",
+                 "DateFormat=", "Range=", "TopValue=", "BottomValue=")
+
+
+@dataclass
+class Layout:
+    """What :func:`sniff` found; line numbers are 0-based physical lines."""
+
+    encoding: str
+    delimiter: str
+    decimal: str
+    header_line: int
+    header: list[str]
+    units_row: list[str] | None
+    first_data_line: int
+    n_fields: int
+    preamble: list[str] = field(default_factory=list)
+    labchart: dict | None = None
+
+
+def read_sample(path: Path) -> tuple[str, str, bool]:
+    """Return (decoded text of the first bytes, encoding, whole file read)."""
+    with open(path, "rb") as fh:
+        raw = fh.read(SAMPLE_BYTES)
+        whole = len(fh.read(1)) == 0
+    if raw.startswith(codecs.BOM_UTF8):
+        enc = "utf-8-sig"
+    elif raw.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
+        enc = "utf-16"
+    else:
+        enc = "utf-8"
+    if b"\x00" in raw and enc != "utf-16":
+        raise IstlungError(f"{path.name}: not a text file (it holds binary data); allowed are "
+                           "text tables (.csv .tsv .txt .dat), Parquet, EDF and WFDB")
+    try:
+        text = raw.decode(enc, errors="strict")
+    except UnicodeDecodeError as exc:
+        if enc == "utf-8" and exc.start >= len(raw) - 4 and not whole:
+            text = raw[:exc.start].decode(enc)  # a character cut by the sample's end
+        elif enc == "utf-8":
+            enc = "latin-1"
+            text = raw.decode(enc)
+        else:
+            raise IstlungError(f"{path.name}: not readable as {enc} text") from None
+    if enc == "utf-16":
+        text = text.lstrip("\ufeff")
+    return text, enc, whole
+
+
+def _is_num(cell: str, dec: str) -> bool:
+    return bool(_NUM[dec].match(cell))
+
+
+def split_line(line: str, delim: str) -> list[str]:
+    if delim == WHITESPACE:
+        return line.split()
+    return [c.strip().strip('"') for c in line.split(delim)]
+
+
+def _row_kind(cells: list[str], dec: str) -> tuple[bool, int]:
+    """(is a data row, number of numeric cells)."""
+    nnum = nbad = 0
+    for c in cells:
+        if not c or c.lower() in _NAN:
+            continue
+        if _is_num(c, dec):
+            nnum += 1
+        else:
+            nbad += 1
+    first = cells[0] if cells else ""
+    return (nnum >= 2 and nbad <= 1 and _is_num(first, dec)), nnum
+
+
+def sniff(path: Path, *, delimiter: str | None = None, decimal: str | None = None) -> Layout:
+    """Detect the layout of the text table at ``path`` (first 64 KB only).
+
+    Raises
+    ------
+    IstlungError
+        Empty file, no numeric rows, no header line above them.
+    """
+    text, enc, whole = read_sample(path)
+    lines = text.splitlines()
+    if not whole and lines:
+        lines = lines[:-1]  # the sample may cut the last line
+    if not any(line.strip() for line in lines):
+        raise IstlungError(f"{path.name}: the file is empty; expected a header line naming "
+                           "the columns and one row of numbers per sample")
+    if sum(line.startswith(LABCHART_KEYS) for line in lines[:40]) >= 3:
+        return _labchart(path, lines, enc, decimal)
+    if delimiter is not None or decimal is not None:
+        cands = [(d if delimiter is None else _delim_option(delimiter),
+                  c if decimal is None else decimal)
+                 for d, c in _CANDIDATES]
+        cands = list(dict.fromkeys(c for c in cands if c[0] != "," or c[1] != ","))
+    else:
+        cands = list(_CANDIDATES)
+    best = None
+    for delim, dec in cands:
+        kinds = [_row_kind(split_line(line, delim), dec) if line.strip() else (False, 0)
+                 for line in lines]
+        ndata = sum(k[0] for k in kinds)
+        width = sorted(k[1] for k in kinds if k[0])
+        score = (ndata, width[len(width) // 2] if width else 0)
+        if best is None or score > best[0]:
+            best = (score, delim, dec, kinds)
+    (ndata, _), delim, dec, kinds = best
+    if ndata == 0:
+        text_lines = [i for i, line in enumerate(lines)
+                      if line.strip() and not line.startswith("#")]
+        if text_lines and whole and max(len(split_line(lines[text_lines[-1]], d))
+                                        for d, _ in _CANDIDATES) >= 2:
+            raise IstlungError(f"{path.name}: the table has a header (line "
+                               f"{text_lines[-1] + 1}) but no data rows")
+        raise IstlungError(
+            f"{path.name}: no rows of numbers found (looked for comma, semicolon, tab or "
+            "space separated values with a decimal point or comma); expected a header line "
+            "and one row of numbers per sample")
+    first = _first_run(kinds)
+    above = [i for i in range(first) if lines[i].strip()]
+    if not above:
+        raise IstlungError(
+            f"{path.name}: no header line above the first row of numbers (line {first + 1}); "
+            "add a line naming the columns, e.g. Time (s),Flow (L/s),N2O (%)")
+    n_fields = _modal_width(lines, kinds, delim, first)
+    hdr_i = above[-1]
+    header = split_line(lines[hdr_i], delim)
+    units_row = None
+    if len(above) >= 2 and _looks_like_units(header):
+        prev = split_line(lines[above[-2]], delim)
+        if abs(len(prev) - len(header)) <= 1 and not _looks_like_units(prev):
+            units_row, hdr_i, header = header, above[-2], prev
+    preamble = [lines[i] for i in range(hdr_i) if lines[i].strip()]
+    return Layout(encoding=enc, delimiter=delim, decimal=dec, header_line=hdr_i, header=header,
+                  units_row=units_row, first_data_line=first, n_fields=n_fields,
+                  preamble=preamble)
+
+
+def _delim_option(value: str) -> str:
+    names = {"comma": ",", "semicolon": ";", "tab": "\t", "\\t": "\t", "space": WHITESPACE,
+             "whitespace": WHITESPACE, " ": WHITESPACE}
+    value = names.get(value, value)
+    if value not in (",", ";", "\t", WHITESPACE):
+        raise IstlungError(f"delimiter {value!r} is invalid: allowed are ',', ';', 'tab', "
+                           "'whitespace'")
+    return value
+
+
+def _first_run(kinds) -> int:
+    """First line of the first run of data rows (three in a row, or all there are)."""
+    data = [i for i, k in enumerate(kinds) if k[0]]
+    need = min(3, len(data))
+    for j in range(len(data) - need + 1):
+        if data[j + need - 1] - data[j] == need - 1:
+            return data[j]
+    return data[0]
+
+
+def _modal_width(lines, kinds, delim, first) -> int:
+    widths: dict[int, int] = {}
+    for i in range(first, len(lines)):
+        if kinds[i][0]:
+            n = len(split_line(lines[i], delim))
+            widths[n] = widths.get(n, 0) + 1
+    return max(widths, key=lambda n: (widths[n], n))
+
+
+def _looks_like_units(cells: list[str]) -> bool:
+    """True if every non-empty cell parses as a unit of some role (a units row)."""
+    seen = 0
+    for c in cells:
+        c = c.strip().strip("()[]{}")
+        if not c:
+            continue
+        sq = columns._squash(c)
+        if not any(sq in s for s in columns._SPELLINGS.values()) and sq not in (
+                "ppm", "mmhg", "kpa", "cmh2o", "hpa", "v", "mv", "*", "a.u.", "au"):
+            return False
+        seen += 1
+    return seen >= 2
+
+
+def _labchart(path: Path, lines: list[str], enc: str, decimal: str | None) -> Layout:
+    """Layout of a LabChart text export (tab-delimited, ``Key=`` header block)."""
+    info: dict = {}
+    i = 0
+    while i < len(lines) and (not lines[i].strip() or "=" in lines[i].split("\t", 1)[0]):
+        line = lines[i]
+        if line.strip():
+            key, _, rest = line.partition("=")
+            info[key.strip()] = [c.strip() for c in rest.split("\t")[1:]] if "\t" in rest \
+                else [rest.strip()]
+        i += 1
+    if "ChannelTitle" not in info:
+        raise IstlungError(f"{path.name}: LabChart text export without a ChannelTitle= line; "
+                           "export with channel titles")
+    if i >= len(lines):
+        raise IstlungError(f"{path.name}: LabChart text export without data rows")
+    titles = info["ChannelTitle"]
+    units = info.get("UnitName", [""] * len(titles))
+    dec = decimal
+    if dec is None:
+        cells = lines[i].split("\t")
+        dec = "," if all(_is_num(c.strip(), ",") for c in cells[:2] if c.strip()) and \
+            any("," in c for c in cells) else "."
+    first_cells = [c.strip() for c in lines[i].split("\t")]
+    nnum = sum(_is_num(c, dec) for c in first_cells if c)
+    has_time = nnum >= len(titles) + 1
+    interval = info.get("Interval", [""])[0]
+    m = re.match(r"^\s*([0-9.,eE+-]+)\s*(\w+)?", interval)
+    if not m:
+        raise IstlungError(f"{path.name}: LabChart export without a readable Interval= line "
+                           f"({interval!r}); expected e.g. 'Interval=\\t0.01 s'")
+    value = float(m.group(1).replace(",", "."))
+    iunit = (m.group(2) or "s").lower()
+    scale = {"s": 1.0, "ms": 1e-3, "min": 60.0}.get(iunit)
+    if scale is None or value <= 0:
+        raise IstlungError(f"{path.name}: LabChart Interval= {interval!r} is invalid: expected a "
+                           "positive interval in s, ms or min")
+    header = (["Time"] if has_time else []) + titles
+    unit_cells = ([""] if has_time else []) + [u if u != "*" else "" for u in units]
+    fmt = info.get("TimeFormat", [""])[0]
+    lab = {"interval_s": value * scale, "channels": titles, "units": units,
+           "time_column": has_time, "time_format": fmt,
+           "excel_date_time": info.get("ExcelDateTime", [None])[-1]}
+    preamble = [line for line in lines[:i] if line.strip()]
+    return Layout(encoding=enc, delimiter="\t", decimal=dec, header_line=i - 1, header=header,
+                  units_row=unit_cells, first_data_line=i, n_fields=len(first_cells),
+                  preamble=preamble, labchart=lab)
