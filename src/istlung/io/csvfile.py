@@ -79,6 +79,10 @@ def read_csv(path: str | PathLike, **options) -> Recording:
                                               if lab["time_column"] else None},
                                      source=p.name, units_row=lay.units_row,
                                      roles=C.ROLES if lab["time_column"] else C.ROLES[1:])
+        units = {r: (u, "header") for r, (u, _) in units.items()}
+        if found.get("time") is not None and "time" not in units:
+            # the time column is in the unit of the Interval= line
+            units["time"] = (lab["interval_unit"], "header")
         meta.setdefault("fs", 1.0 / lab["interval_s"])
     else:
         found, units = C.map_columns(header, options, source=p.name, units_row=lay.units_row)

@@ -246,7 +246,7 @@ def _labchart(path: Path, lines: list[str], enc: str, decimal: str | None) -> La
     header = (["Time"] if has_time else []) + titles
     unit_cells = ([""] if has_time else []) + [u if u != "*" else "" for u in units]
     fmt = info.get("TimeFormat", [""])[0]
-    lab = {"interval_s": value * scale, "channels": titles, "units": units,
+    lab = {"interval_s": value * scale, "interval_unit": iunit, "channels": titles, "units": units,
            "time_column": has_time, "time_format": fmt,
            "excel_date_time": info.get("ExcelDateTime", [None])[-1]}
     preamble = [line for line in lines[:i] if line.strip()]

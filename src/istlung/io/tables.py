@@ -199,7 +199,7 @@ def build_recording(data: dict, names: dict, file_units: dict, options: dict, *,
     given = unit_options(options)
     if time_s is not None:
         data = {"time": time_s, **data}
-        file_units = {"time": ("s", "header"), **file_units}
+        file_units = {"time": ("s", "sample_rate"), **file_units}
         given.pop("time", None)
     units = _resolve_units(data, file_units, given, source)
     read = dict(read or {})
@@ -243,3 +243,66 @@ def build_recording(data: dict, names: dict, file_units: dict, options: dict, *,
         read["units"]["volume"] = {"unit": "L", "source": "integrated"}
     meta["read"] = read
     return Recording(time_s=t, flow_l_s=flow, volume_l=vol, fn2o=fn2o, meta=meta)
+
+
+def channels_to_recording(labels: list[str], dims: list[str], rates: list[float], load,
+                          options: dict, *, source: str, meta: dict, read: dict) -> Recording:
+    """Build a Recording from the channels of a biosignal file (EDF, WFDB).
+
+    Parameters
+    ----------
+    labels, dims : list of str
+        Channel labels and physical dimensions (units) as in the file.
+    rates : list of float, [Hz]
+        Sampling rate of each channel.
+    load : callable
+        ``load(k)`` returns channel ``k`` as a float64 array in its unit.
+    options : dict
+        Reading options; ``time_col`` and ``time_unit`` do not apply (the time
+        axis comes from the flow channel's sampling rate).
+
+    Notes
+    -----
+    Channels sampled at another rate than flow are interpolated linearly onto
+    the flow's sample times (NaN past their last sample), and ``meta["read"]``
+    says so.
+    """
+    options = check_options(options)
+    for key in ("time_col", "time_unit"):
+        if options.get(key) is not None:
+            raise IstlungError(f"{source}: option {key} does not apply to {read['format']} "
+                               "files (time comes from the sampling rate)")
+    found, file_units = C.map_columns(labels, options, source=source, units_row=dims,
+                                      roles=C.ROLES[1:])
+    file_units = {r: (u, "header") for r, (u, _) in file_units.items()}
+    kflow = found["flow"]
+    fs = float(rates[kflow])
+    if not np.isfinite(fs) or fs <= 0:
+        raise IstlungError(f"{source}: channel {labels[kflow]!r} has sampling rate {fs:g} Hz; "
+                           "expected a positive rate")
+    data = {"flow": np.asarray(load(kflow), dtype=np.float64)}
+    n = data["flow"].size
+    t = np.arange(n, dtype=np.float64) / fs
+    warnings = list(read.get("warnings", []))
+    resampled = {}
+    for role in ("volume", "fn2o"):
+        k = found.get(role)
+        if k is None:
+            continue
+        y = np.asarray(load(k), dtype=np.float64)
+        rk = float(rates[k])
+        if rk == fs and y.size == n:
+            data[role] = y
+            continue
+        tk = np.arange(y.size, dtype=np.float64) / rk
+        data[role] = np.interp(t, tk, y, right=np.nan)
+        resampled[role] = {"channel": labels[k], "from_hz": rk, "to_hz": fs}
+        warnings.append(f"channel {labels[k]!r} ({rk:g} Hz) was interpolated linearly onto the "
+                        f"flow channel's {fs:g} Hz sample times")
+    read = {**read, "warnings": warnings, "fs": fs, "resampled": resampled,
+            "channels": list(labels)}
+    meta = {**meta, "fs": fs}
+    return build_recording(data, {r: labels[k] for r, k in found.items() if k is not None},
+                           file_units, options, source=source, meta=meta, read=read,
+                           ignored=[lab for j, lab in enumerate(labels)
+                                    if j not in found.values()], time_s=t)

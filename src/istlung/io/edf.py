@@ -1,0 +1,67 @@
+"""EDF and EDF+ recordings, read with the optional library ``edfio``.
+
+Channels are chosen by label (``Flow``, ``N2O`` ...) like the columns of a
+table; the physical dimension of each signal is its unit. Needs the optional
+extra ``pip install 'istlung[formats]'``.
+"""
+
+from __future__ import annotations
+
+from os import PathLike
+from pathlib import Path
+
+from istlung.errors import IstlungError
+from istlung.recording import Recording
+
+INSTALL = "pip install 'istlung[formats]'"
+
+
+def read_edf(path: str | PathLike, **options) -> Recording:
+    """Read an EDF/EDF+ file; options as :func:`istlung.io.read_recording`.
+
+    Parameters
+    ----------
+    path : str or path-like
+        ``.edf`` file (EDF or continuous EDF+).
+    **options
+        ``flow_col``, ``volume_col``, ``fn2o_col`` (channel labels), unit
+        options and ``inspiration_sign``.
+
+    Returns
+    -------
+    Recording
+        Time from the flow channel's sampling rate [s], starting at 0.
+
+    Raises
+    ------
+    IstlungError
+        ``edfio`` not installed, unreadable or discontinuous file, channels
+        missing or ambiguous.
+    """
+    try:
+        import edfio
+    except ImportError:
+        raise IstlungError(f"reading EDF needs the optional extra: {INSTALL}") from None
+    from istlung.io.tables import channels_to_recording
+
+    p = Path(path)
+    try:
+        edf = edfio.read_edf(p)
+    except Exception as exc:  # edfio raises ValueError, OSError, struct errors ...
+        raise IstlungError(f"{p.name}: not a readable EDF file ({exc})".replace("\n", " ")) \
+            from None
+    if not getattr(edf, "is_continuous", True):
+        raise IstlungError(f"{p.name}: discontinuous EDF+ (EDF+D) is not supported; export "
+                           "the recording as one continuous segment")
+    signals = list(edf.signals)
+    meta: dict = {}
+    try:
+        meta["start"] = edf.startdatetime.isoformat()
+    except Exception:  # anonymised or missing start date
+        pass
+    read = {"format": "edf", "warnings": []}
+    return channels_to_recording([s.label.strip() for s in signals],
+                                 [s.physical_dimension.strip() for s in signals],
+                                 [float(s.sampling_frequency) for s in signals],
+                                 lambda k: signals[k].data, options, source=p.name, meta=meta,
+                                 read=read)
