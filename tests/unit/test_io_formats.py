@@ -573,3 +573,12 @@ def test_simulated_recording_still_round_trips(tmp_path):
     # a re-written file carries the old read record, which the new read replaces
     back.to_csv(tmp_path / "s2.csv")
     assert read_recording(tmp_path / "s2.csv").meta["read"]["rows"] == len(rec)
+
+
+def test_units_row_with_an_unknown_unit(tmp_path):
+    text = _table({"Time": T, "Flow": FLOW, "N2O": FN2O * 100, "HR": CO2},
+                  units=["(s)", "(L/s)", "(%)", "(beats)"])
+    rec = read_recording(_write(tmp_path / "u.csv", text))
+    _check(rec)
+    assert rec.meta["read"]["header"] == ["Time", "Flow", "N2O", "HR"]
+    assert rec.meta["read"]["units"]["fn2o"] == {"unit": "percent", "source": "units_row"}

@@ -5,7 +5,7 @@ or plain text), then the header ``time_s,flow_l_s,volume_l,fn2o`` and one row
 per sample. It reads that and the usual exports: comma, semicolon, tab or
 space separated, decimal point or comma, free-text lines above the header, a
 units row under it, BOM and CRLF, LabChart text exports. The layout is found
-from the first 64 KB (:mod:`istlung.io.sniff`); the numbers are parsed by
+from the first 32 KB (:mod:`istlung.io.sniff`); the numbers are parsed by
 pandas' C parser, only the columns needed.
 """
 
@@ -121,11 +121,10 @@ def _parse(p: Path, lay, roles: list[str], idx: list[int], header: list[str],
     """Parse the needed columns as float64 with pandas' C parser."""
     import pandas as pd
 
-    from istlung.io.sniff import WHITESPACE
-
+    # pandas' C parser is fastest without usecols, names or skipinitialspace: read every
+    # column, needed ones as float64; rows with extra fields need usecols (slower).
     kw = dict(sep=lay.delimiter, decimal=lay.decimal, header=None, skiprows=lay.first_data_line,
-              usecols=idx, encoding=lay.encoding, engine="c", skip_blank_lines=True,
-              quotechar='"', skipinitialspace=lay.delimiter != WHITESPACE)
+              encoding=lay.encoding, engine="c", skip_blank_lines=True, quotechar='"')
     for r, i in zip(roles, idx, strict=True):
         if i >= lay.n_fields:
             raise IstlungError(
@@ -133,13 +132,18 @@ def _parse(p: Path, lay, roles: list[str], idx: list[int], header: list[str],
                 f"data rows have {lay.n_fields} fields; check the delimiter "
                 "(delimiter=...) or the header")
     try:
-        frame = pd.read_csv(p, dtype=np.float64, **kw)
+        try:
+            frame = pd.read_csv(p, dtype=dict.fromkeys(idx, np.float64), **kw)
+        except pd.errors.ParserError:
+            kw["usecols"] = idx
+            frame = pd.read_csv(p, dtype=np.float64, **kw)
     except ValueError as exc:
         if isinstance(exc, pd.errors.EmptyDataError):
             raise IstlungError(f"{p.name}: the table has a header but no data rows") from None
         if isinstance(exc, pd.errors.ParserError):
             raise IstlungError(f"{p.name}: not a readable table "
                                f"({str(exc).strip()})".replace("\n", " ")) from None
+        kw["usecols"] = sorted(set(idx) | {0})
         frame = _parse_slow(p, lay, roles, idx, header, warnings, kw)
     except UnicodeDecodeError as exc:
         raise IstlungError(f"{p.name}: not readable as {lay.encoding} text ({exc.reason} at "
@@ -165,7 +169,7 @@ def _parse_slow(p, lay, roles, idx, header, warnings, kw):
 
     frame = pd.read_csv(p, dtype=str, keep_default_na=False, **kw)
     if lay.labchart is not None:
-        first = frame[frame.columns[0]].astype(str)
+        first = frame[0].astype(str)
         block = first.str.startswith(LABCHART_KEYS)
         if block.any():
             k = int(np.flatnonzero(block.to_numpy())[0])

@@ -16,7 +16,8 @@ from pathlib import Path
 from istlung.errors import IstlungError
 from istlung.io import columns
 
-SAMPLE_BYTES = 64 * 1024
+SAMPLE_BYTES = 32 * 1024
+MAX_LINES = 300  # lines of the sample scored per candidate layout
 WHITESPACE = r"\s+"
 # (delimiter, decimal) pairs in order of preference on a tie
 _CANDIDATES = ((",", "."), (";", "."), ("\t", "."), (";", ","), ("\t", ","),
@@ -98,7 +99,7 @@ def _row_kind(cells: list[str], dec: str) -> tuple[bool, int]:
 
 
 def sniff(path: Path, *, delimiter: str | None = None, decimal: str | None = None) -> Layout:
-    """Detect the layout of the text table at ``path`` (first 64 KB only).
+    """Detect the layout of the text table at ``path`` (first 32 KB, at most 300 lines).
 
     Raises
     ------
@@ -109,6 +110,7 @@ def sniff(path: Path, *, delimiter: str | None = None, decimal: str | None = Non
     lines = text.splitlines()
     if not whole and lines:
         lines = lines[:-1]  # the sample may cut the last line
+    lines = lines[:MAX_LINES]
     if not any(line.strip() for line in lines):
         raise IstlungError(f"{path.name}: the file is empty; expected a header line naming "
                            "the columns and one row of numbers per sample")
@@ -192,18 +194,20 @@ def _modal_width(lines, kinds, delim, first) -> int:
 
 
 def _looks_like_units(cells: list[str]) -> bool:
-    """True if every non-empty cell parses as a unit of some role (a units row)."""
-    seen = 0
+    """True if the cells read as a units row: two or more units, at most one other cell."""
+    seen = other = 0
     for c in cells:
         c = c.strip().strip("()[]{}")
         if not c:
             continue
         sq = columns._squash(c)
-        if not any(sq in s for s in columns._SPELLINGS.values()) and sq not in (
-                "ppm", "mmhg", "kpa", "cmh2o", "hpa", "v", "mv", "*", "a.u.", "au"):
-            return False
-        seen += 1
-    return seen >= 2
+        if any(sq in s for s in columns._SPELLINGS.values()) or sq in (
+                "ppm", "mmhg", "kpa", "cmh2o", "hpa", "v", "mv", "*", "a.u.", "au", "degc",
+                "°c", "bpm", "1/min", "mbar", "pa"):
+            seen += 1
+        else:
+            other += 1
+    return seen >= 2 and other <= 1
 
 
 def _labchart(path: Path, lines: list[str], enc: str, decimal: str | None) -> Layout:
