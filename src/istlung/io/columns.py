@@ -61,7 +61,7 @@ _BRACKETED = re.compile(r"^(?P<name>.*?)\s*[\(\[\{<](?P<unit>[^\)\]\}>]*)[\)\]\}
 
 def _squash(unit: str) -> str:
     """Lower-case a unit and write it in one spelling: ``L·min⁻¹`` -> ``l/min``."""
-    u = unit.strip().lower().replace("µ", "u").replace("μ", "u")
+    u = unit.strip().strip("()[]{}").strip().lower().replace("µ", "u").replace("μ", "u")
     u = re.sub(r"litres?|liters?", "l", u)
     u = re.sub(r"\bsecs?\b|\bseconds?\b", "s", u)
     u = re.sub(r"\bminutes?\b|\bmins\b", "min", u)
