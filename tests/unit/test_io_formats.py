@@ -582,3 +582,43 @@ def test_units_row_with_an_unknown_unit(tmp_path):
     _check(rec)
     assert rec.meta["read"]["header"] == ["Time", "Flow", "N2O", "HR"]
     assert rec.meta["read"]["units"]["fn2o"] == {"unit": "percent", "source": "units_row"}
+
+
+def test_clock_time_column_with_midnight(tmp_path):
+    start = 23 * 3600 + 59 * 60 + 59.5  # 23:59:59.50, so the recording passes midnight
+    clock = []
+    for t in T:
+        s = (start + t) % 86400
+        clock.append(f"{int(s // 3600):02d}:{int(s % 3600 // 60):02d}:{s % 60:05.2f}")
+    lines = ["Time;Flow (L/s);N2O (%)"] + [
+        f"{c.replace('.', ',')};{q:.10g};{f * 100:.10g}".replace(".", ",")
+        for c, q, f in zip(clock, FLOW, FN2O, strict=True)]
+    rec = read_recording(_write(tmp_path / "clock.csv", "\n".join(lines) + "\n"))
+    np.testing.assert_allclose(rec.time_s, T, atol=1e-9)
+    np.testing.assert_allclose(rec.flow_l_s, FLOW, rtol=1e-9)
+    assert rec.meta["read"]["units"]["time"] == {"unit": "s", "source": "clock_time"}
+    assert any("clock" in w for w in rec.meta["read"]["warnings"])
+
+
+@pytest.mark.parametrize(("text", "delimiter"), [
+    ("  Time   Flow   N2O\n  0.00   0.5   0.06\n  0.01   0.4   0.061\n  0.02   0.3   0.062\n",
+     "whitespace"),
+    ("Time,Flow,N2O\r0,0.5,0.06\r0.01,0.4,0.061\r0.02,0.3,0.062\r", ","),
+    ("Time,Flow,N2O,\n0,0.5,0.06,\n0.01,0.4,0.061,\n0.02,0.3,0.062,\n", ","),
+    ("Time,Flow,N2O\n0,0.5,0.06\n0.01,0.4,0.061,a comment\n\n0.02,0.3,0.062\n", ","),
+])
+def test_odd_but_valid_layouts(tmp_path, text, delimiter):
+    path = tmp_path / "odd.txt"
+    path.write_bytes(text.encode())
+    rec = read_recording(path)
+    np.testing.assert_allclose(rec.time_s, [0, 0.01, 0.02])
+    np.testing.assert_allclose(rec.flow_l_s, [0.5, 0.4, 0.3])
+    np.testing.assert_allclose(rec.fn2o, [0.06, 0.061, 0.062])
+    assert rec.meta["read"]["delimiter"] == delimiter
+
+
+def test_gaps_in_a_decimal_comma_file(tmp_path):
+    path = _write(tmp_path / "g.csv", "Time;Flow;N2O\n0;0,5;0,06\n0,01;;0,061\n0,02;0,3;\n")
+    rec = read_recording(path)
+    np.testing.assert_allclose(rec.flow_l_s, [0.5, np.nan, 0.3])
+    np.testing.assert_allclose(rec.fn2o, [0.06, 0.061, np.nan])

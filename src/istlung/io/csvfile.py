@@ -112,6 +112,8 @@ def read_csv(path: str | PathLike, **options) -> Recording:
             warnings.append(f"LabChart TimeFormat={lab['time_format']}: the time column is read "
                             "as seconds")
     ignored = [h for j, h in enumerate(header) if j not in idx]
+    if lay.clock_time and found.get("time") == 0:
+        units["time"] = ("s", "clock_time")
     return build_recording(data, {r: header[found[r]] for r in roles}, units, options,
                            source=p.name, meta=meta, read=read, ignored=ignored, time_s=time_s)
 
@@ -131,12 +133,14 @@ def _parse(p: Path, lay, roles: list[str], idx: list[int], header: list[str],
                 f"{p.name}: column {header[i]!r} ({r}) is field {i + 1} of the header but the "
                 f"data rows have {lay.n_fields} fields; check the delimiter "
                 "(delimiter=...) or the header")
+    clock = lay.clock_time and "time" in roles and idx[roles.index("time")] == 0
+    dtypes = {i: (str if clock and i == 0 else np.float64) for i in idx}
     try:
         try:
-            frame = pd.read_csv(p, dtype=dict.fromkeys(idx, np.float64), **kw)
+            frame = pd.read_csv(p, dtype=dtypes, **kw)
         except pd.errors.ParserError:
             kw["usecols"] = idx
-            frame = pd.read_csv(p, dtype=np.float64, **kw)
+            frame = pd.read_csv(p, dtype=dtypes, **kw)
     except ValueError as exc:
         if isinstance(exc, pd.errors.EmptyDataError):
             raise IstlungError(f"{p.name}: the table has a header but no data rows") from None
@@ -156,8 +160,35 @@ def _parse(p: Path, lay, roles: list[str], idx: list[int], header: list[str],
                         "export?) and was dropped")
         if len(frame) == 0:
             raise IstlungError(f"{p.name}: the table has a header but no complete data rows")
-    return {r: frame[i].to_numpy(dtype=np.float64, copy=False)
-            for r, i in zip(roles, idx, strict=True)}
+    out = {r: frame[i].to_numpy(dtype=np.float64, copy=False)
+           for r, i in zip(roles, idx, strict=True) if not (clock and i == 0)}
+    if clock:
+        out["time"] = _clock_seconds(frame[0], p.name, header[0], warnings)
+    return out
+
+
+def _clock_seconds(col, source: str, name: str, warnings: list[str]) -> np.ndarray:
+    """Clock times ``hh:mm:ss.fff`` (or ``mm:ss.fff``) as seconds from the first sample."""
+    import pandas as pd
+
+    text = col.astype(str).str.strip().str.replace(",", ".", regex=False)
+    short = text.str.count(":") == 1
+    if short.any():
+        text = text.where(~short, "00:" + text)
+    td = pd.to_timedelta(text, errors="coerce")
+    bad = td.isna() & col.notna()
+    if bad.any():
+        i = int(np.flatnonzero(bad.to_numpy())[0])
+        raise IstlungError(f"{source}: column {name!r} has a cell {str(col.iloc[i])!r} at data "
+                           f"row {i + 1} that is not a clock time hh:mm:ss.fff")
+    secs = td.dt.total_seconds().to_numpy(dtype=np.float64)
+    t = secs - secs[0]
+    back = np.flatnonzero(np.diff(t) < -43200.0)  # past midnight
+    for k in back:
+        t[k + 1:] += 86400.0
+    warnings.append(f"time read from clock times in column {name!r}, as seconds from the "
+                    f"first sample ({str(col.iloc[0]).strip()})")
+    return t
 
 
 def _parse_slow(p, lay, roles, idx, header, warnings, kw):

@@ -43,6 +43,7 @@ class Layout:
     n_fields: int
     preamble: list[str] = field(default_factory=list)
     labchart: dict | None = None
+    clock_time: bool = False
 
 
 def read_sample(path: Path) -> tuple[str, str, bool]:
@@ -74,6 +75,14 @@ def read_sample(path: Path) -> tuple[str, str, bool]:
     return text, enc, whole
 
 
+_CLOCK = re.compile(r"^\d{1,2}:\d{2}(:\d{2})?([.,]\d+)?$")
+
+
+def is_clock(cell: str) -> bool:
+    """True for a clock time ``hh:mm:ss(.fff)`` or ``mm:ss(.fff)``."""
+    return bool(_CLOCK.match(cell))
+
+
 def _is_num(cell: str, dec: str) -> bool:
     return bool(_NUM[dec].match(cell))
 
@@ -95,6 +104,8 @@ def _row_kind(cells: list[str], dec: str) -> tuple[bool, int]:
         else:
             nbad += 1
     first = cells[0] if cells else ""
+    if first and is_clock(first):  # a clock time in the first column
+        return (nnum >= 1 and nbad <= 2), nnum + 1
     return (nnum >= 2 and nbad <= 1 and _is_num(first, dec)), nnum
 
 
@@ -136,7 +147,7 @@ def sniff(path: Path, *, delimiter: str | None = None, decimal: str | None = Non
     if ndata == 0:
         text_lines = [i for i, line in enumerate(lines)
                       if line.strip() and not line.startswith("#")]
-        if text_lines and whole and max(len(split_line(lines[text_lines[-1]], d))
+        if len(text_lines) == 1 and whole and max(len(split_line(lines[text_lines[-1]], d))
                                         for d, _ in _CANDIDATES) >= 2:
             raise IstlungError(f"{path.name}: the table has a header (line "
                                f"{text_lines[-1] + 1}) but no data rows")
@@ -159,9 +170,10 @@ def sniff(path: Path, *, delimiter: str | None = None, decimal: str | None = Non
         if abs(len(prev) - len(header)) <= 1 and not _looks_like_units(prev):
             units_row, hdr_i, header = header, above[-2], prev
     preamble = [lines[i] for i in range(hdr_i) if lines[i].strip()]
+    clock = is_clock(split_line(lines[first], delim)[0])
     return Layout(encoding=enc, delimiter=delim, decimal=dec, header_line=hdr_i, header=header,
                   units_row=units_row, first_data_line=first, n_fields=n_fields,
-                  preamble=preamble)
+                  preamble=preamble, clock_time=clock)
 
 
 def _delim_option(value: str) -> str:
