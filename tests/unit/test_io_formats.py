@@ -622,3 +622,19 @@ def test_gaps_in_a_decimal_comma_file(tmp_path):
     rec = read_recording(path)
     np.testing.assert_allclose(rec.flow_l_s, [0.5, np.nan, 0.3])
     np.testing.assert_allclose(rec.fn2o, [0.06, 0.061, np.nan])
+
+
+def test_bracketed_qualifier_is_not_a_unit():
+    rec = read_recording({"Time (h)": T / 3600, "Flow (BTPS)": FLOW, "N2O (mouth)": FN2O})
+    np.testing.assert_allclose(rec.time_s, T, atol=1e-9)
+    np.testing.assert_allclose(rec.flow_l_s, FLOW)
+    r = rec.meta["read"]
+    assert r["units"]["time"] == {"unit": "h", "source": "header"}
+    assert r["units"]["flow"] == {"unit": "L/s", "source": "default"}
+
+
+@pytest.mark.parametrize(("column", "fragment"), [
+    ("Flow (L)", "'L'"), ("Flow (m3/h)", "'m3/h'"), ("Flow (cfm)", "'cfm'")])
+def test_unit_of_the_wrong_kind_is_refused(column, fragment):
+    msg = _message({"Time (s)": T, column: FLOW, "N2O (%)": FN2O})
+    assert fragment in msg and "flow_unit=" in msg

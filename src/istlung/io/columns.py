@@ -21,7 +21,7 @@ LABEL = {"time": "time", "flow": "flow", "volume": "volume", "fn2o": "N2O"}
 ISTLUNG_NAMES = {"time": "time_s", "flow": "flow_l_s", "volume": "volume_l", "fn2o": "fn2o"}
 
 # canonical unit -> factor to the istlung unit
-TIME_UNITS = {"s": 1.0, "ms": 1e-3, "min": 60.0}
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "min": 60.0, "h": 3600.0}
 FLOW_UNITS = {"L/s": 1.0, "L/min": 1.0 / 60.0, "mL/s": 1e-3, "mL/min": 1e-3 / 60.0}
 VOLUME_UNITS = {"L": 1.0, "mL": 1e-3}
 CONCENTRATION_UNITS = {"fraction": 1.0, "percent": 0.01}
@@ -33,7 +33,7 @@ _SPELLINGS = {
     "time": {"s": "s", "sec": "s", "secs": "s", "second": "s", "seconds": "s",
              "ms": "ms", "msec": "ms", "msecs": "ms", "millisecond": "ms",
              "milliseconds": "ms", "min": "min", "mins": "min", "minute": "min",
-             "minutes": "min"},
+             "minutes": "min", "h": "h", "hr": "h", "hrs": "h", "hour": "h", "hours": "h"},
     "flow": {"l/s": "L/s", "lps": "L/s", "l/min": "L/min", "lpm": "L/min", "l/m": "L/min",
              "ml/s": "mL/s", "ccs": "mL/s", "cc/s": "mL/s", "ml/min": "mL/min",
              "mlpm": "mL/min", "cc/min": "mL/min"},
@@ -49,7 +49,7 @@ _REFUSED = {
 }
 # the options accept the canonical units and these aliases
 _OPTION_ALIASES = {
-    "time": {"s": "s", "ms": "ms", "min": "min"},
+    "time": {"s": "s", "ms": "ms", "min": "min", "h": "h"},
     "flow": {"L/s": "L/s", "l/s": "L/s", "L/min": "L/min", "l/min": "L/min",
              "mL/s": "mL/s", "ml/s": "mL/s", "mL/min": "mL/min", "ml/min": "mL/min"},
     "volume": {"L": "L", "l": "L", "mL": "mL", "ml": "mL"},
@@ -138,8 +138,8 @@ def role_of(name: str) -> str | None:
     raw = name.strip().lower()
     if not k:
         return None
-    if "n2o" in k or "nitrous" in k or k in ("fn2o", "fn2"):
-        return "fn2o" if k != "fn2" else None
+    if "n2o" in k or "nitrous" in k:
+        return "fn2o"
     if "flow" in k or k in ("v'", "vdot", "v̇", "q", "qdot", "q'") or raw in ("v'", "v̇"):
         return "flow"
     if k in ("t", "time", "tijd", "zeit", "temps", "tiempo", "elapsed", "elapsedtime",
@@ -242,12 +242,19 @@ def _unit_from(role: str, text: str | None, column: str, source: str) -> str | N
         unit = parse_unit(role, text)
     except IstlungError as exc:
         raise IstlungError(f"{source}: column {column!r}: {exc}") from None
-    if unit is None and role in ("flow", "volume") and _squash(text) not in ("", "*"):
+    if unit is None and _unitlike(text):
         allowed = ", ".join(UNITS[role])
         raise IstlungError(
             f"{source}: column {column!r} has unit {text!r}, which istlung does not know for "
             f"{LABEL[role]}: allowed are {allowed}; give the unit with {UNIT_OPTION[role]}=...")
     return unit
+
+
+def _unitlike(text: str) -> bool:
+    """True if ``text`` reads as a unit (``m3/h``, ``ft^3``), not a qualifier (``BTPS``)."""
+    u = _squash(text)
+    return bool(u) and u != "*" and (any(ch in u for ch in "/%^³") or bool(
+        re.fullmatch(r"(u|m|c|d|k)?(l|m3|cm3|ft3|cfm|s|ms|min|h|hz)", u)))
 
 
 def _explicit(role: str, opt: str, names: list[str], split, source: str) -> int:
