@@ -638,3 +638,12 @@ def test_bracketed_qualifier_is_not_a_unit():
 def test_unit_of_the_wrong_kind_is_refused(column, fragment):
     msg = _message({"Time (s)": T, column: FLOW, "N2O (%)": FN2O})
     assert fragment in msg and "flow_unit=" in msg
+
+
+def test_semicolon_file_whose_first_rows_are_integers(tmp_path):
+    # the sniffer sees only integers; the decimal commas come later
+    rows = [f"{k};{k % 3};6" for k in range(400)] + ["400;0,5;6,5"]
+    rec = read_recording(_write(tmp_path / "int.csv", "Time (ms);Flow;N2O (%)\n"
+                                + "\n".join(rows) + "\n"))
+    assert rec.meta["read"]["decimal"] == ","
+    assert rec.flow_l_s[-1] == 0.5 and rec.fn2o[-1] == pytest.approx(0.065)

@@ -96,6 +96,7 @@ def read_csv(path: str | PathLike, **options) -> Recording:
         "delimiter": "whitespace" if lay.delimiter == WHITESPACE else lay.delimiter,
         "decimal": lay.decimal,
         "header_line": lay.header_line + 1,
+        "data_line": lay.first_data_line + 1,
         "header": header,
         "units_row": lay.units_row if lab is None else None,
         "preamble_lines": len(lay.preamble),

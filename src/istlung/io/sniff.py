@@ -20,7 +20,8 @@ SAMPLE_BYTES = 32 * 1024
 MAX_LINES = 300  # lines of the sample scored per candidate layout
 WHITESPACE = r"\s+"
 # (delimiter, decimal) pairs in order of preference on a tie
-_CANDIDATES = ((",", "."), (";", "."), ("\t", "."), (";", ","), ("\t", ","),
+# (a ';' file whose sample holds only integers most likely uses the decimal comma)
+_CANDIDATES = ((",", "."), (";", ","), (";", "."), ("\t", "."), ("\t", ","),
                (WHITESPACE, "."), (WHITESPACE, ","))
 _NAN = {"nan", "na", "n/a", "-", "--", "*", "null", "none", "inf", "-inf", "+inf"}
 _NUM = {d: re.compile(r"^[+-]?(\d+(" + re.escape(d) + r"\d*)?|" + re.escape(d)
