@@ -647,3 +647,16 @@ def test_semicolon_file_whose_first_rows_are_integers(tmp_path):
                                 + "\n".join(rows) + "\n"))
     assert rec.meta["read"]["decimal"] == ","
     assert rec.flow_l_s[-1] == 0.5 and rec.fn2o[-1] == pytest.approx(0.065)
+
+
+def test_truncated_edf_is_read_with_a_warning(tmp_path):
+    edfio = pytest.importorskip("edfio")
+    sig = [edfio.EdfSignal(FLOW, sampling_frequency=FS, label="Flow", physical_dimension="L/s"),
+           edfio.EdfSignal(FN2O, sampling_frequency=FS, label="N2O", physical_dimension="")]
+    edf = edfio.Edf(sig, data_record_duration=0.5)
+    edf.write(tmp_path / "x.edf")
+    raw = (tmp_path / "x.edf").read_bytes()
+    (tmp_path / "cut.edf").write_bytes(raw[:-150])  # the last data record is incomplete
+    rec = read_recording(tmp_path / "cut.edf")
+    assert len(rec) == N - 50
+    assert any("EDF" in w for w in rec.meta["read"]["warnings"])

@@ -7,6 +7,7 @@ extra ``pip install 'istlung[formats]'``.
 
 from __future__ import annotations
 
+import warnings
 from os import PathLike
 from pathlib import Path
 
@@ -46,20 +47,25 @@ def read_edf(path: str | PathLike, **options) -> Recording:
 
     p = Path(path)
     try:
-        edf = edfio.read_edf(p)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            edf = edfio.read_edf(p)
+            signals = list(edf.signals)
+            for sig in signals:
+                _ = sig.data  # decode now, inside the error handling
     except Exception as exc:  # edfio raises ValueError, OSError, struct errors ...
         raise IstlungError(f"{p.name}: not a readable EDF file ({exc})".replace("\n", " ")) \
             from None
+    notes = [f"EDF: {w.message}" for w in caught]
     if not getattr(edf, "is_continuous", True):
         raise IstlungError(f"{p.name}: discontinuous EDF+ (EDF+D) is not supported; export "
                            "the recording as one continuous segment")
-    signals = list(edf.signals)
     meta: dict = {}
     try:
         meta["start"] = edf.startdatetime.isoformat()
     except Exception:  # anonymised or missing start date
         pass
-    read = {"format": "edf", "warnings": []}
+    read = {"format": "edf", "warnings": notes}
     return channels_to_recording([s.label.strip() for s in signals],
                                  [s.physical_dimension.strip() for s in signals],
                                  [float(s.sampling_frequency) for s in signals],

@@ -254,10 +254,13 @@ def _labchart(path: Path, lines: list[str], enc: str, decimal: str | None) -> La
     if not m:
         raise IstlungError(f"{path.name}: LabChart export without a readable Interval= line "
                            f"({interval!r}); expected e.g. 'Interval=\\t0.01 s'")
-    value = float(m.group(1).replace(",", "."))
+    try:
+        value = float(m.group(1).replace(",", "."))
+    except ValueError:
+        value = float("nan")
     iunit = (m.group(2) or "s").lower()
     scale = {"s": 1.0, "ms": 1e-3, "min": 60.0}.get(iunit)
-    if scale is None or value <= 0:
+    if scale is None or not value > 0 or value == float("inf"):
         raise IstlungError(f"{path.name}: LabChart Interval= {interval!r} is invalid: expected a "
                            "positive interval in s, ms or min")
     header = (["Time"] if has_time else []) + titles
