@@ -75,9 +75,10 @@ def read_csv(path: str | PathLike, **options) -> Recording:
     lab = lay.labchart
     header = lay.header
     if lab is not None:
-        found, units = C.map_columns(header, {**options, "time_col": options["time_col"]
-                                              if lab["time_column"] else None},
-                                     source=p.name, units_row=lay.units_row,
+        if not lab["time_column"] and options["time_col"] is not None:
+            raise IstlungError(f"{p.name}: this LabChart export has no time column (time comes "
+                               "from Interval=); leave out time_col")
+        found, units = C.map_columns(header, options, source=p.name, units_row=lay.units_row,
                                      roles=C.ROLES if lab["time_column"] else C.ROLES[1:])
         units = {r: (u, "header") for r, (u, _) in units.items()}
         if found.get("time") is not None and "time" not in units:
