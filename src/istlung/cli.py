@@ -178,45 +178,75 @@ def _print_json(obj) -> None:
 
 @app.command()
 def analyze(
-    recording: Annotated[Path, typer.Argument(help="Recording file (.csv or .parquet).",
+    recording: Annotated[Path, typer.Argument(help="Recording file (.csv .tsv .txt .dat, "
+                                                   ".parquet, .edf, .hea).",
                                               show_default=False)],
     period: Annotated[float | None, typer.Option(help="Forcing period [s] (default: from "
                                                       "the file's metadata).",
                                                  show_default=False)] = None,
-    method: Annotated[str, typer.Option(help="tidal, sinusoid or model.")] = "tidal",
-    discard: Annotated[float, typer.Option(help="Seconds discarded at the start [s].")] = 180.0,
-    window: Annotated[float, typer.Option(help="Length of the analysis window [s].")] = 360.0,
+    method: Annotated[str, typer.Option(help="auto (model-based with a tidal cross-check), "
+                                             "model, tidal or sinusoid.")] = "auto",
+    discard: Annotated[float | None, typer.Option(help="Seconds discarded at the start [s] "
+                                                       "(default one forcing period).",
+                                                  show_default=False)] = None,
+    window: Annotated[float | None, typer.Option(help="Length of the analysis window [s] "
+                                                      "(default: the whole periods left).",
+                                                 show_default=False)] = None,
     delay: Annotated[str, typer.Option(help="Analyser delay [s], or 'auto' to estimate it.")]
-    = "0",
+    = "auto",
+    response_time: Annotated[str, typer.Option(help="Analyser first-order time constant "
+                                                    "[s], or 'auto' to estimate it.")]
+    = "auto",
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     plot: Annotated[Path | None, typer.Option(help="Plot breath series and fitted sinusoids "
                                                    "(.png, .pdf, .svg).",
                                               show_default=False)] = None,
-    time_col: Annotated[str, typer.Option(help="Name of the time column [s].")] = "time_s",
-    flow_col: Annotated[str, typer.Option(help="Name of the flow column.")] = "flow_l_s",
-    volume_col: Annotated[str, typer.Option(help="Name of the volume column (optional in "
-                                                 "the file).")] = "volume_l",
-    fn2o_col: Annotated[str, typer.Option(help="Name of the N2O column.")] = "fn2o",
-    flow_unit: Annotated[str, typer.Option(help="Flow unit: L/s, L/min or mL/s.")] = "L/s",
-    concentration: Annotated[str, typer.Option(help="N2O unit: fraction or percent.")]
-    = "fraction",
-    inspiration_sign: Annotated[int, typer.Option(help="Sign of inspiratory flow in the "
-                                                       "file: 1 or -1.")] = 1,
+    time_col: Annotated[str | None, typer.Option(help="Name of the time column (default: "
+                                                      "detected).", show_default=False)]
+    = None,
+    flow_col: Annotated[str | None, typer.Option(help="Name of the flow column.",
+                                                 show_default=False)] = None,
+    volume_col: Annotated[str | None, typer.Option(help="Name of the volume column.",
+                                                   show_default=False)] = None,
+    fn2o_col: Annotated[str | None, typer.Option(help="Name of the N2O column.",
+                                                 show_default=False)] = None,
+    time_unit: Annotated[str | None, typer.Option(help="Time unit: s or ms (default: from "
+                                                       "the header, else detected).",
+                                                  show_default=False)] = None,
+    flow_unit: Annotated[str | None, typer.Option(help="Flow unit: L/s, L/min, mL/s or "
+                                                       "mL/min (default: from the header, "
+                                                       "else L/s).", show_default=False)]
+    = None,
+    concentration: Annotated[str | None, typer.Option(help="N2O unit: fraction or percent "
+                                                           "(default: detected).",
+                                                      show_default=False)] = None,
+    inspiration_sign: Annotated[int | None, typer.Option(help="Sign of inspiratory flow in "
+                                                              "the file: 1 or -1 (default: "
+                                                              "detected).",
+                                                         show_default=False)] = None,
 ) -> None:
-    """Analyse a recorded (or simulated) IST: deadspace, lung volume, pulmonary blood flow."""
+    """Analyse a recorded (or simulated) IST: deadspace, lung volume, pulmonary blood flow.
+
+    Exit status 0 with the result (its quality: good, check or unreliable), or 2
+    with one line naming what is wrong (including a result that cannot be a lung's).
+    """
     from istlung.analysis.api import analyse
     from istlung.io import read_recording
 
+    reader = {k: v for k, v in dict(time_col=time_col, flow_col=flow_col,
+                                    volume_col=volume_col, fn2o_col=fn2o_col,
+                                    time_unit=time_unit, flow_unit=flow_unit,
+                                    concentration=concentration,
+                                    inspiration_sign=inspiration_sign).items()
+              if v is not None}
     try:
         if plot is not None:
             from istlung.plotting.signals import plot_format
 
             plot_format(plot)
-        rec = read_recording(recording, time_col=time_col, flow_col=flow_col,
-                             volume_col=volume_col, fn2o_col=fn2o_col, flow_unit=flow_unit,
-                             concentration=concentration, inspiration_sign=inspiration_sign)
+        rec = read_recording(recording, **reader)
         res = analyse(rec, period=period, method=method, discard=discard, window=window,
-                      delay=delay)
+                      delay=delay, response_time=response_time)
         if plot is not None:
             from istlung.plotting.analysis import plot_ist
 
@@ -229,7 +259,19 @@ def analyze(
         return
     from rich.console import Console
 
-    Console().print(_result_table(res))
+    console = Console()
+    console.print(_result_table(res))
+    c = res.conditioning
+    console.print(f"quality {res.quality}; window {res.window[0]:g}-{res.window[1]:g} s; "
+                  f"{res.n_breaths} breaths; analyser delay {res.delay_s:.3f} s, response "
+                  f"time {res.response_time_s:.3f} s; volume balance "
+                  f"{c.get('volume_balance_pct', float('nan')):+.2f} %")
+    for m, summ in res.methods.items():
+        if m != res.method:
+            console.print(f"cross-check ({m}): VD {summ['vd_l']:.4g} L, ELV "
+                          f"{summ['elv_l']:.4g} L, Qp {summ['qp_l_min']:.4g} L/min")
+    for n in res.notes:
+        typer.echo(f"note: {n}", err=True)
     for w in res.warnings:
         typer.echo(f"warning: {w}", err=True)
 

@@ -119,7 +119,7 @@ def _explicit(recording, role: str) -> bool:
     units = _read_meta(recording).get("units", {})
     entry = units.get(role) if isinstance(units, dict) else None
     if isinstance(entry, dict):
-        return entry.get("source") in ("option", "header", "units row")
+        return entry.get("source") in ("option", "header", "units_row")
     return False
 
 
@@ -625,7 +625,7 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
                            "'auto' and 'none'")
     d_given = _number_or_auto("delay", delay, 10.0)
     r_given = _number_or_auto("response_time", response_time, 10.0)
-    notes: list[str] = []
+    notes: list[str] = [f"reading: {w}" for w in _read_meta(recording).get("warnings", [])]
     warns: list[str] = []
     info: dict = {}
     t = np.asarray(recording.time_s, dtype=float)
@@ -639,9 +639,15 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     if flow_correction == "auto":
         sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period)
         info["sign_ratio"] = ratio
+        given = (_read_meta(recording).get("inspiration_sign") or {}).get("source") == "option"
+        if sign < 0 and given:
+            raise IstlungError(f"the negative-flow phases carry the inspired sine ({ratio:.2f} "
+                               "times the amplitude of the positive phases), so inspiration "
+                               "is negative in this flow although the inspiration sign was "
+                               "given: give the other sign (--inspiration-sign)")
         if sign < 0:
             q, vol = -q, -vol
-            notes.append(f"the expiratory (negative-flow) phases carry the inspired sine "
+            warns.append(f"the expiratory (negative-flow) phases carry the inspired sine "
                          f"({ratio:.2f} times the amplitude of the positive phases): the "
                          "flow is inspiration-negative and was inverted")
         info["vt_l"] = check_flow_scale(t, q)
