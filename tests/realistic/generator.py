@@ -22,7 +22,8 @@ Every case is built in three stages, all seeded:
 3. **Export mistakes**: the file claims L/s, fraction, L and s, but holds
    L/min, mL/s, percent, mL, ms or expiration-positive flow.
 
-Truth (``Case.truth``) is the subject's: ``vd_l`` = V_D, ``qp_l_min`` = Q_P
+Truth (``Case.truth``) is the subject's (times the flowmeter gain for the
+gain-error cases, where nothing else is identifiable): ``vd_l`` = V_D, ``qp_l_min`` = Q_P
 (= Q_T - Q_S) and ``elv_l`` = the relaxed alveolar volume V̄_A. For parametric
 cases this is the paper's convention (the simulator starts at V̄_A; its
 end-expiratory volume creeps slightly above it, MODEL.md section 2). For the
@@ -412,19 +413,20 @@ def _specs() -> dict[str, Spec]:
     c["offset_drift"] = S("flowmeter offset drifting from 0 to +0.02 L/s over the recording "
                           "with a slow 15-min wander", drift=0.02)
     for g in (0.05, -0.05):
-        c[f"gain_{100 * g:+.0f}pct"] = S(f"flowmeter gain error {g:+.0%} on both phases: volumes scale; "
-                                "within the 10 % tolerance only if the analysis is robust "
-                                "to it (a gain error is not identifiable from the signals, "
-                                "so VD and ELV scale with it: tolerance applies)", gain=g)
+        c[f"gain_{100 * g:+.0f}pct"] = S(
+            f"flowmeter gain error {g:+.0%} on both phases. A uniform flow scale is not "
+            "identifiable from the signals (the mass balance is unchanged when every volume "
+            "and flow scales together), so the target is the truth scaled by the gain: what "
+            "a perfect analysis of these signals must give", gain=g)
     c["leak_5pct"] = S("expiratory leak: expired flow x 0.95", leak=0.05)
     c["leak_10pct"] = S("expiratory leak: expired flow x 0.90", leak=0.10)
     c["deadband"] = S("flowmeter deadband: |flow| < 0.02 L/s exported as 0", deadband=0.02)
     # --- sampling and file defects
     c["fs10_switch"] = S("10 Hz with a sample exactly on every phase switch (ti 2 s, breath "
                          "5 s)", fs=10.0)
-    c["fs25"] = S("25 Hz", fs=25.0)
-    c["fs200"] = S("200 Hz", fs=200.0)
-    c["fs1000"] = S("1000 Hz", fs=1000.0)
+    c["fs25"] = S("sampled at 25 Hz (a slow analyser export)", fs=25.0)
+    c["fs200"] = S("sampled at 200 Hz (108,001 rows)", fs=200.0)
+    c["fs1000"] = S("sampled at 1000 Hz (540,001 rows)", fs=1000.0)
     c["jitter"] = S("sampling instants jittered by up to +-30 % of the 10 ms interval; the "
                     "time column holds the true instants", jitter=0.3)
     c["dropped_rows"] = S("25 rows missing (20 isolated, one run of 5) in the window",
@@ -538,6 +540,8 @@ def make_case(name: str, seed: int = 0, **overrides) -> Case:
     s = _mistake(s, spec)
     rec = Recording(time_s=s["t"], flow_l_s=s["flow"], volume_l=s["vol"], fn2o=s["f"],
                     meta={})
-    return Case(name=name, recording=rec, truth=truth(), period=spec.period,
+    # a uniform flow gain scales every volume and flow of the answer (see the gain cases)
+    target = {k: v * (1.0 + spec.gain) for k, v in truth().items()}
+    return Case(name=name, recording=rec, truth=target, period=spec.period,
                 expect=spec.expect, user_options=dict(spec.user_options),
                 fix_words=spec.fix_words, description=spec.description, slow=spec.slow)
