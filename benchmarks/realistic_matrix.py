@@ -8,11 +8,13 @@ default, 10 % for tidal, or a proper refusal where refusing is right),
 ``refused: message``, ``WRONG: ...`` or ``CRASH: ...``.
 
     python benchmarks/realistic_matrix.py [--cases a,b] [--fast] [--cli]
+                                          [--routes default,tidal,model,cli]
                                           [--out matrix.csv] [--seed 0]
 
 ``--fast`` skips the long recordings; ``--cli`` adds the
 ``istlung analyze FILE --period P --json`` route (slower: writes and reads a
-CSV per case).
+CSV per case); ``--routes`` picks routes freely (any other name is passed as
+``method=``, judged at 3 % for ``model``, 10 % for ``tidal``).
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fast", action="store_true", help="skip the long recordings")
     ap.add_argument("--cli", action="store_true", help="also run the command line")
     ap.add_argument("--routes", default=None,
-                    help="comma-separated routes among default,tidal,cli")
+                    help="comma-separated routes: default, cli, or a method name")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, help="write the table as CSV")
     args = ap.parse_args(argv)

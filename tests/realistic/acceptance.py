@@ -166,8 +166,12 @@ def worst(errs: dict) -> float:
 
 
 def tolerance(route: str) -> float:
-    """Tolerance of a route: the default and the command line are model-based (3 %)."""
-    return TOL_TIDAL if route == "tidal" else TOL_MODEL
+    """Tolerance of a route: 10 % for the classic methods, else 3 %.
+
+    The default and the command line are judged as model-based (3 %): that is
+    what a user gets without choosing a method.
+    """
+    return TOL_TIDAL if route in ("tidal", "sinusoid") else TOL_MODEL
 
 
 def refusal_problem(case, outcome: Outcome) -> str | None:

@@ -134,7 +134,9 @@ class Case:
         cases the arrays hold the mislabelled numbers. ``meta`` carries no
         period and no simulation parameters, like a laboratory file.
     truth : dict
-        ``vd_l`` [L], ``elv_l`` [L], ``qp_l_min`` [L/min].
+        ``vd_l`` [L], ``elv_l`` [L], ``qp_l_min`` [L/min]: the subject's VD,
+        relaxed alveolar volume and Qp (times ``1 + gain`` for the gain-error
+        cases; module notes).
     period : float, [s]
         The forcing period the user passes.
     expect : {"recover", "refuse", "recover-or-refuse"}
