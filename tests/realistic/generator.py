@@ -111,6 +111,7 @@ class Spec:
     noise_flow: float = 0.0
     quantum_f: float = 0.0
     jitter: float = 0.0  # sampling-instant jitter as a fraction of the interval
+    lag_samples: int = 0  # take every sample this many fine-grid steps early
     drop_rows: int = 0
     nan_gap: tuple[float, float] | None = None
     forcing_amp: float = FI_AMP
@@ -286,7 +287,7 @@ def _sample(phys: dict, spec: Spec, rng: np.random.Generator) -> dict:
         raise ValueError(f"export rate {spec.fs} Hz must divide {spec.fine_fs} Hz")
     step = int(round(step))
     m = spec.n_samples or (len(t) - 1) // step + 1
-    idx = np.arange(m) * step
+    idx = np.maximum(np.arange(m) * step - spec.lag_samples, 0)
     if spec.jitter:
         j = rng.uniform(-spec.jitter, spec.jitter, m) * step
         idx = np.clip(idx + np.round(j).astype(int), 0, len(t) - 1)
@@ -306,6 +307,9 @@ def _measurement(s: dict, spec: Spec, rng: np.random.Generator) -> dict:
         s["f"] = s["f"] + spec.noise_f * rng.standard_normal(n)
     if spec.noise_flow:
         s["flow"] = s["flow"] + spec.noise_flow * rng.standard_normal(n)
+    if spec.deadband:
+        # the flowmeter zeroes what it measures, noise included
+        s["flow"] = np.where(np.abs(s["flow"]) < spec.deadband, 0.0, s["flow"])
     if spec.quantum_f:
         s["f"] = np.round(s["f"] / spec.quantum_f) * spec.quantum_f
     if spec.nan_gap is not None:
@@ -423,9 +427,18 @@ def _specs() -> dict[str, Spec]:
     c["leak_5pct"] = S("expiratory leak: expired flow x 0.95", leak=0.05)
     c["leak_10pct"] = S("expiratory leak: expired flow x 0.90", leak=0.10)
     c["deadband"] = S("flowmeter deadband: |flow| < 0.02 L/s exported as 0", deadband=0.02)
+    c["deadband_noise"] = S("flow noise SD 0.01 L/s, then a 0.02 L/s deadband: the zeroed "
+                            "flow chatters around every phase switch", noise_flow=0.01,
+                            deadband=0.02)
+    c["deadband_0.05"] = S("flowmeter deadband: |flow| < 0.05 L/s exported as 0 (cuts the "
+                           "end of every passive expiration)", deadband=0.05)
     # --- sampling and file defects
     c["fs10_switch"] = S("10 Hz with a sample exactly on every phase switch (ti 2 s, breath "
                          "5 s)", fs=10.0)
+    c["fs10_switch_left"] = S("10 Hz, samples on the phase switches taken 1 ms early, so "
+                              "each switch sample shows the ending phase (flow and gas) "
+                              "instead of the starting one: the other convention an "
+                              "independent sampler may use", fs=10.0, lag_samples=1)
     c["fs25"] = S("sampled at 25 Hz (a slow analyser export)", fs=25.0)
     c["fs200"] = S("sampled at 200 Hz (108,001 rows)", fs=200.0)
     c["fs1000"] = S("sampled at 1000 Hz (540,001 rows)", fs=1000.0)
@@ -440,6 +453,9 @@ def _specs() -> dict[str, Spec]:
                            "model", pattern=p)
     c["wave_decel_delay_tau"] = S("decelerating-flow breathing with analyser delay 0.3 s and "
                                   "time constant 0.1 s", pattern="decel", delay=0.3, tau=0.1)
+    c["wave_pauses_noise"] = S("breathing with end-expiratory pauses and flow noise SD 0.01 "
+                               "L/s: the pauses chatter around zero flow", pattern="pauses",
+                               noise_flow=0.01)
     c["wave_pauses_deadband"] = S("breathing with end-expiratory pauses and a 0.02 L/s "
                                   "flowmeter deadband", pattern="pauses", deadband=0.02)
     c["bedside"] = S("bedside: irregular breathing, delay 0.5 s, response 0.15 s, F noise "

@@ -48,10 +48,12 @@ from realistic.generator import (
 FAST = [n for n in CASES if n not in SLOW_CASES]
 
 #: Cases also run through the command line in the default tier: every export
-#: mistake and file defect (the reader's side), the lengths (the window), and
-#: the combined bedside case. The others run through it in the slow tier.
-CLI_FAST = [n for n in FAST if n.startswith(("mis_", "len_", "clean_", "declared_", "bedside",
-                                              "dropped", "nan_", "jitter", "fs10", "no_"))]
+#: mistake (the reader's side), the refusals, the lengths that were refused
+#: over a sample, the file defects and the combined bedside case. The others
+#: run through it in the slow tier (the API tests cover their analysis).
+CLI_FAST = [n for n in FAST if n.startswith(("mis_", "declared_", "no_", "clean_540", "len_400",
+                                              "len_9min", "len_330", "bedside", "dropped",
+                                              "nan_"))]
 
 
 def _params(names, slow_names=()):
