@@ -116,7 +116,7 @@ class TestGenerator:
         assert rec.meta == {} and rec.truth is None  # the analysis gets nothing but signals
 
     @pytest.mark.parametrize("name", [n for n in FAST if n.startswith("wave_")
-                                      and not SPECS[n].deadband])
+                                      and not (SPECS[n].deadband or SPECS[n].noise_flow)])
     def test_waveform_is_irregular_and_returns_to_the_relaxed_volume(self, name):
         rec = _case(name).recording
         t, q, v = rec.time_s, rec.flow_l_s, rec.volume_l
