@@ -485,3 +485,51 @@ def test_case_list_is_complete():
     for fam in families:
         assert any(n.startswith(fam) for n in CASES), fam
     assert math.isclose(SPECS["len_2h"].duration, 7200.0)
+
+
+class TestInputs:
+    """The same recording handed over as a DataFrame or as arrays (issue: KeyError -1)."""
+
+    @pytest.mark.parametrize("name", ["clean_540", "delay_0.3s"])
+    def test_dataframe(self, name):
+        case = _case(name)
+        frame = case.recording.to_frame()
+        for route in ("default", "tidal"):
+            kw = {} if route == "default" else {"method": "tidal"}
+            try:
+                res = istlung.analyse(frame, period=case.period, **kw)
+            except istlung.IstlungError as exc:
+                pytest.fail(f"{name}: a DataFrame was refused: {exc}")
+            out = acc.Outcome(route, "result", values=dict(vd_l=res.vd, elv_l=res.elv,
+                                                          qp_l_min=res.qp))
+            _check(case, out)
+
+    def test_read_recording_of_a_dataframe(self):
+        rec = _case("clean_540").recording
+        got = istlung.read_recording(rec.to_frame())
+        np.testing.assert_array_equal(got.flow_l_s, rec.flow_l_s)
+        np.testing.assert_array_equal(got.fn2o, rec.fn2o)
+
+    def test_from_arrays_without_volume(self):
+        rec = _case("wave_sighs").recording
+        got = istlung.Recording.from_arrays(rec.time_s, rec.flow_l_s, rec.fn2o)
+        # volume integrated from the flow when absent
+        assert np.max(np.abs(got.volume_l - rec.volume_l)) < 0.01
+
+
+class TestBatch:
+    """``istlung analyze FILES... --out results.csv``: a bad file is reported and skipped."""
+
+    def test_one_bad_file(self, csv_dir, tmp_path):
+        from typer.testing import CliRunner
+
+        from istlung.cli import app
+
+        good, bad = _case("clean_540"), _case("len_330_short")
+        files = [str(acc.write_case(c, csv_dir)) for c in (good, bad)]
+        out = tmp_path / "results.csv"
+        r = CliRunner().invoke(app, ["analyze", *files, "--period", "180", "--out", str(out)])
+        assert r.exit_code != 0, "exit 0 only if every file was analysed"
+        assert "Traceback" not in r.output
+        text = out.read_text(encoding="utf-8")
+        assert "clean_540" in text and "len_330_short" in text
