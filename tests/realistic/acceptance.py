@@ -11,12 +11,13 @@ Tolerances (relative error of each of VD, ELV, Qp against the truth):
 
 * :data:`TOL_MODEL` = 3 % for the default analysis (model-based): the
   model-based fit drives the model with the recorded flow, so on noise-free
-  parametric recordings it is exact to solver tolerance; 3 % leaves room for
-  noise, sampling and the conditioning of realistic artefacts.
+  recordings (parametric or realistic waveforms alike) it recovers the truth
+  to about 0.1 %; 3 % leaves room for noise, low sampling and the imperfect
+  correction of analyser and flowmeter artefacts.
 * :data:`TOL_TIDAL` = 10 % for ``method="tidal"``: the balloon-on-a-straw
-  equations ignore deadspace mixing and breath-to-breath detail, and give a
-  few per cent on clean recordings; the paper's regressions show up to ~10 %
-  more with noise.
+  equations ignore deadspace mixing and recirculation detail and are 3-5 %
+  off on clean recordings of the normal subject; 10 % leaves room for noise
+  and artefact correction on top of that bias.
 * :data:`SILENT_LIMIT` = 25 %: above it an answer is wrong for any clinical
   purpose, so exit 0 with such an error is only acceptable when the result
   itself says ``quality == "unreliable"``.

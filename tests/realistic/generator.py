@@ -25,8 +25,9 @@ Every case is built in three stages, all seeded:
 Truth (``Case.truth``) is the subject's (times the flowmeter gain for the
 gain-error cases, where nothing else is identifiable): ``vd_l`` = V_D, ``qp_l_min`` = Q_P
 (= Q_T - Q_S) and ``elv_l`` = the relaxed alveolar volume V̄_A. For parametric
-cases this is the paper's convention (the simulator starts at V̄_A; its
-end-expiratory volume creeps slightly above it, MODEL.md section 2). For the
+cases this is the published convention (the simulator starts at V̄_A; its
+end-expiratory volume creeps slightly above it because expiration is
+truncated by the next breath). For the
 realistic waveforms the driven compartment volume is ``V̄_A + v(t) - v(0)``
 (``simulate_driven`` adds the increments of ``volume_l`` to the relaxed
 volume); ``v`` starts at 0 and returns exactly to 0 at the end of every

@@ -318,10 +318,13 @@ class TestReporting:
     @pytest.mark.parametrize("name", ["mis_flow_l_min", "mis_flow_sign", "mis_n2o_percent",
                                       "mis_time_ms"])
     def test_a_corrected_mistake_is_said(self, name):
-        # a corrected export mistake must be said (a warning naming it), never silent
+        # a corrected export mistake must be said (a warning naming it), never silent:
+        # a result near the truth on a mislabelled file means it was corrected (or,
+        # for N2O in percent, that the linear analysis did not care), and the user
+        # must still learn that the file is mislabelled
         case = _case(name)
         out = _api(name, "default")
-        if out.status == "result" and acc.worst(acc.errors(out, case.truth)) <= acc.TOL_MODEL:
+        if out.status == "result" and acc.worst(acc.errors(out, case.truth)) <= acc.TOL_TIDAL:
             text = " ".join(out.warnings).lower()
             assert any(w.lower() in text for w in case.fix_words), (
                 f"{name}: corrected without a warning naming it: {out.warnings}")
