@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -175,12 +176,20 @@ def tolerance(route: str) -> float:
     return TOL_TIDAL if route in ("tidal", "sinusoid") else TOL_MODEL
 
 
+def _names(message: str, word: str) -> bool:
+    """``word`` occurs in ``message`` at the start of a word (case-insensitive).
+
+    ``"unit"`` matches "units", ``"ms"`` matches "ms" or "msec" but not "problems".
+    """
+    return re.search(r"(?<![A-Za-z])" + re.escape(word), message, re.IGNORECASE) is not None
+
+
 def refusal_problem(case, outcome: Outcome) -> str | None:
     """Why a refusal is not a good one (None if it is): one line, naming the fix."""
     msg = outcome.message.strip()
     if not msg or "\n" in msg:
         return f"the refusal is not one line: {msg!r}"
-    if case.fix_words and not any(w.lower() in msg.lower() for w in case.fix_words):
+    if case.fix_words and not any(_names(msg, w) for w in case.fix_words):
         return (f"the refusal does not name the fix (expected one of {case.fix_words}): "
                 f"{msg!r}")
     return None
