@@ -13,7 +13,8 @@ header), ``units_in_header`` (``Time (ms)``, ``Flow (L/min)``,
 ``Volume (mL)``, ``N2O [%]``), ``bom_crlf``, ``extra_columns`` (CO2 %, O2 %,
 Paw cmH2O and a text marker column), ``labchart`` (LabChart text export:
 ``Interval=``, ``ChannelTitle=``, ``UnitName=`` lines, tab-separated) and
-``edf`` (EDF through ``edfio``, when it is installed).
+``edf`` (EDF through ``edfio``) and ``wfdb`` (a WFDB header ``.hea`` and its
+``.dat``, through ``wfdb``), each when its library is installed.
 """
 
 from __future__ import annotations
@@ -66,6 +67,8 @@ LAYOUTS = {
     "labchart": Layout(".txt"),
     "edf": Layout(".edf", resolution={"time_s": 1e-6, "flow_l_s": 1e-4, "fn2o": 1e-5},
                   exact_length=False, needs="edfio"),
+    "wfdb": Layout(".hea", resolution={"time_s": 1e-6, "flow_l_s": 1e-4, "fn2o": 1e-5},
+                   needs="wfdb"),
 }
 
 
@@ -170,6 +173,8 @@ def write_layout(recording, path: str | PathLike, layout: str) -> Path:
         _labchart(p, c)
     elif layout == "edf":
         _edf(p, c)
+    elif layout == "wfdb":
+        _wfdb(p, c)
     else:
         raise ValueError(f"unknown layout {layout!r}; known: {', '.join(LAYOUTS)}")
     return p
@@ -214,3 +219,14 @@ def _edf(p: Path, c: dict[str, np.ndarray]) -> None:
                                     physical_dimension=unit,
                                     physical_range=(lo - pad, hi + pad)))
     edfio.Edf(sigs, data_record_duration=1.0).write(p)
+
+
+def _wfdb(p: Path, c: dict[str, np.ndarray]) -> None:
+    """WFDB record ``p.stem`` (``.hea`` + ``.dat``, format 16) beside ``p``."""
+    import wfdb
+
+    dt = float(np.median(np.diff(c["time_s"])))
+    sig = np.column_stack([c["flow_l_s"], c["volume_l"], 100.0 * c["fn2o"]])
+    wfdb.wrsamp(p.stem, fs=round(1.0 / dt), units=["L/s", "L", "%"],
+                sig_name=["Flow", "Volume", "N2O"], p_signal=np.nan_to_num(sig),
+                fmt=["16", "16", "16"], write_dir=str(p.parent))

@@ -536,3 +536,12 @@ class TestBatch:
         assert "Traceback" not in r.output
         text = out.read_text(encoding="utf-8")
         assert "clean_540" in text and "len_330_short" in text
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("name", ["bedside", "noise_high", "wave_slow_irregular", "offset_drift"])
+def test_other_seeds(name, seed):
+    # the default analysis must not pass by the luck of seed 0
+    case = make_case(name, seed=seed)
+    _check(case, acc.run_api(case))
