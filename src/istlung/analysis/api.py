@@ -117,7 +117,8 @@ def judge(res: ISTResult, *, strict: bool = True) -> str:
         res.quality = "unreliable"
         msg = ("the analysis gives a result that cannot be a lung's: " + "; ".join(problems)
                + (". " + " ".join(res.warnings) if res.warnings else "")
-               + " Check the units, the flow sign and the period of the recording.")
+               + " Check the units, the flow sign, the period, and that the inspired N2O "
+                 "(the tracer) follows the forcing sine.")
         if strict:
             raise ImplausibleResult(msg, res)
         res.warnings.insert(0, UNRELIABLE + " " + msg)

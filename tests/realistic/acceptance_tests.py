@@ -16,6 +16,10 @@ error over 25 % unless the result itself is flagged ``"unreliable"``.
 Simulations and analyses are cached for the session, so the judgement tests,
 the silent-answer tests and the matrix share one run per case and route. The
 long recordings are marked ``slow``.
+
+Not collected by the default test run yet (the file name does not start with
+``test_``): a few cases still fail (see ``benchmarks/realistic_matrix.py``).
+Run it by hand with ``python -m pytest tests/realistic/acceptance_tests.py``.
 """
 
 from __future__ import annotations
