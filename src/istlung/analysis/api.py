@@ -73,8 +73,12 @@ PLAUSIBLE = {"vd": (0.005, 1.5, "L"), "elv": (0.1, 15.0, "L"), "qp": (0.1, 40.0,
 #: Warning prefix that makes a result unreliable (rather than one to check).
 UNRELIABLE = "unreliable:"
 
+#: Options of :func:`analyse` passed to the reader (:func:`istlung.io.read_recording`).
+READER_OPTIONS = ("time_col", "flow_col", "volume_col", "fn2o_col", "time_unit", "flow_unit",
+                  "volume_unit", "concentration", "inspiration_sign")
+
 _COMMON_OPTIONS = ("hysteresis", "min_phase_s", "end_tidal_fraction", "end_inspired_fraction")
-_MODEL_OPTIONS = ("x0", "body", "max_nfev")
+_MODEL_OPTIONS = ("x0", "body", "max_nfev", "fit_analyser")
 _RECIRCULATION_OPTIONS = ("recirculation", "body")
 _OPTIONS = {
     "tidal": _COMMON_OPTIONS + _RECIRCULATION_OPTIONS,
@@ -227,6 +231,9 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         Raise :class:`ImplausibleResult` for a physically impossible result
         (default). With False it is returned with ``quality="unreliable"``.
     **options
+        Reading options (:data:`READER_OPTIONS`, see
+        :func:`istlung.io.read_recording`: ``flow_unit``, ``time_unit``,
+        ``concentration``, ``inspiration_sign``, column names);
         ``hysteresis`` [L/s], ``min_phase_s`` [s] (:func:`detect_breaths`),
         ``end_tidal_fraction``, ``end_inspired_fraction`` [-]
         (:func:`breath_table`); sinusoid only: ``drift`` (bool, default
@@ -264,12 +271,13 @@ def analyse(recording, period: float | None = None, method: str = "auto",
     meth = str(method).strip().lower() if isinstance(method, str) else method
     if meth not in METHODS:
         raise fail("method", method, "allowed methods are " + ", ".join(map(repr, METHODS)))
+    reader = {k: options.pop(k) for k in READER_OPTIONS if k in options}
     allowed = _OPTIONS[meth]
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise IstlungError(f"unknown option(s) {', '.join(unknown)} for method {meth!r}: "
                            f"allowed are {', '.join(allowed)}")
-    recording = _as_recording(recording)
+    recording = _as_recording(recording, reader)
     p = _period(recording, period)
     discard = None if discard is None else _number("discard", discard, positive=False)
     window = None if window is None else _number("window", window, positive=True)
@@ -284,7 +292,8 @@ def analyse(recording, period: float | None = None, method: str = "auto",
     if meth in ("auto", "model"):
         # the model-based fit models the analyser response instead of deconvolving
         tau = cond.info.get("response_time_s", 0.0)
-        model_in = (cond.aligned, tau) if tau > 0.0 else (rec, 0.0)
+        model_in = (cond.aligned, tau)
+
         if meth == "auto":
             res = _auto(rec, model_in, p, (w0, w1), lam, options)
         else:
@@ -293,19 +302,32 @@ def analyse(recording, period: float | None = None, method: str = "auto",
     else:
         res = _dispatch(rec, meth, p, (w0, w1), lam, options)
     res.conditioning = dict(cond.info)
+    if res.method == "model" and options.get("fit_analyser"):
+        res.conditioning["delay_s"] = (cond.info.get("delay_s", 0.0)
+                                       + res.diagnostics.get("delay_adjust_s", 0.0))
+        res.conditioning["response_time_s"] = res.diagnostics.get("response_time_s", 0.0)
+        res.conditioning["analyser_source"] = "refined by the model-based fit"
     res.notes = cond.notes + wnotes + res.notes
     res.warnings = cond.warnings + res.warnings
-    res.diagnostics["delay_s"] = cond.info.get("delay_s", 0.0)
+    res.diagnostics["delay_s"] = res.conditioning.get("delay_s", 0.0)
     judge(res, strict=strict)
     return res
 
 
-def _as_recording(recording):
-    if hasattr(recording, "time_s") and hasattr(recording, "fn2o"):
-        return recording
-    from istlung.io import read_recording
+def _as_recording(recording, reader: dict):
+    """A Recording from a Recording, path, table or arrays, with reading options.
 
-    return read_recording(recording)
+    Reading options given with a Recording describe its arrays (for example
+    ``flow_unit="L/min"`` for a flow in L/min): it is read again as a table.
+    """
+    from istlung.io import as_recording
+
+    if hasattr(recording, "time_s") and hasattr(recording, "fn2o"):
+        if not reader:
+            return recording
+        frame = recording.to_frame()
+        return as_recording(frame, **reader)
+    return as_recording(recording, **reader)
 
 
 def analysis_window(t: np.ndarray, period: float, discard: float | None = None,

@@ -259,46 +259,55 @@ def check_flow_scale(t, q) -> float:
 
 
 def _step_windows(t, q, breaths, max_delay: float):
-    """Step times of the inspirations usable as concentration steps, and their
-    inspiratory durations [s].
+    """Step times, spreads and inspiratory durations of the usable inspirations [s].
 
-    The step time is the middle of the sample interval holding the flow's
-    zero crossing: the gas at the mouth changes somewhere inside it, and a
-    recording cannot tell where (a first-order-hold analyser model, or a
-    switch falling on a sample, both put it at the middle on average).
+    Where the flow passes zero smoothly, the interpolated zero crossing is the
+    step time (spread 0). Where it jumps (a square inspiratory flow: the step
+    over the crossing interval is more than three times the change over the
+    next one), the crossing of a straight line says nothing: the gas changed
+    somewhere in that sample interval, so the step is placed at its middle
+    and spread over it (:func:`_step_response`).
     """
     from istlung.analysis.breaths import _Integrals
 
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
-    ig = _Integrals(t, np.where(np.isfinite(q), q, 0.0), np.zeros_like(t))
-    t0 = 0.5 * (t[i0 - 1] + t[i0])
+    qz = np.where(np.isfinite(q), q, 0.0)
+    ig = _Integrals(t, qz, np.zeros_like(t))
+    nxt = np.minimum(i0 + 1, t.size - 1)
+    jump = np.abs(qz[i0] - qz[i0 - 1]) > 3.0 * np.abs(qz[nxt] - qz[i0])
+    mid = 0.5 * (t[i0 - 1] + t[i0])
+    t0 = np.where(jump, mid, ig.crossing(i0))
+    spread = np.where(jump, t[i0] - t[i0 - 1], 0.0)
     t1 = ig.crossing(i1)
     keep = (t0 - 0.5 > t[0]) & (t1 + max_delay < t[-1])
-    return t0[keep], (t1 - t0)[keep]
+    return t0[keep], spread[keep], (t1 - t0)[keep]
 
 
-def _step_response(x: np.ndarray, tau: float, dt: float) -> np.ndarray:
+def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
     """First-order response (time constant ``tau``) to a unit step whose time is
-    spread uniformly over one sample interval ``dt`` centred on ``x = 0``.
+    spread uniformly over ``width`` centred on ``x = 0`` (per row of ``x``).
 
-    A sampled recording cannot place a step inside a sample interval, and an
-    analyser (or a delay interpolated between samples) shows a step that fell
-    between two samples as an intermediate value: the spread step fits both.
-    For ``tau = 0`` it is a ramp of width ``dt``.
+    A sampled recording cannot place an abrupt step inside a sample interval,
+    and an analyser (or a delay interpolated between samples) shows a step
+    that fell between two samples as an intermediate value: the spread step
+    fits both. For ``tau = 0`` it is a ramp of that width; for ``width = 0``
+    the plain exponential approach.
     """
-    h = 0.5 * dt
+    w = np.broadcast_to(np.asarray(width, dtype=float).reshape(-1, 1), x.shape)
+    h = 0.5 * w
     a = x + h
+    wz = np.where(w > 0.0, w, 1.0)
     if tau <= 0.0:
-        return np.clip(a / dt, 0.0, 1.0)
-    inside = (a > 0.0) & (x < h)
+        return np.where(w > 0.0, np.clip(a / wz, 0.0, 1.0), (x >= 0.0).astype(float))
+    inside = (a > 0.0) & (x < h) & (w > 0.0)
     after = x >= h
-    out = np.zeros_like(x)
     ai = np.where(inside, a, 0.0)
-    out = np.where(inside, (ai + tau * np.expm1(-ai / tau)) / dt, out)
+    out = np.where(inside, (ai + tau * np.expm1(-ai / tau)) / wz, 0.0)
     xa = np.where(after, x, h)
-    out = np.where(after, 1.0 - (tau / dt) * (np.exp(-(xa - h) / tau)
-                                             - np.exp(-(xa + h) / tau)), out)
-    return out
+    spread = np.where(w > 0.0, (tau / wz) * (np.exp(-(xa - h) / tau)
+                                             - np.exp(-(xa + h) / tau)),
+                      np.exp(-np.maximum(xa, 0.0) / tau))
+    return np.where(after, 1.0 - spread, out)
 
 
 def estimate_analyser(recording: Recording, *, delay: float | None = None,
@@ -350,13 +359,13 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     ti = t[breaths["i_exp"].to_numpy()] - t[breaths["i_insp"].to_numpy()]
     t_insp = float(np.median(ti))
     d_max = min(max_delay, 0.8 * t_insp) if delay is None else float(delay)
-    t0, ti_n = _step_windows(t, q, breaths, d_max)
+    t0, width, ti_n = _step_windows(t, q, breaths, d_max)
     if t0.size < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
     if t0.size > 60:
         pick = np.linspace(0, t0.size - 1, 60).round().astype(int)
-        t0, ti_n = t0[pick], ti_n[pick]
+        t0, width, ti_n = t0[pick], width[pick], ti_n[pick]
     # one fixed window per breath for every candidate (so residuals compare):
     # the end of the expiration before it, and the inspiration up to where
     # expired gas could reach the analyser (its end plus the shortest delay)
@@ -371,7 +380,7 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     inside = (r >= -pre) & (r < end[:, None])
     y = np.where(inside, y, 0.0)
     rows = np.all(np.isfinite(y), axis=1) & (inside.sum(axis=1) >= 4)
-    y, r, inside = y[rows], r[rows], inside[rows]
+    y, r, inside, width = y[rows], r[rows], inside[rows], width[rows]
     if y.shape[0] < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 inspirations "
                            "without gaps")
@@ -389,7 +398,7 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     syy = (yp * yp).sum(axis=1)
 
     def rss(d: float, tau: float) -> tuple[float, float]:
-        u = _step_response(r - d, tau, dt)
+        u = _step_response(r - d, tau, width)
         u = u * m
         su = u.sum(axis=1)
         sru = (rc * u).sum(axis=1)
@@ -491,23 +500,26 @@ def _expiratory_asymptote(t, q, breaths) -> float:
     if sel.size < 3:
         return float("nan")
     sel = sel[np.linspace(0, sel.size - 1, min(sel.size, 150)).round().astype(int)]
-    segs = [(lo[k], i2[k]) for k in sel]
-    best = (np.inf, float("nan"))
-    for g in np.geomspace(0.1, 10.0, 30):
-        tot = 0.0
-        cs = []
-        for a, b in segs:
-            tt = t[a:b] - t[a]
-            y = q[a:b]
-            e = np.exp(-g * tt)
-            x = np.column_stack((np.ones_like(e), e))
-            coef, res, *_ = np.linalg.lstsq(x, y, rcond=None)
+    segs = [(t[lo[k]:i2[k]] - t[lo[k]], q[lo[k]:i2[k]]) for k in sel]
+
+    def fit(g: float) -> tuple[float, float]:
+        tot, cs = 0.0, []
+        for tt, y in segs:
+            x = np.column_stack((np.ones_like(tt), np.exp(-g * tt)))
+            coef, *_ = np.linalg.lstsq(x, y, rcond=None)
             r = y - x @ coef
             tot += float(r @ r)
             cs.append(coef[0])
-        if tot < best[0]:
-            best = (tot, float(np.median(cs)))
-    return best[1]
+        return tot, float(np.median(cs))
+
+    grid = np.geomspace(0.1, 10.0, 30)
+    k = int(np.argmin([fit(g)[0] for g in grid]))
+    from scipy.optimize import minimize_scalar
+
+    lo_g, hi_g = np.log(grid[max(k - 1, 0)]), np.log(grid[min(k + 1, grid.size - 1)])
+    sol = minimize_scalar(lambda lg: fit(math.exp(lg))[0], bounds=(lo_g, hi_g),
+                          method="bounded", options=dict(xatol=1e-4))
+    return fit(math.exp(sol.x))[1]
 
 
 def _volumes(t, q, vol, breaths):
@@ -515,6 +527,26 @@ def _volumes(t, q, vol, breaths):
 
     tab = breath_table(t, q, np.zeros_like(t), breaths, volume_l=vol)
     return tab["vi_l"].to_numpy(), tab["ve_l"].to_numpy(), tab["duration_s"].to_numpy()
+
+
+#: Breaths over which a drifting flow offset is averaged.
+OFFSET_BREATHS = 15
+
+
+def _offset_curve(t, breaths, vi_n, ve_n, dur, ok, mean_offset: float) -> np.ndarray:
+    """Flow offset at every sample [L/s]: the breath-by-breath imbalance per second,
+    averaged over :data:`OFFSET_BREATHS` breaths, so that an offset that drifts
+    (a warming flowmeter) is followed; constant at the ends of the recording."""
+    c = np.where(ok, (vi_n - ve_n) / np.where(dur > 0, dur, 1.0), np.nan)
+    mid = 0.5 * (t[breaths["i_insp"].to_numpy()] + t[breaths["i_end"].to_numpy()])
+    good = np.isfinite(c)
+    if good.sum() < OFFSET_BREATHS:
+        return np.full(t.shape, mean_offset)
+    c, mid = c[good], mid[good]
+    kernel = np.ones(OFFSET_BREATHS) / OFFSET_BREATHS
+    pad = OFFSET_BREATHS // 2
+    smooth = np.convolve(np.pad(c, pad, mode="edge"), kernel, mode="valid")
+    return np.interp(t, mid, smooth)
 
 
 def balance_flow(t, q, vol, notes: list, warnings: list, info: dict):
@@ -544,9 +576,12 @@ def balance_flow(t, q, vol, notes: list, warnings: list, info: dict):
     dvol = np.diff(vol)
     # an offset makes expirations decay towards +offset, a leak towards 0
     if math.isfinite(asym) and abs(asym - offset) < abs(asym):
-        q = q - offset
-        vol = vol - offset * (t - t[0])
+        curve = _offset_curve(t, breaths, vi_n, ve_n, dur, ok, offset)
+        q = q - curve
+        vol = vol - np.concatenate(([0.0], np.cumsum(0.5 * (curve[1:] + curve[:-1])
+                                                     * np.diff(t))))
         info["flow_offset_l_s"] = offset
+        info["flow_offset_range_l_s"] = [float(curve.min()), float(curve.max())]
         info["balance_correction"] = "offset"
         notes.append(f"inspired volume exceeded expired by {100 * imbalance:.1f} %; the "
                      f"expirations decay towards {asym:+.3g} L/s: removed a flow offset of "

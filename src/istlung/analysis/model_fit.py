@@ -39,6 +39,11 @@ from istlung.recording import Recording
 #: Parameter bounds of the fit: V_D [L], ELV [L], Q_P [L/min].
 BOUNDS = ((0.01, 0.1, 0.1), (2.0, 20.0, 40.0))
 
+#: Largest residual delay the fit adds to the recording's alignment [s]
+#: (``fit_analyser``), and largest response time [s].
+DELAY_ADJUST_S = 0.08
+MAX_RESPONSE_FIT_S = 1.0
+
 
 def _fill_gaps(x: np.ndarray) -> np.ndarray:
     ok = np.isfinite(x)
@@ -67,7 +72,7 @@ def _tidal_start(recording, period, discard, window, ostwald):
 
 def model_fit(recording: Recording, period: float | None = None, discard: float = 180.0,
               window: float = 360.0, *, ostwald: float = 0.47, x0=None, body=None,
-              max_nfev: int = 60, response_time: float = 0.0):
+              max_nfev: int = 60, response_time: float = 0.0, fit_analyser: bool = False):
     """Fit V_D, ELV and Q_P of a one-compartment lung to a recording.
 
     Parameters
@@ -95,6 +100,14 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         not amplified); the inspired concentration that drives the model is
         taken from the deconvolved recording
         (:func:`~istlung.analysis.conditioning.deconvolve`).
+    fit_analyser : bool
+        Also fit a residual analyser delay (within :data:`DELAY_ADJUST_S` of
+        the alignment already applied) and the response time, from
+        ``response_time``: the expired waveform pins both better than the
+        inspiratory steps of a noisy or coarsely sampled recording. They are
+        applied to the simulated output, so they cost no extra simulation.
+        The fitted values are in ``diagnostics`` (``delay_adjust_s``,
+        ``response_time_s``).
 
     Returns
     -------
@@ -200,14 +213,31 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
 
     fs = 1.0 / float(np.median(np.diff(t)))
 
+    cache: dict = {}
+
+    def simulated(x3) -> np.ndarray:
+        key = tuple(float(v) for v in x3)
+        if key not in cache:
+            cache.clear()
+            fm, _ = simulate_driven(make(key), t, flow, fi, volume_l=vol - vref,
+                                    ostwald=ostwald, initial_f=fbar)
+            cache[key] = fm
+        return cache[key]
+
+    def measured(x):
+        fm = simulated(x[:3])
+        if fit_analyser:
+            shift, tau = float(x[3]), float(x[4])
+        else:
+            shift, tau = 0.0, float(response_time)
+        if shift != 0.0:
+            fm = np.interp(t - shift, t, fm)
+        if tau > 0.0:
+            fm = analyser(fm, fs, 0.0, tau)
+        return fm
+
     def residual(x):
-        subj = make(x)
-        vdrive = vol - vref
-        fm, _ = simulate_driven(subj, t, flow, fi, volume_l=vdrive, ostwald=ostwald,
-                                initial_f=fbar)
-        if response_time > 0.0:
-            fm = analyser(fm, fs, 0.0, float(response_time))
-        return fm[use] - target
+        return measured(x)[use] - target
 
     if x0 is None:
         x0 = _tidal_start(recording, period, discard, window, ostwald)
@@ -218,14 +248,21 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     min_elv = float(np.max(vref - vol)) + 0.05
     lo[1] = max(lo[1], min_elv)
     x_start[1] = max(x_start[1], lo[1] * 1.05)
+    scale = x_start.copy()
+    if fit_analyser:
+        lo = np.concatenate([lo, [-DELAY_ADJUST_S, 0.0]])
+        hi = np.concatenate([hi, [DELAY_ADJUST_S, MAX_RESPONSE_FIT_S]])
+        x_start = np.concatenate([x_start, [0.0, min(max(float(response_time), 0.003),
+                                                     0.9 * MAX_RESPONSE_FIT_S)]])
+        scale = np.concatenate([scale, [0.01, max(float(response_time), 0.02)]])
     try:
-        sol = least_squares(residual, x_start, bounds=(lo, hi), x_scale=x_start,
+        sol = least_squares(residual, x_start, bounds=(lo, hi), x_scale=scale,
                             diff_step=1e-5, max_nfev=max_nfev, method="trf")
     except IstlungError as exc:
         raise IstlungError(f"model fit failed: {exc}") from None
     x = sol.x
     m = target.size
-    dof = max(m - 3, 1)
+    dof = max(m - x.size, 1)
     s2 = 2.0 * sol.cost / dof
     jac = sol.jac
     try:
@@ -234,8 +271,8 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         d = np.sqrt(np.diag(cov))
         corr = cov / np.outer(d, d)
     except np.linalg.LinAlgError:
-        se = np.full(3, np.nan)
-        corr = np.full((3, 3), np.nan)
+        se = np.full(x.size, np.nan)
+        corr = np.full((x.size, x.size), np.nan)
         warnings.append("unreliable: the Jacobian is singular: the data do not determine "
                         "all three parameters")
     rms = float(np.sqrt(2.0 * sol.cost / m))
@@ -246,7 +283,7 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     if not sol.success:
         warnings.append(f"unreliable: the optimiser stopped without converging "
                         f"({sol.message})")
-    at_bound = np.isclose(x, lo, rtol=1e-3) | np.isclose(x, hi, rtol=1e-3)
+    at_bound = (np.isclose(x, lo, rtol=1e-3) | np.isclose(x, hi, rtol=1e-3))[:3]
     for name, hit in zip(("vd", "elv", "qp"), at_bound, strict=True):
         if hit:
             warnings.append(f"unreliable: {name} is at the bound of the fit")
@@ -262,7 +299,9 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         n_breaths=int(table["valid"].sum()),
         window=(w0, w1), breaths=table,
         diagnostics={"rms": rms, "nfev": int(sol.nfev), "cost": float(sol.cost),
-                     "correlation": corr.tolist(), "n_samples": int(m),
-                     "optimizer": str(sol.message)},
+                     "correlation": corr[:3, :3].tolist(), "n_samples": int(m),
+                     "optimizer": str(sol.message),
+                     "delay_adjust_s": float(x[3]) if fit_analyser else 0.0,
+                     "response_time_s": float(x[4]) if fit_analyser else float(response_time)},
         warnings=warnings,
     )
