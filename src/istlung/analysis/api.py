@@ -321,8 +321,9 @@ def _as_recording(recording, reader: dict):
     ``flow_unit="L/min"`` for a flow in L/min): it is read again as a table.
     """
     from istlung.io import as_recording
+    from istlung.recording import Recording
 
-    if hasattr(recording, "time_s") and hasattr(recording, "fn2o"):
+    if isinstance(recording, Recording):
         if not reader:
             return recording
         frame = recording.to_frame()

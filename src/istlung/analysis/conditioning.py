@@ -258,29 +258,41 @@ def check_flow_scale(t, q) -> float:
 # --------------------------------------------------------------------------- analyser
 
 
-def _step_windows(t, q, breaths, max_delay: float):
-    """Step times, spreads and inspiratory durations of the usable inspirations [s].
+def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60):
+    """Step times, spreads and inspiratory durations of up to ``n_max`` usable
+    inspirations spread over the recording [s].
 
-    Where the flow passes zero smoothly, the interpolated zero crossing is the
-    step time (spread 0). Where it jumps (a square inspiratory flow: the step
-    over the crossing interval is more than three times the change over the
-    next one), the crossing of a straight line says nothing: the gas changed
-    somewhere in that sample interval, so the step is placed at its middle
-    and spread over it (:func:`_step_response`).
+    Where the flow rises smoothly, the step time (spread 0) is where the
+    rising flow, extrapolated back from its first two inspiratory samples,
+    reaches zero (kept within the crossing interval). Where
+    the flow jumps (a square inspiratory flow: the step over the crossing
+    interval is more than half the peak inspiratory flow), the gas
+    changed somewhere in that sample interval, so the step is placed at its
+    middle and spread over it (:func:`_step_response`).
     """
     from istlung.analysis.breaths import _Integrals
 
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
     qz = np.where(np.isfinite(q), q, 0.0)
     ig = _Integrals(t, qz, np.zeros_like(t))
-    nxt = np.minimum(i0 + 1, t.size - 1)
-    jump = np.abs(qz[i0] - qz[i0 - 1]) > 3.0 * np.abs(qz[nxt] - qz[i0])
-    mid = 0.5 * (t[i0 - 1] + t[i0])
-    t0 = np.where(jump, mid, ig.crossing(i0))
-    spread = np.where(jump, t[i0] - t[i0 - 1], 0.0)
     t1 = ig.crossing(i1)
-    keep = (t0 - 0.5 > t[0]) & (t1 + max_delay < t[-1])
-    return t0[keep], spread[keep], (t1 - t0)[keep]
+    keep = np.flatnonzero((t[i0] - 0.5 > t[0]) & (t1 + max_delay < t[-1]))
+    if keep.size > n_max:
+        keep = keep[np.linspace(0, keep.size - 1, n_max).round().astype(int)]
+    i0, i1, t1 = i0[keep], i1[keep], t1[keep]
+    peak = np.array([qz[a:b].max() if b > a else 0.0 for a, b in zip(i0, i1, strict=True)])
+    jump = (qz[i0] - qz[i0 - 1]) > 0.5 * peak
+    # a rising flow extrapolated back to zero from its first two inspiratory samples:
+    # unlike the straight line from the last expiratory sample, it is not pulled
+    # early by an expiration that has already decayed to (near) zero flow
+    nxt = np.minimum(i0 + 1, t.size - 1)
+    rise = qz[nxt] - qz[i0]
+    back = np.divide(qz[i0] * (t[nxt] - t[i0]), rise, out=np.full(rise.shape, np.inf),
+                     where=rise > 0.0)
+    smooth = np.clip(t[i0] - back, t[i0 - 1], t[i0])
+    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), smooth)
+    spread = np.where(jump, t[i0] - t[i0 - 1], 0.0)
+    return t0, spread, t1 - t0
 
 
 def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
@@ -363,9 +375,6 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     if t0.size < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
-    if t0.size > 60:
-        pick = np.linspace(0, t0.size - 1, 60).round().astype(int)
-        t0, width, ti_n = t0[pick], width[pick], ti_n[pick]
     # one fixed window per breath for every candidate (so residuals compare):
     # the end of the expiration before it, and the inspiration up to where
     # expired gas could reach the analyser (its end plus the shortest delay)
@@ -660,8 +669,10 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
                            "'auto' and 'none'")
     d_given = _number_or_auto("delay", delay, 10.0)
     r_given = _number_or_auto("response_time", response_time, 10.0)
-    notes: list[str] = [f"reading: {w}" for w in _read_meta(recording).get("warnings", [])]
-    warns: list[str] = []
+    notes: list[str] = []
+    # what the reader had to guess (a unit from the values, a truncated line) is
+    # for the user to check
+    warns: list[str] = [f"reading: {w}" for w in _read_meta(recording).get("warnings", [])]
     info: dict = {}
     t = np.asarray(recording.time_s, dtype=float)
     q = np.asarray(recording.flow_l_s, dtype=float)
