@@ -31,6 +31,8 @@ Choices (documented in the user docs):
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from istlung.errors import IstlungError
@@ -70,65 +72,76 @@ def _tidal_start(recording, period, discard, window, ostwald):
     return x
 
 
-def model_fit(recording: Recording, period: float | None = None, discard: float = 180.0,
-              window: float = 360.0, *, ostwald: float = 0.47, x0=None, body=None,
-              max_nfev: int = 60, response_time: float = 0.0, fit_analyser: bool = False):
-    """Fit V_D, ELV and Q_P of a one-compartment lung to a recording.
+@dataclass
+class Drive:
+    """The signals that drive the one- or multi-compartment model, and the fitted samples.
+
+    Attributes
+    ----------
+    t : ndarray, [s]
+        Sample times up to the end of the analysis window.
+    flow, vol, fi : ndarray, [L/s], [L], [fraction]
+        Mouth flow (gaps bridged), volume relative to the first end-expiration
+        (drift removed) and inspired concentration (interpolated from the
+        inner inspiratory samples) that drive the model.
+    f, f_raw, flow_raw : ndarray
+        Recorded concentration (gaps bridged / as recorded) and recorded flow.
+    fbar : float, [fraction]
+        Initial (equilibrated) concentration of the model.
+    use : ndarray of bool
+        Samples compared with the model (expiration inside the window).
+    target : ndarray, [fraction]
+        ``f[use]``.
+    window : (float, float), [s]
+        Analysis window.
+    breaths : pandas.DataFrame
+        Breaths of the (gap-bridged) flow.
+    min_elv : float, [L]
+        Smallest lung volume that holds the recorded volume excursions.
+    warnings : list of str
+    """
+
+    t: np.ndarray
+    flow: np.ndarray
+    vol: np.ndarray
+    fi: np.ndarray
+    f: np.ndarray
+    f_raw: np.ndarray
+    flow_raw: np.ndarray
+    fbar: float
+    use: np.ndarray
+    target: np.ndarray
+    window: tuple[float, float]
+    breaths: object
+    min_elv: float
+    warnings: list = field(default_factory=list)
+
+
+def prepare_drive(recording: Recording, discard: float, window: float,
+                  response_time: float = 0.0) -> Drive:
+    """Drive signals and fitted samples of a recording (see the module notes).
 
     Parameters
     ----------
     recording : Recording
-        Recorded (or simulated) signals; ground truth is never used.
-    period : float, [s], optional
-        Forcing period (only reported; the model is driven by the recorded
-        inspired concentration).
+        Conditioned recording (aligned; not deconvolved when ``response_time``
+        is modelled).
     discard, window : float, [s]
-        The fit uses expiratory samples in ``[t0 + discard, t0 + discard + window]``.
-    ostwald : float
-        Blood-gas partition coefficient of the tracer.
-    x0 : sequence of 3 floats, optional
-        Starting (V_D [L], ELV [L], Q_P [L/min]); default: the tidal method's
-        estimates, or (0.15, 2.5, 5) where that method fails.
-    body : Body, optional
-        Body compartments (default: standard 70 kg man).
-    max_nfev : int
-        Most model evaluations of the optimiser.
+        The fitted samples lie in ``[t0 + discard, t0 + discard + window]``.
     response_time : float, [s]
-        First-order time constant of the analyser. The model's mouth
-        concentration passes through the same response before it is compared
-        with the recording (so the recording is not deconvolved and its noise
-        not amplified); the inspired concentration that drives the model is
-        taken from the deconvolved recording
-        (:func:`~istlung.analysis.conditioning.deconvolve`).
-    fit_analyser : bool
-        Also fit a residual analyser delay (within :data:`DELAY_ADJUST_S` of
-        the alignment already applied) and the response time, from
-        ``response_time``: the expired waveform pins both better than the
-        inspiratory steps of a noisy or coarsely sampled recording. They are
-        applied to the simulated output, so they cost no extra simulation.
-        The fitted values are in ``diagnostics`` (``delay_adjust_s``,
-        ``response_time_s``).
+        Analyser time constant: the inspired concentration is taken from the
+        deconvolved recording.
 
     Returns
     -------
-    ISTResult
-        ``vd`` [L], ``elv`` [L], ``qp`` [L/min] with standard errors; the
-        diagnostics hold the residual RMS, the number of evaluations and the
-        parameter correlation matrix.
+    Drive
 
     Raises
     ------
     IstlungError
-        Window outside the recording, too few expiratory samples, or a flow
-        that empties the model lung.
+        Window outside the recording, constant concentration, too few
+        breaths, no inspiratory flow or too few expiratory samples.
     """
-    from scipy.optimize import least_squares
-
-    from istlung.analysis.result import ISTResult
-    from istlung.model.artefacts import analyser
-    from istlung.model.engine import simulate_driven
-    from istlung.parameters import Subject
-
     t = recording.time_s
     t0 = float(t[0])
     w0, w1 = t0 + discard, t0 + discard + window
@@ -145,7 +158,7 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     vol = _fill_gaps(recording.volume_l[:end])
     warnings: list[str] = []
 
-    from istlung.analysis.breaths import breath_table, detect_breaths
+    from istlung.analysis.breaths import detect_breaths
 
     if float(np.nanmax(f_raw[t >= w0]) - np.nanmin(f_raw[t >= w0])) <= 1e-9:
         raise IstlungError("fn2o is constant in the analysis window: the IST needs a "
@@ -202,6 +215,76 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         raise IstlungError(f"only {int(use.sum())} expiratory samples in the window; the "
                            "model fit needs at least 50")
     target = f[use]
+    return Drive(t=t, flow=flow, vol=vol - vref, fi=fi, f=f, f_raw=f_raw, flow_raw=flow_raw,
+                 fbar=fbar, use=use, target=target, window=(w0, w1), breaths=breaths,
+                 min_elv=float(np.max(vref - vol)) + 0.05, warnings=warnings)
+
+
+def model_fit(recording: Recording, period: float | None = None, discard: float = 180.0,
+              window: float = 360.0, *, ostwald: float = 0.47, x0=None, body=None,
+              max_nfev: int = 60, response_time: float = 0.0, fit_analyser: bool = False):
+    """Fit V_D, ELV and Q_P of a one-compartment lung to a recording.
+
+    Parameters
+    ----------
+    recording : Recording
+        Recorded (or simulated) signals; ground truth is never used.
+    period : float, [s], optional
+        Forcing period (only reported; the model is driven by the recorded
+        inspired concentration).
+    discard, window : float, [s]
+        The fit uses expiratory samples in ``[t0 + discard, t0 + discard + window]``.
+    ostwald : float
+        Blood-gas partition coefficient of the tracer.
+    x0 : sequence of 3 floats, optional
+        Starting (V_D [L], ELV [L], Q_P [L/min]); default: the tidal method's
+        estimates, or (0.15, 2.5, 5) where that method fails.
+    body : Body, optional
+        Body compartments (default: standard 70 kg man).
+    max_nfev : int
+        Most model evaluations of the optimiser.
+    response_time : float, [s]
+        First-order time constant of the analyser. The model's mouth
+        concentration passes through the same response before it is compared
+        with the recording (so the recording is not deconvolved and its noise
+        not amplified); the inspired concentration that drives the model is
+        taken from the deconvolved recording
+        (:func:`~istlung.analysis.conditioning.deconvolve`).
+    fit_analyser : bool
+        Also fit a residual analyser delay (within :data:`DELAY_ADJUST_S` of
+        the alignment already applied) and the response time, from
+        ``response_time``: the expired waveform pins both better than the
+        inspiratory steps of a noisy or coarsely sampled recording. They are
+        applied to the simulated output, so they cost no extra simulation.
+        The fitted values are in ``diagnostics`` (``delay_adjust_s``,
+        ``response_time_s``).
+
+    Returns
+    -------
+    ISTResult
+        ``vd`` [L], ``elv`` [L], ``qp`` [L/min] with standard errors; the
+        diagnostics hold the residual RMS, the number of evaluations and the
+        parameter correlation matrix.
+
+    Raises
+    ------
+    IstlungError
+        Window outside the recording, too few expiratory samples, or a flow
+        that empties the model lung.
+    """
+    from scipy.optimize import least_squares
+
+    from istlung.analysis.breaths import breath_table
+    from istlung.analysis.result import ISTResult
+    from istlung.model.artefacts import analyser
+    from istlung.model.engine import simulate_driven
+    from istlung.parameters import Subject
+
+    d = prepare_drive(recording, discard, window, response_time)
+    t, flow, vol, fi, f_raw, flow_raw = d.t, d.flow, d.vol, d.fi, d.f_raw, d.flow_raw
+    fbar, use, target, breaths, warnings = d.fbar, d.use, d.target, d.breaths, d.warnings
+    w0, w1 = d.window
+    vref = 0.0
     # a breathing pattern is required by Subject but unused by the driven model
     ti = 0.5
     rr = 30.0
