@@ -1,0 +1,774 @@
+"""Multi-compartment inverse: fit a lung of N alveolar compartments to IST recordings.
+
+The model-based method (:mod:`istlung.analysis.model_fit`) fits one alveolar
+compartment, so it cannot see heterogeneity. :func:`fit_lung` fits a lung of
+N = 1-3 parallel alveolar compartments, each with its share of the relaxed
+volume, of the ventilation and of the pulmonary blood flow, behind a common
+serial deadspace and in front of the standard body, jointly to one or more
+recordings of the same subject (for example a 60 s and a 180 s test). Every
+recording drives the simulator with its own recorded flow, volume and
+inspired concentration (as the model-based method does); the residuals are
+its expiratory samples in its analysis window.
+
+Choices (documented in ``docs/heterogeneity.md``):
+
+* **Parameters.** ``log VD``, ``log ELV``, ``log Qp`` and, for each of the
+  three fraction vectors, N - 1 softmax logits (the first compartment's logit
+  is 0), bounded to [-:data:`LOGIT_BOUND`, +:data:`LOGIT_BOUND`]. Fractions are
+  positive and sum to 1 by construction, bounds are boxes. Compartments are
+  reported in increasing order of specific ventilation (ventilation fraction
+  over volume fraction), which removes label switching.
+* **No shunt.** The pulmonary blood flow is the cardiac output of the fitted
+  lung (a shunt is not identifiable from mouth signals).
+* **Resolution.** The recordings are fitted at about :data:`FIT_FS` Hz: the
+  drive is sampled every k-th sample and each fitted concentration is the mean
+  of the k (even k: k + 1) recorded samples centred on it (within one
+  expiration), which keeps the information of the full-rate data while the
+  simulation costs about k times less. The drive keeps
+  :data:`SWITCH_SAMPLES` samples on either side of every flow reversal, so
+  the coarse drive stays within about 1e-5 of the full-rate one (uniform
+  sampling alone is 4e-5 off at 25 Hz and 2e-4 at 12.5 Hz at the expiration
+  fronts). 25 Hz rather than 12.5 Hz because the centred mean of 9 samples
+  differs from the point value at the expiration front by about 1e-4, enough
+  against the averaged noise of a real analyser to bias the fractions; the
+  5-sample mean at 25 Hz does not.
+* **Weights.** Each recording's residuals are divided by its noise level,
+  estimated from the data alone (median absolute second difference of the
+  expired concentration), so a noisier recording counts less; a common scale
+  factor is then estimated from the residuals of the fit.
+* **Starts.** Deterministic: the one-compartment fit starts from the tidal
+  method; an N-compartment fit starts from the best few of a fixed set of
+  candidate distributions (the (N-1)-compartment solution with one
+  compartment split in two, and spreads of specific ventilation with
+  perfusion following volume, ventilation, or neither), ranked by cost.
+* **Intervals.** 95 % intervals from the Jacobian at the solution (Gauss-
+  Newton information), with a vague prior (SD :data:`PRIOR_SD` on each
+  parameter) so that unconstrained directions give wide, finite intervals
+  rather than a singular matrix; derived quantities by the delta method, on
+  the log scale for positive quantities and the logit scale for fractions
+  (so intervals stay inside their ranges).
+* **Model selection.** BIC on the weighted stacked residuals with unknown
+  common scale, ``m log(RSS/m) + p log m``, over N = 1 .. ``compartments``.
+* **Identifiability.** A fraction is identifiable when its 95 % interval has
+  half-width below :data:`FRACTION_HALF_WIDTH`; VD, ELV and Qp when the
+  relative half-width is below :data:`RELATIVE_HALF_WIDTH`.
+* **Paper ratios.** ELV60/ELV180 and Qp60/Qp180 of the fitted lung: it is
+  simulated (noise-free, breathing pattern estimated from the recordings) at
+  60 s and 180 s and analysed with the tidal method without recirculation
+  (the paper's indices).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from istlung.errors import IstlungError
+
+#: Target sampling rate of the fit [Hz].
+FIT_FS = 25.0
+#: Samples kept on either side of every flow reversal in the fit's drive.
+SWITCH_SAMPLES = 3
+#: Bound of the softmax logits [-].
+LOGIT_BOUND = 7.0
+#: SD of the vague prior on every (log or logit) parameter [-].
+PRIOR_SD = 10.0
+#: Largest 95 % half-width of an identifiable fraction [-].
+FRACTION_HALF_WIDTH = 0.1
+#: Largest relative 95 % half-width of an identifiable VD, ELV or Qp [-].
+RELATIVE_HALF_WIDTH = 0.1
+#: Relative tolerance of the cost and parameter steps of the optimiser [-]
+#: (on a cost of about half the sample count, 1e-6 is far below one unit of chi-square).
+FTOL = 1e-6
+#: Most compartments.
+MAX_COMPARTMENTS = 3
+#: Two-sided 95 % normal quantile.
+Z95 = 1.959963984540054
+#: Bounds of VD [L], ELV [L] and Qp [L/min] (the Subject's physiological ranges).
+BOUNDS = ((0.01, 0.1, 0.1), (1.0, 15.0, 40.0))
+
+_FRACTIONS = ("volume_fraction", "ventilation_fraction", "perfusion_fraction")
+
+
+# --------------------------------------------------------------------------- data
+
+
+@dataclass
+class _Data:
+    """One recording prepared for the fit (at the fit's sampling rate)."""
+
+    t: np.ndarray
+    flow: np.ndarray
+    vol: np.ndarray
+    fi: np.ndarray
+    fbar: float
+    idx: np.ndarray          # fitted samples (indices into t)
+    target: np.ndarray       # fitted concentrations [fraction]
+    weight: np.ndarray       # 1 / noise SD of each fitted concentration [1/fraction]
+    sigma: float             # noise SD of one recorded sample [fraction]
+    tau: float               # analyser response time modelled [s]
+    fs: float                # fit sampling rate [Hz]
+    period: float
+    min_elv: float
+    pattern: dict            # breathing pattern: vt [L], rr [1/min], ti [s], gamma [1/s]
+    window: tuple[float, float]
+    warnings: list = field(default_factory=list)
+
+
+def _noise_sd(f: np.ndarray, use: np.ndarray) -> float:
+    """Noise SD of the recorded concentration from second differences within expirations."""
+    ok = use[1:-1] & use[:-2] & use[2:]
+    d2 = (f[2:] - 2.0 * f[1:-1] + f[:-2])[ok]
+    if d2.size < 20:
+        return float("nan")
+    mad = float(np.median(np.abs(d2 - np.median(d2))))
+    return 1.4826 * mad / math.sqrt(6.0)
+
+
+def _pattern(t: np.ndarray, flow: np.ndarray, vol: np.ndarray, breaths, w0: float) -> dict:
+    """Median breathing pattern of the window: vt [L], rr [1/min], ti [s], gamma [1/s]."""
+    ii = breaths["i_insp"].to_numpy()
+    ie = breaths["i_exp"].to_numpy()
+    iend = breaths["i_end"].to_numpy()
+    keep = t[ii] >= w0
+    if keep.sum() >= 3:
+        ii, ie, iend = ii[keep], ie[keep], iend[keep]
+    vt = float(np.median(vol[ie] - vol[ii]))
+    tb = float(np.median(t[iend] - t[ii]))
+    ti = float(np.median(t[ie] - t[ii]))
+    # passive expiration: |flow| decays as exp(-gamma t); slope of log|flow| over the
+    # middle of each expiration
+    slopes = []
+    for a, b in zip(ie, iend, strict=True):
+        n = b - a
+        lo, hi = a + n // 5, a + (4 * n) // 5
+        q = -flow[lo:hi]
+        if hi - lo >= 4 and np.all(q > 0):
+            slopes.append(-np.polyfit(t[lo:hi], np.log(q), 1)[0])
+    gamma = float(np.median(slopes)) if slopes else 1.0
+    return dict(vt=vt, rr=60.0 / tb if tb > 0 else float("nan"), ti=ti,
+                gamma=float(np.clip(gamma, 0.05, 20.0)) if math.isfinite(gamma) else 1.0)
+
+
+def _condition(recording, period: float, discard, window, options: dict):
+    """Condition one recording; its full-rate drive, analyser response and pattern."""
+    from istlung.analysis.api import analysis_window
+    from istlung.analysis.conditioning import condition
+    from istlung.analysis.model_fit import prepare_drive
+
+    cond = condition(recording, period, delay=options.get("delay", "auto"),
+                     response_time=options.get("response_time", "auto"),
+                     flow_correction=options.get("flow_correction", "auto"))
+    rec = cond.aligned
+    tau = float(cond.info.get("response_time_s", 0.0))
+    t_all = np.asarray(rec.time_s, dtype=float)
+    w0, w1, _ = analysis_window(t_all, period, discard, window)
+    t0 = float(t_all[0])
+    d = prepare_drive(rec, w0 - t0, w1 - w0, tau)
+    pattern = _pattern(d.t, d.flow, d.vol, d.breaths, w0)
+    return dict(drive=d, tau=tau, period=float(period), pattern=pattern,
+                warnings=cond.warnings + d.warnings, sigma=_noise_sd(d.f, d.use))
+
+
+def _at_rate(c: dict, fit_fs: float) -> _Data:
+    """A conditioned recording sampled down to about ``fit_fs`` [Hz] for the fit."""
+    d = c["drive"]
+    fs = 1.0 / float(np.median(np.diff(d.t)))
+    k = max(1, int(round(fs / fit_fs)))
+    h = k // 2                                # half-width of the centred mean
+    n = d.t.size
+    grid = np.arange(0, n, k)
+    use = d.use
+    # the drive also keeps SWITCH_SAMPLES samples on either side of every flow reversal
+    # (placing the switch and resolving the expiration front: at 12.5 Hz the drive is
+    # then within about 1e-5 of the full-rate one instead of 2e-4, at 25 Hz within
+    # about 1e-5 instead of 4e-5); only the regular
+    # grid is fitted, so no recorded sample counts twice
+    insp = d.flow > 0
+    sw = np.flatnonzero(insp[1:] != insp[:-1])
+    near = (sw[:, None] + np.arange(1 - SWITCH_SAMPLES, SWITCH_SAMPLES + 1)[None, :]).ravel()
+    sel = np.union1d(grid, near[(near >= 0) & (near < n)])
+    # centred mean of 2h+1 samples where they all lie in the same expiration (in `use`)
+    cs_f = np.concatenate([[0.0], np.cumsum(d.f)])
+    cs_u = np.concatenate([[0], np.cumsum(use.astype(np.int64))])
+    fit_idx = grid[use[grid]]
+    lo = np.clip(fit_idx - h, 0, n)
+    hi = np.clip(fit_idx + h + 1, 0, n)
+    full = (cs_u[hi] - cs_u[lo]) == (2 * h + 1)
+    mean = np.where(full, (cs_f[hi] - cs_f[lo]) / (2 * h + 1), d.f[fit_idx])
+    count = np.where(full, 2 * h + 1, 1)
+    sigma = c["sigma"]
+    if not math.isfinite(sigma) or sigma <= 0.0:
+        sigma = 1e-7
+    sigma = max(sigma, 1e-7)
+    weight = np.sqrt(count) / sigma
+    return _Data(t=d.t[sel], flow=d.flow[sel], vol=d.vol[sel], fi=d.fi[sel], fbar=d.fbar,
+                 idx=np.searchsorted(sel, fit_idx), target=mean, weight=weight, sigma=sigma,
+                 tau=c["tau"], fs=fs / k, period=c["period"], min_elv=d.min_elv,
+                 pattern=c["pattern"], window=d.window, warnings=c["warnings"])
+
+
+# --------------------------------------------------------------------------- model
+
+
+def _softmax(z: np.ndarray) -> np.ndarray:
+    e = np.exp(z - np.max(z))
+    return e / e.sum()
+
+
+def _unpack(x: np.ndarray, n: int):
+    """(vd, elv, qp, fV, fT, fQ) of a parameter vector (compartments unsorted)."""
+    vd, elv, qp = (math.exp(float(v)) for v in x[:3])
+    fr = []
+    for g in range(3):
+        z = np.concatenate([[0.0], x[3 + g * (n - 1): 3 + (g + 1) * (n - 1)]])
+        fr.append(_softmax(z))
+    return vd, elv, qp, fr[0], fr[1], fr[2]
+
+
+def _pack(vd, elv, qp, fv, ft, fq) -> np.ndarray:
+    out = [math.log(vd), math.log(elv), math.log(qp)]
+    for f in (fv, ft, fq):
+        f = np.clip(np.asarray(f, dtype=float), 1e-6, None)
+        z = np.log(f / f[0])[1:]
+        out.extend(np.clip(z, -LOGIT_BOUND * 0.99, LOGIT_BOUND * 0.99))
+    return np.array(out, dtype=float)
+
+
+class _Model:
+    """Weighted residuals of an N-compartment lung over all recordings."""
+
+    def __init__(self, data: list[_Data], n: int, body, ostwald: float):
+        self.data, self.n, self.body, self.ostwald = data, n, body, ostwald
+        self.nfev = 0
+        self.m = int(sum(d.target.size for d in data))
+
+    def subject(self, x):
+        from istlung.parameters import Subject
+
+        vd, elv, qp, fv, ft, fq = _unpack(x, self.n)
+        return Subject(vd=vd, va=elv, vt=min(2.0 * vd + 0.1, 4.9), ti=0.5, rr=30.0, gamma=1.0,
+                       shunt=0.0, cardiac_output=qp, tidal_fraction=tuple(ft),
+                       volume_fraction=tuple(fv), perfusion_fraction=tuple(fq),
+                       body=self.body, name="fit")
+
+    def mouth(self, x, d: _Data) -> np.ndarray:
+        from istlung.model.artefacts import analyser
+        from istlung.model.engine import simulate_driven
+
+        fm, _ = simulate_driven(self.subject(x), d.t, d.flow, d.fi, volume_l=d.vol,
+                                ostwald=self.ostwald, initial_f=d.fbar)
+        if d.tau > 0.0:
+            fm = analyser(fm, d.fs, 0.0, d.tau)
+        return fm
+
+    def residual(self, x) -> np.ndarray:
+        self.nfev += 1
+        out = []
+        for d in self.data:
+            try:
+                fm = self.mouth(x, d)[d.idx]
+            except IstlungError:
+                # the flow empties a compartment: a large, constant misfit the optimiser
+                # steps back from
+                fm = d.target + 0.05
+            out.append(d.weight * (fm - d.target))
+        return np.concatenate(out)
+
+
+def _bounds(n: int, data: list[_Data]):
+    lo = [math.log(BOUNDS[0][0]), math.log(max(BOUNDS[0][1], max(d.min_elv for d in data))),
+          math.log(BOUNDS[0][2])]
+    hi = [math.log(BOUNDS[1][0]), math.log(BOUNDS[1][1]), math.log(BOUNDS[1][2])]
+    k = 3 * (n - 1)
+    return np.array(lo + [-LOGIT_BOUND] * k), np.array(hi + [LOGIT_BOUND] * k)
+
+
+def _candidates(n: int, base: tuple[float, float, float], prev=None) -> list[np.ndarray]:
+    """Deterministic starting points of an n-compartment fit."""
+    vd, elv, qp = base
+    out = []
+    if n == 1:
+        return [_pack(vd, elv, qp, [1.0], [1.0], [1.0])]
+    if prev is not None:
+        # the (n-1)-compartment solution with each compartment split in two (one with a
+        # lower, one with a higher specific ventilation): nested, so never worse
+        pv, pt, pq = prev
+        for j in range(n - 1):
+            for s in (0.9, 0.6):
+                fv = np.concatenate([pv[:j], [pv[j] / 2, pv[j] / 2], pv[j + 1:]])
+                ft = np.concatenate([pt[:j], [pt[j] / 2 * s, pt[j] / 2 * (2 - s)], pt[j + 1:]])
+                fq = np.concatenate([pq[:j], [pq[j] / 2, pq[j] / 2], pq[j + 1:]])
+                out.append(_pack(vd, elv, qp, fv, ft, fq))
+    fv = np.full(n, 1.0 / n)
+    for spread in (3.0, 10.0):
+        ft = spread ** np.linspace(-0.5, 0.5, n)
+        ft = ft / ft.sum() * 1.0
+        ft = ft / ft.sum()
+        for fq in (fv, ft, (1.0 / ft) / np.sum(1.0 / ft)):
+            out.append(_pack(vd, elv, qp, fv, ft, fq))
+    # a small, poorly ventilated, well perfused compartment and the converse
+    small = np.array([0.2] + [0.8 / (n - 1)] * (n - 1))
+    for ft0, fq0 in ((0.05, 0.5), (0.4, 0.05)):
+        ft = np.array([ft0] + [(1 - ft0) / (n - 1)] * (n - 1))
+        fq = np.array([fq0] + [(1 - fq0) / (n - 1)] * (n - 1))
+        out.append(_pack(vd, elv, qp, small, ft, fq))
+    return out
+
+
+@dataclass
+class _Solution:
+    n: int
+    x: np.ndarray
+    cost: float              # 0.5 * weighted RSS
+    jac: np.ndarray
+    m: int
+    nfev: int
+    message: str
+    success: bool
+
+    @property
+    def p(self) -> int:
+        return self.x.size
+
+    @property
+    def rss(self) -> float:
+        return 2.0 * self.cost
+
+    @property
+    def bic(self) -> float:
+        return self.m * math.log(max(self.rss, 1e-300) / self.m) + self.p * math.log(self.m)
+
+    @property
+    def aic(self) -> float:
+        return self.m * math.log(max(self.rss, 1e-300) / self.m) + 2.0 * self.p
+
+
+def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int,
+           nfev0: int = 0) -> _Solution:
+    from scipy.optimize import least_squares
+
+    lo, hi = _bounds(model.n, model.data)
+    starts = [np.clip(s, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo)) for s in starts]
+    if len(starts) > n_starts:
+        costs = [float(np.sum(model.residual(s) ** 2)) for s in starts]
+        order = np.argsort(costs, kind="stable")[:n_starts]
+        starts = [starts[i] for i in order]
+    best = None
+    for s in starts:
+        sol = least_squares(model.residual, s, bounds=(lo, hi), diff_step=1e-4,
+                            max_nfev=max_nfev, method="dogbox", x_scale="jac",
+                            ftol=FTOL, xtol=FTOL)
+        if best is None or sol.cost < best.cost:
+            best = sol
+    return _Solution(n=model.n, x=best.x, cost=float(best.cost), jac=best.jac, m=model.m,
+                     nfev=model.nfev + nfev0, message=str(best.message), success=bool(best.success))
+
+
+# --------------------------------------------------------------------------- result
+
+
+@dataclass
+class LungFit:
+    """A fitted lung of N alveolar compartments (see :func:`fit_lung`).
+
+    Attributes
+    ----------
+    vd_l, elv_l, qp_l_min : float
+        Deadspace [L], total relaxed alveolar volume ELV [L], pulmonary blood
+        flow Qp [L/min].
+    vd_ci, elv_ci, qp_ci : (float, float)
+        Their 95 % intervals, same units.
+    compartments : pandas.DataFrame
+        One row per compartment in increasing specific ventilation:
+        ``volume_fraction``, ``ventilation_fraction``, ``perfusion_fraction``
+        [-] with ``*_ci_low`` / ``*_ci_high``, ``volume_l`` [L],
+        ``ventilation_l_min`` and ``perfusion_l_min`` [L/min],
+        ``specific_ventilation_per_min`` (V̇/V) [1/min] and ``vq`` (V̇/Q) [-].
+    indices : dict
+        ``sd_log_specific_ventilation`` (ventilation-weighted SD of log V̇/V),
+        ``sd_log_vq`` (perfusion-weighted SD of log V̇/Q), ``elv_ratio``
+        (ELV60/ELV180), ``qp_ratio`` (Qp60/Qp180) [-], each with ``*_ci``
+        where available, and ``alveolar_ventilation_l_min`` [L/min].
+    selected_compartments : int
+        N of the smallest BIC among 1 .. ``n_compartments``.
+    identifiable : dict of str to bool
+        Per quantity (``vd_l``, ``elv_l``, ``qp_l_min``,
+        ``volume_fraction_1``, ..., ``perfusion_fraction_N``).
+    identifiability_notes : list of str
+        The quantities the data do not constrain, in words.
+    models : pandas.DataFrame
+        One row per N fitted: ``n_compartments``, ``n_parameters``,
+        ``rss`` (weighted), ``bic``, ``aic``, ``nfev``.
+    n_compartments : int
+        N of this fit.
+    periods : list of float
+        Forcing period of each recording [s].
+    diagnostics : dict
+        Noise levels, residual RMS per recording, scale factor, evaluations.
+    warnings : list of str
+    """
+
+    vd_l: float
+    elv_l: float
+    qp_l_min: float
+    vd_ci: tuple[float, float]
+    elv_ci: tuple[float, float]
+    qp_ci: tuple[float, float]
+    compartments: pd.DataFrame
+    indices: dict
+    selected_compartments: int
+    identifiable: dict
+    identifiability_notes: list
+    models: pd.DataFrame
+    n_compartments: int
+    periods: list
+    diagnostics: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    subject: object = None
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (keys ``vd_l``, ``elv_l``, ``qp_l_min``, ``compartments``, ...)."""
+        comps = []
+        for row in self.compartments.to_dict(orient="records"):
+            c = {}
+            for name in _FRACTIONS:
+                c[name] = float(row[name])
+                c[name + "_ci"] = [float(row[name + "_ci_low"]), float(row[name + "_ci_high"])]
+            for name in ("volume_l", "ventilation_l_min", "perfusion_l_min",
+                         "specific_ventilation_per_min", "vq"):
+                c[name] = float(row[name])
+            comps.append(c)
+        return {
+            "vd_l": self.vd_l, "vd_ci": list(self.vd_ci),
+            "elv_l": self.elv_l, "elv_ci": list(self.elv_ci),
+            "qp_l_min": self.qp_l_min, "qp_ci": list(self.qp_ci),
+            "n_compartments": self.n_compartments,
+            "compartments": comps,
+            "indices": {k: (list(v) if isinstance(v, tuple) else v)
+                        for k, v in self.indices.items()},
+            "identifiable": dict(self.identifiable),
+            "identifiability_notes": list(self.identifiability_notes),
+            "selected_compartments": self.selected_compartments,
+            "models": self.models.to_dict(orient="records"),
+            "periods": list(self.periods),
+            "warnings": list(self.warnings),
+        }
+
+
+def _derived(x: np.ndarray, n: int, order: np.ndarray, va_dot: float) -> np.ndarray:
+    """Transformed quantities whose intervals are reported (see :func:`_intervals`).
+
+    log VD, log ELV, log Qp; logit of each fraction (sorted compartments); log of
+    each compartment's V̇/V and V̇/Q; the two SD indices.
+    """
+    vd, elv, qp, fv, ft, fq = _unpack(x, n)
+    fv, ft, fq = fv[order], ft[order], fq[order]
+    out = [math.log(vd), math.log(elv), math.log(qp)]
+    for f in (fv, ft, fq):
+        f = np.clip(f, 1e-12, 1 - 1e-12)
+        out.extend(np.log(f / (1.0 - f)))
+    out.extend(np.log(ft * va_dot / (fv * elv)))
+    out.extend(np.log(ft * va_dot / np.clip(fq * qp, 1e-12, None)))
+    out.extend(_sd_indices(fv, ft, fq))
+    return np.array(out, dtype=float)
+
+
+def _sd_indices(fv, ft, fq) -> tuple[float, float]:
+    ls = np.log(ft / fv)
+    m = float(np.sum(ft * ls))
+    sd_sv = math.sqrt(max(float(np.sum(ft * (ls - m) ** 2)), 0.0))
+    lq = np.log(ft / np.clip(fq, 1e-12, None))
+    mq = float(np.sum(fq * lq))
+    sd_vq = math.sqrt(max(float(np.sum(fq * (lq - mq) ** 2)), 0.0))
+    return sd_sv, sd_vq
+
+
+def _covariance(sol: _Solution) -> tuple[np.ndarray, float]:
+    """Covariance of the parameters (scaled Gauss-Newton information plus vague prior)."""
+    dof = max(sol.m - sol.p, 1)
+    s2 = sol.rss / dof
+    info = sol.jac.T @ sol.jac / max(s2, 1e-300) + np.eye(sol.p) / PRIOR_SD ** 2
+    return np.linalg.inv(info), s2
+
+
+def _gradient(fun, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    f0 = fun(x)
+    g = np.empty((f0.size, x.size))
+    for i in range(x.size):
+        xp = x.copy()
+        xm = x.copy()
+        xp[i] += h
+        xm[i] -= h
+        g[:, i] = (fun(xp) - fun(xm)) / (2 * h)
+    return g
+
+
+def _alveolar_ventilation(data: list[_Data], vd: float) -> float:
+    """Alveolar ventilation RR (VT - VD) of the recordings [L/min] (mean over them)."""
+    vals = [d.pattern["rr"] * (d.pattern["vt"] - vd) for d in data]
+    return float(np.mean(vals))
+
+
+def _paper_ratios(sub, data: list[_Data], warnings: list) -> dict:
+    """ELV60/ELV180 and Qp60/Qp180 of the fitted lung (simulated, tidal method)."""
+    from istlung.analysis.api import analyse
+    from istlung.model.engine import simulate
+    from istlung.parameters import Protocol
+
+    pat = {k: float(np.median([d.pattern[k] for d in data]))
+           for k in ("vt", "rr", "ti", "gamma")}
+    try:
+        lung = sub.replace(vt=pat["vt"], rr=pat["rr"], ti=pat["ti"], gamma=pat["gamma"],
+                           name="fitted lung")
+        res = {}
+        for p in (60.0, 180.0):
+            rec = simulate(lung, Protocol(period=p, fs=50.0), truth=False)
+            res[p] = analyse(rec, method="tidal", delay=0.0, response_time=0.0,
+                             flow_correction="none", strict=False, recirculation="none")
+        return {"elv_ratio": res[60.0].elv / res[180.0].elv,
+                "qp_ratio": res[60.0].qp / res[180.0].qp}
+    except IstlungError as exc:
+        warnings.append(f"the paper's ratios of the fitted lung could not be computed: {exc}")
+        return {"elv_ratio": float("nan"), "qp_ratio": float("nan")}
+
+
+def _ci_back(z: float, se: float, kind: str) -> tuple[float, float]:
+    lo, hi = z - Z95 * se, z + Z95 * se
+    if kind == "log":
+        return (math.exp(lo), math.exp(hi))
+    return (1.0 / (1.0 + math.exp(-lo)), 1.0 / (1.0 + math.exp(-hi)))
+
+
+def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
+    n = sol.n
+    data = model.data
+    warnings: list[str] = []
+    for d in data:
+        for w in d.warnings:
+            if w not in warnings:
+                warnings.append(w)
+    vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
+    order = np.argsort(ft / fv, kind="stable")
+    fv, ft, fq = fv[order], ft[order], fq[order]
+    va_dot = _alveolar_ventilation(data, vd)
+    if not (va_dot > 0):
+        va_dot = float("nan")
+    cov, s2 = _covariance(sol)
+    fun = lambda x: _derived(x, n, order, va_dot)  # noqa: E731
+    z = fun(sol.x)
+    g = _gradient(fun, sol.x)
+    se = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", g, cov, g), 0.0, None))
+    if n == 1:
+        se[3:6] = 0.0
+    cis = [_ci_back(z[i], se[i], "log") for i in range(3)]
+    frac_ci = {}
+    for gi, name in enumerate(_FRACTIONS):
+        rows = []
+        for j in range(n):
+            i = 3 + gi * n + j
+            rows.append((1.0, 1.0) if n == 1 else _ci_back(z[i], se[i], "logit"))
+        frac_ci[name] = rows
+    sv = ft * va_dot / (fv * elv)
+    vq = ft * va_dot / np.clip(fq * qp, 1e-12, None)
+    table = pd.DataFrame({"compartment": np.arange(1, n + 1)})
+    for name, vals in zip(_FRACTIONS, (fv, ft, fq), strict=True):
+        table[name] = vals
+        table[name + "_ci_low"] = [c[0] for c in frac_ci[name]]
+        table[name + "_ci_high"] = [c[1] for c in frac_ci[name]]
+    table["volume_l"] = fv * elv
+    table["ventilation_l_min"] = ft * va_dot
+    table["perfusion_l_min"] = fq * qp
+    table["specific_ventilation_per_min"] = sv
+    table["vq"] = vq
+    i_sd = 3 + 5 * n
+    sd_sv, sd_vq = float(z[i_sd]), float(z[i_sd + 1])
+    indices = {
+        "sd_log_specific_ventilation": sd_sv,
+        "sd_log_specific_ventilation_ci": (max(sd_sv - Z95 * se[i_sd], 0.0),
+                                           sd_sv + Z95 * se[i_sd]),
+        "sd_log_vq": sd_vq,
+        "sd_log_vq_ci": (max(sd_vq - Z95 * se[i_sd + 1], 0.0), sd_vq + Z95 * se[i_sd + 1]),
+        "alveolar_ventilation_l_min": va_dot,
+    }
+    if ratios:
+        indices.update(_paper_ratios(model.subject(sol.x), data, warnings))
+    # identifiability
+    ident: dict[str, bool] = {}
+    notes: list[str] = []
+    for (name, label, unit), value, ci in zip(
+            (("vd_l", "deadspace VD", "L"), ("elv_l", "lung volume ELV", "L"),
+             ("qp_l_min", "pulmonary blood flow Qp", "L/min")), (vd, elv, qp), cis,
+            strict=True):
+        ok = (ci[1] - ci[0]) / 2.0 < RELATIVE_HALF_WIDTH * value
+        ident[name] = bool(ok)
+        if not ok:
+            notes.append(f"the {label} is not constrained by these data: its 95 % interval "
+                         f"spans {ci[0]:.3g}-{ci[1]:.3g} {unit}")
+    words = {"volume_fraction": "volume fraction", "ventilation_fraction":
+             "ventilation fraction", "perfusion_fraction": "perfusion fraction"}
+    for name in _FRACTIONS:
+        for j in range(n):
+            lo_, hi_ = frac_ci[name][j]
+            ok = (hi_ - lo_) / 2.0 < FRACTION_HALF_WIDTH
+            ident[f"{name}_{j + 1}"] = bool(ok)
+            if not ok:
+                notes.append(f"the {words[name]} of compartment {j + 1} is not constrained "
+                             f"by these data: its 95 % interval spans {lo_:.2f}-{hi_:.2f}")
+    models = pd.DataFrame([{"n_compartments": k, "n_parameters": s.p, "rss": s.rss,
+                            "bic": s.bic, "aic": s.aic, "nfev": s.nfev}
+                           for k, s in sorted(sols.items())])
+    selected = int(models.loc[models["bic"].idxmin(), "n_compartments"])
+    rms = []
+    for d in data:
+        r = model.mouth(sol.x, d)[d.idx] - d.target
+        rms.append(float(np.sqrt(np.mean(r ** 2))))
+    if not sol.success:
+        warnings.append(f"the optimiser stopped without converging ({sol.message})")
+    diagnostics = {"noise_sd": [d.sigma for d in data], "rms": rms, "scale": math.sqrt(s2),
+                   "nfev": int(sum(s.nfev for s in sols.values())),
+                   "fit_fs_hz": [d.fs for d in data], "n_samples": sol.m,
+                   "windows": [list(d.window) for d in data],
+                   "response_time_s": [d.tau for d in data]}
+    return LungFit(vd_l=vd, elv_l=elv, qp_l_min=qp, vd_ci=cis[0], elv_ci=cis[1],
+                   qp_ci=cis[2], compartments=table, indices=indices,
+                   selected_compartments=selected, identifiable=ident,
+                   identifiability_notes=notes, models=models, n_compartments=n,
+                   periods=[d.period for d in data], diagnostics=diagnostics,
+                   warnings=warnings, subject=model.subject(sol.x))
+
+
+# --------------------------------------------------------------------------- entry point
+
+
+def _as_list(recordings) -> list:
+    from istlung.recording import Recording
+
+    if isinstance(recordings, Recording) or not isinstance(recordings, (list, tuple)):
+        return [recordings]
+    return list(recordings)
+
+
+def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, window=None,
+             ostwald: float = 0.47, body=None, delay="auto", response_time="auto",
+             flow_correction: str = "auto", fit_fs: float = FIT_FS, n_starts: int = 1,
+             max_nfev: int = 30, ratios: bool = True) -> LungFit:
+    """Fit a lung of N alveolar compartments jointly to recordings of one subject.
+
+    Parameters
+    ----------
+    recordings : Recording, path, or sequence of them
+        Recordings of the same subject (for example a 60 s and a 180 s test).
+        Paths and tables are read with :func:`istlung.io.read_recording`.
+        Each is conditioned (:func:`~istlung.analysis.conditioning.condition`:
+        units, sign, volume balance, analyser delay; the analyser response is
+        modelled, not deconvolved). Ground truth is never used.
+    compartments : int
+        Most alveolar compartments N (1-3); every N from 1 up is fitted for
+        the model selection and the result is the fit with N compartments.
+    periods : float or sequence of float, optional, [s]
+        Forcing period of each recording (one for all, or one each); default
+        from each recording's metadata.
+    discard, window : float, optional, [s]
+        Analysis window of each recording, as in :func:`istlung.analyse`
+        (default: discard one period, fit the whole periods left).
+    ostwald : float, [-]
+        Blood-gas partition coefficient of the tracer.
+    body : Body, optional
+        Body compartments (default: standard 70 kg man).
+    delay, response_time : float or "auto", [s]
+        Analyser transport delay and first-order time constant (estimated by
+        default).
+    flow_correction : {"auto", "none"}
+        Flow checks and corrections of the conditioning.
+    fit_fs : float, [Hz]
+        Sampling rate of the fit (the recording is averaged down to it).
+    n_starts : int
+        Optimiser runs per N, from the best-ranked deterministic candidates.
+    max_nfev : int
+        Most optimiser iterations of each run (each also evaluates the
+        Jacobian, one residual evaluation per parameter).
+    ratios : bool
+        Compute the paper's ratios of the fitted lung (two simulations and
+        tidal analyses).
+
+    Returns
+    -------
+    LungFit
+
+    Raises
+    ------
+    IstlungError
+        Invalid arguments, a recording that cannot be conditioned or fitted.
+
+    Examples
+    --------
+    >>> import istlung
+    >>> recs = [istlung.simulate("embolism", istlung.Protocol(period=p, noise_f=5e-4),
+    ...                          seed=1) for p in (60.0, 180.0)]
+    >>> fit = istlung.fit_lung(recs, compartments=2)      # doctest: +SKIP
+    >>> fit.compartments[["volume_fraction", "perfusion_fraction"]]  # doctest: +SKIP
+    """
+    from istlung.analysis.api import _as_recording, _period
+
+    try:
+        nmax = int(compartments)
+    except (TypeError, ValueError):
+        raise IstlungError(f"compartments = {compartments!r} is invalid: give 1, 2 or "
+                           "3") from None
+    if nmax != compartments or not 1 <= nmax <= MAX_COMPARTMENTS:
+        raise IstlungError(f"compartments = {compartments!r} is invalid: give 1, 2 or 3")
+    recs = [_as_recording(r, {}) for r in _as_list(recordings)]
+    if not recs:
+        raise IstlungError("recordings is empty: give at least one recording")
+    if periods is None:
+        plist = [None] * len(recs)
+    elif isinstance(periods, (int, float)):
+        plist = [float(periods)] * len(recs)
+    else:
+        plist = list(periods)
+        if len(plist) == 1:
+            plist = plist * len(recs)
+        if len(plist) != len(recs):
+            raise IstlungError(f"periods has {len(plist)} entries for {len(recs)} recordings: "
+                               "give one period for all or one per recording")
+    plist = [_period(r, p) for r, p in zip(recs, plist, strict=True)]
+    if not (math.isfinite(fit_fs) and fit_fs > 0):
+        raise IstlungError(f"fit_fs = {fit_fs!r} is invalid: must be a number > 0 [Hz]")
+    conds = []
+    for i, (r, p) in enumerate(zip(recs, plist, strict=True)):
+        try:
+            conds.append(_condition(r, p, discard, window,
+                                    dict(delay=delay, response_time=response_time,
+                                         flow_correction=flow_correction)))
+        except IstlungError as exc:
+            raise IstlungError(f"recording {i + 1}: {exc}") from None
+    data = [_at_rate(c, fit_fs) for c in conds]
+    base = _start(recs[0], plist[0], data)
+    sols: dict[int, _Solution] = {}
+    models: dict[int, _Model] = {}
+    prev = None
+    for n in range(1, nmax + 1):
+        model = _Model(data, n, body, float(ostwald))
+        sol = _solve(model, _candidates(n, base, prev), n_starts if n > 1 else 1, max_nfev)
+        sols[n], models[n] = sol, model
+        vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
+        base, prev = (vd, elv, qp), (fv, ft, fq)
+    return _result(sols[nmax], sols, models[nmax], ratios)
+
+
+def _start(rec, period, data: list[_Data]) -> tuple[float, float, float]:
+    """(VD, ELV, Qp) to start from: the tidal method on the first recording."""
+    from istlung.analysis.model_fit import _tidal_start
+
+    w0, w1 = data[0].window
+    t0 = float(np.asarray(rec.time_s)[0])
+    vd, elv, qp = _tidal_start(rec, period, w0 - t0, w1 - w0, 0.47)
+    lo, hi = BOUNDS
+    elv = max(elv, max(d.min_elv for d in data) * 1.05)
+    return (float(np.clip(vd, lo[0] * 1.1, hi[0] * 0.9)), float(np.clip(elv, lo[1] * 1.1,
+                                                                         hi[1] * 0.9)),
+            float(np.clip(qp, lo[2] * 1.1, hi[2] * 0.9)))

@@ -1,0 +1,118 @@
+"""The ``istlung fit`` command: a lung of N compartments fitted to IST recordings.
+
+Thin, like the rest of the CLI: it reads the files, calls
+:func:`istlung.analysis.fit_lung.fit_lung` and prints a table (or one JSON
+object with ``--json``). Any :class:`~istlung.errors.IstlungError` (or
+OSError) is printed as one line ``error: <message>`` on stderr with exit
+status 2.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from istlung.errors import IstlungError
+
+EXIT_BAD_INPUT = 2
+
+
+def _fail(exc: BaseException) -> typer.Exit:
+    msg = " ".join(str(exc).split())
+    if isinstance(exc, OSError) and not isinstance(exc, IstlungError):
+        msg = f"cannot read or write a file: {exc.strerror or exc}"
+        if getattr(exc, "filename", None):
+            msg += f" ({exc.filename})"
+    typer.echo(f"error: {msg}", err=True)
+    return typer.Exit(code=EXIT_BAD_INPUT)
+
+
+def _print_table(fit) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    t = Table(title=f"Lung of {fit.n_compartments} compartment(s), periods "
+                    f"{', '.join(f'{p:g}' for p in fit.periods)} s")
+    for col in ("quantity", "value", "95 % interval", "unit"):
+        t.add_column(col, justify="right" if col != "quantity" else "left")
+    for label, v, ci, unit in (("deadspace VD", fit.vd_l, fit.vd_ci, "L"),
+                               ("lung volume ELV", fit.elv_l, fit.elv_ci, "L"),
+                               ("pulmonary blood flow Qp", fit.qp_l_min, fit.qp_ci, "L/min")):
+        t.add_row(label, f"{v:.4g}", f"{ci[0]:.4g}-{ci[1]:.4g}", unit)
+    console.print(t)
+    c = Table(title="Compartments (increasing specific ventilation)")
+    for col in ("#", "volume", "ventilation", "perfusion", "V'/V [1/min]", "V'/Q"):
+        c.add_column(col, justify="right")
+    for r in fit.compartments.to_dict(orient="records"):
+        cells = [f"{r[k]:.3f} ({r[k + '_ci_low']:.2f}-{r[k + '_ci_high']:.2f})"
+                 for k in ("volume_fraction", "ventilation_fraction", "perfusion_fraction")]
+        c.add_row(str(r["compartment"]), *cells, f"{r['specific_ventilation_per_min']:.3g}",
+                  f"{r['vq']:.3g}")
+    console.print(c)
+    ind = fit.indices
+    console.print(f"SD log V'/V {ind['sd_log_specific_ventilation']:.3f}; SD log V'/Q "
+                  f"{ind['sd_log_vq']:.3f}; ELV60/ELV180 {ind.get('elv_ratio', float('nan')):.3f};"
+                  f" Qp60/Qp180 {ind.get('qp_ratio', float('nan')):.3f}")
+    bic = ", ".join(f"N={int(r['n_compartments'])}: {r['bic']:.1f}"
+                    for r in fit.models.to_dict(orient="records"))
+    console.print(f"selected compartments (BIC) {fit.selected_compartments} ({bic})")
+    for note in fit.identifiability_notes:
+        typer.echo(f"note: {note}", err=True)
+    for w in fit.warnings:
+        typer.echo(f"warning: {w}", err=True)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``fit`` command to the main ``istlung`` Typer app."""
+
+    @app.command()
+    def fit(
+        files: Annotated[list[Path], typer.Argument(help="Recordings of one subject (.csv "
+                                                        ".tsv .txt .dat, .parquet, .edf, "
+                                                        ".hea).", show_default=False)],
+        period: Annotated[list[float] | None, typer.Option(
+            "--period", help="Forcing period [s]: one for all files or one per file "
+                             "(default: from each file's metadata).",
+            show_default=False)] = None,
+        compartments: Annotated[int, typer.Option(help="Alveolar compartments N (1-3); "
+                                                       "N = 1 .. N are compared.")] = 2,
+        json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
+        = False,
+        plot: Annotated[Path | None, typer.Option(help="Plot measured and fitted expired "
+                                                       "concentration and the compartments "
+                                                       "(.png, .pdf, .svg).",
+                                                  show_default=False)] = None,
+    ) -> None:
+        """Fit a lung of N alveolar compartments (volume, ventilation and perfusion
+        fractions) jointly to recordings of one subject; intervals, model selection,
+        identifiability.
+        """
+        from istlung.analysis.fit_lung import fit_lung
+        from istlung.io import read_recording
+
+        try:
+            if plot is not None:
+                from istlung.plotting.signals import plot_format
+
+                plot_format(plot)
+            periods = list(period) if period else None
+            if periods is not None and len(periods) not in (1, len(files)):
+                raise IstlungError(f"{len(periods)} --period values for {len(files)} files: "
+                                   "give one period for all files or one per file")
+            recs = [read_recording(f) for f in files]
+            res = fit_lung(recs, compartments=compartments, periods=periods)
+            if plot is not None:
+                from istlung.plotting.fit import plot_fit
+
+                plot_fit(res, plot)
+        except (IstlungError, OSError) as exc:
+            raise _fail(exc) from None
+        if json_out:
+            from istlung.cli import _print_json
+
+            _print_json(res.to_dict())
+            return
+        _print_table(res)
