@@ -28,6 +28,8 @@ _EXPORTS = {
     "analyze": "istlung.analysis.api",
     "ISTResult": "istlung.analysis.result",
     "run_ist": "istlung.analysis.ist",
+    "fit_lung": "istlung.analysis.fit_lung",
+    "LungFit": "istlung.analysis.fit_lung",
 }
 
 __all__ = ["__version__", "IstlungError", *_EXPORTS]

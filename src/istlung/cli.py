@@ -433,6 +433,9 @@ def subjects() -> None:
 from istlung.studies.cli import register as _register_studies  # noqa: E402
 
 _register_studies(app)
+from istlung.fit_cli import register as _register_fit  # noqa: E402
+
+_register_fit(app)
 
 
 def main() -> None:

@@ -65,6 +65,50 @@ def _print_table(fit) -> None:
         typer.echo(f"warning: {w}", err=True)
 
 
+def plot_fit(fit, path) -> None:
+    """Measured and fitted expired concentration per recording, and the compartments.
+
+    Parameters
+    ----------
+    fit : LungFit
+    path : str or Path
+        Figure file (.png, .pdf, .svg).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from istlung.plotting.signals import save_figure
+
+    n = len(fit.traces)
+    fig, axes = plt.subplots(n + 1, 1, figsize=(8.0, 2.4 * (n + 1)), squeeze=False)
+    for ax, tr in zip(axes[:n, 0], fit.traces, strict=True):
+        ax.plot(tr["time_s"], tr["measured"], ".", ms=1.5, color="0.6", label="measured")
+        ax.plot(tr["time_s"], tr["fitted"], ".", ms=1.0, color="C0", label="fitted")
+        ax.set_ylabel("expired F [-]")
+        ax.set_title(f"period {tr['period']:g} s", fontsize=9)
+        ax.legend(loc="upper right", fontsize=7, markerscale=6)
+    axes[n - 1, 0].set_xlabel("time [s]")
+    ax = axes[n, 0]
+    c = fit.compartments
+    x = np.arange(len(c))
+    for i, (name, label) in enumerate((("volume_fraction", "volume"),
+                                       ("ventilation_fraction", "ventilation"),
+                                       ("perfusion_fraction", "perfusion"))):
+        v = c[name].to_numpy()
+        err = np.vstack([v - c[name + "_ci_low"].to_numpy(), c[name + "_ci_high"].to_numpy() - v])
+        ax.bar(x + (i - 1) * 0.25, v, 0.25, yerr=np.clip(err, 0, None), capsize=2, label=label)
+    ax.set_xticks(x, [f"compartment {j + 1}" for j in x])
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("fraction [-]")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``fit`` command to the main ``istlung`` Typer app."""
 
@@ -105,8 +149,6 @@ def register(app: typer.Typer) -> None:
             recs = [read_recording(f) for f in files]
             res = fit_lung(recs, compartments=compartments, periods=periods)
             if plot is not None:
-                from istlung.plotting.fit import plot_fit
-
                 plot_fit(res, plot)
         except (IstlungError, OSError) as exc:
             raise _fail(exc) from None

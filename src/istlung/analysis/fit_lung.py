@@ -42,11 +42,13 @@ Choices (documented in ``docs/heterogeneity.md``):
   compartment split in two, and spreads of specific ventilation with
   perfusion following volume, ventilation, or neither), ranked by cost.
 * **Intervals.** 95 % intervals from the Jacobian at the solution (Gauss-
-  Newton information), with a vague prior (SD :data:`PRIOR_SD` on each
-  parameter) so that unconstrained directions give wide, finite intervals
-  rather than a singular matrix; derived quantities by the delta method, on
-  the log scale for positive quantities and the logit scale for fractions
-  (so intervals stay inside their ranges).
+  Newton information) in the natural coordinates (log VD, log ELV, log Qp and
+  the fractions themselves), with a vague prior (SD :data:`PRIOR_SD` on each)
+  so that unconstrained directions give wide, finite intervals rather than a
+  singular matrix; derived quantities by the delta method; positive
+  quantities on the log scale, fractions on their own scale clipped to
+  [0, 1]. (In the logits, a fraction near 0 has a vanishing Jacobian, which
+  hides how ELV and Qp trade off against it and gives too narrow intervals.)
 * **Model selection.** BIC on the weighted stacked residuals with unknown
   common scale, ``m log(RSS/m) + p log m``, over N = 1 .. ``compartments``.
 * **Identifiability.** A fraction is identifiable when its 95 % interval has
@@ -410,6 +412,11 @@ class LungFit:
     diagnostics : dict
         Noise levels, residual RMS per recording, scale factor, evaluations.
     warnings : list of str
+    subject : Subject
+        The fitted lung as a subject (breathing pattern placeholder, no shunt).
+    traces : list of dict
+        Per recording: ``time_s`` [s], ``measured`` and ``fitted`` expired
+        concentration [fraction] at the fitted samples, ``period`` [s].
     """
 
     vd_l: float
@@ -429,6 +436,7 @@ class LungFit:
     diagnostics: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
     subject: object = None
+    traces: list = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict:
         """JSON-ready summary (keys ``vd_l``, ``elv_l``, ``qp_l_min``, ``compartments``, ...)."""
@@ -459,21 +467,45 @@ class LungFit:
         }
 
 
-def _derived(x: np.ndarray, n: int, order: np.ndarray, va_dot: float) -> np.ndarray:
-    """Transformed quantities whose intervals are reported (see :func:`_intervals`).
-
-    log VD, log ELV, log Qp; logit of each fraction (sorted compartments); log of
-    each compartment's V̇/V and V̇/Q; the two SD indices.
-    """
+def _to_natural(x: np.ndarray, n: int) -> np.ndarray:
+    """Natural coordinates of a parameter vector: log VD, log ELV, log Qp, fractions 2..N."""
     vd, elv, qp, fv, ft, fq = _unpack(x, n)
-    fv, ft, fq = fv[order], ft[order], fq[order]
-    out = [math.log(vd), math.log(elv), math.log(qp)]
+    return np.concatenate([[math.log(vd), math.log(elv), math.log(qp)], fv[1:], ft[1:], fq[1:]])
+
+
+def _from_natural(u: np.ndarray, n: int) -> np.ndarray:
+    out = [u[0], u[1], u[2]]
+    for g in range(3):
+        rest = u[3 + g * (n - 1): 3 + (g + 1) * (n - 1)]
+        first = 1.0 - float(np.sum(rest))
+        out.extend(np.log(rest / first))
+    return np.array(out, dtype=float)
+
+
+def _natural_fractions(u: np.ndarray, n: int):
+    fr = []
+    for g in range(3):
+        rest = u[3 + g * (n - 1): 3 + (g + 1) * (n - 1)]
+        fr.append(np.concatenate([[1.0 - float(np.sum(rest))], rest]))
+    return fr
+
+
+def _derived(u: np.ndarray, n: int, order: np.ndarray, va_dot: float) -> np.ndarray:
+    """Quantities whose intervals are reported, as functions of the natural coordinates.
+
+    log VD, log ELV, log Qp; each fraction (sorted compartments); log of each
+    compartment's V̇/V and V̇/Q; the two SD indices.
+    """
+    elv, qp = math.exp(u[1]), math.exp(u[2])
+    fv, ft, fq = (f[order] for f in _natural_fractions(u, n))
+    out = [u[0], u[1], u[2]]
     for f in (fv, ft, fq):
-        f = np.clip(f, 1e-12, 1 - 1e-12)
-        out.extend(np.log(f / (1.0 - f)))
-    out.extend(np.log(ft * va_dot / (fv * elv)))
-    out.extend(np.log(ft * va_dot / np.clip(fq * qp, 1e-12, None)))
-    out.extend(_sd_indices(fv, ft, fq))
+        out.extend(f)
+    fv_ = np.clip(fv, 1e-12, None)
+    ft_ = np.clip(ft, 1e-12, None)
+    out.extend(np.log(ft_ * va_dot / (fv_ * elv)))
+    out.extend(np.log(ft_ * va_dot / np.clip(fq * qp, 1e-12, None)))
+    out.extend(_sd_indices(fv_, ft_, np.clip(fq, 0.0, None)))
     return np.array(out, dtype=float)
 
 
@@ -487,12 +519,25 @@ def _sd_indices(fv, ft, fq) -> tuple[float, float]:
     return sd_sv, sd_vq
 
 
-def _covariance(sol: _Solution) -> tuple[np.ndarray, float]:
-    """Covariance of the parameters (scaled Gauss-Newton information plus vague prior)."""
+def _covariance(sol: _Solution) -> tuple[np.ndarray, np.ndarray, float]:
+    """Natural coordinates at the solution and their covariance, and the scale s^2.
+
+    The Gauss-Newton information is taken in the natural coordinates (log VD,
+    log ELV, log Qp, fractions), not in the logits: at a fraction near 0 the
+    logit Jacobian vanishes and would hide how the totals trade off against it.
+    A vague prior (SD :data:`PRIOR_SD`) keeps unconstrained directions finite.
+    """
+    n = sol.n
     dof = max(sol.m - sol.p, 1)
     s2 = sol.rss / dof
-    info = sol.jac.T @ sol.jac / max(s2, 1e-300) + np.eye(sol.p) / PRIOR_SD ** 2
-    return np.linalg.inv(info), s2
+    u = _to_natural(sol.x, n)
+    if n == 1:
+        jac_u = sol.jac
+    else:
+        dxdu = _gradient(lambda v: _from_natural(v, n), u, h=1e-7)
+        jac_u = sol.jac @ dxdu
+    info = jac_u.T @ jac_u / max(s2, 1e-300) + np.eye(sol.p) / PRIOR_SD ** 2
+    return u, np.linalg.inv(info), s2
 
 
 def _gradient(fun, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
@@ -536,11 +581,9 @@ def _paper_ratios(sub, data: list[_Data], warnings: list) -> dict:
         return {"elv_ratio": float("nan"), "qp_ratio": float("nan")}
 
 
-def _ci_back(z: float, se: float, kind: str) -> tuple[float, float]:
-    lo, hi = z - Z95 * se, z + Z95 * se
-    if kind == "log":
-        return (math.exp(lo), math.exp(hi))
-    return (1.0 / (1.0 + math.exp(-lo)), 1.0 / (1.0 + math.exp(-hi)))
+def _ci_back(z: float, se: float, kind: str = "log") -> tuple[float, float]:
+    """95 % interval of a quantity whose log is ``z`` with standard error ``se``."""
+    return (math.exp(z - Z95 * se), math.exp(z + Z95 * se))
 
 
 def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
@@ -557,10 +600,10 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
     va_dot = _alveolar_ventilation(data, vd)
     if not (va_dot > 0):
         va_dot = float("nan")
-    cov, s2 = _covariance(sol)
-    fun = lambda x: _derived(x, n, order, va_dot)  # noqa: E731
-    z = fun(sol.x)
-    g = _gradient(fun, sol.x)
+    u, cov, s2 = _covariance(sol)
+    fun = lambda v: _derived(v, n, order, va_dot)  # noqa: E731
+    z = fun(u)
+    g = _gradient(fun, u, h=1e-7)
     se = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", g, cov, g), 0.0, None))
     if n == 1:
         se[3:6] = 0.0
@@ -570,7 +613,8 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
         rows = []
         for j in range(n):
             i = 3 + gi * n + j
-            rows.append((1.0, 1.0) if n == 1 else _ci_back(z[i], se[i], "logit"))
+            rows.append((1.0, 1.0) if n == 1 else
+                        (max(z[i] - Z95 * se[i], 0.0), min(z[i] + Z95 * se[i], 1.0)))
         frac_ci[name] = rows
     sv = ft * va_dot / (fv * elv)
     vq = ft * va_dot / np.clip(fq * qp, 1e-12, None)
@@ -623,9 +667,12 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
                            for k, s in sorted(sols.items())])
     selected = int(models.loc[models["bic"].idxmin(), "n_compartments"])
     rms = []
+    traces = []
     for d in data:
-        r = model.mouth(sol.x, d)[d.idx] - d.target
-        rms.append(float(np.sqrt(np.mean(r ** 2))))
+        fm = model.mouth(sol.x, d)[d.idx]
+        rms.append(float(np.sqrt(np.mean((fm - d.target) ** 2))))
+        traces.append({"time_s": d.t[d.idx], "measured": d.target, "fitted": fm,
+                       "period": d.period})
     if not sol.success:
         warnings.append(f"the optimiser stopped without converging ({sol.message})")
     diagnostics = {"noise_sd": [d.sigma for d in data], "rms": rms, "scale": math.sqrt(s2),
@@ -638,7 +685,7 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
                    selected_compartments=selected, identifiable=ident,
                    identifiability_notes=notes, models=models, n_compartments=n,
                    periods=[d.period for d in data], diagnostics=diagnostics,
-                   warnings=warnings, subject=model.subject(sol.x))
+                   warnings=warnings, subject=model.subject(sol.x), traces=traces)
 
 
 # --------------------------------------------------------------------------- entry point

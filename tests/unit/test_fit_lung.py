@@ -1,0 +1,150 @@
+"""fit_lung: parametrisation, arguments, the result object, the ``istlung fit`` command."""
+
+from __future__ import annotations
+
+import importlib
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import istlung
+from istlung.cli import app
+
+# the module (the package exports the function of the same name)
+fl = importlib.import_module("istlung.analysis.fit_lung")
+
+
+def test_softmax_parametrisation_round_trip():
+    x = fl._pack(0.15, 2.5, 5.0, [0.2, 0.5, 0.3], [0.1, 0.3, 0.6], [0.5, 0.25, 0.25])
+    vd, elv, qp, fv, ft, fq = fl._unpack(x, 3)
+    assert (vd, elv, qp) == pytest.approx((0.15, 2.5, 5.0), rel=1e-12)
+    np.testing.assert_allclose(fv, [0.2, 0.5, 0.3], rtol=1e-12)
+    np.testing.assert_allclose(ft, [0.1, 0.3, 0.6], rtol=1e-12)
+    np.testing.assert_allclose(fq, [0.5, 0.25, 0.25], rtol=1e-12)
+    # fractions sum to 1 for any logits, also at the bounds
+    for z in (-fl.LOGIT_BOUND, 0.0, fl.LOGIT_BOUND):
+        f = fl._unpack(np.array([0.0, 0.0, 0.0, z, -z, z, z, -z, 0.0]), 3)[3:]
+        for v in f:
+            assert v.sum() == pytest.approx(1.0, abs=1e-15) and np.all(v > 0)
+
+
+def test_natural_coordinates_round_trip():
+    x = fl._pack(0.2, 3.0, 4.0, [0.4, 0.6], [0.7, 0.3], [0.1, 0.9])
+    u = fl._to_natural(x, 2)
+    np.testing.assert_allclose(u[3:], [0.6, 0.3, 0.9], rtol=1e-12)
+    np.testing.assert_allclose(fl._from_natural(u, 2), x, atol=1e-12)
+
+
+def test_sd_indices_zero_for_a_homogeneous_lung():
+    f = np.array([0.3, 0.7])
+    assert fl._sd_indices(f, f, f) == pytest.approx((0.0, 0.0), abs=1e-12)
+    # two compartments with specific ventilations in ratio e^2, equal ventilation:
+    # ventilation-weighted SD of log specific ventilation is exactly 1
+    sd_sv, _ = fl._sd_indices(np.array([0.5 * np.e, 0.5 / np.e]) / np.cosh(1.0),
+                              np.array([0.5, 0.5]), np.array([0.5, 0.5]))
+    assert sd_sv == pytest.approx(1.0, rel=1e-12)
+
+
+@pytest.fixture(scope="module")
+def normal_fit():
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, fs=50.0), truth=False)
+    return istlung.fit_lung(rec, compartments=1, ratios=False)
+
+
+def test_one_compartment_fit_recovers_the_normal_lung(normal_fit):
+    s = istlung.load_subject("normal")
+    # noise-free, one compartment: the fitted model is the simulator at 25 Hz (drive
+    # within ~1e-5 of the full-rate one), so the totals are close to exact; 1 % leaves
+    # room for the 5-sample means at the expiration fronts
+    assert normal_fit.vd_l == pytest.approx(s.vd, rel=0.01)
+    assert normal_fit.elv_l == pytest.approx(s.va, rel=0.01)
+    assert normal_fit.qp_l_min == pytest.approx(s.qp, rel=0.01)
+    assert normal_fit.selected_compartments == 1
+    assert all(normal_fit.identifiable.values())
+    assert normal_fit.identifiability_notes == []
+    c = normal_fit.compartments
+    assert len(c) == 1 and c["volume_fraction"].iloc[0] == 1.0
+    for lo, v, hi in ((*normal_fit.elv_ci[:1], normal_fit.elv_l, normal_fit.elv_ci[1]),):
+        assert lo < v < hi
+
+
+def test_to_dict_is_json_with_the_documented_keys(normal_fit):
+    d = normal_fit.to_dict()
+    text = json.dumps(d, allow_nan=False)
+    back = json.loads(text)
+    for key in ("vd_l", "elv_l", "qp_l_min", "compartments", "indices", "identifiable",
+                "selected_compartments"):
+        assert key in back
+    comp = back["compartments"][0]
+    for name in ("volume_fraction", "ventilation_fraction", "perfusion_fraction"):
+        assert name in comp and len(comp[name + "_ci"]) == 2
+
+
+@pytest.mark.parametrize("bad", (0, 4, 1.5, "two"))
+def test_compartments_must_be_1_to_3(bad):
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, fs=25.0), truth=False)
+    with pytest.raises(istlung.IstlungError, match="compartments"):
+        istlung.fit_lung(rec, compartments=bad)
+
+
+def test_one_period_per_recording():
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, fs=25.0), truth=False)
+    with pytest.raises(istlung.IstlungError, match="one period for all or one per"):
+        istlung.fit_lung([rec, rec], compartments=1, periods=[60.0, 180.0, 180.0])
+
+
+def test_period_needed_without_metadata():
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, fs=25.0), truth=False)
+    rec.meta = {}
+    with pytest.raises(istlung.IstlungError, match="period"):
+        istlung.fit_lung(rec, compartments=1)
+
+
+def test_two_compartment_fit_is_deterministic_and_sorted():
+    # a short, coarse recording keeps this fast; the checks are structural
+    s = istlung.load_subject("embolism")
+    recs = [istlung.simulate(s, istlung.Protocol(period=60.0, duration=240.0, fs=25.0,
+                                                 noise_f=5e-4), seed=k, truth=False)
+            for k in (1, 2)]
+    a = istlung.fit_lung(recs, compartments=2, ratios=False, max_nfev=8)
+    b = istlung.fit_lung(recs, compartments=2, ratios=False, max_nfev=8)
+    assert a.to_dict() == b.to_dict()
+    c = a.compartments
+    sv = c["specific_ventilation_per_min"].to_numpy()
+    assert np.all(np.diff(sv) >= 0)
+    for name in ("volume_fraction", "ventilation_fraction", "perfusion_fraction"):
+        assert c[name].sum() == pytest.approx(1.0, abs=1e-9)
+        assert np.all((c[name + "_ci_low"] <= c[name]) & (c[name] <= c[name + "_ci_high"]))
+        assert np.all((c[name + "_ci_low"] >= 0) & (c[name + "_ci_high"] <= 1))
+    assert list(a.models["n_compartments"]) == [1, 2]
+    assert a.selected_compartments in (1, 2)
+    # every quantity has a verdict, and each one that is not identifiable is said in words
+    assert len(a.identifiable) == 3 + 3 * 2
+    n_not = sum(not v for v in a.identifiable.values())
+    assert len(a.identifiability_notes) == n_not
+    assert all("not constrained by these data" in w for w in a.identifiability_notes)
+
+
+def test_cli_fit_json_and_errors(tmp_path):
+    runner = CliRunner()
+    paths = []
+    for p in (60.0, 180.0):
+        rec = istlung.simulate("normal", istlung.Protocol(period=p, fs=25.0), truth=False)
+        path = tmp_path / f"normal_{p:g}.csv"
+        istlung.write_recording(rec, path)
+        paths.append(str(path))
+    res = runner.invoke(app, ["fit", *paths, "--compartments", "1", "--json"])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.stdout)
+    assert d["periods"] == [60.0, 180.0]  # from the files' metadata
+    assert d["elv_l"] == pytest.approx(2.5, rel=0.02)
+    res = runner.invoke(app, ["fit", *paths, "--compartments", "4"])
+    assert res.exit_code == 2
+    assert res.stderr.strip().count("\n") == 0 and res.stderr.startswith("error:")
+    res = runner.invoke(app, ["fit", *paths, "--period", "60", "--period", "180",
+                              "--period", "60", "--compartments", "1"])
+    assert res.exit_code == 2 and "one per file" in res.stderr
+    res = runner.invoke(app, ["fit", str(tmp_path / "missing.csv"), "--compartments", "1"])
+    assert res.exit_code == 2 and res.stderr.startswith("error:")
