@@ -123,8 +123,8 @@ def test_two_compartment_fit_is_deterministic_and_sorted():
     # every quantity has a verdict, and each one that is not identifiable is said in words
     assert len(a.identifiable) == 3 + 3 * 2
     n_not = sum(not v for v in a.identifiable.values())
-    assert len(a.identifiability_notes) == n_not
-    assert all("not constrained by these data" in w for w in a.identifiability_notes)
+    words = [w for w in a.identifiability_notes if "not constrained by these data" in w]
+    assert len(words) == n_not
 
 
 def test_cli_fit_json_and_errors(tmp_path):

@@ -28,10 +28,11 @@ Choices (documented in ``docs/heterogeneity.md``):
   :data:`SWITCH_SAMPLES` samples on either side of every flow reversal, so
   the coarse drive stays within about 1e-5 of the full-rate one (uniform
   sampling alone is 4e-5 off at 25 Hz and 2e-4 at 12.5 Hz at the expiration
-  fronts). 25 Hz rather than 12.5 Hz because the centred mean of 9 samples
-  differs from the point value at the expiration front by about 1e-4, enough
-  against the averaged noise of a real analyser to bias the fractions; the
-  5-sample mean at 25 Hz does not.
+  fronts). At the expiration front (the first :data:`FRONT_DEADSPACES`
+  deadspace volumes expired, deadspace from the tidal method) the
+  concentration curves too much for a centred mean to stand for the centre
+  value, so the sample itself is fitted there; a tiny, fast compartment would
+  otherwise absorb that misfit.
 * **Weights.** Each recording's residuals are divided by its noise level,
   estimated from the data alone (median absolute second difference of the
   expired concentration), so a noisier recording counts less; a common scale
@@ -52,7 +53,9 @@ Choices (documented in ``docs/heterogeneity.md``):
 * **Model selection.** BIC on the weighted stacked residuals with unknown
   common scale, ``m log(RSS/m) + p log m``, over N = 1 .. ``compartments``.
 * **Identifiability.** A fraction is identifiable when its 95 % interval has
-  half-width below :data:`FRACTION_HALF_WIDTH`; VD, ELV and Qp when the
+  half-width below :data:`FRACTION_HALF_WIDTH` and no compartment lies at the
+  edge of the fit (a fraction below :data:`EDGE_FRACTION`, where the
+  Fisher-information intervals fail); VD, ELV and Qp when the
   relative half-width is below :data:`RELATIVE_HALF_WIDTH`.
 * **Paper ratios.** ELV60/ELV180 and Qp60/Qp180 of the fitted lung: it is
   simulated (noise-free, breathing pattern estimated from the recordings) at
@@ -74,6 +77,8 @@ from istlung.errors import IstlungError
 FIT_FS = 25.0
 #: Samples kept on either side of every flow reversal in the fit's drive.
 SWITCH_SAMPLES = 3
+#: Deadspace volumes from the start of expiration fitted sample by sample (not averaged).
+FRONT_DEADSPACES = 3.0
 #: Bound of the softmax logits [-].
 LOGIT_BOUND = 7.0
 #: SD of the vague prior on every (log or logit) parameter [-].
@@ -85,6 +90,8 @@ RELATIVE_HALF_WIDTH = 0.1
 #: Relative tolerance of the cost and parameter steps of the optimiser [-]
 #: (on a cost of about half the sample count, 1e-6 is far below one unit of chi-square).
 FTOL = 1e-6
+#: A fraction below this puts its compartment at the edge of the fit [-].
+EDGE_FRACTION = 0.005
 #: Most compartments.
 MAX_COMPARTMENTS = 3
 #: Two-sided 95 % normal quantile.
@@ -175,7 +182,7 @@ def _condition(recording, period: float, discard, window, options: dict):
                 warnings=cond.warnings + d.warnings, sigma=_noise_sd(d.f, d.use))
 
 
-def _at_rate(c: dict, fit_fs: float) -> _Data:
+def _at_rate(c: dict, fit_fs: float, vd_guess: float) -> _Data:
     """A conditioned recording sampled down to about ``fit_fs`` [Hz] for the fit."""
     d = c["drive"]
     fs = 1.0 / float(np.median(np.diff(d.t)))
@@ -200,6 +207,14 @@ def _at_rate(c: dict, fit_fs: float) -> _Data:
     lo = np.clip(fit_idx - h, 0, n)
     hi = np.clip(fit_idx + h + 1, 0, n)
     full = (cs_u[hi] - cs_u[lo]) == (2 * h + 1)
+    # at the expiration front (the first FRONT_DEADSPACES deadspace volumes expired) the
+    # concentration curves too much for a mean to stand for the centre value: the
+    # recorded sample itself is fitted there
+    start = np.maximum.accumulate(np.where(np.concatenate([[True], insp[:-1]]) & ~insp,
+                                           np.arange(n), 0))
+    expired = d.vol[start] - d.vol
+    front = ~insp & (expired < FRONT_DEADSPACES * vd_guess)
+    full &= ~front[fit_idx]
     mean = np.where(full, (cs_f[hi] - cs_f[lo]) / (2 * h + 1), d.f[fit_idx])
     count = np.where(full, 2 * h + 1, 1)
     sigma = c["sigma"]
@@ -654,10 +669,20 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
                          f"spans {ci[0]:.3g}-{ci[1]:.3g} {unit}")
     words = {"volume_fraction": "volume fraction", "ventilation_fraction":
              "ventilation fraction", "perfusion_fraction": "perfusion fraction"}
+    # a compartment with a fraction at the edge of the fit (near 0) makes the
+    # Fisher-information intervals of all fractions unreliable (the asymptotics fail at a
+    # bound; a spurious tiny compartment can look sharply determined)
+    edge = [j for j in range(n) if n > 1 and min(fv[j], ft[j], fq[j]) < EDGE_FRACTION]
+    for j in edge:
+        small = [f"{words[nm]} {v:.3f}" for nm, v in zip(_FRACTIONS, (fv[j], ft[j], fq[j]),
+                                                          strict=True) if v < EDGE_FRACTION]
+        notes.append(f"compartment {j + 1} lies at the edge of the fit ({', '.join(small)}): "
+                     "the intervals of the fractions are not reliable there, and no "
+                     "fraction is reported as identifiable")
     for name in _FRACTIONS:
         for j in range(n):
             lo_, hi_ = frac_ci[name][j]
-            ok = (hi_ - lo_) / 2.0 < FRACTION_HALF_WIDTH
+            ok = (hi_ - lo_) / 2.0 < FRACTION_HALF_WIDTH and not edge
             ident[f"{name}_{j + 1}"] = bool(ok)
             if not ok:
                 notes.append(f"the {words[name]} of compartment {j + 1} is not constrained "
@@ -793,8 +818,8 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
                                          flow_correction=flow_correction)))
         except IstlungError as exc:
             raise IstlungError(f"recording {i + 1}: {exc}") from None
-    data = [_at_rate(c, fit_fs) for c in conds]
-    base = _start(recs[0], plist[0], data)
+    base = _start(recs[0], plist[0], conds)
+    data = [_at_rate(c, fit_fs, base[0]) for c in conds]
     sols: dict[int, _Solution] = {}
     models: dict[int, _Model] = {}
     prev = None
@@ -807,15 +832,15 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     return _result(sols[nmax], sols, models[nmax], ratios)
 
 
-def _start(rec, period, data: list[_Data]) -> tuple[float, float, float]:
+def _start(rec, period, conds: list[dict]) -> tuple[float, float, float]:
     """(VD, ELV, Qp) to start from: the tidal method on the first recording."""
     from istlung.analysis.model_fit import _tidal_start
 
-    w0, w1 = data[0].window
+    w0, w1 = conds[0]["drive"].window
     t0 = float(np.asarray(rec.time_s)[0])
     vd, elv, qp = _tidal_start(rec, period, w0 - t0, w1 - w0, 0.47)
     lo, hi = BOUNDS
-    elv = max(elv, max(d.min_elv for d in data) * 1.05)
+    elv = max(elv, max(c["drive"].min_elv for c in conds) * 1.05)
     return (float(np.clip(vd, lo[0] * 1.1, hi[0] * 0.9)), float(np.clip(elv, lo[1] * 1.1,
                                                                          hi[1] * 0.9)),
             float(np.clip(qp, lo[2] * 1.1, hi[2] * 0.9)))

@@ -1,0 +1,62 @@
+"""Speed of a 2-compartment lung fit against one default simulation, in one run.
+
+A 2-compartment fit (``istlung.fit_lung(..., compartments=2)``: conditioning,
+the N = 1 and N = 2 fits for the model selection, intervals and the paper's
+ratios of the fitted lung) of two 540 s, 100 Hz recordings (60 s and 180 s
+forcing, analyser noise 0.0005) of the built-in embolism subject. Target: the
+median fit time at most 100 times the median time of one default
+``istlung.simulate`` measured in the same run. The fit with the analyser
+given (no delay estimation) and without the ratios is timed as well, to show
+where the time goes.
+
+    python benchmarks/bench_fit_lung.py [--repeats N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import istlung
+
+TARGET_RATIO = 100.0
+
+
+def median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3, help="fits timed (median)")
+    args = parser.parse_args()
+    subject = istlung.load_subject("embolism")
+    recs = [istlung.simulate(subject, istlung.Protocol(period=p, noise_f=5e-4), seed=k,
+                             truth=False) for k, p in enumerate((60.0, 180.0))]
+    istlung.simulate("normal")  # warm (compilation)
+    t_sim = median_time(lambda: istlung.simulate("normal"), max(10, 5 * args.repeats))
+    fit = istlung.fit_lung(recs, compartments=2)  # warm
+    t_fit = median_time(lambda: istlung.fit_lung(recs, compartments=2), args.repeats)
+    t_bare = median_time(lambda: istlung.fit_lung(recs, compartments=2, delay=0.0,
+                                                  response_time=0.0, ratios=False),
+                         args.repeats)
+    t_sim2 = median_time(lambda: istlung.simulate("normal"), max(10, 5 * args.repeats))
+    t_sim = statistics.median([t_sim, t_sim2])
+    ratio = t_fit / t_sim
+    print(f"default simulate           {t_sim * 1e3:8.1f} ms (median, before and after)")
+    print(f"fit_lung, 2 compartments   {t_fit:8.2f} s  = {ratio:6.1f} x simulate "
+          f"(target <= {TARGET_RATIO:g} x): {'met' if ratio <= TARGET_RATIO else 'NOT met'}")
+    print(f"  analyser given, no ratios {t_bare:7.2f} s  = {t_bare / t_sim:6.1f} x simulate")
+    print(f"  residual evaluations     {fit.diagnostics['nfev']:8d} (two recordings each)")
+    print(f"  ELV {fit.elv_l:.3f} L (truth {subject.va:g}), Qp {fit.qp_l_min:.3f} L/min "
+          f"(truth {subject.qp:g}), selected N = {fit.selected_compartments}")
+
+
+if __name__ == "__main__":
+    main()
