@@ -75,7 +75,7 @@ def test_to_dict_is_json_with_the_documented_keys(normal_fit):
     text = json.dumps(d, allow_nan=False)
     back = json.loads(text)
     for key in ("vd_l", "elv_l", "qp_l_min", "compartments", "indices", "identifiable",
-                "selected_compartments"):
+                "selected_compartments", "selected"):
         assert key in back
     comp = back["compartments"][0]
     for name in ("volume_fraction", "ventilation_fraction", "perfusion_fraction"):

@@ -55,7 +55,7 @@ Choices (documented in ``docs/heterogeneity.md``):
 * **Identifiability.** A fraction is identifiable when its 95 % interval has
   half-width below :data:`FRACTION_HALF_WIDTH` and no compartment lies at the
   edge of the fit (a fraction below :data:`EDGE_FRACTION`, where the
-  Fisher-information intervals fail); VD, ELV and Qp when the
+  Fisher-information intervals fail) and the BIC supports N compartments; VD, ELV and Qp when the
   relative half-width is below :data:`RELATIVE_HALF_WIDTH`.
 * **Paper ratios.** ELV60/ELV180 and Qp60/Qp180 of the fitted lung: it is
   simulated (noise-free, breathing pattern estimated from the recordings) at
@@ -432,6 +432,11 @@ class LungFit:
     traces : list of dict
         Per recording: ``time_s`` [s], ``measured`` and ``fitted`` expired
         concentration [fraction] at the fitted samples, ``period`` [s].
+    fits : dict of int to LungFit
+        The fit of every N from 1 to ``n_compartments`` (this one included;
+        the others without the paper's ratios). :attr:`selected` is the one
+        the BIC selects: its totals are the better estimate when the data do
+        not support N compartments.
     """
 
     vd_l: float
@@ -452,9 +457,16 @@ class LungFit:
     warnings: list = field(default_factory=list)
     subject: object = None
     traces: list = field(default_factory=list, repr=False)
+    fits: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def selected(self) -> LungFit:
+        """The fit with the BIC-selected number of compartments (its own LungFit)."""
+        return self.fits.get(self.selected_compartments, self)
 
     def to_dict(self) -> dict:
         """JSON-ready summary (keys ``vd_l``, ``elv_l``, ``qp_l_min``, ``compartments``, ...)."""
+        sel = self.selected
         comps = []
         for row in self.compartments.to_dict(orient="records"):
             c = {}
@@ -476,6 +488,9 @@ class LungFit:
             "identifiable": dict(self.identifiable),
             "identifiability_notes": list(self.identifiability_notes),
             "selected_compartments": self.selected_compartments,
+            "selected": {k: (list(v) if isinstance(v, tuple) else v) for k, v in (
+                ("vd_l", sel.vd_l), ("vd_ci", sel.vd_ci), ("elv_l", sel.elv_l),
+                ("elv_ci", sel.elv_ci), ("qp_l_min", sel.qp_l_min), ("qp_ci", sel.qp_ci))},
             "models": self.models.to_dict(orient="records"),
             "periods": list(self.periods),
             "warnings": list(self.warnings),
@@ -655,6 +670,10 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
     }
     if ratios:
         indices.update(_paper_ratios(model.subject(sol.x), data, warnings))
+    models = pd.DataFrame([{"n_compartments": k, "n_parameters": s.p, "rss": s.rss,
+                            "bic": s.bic, "aic": s.aic, "nfev": s.nfev}
+                           for k, s in sorted(sols.items())])
+    selected = int(models.loc[models["bic"].idxmin(), "n_compartments"])
     # identifiability
     ident: dict[str, bool] = {}
     notes: list[str] = []
@@ -679,18 +698,20 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
         notes.append(f"compartment {j + 1} lies at the edge of the fit ({', '.join(small)}): "
                      "the intervals of the fractions are not reliable there, and no "
                      "fraction is reported as identifiable")
+    # a split the data do not support (fewer compartments have the smaller BIC) has no
+    # identifiable fractions either
+    unsupported = n > 1 and selected < n
+    if unsupported:
+        notes.append(f"the data do not support {n} compartments (BIC selects {selected}): "
+                     "no fraction is reported as identifiable")
     for name in _FRACTIONS:
         for j in range(n):
             lo_, hi_ = frac_ci[name][j]
-            ok = (hi_ - lo_) / 2.0 < FRACTION_HALF_WIDTH and not edge
+            ok = (hi_ - lo_) / 2.0 < FRACTION_HALF_WIDTH and not edge and not unsupported
             ident[f"{name}_{j + 1}"] = bool(ok)
             if not ok:
                 notes.append(f"the {words[name]} of compartment {j + 1} is not constrained "
                              f"by these data: its 95 % interval spans {lo_:.2f}-{hi_:.2f}")
-    models = pd.DataFrame([{"n_compartments": k, "n_parameters": s.p, "rss": s.rss,
-                            "bic": s.bic, "aic": s.aic, "nfev": s.nfev}
-                           for k, s in sorted(sols.items())])
-    selected = int(models.loc[models["bic"].idxmin(), "n_compartments"])
     rms = []
     traces = []
     for d in data:
@@ -829,7 +850,10 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
         sols[n], models[n] = sol, model
         vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
         base, prev = (vd, elv, qp), (fv, ft, fq)
-    return _result(sols[nmax], sols, models[nmax], ratios)
+    out = _result(sols[nmax], sols, models[nmax], ratios)
+    out.fits = {n: out if n == nmax else _result(sols[n], sols, models[n], False)
+                for n in sols}
+    return out
 
 
 def _start(rec, period, conds: list[dict]) -> tuple[float, float, float]:
