@@ -611,7 +611,7 @@ def _paper_ratios(sub, data: list[_Data], warnings: list) -> dict:
         return {"elv_ratio": float("nan"), "qp_ratio": float("nan")}
 
 
-def _ci_back(z: float, se: float, kind: str = "log") -> tuple[float, float]:
+def _ci_back(z: float, se: float) -> tuple[float, float]:
     """95 % interval of a quantity whose log is ``z`` with standard error ``se``."""
     return (math.exp(z - Z95 * se), math.exp(z + Z95 * se))
 
@@ -637,7 +637,7 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
     se = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", g, cov, g), 0.0, None))
     if n == 1:
         se[3:6] = 0.0
-    cis = [_ci_back(z[i], se[i], "log") for i in range(3)]
+    cis = [_ci_back(z[i], se[i]) for i in range(3)]
     frac_ci = {}
     for gi, name in enumerate(_FRACTIONS):
         rows = []
@@ -839,7 +839,7 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
                                          flow_correction=flow_correction)))
         except IstlungError as exc:
             raise IstlungError(f"recording {i + 1}: {exc}") from None
-    base = _start(recs[0], plist[0], conds)
+    base = _start(recs[0], plist[0], conds, float(ostwald))
     data = [_at_rate(c, fit_fs, base[0]) for c in conds]
     sols: dict[int, _Solution] = {}
     models: dict[int, _Model] = {}
@@ -856,13 +856,13 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     return out
 
 
-def _start(rec, period, conds: list[dict]) -> tuple[float, float, float]:
+def _start(rec, period, conds: list[dict], ostwald: float) -> tuple[float, float, float]:
     """(VD, ELV, Qp) to start from: the tidal method on the first recording."""
     from istlung.analysis.model_fit import _tidal_start
 
     w0, w1 = conds[0]["drive"].window
     t0 = float(np.asarray(rec.time_s)[0])
-    vd, elv, qp = _tidal_start(rec, period, w0 - t0, w1 - w0, 0.47)
+    vd, elv, qp = _tidal_start(rec, period, w0 - t0, w1 - w0, ostwald)
     lo, hi = BOUNDS
     elv = max(elv, max(c["drive"].min_elv for c in conds) * 1.05)
     return (float(np.clip(vd, lo[0] * 1.1, hi[0] * 0.9)), float(np.clip(elv, lo[1] * 1.1,
