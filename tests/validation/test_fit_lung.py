@@ -205,4 +205,5 @@ def test_homogeneous_lung_selected_as_one_compartment():
                 for k in range(N_REPLICATES)]
     # issue bound: >= 90 % of noisy replicates select one compartment
     rate = float(np.mean(np.array(selected) == 1))
+    print("homogeneous lung selected as one compartment", rate, selected)
     assert rate >= 0.9, (rate, selected)
