@@ -828,6 +828,11 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
         if len(plist) != len(recs):
             raise IstlungError(f"periods has {len(plist)} entries for {len(recs)} recordings: "
                                "give one period for all or one per recording")
+    for i, (r, p) in enumerate(zip(recs, plist, strict=True)):
+        if p is None and (getattr(r, "meta", None) or {}).get("period") is None:
+            raise IstlungError(f"recording {i + 1} has no forcing period in its metadata: "
+                               "give the periods (periods=[60.0, 180.0]; command line: "
+                               "--period 60 --period 180) [s]")
     plist = [_period(r, p) for r, p in zip(recs, plist, strict=True)]
     if not (math.isfinite(fit_fs) and fit_fs > 0):
         raise IstlungError(f"fit_fs = {fit_fs!r} is invalid: must be a number > 0 [Hz]")
