@@ -38,7 +38,7 @@ Choices (documented in ``docs/heterogeneity.md``):
   expired concentration), so a noisier recording counts less; a common scale
   factor is then estimated from the residuals of the fit.
 * **Starts.** Deterministic: the one-compartment fit starts from the tidal
-  method; an N-compartment fit starts from the best few of a fixed set of
+  method; an N-compartment fit starts from the best ``n_starts`` of a fixed set of
   candidate distributions (the (N-1)-compartment solution with one
   compartment split in two, and spreads of specific ventilation with
   perfusion following volume, ventilation, or neither), ranked by cost.
@@ -53,10 +53,11 @@ Choices (documented in ``docs/heterogeneity.md``):
 * **Model selection.** BIC on the weighted stacked residuals with unknown
   common scale, ``m log(RSS/m) + p log m``, over N = 1 .. ``compartments``.
 * **Identifiability.** A fraction is identifiable when its 95 % interval has
-  half-width below :data:`FRACTION_HALF_WIDTH` and no compartment lies at the
+  half-width below :data:`FRACTION_HALF_WIDTH`, no compartment lies at the
   edge of the fit (a fraction below :data:`EDGE_FRACTION`, where the
-  Fisher-information intervals fail) and the BIC supports N compartments; VD, ELV and Qp when the
-  relative half-width is below :data:`RELATIVE_HALF_WIDTH`.
+  Fisher-information intervals fail) and the BIC supports N compartments;
+  VD, ELV and Qp when the relative half-width is below
+  :data:`RELATIVE_HALF_WIDTH`.
 * **Paper ratios.** ELV60/ELV180 and Qp60/Qp180 of the fitted lung: it is
   simulated (noise-free, breathing pattern estimated from the recordings) at
   60 s and 180 s and analysed with the tidal method without recirculation
@@ -81,7 +82,7 @@ SWITCH_SAMPLES = 3
 FRONT_DEADSPACES = 3.0
 #: Bound of the softmax logits [-].
 LOGIT_BOUND = 7.0
-#: SD of the vague prior on every (log or logit) parameter [-].
+#: SD of the vague prior on every natural coordinate (log total or fraction) [-].
 PRIOR_SD = 10.0
 #: Largest 95 % half-width of an identifiable fraction [-].
 FRACTION_HALF_WIDTH = 0.1
