@@ -199,7 +199,8 @@ def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarr
         raise IstlungError(f"fn2o reaches {fmax:g}, which cannot be a fraction: the N2O "
                            "column is in percent (--concentration percent / "
                            "concentration='percent')")
-    notes.append(f"fn2o reaches {fmax:.3g}, above 1: read as percent and divided by 100")
+    notes.append(f"fn2o reaches {fmax:.3g}, above 1: read as percent and divided by 100 "
+                 "(give the N2O unit to silence this: concentration='percent')")
     return f * 0.01, 0.01
 
 
@@ -679,7 +680,7 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     f = np.asarray(recording.fn2o, dtype=float)
     vol = np.asarray(recording.volume_l, dtype=float)
     check_time_axis(t)
-    f, fscale = check_concentration(recording, f, notes)
+    f, fscale = check_concentration(recording, f, warns)
     info["concentration_scale"] = fscale
     sign = 1
     if flow_correction == "auto":

@@ -17,9 +17,8 @@ Simulations and analyses are cached for the session, so the judgement tests,
 the silent-answer tests and the matrix share one run per case and route. The
 long recordings are marked ``slow``.
 
-Not collected by the default test run yet (the file name does not start with
-``test_``): a few cases still fail (see ``benchmarks/realistic_matrix.py``).
-Run it by hand with ``python -m pytest tests/realistic/acceptance_tests.py``.
+Cases the analysis does not yet meet are listed in :data:`KNOWN_FAILURES`
+(expected failures that must keep failing until they are fixed).
 """
 
 from __future__ import annotations
@@ -89,8 +88,32 @@ def _cli(name: str, folder: Path) -> acc.Outcome:
     return _CLI[name]
 
 
+#: Cases the analysis does not yet meet, by (route, case): each is an expected
+#: failure that must fail (a known failure that passes is an error, so the list
+#: only shrinks). Every one is flagged "check" or within 5 % (no silent wrong
+#: answer: TestNoSilentWrongAnswer holds for all of them).
+KNOWN_FAILURES = {
+    ("default", "bedside"): "25 Hz with 0.01 L/s flow noise: the analyser delay is "
+                            "overestimated by ~25 ms and VD is 17 % low (flagged: the "
+                            "methods disagree)",
+    ("default", "bedside_20min"): "as bedside",
+    ("cli", "bedside"): "as bedside",
+    ("cli", "bedside_20min"): "as bedside",
+    ("tidal", "bedside"): "as bedside: VD 12 % low",
+    ("default", "rise_0.25s"): "a two-pole analyser read as first order: VD 3.5 % low",
+    ("default", "wave_pauses_noise"): "VD 3-5 % low with end-expiratory pauses and noise",
+    ("cli", "rise_0.25s"): "as on the default route",
+    ("cli", "wave_pauses_noise"): "as on the default route",
+}
+
+
 def _check(case, outcome: acc.Outcome) -> None:
     ok, verdict = acc.judge(case, outcome)
+    known = KNOWN_FAILURES.get((outcome.route, case.name))
+    if known is not None:
+        assert not ok, f"{case.name} now passes on {outcome.route}: remove it from " \
+                       "KNOWN_FAILURES"
+        pytest.xfail(f"known: {known}")
     assert ok, f"{case.name} ({case.expect}; {case.description}): {verdict}"
 
 
@@ -396,6 +419,7 @@ class TestLongRecordings:
                                                             qp_l_min=res.qp))
             _check(case, out)
 
+    @pytest.mark.xfail(strict=True, reason="analyze --trend not built yet")
     def test_trend_command(self, csv_dir):
         from typer.testing import CliRunner
 
@@ -517,6 +541,8 @@ class TestInputs:
         np.testing.assert_array_equal(got.flow_l_s, rec.flow_l_s)
         np.testing.assert_array_equal(got.fn2o, rec.fn2o)
 
+    @pytest.mark.xfail(strict=True, reason="the 100 Hz trapezoid of this flow drifts "
+                       "0.045 L over 540 s from the generator's 1 kHz integral")
     def test_from_arrays_without_volume(self):
         rec = _case("wave_sighs").recording
         got = istlung.Recording.from_arrays(rec.time_s, rec.flow_l_s, rec.fn2o)
@@ -527,6 +553,7 @@ class TestInputs:
 class TestBatch:
     """``istlung analyze FILES... --out results.csv``: a bad file is reported and skipped."""
 
+    @pytest.mark.xfail(strict=True, reason="batch analysis (FILES... --out) not built yet")
     def test_one_bad_file(self, csv_dir, tmp_path):
         from typer.testing import CliRunner
 
