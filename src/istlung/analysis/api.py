@@ -461,8 +461,13 @@ def _volume(recording, t):
 
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
-             options: dict, v=None, guard: int = 0) -> ISTResult:
-    """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings."""
+             options: dict, v=None, guard: int = 0, breaths=None) -> ISTResult:
+    """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings.
+
+    ``breaths``: a :func:`detect_breaths` table of these signals, when the
+    caller has detected the breaths already (a trend detects them once for
+    the whole recording); default: detected here.
+    """
     w0, w1 = win
     warns: list[str] = []
     tol = _EPS * max(1.0, abs(w1))
@@ -478,9 +483,11 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
                            f"{w1:g}] s: the IST needs a sinusoidally forced inspired "
                            "concentration")
 
-    det = {k: options[k] for k in ("hysteresis", "min_phase_s") if k in options}
-    breaths = detect_breaths(t, q, **det)
+    if breaths is None:
+        det = {k: options[k] for k in ("hysteresis", "min_phase_s") if k in options}
+        breaths = detect_breaths(t, q, **det)
     h = breaths.attrs.get("hysteresis", float("nan"))
+    n_recording = int(breaths.attrs.get("n_recording", len(breaths)))
     if len(breaths) == 0:
         raise IstlungError(f"no breaths detected in flow_l_s: a breath needs the flow to rise "
                            f"above +{h:.3g} L/s (inspiration) and fall below -{h:.3g} L/s "
@@ -499,7 +506,7 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     need = MIN_EQUATIONS + 1 if meth == "tidal" else n_coefficients(drift) + 1
     if n_valid < need:
         raise IstlungError(f"the analysis window [{w0:g}, {w1:g}] s holds {n_valid} valid "
-                           f"breath(s) ({len(breaths)} in the whole recording): the {meth} "
+                           f"breath(s) ({n_recording} in the whole recording): the {meth} "
                            f"method needs at least {need}")
     n_invalid = len(table) - n_valid
     if n_invalid:
@@ -535,7 +542,7 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
 
     diag = dict(hysteresis=h, end_tidal_fraction=float(etf),
                 end_inspired_fraction=float(eif), n_invalid=n_invalid,
-                n_breaths_recording=len(breaths), vt_mean=vt_mean, vt_cv=vt_cv,
+                n_breaths_recording=n_recording, vt_mean=vt_mean, vt_cv=vt_cv,
                 breath_period_mean=tb_mean, periods_in_window=n_periods)
     recirc = {k: options[k] for k in ("recirculation", "body") if k in options}
     if meth == "tidal":

@@ -1,0 +1,311 @@
+"""VD, ELV and Qp over time: the IST analysis in sliding windows of a long recording.
+
+The Inspired Sinewave Test suits bedside monitoring: over hours, a window of
+a few forcing periods slides along the recording and every window gives VD,
+ELV and Qp with their standard errors.
+
+The recording is read and conditioned once (unit, sign and scale checks,
+analyser delay and response, flow offset or leak: see
+:func:`~istlung.analysis.conditioning.condition`), and its breaths are
+detected once. Each window then only builds its breath table and fits, on
+the samples of that window alone, so a trend over 8 hours costs little more
+than one analysis of the whole recording.
+
+* Windows are whole forcing periods long (default two) and start one
+  ``step`` apart (default one period), from ``t0 + discard`` (default one
+  period after the first sample, as :func:`~istlung.analysis.api.analyse`).
+  They run to the end of the recording: the last one ends no later than
+  the last sample (up to the slack of
+  :func:`~istlung.analysis.api.analysis_window`).
+* With the tidal or sinusoid method a window's row is the result
+  :func:`~istlung.analysis.api.analyse` gives for ``discard = t_start - t0``
+  and ``window = t_end - t_start`` (the same conditioning, breaths and fit).
+* With ``method="model"`` each window's model-based fit simulates from
+  :data:`MODEL_WARMUP_PERIODS` forcing periods before the window's start
+  (less where the recording starts later), with residuals only inside the
+  window, not from ``t = 0``. It starts from that window's tidal result.
+* A window whose analysis fails (too few breaths, a poor fit, a result that
+  cannot be a lung's) is a row with ``quality = "failed"``, NaN values and
+  the reason in ``warning``; the trend goes on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pandas as pd
+
+from istlung.analysis import api
+from istlung.analysis.api import ImplausibleResult, judge
+from istlung.analysis.breaths import detect_breaths
+from istlung.analysis.conditioning import condition
+from istlung.errors import IstlungError, fail
+from istlung.parameters.protocol import OSTWALD_N2O
+
+#: Methods a trend can use.
+TREND_METHODS = ("tidal", "sinusoid", "model")
+
+#: Forcing periods simulated before a window's start by the model-based fit.
+MODEL_WARMUP_PERIODS = 1.0
+
+#: Columns of the trend table, in order.
+TREND_COLUMNS = ("t_start", "t_end", "t_mid", "vd_l", "vd_se_l", "elv_l", "elv_se_l",
+                 "qp_l_min", "qp_se_l_min", "n_breaths", "quality", "n_warnings", "warning")
+
+#: Separator of several warnings in one ``warning`` cell.
+WARNING_SEPARATOR = " | "
+
+# relative tolerance for "a whole number of periods"
+_WHOLE = 1e-6
+
+
+def trend_windows(t, period: float, window: float | None = None, step: float | None = None,
+                  discard: float | None = None) -> list[tuple[float, float]]:
+    """The windows ``(start, end)`` [s] of a trend over sample times ``t``.
+
+    Parameters
+    ----------
+    t : array, [s]
+        Sample times (increasing).
+    period : float, [s]
+        Forcing period.
+    window : float, optional, [s]
+        Window length, a whole number of forcing periods (default two).
+    step : float, optional, [s]
+        Distance between window starts, > 0 (default one forcing period).
+    discard : float, optional, [s]
+        Time before the first window (default one forcing period).
+
+    Returns
+    -------
+    list of (float, float)
+        Window starts and ends [s], in time order.
+
+    Raises
+    ------
+    IstlungError
+        A window that is not a whole number of periods, a step <= 0, or a
+        recording too short for one window after the discard.
+    """
+    t = np.asarray(t, dtype=float)
+    p = float(period)
+    w = 2.0 * p if window is None else api._number("window", window, positive=True)
+    n_per = w / p
+    if n_per < 1.0 - _WHOLE or abs(n_per - round(n_per)) > _WHOLE * max(1.0, n_per):
+        k = max(1, round(n_per))
+        raise IstlungError(f"window = {w:g} s is not a whole number of forcing periods "
+                           f"({p:g} s): give a multiple of the period, e.g. {k * p:g} s")
+    w = round(n_per) * p
+    s = p if step is None else api._number("step", step, positive=True)
+    d = p if discard is None else api._number("discard", discard, positive=False)
+    t0, t_last = float(t[0]), float(t[-1])
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    slack = max(api.WINDOW_SLACK * p, 2.0 * dt)
+    first = t0 + d
+    room = t_last + slack - first - w
+    if room < -1e-9 * max(1.0, abs(t_last)):
+        raise IstlungError(f"the recording ({t_last - t0:g} s) holds no trend window of "
+                           f"{w:g} s after discarding {d:g} s: give a shorter --window "
+                           "(a whole number of periods) or a smaller --discard")
+    n = int(math.floor(max(room, 0.0) / s + 1e-9)) + 1
+    return [(first + k * s, first + k * s + w) for k in range(n)]
+
+
+def _failed_row(w0: float, w1: float, reason: str, n_breaths: int) -> dict:
+    return dict(t_start=w0, t_end=w1, t_mid=0.5 * (w0 + w1), vd_l=np.nan, vd_se_l=np.nan,
+                elv_l=np.nan, elv_se_l=np.nan, qp_l_min=np.nan, qp_se_l_min=np.nan,
+                n_breaths=int(n_breaths), quality="failed", n_warnings=1,
+                warning=" ".join(str(reason).split()))
+
+
+def _row(w0: float, w1: float, res) -> dict:
+    return dict(t_start=w0, t_end=w1, t_mid=0.5 * (w0 + w1), vd_l=float(res.vd),
+                vd_se_l=float(res.vd_se), elv_l=float(res.elv), elv_se_l=float(res.elv_se),
+                qp_l_min=float(res.qp), qp_se_l_min=float(res.qp_se),
+                n_breaths=int(res.n_breaths), quality=str(res.quality),
+                n_warnings=len(res.warnings),
+                warning=WARNING_SEPARATOR.join(" ".join(str(w).split())
+                                               for w in res.warnings))
+
+
+class _Signals:
+    """The conditioned recording, its breaths, and per-window slices of both."""
+
+    def __init__(self, rec, options: dict) -> None:
+        self.rec = rec
+        self.t = np.asarray(rec.time_s, dtype=float)
+        self.q = np.asarray(rec.flow_l_s, dtype=float)
+        self.f = np.asarray(rec.fn2o, dtype=float)
+        self.v = api._volume(rec, self.t)
+        self.guard = int(bool((rec.meta or {}).get("delay_corrected_s")))
+        det = {k: options[k] for k in ("hysteresis", "min_phase_s") if k in options}
+        self.breaths = detect_breaths(self.t, self.q, **det)
+        self.i0 = self.breaths["i_insp"].to_numpy()
+        self.i2 = self.breaths["i_end"].to_numpy()
+        self.ts, self.te = self.t[self.i0], self.t[self.i2]
+
+    def inside(self, w0: float, w1: float) -> np.ndarray:
+        tol = api._EPS * max(1.0, abs(w1))
+        return np.flatnonzero((self.ts >= w0 - tol) & (self.te <= w1 + tol))
+
+    def classic(self, meth: str, p: float, w0: float, w1: float, lam: float, options: dict):
+        """Tidal or sinusoid fit of one window, on that window's samples only."""
+        t = self.t
+        idx = self.inside(w0, w1)
+        tol = api._EPS * max(1.0, abs(w1))
+        a = int(np.searchsorted(t, w0 - tol, side="left"))
+        b = int(np.searchsorted(t, w1 + tol, side="right"))
+        if idx.size:
+            # the breath table reads the sample before each inspiration's first one
+            a = min(a, int(self.i0[idx[0]]) - 1)
+            b = max(b, int(self.i2[idx[-1]]) + 1)
+        a, b = max(a, 0), min(b, t.size)
+        sub = self.breaths.iloc[idx].reset_index(drop=True) - a
+        sub.attrs = dict(self.breaths.attrs, n_recording=len(self.breaths))
+        v = None if self.v is None else self.v[a:b]
+        return api._classic(t[a:b], self.q[a:b], self.f[a:b], meth, p, (w0, w1), lam,
+                            options, v, self.guard, breaths=sub)
+
+
+def _slice(rec, a: int, b: int):
+    return dataclasses.replace(rec, time_s=rec.time_s[a:b], flow_l_s=rec.flow_l_s[a:b],
+                               volume_l=rec.volume_l[a:b], fn2o=rec.fn2o[a:b])
+
+
+def _model_window(model_rec, tau: float, p: float, w0: float, w1: float, lam: float,
+                  options: dict, x0):
+    """Model-based fit of one window, simulated from a warm-up before its start."""
+    from istlung.analysis.model_fit import model_fit
+
+    t = np.asarray(model_rec.time_s, dtype=float)
+    start = max(float(t[0]), w0 - MODEL_WARMUP_PERIODS * p)
+    a = int(np.searchsorted(t, start, side="left"))
+    # a few seconds past the end, so the window's last breath is complete
+    b = int(np.searchsorted(t, w1 + 0.05 * p, side="right"))
+    sub = _slice(model_rec, a, max(b, a + 3))
+    ts0 = float(sub.time_s[0])
+    opts = dict(options, response_time=tau)
+    if x0 is not None and "x0" not in opts:
+        opts["x0"] = x0
+    return model_fit(sub, period=p, discard=w0 - ts0, window=w1 - w0, ostwald=lam, **opts)
+
+
+def analyse_trend(recording, period: float | None = None, *, window: float | None = None,
+                  step: float | None = None, method: str = "tidal",
+                  discard: float | None = None, ostwald: float = OSTWALD_N2O,
+                  delay: float | str = "auto", response_time: float | str = "auto",
+                  flow_correction: str = "auto", progress=None, **options) -> pd.DataFrame:
+    """VD, ELV and Qp in sliding windows of whole forcing periods (see the module notes).
+
+    Parameters
+    ----------
+    recording : Recording, path, pandas.DataFrame or dict of arrays
+        As for :func:`~istlung.analysis.api.analyse`; a path is read once.
+    period : float, optional, [s]
+        Forcing period; default ``recording.meta['period']``.
+    window : float, optional, [s]
+        Window length, a whole number of forcing periods (default two periods).
+    step : float, optional, [s]
+        Distance between window starts (default one forcing period).
+    method : {"tidal", "sinusoid", "model"}
+        Analysis of each window (default ``"tidal"``, fast).
+    discard : float, optional, [s]
+        Time before the first window (default one forcing period).
+    ostwald : float, [-]
+        Blood-gas partition coefficient of the tracer.
+    delay, response_time : float or "auto", [s]
+        Analyser delay and first-order time constant (estimated once from
+        the whole recording by default).
+    flow_correction : {"auto", "none"}
+        As for :func:`~istlung.analysis.api.analyse`.
+    progress : callable, optional
+        Called as ``progress(done, total)`` after each window.
+    **options
+        The method's options of :func:`~istlung.analysis.api.analyse`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per window, columns :data:`TREND_COLUMNS`: ``t_start``,
+        ``t_end``, ``t_mid`` [s]; ``vd_l``, ``vd_se_l``, ``elv_l``,
+        ``elv_se_l`` [L]; ``qp_l_min``, ``qp_se_l_min`` [L/min];
+        ``n_breaths`` (valid breaths; for a failed window the breaths
+        detected in it); ``quality`` (``good`` | ``check`` | ``unreliable``
+        | ``failed``); ``n_warnings`` and ``warning`` (the window's
+        warnings, the recording's conditioning warnings included, joined by
+        :data:`WARNING_SEPARATOR`; for a failed window the reason).
+        ``attrs`` holds ``period_s``, ``window_s``, ``step_s``, ``method``,
+        ``delay_s``, ``response_time_s``, ``conditioning`` (dict),
+        ``notes`` and ``warnings`` (of the recording as a whole).
+
+    Raises
+    ------
+    IstlungError
+        A problem of the whole recording (unreadable, wrong units, too short
+        for one window) or of the options. A problem of one window is a
+        failed row instead.
+    """
+    meth = str(method).strip().lower()
+    if meth not in TREND_METHODS:
+        raise fail("method", method, "a trend uses " + ", ".join(map(repr, TREND_METHODS)))
+    allowed = api._OPTIONS[meth] + (api._OPTIONS["tidal"] if meth == "model" else ())
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise IstlungError(f"unknown option(s) {', '.join(unknown)} for method {meth!r}: "
+                           f"allowed are {', '.join(allowed)}")
+    rec = api._as_recording(recording)
+    p = api._period(rec, period)
+    lam = float(ostwald)
+    if not (math.isfinite(lam) and lam > 0.0):
+        raise fail("ostwald", ostwald, "must be a finite number > 0")
+    t_raw, _, _ = api._signals(rec)
+    windows = trend_windows(t_raw, p, window, step, discard)
+    cond = condition(rec, p, delay=delay, response_time=response_time,
+                     flow_correction=flow_correction)
+    classic_opts = {k: v for k, v in options.items() if k in api._OPTIONS["tidal"]}
+    if meth == "sinusoid":
+        classic_opts = {k: v for k, v in options.items() if k in api._OPTIONS["sinusoid"]}
+    model_opts = {k: v for k, v in options.items() if k in api._MODEL_OPTIONS}
+    sig = _Signals(cond.recording, classic_opts)
+    tau = float(cond.info.get("response_time_s", 0.0))
+    model_rec = cond.aligned if (tau > 0.0 and cond.aligned is not None) else cond.recording
+    model_tau = tau if model_rec is cond.aligned else 0.0
+    rows = []
+    for k, (w0, w1) in enumerate(windows):
+        try:
+            if meth == "model":
+                x0 = None
+                try:
+                    tid = sig.classic("tidal", p, w0, w1, lam, classic_opts)
+                    if all(math.isfinite(x) and x > 0 for x in (tid.vd, tid.elv, tid.qp)):
+                        x0 = (tid.vd, tid.elv, tid.qp)
+                except IstlungError:
+                    pass
+                res = _model_window(model_rec, model_tau, p, w0, w1, lam, model_opts, x0)
+            else:
+                res = sig.classic(meth, p, w0, w1, lam, classic_opts)
+            res.warnings = cond.warnings + res.warnings
+            judge(res, strict=True)
+            rows.append(_row(w0, w1, res))
+        except ImplausibleResult as exc:
+            rows.append(_failed_row(w0, w1, str(exc), exc.result.n_breaths))
+        except (IstlungError, np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+            rows.append(_failed_row(w0, w1, str(exc) or type(exc).__name__,
+                                    sig.inside(w0, w1).size))
+        if progress is not None:
+            progress(k + 1, len(windows))
+    out = pd.DataFrame(rows, columns=list(TREND_COLUMNS))
+    out["n_breaths"] = out["n_breaths"].astype(int)
+    out["n_warnings"] = out["n_warnings"].astype(int)
+    out.attrs.update(period_s=p, window_s=windows[0][1] - windows[0][0],
+                     step_s=(windows[1][0] - windows[0][0]) if len(windows) > 1
+                     else (p if step is None else float(step)),
+                     method=meth, delay_s=float(cond.info.get("delay_s", 0.0)),
+                     response_time_s=tau, conditioning=dict(cond.info),
+                     notes=list(cond.notes), warnings=list(cond.warnings))
+    return out
+
+
+analyze_trend = analyse_trend
