@@ -178,29 +178,44 @@ def _print_json(obj) -> None:
 
 @app.command()
 def analyze(
-    recording: Annotated[Path, typer.Argument(help="Recording file (.csv .tsv .txt .dat, "
-                                                   ".parquet, .edf, .hea).",
-                                              show_default=False)],
+    recordings: Annotated[list[Path], typer.Argument(
+        help="Recording file(s) (.csv .tsv .txt .dat, .parquet, .edf, .hea); several files "
+             "are analysed one by one (batch).", show_default=False)],
     period: Annotated[float | None, typer.Option(help="Forcing period [s] (default: from "
                                                       "the file's metadata).",
                                                  show_default=False)] = None,
-    method: Annotated[str, typer.Option(help="auto (model-based with a tidal cross-check), "
-                                             "model, tidal or sinusoid.")] = "auto",
+    method: Annotated[str | None, typer.Option(
+        help="auto (model-based with a tidal cross-check; the default), model, tidal or "
+             "sinusoid. With --trend the default is tidal.", show_default=False)] = None,
     discard: Annotated[float | None, typer.Option(help="Seconds discarded at the start [s] "
                                                        "(default one forcing period).",
                                                   show_default=False)] = None,
-    window: Annotated[float | None, typer.Option(help="Length of the analysis window [s] "
-                                                      "(default: the whole periods left).",
-                                                 show_default=False)] = None,
+    window: Annotated[float | None, typer.Option(
+        help="Length of the analysis window [s] (default: the whole periods left; with "
+             "--trend: the length of each window, whole periods, default two periods).",
+        show_default=False)] = None,
+    trend: Annotated[bool, typer.Option(
+        "--trend", help="VD, ELV and Qp in sliding windows of whole forcing periods over "
+                        "the recording.")] = False,
+    step: Annotated[float | None, typer.Option(help="With --trend: distance between window "
+                                                    "starts [s] (default one period).",
+                                               show_default=False)] = None,
+    out: Annotated[Path | None, typer.Option(
+        "--out", "-o", help="Write the results as CSV: one row per file (batch), or one row "
+                            "per window with --trend.", show_default=False)] = None,
+    report: Annotated[Path | None, typer.Option(
+        help="Write a self-contained HTML report: a .html file for one recording, a folder "
+             "(one page per recording) for several.", show_default=False)] = None,
     delay: Annotated[str, typer.Option(help="Analyser delay [s], or 'auto' to estimate it.")]
     = "auto",
     response_time: Annotated[str, typer.Option(help="Analyser first-order time constant "
                                                     "[s], or 'auto' to estimate it.")]
     = "auto",
-    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-    plot: Annotated[Path | None, typer.Option(help="Plot breath series and fitted sinusoids "
-                                                   "(.png, .pdf, .svg).",
-                                              show_default=False)] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object (a list "
+                                                          "for several files).")] = False,
+    plot: Annotated[Path | None, typer.Option(
+        help="Plot breath series and fitted sinusoids (with --trend: VD, ELV and Qp over "
+             "time) (.png, .pdf, .svg).", show_default=False)] = None,
     time_col: Annotated[str | None, typer.Option(help="Name of the time column (default: "
                                                       "detected).", show_default=False)]
     = None,
@@ -225,33 +240,74 @@ def analyze(
                                                               "detected).",
                                                          show_default=False)] = None,
 ) -> None:
-    """Analyse a recorded (or simulated) IST: deadspace, lung volume, pulmonary blood flow.
+    """Analyse recorded (or simulated) ISTs: deadspace, lung volume, pulmonary blood flow.
 
-    Exit status 0 with the result (its quality: good, check or unreliable), or 2
-    with one line naming what is wrong (including a result that cannot be a lung's).
+    One file: the result on the console (or --json), exit 0 with its quality
+    (good, check or unreliable), or 2 with one line naming what is wrong
+    (including a result that cannot be a lung's). Several files, or --out: one
+    row per file in the CSV, a bad file reported as 'error: FILE: reason' and
+    recorded with its reason; exit 0 only if every file was analysed. --trend:
+    one row per window.
     """
-    from istlung.analysis.api import analyse
-    from istlung.io import read_recording
-
     reader = {k: v for k, v in dict(time_col=time_col, flow_col=flow_col,
                                     volume_col=volume_col, fn2o_col=fn2o_col,
                                     time_unit=time_unit, flow_unit=flow_unit,
                                     concentration=concentration,
                                     inspiration_sign=inspiration_sign).items()
               if v is not None}
+    opts = dict(period=period, discard=discard, delay=delay, response_time=response_time)
     try:
         if plot is not None:
             from istlung.plotting.signals import plot_format
 
             plot_format(plot)
-        rec = read_recording(recording, **reader)
-        res = analyse(rec, period=period, method=method, discard=discard, window=window,
-                      delay=delay, response_time=response_time)
+        if out is not None and out.is_dir():
+            raise IstlungError(f"--out {str(out)!r} is a folder: give a .csv file")
+        if step is not None and not trend:
+            raise IstlungError("--step needs --trend")
+        if trend:
+            if len(recordings) != 1:
+                raise IstlungError(f"--trend analyses one recording; got {len(recordings)} "
+                                   "files")
+            if report is not None and report.suffix.lower() not in (".html", ".htm"):
+                raise IstlungError(f"--report {str(report)!r}: give an .html file")
+            _analyze_trend(recordings[0], reader, opts, method or "tidal", window, step, out,
+                           plot, report, json_out)
+            return
+        if len(recordings) > 1 or out is not None:
+            if plot is not None and len(recordings) > 1:
+                raise IstlungError("--plot takes one recording: with several files use "
+                                   "--report FOLDER for the figures of each")
+            code = _analyze_batch(recordings, reader, dict(opts, window=window),
+                                  method or "auto", out, report, json_out)
+            raise typer.Exit(code=code)
+        if report is not None and report.suffix.lower() not in (".html", ".htm"):
+            raise IstlungError(f"--report {str(report)!r}: give an .html file for one "
+                               "recording")
+    except (IstlungError, OSError) as exc:
+        raise _fail(exc) from None
+    _analyze_one(recordings[0], reader, dict(opts, window=window), method or "auto", plot,
+                 report, json_out)
+
+
+def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path | None,
+                 report: Path | None, json_out: bool) -> None:
+    """One recording: the result table (or JSON), figure and report."""
+    from istlung.analysis.api import analyse
+    from istlung.io import read_recording
+
+    try:
+        rec = read_recording(path, **reader)
+        res = analyse(rec, method=method, **opts)
         if plot is not None:
             from istlung.plotting.analysis import plot_ist
 
             with _naming(plot):
                 plot_ist(res, plot)
+        if report is not None:
+            from istlung.report.recording import write_report
+
+            write_report(res, rec, report, title=path.name)
     except (IstlungError, OSError) as exc:
         raise _fail(exc) from None
     if json_out:
@@ -270,9 +326,163 @@ def analyze(
         if m != res.method:
             console.print(f"cross-check ({m}): VD {summ['vd_l']:.4g} L, ELV "
                           f"{summ['elv_l']:.4g} L, Qp {summ['qp_l_min']:.4g} L/min")
+    if report is not None:
+        console.print(f"report {report}")
     for n in res.notes:
         typer.echo(f"note: {n}", err=True)
     for w in res.warnings:
+        typer.echo(f"warning: {w}", err=True)
+
+
+def _progress():
+    """A Rich progress bar on stderr (stdout stays clean for --json)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    console=Console(stderr=True), transient=False)
+
+
+def _report_pages(folder: Path, paths: list[Path]) -> dict:
+    """One report page per recording in ``folder``: ``<file stem>.html``, made unique."""
+    pages: dict = {}
+    used: set = set()
+    for p in paths:
+        stem = p.stem or "recording"
+        name, k = f"{stem}.html", 1
+        while name in used:
+            k += 1
+            name = f"{stem}-{k}.html"
+        used.add(name)
+        pages[str(p)] = folder / name
+    return pages
+
+
+def _analyze_batch(paths: list[Path], reader: dict, opts: dict, method: str,
+                   out: Path | None, report: Path | None, json_out: bool) -> int:
+    """Several recordings: one row each; returns the exit status (0: all analysed)."""
+    from istlung.analysis.batch import analyse_files, write_table
+
+    if out is not None and out.parent.exists() and not out.parent.is_dir():
+        raise IstlungError(f"cannot write {str(out)!r}: {str(out.parent)!r} is not a folder")
+    pages = {}
+    if report is not None:
+        if len(paths) == 1 and report.suffix.lower() in (".html", ".htm"):
+            pages = {str(paths[0]): report}
+        else:
+            if report.exists() and not report.is_dir():
+                raise IstlungError(f"--report {str(report)!r} with several files must be a "
+                                   "folder (one page per recording)")
+            pages = _report_pages(report, paths)
+    failed: list[str] = []
+    with _progress() as bar:
+        task = bar.add_task("analysing", total=len(paths))
+
+        def on_result(k, path, res, rec, error):
+            if error is not None:
+                failed.append(str(path))
+                bar.console.print(f"error: {path}: {error}", markup=False, highlight=False,
+                                  soft_wrap=True)
+            elif str(path) in pages:
+                from istlung.report.recording import write_report
+
+                try:
+                    write_report(res, rec, pages[str(path)], title=Path(path).name)
+                except (IstlungError, OSError) as exc:
+                    bar.console.print(f"error: {path}: report not written: "
+                                      f"{' '.join(str(exc).split())}", markup=False,
+                                      highlight=False, soft_wrap=True)
+                    failed.append(str(path))
+            bar.advance(task)
+
+        df = analyse_files(paths, method=method, read_options=reader, on_result=on_result,
+                           **opts)
+    if out is not None:
+        write_table(df, out)
+    if json_out:
+        _print_json(df.to_dict(orient="records"))
+    else:
+        _print_batch(df, out, report if pages else None)
+    return 0 if not failed else EXIT_BAD_INPUT
+
+
+def _print_batch(df, out: Path | None, report: Path | None) -> None:
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    table = Table(title=f"IST of {len(df)} recording(s)")
+    for col in ("file", "quality", "VD [L]", "ELV [L]", "Qp [L/min]", "breaths"):
+        table.add_column(col, justify="left" if col in ("file", "quality") else "right")
+    for r in df.itertuples():
+        table.add_row(escape(Path(r.file).name), r.quality, f"{r.vd_l:.4g}",
+                      f"{r.elv_l:.4g}", f"{r.qp_l_min:.4g}", str(r.n_breaths))
+    console = Console()
+    console.print(table)
+    n_bad = int((df["quality"] == "failed").sum())
+    console.print(f"{len(df) - n_bad} of {len(df)} recording(s) analysed"
+                  + (f"; wrote {escape(str(out))}" if out is not None else "")
+                  + (f"; reports in {escape(str(report))}" if report is not None else ""))
+
+
+def _analyze_trend(path: Path, reader: dict, opts: dict, method: str, window, step,
+                   out: Path | None, plot: Path | None, report: Path | None,
+                   json_out: bool) -> None:
+    """One recording in sliding windows: the trend table, CSV, figure and report."""
+    from istlung.analysis.batch import write_table
+    from istlung.analysis.trend import analyse_trend
+    from istlung.io import read_recording
+
+    rec = read_recording(path, **reader)
+    with _progress() as bar:
+        task = bar.add_task("windows", total=None)
+
+        def progress(done, total):
+            bar.update(task, completed=done, total=total)
+
+        df = analyse_trend(rec, window=window, step=step, method=method, progress=progress,
+                           **opts)
+    if (df["quality"] == "failed").all():
+        raise IstlungError(f"no window of the trend could be analysed; the first: "
+                           f"{df['warning'].iloc[0]}")
+    if out is not None:
+        write_table(df, out)
+    if plot is not None:
+        from istlung.plotting.trend import plot_trend
+
+        with _naming(plot):
+            plot_trend(df, plot)
+    if report is not None:
+        from istlung.report.recording import write_trend_report
+
+        write_trend_report(df, rec, report, title=path.name)
+    a = df.attrs
+    if json_out:
+        _print_json({"file": str(path), "method": a["method"], "period_s": a["period_s"],
+                     "window_length_s": a["window_s"], "step_s": a["step_s"],
+                     "delay_s": a["delay_s"], "response_time_s": a["response_time_s"],
+                     "conditioning": a["conditioning"], "notes": a["notes"],
+                     "warnings": a["warnings"], "trend": df.to_dict(orient="records")})
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"IST trend, {a['method']} method, period {a['period_s']:g} s, "
+                        f"windows of {a['window_s']:g} s every {a['step_s']:g} s")
+    for col in ("window [s]", "VD [L]", "ELV [L]", "Qp [L/min]", "breaths", "quality"):
+        table.add_column(col, justify="left" if col == "quality" else "right")
+    for r in df.itertuples():
+        table.add_row(f"{r.t_start:g}-{r.t_end:g}", f"{r.vd_l:.4g} ± {r.vd_se_l:.2g}",
+                      f"{r.elv_l:.4g} ± {r.elv_se_l:.2g}",
+                      f"{r.qp_l_min:.4g} ± {r.qp_se_l_min:.2g}", str(r.n_breaths), r.quality)
+    console = Console()
+    console.print(table)
+    n_bad = int((df["quality"] == "failed").sum())
+    console.print(f"{len(df) - n_bad} of {len(df)} window(s) analysed; analyser delay "
+                  f"{a['delay_s']:.3f} s, response time {a['response_time_s']:.3f} s")
+    for n in a["notes"]:
+        typer.echo(f"note: {n}", err=True)
+    for w in a["warnings"]:
         typer.echo(f"warning: {w}", err=True)
 
 
