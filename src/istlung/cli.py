@@ -344,18 +344,27 @@ def _progress():
 
 
 def _report_pages(folder: Path, paths: list[Path]) -> dict:
-    """One report page per recording in ``folder``: ``<file stem>.html``, made unique."""
+    """One report page per recording (by position) in ``folder``: ``<file stem>.html``,
+    made unique with ``-2``, ``-3``, ... when two files share a stem."""
     pages: dict = {}
     used: set = set()
-    for p in paths:
+    for i, p in enumerate(paths):
         stem = p.stem or "recording"
         name, k = f"{stem}.html", 1
         while name in used:
             k += 1
             name = f"{stem}-{k}.html"
         used.add(name)
-        pages[str(p)] = folder / name
+        pages[i] = folder / name
     return pages
+
+
+def _without_name(reason: str, path) -> str:
+    """``reason`` without a leading ``FILE:`` (the error line names the file already)."""
+    for prefix in (str(path), Path(path).name, repr(str(path))):
+        if reason.startswith(prefix + ":"):
+            return reason[len(prefix) + 1:].strip()
+    return reason
 
 
 def _analyze_batch(paths: list[Path], reader: dict, opts: dict, method: str,
@@ -368,7 +377,7 @@ def _analyze_batch(paths: list[Path], reader: dict, opts: dict, method: str,
     pages = {}
     if report is not None:
         if len(paths) == 1 and report.suffix.lower() in (".html", ".htm"):
-            pages = {str(paths[0]): report}
+            pages = {0: report}
         else:
             if report.exists() and not report.is_dir():
                 raise IstlungError(f"--report {str(report)!r} with several files must be a "
@@ -381,13 +390,13 @@ def _analyze_batch(paths: list[Path], reader: dict, opts: dict, method: str,
         def on_result(k, path, res, rec, error):
             if error is not None:
                 failed.append(str(path))
-                bar.console.print(f"error: {path}: {error}", markup=False, highlight=False,
-                                  soft_wrap=True)
-            elif str(path) in pages:
+                bar.console.print(f"error: {path}: {_without_name(error, path)}",
+                                  markup=False, highlight=False, soft_wrap=True)
+            elif k in pages:
                 from istlung.report.recording import write_report
 
                 try:
-                    write_report(res, rec, pages[str(path)], title=Path(path).name)
+                    write_report(res, rec, pages[k], title=Path(path).name)
                 except (IstlungError, OSError) as exc:
                     bar.console.print(f"error: {path}: report not written: "
                                       f"{' '.join(str(exc).split())}", markup=False,

@@ -20,10 +20,11 @@ than one analysis of the whole recording.
 * With the tidal or sinusoid method a window's row is the result
   :func:`~istlung.analysis.api.analyse` gives for ``discard = t_start - t0``
   and ``window = t_end - t_start`` (the same conditioning, breaths and fit).
-* With ``method="model"`` each window's model-based fit simulates from
-  :data:`MODEL_WARMUP_PERIODS` forcing periods before the window's start
-  (less where the recording starts later), with residuals only inside the
-  window, not from ``t = 0``. It starts from that window's tidal result.
+* With ``method="model"`` each window's model-based fit simulates from a
+  warm-up before the window's start (one forcing period, at least
+  :data:`MODEL_WARMUP_S`; less where the recording starts later), with
+  residuals only inside the window, not from ``t = 0``. The optimiser
+  starts from that window's tidal result.
 * A window whose analysis fails (too few breaths, a poor fit, a result that
   cannot be a lung's) is a row with ``quality = "failed"``, NaN values and
   the reason in ``warning``; the trend goes on.
@@ -47,8 +48,15 @@ from istlung.parameters.protocol import OSTWALD_N2O
 #: Methods a trend can use.
 TREND_METHODS = ("tidal", "sinusoid", "model")
 
-#: Forcing periods simulated before a window's start by the model-based fit.
+#: The model-based fit of a window simulates from this many forcing periods before
+#: the window's start, and at least :data:`MODEL_WARMUP_S` seconds before it.
 MODEL_WARMUP_PERIODS = 1.0
+
+#: Shortest warm-up of a window's model-based fit [s]. The model starts
+#: equilibrated at the mean inspired level; its lung, blood and body then
+#: still have to reach the recording's state. On the ``normal`` subject a
+#: warm-up of one 60 s period leaves Qp 7 % low, 300 s within 1 %.
+MODEL_WARMUP_S = 300.0
 
 #: Columns of the trend table, in order.
 TREND_COLUMNS = ("t_start", "t_end", "t_mid", "vd_l", "vd_se_l", "elv_l", "elv_se_l",
@@ -180,7 +188,7 @@ def _model_window(model_rec, tau: float, p: float, w0: float, w1: float, lam: fl
     from istlung.analysis.model_fit import model_fit
 
     t = np.asarray(model_rec.time_s, dtype=float)
-    start = max(float(t[0]), w0 - MODEL_WARMUP_PERIODS * p)
+    start = max(float(t[0]), w0 - max(MODEL_WARMUP_PERIODS * p, MODEL_WARMUP_S))
     a = int(np.searchsorted(t, start, side="left"))
     # a few seconds past the end, so the window's last breath is complete
     b = int(np.searchsorted(t, w1 + 0.05 * p, side="right"))
