@@ -443,11 +443,16 @@ def _analyze_trend(path: Path, reader: dict, opts: dict, method: str, window, st
     from istlung.io import read_recording
 
     rec = read_recording(path, **reader)
-    with _progress() as bar:
-        task = bar.add_task("windows", total=None)
+    # the bar appears once the recording is conditioned and the first window is done:
+    # a refusal of the whole recording stays one line on stderr
+    with contextlib.ExitStack() as stack:
+        state: dict = {}
 
         def progress(done, total):
-            bar.update(task, completed=done, total=total)
+            if "bar" not in state:
+                state["bar"] = stack.enter_context(_progress())
+                state["task"] = state["bar"].add_task("windows", total=total)
+            state["bar"].update(state["task"], completed=done, total=total)
 
         df = analyse_trend(rec, window=window, step=step, method=method, progress=progress,
                            **opts)
