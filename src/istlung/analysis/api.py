@@ -461,12 +461,14 @@ def _volume(recording, t):
 
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
-             options: dict, v=None, guard: int = 0, breaths=None) -> ISTResult:
+             options: dict, v=None, guard: int = 0, breaths=None, table=None) -> ISTResult:
     """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings.
 
     ``breaths``: a :func:`detect_breaths` table of these signals, when the
     caller has detected the breaths already (a trend detects them once for
-    the whole recording); default: detected here.
+    the whole recording); default: detected here. ``table``: the
+    :func:`breath_table` of those of ``breaths`` that lie in the window,
+    when the caller has it already; default: built here.
     """
     w0, w1 = win
     warns: list[str] = []
@@ -497,9 +499,10 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     inside = (ts >= w0 - tol) & (te <= w1 + tol)
     etf = options.get("end_tidal_fraction", END_TIDAL_FRACTION)
     eif = options.get("end_inspired_fraction", END_TIDAL_FRACTION)
-    table = breath_table(t, q, f, breaths[inside].reset_index(drop=True),
-                         end_tidal_fraction=etf, end_inspired_fraction=eif, volume_l=v,
-                         end_tidal_guard=guard)
+    if table is None:
+        table = breath_table(t, q, f, breaths[inside].reset_index(drop=True),
+                             end_tidal_fraction=etf, end_inspired_fraction=eif, volume_l=v,
+                             end_tidal_guard=guard)
     valid = table["valid"].to_numpy()
     n_valid = int(valid.sum())
     drift = bool(options.get("drift", True))

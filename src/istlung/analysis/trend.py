@@ -40,7 +40,12 @@ import pandas as pd
 
 from istlung.analysis import api
 from istlung.analysis.api import ImplausibleResult, judge
-from istlung.analysis.breaths import detect_breaths
+from istlung.analysis.breaths import (
+    BREATH_COLUMNS,
+    END_TIDAL_FRACTION,
+    breath_table,
+    detect_breaths,
+)
 from istlung.analysis.conditioning import condition
 from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O
@@ -153,6 +158,32 @@ class _Signals:
         self.i0 = self.breaths["i_insp"].to_numpy()
         self.i2 = self.breaths["i_end"].to_numpy()
         self.ts, self.te = self.t[self.i0], self.t[self.i2]
+        self.table = self._table(options)
+
+    def _table(self, options: dict, chunk: int = 400) -> pd.DataFrame:
+        """The breath table of every breath, built in chunks of ``chunk`` breaths on
+        their own samples (so that no temporary is as long as the recording)."""
+        b = self.breaths
+        kw = dict(end_tidal_fraction=options.get("end_tidal_fraction", END_TIDAL_FRACTION),
+                  end_inspired_fraction=options.get("end_inspired_fraction",
+                                                    END_TIDAL_FRACTION),
+                  end_tidal_guard=self.guard)
+        parts = []
+        for k in range(0, len(b), chunk):
+            sub = b.iloc[k:k + chunk]
+            a = int(sub["i_insp"].iloc[0]) - 1
+            e = int(sub["i_end"].iloc[-1]) + 1
+            v = None if self.v is None else self.v[a:e]
+            tab = breath_table(self.t[a:e], self.q[a:e], self.f[a:e],
+                               (sub - a).reset_index(drop=True), volume_l=v, **kw)
+            for c in BREATH_COLUMNS:
+                tab[c] += a
+            parts.append(tab)
+        if not parts:
+            return breath_table(self.t, self.q, self.f, b, volume_l=self.v, **kw)
+        out = pd.concat(parts, ignore_index=True)
+        out.attrs = dict(parts[0].attrs)
+        return out
 
     def inside(self, w0: float, w1: float) -> np.ndarray:
         tol = api._EPS * max(1.0, abs(w1))
@@ -172,9 +203,12 @@ class _Signals:
         a, b = max(a, 0), min(b, t.size)
         sub = self.breaths.iloc[idx].reset_index(drop=True) - a
         sub.attrs = dict(self.breaths.attrs, n_recording=len(self.breaths))
+        table = self.table.iloc[idx].reset_index(drop=True)
+        for c in BREATH_COLUMNS:
+            table[c] -= a
         v = None if self.v is None else self.v[a:b]
         return api._classic(t[a:b], self.q[a:b], self.f[a:b], meth, p, (w0, w1), lam,
-                            options, v, self.guard, breaths=sub)
+                            options, v, self.guard, breaths=sub, table=table)
 
 
 def _slice(rec, a: int, b: int):
