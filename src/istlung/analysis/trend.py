@@ -265,7 +265,8 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
     progress : callable, optional
         Called as ``progress(done, total)`` after each window.
     **options
-        The method's options of :func:`~istlung.analysis.api.analyse`.
+        The method's options of :func:`~istlung.analysis.api.analyse`, and its
+        reading options (:data:`~istlung.analysis.api.READER_OPTIONS`).
 
     Returns
     -------
@@ -292,12 +293,14 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
     meth = str(method).strip().lower()
     if meth not in TREND_METHODS:
         raise fail("method", method, "a trend uses " + ", ".join(map(repr, TREND_METHODS)))
+    options = dict(options)
+    reader = {k: options.pop(k) for k in api.READER_OPTIONS if k in options}
     allowed = api._OPTIONS[meth] + (api._OPTIONS["tidal"] if meth == "model" else ())
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise IstlungError(f"unknown option(s) {', '.join(unknown)} for method {meth!r}: "
                            f"allowed are {', '.join(allowed)}")
-    rec = api._as_recording(recording)
+    rec = api._as_recording(recording, reader)
     p = api._period(rec, period)
     lam = float(ostwald)
     if not (math.isfinite(lam) and lam > 0.0):
@@ -312,8 +315,10 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
     model_opts = {k: v for k, v in options.items() if k in api._MODEL_OPTIONS}
     sig = _Signals(cond.recording, classic_opts)
     tau = float(cond.info.get("response_time_s", 0.0))
-    model_rec = cond.aligned if (tau > 0.0 and cond.aligned is not None) else cond.recording
-    model_tau = tau if model_rec is cond.aligned else 0.0
+    # as analyse(): the model-based fit models the analyser response instead of
+    # deconvolving it
+    model_rec = cond.aligned if cond.aligned is not None else cond.recording
+    model_tau = tau if cond.aligned is not None else 0.0
     rows = []
     for k, (w0, w1) in enumerate(windows):
         try:

@@ -70,7 +70,9 @@ def _conditioned(recording, result, flow_correction: str):
     """The conditioned recording the analysis used (delay and response as found)."""
     from istlung.analysis.conditioning import condition
 
-    return condition(recording, float(result.period), delay=float(result.delay_s),
+    # a delay refined by the model-based fit (fit_analyser) is applied inside the fit
+    delay = float(result.delay_s) - float(result.diagnostics.get("delay_adjust_s", 0.0))
+    return condition(recording, float(result.period), delay=max(delay, 0.0),
                      response_time=float(result.response_time_s),
                      flow_correction=flow_correction)
 
@@ -234,6 +236,9 @@ def _model_prediction(rec, res, tau: float, ostwald: float, body=None):
                    shunt=0.0, cardiac_output=res.qp, body=body, name="fit")
     fm, _ = simulate_driven(subj, t, flow, fi, volume_l=vol - vref, ostwald=ostwald,
                             initial_f=fbar)
+    shift = float(res.diagnostics.get("delay_adjust_s", 0.0))
+    if shift != 0.0:
+        fm = np.interp(t - shift, t, fm)
     if tau > 0.0:
         fm = analyser(fm, 1.0 / float(np.median(np.diff(t))), 0.0, tau)
     return t, f, fm, ~insp
@@ -397,7 +402,7 @@ def render_report(result, recording, *, title: str | None = None,
         parts.append(_tidal_figure(tidal, ostwald))
     if res.method == "model":
         tau = float(res.response_time_s)
-        model_rec = cond.aligned if (tau > 0.0 and cond.aligned is not None) else rec
+        model_rec = cond.aligned if cond.aligned is not None else rec
         parts.append(_model_figure(model_rec, res, tau if model_rec is cond.aligned else 0.0,
                                    ostwald, span))
     parts.append("</body></html>")
