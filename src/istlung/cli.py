@@ -4,7 +4,10 @@ Thin by design: parse the options, call the library, print. Heavy modules (the
 numba engine, pandas, matplotlib) are imported inside the commands so that
 ``istlung --help`` stays fast. Any :class:`~istlung.errors.IstlungError` (or an
 OSError while writing) is printed as one line ``error: <message>`` on stderr
-with exit status 2; nothing is written in that case.
+with exit status 2; nothing is written in that case. A batch (``analyze`` of
+several files, or with ``--out``) is the exception: a file that fails is one
+line ``error: FILE: <reason>`` and a row of the CSV, the others are analysed,
+and the exit status is 2 unless every file was analysed.
 """
 
 from __future__ import annotations
@@ -279,7 +282,7 @@ def analyze(
                 raise IstlungError("--plot takes one recording: with several files use "
                                    "--report FOLDER for the figures of each")
             code = _analyze_batch(recordings, reader, dict(opts, window=window),
-                                  method or "auto", out, report, json_out)
+                                  method or "auto", out, report, json_out, plot)
             raise typer.Exit(code=code)
         if report is not None and report.suffix.lower() not in (".html", ".htm"):
             raise IstlungError(f"--report {str(report)!r}: give an .html file for one "
@@ -368,8 +371,10 @@ def _without_name(reason: str, path) -> str:
 
 
 def _analyze_batch(paths: list[Path], reader: dict, opts: dict, method: str,
-                   out: Path | None, report: Path | None, json_out: bool) -> int:
-    """Several recordings: one row each; returns the exit status (0: all analysed)."""
+                   out: Path | None, report: Path | None, json_out: bool,
+                   plot: Path | None = None) -> int:
+    """Several recordings (or one with --out): one row each; returns the exit status
+    (0: all analysed). ``plot``: the figure of the only recording."""
     from istlung.analysis.batch import analyse_files, write_table
 
     if out is not None and out.parent.exists() and not out.parent.is_dir():
@@ -392,13 +397,19 @@ def _analyze_batch(paths: list[Path], reader: dict, opts: dict, method: str,
                 failed.append(str(path))
                 bar.console.print(f"error: {path}: {_without_name(error, path)}",
                                   markup=False, highlight=False, soft_wrap=True)
-            elif k in pages:
-                from istlung.report.recording import write_report
-
+            else:
                 try:
-                    write_report(res, rec, pages[k], title=Path(path).name)
+                    if k in pages:
+                        from istlung.report.recording import write_report
+
+                        write_report(res, rec, pages[k], title=Path(path).name)
+                    if plot is not None:
+                        from istlung.plotting.analysis import plot_ist
+
+                        with _naming(plot):
+                            plot_ist(res, plot)
                 except (IstlungError, OSError) as exc:
-                    bar.console.print(f"error: {path}: report not written: "
+                    bar.console.print(f"error: {path}: figure or report not written: "
                                       f"{' '.join(str(exc).split())}", markup=False,
                                       highlight=False, soft_wrap=True)
                     failed.append(str(path))

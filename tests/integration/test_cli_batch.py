@@ -132,11 +132,14 @@ def test_one_file_without_out_is_unchanged(files):
 
 
 def test_one_file_with_out(files, tmp_path):
-    out = tmp_path / "one.csv"
+    out, png = tmp_path / "one.csv", tmp_path / "one.png"
     r = runner.invoke(app, ["analyze", str(files["first"]), "--period", "60", "--method",
-                            "tidal", "--out", str(out)])
+                            "tidal", "--out", str(out), "--plot", str(png)])
     assert r.exit_code == 0, r.output
-    assert len(pd.read_csv(out)) == 1
+    assert len(pd.read_csv(out)) == 1 and png.stat().st_size > 10_000
+    r = runner.invoke(app, ["analyze", str(files["first"]), str(files["second"]), "--period",
+                            "60", "--plot", str(png)])
+    assert r.exit_code == 2 and "--report" in r.stderr
 
 
 # ----------------------------------------------------------------------------- trend
