@@ -10,6 +10,9 @@ the median wall times of
 * the trend: ``read_recording`` once, then
   ``istlung.analysis.trend.analyse_trend`` with the tidal method (windows of
   two periods, one period apart),
+* and, to show where the trend's time goes, the conditioning of the whole
+  recording alone (:func:`istlung.analysis.conditioning.condition`, which the
+  trend runs once),
 
 and, in a fresh interpreter, the resident high-water mark of reading plus
 the trend over the resident size after the imports. Targets: trend at most
@@ -94,6 +97,7 @@ def main() -> None:
 
     import pandas as pd
 
+    from istlung.analysis.conditioning import condition
     from istlung.analysis.trend import analyse_trend
     from istlung.io import read_recording
 
@@ -113,13 +117,22 @@ def main() -> None:
         def trend():
             result["df"] = analyse_trend(read_recording(path), PERIOD)
 
-        t_pd, t_read, t_trend = median_times(
-            [lambda: pd.read_csv(path), lambda: read_recording(path), trend], args.runs)
+        result["rec"] = read_recording(path)
+
+        def conditioning():
+            condition(result["rec"], PERIOD)
+
+        t_pd, t_read, t_trend, t_cond = median_times(
+            [lambda: pd.read_csv(path), lambda: read_recording(path), trend, conditioning],
+            args.runs)
+        del result["rec"]
         df = result["df"]
         print(f"pandas.read_csv          {t_pd:6.2f} s (median of {args.runs})")
         print(f"istlung.read_recording   {t_read:6.2f} s (median of {args.runs})")
         print(f"read + tidal trend       {t_trend:6.2f} s (median of {args.runs}; "
               f"{len(df)} windows, {int((df['quality'] == 'failed').sum())} failed)")
+        print(f"  of which conditioning  {t_cond:6.2f} s (condition() of the whole recording, "
+              "median)")
         print(f"time ratio trend / read  {t_trend / t_read:6.2f} x   (target <= 3)")
         good = df[df["quality"] != "failed"]
         print(f"trend medians            VD {good['vd_l'].median():.4f} L, ELV "

@@ -81,10 +81,12 @@ def test_windows_are_whole_periods_and_cover_the_recording(normal):
         assert df.attrs["method"] == "tidal" and df.attrs["period_s"] == PERIOD
 
 
-def test_a_window_row_is_the_analysis_of_that_window(normal):
-    df = analyse_trend(normal, PERIOD, window=120.0, step=90.0)
+@pytest.mark.parametrize("method", ["tidal", "sinusoid"])
+def test_a_window_row_is_the_analysis_of_that_window(normal, method):
+    df = analyse_trend(normal, PERIOD, window=120.0, step=90.0, method=method)
+    assert df.attrs["method"] == method
     for row in df.iloc[[0, -1]].itertuples():
-        res = istlung.analyse(normal, PERIOD, method="tidal", discard=row.t_start,
+        res = istlung.analyse(normal, PERIOD, method=method, discard=row.t_start,
                               window=row.t_end - row.t_start)
         assert row.vd_l == pytest.approx(res.vd, rel=1e-9)
         assert row.elv_l == pytest.approx(res.elv, rel=1e-9)
