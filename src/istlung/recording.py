@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from os import PathLike
 
@@ -10,7 +11,12 @@ import numpy as np
 COLUMNS = ("time_s", "flow_l_s", "volume_l", "fn2o")
 
 
-@dataclass
+def _field(name: str) -> property:
+    """A Truth array attribute, computed on first access when deferred."""
+    return property(lambda self: self._get(name), lambda self, value: self._set(name, value),
+                    doc=f"``{name}`` (see the class attributes); computed on first access.")
+
+
 class Truth:
     """Ground truth of a simulated run, sampled with the recording.
 
@@ -20,6 +26,13 @@ class Truth:
     3e-5 of the exact solution (blood contents within 3e-6); a smaller
     ``Protocol.max_step`` tightens that. The recorded signals themselves are
     evaluated exactly at the samples.
+
+    A truth made by :func:`istlung.simulate` is *deferred*: ``conservation``
+    is known at once, the per-sample arrays are computed on first access of
+    any of them (by re-running the same deterministic kernel with recording
+    switched on, so the values are those an eager run gives, bit for bit) and
+    then kept. Constructing ``Truth(fa=..., ...)`` with arrays gives an
+    ordinary eager truth.
 
     Attributes
     ----------
@@ -40,14 +53,48 @@ class Truth:
         relative imbalance, on the integrator's own grid (MODEL.md section 8).
     """
 
-    fa: np.ndarray
-    ca: np.ndarray
-    cv: np.ndarray
-    ck: np.ndarray
-    fi: np.ndarray
-    fn2o_clean: np.ndarray
-    flow_clean: np.ndarray
-    conservation: dict = field(default_factory=dict)
+    FIELDS = ("fa", "ca", "cv", "ck", "fi", "fn2o_clean", "flow_clean")
+
+    def __init__(self, fa=None, ca=None, cv=None, ck=None, fi=None, fn2o_clean=None,
+                 flow_clean=None, conservation: dict | None = None, *,
+                 compute: Callable[[], dict] | None = None):
+        self._values = dict(fa=fa, ca=ca, cv=cv, ck=ck, fi=fi, fn2o_clean=fn2o_clean,
+                            flow_clean=flow_clean)
+        self._compute = compute
+        self.conservation = {} if conservation is None else conservation
+
+    @property
+    def deferred(self) -> bool:
+        """True while some arrays are still to be computed on first access."""
+        return self._compute is not None
+
+    def _get(self, name: str):
+        if self._values[name] is None and self._compute is not None:
+            compute, self._compute = self._compute, None
+            try:
+                for key, value in compute().items():
+                    if self._values[key] is None:
+                        self._values[key] = value
+            except BaseException:
+                self._compute = compute
+                raise
+        return self._values[name]
+
+    def _set(self, name: str, value) -> None:
+        self._values[name] = value
+
+    fa = _field("fa")
+    ca = _field("ca")
+    cv = _field("cv")
+    ck = _field("ck")
+    fi = _field("fi")
+    fn2o_clean = _field("fn2o_clean")
+    flow_clean = _field("flow_clean")
+
+    def __repr__(self) -> str:
+        state = "deferred" if self.deferred else "computed"
+        rel = self.conservation.get("relative_imbalance")
+        return f"Truth({state}, relative_imbalance={rel!r})"
 
 
 @dataclass

@@ -70,30 +70,68 @@ def _params_dict(obj) -> dict:
     return obj.to_dict()
 
 
-def _finish(subject: Subject, protocol: Protocol, seed, rng, time, f_clean, flow_clean, vol,
-            truth_parts) -> Recording:
-    """Apply artefacts and assemble the Recording."""
+def _kernel(subject: Subject, protocol: Protocol, a: dict, vt_breath: np.ndarray,
+            truth: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run the parametric kernel: ``(signals (4, n), fa, blood, cons)``.
+
+    ``signals`` holds time [s], clean mouth F, clean flow [L/s] and volume [L]
+    as rows of one block (one allocation, rows contiguous). ``fa`` (n, N) and
+    ``blood`` (n, 2 + K) are filled only when ``truth`` is set.
+    """
+    ns = protocol.n_samples
+    n = subject.n_compartments
+    nk = len(subject.body.names)
+    signals = np.empty((4, ns))
+    fa = np.empty((ns, n) if truth else (0, n))
+    blood = np.empty((ns, 2 + nk) if truth else (0, 2 + nk))
+    cons = np.empty(7)
+    kernels.simulate_breathing(
+        a["vm"], a["tb"], a["ti"], a["gamma"], a["qt"], a["qs"], a["lam"], a["fbar"],
+        a["famp"], a["omega"], a["vbar"], a["ft"], a["qj"], a["qk"], a["vstar"], vt_breath,
+        protocol.fs, protocol.max_step, protocol.initial == "washin",
+        signals[0], signals[1], signals[2], signals[3], fa, blood, cons)
+    return signals, fa, blood, cons
+
+
+def _truth_arrays(subject: Subject, protocol: Protocol, vt_breath: np.ndarray) -> dict:
+    """The per-sample truth of a run, by re-running its (deterministic) kernel.
+
+    Same inputs, same compiled code, so the values are those the first run
+    would have recorded; the clean mouth signals come out fresh, sharing no
+    memory with the recording.
+    """
+    signals, fa, blood, _ = _kernel(subject, protocol, _arrays(subject, protocol), vt_breath,
+                                    True)
+    time = signals[0]
+    fi = protocol.mean + protocol.amplitude * np.sin(2.0 * np.pi * time / protocol.period)
+    return dict(fa=fa, ca=blood[:, 0].copy(), cv=blood[:, 1].copy(), ck=blood[:, 2:].copy(),
+                fi=fi, fn2o_clean=signals[1], flow_clean=signals[2])
+
+
+def _finish(subject: Subject, protocol: Protocol, seed, rng, signals: np.ndarray,
+            vt_breath: np.ndarray, cons: np.ndarray, truth: bool) -> Recording:
+    """Apply artefacts and assemble the Recording (with a deferred Truth if asked)."""
     fs = protocol.fs
+    time, f_clean, flow_clean, vol = signals
     f = artefacts.analyser(f_clean, fs, protocol.delay, protocol.response_time)
     flow = artefacts.add_noise(flow_clean, protocol.noise_flow, rng)
     f = artefacts.add_noise(f, protocol.noise_f, rng)
-    if truth_parts is not None:
-        # the truth keeps the clean signals: never share memory with the recorded ones
-        if flow is flow_clean:
-            flow = flow.copy()
-        if f is f_clean:
-            f = f.copy()
     meta = dict(period=protocol.period, fs=fs, subject=subject.name,
                 subject_params=_params_dict(subject), protocol=_params_dict(protocol),
                 seed=seed, version=__version__, generator="istlung.simulate")
-    truth = None
-    if truth_parts is not None:
-        fa, blood, cons = truth_parts
-        fi = protocol.mean + protocol.amplitude * np.sin(2.0 * np.pi * time / protocol.period)
-        truth = Truth(fa=fa, ca=blood[:, 0].copy(), cv=blood[:, 1].copy(),
-                      ck=blood[:, 2:].copy(), fi=fi, fn2o_clean=f_clean,
-                      flow_clean=flow_clean, conservation=_conservation(cons))
-    return Recording(time_s=time, flow_l_s=flow, volume_l=vol, fn2o=f, meta=meta, truth=truth)
+    conservation = _conservation(cons)
+    if not truth:
+        meta["conservation"] = conservation
+        return Recording(time_s=time, flow_l_s=flow, volume_l=vol, fn2o=f, meta=meta)
+    # the truth keeps the clean signals and never shares memory with the recorded
+    # ones: where an artefact made a new array the clean one is kept as it is,
+    # otherwise the deferred computation supplies a fresh clean copy
+    rec_truth = Truth(fn2o_clean=None if f is f_clean else f_clean,
+                      flow_clean=None if flow is flow_clean else flow_clean,
+                      conservation=conservation,
+                      compute=functools.partial(_truth_arrays, subject, protocol, vt_breath))
+    return Recording(time_s=time, flow_l_s=flow, volume_l=vol, fn2o=f, meta=meta,
+                     truth=rec_truth)
 
 
 def simulate(subject: Subject | str, protocol: Protocol | None = None, seed: int | None = None,
@@ -110,13 +148,17 @@ def simulate(subject: Subject | str, protocol: Protocol | None = None, seed: int
         Seed of the artefacts' random numbers (tidal-volume variability and
         noise). Results are deterministic for a given seed.
     truth : bool
-        Keep the per-sample ground truth (alveolar F, C_a, C_v, C_k).
+        Attach the per-sample ground truth (alveolar F, C_a, C_v, C_k, clean
+        signals). Its conservation balance is computed with the run; the
+        arrays are computed on first access (see :class:`istlung.Truth`), so
+        a run whose truth is never read costs what ``truth=False`` costs.
 
     Returns
     -------
     Recording
         ``time_s`` [s], ``flow_l_s`` [L/s], ``volume_l`` [L], ``fn2o`` [fraction]
-        sampled at ``n / fs``, with metadata and (if asked) ground truth.
+        sampled at ``n / fs``, with metadata and (if asked) ground truth. The
+        four signals are rows of one (4, n) block.
 
     Notes
     -----
@@ -133,26 +175,8 @@ def _run(subject: Subject, protocol: Protocol, seed, truth: bool) -> Recording:
     rng = _rng(seed, protocol)
     vt_breath = artefacts.breath_tidal_volumes(subject.vt, _n_breaths(subject, protocol),
                                                protocol.vt_cv, rng)
-    ns = protocol.n_samples
-    n = subject.n_compartments
-    nk = len(subject.body.names)
-    out_t = np.empty(ns)
-    out_f = np.empty(ns)
-    out_flow = np.empty(ns)
-    out_vol = np.empty(ns)
-    fa = np.empty((ns, n) if truth else (0, n))
-    blood = np.empty((ns, 2 + nk) if truth else (0, 2 + nk))
-    cons = np.empty(7)
-    kernels.simulate_breathing(
-        a["vm"], a["tb"], a["ti"], a["gamma"], a["qt"], a["qs"], a["lam"], a["fbar"],
-        a["famp"], a["omega"], a["vbar"], a["ft"], a["qj"], a["qk"], a["vstar"], vt_breath,
-        protocol.fs, protocol.max_step, protocol.initial == "washin",
-        out_t, out_f, out_flow, out_vol, fa, blood, cons)
-    parts = (fa, blood, cons) if truth else None
-    rec = _finish(subject, protocol, seed, rng, out_t, out_f, out_flow, out_vol, parts)
-    if not truth:
-        rec.meta["conservation"] = _conservation(cons)
-    return rec
+    signals, _, _, cons = _kernel(subject, protocol, a, vt_breath, False)
+    return _finish(subject, protocol, seed, rng, signals, vt_breath, cons, truth)
 
 
 def simulate_many(subjects: Sequence[Subject | str], protocol: Protocol | None = None,
