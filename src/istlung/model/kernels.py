@@ -107,6 +107,10 @@ def _chain_step(y, ds, vm, u0, um, u1, c, p, terms):
     u0, um, u1 : float
         Input concentration when 0, ds/2 and ds litres have entered; the input
         is the quadratic in volume through these three values.
+    c, p, terms : arrays (ND,), (ND + 3,), (ND + 4,)
+        Gamma coefficients of :func:`_gamma_coefficients`; ``terms[ND + 3]``
+        holds the ``D`` they were computed for, and they are recomputed only
+        when ``D = ds / vm`` differs from it.
 
     Returns
     -------
@@ -127,8 +131,9 @@ def _chain_step(y, ds, vm, u0, um, u1, c, p, terms):
         _gamma_coefficients(d, c, p, terms)
         terms[ND + 3] = d
     # u(z) = u0 + b z + cq z^2 on [0, d]
-    cq = 2.0 * (u1 - 2.0 * um + u0) / (d * d)
-    du1 = (u1 - u0) / d + cq * d  # u'(d)
+    id_ = 1.0 / d
+    cq = 2.0 * (u1 - 2.0 * um + u0) * (id_ * id_)
+    du1 = (u1 - u0) * id_ + cq * d  # u'(d)
     before = 0.0
     after = 0.0
     # in place from the far end: new y[i] needs only old y[0..i]
@@ -152,26 +157,31 @@ def _reverse(y):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _core_step(m, b, v0, v1, gain, h, wb, qj, qk, ivstar, qt, qs, lam, r, dd, rb, eb):
+def _core_step(m, b, iv0, iv1, dv, gain, h, wb, qj, qk, ivstar, iqt, qs, lam, r, dd, rb, eb, ej):
     """Implicit trapezoidal step of the alveolar and body compartments.
 
     ``m`` (alveolar amounts, L) and ``b`` (body amounts, L) are updated in place.
-    ``gain[j]`` is the tracer inflow to compartment j over the step (inspiration)
-    [L]. Where ``v1 < v0`` the compartment is emptying and loses
-    ``dV ((1 - wb) F0 + wb F1)``: Simpson's rule in volume with the mid-volume
-    concentration interpolated in time, ``wb = (1 + 4 theta) / 6`` where
-    ``theta`` is the time fraction at which half of ``dV`` has left.
-    ``ivstar`` holds ``1 / V*_k``. ``eb`` caches the body coefficients for the
-    step length stored in ``eb[nk]``. Returns the tracer amount that left the
-    alveoli through the airway [L].
+    ``iv0``, ``iv1`` hold ``1 / V_j`` at the step's ends [1/L] and ``dv`` the
+    volume change ``V_j(t1) - V_j(t0)`` [L]. ``gain[j]`` is the tracer inflow
+    to compartment j over the step (inspiration) [L]. Where ``dv < 0`` the
+    compartment is emptying and loses ``|dv| ((1 - wb) F0 + wb F1)``: Simpson's
+    rule in volume with the mid-volume concentration interpolated in time,
+    ``wb = (1 + 4 theta) / 6`` where ``theta`` is the time fraction at which
+    half of ``|dv|`` has left. ``ivstar`` holds ``1 / V*_k``, ``iqt`` is
+    ``1 / Q_T``. ``eb`` (K + 1,) and ``ej`` (3, N) cache the coefficients that
+    depend on the step length ``h`` only, for the ``h`` stored in ``eb[K]``.
+    Returns the tracer amount that left the alveoli through the airway [L].
     """
     n = m.shape[0]
     nk = b.shape[0]
     hh = 0.5 * h
-    iqt = 1.0 / qt
     if eb[nk] != h:
         for k in range(nk):
             eb[k] = 1.0 / (1.0 + hh * qk[k] * ivstar[k])
+        for j in range(n):
+            ej[0, j] = qj[j] * lam  # capillary clearance [L/s]
+            ej[1, j] = hh * qj[j]
+            ej[2, j] = hh * lam * qj[j]
         eb[nk] = h
     # explicit half at the start of the step
     cv0 = 0.0
@@ -181,20 +191,18 @@ def _core_step(m, b, v0, v1, gain, h, wb, qj, qk, ivstar, qt, qs, lam, r, dd, rb
     ca0 = qs * cv0
     alpha = 0.0
     beta = qs
+    wa = 1.0 - wb
     for j in range(n):
-        f0 = m[j] / v0[j]
-        iv1 = 1.0 / v1[j]
-        ca0 += qj[j] * lam * f0
-        dout = v0[j] - v1[j]
-        if dout < 0.0:
-            dout = 0.0
-        rj = m[j] + gain[j] - (1.0 - wb) * dout * f0 + hh * qj[j] * (cv0 - lam * f0)
-        idj = 1.0 / (1.0 + (wb * dout + hh * lam * qj[j]) * iv1)
+        f0 = m[j] * iv0[j]
+        ca0 += ej[0, j] * f0
+        dout = -dv[j] if dv[j] < 0.0 else 0.0
+        rj = m[j] + gain[j] - wa * dout * f0 + ej[1, j] * (cv0 - lam * f0)
+        idj = 1.0 / (1.0 + (wb * dout + ej[2, j]) * iv1[j])
         r[j] = rj
         dd[j] = idj
-        w = qj[j] * lam * idj * iv1
+        w = ej[0, j] * idj * iv1[j]
         alpha += w * rj
-        beta += w * hh * qj[j]
+        beta += w * ej[1, j]
     ca0 *= iqt
     alpha *= iqt
     beta *= iqt
@@ -212,10 +220,9 @@ def _core_step(m, b, v0, v1, gain, h, wb, qj, qk, ivstar, qt, qs, lam, r, dd, rb
     ca1 = alpha + beta * cv1
     out = 0.0
     for j in range(n):
-        dout = v0[j] - v1[j]
-        m1 = (r[j] + hh * qj[j] * cv1) * dd[j]
-        if dout > 0.0:
-            out += dout * ((1.0 - wb) * m[j] / v0[j] + wb * m1 / v1[j])
+        m1 = (r[j] + ej[1, j] * cv1) * dd[j]
+        if dv[j] < 0.0:
+            out -= dv[j] * (wa * m[j] * iv0[j] + wb * m1 * iv1[j])
         m[j] = m1
     for k in range(nk):
         b[k] = (rb[k] + hh * qk[k] * ca1) * eb[k]
@@ -223,21 +230,28 @@ def _core_step(m, b, v0, v1, gain, h, wb, qj, qk, ivstar, qt, qs, lam, r, dd, rb
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, qj, qk, ivstar, qt, qs, lam,
-                c, p, tmp, terms, gain, r, dd, rb, eb, cons):
+def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, qj, qk, ivstar, iqt, qs, lam,
+                c, p, vs, terms, gain, r, dd, rb, eb, ej, cons):
     """One step of the whole model inside one phase; accumulates mouth fluxes.
 
     ``ds > 0`` with ``v1 > v0`` is inspiration of ``ds`` litres at inspired
     concentration ``fi0``, ``fim``, ``fi1`` after 0, ds/2, ds litres; ``ds > 0``
     with ``v1 < v0`` is expiration, half of ``ds`` having left at the time
-    fraction ``theta`` of the step. ``cons[0]`` gathers tracer inspired,
-    ``cons[1]`` tracer expired [L]; ``cons[4:7]`` keep the step's expiratory
-    chain input.
+    fraction ``theta`` of the step. ``vs`` (3, N) is scratch for the
+    reciprocal volumes and the volume changes. ``cons[0]`` gathers tracer
+    inspired, ``cons[1]`` tracer expired [L]; ``cons[4:7]`` keep the step's
+    expiratory chain input.
     """
     n = m.shape[0]
+    iv0 = vs[0]
+    iv1 = vs[1]
+    dv = vs[2]
     inspiring = False
     for j in range(n):
         gain[j] = 0.0
+        iv0[j] = 1.0 / v0[j]
+        iv1[j] = 1.0 / v1[j]
+        dv[j] = v1[j] - v0[j]
         if v1[j] > v0[j]:
             inspiring = True
     if ds > 0.0 and inspiring:
@@ -245,16 +259,19 @@ def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, qj, qk, ivstar
         cons[0] += ds * (fi0 + 4.0 * fim + fi1) / 6.0
         tot = 0.0
         for j in range(n):
-            tot += v1[j] - v0[j]
+            tot += dv[j]
+        itot = 1.0 / tot
         for j in range(n):
-            gain[j] = through * (v1[j] - v0[j]) / tot
-        _core_step(m, b, v0, v1, gain, h, 0.5, qj, qk, ivstar, qt, qs, lam, r, dd, rb, eb)
+            gain[j] = through * dv[j] * itot
+        _core_step(m, b, iv0, iv1, dv, gain, h, 0.5, qj, qk, ivstar, iqt, qs, lam, r, dd, rb,
+                   eb, ej)
     elif ds > 0.0:
         wb = (1.0 + 4.0 * theta) / 6.0
         f0 = 0.0
         for j in range(n):
-            f0 += (v0[j] - v1[j]) * m[j] / v0[j]
-        out = _core_step(m, b, v0, v1, gain, h, wb, qj, qk, ivstar, qt, qs, lam, r, dd, rb, eb)
+            f0 -= dv[j] * m[j] * iv0[j]
+        out = _core_step(m, b, iv0, iv1, dv, gain, h, wb, qj, qk, ivstar, iqt, qs, lam, r, dd,
+                         rb, eb, ej)
         # chain input quadratic in volume: u0, u1 the mixtures at the step ends, the
         # middle value interpolated in time; its integral is exactly what left
         u0 = f0 / ds
@@ -265,24 +282,28 @@ def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, qj, qk, ivstar
         cons[6] = u1
         cons[1] += _chain_step(y, ds, vm, u0, um, u1, c, p, terms)
     else:
-        _core_step(m, b, v0, v0, gain, h, 0.5, qj, qk, ivstar, qt, qs, lam, r, dd, rb, eb)
+        for j in range(n):
+            dv[j] = 0.0
+        _core_step(m, b, iv0, iv0, dv, gain, h, 0.5, qj, qk, ivstar, iqt, qs, lam, r, dd, rb,
+                   eb, ej)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _record_truth(n, m, b, v, qj, qk, vstar, qt, qs, lam, truth_fa, truth_blood):
-    nc = m.shape[0]
+def _record_truth(n, fa, b, qj, qk, ivstar, iqt, qs, lam, truth_fa, truth_blood):
+    """Write sample ``n`` of the truth from alveolar concentrations ``fa`` and amounts ``b``."""
+    nc = fa.shape[0]
     nk = b.shape[0]
     cv = 0.0
     for k in range(nk):
-        cv += qk[k] * b[k] / vstar[k]
-        truth_blood[n, 2 + k] = b[k] / vstar[k]
-    cv /= qt
+        ck = b[k] * ivstar[k]
+        cv += qk[k] * ck
+        truth_blood[n, 2 + k] = ck
+    cv *= iqt
     ca = qs * cv
     for j in range(nc):
-        fa = m[j] / v[j]
-        truth_fa[n, j] = fa
-        ca += qj[j] * lam * fa
-    truth_blood[n, 0] = ca / qt
+        truth_fa[n, j] = fa[j]
+        ca += qj[j] * lam * fa[j]
+    truth_blood[n, 0] = ca * iqt
     truth_blood[n, 1] = cv
 
 
@@ -348,40 +369,180 @@ def _mouth_in_expiration(y0, z, uz, duz, cq):
     return acc + uz * p10 - duz * ND * p11 + cq * ND * (ND + 1) * p12
 
 
+_NPOLY = 12  # degree + 1 of the expiratory mouth polynomial (see _mouth_polynomial)
+_EFACT = np.array([1.0 / math.factorial(k) for k in range(_NPOLY)])  # 1/k!
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _mouth_polynomial(y0, u0, bq, cq, a):
+    """Coefficients of :func:`_mouth_in_expiration` as ``K(z) + e^-z P(z)``.
+
+    With the chain at the step start ``y0`` (expiration order) and the input
+    ``u(z) = u0 + bq z + cq z^2``, the mouth concentration after ``z``
+    turnovers is ``K(z) + e^-z P(z)``: ``K`` is the quadratic
+    ``u - 10 u' + 110 cq`` (``a[12:15]``, constant term first) and ``P`` the
+    polynomial of degree 11 in ``a[0:12]``. Evaluating it per sample costs
+    one exponential and a few multiply-adds instead of a ten-term series.
+    """
+    for k in range(_NPOLY):
+        e = _EFACT[k]
+        acc = y0[ND - 1 - k] * e if k < ND else 0.0
+        s0 = e if k < ND else 0.0  # S_10 = sum_{m<10} z^m/m!
+        s1 = _EFACT[k - 1] if 1 <= k <= ND else 0.0  # z S_10
+        s2 = _EFACT[k - 2] if 2 <= k <= ND + 1 else 0.0  # z^2 S_10
+        t0 = e if k <= ND else 0.0  # S_11
+        t1 = _EFACT[k - 1] if 1 <= k <= ND + 1 else 0.0  # z S_11
+        r0 = e  # S_12
+        acc -= u0 * s0 + bq * s1 + cq * s2
+        acc += ND * (bq * t0 + 2.0 * cq * t1)
+        acc -= ND * (ND + 1) * cq * r0
+        a[k] = acc
+    a[_NPOLY] = u0 - ND * bq + ND * (ND + 1) * cq
+    a[_NPOLY + 1] = bq - 2.0 * ND * cq
+    a[_NPOLY + 2] = cq
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _mouth_eval(a, z):
+    """``K(z) + e^-z P(z)`` of :func:`_mouth_polynomial` (Estrin's scheme)."""
+    e = math.exp(-z)
+    z2 = z * z
+    z4 = z2 * z2
+    z8 = z4 * z4
+    q0 = (a[0] + a[1] * z) + (a[2] + a[3] * z) * z2
+    q1 = (a[4] + a[5] * z) + (a[6] + a[7] * z) * z2
+    q2 = (a[8] + a[9] * z) + (a[10] + a[11] * z) * z2
+    poly = q0 + q1 * z4 + q2 * z8
+    return (a[12] + (a[13] + a[14] * z) * z) + e * poly
+
+
 @njit(cache=True, error_model="numpy")
 def _scratch(n, nk):
     """Scratch arrays of one run: gamma weights and tails, solver rows, caches."""
     c = np.empty(ND)
     p = np.empty(ND + 3)
-    tmp = np.empty(ND)
+    vs = np.empty((3, n))
     terms = np.empty(ND + 4)
     terms[ND + 3] = -1.0  # cached D of the gamma coefficients (none yet)
-    gain = np.empty(n)
+    gain = np.zeros(n)
     r = np.empty(n)
     dd = np.empty(n)
     rb = np.empty(nk)
     eb = np.empty(nk + 1)
     eb[nk] = -1.0  # cached step length of the body coefficients (none yet)
-    return c, p, tmp, terms, gain, r, dd, rb, eb
+    ej = np.empty((3, n))
+    return c, p, vs, terms, gain, r, dd, rb, eb, ej
+
+
+_QCAP = 4096  # steps per phase whose coefficients are tabulated (longer phases: per step)
+_RESEED = 64  # inspired-sine points between direct evaluations within a phase
+_SAME_PHASE = 1e-10  # [s] phases whose lengths agree this closely share their step tables
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def inspired_points(pa, length, nmac, omega, fbar, famp, out):
+    """Inspired concentration at the quarter-step points of one inspiration.
+
+    ``out[k] = fbar + famp sin(omega (pa + k length / (2 nmac)))`` for
+    k = 0..2 nmac (step ends and midpoints), by rotating ``(sin, cos)``
+    through the constant half-step angle. The rotation is seeded with a
+    direct evaluation at ``pa`` (every breath) and again every ``_RESEED``
+    points, so its error, about ``k`` ulps after ``k`` rotations, stays
+    below ~1e-14 of ``famp`` however long the run.
+
+    Parameters
+    ----------
+    pa : float, [s]
+        Start of the inspiration.
+    length : float, [s]
+        Its duration.
+    nmac : int
+        Number of equal steps.
+    omega : float, [rad/s]
+        Angular frequency of the forcing.
+    fbar, famp : float, [fraction]
+        Mean and amplitude of the inspired sine.
+    out : array (>= 2 nmac + 1,)
+        Filled with the concentrations [fraction].
+    """
+    half = length / (2 * nmac)
+    rc = math.cos(omega * half)
+    rs = math.sin(omega * half)
+    sn = 0.0
+    cs = 1.0
+    for k in range(2 * nmac + 1):
+        if k % _RESEED == 0:
+            arg = omega * (pa + k * half)
+            sn = math.sin(arg)
+            cs = math.cos(arg)
+        else:
+            sn, cs = sn * rc + cs * rs, cs * rc - sn * rs
+        out[k] = fbar + famp * sn
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _grid_row(insp, length, nmac, q, ti, gamma, row):
+    """Time coefficients of step ``q`` of a phase (see :func:`_breathing_loop`).
+
+    ``row``: end offset ``x_q`` [s]; inspiration: tidal fraction in at
+    ``x_q`` and its increment over the step, theta 0.5, wb 0.5; expiration:
+    ``exp(-gamma x_q)``, its decrement over the step, ``theta`` (time
+    fraction at which half the step's volume has left) and
+    ``wb = (1 + 4 theta) / 6``.
+    """
+    x0 = length * q / nmac
+    x1 = length if q == nmac - 1 else length * (q + 1) / nmac
+    row[0] = x1
+    if insp:
+        f0 = x0 / ti
+        f1 = x1 / ti
+        row[1] = f1
+        row[2] = f1 - f0
+        row[3] = 0.5
+        row[4] = 0.5
+    else:
+        d0 = math.exp(-gamma * x0)
+        d1 = math.exp(-gamma * x1)
+        row[1] = d1
+        row[2] = d0 - d1
+        theta = 0.5
+        if x1 > x0:
+            # the excess volume decays as exp(-gamma t): half of this step's volume
+            # has left when the decay factor is the mean of its ends
+            theta = (-math.log(0.5 * (d0 + d1)) / gamma - x0) / (x1 - x0)
+        row[3] = theta
+        row[4] = (1.0 + 4.0 * theta) / 6.0
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft, qj, qk, vstar,
                     vt_breath, fs, max_step, washin, out_t, out_f, out_flow, out_vol, truth_fa,
                     truth_blood, cons,
-                    y, y0, m, b, m0, b0, c, p, tmp, terms, gain, r, dd, rb, eb, ivs, v0, v1,
-                    vstart, vi, vprev):
-    """The time loop of :func:`simulate_breathing` (no allocation, no reference counting)."""
+                    y, y0, m, b, m0, b0, terms, gain, zero, r, dd, rb, eb, ej, ivs, v0, v1,
+                    iv0, iv1, dv, ex, vstart, vi, fa_s, grid, gkey, tc, tp, td, fipts, apoly):
+    """The time loop of :func:`simulate_breathing` (no allocation, no reference counting).
+
+    Per phase kind (0 inspiration, 1 expiration) ``grid`` holds the step
+    table of :func:`_grid_row`, valid for the ``(nmac, length)`` in ``gkey``;
+    ``tc``, ``tp`` hold gamma coefficients per step index for the ``D`` in
+    ``td`` (row ``cap`` of each is the per-step slot of phases longer than
+    the table).
+    """
     n = vbar.shape[0]
     nk = qk.shape[0]
     ns = out_f.shape[0]
+    cap = grid.shape[1] - 1
     rec_truth = truth_fa.shape[0] == ns
     duration = (ns - 1) / fs
+    iqt = 1.0 / qt
+    ivm = 1.0 / vm
+    iti = 1.0 / ti
     _initial_state(y, m, b, vbar, vstar, fbar, lam, washin)
     vabar = 0.0
     for j in range(n):
         vstart[j] = vbar[j]
         v0[j] = vbar[j]
+        iv0[j] = 1.0 / vbar[j]
         vabar += vbar[j]
     cons[0] = 0.0
     cons[1] = 0.0
@@ -394,6 +555,7 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
     along_inspiration = True  # y is ordered mouth first (see _chain_step)
     while sample < ns:
         vt = vt_breath[breath]
+        flow_in = vt / ti
         for phase in range(2):
             insp = phase == 0
             pa = _snap(breath * tb if insp else breath * tb + ti, fs)
@@ -410,118 +572,166 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
             if insp != along_inspiration:
                 _reverse(y)
                 along_inspiration = insp
-            nmac = int(math.ceil((pb - pa) / max_step - 1e-9))
+            length = pb - pa
+            nmac = int(math.ceil(length / max_step - 1e-9))
             if nmac < 1:
                 nmac = 1
-            t0 = pa
-            decay0 = 1.0
-            cq = 0.0
-            bq = 0.0
+            # step tables: every breath repeats the same steps, so they are built
+            # once per phase kind (again only when the phase length changes)
+            tab = nmac <= cap
+            if tab and not (gkey[phase, 0] == nmac
+                            and abs(gkey[phase, 1] - length) <= _SAME_PHASE):
+                for q in range(nmac):
+                    _grid_row(insp, length, nmac, q, ti, gamma, grid[phase, q])
+                gkey[phase, 0] = nmac
+                gkey[phase, 1] = length
+            h = (gkey[phase, 1] if tab else length) / nmac
+            sv_start = 0.0
+            xs = 0.0
+            for j in range(n):
+                sv_start += vstart[j]
+                ex[j] = vstart[j] - vbar[j]
+                xs += ex[j]
+            exs = sv_start - vabar
+            if insp and length > 0.0:
+                inspired_points(pa, length, nmac, omega, fbar, famp, fipts)
             first = True
             sn = 0.0
             cs = 1.0
             dec = 1.0
-            sv_start = 0.0
-            for j in range(n):
-                sv_start += vstart[j]
+            t0 = pa
             for q in range(nmac):
-                t1 = pb if q == nmac - 1 else pa + (pb - pa) * (q + 1) / nmac
-                ds = 0.0
-                theta = 0.5
+                row = grid[phase, q] if tab else grid[phase, cap]
+                if not tab:
+                    _grid_row(insp, length, nmac, q, ti, gamma, row)
+                t1 = pb if q == nmac - 1 else pa + row[0]
+                slot = q if tab else cap
+                sv0 = 0.0
+                for j in range(n):
+                    sv0 += v0[j]
                 if insp:
-                    frac1 = (t1 - pa) / ti
+                    ds = vt * row[2]
                     for j in range(n):
-                        v1[j] = vstart[j] + ft[j] * vt * frac1
-                        ds += v1[j] - v0[j]
-                    # constant flow: half the volume is in at the middle of the step
-                    fi0 = fbar + famp * math.sin(omega * t0)
-                    fim = fbar + famp * math.sin(omega * 0.5 * (t0 + t1))
-                    fi1 = fbar + famp * math.sin(omega * t1)
+                        v1[j] = vstart[j] + ft[j] * vt * row[1]
+                        dv[j] = ft[j] * vt * row[2]
+                        iv1[j] = 1.0 / v1[j]
                 else:
-                    decay = math.exp(-gamma * (t1 - pa))
+                    ds = xs * row[2]
                     for j in range(n):
-                        v1[j] = vbar[j] + (vstart[j] - vbar[j]) * decay
-                        ds += v0[j] - v1[j]
-                    # the excess volume decays as exp(-gamma t): half of this step's
-                    # volume has left when the decay factor is the mean of its ends
-                    if t1 > t0:
-                        tm = pa - math.log(0.5 * (decay0 + decay)) / gamma
-                        theta = (tm - t0) / (t1 - t0)
-                    decay0 = decay
-                    fi0 = 0.0
-                    fim = 0.0
-                    fi1 = 0.0
-                if not insp:
+                        v1[j] = vbar[j] + ex[j] * row[1]
+                        dv[j] = -ex[j] * row[2]
+                        iv1[j] = 1.0 / v1[j]
                     for i in range(ND):
                         y0[i] = y[i]
                 if rec_truth:
                     for j in range(n):
-                        m0[j] = m[j]
-                        vprev[j] = v0[j]
+                        m0[j] = m[j] * iv0[j]  # concentration at the step start
                     for k in range(nk):
                         b0[k] = b[k]
-                sv0 = 0.0
-                for j in range(n):
-                    sv0 += v0[j]
-                _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, t1 - t0, vm, qj, qk, ivs,
-                            qt, qs,
-                            lam, c, p, tmp, terms, gain, r, dd, rb, eb, cons)
+                tsl = terms[phase, slot]
+                if ds > 0.0 and td[phase, slot] != ds * ivm:
+                    # gamma coefficients of this step index, kept while D repeats
+                    tsl[ND + 3] = -1.0
+                ctab = tc[phase, slot]
+                ptab = tp[phase, slot]
+                u0 = 0.0
+                um = 0.0
+                u1 = 0.0
+                if ds > 0.0 and insp:
+                    fi0 = fipts[2 * q]
+                    fim = fipts[2 * q + 1]
+                    fi1 = fipts[2 * q + 2]
+                    through = _chain_step(y, ds, vm, fi0, fim, fi1, ctab, ptab, tsl)
+                    cons[0] += ds * (fi0 + 4.0 * fim + fi1) / 6.0
+                    for j in range(n):
+                        gain[j] = through * ft[j]
+                    _core_step(m, b, iv0, iv1, dv, gain, h, 0.5, qj, qk, ivs, iqt, qs, lam, r, dd,
+                               rb, eb, ej)
+                elif ds > 0.0:
+                    wb = row[4]
+                    f0 = 0.0
+                    for j in range(n):
+                        f0 -= dv[j] * m[j] * iv0[j]
+                    out = _core_step(m, b, iv0, iv1, dv, zero, h, wb, qj, qk, ivs, iqt, qs, lam, r,
+                                     dd, rb, eb, ej)
+                    # chain input quadratic in volume: u0, u1 the mixtures at the step
+                    # ends, the middle value interpolated in time; its integral is
+                    # exactly what left
+                    ids = 1.0 / ds
+                    u0 = f0 * ids
+                    u1 = (out * ids - (1.0 - wb) * u0) / wb
+                    um = (1.0 - row[3]) * u0 + row[3] * u1
+                    cons[1] += _chain_step(y, ds, vm, u0, um, u1, ctab, ptab, tsl)
+                else:
+                    for j in range(n):
+                        dv[j] = 0.0
+                    _core_step(m, b, iv0, iv0, dv, zero, h, 0.5, qj, qk, ivs, iqt, qs, lam, r, dd,
+                               rb, eb, ej)
+                if ds > 0.0:
+                    td[phase, slot] = tsl[ND + 3]
                 if ds > 0.0 and not insp:
-                    dz = ds / vm
-                    cq = 2.0 * (cons[6] - 2.0 * cons[5] + cons[4]) / (dz * dz)
-                    bq = (cons[6] - cons[4]) / dz - cq * dz
+                    dz = ds * ivm
+                    cq = 2.0 * (u1 - 2.0 * um + u0) / (dz * dz)
+                    bq = (u1 - u0) / dz - cq * dz
+                    _mouth_polynomial(y0, u0, bq, cq, apoly)
                 # samples in [t0, t1) (and the very last sample at the end of the run)
                 last = q == nmac - 1 and ends_here
-                while sample < ns:
-                    ts = sample / fs
+                s_end = sample
+                while s_end < ns:
+                    ts = s_end / fs
                     if ts >= t1 and not (last and ts <= t1 + 1e-9):
                         break
-                    if first:
-                        # sin(omega t) and exp(-gamma (t - pa)) advance by constant
-                        # factors from sample to sample within a phase
-                        first = False
-                        sn = math.sin(omega * ts)
-                        cs = math.cos(omega * ts)
-                        dec = math.exp(-gamma * (ts - pa))
-                    else:
-                        sn, cs = sn * rot_c + cs * rot_s, cs * rot_c - sn * rot_s
-                        dec *= dec_step
+                    out_t[s_end] = ts
+                    s_end += 1
+                for s in range(sample, s_end):
+                    ts = out_t[s]
                     if insp:
-                        vol = sv_start + vt * ((ts - pa) / ti)
-                        out_flow[sample] = vt / ti
-                        out_f[sample] = fbar + famp * sn
-                    else:
-                        vol = vabar + (sv_start - vabar) * dec
-                        out_flow[sample] = -gamma * (vol - vabar)
-                        if ds > 0.0:
-                            z = (sv0 - vol) / vm
-                            out_f[sample] = _mouth_in_expiration(
-                                y0, z, cons[4] + (bq + cq * z) * z, bq + 2.0 * cq * z, cq)
+                        # sin(omega t) advances by a constant rotation from sample to
+                        # sample, seeded at the phase's first sample
+                        if first:
+                            first = False
+                            sn = math.sin(omega * ts)
+                            cs = math.cos(omega * ts)
                         else:
-                            out_f[sample] = y0[ND - 1]
-                    out_vol[sample] = vol - vabar
-                    out_t[sample] = ts
+                            sn, cs = sn * rot_c + cs * rot_s, cs * rot_c - sn * rot_s
+                        out_flow[s] = flow_in
+                        out_f[s] = fbar + famp * sn
+                        out_vol[s] = exs + flow_in * (ts - pa)
+                    else:
+                        if first:
+                            first = False
+                            dec = math.exp(-gamma * (ts - pa))
+                        else:
+                            dec *= dec_step
+                        xv = exs * dec  # volume above relaxed
+                        out_flow[s] = -gamma * xv
+                        out_vol[s] = xv
+                        if ds > 0.0:
+                            z = (sv0 - vabar - xv) * ivm
+                            out_f[s] = _mouth_eval(apoly, z)
+                        else:
+                            out_f[s] = y0[ND - 1]
                     if rec_truth:
                         w1 = (ts - t0) / (t1 - t0) if t1 > t0 else 0.0
                         if w1 > 1.0:
                             w1 = 1.0
                         for j in range(n):
                             if insp:
-                                vi[j] = vstart[j] + ft[j] * vt * ((ts - pa) / ti)
+                                vi[j] = vstart[j] + ft[j] * vt * ((ts - pa) * iti)
                             else:
-                                vi[j] = vbar[j] + (vstart[j] - vbar[j]) * dec
+                                vi[j] = vbar[j] + ex[j] * dec
                         # concentrations (not amounts) interpolated, so a constant
                         # state reads constant whatever the volume does
                         for j in range(n):
-                            fa0 = m0[j] / vprev[j]
-                            gain[j] = (fa0 + (m[j] / v1[j] - fa0) * w1) * vi[j]
+                            fa_s[j] = m0[j] + (m[j] * iv1[j] - m0[j]) * w1
                         for k in range(nk):
                             rb[k] = b0[k] + (b[k] - b0[k]) * w1
-                        _record_truth(sample, gain, rb, vi, qj, qk, vstar, qt, qs, lam,
-                                      truth_fa, truth_blood)
-                    sample += 1
+                        _record_truth(s, fa_s, rb, qj, qk, ivs, iqt, qs, lam, truth_fa,
+                                      truth_blood)
+                sample = s_end
                 for j in range(n):
                     v0[j] = v1[j]
+                    iv0[j] = iv1[j]
                 t0 = t1
             for j in range(n):
                 vstart[j] = v0[j]
@@ -542,10 +752,10 @@ def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
     advanced step by step (see the module notes). Samples inside a step are
     evaluated without extra steps: during inspiration the mouth reads the
     inspired sine; during expiration the mouth compartment is evaluated in
-    closed form from the chain at the step start and the step's (linear)
+    closed form from the chain at the step start and the step's (quadratic)
     input, which is the exact solution of the same step cut at the sample.
     Ground truth at samples inside a step is interpolated linearly in time
-    between the step ends (alveolar amounts and body contents).
+    between the step ends (alveolar concentrations and body contents).
 
     Parameters
     ----------
@@ -592,28 +802,46 @@ def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
     b = np.empty(nk)
     m0 = np.empty(n)
     b0 = np.empty(nk)
-    c, p, tmp, terms, gain, r, dd, rb, eb = _scratch(n, nk)
+    _, _, _, _, gain, r, dd, rb, eb, ej = _scratch(n, nk)
+    zero = np.zeros(n)
     ivs = 1.0 / vstar
     v0 = np.empty(n)
     v1 = np.empty(n)
+    iv0 = np.empty(n)
+    iv1 = np.empty(n)
+    dv = np.empty(n)
+    ex = np.empty(n)
     vstart = np.empty(n)  # volumes at the start of the current phase
     vi = np.empty(n)
-    vprev = np.empty(n)
+    fa_s = np.empty(n)
+    # the longest phase has at most this many steps (switches move by < 1e-9 s)
+    longest = max(ti, tb - ti) + 2e-9
+    cap = min(int(math.ceil(longest / max_step)) + 1, _QCAP)
+    grid = np.empty((2, cap + 1, 5))
+    gkey = np.full((2, 2), -1.0)
+    tc = np.empty((2, cap + 1, ND))
+    tp = np.empty((2, cap + 1, ND + 3))
+    terms = np.empty((2, cap + 1, ND + 4))
+    td = np.full((2, cap + 1), -1.0)
+    fipts = np.empty(2 * (int(math.ceil((ti + 2e-9) / max_step)) + 1) + 1)
+    apoly = np.zeros(_NPOLY + 3)
     return _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft, qj, qk,
                            vstar, vt_breath, fs, max_step, washin, out_t, out_f, out_flow,
                            out_vol, truth_fa, truth_blood, cons,
-                           y, y0, m, b, m0, b0, c, p, tmp, terms, gain, r, dd, rb, eb, ivs, v0, v1,
-                           vstart, vi, vprev)
+                           y, y0, m, b, m0, b0, terms, gain, zero, r, dd, rb, eb, ej, ivs, v0,
+                           v1, iv0, iv1, dv, ex, vstart, vi, fa_s, grid, gkey, tc, tp, td, fipts,
+                           apoly)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step, init_f,
-                 out_f, truth_fa, truth_blood, cons, y, m, b, c, p, tmp, terms, gain, r, dd, rb,
-                 eb, ivs, v0, v1):
+                 out_f, truth_fa, truth_blood, cons, y, m, b, c, p, vs, terms, gain, r, dd, rb,
+                 eb, ej, ivs, v0, v1, fa_s):
     """The time loop of :func:`simulate_driven` (no allocation, no reference counting)."""
     n = vbar.shape[0]
     ns = time.shape[0]
     rec_truth = truth_fa.shape[0] == ns
+    iqt = 1.0 / qt
     _initial_state(y, m, b, vbar, vstar, init_f, lam, False)
     for j in range(n):
         v0[j] = vbar[j]
@@ -670,8 +898,8 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi,
                         _reverse(y)
                         along_inspiration = dstep > 0.0
                     _phase_step(y, m, b, v0, v1, abs(dstep), fi0, fim, fi1, 0.5, s1 - s0, vm,
-                                qj, qk, ivs, qt, qs, lam, c, p, tmp, terms, gain, r, dd, rb, eb,
-                                cons)
+                                qj, qk, ivs, iqt, qs, lam, c, p, vs, terms, gain, r, dd, rb, eb,
+                                ej, cons)
                     for j in range(n):
                         v0[j] = v1[j]
         if flow[s] > 0.0:
@@ -679,7 +907,9 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi,
         else:
             out_f[s] = y[0] if along_inspiration else y[ND - 1]
         if rec_truth:
-            _record_truth(s, m, b, v0, qj, qk, vstar, qt, qs, lam, truth_fa, truth_blood)
+            for j in range(n):
+                fa_s[j] = m[j] / v0[j]
+            _record_truth(s, fa_s, b, qj, qk, ivs, iqt, qs, lam, truth_fa, truth_blood)
     cons[3] = _content(y, m, b, vm)
     return STATUS_OK
 
@@ -704,10 +934,11 @@ def simulate_driven(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, 
     y = np.empty(ND)
     m = np.empty(n)
     b = np.empty(nk)
-    c, p, tmp, terms, gain, r, dd, rb, eb = _scratch(n, nk)
+    c, p, vs, terms, gain, r, dd, rb, eb, ej = _scratch(n, nk)
     ivs = 1.0 / vstar
     v0 = np.empty(n)
     v1 = np.empty(n)
+    fa_s = np.empty(n)
     return _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step,
-                        init_f, out_f, truth_fa, truth_blood, cons, y, m, b, c, p, tmp, terms,
-                        gain, r, dd, rb, eb, ivs, v0, v1)
+                        init_f, out_f, truth_fa, truth_blood, cons, y, m, b, c, p, vs, terms,
+                        gain, r, dd, rb, eb, ej, ivs, v0, v1, fa_s)
