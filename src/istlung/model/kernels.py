@@ -55,6 +55,21 @@ STATUS_NEGATIVE_VOLUME = 1
 
 _INV = 1.0 / np.arange(1.0, ND + 4 + _TAIL)  # 1/(k+1): no divisions in the hot loops
 
+# The step functions take their arrays packed in a few 2-D blocks (calls with
+# dozens of array arguments cost more than the arithmetic of a small step).
+# Gamma coefficients of one D: c (ND), p (ND + 3), terms (ND + 4, last = D).
+_CO = 0
+_PO = ND
+_TO = 2 * ND + 3
+_KEY = _TO + ND + 3
+_NCOEF = _TO + ND + 4
+# rows of the alveolar block (N columns)
+_IV0, _IV1, _DV, _GAIN, _QJ, _R, _DD, _EJ0, _EJ1, _EJ2 = range(10)
+_NWK = 10
+# rows of the body block (K + 1 columns; the last column of _EB caches h)
+_QK, _IVS, _RB, _EB = range(4)
+_NBK = 4
+
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _gamma_coefficients(d, c, p, terms):
@@ -91,7 +106,7 @@ def _gamma_coefficients(d, c, p, terms):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _chain_step(y, ds, vm, u0, um, u1, c, p, terms):
+def _chain_step(y, ds, vm, u0, um, u1, coef, w):
     """Advance the deadspace chain exactly over a step that passes ``ds`` litres.
 
     Parameters
@@ -107,10 +122,13 @@ def _chain_step(y, ds, vm, u0, um, u1, c, p, terms):
     u0, um, u1 : float
         Input concentration when 0, ds/2 and ds litres have entered; the input
         is the quadratic in volume through these three values.
-    c, p, terms : arrays (ND,), (ND + 3,), (ND + 4,)
-        Gamma coefficients of :func:`_gamma_coefficients`; ``terms[ND + 3]``
-        holds the ``D`` they were computed for, and they are recomputed only
-        when ``D = ds / vm`` differs from it.
+    coef : array (_NCOEF,)
+        Gamma coefficients of :func:`_gamma_coefficients` (``c``, ``p``,
+        ``terms`` at offsets ``_CO``, ``_PO``, ``_TO``); ``coef[_KEY]`` holds
+        the ``D`` they were computed for, and they are recomputed only when
+        ``D = ds / vm`` differs from it.
+    w : array (ND,)
+        Scratch.
 
     Returns
     -------
@@ -127,23 +145,29 @@ def _chain_step(y, ds, vm, u0, um, u1, c, p, terms):
     if ds <= 0.0:
         return 0.0
     d = ds / vm
-    if d != terms[ND + 3]:  # coefficients are reused while D repeats
-        _gamma_coefficients(d, c, p, terms)
-        terms[ND + 3] = d
+    if d != coef[_KEY]:  # coefficients are reused while D repeats
+        _gamma_coefficients(d, coef[_CO:_CO + ND], coef[_PO:_PO + ND + 3],
+                            coef[_TO:_TO + ND + 4])
+        coef[_KEY] = d
     # u(z) = u0 + b z + cq z^2 on [0, d]
     id_ = 1.0 / d
     cq = 2.0 * (u1 - 2.0 * um + u0) * (id_ * id_)
     du1 = (u1 - u0) * id_ + cq * d  # u'(d)
+    # out of place, one diagonal at a time: each compartment sums its terms in the
+    # same order as a row-by-row loop would, and the diagonals vectorise
+    for i in range(ND):
+        w[i] = (u1 * coef[_PO + i + 1] - du1 * (i + 1) * coef[_PO + i + 2]
+                + cq * (i + 1) * (i + 2) * coef[_PO + i + 3])
+    for mm in range(ND):
+        cm = coef[_CO + mm]
+        for i in range(mm, ND):
+            w[i] += cm * y[i - mm]
     before = 0.0
     after = 0.0
-    # in place from the far end: new y[i] needs only old y[0..i]
-    for i in range(ND - 1, -1, -1):
+    for i in range(ND):
         before += y[i]
-        acc = u1 * p[i + 1] - du1 * (i + 1) * p[i + 2] + cq * (i + 1) * (i + 2) * p[i + 3]
-        for m in range(i + 1):
-            acc += c[m] * y[i - m]
-        y[i] = acc
-        after += acc
+        after += w[i]
+        y[i] = w[i]
     return ds * (u0 + 4.0 * um + u1) / 6.0 - vm * (after - before)
 
 
@@ -157,121 +181,123 @@ def _reverse(y):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _core_step(m, b, iv0, iv1, dv, gain, h, wb, qj, qk, ivstar, iqt, qs, lam, r, dd, rb, eb, ej):
+def _core_step(m, b, wk, bk, h, wb, iqt, qs, lam):
     """Implicit trapezoidal step of the alveolar and body compartments.
 
-    ``m`` (alveolar amounts, L) and ``b`` (body amounts, L) are updated in place.
-    ``iv0``, ``iv1`` hold ``1 / V_j`` at the step's ends [1/L] and ``dv`` the
-    volume change ``V_j(t1) - V_j(t0)`` [L]. ``gain[j]`` is the tracer inflow
-    to compartment j over the step (inspiration) [L]. Where ``dv < 0`` the
-    compartment is emptying and loses ``|dv| ((1 - wb) F0 + wb F1)``: Simpson's
-    rule in volume with the mid-volume concentration interpolated in time,
+    ``m`` (alveolar amounts, L) and ``b`` (body amounts, L) are updated in
+    place. ``wk`` (``_NWK``, N) holds per compartment ``1 / V_j`` at the
+    step's ends [1/L] (rows ``_IV0``, ``_IV1``), the volume change
+    ``V_j(t1) - V_j(t0)`` [L] (``_DV``), the tracer inflow over the step
+    (inspiration) [L] (``_GAIN``), the capillary flows [L/s] (``_QJ``) and
+    scratch. ``bk`` (``_NBK``, K + 1) holds the body flows [L/s] (``_QK``),
+    ``1 / V*_k`` (``_IVS``) and scratch. Where ``dv < 0`` the compartment is
+    emptying and loses ``|dv| ((1 - wb) F0 + wb F1)``: Simpson's rule in
+    volume with the mid-volume concentration interpolated in time,
     ``wb = (1 + 4 theta) / 6`` where ``theta`` is the time fraction at which
-    half of ``|dv|`` has left. ``ivstar`` holds ``1 / V*_k``, ``iqt`` is
-    ``1 / Q_T``. ``eb`` (K + 1,) and ``ej`` (3, N) cache the coefficients that
-    depend on the step length ``h`` only, for the ``h`` stored in ``eb[K]``.
-    Returns the tracer amount that left the alveoli through the airway [L].
+    half of ``|dv|`` has left. ``iqt`` is ``1 / Q_T``. The coefficients that
+    depend on the step length ``h`` only are cached for the ``h`` stored in
+    ``bk[_EB, K]``. Returns the tracer amount that left the alveoli through
+    the airway [L].
     """
     n = m.shape[0]
     nk = b.shape[0]
     hh = 0.5 * h
-    if eb[nk] != h:
+    if bk[_EB, nk] != h:
         for k in range(nk):
-            eb[k] = 1.0 / (1.0 + hh * qk[k] * ivstar[k])
+            bk[_EB, k] = 1.0 / (1.0 + hh * bk[_QK, k] * bk[_IVS, k])
         for j in range(n):
-            ej[0, j] = qj[j] * lam  # capillary clearance [L/s]
-            ej[1, j] = hh * qj[j]
-            ej[2, j] = hh * lam * qj[j]
-        eb[nk] = h
+            wk[_EJ0, j] = wk[_QJ, j] * lam  # capillary clearance [L/s]
+            wk[_EJ1, j] = hh * wk[_QJ, j]
+            wk[_EJ2, j] = hh * lam * wk[_QJ, j]
+        bk[_EB, nk] = h
     # explicit half at the start of the step
     cv0 = 0.0
     for k in range(nk):
-        cv0 += qk[k] * b[k] * ivstar[k]
+        cv0 += bk[_QK, k] * b[k] * bk[_IVS, k]
     cv0 *= iqt
     ca0 = qs * cv0
     alpha = 0.0
     beta = qs
     wa = 1.0 - wb
     for j in range(n):
-        f0 = m[j] * iv0[j]
-        ca0 += ej[0, j] * f0
-        dout = -dv[j] if dv[j] < 0.0 else 0.0
-        rj = m[j] + gain[j] - wa * dout * f0 + ej[1, j] * (cv0 - lam * f0)
-        idj = 1.0 / (1.0 + (wb * dout + ej[2, j]) * iv1[j])
-        r[j] = rj
-        dd[j] = idj
-        w = ej[0, j] * idj * iv1[j]
+        f0 = m[j] * wk[_IV0, j]
+        ca0 += wk[_EJ0, j] * f0
+        dvj = wk[_DV, j]
+        dout = -dvj if dvj < 0.0 else 0.0
+        rj = m[j] + wk[_GAIN, j] - wa * dout * f0 + wk[_EJ1, j] * (cv0 - lam * f0)
+        idj = 1.0 / (1.0 + (wb * dout + wk[_EJ2, j]) * wk[_IV1, j])
+        wk[_R, j] = rj
+        wk[_DD, j] = idj
+        w = wk[_EJ0, j] * idj * wk[_IV1, j]
         alpha += w * rj
-        beta += w * ej[1, j]
+        beta += w * wk[_EJ1, j]
     ca0 *= iqt
     alpha *= iqt
     beta *= iqt
     g0 = 0.0
     delta = 0.0
     for k in range(nk):
-        rk = b[k] + hh * qk[k] * (ca0 - b[k] * ivstar[k])
-        rb[k] = rk
-        w = qk[k] * eb[k] * ivstar[k]
+        rk = b[k] + hh * bk[_QK, k] * (ca0 - b[k] * bk[_IVS, k])
+        bk[_RB, k] = rk
+        w = bk[_QK, k] * bk[_EB, k] * bk[_IVS, k]
         g0 += w * rk
-        delta += w * hh * qk[k]
+        delta += w * hh * bk[_QK, k]
     g0 *= iqt
     delta *= iqt
-    cv1 = (g0 + delta * alpha) / (1.0 - delta * beta)
+    # the denominator depends on the coefficients only: off the state's critical path
+    cv1 = (g0 + delta * alpha) * (1.0 / (1.0 - delta * beta))
     ca1 = alpha + beta * cv1
     out = 0.0
     for j in range(n):
-        m1 = (r[j] + ej[1, j] * cv1) * dd[j]
-        if dv[j] < 0.0:
-            out -= dv[j] * (wa * m[j] * iv0[j] + wb * m1 * iv1[j])
+        m1 = (wk[_R, j] + wk[_EJ1, j] * cv1) * wk[_DD, j]
+        dvj = wk[_DV, j]
+        if dvj < 0.0:
+            out -= dvj * (wa * m[j] * wk[_IV0, j] + wb * m1 * wk[_IV1, j])
         m[j] = m1
     for k in range(nk):
-        b[k] = (rb[k] + hh * qk[k] * ca1) * eb[k]
+        b[k] = (bk[_RB, k] + hh * bk[_QK, k] * ca1) * bk[_EB, k]
     return out
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, qj, qk, ivstar, iqt, qs, lam,
-                c, p, vs, terms, gain, r, dd, rb, eb, ej, cons):
+def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, wk, bk, iqt, qs, lam, coef,
+                w, cons):
     """One step of the whole model inside one phase; accumulates mouth fluxes.
 
     ``ds > 0`` with ``v1 > v0`` is inspiration of ``ds`` litres at inspired
     concentration ``fi0``, ``fim``, ``fi1`` after 0, ds/2, ds litres; ``ds > 0``
     with ``v1 < v0`` is expiration, half of ``ds`` having left at the time
-    fraction ``theta`` of the step. ``vs`` (3, N) is scratch for the
-    reciprocal volumes and the volume changes. ``cons[0]`` gathers tracer
-    inspired, ``cons[1]`` tracer expired [L]; ``cons[4:7]`` keep the step's
-    expiratory chain input.
+    fraction ``theta`` of the step. ``wk``, ``bk`` are the blocks of
+    :func:`_core_step` (its volume rows are filled here), ``coef`` and ``w``
+    those of :func:`_chain_step`. ``cons[0]`` gathers tracer inspired,
+    ``cons[1]`` tracer expired [L]; ``cons[4:7]`` keep the step's expiratory
+    chain input.
     """
     n = m.shape[0]
-    iv0 = vs[0]
-    iv1 = vs[1]
-    dv = vs[2]
     inspiring = False
     for j in range(n):
-        gain[j] = 0.0
-        iv0[j] = 1.0 / v0[j]
-        iv1[j] = 1.0 / v1[j]
-        dv[j] = v1[j] - v0[j]
+        wk[_GAIN, j] = 0.0
+        wk[_IV0, j] = 1.0 / v0[j]
+        wk[_IV1, j] = 1.0 / v1[j]
+        wk[_DV, j] = v1[j] - v0[j]
         if v1[j] > v0[j]:
             inspiring = True
     if ds > 0.0 and inspiring:
-        through = _chain_step(y, ds, vm, fi0, fim, fi1, c, p, terms)
+        through = _chain_step(y, ds, vm, fi0, fim, fi1, coef, w)
         cons[0] += ds * (fi0 + 4.0 * fim + fi1) / 6.0
         tot = 0.0
         for j in range(n):
-            tot += dv[j]
+            tot += wk[_DV, j]
         itot = 1.0 / tot
         for j in range(n):
-            gain[j] = through * dv[j] * itot
-        _core_step(m, b, iv0, iv1, dv, gain, h, 0.5, qj, qk, ivstar, iqt, qs, lam, r, dd, rb,
-                   eb, ej)
+            wk[_GAIN, j] = through * wk[_DV, j] * itot
+        _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
     elif ds > 0.0:
         wb = (1.0 + 4.0 * theta) / 6.0
         f0 = 0.0
         for j in range(n):
-            f0 -= dv[j] * m[j] * iv0[j]
-        out = _core_step(m, b, iv0, iv1, dv, gain, h, wb, qj, qk, ivstar, iqt, qs, lam, r, dd,
-                         rb, eb, ej)
+            f0 -= wk[_DV, j] * m[j] * wk[_IV0, j]
+        out = _core_step(m, b, wk, bk, h, wb, iqt, qs, lam)
         # chain input quadratic in volume: u0, u1 the mixtures at the step ends, the
         # middle value interpolated in time; its integral is exactly what left
         u0 = f0 / ds
@@ -280,12 +306,12 @@ def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, qj, qk, ivstar
         cons[4] = u0  # kept for evaluating samples inside the step
         cons[5] = um
         cons[6] = u1
-        cons[1] += _chain_step(y, ds, vm, u0, um, u1, c, p, terms)
+        cons[1] += _chain_step(y, ds, vm, u0, um, u1, coef, w)
     else:
         for j in range(n):
-            dv[j] = 0.0
-        _core_step(m, b, iv0, iv0, dv, gain, h, 0.5, qj, qk, ivstar, iqt, qs, lam, r, dd, rb,
-                   eb, ej)
+            wk[_DV, j] = 0.0
+            wk[_IV1, j] = wk[_IV0, j]
+        _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -417,21 +443,19 @@ def _mouth_eval(a, z):
 
 
 @njit(cache=True, error_model="numpy")
-def _scratch(n, nk):
-    """Scratch arrays of one run: gamma weights and tails, solver rows, caches."""
-    c = np.empty(ND)
-    p = np.empty(ND + 3)
-    vs = np.empty((3, n))
-    terms = np.empty(ND + 4)
-    terms[ND + 3] = -1.0  # cached D of the gamma coefficients (none yet)
-    gain = np.zeros(n)
-    r = np.empty(n)
-    dd = np.empty(n)
-    rb = np.empty(nk)
-    eb = np.empty(nk + 1)
-    eb[nk] = -1.0  # cached step length of the body coefficients (none yet)
-    ej = np.empty((3, n))
-    return c, p, vs, terms, gain, r, dd, rb, eb, ej
+def _blocks(qj, qk, vstar):
+    """The packed blocks of :func:`_core_step` for one run, caches empty."""
+    n = qj.shape[0]
+    nk = qk.shape[0]
+    wk = np.zeros((_NWK, n))
+    bk = np.zeros((_NBK, nk + 1))
+    for j in range(n):
+        wk[_QJ, j] = qj[j]
+    for k in range(nk):
+        bk[_QK, k] = qk[k]
+        bk[_IVS, k] = 1.0 / vstar[k]
+    bk[_EB, nk] = -1.0  # cached step length of the body coefficients (none yet)
+    return wk, bk
 
 
 _QCAP = 4096  # steps per phase whose coefficients are tabulated (longer phases: per step)
@@ -488,7 +512,7 @@ def _grid_row(insp, length, nmac, q, ti, gamma, row):
     ``x_q`` and its increment over the step, theta 0.5, wb 0.5; expiration:
     ``exp(-gamma x_q)``, its decrement over the step, ``theta`` (time
     fraction at which half the step's volume has left) and
-    ``wb = (1 + 4 theta) / 6``.
+    ``wb = (1 + 4 theta) / 6``; last ``1 / wb``.
     """
     x0 = length * q / nmac
     x1 = length if q == nmac - 1 else length * (q + 1) / nmac
@@ -512,21 +536,43 @@ def _grid_row(insp, length, nmac, q, ti, gamma, row):
             theta = (-math.log(0.5 * (d0 + d1)) / gamma - x0) / (x1 - x0)
         row[3] = theta
         row[4] = (1.0 + 4.0 * theta) / 6.0
+    row[5] = 1.0 / row[4]
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _samples_before(t1, fs, start, ns, last):
+    """One past the last sample ``k >= start`` with ``k / fs < t1``.
+
+    With ``last``, samples up to ``t1 + 1e-9`` count too (the run's final
+    sample at its end). The guess ``ceil(t1 fs)`` is corrected by the exact
+    comparisons, so the split is the one a sample-by-sample test gives.
+    """
+    k = int(math.ceil(t1 * fs)) if t1 * fs < ns else ns
+    if k < start:
+        k = start
+    while k > start and (k - 1) / fs >= t1:
+        k -= 1
+    while k < ns and k / fs < t1:
+        k += 1
+    if last:
+        while k < ns and k / fs <= t1 + 1e-9:
+            k += 1
+    return k
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft, qj, qk, vstar,
                     vt_breath, fs, max_step, washin, out_t, out_f, out_flow, out_vol, truth_fa,
                     truth_blood, cons,
-                    y, y0, m, b, m0, b0, terms, gain, zero, r, dd, rb, eb, ej, ivs, v0, v1,
-                    iv0, iv1, dv, ex, vstart, vi, fa_s, grid, gkey, tc, tp, td, fipts, apoly):
+                    y, y0, m, b, m0, b0, wk, bk, v0, v1, ex, vstart, vi, fa_s, b_s, grid, gkey,
+                    coefs, fipts, apoly, w):
     """The time loop of :func:`simulate_breathing` (no allocation, no reference counting).
 
     Per phase kind (0 inspiration, 1 expiration) ``grid`` holds the step
-    table of :func:`_grid_row`, valid for the ``(nmac, length)`` in ``gkey``;
-    ``tc``, ``tp`` hold gamma coefficients per step index for the ``D`` in
-    ``td`` (row ``cap`` of each is the per-step slot of phases longer than
-    the table).
+    table of :func:`_grid_row`, valid for the ``(nmac, length)`` in ``gkey``,
+    and ``coefs`` the gamma coefficients per step index, each for the ``D``
+    it holds (row ``cap`` of both is the per-step slot of phases longer than
+    the table). ``wk``, ``bk`` are the blocks of :func:`_core_step`.
     """
     n = vbar.shape[0]
     nk = qk.shape[0]
@@ -534,6 +580,11 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
     cap = grid.shape[1] - 1
     rec_truth = truth_fa.shape[0] == ns
     duration = (ns - 1) / fs
+    iv0 = wk[_IV0]
+    iv1 = wk[_IV1]
+    dv = wk[_DV]
+    gain = wk[_GAIN]
+    ivs = bk[_IVS]
     iqt = 1.0 / qt
     ivm = 1.0 / vm
     iti = 1.0 / ti
@@ -595,6 +646,9 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
             exs = sv_start - vabar
             if insp and length > 0.0:
                 inspired_points(pa, length, nmac, omega, fbar, famp, fipts)
+            if not insp:
+                for j in range(n):
+                    gain[j] = 0.0
             first = True
             sn = 0.0
             cs = 1.0
@@ -628,12 +682,8 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                         m0[j] = m[j] * iv0[j]  # concentration at the step start
                     for k in range(nk):
                         b0[k] = b[k]
-                tsl = terms[phase, slot]
-                if ds > 0.0 and td[phase, slot] != ds * ivm:
-                    # gamma coefficients of this step index, kept while D repeats
-                    tsl[ND + 3] = -1.0
-                ctab = tc[phase, slot]
-                ptab = tp[phase, slot]
+                # gamma coefficients of this step index, kept while its D repeats
+                coef = coefs[phase, slot]
                 u0 = 0.0
                 um = 0.0
                 u1 = 0.0
@@ -641,34 +691,31 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                     fi0 = fipts[2 * q]
                     fim = fipts[2 * q + 1]
                     fi1 = fipts[2 * q + 2]
-                    through = _chain_step(y, ds, vm, fi0, fim, fi1, ctab, ptab, tsl)
+                    through = _chain_step(y, ds, vm, fi0, fim, fi1, coef, w)
                     cons[0] += ds * (fi0 + 4.0 * fim + fi1) / 6.0
                     for j in range(n):
                         gain[j] = through * ft[j]
-                    _core_step(m, b, iv0, iv1, dv, gain, h, 0.5, qj, qk, ivs, iqt, qs, lam, r, dd,
-                               rb, eb, ej)
+                    _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
                 elif ds > 0.0:
                     wb = row[4]
                     f0 = 0.0
                     for j in range(n):
                         f0 -= dv[j] * m[j] * iv0[j]
-                    out = _core_step(m, b, iv0, iv1, dv, zero, h, wb, qj, qk, ivs, iqt, qs, lam, r,
-                                     dd, rb, eb, ej)
+                    out = _core_step(m, b, wk, bk, h, wb, iqt, qs, lam)
                     # chain input quadratic in volume: u0, u1 the mixtures at the step
                     # ends, the middle value interpolated in time; its integral is
                     # exactly what left
                     ids = 1.0 / ds
                     u0 = f0 * ids
-                    u1 = (out * ids - (1.0 - wb) * u0) / wb
+                    u1 = (out * ids - (1.0 - wb) * u0) * row[5]
                     um = (1.0 - row[3]) * u0 + row[3] * u1
-                    cons[1] += _chain_step(y, ds, vm, u0, um, u1, ctab, ptab, tsl)
+                    cons[1] += _chain_step(y, ds, vm, u0, um, u1, coef, w)
                 else:
                     for j in range(n):
+                        gain[j] = 0.0
                         dv[j] = 0.0
-                    _core_step(m, b, iv0, iv0, dv, zero, h, 0.5, qj, qk, ivs, iqt, qs, lam, r, dd,
-                               rb, eb, ej)
-                if ds > 0.0:
-                    td[phase, slot] = tsl[ND + 3]
+                        iv1[j] = iv0[j]
+                    _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
                 if ds > 0.0 and not insp:
                     dz = ds * ivm
                     cq = 2.0 * (u1 - 2.0 * um + u0) / (dz * dz)
@@ -676,15 +723,10 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                     _mouth_polynomial(y0, u0, bq, cq, apoly)
                 # samples in [t0, t1) (and the very last sample at the end of the run)
                 last = q == nmac - 1 and ends_here
-                s_end = sample
-                while s_end < ns:
-                    ts = s_end / fs
-                    if ts >= t1 and not (last and ts <= t1 + 1e-9):
-                        break
-                    out_t[s_end] = ts
-                    s_end += 1
+                s_end = _samples_before(t1, fs, sample, ns, last)
                 for s in range(sample, s_end):
-                    ts = out_t[s]
+                    ts = s / fs
+                    out_t[s] = ts
                     if insp:
                         # sin(omega t) advances by a constant rotation from sample to
                         # sample, seeded at the phase's first sample
@@ -725,8 +767,8 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                         for j in range(n):
                             fa_s[j] = m0[j] + (m[j] * iv1[j] - m0[j]) * w1
                         for k in range(nk):
-                            rb[k] = b0[k] + (b[k] - b0[k]) * w1
-                        _record_truth(s, fa_s, rb, qj, qk, ivs, iqt, qs, lam, truth_fa,
+                            b_s[k] = b0[k] + (b[k] - b0[k]) * w1
+                        _record_truth(s, fa_s, b_s, qj, qk, ivs, iqt, qs, lam, truth_fa,
                                       truth_blood)
                 sample = s_end
                 for j in range(n):
@@ -802,41 +844,33 @@ def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
     b = np.empty(nk)
     m0 = np.empty(n)
     b0 = np.empty(nk)
-    _, _, _, _, gain, r, dd, rb, eb, ej = _scratch(n, nk)
-    zero = np.zeros(n)
-    ivs = 1.0 / vstar
+    wk, bk = _blocks(qj, qk, vstar)
     v0 = np.empty(n)
     v1 = np.empty(n)
-    iv0 = np.empty(n)
-    iv1 = np.empty(n)
-    dv = np.empty(n)
     ex = np.empty(n)
     vstart = np.empty(n)  # volumes at the start of the current phase
     vi = np.empty(n)
     fa_s = np.empty(n)
+    b_s = np.empty(nk)
     # the longest phase has at most this many steps (switches move by < 1e-9 s)
     longest = max(ti, tb - ti) + 2e-9
     cap = min(int(math.ceil(longest / max_step)) + 1, _QCAP)
-    grid = np.empty((2, cap + 1, 5))
+    grid = np.empty((2, cap + 1, 6))
     gkey = np.full((2, 2), -1.0)
-    tc = np.empty((2, cap + 1, ND))
-    tp = np.empty((2, cap + 1, ND + 3))
-    terms = np.empty((2, cap + 1, ND + 4))
-    td = np.full((2, cap + 1), -1.0)
+    coefs = np.empty((2, cap + 1, _NCOEF))
+    coefs[:, :, _KEY] = -1.0  # no D yet
     fipts = np.empty(2 * (int(math.ceil((ti + 2e-9) / max_step)) + 1) + 1)
     apoly = np.zeros(_NPOLY + 3)
     return _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft, qj, qk,
                            vstar, vt_breath, fs, max_step, washin, out_t, out_f, out_flow,
                            out_vol, truth_fa, truth_blood, cons,
-                           y, y0, m, b, m0, b0, terms, gain, zero, r, dd, rb, eb, ej, ivs, v0,
-                           v1, iv0, iv1, dv, ex, vstart, vi, fa_s, grid, gkey, tc, tp, td, fipts,
-                           apoly)
+                           y, y0, m, b, m0, b0, wk, bk, v0, v1, ex, vstart, vi, fa_s, b_s, grid,
+                           gkey, coefs, fipts, apoly, np.empty(ND))
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step, init_f,
-                 out_f, truth_fa, truth_blood, cons, y, m, b, c, p, vs, terms, gain, r, dd, rb,
-                 eb, ej, ivs, v0, v1, fa_s):
+                 out_f, truth_fa, truth_blood, cons, y, m, b, wk, bk, coef, v0, v1, fa_s, w):
     """The time loop of :func:`simulate_driven` (no allocation, no reference counting)."""
     n = vbar.shape[0]
     ns = time.shape[0]
@@ -898,8 +932,7 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi,
                         _reverse(y)
                         along_inspiration = dstep > 0.0
                     _phase_step(y, m, b, v0, v1, abs(dstep), fi0, fim, fi1, 0.5, s1 - s0, vm,
-                                qj, qk, ivs, iqt, qs, lam, c, p, vs, terms, gain, r, dd, rb, eb,
-                                ej, cons)
+                                wk, bk, iqt, qs, lam, coef, w, cons)
                     for j in range(n):
                         v0[j] = v1[j]
         if flow[s] > 0.0:
@@ -909,7 +942,7 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi,
         if rec_truth:
             for j in range(n):
                 fa_s[j] = m[j] / v0[j]
-            _record_truth(s, fa_s, b, qj, qk, ivs, iqt, qs, lam, truth_fa, truth_blood)
+            _record_truth(s, fa_s, b, qj, qk, bk[_IVS], iqt, qs, lam, truth_fa, truth_blood)
     cons[3] = _content(y, m, b, vm)
     return STATUS_OK
 
@@ -934,11 +967,12 @@ def simulate_driven(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, 
     y = np.empty(ND)
     m = np.empty(n)
     b = np.empty(nk)
-    c, p, vs, terms, gain, r, dd, rb, eb, ej = _scratch(n, nk)
-    ivs = 1.0 / vstar
+    wk, bk = _blocks(qj, qk, vstar)
+    coef = np.empty(_NCOEF)
+    coef[_KEY] = -1.0  # no D yet
     v0 = np.empty(n)
     v1 = np.empty(n)
     fa_s = np.empty(n)
     return _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step,
-                        init_f, out_f, truth_fa, truth_blood, cons, y, m, b, c, p, vs, terms,
-                        gain, r, dd, rb, eb, ej, ivs, v0, v1, fa_s)
+                        init_f, out_f, truth_fa, truth_blood, cons, y, m, b, wk, bk, coef, v0, v1,
+                        fa_s, np.empty(ND))
