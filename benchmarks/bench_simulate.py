@@ -1,14 +1,20 @@
 """Speed of the forward model against a plain solve_ivp run of the same model.
 
-Measures, in one run:
-1. one 540 s, 100 Hz simulation of `normal` with istlung.simulate (warm kernel,
-   best of several) and with the plain solve_ivp RK45 (rtol 1e-6) reference of
-   tests/reference_model.py, single thread; prints both times, the ratio and
-   each one's max |error| against the stored RK45 rtol 1e-10 reference;
-2. simulate_many of 1000 subjects drawn (seeded) from the Morris ranges of
-   MODEL.md section 9, on all cores.
+Measures, in one run (timings interleaved so that all of them see the same
+machine load):
 
-    python benchmarks/bench_simulate.py [--subjects 1000]
+1. one 540 s, 100 Hz simulation of `normal` (period 180 s): the default call
+   ``istlung.simulate(subject, Protocol())`` and the same with
+   ``truth=False``, each the median of ``--repeats`` calls, against the plain
+   solve_ivp RK45 (rtol 1e-6) reference of tests/reference_model.py, the
+   median of ``--ref-repeats`` runs, single thread. Prints the medians, the
+   spread (25th-75th percentile), both ratios to RK45, the default/truth=False
+   ratio, the cost of the first access to the (deferred) truth, and each
+   result's max |error| against the stored RK45 rtol 1e-10 reference;
+2. simulate_many of ``--subjects`` subjects drawn (seeded) from the Morris
+   ranges of MODEL.md section 9, on 1 thread and on all cores.
+
+    python benchmarks/bench_simulate.py [--repeats 30] [--ref-repeats 3] [--subjects 1000]
 """
 
 from __future__ import annotations
@@ -35,47 +41,77 @@ def morris_subjects(n: int, seed: int = 0):
     for _ in range(n):
         d = {k: rng.uniform(lo, hi) for k, (lo, hi) in MORRIS_RANGES.items()}
         periods.append(d.pop("period"))
-        if d["ti"] >= 60.0 / d["rr"]:  # invalid combination: shorten ti (counted below)
+        if d["ti"] >= 60.0 / d["rr"]:  # invalid combination: shorten ti
             d["ti"] = 0.5 * 60.0 / d["rr"]
         subs.append(istlung.Subject(**d))
     return subs, periods
 
 
+def _timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
+
+
+def _fmt(times: list[float]) -> str:
+    q25, q50, q75 = np.percentile(times, [25, 50, 75]) * 1e3
+    return f"{q50:9.3f} ms  (IQR {q25:.3f}-{q75:.3f}, n={len(times)})"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--subjects", type=int, default=1000)
-    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=30, help="calls per simulate median")
+    ap.add_argument("--ref-repeats", type=int, default=3, help="RK45 runs for its median")
+    ap.add_argument("--subjects", type=int, default=1000, help="simulate_many subjects")
     args = ap.parse_args()
+    if args.repeats < 10 or args.ref_repeats < 3:
+        ap.error("medians need --repeats >= 10 and --ref-repeats >= 3")
     from numba import set_num_threads
 
     subject = istlung.load_subject("normal")
     proto = istlung.Protocol()
-    istlung.simulate(subject, proto, truth=False)  # warm (compiled kernel from cache)
-    best = np.inf
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        rec = istlung.simulate(subject, proto, truth=False)
-        best = min(best, time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    _, f_ref, _ = reference_simulate(subject, period=proto.period, method="RK45", rtol=1e-6,
-                                     atol=1e-9)
-    t_ref = time.perf_counter() - t0
+    istlung.simulate(subject, proto)  # warm (compiled kernel from cache)
+    istlung.simulate(subject, proto, truth=False)
+    t_default, t_fast, t_ref, t_truth = [], [], [], []
+    per_block = -(-args.repeats // args.ref_repeats)
+    for _ in range(args.ref_repeats):
+        dt, (_, f_ref, _) = _timed(lambda: reference_simulate(
+            subject, period=proto.period, method="RK45", rtol=1e-6, atol=1e-9))
+        t_ref.append(dt)
+        for _ in range(per_block):
+            dt, rec = _timed(lambda: istlung.simulate(subject, proto))  # what users run
+            t_default.append(dt)
+            dt, rec_fast = _timed(lambda: istlung.simulate(subject, proto, truth=False))
+            t_fast.append(dt)
+        # first access to the deferred truth of the last default recording
+        dt, _ = _timed(lambda: rec.truth.fa)
+        t_truth.append(dt)
     stored = np.load(ROOT / "tests" / "data" / "reference_fn2o.npz")["normal_180_fn2o"]
-    print("one 540 s, 100 Hz simulation of 'normal' (single thread)")
-    print(f"  istlung.simulate          {best * 1e3:9.2f} ms   max|err| "
+    med_ref = float(np.median(t_ref))
+    med_def = float(np.median(t_default))
+    med_fast = float(np.median(t_fast))
+    print("one 540 s, 100 Hz simulation of 'normal', period 180 s (single thread, medians)")
+    print(f"  simulate (default)         {_fmt(t_default)}   max|err| "
           f"{np.abs(rec.fn2o - stored).max():.1e}")
-    print(f"  solve_ivp RK45 rtol 1e-6  {t_ref * 1e3:9.2f} ms   max|err| "
+    print(f"  simulate (truth=False)     {_fmt(t_fast)}   max|err| "
+          f"{np.abs(rec_fast.fn2o - stored).max():.1e}")
+    print(f"  first access to .truth     {_fmt(t_truth)}")
+    print(f"  solve_ivp RK45 rtol 1e-6   {_fmt(t_ref)}   max|err| "
           f"{np.abs(f_ref - stored).max():.1e}")
-    print(f"  ratio                     {t_ref / best:9.0f} x")
+    print(f"  ratio RK45 / default       {med_ref / med_def:9.0f} x   (target >= 1000)")
+    print(f"  ratio RK45 / truth=False   {med_ref / med_fast:9.0f} x   (target >= 1500)")
+    print(f"  default / truth=False      {med_def / med_fast:9.2f}     (target <= 1.3)")
+    print(f"  conservation (default)     {rec.truth.conservation['relative_imbalance']:.1e}")
 
+    if args.subjects <= 0:
+        return
     subs, periods = morris_subjects(args.subjects)
     protos = [proto.replace(period=p) for p in periods]
     istlung.simulate_many(subs[:2], protocols=protos[:2])  # warm the parallel kernel
     for threads in (1, os.cpu_count() or 1):
         set_num_threads(threads)
-        t0 = time.perf_counter()
-        recs = istlung.simulate_many(subs, protocols=protos, n_threads=threads)
-        dt = time.perf_counter() - t0
+        dt, recs = _timed(lambda: istlung.simulate_many(subs, protocols=protos,
+                                                        n_threads=threads))
         worst = max(r.meta["conservation"]["relative_imbalance"] for r in recs)
         print(f"simulate_many: {len(subs)} Morris subjects, {threads} thread(s): {dt:6.2f} s "
               f"({len(subs) / dt:7.1f} subjects/s), worst conservation {worst:.1e}")

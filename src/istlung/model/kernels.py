@@ -429,9 +429,8 @@ def _mouth_polynomial(y0, u0, bq, cq, a):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _mouth_eval(a, z):
-    """``K(z) + e^-z P(z)`` of :func:`_mouth_polynomial` (Estrin's scheme)."""
-    e = math.exp(-z)
+def _mouth_eval(a, z, e):
+    """``K(z) + e P(z)`` of :func:`_mouth_polynomial`, ``e = exp(-z)`` (Estrin's scheme)."""
     z2 = z * z
     z4 = z2 * z2
     z8 = z4 * z4
@@ -565,7 +564,7 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                     vt_breath, fs, max_step, washin, out_t, out_f, out_flow, out_vol, truth_fa,
                     truth_blood, cons,
                     y, y0, m, b, m0, b0, wk, bk, v0, v1, ex, vstart, vi, fa_s, b_s, grid, gkey,
-                    coefs, fipts, apoly, w):
+                    coefs, fipts, apoly, w, sbuf):
     """The time loop of :func:`simulate_breathing` (no allocation, no reference counting).
 
     Per phase kind (0 inspiration, 1 expiration) ``grid`` holds the step
@@ -724,10 +723,10 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                 # samples in [t0, t1) (and the very last sample at the end of the run)
                 last = q == nmac - 1 and ends_here
                 s_end = _samples_before(t1, fs, sample, ns, last)
-                for s in range(sample, s_end):
-                    ts = s / fs
-                    out_t[s] = ts
-                    if insp:
+                if insp:
+                    for s in range(sample, s_end):
+                        ts = s / fs
+                        out_t[s] = ts
                         # sin(omega t) advances by a constant rotation from sample to
                         # sample, seeded at the phase's first sample
                         if first:
@@ -739,7 +738,12 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                         out_flow[s] = flow_in
                         out_f[s] = fbar + famp * sn
                         out_vol[s] = exs + flow_in * (ts - pa)
-                    else:
+                else:
+                    # three passes: the recurrences, the exponentials, then the mouth
+                    # polynomial (a loop without calls, which vectorises)
+                    for s in range(sample, s_end):
+                        ts = s / fs
+                        out_t[s] = ts
                         if first:
                             first = False
                             dec = math.exp(-gamma * (ts - pa))
@@ -748,12 +752,20 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                         xv = exs * dec  # volume above relaxed
                         out_flow[s] = -gamma * xv
                         out_vol[s] = xv
-                        if ds > 0.0:
-                            z = (sv0 - vabar - xv) * ivm
-                            out_f[s] = _mouth_eval(apoly, z)
-                        else:
-                            out_f[s] = y0[ND - 1]
-                    if rec_truth:
+                        sbuf[0, s - sample] = dec
+                        sbuf[1, s - sample] = (sv0 - vabar - xv) * ivm
+                    cnt = s_end - sample
+                    if ds > 0.0:
+                        for k in range(cnt):
+                            sbuf[2, k] = math.exp(-sbuf[1, k])
+                        for k in range(cnt):
+                            out_f[sample + k] = _mouth_eval(apoly, sbuf[1, k], sbuf[2, k])
+                    else:
+                        for k in range(cnt):
+                            out_f[sample + k] = y0[ND - 1]
+                if rec_truth:
+                    for s in range(sample, s_end):
+                        ts = out_t[s]
                         w1 = (ts - t0) / (t1 - t0) if t1 > t0 else 0.0
                         if w1 > 1.0:
                             w1 = 1.0
@@ -761,7 +773,7 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                             if insp:
                                 vi[j] = vstart[j] + ft[j] * vt * ((ts - pa) * iti)
                             else:
-                                vi[j] = vbar[j] + ex[j] * dec
+                                vi[j] = vbar[j] + ex[j] * sbuf[0, s - sample]
                         # concentrations (not amounts) interpolated, so a constant
                         # state reads constant whatever the volume does
                         for j in range(n):
@@ -865,7 +877,8 @@ def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
                            vstar, vt_breath, fs, max_step, washin, out_t, out_f, out_flow,
                            out_vol, truth_fa, truth_blood, cons,
                            y, y0, m, b, m0, b0, wk, bk, v0, v1, ex, vstart, vi, fa_s, b_s, grid,
-                           gkey, coefs, fipts, apoly, np.empty(ND))
+                           gkey, coefs, fipts, apoly, np.empty(ND),
+                           np.empty((3, int(math.ceil(max_step * fs)) + 3)))
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
