@@ -396,7 +396,30 @@ def _mouth_in_expiration(y0, z, uz, duz, cq):
 
 
 _NPOLY = 12  # degree + 1 of the expiratory mouth polynomial (see _mouth_polynomial)
-_EFACT = np.array([1.0 / math.factorial(k) for k in range(_NPOLY)])  # 1/k!
+
+
+def _mouth_basis() -> np.ndarray:
+    """Rows Y, U, B, C: ``P``'s coefficient k is ``Y_k y0[ND-1-k] + U_k u0 + B_k bq + C_k cq``.
+
+    From ``P = A - u S_10 + ND u' S_11 - ND (ND + 1) cq S_12`` with
+    ``S_n = sum_{m<n} z^m / m!``, ``u = u0 + bq z + cq z^2``, ``u' = bq + 2 cq z``.
+    """
+    e = np.array([1.0 / math.factorial(k) for k in range(_NPOLY)])
+    basis = np.zeros((4, _NPOLY))
+    for k in range(_NPOLY):
+        s0 = e[k] if k < ND else 0.0  # S_10
+        s1 = e[k - 1] if 1 <= k <= ND else 0.0  # z S_10
+        s2 = e[k - 2] if 2 <= k <= ND + 1 else 0.0  # z^2 S_10
+        t0 = e[k] if k <= ND else 0.0  # S_11
+        t1 = e[k - 1] if 1 <= k <= ND + 1 else 0.0  # z S_11
+        basis[0, k] = e[k] if k < ND else 0.0
+        basis[1, k] = -s0
+        basis[2, k] = -s1 + ND * t0
+        basis[3, k] = -s2 + 2.0 * ND * t1 - ND * (ND + 1) * e[k]
+    return basis
+
+
+_MBASIS = _mouth_basis()
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -407,22 +430,14 @@ def _mouth_polynomial(y0, u0, bq, cq, a):
     ``u(z) = u0 + bq z + cq z^2``, the mouth concentration after ``z``
     turnovers is ``K(z) + e^-z P(z)``: ``K`` is the quadratic
     ``u - 10 u' + 110 cq`` (``a[12:15]``, constant term first) and ``P`` the
-    polynomial of degree 11 in ``a[0:12]``. Evaluating it per sample costs
-    one exponential and a few multiply-adds instead of a ten-term series.
+    polynomial of degree 11 in ``a[0:12]`` (see :func:`_mouth_basis`).
+    Evaluating it per sample costs one exponential and a few multiply-adds
+    instead of a ten-term series.
     """
     for k in range(_NPOLY):
-        e = _EFACT[k]
-        acc = y0[ND - 1 - k] * e if k < ND else 0.0
-        s0 = e if k < ND else 0.0  # S_10 = sum_{m<10} z^m/m!
-        s1 = _EFACT[k - 1] if 1 <= k <= ND else 0.0  # z S_10
-        s2 = _EFACT[k - 2] if 2 <= k <= ND + 1 else 0.0  # z^2 S_10
-        t0 = e if k <= ND else 0.0  # S_11
-        t1 = _EFACT[k - 1] if 1 <= k <= ND + 1 else 0.0  # z S_11
-        r0 = e  # S_12
-        acc -= u0 * s0 + bq * s1 + cq * s2
-        acc += ND * (bq * t0 + 2.0 * cq * t1)
-        acc -= ND * (ND + 1) * cq * r0
-        a[k] = acc
+        yk = y0[ND - 1 - k] if k < ND else 0.0
+        a[k] = (_MBASIS[0, k] * yk + _MBASIS[1, k] * u0) + (_MBASIS[2, k] * bq
+                                                             + _MBASIS[3, k] * cq)
     a[_NPOLY] = u0 - ND * bq + ND * (ND + 1) * cq
     a[_NPOLY + 1] = bq - 2.0 * ND * cq
     a[_NPOLY + 2] = cq
@@ -717,8 +732,9 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                     _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
                 if ds > 0.0 and not insp:
                     dz = ds * ivm
-                    cq = 2.0 * (u1 - 2.0 * um + u0) / (dz * dz)
-                    bq = (u1 - u0) / dz - cq * dz
+                    idz = 1.0 / dz  # depends on the volumes only
+                    cq = 2.0 * (u1 - 2.0 * um + u0) * (idz * idz)
+                    bq = (u1 - u0) * idz - cq * dz
                     _mouth_polynomial(y0, u0, bq, cq, apoly)
                 # samples in [t0, t1) (and the very last sample at the end of the run)
                 last = q == nmac - 1 and ends_here
