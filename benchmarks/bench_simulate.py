@@ -84,7 +84,9 @@ def main() -> None:
             dt, rec_fast = _timed(lambda: istlung.simulate(subject, proto, truth=False))
             t_fast.append(dt)
         # first access to the deferred truth of the last default recording
-        dt, _ = _timed(lambda: rec.truth.fa)
+        t0 = time.perf_counter()
+        rec.truth.fa  # noqa: B018
+        dt = time.perf_counter() - t0
         t_truth.append(dt)
     stored = np.load(ROOT / "tests" / "data" / "reference_fn2o.npz")["normal_180_fn2o"]
     med_ref = float(np.median(t_ref))
@@ -110,8 +112,9 @@ def main() -> None:
     istlung.simulate_many(subs[:2], protocols=protos[:2])  # warm the parallel kernel
     for threads in (1, os.cpu_count() or 1):
         set_num_threads(threads)
-        dt, recs = _timed(lambda: istlung.simulate_many(subs, protocols=protos,
-                                                        n_threads=threads))
+        t0 = time.perf_counter()
+        recs = istlung.simulate_many(subs, protocols=protos, n_threads=threads)
+        dt = time.perf_counter() - t0
         worst = max(r.meta["conservation"]["relative_imbalance"] for r in recs)
         print(f"simulate_many: {len(subs)} Morris subjects, {threads} thread(s): {dt:6.2f} s "
               f"({len(subs) / dt:7.1f} subjects/s), worst conservation {worst:.1e}")

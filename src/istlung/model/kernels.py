@@ -375,7 +375,11 @@ def _mouth_in_expiration(y0, z, uz, duz, cq):
     ``y0`` is the chain at the start of the step in expiration order (index 0
     at the alveolar end, the mouth last); the input is quadratic in turnovers
     with value ``uz``, slope ``duz`` and curvature ``2 cq`` at ``z``. This is
-    the mouth row of :func:`_chain_step`'s exact solution.
+    the mouth row of :func:`_chain_step`'s exact solution. For ``z <= 2`` the
+    tails ``P(n, z)`` are summed as series (relative accuracy), so that a
+    large slope or curvature (a step that moves almost no gas while the
+    alveolar mixture still changes) multiplies nothing but round-off of its
+    own size; beyond, as complements (absolute round-off ~1e-16).
     """
     term = math.exp(-z)
     acc = 0.0
@@ -387,15 +391,27 @@ def _mouth_in_expiration(y0, z, uz, duz, cq):
         term = term * z * _INV[mm]
     t10 = term
     t11 = t10 * z * _INV[ND]
-    # P(10, z) as a complement: its absolute round-off (~1e-16) is far below what
-    # a recorded concentration needs, and no series loop is needed per sample
-    p10 = 1.0 - cum
-    p11 = p10 - t10
-    p12 = p11 - t11
+    if z <= 2.0:
+        term = t11 * z * _INV[ND + 1]
+        p12 = 0.0
+        k = ND + 2
+        while k < ND + 2 + _TAIL and term > 1e-300:
+            p12 += term
+            term = term * z * _INV[k]
+            k += 1
+        p11 = p12 + t11
+        p10 = p11 + t10
+    else:
+        p10 = 1.0 - cum
+        p11 = p10 - t10
+        p12 = p11 - t11
     return acc + uz * p10 - duz * ND * p11 + cq * ND * (ND + 1) * p12
 
 
 _NPOLY = 12  # degree + 1 of the expiratory mouth polynomial (see _mouth_polynomial)
+# the polynomial form is used while its quadratic part stays below this [fraction]
+# over the step, so that its cancellation costs at most ~1e-16 absolute
+_POLY_SAFE = 1.0
 
 
 def _mouth_basis() -> np.ndarray:
@@ -432,7 +448,9 @@ def _mouth_polynomial(y0, u0, bq, cq, a):
     ``u - 10 u' + 110 cq`` (``a[12:15]``, constant term first) and ``P`` the
     polynomial of degree 11 in ``a[0:12]`` (see :func:`_mouth_basis`).
     Evaluating it per sample costs one exponential and a few multiply-adds
-    instead of a ten-term series.
+    instead of a ten-term series. ``K`` and ``e^-z P`` cancel to the result,
+    so the form is accurate to ~1e-16 times the size of ``K`` over the step:
+    the caller keeps to the series where that is not small (``_POLY_SAFE``).
     """
     for k in range(_NPOLY):
         yk = y0[ND - 1 - k] if k < ND else 0.0
@@ -441,6 +459,17 @@ def _mouth_polynomial(y0, u0, bq, cq, a):
     a[_NPOLY] = u0 - ND * bq + ND * (ND + 1) * cq
     a[_NPOLY + 1] = bq - 2.0 * ND * cq
     a[_NPOLY + 2] = cq
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _mouth_poly_ok(a, dz):
+    """Whether :func:`_mouth_eval` is accurate over a step of ``dz`` turnovers.
+
+    ``K`` and ``e^-z P`` cancel to the result: while ``|K|`` stays below
+    ``_POLY_SAFE`` on ``[0, dz]`` the cancellation costs ~1e-16 absolute.
+    """
+    size = abs(a[_NPOLY]) + (abs(a[_NPOLY + 1]) + abs(a[_NPOLY + 2]) * dz) * dz
+    return size <= _POLY_SAFE
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -667,6 +696,7 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
             sn = 0.0
             cs = 1.0
             dec = 1.0
+            dprev = 1.0  # expiration: decay factor at the step's start
             t0 = pa
             for q in range(nmac):
                 row = grid[phase, q] if tab else grid[phase, cap]
@@ -730,12 +760,17 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                         dv[j] = 0.0
                         iv1[j] = iv0[j]
                     _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
+                use_poly = False
                 if ds > 0.0 and not insp:
                     dz = ds * ivm
                     idz = 1.0 / dz  # depends on the volumes only
                     cq = 2.0 * (u1 - 2.0 * um + u0) * (idz * idz)
                     bq = (u1 - u0) * idz - cq * dz
                     _mouth_polynomial(y0, u0, bq, cq, apoly)
+                    # K and e^-z P cancel where the input's slope or curvature per
+                    # turnover is large (little volume moving, late in a long
+                    # expiration): there the series keeps its accuracy
+                    use_poly = _mouth_poly_ok(apoly, dz)
                 # samples in [t0, t1) (and the very last sample at the end of the run)
                 last = q == nmac - 1 and ends_here
                 s_end = _samples_before(t1, fs, sample, ns, last)
@@ -769,13 +804,20 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                         out_flow[s] = -gamma * xv
                         out_vol[s] = xv
                         sbuf[0, s - sample] = dec
-                        sbuf[1, s - sample] = (sv0 - vabar - xv) * ivm
+                        # turnovers since the step start, from the same decay factors
+                        # as the step's volume (no cancellation of whole volumes)
+                        sbuf[1, s - sample] = xs * (dprev - dec) * ivm
                     cnt = s_end - sample
-                    if ds > 0.0:
+                    if ds > 0.0 and use_poly:
                         for k in range(cnt):
                             sbuf[2, k] = math.exp(-sbuf[1, k])
                         for k in range(cnt):
                             out_f[sample + k] = _mouth_eval(apoly, sbuf[1, k], sbuf[2, k])
+                    elif ds > 0.0:
+                        for k in range(cnt):
+                            z = sbuf[1, k]
+                            out_f[sample + k] = _mouth_in_expiration(
+                                y0, z, u0 + (bq + cq * z) * z, bq + 2.0 * cq * z, cq)
                     else:
                         for k in range(cnt):
                             out_f[sample + k] = y0[ND - 1]
@@ -803,6 +845,7 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
                     v0[j] = v1[j]
                     iv0[j] = iv1[j]
                 t0 = t1
+                dprev = row[1]
             for j in range(n):
                 vstart[j] = v0[j]
         breath += 1
