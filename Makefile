@@ -20,8 +20,10 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(PY) -m pytest -q
 
+# make bench   speed of simulate against the plain solve_ivp reference, and its scaling
 bench: $(STAMP)
 	$(PY) benchmarks/bench_simulate.py
+	$(PY) benchmarks/bench_scaling.py --quick
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache .ruff_cache

@@ -78,11 +78,15 @@ def main() -> None:
         dt, (_, f_ref, _) = _timed(lambda: reference_simulate(
             subject, period=proto.period, method="RK45", rtol=1e-6, atol=1e-9))
         t_ref.append(dt)
-        for _ in range(per_block):
-            dt, rec = _timed(lambda: istlung.simulate(subject, proto))  # what users run
-            t_default.append(dt)
-            dt, rec_fast = _timed(lambda: istlung.simulate(subject, proto, truth=False))
-            t_fast.append(dt)
+        for i in range(per_block):
+            # what users run, and truth=False, alternating which goes first
+            for truth in ((True, False) if i % 2 == 0 else (False, True)):
+                dt, r = _timed(lambda truth=truth: istlung.simulate(subject, proto, truth=truth))
+                (t_default if truth else t_fast).append(dt)
+                if truth:
+                    rec = r
+                else:
+                    rec_fast = r
         # first access to the deferred truth of the last default recording
         t0 = time.perf_counter()
         rec.truth.fa  # noqa: B018
