@@ -30,11 +30,29 @@ sample is put on it, so that half-open phases hold exactly).
   passing between chain and alveoli is counted once.
 * **Samples** inside a step need no extra step: during inspiration the mouth
   reads the inspired sine; during expiration the mouth compartment is the
-  closed-form solution of the same step cut at the sample.
+  closed-form solution of the same step cut at the sample, written once per
+  step as ``K(z) + e^-z P(z)`` (a quadratic and a polynomial of degree 11 in
+  the turnovers ``z``) so that a sample costs one exponential and a dozen
+  multiply-adds; where that form would cancel badly (a step moving almost no
+  gas, late in a long expiration) the series with summed tails is used.
+* **Every breath repeats the same steps.** The per-step time coefficients of
+  a phase (step ends, tidal fractions, expiratory decay factors, the time at
+  which half a step's volume has left) are tabulated once per phase kind and
+  rebuilt only when a phase's length changes by more than 1e-10 s (the first
+  and last breaths, switches snapped to samples); the gamma coefficients are
+  kept per step index while the step's ``D`` repeats (always, once the
+  end-expiratory volume has settled, unless tidal volumes vary per breath).
+  The inspired sine at the step points is a rotation re-seeded at each
+  inspiration (and every 64 points), at the samples a rotation re-seeded at
+  each phase's first sample: the error does not grow with the run's length.
+  Reciprocal volumes are carried from step to step; the step functions take
+  their arrays packed in a few blocks, because a call with twenty array
+  arguments costs more than a small step's arithmetic.
 
 Accuracy at the default ``max_step = 0.1 s``: mouth concentration within
 1.3e-7 of a solve_ivp RK45 (rtol 1e-10) reference at every sample for the
-built-in subjects (tests/validation/test_reference_agreement.py).
+built-in subjects (tests/validation/test_reference_agreement.py); within
+4e-8 for a 28 s expiration (RR 2/min), where the flow falls to 1e-12 L/s.
 
 Time is in s, volumes in L, flows in L/s inside the kernels.
 """
