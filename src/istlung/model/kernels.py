@@ -67,6 +67,10 @@ from numba import njit
 ND = 10  # serial deadspace compartments (MODEL.md section 3)
 _TAIL = 26  # extra Poisson terms for the incomplete gamma tail when D <= 2
 
+# a * b + c may be fused into one correctly rounded operation (more accurate, and
+# shorter dependency chains); no reassociation or other fast-math liberties
+_FMA = {"contract"}
+
 STATUS_OK = 0
 STATUS_NEGATIVE_VOLUME = 1
 
@@ -89,7 +93,7 @@ _QK, _IVS, _RB, _EB = range(4)
 _NBK = 4
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _gamma_coefficients(d, c, p, terms):
     """Poisson weights ``c_k = e^-D D^k/k!`` (k < ND) and tails ``p_n = P(n, D)``.
 
@@ -123,7 +127,7 @@ def _gamma_coefficients(d, c, p, terms):
         c[k] = terms[k]
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _chain_step(y, ds, vm, u0, um, u1, coef, w):
     """Advance the deadspace chain exactly over a step that passes ``ds`` litres.
 
@@ -189,7 +193,7 @@ def _chain_step(y, ds, vm, u0, um, u1, coef, w):
     return ds * (u0 + 4.0 * um + u1) / 6.0 - vm * (after - before)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _reverse(y):
     """Flip the chain's orientation at a change of flow direction."""
     for i in range(ND // 2):
@@ -198,7 +202,7 @@ def _reverse(y):
         y[ND - 1 - i] = t
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _core_step(m, b, wk, bk, h, wb, iqt, qs, lam):
     """Implicit trapezoidal step of the alveolar and body compartments.
 
@@ -277,7 +281,7 @@ def _core_step(m, b, wk, bk, h, wb, iqt, qs, lam):
     return out
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, wk, bk, iqt, qs, lam, coef,
                 w, cons):
     """One step of the whole model inside one phase; accumulates mouth fluxes.
@@ -332,7 +336,7 @@ def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, wk, bk, iqt, q
         _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _record_truth(n, fa, b, qj, qk, ivstar, iqt, qs, lam, truth_fa, truth_blood):
     """Write sample ``n`` of the truth from alveolar concentrations ``fa`` and amounts ``b``."""
     nc = fa.shape[0]
@@ -351,7 +355,7 @@ def _record_truth(n, fa, b, qj, qk, ivstar, iqt, qs, lam, truth_fa, truth_blood)
     truth_blood[n, 1] = cv
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _content(y, m, b, vm):
     tot = 0.0
     for i in range(y.shape[0]):
@@ -363,7 +367,7 @@ def _content(y, m, b, vm):
     return tot
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _initial_state(y, m, b, vbar, vstar, fbar, lam, washin):
     f = 0.0 if washin else fbar
     for i in range(y.shape[0]):
@@ -374,7 +378,7 @@ def _initial_state(y, m, b, vbar, vstar, fbar, lam, washin):
         b[k] = lam * f * vstar[k]
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _snap(t, fs):
     """A switch within 1e-9 s of a sample time is put on it.
 
@@ -386,7 +390,7 @@ def _snap(t, fs):
     return ts if abs(t - ts) < 1e-9 else t
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _mouth_in_expiration(y0, z, uz, duz, cq):
     """Mouth concentration after ``z`` turnovers of expiration, in closed form.
 
@@ -456,7 +460,7 @@ def _mouth_basis() -> np.ndarray:
 _MBASIS = _mouth_basis()
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _mouth_polynomial(y0, u0, bq, cq, a):
     """Coefficients of :func:`_mouth_in_expiration` as ``K(z) + e^-z P(z)``.
 
@@ -479,7 +483,7 @@ def _mouth_polynomial(y0, u0, bq, cq, a):
     a[_NPOLY + 2] = cq
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _mouth_poly_ok(a, dz):
     """Whether :func:`_mouth_eval` is accurate over a step of ``dz`` turnovers.
 
@@ -490,7 +494,7 @@ def _mouth_poly_ok(a, dz):
     return size <= _POLY_SAFE
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _mouth_eval(a, z, e):
     """``K(z) + e P(z)`` of :func:`_mouth_polynomial`, ``e = exp(-z)`` (Estrin's scheme)."""
     z2 = z * z
@@ -503,7 +507,7 @@ def _mouth_eval(a, z, e):
     return (a[12] + (a[13] + a[14] * z) * z) + e * poly
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=_FMA)
 def _blocks(qj, qk, vstar):
     """The packed blocks of :func:`_core_step` for one run, caches empty."""
     n = qj.shape[0]
@@ -524,7 +528,7 @@ _RESEED = 64  # inspired-sine points between direct evaluations within a phase
 _SAME_PHASE = 1e-10  # [s] phases whose lengths agree this closely share their step tables
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def inspired_points(pa, length, nmac, omega, fbar, famp, out):
     """Inspired concentration at the quarter-step points of one inspiration.
 
@@ -565,7 +569,7 @@ def inspired_points(pa, length, nmac, omega, fbar, famp, out):
         out[k] = fbar + famp * sn
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _grid_row(insp, length, nmac, q, ti, gamma, row):
     """Time coefficients of step ``q`` of a phase (see :func:`_breathing_loop`).
 
@@ -600,7 +604,7 @@ def _grid_row(insp, length, nmac, q, ti, gamma, row):
     row[5] = 1.0 / row[4]
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _samples_before(t1, fs, start, ns, last):
     """One past the last sample ``k >= start`` with ``k / fs < t1``.
 
@@ -621,7 +625,7 @@ def _samples_before(t1, fs, start, ns, last):
     return k
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft, qj, qk, vstar,
                     vt_breath, fs, max_step, washin, out_t, out_f, out_flow, out_vol, truth_fa,
                     truth_blood, cons,
@@ -873,7 +877,7 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
     return STATUS_OK
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, nogil=True)
 def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
                        vbar, ft, qj, qk, vstar, vt_breath, fs, max_step, washin,
                        out_t, out_f, out_flow, out_vol, truth_fa, truth_blood, cons):
@@ -958,7 +962,7 @@ def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
                            np.empty((3, int(math.ceil(max_step * fs)) + 3)))
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step, init_f,
                  out_f, truth_fa, truth_blood, cons, y, m, b, wk, bk, coef, v0, v1, fa_s, w):
     """The time loop of :func:`simulate_driven` (no allocation, no reference counting)."""
@@ -1037,7 +1041,7 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi,
     return STATUS_OK
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=_FMA)
 def simulate_driven(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step,
                     init_f, out_f, truth_fa, truth_blood, cons):
     """Drive the model with a sampled mouth flow and inspired concentration.
