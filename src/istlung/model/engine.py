@@ -18,7 +18,18 @@ from istlung.recording import Recording, Truth
 
 
 def _arrays(subject: Subject, protocol: Protocol) -> dict:
-    """Kernel inputs in internal units (s, L, L/s); fractions renormalised to sum to 1."""
+    """Kernel inputs in internal units (s, L, L/s); fractions renormalised to sum to 1.
+
+    Cached per subject and forcing (the kernels only read them): studies run the
+    same few subjects and protocols many times.
+    """
+    return _arrays_cached(subject, protocol.ostwald, protocol.mean, protocol.amplitude,
+                          protocol.period)
+
+
+@functools.lru_cache(maxsize=1024)
+def _arrays_cached(subject: Subject, ostwald: float, mean: float, amplitude: float,
+                   period: float) -> dict:
     ft = np.asarray(subject.tidal_fraction, dtype=float)
     fv = np.asarray(subject.volume_fraction, dtype=float)
     fq = np.asarray(subject.perfusion_fraction, dtype=float)
@@ -33,10 +44,10 @@ def _arrays(subject: Subject, protocol: Protocol) -> dict:
         gamma=subject.gamma,
         qt=qt,
         qs=qs,
-        lam=protocol.ostwald,
-        fbar=protocol.mean,
-        famp=protocol.amplitude,
-        omega=2.0 * math.pi / protocol.period,
+        lam=ostwald,
+        fbar=mean,
+        famp=amplitude,
+        omega=2.0 * math.pi / period,
         vbar=subject.va * fv / fv.sum(),
         ft=ft / ft.sum(),
         qj=(qt - qs) * fq / fq.sum(),
