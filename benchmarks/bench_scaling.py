@@ -40,19 +40,20 @@ def _time(subject, proto, repeats: int) -> dict:
     istlung.simulate(subject, proto)
     istlung.simulate(subject, proto, truth=False)
     t_def, t_fast, t_truth = [], [], []
-    recs = []
     for i in range(repeats):
-        # alternate the order so that neither call always runs right after the other
+        # alternate the order so that neither call always runs right after the other;
+        # each recording is dropped before the next call, as in a study's loop
         for truth in ((True, False) if i % 2 == 0 else (False, True)):
             t0 = time.perf_counter()
             rec = istlung.simulate(subject, proto, truth=truth)
             (t_def if truth else t_fast).append(time.perf_counter() - t0)
-            if truth:
-                recs.append(rec)
-    for rec in recs:  # apart, as its 7.7 MiB per 540 s would evict the caches of the above
+            del rec
+    for _ in range(repeats):  # apart: its 7.7 MiB per 540 s would evict the caches above
+        rec = istlung.simulate(subject, proto)
         t0 = time.perf_counter()
         rec.truth.fa  # noqa: B018  (first access computes the deferred truth)
         t_truth.append(time.perf_counter() - t0)
+        del rec
     return dict(default=float(np.median(t_def)), fast=float(np.median(t_fast)),
                 truth=float(np.median(t_truth)))
 
