@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from os import PathLike
@@ -9,6 +10,7 @@ from os import PathLike
 import numpy as np
 
 COLUMNS = ("time_s", "flow_l_s", "volume_l", "fn2o")
+_COMPUTE_LOCK = threading.Lock()  # guards the first access to deferred truths
 
 
 def _field(name: str) -> property:
@@ -70,14 +72,12 @@ class Truth:
 
     def _get(self, name: str):
         if self._values[name] is None and self._compute is not None:
-            compute, self._compute = self._compute, None
-            try:
-                for key, value in compute().items():
-                    if self._values[key] is None:
-                        self._values[key] = value
-            except BaseException:
-                self._compute = compute
-                raise
+            with _COMPUTE_LOCK:  # one computation even when threads race to the first access
+                if self._compute is not None:
+                    for key, value in self._compute().items():
+                        if self._values[key] is None:
+                            self._values[key] = value
+                    self._compute = None
         return self._values[name]
 
     def _set(self, name: str, value) -> None:

@@ -197,3 +197,13 @@ def test_tidal_volume_variability_changes_every_breath_table_entry():
     rec = istlung.simulate("emphysema", proto, seed=2)
     assert rec.truth.conservation["relative_imbalance"] < 1e-9
     np.testing.assert_array_equal(rec.fn2o, istlung.simulate("emphysema", proto, seed=2).fn2o)
+
+
+def test_deferred_truth_first_access_from_many_threads():
+    from concurrent.futures import ThreadPoolExecutor
+
+    rec = istlung.simulate("normal", istlung.Protocol(duration=20.0))
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        got = list(pool.map(lambda _: rec.truth.cv, range(8)))
+    assert all(g is got[0] for g in got)  # computed once, the same array for everyone
+    assert got[0] is not None and got[0].shape == rec.time_s.shape
