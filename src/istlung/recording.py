@@ -36,6 +36,17 @@ class Truth:
     then kept. Constructing ``Truth(fa=..., ...)`` with arrays gives an
     ordinary eager truth.
 
+    Parameters
+    ----------
+    fa, ca, cv, ck, fi, fn2o_clean, flow_clean : ndarray, optional
+        The arrays described under Attributes; those left None come from
+        ``compute``.
+    conservation : dict, optional
+        The tracer balance (see Attributes).
+    compute : callable, optional
+        Returns a dict of the arrays by name; called once, on the first access
+        of an array that was not given.
+
     Attributes
     ----------
     fa : ndarray (n, N), [fraction]
