@@ -419,7 +419,6 @@ class TestLongRecordings:
                                                             qp_l_min=res.qp))
             _check(case, out)
 
-    @pytest.mark.xfail(strict=True, reason="analyze --trend not built yet")
     def test_trend_command(self, csv_dir):
         from typer.testing import CliRunner
 
@@ -553,7 +552,6 @@ class TestInputs:
 class TestBatch:
     """``istlung analyze FILES... --out results.csv``: a bad file is reported and skipped."""
 
-    @pytest.mark.xfail(strict=True, reason="batch analysis (FILES... --out) not built yet")
     def test_one_bad_file(self, csv_dir, tmp_path):
         from typer.testing import CliRunner
 
