@@ -93,24 +93,20 @@ def _cli(name: str, folder: Path) -> acc.Outcome:
 #: only shrinks). Every one is flagged "check" or within 5 % (no silent wrong
 #: answer: TestNoSilentWrongAnswer holds for all of them).
 KNOWN_FAILURES = {
-    ("default", "bedside"): "25 Hz with 0.01 L/s flow noise: the analyser delay is "
-                            "overestimated by ~25 ms and VD is 17 % low (flagged: the "
-                            "methods disagree)",
-    ("default", "bedside_20min"): "as bedside",
+    ("default", "bedside"): "25 Hz with 0.01 L/s flow noise, irregular breathing and a slow "
+                            "analyser: VD 5 % low (flagged: the methods disagree)",
+    ("default", "bedside_20min"): "as bedside: VD 3.3 % low",
     ("cli", "bedside"): "as bedside",
     ("cli", "bedside_20min"): "as bedside",
-    ("tidal", "bedside"): "as bedside: VD 12 % low",
     ("default", "rise_0.25s"): "a two-pole analyser read as first order: VD 3.5 % low",
-    ("default", "wave_pauses_noise"): "VD 3-5 % low with end-expiratory pauses and noise",
     ("cli", "rise_0.25s"): "as on the default route",
-    ("cli", "wave_pauses_noise"): "as on the default route",
 }
 
 
-def _check(case, outcome: acc.Outcome) -> None:
+def _check(case, outcome: acc.Outcome, strict_known: bool = True) -> None:
     ok, verdict = acc.judge(case, outcome)
     known = KNOWN_FAILURES.get((outcome.route, case.name))
-    if known is not None:
+    if known is not None and not (ok and not strict_known):
         assert not ok, f"{case.name} now passes on {outcome.route}: remove it from " \
                        "KNOWN_FAILURES"
         pytest.xfail(f"known: {known}")
@@ -573,4 +569,5 @@ class TestBatch:
 def test_other_seeds(name, seed):
     # the default analysis must not pass by the luck of seed 0
     case = make_case(name, seed=seed)
-    _check(case, acc.run_api(case))
+    # a known failure of seed 0 may pass with another seed (it is near its bound)
+    _check(case, acc.run_api(case), strict_known=False)

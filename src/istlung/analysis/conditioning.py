@@ -204,14 +204,14 @@ def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarr
     return f * 0.01, 0.01
 
 
-def check_sign(t, q, f, omega: float) -> tuple[int, float]:
+def check_sign(t, q, f, omega: float, breaths=None) -> tuple[int, float]:
     """Inspiration sign of the flow from where the inspired sine is seen.
 
     Returns ``(sign, ratio)``: ``sign`` is -1 when the negative-flow phases
     carry the larger forcing sine by more than :data:`SIGN_RATIO`, and
     ``ratio`` is that amplitude ratio (negative / positive phases).
     """
-    breaths = _phases(t, q)
+    breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 6:
         return 1, float("nan")
     i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
@@ -240,9 +240,9 @@ def _unit_hint(vt: float) -> str:
     return ": check the flow column and its unit"
 
 
-def check_flow_scale(t, q) -> float:
+def check_flow_scale(t, q, breaths=None) -> float:
     """Median inspired volume [L]; refuse one outside :data:`VT_RANGE` naming the unit."""
-    breaths = _phases(t, q)
+    breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 2:
         raise IstlungError("no breaths detected in the flow: a breath needs the flow to "
                            "change sign, with each phase lasting at least 0.2 s")
@@ -264,8 +264,7 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60):
     inspirations spread over the recording [s].
 
     Where the flow rises smoothly, the step time (spread 0) is where the
-    rising flow, extrapolated back from its first two inspiratory samples,
-    reaches zero (kept within the crossing interval). Where
+    rising flow starts (:func:`_rise_start`). Where
     the flow jumps (a square inspiratory flow: the step over the crossing
     interval is more than half the peak inspiratory flow), the gas
     changed somewhere in that sample interval, so the step is placed at its
@@ -283,17 +282,40 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60):
     i0, i1, t1 = i0[keep], i1[keep], t1[keep]
     peak = np.array([qz[a:b].max() if b > a else 0.0 for a, b in zip(i0, i1, strict=True)])
     jump = (qz[i0] - qz[i0 - 1]) > 0.5 * peak
-    # a rising flow extrapolated back to zero from its first two inspiratory samples:
-    # unlike the straight line from the last expiratory sample, it is not pulled
-    # early by an expiration that has already decayed to (near) zero flow
-    nxt = np.minimum(i0 + 1, t.size - 1)
-    rise = qz[nxt] - qz[i0]
-    back = np.divide(qz[i0] * (t[nxt] - t[i0]), rise, out=np.full(rise.shape, np.inf),
-                     where=rise > 0.0)
-    smooth = np.clip(t[i0] - back, t[i0 - 1], t[i0])
-    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), smooth)
+    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), ig.crossing(i0))
+    for j in np.flatnonzero(~jump):
+        t0[j] = _rise_start(t, qz, i0[j], i1[j], t0[j])
     spread = np.where(jump, t[i0] - t[i0 - 1], 0.0)
     return t0, spread, t1 - t0
+
+
+def _rise_start(t, q, a: int, b: int, fallback: float) -> float:
+    """Where a smoothly rising inspiratory flow starts [s].
+
+    A straight line through the samples between 10 % and 40 % of the
+    inspiration's peak flow, extrapolated back to zero flow. Samples near
+    zero flow are left out: there the flowmeter noise decides the sign, and
+    the first positive sample can come well before the rise.
+    """
+    seg = q[a:b]
+    if seg.size < 3:
+        return fallback
+    top = int(np.argmax(seg))
+    peak = float(seg[top])
+    rise = seg[:top + 1]
+    sel = np.flatnonzero((rise >= 0.1 * peak) & (rise <= 0.4 * peak))
+    if sel.size < 2:
+        above = np.flatnonzero(rise >= 0.1 * peak)
+        if above.size == 0 or above[0] == 0:
+            return fallback
+        sel = np.array([above[0] - 1, above[0]])
+    tt = t[a + sel]
+    slope, icpt = np.polyfit(tt - tt[0], seg[sel], 1)
+    if not slope > 0.0:
+        return fallback
+    start = tt[0] - icpt / slope
+    # never before the last expiratory sample, never after the rise is under way
+    return float(np.clip(start, t[a - 1], tt[-1]))
 
 
 def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
@@ -326,7 +348,8 @@ def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
 def estimate_analyser(recording: Recording, *, delay: float | None = None,
                       response_time: float | None = None,
                       max_delay: float = MAX_DELAY_S,
-                      max_response: float = MAX_RESPONSE_S) -> tuple[float, float, float]:
+                      max_response: float = MAX_RESPONSE_S,
+                      breaths=None) -> tuple[float, float, float]:
     """Estimate the analyser transport delay and first-order response time.
 
     At the start of each inspiration the gas at the mouth changes from
@@ -365,7 +388,7 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     t = np.asarray(recording.time_s, dtype=float)
     q = np.asarray(recording.flow_l_s, dtype=float)
     f = np.asarray(recording.fn2o, dtype=float)
-    breaths = _phases(t, q)
+    breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
     dt = float(np.median(np.diff(t)))
@@ -533,10 +556,16 @@ def _expiratory_asymptote(t, q, breaths) -> float:
 
 
 def _volumes(t, q, vol, breaths):
-    from istlung.analysis.breaths import breath_table
+    """Inspired and expired volume [L] and duration [s] of each breath."""
+    from istlung.analysis.breaths import _Integrals
 
-    tab = breath_table(t, q, np.zeros_like(t), breaths, volume_l=vol)
-    return tab["vi_l"].to_numpy(), tab["ve_l"].to_numpy(), tab["duration_s"].to_numpy()
+    i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
+    ig = _Integrals(t, q, np.zeros_like(t), vol)
+    c0, c1, c2 = ig.crossing(i0), ig.crossing(i1), ig.crossing(i2)
+    vi = ig.between(i0, c0, i1, c1)[0]
+    ve = -ig.between(i1, c1, i2, c2)[0]
+    bad = ig.n_bad(i0 - 1, i2) > 0
+    return np.where(bad, np.nan, vi), np.where(bad, np.nan, ve), c2 - c0
 
 
 #: Breaths over which a drifting flow offset is averaged.
@@ -559,13 +588,13 @@ def _offset_curve(t, breaths, vi_n, ve_n, dur, ok, mean_offset: float) -> np.nda
     return np.interp(t, mid, smooth)
 
 
-def balance_flow(t, q, vol, notes: list, warnings: list, info: dict):
+def balance_flow(t, q, vol, notes: list, warnings: list, info: dict, breaths=None):
     """Remove a flow offset or an expiratory leak so that whole breaths balance.
 
     Returns the corrected flow [L/s] and volume [L] (the same correction
     applied to both).
     """
-    breaths = _phases(t, q)
+    breaths = _phases(t, q) if breaths is None else breaths
     info["volume_balance_pct"] = float("nan")
     info["flow_offset_l_s"] = 0.0
     info["expiratory_gain"] = 1.0
@@ -684,7 +713,8 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     info["concentration_scale"] = fscale
     sign = 1
     if flow_correction == "auto":
-        sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period)
+        breaths = _phases(t, q)
+        sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period, breaths)
         info["sign_ratio"] = ratio
         given = (_read_meta(recording).get("inspiration_sign") or {}).get("source") == "option"
         if sign < 0 and given:
@@ -697,16 +727,23 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
             warns.append(f"the expiratory (negative-flow) phases carry the inspired sine "
                          f"({ratio:.2f} times the amplitude of the positive phases): the "
                          "flow is inspiration-negative and was inverted")
-        info["vt_l"] = check_flow_scale(t, q)
+        if sign < 0:
+            breaths = _phases(t, q)
+        info["vt_l"] = check_flow_scale(t, q, breaths)
         vol = _consistent_volume(t, vol, _integrate(t, q), notes)
-        q, vol = balance_flow(t, q, vol, notes, warns, info)
+        q, vol = balance_flow(t, q, vol, notes, warns, info, breaths)
+        if info.get("balance_correction", "none") != "none":
+            breaths = None   # the corrected flow crosses zero elsewhere: detect again
+    else:
+        breaths = None
     info["inspiration_sign"] = sign
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
     try:
         if d_given is not None and r_given is not None:
             d, tau, rel = d_given, r_given, float("nan")
         else:
-            d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given)
+            d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given,
+                                            breaths=breaths)
     except IstlungError as exc:
         d = d_given or 0.0
         tau = r_given or 0.0
