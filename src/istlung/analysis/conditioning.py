@@ -164,9 +164,14 @@ def _integrate(t, q):
 # --------------------------------------------------------------------------- checks
 
 
+def _median_dt(t: np.ndarray) -> float:
+    """Median sample interval [s] (of the first 100,000 intervals: enough, and cheap)."""
+    return float(np.median(np.diff(t[:100_001])))
+
+
 def check_time_axis(t: np.ndarray) -> float:
     """Sampling rate [Hz] from the median interval; refuse implausible rates."""
-    dt = float(np.median(np.diff(t)))
+    dt = _median_dt(t)
     fs = 1.0 / dt if dt > 0 else float("inf")
     if fs < MIN_FS:
         hint = (" (is the time column in milliseconds? give the time unit, e.g. "
@@ -270,19 +275,23 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60):
     changed somewhere in that sample interval, so the step is placed at its
     middle and spread over it (:func:`_step_response`).
     """
-    from istlung.analysis.breaths import _Integrals
-
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
-    qz = np.where(np.isfinite(q), q, 0.0)
-    ig = _Integrals(t, qz, np.zeros_like(t))
-    t1 = ig.crossing(i1)
+    qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
+
+    def crossing(k):
+        qa, qb = qz[k - 1], qz[k]
+        den = qa - qb
+        frac = np.divide(qa, den, out=np.zeros_like(qa, dtype=float), where=den != 0.0)
+        return t[k - 1] + (t[k] - t[k - 1]) * np.clip(frac, 0.0, 1.0)
+
+    t1 = crossing(i1)
     keep = np.flatnonzero((t[i0] - 0.5 > t[0]) & (t1 + max_delay < t[-1]))
     if keep.size > n_max:
         keep = keep[np.linspace(0, keep.size - 1, n_max).round().astype(int)]
     i0, i1, t1 = i0[keep], i1[keep], t1[keep]
     peak = np.array([qz[a:b].max() if b > a else 0.0 for a, b in zip(i0, i1, strict=True)])
     jump = (qz[i0] - qz[i0 - 1]) > 0.5 * peak
-    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), ig.crossing(i0))
+    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), crossing(i0))
     for j in np.flatnonzero(~jump):
         t0[j] = _rise_start(t, qz, i0[j], i1[j], t0[j])
     spread = np.where(jump, t[i0] - t[i0 - 1], 0.0)
@@ -391,7 +400,7 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
-    dt = float(np.median(np.diff(t)))
+    dt = _median_dt(t)
     ti = t[breaths["i_exp"].to_numpy()] - t[breaths["i_insp"].to_numpy()]
     t_insp = float(np.median(ti))
     d_max = min(max_delay, 0.8 * t_insp) if delay is None else float(delay)
@@ -449,18 +458,18 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
         return table, kd, kt, out[kd, kt, 1]
 
     tau_all = np.concatenate(([0.0], np.geomspace(0.01, max_response, 24)))
-    taus = tau_all[::2] if response_time is None else np.array([float(response_time)])
-    d_coarse = (np.arange(0.0, d_max + 1e-9, max(0.04, dt)) if delay is None
+    taus = tau_all[::3] if response_time is None else np.array([float(response_time)])
+    d_coarse = (np.arange(0.0, d_max + 1e-9, max(0.05, dt)) if delay is None
                 else np.array([float(delay)]))
     _, kd, kt, _ = search(d_coarse, taus)
     if delay is None:
         lo, hi = max(0.0, d_coarse[kd] - 0.05), min(d_max, d_coarse[kd] + 0.05)
-        d_fine = np.linspace(lo, hi, 21)
+        d_fine = np.linspace(lo, hi, 11)
     else:
         d_fine = d_coarse
     if response_time is None:
         j = int(np.searchsorted(tau_all, taus[kt]))
-        tau_fine = tau_all[max(0, j - 3):j + 4]
+        tau_fine = tau_all[max(0, j - 2):j + 3]
     else:
         tau_fine = taus
     table, kd, kt, total = search(d_fine, tau_fine)
@@ -483,7 +492,7 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
                                for i in range(len(x0))])
         sol = minimize(obj, x0, method="Nelder-Mead",
                        options=dict(initial_simplex=sim, xatol=1e-4, fatol=0.0,
-                                    maxfev=200))
+                                    maxfev=120))
         if sol.fun <= table[kd, kt]:
             if free_d:
                 d_best = float(sol.x[0])
@@ -556,16 +565,32 @@ def _expiratory_asymptote(t, q, breaths) -> float:
 
 
 def _volumes(t, q, vol, breaths):
-    """Inspired and expired volume [L] and duration [s] of each breath."""
-    from istlung.analysis.breaths import _Integrals
+    """Inspired and expired volume [L] and duration [s] of each breath.
 
+    The same volumes as :func:`~istlung.analysis.breaths.breath_table` with the
+    volume signal (the volume at a crossing is the extreme of its two
+    neighbours), computed at the breath boundaries only.
+    """
     i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
-    ig = _Integrals(t, q, np.zeros_like(t), vol)
-    c0, c1, c2 = ig.crossing(i0), ig.crossing(i1), ig.crossing(i2)
-    vi = ig.between(i0, c0, i1, c1)[0]
-    ve = -ig.between(i1, c1, i2, c2)[0]
-    bad = ig.n_bad(i0 - 1, i2) > 0
-    return np.where(bad, np.nan, vi), np.where(bad, np.nan, ve), c2 - c0
+    qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
+
+    def at(k):
+        dv = vol[k] - vol[k - 1]
+        after = np.where(qz[k - 1] > 0.0, np.minimum(dv, 0.0), np.maximum(dv, 0.0))
+        return vol[k] - after
+
+    def crossing(k):
+        qa, qb = qz[k - 1], qz[k]
+        den = qa - qb
+        frac = np.divide(qa, den, out=np.zeros_like(qa, dtype=float), where=den != 0.0)
+        return t[k - 1] + (t[k] - t[k - 1]) * np.clip(frac, 0.0, 1.0)
+
+    v0, v1, v2 = at(i0), at(i1), at(i2)
+    bad_c = np.concatenate(([0], np.cumsum(~np.isfinite(q) | ~np.isfinite(vol))))
+    bad = (bad_c[i2 + 1] - bad_c[i0 - 1]) > 0
+    vi = np.where(bad, np.nan, v1 - v0)
+    ve = np.where(bad, np.nan, v1 - v2)
+    return vi, ve, crossing(i2) - crossing(i0)
 
 
 #: Breaths over which a drifting flow offset is averaged.
