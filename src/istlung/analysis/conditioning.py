@@ -339,21 +339,19 @@ def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
     fits both. For ``tau = 0`` it is a ramp of that width; for ``width = 0``
     the plain exponential approach.
     """
-    w = np.broadcast_to(np.asarray(width, dtype=float).reshape(-1, 1), x.shape)
+    w = np.asarray(width, dtype=float).reshape(-1, 1)
     h = 0.5 * w
-    a = x + h
+    z = np.maximum(x + h, 0.0)           # time since the spread step began
     wz = np.where(w > 0.0, w, 1.0)
     if tau <= 0.0:
-        return np.where(w > 0.0, np.clip(a / wz, 0.0, 1.0), (x >= 0.0).astype(float))
-    inside = (a > 0.0) & (x < h) & (w > 0.0)
-    after = x >= h
-    ai = np.where(inside, a, 0.0)
-    out = np.where(inside, (ai + tau * np.expm1(-ai / tau)) / wz, 0.0)
-    xa = np.where(after, x, h)
-    spread = np.where(w > 0.0, (tau / wz) * (np.exp(-(xa - h) / tau)
-                                             - np.exp(-(xa + h) / tau)),
-                      np.exp(-np.maximum(xa, 0.0) / tau))
-    return np.where(after, 1.0 - spread, out)
+        return np.where(w > 0.0, np.minimum(z / wz, 1.0), (x >= 0.0).astype(float))
+    e = np.exp(-z / tau)
+    # inside the spread: (z - tau (1 - e)) / w; after it: 1 - (tau / w) e expm1(w / tau);
+    # no spread: 1 - e
+    grow = np.where(w > 0.0, (tau / wz) * np.expm1(np.minimum(w / tau, 50.0)), 1.0)
+    after = 1.0 - grow * e
+    inside = (z - tau * (1.0 - e)) / wz
+    return np.where((w > 0.0) & (z < w), inside, after)
 
 
 def estimate_analyser(recording: Recording, *, delay: float | None = None,
@@ -441,23 +439,27 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     yp = yc - ((rc * yc).sum(axis=1) / srr)[:, None] * rc
     syy = (yp * yp).sum(axis=1)
 
-    def rss(d: float, tau: float) -> tuple[float, float]:
-        u = _step_response(r - d, tau, width)
-        u = u * m
-        su = u.sum(axis=1)
-        sru = (rc * u).sum(axis=1)
-        suu = (u * u).sum(axis=1) - su * su / n - sru * sru / srr
-        suy = (u * yp).sum(axis=1)
+    def rss_many(d: np.ndarray, tau: float) -> np.ndarray:
+        """Residual sum of squares for each delay in ``d`` at one ``tau``."""
+        x = r[None, :, :] - np.asarray(d, dtype=float)[:, None, None]
+        u = _step_response(x.reshape(-1, x.shape[-1]), tau,
+                           np.tile(width, len(d))).reshape(x.shape) * m
+        su = u.sum(axis=2)
+        sru = (rc * u).sum(axis=2)
+        suu = (u * u).sum(axis=2) - su * su / n - sru * sru / srr
+        suy = (u * yp).sum(axis=2)
         good = suu > 1e-12
         res = np.where(good, syy - np.divide(suy * suy, suu, out=np.zeros_like(suu),
                                              where=good), syy)
-        return float(res.sum()), float(syy.sum())
+        return res.sum(axis=1)
+
+    def rss(d: float, tau: float) -> tuple[float, float]:
+        return float(rss_many(np.array([d]), tau)[0]), float(syy.sum())
 
     def search(d_grid, tau_grid):
-        out = np.array([[rss(d, tau) for tau in tau_grid] for d in d_grid])
-        table = out[..., 0]
+        table = np.column_stack([rss_many(d_grid, tau) for tau in tau_grid])
         kd, kt = np.unravel_index(int(np.argmin(table)), table.shape)
-        return table, kd, kt, out[kd, kt, 1]
+        return table, kd, kt, float(syy.sum())
 
     tau_all = np.concatenate(([0.0], np.geomspace(0.01, max_response, 24)))
     taus = tau_all[::3] if response_time is None else np.array([float(response_time)])
