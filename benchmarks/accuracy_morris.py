@@ -1,6 +1,6 @@
 """Accuracy of the three IST methods on subjects drawn from the Morris ranges.
 
-Draws N subjects (seeded, uniform on the MODEL.md section 9 ranges), simulates
+Draws N subjects (seeded, uniform on the docs/model.md §9 ranges), simulates
 each at 60 s and 180 s (noise-free, default protocol), analyses with every
 method and prints mean and max |error| [%] per method, period and quantity
 (truth: the simulation inputs vd, va, qp).

@@ -12,7 +12,7 @@ machine load):
    ratio, the cost of the first access to the (deferred) truth, and each
    result's max |error| against the stored RK45 rtol 1e-10 reference;
 2. simulate_many of ``--subjects`` subjects drawn (seeded) from the Morris
-   ranges of MODEL.md section 9, on 1 thread and on all cores.
+   ranges of docs/model.md §9, on 1 thread and on all cores.
 
     python benchmarks/bench_simulate.py [--repeats 30] [--ref-repeats 3] [--subjects 1000]
 """

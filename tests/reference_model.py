@@ -1,4 +1,4 @@
-"""An independent, plain implementation of MODEL.md sections 2-7 with solve_ivp.
+"""An independent, plain implementation of docs/model.md §2-7 with solve_ivp.
 
 Written straight from the equations, in concentrations (F, C) rather than the
 engine's amounts, with none of the engine's code. Each inspiration and each

@@ -63,7 +63,7 @@ class Truth:
         Mouth flow without flow noise.
     conservation : dict
         Tracer inspired, expired, initial and final content [L] and the
-        relative imbalance, on the integrator's own grid (MODEL.md section 8).
+        relative imbalance, on the integrator's own grid (docs/model.md §8).
     """
 
     FIELDS = ("fa", "ca", "cv", "ck", "fi", "fn2o_clean", "flow_clean")

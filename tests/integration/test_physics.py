@@ -1,4 +1,4 @@
-"""Physical invariants of the forward model (MODEL.md sections 2, 6, 8)."""
+"""Physical invariants of the forward model (docs/model.md §2, §6, §8)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ SUBJECTS = ("normal", "emphysema", "embolism")
 def test_tracer_conservation(name, period, initial):
     rec = istlung.simulate(name, istlung.Protocol(period=period, initial=initial))
     c = rec.truth.conservation
-    # MODEL.md section 8: relative imbalance below 1e-9 on the integrator's own grid
+    # docs/model.md §8: relative imbalance below 1e-9 on the integrator's own grid
     assert c["relative_imbalance"] < 1e-9
     # and the balance is not trivially zero: tracer did move through the mouth
     assert c["inspired"] > 1.0 and c["expired"] > 1.0
@@ -30,7 +30,7 @@ def test_periodic_end_expiratory_volume(name):
     proto = istlung.Protocol(duration=120.0, fs=1000.0)
     rec = istlung.simulate(s, proto, truth=False)
     e = math.exp(-s.gamma * (60.0 / s.rr - s.ti))
-    closed_form = s.vt * e / (1.0 - e)  # volume above relaxed, MODEL.md section 2
+    closed_form = s.vt * e / (1.0 - e)  # volume above relaxed, docs/model.md §2
     # the last breath start that falls on a sample; volumes there are end-expiratory
     tb = 60.0 / s.rr
     k = int(100.0 / tb)
@@ -69,7 +69,7 @@ def test_linearity_in_the_tracer(initial):
     p2 = p1.replace(mean=0.06, amplitude=0.02)
     a = istlung.simulate(s, p1)
     b = istlung.simulate(s, p2)
-    # the model is linear in F and C (MODEL.md section 1); round-off only
+    # the model is linear in F and C (docs/model.md §1); round-off only
     np.testing.assert_allclose(b.fn2o, 2 * a.fn2o, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(b.truth.ck, 2 * a.truth.ck, rtol=1e-12, atol=1e-15)
 

@@ -96,7 +96,7 @@ def test_bohr_ignores_invalid_breaths_and_needs_two():
 
 
 def _tidal_case(va=2.5, vd=0.15, qp_l_s=5.0 / 60.0, n=72, noise=0.0, seed=0, invalid=()):
-    """A table and fresh integrals satisfying MODEL.md 10.4 exactly (plus optional noise).
+    """A table and fresh integrals satisfying docs/model.md §10.4 exactly (plus optional noise).
 
     F_v is the mean end-tidal value of the valid breaths, as in tidal_fit."""
     tab = _table(n)

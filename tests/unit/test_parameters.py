@@ -1,4 +1,4 @@
-"""Validation of Subject, Body, Protocol and load_subject (MODEL.md sections 5 and 9)."""
+"""Validation of Subject, Body, Protocol and load_subject (docs/model.md §5 and §9)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import istlung
 from istlung import Body, IstlungError, Protocol, Subject, load_subject, standard_body
 
-# The normal column of MODEL.md section 9, typed here from the spec.
+# The normal column of docs/model.md §9, typed here from the spec.
 NORMAL = dict(vd=0.15, va=2.5, vt=0.7, ti=2.0, rr=12.0, gamma=1.0, shunt=0.0,
               cardiac_output=5.0)
 
@@ -120,7 +120,7 @@ def test_invalid_fractions_are_rejected(changes, fragments):
 
 @pytest.mark.parametrize("offset", [5e-7, -5e-7])
 def test_fraction_sum_within_tolerance_is_accepted(offset):
-    # MODEL.md section 9: fractions must sum to 1 within 1e-6; 5e-7 off is inside
+    # docs/model.md §9: fractions must sum to 1 within 1e-6; 5e-7 off is inside
     s = Subject(**dict(TWO, tidal_fraction=(0.4, 0.6 + offset),
                        perfusion_fraction=(0.5 + offset, 0.5)))
     assert s.n_compartments == 2
@@ -161,7 +161,7 @@ def test_subject_derived_quantities():
 )
 def test_periodic_eev(subject):
     s = load_subject(subject)
-    # MODEL.md section 2: V_A + V_T e / (1 - e), e = exp(-gamma T_E), T_E = 60/RR - t_I
+    # docs/model.md §2: V_A + V_T e / (1 - e), e = exp(-gamma T_E), T_E = 60/RR - t_I
     e = math.exp(-s.gamma * (60.0 / s.rr - s.ti))
     expected = s.va + s.vt * e / (1.0 - e)
     assert s.periodic_eev == pytest.approx(expected, rel=1e-12)
@@ -262,7 +262,7 @@ def test_protocol_boundaries_are_accepted():
 
 
 def test_protocol_defaults_follow_model_md():
-    # MODEL.md sections 6 and 7: F_I mean 0.06, amplitude 0.03, fs 100 Hz, equilibrated
+    # docs/model.md §6 and §7: F_I mean 0.06, amplitude 0.03, fs 100 Hz, equilibrated
     p = Protocol()
     assert (p.mean, p.amplitude, p.fs, p.initial) == (0.06, 0.03, 100.0, "equilibrated")
     assert p.ostwald == 0.47
@@ -277,7 +277,7 @@ def test_protocol_replace_revalidates():
 
 # --------------------------------------------------------------------------- built-ins
 
-# MODEL.md section 9 (paper Table 1), typed from the spec.
+# docs/model.md §9 (paper Table 1), typed from the spec.
 TABLE1 = {
     "normal": dict(vd=0.15, va=2.5, vt=0.7, ti=2.0, rr=12.0, gamma=1.0, shunt=0.0,
                    cardiac_output=5.0, tidal_fraction=[1.0], volume_fraction=[1.0],
@@ -291,7 +291,7 @@ TABLE1 = {
                      volume_fraction=[0.333, 0.667], perfusion_fraction=[0.507, 0.493]),
 }
 
-# MODEL.md section 5: (V_b, V_t, kappa, q) of the standard 70 kg man.
+# docs/model.md §5: (V_b, V_t, kappa, q) of the standard 70 kg man.
 STANDARD_BODY = [
     (0.15, 1.4, 1.1, 0.14),
     (2.0, 4.6, 1.0, 0.61),
@@ -329,7 +329,7 @@ def test_standard_body_has_model_md_values():
     assert list(b.tissue_volume) == pytest.approx([r[1] for r in STANDARD_BODY], abs=1e-12)
     assert list(b.partition) == pytest.approx([r[2] for r in STANDARD_BODY], abs=1e-12)
     assert list(b.flow_fraction) == pytest.approx([r[3] for r in STANDARD_BODY], abs=1e-12)
-    # MODEL.md section 5: blood volumes apportion 4 L of a 5 L blood volume
+    # docs/model.md §5: blood volumes apportion 4 L of a 5 L blood volume
     assert sum(b.blood_volume) == pytest.approx(4.0)
     assert b.source.strip()
 

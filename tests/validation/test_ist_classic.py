@@ -1,6 +1,6 @@
 """Classic IST analyses (Bohr deadspace, tidal and sinusoid methods) on simulated subjects.
 
-Truth is the simulation input (MODEL.md section 10.6): V_D, V̄_A and Q_P; the
+Truth is the simulation input (docs/model.md §10.8): V_D, V̄_A and Q_P; the
 tidal ELV is also compared with the periodic end-expiratory volume. Noise-free
 default protocol: 540 s, 180 s discarded, 360 s analysed, 100 Hz.
 

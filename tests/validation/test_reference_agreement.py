@@ -1,4 +1,4 @@
-"""Agreement with an independent plain solve_ivp implementation of MODEL.md.
+"""Agreement with an independent plain solve_ivp implementation of docs/model.md.
 
 The reference outputs (RK45, rtol 1e-10, atol 1e-13) are stored in
 tests/data/reference_fn2o.npz by tests/make_reference_data.py, because the

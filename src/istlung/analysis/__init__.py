@@ -1,4 +1,4 @@
-"""The Inspired Sinewave Test analysis (backward model, MODEL.md section 10).
+"""The Inspired Sinewave Test analysis (backward model, docs/model.md §10).
 
 A pipeline of small named steps, each usable alone::
 

@@ -1,4 +1,4 @@
-"""analyse(): the Inspired Sinewave Test analysis of one recording (MODEL.md section 10).
+"""analyse(): the Inspired Sinewave Test analysis of one recording (docs/model.md §10).
 
 The pipeline, each step a public function of its own module::
 

@@ -1,4 +1,4 @@
-"""Breath detection and the per-breath table (MODEL.md section 10, steps 1-2).
+"""Breath detection and the per-breath table (docs/model.md §10.1-10.2).
 
 Two small steps, each usable alone (NeuroKit2 style):
 

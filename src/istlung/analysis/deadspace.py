@@ -1,4 +1,4 @@
-"""Serial deadspace by the Bohr equation across breaths (MODEL.md section 10.3)."""
+"""Serial deadspace by the Bohr equation across breaths (docs/model.md §10.3)."""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def bohr_deadspace(table) -> tuple[float, float]:
 
     References
     ----------
-    Bohr C., Skand Arch Physiol 1891; MODEL.md section 10.3.
+    Bohr C., Skand Arch Physiol 1891; docs/model.md §10.3.
     """
     ve = np.asarray(table["ve_l"], dtype=float)
     fet = np.asarray(table["fet"], dtype=float)

@@ -17,7 +17,7 @@ class ISTRun:
     Attributes
     ----------
     subject : Subject
-        The simulated subject (its inputs are the truth, MODEL.md section 10.6).
+        The simulated subject (its inputs are the truth, docs/model.md §10.8).
     method : str
         Analysis method.
     results : dict

@@ -6,7 +6,7 @@ driven by the *recorded* flow, volume and inspired concentration, is fitted to
 the recorded expired concentration by nonlinear least squares in
 (V_D, ELV, Q_P): one alveolar compartment, no shunt (Q_T = Q_P, shunt is not
 separately identifiable from mouth signals), and the standard body of
-MODEL.md section 5. Standard errors come from the Jacobian at the solution.
+docs/model.md §5. Standard errors come from the Jacobian at the solution.
 
 Choices (documented in the user docs):
 
@@ -14,7 +14,7 @@ Choices (documented in the user docs):
   recorded volume with any linear drift of its end-expiratory level removed
   and ``v_ref`` its value at the first end-expiration of the recording. For a
   recording that starts at the relaxed volume (as simulated ones do) ELV is
-  the relaxed alveolar volume V̄_A of MODEL.md.
+  the relaxed alveolar volume V̄_A of docs/model.md §2.
 * The inspired concentration is the recorded concentration while the flow is
   inspiratory, interpolated across expirations (where the model does not use
   it).

@@ -1,4 +1,4 @@
-"""Measurement artefacts of MODEL.md section 7: all off by default, all seeded."""
+"""Measurement artefacts of docs/model.md §7: all off by default, all seeded."""
 
 from __future__ import annotations
 

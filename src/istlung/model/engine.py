@@ -173,7 +173,7 @@ def simulate(subject: Subject | str, protocol: Protocol | None = None, seed: int
 
     Notes
     -----
-    The engine follows MODEL.md sections 2-8; its scheme is described in
+    The engine follows docs/model.md §2-8; its scheme is described in
     :mod:`istlung.model.kernels`. No step straddles an inspiration/expiration
     switch.
     """

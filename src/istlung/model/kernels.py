@@ -1,4 +1,4 @@
-"""Compiled kernels of the forward model (MODEL.md sections 2-8).
+"""Compiled kernels of the forward model (docs/model.md §2-8).
 
 Numerical scheme
 ----------------
@@ -64,7 +64,7 @@ import math
 import numpy as np
 from numba import njit
 
-ND = 10  # serial deadspace compartments (MODEL.md section 3)
+ND = 10  # serial deadspace compartments (docs/model.md §3)
 _TAIL = 26  # extra Poisson terms for the incomplete gamma tail when D <= 2
 
 # a * b + c may be fused into one correctly rounded operation (more accurate, and
@@ -881,7 +881,7 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
 def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
                        vbar, ft, qj, qk, vstar, vt_breath, fs, max_step, washin,
                        out_t, out_f, out_flow, out_vol, truth_fa, truth_blood, cons):
-    """Run the parametric breathing pattern of MODEL.md section 2.
+    """Run the parametric breathing pattern of docs/model.md §2.
 
     Each phase is cut into equal steps of at most ``max_step``; the state is
     advanced step by step (see the module notes). Samples inside a step are

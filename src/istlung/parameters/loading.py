@@ -37,7 +37,7 @@ def load_subject(name_or_path: str | PathLike | Subject) -> Subject:
 
     Notes
     -----
-    TOML keys (units as in MODEL.md): ``vd, va, vt`` [L], ``ti`` [s], ``rr``
+    TOML keys (units as in docs/model.md §1): ``vd, va, vt`` [L], ``ti`` [s], ``rr``
     [breaths/min], ``gamma`` [1/s], ``shunt, cardiac_output`` [L/min],
     ``tidal_fraction, volume_fraction, perfusion_fraction`` (arrays), optional
     ``name``, ``source`` and a ``[body]`` table with ``names, blood_volume,

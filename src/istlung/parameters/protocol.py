@@ -11,7 +11,7 @@ from istlung.parameters import _checks as ck
 
 INITIAL_STATES = ("equilibrated", "washin")
 
-#: Blood-gas Ostwald coefficient of N2O at 37 degC (MODEL.md section 1).
+#: Blood-gas Ostwald coefficient of N2O at 37 degC (docs/model.md §1).
 OSTWALD_N2O = 0.47
 
 _PERCENT = ((100.0, "percent"),)
@@ -59,7 +59,7 @@ class Protocol:
         Inspired tracer ``F_I(t) = mean + amplitude sin(2 pi t / period)``;
         ``0 <= amplitude <= mean`` and ``mean + amplitude <= 1``.
     initial : {"equilibrated", "washin"}
-        Initial state (MODEL.md section 6).
+        Initial state (docs/model.md §6).
     ostwald : float, [-]
         Blood-gas partition coefficient lambda of the tracer (N2O: 0.47).
     max_step : float, [s]

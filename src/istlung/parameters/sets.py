@@ -1,10 +1,10 @@
 """Built-in parameter sets, as data with their sources.
 
 Subjects follow Table 1 of Tran et al., "A tidal lung simulation to quantify
-lung heterogeneity with the Inspired Sinewave Test" (the paper in the project's
-docs), whose heterogeneous sets are taken from Yem et al. 2006. The body is the
-standard 70 kg man of MODEL.md section 5 (Eger 1974 tissue groups with N2O
-partition coefficients, as used in Gas Man, Weber et al. 2021).
+lung heterogeneity with the Inspired Sinewave Test", whose heterogeneous sets
+are taken from Yem et al. 2006. The body is the standard 70 kg man of
+docs/model.md §5 (Eger 1974 tissue groups with N2O partition coefficients, as
+used in Gas Man, Weber et al. 2021).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ STANDARD_BODY = dict(
     partition=(1.1, 1.0, 1.2, 2.3, 1.0),
     flow_fraction=(0.14, 0.61, 0.18, 0.055, 0.015),
     source="standard 70 kg man: Eger 1974 tissue groups, N2O partition coefficients "
-           "(Gas Man, Weber et al. 2021); MODEL.md section 5",
+           "(Gas Man, Weber et al. 2021); docs/model.md §5",
 )
 
 SUBJECTS: dict[str, dict] = {
@@ -43,7 +43,7 @@ SUBJECTS: dict[str, dict] = {
     ),
 }
 
-#: Morris ranges of MODEL.md section 9: normal column, uniform on mean +/- SD;
+#: Morris ranges of docs/model.md §9: normal column, uniform on mean +/- SD;
 #: shunt 0-0.75 L/min; forcing period 60-180 s.
 MORRIS_RANGES: dict[str, tuple[float, float]] = {
     "vd": (0.125, 0.175),
@@ -59,7 +59,7 @@ MORRIS_RANGES: dict[str, tuple[float, float]] = {
 
 
 def standard_body() -> Body:
-    """The standard 70 kg man body compartments (MODEL.md section 5)."""
+    """The standard 70 kg man body compartments (docs/model.md §5)."""
     return Body(**STANDARD_BODY)
 
 

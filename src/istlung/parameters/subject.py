@@ -10,7 +10,7 @@ import numpy as np
 from istlung.errors import IstlungError, fail
 from istlung.parameters import _checks as ck
 
-#: Number of serial deadspace compartments (MODEL.md section 3).
+#: Number of serial deadspace compartments (docs/model.md §3).
 N_DEADSPACE = 10
 
 _ML = (1000.0, "mL")
@@ -123,7 +123,7 @@ class Subject:
         non-negative and summing to 1 (within 1e-6). Volume fractions must be
         strictly positive (a compartment needs gas to exist).
     body : Body
-        Body compartments (default: standard 70 kg man, MODEL.md section 5).
+        Body compartments (default: standard 70 kg man, docs/model.md §5).
     name, source : str
         Label and citation.
 
@@ -209,7 +209,7 @@ class Subject:
 
     @property
     def periodic_eev(self) -> float:
-        """Periodic end-expiratory alveolar volume (MODEL.md section 2) [L].
+        """Periodic end-expiratory alveolar volume (docs/model.md §2) [L].
 
         ``V̄_A + V_T e^(-γ T_E) / (1 - e^(-γ T_E))``, summed over compartments
         (all share γ, so the sum is the single-compartment closed form).

@@ -228,7 +228,7 @@ def _differences(result) -> str:
                     + ", ".join(f"{html.escape(r.metric)} (range {_fmt(r.min)} to "
                                 f"{_fmt(r.max)}, paper {_fmt(r.paper)})"
                                 for r in miss.itertuples()) + ". ") if len(miss) else ". ")
-                + "Our forward model follows MODEL.md, which fixes the choices the paper "
+                + "Our forward model follows docs/model.md, which states the choices the paper "
                 "leaves open; it is not the paper's Simulink implementation.</p>"
                 + _table(reach, ["metric", "paper", "baseline", "min", "max",
                                  "closest_variant", "closest", "reaches_paper"],

@@ -1,4 +1,4 @@
-"""Studies built from many simulate-and-analyse runs (MODEL.md section 11).
+"""Studies built from many simulate-and-analyse runs (docs/model.md §12).
 
 Each study is a library function returning its tables as pandas DataFrames
 (and writing CSV + Parquet + figures when given an output folder):

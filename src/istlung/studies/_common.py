@@ -52,7 +52,7 @@ from istlung.runner import Failure
 #: Analysis methods a study accepts.
 METHODS = ("tidal", "sinusoid", "model")
 
-#: Default analysis window of MODEL.md section 10: discard [s], window [s].
+#: Default analysis window of docs/model.md §10.10: discard [s], window [s].
 DISCARD = 180.0
 WINDOW = 360.0
 
@@ -197,7 +197,7 @@ def simulate_analyse(item: dict):
 
 
 def truth_of(params) -> dict:
-    """Truth of MODEL.md section 10.6 from subject parameters: vd, va [L], qp [L/min]."""
+    """Truth of docs/model.md §10.8 from subject parameters: vd, va [L], qp [L/min]."""
     p = params.to_dict() if hasattr(params, "to_dict") else params
     return {"vd": float(p["vd"]), "va": float(p["va"]),
             "qp": float(p["cardiac_output"]) - float(p["shunt"])}

@@ -10,8 +10,8 @@ the paper's animals and do not reproduce its Fig. 3c-d values.
 Animals (one generator per animal, ``default_rng([seed, i])``)
 ---------------------------------------------------------------
 * body mass ``M = 28 + 2 e`` kg (``e`` standard normal truncated at ±2);
-  ``s = M / 28``. Body compartments: the standard 70 kg man of MODEL.md
-  section 5 with blood and tissue volumes scaled by ``M / 70``.
+  ``s = M / 28``. Body compartments: the standard 70 kg man of docs/model.md
+  §5 with blood and tissue volumes scaled by ``M / 70``.
 * ventilator settings (same in both states): ``vt = 10 mL/kg * M``,
   ``rr = 20 /min``, ``ti = 1.0 s`` (I:E 1:2).
 * each animal's own multipliers ``(1 + c e)`` on the sizes below, shared by

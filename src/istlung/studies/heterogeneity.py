@@ -1,4 +1,4 @@
-"""Heterogeneity indices of virtual populations (paper Fig. 3a-b; MODEL.md section 10.7).
+"""Heterogeneity indices of virtual populations (paper Fig. 3a-b; docs/model.md §10.9).
 
 Populations
 -----------

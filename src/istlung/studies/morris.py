@@ -1,8 +1,8 @@
-"""Morris elementary-effects screening of the IST (paper Table 2; MODEL.md sections 9, 11).
+"""Morris elementary-effects screening of the IST (paper Table 2; docs/model.md §9, §12).
 
 Design
 ------
-* Factors: the nine of MODEL.md section 9 (:data:`FACTORS`), each uniform on
+* Factors: the nine of docs/model.md §9 (:data:`FACTORS`), each uniform on
   :data:`~istlung.parameters.MORRIS_RANGES` (normal column mean ± SD; shunt
   0-0.75 L/min; forcing period 60-180 s). The lung is one homogeneous
   compartment (fractions ``[1]``), as in the paper's sensitivity analysis.
@@ -17,7 +17,7 @@ Design
   and analysed with ``method`` over the default window (discard 180 s,
   analyse 360 s).
 * Outputs: recovered ``vd``, ``elv``, ``qp`` and their errors in % against
-  the truth of MODEL.md section 10.6 (``vd``, ``va``, ``cardiac_output -
+  the truth of docs/model.md §10.8 (``vd``, ``va``, ``cardiac_output -
   shunt``).
 
 Failed runs
@@ -65,7 +65,7 @@ import pandas as pd
 from istlung.errors import IstlungError
 from istlung.studies import _common as cm
 
-#: The Morris factors (MODEL.md section 9), in the paper's Table 2 order.
+#: The Morris factors (docs/model.md §9), in the paper's Table 2 order.
 FACTORS = ("vd", "va", "vt", "ti", "rr", "gamma", "shunt", "cardiac_output", "period")
 
 #: Factor labels with units.
@@ -81,7 +81,7 @@ OUTPUTS = ("vd", "elv", "qp")
 ERROR_OUTPUTS = tuple(f"{o}_error_pct" for o in OUTPUTS)
 OUTPUT_LABELS = {"vd": "VD", "elv": "ELV", "qp": "Qp"}
 
-#: Relationship classes by sigma / mu_star (MODEL.md section 11).
+#: Relationship classes by sigma / mu_star (docs/model.md §12).
 CLASS_BOUNDS = ((0.1, "L"), (0.5, "M"), (1.0, "AM"))
 CLASSES = ("L", "M", "AM", "NM")
 CLASS_NAMES = {"L": "linear", "M": "monotonic", "AM": "almost monotonic",

@@ -3,8 +3,8 @@
 Design
 ------
 * ``samples`` subjects are drawn uniformly (independently per factor, with
-  ``numpy.random.default_rng(seed)``) from the Morris ranges of MODEL.md
-  section 9 for the eight subject factors; the lung is one homogeneous
+  ``numpy.random.default_rng(seed)``) from the Morris ranges of docs/model.md
+  §9 for the eight subject factors; the lung is one homogeneous
   compartment. The forcing period is fixed at **180 s** (:data:`PERIOD`), the
   paper's standard IST period, because the period is a test setting and not
   a property of the subject.
