@@ -156,6 +156,14 @@ def _sine_amplitude(tm, y, omega) -> float:
     return float(math.hypot(coef[1], coef[2]))
 
 
+def _crossing(t, qz, k):
+    """Zero crossing [s] of the flow ``qz`` interpolated in each interval ``[k-1, k]``."""
+    qa, qb = qz[k - 1], qz[k]
+    den = qa - qb
+    frac = np.divide(qa, den, out=np.zeros_like(qa, dtype=float), where=den != 0.0)
+    return t[k - 1] + (t[k] - t[k - 1]) * np.clip(frac, 0.0, 1.0)
+
+
 def _integrate(t, q):
     qz = np.where(np.isfinite(q), q, 0.0)
     return np.concatenate(([0.0], np.cumsum(0.5 * (qz[1:] + qz[:-1]) * np.diff(t))))
@@ -164,9 +172,14 @@ def _integrate(t, q):
 # --------------------------------------------------------------------------- checks
 
 
+def _median_dt(t: np.ndarray) -> float:
+    """Median sample interval [s] (of the first 100,000 intervals: enough, and cheap)."""
+    return float(np.median(np.diff(t[:100_001])))
+
+
 def check_time_axis(t: np.ndarray) -> float:
     """Sampling rate [Hz] from the median interval; refuse implausible rates."""
-    dt = float(np.median(np.diff(t)))
+    dt = _median_dt(t)
     fs = 1.0 / dt if dt > 0 else float("inf")
     if fs < MIN_FS:
         hint = (" (is the time column in milliseconds? give the time unit, e.g. "
@@ -199,18 +212,19 @@ def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarr
         raise IstlungError(f"fn2o reaches {fmax:g}, which cannot be a fraction: the N2O "
                            "column is in percent (--concentration percent / "
                            "concentration='percent')")
-    notes.append(f"fn2o reaches {fmax:.3g}, above 1: read as percent and divided by 100")
+    notes.append(f"fn2o reaches {fmax:.3g}, above 1: read as percent and divided by 100 "
+                 "(give the N2O unit to silence this: concentration='percent')")
     return f * 0.01, 0.01
 
 
-def check_sign(t, q, f, omega: float) -> tuple[int, float]:
+def check_sign(t, q, f, omega: float, breaths=None) -> tuple[int, float]:
     """Inspiration sign of the flow from where the inspired sine is seen.
 
     Returns ``(sign, ratio)``: ``sign`` is -1 when the negative-flow phases
     carry the larger forcing sine by more than :data:`SIGN_RATIO`, and
     ``ratio`` is that amplitude ratio (negative / positive phases).
     """
-    breaths = _phases(t, q)
+    breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 6:
         return 1, float("nan")
     i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
@@ -239,9 +253,9 @@ def _unit_hint(vt: float) -> str:
     return ": check the flow column and its unit"
 
 
-def check_flow_scale(t, q) -> float:
+def check_flow_scale(t, q, breaths=None) -> float:
     """Median inspired volume [L]; refuse one outside :data:`VT_RANGE` naming the unit."""
-    breaths = _phases(t, q)
+    breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 2:
         raise IstlungError("no breaths detected in the flow: a breath needs the flow to "
                            "change sign, with each phase lasting at least 0.2 s")
@@ -263,36 +277,56 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60):
     inspirations spread over the recording [s].
 
     Where the flow rises smoothly, the step time (spread 0) is where the
-    rising flow, extrapolated back from its first two inspiratory samples,
-    reaches zero (kept within the crossing interval). Where
+    rising flow starts (:func:`_rise_start`). Where
     the flow jumps (a square inspiratory flow: the step over the crossing
     interval is more than half the peak inspiratory flow), the gas
     changed somewhere in that sample interval, so the step is placed at its
     middle and spread over it (:func:`_step_response`).
     """
-    from istlung.analysis.breaths import _Integrals
-
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
-    qz = np.where(np.isfinite(q), q, 0.0)
-    ig = _Integrals(t, qz, np.zeros_like(t))
-    t1 = ig.crossing(i1)
+    qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
+
+    t1 = _crossing(t, qz, i1)
     keep = np.flatnonzero((t[i0] - 0.5 > t[0]) & (t1 + max_delay < t[-1]))
     if keep.size > n_max:
         keep = keep[np.linspace(0, keep.size - 1, n_max).round().astype(int)]
     i0, i1, t1 = i0[keep], i1[keep], t1[keep]
     peak = np.array([qz[a:b].max() if b > a else 0.0 for a, b in zip(i0, i1, strict=True)])
     jump = (qz[i0] - qz[i0 - 1]) > 0.5 * peak
-    # a rising flow extrapolated back to zero from its first two inspiratory samples:
-    # unlike the straight line from the last expiratory sample, it is not pulled
-    # early by an expiration that has already decayed to (near) zero flow
-    nxt = np.minimum(i0 + 1, t.size - 1)
-    rise = qz[nxt] - qz[i0]
-    back = np.divide(qz[i0] * (t[nxt] - t[i0]), rise, out=np.full(rise.shape, np.inf),
-                     where=rise > 0.0)
-    smooth = np.clip(t[i0] - back, t[i0 - 1], t[i0])
-    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), smooth)
+    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), _crossing(t, qz, i0))
+    for j in np.flatnonzero(~jump):
+        t0[j] = _rise_start(t, qz, i0[j], i1[j], t0[j])
     spread = np.where(jump, t[i0] - t[i0 - 1], 0.0)
     return t0, spread, t1 - t0
+
+
+def _rise_start(t, q, a: int, b: int, fallback: float) -> float:
+    """Where a smoothly rising inspiratory flow starts [s].
+
+    A straight line through the samples between 10 % and 40 % of the
+    inspiration's peak flow, extrapolated back to zero flow. Samples near
+    zero flow are left out: there the flowmeter noise decides the sign, and
+    the first positive sample can come well before the rise.
+    """
+    seg = q[a:b]
+    if seg.size < 3:
+        return fallback
+    top = int(np.argmax(seg))
+    peak = float(seg[top])
+    rise = seg[:top + 1]
+    sel = np.flatnonzero((rise >= 0.1 * peak) & (rise <= 0.4 * peak))
+    if sel.size < 2:
+        above = np.flatnonzero(rise >= 0.1 * peak)
+        if above.size == 0 or above[0] == 0:
+            return fallback
+        sel = np.array([above[0] - 1, above[0]])
+    tt = t[a + sel]
+    slope, icpt = np.polyfit(tt - tt[0], seg[sel], 1)
+    if not slope > 0.0:
+        return fallback
+    start = tt[0] - icpt / slope
+    # never before the last expiratory sample, never after the rise is under way
+    return float(np.clip(start, t[a - 1], tt[-1]))
 
 
 def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
@@ -305,27 +339,26 @@ def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
     fits both. For ``tau = 0`` it is a ramp of that width; for ``width = 0``
     the plain exponential approach.
     """
-    w = np.broadcast_to(np.asarray(width, dtype=float).reshape(-1, 1), x.shape)
+    w = np.asarray(width, dtype=float).reshape(-1, 1)
     h = 0.5 * w
-    a = x + h
+    z = np.maximum(x + h, 0.0)           # time since the spread step began
     wz = np.where(w > 0.0, w, 1.0)
     if tau <= 0.0:
-        return np.where(w > 0.0, np.clip(a / wz, 0.0, 1.0), (x >= 0.0).astype(float))
-    inside = (a > 0.0) & (x < h) & (w > 0.0)
-    after = x >= h
-    ai = np.where(inside, a, 0.0)
-    out = np.where(inside, (ai + tau * np.expm1(-ai / tau)) / wz, 0.0)
-    xa = np.where(after, x, h)
-    spread = np.where(w > 0.0, (tau / wz) * (np.exp(-(xa - h) / tau)
-                                             - np.exp(-(xa + h) / tau)),
-                      np.exp(-np.maximum(xa, 0.0) / tau))
-    return np.where(after, 1.0 - spread, out)
+        return np.where(w > 0.0, np.minimum(z / wz, 1.0), (x >= 0.0).astype(float))
+    e = np.exp(-z / tau)
+    # inside the spread: (z - tau (1 - e)) / w; after it: 1 - (tau / w) e expm1(w / tau);
+    # no spread: 1 - e
+    grow = np.where(w > 0.0, (tau / wz) * np.expm1(np.minimum(w / tau, 50.0)), 1.0)
+    after = 1.0 - grow * e
+    inside = (z - tau * (1.0 - e)) / wz
+    return np.where((w > 0.0) & (z < w), inside, after)
 
 
 def estimate_analyser(recording: Recording, *, delay: float | None = None,
                       response_time: float | None = None,
                       max_delay: float = MAX_DELAY_S,
-                      max_response: float = MAX_RESPONSE_S) -> tuple[float, float, float]:
+                      max_response: float = MAX_RESPONSE_S,
+                      breaths=None) -> tuple[float, float, float]:
     """Estimate the analyser transport delay and first-order response time.
 
     At the start of each inspiration the gas at the mouth changes from
@@ -364,10 +397,10 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     t = np.asarray(recording.time_s, dtype=float)
     q = np.asarray(recording.flow_l_s, dtype=float)
     f = np.asarray(recording.fn2o, dtype=float)
-    breaths = _phases(t, q)
+    breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
-    dt = float(np.median(np.diff(t)))
+    dt = _median_dt(t)
     ti = t[breaths["i_exp"].to_numpy()] - t[breaths["i_insp"].to_numpy()]
     t_insp = float(np.median(ti))
     d_max = min(max_delay, 0.8 * t_insp) if delay is None else float(delay)
@@ -406,37 +439,41 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     yp = yc - ((rc * yc).sum(axis=1) / srr)[:, None] * rc
     syy = (yp * yp).sum(axis=1)
 
-    def rss(d: float, tau: float) -> tuple[float, float]:
-        u = _step_response(r - d, tau, width)
-        u = u * m
-        su = u.sum(axis=1)
-        sru = (rc * u).sum(axis=1)
-        suu = (u * u).sum(axis=1) - su * su / n - sru * sru / srr
-        suy = (u * yp).sum(axis=1)
+    def rss_many(d: np.ndarray, tau: float) -> np.ndarray:
+        """Residual sum of squares for each delay in ``d`` at one ``tau``."""
+        x = r[None, :, :] - np.asarray(d, dtype=float)[:, None, None]
+        u = _step_response(x.reshape(-1, x.shape[-1]), tau,
+                           np.tile(width, len(d))).reshape(x.shape) * m
+        su = u.sum(axis=2)
+        sru = (rc * u).sum(axis=2)
+        suu = (u * u).sum(axis=2) - su * su / n - sru * sru / srr
+        suy = (u * yp).sum(axis=2)
         good = suu > 1e-12
         res = np.where(good, syy - np.divide(suy * suy, suu, out=np.zeros_like(suu),
                                              where=good), syy)
-        return float(res.sum()), float(syy.sum())
+        return res.sum(axis=1)
+
+    def rss(d: float, tau: float) -> tuple[float, float]:
+        return float(rss_many(np.array([d]), tau)[0]), float(syy.sum())
 
     def search(d_grid, tau_grid):
-        out = np.array([[rss(d, tau) for tau in tau_grid] for d in d_grid])
-        table = out[..., 0]
+        table = np.column_stack([rss_many(d_grid, tau) for tau in tau_grid])
         kd, kt = np.unravel_index(int(np.argmin(table)), table.shape)
-        return table, kd, kt, out[kd, kt, 1]
+        return table, kd, kt, float(syy.sum())
 
     tau_all = np.concatenate(([0.0], np.geomspace(0.01, max_response, 24)))
-    taus = tau_all[::2] if response_time is None else np.array([float(response_time)])
-    d_coarse = (np.arange(0.0, d_max + 1e-9, max(0.04, dt)) if delay is None
+    taus = tau_all[::3] if response_time is None else np.array([float(response_time)])
+    d_coarse = (np.arange(0.0, d_max + 1e-9, max(0.05, dt)) if delay is None
                 else np.array([float(delay)]))
     _, kd, kt, _ = search(d_coarse, taus)
     if delay is None:
         lo, hi = max(0.0, d_coarse[kd] - 0.05), min(d_max, d_coarse[kd] + 0.05)
-        d_fine = np.linspace(lo, hi, 21)
+        d_fine = np.linspace(lo, hi, 11)
     else:
         d_fine = d_coarse
     if response_time is None:
         j = int(np.searchsorted(tau_all, taus[kt]))
-        tau_fine = tau_all[max(0, j - 3):j + 4]
+        tau_fine = tau_all[max(0, j - 2):j + 3]
     else:
         tau_fine = taus
     table, kd, kt, total = search(d_fine, tau_fine)
@@ -459,7 +496,7 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
                                for i in range(len(x0))])
         sol = minimize(obj, x0, method="Nelder-Mead",
                        options=dict(initial_simplex=sim, xatol=1e-4, fatol=0.0,
-                                    maxfev=200))
+                                    maxfev=120))
         if sol.fun <= table[kd, kt]:
             if free_d:
                 d_best = float(sol.x[0])
@@ -532,10 +569,26 @@ def _expiratory_asymptote(t, q, breaths) -> float:
 
 
 def _volumes(t, q, vol, breaths):
-    from istlung.analysis.breaths import breath_table
+    """Inspired and expired volume [L] and duration [s] of each breath.
 
-    tab = breath_table(t, q, np.zeros_like(t), breaths, volume_l=vol)
-    return tab["vi_l"].to_numpy(), tab["ve_l"].to_numpy(), tab["duration_s"].to_numpy()
+    The same volumes as :func:`~istlung.analysis.breaths.breath_table` with the
+    volume signal (the volume at a crossing is the extreme of its two
+    neighbours), computed at the breath boundaries only.
+    """
+    i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
+    qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
+
+    def at(k):
+        dv = vol[k] - vol[k - 1]
+        after = np.where(qz[k - 1] > 0.0, np.minimum(dv, 0.0), np.maximum(dv, 0.0))
+        return vol[k] - after
+
+    v0, v1, v2 = at(i0), at(i1), at(i2)
+    bad_c = np.concatenate(([0], np.cumsum(~np.isfinite(q) | ~np.isfinite(vol))))
+    bad = (bad_c[i2 + 1] - bad_c[i0 - 1]) > 0
+    vi = np.where(bad, np.nan, v1 - v0)
+    ve = np.where(bad, np.nan, v1 - v2)
+    return vi, ve, _crossing(t, qz, i2) - _crossing(t, qz, i0)
 
 
 #: Breaths over which a drifting flow offset is averaged.
@@ -558,13 +611,13 @@ def _offset_curve(t, breaths, vi_n, ve_n, dur, ok, mean_offset: float) -> np.nda
     return np.interp(t, mid, smooth)
 
 
-def balance_flow(t, q, vol, notes: list, warnings: list, info: dict):
+def balance_flow(t, q, vol, notes: list, warnings: list, info: dict, breaths=None):
     """Remove a flow offset or an expiratory leak so that whole breaths balance.
 
     Returns the corrected flow [L/s] and volume [L] (the same correction
     applied to both).
     """
-    breaths = _phases(t, q)
+    breaths = _phases(t, q) if breaths is None else breaths
     info["volume_balance_pct"] = float("nan")
     info["flow_offset_l_s"] = 0.0
     info["expiratory_gain"] = 1.0
@@ -679,11 +732,12 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     f = np.asarray(recording.fn2o, dtype=float)
     vol = np.asarray(recording.volume_l, dtype=float)
     check_time_axis(t)
-    f, fscale = check_concentration(recording, f, notes)
+    f, fscale = check_concentration(recording, f, warns)
     info["concentration_scale"] = fscale
     sign = 1
     if flow_correction == "auto":
-        sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period)
+        breaths = _phases(t, q)
+        sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period, breaths)
         info["sign_ratio"] = ratio
         given = (_read_meta(recording).get("inspiration_sign") or {}).get("source") == "option"
         if sign < 0 and given:
@@ -696,16 +750,23 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
             warns.append(f"the expiratory (negative-flow) phases carry the inspired sine "
                          f"({ratio:.2f} times the amplitude of the positive phases): the "
                          "flow is inspiration-negative and was inverted")
-        info["vt_l"] = check_flow_scale(t, q)
+        if sign < 0:
+            breaths = _phases(t, q)
+        info["vt_l"] = check_flow_scale(t, q, breaths)
         vol = _consistent_volume(t, vol, _integrate(t, q), notes)
-        q, vol = balance_flow(t, q, vol, notes, warns, info)
+        q, vol = balance_flow(t, q, vol, notes, warns, info, breaths)
+        if info.get("balance_correction", "none") != "none":
+            breaths = None   # the corrected flow crosses zero elsewhere: detect again
+    else:
+        breaths = None
     info["inspiration_sign"] = sign
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
     try:
         if d_given is not None and r_given is not None:
             d, tau, rel = d_given, r_given, float("nan")
         else:
-            d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given)
+            d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given,
+                                            breaths=breaths)
     except IstlungError as exc:
         d = d_given or 0.0
         tau = r_given or 0.0

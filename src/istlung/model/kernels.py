@@ -1,4 +1,4 @@
-"""Compiled kernels of the forward model (MODEL.md sections 2-8).
+"""Compiled kernels of the forward model (docs/model.md §2-8).
 
 Numerical scheme
 ----------------
@@ -30,11 +30,29 @@ sample is put on it, so that half-open phases hold exactly).
   passing between chain and alveoli is counted once.
 * **Samples** inside a step need no extra step: during inspiration the mouth
   reads the inspired sine; during expiration the mouth compartment is the
-  closed-form solution of the same step cut at the sample.
+  closed-form solution of the same step cut at the sample, written once per
+  step as ``K(z) + e^-z P(z)`` (a quadratic and a polynomial of degree 11 in
+  the turnovers ``z``) so that a sample costs one exponential and a dozen
+  multiply-adds; where that form would cancel badly (a step moving almost no
+  gas, late in a long expiration) the series with summed tails is used.
+* **Every breath repeats the same steps.** The per-step time coefficients of
+  a phase (step ends, tidal fractions, expiratory decay factors, the time at
+  which half a step's volume has left) are tabulated once per phase kind and
+  rebuilt only when a phase's length changes by more than 1e-10 s (the first
+  and last breaths, switches snapped to samples); the gamma coefficients are
+  kept per step index while the step's ``D`` repeats (always, once the
+  end-expiratory volume has settled, unless tidal volumes vary per breath).
+  The inspired sine at the step points is a rotation re-seeded at each
+  inspiration (and every 64 points), at the samples a rotation re-seeded at
+  each phase's first sample: the error does not grow with the run's length.
+  Reciprocal volumes are carried from step to step; the step functions take
+  their arrays packed in a few blocks, because a call with twenty array
+  arguments costs more than a small step's arithmetic.
 
 Accuracy at the default ``max_step = 0.1 s``: mouth concentration within
 1.3e-7 of a solve_ivp RK45 (rtol 1e-10) reference at every sample for the
-built-in subjects (tests/validation/test_reference_agreement.py).
+built-in subjects (tests/validation/test_reference_agreement.py); within
+4e-8 for a 28 s expiration (RR 2/min), where the flow falls to 1e-12 L/s.
 
 Time is in s, volumes in L, flows in L/s inside the kernels.
 """
@@ -46,8 +64,12 @@ import math
 import numpy as np
 from numba import njit
 
-ND = 10  # serial deadspace compartments (MODEL.md section 3)
+ND = 10  # serial deadspace compartments (docs/model.md §3)
 _TAIL = 26  # extra Poisson terms for the incomplete gamma tail when D <= 2
+
+# a * b + c may be fused into one correctly rounded operation (more accurate, and
+# shorter dependency chains); no reassociation or other fast-math liberties
+_FMA = {"contract"}
 
 STATUS_OK = 0
 STATUS_NEGATIVE_VOLUME = 1
@@ -55,8 +77,23 @@ STATUS_NEGATIVE_VOLUME = 1
 
 _INV = 1.0 / np.arange(1.0, ND + 4 + _TAIL)  # 1/(k+1): no divisions in the hot loops
 
+# The step functions take their arrays packed in a few 2-D blocks (calls with
+# dozens of array arguments cost more than the arithmetic of a small step).
+# Gamma coefficients of one D: c (ND), p (ND + 3), terms (ND + 4, last = D).
+_CO = 0
+_PO = ND
+_TO = 2 * ND + 3
+_KEY = _TO + ND + 3
+_NCOEF = _TO + ND + 4
+# rows of the alveolar block (N columns)
+_IV0, _IV1, _DV, _GAIN, _QJ, _R, _DD, _EJ0, _EJ1, _EJ2 = range(10)
+_NWK = 10
+# rows of the body block (K + 1 columns; the last column of _EB caches h)
+_QK, _IVS, _RB, _EB = range(4)
+_NBK = 4
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _gamma_coefficients(d, c, p, terms):
     """Poisson weights ``c_k = e^-D D^k/k!`` (k < ND) and tails ``p_n = P(n, D)``.
 
@@ -90,8 +127,8 @@ def _gamma_coefficients(d, c, p, terms):
         c[k] = terms[k]
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
-def _chain_step(y, ds, vm, u0, um, u1, c, p, terms):
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _chain_step(y, ds, vm, u0, um, u1, coef, w):
     """Advance the deadspace chain exactly over a step that passes ``ds`` litres.
 
     Parameters
@@ -107,6 +144,13 @@ def _chain_step(y, ds, vm, u0, um, u1, c, p, terms):
     u0, um, u1 : float
         Input concentration when 0, ds/2 and ds litres have entered; the input
         is the quadratic in volume through these three values.
+    coef : array (_NCOEF,)
+        Gamma coefficients of :func:`_gamma_coefficients` (``c``, ``p``,
+        ``terms`` at offsets ``_CO``, ``_PO``, ``_TO``); ``coef[_KEY]`` holds
+        the ``D`` they were computed for, and they are recomputed only when
+        ``D = ds / vm`` differs from it.
+    w : array (ND,)
+        Scratch.
 
     Returns
     -------
@@ -123,26 +167,33 @@ def _chain_step(y, ds, vm, u0, um, u1, c, p, terms):
     if ds <= 0.0:
         return 0.0
     d = ds / vm
-    if d != terms[ND + 3]:  # coefficients are reused while D repeats
-        _gamma_coefficients(d, c, p, terms)
-        terms[ND + 3] = d
+    if d != coef[_KEY]:  # coefficients are reused while D repeats
+        _gamma_coefficients(d, coef[_CO:_CO + ND], coef[_PO:_PO + ND + 3],
+                            coef[_TO:_TO + ND + 4])
+        coef[_KEY] = d
     # u(z) = u0 + b z + cq z^2 on [0, d]
-    cq = 2.0 * (u1 - 2.0 * um + u0) / (d * d)
-    du1 = (u1 - u0) / d + cq * d  # u'(d)
+    id_ = 1.0 / d
+    cq = 2.0 * (u1 - 2.0 * um + u0) * (id_ * id_)
+    du1 = (u1 - u0) * id_ + cq * d  # u'(d)
+    # out of place, one diagonal at a time: each compartment sums its terms in the
+    # same order as a row-by-row loop would, and the diagonals vectorise
+    for i in range(ND):
+        w[i] = (u1 * coef[_PO + i + 1] - du1 * (i + 1) * coef[_PO + i + 2]
+                + cq * (i + 1) * (i + 2) * coef[_PO + i + 3])
+    for mm in range(ND):
+        cm = coef[_CO + mm]
+        for i in range(mm, ND):
+            w[i] += cm * y[i - mm]
     before = 0.0
     after = 0.0
-    # in place from the far end: new y[i] needs only old y[0..i]
-    for i in range(ND - 1, -1, -1):
+    for i in range(ND):
         before += y[i]
-        acc = u1 * p[i + 1] - du1 * (i + 1) * p[i + 2] + cq * (i + 1) * (i + 2) * p[i + 3]
-        for m in range(i + 1):
-            acc += c[m] * y[i - m]
-        y[i] = acc
-        after += acc
+        after += w[i]
+        y[i] = w[i]
     return ds * (u0 + 4.0 * um + u1) / 6.0 - vm * (after - before)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _reverse(y):
     """Flip the chain's orientation at a change of flow direction."""
     for i in range(ND // 2):
@@ -151,110 +202,124 @@ def _reverse(y):
         y[ND - 1 - i] = t
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
-def _core_step(m, b, v0, v1, gain, h, wb, qj, qk, ivstar, qt, qs, lam, r, dd, rb, eb):
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _core_step(m, b, wk, bk, h, wb, iqt, qs, lam):
     """Implicit trapezoidal step of the alveolar and body compartments.
 
-    ``m`` (alveolar amounts, L) and ``b`` (body amounts, L) are updated in place.
-    ``gain[j]`` is the tracer inflow to compartment j over the step (inspiration)
-    [L]. Where ``v1 < v0`` the compartment is emptying and loses
-    ``dV ((1 - wb) F0 + wb F1)``: Simpson's rule in volume with the mid-volume
-    concentration interpolated in time, ``wb = (1 + 4 theta) / 6`` where
-    ``theta`` is the time fraction at which half of ``dV`` has left.
-    ``ivstar`` holds ``1 / V*_k``. ``eb`` caches the body coefficients for the
-    step length stored in ``eb[nk]``. Returns the tracer amount that left the
-    alveoli through the airway [L].
+    ``m`` (alveolar amounts, L) and ``b`` (body amounts, L) are updated in
+    place. ``wk`` (``_NWK``, N) holds per compartment ``1 / V_j`` at the
+    step's ends [1/L] (rows ``_IV0``, ``_IV1``), the volume change
+    ``V_j(t1) - V_j(t0)`` [L] (``_DV``), the tracer inflow over the step
+    (inspiration) [L] (``_GAIN``), the capillary flows [L/s] (``_QJ``) and
+    scratch. ``bk`` (``_NBK``, K + 1) holds the body flows [L/s] (``_QK``),
+    ``1 / V*_k`` (``_IVS``) and scratch. Where ``dv < 0`` the compartment is
+    emptying and loses ``|dv| ((1 - wb) F0 + wb F1)``: Simpson's rule in
+    volume with the mid-volume concentration interpolated in time,
+    ``wb = (1 + 4 theta) / 6`` where ``theta`` is the time fraction at which
+    half of ``|dv|`` has left. ``iqt`` is ``1 / Q_T``. The coefficients that
+    depend on the step length ``h`` only are cached for the ``h`` stored in
+    ``bk[_EB, K]``. Returns the tracer amount that left the alveoli through
+    the airway [L].
     """
     n = m.shape[0]
     nk = b.shape[0]
     hh = 0.5 * h
-    iqt = 1.0 / qt
-    if eb[nk] != h:
+    if bk[_EB, nk] != h:
         for k in range(nk):
-            eb[k] = 1.0 / (1.0 + hh * qk[k] * ivstar[k])
-        eb[nk] = h
+            bk[_EB, k] = 1.0 / (1.0 + hh * bk[_QK, k] * bk[_IVS, k])
+        for j in range(n):
+            wk[_EJ0, j] = wk[_QJ, j] * lam  # capillary clearance [L/s]
+            wk[_EJ1, j] = hh * wk[_QJ, j]
+            wk[_EJ2, j] = hh * lam * wk[_QJ, j]
+        bk[_EB, nk] = h
     # explicit half at the start of the step
     cv0 = 0.0
     for k in range(nk):
-        cv0 += qk[k] * b[k] * ivstar[k]
+        cv0 += bk[_QK, k] * b[k] * bk[_IVS, k]
     cv0 *= iqt
     ca0 = qs * cv0
     alpha = 0.0
     beta = qs
+    wa = 1.0 - wb
     for j in range(n):
-        f0 = m[j] / v0[j]
-        iv1 = 1.0 / v1[j]
-        ca0 += qj[j] * lam * f0
-        dout = v0[j] - v1[j]
-        if dout < 0.0:
-            dout = 0.0
-        rj = m[j] + gain[j] - (1.0 - wb) * dout * f0 + hh * qj[j] * (cv0 - lam * f0)
-        idj = 1.0 / (1.0 + (wb * dout + hh * lam * qj[j]) * iv1)
-        r[j] = rj
-        dd[j] = idj
-        w = qj[j] * lam * idj * iv1
+        f0 = m[j] * wk[_IV0, j]
+        ca0 += wk[_EJ0, j] * f0
+        dvj = wk[_DV, j]
+        dout = -dvj if dvj < 0.0 else 0.0
+        rj = m[j] + wk[_GAIN, j] - wa * dout * f0 + wk[_EJ1, j] * (cv0 - lam * f0)
+        idj = 1.0 / (1.0 + (wb * dout + wk[_EJ2, j]) * wk[_IV1, j])
+        wk[_R, j] = rj
+        wk[_DD, j] = idj
+        w = wk[_EJ0, j] * idj * wk[_IV1, j]
         alpha += w * rj
-        beta += w * hh * qj[j]
+        beta += w * wk[_EJ1, j]
     ca0 *= iqt
     alpha *= iqt
     beta *= iqt
     g0 = 0.0
     delta = 0.0
     for k in range(nk):
-        rk = b[k] + hh * qk[k] * (ca0 - b[k] * ivstar[k])
-        rb[k] = rk
-        w = qk[k] * eb[k] * ivstar[k]
+        rk = b[k] + hh * bk[_QK, k] * (ca0 - b[k] * bk[_IVS, k])
+        bk[_RB, k] = rk
+        w = bk[_QK, k] * bk[_EB, k] * bk[_IVS, k]
         g0 += w * rk
-        delta += w * hh * qk[k]
+        delta += w * hh * bk[_QK, k]
     g0 *= iqt
     delta *= iqt
-    cv1 = (g0 + delta * alpha) / (1.0 - delta * beta)
+    # the denominator depends on the coefficients only: off the state's critical path
+    cv1 = (g0 + delta * alpha) * (1.0 / (1.0 - delta * beta))
     ca1 = alpha + beta * cv1
     out = 0.0
     for j in range(n):
-        dout = v0[j] - v1[j]
-        m1 = (r[j] + hh * qj[j] * cv1) * dd[j]
-        if dout > 0.0:
-            out += dout * ((1.0 - wb) * m[j] / v0[j] + wb * m1 / v1[j])
+        m1 = (wk[_R, j] + wk[_EJ1, j] * cv1) * wk[_DD, j]
+        dvj = wk[_DV, j]
+        if dvj < 0.0:
+            out -= dvj * (wa * m[j] * wk[_IV0, j] + wb * m1 * wk[_IV1, j])
         m[j] = m1
     for k in range(nk):
-        b[k] = (rb[k] + hh * qk[k] * ca1) * eb[k]
+        b[k] = (bk[_RB, k] + hh * bk[_QK, k] * ca1) * bk[_EB, k]
     return out
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
-def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, qj, qk, ivstar, qt, qs, lam,
-                c, p, tmp, terms, gain, r, dd, rb, eb, cons):
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, wk, bk, iqt, qs, lam, coef,
+                w, cons):
     """One step of the whole model inside one phase; accumulates mouth fluxes.
 
     ``ds > 0`` with ``v1 > v0`` is inspiration of ``ds`` litres at inspired
     concentration ``fi0``, ``fim``, ``fi1`` after 0, ds/2, ds litres; ``ds > 0``
     with ``v1 < v0`` is expiration, half of ``ds`` having left at the time
-    fraction ``theta`` of the step. ``cons[0]`` gathers tracer inspired,
+    fraction ``theta`` of the step. ``wk``, ``bk`` are the blocks of
+    :func:`_core_step` (its volume rows are filled here), ``coef`` and ``w``
+    those of :func:`_chain_step`. ``cons[0]`` gathers tracer inspired,
     ``cons[1]`` tracer expired [L]; ``cons[4:7]`` keep the step's expiratory
     chain input.
     """
     n = m.shape[0]
     inspiring = False
     for j in range(n):
-        gain[j] = 0.0
+        wk[_GAIN, j] = 0.0
+        wk[_IV0, j] = 1.0 / v0[j]
+        wk[_IV1, j] = 1.0 / v1[j]
+        wk[_DV, j] = v1[j] - v0[j]
         if v1[j] > v0[j]:
             inspiring = True
     if ds > 0.0 and inspiring:
-        through = _chain_step(y, ds, vm, fi0, fim, fi1, c, p, terms)
+        through = _chain_step(y, ds, vm, fi0, fim, fi1, coef, w)
         cons[0] += ds * (fi0 + 4.0 * fim + fi1) / 6.0
         tot = 0.0
         for j in range(n):
-            tot += v1[j] - v0[j]
+            tot += wk[_DV, j]
+        itot = 1.0 / tot
         for j in range(n):
-            gain[j] = through * (v1[j] - v0[j]) / tot
-        _core_step(m, b, v0, v1, gain, h, 0.5, qj, qk, ivstar, qt, qs, lam, r, dd, rb, eb)
+            wk[_GAIN, j] = through * wk[_DV, j] * itot
+        _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
     elif ds > 0.0:
         wb = (1.0 + 4.0 * theta) / 6.0
         f0 = 0.0
         for j in range(n):
-            f0 += (v0[j] - v1[j]) * m[j] / v0[j]
-        out = _core_step(m, b, v0, v1, gain, h, wb, qj, qk, ivstar, qt, qs, lam, r, dd, rb, eb)
+            f0 -= wk[_DV, j] * m[j] * wk[_IV0, j]
+        out = _core_step(m, b, wk, bk, h, wb, iqt, qs, lam)
         # chain input quadratic in volume: u0, u1 the mixtures at the step ends, the
         # middle value interpolated in time; its integral is exactly what left
         u0 = f0 / ds
@@ -263,30 +328,34 @@ def _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, h, vm, qj, qk, ivstar
         cons[4] = u0  # kept for evaluating samples inside the step
         cons[5] = um
         cons[6] = u1
-        cons[1] += _chain_step(y, ds, vm, u0, um, u1, c, p, terms)
+        cons[1] += _chain_step(y, ds, vm, u0, um, u1, coef, w)
     else:
-        _core_step(m, b, v0, v0, gain, h, 0.5, qj, qk, ivstar, qt, qs, lam, r, dd, rb, eb)
+        for j in range(n):
+            wk[_DV, j] = 0.0
+            wk[_IV1, j] = wk[_IV0, j]
+        _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
-def _record_truth(n, m, b, v, qj, qk, vstar, qt, qs, lam, truth_fa, truth_blood):
-    nc = m.shape[0]
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _record_truth(n, fa, b, qj, qk, ivstar, iqt, qs, lam, truth_fa, truth_blood):
+    """Write sample ``n`` of the truth from alveolar concentrations ``fa`` and amounts ``b``."""
+    nc = fa.shape[0]
     nk = b.shape[0]
     cv = 0.0
     for k in range(nk):
-        cv += qk[k] * b[k] / vstar[k]
-        truth_blood[n, 2 + k] = b[k] / vstar[k]
-    cv /= qt
+        ck = b[k] * ivstar[k]
+        cv += qk[k] * ck
+        truth_blood[n, 2 + k] = ck
+    cv *= iqt
     ca = qs * cv
     for j in range(nc):
-        fa = m[j] / v[j]
-        truth_fa[n, j] = fa
-        ca += qj[j] * lam * fa
-    truth_blood[n, 0] = ca / qt
+        truth_fa[n, j] = fa[j]
+        ca += qj[j] * lam * fa[j]
+    truth_blood[n, 0] = ca * iqt
     truth_blood[n, 1] = cv
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _content(y, m, b, vm):
     tot = 0.0
     for i in range(y.shape[0]):
@@ -298,7 +367,7 @@ def _content(y, m, b, vm):
     return tot
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _initial_state(y, m, b, vbar, vstar, fbar, lam, washin):
     f = 0.0 if washin else fbar
     for i in range(y.shape[0]):
@@ -309,7 +378,7 @@ def _initial_state(y, m, b, vbar, vstar, fbar, lam, washin):
         b[k] = lam * f * vstar[k]
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _snap(t, fs):
     """A switch within 1e-9 s of a sample time is put on it.
 
@@ -321,14 +390,18 @@ def _snap(t, fs):
     return ts if abs(t - ts) < 1e-9 else t
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _mouth_in_expiration(y0, z, uz, duz, cq):
     """Mouth concentration after ``z`` turnovers of expiration, in closed form.
 
     ``y0`` is the chain at the start of the step in expiration order (index 0
     at the alveolar end, the mouth last); the input is quadratic in turnovers
     with value ``uz``, slope ``duz`` and curvature ``2 cq`` at ``z``. This is
-    the mouth row of :func:`_chain_step`'s exact solution.
+    the mouth row of :func:`_chain_step`'s exact solution. For ``z <= 2`` the
+    tails ``P(n, z)`` are summed as series (relative accuracy), so that a
+    large slope or curvature (a step that moves almost no gas while the
+    alveolar mixture still changes) multiplies nothing but round-off of its
+    own size; beyond, as complements (absolute round-off ~1e-16).
     """
     term = math.exp(-z)
     acc = 0.0
@@ -340,48 +413,252 @@ def _mouth_in_expiration(y0, z, uz, duz, cq):
         term = term * z * _INV[mm]
     t10 = term
     t11 = t10 * z * _INV[ND]
-    # P(10, z) as a complement: its absolute round-off (~1e-16) is far below what
-    # a recorded concentration needs, and no series loop is needed per sample
-    p10 = 1.0 - cum
-    p11 = p10 - t10
-    p12 = p11 - t11
+    if z <= 2.0:
+        term = t11 * z * _INV[ND + 1]
+        p12 = 0.0
+        k = ND + 2
+        while k < ND + 2 + _TAIL and term > 1e-300:
+            p12 += term
+            term = term * z * _INV[k]
+            k += 1
+        p11 = p12 + t11
+        p10 = p11 + t10
+    else:
+        p10 = 1.0 - cum
+        p11 = p10 - t10
+        p12 = p11 - t11
     return acc + uz * p10 - duz * ND * p11 + cq * ND * (ND + 1) * p12
 
 
-@njit(cache=True, error_model="numpy")
-def _scratch(n, nk):
-    """Scratch arrays of one run: gamma weights and tails, solver rows, caches."""
-    c = np.empty(ND)
-    p = np.empty(ND + 3)
-    tmp = np.empty(ND)
-    terms = np.empty(ND + 4)
-    terms[ND + 3] = -1.0  # cached D of the gamma coefficients (none yet)
-    gain = np.empty(n)
-    r = np.empty(n)
-    dd = np.empty(n)
-    rb = np.empty(nk)
-    eb = np.empty(nk + 1)
-    eb[nk] = -1.0  # cached step length of the body coefficients (none yet)
-    return c, p, tmp, terms, gain, r, dd, rb, eb
+_NPOLY = 12  # degree + 1 of the expiratory mouth polynomial (see _mouth_polynomial)
+# the polynomial form is used while its quadratic part stays below this [fraction]
+# over the step, so that its cancellation costs at most ~1e-16 absolute
+_POLY_SAFE = 1.0
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+def _mouth_basis() -> np.ndarray:
+    """Rows Y, U, B, C: ``P``'s coefficient k is ``Y_k y0[ND-1-k] + U_k u0 + B_k bq + C_k cq``.
+
+    From ``P = A - u S_10 + ND u' S_11 - ND (ND + 1) cq S_12`` with
+    ``S_n = sum_{m<n} z^m / m!``, ``u = u0 + bq z + cq z^2``, ``u' = bq + 2 cq z``.
+    """
+    e = np.array([1.0 / math.factorial(k) for k in range(_NPOLY)])
+    basis = np.zeros((4, _NPOLY))
+    for k in range(_NPOLY):
+        s0 = e[k] if k < ND else 0.0  # S_10
+        s1 = e[k - 1] if 1 <= k <= ND else 0.0  # z S_10
+        s2 = e[k - 2] if 2 <= k <= ND + 1 else 0.0  # z^2 S_10
+        t0 = e[k] if k <= ND else 0.0  # S_11
+        t1 = e[k - 1] if 1 <= k <= ND + 1 else 0.0  # z S_11
+        basis[0, k] = e[k] if k < ND else 0.0
+        basis[1, k] = -s0
+        basis[2, k] = -s1 + ND * t0
+        basis[3, k] = -s2 + 2.0 * ND * t1 - ND * (ND + 1) * e[k]
+    return basis
+
+
+_MBASIS = _mouth_basis()
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _mouth_polynomial(y0, u0, bq, cq, a):
+    """Coefficients of :func:`_mouth_in_expiration` as ``K(z) + e^-z P(z)``.
+
+    With the chain at the step start ``y0`` (expiration order) and the input
+    ``u(z) = u0 + bq z + cq z^2``, the mouth concentration after ``z``
+    turnovers is ``K(z) + e^-z P(z)``: ``K`` is the quadratic
+    ``u - 10 u' + 110 cq`` (``a[12:15]``, constant term first) and ``P`` the
+    polynomial of degree 11 in ``a[0:12]`` (see :func:`_mouth_basis`).
+    Evaluating it per sample costs one exponential and a few multiply-adds
+    instead of a ten-term series. ``K`` and ``e^-z P`` cancel to the result,
+    so the form is accurate to ~1e-16 times the size of ``K`` over the step:
+    the caller keeps to the series where that is not small (``_POLY_SAFE``).
+    """
+    for k in range(_NPOLY):
+        yk = y0[ND - 1 - k] if k < ND else 0.0
+        a[k] = (_MBASIS[0, k] * yk + _MBASIS[1, k] * u0) + (_MBASIS[2, k] * bq
+                                                             + _MBASIS[3, k] * cq)
+    a[_NPOLY] = u0 - ND * bq + ND * (ND + 1) * cq
+    a[_NPOLY + 1] = bq - 2.0 * ND * cq
+    a[_NPOLY + 2] = cq
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _mouth_poly_ok(a, dz):
+    """Whether :func:`_mouth_eval` is accurate over a step of ``dz`` turnovers.
+
+    ``K`` and ``e^-z P`` cancel to the result: while ``|K|`` stays below
+    ``_POLY_SAFE`` on ``[0, dz]`` the cancellation costs ~1e-16 absolute.
+    """
+    size = abs(a[_NPOLY]) + (abs(a[_NPOLY + 1]) + abs(a[_NPOLY + 2]) * dz) * dz
+    return size <= _POLY_SAFE
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _mouth_eval(a, z, e):
+    """``K(z) + e P(z)`` of :func:`_mouth_polynomial`, ``e = exp(-z)`` (Estrin's scheme)."""
+    z2 = z * z
+    z4 = z2 * z2
+    z8 = z4 * z4
+    q0 = (a[0] + a[1] * z) + (a[2] + a[3] * z) * z2
+    q1 = (a[4] + a[5] * z) + (a[6] + a[7] * z) * z2
+    q2 = (a[8] + a[9] * z) + (a[10] + a[11] * z) * z2
+    poly = q0 + q1 * z4 + q2 * z8
+    return (a[12] + (a[13] + a[14] * z) * z) + e * poly
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA)
+def _blocks(qj, qk, vstar):
+    """The packed blocks of :func:`_core_step` for one run, caches empty."""
+    n = qj.shape[0]
+    nk = qk.shape[0]
+    wk = np.zeros((_NWK, n))
+    bk = np.zeros((_NBK, nk + 1))
+    for j in range(n):
+        wk[_QJ, j] = qj[j]
+    for k in range(nk):
+        bk[_QK, k] = qk[k]
+        bk[_IVS, k] = 1.0 / vstar[k]
+    bk[_EB, nk] = -1.0  # cached step length of the body coefficients (none yet)
+    return wk, bk
+
+
+_QCAP = 4096  # steps per phase whose coefficients are tabulated (longer phases: per step)
+_RESEED = 64  # inspired-sine points between direct evaluations within a phase
+_SAME_PHASE = 1e-10  # [s] phases whose lengths agree this closely share their step tables
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def inspired_points(pa, length, nmac, omega, fbar, famp, out):
+    """Inspired concentration at the quarter-step points of one inspiration.
+
+    ``out[k] = fbar + famp sin(omega (pa + k length / (2 nmac)))`` for
+    k = 0..2 nmac (step ends and midpoints), by rotating ``(sin, cos)``
+    through the constant half-step angle. The rotation is seeded with a
+    direct evaluation at ``pa`` (every breath) and again every ``_RESEED``
+    points, so its error, about ``k`` ulps after ``k`` rotations, stays
+    below ~1e-14 of ``famp`` however long the run.
+
+    Parameters
+    ----------
+    pa : float, [s]
+        Start of the inspiration.
+    length : float, [s]
+        Its duration.
+    nmac : int
+        Number of equal steps.
+    omega : float, [rad/s]
+        Angular frequency of the forcing.
+    fbar, famp : float, [fraction]
+        Mean and amplitude of the inspired sine.
+    out : array (>= 2 nmac + 1,)
+        Filled with the concentrations [fraction].
+    """
+    half = length / (2 * nmac)
+    rc = math.cos(omega * half)
+    rs = math.sin(omega * half)
+    sn = 0.0
+    cs = 1.0
+    for k in range(2 * nmac + 1):
+        if k % _RESEED == 0:
+            arg = omega * (pa + k * half)
+            sn = math.sin(arg)
+            cs = math.cos(arg)
+        else:
+            sn, cs = sn * rc + cs * rs, cs * rc - sn * rs
+        out[k] = fbar + famp * sn
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _grid_row(insp, length, nmac, q, ti, gamma, row):
+    """Time coefficients of step ``q`` of a phase (see :func:`_breathing_loop`).
+
+    ``row``: end offset ``x_q`` [s]; inspiration: tidal fraction in at
+    ``x_q`` and its increment over the step, theta 0.5, wb 0.5; expiration:
+    ``exp(-gamma x_q)``, its decrement over the step, ``theta`` (time
+    fraction at which half the step's volume has left) and
+    ``wb = (1 + 4 theta) / 6``; last ``1 / wb``.
+    """
+    x0 = length * q / nmac
+    x1 = length if q == nmac - 1 else length * (q + 1) / nmac
+    row[0] = x1
+    if insp:
+        f0 = x0 / ti
+        f1 = x1 / ti
+        row[1] = f1
+        row[2] = f1 - f0
+        row[3] = 0.5
+        row[4] = 0.5
+    else:
+        d0 = math.exp(-gamma * x0)
+        d1 = math.exp(-gamma * x1)
+        row[1] = d1
+        row[2] = d0 - d1
+        theta = 0.5
+        if x1 > x0:
+            # the excess volume decays as exp(-gamma t): half of this step's volume
+            # has left when the decay factor is the mean of its ends
+            theta = (-math.log(0.5 * (d0 + d1)) / gamma - x0) / (x1 - x0)
+        row[3] = theta
+        row[4] = (1.0 + 4.0 * theta) / 6.0
+    row[5] = 1.0 / row[4]
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _samples_before(t1, fs, start, ns, last):
+    """One past the last sample ``k >= start`` with ``k / fs < t1``.
+
+    With ``last``, samples up to ``t1 + 1e-9`` count too (the run's final
+    sample at its end). The guess ``ceil(t1 fs)`` is corrected by the exact
+    comparisons, so the split is the one a sample-by-sample test gives.
+    """
+    k = int(math.ceil(t1 * fs)) if t1 * fs < ns else ns
+    if k < start:
+        k = start
+    while k > start and (k - 1) / fs >= t1:
+        k -= 1
+    while k < ns and k / fs < t1:
+        k += 1
+    if last:
+        while k < ns and k / fs <= t1 + 1e-9:
+            k += 1
+    return k
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft, qj, qk, vstar,
                     vt_breath, fs, max_step, washin, out_t, out_f, out_flow, out_vol, truth_fa,
                     truth_blood, cons,
-                    y, y0, m, b, m0, b0, c, p, tmp, terms, gain, r, dd, rb, eb, ivs, v0, v1,
-                    vstart, vi, vprev):
-    """The time loop of :func:`simulate_breathing` (no allocation, no reference counting)."""
+                    y, y0, m, b, m0, b0, wk, bk, v0, v1, ex, vstart, vi, fa_s, b_s, grid, gkey,
+                    coefs, fipts, apoly, w, sbuf):
+    """The time loop of :func:`simulate_breathing` (no allocation, no reference counting).
+
+    Per phase kind (0 inspiration, 1 expiration) ``grid`` holds the step
+    table of :func:`_grid_row`, valid for the ``(nmac, length)`` in ``gkey``,
+    and ``coefs`` the gamma coefficients per step index, each for the ``D``
+    it holds (row ``cap`` of both is the per-step slot of phases longer than
+    the table). ``wk``, ``bk`` are the blocks of :func:`_core_step`.
+    """
     n = vbar.shape[0]
     nk = qk.shape[0]
     ns = out_f.shape[0]
+    cap = grid.shape[1] - 1
     rec_truth = truth_fa.shape[0] == ns
     duration = (ns - 1) / fs
+    iv0 = wk[_IV0]
+    iv1 = wk[_IV1]
+    dv = wk[_DV]
+    gain = wk[_GAIN]
+    ivs = bk[_IVS]
+    iqt = 1.0 / qt
+    ivm = 1.0 / vm
+    iti = 1.0 / ti
     _initial_state(y, m, b, vbar, vstar, fbar, lam, washin)
     vabar = 0.0
     for j in range(n):
         vstart[j] = vbar[j]
         v0[j] = vbar[j]
+        iv0[j] = 1.0 / vbar[j]
         vabar += vbar[j]
     cons[0] = 0.0
     cons[1] = 0.0
@@ -394,6 +671,7 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
     along_inspiration = True  # y is ordered mouth first (see _chain_step)
     while sample < ns:
         vt = vt_breath[breath]
+        flow_in = vt / ti
         for phase in range(2):
             insp = phase == 0
             pa = _snap(breath * tb if insp else breath * tb + ti, fs)
@@ -410,119 +688,186 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
             if insp != along_inspiration:
                 _reverse(y)
                 along_inspiration = insp
-            nmac = int(math.ceil((pb - pa) / max_step - 1e-9))
+            length = pb - pa
+            nmac = int(math.ceil(length / max_step - 1e-9))
             if nmac < 1:
                 nmac = 1
-            t0 = pa
-            decay0 = 1.0
-            cq = 0.0
-            bq = 0.0
+            # step tables: every breath repeats the same steps, so they are built
+            # once per phase kind (again only when the phase length changes)
+            tab = nmac <= cap
+            if tab and not (gkey[phase, 0] == nmac
+                            and abs(gkey[phase, 1] - length) <= _SAME_PHASE):
+                for q in range(nmac):
+                    _grid_row(insp, length, nmac, q, ti, gamma, grid[phase, q])
+                gkey[phase, 0] = nmac
+                gkey[phase, 1] = length
+            h = (gkey[phase, 1] if tab else length) / nmac
+            sv_start = 0.0
+            xs = 0.0
+            for j in range(n):
+                sv_start += vstart[j]
+                ex[j] = vstart[j] - vbar[j]
+                xs += ex[j]
+            exs = sv_start - vabar
+            if insp and length > 0.0:
+                inspired_points(pa, length, nmac, omega, fbar, famp, fipts)
+            if not insp:
+                for j in range(n):
+                    gain[j] = 0.0
             first = True
             sn = 0.0
             cs = 1.0
             dec = 1.0
-            sv_start = 0.0
-            for j in range(n):
-                sv_start += vstart[j]
+            dprev = 1.0  # expiration: decay factor at the step's start
+            t0 = pa
             for q in range(nmac):
-                t1 = pb if q == nmac - 1 else pa + (pb - pa) * (q + 1) / nmac
-                ds = 0.0
-                theta = 0.5
+                row = grid[phase, q] if tab else grid[phase, cap]
+                if not tab:
+                    _grid_row(insp, length, nmac, q, ti, gamma, row)
+                t1 = pb if q == nmac - 1 else pa + row[0]
+                slot = q if tab else cap
+                sv0 = 0.0
+                for j in range(n):
+                    sv0 += v0[j]
                 if insp:
-                    frac1 = (t1 - pa) / ti
+                    ds = vt * row[2]
                     for j in range(n):
-                        v1[j] = vstart[j] + ft[j] * vt * frac1
-                        ds += v1[j] - v0[j]
-                    # constant flow: half the volume is in at the middle of the step
-                    fi0 = fbar + famp * math.sin(omega * t0)
-                    fim = fbar + famp * math.sin(omega * 0.5 * (t0 + t1))
-                    fi1 = fbar + famp * math.sin(omega * t1)
+                        v1[j] = vstart[j] + ft[j] * vt * row[1]
+                        dv[j] = ft[j] * vt * row[2]
+                        iv1[j] = 1.0 / v1[j]
                 else:
-                    decay = math.exp(-gamma * (t1 - pa))
+                    ds = xs * row[2]
                     for j in range(n):
-                        v1[j] = vbar[j] + (vstart[j] - vbar[j]) * decay
-                        ds += v0[j] - v1[j]
-                    # the excess volume decays as exp(-gamma t): half of this step's
-                    # volume has left when the decay factor is the mean of its ends
-                    if t1 > t0:
-                        tm = pa - math.log(0.5 * (decay0 + decay)) / gamma
-                        theta = (tm - t0) / (t1 - t0)
-                    decay0 = decay
-                    fi0 = 0.0
-                    fim = 0.0
-                    fi1 = 0.0
-                if not insp:
+                        v1[j] = vbar[j] + ex[j] * row[1]
+                        dv[j] = -ex[j] * row[2]
+                        iv1[j] = 1.0 / v1[j]
                     for i in range(ND):
                         y0[i] = y[i]
                 if rec_truth:
                     for j in range(n):
-                        m0[j] = m[j]
-                        vprev[j] = v0[j]
+                        m0[j] = m[j] * iv0[j]  # concentration at the step start
                     for k in range(nk):
                         b0[k] = b[k]
-                sv0 = 0.0
-                for j in range(n):
-                    sv0 += v0[j]
-                _phase_step(y, m, b, v0, v1, ds, fi0, fim, fi1, theta, t1 - t0, vm, qj, qk, ivs,
-                            qt, qs,
-                            lam, c, p, tmp, terms, gain, r, dd, rb, eb, cons)
+                # gamma coefficients of this step index, kept while its D repeats
+                coef = coefs[phase, slot]
+                u0 = 0.0
+                um = 0.0
+                u1 = 0.0
+                if ds > 0.0 and insp:
+                    fi0 = fipts[2 * q]
+                    fim = fipts[2 * q + 1]
+                    fi1 = fipts[2 * q + 2]
+                    through = _chain_step(y, ds, vm, fi0, fim, fi1, coef, w)
+                    cons[0] += ds * (fi0 + 4.0 * fim + fi1) / 6.0
+                    for j in range(n):
+                        gain[j] = through * ft[j]
+                    _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
+                elif ds > 0.0:
+                    wb = row[4]
+                    f0 = 0.0
+                    for j in range(n):
+                        f0 -= dv[j] * m[j] * iv0[j]
+                    out = _core_step(m, b, wk, bk, h, wb, iqt, qs, lam)
+                    # chain input quadratic in volume: u0, u1 the mixtures at the step
+                    # ends, the middle value interpolated in time; its integral is
+                    # exactly what left
+                    ids = 1.0 / ds
+                    u0 = f0 * ids
+                    u1 = (out * ids - (1.0 - wb) * u0) * row[5]
+                    um = (1.0 - row[3]) * u0 + row[3] * u1
+                    cons[1] += _chain_step(y, ds, vm, u0, um, u1, coef, w)
+                else:
+                    for j in range(n):
+                        gain[j] = 0.0
+                        dv[j] = 0.0
+                        iv1[j] = iv0[j]
+                    _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
+                use_poly = False
                 if ds > 0.0 and not insp:
-                    dz = ds / vm
-                    cq = 2.0 * (cons[6] - 2.0 * cons[5] + cons[4]) / (dz * dz)
-                    bq = (cons[6] - cons[4]) / dz - cq * dz
+                    dz = ds * ivm
+                    idz = 1.0 / dz  # depends on the volumes only
+                    cq = 2.0 * (u1 - 2.0 * um + u0) * (idz * idz)
+                    bq = (u1 - u0) * idz - cq * dz
+                    _mouth_polynomial(y0, u0, bq, cq, apoly)
+                    # K and e^-z P cancel where the input's slope or curvature per
+                    # turnover is large (little volume moving, late in a long
+                    # expiration): there the series keeps its accuracy
+                    use_poly = _mouth_poly_ok(apoly, dz)
                 # samples in [t0, t1) (and the very last sample at the end of the run)
                 last = q == nmac - 1 and ends_here
-                while sample < ns:
-                    ts = sample / fs
-                    if ts >= t1 and not (last and ts <= t1 + 1e-9):
-                        break
-                    if first:
-                        # sin(omega t) and exp(-gamma (t - pa)) advance by constant
-                        # factors from sample to sample within a phase
-                        first = False
-                        sn = math.sin(omega * ts)
-                        cs = math.cos(omega * ts)
-                        dec = math.exp(-gamma * (ts - pa))
-                    else:
-                        sn, cs = sn * rot_c + cs * rot_s, cs * rot_c - sn * rot_s
-                        dec *= dec_step
-                    if insp:
-                        vol = sv_start + vt * ((ts - pa) / ti)
-                        out_flow[sample] = vt / ti
-                        out_f[sample] = fbar + famp * sn
-                    else:
-                        vol = vabar + (sv_start - vabar) * dec
-                        out_flow[sample] = -gamma * (vol - vabar)
-                        if ds > 0.0:
-                            z = (sv0 - vol) / vm
-                            out_f[sample] = _mouth_in_expiration(
-                                y0, z, cons[4] + (bq + cq * z) * z, bq + 2.0 * cq * z, cq)
+                s_end = _samples_before(t1, fs, sample, ns, last)
+                if insp:
+                    for s in range(sample, s_end):
+                        ts = s / fs
+                        out_t[s] = ts
+                        # sin(omega t) advances by a constant rotation from sample to
+                        # sample, seeded at the phase's first sample
+                        if first:
+                            first = False
+                            sn = math.sin(omega * ts)
+                            cs = math.cos(omega * ts)
                         else:
-                            out_f[sample] = y0[ND - 1]
-                    out_vol[sample] = vol - vabar
-                    out_t[sample] = ts
-                    if rec_truth:
+                            sn, cs = sn * rot_c + cs * rot_s, cs * rot_c - sn * rot_s
+                        out_flow[s] = flow_in
+                        out_f[s] = fbar + famp * sn
+                        out_vol[s] = exs + flow_in * (ts - pa)
+                else:
+                    # three passes: the recurrences, the exponentials, then the mouth
+                    # polynomial (a loop without calls, which vectorises)
+                    for s in range(sample, s_end):
+                        ts = s / fs
+                        out_t[s] = ts
+                        if first:
+                            first = False
+                            dec = math.exp(-gamma * (ts - pa))
+                        else:
+                            dec *= dec_step
+                        xv = exs * dec  # volume above relaxed
+                        out_flow[s] = -gamma * xv
+                        out_vol[s] = xv
+                        sbuf[0, s - sample] = dec
+                        # turnovers since the step start, from the same decay factors
+                        # as the step's volume (no cancellation of whole volumes)
+                        sbuf[1, s - sample] = xs * (dprev - dec) * ivm
+                    cnt = s_end - sample
+                    if ds > 0.0 and use_poly:
+                        for k in range(cnt):
+                            sbuf[2, k] = math.exp(-sbuf[1, k])
+                        for k in range(cnt):
+                            out_f[sample + k] = _mouth_eval(apoly, sbuf[1, k], sbuf[2, k])
+                    elif ds > 0.0:
+                        for k in range(cnt):
+                            z = sbuf[1, k]
+                            out_f[sample + k] = _mouth_in_expiration(
+                                y0, z, u0 + (bq + cq * z) * z, bq + 2.0 * cq * z, cq)
+                    else:
+                        for k in range(cnt):
+                            out_f[sample + k] = y0[ND - 1]
+                if rec_truth:
+                    for s in range(sample, s_end):
+                        ts = out_t[s]
                         w1 = (ts - t0) / (t1 - t0) if t1 > t0 else 0.0
                         if w1 > 1.0:
                             w1 = 1.0
                         for j in range(n):
                             if insp:
-                                vi[j] = vstart[j] + ft[j] * vt * ((ts - pa) / ti)
+                                vi[j] = vstart[j] + ft[j] * vt * ((ts - pa) * iti)
                             else:
-                                vi[j] = vbar[j] + (vstart[j] - vbar[j]) * dec
+                                vi[j] = vbar[j] + ex[j] * sbuf[0, s - sample]
                         # concentrations (not amounts) interpolated, so a constant
                         # state reads constant whatever the volume does
                         for j in range(n):
-                            fa0 = m0[j] / vprev[j]
-                            gain[j] = (fa0 + (m[j] / v1[j] - fa0) * w1) * vi[j]
+                            fa_s[j] = m0[j] + (m[j] * iv1[j] - m0[j]) * w1
                         for k in range(nk):
-                            rb[k] = b0[k] + (b[k] - b0[k]) * w1
-                        _record_truth(sample, gain, rb, vi, qj, qk, vstar, qt, qs, lam,
-                                      truth_fa, truth_blood)
-                    sample += 1
+                            b_s[k] = b0[k] + (b[k] - b0[k]) * w1
+                        _record_truth(s, fa_s, b_s, qj, qk, ivs, iqt, qs, lam, truth_fa,
+                                      truth_blood)
+                sample = s_end
                 for j in range(n):
                     v0[j] = v1[j]
+                    iv0[j] = iv1[j]
                 t0 = t1
+                dprev = row[1]
             for j in range(n):
                 vstart[j] = v0[j]
         breath += 1
@@ -532,20 +877,20 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
     return STATUS_OK
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, nogil=True)
 def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
                        vbar, ft, qj, qk, vstar, vt_breath, fs, max_step, washin,
                        out_t, out_f, out_flow, out_vol, truth_fa, truth_blood, cons):
-    """Run the parametric breathing pattern of MODEL.md section 2.
+    """Run the parametric breathing pattern of docs/model.md §2.
 
     Each phase is cut into equal steps of at most ``max_step``; the state is
     advanced step by step (see the module notes). Samples inside a step are
     evaluated without extra steps: during inspiration the mouth reads the
     inspired sine; during expiration the mouth compartment is evaluated in
-    closed form from the chain at the step start and the step's (linear)
+    closed form from the chain at the step start and the step's (quadratic)
     input, which is the exact solution of the same step cut at the sample.
     Ground truth at samples inside a step is interpolated linearly in time
-    between the step ends (alveolar amounts and body contents).
+    between the step ends (alveolar concentrations and body contents).
 
     Parameters
     ----------
@@ -592,28 +937,39 @@ def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
     b = np.empty(nk)
     m0 = np.empty(n)
     b0 = np.empty(nk)
-    c, p, tmp, terms, gain, r, dd, rb, eb = _scratch(n, nk)
-    ivs = 1.0 / vstar
+    wk, bk = _blocks(qj, qk, vstar)
     v0 = np.empty(n)
     v1 = np.empty(n)
+    ex = np.empty(n)
     vstart = np.empty(n)  # volumes at the start of the current phase
     vi = np.empty(n)
-    vprev = np.empty(n)
+    fa_s = np.empty(n)
+    b_s = np.empty(nk)
+    # the longest phase has at most this many steps (switches move by < 1e-9 s)
+    longest = max(ti, tb - ti) + 2e-9
+    cap = min(int(math.ceil(longest / max_step)) + 1, _QCAP)
+    grid = np.empty((2, cap + 1, 6))
+    gkey = np.full((2, 2), -1.0)
+    coefs = np.empty((2, cap + 1, _NCOEF))
+    coefs[:, :, _KEY] = -1.0  # no D yet
+    fipts = np.empty(2 * (int(math.ceil((ti + 2e-9) / max_step)) + 1) + 1)
+    apoly = np.zeros(_NPOLY + 3)
     return _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft, qj, qk,
                            vstar, vt_breath, fs, max_step, washin, out_t, out_f, out_flow,
                            out_vol, truth_fa, truth_blood, cons,
-                           y, y0, m, b, m0, b0, c, p, tmp, terms, gain, r, dd, rb, eb, ivs, v0, v1,
-                           vstart, vi, vprev)
+                           y, y0, m, b, m0, b0, wk, bk, v0, v1, ex, vstart, vi, fa_s, b_s, grid,
+                           gkey, coefs, fipts, apoly, np.empty(ND),
+                           np.empty((3, int(math.ceil(max_step * fs)) + 3)))
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step, init_f,
-                 out_f, truth_fa, truth_blood, cons, y, m, b, c, p, tmp, terms, gain, r, dd, rb,
-                 eb, ivs, v0, v1):
+                 out_f, truth_fa, truth_blood, cons, y, m, b, wk, bk, coef, v0, v1, fa_s, w):
     """The time loop of :func:`simulate_driven` (no allocation, no reference counting)."""
     n = vbar.shape[0]
     ns = time.shape[0]
     rec_truth = truth_fa.shape[0] == ns
+    iqt = 1.0 / qt
     _initial_state(y, m, b, vbar, vstar, init_f, lam, False)
     for j in range(n):
         v0[j] = vbar[j]
@@ -670,8 +1026,7 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi,
                         _reverse(y)
                         along_inspiration = dstep > 0.0
                     _phase_step(y, m, b, v0, v1, abs(dstep), fi0, fim, fi1, 0.5, s1 - s0, vm,
-                                qj, qk, ivs, qt, qs, lam, c, p, tmp, terms, gain, r, dd, rb, eb,
-                                cons)
+                                wk, bk, iqt, qs, lam, coef, w, cons)
                     for j in range(n):
                         v0[j] = v1[j]
         if flow[s] > 0.0:
@@ -679,12 +1034,14 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi,
         else:
             out_f[s] = y[0] if along_inspiration else y[ND - 1]
         if rec_truth:
-            _record_truth(s, m, b, v0, qj, qk, vstar, qt, qs, lam, truth_fa, truth_blood)
+            for j in range(n):
+                fa_s[j] = m[j] / v0[j]
+            _record_truth(s, fa_s, b, qj, qk, bk[_IVS], iqt, qs, lam, truth_fa, truth_blood)
     cons[3] = _content(y, m, b, vm)
     return STATUS_OK
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=_FMA)
 def simulate_driven(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step,
                     init_f, out_f, truth_fa, truth_blood, cons):
     """Drive the model with a sampled mouth flow and inspired concentration.
@@ -704,10 +1061,12 @@ def simulate_driven(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, 
     y = np.empty(ND)
     m = np.empty(n)
     b = np.empty(nk)
-    c, p, tmp, terms, gain, r, dd, rb, eb = _scratch(n, nk)
-    ivs = 1.0 / vstar
+    wk, bk = _blocks(qj, qk, vstar)
+    coef = np.empty(_NCOEF)
+    coef[_KEY] = -1.0  # no D yet
     v0 = np.empty(n)
     v1 = np.empty(n)
+    fa_s = np.empty(n)
     return _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step,
-                        init_f, out_f, truth_fa, truth_blood, cons, y, m, b, c, p, tmp, terms,
-                        gain, r, dd, rb, eb, ivs, v0, v1)
+                        init_f, out_f, truth_fa, truth_blood, cons, y, m, b, wk, bk, coef, v0, v1,
+                        fa_s, np.empty(ND))
