@@ -82,7 +82,6 @@ MAX_COMPLEXITY = 20
 KNOWN_COMPLEX: dict[str, int] = {
     "analysis/api.py:_classic": 26,
     "analysis/conditioning.py:estimate_analyser": 24,
-    "analysis/model_fit.py:model_fit": 27,
     "analysis/trend.py:analyse_trend": 29,
     "cli.py:analyze": 22,
     "io/columns.py:map_columns": 33,

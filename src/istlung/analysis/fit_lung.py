@@ -617,28 +617,12 @@ def _ci_back(z: float, se: float) -> tuple[float, float]:
     return (math.exp(z - Z95 * se), math.exp(z + Z95 * se))
 
 
-def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
-    n = sol.n
-    data = model.data
-    warnings: list[str] = []
-    for d in data:
-        for w in d.warnings:
-            if w not in warnings:
-                warnings.append(w)
-    vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
-    order = np.argsort(ft / fv, kind="stable")
-    fv, ft, fq = fv[order], ft[order], fq[order]
-    va_dot = _alveolar_ventilation(data, vd)
-    if not (va_dot > 0):
-        va_dot = float("nan")
-    u, cov, s2 = _covariance(sol)
-    fun = lambda v: _derived(v, n, order, va_dot)  # noqa: E731
-    z = fun(u)
-    g = _gradient(fun, u, h=1e-7)
-    se = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", g, cov, g), 0.0, None))
-    if n == 1:
-        se[3:6] = 0.0
-    cis = [_ci_back(z[i], se[i]) for i in range(3)]
+_WORDS = {"volume_fraction": "volume fraction", "ventilation_fraction": "ventilation fraction",
+          "perfusion_fraction": "perfusion fraction"}
+
+
+def _fraction_intervals(z, se, n: int) -> dict:
+    """95 % interval of each fraction (clipped to [0, 1]) by name, per compartment."""
     frac_ci = {}
     for gi, name in enumerate(_FRACTIONS):
         rows = []
@@ -647,21 +631,30 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
             rows.append((1.0, 1.0) if n == 1 else
                         (max(z[i] - Z95 * se[i], 0.0), min(z[i] + Z95 * se[i], 1.0)))
         frac_ci[name] = rows
-    sv = ft * va_dot / (fv * elv)
-    vq = ft * va_dot / np.clip(fq * qp, 1e-12, None)
+    return frac_ci
+
+
+def _table(fr, frac_ci: dict, elv: float, qp: float, va_dot: float) -> pd.DataFrame:
+    """The compartment table (compartments sorted by specific ventilation)."""
+    fv, ft, fq = fr
+    n = fv.size
     table = pd.DataFrame({"compartment": np.arange(1, n + 1)})
-    for name, vals in zip(_FRACTIONS, (fv, ft, fq), strict=True):
+    for name, vals in zip(_FRACTIONS, fr, strict=True):
         table[name] = vals
         table[name + "_ci_low"] = [c[0] for c in frac_ci[name]]
         table[name + "_ci_high"] = [c[1] for c in frac_ci[name]]
     table["volume_l"] = fv * elv
     table["ventilation_l_min"] = ft * va_dot
     table["perfusion_l_min"] = fq * qp
-    table["specific_ventilation_per_min"] = sv
-    table["vq"] = vq
+    table["specific_ventilation_per_min"] = ft * va_dot / (fv * elv)
+    table["vq"] = ft * va_dot / np.clip(fq * qp, 1e-12, None)
+    return table
+
+
+def _sd_index_intervals(z, se, n: int, va_dot: float) -> dict:
     i_sd = 3 + 5 * n
     sd_sv, sd_vq = float(z[i_sd]), float(z[i_sd + 1])
-    indices = {
+    return {
         "sd_log_specific_ventilation": sd_sv,
         "sd_log_specific_ventilation_ci": (max(sd_sv - Z95 * se[i_sd], 0.0),
                                            sd_sv + Z95 * se[i_sd]),
@@ -669,33 +662,30 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
         "sd_log_vq_ci": (max(sd_vq - Z95 * se[i_sd + 1], 0.0), sd_vq + Z95 * se[i_sd + 1]),
         "alveolar_ventilation_l_min": va_dot,
     }
-    if ratios:
-        indices.update(_paper_ratios(model.subject(sol.x), data, warnings))
-    models = pd.DataFrame([{"n_compartments": k, "n_parameters": s.p, "rss": s.rss,
-                            "bic": s.bic, "aic": s.aic, "nfev": s.nfev}
-                           for k, s in sorted(sols.items())])
-    selected = int(models.loc[models["bic"].idxmin(), "n_compartments"])
-    # identifiability
-    ident: dict[str, bool] = {}
-    notes: list[str] = []
+
+
+def _identify_totals(totals, cis, ident: dict, notes: list) -> None:
+    """Verdicts and words for VD, ELV and Qp (relative half-width)."""
     for (name, label, unit), value, ci in zip(
             (("vd_l", "deadspace VD", "L"), ("elv_l", "lung volume ELV", "L"),
-             ("qp_l_min", "pulmonary blood flow Qp", "L/min")), (vd, elv, qp), cis,
-            strict=True):
+             ("qp_l_min", "pulmonary blood flow Qp", "L/min")), totals, cis, strict=True):
         ok = (ci[1] - ci[0]) / 2.0 < RELATIVE_HALF_WIDTH * value
         ident[name] = bool(ok)
         if not ok:
             notes.append(f"the {label} is not constrained by these data: its 95 % interval "
                          f"spans {ci[0]:.3g}-{ci[1]:.3g} {unit}")
-    words = {"volume_fraction": "volume fraction", "ventilation_fraction":
-             "ventilation fraction", "perfusion_fraction": "perfusion fraction"}
+
+
+def _identify_fractions(fr, frac_ci: dict, selected: int, ident: dict, notes: list) -> None:
+    """Verdicts and words for the fractions (half-width, edge of the fit, BIC support)."""
+    n = fr[0].size
     # a compartment with a fraction at the edge of the fit (near 0) makes the
     # Fisher-information intervals of all fractions unreliable (the asymptotics fail at a
     # bound; a spurious tiny compartment can look sharply determined)
-    edge = [j for j in range(n) if n > 1 and min(fv[j], ft[j], fq[j]) < EDGE_FRACTION]
+    edge = [j for j in range(n) if n > 1 and min(f[j] for f in fr) < EDGE_FRACTION]
     for j in edge:
-        small = [f"{words[nm]} {v:.3f}" for nm, v in zip(_FRACTIONS, (fv[j], ft[j], fq[j]),
-                                                          strict=True) if v < EDGE_FRACTION]
+        small = [f"{_WORDS[nm]} {f[j]:.3f}" for nm, f in zip(_FRACTIONS, fr, strict=True)
+                 if f[j] < EDGE_FRACTION]
         notes.append(f"compartment {j + 1} lies at the edge of the fit ({', '.join(small)}): "
                      "the intervals of the fractions are not reliable there, and no "
                      "fraction is reported as identifiable")
@@ -711,15 +701,51 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
             ok = (hi_ - lo_) / 2.0 < FRACTION_HALF_WIDTH and not edge and not unsupported
             ident[f"{name}_{j + 1}"] = bool(ok)
             if not ok:
-                notes.append(f"the {words[name]} of compartment {j + 1} is not constrained "
+                notes.append(f"the {_WORDS[name]} of compartment {j + 1} is not constrained "
                              f"by these data: its 95 % interval spans {lo_:.2f}-{hi_:.2f}")
-    rms = []
-    traces = []
-    for d in data:
+
+
+def _traces(sol: _Solution, model: _Model) -> tuple[list, list]:
+    rms, traces = [], []
+    for d in model.data:
         fm = model.mouth(sol.x, d)[d.idx]
         rms.append(float(np.sqrt(np.mean((fm - d.target) ** 2))))
         traces.append({"time_s": d.t[d.idx], "measured": d.target, "fitted": fm,
                        "period": d.period})
+    return rms, traces
+
+
+def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
+    n = sol.n
+    data = model.data
+    warnings: list[str] = list(dict.fromkeys(w for d in data for w in d.warnings))
+    vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
+    order = np.argsort(ft / fv, kind="stable")
+    fr = (fv[order], ft[order], fq[order])
+    va_dot = _alveolar_ventilation(data, vd)
+    if not (va_dot > 0):
+        va_dot = float("nan")
+    u, cov, s2 = _covariance(sol)
+    fun = lambda v: _derived(v, n, order, va_dot)  # noqa: E731
+    z = fun(u)
+    g = _gradient(fun, u, h=1e-7)
+    se = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", g, cov, g), 0.0, None))
+    if n == 1:
+        se[3:6] = 0.0
+    cis = [_ci_back(z[i], se[i]) for i in range(3)]
+    frac_ci = _fraction_intervals(z, se, n)
+    indices = _sd_index_intervals(z, se, n, va_dot)
+    if ratios:
+        indices.update(_paper_ratios(model.subject(sol.x), data, warnings))
+    models = pd.DataFrame([{"n_compartments": k, "n_parameters": s.p, "rss": s.rss,
+                            "bic": s.bic, "aic": s.aic, "nfev": s.nfev}
+                           for k, s in sorted(sols.items())])
+    selected = int(models.loc[models["bic"].idxmin(), "n_compartments"])
+    ident: dict[str, bool] = {}
+    notes: list[str] = []
+    _identify_totals((vd, elv, qp), cis, ident, notes)
+    _identify_fractions(fr, frac_ci, selected, ident, notes)
+    rms, traces = _traces(sol, model)
     if not sol.success:
         warnings.append(f"the optimiser stopped without converging ({sol.message})")
     diagnostics = {"noise_sd": [d.sigma for d in data], "rms": rms, "scale": math.sqrt(s2),
@@ -728,8 +754,8 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
                    "windows": [list(d.window) for d in data],
                    "response_time_s": [d.tau for d in data]}
     return LungFit(vd_l=vd, elv_l=elv, qp_l_min=qp, vd_ci=cis[0], elv_ci=cis[1],
-                   qp_ci=cis[2], compartments=table, indices=indices,
-                   selected_compartments=selected, identifiable=ident,
+                   qp_ci=cis[2], compartments=_table(fr, frac_ci, elv, qp, va_dot),
+                   indices=indices, selected_compartments=selected, identifiable=ident,
                    identifiability_notes=notes, models=models, n_compartments=n,
                    periods=[d.period for d in data], diagnostics=diagnostics,
                    warnings=warnings, subject=model.subject(sol.x), traces=traces)
@@ -744,6 +770,43 @@ def _as_list(recordings) -> list:
     if isinstance(recordings, Recording) or not isinstance(recordings, (list, tuple)):
         return [recordings]
     return list(recordings)
+
+
+def _check_compartments(compartments) -> int:
+    try:
+        nmax = int(compartments)
+    except (TypeError, ValueError):
+        raise IstlungError(f"compartments = {compartments!r} is invalid: give 1, 2 or "
+                           "3") from None
+    if nmax != compartments or not 1 <= nmax <= MAX_COMPARTMENTS:
+        raise IstlungError(f"compartments = {compartments!r} is invalid: give 1, 2 or 3")
+    return nmax
+
+
+def _recordings_and_periods(recordings, periods) -> tuple[list, list]:
+    """The recordings as Recording objects and one forcing period [s] each."""
+    from istlung.analysis.api import _as_recording, _period
+
+    recs = [_as_recording(r, {}) for r in _as_list(recordings)]
+    if not recs:
+        raise IstlungError("recordings is empty: give at least one recording")
+    if periods is None:
+        plist = [None] * len(recs)
+    elif isinstance(periods, (int, float)):
+        plist = [float(periods)] * len(recs)
+    else:
+        plist = list(periods)
+        if len(plist) == 1:
+            plist = plist * len(recs)
+        if len(plist) != len(recs):
+            raise IstlungError(f"periods has {len(plist)} entries for {len(recs)} recordings: "
+                               "give one period for all or one per recording")
+    for i, (r, p) in enumerate(zip(recs, plist, strict=True)):
+        if p is None and (getattr(r, "meta", None) or {}).get("period") is None:
+            raise IstlungError(f"recording {i + 1} has no forcing period in its metadata: "
+                               "give the periods (periods=[60.0, 180.0]; command line: "
+                               "--period 60 --period 180) [s]")
+    return recs, [_period(r, p) for r, p in zip(recs, plist, strict=True)]
 
 
 def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, window=None,
@@ -806,35 +869,8 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     >>> fit = istlung.fit_lung(recs, compartments=2)      # doctest: +SKIP
     >>> fit.compartments[["volume_fraction", "perfusion_fraction"]]  # doctest: +SKIP
     """
-    from istlung.analysis.api import _as_recording, _period
-
-    try:
-        nmax = int(compartments)
-    except (TypeError, ValueError):
-        raise IstlungError(f"compartments = {compartments!r} is invalid: give 1, 2 or "
-                           "3") from None
-    if nmax != compartments or not 1 <= nmax <= MAX_COMPARTMENTS:
-        raise IstlungError(f"compartments = {compartments!r} is invalid: give 1, 2 or 3")
-    recs = [_as_recording(r, {}) for r in _as_list(recordings)]
-    if not recs:
-        raise IstlungError("recordings is empty: give at least one recording")
-    if periods is None:
-        plist = [None] * len(recs)
-    elif isinstance(periods, (int, float)):
-        plist = [float(periods)] * len(recs)
-    else:
-        plist = list(periods)
-        if len(plist) == 1:
-            plist = plist * len(recs)
-        if len(plist) != len(recs):
-            raise IstlungError(f"periods has {len(plist)} entries for {len(recs)} recordings: "
-                               "give one period for all or one per recording")
-    for i, (r, p) in enumerate(zip(recs, plist, strict=True)):
-        if p is None and (getattr(r, "meta", None) or {}).get("period") is None:
-            raise IstlungError(f"recording {i + 1} has no forcing period in its metadata: "
-                               "give the periods (periods=[60.0, 180.0]; command line: "
-                               "--period 60 --period 180) [s]")
-    plist = [_period(r, p) for r, p in zip(recs, plist, strict=True)]
+    nmax = _check_compartments(compartments)
+    recs, plist = _recordings_and_periods(recordings, periods)
     if not (math.isfinite(fit_fs) and fit_fs > 0):
         raise IstlungError(f"fit_fs = {fit_fs!r} is invalid: must be a number > 0 [Hz]")
     conds = []
