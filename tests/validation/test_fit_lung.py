@@ -133,8 +133,8 @@ def test_emphysema_totals_within_3_percent(emphysema_fit):
 #: Outcome of the full population study, run by hand (the bounds it misses are xfail).
 FULL_STUDY = (
     "the 100-subject study (ISTLUNG_FIT_SUBJECTS=100) does not meet it: ELV intervals cover "
-    "the truth in 79 % and Qp intervals in 75 % of subjects (median |error| 3.6 % and 2.7 %); "
-    "198 fractions identified, the worst 0.55 off (a confident local minimum); the "
+    "the truth in 77 % and Qp intervals in 75 % of subjects (median |error| 3.4 % and 2.8 %); "
+    "194 fractions identified, the worst 0.55 off (a confident local minimum); the "
     "10-subject default tier passes (100 %, 90 %; worst identified 0.077)")
 
 
@@ -200,7 +200,7 @@ def test_population_identified_fractions_within_0_1(population):
 @pytest.mark.xfail(strict=False, reason=(
     "the Fisher-information intervals of the fractions are too narrow where the fit ends "
     "near a degenerate lung: coverage of the volume, ventilation and perfusion fractions "
-    "76 %, 64 %, 70 % in the 100-subject study (80 %, 70 %, 90 % in the 10-subject tier); "
+    "74 %, 63 %, 68 % in the 100-subject study (80 %, 70 %, 90 % in the 10-subject tier); "
     "see docs/heterogeneity.md"))
 def test_population_fraction_intervals_cover_the_truth(population):
     rates = {name: _rate(population, name + "_cov") for name, _ in FRACTIONS}
