@@ -167,3 +167,19 @@ def test_trend_report(recording, csv, tmp_path):
                             str(cli_out)])
     assert r.exit_code == 0, r.output
     _parse(cli_out.read_text(encoding="utf-8"))
+
+
+def test_report_model_curve_is_the_fitted_model():
+    # the figure's prediction is driven exactly as the fit was: on a noise-free
+    # recording it reproduces the recorded expired N2O as closely as the fit itself
+    # (the fit's residual RMS is ~2e-6 here; 1e-4 is 1 % of the expired range)
+    from istlung.analysis.conditioning import condition
+    from istlung.report.recording import _model_prediction
+
+    rec = istlung.simulate("normal", istlung.Protocol(duration=360.0, response_time=0.1),
+                           truth=False)
+    res = istlung.analyse(rec, method="model")
+    cond = condition(rec, 180.0)
+    t, f, fm, expiring = _model_prediction(cond.aligned, res, res.response_time_s, 0.47)
+    s = (t >= res.window[0]) & expiring
+    assert np.sqrt(np.mean((f[s] - fm[s]) ** 2)) < 1e-4

@@ -190,58 +190,27 @@ def _tidal_figure(res, ostwald: float) -> str:
 
 
 def _model_prediction(rec, res, tau: float, ostwald: float, body=None):
-    """Mouth N2O predicted by the fitted one-compartment model, driven as the fit is.
-
-    Mirrors the set-up of :func:`istlung.analysis.model_fit.model_fit`: gaps
-    bridged, the drift of the end-expiratory volume removed, the inspired
-    concentration from the inner inspiratory samples, the model started at
-    the window's mean inspired level, the analyser response applied.
-    """
-    from istlung.analysis.breaths import detect_breaths
-    from istlung.analysis.model_fit import _fill_gaps
+    """Mouth N2O predicted by the fitted one-compartment model, driven as the fit is
+    (:func:`istlung.analysis.model_fit.prepare_drive`), with the analyser response
+    and any residual delay the fit applied."""
+    from istlung.analysis.model_fit import prepare_drive
     from istlung.model.artefacts import analyser
     from istlung.model.engine import simulate_driven
     from istlung.parameters import Subject
 
-    t_all = np.asarray(rec.time_s, dtype=float)
+    t0 = float(rec.time_s[0])
     w0, w1 = res.window
-    end = int(np.searchsorted(t_all, w1, side="right"))
-    t = t_all[:end]
-    flow = _fill_gaps(np.asarray(rec.flow_l_s, dtype=float)[:end])
-    f = _fill_gaps(np.asarray(rec.fn2o, dtype=float)[:end])
-    vol = _fill_gaps(np.asarray(rec.volume_l, dtype=float)[:end])
-    br = detect_breaths(t, flow)
-    ends = np.unique(np.concatenate([br["i_insp"].to_numpy(), br["i_end"].to_numpy()]))
-    ends = ends.astype(int)
-    if ends.size < 3:
-        return None
-    in_w = ends[t[ends] >= w0]
-    if in_w.size >= 3:
-        vol = vol - np.polyfit(t[in_w], vol[in_w], 1)[0] * (t - t[0])
-    vref = vol[ends[0]]
-    insp = flow > 0
-    idx = np.arange(t.size)
-    edge = insp & ~(np.concatenate([[False], insp[:-1]]) & np.concatenate([insp[1:], [False]]))
-    support = insp & ~edge
-    if support.sum() < 2:
-        support = insp
-    f_in = f
-    if tau > 0.0:
-        from istlung.analysis.conditioning import deconvolve
-
-        f_in = deconvolve(t, f, tau)
-    fi = np.interp(idx, idx[support], f_in[support])
-    fbar = float(np.mean(fi[t >= w0])) if np.any(t >= w0) else float(np.mean(fi))
+    d = prepare_drive(rec, w0 - t0, w1 - w0, tau)
     subj = Subject(vd=res.vd, va=res.elv, vt=2.0 * res.vd + 0.1, ti=0.5, rr=30.0, gamma=1.0,
                    shunt=0.0, cardiac_output=res.qp, body=body, name="fit")
-    fm, _ = simulate_driven(subj, t, flow, fi, volume_l=vol - vref, ostwald=ostwald,
-                            initial_f=fbar)
+    fm, _ = simulate_driven(subj, d.t, d.flow, d.fi, volume_l=d.vol, ostwald=ostwald,
+                            initial_f=d.fbar)
     shift = float(res.diagnostics.get("delay_adjust_s", 0.0))
     if shift != 0.0:
-        fm = np.interp(t - shift, t, fm)
+        fm = np.interp(d.t - shift, d.t, fm)
     if tau > 0.0:
-        fm = analyser(fm, 1.0 / float(np.median(np.diff(t))), 0.0, tau)
-    return t, f, fm, ~insp
+        fm = analyser(fm, 1.0 / float(np.median(np.diff(d.t))), 0.0, tau)
+    return d.t, d.f, fm, ~(d.flow > 0)
 
 
 def _model_figure(rec_aligned, res, tau: float, ostwald: float, span) -> str:
