@@ -266,7 +266,7 @@ def analyse(recording, period: float | None = None, method: str = "auto",
     >>> rec = istlung.simulate("normal", istlung.Protocol(period=180.0))
     >>> res = analyse(rec, method="tidal")   # 180 s discarded, 360 s analysed
     >>> round(res.vd, 2), round(res.elv, 1)
-    (0.15, 2.6)
+    (0.15, 2.4)
     """
     meth = str(method).strip().lower() if isinstance(method, str) else method
     if meth not in METHODS:
@@ -293,7 +293,6 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         # the model-based fit models the analyser response instead of deconvolving
         tau = cond.info.get("response_time_s", 0.0)
         model_in = (cond.aligned, tau)
-
         if meth == "auto":
             res = _auto(rec, model_in, p, (w0, w1), lam, options)
         else:

@@ -201,6 +201,27 @@ def detect_breaths(time_s, flow_l_s, *, hysteresis: float | None = None,
 # --------------------------------------------------------------------------- integration
 
 
+def zero_crossing(t: np.ndarray, qz: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Zero crossing time [s] of the flow ``qz`` (no NaNs) interpolated linearly in
+    each sample interval ``[k-1, k]`` (clipped to the interval)."""
+    qa, qb = qz[k - 1], qz[k]
+    den = qa - qb
+    frac = np.divide(qa, den, out=np.zeros_like(qa, dtype=float), where=den != 0.0)
+    return t[k - 1] + (t[k] - t[k - 1]) * np.clip(frac, 0.0, 1.0)
+
+
+def volume_after_crossing(q_before: np.ndarray, dv: np.ndarray) -> np.ndarray:
+    """Volume [L] moved from a flow crossing in ``[k-1, k]`` to sample ``k``.
+
+    ``q_before`` is the flow at sample ``k-1`` and ``dv`` the volume change
+    over the interval. The volume is extreme at the crossing (a maximum when
+    inspiration ends, a minimum when it starts), so it is taken as the more
+    extreme of the two samples: exact when the flow jumps between them,
+    within ``|V̇| dt / 8`` when it passes zero smoothly.
+    """
+    return np.where(q_before > 0.0, np.minimum(dv, 0.0), np.maximum(dv, 0.0))
+
+
 class _Integrals:
     """Cumulative integrals of flow and flow*F, with NaNs zeroed.
 
@@ -242,11 +263,7 @@ class _Integrals:
 
     def crossing(self, k: np.ndarray) -> np.ndarray:
         """Zero crossing time of the interpolated flow in the interval ``[k-1, k]`` [s]."""
-        t, q = self.t, self.qz
-        qa, qb = q[k - 1], q[k]
-        den = qa - qb
-        frac = np.divide(qa, den, out=np.zeros_like(qa), where=den != 0.0)
-        return t[k - 1] + (t[k] - t[k - 1]) * np.clip(frac, 0.0, 1.0)
+        return zero_crossing(self.t, self.qz, k)
 
     def at_crossing(self, k: np.ndarray, tc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cumulative flow and flow*F integrals at the crossing ``tc`` in ``[k-1, k]``."""
@@ -257,15 +274,9 @@ class _Integrals:
         return self.cq[k] - after, self.cqf[k] - after * self.fz[k]
 
     def _after(self, k: np.ndarray) -> np.ndarray:
-        """Volume moved from the crossing in ``[k-1, k]`` to sample k.
-
-        The volume is extreme at the crossing (a maximum when inspiration
-        ends, a minimum when it starts), so it is taken as the more extreme
-        of the two samples: exact when the flow jumps between them, within
-        ``|V̇| dt / 8`` when it passes zero smoothly.
-        """
-        dv = self.dv[k - 1]
-        return np.where(self.qz[k - 1] > 0.0, np.minimum(dv, 0.0), np.maximum(dv, 0.0))
+        """Volume moved from the crossing in ``[k-1, k]`` to sample k
+        (:func:`volume_after_crossing`)."""
+        return volume_after_crossing(self.qz[k - 1], self.dv[k - 1])
 
     def between(self, ka: np.ndarray, ta: np.ndarray, kb: np.ndarray, tb: np.ndarray):
         """Integrals of flow and flow*F from the crossing ``ta`` in ``[ka-1, ka]`` to the

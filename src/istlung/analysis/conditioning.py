@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from istlung.analysis.breaths import detect_breaths, volume_after_crossing, zero_crossing
 from istlung.errors import IstlungError
 from istlung.recording import Recording
 
@@ -125,8 +126,6 @@ def _explicit(recording, role: str) -> bool:
 
 def _phases(t: np.ndarray, q: np.ndarray):
     """Breaths (detect_breaths table) of a flow with NaNs treated as zero."""
-    from istlung.analysis.breaths import detect_breaths
-
     return detect_breaths(t, np.where(np.isfinite(q), q, 0.0))
 
 
@@ -154,14 +153,6 @@ def _sine_amplitude(tm, y, omega) -> float:
                          tm - tm.mean()])
     coef, *_ = np.linalg.lstsq(x, y, rcond=None)
     return float(math.hypot(coef[1], coef[2]))
-
-
-def _crossing(t, qz, k):
-    """Zero crossing [s] of the flow ``qz`` interpolated in each interval ``[k-1, k]``."""
-    qa, qb = qz[k - 1], qz[k]
-    den = qa - qb
-    frac = np.divide(qa, den, out=np.zeros_like(qa, dtype=float), where=den != 0.0)
-    return t[k - 1] + (t[k] - t[k - 1]) * np.clip(frac, 0.0, 1.0)
 
 
 def _integrate(t, q):
@@ -286,14 +277,14 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60):
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
     qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
 
-    t1 = _crossing(t, qz, i1)
+    t1 = zero_crossing(t, qz, i1)
     keep = np.flatnonzero((t[i0] - 0.5 > t[0]) & (t1 + max_delay < t[-1]))
     if keep.size > n_max:
         keep = keep[np.linspace(0, keep.size - 1, n_max).round().astype(int)]
     i0, i1, t1 = i0[keep], i1[keep], t1[keep]
     peak = np.array([qz[a:b].max() if b > a else 0.0 for a, b in zip(i0, i1, strict=True)])
     jump = (qz[i0] - qz[i0 - 1]) > 0.5 * peak
-    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), _crossing(t, qz, i0))
+    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), zero_crossing(t, qz, i0))
     for j in np.flatnonzero(~jump):
         t0[j] = _rise_start(t, qz, i0[j], i1[j], t0[j])
     spread = np.where(jump, t[i0] - t[i0 - 1], 0.0)
@@ -579,16 +570,14 @@ def _volumes(t, q, vol, breaths):
     qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
 
     def at(k):
-        dv = vol[k] - vol[k - 1]
-        after = np.where(qz[k - 1] > 0.0, np.minimum(dv, 0.0), np.maximum(dv, 0.0))
-        return vol[k] - after
+        return vol[k] - volume_after_crossing(qz[k - 1], vol[k] - vol[k - 1])
 
     v0, v1, v2 = at(i0), at(i1), at(i2)
     bad_c = np.concatenate(([0], np.cumsum(~np.isfinite(q) | ~np.isfinite(vol))))
     bad = (bad_c[i2 + 1] - bad_c[i0 - 1]) > 0
     vi = np.where(bad, np.nan, v1 - v0)
     ve = np.where(bad, np.nan, v1 - v2)
-    return vi, ve, _crossing(t, qz, i2) - _crossing(t, qz, i0)
+    return vi, ve, zero_crossing(t, qz, i2) - zero_crossing(t, qz, i0)
 
 
 #: Breaths over which a drifting flow offset is averaged.
