@@ -20,7 +20,11 @@ ND = 10
 def reference_simulate(subject, period=180.0, duration=540.0, fs=100.0, mean=0.06,
                        amplitude=0.03, initial="equilibrated", lam=0.47, method="RK45",
                        rtol=1e-10, atol=None):
-    """Return (time, fmouth, flow) sampled at n/fs for a istlung Subject-like object."""
+    """Return (time, fmouth, flow) sampled at n/fs for a istlung Subject-like object.
+
+    ``period`` and ``amplitude`` may be sequences (a sum of sines, one
+    amplitude per period), integrated as one forcing.
+    """
     vd, va, vt, ti = subject.vd, subject.va, subject.vt, subject.ti
     tb = 60.0 / subject.rr
     gam = subject.gamma
@@ -40,11 +44,12 @@ def reference_simulate(subject, period=180.0, duration=540.0, fs=100.0, mean=0.0
     vstar = np.array(body.blood_volume) + np.array(body.partition) * np.array(body.tissue_volume)
     nk = qk.size
     vm = vd / ND
-    omega = 2 * math.pi / period
+    omegas = 2 * math.pi / np.atleast_1d(np.asarray(period, float))
+    amps = np.broadcast_to(np.atleast_1d(np.asarray(amplitude, float)), omegas.shape)
     atol = 1e-13 if atol is None else atol
 
     def fi(t):
-        return mean + amplitude * np.sin(omega * t)
+        return mean + sum(a * np.sin(w * t) for a, w in zip(amps, omegas, strict=True))
 
     def rhs(t, x, insp, v_start, t0):
         fd = x[:ND]

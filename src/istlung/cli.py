@@ -62,8 +62,9 @@ def simulate(
     subject: Annotated[str, typer.Option(help="Built-in subject (normal, emphysema, "
                                               "embolism) or the path of a TOML file.")]
     = "normal",
-    period: Annotated[float, typer.Option(help="Forcing period of the inspired sine [s].")]
-    = 180.0,
+    period: Annotated[list[float], typer.Option(
+        help="Forcing period of the inspired sine [s]; several (--period 60 180) for a "
+             "multi-forcing test, a sum of sines.")] = [180.0],  # noqa: B006
     duration: Annotated[float, typer.Option(help="Recording length [s].")] = 540.0,
     fs: Annotated[float, typer.Option(help="Sampling rate [Hz].")] = 100.0,
     noise: Annotated[float, typer.Option(help="SD of noise on the N2O fraction [fraction].")]
@@ -79,9 +80,10 @@ def simulate(
     mean: Annotated[float | None, typer.Option(help="Mean inspired N2O [fraction] "
                                                     "(default 0.06).", show_default=False)]
     = None,
-    amplitude: Annotated[float | None, typer.Option(help="Amplitude of the inspired sine "
-                                                         "[fraction] (default 0.03).",
-                                                    show_default=False)] = None,
+    amplitude: Annotated[list[float] | None, typer.Option(
+        help="Amplitude of the inspired sine [fraction] (default 0.03); with several "
+             "periods one per period, or one total shared equally.",
+        show_default=False)] = None,
     seed: Annotated[int, typer.Option(help="Seed of the artefacts' random numbers.")] = 0,
     plot: Annotated[Path | None, typer.Option(help="Also plot the recording (.png, .pdf, "
                                                    ".svg).", show_default=False)] = None,
@@ -92,8 +94,10 @@ def simulate(
 
     try:
         subj = load_subject(subject)
-        extra = {k: v for k, v in (("mean", mean), ("amplitude", amplitude)) if v is not None}
-        proto = Protocol(period=period, duration=duration, fs=fs, noise_f=noise,
+        amps = None if not amplitude else amplitude[0] if len(amplitude) == 1 else amplitude
+        extra = {k: v for k, v in (("mean", mean), ("amplitude", amps)) if v is not None}
+        proto = Protocol(period=period[0] if len(period) == 1 else tuple(period),
+                         duration=duration, fs=fs, noise_f=noise,
                          noise_flow=flow_noise, delay=delay, response_time=response_time,
                          vt_cv=vt_cv, initial=initial, **extra)
         fmt = recording_format(out)
@@ -148,7 +152,7 @@ def _summary(rec, out: Path, plot: Path | None) -> None:
     cons = rec.truth.conservation if rec.truth is not None else rec.meta.get("conservation", {})
     console = Console()
     console.print(f"[bold]subject[/]      {escape(str(rec.meta.get('subject')))}")
-    console.print(f"[bold]period[/]       {rec.period:g} s")
+    console.print(f"[bold]period[/]       {', '.join(f'{p:g}' for p in rec.periods)} s")
     console.print(f"[bold]samples[/]      {len(rec)} at {rec.fs:g} Hz "
                   f"({rec.time_s[-1]:g} s)")
     console.print(f"[bold]conservation[/] relative imbalance "
@@ -673,9 +677,62 @@ from istlung.fit_cli import register as _register_fit  # noqa: E402
 _register_fit(app)
 
 
+#: Options that take several values after one flag (``--period 60 180``).
+MULTI_VALUE_OPTIONS = ("--period", "--amplitude")
+
+
+def expand_multi_value(argv: list[str]) -> list[str]:
+    """Let ``--period 60 180`` mean ``--period 60 --period 180``.
+
+    Numbers that follow the value of an option of :data:`MULTI_VALUE_OPTIONS`
+    are further values of that option (a file cannot be named by a bare
+    number there; write ``./180`` for that).
+
+    Parameters
+    ----------
+    argv : list of str
+        Command-line arguments after the program name.
+
+    Returns
+    -------
+    list of str
+        The arguments with each further value preceded by its option.
+    """
+    out: list[str] = []
+    option = None  # the multi-value option whose values are being read
+    pending = False  # its first value is still to come
+    for i, tok in enumerate(argv):
+        if tok == "--" and not pending:
+            return out + list(argv[i:])
+        if pending:
+            out.append(tok)
+            pending = False
+            continue
+        if option is not None and _is_number(tok):
+            out += [option, tok]
+            continue
+        option = None
+        if tok in MULTI_VALUE_OPTIONS:
+            option, pending = tok, True
+            out.append(tok)
+        else:
+            if tok.partition("=")[0] in MULTI_VALUE_OPTIONS and "=" in tok:
+                option = tok.partition("=")[0]
+            out.append(tok)
+    return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return not text.startswith("-")
+
+
 def main() -> None:
     """Console-script entry point."""
-    app(prog_name="istlung")
+    app(args=expand_multi_value(sys.argv[1:]), prog_name="istlung")
 
 
 if __name__ == "__main__":  # pragma: no cover

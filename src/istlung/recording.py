@@ -140,10 +140,26 @@ class Recording:
         return int(self.time_s.shape[0])
 
     @property
-    def period(self) -> float | None:
-        """Forcing period from the metadata [s], or None."""
+    def period(self) -> float | tuple[float, ...] | None:
+        """Forcing period from the metadata [s], or None.
+
+        A tuple for a multi-forcing recording (several sines, see
+        :attr:`periods`).
+        """
+        p = self.periods
+        if p is None:
+            return None
+        return p[0] if len(p) == 1 else p
+
+    @property
+    def periods(self) -> tuple[float, ...] | None:
+        """Forcing periods from the metadata [s] (one for a single sine), or None."""
         p = self.meta.get("period")
-        return None if p is None else float(p)
+        if p is None:
+            return None
+        if isinstance(p, str):
+            p = [x for x in p.replace(",", " ").replace(";", " ").split() if x]
+        return tuple(float(x) for x in np.atleast_1d(np.asarray(p, dtype=object)))
 
     @property
     def fs(self) -> float:
@@ -194,8 +210,9 @@ class Recording:
             (gaps in flow count as zero flow).
         meta : dict, optional
             Metadata (copied).
-        period : float, optional, [s]
-            Forcing period, stored as ``meta["period"]``.
+        period : float or sequence of float, optional, [s]
+            Forcing period (several for a multi-forcing test), stored as
+            ``meta["period"]``.
         fs : float, optional, [Hz]
             Sampling rate, stored as ``meta["fs"]``.
 
@@ -216,10 +233,16 @@ class Recording:
         for name, value in (("period", period), ("fs", fs)):
             if value is None:
                 continue
-            v = float(value)
-            if not np.isfinite(v) or v <= 0:
-                raise fail(name, value, "a positive finite number")
-            meta[name] = v
+            try:
+                vs = tuple(float(x) for x in np.atleast_1d(value))
+            except (TypeError, ValueError):
+                raise fail(name, value, "a positive finite number") from None
+            if not vs or (name == "fs" and len(vs) != 1) or \
+                    not all(np.isfinite(x) and x > 0 for x in vs):
+                raise fail(name, value, "a positive finite number"
+                           + (" (or several, for the periods of a multi-forcing test)"
+                              if name == "period" else ""))
+            meta[name] = vs[0] if len(vs) == 1 else vs
         t, q, v, f = _checked_signals(time_s, flow_l_s, fn2o, volume_l, source="from_arrays",
                                       where="index")
         return cls(time_s=t, flow_l_s=q, volume_l=v, fn2o=f, meta=meta)

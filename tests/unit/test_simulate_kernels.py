@@ -18,7 +18,7 @@ def _eager(subject, proto, seed=None):
     rng = engine._rng(seed, proto)
     vt = engine.artefacts.breath_tidal_volumes(s.vt, engine._n_breaths(s, proto), proto.vt_cv,
                                                rng)
-    signals, fa, blood, cons = engine._kernel(s, proto, engine._arrays(s, proto), vt, True)
+    signals, fa, blood, cons = engine._kernel(s, proto, vt, True)
     return signals, fa, blood, engine._conservation(cons)
 
 

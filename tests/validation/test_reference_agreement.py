@@ -42,3 +42,24 @@ def test_stored_reference_is_current():
     _, f, _ = reference_simulate(s, period=60.0, duration=20.0, rtol=1e-10, atol=1e-13)
     rec = istlung.simulate(s, istlung.Protocol(period=60.0, duration=20.0), truth=False)
     assert np.max(np.abs(rec.fn2o - f)) <= 1e-6
+
+
+@pytest.mark.parametrize("name,initial", [("normal", "equilibrated"), ("emphysema", "washin")])
+def test_multi_forcing_matches_reference(name, initial):
+    # a sum of two sines is simulated as one run per sine added up (linearity of
+    # the tracer equations); the reference integrates the summed forcing in one
+    # go, so agreement checks the superposition, the wash-in split of the
+    # initial state and the mean carried by the first sine
+    s = istlung.load_subject(name)
+    periods, amps = (60.0, 180.0), (0.02, 0.01)
+    _, f, flow = reference_simulate(s, period=periods, amplitude=amps, duration=60.0,
+                                    initial=initial, rtol=1e-10, atol=1e-13)
+    rec = istlung.simulate(s, istlung.Protocol(period=periods, amplitude=amps, duration=60.0,
+                                               initial=initial), truth=False)
+    # same bound as the single-sine oracle test above (1e-6 over every sample)
+    assert np.max(np.abs(rec.fn2o - f)) <= 1e-6
+    np.testing.assert_allclose(rec.flow_l_s, flow, atol=1e-12)
+    # the superposition is not trivially the first sine: the 180 s sine moves F
+    one = istlung.simulate(s, istlung.Protocol(period=60.0, amplitude=0.02, duration=60.0,
+                                               initial=initial), truth=False)
+    assert np.max(np.abs(rec.fn2o - one.fn2o)) > 1e-3

@@ -38,7 +38,7 @@ from istlung.analysis.result import ISTResult
 from istlung.analysis.sinusoid import n_coefficients, sinusoid_fit
 from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
 from istlung.errors import IstlungError, fail
-from istlung.parameters.protocol import OSTWALD_N2O
+from istlung.parameters.protocol import OSTWALD_N2O, common_period
 
 METHODS = ("auto", "model", "tidal", "sinusoid")
 
@@ -139,12 +139,29 @@ def judge(res: ISTResult, *, strict: bool = True) -> str:
 _EPS = 1e-9
 
 
+def _meta_periods(recording) -> tuple[float, ...] | None:
+    """The forcing periods in ``recording.meta`` [s], or None."""
+    periods = getattr(recording, "periods", None)
+    if periods is None and (getattr(recording, "meta", None) or {}).get("period") is not None:
+        periods = tuple(float(x) for x in np.atleast_1d(recording.meta["period"]))
+    return periods
+
+
 def _period(recording, period) -> float:
     if period is None:
-        period = (getattr(recording, "meta", None) or {}).get("period")
-        if period is None:
+        periods = _meta_periods(recording)
+        if periods is None:
             raise IstlungError("period is not given and recording.meta has no 'period': pass "
                                "the forcing period, e.g. analyse(recording, period=180.0) [s]")
+        if len(periods) > 1:
+            raise IstlungError(
+                "the recording is a multi-forcing test (periods "
+                f"{', '.join(f'{x:g}' for x in periods)} s): give the period to analyse, "
+                f"e.g. period={periods[0]:g}")
+        period = periods[0]
+    elif not np.isscalar(period) and np.size(period) > 1:
+        raise fail("period", period, "analyse() takes one forcing period [s]; for a "
+                   "multi-forcing test analyse each period in turn")
     try:
         p = float(period)
     except (TypeError, ValueError):
@@ -152,6 +169,28 @@ def _period(recording, period) -> float:
     if not (math.isfinite(p) and p > 0.0):
         raise fail("period", p, "must be a finite number > 0 [s]")
     return p
+
+
+def forcing_periods(recording, period: float) -> tuple[float, ...]:
+    """All forcing periods of a recording analysed at ``period`` [s].
+
+    The recording's own periods when ``period`` is one of them (a
+    multi-forcing test), otherwise ``(period,)``.
+    """
+    periods = _meta_periods(recording)
+    if periods and any(abs(x - period) <= 1e-6 * period for x in periods):
+        return periods
+    return (float(period),)
+
+
+def window_period(recording, period=None) -> float:
+    """The unit of the analysis window [s]: the period, or for a multi-forcing
+    test the time after which its whole waveform repeats."""
+    periods = _meta_periods(recording)
+    if period is None and periods is not None and len(periods) > 1:
+        return common_period(periods)
+    p = _period(recording, period)
+    return common_period(forcing_periods(recording, p))
 
 
 def _number(name: str, value, *, positive: bool) -> float:
@@ -285,10 +324,23 @@ def analyse(recording, period: float | None = None, method: str = "auto",
     if not (math.isfinite(lam) and lam > 0.0):
         raise fail("ostwald", ostwald, "must be a finite number > 0")
     t, _, _ = _signals(recording)
+    forcing = forcing_periods(recording, p)
+    multi = len(forcing) > 1
+    if multi and meth in ("tidal", "sinusoid"):
+        raise IstlungError(
+            f"the {meth} method does not separate the sines of a multi-forcing test "
+            f"(periods {', '.join(f'{x:g}' for x in forcing)} s): use method='model' "
+            "(which fits the whole inspired waveform) or istlung.fit_lung")
     cond = condition(recording, p, delay=delay, response_time=response_time,
                      flow_correction=flow_correction)
-    w0, w1, wnotes = analysis_window(t, p, discard, window)
+    # whole periods of the whole waveform: of every sine of a multi-forcing test
+    w0, w1, wnotes = analysis_window(t, common_period(forcing), discard, window)
     rec = cond.recording
+    if multi and meth == "auto":
+        meth = "model"
+        wnotes = wnotes + ["multi-forcing test: the model-based fit of the whole inspired "
+                           "waveform is reported, without the tidal cross-check (the tidal "
+                           "method does not separate the sines)"]
     if meth in ("auto", "model"):
         # the model-based fit models the analyser response instead of deconvolving
         tau = cond.info.get("response_time_s", 0.0)

@@ -785,7 +785,7 @@ def _check_compartments(compartments) -> int:
 
 def _recordings_and_periods(recordings, periods) -> tuple[list, list]:
     """The recordings as Recording objects and one forcing period [s] each."""
-    from istlung.analysis.api import _as_recording, _period
+    from istlung.analysis.api import _as_recording, window_period
 
     recs = [_as_recording(r, {}) for r in _as_list(recordings)]
     if not recs:
@@ -805,8 +805,9 @@ def _recordings_and_periods(recordings, periods) -> tuple[list, list]:
         if p is None and (getattr(r, "meta", None) or {}).get("period") is None:
             raise IstlungError(f"recording {i + 1} has no forcing period in its metadata: "
                                "give the periods (periods=[60.0, 180.0]; command line: "
-                               "--period 60 --period 180) [s]")
-    return recs, [_period(r, p) for r, p in zip(recs, plist, strict=True)]
+                               "--period 60 180) [s]")
+    # the window unit: for a multi-forcing test the time its whole waveform repeats in
+    return recs, [window_period(r, p) for r, p in zip(recs, plist, strict=True)]
 
 
 def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, window=None,

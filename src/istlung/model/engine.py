@@ -21,10 +21,26 @@ def _arrays(subject: Subject, protocol: Protocol) -> dict:
     """Kernel inputs in internal units (s, L, L/s); fractions renormalised to sum to 1.
 
     Cached per subject and forcing (the kernels only read them): studies run the
-    same few subjects and protocols many times.
+    same few subjects and protocols many times. The forcing is the protocol's
+    first sine (see :func:`_sines` for the others).
     """
-    return _arrays_cached(subject, protocol.ostwald, protocol.mean, protocol.amplitude,
-                          protocol.period)
+    return _arrays_cached(subject, protocol.ostwald, protocol.mean, protocol.amplitudes[0],
+                          protocol.periods[0])
+
+
+def _sines(subject: Subject, protocol: Protocol) -> list[tuple[dict, bool]]:
+    """Kernel inputs and wash-in flag of each sine of the forcing.
+
+    For a given breathing pattern the tracer equations are linear in the
+    tracer, so the response to ``mean + sum_k a_k sin(w_k t)`` is the response
+    to ``mean + a_1 sin(w_1 t)`` from the protocol's initial state plus, for
+    each further sine, the response to ``a_k sin(w_k t)`` alone from zero
+    tracer. One kernel run per sine; a single sine is one run, as before.
+    """
+    out = [(_arrays(subject, protocol), protocol.initial == "washin")]
+    for p, amp in zip(protocol.periods[1:], protocol.amplitudes[1:], strict=True):
+        out.append((_arrays_cached(subject, protocol.ostwald, 0.0, amp, p), True))
+    return out
 
 
 @functools.lru_cache(maxsize=1024)
@@ -81,14 +97,30 @@ def _params_dict(obj) -> dict:
     return obj.to_dict()
 
 
-def _kernel(subject: Subject, protocol: Protocol, a: dict, vt_breath: np.ndarray,
+def _kernel(subject: Subject, protocol: Protocol, vt_breath: np.ndarray,
             truth: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Run the parametric kernel: ``(signals (4, n), fa, blood, cons)``.
+    """Run the parametric kernel once per sine of the forcing and add the runs up.
 
-    ``signals`` holds time [s], clean mouth F, clean flow [L/s] and volume [L]
-    as rows of one block (one allocation, rows contiguous). ``fa`` (n, N) and
-    ``blood`` (n, 2 + K) are filled only when ``truth`` is set.
+    Returns ``(signals (4, n), fa, blood, cons)``: ``signals`` holds time [s],
+    clean mouth F, clean flow [L/s] and volume [L] as rows of one block (one
+    allocation, rows contiguous). ``fa`` (n, N) and ``blood`` (n, 2 + K) are
+    filled only when ``truth`` is set.
     """
+    sines = _sines(subject, protocol)
+    a, washin = sines[0]
+    signals, fa, blood, cons = _kernel_once(subject, protocol, a, washin, vt_breath, truth)
+    for a, washin in sines[1:]:
+        more = _kernel_once(subject, protocol, a, washin, vt_breath, truth)
+        signals[1] += more[0][1]
+        fa += more[1]
+        blood += more[2]
+        cons[:4] += more[3][:4]
+    return signals, fa, blood, cons
+
+
+def _kernel_once(subject: Subject, protocol: Protocol, a: dict, washin: bool,
+                 vt_breath: np.ndarray, truth: bool):
+    """One run of the parametric kernel for the forcing in ``a``; see :func:`_kernel`."""
     ns = protocol.n_samples
     n = subject.n_compartments
     nk = len(subject.body.names)
@@ -99,7 +131,7 @@ def _kernel(subject: Subject, protocol: Protocol, a: dict, vt_breath: np.ndarray
     kernels.simulate_breathing(
         a["vm"], a["tb"], a["ti"], a["gamma"], a["qt"], a["qs"], a["lam"], a["fbar"],
         a["famp"], a["omega"], a["vbar"], a["ft"], a["qj"], a["qk"], a["vstar"], vt_breath,
-        protocol.fs, protocol.max_step, protocol.initial == "washin",
+        protocol.fs, protocol.max_step, washin,
         signals[0], signals[1], signals[2], signals[3], fa, blood, cons)
     return signals, fa, blood, cons
 
@@ -111,10 +143,9 @@ def _truth_arrays(subject: Subject, protocol: Protocol, vt_breath: np.ndarray) -
     would have recorded; the clean mouth signals come out fresh, sharing no
     memory with the recording.
     """
-    signals, fa, blood, _ = _kernel(subject, protocol, _arrays(subject, protocol), vt_breath,
-                                    True)
+    signals, fa, blood, _ = _kernel(subject, protocol, vt_breath, True)
     time = signals[0]
-    fi = protocol.mean + protocol.amplitude * np.sin(2.0 * np.pi * time / protocol.period)
+    fi = protocol.inspired(time)
     return dict(fa=fa, ca=blood[:, 0].copy(), cv=blood[:, 1].copy(), ck=blood[:, 2:].copy(),
                 fi=fi, fn2o_clean=signals[1], flow_clean=signals[2])
 
@@ -182,11 +213,10 @@ def simulate(subject: Subject | str, protocol: Protocol | None = None, seed: int
 
 def _run(subject: Subject, protocol: Protocol, seed, truth: bool) -> Recording:
     """One simulation: kernel, artefacts, Recording."""
-    a = _arrays(subject, protocol)
     rng = _rng(seed, protocol)
     vt_breath = artefacts.breath_tidal_volumes(subject.vt, _n_breaths(subject, protocol),
                                                protocol.vt_cv, rng)
-    signals, _, _, cons = _kernel(subject, protocol, a, vt_breath, False)
+    signals, _, _, cons = _kernel(subject, protocol, vt_breath, False)
     return _finish(subject, protocol, seed, rng, signals, vt_breath, cons, truth)
 
 

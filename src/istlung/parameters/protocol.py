@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from istlung.errors import fail
 from istlung.parameters import _checks as ck
@@ -30,6 +33,43 @@ RANGES: dict[str, tuple[float, float, str, tuple[tuple[float, str], ...]]] = {
 }
 
 
+def common_period(periods: Sequence[float]) -> float:
+    """Least common multiple of forcing periods [s], each read to 1 ms.
+
+    Parameters
+    ----------
+    periods : sequence of float, [s]
+        Forcing periods.
+
+    Returns
+    -------
+    float, [s]
+        The shortest time that holds a whole number of every period.
+    """
+    return math.lcm(*(max(1, round(float(p) * 1000)) for p in periods)) / 1000.0
+
+
+def _forcing(period, amplitude) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Periods (validated) and amplitudes (one per period, checked later) as tuples."""
+    many = isinstance(period, (Sequence, np.ndarray)) and not isinstance(period, str)
+    periods = tuple(period) if many else (period,)
+    if not periods:
+        raise fail("period", period, "give at least one forcing period [s]")
+    periods = tuple(_plausible("period", ck.positive("period", p, "s")) for p in periods)
+    if len(set(round(p, 6) for p in periods)) != len(periods):
+        raise fail("period", period, "the forcing periods must differ")
+    if isinstance(amplitude, (Sequence, np.ndarray)) and not isinstance(amplitude, str):
+        amplitudes = tuple(amplitude)
+        if len(amplitudes) != len(periods):
+            raise fail("amplitude", amplitude,
+                       f"give one amplitude per period ({len(periods)}), or one number (the "
+                       "total, shared equally)")
+    else:
+        amplitudes = (amplitude,) if len(periods) == 1 else \
+            (ck.number("amplitude", amplitude, "fraction") / len(periods),) * len(periods)
+    return periods, amplitudes
+
+
 def _plausible(name: str, value: float) -> float:
     lo, hi, unit, mistakes = RANGES[name]
     what = "range" if name in ("mean", "amplitude") else "plausible range"
@@ -49,15 +89,22 @@ class Protocol:
 
     Parameters
     ----------
-    period : float, [s]
-        Forcing period ``T_f`` of the inspired sine.
+    period : float or tuple of float, [s]
+        Forcing period ``T_f`` of the inspired sine, or several periods for a
+        multi-forcing test whose inspired concentration is a sum of sines
+        (``period=(60.0, 180.0)``); the periods must differ.
     duration : float, [s]
         Length of the simulated recording.
     fs : float, [Hz]
         Sampling rate of the recorded signals (samples at ``n / fs``).
     mean, amplitude : float, [fraction]
         Inspired tracer ``F_I(t) = mean + amplitude sin(2 pi t / period)``;
-        ``0 <= amplitude <= mean`` and ``mean + amplitude <= 1``.
+        ``0 <= amplitude <= mean`` and ``mean + amplitude <= 1``. With several
+        periods, ``F_I(t) = mean + sum_k amplitude_k sin(2 pi t / period_k)``:
+        ``amplitude`` is a tuple of one amplitude per period, or one number,
+        the total, shared equally between the sines (so the default keeps
+        ``F_I`` within ``mean +- 0.03``); the amplitudes' sum obeys the bounds
+        above.
     initial : {"equilibrated", "washin"}
         Initial state (docs/model.md §6).
     ostwald : float, [-]
@@ -94,15 +141,23 @@ class Protocol:
 
     def __post_init__(self) -> None:
         s = object.__setattr__
-        s(self, "period", _plausible("period", ck.positive("period", self.period, "s")))
+        periods, amplitudes = _forcing(self.period, self.amplitude)
+        s(self, "period", periods[0] if len(periods) == 1 else periods)
         s(self, "duration", ck.positive("duration", self.duration, "s"))
         s(self, "fs", ck.in_range("fs", self.fs, 1.0, 10000.0, "Hz"))
         s(self, "mean", _plausible("mean", ck.nonnegative("mean", self.mean, "fraction")))
-        s(self, "amplitude", _plausible("amplitude", ck.nonnegative("amplitude", self.amplitude,
-                                                                    "fraction")))
-        s(self, "amplitude", ck.in_range("amplitude", self.amplitude, 0.0, self.mean,
-                                         "fraction (at most mean)"))
-        if self.mean + self.amplitude > 1.0:
+        amplitudes = tuple(_plausible("amplitude", ck.nonnegative("amplitude", a, "fraction"))
+                           for a in amplitudes)
+        total = sum(amplitudes)
+        if len(amplitudes) == 1:
+            total = _plausible("amplitude", ck.nonnegative("amplitude", total, "fraction"))
+            ck.in_range("amplitude", total, 0.0, self.mean, "fraction (at most mean)")
+        elif total > self.mean:
+            raise fail("amplitude", self.amplitude,
+                       f"the amplitudes sum to {total:g}, more than mean = {self.mean:g}: "
+                       "the inspired concentration would go negative")
+        s(self, "amplitude", amplitudes[0] if len(amplitudes) == 1 else amplitudes)
+        if self.mean + total > 1.0:
             raise fail("amplitude", self.amplitude, "mean + amplitude must not exceed 1")
         if self.initial not in INITIAL_STATES:
             raise fail("initial", self.initial, f"must be one of {', '.join(INITIAL_STATES)}")
@@ -118,6 +173,33 @@ class Protocol:
         if self.duration * self.fs > 5e7:
             raise fail("duration", self.duration,
                        f"duration*fs must not exceed 5e7 samples (fs = {self.fs:g} Hz)")
+
+    @property
+    def periods(self) -> tuple[float, ...]:
+        """The forcing periods [s] (one for a single sine)."""
+        return self.period if isinstance(self.period, tuple) else (self.period,)
+
+    @property
+    def amplitudes(self) -> tuple[float, ...]:
+        """The amplitude of each sine [fraction], in the order of :attr:`periods`."""
+        return self.amplitude if isinstance(self.amplitude, tuple) else (self.amplitude,)
+
+    @property
+    def common_period(self) -> float:
+        """Shortest time after which the whole inspired waveform repeats [s].
+
+        The period itself for one sine; for several, their least common
+        multiple (60 s and 180 s: 180 s), periods read to 1 ms.
+        """
+        return common_period(self.periods)
+
+    def inspired(self, t) -> np.ndarray:
+        """Inspired concentration ``F_I(t)`` [fraction] at times ``t`` [s]."""
+        t = np.asarray(t, dtype=float)
+        out = np.full(t.shape, self.mean)
+        for p, a in zip(self.periods, self.amplitudes, strict=True):
+            out += a * np.sin(2.0 * np.pi * t / p)
+        return out
 
     @property
     def n_samples(self) -> int:
