@@ -26,6 +26,7 @@ _EXPORTS = {
     "write_recording": "istlung.io",
     "analyse": "istlung.analysis.api",
     "analyze": "istlung.analysis.api",
+    "analyse_periods": "istlung.analysis.api",
     "ISTResult": "istlung.analysis.result",
     "run_ist": "istlung.analysis.ist",
     "fit_lung": "istlung.analysis.fit_lung",

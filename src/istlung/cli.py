@@ -188,9 +188,10 @@ def analyze(
     recordings: Annotated[list[Path], typer.Argument(
         help="Recording file(s) (.csv .tsv .txt .dat, .parquet, .edf, .hea); several files "
              "are analysed one by one (batch).", show_default=False)],
-    period: Annotated[float | None, typer.Option(help="Forcing period [s] (default: from "
-                                                      "the file's metadata).",
-                                                 show_default=False)] = None,
+    period: Annotated[list[float] | None, typer.Option(
+        help="Forcing period [s] (default: from the file's metadata); several (--period 60 "
+             "180) for a multi-forcing test, analysed at each period with the ratios "
+             "ELV60/ELV180 and Qp60/Qp180.", show_default=False)] = None,
     method: Annotated[str | None, typer.Option(
         help="auto (model-based with a tidal cross-check; the default), model, tidal or "
              "sinusoid. With --trend the default is tidal.", show_default=False)] = None,
@@ -262,8 +263,15 @@ def analyze(
                                     concentration=concentration,
                                     inspiration_sign=inspiration_sign).items()
               if v is not None}
-    opts = dict(period=period, discard=discard, delay=delay, response_time=response_time)
+    periods = list(period or [])
+    opts = dict(period=periods[0] if len(periods) == 1 else None, discard=discard, delay=delay,
+                response_time=response_time)
     try:
+        if len(periods) > 1 and (trend or len(recordings) > 1 or out is not None
+                                 or report is not None or plot is not None):
+            raise IstlungError("several --period values (a multi-forcing test) are analysed "
+                               "for one recording on the console or with --json; --trend, "
+                               "--out, --report, --plot and batches take one --period")
         if plot is not None:
             from istlung.plotting.signals import plot_format
 
@@ -294,17 +302,23 @@ def analyze(
     except (IstlungError, OSError) as exc:
         raise _fail(exc) from None
     _analyze_one(recordings[0], reader, dict(opts, window=window), method or "auto", plot,
-                 report, json_out)
+                 report, json_out, periods)
 
 
 def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path | None,
-                 report: Path | None, json_out: bool) -> None:
+                 report: Path | None, json_out: bool, periods: list | None = None) -> None:
     """One recording: the result table (or JSON), figure and report."""
     from istlung.analysis.api import analyse
     from istlung.io import read_recording
 
     try:
         rec = read_recording(path, **reader)
+        if len(periods or []) > 1 or (not periods and len(rec.periods or ()) > 1):
+            if plot is not None or report is not None:
+                raise IstlungError("a multi-forcing test is analysed on the console or with "
+                                   "--json; for --plot or --report give one --period")
+            _analyze_periods(path, rec, opts, method, periods or None, json_out)
+            return
         res = analyse(rec, method=method, **opts)
         if plot is not None:
             from istlung.plotting.analysis import plot_ist
@@ -339,6 +353,38 @@ def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path |
         typer.echo(f"note: {n}", err=True)
     for w in res.warnings:
         typer.echo(f"warning: {w}", err=True)
+
+
+def _analyze_periods(path: Path, rec, opts: dict, method: str, periods, json_out: bool):
+    """A multi-forcing recording: one result per forcing period and the ratios."""
+    from rich.console import Console
+
+    from istlung.analysis.api import analyse_periods
+
+    opts = {k: v for k, v in opts.items() if k != "period"}
+    try:
+        out = analyse_periods(rec, periods, method=method, **opts)
+    except (IstlungError, OSError) as exc:
+        raise _fail(exc) from None
+    results, ratios = out["results"], out["ratios"]
+    if json_out:
+        _print_json({"file": str(path), "periods": {f"{p:g}": r.to_dict()
+                                                    for p, r in results.items()},
+                     "ratios": ratios})
+        return
+    console = Console()
+    for res in results.values():
+        console.print(_result_table(res))
+        console.print(f"quality {res.quality}; window {res.window[0]:g}-{res.window[1]:g} s")
+    if ratios:
+        p1, p2 = ratios["periods"]
+        console.print(f"ELV{p1:g}/ELV{p2:g} = {ratios['elv_ratio']:.3f}    "
+                      f"Qp{p1:g}/Qp{p2:g} = {ratios['qp_ratio']:.3f}")
+    for p, res in results.items():
+        for n in res.notes:
+            typer.echo(f"note ({p:g} s): {n}", err=True)
+        for w in res.warnings:
+            typer.echo(f"warning ({p:g} s): {w}", err=True)
 
 
 def _progress():
@@ -541,6 +587,9 @@ def ist(
     method: Annotated[str, typer.Option(help="tidal, sinusoid or model.")] = "tidal",
     noise: Annotated[float, typer.Option(help="SD of noise on the N2O fraction.")] = 0.0,
     seed: Annotated[int, typer.Option(help="Seed of the noise.")] = 0,
+    multi: Annotated[bool, typer.Option(
+        "--multi", help="One multi-forcing test (the sum of the periods' sines) instead "
+                        "of one test per period.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Simulate a subject at each forcing period, analyse, compare with the truth."""
@@ -551,7 +600,7 @@ def ist(
     plist = plist or [60.0, 180.0]
     try:
         run = run_ist(subject, plist, method=method, protocol=Protocol(noise_f=noise),
-                      seed=seed)
+                      seed=seed, multi_forcing=multi)
     except IstlungError as exc:
         raise _fail(exc) from None
     if json_out:

@@ -35,7 +35,7 @@ from istlung.analysis.breaths import (
 from istlung.analysis.conditioning import condition
 from istlung.analysis.deadspace import bohr_deadspace
 from istlung.analysis.result import ISTResult
-from istlung.analysis.sinusoid import n_coefficients, sinusoid_fit
+from istlung.analysis.sinusoid import fit_sine, n_coefficients, sinusoid_fit
 from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
 from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O, common_period
@@ -326,21 +326,18 @@ def analyse(recording, period: float | None = None, method: str = "auto",
     t, _, _ = _signals(recording)
     forcing = forcing_periods(recording, p)
     multi = len(forcing) > 1
-    if multi and meth in ("tidal", "sinusoid"):
-        raise IstlungError(
-            f"the {meth} method does not separate the sines of a multi-forcing test "
-            f"(periods {', '.join(f'{x:g}' for x in forcing)} s): use method='model' "
-            "(which fits the whole inspired waveform) or istlung.fit_lung")
+    others = tuple(x for x in forcing if abs(x - p) > 1e-6 * p)
     cond = condition(recording, p, delay=delay, response_time=response_time,
                      flow_correction=flow_correction)
     # whole periods of the whole waveform: of every sine of a multi-forcing test
     w0, w1, wnotes = analysis_window(t, common_period(forcing), discard, window)
     rec = cond.recording
     if multi and meth == "auto":
-        meth = "model"
-        wnotes = wnotes + ["multi-forcing test: the model-based fit of the whole inspired "
-                           "waveform is reported, without the tidal cross-check (the tidal "
-                           "method does not separate the sines)"]
+        meth = "tidal"
+        wnotes = wnotes + [
+            f"multi-forcing test: the tidal result at {p:g} s is reported (the model-based "
+            "fit of one compartment fits the whole inspired waveform and so cannot tell the "
+            "periods apart; istlung.fit_lung fits the lung behind them)"]
     if meth in ("auto", "model"):
         # the model-based fit models the analyser response instead of deconvolving
         tau = cond.info.get("response_time_s", 0.0)
@@ -351,7 +348,7 @@ def analyse(recording, period: float | None = None, method: str = "auto",
             res = _dispatch(model_in[0], "model", p, (w0, w1), lam,
                             dict(options, response_time=model_in[1]))
     else:
-        res = _dispatch(rec, meth, p, (w0, w1), lam, options)
+        res = _dispatch(rec, meth, p, (w0, w1), lam, options, others)
     res.conditioning = dict(cond.info)
     if res.method == "model" and options.get("fit_analyser"):
         res.conditioning["delay_s"] = (cond.info.get("delay_s", 0.0)
@@ -489,7 +486,7 @@ def _auto(rec, model_in, p, win, lam, options) -> ISTResult:
     return model
 
 
-def _dispatch(recording, meth, p, win, lam, options) -> ISTResult:
+def _dispatch(recording, meth, p, win, lam, options, others=()) -> ISTResult:
     t, q, f = _signals(recording)
     w0, w1 = win
     if meth == "model":
@@ -499,7 +496,29 @@ def _dispatch(recording, meth, p, win, lam, options) -> ISTResult:
         return model_fit(recording, period=p, discard=w0 - t0, window=w1 - w0, ostwald=lam,
                          **options)
     guard = int(bool((recording.meta or {}).get("delay_corrected_s")))
-    return _classic(t, q, f, meth, p, (w0, w1), lam, options, _volume(recording, t), guard)
+    return _classic(t, q, f, meth, p, (w0, w1), lam, options, _volume(recording, t), guard,
+                    others=others)
+
+
+#: Smallest inspired amplitude at a period of a multi-forcing test, as a share of
+#: the largest at its periods, below which that sine is taken to be absent.
+MIN_FORCING_SHARE = 0.05
+
+
+def _check_forcing(good, period: float, others) -> None:
+    """Refuse a period of a multi-forcing test that the inspired series does not show."""
+    periods = (period, *others)
+    t = 0.5 * (good["t_start"].to_numpy() + good["t_end"].to_numpy())
+    ws = [2.0 * math.pi / x for x in periods]
+    fit = fit_sine(t, good["fi_mean"].to_numpy(), ws[0], drift=True, others=tuple(ws[1:]))
+    c = fit["coef"]
+    amps = [math.hypot(c[1], c[2])] + [math.hypot(c[4 + 2 * k], c[5 + 2 * k])
+                                       for k in range(len(others))]
+    if not amps[0] >= MIN_FORCING_SHARE * max(amps):
+        raise IstlungError(
+            f"the inspired N2O shows no sine at {period:g} s (amplitude {amps[0]:.2g}, "
+            f"against {max(amps):.2g} at the other periods): check the forcing periods "
+            f"given ({', '.join(f'{x:g}' for x in sorted(periods))} s)")
 
 
 def _volume(recording, t):
@@ -512,8 +531,12 @@ def _volume(recording, t):
 
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
-             options: dict, v=None, guard: int = 0, breaths=None, table=None) -> ISTResult:
+             options: dict, v=None, guard: int = 0, breaths=None, table=None,
+             others=()) -> ISTResult:
     """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings.
+
+    ``others``: the other forcing periods of a multi-forcing test [s]; the
+    fits then separate the sines and give this ``period``'s ELV and Qp.
 
     ``breaths``: a :func:`detect_breaths` table of these signals, when the
     caller has detected the breaths already (a trend detects them once for
@@ -557,7 +580,9 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     valid = table["valid"].to_numpy()
     n_valid = int(valid.sum())
     drift = bool(options.get("drift", True))
-    need = MIN_EQUATIONS + 1 if meth == "tidal" else n_coefficients(drift) + 1
+    need = MIN_EQUATIONS + 1 if meth == "tidal" else n_coefficients(drift, len(others)) + 1
+    if others and meth == "tidal":
+        need = max(need, n_coefficients(True, len(others)) + 1)
     if n_valid < need:
         raise IstlungError(f"the analysis window [{w0:g}, {w1:g}] s holds {n_valid} valid "
                            f"breath(s) ({n_recording} in the whole recording): the {meth} "
@@ -568,6 +593,8 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
                      "flow or concentration samples, or a non-positive volume)")
 
     good = table[valid]
+    if others:
+        _check_forcing(good, period, others)
     tb_mean = float(good["duration_s"].mean())
     wlen = w1 - w0
     if period > wlen + tol:
@@ -602,14 +629,14 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     if meth == "tidal":
         fresh = fresh_inspired_integral(t, q, f, table, vd, volume_l=v)
         table["fresh_l"] = fresh
-        fit = tidal_fit(table, fresh, vd, ostwald=lam, period=period, **recirc)
+        fit = tidal_fit(table, fresh, vd, ostwald=lam, period=period, others=others, **recirc)
         if not fit["r2"] >= MIN_R2:
             warns.append(f"{UNRELIABLE} poor fit: the tidal breath-pair regression has "
                          f"r2 = {fit['r2']:.3f} (below {MIN_R2:g})")
     else:
         kw = {"inspired_time": options["inspired_time"]} if "inspired_time" in options else {}
         fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=drift, vd_se=vd_se, **kw,
-                           **recirc)
+                           others=others, **recirc)
         for key, label in (("r2_et", "end-tidal"), ("r2_insp", "inspired")):
             if not fit[key] >= MIN_R2:
                 warns.append(f"{UNRELIABLE} poor fit: the {label} sine fit has r2 = "
@@ -619,6 +646,62 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     return ISTResult(vd=vd, elv=fit["elv"], qp=fit["qp"], vd_se=vd_se, elv_se=fit["elv_se"],
                      qp_se=fit["qp_se"], method=meth, period=period, n_breaths=n_valid,
                      window=(w0, w1), breaths=table, diagnostics=diag, warnings=warns)
+
+
+def analyse_periods(recording, periods=None, method: str = "auto", **options) -> dict:
+    """Analyse a multi-forcing test at each of its forcing periods.
+
+    Parameters
+    ----------
+    recording : Recording, path, DataFrame or dict of arrays
+        One recording whose inspired concentration is a sum of sines.
+    periods : sequence of float, optional, [s]
+        Its forcing periods; default ``recording.meta['period']``. Given
+        periods replace the metadata's.
+    method : str
+        As in :func:`analyse` (``"auto"``: the tidal method for a
+        multi-forcing test, see there).
+    **options
+        Further options of :func:`analyse`, used at every period.
+
+    Returns
+    -------
+    dict
+        ``results`` (period [s] -> :class:`ISTResult`, shortest period first)
+        and ``ratios``: ``periods`` ``[short, long]`` (the shortest and the
+        longest period), ``elv_ratio`` = ELV(short)/ELV(long) and
+        ``qp_ratio`` = Qp(short)/Qp(long) (ELV60/ELV180 and Qp60/Qp180 for a
+        60 s + 180 s test).
+
+    Examples
+    --------
+    >>> import istlung
+    >>> rec = istlung.simulate("normal", istlung.Protocol(period=(60.0, 180.0)))
+    >>> out = istlung.analyse_periods(rec, method="tidal")
+    >>> round(out["ratios"]["elv_ratio"], 2)
+    1.0
+    """
+    reader = {k: options.pop(k) for k in list(options) if k in READER_OPTIONS}
+    rec = _as_recording(recording, reader)
+    if periods is None:
+        plist = _meta_periods(rec)
+        if plist is None:
+            raise IstlungError("periods are not given and recording.meta has no 'period': "
+                               "pass the forcing periods, e.g. periods=(60.0, 180.0) [s]")
+    else:
+        plist = tuple(_period(rec, p) for p in np.atleast_1d(np.asarray(periods, float)))
+        if len(plist) > 1:
+            import dataclasses
+
+            rec = dataclasses.replace(rec, meta=dict(rec.meta or {}, period=plist))
+    plist = tuple(sorted(plist))
+    results = {p: analyse(rec, period=p, method=method, **options) for p in plist}
+    ratios = {}
+    if len(plist) >= 2:
+        a, b = results[plist[0]], results[plist[-1]]
+        ratios = {"periods": [plist[0], plist[-1]], "elv_ratio": a.elv / b.elv,
+                  "qp_ratio": a.qp / b.qp}
+    return {"results": results, "ratios": ratios}
 
 
 analyze = analyse

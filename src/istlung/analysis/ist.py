@@ -50,7 +50,7 @@ class ISTRun:
 
 def run_ist(subject: Subject | str = "normal", periods: Sequence[float] = (60.0, 180.0), *,
             method: str = "tidal", protocol: Protocol | None = None, seed: int | None = 0,
-            **analysis_options) -> ISTRun:
+            multi_forcing: bool = False, **analysis_options) -> ISTRun:
     """Simulate a subject at each forcing period and analyse each recording.
 
     Parameters
@@ -66,6 +66,11 @@ def run_ist(subject: Subject | str = "normal", periods: Sequence[float] = (60.0,
         as ``noise_f`` apply to every run.
     seed : int, optional
         Seed of the artefacts (each period gets ``[seed, k]``).
+    multi_forcing : bool
+        One multi-forcing test (a sum of the periods' sines, each of the
+        protocol's amplitude divided by the number of periods, seed
+        ``[seed, 0]``) analysed at each period, instead of one test per
+        period.
     **analysis_options
         Passed to :func:`istlung.analyse` (``discard``, ``window``,
         ``recirculation``, ...).
@@ -83,9 +88,15 @@ def run_ist(subject: Subject | str = "normal", periods: Sequence[float] = (60.0,
     base = protocol or Protocol()
     results = {}
     rows = []
+    multi = None
+    if multi_forcing:
+        multi = simulate(subj, base.replace(period=tuple(float(p) for p in periods),
+                                            amplitude=base.amplitudes[0]),
+                         seed=None if seed is None else [int(seed), 0], truth=False)
     for k, period in enumerate(periods):
-        rec = simulate(subj, base.replace(period=float(period)),
-                       seed=None if seed is None else [int(seed), k], truth=False)
+        rec = multi if multi is not None else simulate(
+            subj, base.replace(period=float(period)),
+            seed=None if seed is None else [int(seed), k], truth=False)
         res = analyse(rec, period=float(period), method=method, **analysis_options)
         results[float(period)] = res
         for name, truth_attr, unit in QUANTITIES:

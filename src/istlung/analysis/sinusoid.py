@@ -16,13 +16,18 @@ from istlung.errors import IstlungError
 from istlung.parameters.protocol import OSTWALD_N2O
 
 
-def n_coefficients(drift: bool) -> int:
-    """Number of fitted coefficients per series (mean, sine, cosine, drift)."""
-    return 4 if drift else 3
+def n_coefficients(drift: bool, others: int = 0) -> int:
+    """Number of fitted coefficients per series (mean, sine, cosine, drift, and a sine
+    and a cosine for each of ``others`` further forcing frequencies)."""
+    return (4 if drift else 3) + 2 * int(others)
 
 
-def fit_sine(t, y, omega: float, *, drift: bool = True) -> dict:
+def fit_sine(t, y, omega: float, *, drift: bool = True, others=()) -> dict:
     """Least-squares fit of ``M + a sin ωt + b cos ωt (+ c (t - t̄))``.
+
+    With ``others`` (the further angular frequencies of a multi-forcing
+    test), a sine and a cosine at each are fitted too, after the drift, so
+    that the other sines do not leak into ``a`` and ``b``.
 
     Parameters
     ----------
@@ -34,21 +39,25 @@ def fit_sine(t, y, omega: float, *, drift: bool = True) -> dict:
         Angular frequency.
     drift : bool
         Include a linear drift, centred on the mean time ``t̄``.
+    others : sequence of float, [rad/s]
+        Further forcing frequencies fitted beside ``omega``.
 
     Returns
     -------
     dict
-        ``coef`` (M, a, b[, c]), ``cov`` (``s² (XᵀX)⁻¹`` with
-        ``s² = RSS / (n - p)``), ``amplitude`` ``sqrt(a² + b²)``, ``phase``
-        ``atan2(b, a)`` [rad] (so the sine part is ``A sin(ωt + phase)``),
-        ``r2`` (centred), ``rmse``, ``n``.
+        ``coef`` (M, a, b[, c], then sine and cosine of each other frequency),
+        ``cov`` (``s² (XᵀX)⁻¹`` with ``s² = RSS / (n - p)``), ``amplitude``
+        ``sqrt(a² + b²)``, ``phase`` ``atan2(b, a)`` [rad] (so the sine part is
+        ``A sin(ωt + phase)``), ``r2`` (centred), ``rmse``, ``n``.
     """
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
-    p = n_coefficients(drift)
+    p = n_coefficients(drift, len(others))
     cols = [np.ones_like(t), np.sin(omega * t), np.cos(omega * t)]
     if drift:
         cols.append(t - t.mean())
+    for w in others:
+        cols += [np.sin(w * t), np.cos(w * t)]
     x = np.column_stack(cols)
     xtx = x.T @ x
     if t.size <= p or np.linalg.cond(xtx) > 1e12:
@@ -73,7 +82,7 @@ INSPIRED_TIMES = ("mid_breath", "mid_inspiration")
 def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2O,
                  drift: bool = True, vd_se: float = 0.0,
                  inspired_time: str = "mid_breath", recirculation: str = "standard",
-                 body=None) -> dict:
+                 body=None, others=()) -> dict:
     """ELV and Qp from the amplitude ratio and phase lag of the end-tidal sine.
 
     The end-tidal series (``fet`` at each breath's end, ``t_end``) and the
@@ -138,6 +147,11 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     body : Body, optional
         Body compartments of the transfer function; default the standard
         70 kg man.
+    others : sequence of float, [s]
+        The other forcing periods of a multi-forcing test: their sines are
+        fitted beside this period's in both series (:func:`fit_sine`), and
+        the formulas above, which hold frequency by frequency for a linear
+        lung, give this period's ELV and Qp.
 
     Returns
     -------
@@ -215,9 +229,10 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     fin = np.all([np.isfinite(x) for x in v.values()], axis=0)
     v = {c: x[fin] for c, x in v.items()}
     omega = 2.0 * math.pi / period
-    fe = fit_sine(v["t_end"], v["fet"], omega, drift=drift)
+    ws = tuple(2.0 * math.pi / float(x) for x in others)
+    fe = fit_sine(v["t_end"], v["fet"], omega, drift=drift, others=ws)
     t_insp = v["t_end"] if inspired_time == "mid_breath" else v["t_exp"]
-    fi = fit_sine(0.5 * (v["t_start"] + t_insp), v["fi_mean"], omega, drift=drift)
+    fi = fit_sine(0.5 * (v["t_start"] + t_insp), v["fi_mean"], omega, drift=drift, others=ws)
     if fi["amplitude"] <= 0.0 or fe["amplitude"] <= 0.0:
         raise IstlungError("the sinusoid fit found no oscillation at the forcing period")
     ratio = fe["amplitude"] / fi["amplitude"]

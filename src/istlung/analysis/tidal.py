@@ -35,7 +35,7 @@ def tidal_pairs(table) -> np.ndarray:
     return np.flatnonzero(ok) + 1
 
 
-def mixed_venous_levels(table, period: float, h: complex) -> dict:
+def mixed_venous_levels(table, period: float, h: complex, others=()) -> dict:
     """Mixed-venous tracer level of each breath from the end-tidal sine.
 
     The end-tidal series (``fet`` at ``t_end`` of the valid breaths) is fitted
@@ -58,6 +58,9 @@ def mixed_venous_levels(table, period: float, h: complex) -> dict:
     h : complex
         Body transfer function ``H(ω)``
         (:func:`~istlung.analysis.recirculation.body_transfer`).
+    others : sequence of float, [s]
+        The other periods of a multi-forcing test, fitted beside ``period``
+        and left out of ``fv`` (which holds this period's oscillation only).
 
     Returns
     -------
@@ -89,7 +92,8 @@ def mixed_venous_levels(table, period: float, h: complex) -> dict:
     ts = np.asarray(table["t_start"], dtype=float)
     te = np.asarray(table["t_end"], dtype=float)
     ok = np.asarray(table["valid"], dtype=bool) & np.isfinite(fet) & np.isfinite(te)
-    fit = fit_sine(te[ok], fet[ok], omega, drift=True)
+    fit = fit_sine(te[ok], fet[ok], omega, drift=True,
+                   others=tuple(2.0 * math.pi / float(x) for x in others))
     m_a, a, b = (float(x) for x in fit["coef"][:3])
     amp = complex(b, -a)
     t_mid = 0.5 * (ts + te)
@@ -99,7 +103,7 @@ def mixed_venous_levels(table, period: float, h: complex) -> dict:
 
 def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
               period: float | None = None, recirculation: str = "standard",
-              body=None) -> dict:
+              body=None, others=()) -> dict:
     """Effective lung volume and pulmonary blood flow from breath-by-breath mass balance.
 
     For each consecutive pair of breaths (n-1, n) the lung is a balloon
@@ -149,6 +153,18 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
     body : Body, optional
         Body compartments of the transfer function; default the standard
         70 kg man.
+    others : sequence of float, [s]
+        The other forcing periods of a multi-forcing test. The breath
+        equations then mix the sines, so the fit is made frequency by
+        frequency: each of the three series (the two columns and the
+        right-hand side, stamped at mid-breath) is fitted with the sines of
+        every period (:func:`~istlung.analysis.sinusoid.fit_sine`, with
+        drift), and the complex amplitudes at this ``period``,
+        ``Y = V_A X_0 + Q_P X_1``, give two real equations for ``(V_A,
+        Q_P)``. Standard errors come from the right-hand side's fit only
+        (the columns are taken as exact, as in the regression); ``r2`` is
+        the share of the right-hand side's variance that the sines explain.
+        Requires ``period``.
 
     Returns
     -------
@@ -182,7 +198,7 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         raise IstlungError(f"fresh has {fresh.size} values but the breath table has "
                            f"{len(table)} rows")
     omega = float("nan")
-    if mode == "standard":
+    if mode == "standard" or others:
         if period is None:
             raise IstlungError("tidal_fit with recirculation='standard' needs the forcing "
                                "period [s]; pass period=..., or recirculation='none'")
@@ -206,12 +222,20 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         fv_const = float(np.mean(fet[valid]))
     else:
         # the end-tidal sine does not depend on H: fitted once, F_v̄,n = M_A + Re{H z_n}
-        venous = mixed_venous_levels(table, float(period), 0j)
+        venous = mixed_venous_levels(table, float(period), 0j, others)
         m_a, z = venous["mean"], venous["phasor"][n]
+    if others:
+        t_mid = 0.5 * (np.asarray(table["t_start"], dtype=float)[n]
+                       + np.asarray(table["t_end"], dtype=float)[n])
+        ws = tuple(2.0 * math.pi / float(x) for x in others)
+        y_fit = fit_sine(t_mid, y, omega, drift=True, others=ws)
 
     def solve(h: complex) -> dict:
         fv = fv_const if mode == "none" else m_a + np.real(h * z)
         a = np.column_stack((col0, ostwald * dur[n] * (fv - fet[n])))
+        if others:
+            return dict(_solve_at_frequency(a, y_fit, t_mid, omega, ws),
+                        fv=float(np.mean(fv)))
         ata = a.T @ a
         if np.linalg.cond(ata) > 1e14:
             raise IstlungError("the tidal fit is singular: the end-tidal concentration does "
@@ -230,6 +254,8 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
 
     _, h, iterations, warning = solve_with_recirculation(solve_qp, omega, body, mode)
     coef, cov_unit, resid = last["coef"], last["cov_unit"], last["resid"]
+    if others:
+        return _projected_result(last, n.size, mode, h, iterations, warning)
     if h != 0j:
         # F_v̄ depends on Q_P through H: the Gauss-Newton covariance uses the Jacobian
         # d(model)/dQ_P = λ T_n (F_v̄,n - F_E'n) + Q_P λ T_n Re{H'(Q_P) z_n}
@@ -253,6 +279,43 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         n=int(n.size),
         fv=last["fv"],
     )
+    out.update(transfer_diagnostics(mode, h, iterations))
+    out["warnings"] = [warning] if warning else []
+    return out
+
+
+def _amplitude(fit: dict) -> complex:
+    """Complex amplitude ``b - i a`` of a sine fit (sine part ``Re{A e^{iωt}}``)."""
+    return complex(float(fit["coef"][2]), -float(fit["coef"][1]))
+
+
+def _solve_at_frequency(a: np.ndarray, y_fit: dict, t: np.ndarray, omega: float,
+                        others: tuple) -> dict:
+    """``(V_A, Q_P)`` from the complex amplitudes at ``omega`` of the columns of ``a``
+    and of the right-hand side (whose fit is ``y_fit``): see :func:`tidal_fit`."""
+    x0 = _amplitude(fit_sine(t, a[:, 0], omega, drift=True, others=others))
+    x1 = _amplitude(fit_sine(t, a[:, 1], omega, drift=True, others=others))
+    yk = _amplitude(y_fit)
+    m = np.array([[x0.real, x1.real], [x0.imag, x1.imag]])
+    if np.linalg.cond(m) > 1e12:
+        raise IstlungError("the tidal fit is singular at this forcing period: the end-tidal "
+                           "concentration shows no oscillation at it")
+    minv = np.linalg.inv(m)
+    coef = minv @ np.array([yk.real, yk.imag])
+    # covariance of (Re Y, Im Y) = (b, -a) from the fit's covariance of (a, b)
+    c = y_fit["cov"]
+    cov_y = np.array([[c[2, 2], -c[1, 2]], [-c[1, 2], c[1, 1]]])
+    return dict(coef=coef, cov=minv @ cov_y @ minv.T, r2=y_fit["r2"], rmse=y_fit["rmse"],
+                resid=None, cov_unit=None, a=a)
+
+
+def _projected_result(last: dict, n: int, mode: str, h: complex, iterations: int,
+                      warning) -> dict:
+    """The result dict of :func:`tidal_fit` for a frequency-by-frequency fit."""
+    coef, cov = last["coef"], last["cov"]
+    out = dict(elv=float(coef[0]), qp=float(coef[1]) * 60.0,
+               elv_se=float(np.sqrt(cov[0, 0])), qp_se=float(np.sqrt(cov[1, 1])) * 60.0,
+               r2=float(last["r2"]), rmse=float(last["rmse"]), n=int(n), fv=last["fv"])
     out.update(transfer_diagnostics(mode, h, iterations))
     out["warnings"] = [warning] if warning else []
     return out
