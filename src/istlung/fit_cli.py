@@ -164,9 +164,12 @@ def register(app: typer.Typer) -> None:
 
                 plot_format(plot)
             periods = list(period) if period else None
+            if periods is not None and len(files) == 1 and len(periods) > 1:
+                periods = [tuple(periods)]  # one multi-forcing test
             if periods is not None and len(periods) not in (1, len(files)):
                 raise IstlungError(f"{len(periods)} --period values for {len(files)} files: "
-                                   "give one period for all files or one per file")
+                                   "give one period for all files, one per file, or the "
+                                   "periods of one multi-forcing file")
             recs = [read_recording(f) for f in files]
             res = fit_lung(recs, compartments=compartments, periods=periods)
             if plot is not None:

@@ -225,3 +225,23 @@ def test_run_ist_with_one_multi_forcing_test(tests_of):
     assert run.ratios["elv_ratio"] == want["elv_ratio"]
     assert run.ratios["qp_ratio"] == want["qp_ratio"]
     assert set(run.table["period_s"]) == {60.0, 180.0}
+
+
+def test_cli_fits_a_lung_to_one_multi_forcing_file(tmp_path):
+    import json
+
+    rec = istlung.simulate("normal", istlung.Protocol(period=(60.0, 180.0), duration=600.0,
+                                                      fs=25.0), truth=False)
+    path = tmp_path / "plain.csv"
+    path.write_text("time_s,flow_l_s,fn2o\n" + "\n".join(
+        f"{t:.3f},{q:.7f},{f:.7f}" for t, q, f in zip(rec.time_s, rec.flow_l_s, rec.fn2o,
+                                                        strict=True)))
+    done = _cli("fit", path, "--period", "60", "180", "--compartments", "1", "--json")
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    # noise-free homogeneous lung, one compartment: the totals of the truth (2.5 L,
+    # 5 L/min) within the 3 % asked of the fits
+    assert out["elv_l"] == pytest.approx(2.5, rel=0.03)
+    assert out["qp_l_min"] == pytest.approx(5.0, rel=0.03)
+    bad = _cli("fit", path, path, "--period", "60", "180", "30")
+    assert bad.returncode == 2 and "3 --period values for 2 files" in bad.stderr

@@ -189,6 +189,9 @@ def window_period(recording, period=None) -> float:
     periods = _meta_periods(recording)
     if period is None and periods is not None and len(periods) > 1:
         return common_period(periods)
+    if period is not None and not np.isscalar(period) and np.size(period) > 1:
+        given = tuple(_period(recording, x) for x in np.atleast_1d(period))
+        return common_period(given)
     p = _period(recording, period)
     return common_period(forcing_periods(recording, p))
 
