@@ -82,7 +82,8 @@ _MODEL_OPTIONS = ("x0", "body", "max_nfev", "fit_analyser")
 _RECIRCULATION_OPTIONS = ("recirculation", "body")
 _OPTIONS = {
     "tidal": _COMMON_OPTIONS + _RECIRCULATION_OPTIONS,
-    "sinusoid": _COMMON_OPTIONS + ("drift", "inspired_time") + _RECIRCULATION_OPTIONS,
+    "sinusoid": _COMMON_OPTIONS + ("drift", "inspired_time", "lung_model")
+    + _RECIRCULATION_OPTIONS,
     "model": _MODEL_OPTIONS,
     "auto": _COMMON_OPTIONS + ("recirculation",) + _MODEL_OPTIONS,
 }
@@ -637,7 +638,10 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
             warns.append(f"{UNRELIABLE} poor fit: the tidal breath-pair regression has "
                          f"r2 = {fit['r2']:.3f} (below {MIN_R2:g})")
     else:
-        kw = {"inspired_time": options["inspired_time"]} if "inspired_time" in options else {}
+        kw = {k: options[k] for k in ("inspired_time", "lung_model") if k in options}
+        if kw.get("lung_model") == "per_breath":
+            kw["fresh"] = table["fresh_l"] = fresh_inspired_integral(t, q, f, table, vd,
+                                                                     volume_l=v)
         fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=drift, vd_se=vd_se, **kw,
                            others=others, **recirc)
         for key, label in (("r2_et", "end-tidal"), ("r2_insp", "inspired")):

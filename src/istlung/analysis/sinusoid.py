@@ -78,11 +78,17 @@ def fit_sine(t, y, omega: float, *, drift: bool = True, others=()) -> dict:
 #: Allowed time stamps of the inspired series.
 INSPIRED_TIMES = ("mid_breath", "mid_inspiration")
 
+#: Lung models of the sinusoid method: the continuous-ventilation formulas
+#: (the method as published, default) or the per-breath recurrence of a
+#: balloon on a straw (see :func:`sinusoid_fit`, Notes).
+LUNG_MODELS = ("continuous", "per_breath")
+
 
 def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2O,
                  drift: bool = True, vd_se: float = 0.0,
                  inspired_time: str = "mid_breath", recirculation: str = "standard",
-                 body=None, others=()) -> dict:
+                 body=None, others=(), lung_model: str = "continuous",
+                 fresh=None) -> dict:
     """ELV and Qp from the amplitude ratio and phase lag of the end-tidal sine.
 
     The end-tidal series (``fet`` at each breath's end, ``t_end``) and the
@@ -152,6 +158,13 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
         fitted beside this period's in both series (:func:`fit_sine`), and
         the formulas above, which hold frequency by frequency for a linear
         lung, give this period's ELV and Qp.
+    lung_model : {"continuous", "per_breath"}
+        ``"continuous"`` (default): the formulas above. ``"per_breath"``: the
+        per-breath recurrence of Notes, *Per-breath lung model*, which needs
+        ``fresh``.
+    fresh : array, [L], optional
+        :func:`~istlung.analysis.breaths.fresh_inspired_integral` per row of
+        ``table`` (for ``lung_model="per_breath"``).
 
     Returns
     -------
@@ -186,6 +199,31 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     For a sine, the flow-weighted mean over a constant-flow inspiration equals
     the value at mid-inspiration up to ``sinc(ω t_I / 2)`` (1 - 2e-3 at
     ``t_I`` = 2 s, 60 s period); its amplitude is used as the inspired one.
+
+    *Per-breath lung model* (``lung_model="per_breath"``). The tidal lung is
+    a balloon on a straw sampled once per breath: with the end-tidal value
+    ``F'_n`` at the end ``t_n`` of breath ``n``, the fresh gas of the breath
+    (its last ``V_T - V_D`` litres, mean concentration ``F_f,n`` from the
+    fresh-gas integral) and the uptake over the breath,
+    ``(V_A + V_T) F'_n = (V_A + V_D) F'_{n-1} + (V_T - V_D) F_f,n
+    + λ Q_P T (F_v̄,n - F'_n)``, the recurrence the tidal method fits breath
+    by breath. In sinusoidal steady state, with the complex amplitudes ``A``
+    of the end-tidal fit and ``I`` of the fresh-gas series (stamped at the
+    middle of the fresh inflow, ``t_start + t_I (1 + V_D / V_T) / 2`` for a
+    constant flow), ``θ = ω T`` and ``δ`` the mean time from that stamp to
+    the breath's end,
+
+    .. math::
+
+        V_A (1 - e^{-iθ}) + λ Q_P T (1 - H e^{-iθ/2})
+        = (V_T - V_D) \frac{I}{A} e^{-iωδ} - V_T + V_D e^{-iθ}
+
+    (the venous level at mid-breath, as in the tidal method), two real
+    equations for ``(V_A, Q_P)``; ``ELV = V_A`` (the recurrence accounts for
+    the deadspace itself: no Sainsbury term). It removes the once-per-breath
+    sampling bias of the continuous formulas (at 60 s, ``normal``: Qp
+    -28 % becomes +1.5 %). Standard errors by central differences of the
+    solution in the same five parameters as below.
 
     Standard errors are first order: the gradients of Qp and ELV with respect
     to the sine and cosine coefficients of both fits, and to ``V_D``, are
@@ -223,6 +261,13 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     if inspired_time not in INSPIRED_TIMES:
         raise IstlungError(f"inspired_time = {inspired_time!r} is invalid: allowed are "
                            + ", ".join(repr(x) for x in INSPIRED_TIMES))
+    if lung_model not in LUNG_MODELS:
+        raise IstlungError(f"lung_model = {lung_model!r} is invalid: allowed are "
+                           + ", ".join(repr(x) for x in LUNG_MODELS))
+    if lung_model == "per_breath":
+        return _per_breath_fit(table, fresh, period, vd, ostwald=ostwald, drift=drift,
+                               vd_se=vd_se, recirculation=recirculation, body=body,
+                               others=others)
     ok = np.asarray(table["valid"], dtype=bool)
     cols = ("t_start", "t_exp", "t_end", "fet", "fi_mean", "vi_l", "duration_s")
     v = {c: np.asarray(table[c], dtype=float)[ok] for c in cols}
@@ -287,6 +332,79 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
         n=fe["n"],
         amplitude_et=fe["amplitude"],
         amplitude_insp=fi["amplitude"],
+        **transfer_diagnostics(mode, h, iterations),
+        warnings=[warning] if warning else [],
+    )
+
+
+def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, drift: bool,
+                    vd_se: float, recirculation: str, body, others) -> dict:
+    """The sinusoid method with the per-breath lung model (see :func:`sinusoid_fit`)."""
+    if fresh is None:
+        raise IstlungError("lung_model='per_breath' needs the fresh-gas integral of each "
+                           "breath (fresh=...)")
+    fresh = np.asarray(fresh, dtype=float)
+    if fresh.shape != (len(table),):
+        raise IstlungError(f"fresh has {fresh.size} values but the breath table has "
+                           f"{len(table)} rows")
+    ok = np.asarray(table["valid"], dtype=bool)
+    cols = ("t_start", "t_exp", "t_end", "fet", "vi_l", "duration_s")
+    v = {c: np.asarray(table[c], dtype=float)[ok] for c in cols}
+    v["fresh"] = fresh[ok]
+    fin = np.all([np.isfinite(x) for x in v.values()], axis=0) & (v["vi_l"] > vd)
+    v = {c: x[fin] for c, x in v.items()}
+    omega = 2.0 * math.pi / period
+    ws = tuple(2.0 * math.pi / float(x) for x in others)
+    t_fresh = v["t_start"] + (v["t_exp"] - v["t_start"]) * (1.0 + vd / v["vi_l"]) / 2.0
+    fe = fit_sine(v["t_end"], v["fet"], omega, drift=drift, others=ws)
+    ff = fit_sine(t_fresh, v["fresh"] / (v["vi_l"] - vd), omega, drift=drift, others=ws)
+    if fe["amplitude"] <= 0.0 or ff["amplitude"] <= 0.0:
+        raise IstlungError("the sinusoid fit found no oscillation at the forcing period")
+    tb = float(np.mean(v["duration_s"]))
+    vt = float(np.mean(v["vi_l"]))
+    delta = float(np.mean(v["t_end"] - t_fresh))
+    theta = omega * tb
+    back = complex(math.cos(theta), -math.sin(theta))  # e^{-iθ}
+    half = complex(math.cos(theta / 2), -math.sin(theta / 2))
+    mode = check_mode(recirculation)
+
+    def solution(params, h: complex) -> tuple[float, float]:
+        ae, be, ai, bi, d = params
+        z = complex(bi, -ai) / complex(be, -ae) * complex(math.cos(omega * delta),
+                                                          -math.sin(omega * delta))
+        rhs = (vt - d) * z - vt + d * back
+        c0 = 1.0 - back
+        c1 = ostwald * tb * (1.0 - h * half)
+        m = np.array([[c0.real, c1.real], [c0.imag, c1.imag]])
+        va, qp = np.linalg.solve(m, np.array([rhs.real, rhs.imag]))
+        return float(va), float(qp)  # [L], [L/s]
+
+    p0 = np.array([fe["coef"][1], fe["coef"][2], ff["coef"][1], ff["coef"][2], vd])
+    _, h, iterations, warning = solve_with_recirculation(
+        lambda h: 60.0 * solution(p0, h)[1], omega, body, mode)
+    elv, qp = solution(p0, h)
+    # first-order errors: central differences in (aE, bE, aI, bI, vd), H held
+    grads = np.zeros((2, 5))
+    for k in range(5):
+        step = 1e-6 * max(abs(p0[k]), 1e-6)
+        up, dn = p0.copy(), p0.copy()
+        up[k] += step
+        dn[k] -= step
+        grads[:, k] = (np.array(solution(up, h)) - np.array(solution(dn, h))) / (2 * step)
+    cov = np.zeros((5, 5))
+    cov[0:2, 0:2] = fe["cov"][1:3, 1:3]
+    cov[2:4, 2:4] = ff["cov"][1:3, 1:3]
+    cov[4, 4] = float(vd_se) ** 2
+    ratio = fe["amplitude"] / ff["amplitude"]
+    phi = (ff["phase"] - fe["phase"] + math.pi) % (2.0 * math.pi) - math.pi
+    return dict(
+        elv=elv, qp=qp * 60.0,
+        elv_se=float(np.sqrt(grads[0] @ cov @ grads[0])),
+        qp_se=float(np.sqrt(grads[1] @ cov @ grads[1])) * 60.0,
+        ratio=float(ratio), phase_lag=float(phi), va_dot=(vt - vd) / tb * 60.0,
+        rr=60.0 / tb, vt=vt, r2_et=fe["r2"], r2_insp=ff["r2"], rmse_et=fe["rmse"],
+        n=fe["n"], amplitude_et=fe["amplitude"], amplitude_insp=ff["amplitude"],
+        lung_model="per_breath",
         **transfer_diagnostics(mode, h, iterations),
         warnings=[warning] if warning else [],
     )
