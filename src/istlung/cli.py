@@ -62,8 +62,9 @@ def simulate(
     subject: Annotated[str, typer.Option(help="Built-in subject (normal, emphysema, "
                                               "embolism) or the path of a TOML file.")]
     = "normal",
-    period: Annotated[float, typer.Option(help="Forcing period of the inspired sine [s].")]
-    = 180.0,
+    period: Annotated[list[float], typer.Option(
+        help="Forcing period of the inspired sine [s]; several (--period 60 180) for a "
+             "multi-forcing test, a sum of sines.")] = [180.0],  # noqa: B006
     duration: Annotated[float, typer.Option(help="Recording length [s].")] = 540.0,
     fs: Annotated[float, typer.Option(help="Sampling rate [Hz].")] = 100.0,
     noise: Annotated[float, typer.Option(help="SD of noise on the N2O fraction [fraction].")]
@@ -79,9 +80,10 @@ def simulate(
     mean: Annotated[float | None, typer.Option(help="Mean inspired N2O [fraction] "
                                                     "(default 0.06).", show_default=False)]
     = None,
-    amplitude: Annotated[float | None, typer.Option(help="Amplitude of the inspired sine "
-                                                         "[fraction] (default 0.03).",
-                                                    show_default=False)] = None,
+    amplitude: Annotated[list[float] | None, typer.Option(
+        help="Amplitude of the inspired sine [fraction] (default 0.03); with several "
+             "periods one per period, or one total shared equally.",
+        show_default=False)] = None,
     seed: Annotated[int, typer.Option(help="Seed of the artefacts' random numbers.")] = 0,
     plot: Annotated[Path | None, typer.Option(help="Also plot the recording (.png, .pdf, "
                                                    ".svg).", show_default=False)] = None,
@@ -92,8 +94,10 @@ def simulate(
 
     try:
         subj = load_subject(subject)
-        extra = {k: v for k, v in (("mean", mean), ("amplitude", amplitude)) if v is not None}
-        proto = Protocol(period=period, duration=duration, fs=fs, noise_f=noise,
+        amps = None if not amplitude else amplitude[0] if len(amplitude) == 1 else amplitude
+        extra = {k: v for k, v in (("mean", mean), ("amplitude", amps)) if v is not None}
+        proto = Protocol(period=period[0] if len(period) == 1 else tuple(period),
+                         duration=duration, fs=fs, noise_f=noise,
                          noise_flow=flow_noise, delay=delay, response_time=response_time,
                          vt_cv=vt_cv, initial=initial, **extra)
         fmt = recording_format(out)
@@ -148,7 +152,7 @@ def _summary(rec, out: Path, plot: Path | None) -> None:
     cons = rec.truth.conservation if rec.truth is not None else rec.meta.get("conservation", {})
     console = Console()
     console.print(f"[bold]subject[/]      {escape(str(rec.meta.get('subject')))}")
-    console.print(f"[bold]period[/]       {rec.period:g} s")
+    console.print(f"[bold]period[/]       {', '.join(f'{p:g}' for p in rec.periods)} s")
     console.print(f"[bold]samples[/]      {len(rec)} at {rec.fs:g} Hz "
                   f"({rec.time_s[-1]:g} s)")
     console.print(f"[bold]conservation[/] relative imbalance "
@@ -184,9 +188,10 @@ def analyze(
     recordings: Annotated[list[Path], typer.Argument(
         help="Recording file(s) (.csv .tsv .txt .dat, .parquet, .edf, .hea); several files "
              "are analysed one by one (batch).", show_default=False)],
-    period: Annotated[float | None, typer.Option(help="Forcing period [s] (default: from "
-                                                      "the file's metadata).",
-                                                 show_default=False)] = None,
+    period: Annotated[list[float] | None, typer.Option(
+        help="Forcing period [s] (default: from the file's metadata); several (--period 60 "
+             "180) for a multi-forcing test, analysed at each period with the ratios "
+             "ELV60/ELV180 and Qp60/Qp180.", show_default=False)] = None,
     method: Annotated[str | None, typer.Option(
         help="auto (model-based with a tidal cross-check; the default), model, tidal or "
              "sinusoid. With --trend the default is tidal.", show_default=False)] = None,
@@ -258,8 +263,15 @@ def analyze(
                                     concentration=concentration,
                                     inspiration_sign=inspiration_sign).items()
               if v is not None}
-    opts = dict(period=period, discard=discard, delay=delay, response_time=response_time)
+    periods = list(period or [])
+    opts = dict(period=periods[0] if len(periods) == 1 else None, discard=discard, delay=delay,
+                response_time=response_time)
     try:
+        if len(periods) > 1 and (trend or len(recordings) > 1 or out is not None
+                                 or report is not None or plot is not None):
+            raise IstlungError("several --period values (a multi-forcing test) are analysed "
+                               "for one recording on the console or with --json; --trend, "
+                               "--out, --report, --plot and batches take one --period")
         if plot is not None:
             from istlung.plotting.signals import plot_format
 
@@ -290,17 +302,23 @@ def analyze(
     except (IstlungError, OSError) as exc:
         raise _fail(exc) from None
     _analyze_one(recordings[0], reader, dict(opts, window=window), method or "auto", plot,
-                 report, json_out)
+                 report, json_out, periods)
 
 
 def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path | None,
-                 report: Path | None, json_out: bool) -> None:
+                 report: Path | None, json_out: bool, periods: list | None = None) -> None:
     """One recording: the result table (or JSON), figure and report."""
     from istlung.analysis.api import analyse
     from istlung.io import read_recording
 
     try:
         rec = read_recording(path, **reader)
+        if len(periods or []) > 1 or (not periods and len(rec.periods or ()) > 1):
+            if plot is not None or report is not None:
+                raise IstlungError("a multi-forcing test is analysed on the console or with "
+                                   "--json; for --plot or --report give one --period")
+            _analyze_periods(path, rec, opts, method, periods or None, json_out)
+            return
         res = analyse(rec, method=method, **opts)
         if plot is not None:
             from istlung.plotting.analysis import plot_ist
@@ -335,6 +353,38 @@ def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path |
         typer.echo(f"note: {n}", err=True)
     for w in res.warnings:
         typer.echo(f"warning: {w}", err=True)
+
+
+def _analyze_periods(path: Path, rec, opts: dict, method: str, periods, json_out: bool):
+    """A multi-forcing recording: one result per forcing period and the ratios."""
+    from rich.console import Console
+
+    from istlung.analysis.api import analyse_periods
+
+    opts = {k: v for k, v in opts.items() if k != "period"}
+    try:
+        out = analyse_periods(rec, periods, method=method, **opts)
+    except (IstlungError, OSError) as exc:
+        raise _fail(exc) from None
+    results, ratios = out["results"], out["ratios"]
+    if json_out:
+        _print_json({"file": str(path), "periods": {f"{p:g}": r.to_dict()
+                                                    for p, r in results.items()},
+                     "ratios": ratios})
+        return
+    console = Console()
+    for res in results.values():
+        console.print(_result_table(res))
+        console.print(f"quality {res.quality}; window {res.window[0]:g}-{res.window[1]:g} s")
+    if ratios:
+        p1, p2 = ratios["periods"]
+        console.print(f"ELV{p1:g}/ELV{p2:g} = {ratios['elv_ratio']:.3f}    "
+                      f"Qp{p1:g}/Qp{p2:g} = {ratios['qp_ratio']:.3f}")
+    for p, res in results.items():
+        for n in res.notes:
+            typer.echo(f"note ({p:g} s): {n}", err=True)
+        for w in res.warnings:
+            typer.echo(f"warning ({p:g} s): {w}", err=True)
 
 
 def _progress():
@@ -537,6 +587,9 @@ def ist(
     method: Annotated[str, typer.Option(help="tidal, sinusoid or model.")] = "tidal",
     noise: Annotated[float, typer.Option(help="SD of noise on the N2O fraction.")] = 0.0,
     seed: Annotated[int, typer.Option(help="Seed of the noise.")] = 0,
+    multi: Annotated[bool, typer.Option(
+        "--multi", help="One multi-forcing test (the sum of the periods' sines) instead "
+                        "of one test per period.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Simulate a subject at each forcing period, analyse, compare with the truth."""
@@ -547,7 +600,7 @@ def ist(
     plist = plist or [60.0, 180.0]
     try:
         run = run_ist(subject, plist, method=method, protocol=Protocol(noise_f=noise),
-                      seed=seed)
+                      seed=seed, multi_forcing=multi)
     except IstlungError as exc:
         raise _fail(exc) from None
     if json_out:
@@ -673,9 +726,62 @@ from istlung.fit_cli import register as _register_fit  # noqa: E402
 _register_fit(app)
 
 
+#: Options that take several values after one flag (``--period 60 180``).
+MULTI_VALUE_OPTIONS = ("--period", "--amplitude")
+
+
+def expand_multi_value(argv: list[str]) -> list[str]:
+    """Let ``--period 60 180`` mean ``--period 60 --period 180``.
+
+    Numbers that follow the value of an option of :data:`MULTI_VALUE_OPTIONS`
+    are further values of that option (a file cannot be named by a bare
+    number there; write ``./180`` for that).
+
+    Parameters
+    ----------
+    argv : list of str
+        Command-line arguments after the program name.
+
+    Returns
+    -------
+    list of str
+        The arguments with each further value preceded by its option.
+    """
+    out: list[str] = []
+    option = None  # the multi-value option whose values are being read
+    pending = False  # its first value is still to come
+    for i, tok in enumerate(argv):
+        if tok == "--" and not pending:
+            return out + list(argv[i:])
+        if pending:
+            out.append(tok)
+            pending = False
+            continue
+        if option is not None and _is_number(tok):
+            out += [option, tok]
+            continue
+        option = None
+        if tok in MULTI_VALUE_OPTIONS:
+            option, pending = tok, True
+            out.append(tok)
+        else:
+            if tok.partition("=")[0] in MULTI_VALUE_OPTIONS and "=" in tok:
+                option = tok.partition("=")[0]
+            out.append(tok)
+    return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return not text.startswith("-")
+
+
 def main() -> None:
     """Console-script entry point."""
-    app(prog_name="istlung")
+    app(args=expand_multi_value(sys.argv[1:]), prog_name="istlung")
 
 
 if __name__ == "__main__":  # pragma: no cover
