@@ -62,7 +62,6 @@ ALLOWED_UPWARD: dict[tuple[str, str], str] = {
 #: import graph with more than one module.
 KNOWN_CYCLES: set[frozenset[str]] = {
     frozenset({"istlung.analysis.api", "istlung.analysis.model_fit"}),
-    frozenset({"istlung.parameters.sets", "istlung.parameters.subject"}),
     frozenset({"istlung.io", "istlung.io.csvfile", "istlung.io.edf", "istlung.io.parquetfile",
                "istlung.io.tables", "istlung.io.wfdbfile", "istlung.recording"}),
     frozenset({"istlung.runner.dask_backend", "istlung.runner.local", "istlung.runner.store"}),

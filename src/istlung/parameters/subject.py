@@ -1,4 +1,4 @@
-"""Validated subject parameters: breathing pattern, lung compartments, circulation."""
+"""Validated subject parameters: a lung, a circulation and a breathing pattern."""
 
 from __future__ import annotations
 
@@ -7,92 +7,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from istlung.errors import IstlungError, fail
-from istlung.parameters import _checks as ck
+from istlung.errors import fail
+from istlung.parameters.body import Body
+from istlung.parameters.components import (
+    N_DEADSPACE,
+    RANGES,
+    BreathingPattern,
+    Circulation,
+    Lung,
+)
 
-#: Number of serial deadspace compartments (docs/model.md §3).
-N_DEADSPACE = 10
-
-_ML = (1000.0, "mL")
-#: Physiological ranges of the subject's scalars: (low, high, unit, likely unit
-#: mistakes as (factor, unit given)). Wide enough for adults at the Morris
-#: ranges ± 3 SD, the built-in emphysema and embolism subjects, children,
-#: ventilated pigs and the heterogeneity study's populations (jitter up to
-#: 0.45, truncated at 2 SD: every parameter of a built-in subject times 0.1 to
-#: 1.9); not for neonates (tidal volumes below 40 mL).
-RANGES: dict[str, tuple[float, float, str, tuple[tuple[float, str], ...]]] = {
-    "vd": (0.01, 1.0, "L", (_ML,)),
-    "va": (0.1, 15.0, "L", (_ML,)),
-    "vt": (0.04, 5.0, "L", (_ML,)),
-    "ti": (0.05, 10.0, "s", ((1000.0, "ms"),)),
-    "rr": (1.0, 120.0, "breaths/min", ((1.0 / 60.0, "breaths/s"),)),
-    "gamma": (0.05, 20.0, "1/s", ((60.0, "1/min"),)),
-    "cardiac_output": (0.1, 40.0, "L/min",
-                       ((1000.0, "mL/min"), (1.0 / 60.0, "L/s"), (1000.0 / 60.0, "mL/s"))),
-    "shunt": (0.0, 40.0, "L/min",
-              ((1000.0, "mL/min"), (1.0 / 60.0, "L/s"), (1000.0 / 60.0, "mL/s"))),
-}
-
-
-def _physiological(name: str, value: float) -> float:
-    lo, hi, unit, mistakes = RANGES[name]
-    return ck.physiological(name, value, lo, hi, unit, mistakes=mistakes)
-
-
-@dataclass(frozen=True)
-class Body:
-    """Body (tissue) compartments that return tracer in the mixed venous blood.
-
-    Parameters
-    ----------
-    names : tuple of str
-        Compartment names.
-    blood_volume : tuple of float, [L]
-        Blood volume ``V_b,k`` of each compartment.
-    tissue_volume : tuple of float, [L]
-        Tissue volume ``V_t,k``.
-    partition : tuple of float, [-]
-        Tissue-blood partition coefficient ``kappa_k`` (tissue-gas / blood-gas).
-    flow_fraction : tuple of float, [-]
-        Share ``q_k`` of cardiac output; non-negative, sums to 1.
-    source : str
-        Where the numbers come from.
-    """
-
-    names: tuple[str, ...]
-    blood_volume: tuple[float, ...]
-    tissue_volume: tuple[float, ...]
-    partition: tuple[float, ...]
-    flow_fraction: tuple[float, ...]
-    source: str = ""
-
-    def __post_init__(self) -> None:
-        n = len(self.names)
-        if n < 1:
-            raise IstlungError("body must have at least one compartment")
-        object.__setattr__(self, "names", tuple(str(s) for s in self.names))
-        object.__setattr__(self, "blood_volume", ck.vector("body.blood_volume", self.blood_volume,
-                                                           length=n))
-        object.__setattr__(self, "tissue_volume", ck.vector("body.tissue_volume",
-                                                            self.tissue_volume, length=n))
-        object.__setattr__(self, "partition", ck.vector("body.partition", self.partition,
-                                                        length=n, strictly_positive=True))
-        object.__setattr__(self, "flow_fraction", ck.vector("body.flow_fraction",
-                                                            self.flow_fraction, length=n,
-                                                            sums_to_one=True))
-        for k in range(n):
-            if self.effective_volume[k] <= 0.0:
-                raise fail(f"body.blood_volume[{k}] + partition*tissue_volume",
-                           float(self.effective_volume[k]), "must be > 0 [L]")
-
-    @property
-    def effective_volume(self) -> np.ndarray:
-        """Blood-equivalent volume ``V*_k = V_b,k + kappa_k V_t,k`` [L]."""
-        return (np.asarray(self.blood_volume)
-                + np.asarray(self.partition) * np.asarray(self.tissue_volume))
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+__all__ = ["Body", "BreathingPattern", "Circulation", "Lung", "N_DEADSPACE", "RANGES",
+           "Subject"]
 
 
 @dataclass(frozen=True)
@@ -153,38 +79,61 @@ class Subject:
 
     def __post_init__(self) -> None:
         s = object.__setattr__
-        s(self, "vd", ck.positive("vd", self.vd, "L"))
-        s(self, "va", ck.positive("va", self.va, "L"))
-        s(self, "vt", ck.positive("vt", self.vt, "L"))
-        s(self, "ti", ck.positive("ti", self.ti, "s"))
-        s(self, "rr", ck.positive("rr", self.rr, "breaths/min"))
-        s(self, "gamma", ck.positive("gamma", self.gamma, "1/s"))
-        s(self, "cardiac_output", ck.positive("cardiac_output", self.cardiac_output, "L/min"))
-        s(self, "shunt", ck.nonnegative("shunt", self.shunt, "L/min"))
-        for name in RANGES:
-            _physiological(name, getattr(self, name))
-        if self.vt <= self.vd:
-            raise fail("vt", self.vt, f"must be greater than vd = {self.vd:g} [L]")
-        tb = 60.0 / self.rr
-        if self.ti >= tb:
-            raise fail("ti", self.ti,
-                       f"must be shorter than the breath period 60/rr = {tb:g} [s]")
-        if self.shunt >= self.cardiac_output:
-            raise fail("shunt", self.shunt,
-                       f"must be below cardiac_output = {self.cardiac_output:g} [L/min]")
-        s(self, "tidal_fraction", ck.vector("tidal_fraction", self.tidal_fraction,
-                                            sums_to_one=True))
-        n = len(self.tidal_fraction)
-        s(self, "volume_fraction", ck.vector("volume_fraction", self.volume_fraction, length=n,
-                                             strictly_positive=True, sums_to_one=True))
-        s(self, "perfusion_fraction", ck.vector("perfusion_fraction", self.perfusion_fraction,
-                                                length=n, sums_to_one=True))
-        if self.body is None:
-            from istlung.parameters.sets import standard_body
+        lung = Lung(self.vd, self.va, self.tidal_fraction, self.volume_fraction,
+                    self.perfusion_fraction)
+        breathing = BreathingPattern(self.vt, self.ti, self.rr, self.gamma)
+        circulation = Circulation(self.cardiac_output, self.shunt, self.body)
+        if breathing.vt <= lung.vd:
+            raise fail("vt", breathing.vt, f"must be greater than vd = {lung.vd:g} [L]")
+        for part in (lung, breathing, circulation):
+            for f in dataclasses.fields(part):
+                s(self, f.name, getattr(part, f.name))
+        # the parts, kept beside the fields (not fields themselves: equality, hashing
+        # and to_dict see the flat values only)
+        s(self, "_lung", lung)
+        s(self, "_breathing", breathing)
+        s(self, "_circulation", circulation)
 
-            s(self, "body", standard_body())
-        elif not isinstance(self.body, Body):
-            raise IstlungError(f"body must be a Body, got {type(self.body).__name__}")
+    @classmethod
+    def compose(cls, lung: Lung, circulation: Circulation, breathing: BreathingPattern, *,
+                name: str = "custom", source: str = "") -> Subject:
+        """A subject from its three parts.
+
+        Parameters
+        ----------
+        lung : Lung
+            Deadspace, alveolar volume and compartment fractions.
+        circulation : Circulation
+            Cardiac output [L/min], shunt [L/min] and body.
+        breathing : BreathingPattern
+            Tidal volume [L], inspiratory time [s], rate [breaths/min] and
+            expiratory rate constant [1/s].
+        name, source : str
+            Label and citation.
+
+        Returns
+        -------
+        Subject
+        """
+        values = {}
+        for part in (lung, circulation, breathing):
+            values.update({f.name: getattr(part, f.name) for f in dataclasses.fields(part)})
+        return cls(**values, name=name, source=source)
+
+    @property
+    def lung(self) -> Lung:
+        """The lung: deadspace, alveolar volume and compartment fractions."""
+        return self._lung
+
+    @property
+    def circulation(self) -> Circulation:
+        """The circulation: cardiac output, shunt and body."""
+        return self._circulation
+
+    @property
+    def breathing(self) -> BreathingPattern:
+        """The parametric breathing pattern: vt, ti, rr, gamma."""
+        return self._breathing
 
     # -- derived quantities -------------------------------------------------
     @property

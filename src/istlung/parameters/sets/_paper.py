@@ -1,0 +1,3 @@
+"""The source of the built-in subjects."""
+
+PAPER = "Tran et al., tidal lung simulation for the IST, Table 1"
