@@ -149,7 +149,7 @@ def test_an_unreachable_scheduler_is_a_clear_error_within_10_s(tmp_path):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: cannot reach the Dask scheduler")
     assert f"tcp://127.0.0.1:{port}" in lines[0]
-    assert elapsed < 10.0, elapsed  # the limit (connect timeout 5 s + start-up)
+    assert elapsed < 10.0, elapsed  # the required limit (connect timeout 5 s + start-up)
     assert not out.exists()  # nothing was stored, so nothing is left
     t0 = time.monotonic()
     with pytest.raises(RunError, match="cannot reach"):

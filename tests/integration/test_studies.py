@@ -1,7 +1,7 @@
 """Study commands end to end at small sizes: outputs checked for content, bad input refused.
 
 Sizes are small so the file runs in well under 3 minutes; the paper-size run
-is ``istlung reproduce --out DIR`` (timed in the issue notes, not here).
+is ``istlung reproduce --out DIR`` (timed in benchmarks/, not here).
 """
 
 from __future__ import annotations

@@ -69,7 +69,7 @@ def test_embolism_selected_totals_within_3_percent(embolism_fit):
     sel = fit.selected
     print("selected totals", sel.vd_l, sel.elv_l, sel.qp_l_min, sel.qp_ci)
     # Qp is the capillary flow Q_T - Q_S = 2.96 L/min; the fitted lung has no shunt (not
-    # identifiable), which costs ~1 % here. Bound from the issue: 3 %.
+    # identifiable), which costs ~1 % here. Required bound: 3 %.
     assert sel.elv_l == pytest.approx(s.va, rel=0.03)
     assert sel.qp_l_min == pytest.approx(s.qp, rel=0.03)
     assert sel.vd_l == pytest.approx(s.vd, rel=0.03)
@@ -175,9 +175,9 @@ def _rate(rows, key) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue bound >= 90 %: " + FULL_STUDY)
+@pytest.mark.xfail(strict=False, reason="required bound >= 90 %: " + FULL_STUDY)
 def test_population_total_intervals_cover_the_truth(population):
-    # issue bound: 95 % intervals cover the truth in >= 90 % of subjects (at the default
+    # required bound: 95 % intervals cover the truth in >= 90 % of subjects (at the default
     # size of 10 subjects: at most one miss)
     rates = {k: _rate(population, k) for k in ("elv_cov", "qp_cov")}
     print("coverage", rates, "median |ELV err|",
@@ -187,7 +187,7 @@ def test_population_total_intervals_cover_the_truth(population):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue bound 0.1: " + FULL_STUDY)
+@pytest.mark.xfail(strict=False, reason="required bound 0.1: " + FULL_STUDY)
 def test_population_identified_fractions_within_0_1(population):
     errs = [e for r in population for e in r["identified_errors"]]
     assert errs, "no fraction identified in the whole population"
@@ -214,7 +214,7 @@ def test_homogeneous_lung_selected_as_one_compartment():
     selected = [istlung.fit_lung(_recordings(s, 300 + k), compartments=2,
                                  ratios=False).selected_compartments
                 for k in range(N_REPLICATES)]
-    # issue bound: >= 90 % of noisy replicates select one compartment
+    # required bound: >= 90 % of noisy replicates select one compartment
     rate = float(np.mean(np.array(selected) == 1))
     print("homogeneous lung selected as one compartment", rate, selected)
     assert rate >= 0.9, (rate, selected)

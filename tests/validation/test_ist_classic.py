@@ -35,7 +35,7 @@ from istlung import Body, Protocol
 from istlung.analysis import analyse
 from istlung.parameters import load_subject, standard_body
 
-#: The accuracy the issue asks for (and the paper reports, Table 2: |error| <= ~5 %).
+#: The accuracy required (and the paper reports, Table 2: |error| <= ~5 %).
 TOL = 0.05
 
 
@@ -59,7 +59,7 @@ def _check(res, subject, quantities=("vd", "elv", "qp"), tol=TOL):
 def test_bohr_deadspace_normal(recordings):
     # The Bohr equation takes the expired alveolar gas to be at F_E' throughout;
     # uptake during expiration moves it, and the trapezoid shares each flow jump
-    # between phases: +3.1 % here, inside the 5 % the issue asks for.
+    # between phases: +3.1 % here, inside the required 5 %.
     res = analyse(recordings["normal", 180.0])
     assert res.vd == pytest.approx(0.15, rel=TOL)
     assert res.vd_se < 0.01 * res.vd

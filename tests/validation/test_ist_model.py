@@ -22,7 +22,7 @@ def test_model_recovers_normal_within_1_percent(period):
     rec = istlung.simulate(s, istlung.Protocol(period=period), truth=False)
     res = istlung.analyse(rec, method="model", x0=(0.1, 1.5, 3.0))  # start away from truth
     err = _errors(res, s)
-    # issue requirement: within 1 % at both periods; the model is the simulator itself
+    # required: within 1 % at both periods; the model is the simulator itself
     # (one compartment, standard body), so it should be far better than that
     for name, e in err.items():
         assert abs(e) < 1.0, (name, e)
@@ -41,7 +41,7 @@ def _morris_subjects(n, seed):
 
 @pytest.mark.slow
 def test_model_on_50_morris_subjects_mean_error_below_2_percent():
-    # 50 seeded subjects of the Morris ranges, both periods: the issue bounds the mean
+    # 50 seeded subjects of the Morris ranges, both periods: the required bound is on the mean
     # |error| of the model method at 2 % for each quantity
     subjects = _morris_subjects(50, seed=7)
     errs = {name: [] for name, _ in TRUTH}
@@ -70,7 +70,7 @@ def test_model_noise_replicates_mean_and_standard_errors():
     fits = np.array(fits)
     ses = np.array(ses)
     ref = np.array([clean.vd, clean.elv, clean.qp])
-    # issue: over 20 replicates the mean is within 1 % of the noise-free value ...
+    # required: over 20 replicates the mean is within 1 % of the noise-free value ...
     np.testing.assert_array_less(np.abs(fits.mean(axis=0) / ref - 1.0), 0.01)
     # ... and the reported SEs are within a factor 2 of the replicate spread
     spread = fits.std(axis=0, ddof=1)

@@ -514,7 +514,7 @@ def test_case_list_is_complete():
 
 
 class TestInputs:
-    """The same recording handed over as a DataFrame or as arrays (issue: KeyError -1)."""
+    """The same recording handed over as a DataFrame or as arrays (once a KeyError -1)."""
 
     @pytest.mark.parametrize("name", ["clean_540", "delay_0.3s"])
     def test_dataframe(self, name):

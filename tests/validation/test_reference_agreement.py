@@ -31,7 +31,7 @@ def test_fn2o_matches_reference_every_sample(stored, name, period):
     rec = istlung.simulate(name, istlung.Protocol(period=float(period)), truth=False)
     ref = stored[f"{name}_{period}_fn2o"]
     assert ref.shape == rec.fn2o.shape
-    # issue requirement: max |delta fn2o| <= 1e-6 over every sample of 540 s
+    # required: max |delta fn2o| <= 1e-6 over every sample of 540 s
     assert np.max(np.abs(rec.fn2o - ref)) <= 1e-6
     # the flows are analytic in both; they agree to round-off (1e-12 L/s)
     np.testing.assert_allclose(rec.flow_l_s, stored[f"{name}_{period}_flow"], atol=1e-12)
