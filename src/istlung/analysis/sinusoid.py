@@ -205,8 +205,8 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     ``F'_n`` at the end ``t_n`` of breath ``n``, the fresh gas of the breath
     (its last ``V_T - V_D`` litres, mean concentration ``F_f,n`` from the
     fresh-gas integral) and the uptake over the breath,
-    ``(V_A + V_T) F'_n = (V_A + V_D) F'_{n-1} + (V_T - V_D) F_f,n
-    + λ Q_P T (F_v̄,n - F'_n)``, the recurrence the tidal method fits breath
+    ``(V_A + V_T) F'_n = (V_A + V_D) F'_{n-1} + (V_T - V_D) F_f,n +
+    λ Q_P T (F_v̄,n - F'_n)``, the recurrence the tidal method fits breath
     by breath. In sinusoidal steady state, with the complex amplitudes ``A``
     of the end-tidal fit and ``I`` of the fresh-gas series (stamped at the
     middle of the fresh inflow, ``t_start + t_I (1 + V_D / V_T) / 2`` for a
@@ -216,7 +216,7 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     .. math::
 
         V_A (1 - e^{-iθ}) + λ Q_P T (1 - H e^{-iθ/2})
-        = (V_T - V_D) \frac{I}{A} e^{-iωδ} - V_T + V_D e^{-iθ}
+        = (V_T - V_D) \\frac{I}{A} e^{-iωδ} - V_T + V_D e^{-iθ}
 
     (the venous level at mid-breath, as in the tidal method), two real
     equations for ``(V_A, Q_P)``; ``ELV = V_A`` (the recurrence accounts for
