@@ -245,6 +245,116 @@ def simulate_many(subjects: Sequence[Subject | str], protocol: Protocol | None =
         return list(pool.map(run, range(len(subs))))
 
 
+class DrivenSignals:
+    """Sampled mouth flow and inspired concentration that drive the model, checked once.
+
+    The layout of the model's steps depends on the signals only
+    (:func:`~istlung.model.kernels.driven_schedule`), so a fit that runs the
+    driven model many times on one recording builds it once: make one
+    ``DrivenSignals`` and call :meth:`run` per parameter set.
+
+    Parameters
+    ----------
+    time_s, flow_l_s, fi, volume_l, max_step
+        As :func:`simulate_driven`.
+
+    Raises
+    ------
+    IstlungError
+        Mismatched or non-finite inputs.
+    """
+
+    def __init__(self, time_s, flow_l_s, fi, *, volume_l=None, max_step: float = 0.1):
+        t = np.ascontiguousarray(time_s, dtype=float)
+        q = np.ascontiguousarray(flow_l_s, dtype=float)
+        f = np.ascontiguousarray(fi, dtype=float)
+        if not (t.shape == q.shape == f.shape) or t.ndim != 1 or t.size < 2:
+            raise IstlungError("time_s, flow_l_s and fi must be 1-D arrays of the same "
+                               "length >= 2")
+        for name, x in (("time_s", t), ("flow_l_s", q), ("fi", f)):
+            if not np.all(np.isfinite(x)):
+                raise IstlungError(f"{name} has non-finite values: the driven model needs "
+                                   "complete signals")
+        if np.any(np.diff(t) <= 0):
+            raise IstlungError("time_s must be strictly increasing")
+        if not (np.isfinite(max_step) and max_step > 0):
+            raise IstlungError(f"max_step must be a positive number of seconds, got {max_step}")
+        if volume_l is None:
+            dvol = 0.5 * (q[1:] + q[:-1]) * np.diff(t)
+        else:
+            v = np.ascontiguousarray(volume_l, dtype=float)
+            if v.shape != t.shape or not np.all(np.isfinite(v)):
+                raise IstlungError("volume_l must be finite and as long as time_s")
+            dvol = np.diff(v)
+        self.time_s, self.flow_l_s, self.fi = t, q, f
+        self.max_step = float(max_step)
+        self.steps, self.send, self.scum = kernels.driven_schedule(t, q, dvol, f,
+                                                                   self.max_step)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of model steps."""
+        return int(self.steps.shape[0])
+
+    def run(self, subject: Subject | str, *, ostwald: float = 0.47,
+            initial_f: float | None = None, truth: bool = False,
+            samples=None) -> tuple[np.ndarray, dict]:
+        """Run the model on these signals.
+
+        Parameters
+        ----------
+        subject : Subject or str
+            As :func:`simulate_driven`.
+        ostwald : float
+            Blood-gas partition coefficient.
+        initial_f : float, optional
+            Initial gas concentration (default: the mean of ``fi``).
+        truth : bool
+            Also return the alveolar and blood truth.
+        samples : array of bool, optional
+            The samples whose mouth concentration is wanted (default: all);
+            the others are NaN. The model's state is the same either way.
+
+        Returns
+        -------
+        fmouth, info
+            As :func:`simulate_driven`.
+
+        Raises
+        ------
+        IstlungError
+            A flow that empties a compartment.
+        """
+        subject = load_subject(subject)
+        t, f = self.time_s, self.fi
+        a = _arrays(subject, Protocol(ostwald=ostwald, max_step=self.max_step))
+        n = subject.n_compartments
+        nk = len(subject.body.names)
+        ns = t.size
+        if samples is None:
+            need = np.empty(0, dtype=np.uint8)
+        else:
+            need = np.ascontiguousarray(samples, dtype=np.uint8)
+            if need.shape != t.shape:
+                raise IstlungError("samples must mark each sample of time_s")
+        out = np.empty(ns)
+        fa = np.empty((ns, n) if truth else (0, n))
+        blood = np.empty((ns, 2 + nk) if truth else (0, 2 + nk))
+        cons = np.empty(7)
+        f0 = float(np.mean(f)) if initial_f is None else float(initial_f)
+        status = kernels.simulate_driven(a["vm"], a["qt"], a["qs"], a["lam"], a["vbar"],
+                                         a["ft"], a["qj"], a["qk"], a["vstar"], t, self.flow_l_s,
+                                         f, self.steps, self.send, self.scum, need, f0, out, fa,
+                                         blood, cons)
+        if status == kernels.STATUS_NEGATIVE_VOLUME:
+            raise IstlungError("the flow signal empties an alveolar compartment (integrated "
+                               "expiration exceeds the lung volume): check flow units and sign")
+        info = {"conservation": _conservation(cons)}
+        if truth:
+            info.update(fa=fa, ca=blood[:, 0], cv=blood[:, 1], ck=blood[:, 2:])
+        return out, info
+
+
 def simulate_driven(subject: Subject | str, time_s, flow_l_s, fi, *, volume_l=None,
                     ostwald: float = 0.47,
                     initial_f: float | None = None, max_step: float = 0.1,
@@ -273,9 +383,14 @@ def simulate_driven(subject: Subject | str, time_s, flow_l_s, fi, *, volume_l=No
         Initial gas concentration, blood at ``ostwald * initial_f``
         (default: the mean of ``fi``, i.e. equilibrated).
     max_step : float, [s]
-        Longest internal step.
+        Longest internal step. Steps span consecutive samples that move gas
+        the same way (:func:`~istlung.model.kernels.driven_schedule`); the
+        mouth concentration at samples inside a step comes from the step's
+        closed-form solution. A ``max_step`` below the sampling interval
+        steps at every sample.
     truth : bool
-        Also return the alveolar and blood truth.
+        Also return the alveolar and blood truth (interpolated linearly in
+        time inside a step).
 
     Returns
     -------
@@ -289,43 +404,10 @@ def simulate_driven(subject: Subject | str, time_s, flow_l_s, fi, *, volume_l=No
     ------
     IstlungError
         Mismatched or non-finite inputs, or a flow that empties a compartment.
+
+    See Also
+    --------
+    DrivenSignals : the same for many parameter sets on one set of signals.
     """
-    subject = load_subject(subject)
-    t = np.ascontiguousarray(time_s, dtype=float)
-    q = np.ascontiguousarray(flow_l_s, dtype=float)
-    f = np.ascontiguousarray(fi, dtype=float)
-    if not (t.shape == q.shape == f.shape) or t.ndim != 1 or t.size < 2:
-        raise IstlungError("time_s, flow_l_s and fi must be 1-D arrays of the same length >= 2")
-    for name, x in (("time_s", t), ("flow_l_s", q), ("fi", f)):
-        if not np.all(np.isfinite(x)):
-            raise IstlungError(f"{name} has non-finite values: the driven model needs "
-                               "complete signals")
-    if np.any(np.diff(t) <= 0):
-        raise IstlungError("time_s must be strictly increasing")
-    if volume_l is None:
-        dvol = 0.5 * (q[1:] + q[:-1]) * np.diff(t)
-    else:
-        v = np.ascontiguousarray(volume_l, dtype=float)
-        if v.shape != t.shape or not np.all(np.isfinite(v)):
-            raise IstlungError("volume_l must be finite and as long as time_s")
-        dvol = np.diff(v)
-    proto = Protocol(ostwald=ostwald, max_step=max_step)
-    a = _arrays(subject, proto)
-    n = subject.n_compartments
-    nk = len(subject.body.names)
-    ns = t.size
-    out = np.empty(ns)
-    fa = np.empty((ns, n) if truth else (0, n))
-    blood = np.empty((ns, 2 + nk) if truth else (0, 2 + nk))
-    cons = np.empty(7)
-    f0 = float(np.mean(f)) if initial_f is None else float(initial_f)
-    status = kernels.simulate_driven(a["vm"], a["qt"], a["qs"], a["lam"], a["vbar"], a["ft"],
-                                     a["qj"], a["qk"], a["vstar"], t, q, dvol, f, max_step, f0, out,
-                                     fa, blood, cons)
-    if status == kernels.STATUS_NEGATIVE_VOLUME:
-        raise IstlungError("the flow signal empties an alveolar compartment (integrated "
-                           "expiration exceeds the lung volume): check flow units and sign")
-    info = {"conservation": _conservation(cons)}
-    if truth:
-        info.update(fa=fa, ca=blood[:, 0], cv=blood[:, 1], ck=blood[:, 2:])
-    return out, info
+    signals = DrivenSignals(time_s, flow_l_s, fi, volume_l=volume_l, max_step=max_step)
+    return signals.run(subject, ostwald=ostwald, initial_f=initial_f, truth=truth)

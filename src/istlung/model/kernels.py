@@ -962,14 +962,192 @@ def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
                            np.empty((3, int(math.ceil(max_step * fs)) + 3)))
 
 
+# Driven steps (docs/model.md §2, driven breathing). The sampled flow is cut into
+# pieces of constant flow (one per sample interval, two where it changes sign);
+# consecutive pieces that move gas the same way form one step of at most max_step,
+# laid out once per signal by driven_schedule (it depends on the signals only, so a
+# fit that runs the model many times builds it once). Columns of a step row:
+_SC_T1, _SC_H, _SC_DV, _SC_THETA, _SC_FI0, _SC_FIM, _SC_FI1 = range(7)
+_NSC = 7
+_DCAP = 256  # pieces per step (a step with more ends early)
+# slots of the schedule builder's accumulator
+_AC_T0, _AC_F0, _AC_DIR, _AC_CUM, _AC_NP, _AC_K, _AC_LAST, _AC_TLAST = range(8)
+
+
 @njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
-def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step, init_f,
-                 out_f, truth_fa, truth_blood, cons, y, m, b, wk, bk, coef, v0, v1, fa_s, w):
-    """The time loop of :func:`simulate_driven` (no allocation, no reference counting)."""
+def _schedule_flush(acc, pcs, steps, send, scum):
+    """Close the step gathered in ``acc``/``pcs`` and write its row of the schedule."""
+    npc = int(acc[_AC_NP])
+    if npc == 0:
+        return
+    k = int(acc[_AC_K])
+    t0 = acc[_AC_T0]
+    f0 = acc[_AC_F0]
+    cum = acc[_AC_CUM]
+    t1 = pcs[0, npc - 1]
+    f1 = pcs[2, npc - 1]
+    theta = 0.5
+    fim = 0.5 * (f0 + f1)
+    if cum > 0.0:
+        # time (and inspired concentration) at which half of the step's volume has
+        # moved: the volume is linear in time within a piece
+        half = 0.5 * cum
+        i = 0
+        while i < npc - 1 and pcs[1, i] < half:
+            i += 1
+        tp = t0 if i == 0 else pcs[0, i - 1]
+        cp = 0.0 if i == 0 else pcs[1, i - 1]
+        fp = f0 if i == 0 else pcs[2, i - 1]
+        dc = pcs[1, i] - cp
+        frac = (half - cp) / dc if dc > 0.0 else 0.5
+        th = tp + (pcs[0, i] - tp) * frac
+        theta = (th - t0) / (t1 - t0)
+        fim = fp + (pcs[2, i] - fp) * frac
+    steps[k, _SC_T1] = t1
+    steps[k, _SC_H] = t1 - t0
+    steps[k, _SC_DV] = acc[_AC_DIR] * cum
+    steps[k, _SC_THETA] = theta
+    steps[k, _SC_FI0] = f0
+    steps[k, _SC_FIM] = fim
+    steps[k, _SC_FI1] = f1
+    last = int(acc[_AC_LAST])
+    send[k] = last
+    if last >= 0 and acc[_AC_TLAST] == t1:
+        scum[last] = -1.0  # the sample is the step's end
+    acc[_AC_K] = k + 1
+    acc[_AC_T0] = t1
+    acc[_AC_F0] = f1
+    acc[_AC_DIR] = 0.0
+    acc[_AC_CUM] = 0.0
+    acc[_AC_NP] = 0.0
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _schedule_piece(acc, pcs, steps, send, scum, p1, vol, f1, max_step):
+    """Add a piece of constant flow ending at ``p1`` that moves ``vol`` litres."""
+    d = 1.0 if vol > 0.0 else (-1.0 if vol < 0.0 else 0.0)
+    npc = int(acc[_AC_NP])
+    if npc > 0 and ((d != 0.0 and acc[_AC_DIR] != 0.0 and d != acc[_AC_DIR])
+                    or p1 - acc[_AC_T0] > max_step * (1.0 + 1e-9) or npc == _DCAP):
+        _schedule_flush(acc, pcs, steps, send, scum)
+        npc = 0
+    if d != 0.0:
+        acc[_AC_DIR] = d
+    acc[_AC_CUM] += abs(vol)
+    pcs[0, npc] = p1
+    pcs[1, npc] = acc[_AC_CUM]
+    pcs[2, npc] = f1
+    acc[_AC_NP] = npc + 1
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA)
+def driven_schedule(time, flow, dvol, fi, max_step):
+    """Lay out the steps of the driven model (see :func:`simulate_driven`).
+
+    Parameters
+    ----------
+    time : array (ns,), [s]
+        Strictly increasing sample times.
+    flow : array (ns,), [L/s]
+        Mouth flow at the samples, positive on inspiration.
+    dvol : array (ns - 1,), [L]
+        Volume moved between consecutive samples.
+    fi : array (ns,), [fraction]
+        Inspired concentration at the samples (linear in time between them).
+    max_step : float, [s]
+        Longest step.
+
+    Returns
+    -------
+    steps : array (n_steps, 7)
+        Per step: end time [s], length [s], signed volume moved [L] (positive
+        inspired), time fraction at which half of it has moved, inspired
+        concentration after 0, half and all of the volume.
+    send : array (n_steps,) of int
+        Last sample at or before the step's end (-1 before the first sample's
+        step).
+    scum : array (ns,), [L]
+        Per sample, the volume moved since the start of its step; -1 for a
+        sample at its step's end.
+
+    Notes
+    -----
+    Between samples ``n`` and ``n+1`` the flow is piecewise constant and moves
+    ``dvol[n]``: one piece when the sampled flows share a sign, otherwise flow
+    ``flow[n]`` until a switch and ``flow[n+1]`` after it, the switch placed to
+    match ``dvol[n]``. A piece longer than ``max_step`` is cut into equal
+    parts. A step gathers consecutive pieces that move gas the same way (or
+    none) and ends at a change of direction, when it would pass ``max_step``,
+    and at a sample that reads the deadspace (flow <= 0) unless the step is
+    an expiration, whose samples are evaluated inside it.
+    """
+    ns = time.shape[0]
+    span = time[ns - 1] - time[0]
+    cap = 2 * ns + int(math.ceil(span / max_step)) * 2 + 4
+    steps = np.empty((cap, _NSC))
+    send = np.empty(cap, dtype=np.int64)
+    scum = np.zeros(ns)
+    pcs = np.empty((3, _DCAP))
+    acc = np.zeros(8)
+    acc[_AC_T0] = time[0]
+    acc[_AC_F0] = fi[0]
+    acc[_AC_LAST] = 0.0
+    acc[_AC_TLAST] = time[0]
+    for s in range(1, ns):
+        ta = time[s - 1]
+        tb_ = time[s]
+        qa = flow[s - 1]
+        qb = flow[s]
+        fa = fi[s - 1]
+        fb = fi[s]
+        dt = tb_ - ta
+        dv = dvol[s - 1]
+        tz = tb_
+        va_ = dv
+        if (qa > 0.0 and qb <= 0.0) or (qa < 0.0 and qb >= 0.0):
+            frac = (dv / dt - qb) / (qa - qb)
+            if 0.0 <= frac <= 1.0:
+                tz = ta + frac * dt
+                va_ = qa * frac * dt
+            else:
+                tz = ta + dt * qa / (qa - qb)
+                va_ = dv * (tz - ta) / dt if dv * qa > 0.0 else 0.0
+        for piece in range(2):
+            p0 = ta if piece == 0 else tz
+            p1 = tz if piece == 0 else tb_
+            if p1 <= p0:
+                continue
+            vpiece = va_ if piece == 0 else dv - va_
+            nsub = int(math.ceil((p1 - p0) / max_step - 1e-9))
+            if nsub < 1:
+                nsub = 1
+            for q in range(nsub):
+                s1 = p1 if q == nsub - 1 else p0 + (p1 - p0) * (q + 1) / nsub
+                f1 = fa + (fb - fa) * ((s1 - ta) / dt)
+                _schedule_piece(acc, pcs, steps, send, scum, s1, vpiece / nsub, f1, max_step)
+        scum[s] = acc[_AC_CUM]
+        acc[_AC_LAST] = s
+        acc[_AC_TLAST] = tb_
+        if flow[s] <= 0.0 and acc[_AC_DIR] >= 0.0:
+            _schedule_flush(acc, pcs, steps, send, scum)
+    _schedule_flush(acc, pcs, steps, send, scum)
+    k = int(acc[_AC_K])
+    return steps[:k], send[:k], scum
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps, send, scum,
+                 need, init_f, out_f, truth_fa, truth_blood, cons, y, y0, m, b, m0, b0, wk, bk,
+                 coef, v0, v1, fa_s, b_s, apoly, w):
+    """The step loop of :func:`simulate_driven` (no allocation, no reference counting)."""
     n = vbar.shape[0]
+    nk = qk.shape[0]
     ns = time.shape[0]
     rec_truth = truth_fa.shape[0] == ns
+    every = need.shape[0] != ns
     iqt = 1.0 / qt
+    ivm = 1.0 / vm
+    ivs = bk[_IVS]
     _initial_state(y, m, b, vbar, vstar, init_f, lam, False)
     for j in range(n):
         v0[j] = vbar[j]
@@ -977,96 +1155,121 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi,
     cons[1] = 0.0
     cons[2] = _content(y, m, b, vm)
     along_inspiration = True  # y is ordered mouth first (see _chain_step)
-    for s in range(ns):
-        if s > 0:
-            ta = time[s - 1]
-            tb_ = time[s]
-            qa = flow[s - 1]
-            qb = flow[s]
-            fa = fi[s - 1]
-            fb = fi[s]
-            dt = tb_ - ta
-            dv = dvol[s - 1]
-            # piecewise-constant flow that moves exactly dv: one phase, or, when the
-            # sampled flow changes sign, the first sample's flow until a switch at
-            # tz and the second's after it (tz chosen to match dv)
-            tz = tb_
-            va_ = dv
-            if (qa > 0.0 and qb <= 0.0) or (qa < 0.0 and qb >= 0.0):
-                frac = (dv / dt - qb) / (qa - qb)
-                if 0.0 <= frac <= 1.0:
-                    tz = ta + frac * dt
-                    va_ = qa * frac * dt
-                else:
-                    tz = ta + dt * qa / (qa - qb)
-                    va_ = dv * (tz - ta) / dt if dv * qa > 0.0 else 0.0
-            for piece in range(2):
-                p0 = ta if piece == 0 else tz
-                p1 = tz if piece == 0 else tb_
-                if p1 <= p0:
-                    continue
-                vpiece = va_ if piece == 0 else dv - va_
-                nsub = int(math.ceil((p1 - p0) / max_step - 1e-9))
-                if nsub < 1:
-                    nsub = 1
-                for q in range(nsub):
-                    s0 = p0 + (p1 - p0) * q / nsub
-                    s1 = p1 if q == nsub - 1 else p0 + (p1 - p0) * (q + 1) / nsub
-                    w0 = (s0 - ta) / dt
-                    w1 = (s1 - ta) / dt
-                    dstep = vpiece / nsub
-                    for j in range(n):
-                        v1[j] = v0[j] + ft[j] * dstep
-                        if v1[j] <= 0.0:
-                            return STATUS_NEGATIVE_VOLUME
-                    fi0 = fa + (fb - fa) * w0
-                    fim = fa + (fb - fa) * (0.5 * (w0 + w1))
-                    fi1 = fa + (fb - fa) * w1
-                    if dstep != 0.0 and (dstep > 0.0) != along_inspiration:
-                        _reverse(y)
-                        along_inspiration = dstep > 0.0
-                    _phase_step(y, m, b, v0, v1, abs(dstep), fi0, fim, fi1, 0.5, s1 - s0, vm,
-                                wk, bk, iqt, qs, lam, coef, w, cons)
-                    for j in range(n):
-                        v0[j] = v1[j]
-        if flow[s] > 0.0:
-            out_f[s] = fi[s]
-        else:
-            out_f[s] = y[0] if along_inspiration else y[ND - 1]
+    out_f[0] = fi[0] if flow[0] > 0.0 else y[0]
+    if rec_truth:
+        for j in range(n):
+            fa_s[j] = m[j] / v0[j]
+        _record_truth(0, fa_s, b, qj, qk, ivs, iqt, qs, lam, truth_fa, truth_blood)
+    done = 0
+    t0 = time[0]
+    for k in range(steps.shape[0]):
+        t1 = steps[k, _SC_T1]
+        h = steps[k, _SC_H]
+        dsg = steps[k, _SC_DV]
+        se = send[k]
+        for j in range(n):
+            v1[j] = v0[j] + ft[j] * dsg
+            if v1[j] <= 0.0:
+                return STATUS_NEGATIVE_VOLUME
+        if dsg != 0.0 and (dsg > 0.0) != along_inspiration:
+            _reverse(y)
+            along_inspiration = dsg > 0.0
+        expiring = dsg < 0.0
+        # samples inside an expiration read the mouth from the step's closed form
+        inner = False
+        if expiring:
+            for s in range(done + 1, se + 1):
+                if flow[s] <= 0.0 and scum[s] >= 0.0 and (every or need[s]):
+                    inner = True
+                    break
+        if inner:
+            for i in range(ND):
+                y0[i] = y[i]
         if rec_truth:
             for j in range(n):
-                fa_s[j] = m[j] / v0[j]
-            _record_truth(s, fa_s, b, qj, qk, bk[_IVS], iqt, qs, lam, truth_fa, truth_blood)
+                m0[j] = m[j] / v0[j]
+            for kk in range(nk):
+                b0[kk] = b[kk]
+        ds = abs(dsg)
+        _phase_step(y, m, b, v0, v1, ds, steps[k, _SC_FI0], steps[k, _SC_FIM],
+                    steps[k, _SC_FI1], steps[k, _SC_THETA], h, vm, wk, bk, iqt, qs, lam, coef,
+                    w, cons)
+        use_poly = False
+        u0 = 0.0
+        bq = 0.0
+        cq = 0.0
+        if inner:
+            u0 = cons[4]
+            um = cons[5]
+            u1 = cons[6]
+            dz = ds * ivm
+            idz = 1.0 / dz
+            cq = 2.0 * (u1 - 2.0 * um + u0) * (idz * idz)
+            bq = (u1 - u0) * idz - cq * dz
+            _mouth_polynomial(y0, u0, bq, cq, apoly)
+            use_poly = _mouth_poly_ok(apoly, dz)
+        mouth = y[0] if along_inspiration else y[ND - 1]
+        for s in range(done + 1, se + 1):
+            if not (every or need[s]):
+                out_f[s] = np.nan
+            elif flow[s] > 0.0:
+                out_f[s] = fi[s]
+            elif inner and scum[s] >= 0.0:
+                z = scum[s] * ivm
+                if use_poly:
+                    out_f[s] = _mouth_eval(apoly, z, math.exp(-z))
+                else:
+                    out_f[s] = _mouth_in_expiration(y0, z, u0 + (bq + cq * z) * z,
+                                                    bq + 2.0 * cq * z, cq)
+            else:
+                out_f[s] = mouth
+            if rec_truth:
+                w1 = (time[s] - t0) / h if h > 0.0 else 1.0
+                if w1 > 1.0 or scum[s] < 0.0:
+                    w1 = 1.0
+                # concentrations (not amounts) interpolated, as the parametric kernel
+                for j in range(n):
+                    fa_s[j] = m0[j] + (m[j] / v1[j] - m0[j]) * w1
+                for kk in range(nk):
+                    b_s[kk] = b0[kk] + (b[kk] - b0[kk]) * w1
+                _record_truth(s, fa_s, b_s, qj, qk, ivs, iqt, qs, lam, truth_fa, truth_blood)
+        if se > done:
+            done = se
+        for j in range(n):
+            v0[j] = v1[j]
+        t0 = t1
     cons[3] = _content(y, m, b, vm)
     return STATUS_OK
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FMA)
-def simulate_driven(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step,
-                    init_f, out_f, truth_fa, truth_blood, cons):
+def simulate_driven(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps, send, scum,
+                    need, init_f, out_f, truth_fa, truth_blood, cons):
     """Drive the model with a sampled mouth flow and inspired concentration.
 
-    Between samples ``n`` and ``n+1`` the flow is piecewise constant and moves
-    exactly ``dvol[n]`` litres: one phase when the sampled flows share a sign;
-    otherwise flow ``flow[n]`` until a switch and ``flow[n+1]`` after it, the
-    switch placed to match ``dvol[n]`` (no step straddles it). The inspired
-    concentration is linear in time between samples. Mouth flow is shared among
-    compartments by ``ft`` in both phases. Compartment ``j`` starts at ``vbar[j]``. The mouth
-    concentration is ``fi`` while the flow is positive and the first deadspace
-    compartment otherwise. ``init_f`` is the initial gas concentration (blood
-    at ``lam * init_f``). Returns a status code.
+    The steps are those of :func:`driven_schedule` (``steps``, ``send``,
+    ``scum``). Within a step the chain is solved exactly for an input
+    quadratic in volume (the inspired concentration at 0, half and all of the
+    step's volume during inspiration; the alveolar mixture during
+    expiration), and the alveolar and body compartments by the implicit
+    trapezoidal rule (see the module notes), as in the parametric kernel. The
+    mouth concentration is ``fi`` while the flow is positive and the mouth
+    compartment otherwise: at a sample inside an expiration step from the
+    closed-form solution of the step cut at the sample's volume. Ground
+    truth at samples inside a step is interpolated linearly in time between
+    the step ends. Compartment ``j`` starts at ``vbar[j]``, the flow is shared
+    among compartments by ``ft``. ``init_f`` is the initial gas concentration
+    (blood at ``lam * init_f``). ``need`` (uint8, one per sample, or empty
+    for all samples) marks the samples whose mouth concentration is wanted;
+    the others are NaN. Returns a status code.
     """
     n = vbar.shape[0]
     nk = qk.shape[0]
-    y = np.empty(ND)
-    m = np.empty(n)
-    b = np.empty(nk)
     wk, bk = _blocks(qj, qk, vstar)
     coef = np.empty(_NCOEF)
     coef[_KEY] = -1.0  # no D yet
-    v0 = np.empty(n)
-    v1 = np.empty(n)
-    fa_s = np.empty(n)
-    return _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step,
-                        init_f, out_f, truth_fa, truth_blood, cons, y, m, b, wk, bk, coef, v0, v1,
-                        fa_s, np.empty(ND))
+    return _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps, send,
+                        scum, need, init_f, out_f, truth_fa, truth_blood, cons,
+                        np.empty(ND), np.empty(ND), np.empty(n), np.empty(nk), np.empty(n),
+                        np.empty(nk), wk, bk, coef, np.empty(n), np.empty(n), np.empty(n),
+                        np.empty(nk), np.zeros(_NPOLY + 3), np.empty(ND))
