@@ -34,6 +34,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from istlung.errors import IstlungError
 from istlung.recording import Recording
@@ -220,6 +221,195 @@ def prepare_drive(recording: Recording, discard: float, window: float,
                  min_elv=float(np.max(vref - vol)) + 0.05, warnings=warnings)
 
 
+#: Relative finite-difference step of the Jacobian (of ``max(1, |x|)``).
+DIFF_STEP = 1e-5
+#: The fit has converged when the next Gauss-Newton step moves no parameter by
+#: more than this fraction of its starting value (or, for the analyser
+#: parameters, of their scales).
+STEP_TOL = 1e-5
+#: The Jacobian is recomputed by finite differences where the fit has moved
+#: more than this fraction of a starting value from where it was last computed;
+#: in between it follows the steps (Broyden's update).
+JAC_REFRESH = 0.1
+#: ... and recomputed for the standard errors where the solution lies more than
+#: this fraction away from where it was last computed.
+JAC_FINAL = 0.05
+#: The fit has also converged when the next step would lower the cost by less
+#: than this fraction of it (scipy's ``ftol``).
+COST_TOL = 1e-8
+
+
+def _table_start(t, flow, f, breaths, table, period, window, ostwald):
+    """Starting point from the tidal equations on the fit's own breath table (fast).
+
+    The breaths and their table are the ones the fit reports, so the classic
+    estimate costs its regression only. Falls back to (0.15, 2.5, 5) as
+    :func:`_tidal_start`.
+    """
+    from istlung.analysis.api import _classic
+
+    if period is None or not np.isfinite(period):
+        return (0.15, 2.5, 5.0)
+    try:
+        res = _classic(t, flow, f, "tidal", float(period), window, ostwald,
+                       {"recirculation": "none"}, None, 0, breaths=breaths, table=table.copy())
+        x = (res.vd, res.elv, res.qp)
+    except IstlungError:
+        return (0.15, 2.5, 5.0)
+    lo, hi = BOUNDS
+    if not all(np.isfinite(v) and a < v < b for v, a, b in zip(x, lo, hi, strict=True)):
+        return (0.15, 2.5, 5.0)
+    return x
+
+
+@dataclass
+class Solution:
+    """Outcome of :func:`gauss_newton` (the fields of scipy's ``OptimizeResult`` it needs)."""
+
+    x: np.ndarray
+    cost: float
+    jac: np.ndarray
+    nfev: int
+    njev: int
+    success: bool
+    message: str
+
+
+def _fd_jacobian(fun, x, r, lo, hi):
+    """Forward differences, step ``DIFF_STEP * max(1, |x|)``, backwards at an upper bound."""
+    jac = np.empty((r.size, x.size))
+    for i in range(x.size):
+        h = DIFF_STEP * max(1.0, abs(x[i]))
+        if x[i] + h > hi[i]:
+            h = -h
+        xh = x.copy()
+        xh[i] += h
+        jac[:, i] = (fun(xh) - r) / h
+    return jac
+
+
+@njit(cache=True, error_model="numpy")
+def _normal_equations(jac, r, scale):
+    """``(J S)^T (J S)``, ``(J S)^T r`` and ``r^T r`` with ``S = diag(scale)``, in one pass.
+
+    A compiled loop: the residuals are long (tens of thousands of samples) and
+    the matrices narrow, where a threaded BLAS costs more than the arithmetic.
+    """
+    m, p = jac.shape
+    a = np.zeros((p, p))
+    g = np.zeros(p)
+    rr = 0.0
+    for i in range(m):
+        ri = r[i]
+        rr += ri * ri
+        for k in range(p):
+            jk = jac[i, k] * scale[k]
+            g[k] += jk * ri
+            for c in range(k + 1):
+                a[k, c] += jk * jac[i, c] * scale[c]
+    for k in range(p):
+        for c in range(k):
+            a[c, k] = a[k, c]
+    return a, g, rr
+
+
+@njit(cache=True, error_model="numpy")
+def _secant_update(jac, rn, r, dx, w):
+    """Broyden's update in place: ``J += (rn - r - J dx) w^T``; returns ``rn^T rn``."""
+    m, p = jac.shape
+    rr = 0.0
+    for i in range(m):
+        u = rn[i] - r[i]
+        for k in range(p):
+            u -= jac[i, k] * dx[k]
+        for k in range(p):
+            jac[i, k] += u * w[k]
+        rr += rn[i] * rn[i]
+    return rr
+
+
+def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
+    """Bounded least squares by Levenberg-Marquardt steps with a secant-updated Jacobian.
+
+    Minimises ``0.5 |fun(x)|^2`` for ``lo <= x <= hi``. The Jacobian comes from
+    forward differences at the start, wherever the fit has moved more than
+    :data:`JAC_REFRESH` (in units of ``scale``) from the last such point, and
+    after a step that did not lower the cost; in between it follows each step
+    by Broyden's rank-one update, so a fit that starts close (the classic
+    estimate) costs one model run per step after the first Jacobian. Steps
+    that would leave the box are clipped to it; a step that does not lower the
+    cost with a fresh Jacobian is retried with more damping. The fit has
+    converged when the next step moves no parameter by more than
+    :data:`STEP_TOL` of its scale, or would lower the cost by less than
+    :data:`COST_TOL` of it. The Jacobian returned is the one of the last step,
+    recomputed where its last finite differences lie more than
+    :data:`JAC_FINAL` from the solution.
+
+    Parameters
+    ----------
+    fun : callable
+        Residual vector of the parameters.
+    x0, lo, hi, scale : ndarray
+        Start, bounds and typical magnitudes (positive) of the parameters.
+    max_nfev : int
+        Most evaluations of ``fun`` for steps (those of the finite differences
+        not counted, as scipy's ``least_squares``).
+
+    Returns
+    -------
+    Solution
+    """
+    x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    scale = np.asarray(scale, dtype=float)
+    r = np.ascontiguousarray(fun(x), dtype=float)
+    jac = _fd_jacobian(fun, x, r, lo, hi)
+    nfev, njev = 1, 1
+    at = x.copy()  # where the Jacobian's finite differences were taken
+    mu = 0.0
+    message = f"the evaluation budget ({max_nfev}) ran out"
+    success = False
+    a, g, rr = _normal_equations(jac, r, scale)
+    cost = 0.5 * rr
+    while True:
+        try:
+            dz = np.linalg.solve(a + mu * np.diag(np.diag(a)), -g)
+        except np.linalg.LinAlgError:
+            message = "the Jacobian is singular"
+            break
+        xn = np.clip(x + dz * scale, lo, hi)
+        dzn = (xn - x) / scale
+        predicted = -float(g @ dzn + 0.5 * dzn @ a @ dzn)
+        if float(np.max(np.abs(dzn))) <= STEP_TOL or predicted <= COST_TOL * cost:
+            success = True
+            message = "converged: the next step is below the tolerances"
+            break
+        if nfev >= max_nfev:
+            break
+        rn = np.ascontiguousarray(fun(xn), dtype=float)
+        nfev += 1
+        # secant (Broyden) update along the step, whether or not it is taken
+        cost_n = 0.5 * _secant_update(jac, rn, r, xn - x, dzn / scale / float(dzn @ dzn))
+        if cost_n < cost:
+            x, r, cost = xn, rn, cost_n
+            mu = 0.0 if mu < 1e-4 else mu * 0.1
+            refresh = float(np.max(np.abs(x - at) / scale)) > JAC_REFRESH
+        elif np.array_equal(at, x):
+            mu = max(10.0 * mu, 1e-3)  # the Jacobian is this point's own: damp the step
+            refresh = False
+        else:
+            refresh = True  # a Jacobian carried from elsewhere: recompute it first
+        if refresh:
+            jac = _fd_jacobian(fun, x, r, lo, hi)
+            njev += 1
+            at = x.copy()
+        a, g, _ = _normal_equations(jac, r, scale)
+    if float(np.max(np.abs(x - at) / scale)) > JAC_FINAL:
+        jac = _fd_jacobian(fun, x, r, lo, hi)
+        njev += 1
+    return Solution(x=x, cost=cost, jac=jac, nfev=nfev, njev=njev, success=success,
+                    message=message)
+
+
 def model_fit(recording: Recording, period: float | None = None, discard: float = 180.0,
               window: float = 360.0, *, ostwald: float = 0.47, x0=None, body=None,
               max_nfev: int = 60, response_time: float = 0.0, fit_analyser: bool = False):
@@ -238,7 +428,7 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         Blood-gas partition coefficient of the tracer.
     x0 : sequence of 3 floats, optional
         Starting (V_D [L], ELV [L], Q_P [L/min]); default: the tidal method's
-        estimates, or (0.15, 2.5, 5) where that method fails.
+        equations on the fit's breath table, or (0.15, 2.5, 5) where they fail.
     body : Body, optional
         Body compartments (default: standard 70 kg man).
     max_nfev : int
@@ -271,64 +461,74 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     IstlungError
         Window outside the recording, too few expiratory samples, or a flow
         that empties the model lung.
-    """
-    from scipy.optimize import least_squares
 
+    Notes
+    -----
+    The driven model's step layout is built once for the recording
+    (:class:`~istlung.model.engine.DrivenSignals`); without a response time
+    to apply only the fitted samples are evaluated. The solver is
+    :func:`gauss_newton`.
+    """
     from istlung.analysis.breaths import breath_table
-    from istlung.analysis.result import ISTResult
     from istlung.model.artefacts import analyser
-    from istlung.model.engine import simulate_driven
+    from istlung.model.engine import DrivenSignals
     from istlung.parameters import Subject
 
     d = prepare_drive(recording, discard, window, response_time)
-    t, flow, vol, fi, f_raw, flow_raw = d.t, d.flow, d.vol, d.fi, d.f_raw, d.flow_raw
-    fbar, use, target, breaths, warnings = d.fbar, d.use, d.target, d.breaths, d.warnings
+    t, use, target = d.t, d.use, d.target
     w0, w1 = d.window
-    vref = 0.0
-    # a breathing pattern is required by Subject but unused by the driven model
-    ti = 0.5
-    rr = 30.0
+    tol = 1e-9 * max(1.0, abs(w1))  # round-off of sample times, as the classic methods
+    inside = ((t[d.breaths["i_insp"].to_numpy()] >= w0 - tol)
+              & (t[d.breaths["i_end"].to_numpy()] <= w1 + tol))
+    table = breath_table(t, d.flow_raw, d.f_raw, d.breaths[inside].reset_index(drop=True))
+    period = period if period is not None else recording.period
+    signals = DrivenSignals(t, d.flow, d.fi, volume_l=d.vol)
+    # only the fitted samples are needed unless the output is filtered or shifted
+    samples = use if (response_time <= 0.0 and not fit_analyser) else None
+    fs = 1.0 / float(np.median(np.diff(t)))
 
     def make(x):
         vd, elv, qp = (float(v) for v in x)
-        return Subject(vd=vd, va=elv, vt=2.0 * vd + 0.1, ti=ti, rr=rr, gamma=1.0, shunt=0.0,
-                       cardiac_output=qp, body=body, name="fit")
-
-    fs = 1.0 / float(np.median(np.diff(t)))
+        # a breathing pattern is required by Subject but unused by the driven model
+        return Subject(vd=vd, va=elv, vt=2.0 * vd + 0.1, ti=0.5, rr=30.0, gamma=1.0,
+                       shunt=0.0, cardiac_output=qp, body=body, name="fit")
 
     cache: dict = {}
 
     def simulated(x3) -> np.ndarray:
         key = tuple(float(v) for v in x3)
         if key not in cache:
-            cache.clear()
-            fm, _ = simulate_driven(make(key), t, flow, fi, volume_l=vol - vref,
-                                    ostwald=ostwald, initial_f=fbar)
-            cache[key] = fm
+            if len(cache) > 1:  # the last two: a step's point and the Jacobian's base
+                cache.pop(next(iter(cache)))
+            cache[key] = signals.run(make(key), ostwald=ostwald, initial_f=d.fbar,
+                                     samples=samples)[0]
         return cache[key]
 
-    def measured(x):
+    def residual(x):
         fm = simulated(x[:3])
-        if fit_analyser:
-            shift, tau = float(x[3]), float(x[4])
-        else:
-            shift, tau = 0.0, float(response_time)
+        shift, tau = (float(x[3]), float(x[4])) if fit_analyser else (0.0, float(response_time))
         if shift != 0.0:
             fm = np.interp(t - shift, t, fm)
         if tau > 0.0:
             fm = analyser(fm, fs, 0.0, tau)
-        return fm
-
-    def residual(x):
-        return measured(x)[use] - target
+        return fm[use] - target
 
     if x0 is None:
-        x0 = _tidal_start(recording, period, discard, window, ostwald)
+        x0 = _table_start(t, d.flow_raw, d.f_raw, d.breaths, table, period, d.window, ostwald)
+    x_start, lo, hi, scale = _start_and_bounds(x0, d.min_elv, response_time, fit_analyser)
+    try:
+        sol = gauss_newton(residual, x_start, lo, hi, scale, max_nfev)
+    except IstlungError as exc:
+        raise IstlungError(f"model fit failed: {exc}") from None
+    return _result(sol, d, table, lo, hi, period, fit_analyser, response_time)
+
+
+def _start_and_bounds(x0, min_elv, response_time, fit_analyser):
+    """Start, bounds and scales of the fit's parameters."""
     x_start = np.array(x0, dtype=float)
     lo, hi = np.array(BOUNDS[0]), np.array(BOUNDS[1])
     x_start = np.clip(x_start, lo * 1.01, hi * 0.99)
     # the model lung must hold the recorded volume excursions
-    min_elv = float(np.max(vref - vol)) + 0.05
     lo[1] = max(lo[1], min_elv)
     x_start[1] = max(x_start[1], lo[1] * 1.05)
     scale = x_start.copy()
@@ -338,28 +538,31 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         x_start = np.concatenate([x_start, [0.0, min(max(float(response_time), 0.003),
                                                      0.9 * MAX_RESPONSE_FIT_S)]])
         scale = np.concatenate([scale, [0.01, max(float(response_time), 0.02)]])
-    try:
-        sol = least_squares(residual, x_start, bounds=(lo, hi), x_scale=scale,
-                            diff_step=1e-5, max_nfev=max_nfev, method="trf")
-    except IstlungError as exc:
-        raise IstlungError(f"model fit failed: {exc}") from None
+    return x_start, lo, hi, scale
+
+
+def _result(sol, d: Drive, table, lo, hi, period, fit_analyser, response_time):
+    """The ISTResult of a solved fit: standard errors, warnings, breath table."""
+    from istlung.analysis.result import ISTResult
+
+    warnings = d.warnings
     x = sol.x
-    m = target.size
+    m = d.target.size
     dof = max(m - x.size, 1)
     s2 = 2.0 * sol.cost / dof
-    jac = sol.jac
+    jtj = _normal_equations(sol.jac, np.zeros(m), np.ones(x.size))[0]
     try:
-        cov = s2 * np.linalg.inv(jac.T @ jac)
+        cov = s2 * np.linalg.inv(jtj)
         se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-        d = np.sqrt(np.diag(cov))
-        corr = cov / np.outer(d, d)
+        sd = np.sqrt(np.diag(cov))
+        corr = cov / np.outer(sd, sd)
     except np.linalg.LinAlgError:
         se = np.full(x.size, np.nan)
         corr = np.full((x.size, x.size), np.nan)
         warnings.append("unreliable: the Jacobian is singular: the data do not determine "
                         "all three parameters")
     rms = float(np.sqrt(2.0 * sol.cost / m))
-    span = float(np.ptp(target)) if m else 0.0
+    span = float(np.ptp(d.target)) if m else 0.0
     if span > 0 and rms > 0.05 * span:
         warnings.append(f"unreliable: poor fit: residual RMS {rms:.2g} is "
                         f"{100 * rms / span:.0f} % of the expired concentration range")
@@ -370,18 +573,14 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     for name, hit in zip(("vd", "elv", "qp"), at_bound, strict=True):
         if hit:
             warnings.append(f"unreliable: {name} is at the bound of the fit")
-    tol = 1e-9 * max(1.0, abs(w1))  # round-off of sample times, as the classic methods
-    inside = ((t[breaths["i_insp"].to_numpy()] >= w0 - tol)
-              & (t[breaths["i_end"].to_numpy()] <= w1 + tol))
-    table = breath_table(t, flow_raw, f_raw, breaths[inside].reset_index(drop=True))
-    period = period if period is not None else recording.period
     return ISTResult(
         vd=float(x[0]), elv=float(x[1]), qp=float(x[2]),
         vd_se=float(se[0]), elv_se=float(se[1]), qp_se=float(se[2]),
         method="model", period=float(period) if period is not None else float("nan"),
         n_breaths=int(table["valid"].sum()),
-        window=(w0, w1), breaths=table,
-        diagnostics={"rms": rms, "nfev": int(sol.nfev), "cost": float(sol.cost),
+        window=d.window, breaths=table,
+        diagnostics={"rms": rms, "nfev": int(sol.nfev),
+                     "njev": int(sol.njev), "cost": float(sol.cost),
                      "correlation": corr[:3, :3].tolist(), "n_samples": int(m),
                      "optimizer": str(sol.message),
                      "delay_adjust_s": float(x[3]) if fit_analyser else 0.0,

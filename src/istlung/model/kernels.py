@@ -970,20 +970,15 @@ def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
 _SC_T1, _SC_H, _SC_DV, _SC_THETA, _SC_FI0, _SC_FIM, _SC_FI1 = range(7)
 _NSC = 7
 _DCAP = 256  # pieces per step (a step with more ends early)
-# slots of the schedule builder's accumulator
-_AC_T0, _AC_F0, _AC_DIR, _AC_CUM, _AC_NP, _AC_K, _AC_LAST, _AC_TLAST = range(8)
-
-
 @njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
-def _schedule_flush(acc, pcs, steps, send, scum):
-    """Close the step gathered in ``acc``/``pcs`` and write its row of the schedule."""
-    npc = int(acc[_AC_NP])
-    if npc == 0:
-        return
-    k = int(acc[_AC_K])
-    t0 = acc[_AC_T0]
-    f0 = acc[_AC_F0]
-    cum = acc[_AC_CUM]
+def _schedule_row(steps, k, pcs, npc, t0, f0, sdir, cum):
+    """Write row ``k`` of the schedule: the step from ``t0`` over pieces ``pcs[:, :npc]``.
+
+    ``pcs`` holds per piece its end time [s], the volume moved since ``t0``
+    [L], the inspired concentration at its end and the integral of the
+    inspired concentration over the volume moved since ``t0`` [L]; ``sdir`` is the sign of
+    the step's flow (0: no gas moves), ``cum`` the volume it moves [L].
+    """
     t1 = pcs[0, npc - 1]
     f1 = pcs[2, npc - 1]
     theta = 0.5
@@ -997,47 +992,72 @@ def _schedule_flush(acc, pcs, steps, send, scum):
             i += 1
         tp = t0 if i == 0 else pcs[0, i - 1]
         cp = 0.0 if i == 0 else pcs[1, i - 1]
-        fp = f0 if i == 0 else pcs[2, i - 1]
         dc = pcs[1, i] - cp
         frac = (half - cp) / dc if dc > 0.0 else 0.5
         th = tp + (pcs[0, i] - tp) * frac
         theta = (th - t0) / (t1 - t0)
-        fim = fp + (pcs[2, i] - fp) * frac
+        # the middle point of the quadratic input makes its integral (Simpson's
+        # rule) the tracer the pieces carry, so no inspired sample is lost
+        fim = (6.0 * pcs[3, npc - 1] / cum - f0 - f1) * 0.25
     steps[k, _SC_T1] = t1
     steps[k, _SC_H] = t1 - t0
-    steps[k, _SC_DV] = acc[_AC_DIR] * cum
+    steps[k, _SC_DV] = sdir * cum
     steps[k, _SC_THETA] = theta
     steps[k, _SC_FI0] = f0
     steps[k, _SC_FIM] = fim
     steps[k, _SC_FI1] = f1
-    last = int(acc[_AC_LAST])
-    send[k] = last
-    if last >= 0 and acc[_AC_TLAST] == t1:
-        scum[last] = -1.0  # the sample is the step's end
-    acc[_AC_K] = k + 1
-    acc[_AC_T0] = t1
-    acc[_AC_F0] = f1
-    acc[_AC_DIR] = 0.0
-    acc[_AC_CUM] = 0.0
-    acc[_AC_NP] = 0.0
+
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
-def _schedule_piece(acc, pcs, steps, send, scum, p1, vol, f1, max_step):
-    """Add a piece of constant flow ending at ``p1`` that moves ``vol`` litres."""
-    d = 1.0 if vol > 0.0 else (-1.0 if vol < 0.0 else 0.0)
-    npc = int(acc[_AC_NP])
-    if npc > 0 and ((d != 0.0 and acc[_AC_DIR] != 0.0 and d != acc[_AC_DIR])
-                    or p1 - acc[_AC_T0] > max_step * (1.0 + 1e-9) or npc == _DCAP):
-        _schedule_flush(acc, pcs, steps, send, scum)
-        npc = 0
-    if d != 0.0:
-        acc[_AC_DIR] = d
-    acc[_AC_CUM] += abs(vol)
-    pcs[0, npc] = p1
-    pcs[1, npc] = acc[_AC_CUM]
-    pcs[2, npc] = f1
-    acc[_AC_NP] = npc + 1
+def _switch(ta, dt, qa, qb, dv):
+    """Switch time [s] inside a sample interval and the volume [L] moved before it.
+
+    When the sampled flows ``qa``, ``qb`` share a sign (no switch) the whole
+    interval is one piece: returns ``(ta + dt, dv)``. Otherwise the flow is
+    ``qa`` until the switch and ``qb`` after it, the switch placed so the
+    interval moves ``dv`` (where no such place exists: at the linear
+    interpolation's zero, the volume shared in proportion).
+    """
+    if not ((qa > 0.0 and qb <= 0.0) or (qa < 0.0 and qb >= 0.0)):
+        return ta + dt, dv
+    frac = (dv / dt - qb) / (qa - qb)
+    if 0.0 <= frac <= 1.0:
+        return ta + frac * dt, qa * frac * dt
+    tz = ta + dt * qa / (qa - qb)
+    return tz, (dv * (tz - ta) / dt if dv * qa > 0.0 else 0.0)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _sign(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _add_piece(pcs, i, e1, cum, fe, f0, vol):
+    """Piece ``i`` of the open step: end [s], volume since the start [L], fi there.
+
+    ``pcs[3]`` accumulates the tracer the pieces carry [L] (fi is linear in
+    volume within a piece); ``f0`` is fi at the step's start.
+    """
+    fprev = f0 if i == 0 else pcs[2, i - 1]
+    pcs[0, i] = e1
+    pcs[1, i] = cum
+    pcs[2, i] = fe
+    pcs[3, i] = (0.0 if i == 0 else pcs[3, i - 1]) + 0.5 * vol * (fprev + fe)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _close_step(steps, send, scum, k, pcs, npc, t0, f0, sdir, cum, last, at_end):
+    """Write the open step as row ``k``; returns ``k + 1`` and the next step's start and fi.
+
+    ``last`` is the last sample placed (it ends the step when ``at_end``).
+    """
+    _schedule_row(steps, k, pcs, npc, t0, f0, sdir, cum)
+    send[k] = last
+    if at_end:
+        scum[last] = -1.0  # the sample is the step's end
+    return k + 1, pcs[0, npc - 1], pcs[2, npc - 1]
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FMA)
@@ -1087,52 +1107,118 @@ def driven_schedule(time, flow, dvol, fi, max_step):
     steps = np.empty((cap, _NSC))
     send = np.empty(cap, dtype=np.int64)
     scum = np.zeros(ns)
-    pcs = np.empty((3, _DCAP))
-    acc = np.zeros(8)
-    acc[_AC_T0] = time[0]
-    acc[_AC_F0] = fi[0]
-    acc[_AC_LAST] = 0.0
-    acc[_AC_TLAST] = time[0]
+    pcs = np.empty((4, _DCAP))
+    lim = max_step * (1.0 + 1e-9)
+    k = 0
+    t0 = time[0]  # the open step: start, inspired concentration there, direction,
+    f0 = fi[0]  # volume moved, pieces
+    sdir = 0.0
+    cum = 0.0
+    npc = 0
+    last = 0  # the last sample placed, and whether it ends the open step
+    at_end = True
     for s in range(1, ns):
         ta = time[s - 1]
-        tb_ = time[s]
-        qa = flow[s - 1]
-        qb = flow[s]
-        fa = fi[s - 1]
-        fb = fi[s]
-        dt = tb_ - ta
-        dv = dvol[s - 1]
-        tz = tb_
-        va_ = dv
-        if (qa > 0.0 and qb <= 0.0) or (qa < 0.0 and qb >= 0.0):
-            frac = (dv / dt - qb) / (qa - qb)
-            if 0.0 <= frac <= 1.0:
-                tz = ta + frac * dt
-                va_ = qa * frac * dt
-            else:
-                tz = ta + dt * qa / (qa - qb)
-                va_ = dv * (tz - ta) / dt if dv * qa > 0.0 else 0.0
+        dt = time[s] - ta
+        tz, va_ = _switch(ta, dt, flow[s - 1], flow[s], dvol[s - 1])
         for piece in range(2):
             p0 = ta if piece == 0 else tz
-            p1 = tz if piece == 0 else tb_
+            p1 = tz if piece == 0 else time[s]
             if p1 <= p0:
                 continue
-            vpiece = va_ if piece == 0 else dv - va_
-            nsub = int(math.ceil((p1 - p0) / max_step - 1e-9))
-            if nsub < 1:
-                nsub = 1
+            vpiece = va_ if piece == 0 else dvol[s - 1] - va_
+            nsub = 1
+            if p1 - p0 > max_step:
+                nsub = int(math.ceil((p1 - p0) / max_step - 1e-9))
+            vol = vpiece / nsub
+            d = _sign(vol)
             for q in range(nsub):
-                s1 = p1 if q == nsub - 1 else p0 + (p1 - p0) * (q + 1) / nsub
-                f1 = fa + (fb - fa) * ((s1 - ta) / dt)
-                _schedule_piece(acc, pcs, steps, send, scum, s1, vpiece / nsub, f1, max_step)
-        scum[s] = acc[_AC_CUM]
-        acc[_AC_LAST] = s
-        acc[_AC_TLAST] = tb_
-        if flow[s] <= 0.0 and acc[_AC_DIR] >= 0.0:
-            _schedule_flush(acc, pcs, steps, send, scum)
-    _schedule_flush(acc, pcs, steps, send, scum)
-    k = int(acc[_AC_K])
+                e1 = p1 if q == nsub - 1 else p0 + (p1 - p0) * (q + 1) / nsub
+                if npc > 0 and (d * sdir < 0.0 or e1 - t0 > lim or npc == _DCAP):
+                    k, t0, f0 = _close_step(steps, send, scum, k, pcs, npc, t0, f0, sdir, cum,
+                                            last, at_end)
+                    sdir = 0.0
+                    cum = 0.0
+                    npc = 0
+                at_end = False
+                if d != 0.0:
+                    sdir = d
+                cum += abs(vol)
+                _add_piece(pcs, npc, e1, cum, fi[s - 1] + (fi[s] - fi[s - 1]) * ((e1 - ta) / dt),
+                           f0, abs(vol))
+                npc += 1
+        scum[s] = cum
+        last = s
+        at_end = True
+        # a sample that reads the deadspace ends any step but an expiration
+        if flow[s] <= 0.0 and sdir >= 0.0 and npc > 0:
+            k, t0, f0 = _close_step(steps, send, scum, k, pcs, npc, t0, f0, sdir, cum, s, True)
+            sdir = 0.0
+            cum = 0.0
+            npc = 0
+    if npc > 0:
+        k, t0, f0 = _close_step(steps, send, scum, k, pcs, npc, t0, f0, sdir, cum, last, at_end)
     return steps[:k], send[:k], scum
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _closed_form_wanted(flow, scum, need, every, s0, s1):
+    """Whether a sample in ``[s0, s1)`` reads the mouth inside its (expiration) step."""
+    for s in range(s0, s1):
+        if flow[s] <= 0.0 and scum[s] >= 0.0 and (every or need[s]):
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _mouth_setup(y0, cons, dz, apoly):
+    """Mouth closed form of an expiration step of ``dz`` turnovers, chain ``y0`` at its start.
+
+    ``cons[4:7]`` hold the step's chain input after 0, half and all of its
+    volume (:func:`_phase_step`). Fills ``apoly`` with the coefficients of
+    :func:`_mouth_polynomial` and, after them, the input's ``u0``, slope and
+    curvature per turnover and whether the polynomial form is accurate.
+    """
+    u0 = cons[4]
+    um = cons[5]
+    u1 = cons[6]
+    idz = 1.0 / dz
+    cq = 2.0 * (u1 - 2.0 * um + u0) * (idz * idz)
+    bq = (u1 - u0) * idz - cq * dz
+    _mouth_polynomial(y0, u0, bq, cq, apoly)
+    apoly[_NPOLY + 3] = u0
+    apoly[_NPOLY + 4] = bq
+    apoly[_NPOLY + 5] = cq
+    apoly[_NPOLY + 6] = 1.0 if _mouth_poly_ok(apoly, dz) else 0.0
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _step_mouth(out_f, flow, fi, scum, need, every, s0, s1, inner, apoly, y0, ivm, mouth):
+    """Mouth concentration at the samples ``[s0, s1)`` of a step.
+
+    ``fi`` where the flow is positive; inside an expiration step (``inner``)
+    the closed form set up by :func:`_mouth_setup` at the sample's turnovers;
+    else ``mouth``, the mouth compartment at the step's end. Samples not in
+    ``need`` (unless ``every``) are NaN.
+    """
+    use_poly = apoly[_NPOLY + 6] != 0.0
+    u0 = apoly[_NPOLY + 3]
+    bq = apoly[_NPOLY + 4]
+    cq = apoly[_NPOLY + 5]
+    for s in range(s0, s1):
+        if not (every or need[s]):
+            out_f[s] = np.nan
+        elif flow[s] > 0.0:
+            out_f[s] = fi[s]
+        elif inner and scum[s] >= 0.0:
+            z = scum[s] * ivm
+            if use_poly:
+                out_f[s] = _mouth_eval(apoly, z, math.exp(-z))
+            else:
+                out_f[s] = _mouth_in_expiration(y0, z, u0 + (bq + cq * z) * z,
+                                                bq + 2.0 * cq * z, cq)
+        else:
+            out_f[s] = mouth
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
@@ -1174,14 +1260,8 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps
         if dsg != 0.0 and (dsg > 0.0) != along_inspiration:
             _reverse(y)
             along_inspiration = dsg > 0.0
-        expiring = dsg < 0.0
         # samples inside an expiration read the mouth from the step's closed form
-        inner = False
-        if expiring:
-            for s in range(done + 1, se + 1):
-                if flow[s] <= 0.0 and scum[s] >= 0.0 and (every or need[s]):
-                    inner = True
-                    break
+        inner = dsg < 0.0 and _closed_form_wanted(flow, scum, need, every, done + 1, se + 1)
         if inner:
             for i in range(ND):
                 y0[i] = y[i]
@@ -1194,36 +1274,12 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps
         _phase_step(y, m, b, v0, v1, ds, steps[k, _SC_FI0], steps[k, _SC_FIM],
                     steps[k, _SC_FI1], steps[k, _SC_THETA], h, vm, wk, bk, iqt, qs, lam, coef,
                     w, cons)
-        use_poly = False
-        u0 = 0.0
-        bq = 0.0
-        cq = 0.0
         if inner:
-            u0 = cons[4]
-            um = cons[5]
-            u1 = cons[6]
-            dz = ds * ivm
-            idz = 1.0 / dz
-            cq = 2.0 * (u1 - 2.0 * um + u0) * (idz * idz)
-            bq = (u1 - u0) * idz - cq * dz
-            _mouth_polynomial(y0, u0, bq, cq, apoly)
-            use_poly = _mouth_poly_ok(apoly, dz)
-        mouth = y[0] if along_inspiration else y[ND - 1]
-        for s in range(done + 1, se + 1):
-            if not (every or need[s]):
-                out_f[s] = np.nan
-            elif flow[s] > 0.0:
-                out_f[s] = fi[s]
-            elif inner and scum[s] >= 0.0:
-                z = scum[s] * ivm
-                if use_poly:
-                    out_f[s] = _mouth_eval(apoly, z, math.exp(-z))
-                else:
-                    out_f[s] = _mouth_in_expiration(y0, z, u0 + (bq + cq * z) * z,
-                                                    bq + 2.0 * cq * z, cq)
-            else:
-                out_f[s] = mouth
-            if rec_truth:
+            _mouth_setup(y0, cons, ds * ivm, apoly)
+        _step_mouth(out_f, flow, fi, scum, need, every, done + 1, se + 1, inner, apoly, y0,
+                    ivm, y[0] if along_inspiration else y[ND - 1])
+        if rec_truth:
+            for s in range(done + 1, se + 1):
                 w1 = (time[s] - t0) / h if h > 0.0 else 1.0
                 if w1 > 1.0 or scum[s] < 0.0:
                     w1 = 1.0
@@ -1272,4 +1328,4 @@ def simulate_driven(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, st
                         scum, need, init_f, out_f, truth_fa, truth_blood, cons,
                         np.empty(ND), np.empty(ND), np.empty(n), np.empty(nk), np.empty(n),
                         np.empty(nk), wk, bk, coef, np.empty(n), np.empty(n), np.empty(n),
-                        np.empty(nk), np.zeros(_NPOLY + 3), np.empty(ND))
+                        np.empty(nk), np.zeros(_NPOLY + 7), np.empty(ND))
