@@ -225,40 +225,47 @@ def prepare_drive(recording: Recording, discard: float, window: float,
 DIFF_STEP = 1e-5
 #: The fit has converged when the next Gauss-Newton step moves no parameter by
 #: more than this fraction of its starting value (or, for the analyser
-#: parameters, of their scales).
-STEP_TOL = 1e-5
+#: parameters, of their scales); that last step is taken without evaluating
+#: the model (the linear model is exact to ~1e-8 there).
+STEP_TOL = 1e-4
 #: The Jacobian is recomputed by finite differences where the fit has moved
 #: more than this fraction of a starting value from where it was last computed;
 #: in between it follows the steps (Broyden's update).
 JAC_REFRESH = 0.1
-#: ... and recomputed for the standard errors where the solution lies more than
-#: this fraction away from where it was last computed.
+#: ... and the fit has not converged while its Jacobian was last computed more
+#: than this fraction away (of a starting value).
 JAC_FINAL = 0.05
 #: The fit has also converged when the next step would lower the cost by less
 #: than this fraction of it (scipy's ``ftol``).
 COST_TOL = 1e-8
 
 
-def _table_start(t, flow, f, breaths, table, period, window, ostwald):
-    """Starting point from the tidal equations on the fit's own breath table (fast).
+def _table_start(t, flow, f, table, ostwald):
+    """Starting point from the classic equations on the fit's own breath table (fast).
 
-    The breaths and their table are the ones the fit reports, so the classic
-    estimate costs its regression only. Falls back to (0.15, 2.5, 5) as
-    :func:`_tidal_start`.
+    The Bohr deadspace of the table and the tidal breath-pair regression
+    without the recirculation correction (as :func:`_tidal_start`); the
+    breaths and their table are the ones the fit reports, so the estimate
+    costs the regressions only. Falls back to (0.15, 2.5, 5) where they fail
+    or leave the bounds.
     """
-    from istlung.analysis.api import _classic
+    from istlung.analysis.breaths import fresh_inspired_integral
+    from istlung.analysis.deadspace import bohr_deadspace
+    from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
 
-    if period is None or not np.isfinite(period):
-        return (0.15, 2.5, 5.0)
+    default = (0.15, 2.5, 5.0)
+    if int(table["valid"].sum()) < MIN_EQUATIONS + 1:
+        return default
     try:
-        res = _classic(t, flow, f, "tidal", float(period), window, ostwald,
-                       {"recirculation": "none"}, None, 0, breaths=breaths, table=table.copy())
-        x = (res.vd, res.elv, res.qp)
-    except IstlungError:
-        return (0.15, 2.5, 5.0)
+        vd = float(bohr_deadspace(table)[0])
+        fresh = fresh_inspired_integral(t, flow, f, table, vd)
+        fit = tidal_fit(table, fresh, vd, ostwald=ostwald, recirculation="none")
+        x = (vd, float(fit["elv"]), float(fit["qp"]))
+    except (IstlungError, ValueError, np.linalg.LinAlgError):
+        return default
     lo, hi = BOUNDS
     if not all(np.isfinite(v) and a < v < b for v, a, b in zip(x, lo, hi, strict=True)):
-        return (0.15, 2.5, 5.0)
+        return default
     return x
 
 
@@ -276,56 +283,68 @@ class Solution:
 
 
 def _fd_jacobian(fun, x, r, lo, hi):
-    """Forward differences, step ``DIFF_STEP * max(1, |x|)``, backwards at an upper bound."""
-    jac = np.empty((r.size, x.size))
+    """Jacobian (transposed) by forward differences, step ``DIFF_STEP * max(1, |x|)``.
+
+    Backward differences where the forward step would pass an upper bound.
+    """
+    jac = np.empty((x.size, r.size))  # transposed: one row per parameter
     for i in range(x.size):
         h = DIFF_STEP * max(1.0, abs(x[i]))
         if x[i] + h > hi[i]:
             h = -h
         xh = x.copy()
         xh[i] += h
-        jac[:, i] = (fun(xh) - r) / h
+        jac[i] = (fun(xh) - r) / h
     return jac
 
 
-@njit(cache=True, error_model="numpy")
-def _normal_equations(jac, r, scale):
-    """``(J S)^T (J S)``, ``(J S)^T r`` and ``r^T r`` with ``S = diag(scale)``, in one pass.
+# sums over the residuals may be reordered (vectorised): they are dot products
+_SUMS = {"reassoc", "contract"}
 
-    A compiled loop: the residuals are long (tens of thousands of samples) and
-    the matrices narrow, where a threaded BLAS costs more than the arithmetic.
+
+@njit(cache=True, error_model="numpy", fastmath=_SUMS)
+def _dot(x, y):
+    acc = 0.0
+    for i in range(x.shape[0]):
+        acc += x[i] * y[i]
+    return acc
+
+
+@njit(cache=True, error_model="numpy", fastmath=_SUMS)
+def _normal_equations(jt, r, scale):
+    """``(J S)^T (J S)``, ``(J S)^T r`` and ``r^T r`` with ``S = diag(scale)``.
+
+    ``jt`` is the Jacobian transposed (one row per parameter). A compiled loop:
+    the residuals are long (tens of thousands of samples) and the matrices
+    narrow, where a threaded BLAS costs more than the arithmetic.
     """
-    m, p = jac.shape
+    p = jt.shape[0]
     a = np.zeros((p, p))
     g = np.zeros(p)
-    rr = 0.0
-    for i in range(m):
-        ri = r[i]
-        rr += ri * ri
-        for k in range(p):
-            jk = jac[i, k] * scale[k]
-            g[k] += jk * ri
-            for c in range(k + 1):
-                a[k, c] += jk * jac[i, c] * scale[c]
     for k in range(p):
-        for c in range(k):
+        g[k] = _dot(jt[k], r) * scale[k]
+        for c in range(k + 1):
+            a[k, c] = _dot(jt[k], jt[c]) * (scale[k] * scale[c])
             a[c, k] = a[k, c]
-    return a, g, rr
+    return a, g, _dot(r, r)
 
 
-@njit(cache=True, error_model="numpy")
-def _secant_update(jac, rn, r, dx, w):
-    """Broyden's update in place: ``J += (rn - r - J dx) w^T``; returns ``rn^T rn``."""
-    m, p = jac.shape
-    rr = 0.0
+@njit(cache=True, error_model="numpy", fastmath=_SUMS)
+def _secant_update(jt, rn, r, dx, w, u):
+    """Broyden's update in place: ``J += (rn - r - J dx) w^T`` (``jt`` = J transposed).
+
+    ``u`` is scratch of the residuals' length. Returns ``rn^T rn``.
+    """
+    p, m = jt.shape
     for i in range(m):
-        u = rn[i] - r[i]
-        for k in range(p):
-            u -= jac[i, k] * dx[k]
-        for k in range(p):
-            jac[i, k] += u * w[k]
-        rr += rn[i] * rn[i]
-    return rr
+        u[i] = rn[i] - r[i]
+    for k in range(p):
+        for i in range(m):
+            u[i] -= jt[k, i] * dx[k]
+    for k in range(p):
+        for i in range(m):
+            jt[k, i] += u[i] * w[k]
+    return _dot(rn, rn)
 
 
 def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
@@ -340,10 +359,12 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
     that would leave the box are clipped to it; a step that does not lower the
     cost with a fresh Jacobian is retried with more damping. The fit has
     converged when the next step moves no parameter by more than
-    :data:`STEP_TOL` of its scale, or would lower the cost by less than
-    :data:`COST_TOL` of it. The Jacobian returned is the one of the last step,
-    recomputed where its last finite differences lie more than
-    :data:`JAC_FINAL` from the solution.
+    :data:`STEP_TOL` of its scale (the step is then taken without a model run:
+    the linear model is exact to about the step squared, and the cost
+    reported is its prediction), or would lower the cost by less than
+    :data:`COST_TOL` of it, with a Jacobian whose finite differences lie
+    within :data:`JAC_FINAL` of the solution (else they are taken there and
+    the fit goes on); that Jacobian is returned.
 
     Parameters
     ----------
@@ -363,6 +384,7 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
     scale = np.asarray(scale, dtype=float)
     r = np.ascontiguousarray(fun(x), dtype=float)
     jac = _fd_jacobian(fun, x, r, lo, hi)
+    scratch = np.empty(r.size)
     nfev, njev = 1, 1
     at = x.copy()  # where the Jacobian's finite differences were taken
     mu = 0.0
@@ -379,16 +401,33 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
         xn = np.clip(x + dz * scale, lo, hi)
         dzn = (xn - x) / scale
         predicted = -float(g @ dzn + 0.5 * dzn @ a @ dzn)
-        if float(np.max(np.abs(dzn))) <= STEP_TOL or predicted <= COST_TOL * cost:
-            success = True
-            message = "converged: the next step is below the tolerances"
-            break
+        small = float(np.max(np.abs(dzn))) <= STEP_TOL and predicted >= 0.0
+        if small or predicted <= COST_TOL * cost:
+            if small:
+                # the linear model is exact to ~ the step squared: take it unevaluated
+                x, cost = xn, max(cost - predicted, 0.0)
+            if float(np.max(np.abs(x - at) / scale)) <= JAC_FINAL:
+                success = True
+                message = ("converged: the last step is below the step tolerance" if small
+                           else "converged: the next step would not lower the cost")
+                break
+            # a Jacobian carried from afar: converge again with the point's own
+            if small:
+                r = np.ascontiguousarray(fun(x), dtype=float)
+                cost = 0.5 * _dot(r, r)
+                nfev += 1
+            jac = _fd_jacobian(fun, x, r, lo, hi)
+            njev += 1
+            at = x.copy()
+            a, g, _ = _normal_equations(jac, r, scale)
+            continue
         if nfev >= max_nfev:
             break
         rn = np.ascontiguousarray(fun(xn), dtype=float)
         nfev += 1
         # secant (Broyden) update along the step, whether or not it is taken
-        cost_n = 0.5 * _secant_update(jac, rn, r, xn - x, dzn / scale / float(dzn @ dzn))
+        cost_n = 0.5 * _secant_update(jac, rn, r, xn - x, dzn / scale / float(dzn @ dzn),
+                                      scratch)
         if cost_n < cost:
             x, r, cost = xn, rn, cost_n
             mu = 0.0 if mu < 1e-4 else mu * 0.1
@@ -403,10 +442,7 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
             njev += 1
             at = x.copy()
         a, g, _ = _normal_equations(jac, r, scale)
-    if float(np.max(np.abs(x - at) / scale)) > JAC_FINAL:
-        jac = _fd_jacobian(fun, x, r, lo, hi)
-        njev += 1
-    return Solution(x=x, cost=cost, jac=jac, nfev=nfev, njev=njev, success=success,
+    return Solution(x=x, cost=cost, jac=jac.T, nfev=nfev, njev=njev, success=success,
                     message=message)
 
 
@@ -514,7 +550,7 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         return fm[use] - target
 
     if x0 is None:
-        x0 = _table_start(t, d.flow_raw, d.f_raw, d.breaths, table, period, d.window, ostwald)
+        x0 = _table_start(t, d.flow_raw, d.f_raw, table, ostwald)
     x_start, lo, hi, scale = _start_and_bounds(x0, d.min_elv, response_time, fit_analyser)
     try:
         sol = gauss_newton(residual, x_start, lo, hi, scale, max_nfev)
@@ -550,7 +586,7 @@ def _result(sol, d: Drive, table, lo, hi, period, fit_analyser, response_time):
     m = d.target.size
     dof = max(m - x.size, 1)
     s2 = 2.0 * sol.cost / dof
-    jtj = _normal_equations(sol.jac, np.zeros(m), np.ones(x.size))[0]
+    jtj = _normal_equations(np.ascontiguousarray(sol.jac.T), np.zeros(m), np.ones(x.size))[0]
     try:
         cov = s2 * np.linalg.inv(jtj)
         se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
