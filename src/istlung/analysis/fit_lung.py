@@ -126,6 +126,16 @@ class _Data:
     pattern: dict            # breathing pattern: vt [L], rr [1/min], ti [s], gamma [1/s]
     window: tuple[float, float]
     warnings: list = field(default_factory=list)
+    _signals: object = field(default=None, repr=False, compare=False)
+
+    @property
+    def signals(self):
+        """The drive's :class:`~istlung.model.engine.DrivenSignals`, laid out once."""
+        if self._signals is None:
+            from istlung.model.engine import DrivenSignals
+
+            self._signals = DrivenSignals(self.t, self.flow, self.fi, volume_l=self.vol)
+        return self._signals
 
 
 def _noise_sd(f: np.ndarray, use: np.ndarray) -> float:
@@ -275,10 +285,8 @@ class _Model:
 
     def mouth(self, x, d: _Data) -> np.ndarray:
         from istlung.model.artefacts import analyser
-        from istlung.model.engine import simulate_driven
 
-        fm, _ = simulate_driven(self.subject(x), d.t, d.flow, d.fi, volume_l=d.vol,
-                                ostwald=self.ostwald, initial_f=d.fbar)
+        fm, _ = d.signals.run(self.subject(x), ostwald=self.ostwald, initial_f=d.fbar)
         if d.tau > 0.0:
             fm = analyser(fm, d.fs, 0.0, d.tau)
         return fm

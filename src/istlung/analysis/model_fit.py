@@ -223,6 +223,13 @@ def prepare_drive(recording: Recording, discard: float, window: float,
 
 #: Relative finite-difference step of the Jacobian (of ``max(1, |x|)``).
 DIFF_STEP = 1e-5
+#: Longest step of the driven model [s] that is fitted (the engine's default) ...
+MAX_STEP = 0.1
+#: ... and of the one whose finite differences give the Jacobian [s]: about a
+#: third of the cost, and its columns within ~3e-4 of the fitted model's (2 %
+#: for the deadspace's with a noisy inspired concentration, whose noise the
+#: longer steps smooth), far below what the steps and standard errors need.
+JAC_MAX_STEP = 0.5
 #: The fit has converged when the next Gauss-Newton step moves no parameter by
 #: more than this fraction of its starting value (or, for the analyser
 #: parameters, of their scales); that last step is taken without evaluating
@@ -282,11 +289,16 @@ class Solution:
     message: str
 
 
-def _fd_jacobian(fun, x, r, lo, hi):
+def _fd_jacobian(fun, x, r, lo, hi, jac_fun=None):
     """Jacobian (transposed) by forward differences, step ``DIFF_STEP * max(1, |x|)``.
 
     Backward differences where the forward step would pass an upper bound.
+    With ``jac_fun`` the differences are those of ``jac_fun`` (its own value
+    at ``x`` the base) instead of ``fun``'s from ``r``.
     """
+    if jac_fun is not None:
+        fun = jac_fun
+        r = fun(x)
     jac = np.empty((x.size, r.size))  # transposed: one row per parameter
     for i in range(x.size):
         h = DIFF_STEP * max(1.0, abs(x[i]))
@@ -347,7 +359,7 @@ def _secant_update(jt, rn, r, dx, w, u):
     return _dot(rn, rn)
 
 
-def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
+def gauss_newton(fun, x0, lo, hi, scale, max_nfev, jac_fun=None):
     """Bounded least squares by Levenberg-Marquardt steps with a secant-updated Jacobian.
 
     Minimises ``0.5 |fun(x)|^2`` for ``lo <= x <= hi``. The Jacobian comes from
@@ -375,6 +387,9 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
     max_nfev : int
         Most evaluations of ``fun`` for steps (those of the finite differences
         not counted, as scipy's ``least_squares``).
+    jac_fun : callable, optional
+        A cheaper approximation of ``fun`` whose finite differences stand for
+        ``fun``'s (default: ``fun`` itself).
 
     Returns
     -------
@@ -383,7 +398,7 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
     x = np.clip(np.asarray(x0, dtype=float), lo, hi)
     scale = np.asarray(scale, dtype=float)
     r = np.ascontiguousarray(fun(x), dtype=float)
-    jac = _fd_jacobian(fun, x, r, lo, hi)
+    jac = _fd_jacobian(fun, x, r, lo, hi, jac_fun)
     scratch = np.empty(r.size)
     nfev, njev = 1, 1
     at = x.copy()  # where the Jacobian's finite differences were taken
@@ -416,7 +431,7 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
                 r = np.ascontiguousarray(fun(x), dtype=float)
                 cost = 0.5 * _dot(r, r)
                 nfev += 1
-            jac = _fd_jacobian(fun, x, r, lo, hi)
+            jac = _fd_jacobian(fun, x, r, lo, hi, jac_fun)
             njev += 1
             at = x.copy()
             a, g, _ = _normal_equations(jac, r, scale)
@@ -438,7 +453,7 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev):
         else:
             refresh = True  # a Jacobian carried from elsewhere: recompute it first
         if refresh:
-            jac = _fd_jacobian(fun, x, r, lo, hi)
+            jac = _fd_jacobian(fun, x, r, lo, hi, jac_fun)
             njev += 1
             at = x.copy()
         a, g, _ = _normal_equations(jac, r, scale)
@@ -508,7 +523,6 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     from istlung.analysis.breaths import breath_table
     from istlung.model.artefacts import analyser
     from istlung.model.engine import DrivenSignals
-    from istlung.parameters import Subject
 
     d = prepare_drive(recording, discard, window, response_time)
     t, use, target = d.t, d.use, d.target
@@ -518,30 +532,26 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
               & (t[d.breaths["i_end"].to_numpy()] <= w1 + tol))
     table = breath_table(t, d.flow_raw, d.f_raw, d.breaths[inside].reset_index(drop=True))
     period = period if period is not None else recording.period
-    signals = DrivenSignals(t, d.flow, d.fi, volume_l=d.vol)
+    # the model, and a coarser one whose finite differences give the Jacobian
+    signals = DrivenSignals(t, d.flow, d.fi, volume_l=d.vol, max_step=MAX_STEP)
+    models = {MAX_STEP: signals, JAC_MAX_STEP: signals.with_max_step(JAC_MAX_STEP)}
     # only the fitted samples are needed unless the output is filtered or shifted
     samples = use if (response_time <= 0.0 and not fit_analyser) else None
     fs = 1.0 / float(np.median(np.diff(t)))
 
-    def make(x):
-        vd, elv, qp = (float(v) for v in x)
-        # a breathing pattern is required by Subject but unused by the driven model
-        return Subject(vd=vd, va=elv, vt=2.0 * vd + 0.1, ti=0.5, rr=30.0, gamma=1.0,
-                       shunt=0.0, cardiac_output=qp, body=body, name="fit")
-
     cache: dict = {}
 
-    def simulated(x3) -> np.ndarray:
-        key = tuple(float(v) for v in x3)
+    def simulated(x3, step) -> np.ndarray:
+        key = (step, *(float(v) for v in x3))
         if key not in cache:
             if len(cache) > 1:  # the last two: a step's point and the Jacobian's base
                 cache.pop(next(iter(cache)))
-            cache[key] = signals.run(make(key), ostwald=ostwald, initial_f=d.fbar,
-                                     samples=samples)[0]
+            cache[key] = models[step].run_lung(*key[1:], body=body, ostwald=ostwald,
+                                               initial_f=d.fbar, samples=samples)
         return cache[key]
 
-    def residual(x):
-        fm = simulated(x[:3])
+    def residual(x, step=MAX_STEP):
+        fm = simulated(x[:3], step)
         shift, tau = (float(x[3]), float(x[4])) if fit_analyser else (0.0, float(response_time))
         if shift != 0.0:
             fm = np.interp(t - shift, t, fm)
@@ -553,7 +563,8 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         x0 = _table_start(t, d.flow_raw, d.f_raw, table, ostwald)
     x_start, lo, hi, scale = _start_and_bounds(x0, d.min_elv, response_time, fit_analyser)
     try:
-        sol = gauss_newton(residual, x_start, lo, hi, scale, max_nfev)
+        sol = gauss_newton(residual, x_start, lo, hi, scale, max_nfev,
+                           jac_fun=lambda x: residual(x, JAC_MAX_STEP))
     except IstlungError as exc:
         raise IstlungError(f"model fit failed: {exc}") from None
     return _result(sol, d, table, lo, hi, period, fit_analyser, response_time)

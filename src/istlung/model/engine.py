@@ -286,10 +286,22 @@ class DrivenSignals:
             if v.shape != t.shape or not np.all(np.isfinite(v)):
                 raise IstlungError("volume_l must be finite and as long as time_s")
             dvol = np.diff(v)
-        self.time_s, self.flow_l_s, self.fi = t, q, f
+        self.time_s, self.flow_l_s, self.fi, self._dvol = t, q, f, dvol
         self.max_step = float(max_step)
         self.steps, self.send, self.scum = kernels.driven_schedule(t, q, dvol, f,
                                                                    self.max_step)
+
+    def with_max_step(self, max_step: float) -> DrivenSignals:
+        """The same signals laid out with another longest step [s] (checked once)."""
+        if not (np.isfinite(max_step) and max_step > 0):
+            raise IstlungError(f"max_step must be a positive number of seconds, got {max_step}")
+        other = object.__new__(DrivenSignals)
+        other.time_s, other.flow_l_s, other.fi, other._dvol = (self.time_s, self.flow_l_s,
+                                                               self.fi, self._dvol)
+        other.max_step = float(max_step)
+        other.steps, other.send, other.scum = kernels.driven_schedule(
+            self.time_s, self.flow_l_s, self._dvol, self.fi, other.max_step)
+        return other
 
     @property
     def n_steps(self) -> int:
@@ -326,10 +338,62 @@ class DrivenSignals:
             A flow that empties a compartment.
         """
         subject = load_subject(subject)
+        a = _arrays(subject, Protocol(ostwald=ostwald))
+        out, cons, fa, blood = self._kernel(a, initial_f, samples, truth)
+        info = {"conservation": _conservation(cons)}
+        if truth:
+            info.update(fa=fa, ca=blood[:, 0], cv=blood[:, 1], ck=blood[:, 2:])
+        return out, info
+
+
+    def run_lung(self, vd: float, elv: float, qp: float, *, body=None, ostwald: float = 0.47,
+                 initial_f: float | None = None, samples=None) -> np.ndarray:
+        """Mouth concentration of one alveolar compartment without shunt (the model fit's lung).
+
+        The same as :meth:`run` with ``Subject(vd=vd, va=elv, shunt=0,
+        cardiac_output=qp, body=body)``, without building and checking a
+        Subject for each parameter set.
+
+        Parameters
+        ----------
+        vd, elv : float, [L]
+            Deadspace and alveolar volume at the start.
+        qp : float, [L/min]
+            Pulmonary blood flow (= cardiac output).
+        body : Body, optional
+            Body compartments (default: the standard body).
+        ostwald, initial_f, samples
+            As :meth:`run`.
+
+        Returns
+        -------
+        ndarray, [fraction]
+            Mouth concentration at the samples.
+
+        Raises
+        ------
+        IstlungError
+            A non-positive parameter, or a flow that empties the lung.
+        """
+        if not all(math.isfinite(v) and v > 0.0 for v in (vd, elv, qp)):
+            raise IstlungError(f"vd, elv and qp must be positive, got {vd}, {elv}, {qp}")
+        key = (id(body), float(ostwald))
+        if getattr(self, "_lung_key", None) != key:
+            self._lung = _arrays(Subject(vd=0.15, va=2.5, vt=0.5, ti=1.0, rr=20.0, gamma=1.0,
+                                         shunt=0.0, cardiac_output=5.0, body=body,
+                                         name="lung"), Protocol(ostwald=ostwald))
+            self._lung_key = key
+        base = self._lung
+        qt = float(qp) / 60.0
+        a = dict(base, vm=float(vd) / kernels.ND, qt=qt, qs=0.0, vbar=np.array([float(elv)]),
+                 ft=np.ones(1), qj=np.array([qt]), qk=base["qk"] * (qt / base["qt"]))
+        return self._kernel(a, initial_f, samples, False)[0]
+
+    def _kernel(self, a: dict, initial_f, samples, truth: bool):
+        """Run the compiled kernel on the arrays ``a`` of :func:`_arrays`."""
         t, f = self.time_s, self.fi
-        a = _arrays(subject, Protocol(ostwald=ostwald, max_step=self.max_step))
-        n = subject.n_compartments
-        nk = len(subject.body.names)
+        n = a["vbar"].size
+        nk = a["qk"].size
         ns = t.size
         if samples is None:
             need = np.empty(0, dtype=np.uint8)
@@ -349,10 +413,7 @@ class DrivenSignals:
         if status == kernels.STATUS_NEGATIVE_VOLUME:
             raise IstlungError("the flow signal empties an alveolar compartment (integrated "
                                "expiration exceeds the lung volume): check flow units and sign")
-        info = {"conservation": _conservation(cons)}
-        if truth:
-            info.update(fa=fa, ca=blood[:, 0], cv=blood[:, 1], ck=blood[:, 2:])
-        return out, info
+        return out, cons, fa, blood
 
 
 def simulate_driven(subject: Subject | str, time_s, flow_l_s, fi, *, volume_l=None,

@@ -1241,7 +1241,7 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps
     cons[1] = 0.0
     cons[2] = _content(y, m, b, vm)
     along_inspiration = True  # y is ordered mouth first (see _chain_step)
-    out_f[0] = fi[0] if flow[0] > 0.0 else y[0]
+    out_f[0] = np.nan if not (every or need[0]) else (fi[0] if flow[0] > 0.0 else y[0])
     if rec_truth:
         for j in range(n):
             fa_s[j] = m[j] / v0[j]
