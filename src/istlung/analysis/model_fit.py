@@ -6,7 +6,10 @@ driven by the *recorded* flow, volume and inspired concentration, is fitted to
 the recorded expired concentration by nonlinear least squares in
 (V_D, ELV, Q_P): one alveolar compartment, no shunt (Q_T = Q_P, shunt is not
 separately identifiable from mouth signals), and the standard body of
-docs/model.md §5. Standard errors come from the Jacobian at the solution.
+docs/model.md §5. The solver is :func:`gauss_newton` (Levenberg-Marquardt
+with a secant-updated finite-difference Jacobian of a coarser-stepped model,
+docs/model.md §10.7); standard errors come from its Jacobian, taken within 5 %
+of the solution.
 
 Choices (documented in the user docs):
 
@@ -229,6 +232,8 @@ MAX_STEP = 0.1
 #: third of the cost, and its columns within ~3e-4 of the fitted model's (2 %
 #: for the deadspace's with a noisy inspired concentration, whose noise the
 #: longer steps smooth), far below what the steps and standard errors need.
+#: Not with ``fit_analyser``: the delay and response time move the output by
+#: less than a sample interval, which such steps do not resolve.
 JAC_MAX_STEP = 0.5
 #: The fit has converged when the next Gauss-Newton step moves no parameter by
 #: more than this fraction of its starting value (or, for the analyser
@@ -359,6 +364,29 @@ def _secant_update(jt, rn, r, dx, w, u):
     return _dot(rn, rn)
 
 
+def _bounded_step(a, g, mu, room_down, room_up):
+    """Damped Gauss-Newton step ``(A + mu diag A) dz = -g`` with parameters held at bounds.
+
+    A parameter at a bound (no ``room`` left, in units of its scale) whose step
+    would leave the box is held and the step of the others solved without it,
+    until no held parameter would move back inside.
+    """
+    p = g.size
+    free = np.ones(p, dtype=bool)
+    m = a + mu * np.diag(np.diag(a))
+    dz = np.zeros(p)
+    for _ in range(p + 1):
+        dz = np.zeros(p)
+        idx = np.flatnonzero(free)
+        if idx.size:
+            dz[idx] = np.linalg.solve(m[np.ix_(idx, idx)], -g[idx])
+        out = free & (((dz < 0.0) & (room_down <= 1e-12)) | ((dz > 0.0) & (room_up <= 1e-12)))
+        if not out.any():
+            return dz
+        free &= ~out
+    return dz
+
+
 def gauss_newton(fun, x0, lo, hi, scale, max_nfev, jac_fun=None):
     """Bounded least squares by Levenberg-Marquardt steps with a secant-updated Jacobian.
 
@@ -409,7 +437,7 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev, jac_fun=None):
     cost = 0.5 * rr
     while True:
         try:
-            dz = np.linalg.solve(a + mu * np.diag(np.diag(a)), -g)
+            dz = _bounded_step(a, g, mu, (x - lo) / scale, (hi - x) / scale)
         except np.linalg.LinAlgError:
             message = "the Jacobian is singular"
             break
@@ -534,7 +562,9 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     period = period if period is not None else recording.period
     # the model, and a coarser one whose finite differences give the Jacobian
     signals = DrivenSignals(t, d.flow, d.fi, volume_l=d.vol, max_step=MAX_STEP)
-    models = {MAX_STEP: signals, JAC_MAX_STEP: signals.with_max_step(JAC_MAX_STEP)}
+    models = {MAX_STEP: signals}
+    if not fit_analyser:
+        models[JAC_MAX_STEP] = signals.with_max_step(JAC_MAX_STEP)
     # only the fitted samples are needed unless the output is filtered or shifted
     samples = use if (response_time <= 0.0 and not fit_analyser) else None
     fs = 1.0 / float(np.median(np.diff(t)))
@@ -563,8 +593,10 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         x0 = _table_start(t, d.flow_raw, d.f_raw, table, ostwald)
     x_start, lo, hi, scale = _start_and_bounds(x0, d.min_elv, response_time, fit_analyser)
     try:
-        sol = gauss_newton(residual, x_start, lo, hi, scale, max_nfev,
-                           jac_fun=lambda x: residual(x, JAC_MAX_STEP))
+        # the analyser's delay and response move the output by a fraction of a sample
+        # interval, which the coarse steps do not resolve: their fit keeps its own model
+        coarse = None if fit_analyser else (lambda x: residual(x, JAC_MAX_STEP))
+        sol = gauss_newton(residual, x_start, lo, hi, scale, max_nfev, jac_fun=coarse)
     except IstlungError as exc:
         raise IstlungError(f"model fit failed: {exc}") from None
     return _result(sol, d, table, lo, hi, period, fit_analyser, response_time)

@@ -49,6 +49,17 @@ sample is put on it, so that half-open phases hold exactly).
   their arrays packed in a few blocks, because a call with twenty array
   arguments costs more than a small step's arithmetic.
 
+* **Driven steps** (:func:`driven_schedule`, :func:`simulate_driven`). A
+  sampled flow is cut into pieces of constant flow (a sample interval, or its
+  two parts around a switch); a step gathers consecutive pieces that move gas
+  the same way, up to ``max_step``, so it spans about ten samples at 100 Hz
+  instead of one. The step's inspired input is the quadratic in volume
+  through the concentration at its ends whose integral is the tracer the
+  pieces carry; the time at which half its volume has moved (for the
+  alveolar outflow) follows from the pieces. Samples inside an expiratory
+  step read the mouth from the step's closed form as above. The layout is a
+  function of the signals alone and is built once per recording.
+
 Accuracy at the default ``max_step = 0.1 s``: mouth concentration within
 1.3e-7 of a solve_ivp RK45 (rtol 1e-10) reference at every sample for the
 built-in subjects (tests/validation/test_reference_agreement.py); within
