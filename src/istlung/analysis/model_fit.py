@@ -59,6 +59,33 @@ def _fill_gaps(x: np.ndarray) -> np.ndarray:
     return np.interp(idx, idx[ok], x[ok])
 
 
+@njit(cache=True, error_model="numpy")
+def _bridge(support, x):
+    """``x`` on the ``support`` samples, linear in the sample index between them.
+
+    Constant before the first and after the last support sample (as
+    ``np.interp(idx, idx[support], x[support])``, in one pass).
+    """
+    n = x.shape[0]
+    out = np.empty(n)
+    prev = -1
+    for i in range(n):
+        if not support[i]:
+            continue
+        if prev < 0:
+            for k in range(i):
+                out[k] = x[i]
+        else:
+            slope = (x[i] - x[prev]) / (i - prev)
+            for k in range(prev + 1, i):
+                out[k] = slope * (k - prev) + x[prev]
+        out[i] = x[i]
+        prev = i
+    for k in range(prev + 1, n):
+        out[k] = x[prev] if prev >= 0 else np.nan
+    return out
+
+
 def _tidal_start(recording, period, discard, window, ostwald):
     """Starting point of the fit from the classic tidal analysis (fast)."""
     from istlung.analysis.api import analyse
@@ -200,7 +227,7 @@ def prepare_drive(recording: Recording, discard: float, window: float,
         from istlung.analysis.conditioning import deconvolve
 
         f_in = deconvolve(t, f, float(response_time))
-    fi = np.interp(idx, idx[support], f_in[support])
+    fi = _bridge(support, np.ascontiguousarray(f_in, dtype=float))
     fbar = float(np.mean(fi[t >= w0])) if np.any(t >= w0) else float(np.mean(fi))
 
     # residual samples: expiration, inside the window, in breaths without gaps
