@@ -13,8 +13,10 @@ of them alike), the medians of
 * ``istlung.analyse(rec, method="model", delay=0, response_time=0,
   flow_correction="none")``, the model-based fit,
 
-and their ratios to the simulate. Target: the model fit at most 20 times the
-simulate.
+and their ratios to the simulate, in wall-clock time and in the thread's CPU
+time (``time.thread_time``: on a shared machine a 20 ms call is preempted far
+more often than a 1 ms one, which inflates the wall-clock ratio). Target: the
+model fit at most 20 times the simulate.
 
     python benchmarks/bench_driven.py [--rounds N]
 """
@@ -32,10 +34,10 @@ from istlung.model.engine import DrivenSignals
 TARGET_RATIO = 20.0
 
 
-def _once(fn) -> float:
-    t0 = time.perf_counter()
+def _once(fn) -> tuple[float, float]:
+    t0, c0 = time.perf_counter(), time.thread_time()
     fn()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.thread_time() - c0
 
 
 def main() -> None:
@@ -62,19 +64,23 @@ def main() -> None:
     }
     for fn, _ in cases.values():
         fn()  # warm (compilation)
-    times: dict[str, list[float]] = {name: [] for name in cases}
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in cases}
     for _ in range(args.rounds):
         for name, (fn, inner) in cases.items():
             times[name].extend(_once(fn) for _ in range(inner))
-    med = {name: statistics.median(v) for name, v in times.items()}
-    ref = med["simulate (parametric)"]
-    for name, t in med.items():
-        print(f"{name:24s} {t * 1e3:8.2f} ms  = {t / ref:6.2f} x simulate")
-    ratio = med["model fit (analyse)"] / ref
+    wall = {name: statistics.median(w for w, _ in v) for name, v in times.items()}
+    cpu = {name: statistics.median(c for _, c in v) for name, v in times.items()}
+    ref, ref_cpu = wall["simulate (parametric)"], cpu["simulate (parametric)"]
+    print(f"{'':24s} {'wall':>8s}    {'ratio':>6s}   {'CPU':>8s}    {'ratio':>6s}")
+    for name in cases:
+        print(f"{name:24s} {wall[name] * 1e3:8.2f} ms {wall[name] / ref:6.2f} x "
+              f"{cpu[name] * 1e3:8.2f} ms {cpu[name] / ref_cpu:6.2f} x")
+    ratio = wall["model fit (analyse)"] / ref
+    ratio_cpu = cpu["model fit (analyse)"] / ref_cpu
     res = istlung.analyse(rec, method="model", delay=0.0, response_time=0.0,
                           flow_correction="none")
-    print(f"model fit / simulate {ratio:.1f} (target <= {TARGET_RATIO:g}): "
-          f"{'met' if ratio <= TARGET_RATIO else 'NOT met'}")
+    print(f"model fit / simulate {ratio:.1f} wall, {ratio_cpu:.1f} CPU (target <= "
+          f"{TARGET_RATIO:g}): {'met' if ratio <= TARGET_RATIO else 'NOT met'} (wall)")
     print(f"  {signals.n_steps} driven steps for {d.t.size} samples; fit: "
           f"{res.diagnostics['nfev']} evaluations + {res.diagnostics['njev']} Jacobians")
     for name, attr in (("vd", "vd"), ("elv", "va"), ("qp", "qp")):
