@@ -310,7 +310,24 @@ def _table_start(t, flow, f, table, ostwald):
 
 @dataclass
 class Solution:
-    """Outcome of :func:`gauss_newton` (the fields of scipy's ``OptimizeResult`` it needs)."""
+    """Outcome of :func:`gauss_newton` (the fields of scipy's ``OptimizeResult`` it needs).
+
+    Attributes
+    ----------
+    x : ndarray
+        Solution, in the units of the parameters.
+    cost : float
+        ``0.5 |fun(x)|^2`` (the linear model's prediction after a last step
+        taken without a model run).
+    jac : ndarray (m, p)
+        Jacobian of ``fun`` at (near) ``x``, in residual units per parameter unit.
+    nfev, njev : int
+        Evaluations of ``fun`` for steps, and Jacobians by finite differences.
+    success : bool
+        Whether a convergence test was met.
+    message : str
+        Why the solver stopped.
+    """
 
     x: np.ndarray
     cost: float
