@@ -245,6 +245,14 @@ def simulate_many(subjects: Sequence[Subject | str], protocol: Protocol | None =
         return list(pool.map(run, range(len(subs))))
 
 
+@functools.lru_cache(maxsize=64)
+def _lung_template(body, ostwald: float) -> dict:
+    """Kernel arrays of a one-compartment lung with ``body`` (scaled by ``run_lung``)."""
+    return _arrays(Subject(vd=0.15, va=2.5, vt=0.5, ti=1.0, rr=20.0, gamma=1.0, shunt=0.0,
+                           cardiac_output=5.0, body=body, name="lung"),
+                   Protocol(ostwald=ostwald))
+
+
 class DrivenSignals:
     """Sampled mouth flow and inspired concentration that drive the model, checked once.
 
@@ -377,13 +385,7 @@ class DrivenSignals:
         """
         if not all(math.isfinite(v) and v > 0.0 for v in (vd, elv, qp)):
             raise IstlungError(f"vd, elv and qp must be positive, got {vd}, {elv}, {qp}")
-        key = (id(body), float(ostwald))
-        if getattr(self, "_lung_key", None) != key:
-            self._lung = _arrays(Subject(vd=0.15, va=2.5, vt=0.5, ti=1.0, rr=20.0, gamma=1.0,
-                                         shunt=0.0, cardiac_output=5.0, body=body,
-                                         name="lung"), Protocol(ostwald=ostwald))
-            self._lung_key = key
-        base = self._lung
+        base = _lung_template(body, float(ostwald))
         qt = float(qp) / 60.0
         a = dict(base, vm=float(vd) / kernels.ND, qt=qt, qs=0.0, vbar=np.array([float(elv)]),
                  ft=np.ones(1), qj=np.array([qt]), qk=base["qk"] * (qt / base["qt"]))
