@@ -416,8 +416,10 @@ def _bounded_step(a, g, mu, room_down, room_up):
     until no held parameter would move back inside.
     """
     p = g.size
+    m = a + mu * np.diag(np.diag(a)) if mu else a
+    if np.all(room_down > 1e-12) and np.all(room_up > 1e-12):
+        return np.linalg.solve(m, -g)  # nothing at a bound
     free = np.ones(p, dtype=bool)
-    m = a + mu * np.diag(np.diag(a))
     dz = np.zeros(p)
     for _ in range(p + 1):
         dz = np.zeros(p)
