@@ -6,7 +6,10 @@ driven by the *recorded* flow, volume and inspired concentration, is fitted to
 the recorded expired concentration by nonlinear least squares in
 (V_D, ELV, Q_P): one alveolar compartment, no shunt (Q_T = Q_P, shunt is not
 separately identifiable from mouth signals), and the standard body of
-docs/model.md §5. Standard errors come from the Jacobian at the solution.
+docs/model.md §5. The solver is :func:`gauss_newton` (Levenberg-Marquardt
+with a secant-updated finite-difference Jacobian of a coarser-stepped model,
+docs/model.md §10.7); standard errors come from its Jacobian, taken within 5 %
+of the solution.
 
 Choices (documented in the user docs):
 
@@ -34,6 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from istlung.errors import IstlungError
 from istlung.recording import Recording
@@ -53,6 +57,33 @@ def _fill_gaps(x: np.ndarray) -> np.ndarray:
         return x
     idx = np.arange(x.size)
     return np.interp(idx, idx[ok], x[ok])
+
+
+@njit(cache=True, error_model="numpy")
+def _bridge(support, x):
+    """``x`` on the ``support`` samples, linear in the sample index between them.
+
+    Constant before the first and after the last support sample (as
+    ``np.interp(idx, idx[support], x[support])``, in one pass).
+    """
+    n = x.shape[0]
+    out = np.empty(n)
+    prev = -1
+    for i in range(n):
+        if not support[i]:
+            continue
+        if prev < 0:
+            for k in range(i):
+                out[k] = x[i]
+        else:
+            slope = (x[i] - x[prev]) / (i - prev)
+            for k in range(prev + 1, i):
+                out[k] = slope * (k - prev) + x[prev]
+        out[i] = x[i]
+        prev = i
+    for k in range(prev + 1, n):
+        out[k] = x[prev] if prev >= 0 else np.nan
+    return out
 
 
 def _tidal_start(recording, period, discard, window, ostwald):
@@ -196,7 +227,7 @@ def prepare_drive(recording: Recording, discard: float, window: float,
         from istlung.analysis.conditioning import deconvolve
 
         f_in = deconvolve(t, f, float(response_time))
-    fi = np.interp(idx, idx[support], f_in[support])
+    fi = _bridge(support, np.ascontiguousarray(f_in, dtype=float))
     fbar = float(np.mean(fi[t >= w0])) if np.any(t >= w0) else float(np.mean(fi))
 
     # residual samples: expiration, inside the window, in breaths without gaps
@@ -220,6 +251,290 @@ def prepare_drive(recording: Recording, discard: float, window: float,
                  min_elv=float(np.max(vref - vol)) + 0.05, warnings=warnings)
 
 
+#: Relative finite-difference step of the Jacobian (of ``max(1, |x|)``).
+DIFF_STEP = 1e-5
+#: Longest step of the driven model [s] that is fitted (the engine's default) ...
+MAX_STEP = 0.1
+#: ... and of the one whose finite differences give the Jacobian [s]: about a
+#: third of the cost, and its columns within ~3e-4 of the fitted model's (2 %
+#: for the deadspace's with a noisy inspired concentration, whose noise the
+#: longer steps smooth), far below what the steps and standard errors need.
+#: Not with ``fit_analyser``: the delay and response time move the output by
+#: less than a sample interval, which such steps do not resolve.
+JAC_MAX_STEP = 0.5
+#: The fit has converged when the next Gauss-Newton step moves no parameter by
+#: more than this fraction of its starting value (or, for the analyser
+#: parameters, of their scales); that last step is taken without evaluating
+#: the model (the linear model is exact to ~1e-8 there).
+STEP_TOL = 1e-4
+#: The Jacobian is recomputed by finite differences where the fit has moved
+#: more than this fraction of a starting value from where it was last computed;
+#: in between it follows the steps (Broyden's update).
+JAC_REFRESH = 0.1
+#: ... and the fit has not converged while its Jacobian was last computed more
+#: than this fraction away (of a starting value).
+JAC_FINAL = 0.05
+#: The fit has also converged when the next step would lower the cost by less
+#: than this fraction of it (scipy's ``ftol``).
+COST_TOL = 1e-8
+
+
+def _table_start(t, flow, f, table, ostwald):
+    """Starting point from the classic equations on the fit's own breath table (fast).
+
+    The Bohr deadspace of the table and the tidal breath-pair regression
+    without the recirculation correction (as :func:`_tidal_start`); the
+    breaths and their table are the ones the fit reports, so the estimate
+    costs the regressions only. Falls back to (0.15, 2.5, 5) where they fail
+    or leave the bounds.
+    """
+    from istlung.analysis.breaths import fresh_inspired_integral
+    from istlung.analysis.deadspace import bohr_deadspace
+    from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
+
+    default = (0.15, 2.5, 5.0)
+    if int(table["valid"].sum()) < MIN_EQUATIONS + 1:
+        return default
+    try:
+        vd = float(bohr_deadspace(table)[0])
+        fresh = fresh_inspired_integral(t, flow, f, table, vd)
+        fit = tidal_fit(table, fresh, vd, ostwald=ostwald, recirculation="none")
+        x = (vd, float(fit["elv"]), float(fit["qp"]))
+    except (IstlungError, ValueError, np.linalg.LinAlgError):
+        return default
+    lo, hi = BOUNDS
+    if not all(np.isfinite(v) and a < v < b for v, a, b in zip(x, lo, hi, strict=True)):
+        return default
+    return x
+
+
+@dataclass
+class Solution:
+    """Outcome of :func:`gauss_newton` (the fields of scipy's ``OptimizeResult`` it needs).
+
+    Attributes
+    ----------
+    x : ndarray
+        Solution, in the units of the parameters.
+    cost : float
+        ``0.5 |fun(x)|^2`` (the linear model's prediction after a last step
+        taken without a model run).
+    jac : ndarray (m, p)
+        Jacobian of ``fun`` at (near) ``x``, in residual units per parameter unit.
+    nfev, njev : int
+        Evaluations of ``fun`` for steps, and Jacobians by finite differences.
+    success : bool
+        Whether a convergence test was met.
+    message : str
+        Why the solver stopped.
+    """
+
+    x: np.ndarray
+    cost: float
+    jac: np.ndarray
+    nfev: int
+    njev: int
+    success: bool
+    message: str
+
+
+def _fd_jacobian(fun, x, r, lo, hi, jac_fun=None):
+    """Jacobian (transposed) by forward differences, step ``DIFF_STEP * max(1, |x|)``.
+
+    Backward differences where the forward step would pass an upper bound.
+    With ``jac_fun`` the differences are those of ``jac_fun`` (its own value
+    at ``x`` the base) instead of ``fun``'s from ``r``.
+    """
+    if jac_fun is not None:
+        fun = jac_fun
+        r = fun(x)
+    jac = np.empty((x.size, r.size))  # transposed: one row per parameter
+    for i in range(x.size):
+        h = DIFF_STEP * max(1.0, abs(x[i]))
+        if x[i] + h > hi[i]:
+            h = -h
+        xh = x.copy()
+        xh[i] += h
+        jac[i] = (fun(xh) - r) / h
+    return jac
+
+
+# sums over the residuals may be reordered (vectorised): they are dot products
+_SUMS = {"reassoc", "contract"}
+
+
+@njit(cache=True, error_model="numpy", fastmath=_SUMS)
+def _dot(x, y):
+    acc = 0.0
+    for i in range(x.shape[0]):
+        acc += x[i] * y[i]
+    return acc
+
+
+@njit(cache=True, error_model="numpy", fastmath=_SUMS)
+def _normal_equations(jt, r, scale):
+    """``(J S)^T (J S)``, ``(J S)^T r`` and ``r^T r`` with ``S = diag(scale)``.
+
+    ``jt`` is the Jacobian transposed (one row per parameter). A compiled loop:
+    the residuals are long (tens of thousands of samples) and the matrices
+    narrow, where a threaded BLAS costs more than the arithmetic.
+    """
+    p = jt.shape[0]
+    a = np.zeros((p, p))
+    g = np.zeros(p)
+    for k in range(p):
+        g[k] = _dot(jt[k], r) * scale[k]
+        for c in range(k + 1):
+            a[k, c] = _dot(jt[k], jt[c]) * (scale[k] * scale[c])
+            a[c, k] = a[k, c]
+    return a, g, _dot(r, r)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_SUMS)
+def _secant_update(jt, rn, r, dx, w, u):
+    """Broyden's update in place: ``J += (rn - r - J dx) w^T`` (``jt`` = J transposed).
+
+    ``u`` is scratch of the residuals' length. Returns ``rn^T rn``.
+    """
+    p, m = jt.shape
+    for i in range(m):
+        u[i] = rn[i] - r[i]
+    for k in range(p):
+        for i in range(m):
+            u[i] -= jt[k, i] * dx[k]
+    for k in range(p):
+        for i in range(m):
+            jt[k, i] += u[i] * w[k]
+    return _dot(rn, rn)
+
+
+def _bounded_step(a, g, mu, room_down, room_up):
+    """Damped Gauss-Newton step ``(A + mu diag A) dz = -g`` with parameters held at bounds.
+
+    A parameter at a bound (no ``room`` left, in units of its scale) whose step
+    would leave the box is held and the step of the others solved without it,
+    until no held parameter would move back inside.
+    """
+    p = g.size
+    m = a + mu * np.diag(np.diag(a)) if mu else a
+    if np.all(room_down > 1e-12) and np.all(room_up > 1e-12):
+        return np.linalg.solve(m, -g)  # nothing at a bound
+    free = np.ones(p, dtype=bool)
+    dz = np.zeros(p)
+    for _ in range(p + 1):
+        dz = np.zeros(p)
+        idx = np.flatnonzero(free)
+        if idx.size:
+            dz[idx] = np.linalg.solve(m[np.ix_(idx, idx)], -g[idx])
+        out = free & (((dz < 0.0) & (room_down <= 1e-12)) | ((dz > 0.0) & (room_up <= 1e-12)))
+        if not out.any():
+            return dz
+        free &= ~out
+    return dz
+
+
+def gauss_newton(fun, x0, lo, hi, scale, max_nfev, jac_fun=None):
+    """Bounded least squares by Levenberg-Marquardt steps with a secant-updated Jacobian.
+
+    Minimises ``0.5 |fun(x)|^2`` for ``lo <= x <= hi``. The Jacobian comes from
+    forward differences at the start, wherever the fit has moved more than
+    :data:`JAC_REFRESH` (in units of ``scale``) from the last such point, and
+    after a step that did not lower the cost; in between it follows each step
+    by Broyden's rank-one update, so a fit that starts close (the classic
+    estimate) costs one model run per step after the first Jacobian. Steps
+    that would leave the box are clipped to it; a step that does not lower the
+    cost with a fresh Jacobian is retried with more damping. The fit has
+    converged when the next step moves no parameter by more than
+    :data:`STEP_TOL` of its scale (the step is then taken without a model run:
+    the linear model is exact to about the step squared, and the cost
+    reported is its prediction), or would lower the cost by less than
+    :data:`COST_TOL` of it, with a Jacobian whose finite differences lie
+    within :data:`JAC_FINAL` of the solution (else they are taken there and
+    the fit goes on); that Jacobian is returned.
+
+    Parameters
+    ----------
+    fun : callable
+        Residual vector of the parameters.
+    x0, lo, hi, scale : ndarray
+        Start, bounds and typical magnitudes (positive) of the parameters.
+    max_nfev : int
+        Most evaluations of ``fun`` for steps (those of the finite differences
+        not counted, as scipy's ``least_squares``).
+    jac_fun : callable, optional
+        A cheaper approximation of ``fun`` whose finite differences stand for
+        ``fun``'s (default: ``fun`` itself).
+
+    Returns
+    -------
+    Solution
+    """
+    x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    scale = np.asarray(scale, dtype=float)
+    r = np.ascontiguousarray(fun(x), dtype=float)
+    jac = _fd_jacobian(fun, x, r, lo, hi, jac_fun)
+    scratch = np.empty(r.size)
+    nfev, njev = 1, 1
+    at = x.copy()  # where the Jacobian's finite differences were taken
+    mu = 0.0
+    message = f"the evaluation budget ({max_nfev}) ran out"
+    success = False
+    a, g, rr = _normal_equations(jac, r, scale)
+    cost = 0.5 * rr
+    while True:
+        try:
+            dz = _bounded_step(a, g, mu, (x - lo) / scale, (hi - x) / scale)
+        except np.linalg.LinAlgError:
+            message = "the Jacobian is singular"
+            break
+        xn = np.clip(x + dz * scale, lo, hi)
+        dzn = (xn - x) / scale
+        predicted = -float(g @ dzn + 0.5 * dzn @ a @ dzn)
+        small = float(np.max(np.abs(dzn))) <= STEP_TOL and predicted >= 0.0
+        if small or predicted <= COST_TOL * cost:
+            if small:
+                # the linear model is exact to ~ the step squared: take it unevaluated
+                x, cost = xn, max(cost - predicted, 0.0)
+            if float(np.max(np.abs(x - at) / scale)) <= JAC_FINAL:
+                success = True
+                message = ("converged: the last step is below the step tolerance" if small
+                           else "converged: the next step would not lower the cost")
+                break
+            # a Jacobian carried from afar: converge again with the point's own
+            if small:
+                r = np.ascontiguousarray(fun(x), dtype=float)
+                cost = 0.5 * _dot(r, r)
+                nfev += 1
+            jac = _fd_jacobian(fun, x, r, lo, hi, jac_fun)
+            njev += 1
+            at = x.copy()
+            a, g, _ = _normal_equations(jac, r, scale)
+            continue
+        if nfev >= max_nfev:
+            break
+        rn = np.ascontiguousarray(fun(xn), dtype=float)
+        nfev += 1
+        # secant (Broyden) update along the step, whether or not it is taken
+        cost_n = 0.5 * _secant_update(jac, rn, r, xn - x, dzn / scale / float(dzn @ dzn),
+                                      scratch)
+        if cost_n < cost:
+            x, r, cost = xn, rn, cost_n
+            mu = 0.0 if mu < 1e-4 else mu * 0.1
+            refresh = float(np.max(np.abs(x - at) / scale)) > JAC_REFRESH
+        elif np.array_equal(at, x):
+            mu = max(10.0 * mu, 1e-3)  # the Jacobian is this point's own: damp the step
+            refresh = False
+        else:
+            refresh = True  # a Jacobian carried from elsewhere: recompute it first
+        if refresh:
+            jac = _fd_jacobian(fun, x, r, lo, hi, jac_fun)
+            njev += 1
+            at = x.copy()
+        a, g, _ = _normal_equations(jac, r, scale)
+    return Solution(x=x, cost=cost, jac=jac.T, nfev=nfev, njev=njev, success=success,
+                    message=message)
+
+
 def model_fit(recording: Recording, period: float | None = None, discard: float = 180.0,
               window: float = 360.0, *, ostwald: float = 0.47, x0=None, body=None,
               max_nfev: int = 60, response_time: float = 0.0, fit_analyser: bool = False):
@@ -238,7 +553,7 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         Blood-gas partition coefficient of the tracer.
     x0 : sequence of 3 floats, optional
         Starting (V_D [L], ELV [L], Q_P [L/min]); default: the tidal method's
-        estimates, or (0.15, 2.5, 5) where that method fails.
+        equations on the fit's breath table, or (0.15, 2.5, 5) where they fail.
     body : Body, optional
         Body compartments (default: standard 70 kg man).
     max_nfev : int
@@ -271,64 +586,74 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     IstlungError
         Window outside the recording, too few expiratory samples, or a flow
         that empties the model lung.
-    """
-    from scipy.optimize import least_squares
 
+    Notes
+    -----
+    The driven model's step layout is built once for the recording
+    (:class:`~istlung.model.engine.DrivenSignals`); without a response time
+    to apply only the fitted samples are evaluated. The solver is
+    :func:`gauss_newton`.
+    """
     from istlung.analysis.breaths import breath_table
-    from istlung.analysis.result import ISTResult
     from istlung.model.artefacts import analyser
-    from istlung.model.engine import simulate_driven
-    from istlung.parameters import Subject
+    from istlung.model.engine import DrivenSignals
 
     d = prepare_drive(recording, discard, window, response_time)
-    t, flow, vol, fi, f_raw, flow_raw = d.t, d.flow, d.vol, d.fi, d.f_raw, d.flow_raw
-    fbar, use, target, breaths, warnings = d.fbar, d.use, d.target, d.breaths, d.warnings
+    t, use, target = d.t, d.use, d.target
     w0, w1 = d.window
-    vref = 0.0
-    # a breathing pattern is required by Subject but unused by the driven model
-    ti = 0.5
-    rr = 30.0
-
-    def make(x):
-        vd, elv, qp = (float(v) for v in x)
-        return Subject(vd=vd, va=elv, vt=2.0 * vd + 0.1, ti=ti, rr=rr, gamma=1.0, shunt=0.0,
-                       cardiac_output=qp, body=body, name="fit")
-
+    tol = 1e-9 * max(1.0, abs(w1))  # round-off of sample times, as the classic methods
+    inside = ((t[d.breaths["i_insp"].to_numpy()] >= w0 - tol)
+              & (t[d.breaths["i_end"].to_numpy()] <= w1 + tol))
+    table = breath_table(t, d.flow_raw, d.f_raw, d.breaths[inside].reset_index(drop=True))
+    period = period if period is not None else recording.period
+    # the model, and a coarser one whose finite differences give the Jacobian
+    signals = DrivenSignals(t, d.flow, d.fi, volume_l=d.vol, max_step=MAX_STEP)
+    models = {MAX_STEP: signals}
+    if not fit_analyser:
+        models[JAC_MAX_STEP] = signals.with_max_step(JAC_MAX_STEP)
+    # only the fitted samples are needed unless the output is filtered or shifted
+    samples = use if (response_time <= 0.0 and not fit_analyser) else None
     fs = 1.0 / float(np.median(np.diff(t)))
 
     cache: dict = {}
 
-    def simulated(x3) -> np.ndarray:
-        key = tuple(float(v) for v in x3)
+    def simulated(x3, step) -> np.ndarray:
+        key = (step, *(float(v) for v in x3))
         if key not in cache:
-            cache.clear()
-            fm, _ = simulate_driven(make(key), t, flow, fi, volume_l=vol - vref,
-                                    ostwald=ostwald, initial_f=fbar)
-            cache[key] = fm
+            if len(cache) > 1:  # the last two: a step's point and the Jacobian's base
+                cache.pop(next(iter(cache)))
+            cache[key] = models[step].run_lung(*key[1:], body=body, ostwald=ostwald,
+                                               initial_f=d.fbar, samples=samples)
         return cache[key]
 
-    def measured(x):
-        fm = simulated(x[:3])
-        if fit_analyser:
-            shift, tau = float(x[3]), float(x[4])
-        else:
-            shift, tau = 0.0, float(response_time)
+    def residual(x, step=MAX_STEP):
+        fm = simulated(x[:3], step)
+        shift, tau = (float(x[3]), float(x[4])) if fit_analyser else (0.0, float(response_time))
         if shift != 0.0:
             fm = np.interp(t - shift, t, fm)
         if tau > 0.0:
             fm = analyser(fm, fs, 0.0, tau)
-        return fm
-
-    def residual(x):
-        return measured(x)[use] - target
+        return fm[use] - target
 
     if x0 is None:
-        x0 = _tidal_start(recording, period, discard, window, ostwald)
+        x0 = _table_start(t, d.flow_raw, d.f_raw, table, ostwald)
+    x_start, lo, hi, scale = _start_and_bounds(x0, d.min_elv, response_time, fit_analyser)
+    try:
+        # the analyser's delay and response move the output by a fraction of a sample
+        # interval, which the coarse steps do not resolve: their fit keeps its own model
+        coarse = None if fit_analyser else (lambda x: residual(x, JAC_MAX_STEP))
+        sol = gauss_newton(residual, x_start, lo, hi, scale, max_nfev, jac_fun=coarse)
+    except IstlungError as exc:
+        raise IstlungError(f"model fit failed: {exc}") from None
+    return _result(sol, d, table, lo, hi, period, fit_analyser, response_time)
+
+
+def _start_and_bounds(x0, min_elv, response_time, fit_analyser):
+    """Start, bounds and scales of the fit's parameters."""
     x_start = np.array(x0, dtype=float)
     lo, hi = np.array(BOUNDS[0]), np.array(BOUNDS[1])
     x_start = np.clip(x_start, lo * 1.01, hi * 0.99)
     # the model lung must hold the recorded volume excursions
-    min_elv = float(np.max(vref - vol)) + 0.05
     lo[1] = max(lo[1], min_elv)
     x_start[1] = max(x_start[1], lo[1] * 1.05)
     scale = x_start.copy()
@@ -338,28 +663,31 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         x_start = np.concatenate([x_start, [0.0, min(max(float(response_time), 0.003),
                                                      0.9 * MAX_RESPONSE_FIT_S)]])
         scale = np.concatenate([scale, [0.01, max(float(response_time), 0.02)]])
-    try:
-        sol = least_squares(residual, x_start, bounds=(lo, hi), x_scale=scale,
-                            diff_step=1e-5, max_nfev=max_nfev, method="trf")
-    except IstlungError as exc:
-        raise IstlungError(f"model fit failed: {exc}") from None
+    return x_start, lo, hi, scale
+
+
+def _result(sol, d: Drive, table, lo, hi, period, fit_analyser, response_time):
+    """The ISTResult of a solved fit: standard errors, warnings, breath table."""
+    from istlung.analysis.result import ISTResult
+
+    warnings = d.warnings
     x = sol.x
-    m = target.size
+    m = d.target.size
     dof = max(m - x.size, 1)
     s2 = 2.0 * sol.cost / dof
-    jac = sol.jac
+    jtj = _normal_equations(np.ascontiguousarray(sol.jac.T), np.zeros(m), np.ones(x.size))[0]
     try:
-        cov = s2 * np.linalg.inv(jac.T @ jac)
+        cov = s2 * np.linalg.inv(jtj)
         se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-        d = np.sqrt(np.diag(cov))
-        corr = cov / np.outer(d, d)
+        sd = np.sqrt(np.diag(cov))
+        corr = cov / np.outer(sd, sd)
     except np.linalg.LinAlgError:
         se = np.full(x.size, np.nan)
         corr = np.full((x.size, x.size), np.nan)
         warnings.append("unreliable: the Jacobian is singular: the data do not determine "
                         "all three parameters")
     rms = float(np.sqrt(2.0 * sol.cost / m))
-    span = float(np.ptp(target)) if m else 0.0
+    span = float(np.ptp(d.target)) if m else 0.0
     if span > 0 and rms > 0.05 * span:
         warnings.append(f"unreliable: poor fit: residual RMS {rms:.2g} is "
                         f"{100 * rms / span:.0f} % of the expired concentration range")
@@ -370,18 +698,14 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     for name, hit in zip(("vd", "elv", "qp"), at_bound, strict=True):
         if hit:
             warnings.append(f"unreliable: {name} is at the bound of the fit")
-    tol = 1e-9 * max(1.0, abs(w1))  # round-off of sample times, as the classic methods
-    inside = ((t[breaths["i_insp"].to_numpy()] >= w0 - tol)
-              & (t[breaths["i_end"].to_numpy()] <= w1 + tol))
-    table = breath_table(t, flow_raw, f_raw, breaths[inside].reset_index(drop=True))
-    period = period if period is not None else recording.period
     return ISTResult(
         vd=float(x[0]), elv=float(x[1]), qp=float(x[2]),
         vd_se=float(se[0]), elv_se=float(se[1]), qp_se=float(se[2]),
         method="model", period=float(period) if period is not None else float("nan"),
         n_breaths=int(table["valid"].sum()),
-        window=(w0, w1), breaths=table,
-        diagnostics={"rms": rms, "nfev": int(sol.nfev), "cost": float(sol.cost),
+        window=d.window, breaths=table,
+        diagnostics={"rms": rms, "nfev": int(sol.nfev),
+                     "njev": int(sol.njev), "cost": float(sol.cost),
                      "correlation": corr[:3, :3].tolist(), "n_samples": int(m),
                      "optimizer": str(sol.message),
                      "delay_adjust_s": float(x[3]) if fit_analyser else 0.0,
