@@ -263,7 +263,7 @@ def check_flow_scale(t, q, breaths=None) -> float:
 # --------------------------------------------------------------------------- analyser
 
 
-def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60):
+def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None):
     """Step times, spreads and inspiratory durations of up to ``n_max`` usable
     inspirations spread over the recording [s].
 
@@ -285,10 +285,39 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60):
     peak = np.array([qz[a:b].max() if b > a else 0.0 for a, b in zip(i0, i1, strict=True)])
     jump = (qz[i0] - qz[i0 - 1]) > 0.5 * peak
     t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), zero_crossing(t, qz, i0))
+    if vol is not None:
+        tj, located = _jump_time(t, qz, vol, i0)
+        t0 = np.where(jump & located, tj, t0)
+        jump = jump & ~located
     for j in np.flatnonzero(~jump):
         t0[j] = _rise_start(t, qz, i0[j], i1[j], t0[j])
     spread = np.where(jump, t[i0] - t[i0 - 1], 0.0)
     return t0, spread, t1 - t0
+
+
+def _jump_time(t, q, vol, k):
+    """Where in the interval ``[k-1, k]`` a flow that jumps there changed phase [s].
+
+    A spirometer's volume integrates the flow between the samples: with the
+    flow ``q[k-1]`` before the switch and ``q[k]`` after it, the volume
+    change over the interval places the switch,
+    ``t_k - (dV - q[k-1] dt) / (q[k] - q[k-1])``. A volume integrated from
+    the samples themselves (the trapezoid) holds no such information and puts
+    every switch at the middle: those are reported as not located.
+
+    Returns
+    -------
+    (time, located) : ndarray of float, ndarray of bool
+    """
+    dt = t[k] - t[k - 1]
+    qa, qb = q[k - 1], q[k]
+    dv = vol[k] - vol[k - 1]
+    trap = 0.5 * (qa + qb) * dt
+    den = qb - qa
+    frac = np.divide(dv - qa * dt, den * dt, out=np.full(k.shape, 0.5), where=den > 0.0)
+    located = (np.isfinite(dv) & (den > 0.0)
+               & (np.abs(dv - trap) > 1e-6 * np.abs(den) * dt))
+    return t[k] - dt * np.clip(frac, 0.0, 1.0), located
 
 
 def _rise_start(t, q, a: int, b: int, fallback: float) -> float:
@@ -395,7 +424,9 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     ti = t[breaths["i_exp"].to_numpy()] - t[breaths["i_insp"].to_numpy()]
     t_insp = float(np.median(ti))
     d_max = min(max_delay, 0.8 * t_insp) if delay is None else float(delay)
-    t0, width, ti_n = _step_windows(t, q, breaths, d_max)
+    vol = np.asarray(recording.volume_l, dtype=float)
+    vol = vol if vol.shape == t.shape else None
+    t0, width, ti_n = _step_windows(t, q, breaths, d_max, vol=vol)
     if t0.size < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
