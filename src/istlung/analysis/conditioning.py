@@ -267,13 +267,24 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None):
     """Step times, spreads and inspiratory durations of up to ``n_max`` usable
     inspirations spread over the recording [s].
 
-    Where the flow rises smoothly, the step time (spread 0) is where the
-    rising flow starts (:func:`_rise_start`). Where
-    the flow jumps (a square inspiratory flow: the step over the crossing
-    interval is more than half the peak inspiratory flow), the gas
-    changed somewhere in that sample interval, so the step is placed at its
-    middle and spread over it (:func:`_step_response`).
+    Where the flow jumps (a square inspiratory flow: the largest rise between
+    two samples before the peak is more than half the peak inspiratory flow),
+    the gas changed somewhere in that sample interval. The volume ``vol``
+    (a spirometer integrates the flow between the samples) places the switch
+    inside it: with the flow ``q[k-1]`` before and ``q[k]`` after,
+    ``t_k - (dV - q[k-1] dt) / (q[k] - q[k-1])``. A volume integrated from
+    the samples (the trapezoid) holds no such information: the step is then
+    placed at the middle of the interval and spread over it
+    (:func:`_step_response`). Where the flow rises smoothly the step time
+    (spread 0) is where the flow leaves zero: the kink of a hinge fitted by
+    least squares to the samples around it, a straight line through zero
+    before (the end of the expiration, or a pause) and a parabola through
+    zero after, with the samples chosen by time, not by value, so that
+    flowmeter noise does not bias the choice (exactly zero samples, a
+    deadband's, are left out).
     """
+    from istlung.analysis import _conditioning_kernels as kern
+
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
     qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
 
@@ -282,71 +293,12 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None):
     if keep.size > n_max:
         keep = keep[np.linspace(0, keep.size - 1, n_max).round().astype(int)]
     i0, i1, t1 = i0[keep], i1[keep], t1[keep]
-    peak = np.array([qz[a:b].max() if b > a else 0.0 for a, b in zip(i0, i1, strict=True)])
-    jump = (qz[i0] - qz[i0 - 1]) > 0.5 * peak
-    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), zero_crossing(t, qz, i0))
-    if vol is not None:
-        tj, located = _jump_time(t, qz, vol, i0)
-        t0 = np.where(jump & located, tj, t0)
-        jump = jump & ~located
-    for j in np.flatnonzero(~jump):
-        t0[j] = _rise_start(t, qz, i0[j], i1[j], t0[j])
-    spread = np.where(jump, t[i0] - t[i0 - 1], 0.0)
+    has_vol = vol is not None and vol.shape == t.shape
+    v = np.ascontiguousarray(vol if has_vol else t, dtype=float)
+    t0, spread = kern.step_times(np.ascontiguousarray(t, dtype=float),
+                                 np.ascontiguousarray(qz, dtype=float), v, has_vol,
+                                 i0.astype(np.int64), i1.astype(np.int64))
     return t0, spread, t1 - t0
-
-
-def _jump_time(t, q, vol, k):
-    """Where in the interval ``[k-1, k]`` a flow that jumps there changed phase [s].
-
-    A spirometer's volume integrates the flow between the samples: with the
-    flow ``q[k-1]`` before the switch and ``q[k]`` after it, the volume
-    change over the interval places the switch,
-    ``t_k - (dV - q[k-1] dt) / (q[k] - q[k-1])``. A volume integrated from
-    the samples themselves (the trapezoid) holds no such information and puts
-    every switch at the middle: those are reported as not located.
-
-    Returns
-    -------
-    (time, located) : ndarray of float, ndarray of bool
-    """
-    dt = t[k] - t[k - 1]
-    qa, qb = q[k - 1], q[k]
-    dv = vol[k] - vol[k - 1]
-    trap = 0.5 * (qa + qb) * dt
-    den = qb - qa
-    frac = np.divide(dv - qa * dt, den * dt, out=np.full(k.shape, 0.5), where=den > 0.0)
-    located = (np.isfinite(dv) & (den > 0.0)
-               & (np.abs(dv - trap) > 1e-6 * np.abs(den) * dt))
-    return t[k] - dt * np.clip(frac, 0.0, 1.0), located
-
-
-def _rise_start(t, q, a: int, b: int, fallback: float) -> float:
-    """Where a smoothly rising inspiratory flow starts [s].
-
-    A straight line through the samples between 10 % and 40 % of the
-    inspiration's peak flow, extrapolated back to zero flow. Samples near
-    zero flow are left out: there the flowmeter noise decides the sign, and
-    the first positive sample can come well before the rise.
-    """
-    seg = q[a:b]
-    if seg.size < 3:
-        return fallback
-    top = int(np.argmax(seg))
-    peak = float(seg[top])
-    rise = seg[:top + 1]
-    sel = np.flatnonzero((rise >= 0.1 * peak) & (rise <= 0.4 * peak))
-    if sel.size < 2:
-        above = np.flatnonzero(rise >= 0.1 * peak)
-        if above.size == 0 or above[0] == 0:
-            return fallback
-        sel = np.array([above[0] - 1, above[0]])
-    tt = t[a + sel]
-    slope, icpt = np.polyfit(tt - tt[0], seg[sel], 1)
-    if not slope > 0.0:
-        return fallback
-    start = tt[0] - icpt / slope
-    # never before the last expiratory sample, never after the rise is under way
-    return float(np.clip(start, t[a - 1], tt[-1]))
 
 
 def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
@@ -372,6 +324,147 @@ def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
     after = 1.0 - grow * e
     inside = (z - tau * (1.0 - e)) / wz
     return np.where((w > 0.0) & (z < w), inside, after)
+
+
+class _StepSums:
+    """The windows of the step fit and their suffix sums (compiled kernels' inputs)."""
+
+    def __init__(self, r, m, rc, yp, width, n, srr, syy):
+        from istlung.analysis import _conditioning_kernels as kern
+
+        self.kern = kern
+        self.arrays = (r, m, rc, yp, width, n, srr, syy)
+        self.args = self.arrays + tuple(kern.static_sums(m, rc, yp))
+        self.total = float(syy.sum())
+
+    def subset(self, rows: np.ndarray) -> _StepSums:
+        return _StepSums(*(np.ascontiguousarray(a[rows]) for a in self.arrays))
+
+    def table(self, d_grid, tau_grid) -> np.ndarray:
+        """Summed residual, rows: delays [s], columns: time constants [s]."""
+        return self.kern.rss_table(*self.args, np.asarray(d_grid, dtype=float),
+                                   np.asarray(tau_grid, dtype=float))
+
+    def rows(self, d_grid, tau: float) -> np.ndarray:
+        """Residual of every breath (rows) at every delay (columns)."""
+        return self.kern.rss_rows(*self.args, np.asarray(d_grid, dtype=float), float(tau))
+
+
+def _step_sums(t, f, t0, width, ti_n, pre: float, shift: float, dt: float) -> _StepSums:
+    """The step fit's windows: one fixed window per breath for every candidate
+    (so that residuals compare), from ``pre`` before ``t0 + shift`` (the step
+    as the analyser shows it, at the delay ``shift``) to the end of the
+    inspiration (where expired gas could reach the analyser at the shortest
+    delay); per breath the levels before and after the step drift with the
+    forcing sine, so a constant and a slope are projected out.
+
+    Raises
+    ------
+    IstlungError
+        Fewer than 3 windows without gaps.
+    """
+    end = np.maximum(ti_n, shift + 3 * dt)
+    k0 = np.searchsorted(t, t0 + shift)
+    n_pre = int(math.ceil(pre / dt)) + 1
+    n_post = int(math.ceil(float((end - shift).max()) / dt)) + 1
+    idx = np.clip(k0[:, None] + np.arange(-n_pre, n_post + 1)[None, :], 0, t.size - 1)
+    y = f[idx]
+    r = t[idx] - t0[:, None]
+    inside = (r >= shift - pre) & (r < end[:, None])
+    y = np.where(inside, y, 0.0)
+    rows = np.all(np.isfinite(y), axis=1) & (inside.sum(axis=1) >= 4)
+    y, r, inside, width = y[rows], r[rows], inside[rows], width[rows]
+    if y.shape[0] < 3:
+        raise IstlungError("cannot estimate the analyser delay: fewer than 3 inspirations "
+                           "without gaps")
+    m = inside.astype(float)
+    n = m.sum(axis=1)
+    rbar = (m * r).sum(axis=1) / n
+    rc = np.where(inside, r - rbar[:, None], 0.0)
+    srr = (rc * rc).sum(axis=1)
+    ybar = (m * y).sum(axis=1) / n
+    yc = np.where(inside, y - ybar[:, None], 0.0)
+    yp = yc - ((rc * yc).sum(axis=1) / srr)[:, None] * rc
+    syy = (yp * yp).sum(axis=1)
+    return _StepSums(*(np.ascontiguousarray(a, dtype=float)
+                       for a in (r, m, rc, yp, width, n, srr, syy)))
+
+
+def _fit_steps(sums: _StepSums, dt: float, d_max: float, delay, response_time,
+               max_response: float) -> tuple[float, float, float]:
+    """Least-squares ``(d, tau)`` of the step fit: a coarse grid, a fine grid
+    around its best pair, then a simplex search in ``(d, log tau)``."""
+    def search(d_grid, tau_grid):
+        tab = sums.table(d_grid, tau_grid)
+        kd, kt = np.unravel_index(int(np.argmin(tab)), tab.shape)
+        return tab, kd, kt
+
+    tau_all = np.concatenate(([0.0], np.geomspace(0.01, max_response, 24)))
+    taus = tau_all[::3] if response_time is None else np.array([float(response_time)])
+    d_coarse = (np.arange(0.0, d_max + 1e-9, max(0.05, dt)) if delay is None
+                else np.array([float(delay)]))
+    _, kd, kt = search(d_coarse, taus)
+    d_fine = d_coarse
+    if delay is None:
+        lo, hi = max(0.0, d_coarse[kd] - 0.05), min(d_max, d_coarse[kd] + 0.05)
+        d_fine = np.linspace(lo, hi, 11)
+    tau_fine = taus
+    if response_time is None:
+        j = int(np.searchsorted(tau_all, taus[kt]))
+        tau_fine = tau_all[max(0, j - 2):j + 3]
+    tab, kd, kt = search(d_fine, tau_fine)
+    d_best, tau_best, best = float(d_fine[kd]), float(tau_fine[kt]), float(tab[kd, kt])
+    free_d, free_tau = delay is None, response_time is None and tau_best > 0.0
+    if free_d or free_tau:
+        x0 = ([d_best] if free_d else []) + ([math.log(tau_best)] if free_tau else [])
+        steps = ([max(dt, 0.01)] if free_d else []) + ([0.2] if free_tau else [])
+        x, fx = sums.kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
+                                      free_d, free_tau, d_best, tau_best, float(d_max),
+                                      float(max_response), 1e-4, 120, *sums.args)
+        if fx <= best:
+            best = float(fx)
+            if free_d:
+                d_best = float(x[0])
+            if free_tau:
+                tau_best = float(math.exp(x[-1]))
+    return d_best, tau_best, best
+
+
+#: A breath whose own best delay is further than this many robust standard
+#: deviations (1.4826 median absolute deviations) from the median is refitted
+#: without.
+STEP_OUTLIER_SD = 3.5
+
+
+def _consistent_steps(sums: _StepSums, d: float, tau: float,
+                      dt: float) -> np.ndarray | None:
+    """Rows whose own best delay (each breath fitted alone, ``tau`` fixed)
+    agrees with the others, or None when all do.
+
+    The spread allowed is :data:`STEP_OUTLIER_SD` robust standard deviations,
+    and never less than half a sample interval (a step time is only
+    resolved to about that).
+    """
+    n_rows = sums.arrays[0].shape[0]
+    if n_rows < 8:
+        return None
+    step = min(0.25 * dt, 0.005)
+    grid = np.arange(max(0.0, d - 0.25), d + 0.25 + 0.5 * step, step)
+    if grid.size < 3:
+        return None
+    res = sums.rows(grid, tau)
+    k = np.clip(np.argmin(res, axis=1), 1, grid.size - 2)
+    ii = np.arange(n_rows)
+    a, b, c = res[ii, k - 1], res[ii, k], res[ii, k + 1]
+    den = a - 2.0 * b + c
+    off = np.where(den > 0.0, 0.5 * (a - c) / np.where(den > 0.0, den, 1.0), 0.0)
+    own = grid[k] + np.clip(off, -1.0, 1.0) * step
+    med = float(np.median(own))
+    mad = 1.4826 * float(np.median(np.abs(own - med)))
+    keep = np.abs(own - med) <= max(STEP_OUTLIER_SD * mad, 0.5 * dt)
+    if keep.all() or keep.sum() < max(3, n_rows // 2):
+        return None
+    return np.flatnonzero(keep)
 
 
 def estimate_analyser(recording: Recording, *, delay: float | None = None,
@@ -430,101 +523,25 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     if t0.size < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
-    # one fixed window per breath for every candidate (so residuals compare):
-    # the end of the expiration before it, and the inspiration up to where
-    # expired gas could reach the analyser (its end plus the shortest delay)
     pre = min(0.3, 0.4 * t_insp)
-    end = np.maximum(ti_n, 3 * dt)
-    k0 = np.searchsorted(t, t0)
-    n_pre = int(math.ceil(pre / dt)) + 1
-    n_post = int(math.ceil(float(end.max()) / dt)) + 1
-    idx = np.clip(k0[:, None] + np.arange(-n_pre, n_post + 1)[None, :], 0, t.size - 1)
-    y = f[idx]
-    r = t[idx] - t0[:, None]
-    inside = (r >= -pre) & (r < end[:, None])
-    y = np.where(inside, y, 0.0)
-    rows = np.all(np.isfinite(y), axis=1) & (inside.sum(axis=1) >= 4)
-    y, r, inside, width = y[rows], r[rows], inside[rows], width[rows]
-    if y.shape[0] < 3:
-        raise IstlungError("cannot estimate the analyser delay: fewer than 3 inspirations "
-                           "without gaps")
-
-    m = inside.astype(float)
-    # per breath, the levels before and after the step drift with the forcing
-    # sine: project out a constant and a slope (masked least squares)
-    n = m.sum(axis=1)
-    rbar = (m * r).sum(axis=1) / n
-    rc = np.where(inside, r - rbar[:, None], 0.0)
-    srr = (rc * rc).sum(axis=1)
-    ybar = (m * y).sum(axis=1) / n
-    yc = np.where(inside, y - ybar[:, None], 0.0)
-    yp = yc - ((rc * yc).sum(axis=1) / srr)[:, None] * rc
-    syy = (yp * yp).sum(axis=1)
-
-    def rss_many(d: np.ndarray, tau: float) -> np.ndarray:
-        """Residual sum of squares for each delay in ``d`` at one ``tau``."""
-        x = r[None, :, :] - np.asarray(d, dtype=float)[:, None, None]
-        u = _step_response(x.reshape(-1, x.shape[-1]), tau,
-                           np.tile(width, len(d))).reshape(x.shape) * m
-        su = u.sum(axis=2)
-        sru = (rc * u).sum(axis=2)
-        suu = (u * u).sum(axis=2) - su * su / n - sru * sru / srr
-        suy = (u * yp).sum(axis=2)
-        good = suu > 1e-12
-        res = np.where(good, syy - np.divide(suy * suy, suu, out=np.zeros_like(suu),
-                                             where=good), syy)
-        return res.sum(axis=1)
-
-    def rss(d: float, tau: float) -> tuple[float, float]:
-        return float(rss_many(np.array([d]), tau)[0]), float(syy.sum())
-
-    def search(d_grid, tau_grid):
-        table = np.column_stack([rss_many(d_grid, tau) for tau in tau_grid])
-        kd, kt = np.unravel_index(int(np.argmin(table)), table.shape)
-        return table, kd, kt, float(syy.sum())
-
-    tau_all = np.concatenate(([0.0], np.geomspace(0.01, max_response, 24)))
-    taus = tau_all[::3] if response_time is None else np.array([float(response_time)])
-    d_coarse = (np.arange(0.0, d_max + 1e-9, max(0.05, dt)) if delay is None
-                else np.array([float(delay)]))
-    _, kd, kt, _ = search(d_coarse, taus)
-    if delay is None:
-        lo, hi = max(0.0, d_coarse[kd] - 0.05), min(d_max, d_coarse[kd] + 0.05)
-        d_fine = np.linspace(lo, hi, 11)
-    else:
-        d_fine = d_coarse
-    if response_time is None:
-        j = int(np.searchsorted(tau_all, taus[kt]))
-        tau_fine = tau_all[max(0, j - 2):j + 3]
-    else:
-        tau_fine = taus
-    table, kd, kt, total = search(d_fine, tau_fine)
-    d_best, tau_best = float(d_fine[kd]), float(tau_fine[kt])
-    # polish (d, log tau) from the best grid point
-    from scipy.optimize import minimize
-
-    free_d, free_tau = delay is None, response_time is None and tau_best > 0.0
-    if free_d or free_tau:
-        def obj(x):
-            d = x[0] if free_d else d_best
-            tau = math.exp(x[-1]) if free_tau else tau_best
-            if not (0.0 <= d <= d_max) or tau > max_response:
-                return np.inf
-            return rss(d, tau)[0]
-
-        x0 = ([d_best] if free_d else []) + ([math.log(tau_best)] if free_tau else [])
-        steps = ([max(dt, 0.01)] if free_d else []) + ([0.2] if free_tau else [])
-        sim = np.array([x0] + [np.array(x0) + np.eye(len(x0))[i] * steps[i]
-                               for i in range(len(x0))])
-        sol = minimize(obj, x0, method="Nelder-Mead",
-                       options=dict(initial_simplex=sim, xatol=1e-4, fatol=0.0,
-                                    maxfev=120))
-        if sol.fun <= table[kd, kt]:
-            if free_d:
-                d_best = float(sol.x[0])
-            if free_tau:
-                tau_best = float(math.exp(sol.x[-1]))
-    rel = rss(d_best, tau_best)[0] / max(total, 1e-300)
+    sums = _step_sums(t, f, t0, width, ti_n, pre, 0.0, dt)
+    d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time, max_response)
+    if d_best > dt:
+        # the expired gas before a delayed step is a curve (the end of the
+        # alveolar plateau), not the straight line of the fit: look only
+        # ``pre`` before the step the analyser shows, and fit again
+        sums = _step_sums(t, f, t0, width, ti_n, pre, d_best, dt)
+        d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time,
+                                          max_response)
+    # a breath whose flow-timed step is off (noise that moved the flow's
+    # zero crossing, a misread breath) pulls the joint fit: refit without the
+    # breaths whose own best delay is an outlier
+    keep = _consistent_steps(sums, d_best, tau_best, dt)
+    if keep is not None:
+        sums = sums.subset(keep)
+        d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time,
+                                          max_response)
+    rel = fx / max(sums.total, 1e-300)
     # below about half a sample interval a response is not resolved
     if tau_best < 0.5 * dt and response_time is None:
         tau_best = 0.0
@@ -539,9 +556,13 @@ def deconvolve(t: np.ndarray, f: np.ndarray, tau: float) -> np.ndarray:
     The exact inverse of the sampled first-order lag
     ``y[n] = a y[n-1] + (1 - a) x[n]``, ``a = exp(-dt / tau)``:
     ``x[n] = y[n] + a / (1 - a) (y[n] - y[n-1])``, which tends to
-    ``F + tau dF/dt`` for ``dt << tau``. It looks only backwards, so the last
-    sample of an expiration never borrows gas from the next inspiration.
-    The first sample and gaps stay as they are.
+    ``F + tau dF/dt`` for ``dt << tau``. For an analyser that responds
+    continuously, ``x[n]`` is its input averaged over the interval before
+    ``t_n`` (weighted by ``exp(-(t_n - s) / tau)``), whose centre lies
+    :func:`deconvolution_lag` before ``t_n``; :func:`condition` advances the
+    result by that lag. It looks only backwards, so the last sample of an
+    expiration never borrows gas from the next inspiration. The first sample
+    and gaps stay as they are.
     """
     if tau <= 0.0:
         return f
@@ -550,6 +571,21 @@ def deconvolve(t: np.ndarray, f: np.ndarray, tau: float) -> np.ndarray:
     out = f.copy()
     out[1:] = f[1:] + a / (1.0 - a) * (f[1:] - f[:-1])
     return out
+
+
+def deconvolution_lag(dt: float, tau: float) -> float:
+    """Lag [s] of the deconvolved concentration behind the analyser input.
+
+    The deconvolved sample ``x[n]`` (:func:`deconvolve`) is the input
+    averaged over ``(t_n - dt, t_n]`` with the weight
+    ``exp(-(t_n - s) / tau)``; the centre of that weight lies
+    ``tau - dt a / (1 - a)`` before ``t_n`` (``a = exp(-dt / tau)``): half a
+    sample interval for ``dt << tau`` (20 ms at 25 Hz), 0 for ``tau = 0``.
+    """
+    if tau <= 0.0 or dt <= 0.0:
+        return 0.0
+    a = math.exp(-dt / tau)
+    return float(max(tau - dt * a / (1.0 - a), 0.0))
 
 
 # --------------------------------------------------------------------------- balance
@@ -802,21 +838,37 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     if tau > 0.5:
         warns.append(f"slow analyser: response time {tau:.2f} s (10-90 % rise "
                      f"{tau * math.log(9.0):.2f} s); the correction amplifies noise")
-    from istlung.analysis.preprocess import shift_concentration
-
-    if d > 0.0:
-        rec = shift_concentration(rec, float(d))
-        # the last `d` seconds were never analysed by the analyser: drop them
-        keep = int(np.searchsorted(t, t[-1] - d, side="right"))
-        rec = dataclasses.replace(rec, time_s=t[:keep], flow_l_s=rec.flow_l_s[:keep],
-                                  fn2o=rec.fn2o[:keep], volume_l=rec.volume_l[:keep])
-        t = t[:keep]
-    aligned = rec
-    if tau >= MIN_RESPONSE_S:
-        rec = dataclasses.replace(rec, fn2o=deconvolve(t, rec.fn2o, tau))
-    else:
+    # the deconvolved sample n is the analyser input averaged over the interval
+    # before t_n: it is advanced by that average's lag as well as by the delay
+    lag = deconvolution_lag(_median_dt(t), tau) if tau >= MIN_RESPONSE_S else 0.0
+    if tau < MIN_RESPONSE_S:
         info["response_time_s"] = 0.0
+    info["deconvolution_lag_s"] = float(lag)
+    aligned = _advance(rec, t, f, float(d), float(d + lag))
+    if tau >= MIN_RESPONSE_S:
+        fd = _advance(rec, t, deconvolve(t, f, tau), float(d + lag), float(d + lag)).fn2o
+        rec = dataclasses.replace(aligned, fn2o=fd,
+                                  meta=dict(aligned.meta, delay_corrected_s=float(d + lag)))
+    else:
+        rec = aligned
     return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns)
+
+
+def _advance(rec: Recording, t: np.ndarray, f: np.ndarray, by: float,
+             drop: float) -> Recording:
+    """``rec`` with the concentration ``f`` advanced by ``by`` seconds
+    (``F(t) <- f(t + by)``, linear interpolation) and the last ``drop``
+    seconds, which the analyser never showed, dropped."""
+    if drop <= 0.0:
+        return dataclasses.replace(rec, fn2o=f)
+    if drop >= t[-1] - t[0]:
+        raise IstlungError(f"delay = {drop:g} s is invalid: longer than the recording "
+                           f"({t[-1] - t[0]:g} s)")
+    keep = int(np.searchsorted(t, t[-1] - drop, side="right"))
+    fa = np.interp(t[:keep] + by, t, f) if by > 0.0 else f[:keep]
+    meta = dict(rec.meta or {}, delay_corrected_s=by) if by > 0.0 else rec.meta
+    return dataclasses.replace(rec, time_s=t[:keep], flow_l_s=rec.flow_l_s[:keep],
+                               volume_l=rec.volume_l[:keep], fn2o=fa, meta=meta)
 
 
 def _consistent_volume(t, vol, vol_flow, notes) -> np.ndarray:

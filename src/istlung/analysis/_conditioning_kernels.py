@@ -1,0 +1,525 @@
+"""Compiled kernels of the signal conditioning (:mod:`istlung.analysis.conditioning`).
+
+* :func:`step_times`: where each inspiration's gas step happens, from the
+  flow (and the volume where the flow jumps between samples).
+* :func:`static_sums`, :func:`rss_table`: the residual of the analyser step
+  fit for many delays at one time constant, from suffix sums along each
+  breath's window (the first-order response after the step is
+  ``1 - A exp(-(r - r0) / tau)``, so every sum over the samples after the
+  step is a weighted suffix sum that one backward pass per time constant
+  gives for every delay).
+* :func:`nelder_mead`: the simplex polish of the fit in ``(d, log tau)``.
+
+Compiled with ``cache=True``: the first call of a fresh install compiles
+(a few seconds), later processes load the cached machine code.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ----------------------------------------------------------------------------- step times
+
+
+@njit(cache=True)
+def _smoothed(q, a, b, out):
+    """Centred 5-point running mean of ``q[a:b]`` (fewer points at the ends)."""
+    n = b - a
+    for i in range(n):
+        lo = max(i - 2, 0)
+        hi = min(i + 3, n)
+        s = 0.0
+        for k in range(lo, hi):
+            s += q[a + k]
+        out[i] = s / (hi - lo)
+
+
+@njit(cache=True)
+def _line_start(t, q, a, top, peak, fallback):
+    """Straight line through the rise between 10 % and 40 % of the peak flow,
+    extrapolated back to zero flow (a first estimate) [s]."""
+    n_sel = 0
+    sx = 0.0
+    sy = 0.0
+    for k in range(a, top + 1):
+        if 0.1 * peak <= q[k] <= 0.4 * peak:
+            n_sel += 1
+    lo = -1
+    hi = -1
+    if n_sel < 2:
+        first = -1
+        for k in range(a, top + 1):
+            if q[k] >= 0.1 * peak:
+                first = k
+                break
+        if first <= a:
+            return fallback
+        lo, hi = first - 1, first
+    tref = 0.0
+    found = False
+    for k in range(a, top + 1):
+        if (lo < 0 and 0.1 * peak <= q[k] <= 0.4 * peak) or (lo >= 0 and lo <= k <= hi):
+            if not found:
+                tref = t[k]
+                found = True
+    # least-squares line through the selected samples
+    cnt = 0
+    sxx = 0.0
+    sxy = 0.0
+    t_last = tref
+    for k in range(a, top + 1):
+        if (lo < 0 and 0.1 * peak <= q[k] <= 0.4 * peak) or (lo >= 0 and lo <= k <= hi):
+            x = t[k] - tref
+            cnt += 1
+            sx += x
+            sy += q[k]
+            sxx += x * x
+            sxy += x * q[k]
+            t_last = t[k]
+    den = cnt * sxx - sx * sx
+    if den <= 0.0:
+        return fallback
+    slope = (cnt * sxy - sx * sy) / den
+    icpt = (sy - slope * sx) / cnt
+    if not slope > 0.0:
+        return fallback
+    start = tref - icpt / slope
+    return min(max(start, t[a - 1]), t_last)
+
+
+@njit(cache=True)
+def _hinge_rss(t, q, lo, hi, ts):
+    """Residual of ``e min(x, 0) + s max(x, 0) + c max(x, 0)^2`` (``x = t - ts``)
+    fitted by least squares to the samples ``lo..hi`` that are not exactly zero."""
+    g = np.zeros((3, 3))
+    bv = np.zeros(3)
+    yy = 0.0
+    cnt = 0
+    for k in range(lo, hi):
+        y = q[k]
+        if y == 0.0 or not math.isfinite(y):
+            continue
+        x = t[k] - ts
+        c0 = x if x < 0.0 else 0.0
+        c1 = x if x > 0.0 else 0.0
+        c2 = c1 * c1
+        col = (c0, c1, c2)
+        for i in range(3):
+            bv[i] += col[i] * y
+            for j in range(3):
+                g[i, j] += col[i] * col[j]
+        yy += y * y
+        cnt += 1
+    if cnt < 5:
+        return np.inf
+    # Gaussian elimination with the columns that carry no sample left out
+    keep = np.zeros(3, dtype=np.bool_)
+    scale = 0.0
+    for i in range(3):
+        scale = max(scale, g[i, i])
+    for i in range(3):
+        keep[i] = g[i, i] > 1e-14 * scale
+    for i in range(3):
+        if not keep[i]:
+            continue
+        piv = g[i, i]
+        if piv <= 1e-14 * scale:
+            keep[i] = False
+            continue
+        for j in range(i + 1, 3):
+            if not keep[j]:
+                continue
+            f = g[j, i] / piv
+            for k in range(i, 3):
+                g[j, k] -= f * g[i, k]
+            bv[j] -= f * bv[i]
+    coef = np.zeros(3)
+    for i in range(2, -1, -1):
+        if not keep[i]:
+            continue
+        s = bv[i]
+        for j in range(i + 1, 3):
+            if keep[j]:
+                s -= g[i, j] * coef[j]
+        coef[i] = s / g[i, i]
+    # rss = yy - coef . b (original b): recompute b from the samples
+    fit = 0.0
+    for k in range(lo, hi):
+        y = q[k]
+        if y == 0.0 or not math.isfinite(y):
+            continue
+        x = t[k] - ts
+        c1 = x if x > 0.0 else 0.0
+        p = coef[0] * (x if x < 0.0 else 0.0) + coef[1] * c1 + coef[2] * c1 * c1
+        fit += (y - p) * (y - p)
+    return fit
+
+
+@njit(cache=True)
+def _hinge_start(t, q, a, top, peak, sm, t_first):
+    """Where the flow leaves zero: the kink of a hinge fitted around it [s].
+
+    The flow before the start is a straight line through zero (the end of
+    an expiration, or a pause), after it a parabola through zero; the kink
+    time is found by a grid search on the residual refined by a parabola,
+    twice, each time in a window from half the rise time before the current
+    estimate to where the (smoothed) flow reaches half its peak. The
+    samples are chosen by time, not by value, so that flowmeter noise does
+    not select them; exactly zero samples (a deadband) are left out.
+    """
+    t_s = t_first
+    t_hi = t[top]
+    for k in range(0, top - a + 1):
+        if sm[k] >= 0.5 * peak:
+            t_hi = t[a + k]
+            break
+    dt = t[a] - t[a - 1]
+    n_grid = 101
+    for _ in range(2):
+        w2 = max(t_hi - t_s, 3.0 * dt)
+        w0, w1 = t_s - 0.5 * w2, t_s + w2
+        lo = a
+        while lo > 1 and t[lo - 1] >= w0 and a - lo < 400:
+            lo -= 1
+        hi = a
+        while hi < top + 1 and t[hi] <= w1:
+            hi += 1
+        best = np.inf
+        kb = -1
+        rss = np.empty(n_grid)
+        step = w2 / (n_grid - 1)
+        g0 = t_s - 0.5 * w2
+        for i in range(n_grid):
+            rss[i] = _hinge_rss(t, q, lo, hi, g0 + i * step)
+            if rss[i] < best:
+                best = rss[i]
+                kb = i
+        if kb < 0:
+            return t_first
+        off = 0.0
+        if 0 < kb < n_grid - 1:
+            den = rss[kb - 1] - 2.0 * rss[kb] + rss[kb + 1]
+            if den > 0.0 and math.isfinite(den):
+                off = 0.5 * (rss[kb - 1] - rss[kb + 1]) / den
+        t_s = g0 + (kb + off) * step
+    return t_s
+
+
+@njit(cache=True)
+def step_times(t, q, vol, has_vol, i0, i1):
+    """Step time [s] and spread [s] of each inspiration ``[i0, i1)``.
+
+    Where the flow jumps (the largest rise between two samples before the
+    peak is more than half the peak flow), the switch lies in that sample
+    interval: located from the volume increment when the volume holds more
+    than the trapezoid of the two samples (spread 0), else put at the middle
+    and spread over the interval. Elsewhere it is where a smoothly rising
+    flow leaves zero (:func:`_hinge_start`, from a straight-line first
+    estimate).
+    """
+    nb = i0.size
+    t0 = np.empty(nb)
+    spread = np.zeros(nb)
+    for j in range(nb):
+        a, b = i0[j], i1[j]
+        mid = 0.5 * (t[a - 1] + t[a])
+        if b - a < 3:
+            t0[j] = mid
+            continue
+        top = a
+        for k in range(a, b):
+            if q[k] > q[top]:
+                top = k
+        peak = q[top]
+        kj = a
+        inc = q[a] - q[a - 1]
+        for k in range(a + 1, top + 1):
+            if q[k] - q[k - 1] > inc:
+                inc = q[k] - q[k - 1]
+                kj = k
+        if inc > 0.5 * peak:
+            dtk = t[kj] - t[kj - 1]
+            qa, qb = q[kj - 1], q[kj]
+            located = False
+            if has_vol:
+                dv = vol[kj] - vol[kj - 1]
+                den = qb - qa
+                trap = 0.5 * (qa + qb) * dtk
+                if math.isfinite(dv) and den > 0.0 and abs(dv - trap) > 1e-6 * den * dtk:
+                    frac = (dv - qa * dtk) / (den * dtk)
+                    frac = min(max(frac, 0.0), 1.0)
+                    t0[j] = t[kj] - dtk * frac
+                    located = True
+            if not located:
+                t0[j] = 0.5 * (t[kj - 1] + t[kj])
+                spread[j] = dtk
+            continue
+        # zero crossing of the straight line between the samples at the switch
+        qa, qb = q[a - 1], q[a]
+        den = qa - qb
+        frac = qa / den if den != 0.0 else 0.0
+        fallback = t[a - 1] + (t[a] - t[a - 1]) * min(max(frac, 0.0), 1.0)
+        first = _line_start(t, q, a, top, peak, fallback)
+        sm = np.empty(top - a + 1)
+        _smoothed(q, a, top + 1, sm)
+        speak = 0.0
+        for k in range(sm.size):
+            speak = max(speak, sm[k])
+        t0[j] = _hinge_start(t, q, a, top, speak, sm, first)
+    return t0, spread
+
+
+# ----------------------------------------------------------------------------- step fit
+
+
+@njit(cache=True)
+def static_sums(m, rc, yp):
+    """Suffix sums along each row of the mask, ``rc`` and ``yp``."""
+    nr, nc = m.shape
+    c0 = np.zeros((nr, nc + 1))
+    c1 = np.zeros((nr, nc + 1))
+    cy = np.zeros((nr, nc + 1))
+    for i in range(nr):
+        for j in range(nc - 1, -1, -1):
+            c0[i, j] = c0[i, j + 1] + m[i, j]
+            c1[i, j] = c1[i, j + 1] + rc[i, j]
+            cy[i, j] = cy[i, j + 1] + yp[i, j]
+    return c0, c1, cy
+
+
+@njit(cache=True)
+def _decay_sums(r, m, rc, yp, tau, p0, p1, py, p2):
+    """Suffix sums of ``m``, ``rc``, ``yp`` and ``m`` weighted by
+    ``exp(-(r_k - r_j) / tau)`` (and its square for ``p2``), for every ``j``."""
+    nr, nc = m.shape
+    for i in range(nr):
+        p0[i, nc] = 0.0
+        p1[i, nc] = 0.0
+        py[i, nc] = 0.0
+        p2[i, nc] = 0.0
+        # one exponential per row when the row is evenly sampled
+        step = r[i, 1] - r[i, 0] if nc > 1 else 0.0
+        even = True
+        for j in range(1, nc):
+            if abs((r[i, j] - r[i, j - 1]) - step) > 1e-9 * abs(step) + 1e-15:
+                even = False
+                break
+        rho_even = math.exp(-step / tau)
+        for j in range(nc - 1, -1, -1):
+            if j == nc - 1:
+                rho = 0.0
+            elif even:
+                rho = rho_even
+            else:
+                rho = math.exp(-(r[i, j + 1] - r[i, j]) / tau)
+            p0[i, j] = m[i, j] + rho * p0[i, j + 1]
+            p1[i, j] = rc[i, j] + rho * p1[i, j + 1]
+            py[i, j] = yp[i, j] + rho * py[i, j + 1]
+            p2[i, j] = m[i, j] + rho * rho * p2[i, j + 1]
+
+
+@njit(cache=True)
+def _row_rss(i, d, tau, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, p0, p1, py, p2):
+    """Residual of breath ``i`` of the step fit at delay ``d`` and time constant ``tau``."""
+    nc = m.shape[1]
+    w = width[i]
+    h = 0.5 * w
+    row = r[i]
+    j0 = np.searchsorted(row, d + h)
+    su = 0.0
+    sru = 0.0
+    suy = 0.0
+    suu = 0.0
+    # inside the spread step
+    j = j0 - 1
+    while j >= 0 and w > 0.0 and row[j] > d - h:
+        z = row[j] - d + h
+        if tau > 0.0:
+            u = (z - tau * (1.0 - math.exp(-z / tau))) / w
+        else:
+            u = z / w
+        u *= m[i, j]
+        su += u
+        sru += rc[i, j] * u
+        suy += yp[i, j] * u
+        suu += u * u
+        j -= 1
+    # after it: u = 1 - amp exp(-(r - r[j0]) / tau)
+    if j0 < nc:
+        if tau > 0.0:
+            grow = (tau / w) * math.expm1(min(w / tau, 50.0)) if w > 0.0 else 1.0
+            amp = grow * math.exp(-(row[j0] - d + h) / tau)
+            su += c0[i, j0] - amp * p0[i, j0]
+            sru += c1[i, j0] - amp * p1[i, j0]
+            suy += cy[i, j0] - amp * py[i, j0]
+            suu += c0[i, j0] - 2.0 * amp * p0[i, j0] + amp * amp * p2[i, j0]
+        else:
+            su += c0[i, j0]
+            sru += c1[i, j0]
+            suy += cy[i, j0]
+            suu += c0[i, j0]
+    suu = suu - su * su / n[i] - sru * sru / srr[i]
+    if suu > 1e-12:
+        return syy[i] - suy * suy / suu
+    return syy[i]
+
+
+@njit(cache=True)
+def rss_rows(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, ds, tau):
+    """Residual of every breath (rows) at every delay in ``ds`` (columns), one ``tau``."""
+    nr, nc = m.shape
+    p0 = np.empty((nr, nc + 1))
+    p1 = np.empty((nr, nc + 1))
+    py = np.empty((nr, nc + 1))
+    p2 = np.empty((nr, nc + 1))
+    if tau > 0.0:
+        _decay_sums(r, m, rc, yp, tau, p0, p1, py, p2)
+    out = np.empty((nr, ds.size))
+    for i in range(nr):
+        for k in range(ds.size):
+            out[i, k] = _row_rss(i, ds[k], tau, r, m, rc, yp, width, n, srr, syy,
+                                 c0, c1, cy, p0, p1, py, p2)
+    return out
+
+
+@njit(cache=True)
+def rss_table(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, ds, taus):
+    """Residual sum of squares of the step fit for every delay in ``ds`` and
+    time constant in ``taus`` (rows: delays, columns: time constants).
+
+    The same quantity as the direct evaluation (per breath: the step
+    response projected off a constant and a slope, regressed on the
+    projected concentration), with the sums over the samples after the step
+    taken from suffix sums.
+    """
+    nr, nc = m.shape
+    out = np.zeros((ds.size, taus.size))
+    p0 = np.empty((nr, nc + 1))
+    p1 = np.empty((nr, nc + 1))
+    py = np.empty((nr, nc + 1))
+    p2 = np.empty((nr, nc + 1))
+    for it in range(taus.size):
+        tau = taus[it]
+        if tau > 0.0:
+            _decay_sums(r, m, rc, yp, tau, p0, p1, py, p2)
+        for k in range(ds.size):
+            tot = 0.0
+            for i in range(nr):
+                tot += _row_rss(i, ds[k], tau, r, m, rc, yp, width, n, srr, syy,
+                                c0, c1, cy, p0, p1, py, p2)
+            out[k, it] = tot
+    return out
+
+
+@njit(cache=True)
+def _objective(x, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
+               r, m, rc, yp, width, n, srr, syy, c0, c1, cy):
+    d = x[0] if free_d else d_fix
+    tau = math.exp(x[x.size - 1]) if free_tau else tau_fix
+    if not (0.0 <= d <= d_max) or tau > max_response:
+        return np.inf
+    return rss_table(r, m, rc, yp, width, n, srr, syy, c0, c1, cy,
+                     np.array([d]), np.array([tau]))[0, 0]
+
+
+@njit(cache=True)
+def _order(sim, fsim):
+    """Sort the simplex by value (stable insertion sort)."""
+    for i in range(1, fsim.size):
+        fv = fsim[i]
+        xv = sim[i].copy()
+        j = i - 1
+        while j >= 0 and fsim[j] > fv:
+            fsim[j + 1] = fsim[j]
+            sim[j + 1] = sim[j]
+            j -= 1
+        fsim[j + 1] = fv
+        sim[j + 1] = xv
+
+
+@njit(cache=True)
+def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
+                xatol, maxfev, r, m, rc, yp, width, n, srr, syy, c0, c1, cy):
+    """Nelder-Mead simplex (the standard coefficients 1, 2, 0.5, 0.5) from the
+    simplex ``x0 + diag(steps)``; stops when the simplex is within ``xatol``
+    in every coordinate and its values are equal, or after ``maxfev``
+    evaluations. Returns the best point and its value."""
+    nd = x0.size
+    sim = np.empty((nd + 1, nd))
+    fsim = np.empty(nd + 1)
+    sim[0] = x0
+    for k in range(nd):
+        sim[k + 1] = x0
+        sim[k + 1, k] += steps[k]
+    nfev = 0
+    for k in range(nd + 1):
+        fsim[k] = _objective(sim[k], free_d, free_tau, d_fix, tau_fix, d_max, max_response,
+                             r, m, rc, yp, width, n, srr, syy, c0, c1, cy)
+        nfev += 1
+
+    _order(sim, fsim)
+    while nfev < maxfev:
+        spread_x = 0.0
+        spread_f = 0.0
+        for k in range(1, nd + 1):
+            for i in range(nd):
+                spread_x = max(spread_x, abs(sim[k, i] - sim[0, i]))
+            spread_f = max(spread_f, abs(fsim[0] - fsim[k]))
+        if spread_x <= xatol and spread_f <= 0.0:
+            break
+        xbar = np.zeros(nd)
+        for k in range(nd):
+            xbar += sim[k]
+        xbar /= nd
+        xr = 2.0 * xbar - sim[nd]
+        fxr = _objective(xr, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
+                         r, m, rc, yp, width, n, srr, syy, c0, c1, cy)
+        nfev += 1
+        shrink = False
+        if fxr < fsim[0]:
+            xe = 3.0 * xbar - 2.0 * sim[nd]
+            fxe = _objective(xe, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
+                             r, m, rc, yp, width, n, srr, syy, c0, c1, cy)
+            nfev += 1
+            if fxe < fxr:
+                sim[nd] = xe
+                fsim[nd] = fxe
+            else:
+                sim[nd] = xr
+                fsim[nd] = fxr
+        elif fxr < fsim[nd - 1]:
+            sim[nd] = xr
+            fsim[nd] = fxr
+        else:
+            if fxr < fsim[nd]:
+                xc = 1.5 * xbar - 0.5 * sim[nd]
+                fxc = _objective(xc, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
+                                 r, m, rc, yp, width, n, srr, syy, c0, c1, cy)
+                nfev += 1
+                if fxc <= fxr:
+                    sim[nd] = xc
+                    fsim[nd] = fxc
+                else:
+                    shrink = True
+            else:
+                xcc = 0.5 * xbar + 0.5 * sim[nd]
+                fxcc = _objective(xcc, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
+                                  r, m, rc, yp, width, n, srr, syy, c0, c1, cy)
+                nfev += 1
+                if fxcc < fsim[nd]:
+                    sim[nd] = xcc
+                    fsim[nd] = fxcc
+                else:
+                    shrink = True
+            if shrink:
+                for k in range(1, nd + 1):
+                    sim[k] = sim[0] + 0.5 * (sim[k] - sim[0])
+                    fsim[k] = _objective(sim[k], free_d, free_tau, d_fix, tau_fix, d_max,
+                                         max_response, r, m, rc, yp, width, n, srr, syy,
+                                         c0, c1, cy)
+                    nfev += 1
+        _order(sim, fsim)
+    return sim[0].copy(), fsim[0]
