@@ -276,24 +276,32 @@ def step_times(t, q, vol, has_vol, i0, i1):
 
 
 @njit(cache=True)
-def static_sums(m, rc, yp):
-    """Suffix sums along each row of the mask, ``rc`` and ``yp``."""
+def static_sums(r, m, rc, yp):
+    """Suffix sums along each row of the mask, ``rc`` and ``yp``, and each
+    row's sample interval (-1 when the row is not evenly sampled)."""
     nr, nc = m.shape
     c0 = np.zeros((nr, nc + 1))
     c1 = np.zeros((nr, nc + 1))
     cy = np.zeros((nr, nc + 1))
+    step = np.empty(nr)
     for i in range(nr):
         for j in range(nc - 1, -1, -1):
             c0[i, j] = c0[i, j + 1] + m[i, j]
             c1[i, j] = c1[i, j + 1] + rc[i, j]
             cy[i, j] = cy[i, j + 1] + yp[i, j]
-    return c0, c1, cy
+        st = r[i, 1] - r[i, 0] if nc > 1 else 0.0
+        for j in range(1, nc):
+            if abs((r[i, j] - r[i, j - 1]) - st) > 1e-9 * abs(st) + 1e-15:
+                st = -1.0
+                break
+        step[i] = st
+    return c0, c1, cy, step
 
 
 @njit(cache=True)
-def _decay_sums(r, m, rc, yp, tau, p0, p1, py, p2):
-    """Suffix sums of ``m``, ``rc``, ``yp`` and ``m`` weighted by
-    ``exp(-(r_k - r_j) / tau)`` (and its square for ``p2``), for every ``j``."""
+def _decay_sums(r, m, rc, yp, step, tau, p0, p1, py, p2):
+    """Suffix sums of ``m``, ``rc``, ``yp`` weighted by
+    ``exp(-(r_k - r_j) / tau)`` (and ``m`` by its square for ``p2``), for every ``j``."""
     nr, nc = m.shape
     for i in range(nr):
         p0[i, nc] = 0.0
@@ -301,94 +309,178 @@ def _decay_sums(r, m, rc, yp, tau, p0, p1, py, p2):
         py[i, nc] = 0.0
         p2[i, nc] = 0.0
         # one exponential per row when the row is evenly sampled
-        step = r[i, 1] - r[i, 0] if nc > 1 else 0.0
-        even = True
-        for j in range(1, nc):
-            if abs((r[i, j] - r[i, j - 1]) - step) > 1e-9 * abs(step) + 1e-15:
-                even = False
-                break
-        rho_even = math.exp(-step / tau)
+        even = step[i] >= 0.0
+        rho = math.exp(-step[i] / tau) if even else 0.0
+        rho2 = rho * rho
         for j in range(nc - 1, -1, -1):
             if j == nc - 1:
-                rho = 0.0
+                rj = 0.0
+                rj2 = 0.0
             elif even:
-                rho = rho_even
+                rj = rho
+                rj2 = rho2
             else:
-                rho = math.exp(-(r[i, j + 1] - r[i, j]) / tau)
-            p0[i, j] = m[i, j] + rho * p0[i, j + 1]
-            p1[i, j] = rc[i, j] + rho * p1[i, j + 1]
-            py[i, j] = yp[i, j] + rho * py[i, j + 1]
-            p2[i, j] = m[i, j] + rho * rho * p2[i, j + 1]
+                rj = math.exp(-(r[i, j + 1] - r[i, j]) / tau)
+                rj2 = rj * rj
+            p0[i, j] = m[i, j] + rj * p0[i, j + 1]
+            p1[i, j] = rc[i, j] + rj * p1[i, j + 1]
+            py[i, j] = yp[i, j] + rj * py[i, j + 1]
+            p2[i, j] = m[i, j] + rj2 * p2[i, j + 1]
 
 
 @njit(cache=True)
-def _row_rss(i, d, tau, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, p0, p1, py, p2):
-    """Residual of breath ``i`` of the step fit at delay ``d`` and time constant ``tau``."""
-    nc = m.shape[1]
-    w = width[i]
-    h = 0.5 * w
-    row = r[i]
-    j0 = np.searchsorted(row, d + h)
-    su = 0.0
-    sru = 0.0
-    suy = 0.0
-    suu = 0.0
-    # inside the spread step
-    j = j0 - 1
-    while j >= 0 and w > 0.0 and row[j] > d - h:
-        z = row[j] - d + h
-        if tau > 0.0:
-            u = (z - tau * (1.0 - math.exp(-z / tau))) / w
+def rss_one(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, d, tau):
+    """Summed residual of the step fit at one delay ``d`` and time constant
+    ``tau`` (the simplex search's objective): the decaying sums are taken
+    forwards from each breath's step, until the weight falls below 1e-18."""
+    nr, nc = m.shape
+    tot = 0.0
+    for i in range(nr):
+        w = width[i]
+        h = 0.5 * w
+        x = d + h
+        lo, hi = 0, nc
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if r[i, mid] < x:
+                lo = mid + 1
+            else:
+                hi = mid
+        j0 = lo
+        su = 0.0
+        sru = 0.0
+        suy = 0.0
+        suu = 0.0
+        j = j0 - 1
+        while j >= 0 and w > 0.0 and r[i, j] > d - h:
+            z = r[i, j] - d + h
+            if tau > 0.0:
+                u = (z - tau * (1.0 - math.exp(-z / tau))) / w
+            else:
+                u = z / w
+            u *= m[i, j]
+            su += u
+            sru += rc[i, j] * u
+            suy += yp[i, j] * u
+            suu += u * u
+            j -= 1
+        if j0 < nc:
+            if tau > 0.0:
+                grow = (tau / w) * math.expm1(min(w / tau, 50.0)) if w > 0.0 else 1.0
+                amp = grow * math.exp(-(r[i, j0] - d + h) / tau)
+                even = step[i] >= 0.0
+                rho = math.exp(-step[i] / tau) if even else 0.0
+                e = 1.0
+                q0 = 0.0
+                q1 = 0.0
+                qy = 0.0
+                q2 = 0.0
+                for k in range(j0, nc):
+                    q0 += m[i, k] * e
+                    q1 += rc[i, k] * e
+                    qy += yp[i, k] * e
+                    q2 += m[i, k] * e * e
+                    if k + 1 < nc:
+                        e *= rho if even else math.exp(-(r[i, k + 1] - r[i, k]) / tau)
+                    if e < 1e-18:
+                        break
+                su += c0[i, j0] - amp * q0
+                sru += c1[i, j0] - amp * q1
+                suy += cy[i, j0] - amp * qy
+                suu += c0[i, j0] - 2.0 * amp * q0 + amp * amp * q2
+            else:
+                su += c0[i, j0]
+                sru += c1[i, j0]
+                suy += cy[i, j0]
+                suu += c0[i, j0]
+        suu = suu - su * su / n[i] - sru * sru / srr[i]
+        if suu > 1e-12:
+            tot += syy[i] - suy * suy / suu
         else:
-            u = z / w
-        u *= m[i, j]
-        su += u
-        sru += rc[i, j] * u
-        suy += yp[i, j] * u
-        suu += u * u
-        j -= 1
-    # after it: u = 1 - amp exp(-(r - r[j0]) / tau)
-    if j0 < nc:
-        if tau > 0.0:
-            grow = (tau / w) * math.expm1(min(w / tau, 50.0)) if w > 0.0 else 1.0
-            amp = grow * math.exp(-(row[j0] - d + h) / tau)
-            su += c0[i, j0] - amp * p0[i, j0]
-            sru += c1[i, j0] - amp * p1[i, j0]
-            suy += cy[i, j0] - amp * py[i, j0]
-            suu += c0[i, j0] - 2.0 * amp * p0[i, j0] + amp * amp * p2[i, j0]
-        else:
-            su += c0[i, j0]
-            sru += c1[i, j0]
-            suy += cy[i, j0]
-            suu += c0[i, j0]
-    suu = suu - su * su / n[i] - sru * sru / srr[i]
-    if suu > 1e-12:
-        return syy[i] - suy * suy / suu
-    return syy[i]
+            tot += syy[i]
+    return tot
 
 
 @njit(cache=True)
-def rss_rows(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, ds, tau):
-    """Residual of every breath (rows) at every delay in ``ds`` (columns), one ``tau``."""
+def _rows_at(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, p0, p1, py, p2, ds, tau, out):
+    """Residual of every breath (rows of ``out``) at every delay in ``ds``
+    (sorted; columns of ``out``) and one time constant ``tau``, given the
+    decay suffix sums ``p*`` of that ``tau``."""
+    nr, nc = m.shape
+    for i in range(nr):
+        w = width[i]
+        h = 0.5 * w
+        grow = 1.0
+        if tau > 0.0 and w > 0.0:
+            grow = (tau / w) * math.expm1(min(w / tau, 50.0))
+        j0 = 0
+        for k in range(ds.size):
+            d = ds[k]
+            # first sample at or after the end of the spread step
+            x = d + h
+            if j0 > 0 and r[i, j0 - 1] >= x:
+                j0 = 0
+            while j0 < nc and r[i, j0] < x:
+                j0 += 1
+            su = 0.0
+            sru = 0.0
+            suy = 0.0
+            suu = 0.0
+            # inside the spread step
+            j = j0 - 1
+            while j >= 0 and w > 0.0 and r[i, j] > d - h:
+                z = r[i, j] - d + h
+                if tau > 0.0:
+                    u = (z - tau * (1.0 - math.exp(-z / tau))) / w
+                else:
+                    u = z / w
+                u *= m[i, j]
+                su += u
+                sru += rc[i, j] * u
+                suy += yp[i, j] * u
+                suu += u * u
+                j -= 1
+            # after it: u = 1 - amp exp(-(r - r[j0]) / tau)
+            if j0 < nc:
+                if tau > 0.0:
+                    amp = grow * math.exp(-(r[i, j0] - d + h) / tau)
+                    su += c0[i, j0] - amp * p0[i, j0]
+                    sru += c1[i, j0] - amp * p1[i, j0]
+                    suy += cy[i, j0] - amp * py[i, j0]
+                    suu += c0[i, j0] - 2.0 * amp * p0[i, j0] + amp * amp * p2[i, j0]
+                else:
+                    su += c0[i, j0]
+                    sru += c1[i, j0]
+                    suy += cy[i, j0]
+                    suu += c0[i, j0]
+            suu = suu - su * su / n[i] - sru * sru / srr[i]
+            if suu > 1e-12:
+                out[i, k] = syy[i] - suy * suy / suu
+            else:
+                out[i, k] = syy[i]
+
+
+@njit(cache=True)
+def rss_rows(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, ds, tau):
+    """Residual of every breath (rows) at every delay in ``ds`` (sorted;
+    columns), one ``tau``."""
     nr, nc = m.shape
     p0 = np.empty((nr, nc + 1))
     p1 = np.empty((nr, nc + 1))
     py = np.empty((nr, nc + 1))
     p2 = np.empty((nr, nc + 1))
     if tau > 0.0:
-        _decay_sums(r, m, rc, yp, tau, p0, p1, py, p2)
+        _decay_sums(r, m, rc, yp, step, tau, p0, p1, py, p2)
     out = np.empty((nr, ds.size))
-    for i in range(nr):
-        for k in range(ds.size):
-            out[i, k] = _row_rss(i, ds[k], tau, r, m, rc, yp, width, n, srr, syy,
-                                 c0, c1, cy, p0, p1, py, p2)
+    _rows_at(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, p0, p1, py, p2, ds, tau, out)
     return out
 
 
 @njit(cache=True)
-def rss_table(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, ds, taus):
-    """Residual sum of squares of the step fit for every delay in ``ds`` and
-    time constant in ``taus`` (rows: delays, columns: time constants).
+def rss_table(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, ds, taus):
+    """Residual sum of squares of the step fit for every delay in ``ds``
+    (sorted) and time constant in ``taus`` (rows: delays, columns: time
+    constants).
 
     The same quantity as the direct evaluation (per breath: the step
     response projected off a constant and a slope, regressed on the
@@ -401,28 +493,29 @@ def rss_table(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, ds, taus):
     p1 = np.empty((nr, nc + 1))
     py = np.empty((nr, nc + 1))
     p2 = np.empty((nr, nc + 1))
+    rows = np.empty((nr, ds.size))
     for it in range(taus.size):
         tau = taus[it]
         if tau > 0.0:
-            _decay_sums(r, m, rc, yp, tau, p0, p1, py, p2)
+            _decay_sums(r, m, rc, yp, step, tau, p0, p1, py, p2)
+        _rows_at(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, p0, p1, py, p2, ds, tau,
+                 rows)
         for k in range(ds.size):
             tot = 0.0
             for i in range(nr):
-                tot += _row_rss(i, ds[k], tau, r, m, rc, yp, width, n, srr, syy,
-                                c0, c1, cy, p0, p1, py, p2)
+                tot += rows[i, k]
             out[k, it] = tot
     return out
 
 
 @njit(cache=True)
 def _objective(x, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-               r, m, rc, yp, width, n, srr, syy, c0, c1, cy):
+               r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step):
     d = x[0] if free_d else d_fix
     tau = math.exp(x[x.size - 1]) if free_tau else tau_fix
     if not (0.0 <= d <= d_max) or tau > max_response:
         return np.inf
-    return rss_table(r, m, rc, yp, width, n, srr, syy, c0, c1, cy,
-                     np.array([d]), np.array([tau]))[0, 0]
+    return rss_one(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, d, tau)
 
 
 @njit(cache=True)
@@ -442,7 +535,7 @@ def _order(sim, fsim):
 
 @njit(cache=True)
 def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                xatol, maxfev, r, m, rc, yp, width, n, srr, syy, c0, c1, cy):
+                xatol, maxfev, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step):
     """Nelder-Mead simplex (the standard coefficients 1, 2, 0.5, 0.5) from the
     simplex ``x0 + diag(steps)``; stops when the simplex is within ``xatol``
     in every coordinate and its values are equal, or after ``maxfev``
@@ -457,7 +550,7 @@ def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response
     nfev = 0
     for k in range(nd + 1):
         fsim[k] = _objective(sim[k], free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                             r, m, rc, yp, width, n, srr, syy, c0, c1, cy)
+                             r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
         nfev += 1
 
     _order(sim, fsim)
@@ -476,13 +569,13 @@ def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response
         xbar /= nd
         xr = 2.0 * xbar - sim[nd]
         fxr = _objective(xr, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                         r, m, rc, yp, width, n, srr, syy, c0, c1, cy)
+                         r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
         nfev += 1
         shrink = False
         if fxr < fsim[0]:
             xe = 3.0 * xbar - 2.0 * sim[nd]
             fxe = _objective(xe, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                             r, m, rc, yp, width, n, srr, syy, c0, c1, cy)
+                             r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
             nfev += 1
             if fxe < fxr:
                 sim[nd] = xe
@@ -497,7 +590,7 @@ def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response
             if fxr < fsim[nd]:
                 xc = 1.5 * xbar - 0.5 * sim[nd]
                 fxc = _objective(xc, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                                 r, m, rc, yp, width, n, srr, syy, c0, c1, cy)
+                                 r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
                 nfev += 1
                 if fxc <= fxr:
                     sim[nd] = xc
@@ -507,7 +600,7 @@ def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response
             else:
                 xcc = 0.5 * xbar + 0.5 * sim[nd]
                 fxcc = _objective(xcc, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                                  r, m, rc, yp, width, n, srr, syy, c0, c1, cy)
+                                  r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
                 nfev += 1
                 if fxcc < fsim[nd]:
                     sim[nd] = xcc
@@ -519,7 +612,299 @@ def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response
                     sim[k] = sim[0] + 0.5 * (sim[k] - sim[0])
                     fsim[k] = _objective(sim[k], free_d, free_tau, d_fix, tau_fix, d_max,
                                          max_response, r, m, rc, yp, width, n, srr, syy,
-                                         c0, c1, cy)
+                                         c0, c1, cy, step)
                     nfev += 1
         _order(sim, fsim)
     return sim[0].copy(), fsim[0]
+
+
+# ----------------------------------------------------------------------------- passes
+
+
+@njit(cache=True)
+def all_finite(x):
+    """True when every element of ``x`` is finite."""
+    for v in x:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+@njit(cache=True)
+def integrate(t, q):
+    """Running trapezoidal integral of ``q`` over ``t`` from 0, NaN read as 0."""
+    n = t.size
+    out = np.empty(n)
+    if n == 0:
+        return out
+    out[0] = 0.0
+    acc = 0.0
+    prev = q[0] if math.isfinite(q[0]) else 0.0
+    for k in range(1, n):
+        cur = q[k] if math.isfinite(q[k]) else 0.0
+        acc += 0.5 * (cur + prev) * (t[k] - t[k - 1])
+        out[k] = acc
+        prev = cur
+    return out
+
+
+@njit(cache=True)
+def increment_products(a, b):
+    """Sums of ``da^2``, ``da db`` and ``db^2`` over the increments of ``a`` and ``b``."""
+    saa = 0.0
+    sab = 0.0
+    sbb = 0.0
+    for k in range(1, a.size):
+        da = a[k] - a[k - 1]
+        db = b[k] - b[k - 1]
+        saa += da * da
+        sab += da * db
+        sbb += db * db
+    return saa, sab, sbb
+
+
+@njit(cache=True)
+def concentration_stats(f):
+    """Count of finite samples, their maximum, and the count of negative ones."""
+    cnt = 0
+    neg = 0
+    top = -np.inf
+    for v in f:
+        if math.isfinite(v):
+            cnt += 1
+            if v > top:
+                top = v
+            if v < 0.0:
+                neg += 1
+    return cnt, top, neg
+
+
+@njit(cache=True)
+def range_sums(f, lo, hi):
+    """Per range ``[lo, hi)``: the count and the sum of the finite samples of ``f``."""
+    nb = lo.size
+    cnt = np.zeros(nb)
+    tot = np.zeros(nb)
+    for j in range(nb):
+        c = 0.0
+        s = 0.0
+        for k in range(lo[j], hi[j]):
+            v = f[k]
+            if math.isfinite(v):
+                c += 1.0
+                s += v
+        cnt[j] = c
+        tot[j] = s
+    return cnt, tot
+
+
+@njit(cache=True)
+def bad_in_ranges(q, vol, lo, hi):
+    """Per range ``[lo, hi)``: True when ``q`` or ``vol`` holds a non-finite sample."""
+    nb = lo.size
+    out = np.zeros(nb, dtype=np.bool_)
+    for j in range(nb):
+        for k in range(max(lo[j], 0), min(hi[j], q.size)):
+            if not (math.isfinite(q[k]) and math.isfinite(vol[k])):
+                out[j] = True
+                break
+    return out
+
+
+@njit(cache=True)
+def deconvolve(t, f, tau):
+    """``x[n] = y[n] + a / (1 - a) (y[n] - y[n-1])``, ``a = exp(-(t_n - t_{n-1}) / tau)``."""
+    n = f.size
+    out = np.empty(n)
+    if n == 0:
+        return out
+    out[0] = f[0]
+    last_dt = -1.0
+    g = 0.0
+    for k in range(1, n):
+        dt = t[k] - t[k - 1]
+        if dt != last_dt:
+            a = math.exp(-dt / tau)
+            g = a / (1.0 - a)
+            last_dt = dt
+        out[k] = f[k] + g * (f[k] - f[k - 1])
+    return out
+
+
+@njit(cache=True)
+def advance(t, f, by, keep):
+    """``f`` at ``t[:keep] + by`` by linear interpolation (``t`` increasing;
+    ``t[keep - 1] + by <= t[-1]``)."""
+    out = np.empty(keep)
+    n = t.size
+    j = 0
+    for k in range(keep):
+        x = t[k] + by
+        while j < n - 2 and t[j + 1] <= x:
+            j += 1
+        if x >= t[n - 1]:
+            out[k] = f[n - 1]
+            continue
+        w = (x - t[j]) / (t[j + 1] - t[j])
+        if w == 0.0:
+            out[k] = f[j]
+        else:
+            out[k] = f[j] + w * (f[j + 1] - f[j])
+    return out
+
+
+# ----------------------------------------------------------------------------- breaths
+
+
+@njit(cache=True)
+def _order_stats(x, ranks):
+    """The values of the finite samples of ``x`` at the sorted positions ``ranks``
+    (0-based, ascending order of the values): a histogram pass finds the
+    bins that hold them, a second pass collects those bins' samples, which
+    are sorted."""
+    lo = np.inf
+    hi = -np.inf
+    for v in x:
+        if math.isfinite(v):
+            lo = min(lo, v)
+            hi = max(hi, v)
+    out = np.empty(ranks.size)
+    if not lo <= hi:
+        out[:] = np.nan
+        return out
+    if hi == lo:
+        out[:] = lo
+        return out
+    nbins = 4096
+    scale = nbins / (hi - lo)
+    below = np.zeros(nbins + 1, dtype=np.int64)
+    for v in x:
+        if math.isfinite(v):
+            below[min(int((v - lo) * scale), nbins - 1) + 1] += 1
+    for b in range(nbins):
+        below[b + 1] += below[b]          # below[b]: samples in the bins under b
+    want = np.empty(ranks.size, dtype=np.int64)
+    for i in range(ranks.size):
+        want[i] = np.searchsorted(below, ranks[i], side="right") - 1
+    size = np.zeros(ranks.size, dtype=np.int64)
+    cap = 0
+    for i in range(ranks.size):
+        cap = max(cap, below[want[i] + 1] - below[want[i]])
+    vals = np.empty((ranks.size, cap))
+    for v in x:
+        if math.isfinite(v):
+            b = min(int((v - lo) * scale), nbins - 1)
+            for i in range(ranks.size):
+                if b == want[i]:
+                    vals[i, size[i]] = v
+                    size[i] += 1
+    for i in range(ranks.size):
+        row = np.sort(vals[i, :size[i]])
+        out[i] = row[ranks[i] - below[want[i]]]
+    return out
+
+
+@njit(cache=True)
+def _percentile_range(q, n, p_lo, p_hi):
+    """``np.percentile(q[finite], [p_lo, p_hi])`` (linear method; ``n`` finite
+    samples), difference hi - lo."""
+    vi = np.array([(n - 1) * (p_lo / 100.0), (n - 1) * (p_hi / 100.0)])
+    prev = np.empty(2, dtype=np.int64)
+    nxt = np.empty(2, dtype=np.int64)
+    for i in range(2):
+        prev[i] = min(int(math.floor(vi[i])), n - 1)
+        nxt[i] = min(prev[i] + 1, n - 1)
+    vals = _order_stats(q, np.array([prev[0], nxt[0], prev[1], nxt[1]]))
+    res = np.empty(2)
+    for i in range(2):
+        a, b = vals[2 * i], vals[2 * i + 1]
+        g = vi[i] - prev[i]
+        d = b - a
+        res[i] = b - d * (1.0 - g) if g >= 0.5 else a + d * g
+    return res[1] - res[0]
+
+
+@njit(cache=True)
+def detect_breaths(t, q, fraction, min_phase):
+    """Breath boundaries of :func:`istlung.analysis.breaths.detect_breaths`
+    (default hysteresis ``fraction`` of the 1-99 % flow range) in one compiled
+    pass: the same Schmitt trigger, the switches moved back to the start of
+    their run of same-signed flow, phases shorter than ``min_phase`` merged
+    away shortest first. Returns ``(i_insp, i_exp, i_end)``."""
+    n = q.size
+    empty = np.zeros(0, dtype=np.int64)
+    n_fin = 0
+    for k in range(n):
+        if math.isfinite(q[k]):
+            n_fin += 1
+    if n_fin == 0:
+        return empty, empty, empty
+    h = fraction * _percentile_range(q, n_fin, 1.0, 99.0)
+    trig = np.empty(n, dtype=np.int64)
+    kind = np.empty(n, dtype=np.int8)
+    nt = 0
+    level = 0
+    n_set = 0
+    for k in range(n):
+        s = 1 if q[k] > h else (-1 if q[k] < -h else 0)
+        if s == 0:
+            continue
+        n_set += 1
+        if level != 0 and s != level:
+            trig[nt] = k
+            kind[nt] = s
+            nt += 1
+        level = s
+    if n_set < 2 or nt == 0:
+        return empty, empty, empty
+    start = np.empty(nt, dtype=np.int64)
+    for i in range(nt):
+        j = trig[i] - 1
+        if kind[i] == 1:
+            while j >= 0 and not (q[j] <= 0.0):
+                j -= 1
+        else:
+            while j >= 0 and not (q[j] >= 0.0):
+                j -= 1
+        start[i] = j + 1
+    # remove phases shorter than min_phase, shortest first
+    m = nt
+    if min_phase > 0.0 and m > 1:
+        while m >= 2:
+            best = np.inf
+            kb = -1
+            for i in range(m - 1):
+                dur = t[start[i + 1]] - t[start[i]]
+                if dur < best:
+                    best = dur
+                    kb = i
+            if best >= min_phase:
+                break
+            for i in range(kb, m - 2):
+                start[i] = start[i + 2]
+                kind[i] = kind[i + 2]
+            m -= 2
+    nb = 0
+    for i in range(m - 2):
+        if kind[i] == 1:
+            nb += 1
+    i0 = np.empty(nb, dtype=np.int64)
+    i1 = np.empty(nb, dtype=np.int64)
+    i2 = np.empty(nb, dtype=np.int64)
+    b = 0
+    for i in range(m - 2):
+        if kind[i] == 1:
+            i0[b] = start[i]
+            i1[b] = start[i + 1]
+            i2[b] = start[i + 2]
+            b += 1
+    return i0, i1, i2
+
+
+@njit(cache=True)
+def increasing(t):
+    """True when ``t`` is finite and strictly increasing."""
+    for k in range(1, t.size):
+        if not (t[k] - t[k - 1] > 0.0):
+            return False
+    return True

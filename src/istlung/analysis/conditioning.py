@@ -45,8 +45,14 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
-from istlung.analysis.breaths import detect_breaths, volume_after_crossing, zero_crossing
+from istlung.analysis.breaths import (
+    HYSTERESIS_FRACTION,
+    detect_breaths,
+    volume_after_crossing,
+    zero_crossing,
+)
 from istlung.errors import IstlungError
 from istlung.recording import Recording
 
@@ -71,6 +77,10 @@ MAX_RESPONSE_S = 1.0
 
 #: A response time below this is not corrected [s].
 MIN_RESPONSE_S = 0.005
+
+#: Shortest breath phase [s] (the default of
+#: :func:`~istlung.analysis.breaths.detect_breaths`).
+MIN_PHASE_S = 0.2
 
 _FLOW_UNITS = {"L/min": 1.0 / 60.0, "mL/s": 1e-3, "mL/min": 1e-3 / 60.0}
 
@@ -109,6 +119,13 @@ class Conditioned:
 # --------------------------------------------------------------------------- helpers
 
 
+def _kern():
+    """The compiled kernels (imported on first use: importing numba takes time)."""
+    from istlung.analysis import _conditioning_kernels
+
+    return _conditioning_kernels
+
+
 def _read_meta(recording) -> dict:
     meta = getattr(recording, "meta", None) or {}
     read = meta.get("read")
@@ -125,8 +142,25 @@ def _explicit(recording, role: str) -> bool:
 
 
 def _phases(t: np.ndarray, q: np.ndarray):
-    """Breaths (detect_breaths table) of a flow with NaNs treated as zero."""
-    return detect_breaths(t, np.where(np.isfinite(q), q, 0.0))
+    """Breaths (the :func:`~istlung.analysis.breaths.detect_breaths` table, with
+    its default hysteresis and shortest phase) of a flow with NaNs treated as
+    zero.
+
+    A compiled copy of that detection (identical boundaries), so that the
+    conditioning of a long recording does not pay for its intermediate
+    arrays.
+    """
+    kern = _kern()
+    t = np.ascontiguousarray(t, dtype=float)
+    q = np.ascontiguousarray(q, dtype=float)
+    if t.ndim != 1 or t.size < 3 or q.shape != t.shape:
+        return detect_breaths(t, q)          # raises the message for the shapes
+    if not kern.all_finite(q):
+        q = np.where(np.isfinite(q), q, 0.0)
+    if not kern.increasing(t):
+        raise IstlungError("time_s must be finite and strictly increasing")
+    i0, i1, i2 = kern.detect_breaths(t, q, HYSTERESIS_FRACTION, MIN_PHASE_S)
+    return pd.DataFrame({"i_insp": i0, "i_exp": i1, "i_end": i2})
 
 
 def _phase_means(t, f, starts, stops):
@@ -134,13 +168,9 @@ def _phase_means(t, f, starts, stops):
     n = stops - starts
     lo = starts + (0.2 * n).astype(np.int64)
     hi = np.maximum(starts + (0.8 * n).astype(np.int64), lo + 1)
-    fz = np.where(np.isfinite(f), f, 0.0)
-    ok = np.isfinite(f).astype(float)
-    cf = np.concatenate(([0.0], np.cumsum(fz)))
-    co = np.concatenate(([0.0], np.cumsum(ok)))
-    cnt = co[hi] - co[lo]
+    cnt, tot = _kern().range_sums(f, lo.astype(np.int64), hi.astype(np.int64))
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = (cf[hi] - cf[lo]) / cnt
+        mean = tot / cnt
     mid = 0.5 * (t[lo] + t[np.minimum(hi, t.size - 1)])
     good = cnt > 0
     return mid[good], mean[good]
@@ -156,8 +186,9 @@ def _sine_amplitude(tm, y, omega) -> float:
 
 
 def _integrate(t, q):
-    qz = np.where(np.isfinite(q), q, 0.0)
-    return np.concatenate(([0.0], np.cumsum(0.5 * (qz[1:] + qz[:-1]) * np.diff(t))))
+    """Running trapezoidal integral [L] of the flow [L/s] from 0 (gaps read as 0)."""
+    return _kern().integrate(np.ascontiguousarray(t, dtype=float),
+                             np.ascontiguousarray(q, dtype=float))
 
 
 # --------------------------------------------------------------------------- checks
@@ -168,9 +199,10 @@ def _median_dt(t: np.ndarray) -> float:
     return float(np.median(np.diff(t[:100_001])))
 
 
-def check_time_axis(t: np.ndarray) -> float:
-    """Sampling rate [Hz] from the median interval; refuse implausible rates."""
-    dt = _median_dt(t)
+def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
+    """Sampling rate [Hz] from the median interval ``dt`` [s] (computed when not
+    given); refuse implausible rates."""
+    dt = _median_dt(t) if dt is None else dt
     fs = 1.0 / dt if dt > 0 else float("inf")
     if fs < MIN_FS:
         hint = (" (is the time column in milliseconds? give the time unit, e.g. "
@@ -186,14 +218,16 @@ def check_time_axis(t: np.ndarray) -> float:
 
 def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarray, float]:
     """Return the concentration as a fraction and the scale applied."""
-    fin = f[np.isfinite(f)]
-    if fin.size == 0:
+    n_fin, fmax, n_neg = _kern().concentration_stats(np.ascontiguousarray(f, dtype=float))
+    if n_fin == 0:
         raise IstlungError("fn2o has no finite samples")
-    fmax = float(fin.max())
-    if float(np.median(fin)) < 0.0:
-        raise IstlungError(f"fn2o has a negative median ({float(np.median(fin)):g}): a "
-                           "concentration cannot be negative (allowed: fraction 0-1 or "
-                           "percent 0-100)")
+    fmax = float(fmax)
+    # the median is negative only when at least half the samples are
+    if 2 * n_neg >= n_fin:
+        med = float(np.median(f[np.isfinite(f)]))
+        if med < 0.0:
+            raise IstlungError(f"fn2o has a negative median ({med:g}): a concentration "
+                               "cannot be negative (allowed: fraction 0-1 or percent 0-100)")
     if fmax <= 1.0:
         return f, 1.0
     if fmax > 100.0:
@@ -244,13 +278,16 @@ def _unit_hint(vt: float) -> str:
     return ": check the flow column and its unit"
 
 
-def check_flow_scale(t, q, breaths=None) -> float:
-    """Median inspired volume [L]; refuse one outside :data:`VT_RANGE` naming the unit."""
+def check_flow_scale(t, q, breaths=None, cv=None) -> float:
+    """Median inspired volume [L]; refuse one outside :data:`VT_RANGE` naming the unit.
+
+    ``cv`` is the flow's running integral [L] (:func:`_integrate`) when known.
+    """
     breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 2:
         raise IstlungError("no breaths detected in the flow: a breath needs the flow to "
                            "change sign, with each phase lasting at least 0.2 s")
-    cv = _integrate(t, q)
+    cv = _integrate(t, q) if cv is None else cv
     vi = cv[breaths["i_exp"].to_numpy()] - cv[breaths["i_insp"].to_numpy()]
     vt = float(np.median(vi))
     lo, hi = VT_RANGE
@@ -286,7 +323,7 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None):
     from istlung.analysis import _conditioning_kernels as kern
 
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
-    qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
+    qz = q if kern.all_finite(q) else np.where(np.isfinite(q), q, 0.0)
 
     t1 = zero_crossing(t, qz, i1)
     keep = np.flatnonzero((t[i0] - 0.5 > t[0]) & (t1 + max_delay < t[-1]))
@@ -334,7 +371,7 @@ class _StepSums:
 
         self.kern = kern
         self.arrays = (r, m, rc, yp, width, n, srr, syy)
-        self.args = self.arrays + tuple(kern.static_sums(m, rc, yp))
+        self.args = self.arrays + tuple(kern.static_sums(r, m, rc, yp))
         self.total = float(syy.sum())
 
     def subset(self, rows: np.ndarray) -> _StepSums:
@@ -471,7 +508,8 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
                       response_time: float | None = None,
                       max_delay: float = MAX_DELAY_S,
                       max_response: float = MAX_RESPONSE_S,
-                      breaths=None) -> tuple[float, float, float]:
+                      breaths=None, sample_interval: float | None = None
+                      ) -> tuple[float, float, float]:
     """Estimate the analyser transport delay and first-order response time.
 
     At the start of each inspiration the gas at the mouth changes from
@@ -494,6 +532,11 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
         Known values: only the other one is estimated.
     max_delay, max_response : float, [s]
         Search ranges.
+    breaths : DataFrame, optional
+        The recording's breaths (:func:`~istlung.analysis.breaths.detect_breaths`),
+        when already detected.
+    sample_interval : float, optional, [s]
+        The median sample interval, when already known.
 
     Returns
     -------
@@ -513,7 +556,7 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
-    dt = _median_dt(t)
+    dt = _median_dt(t) if sample_interval is None else float(sample_interval)
     ti = t[breaths["i_exp"].to_numpy()] - t[breaths["i_insp"].to_numpy()]
     t_insp = float(np.median(ti))
     d_max = min(max_delay, 0.8 * t_insp) if delay is None else float(delay)
@@ -566,11 +609,8 @@ def deconvolve(t: np.ndarray, f: np.ndarray, tau: float) -> np.ndarray:
     """
     if tau <= 0.0:
         return f
-    dt = np.diff(t)
-    a = np.exp(-dt / tau)
-    out = f.copy()
-    out[1:] = f[1:] + a / (1.0 - a) * (f[1:] - f[:-1])
-    return out
+    return _kern().deconvolve(np.ascontiguousarray(t, dtype=float),
+                              np.ascontiguousarray(f, dtype=float), float(tau))
 
 
 def deconvolution_lag(dt: float, tau: float) -> float:
@@ -640,8 +680,9 @@ def _volumes(t, q, vol, breaths):
         return vol[k] - volume_after_crossing(qz[k - 1], vol[k] - vol[k - 1])
 
     v0, v1, v2 = at(i0), at(i1), at(i2)
-    bad_c = np.concatenate(([0], np.cumsum(~np.isfinite(q) | ~np.isfinite(vol))))
-    bad = (bad_c[i2 + 1] - bad_c[i0 - 1]) > 0
+    bad = _kern().bad_in_ranges(np.ascontiguousarray(q, dtype=float),
+                                np.ascontiguousarray(vol, dtype=float),
+                                (i0 - 1).astype(np.int64), (i2 + 1).astype(np.int64))
     vi = np.where(bad, np.nan, v1 - v0)
     ve = np.where(bad, np.nan, v1 - v2)
     return vi, ve, zero_crossing(t, qz, i2) - zero_crossing(t, qz, i0)
@@ -787,7 +828,8 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     q = np.asarray(recording.flow_l_s, dtype=float)
     f = np.asarray(recording.fn2o, dtype=float)
     vol = np.asarray(recording.volume_l, dtype=float)
-    check_time_axis(t)
+    dt0 = _median_dt(t)
+    check_time_axis(t, dt0)
     f, fscale = check_concentration(recording, f, warns)
     info["concentration_scale"] = fscale
     sign = 1
@@ -808,8 +850,9 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
                          "flow is inspiration-negative and was inverted")
         if sign < 0:
             breaths = _phases(t, q)
-        info["vt_l"] = check_flow_scale(t, q, breaths)
-        vol = _consistent_volume(t, vol, _integrate(t, q), notes)
+        cv = _integrate(t, q)
+        info["vt_l"] = check_flow_scale(t, q, breaths, cv)
+        vol = _consistent_volume(t, vol, cv, notes)
         q, vol = balance_flow(t, q, vol, notes, warns, info, breaths)
         if info.get("balance_correction", "none") != "none":
             breaths = None   # the corrected flow crosses zero elsewhere: detect again
@@ -822,7 +865,7 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
             d, tau, rel = d_given, r_given, float("nan")
         else:
             d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given,
-                                            breaths=breaths)
+                                            breaths=breaths, sample_interval=dt0)
     except IstlungError as exc:
         d = d_given or 0.0
         tau = r_given or 0.0
@@ -840,7 +883,7 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
                      f"{tau * math.log(9.0):.2f} s); the correction amplifies noise")
     # the deconvolved sample n is the analyser input averaged over the interval
     # before t_n: it is advanced by that average's lag as well as by the delay
-    lag = deconvolution_lag(_median_dt(t), tau) if tau >= MIN_RESPONSE_S else 0.0
+    lag = deconvolution_lag(dt0, tau) if tau >= MIN_RESPONSE_S else 0.0
     if tau < MIN_RESPONSE_S:
         info["response_time_s"] = 0.0
     info["deconvolution_lag_s"] = float(lag)
@@ -865,7 +908,9 @@ def _advance(rec: Recording, t: np.ndarray, f: np.ndarray, by: float,
         raise IstlungError(f"delay = {drop:g} s is invalid: longer than the recording "
                            f"({t[-1] - t[0]:g} s)")
     keep = int(np.searchsorted(t, t[-1] - drop, side="right"))
-    fa = np.interp(t[:keep] + by, t, f) if by > 0.0 else f[:keep]
+    fa = (_kern().advance(np.ascontiguousarray(t, dtype=float),
+                          np.ascontiguousarray(f, dtype=float), float(by), keep)
+          if by > 0.0 else f[:keep])
     meta = dict(rec.meta or {}, delay_corrected_s=by) if by > 0.0 else rec.meta
     return dataclasses.replace(rec, time_s=t[:keep], flow_l_s=rec.flow_l_s[:keep],
                                volume_l=rec.volume_l[:keep], fn2o=fa, meta=meta)
@@ -873,16 +918,18 @@ def _advance(rec: Recording, t: np.ndarray, f: np.ndarray, by: float,
 
 def _consistent_volume(t, vol, vol_flow, notes) -> np.ndarray:
     """Keep the recorded volume when it moves with the flow, else the flow's integral."""
-    if vol.shape != t.shape or not np.all(np.isfinite(vol)):
+    if vol.shape != t.shape:
         return vol_flow
-    d_rec = np.diff(vol)
-    d_flow = np.diff(vol_flow)
-    den = float(d_flow @ d_flow)
-    if den <= 0.0:
+    srr, srf, sff = _kern().increment_products(np.ascontiguousarray(vol, dtype=float),
+                                               np.ascontiguousarray(vol_flow, dtype=float))
+    den = float(sff)
+    # a gap in the volume makes the sums NaN
+    if not (math.isfinite(srr) and math.isfinite(srf)) or den <= 0.0:
         return vol_flow
-    gain = float(d_rec @ d_flow) / den
-    resid = d_rec - gain * d_flow
-    if abs(gain - 1.0) > 0.05 or float(resid @ resid) > 0.1 * den:
+    gain = float(srf) / den
+    # squared residual of the recorded increments about gain times the flow's
+    resid2 = max(float(srr) - 2.0 * gain * float(srf) + gain * gain * den, 0.0)
+    if abs(gain - 1.0) > 0.05 or resid2 > 0.1 * den:
         notes.append(f"the volume column does not follow the integrated flow (it changes "
                      f"{gain:.3g} times as fast): the integrated flow was used instead")
         return vol_flow
