@@ -81,7 +81,6 @@ KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = {
 MAX_COMPLEXITY = 20
 KNOWN_COMPLEX: dict[str, int] = {
     "analysis/api.py:_classic": 26,
-    "analysis/conditioning.py:estimate_analyser": 24,
     "analysis/trend.py:analyse_trend": 29,
     "cli.py:analyze": 22,
     "io/columns.py:map_columns": 33,

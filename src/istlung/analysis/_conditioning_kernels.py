@@ -91,69 +91,67 @@ def _line_start(t, q, a, top, peak, fallback):
 
 
 @njit(cache=True)
+def _hinge_columns(x):
+    """The hinge's regressors at ``x = t - ts``: ``min(x, 0)``, ``max(x, 0)``, ``max(x, 0)^2``."""
+    c1 = x if x > 0.0 else 0.0
+    return (x if x < 0.0 else 0.0), c1, c1 * c1
+
+
+@njit(cache=True)
+def _solve3(g, bv):
+    """Least-squares coefficients from the normal equations ``g c = bv`` (3 x 3,
+    destroyed); a column that carries no sample (zero diagonal) gets 0."""
+    scale = max(g[0, 0], max(g[1, 1], g[2, 2]))
+    keep = np.empty(3, dtype=np.bool_)
+    for i in range(3):
+        keep[i] = g[i, i] > 1e-14 * scale
+    for i in range(3):
+        if not keep[i] or g[i, i] <= 1e-14 * scale:
+            keep[i] = False
+            continue
+        for j in range(i + 1, 3):
+            if keep[j]:
+                f = g[j, i] / g[i, i]
+                for k in range(i, 3):
+                    g[j, k] -= f * g[i, k]
+                bv[j] -= f * bv[i]
+    coef = np.zeros(3)
+    for i in range(2, -1, -1):
+        if keep[i]:
+            s = bv[i]
+            for j in range(i + 1, 3):
+                s -= g[i, j] * coef[j]
+            coef[i] = s / g[i, i]
+    return coef
+
+
+@njit(cache=True)
 def _hinge_rss(t, q, lo, hi, ts):
     """Residual of ``e min(x, 0) + s max(x, 0) + c max(x, 0)^2`` (``x = t - ts``)
     fitted by least squares to the samples ``lo..hi`` that are not exactly zero."""
     g = np.zeros((3, 3))
     bv = np.zeros(3)
-    yy = 0.0
     cnt = 0
     for k in range(lo, hi):
         y = q[k]
         if y == 0.0 or not math.isfinite(y):
             continue
-        x = t[k] - ts
-        c0 = x if x < 0.0 else 0.0
-        c1 = x if x > 0.0 else 0.0
-        c2 = c1 * c1
-        col = (c0, c1, c2)
+        col = _hinge_columns(t[k] - ts)
         for i in range(3):
             bv[i] += col[i] * y
             for j in range(3):
                 g[i, j] += col[i] * col[j]
-        yy += y * y
         cnt += 1
     if cnt < 5:
         return np.inf
-    # Gaussian elimination with the columns that carry no sample left out
-    keep = np.zeros(3, dtype=np.bool_)
-    scale = 0.0
-    for i in range(3):
-        scale = max(scale, g[i, i])
-    for i in range(3):
-        keep[i] = g[i, i] > 1e-14 * scale
-    for i in range(3):
-        if not keep[i]:
-            continue
-        piv = g[i, i]
-        if piv <= 1e-14 * scale:
-            keep[i] = False
-            continue
-        for j in range(i + 1, 3):
-            if not keep[j]:
-                continue
-            f = g[j, i] / piv
-            for k in range(i, 3):
-                g[j, k] -= f * g[i, k]
-            bv[j] -= f * bv[i]
-    coef = np.zeros(3)
-    for i in range(2, -1, -1):
-        if not keep[i]:
-            continue
-        s = bv[i]
-        for j in range(i + 1, 3):
-            if keep[j]:
-                s -= g[i, j] * coef[j]
-        coef[i] = s / g[i, i]
-    # rss = yy - coef . b (original b): recompute b from the samples
+    coef = _solve3(g, bv)
     fit = 0.0
     for k in range(lo, hi):
         y = q[k]
         if y == 0.0 or not math.isfinite(y):
             continue
-        x = t[k] - ts
-        c1 = x if x > 0.0 else 0.0
-        p = coef[0] * (x if x < 0.0 else 0.0) + coef[1] * c1 + coef[2] * c1 * c1
+        c0, c1, c2 = _hinge_columns(t[k] - ts)
+        p = coef[0] * c0 + coef[1] * c1 + coef[2] * c2
         fit += (y - p) * (y - p)
     return fit
 
@@ -825,40 +823,31 @@ def _percentile_range(q, n, p_lo, p_hi):
 
 
 @njit(cache=True)
-def detect_breaths(t, q, fraction, min_phase):
-    """Breath boundaries of :func:`istlung.analysis.breaths.detect_breaths`
-    (default hysteresis ``fraction`` of the 1-99 % flow range) in one compiled
-    pass: the same Schmitt trigger, the switches moved back to the start of
-    their run of same-signed flow, phases shorter than ``min_phase`` merged
-    away shortest first. Returns ``(i_insp, i_exp, i_end)``."""
+def _triggers(q, h):
+    """Schmitt-trigger switches: sample and new phase (+1 inspiration, -1
+    expiration) where the flow passes ``+h`` or ``-h`` after the other one."""
     n = q.size
-    empty = np.zeros(0, dtype=np.int64)
-    n_fin = 0
-    for k in range(n):
-        if math.isfinite(q[k]):
-            n_fin += 1
-    if n_fin == 0:
-        return empty, empty, empty
-    h = fraction * _percentile_range(q, n_fin, 1.0, 99.0)
     trig = np.empty(n, dtype=np.int64)
     kind = np.empty(n, dtype=np.int8)
     nt = 0
     level = 0
-    n_set = 0
     for k in range(n):
         s = 1 if q[k] > h else (-1 if q[k] < -h else 0)
         if s == 0:
             continue
-        n_set += 1
         if level != 0 and s != level:
             trig[nt] = k
             kind[nt] = s
             nt += 1
         level = s
-    if n_set < 2 or nt == 0:
-        return empty, empty, empty
-    start = np.empty(nt, dtype=np.int64)
-    for i in range(nt):
+    return trig[:nt], kind[:nt].copy()
+
+
+@njit(cache=True)
+def _run_starts(q, trig, kind):
+    """Each switch moved back to the start of its run of same-signed flow."""
+    start = np.empty(trig.size, dtype=np.int64)
+    for i in range(trig.size):
         j = trig[i] - 1
         if kind[i] == 1:
             while j >= 0 and not (q[j] <= 0.0):
@@ -867,38 +856,53 @@ def detect_breaths(t, q, fraction, min_phase):
             while j >= 0 and not (q[j] >= 0.0):
                 j -= 1
         start[i] = j + 1
-    # remove phases shorter than min_phase, shortest first
-    m = nt
-    if min_phase > 0.0 and m > 1:
-        while m >= 2:
-            best = np.inf
-            kb = -1
-            for i in range(m - 1):
-                dur = t[start[i + 1]] - t[start[i]]
-                if dur < best:
-                    best = dur
-                    kb = i
-            if best >= min_phase:
-                break
-            for i in range(kb, m - 2):
-                start[i] = start[i + 2]
-                kind[i] = kind[i + 2]
-            m -= 2
-    nb = 0
-    for i in range(m - 2):
-        if kind[i] == 1:
-            nb += 1
-    i0 = np.empty(nb, dtype=np.int64)
-    i1 = np.empty(nb, dtype=np.int64)
-    i2 = np.empty(nb, dtype=np.int64)
-    b = 0
-    for i in range(m - 2):
-        if kind[i] == 1:
-            i0[b] = start[i]
-            i1[b] = start[i + 1]
-            i2[b] = start[i + 2]
-            b += 1
-    return i0, i1, i2
+    return start
+
+
+@njit(cache=True)
+def _merge_short(t, start, kind, min_phase):
+    """Remove phases shorter than ``min_phase``, shortest first (with the switch
+    back); returns the number of switches kept at the front of the arrays."""
+    m = start.size
+    while m >= 2:
+        best = np.inf
+        kb = -1
+        for i in range(m - 1):
+            dur = t[start[i + 1]] - t[start[i]]
+            if dur < best:
+                best = dur
+                kb = i
+        if best >= min_phase:
+            break
+        for i in range(kb, m - 2):
+            start[i] = start[i + 2]
+            kind[i] = kind[i + 2]
+        m -= 2
+    return m
+
+
+@njit(cache=True)
+def detect_breaths(t, q, fraction, min_phase):
+    """Breath boundaries of :func:`istlung.analysis.breaths.detect_breaths`
+    (default hysteresis ``fraction`` of the 1-99 % flow range) in one compiled
+    pass: the same Schmitt trigger, the switches moved back to the start of
+    their run of same-signed flow, phases shorter than ``min_phase`` merged
+    away shortest first. Returns ``(i_insp, i_exp, i_end)``."""
+    empty = np.zeros(0, dtype=np.int64)
+    n_fin = 0
+    for k in range(q.size):
+        if math.isfinite(q[k]):
+            n_fin += 1
+    if n_fin == 0:
+        return empty, empty, empty
+    h = fraction * _percentile_range(q, n_fin, 1.0, 99.0)
+    trig, kind = _triggers(q, h)
+    if trig.size == 0:
+        return empty, empty, empty
+    start = _run_starts(q, trig, kind)
+    m = _merge_short(t, start, kind, min_phase) if min_phase > 0.0 else start.size
+    sel = np.flatnonzero(kind[:max(m - 2, 0)] == 1)
+    return start[sel], start[sel + 1], start[sel + 2]
 
 
 @njit(cache=True)

@@ -785,6 +785,36 @@ def _number_or_auto(name: str, value, hi: float) -> float | None:
     return v
 
 
+def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: list,
+                  info: dict):
+    """Checks 3-5 and 6 of the module notes: inspiration sign, flow scale,
+    volume column, volume balance. Returns the flow [L/s], the volume [L],
+    the inspiration sign and the breaths of the returned flow (None when
+    they must be detected again)."""
+    breaths = _phases(t, q)
+    sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period, breaths)
+    info["sign_ratio"] = ratio
+    given = (_read_meta(recording).get("inspiration_sign") or {}).get("source") == "option"
+    if sign < 0 and given:
+        raise IstlungError(f"the negative-flow phases carry the inspired sine ({ratio:.2f} "
+                           "times the amplitude of the positive phases), so inspiration "
+                           "is negative in this flow although the inspiration sign was "
+                           "given: give the other sign (--inspiration-sign)")
+    if sign < 0:
+        q, vol = -q, -vol
+        warns.append(f"the expiratory (negative-flow) phases carry the inspired sine "
+                     f"({ratio:.2f} times the amplitude of the positive phases): the "
+                     "flow is inspiration-negative and was inverted")
+        breaths = _phases(t, q)
+    cv = _integrate(t, q)
+    info["vt_l"] = check_flow_scale(t, q, breaths, cv)
+    vol = _consistent_volume(t, vol, cv, notes)
+    q, vol = balance_flow(t, q, vol, notes, warns, info, breaths)
+    if info.get("balance_correction", "none") != "none":
+        breaths = None   # the corrected flow crosses zero elsewhere: detect again
+    return q, vol, sign, breaths
+
+
 def condition(recording: Recording, period: float, *, delay="auto", response_time="auto",
               flow_correction: str = "auto") -> Conditioned:
     """Check and correct a recording for the IST analysis (see the module notes).
@@ -832,32 +862,10 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     check_time_axis(t, dt0)
     f, fscale = check_concentration(recording, f, warns)
     info["concentration_scale"] = fscale
-    sign = 1
+    sign, breaths = 1, None
     if flow_correction == "auto":
-        breaths = _phases(t, q)
-        sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period, breaths)
-        info["sign_ratio"] = ratio
-        given = (_read_meta(recording).get("inspiration_sign") or {}).get("source") == "option"
-        if sign < 0 and given:
-            raise IstlungError(f"the negative-flow phases carry the inspired sine ({ratio:.2f} "
-                               "times the amplitude of the positive phases), so inspiration "
-                               "is negative in this flow although the inspiration sign was "
-                               "given: give the other sign (--inspiration-sign)")
-        if sign < 0:
-            q, vol = -q, -vol
-            warns.append(f"the expiratory (negative-flow) phases carry the inspired sine "
-                         f"({ratio:.2f} times the amplitude of the positive phases): the "
-                         "flow is inspiration-negative and was inverted")
-        if sign < 0:
-            breaths = _phases(t, q)
-        cv = _integrate(t, q)
-        info["vt_l"] = check_flow_scale(t, q, breaths, cv)
-        vol = _consistent_volume(t, vol, cv, notes)
-        q, vol = balance_flow(t, q, vol, notes, warns, info, breaths)
-        if info.get("balance_correction", "none") != "none":
-            breaths = None   # the corrected flow crosses zero elsewhere: detect again
-    else:
-        breaths = None
+        q, vol, sign, breaths = _correct_flow(recording, t, q, f, vol, period, notes, warns,
+                                              info)
     info["inspiration_sign"] = sign
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
     try:
