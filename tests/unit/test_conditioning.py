@@ -10,17 +10,26 @@ from scipy.signal import lfilter
 
 import istlung
 from istlung.analysis.api import ImplausibleResult, analysis_window, judge
+from istlung.analysis.breaths import detect_breaths
 from istlung.analysis.conditioning import (
+    _consistent_steps,
+    _fit_steps,
+    _phases,
     _step_response,
+    _step_sums,
+    _step_windows,
+    _StepSums,
     balance_flow,
     check_concentration,
     check_flow_scale,
     check_sign,
     check_time_axis,
     condition,
+    deconvolution_lag,
     deconvolve,
     estimate_analyser,
 )
+from istlung.model.artefacts import analyser
 from istlung.analysis.result import ISTResult
 from istlung.errors import IstlungError
 
@@ -98,6 +107,166 @@ def test_step_response_limits():
     # a spread step approaches the unspread one as the spread shrinks
     np.testing.assert_allclose(_step_response(x, 0.2, 1e-6)[0],
                                _step_response(x, 0.2, 0.0)[0], atol=1e-5)
+
+
+def _direct_rss(sums: _StepSums, d: float, tau: float) -> float:
+    """The step fit's residual evaluated sample by sample (the definition)."""
+    r, m, rc, yp, width, n, srr, syy = sums.arrays
+    u = _step_response(r - d, tau, width) * m
+    su, sru, suy = u.sum(1), (rc * u).sum(1), (u * yp).sum(1)
+    suu = (u * u).sum(1) - su * su / n - sru * sru / srr
+    good = suu > 1e-12
+    return float(np.where(good, syy - suy ** 2 / np.where(good, suu, 1.0), syy).sum())
+
+
+def test_compiled_step_fit_is_the_direct_residual():
+    rng = np.random.default_rng(1)
+    r = np.sort(rng.uniform(-0.3, 1.5, (7, 50)), axis=1)
+    r[0] = np.linspace(-0.3, 1.5, 50)      # one evenly sampled row
+    m = (rng.random(r.shape) > 0.1).astype(float)
+    y = rng.standard_normal(r.shape) * m
+    width = np.where(rng.random(7) > 0.5, 0.02, 0.0)
+    n = m.sum(1)
+    rc = np.where(m > 0, r - ((m * r).sum(1) / n)[:, None], 0.0)
+    srr = (rc * rc).sum(1)
+    yc = np.where(m > 0, y - ((m * y).sum(1) / n)[:, None], 0.0)
+    yp = yc - ((rc * yc).sum(1) / srr)[:, None] * rc
+    sums = _StepSums(r, m, rc, yp, width, n, srr, (yp * yp).sum(1))
+    ds, taus = np.linspace(0.0, 0.8, 17), np.array([0.0, 0.005, 0.05, 0.2, 1.0])
+    ref = np.array([[_direct_rss(sums, d, tau) for tau in taus] for d in ds])
+    # suffix sums reorder the additions: agreement to rounding
+    np.testing.assert_allclose(sums.table(ds, taus), ref, rtol=1e-10)
+    np.testing.assert_allclose(sums.rows(ds, 0.05).sum(axis=0), ref[:, 2], rtol=1e-10)
+    one = sums.kern.rss_one(*sums.args, 0.3, 0.2)
+    assert one == pytest.approx(_direct_rss(sums, 0.3, 0.2), rel=1e-10)
+
+
+def test_compiled_breath_detection_is_detect_breaths(rec):
+    rng = np.random.default_rng(3)
+    flows = [(rec.time_s, rec.flow_l_s), (rec.time_s, -rec.flow_l_s)]
+    for k in range(60):
+        n = int(rng.integers(50, 4000))
+        t = np.cumsum(rng.uniform(0.005, 0.02, n))
+        q = (rng.uniform(0.1, 1.0) * np.sin(2 * np.pi * t / rng.uniform(0.3, 5.0))
+             + rng.normal(0.0, rng.uniform(0.0, 0.3), n))
+        if k % 3 == 0:
+            q[rng.random(n) < 0.1] = 0.0      # ties at zero and with the percentiles
+        if k % 5 == 0:
+            q = np.round(q, 1)
+        flows.append((t, q))
+    for t, q in flows:
+        ref, got = detect_breaths(t, q), _phases(t, q)
+        for c in ("i_insp", "i_exp", "i_end"):
+            np.testing.assert_array_equal(got[c].to_numpy(), ref[c].to_numpy())
+
+
+def _square_breaths(fs: float, switch_frac: float, n_breaths: int = 12):
+    """Square flow (0.35 L/s in for 2 s, -0.2 L/s out for 3.5 s, breath 5.5 s)
+    whose switches fall ``switch_frac`` into a sample interval; the exact
+    volume and the switch times [s]."""
+    dt = 1.0 / fs
+    t = np.arange(int(n_breaths * 5.5 * fs)) * dt
+    starts = (np.arange(1, n_breaths) * 5.5 // dt + switch_frac) * dt
+    ph = np.searchsorted(starts, t, side="right") - 1
+    since = t - starts[np.maximum(ph, 0)]
+    q = np.where((ph >= 0) & (since < 2.0), 0.35, -0.2)
+    fine = np.arange(int(t[-1] / 1e-4) + 1) * 1e-4
+    phf = np.searchsorted(starts, fine, side="right") - 1
+    qf = np.where((phf >= 0) & (fine - starts[np.maximum(phf, 0)] < 2.0), 0.35, -0.2)
+    vol = np.interp(t, fine, np.concatenate(([0.0], np.cumsum(qf[1:]) * 1e-4)))
+    return t, q, vol, starts
+
+
+def test_a_square_flow_switch_is_located_from_the_volume():
+    t, q, vol, starts = _square_breaths(10.0, 0.37)
+    br = detect_breaths(t, q)
+    t0, spread, _ = _step_windows(t, q, br, 1.0, vol=vol)
+    truth = starts[np.searchsorted(starts, t0 - 0.05)]
+    # the volume integrates the flow between the samples (to the 0.1 ms grid)
+    np.testing.assert_allclose(t0, truth, atol=2e-4)
+    assert np.all(spread == 0.0)
+    # a volume integrated from the samples says nothing: the middle, spread over dt
+    t0, spread, _ = _step_windows(t, q, br, 1.0, vol=_integral(t, q))
+    np.testing.assert_allclose(t0 - truth, 0.5 * 0.1 - 0.37 * 0.1, atol=1e-9)
+    np.testing.assert_allclose(spread, 0.1)
+
+
+def _halfsine_flow(fs: float, noise: float, seed: int = 0, n_breaths: int = 150):
+    """Half-sine inspirations (1.8 s, peak 0.6 L/s) after expirations that
+    reach zero flow linearly (3.2 s); flow noise ``noise`` [L/s]; the breath
+    starts [s]."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(n_breaths * 5.0 * fs)) / fs
+    starts = 0.7 + np.arange(n_breaths) * 5.0 + rng.uniform(0, 1, n_breaths) / fs
+    k = np.searchsorted(starts, t, side="right") - 1
+    s = t - starts[np.maximum(k, 0)]
+    ins = (k >= 0) & (s < 1.8)
+    q = np.where(ins, 0.6 * np.sin(np.pi * s / 1.8),
+                 -0.4 * (1.0 - np.exp(-1.2 * (5.0 - s))) / (1.0 - np.exp(-1.2 * 3.2)))
+    return t, q + noise * rng.standard_normal(t.size), starts
+
+
+@pytest.mark.parametrize(("fs", "noise", "bias_ms"), [(100.0, 0.0, 1.5), (25.0, 0.01, 3.0)])
+def test_a_smooth_rise_start_is_unbiased_under_flow_noise(fs, noise, bias_ms):
+    t, q, starts = _halfsine_flow(fs, noise)
+    br = _phases(t, q)
+    t0, spread, _ = _step_windows(t, q, br, 1.0, n_max=1000)
+    later = t0 > 3.0                       # the first breath follows no expiration
+    t0, spread = t0[later], spread[later]
+    err = t0 - starts[np.argmin(np.abs(starts[None, :] - t0[:, None]), axis=1)]
+    assert np.all(spread == 0.0)
+    # the old straight line through the 10-40 % band was 3 ms early without noise
+    # and 7 ms early at 25 Hz with 0.01 L/s noise; the mean of 150 breaths has a
+    # standard error of about 1.5 ms in the noisy case, so the bound is 2 SE
+    assert abs(1e3 * np.median(err)) < bias_ms
+
+
+def test_breaths_whose_flow_timing_is_off_are_refitted_without():
+    proto = istlung.Protocol(period=180.0, duration=300.0, delay=0.3, response_time=0.1)
+    r = istlung.simulate("normal", proto, truth=False)
+    t, q, f = r.time_s, r.flow_l_s, r.fn2o
+    br = detect_breaths(t, q)
+    t0, width, ti = _step_windows(t, q, br, 1.6, vol=r.volume_l)
+    off = np.zeros(t0.size)
+    off[::12] = -0.08                       # every 12th step timed 80 ms early
+    bad = np.flatnonzero(off)
+
+    def fit(sums):
+        return _fit_steps(sums, 0.01, 1.6, None, None, 1.0)[0]
+
+    sums = _step_sums(t, f, t0 + off, width, ti - off, 0.3, 0.3, 0.01)
+    clean = fit(_step_sums(t, f, t0, width, ti, 0.3, 0.3, 0.01))
+    d_all = fit(sums)
+    keep = _consistent_steps(sums, d_all, 0.1, 0.01)
+    # every mistimed breath goes (a few with a small step, whose timing is not
+    # resolved, may go too)
+    assert keep is not None and not set(keep) & set(bad)
+    assert len(keep) >= t0.size - bad.size - 8
+    # the mistimed breaths pull the joint fit (by 0.8 ms here); without them it is
+    # the clean fit's to a tenth of that
+    refit = fit(sums.subset(keep))
+    assert abs(d_all - clean) > 5e-4
+    assert abs(refit - clean) < 0.1 * abs(d_all - clean)
+
+
+def test_deconvolved_concentration_is_advanced_by_its_lag():
+    fs, tau = 25.0, 0.15
+    t = np.arange(0, 60.0, 1.0 / fs)
+    x = 0.06 + 0.03 * np.sin(2 * np.pi * t / 3.0)
+    y = analyser(x, fs, 0.0, tau)          # a continuous first-order analyser
+    lag = deconvolution_lag(1.0 / fs, tau)
+    # half a sample interval for a slow analyser, less for a fast one
+    assert lag == pytest.approx(0.02, abs=1e-3)
+    assert deconvolution_lag(0.01, 0.002) < 0.002 and deconvolution_lag(0.01, 0.0) == 0.0
+    xd = deconvolve(t, y, tau)
+    late = t > 2.0
+    shifted = np.interp(t + lag, t, xd)[late & (t < t[-1] - 1.0)]
+    err_plain = np.abs(xd[late] - x[late]).max()
+    err_shifted = np.abs(shifted - x[late & (t < t[-1] - 1.0)]).max()
+    # unshifted the half-sample lag leaves 0.03 * 2 pi / 3 * 0.02 = 1.3e-3; advanced,
+    # only the interpolation's curvature error is left
+    assert err_plain > 1e-3
+    assert err_shifted < 1e-4
 
 
 def test_deconvolve_inverts_a_sampled_first_order_lag():

@@ -92,15 +92,7 @@ def _cli(name: str, folder: Path) -> acc.Outcome:
 #: failure that must fail (a known failure that passes is an error, so the list
 #: only shrinks). Every one is flagged "check" or within 5 % (no silent wrong
 #: answer: TestNoSilentWrongAnswer holds for all of them).
-KNOWN_FAILURES = {
-    ("default", "bedside"): "25 Hz with 0.01 L/s flow noise, irregular breathing and a slow "
-                            "analyser: VD 5 % low (flagged: the methods disagree)",
-    ("default", "bedside_20min"): "as bedside: VD 3.3 % low",
-    ("cli", "bedside"): "as bedside",
-    ("cli", "bedside_20min"): "as bedside",
-    ("default", "rise_0.25s"): "a two-pole analyser read as first order: VD 3.5 % low",
-    ("cli", "rise_0.25s"): "as on the default route",
-}
+KNOWN_FAILURES: dict[tuple[str, str], str] = {}
 
 
 def _check(case, outcome: acc.Outcome, strict_known: bool = True) -> None:

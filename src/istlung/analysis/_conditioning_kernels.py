@@ -213,8 +213,8 @@ def step_times(t, q, vol, has_vol, i0, i1):
     Where the flow jumps (the largest rise between two samples before the
     peak is more than half the peak flow), the switch lies in that sample
     interval: located from the volume increment when the volume holds more
-    than the trapezoid of the two samples (spread 0), else put at the middle
-    and spread over the interval. Elsewhere it is where a smoothly rising
+    than an integral of the two samples (trapezoid or rectangle rule) does
+    (spread 0), else put at the middle and spread over the interval. Elsewhere it is where a smoothly rising
     flow leaves zero (:func:`_hinge_start`, from a straight-line first
     estimate).
     """
@@ -245,8 +245,12 @@ def step_times(t, q, vol, has_vol, i0, i1):
             if has_vol:
                 dv = vol[kj] - vol[kj - 1]
                 den = qb - qa
-                trap = 0.5 * (qa + qb) * dtk
-                if math.isfinite(dv) and den > 0.0 and abs(dv - trap) > 1e-6 * den * dtk:
+                # a volume integrated from the samples themselves (trapezoid or
+                # rectangle rule) holds nothing about where the switch fell
+                tol = 1e-6 * den * dtk
+                informative = (abs(dv - 0.5 * (qa + qb) * dtk) > tol
+                               and abs(dv - qa * dtk) > tol and abs(dv - qb * dtk) > tol)
+                if math.isfinite(dv) and den > 0.0 and informative:
                     frac = (dv - qa * dtk) / (den * dtk)
                     frac = min(max(frac, 0.0), 1.0)
                     t0[j] = t[kj] - dtk * frac

@@ -310,8 +310,9 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None):
     (a spirometer integrates the flow between the samples) places the switch
     inside it: with the flow ``q[k-1]`` before and ``q[k]`` after,
     ``t_k - (dV - q[k-1] dt) / (q[k] - q[k-1])``. A volume integrated from
-    the samples (the trapezoid) holds no such information: the step is then
-    placed at the middle of the interval and spread over it
+    the samples themselves (the trapezoid or a rectangle rule) holds no such
+    information: the step is then placed at the middle of the interval and
+    spread over it
     (:func:`_step_response`). Where the flow rises smoothly the step time
     (spread 0) is where the flow leaves zero: the kink of a hinge fitted by
     least squares to the samples around it, a straight line through zero
@@ -480,7 +481,10 @@ def _consistent_steps(sums: _StepSums, d: float, tau: float,
 
     The spread allowed is :data:`STEP_OUTLIER_SD` robust standard deviations,
     and never less than half a sample interval (a step time is only
-    resolved to about that).
+    resolved to about that). A breath whose step is small (twice per forcing
+    period the inspired and the expired concentration are nearly equal) has
+    a poorly resolved step time and may be left out too; it weighs little in
+    the fit anyway.
     """
     n_rows = sums.arrays[0].shape[0]
     if n_rows < 8:
