@@ -29,9 +29,9 @@ from istlung.analysis.conditioning import (
     deconvolve,
     estimate_analyser,
 )
-from istlung.model.artefacts import analyser
 from istlung.analysis.result import ISTResult
 from istlung.errors import IstlungError
+from istlung.model.artefacts import analyser
 
 
 @pytest.fixture(scope="module")

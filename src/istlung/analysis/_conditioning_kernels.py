@@ -214,9 +214,9 @@ def step_times(t, q, vol, has_vol, i0, i1):
     peak is more than half the peak flow), the switch lies in that sample
     interval: located from the volume increment when the volume holds more
     than an integral of the two samples (trapezoid or rectangle rule) does
-    (spread 0), else put at the middle and spread over the interval. Elsewhere it is where a smoothly rising
-    flow leaves zero (:func:`_hinge_start`, from a straight-line first
-    estimate).
+    (spread 0), else put at the middle and spread over the interval.
+    Elsewhere it is where a smoothly rising flow leaves zero
+    (:func:`_hinge_start`, from a straight-line first estimate).
     """
     nb = i0.size
     t0 = np.empty(nb)
