@@ -807,6 +807,66 @@ def _order_stats(x, ranks):
 
 
 @njit(cache=True)
+def _tail_order_stats(q, n, ranks_lo, ranks_hi):
+    """Order statistics of the finite samples of ``q`` (``n`` of them) near the
+    bottom (``ranks_lo``) and the top (``ranks_hi``) of the sorted values.
+
+    Bounds from a sorted subsample select the few samples below and above
+    them in one pass; those are sorted. Exact: the samples at or below a
+    bound are the smallest ones of the whole signal (and at or above, the
+    largest); when a bound does not hold enough of them, or too many, the
+    histogram method (:func:`_order_stats`) is used instead.
+    """
+    stride = max(q.size // 20000, 1)
+    m = 0
+    sub = np.empty(q.size // stride + 1)
+    for i in range(0, q.size, stride):
+        if math.isfinite(q[i]):
+            sub[m] = q[i]
+            m += 1
+    if m < 100:
+        both = _order_stats(q, np.concatenate((ranks_lo, ranks_hi)))
+        return both[:ranks_lo.size], both[ranks_lo.size:]
+    sub = np.sort(sub[:m])
+    hi_rank_lo = ranks_lo.max()
+    lo_rank_hi = ranks_hi.min()
+    # bounds with a margin of several standard errors of the subsample quantile
+    f_lo = min((hi_rank_lo + 1) / n + 0.005, 0.5)
+    f_hi = max(lo_rank_hi / n - 0.005, 0.5)
+    lo_b = sub[min(int(f_lo * m), m - 1)]
+    hi_b = sub[max(int(f_hi * m), 0)]
+    cap = int(0.05 * n) + 16
+    low = np.empty(cap)
+    high = np.empty(cap)
+    nl = 0
+    nh = 0
+    for v in q:
+        if not math.isfinite(v):
+            continue
+        if v <= lo_b:
+            if nl < cap:
+                low[nl] = v
+            nl += 1
+        if v >= hi_b:
+            if nh < cap:
+                high[nh] = v
+            nh += 1
+    out_lo = np.empty(ranks_lo.size)
+    out_hi = np.empty(ranks_hi.size)
+    ok = nl <= cap and nh <= cap and nl > hi_rank_lo and nh >= n - lo_rank_hi
+    if not ok:
+        both = _order_stats(q, np.concatenate((ranks_lo, ranks_hi)))
+        return both[:ranks_lo.size], both[ranks_lo.size:]
+    low = np.partition(low[:nl], ranks_lo)
+    high = np.partition(high[:nh], ranks_hi - (n - nh))
+    for i in range(ranks_lo.size):
+        out_lo[i] = low[ranks_lo[i]]
+    for i in range(ranks_hi.size):
+        out_hi[i] = high[ranks_hi[i] - (n - nh)]
+    return out_lo, out_hi
+
+
+@njit(cache=True)
 def _percentile_range(q, n, p_lo, p_hi):
     """``np.percentile(q[finite], [p_lo, p_hi])`` (linear method; ``n`` finite
     samples), difference hi - lo."""
@@ -816,7 +876,12 @@ def _percentile_range(q, n, p_lo, p_hi):
     for i in range(2):
         prev[i] = min(int(math.floor(vi[i])), n - 1)
         nxt[i] = min(prev[i] + 1, n - 1)
-    vals = _order_stats(q, np.array([prev[0], nxt[0], prev[1], nxt[1]]))
+    if n >= 2000:
+        lo, hi = _tail_order_stats(q, n, np.array([prev[0], nxt[0]]),
+                                   np.array([prev[1], nxt[1]]))
+        vals = np.array([lo[0], lo[1], hi[0], hi[1]])
+    else:
+        vals = _order_stats(q, np.array([prev[0], nxt[0], prev[1], nxt[1]]))
     res = np.empty(2)
     for i in range(2):
         a, b = vals[2 * i], vals[2 * i + 1]
@@ -891,15 +956,11 @@ def detect_breaths(t, q, fraction, min_phase):
     (default hysteresis ``fraction`` of the 1-99 % flow range) in one compiled
     pass: the same Schmitt trigger, the switches moved back to the start of
     their run of same-signed flow, phases shorter than ``min_phase`` merged
-    away shortest first. Returns ``(i_insp, i_exp, i_end)``."""
+    away shortest first. ``q`` must be finite. Returns ``(i_insp, i_exp, i_end)``."""
     empty = np.zeros(0, dtype=np.int64)
-    n_fin = 0
-    for k in range(q.size):
-        if math.isfinite(q[k]):
-            n_fin += 1
-    if n_fin == 0:
+    if q.size == 0:
         return empty, empty, empty
-    h = fraction * _percentile_range(q, n_fin, 1.0, 99.0)
+    h = fraction * _percentile_range(q, q.size, 1.0, 99.0)
     trig, kind = _triggers(q, h)
     if trig.size == 0:
         return empty, empty, empty
@@ -910,9 +971,13 @@ def detect_breaths(t, q, fraction, min_phase):
 
 
 @njit(cache=True)
-def increasing(t):
-    """True when ``t`` is finite and strictly increasing."""
-    for k in range(1, t.size):
-        if not (t[k] - t[k - 1] > 0.0):
-            return False
-    return True
+def increasing_finite(t, q):
+    """Whether ``t`` is strictly increasing (and finite), and whether ``q`` is finite."""
+    inc = True
+    fin = True
+    for k in range(t.size):
+        if k > 0 and not (t[k] - t[k - 1] > 0.0):
+            inc = False
+        if not math.isfinite(q[k]):
+            fin = False
+    return inc, fin

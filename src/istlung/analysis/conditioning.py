@@ -26,9 +26,10 @@ of ordinary ways; each is checked here, in this order, and either corrected
    of time constant ``response_time``. Both are estimated jointly from the
    inspiratory steps (:func:`estimate_analyser`) unless given, then
    removed: the concentration is advanced by the delay and deconvolved
-   (:func:`deconvolve`, about ``F + tau dF/dt``). Every analysed quantity is
-   an integral or mean over a breath phase, where the noise the derivative
-   amplifies largely cancels.
+   (:func:`deconvolve`, about ``F + tau dF/dt``), the deconvolved one
+   advanced by its own lag as well (:func:`deconvolution_lag`, about half a
+   sample interval). Every analysed quantity is an integral or mean over a
+   breath phase, where the noise the derivative amplifies largely cancels.
 6. **Volume balance.** Over whole breaths the inspired and expired volumes
    of an inert, dilute tracer test are equal. An imbalance is either a flow
    offset (a constant added to the flow) or an expiratory leak (expired flow
@@ -155,10 +156,11 @@ def _phases(t: np.ndarray, q: np.ndarray):
     q = np.ascontiguousarray(q, dtype=float)
     if t.ndim != 1 or t.size < 3 or q.shape != t.shape:
         return detect_breaths(t, q)          # raises the message for the shapes
-    if not kern.all_finite(q):
-        q = np.where(np.isfinite(q), q, 0.0)
-    if not kern.increasing(t):
+    increasing, finite = kern.increasing_finite(t, q)
+    if not increasing:
         raise IstlungError("time_s must be finite and strictly increasing")
+    if not finite:
+        q = np.where(np.isfinite(q), q, 0.0)
     i0, i1, i2 = kern.detect_breaths(t, q, HYSTERESIS_FRACTION, MIN_PHASE_S)
     return pd.DataFrame({"i_insp": i0, "i_exp": i1, "i_end": i2})
 
@@ -517,16 +519,21 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     """Estimate the analyser transport delay and first-order response time.
 
     At the start of each inspiration the gas at the mouth changes from
-    expired to inspired: a step at the flow's zero crossing ``t0``. The
-    analyser shows it as ``a + c t + b (1 - exp(-(t - t0 - d) / tau))`` after
-    the delay ``d`` (``a + c t`` before it; the slope follows the forcing
-    sine). The estimate minimises the squared residual of that shape at the
-    recorded samples, with ``a``, ``b`` and ``c`` free for every breath, over
-    up to 60 inspirations spread over the recording: a coarse grid of ``d``
-    and ``tau``, then a fine one around the best pair, polished by a simplex
-    search. Evaluating the shape at the samples
-    (not interpolating between them) keeps a step that falls between two
-    samples of a 10 Hz recording from looking like a slow analyser.
+    expired to inspired: a step at the flow's zero crossing ``t0``
+    (:func:`_step_windows`: from the volume where the flow jumps, from a
+    hinge fitted to the flow where it rises smoothly). The analyser shows it
+    as ``a + c t + b (1 - exp(-(t - t0 - d) / tau))`` after the delay ``d``
+    (``a + c t`` before it; the slope follows the forcing sine). The
+    estimate minimises the squared residual of that shape at the recorded
+    samples, with ``a``, ``b`` and ``c`` free for every breath, over up to
+    60 inspirations spread over the recording: a coarse grid of ``d`` and
+    ``tau``, then a fine one around the best pair, polished by a simplex
+    search (:func:`_fit_steps`). Evaluating the shape at the samples (not
+    interpolating between them) keeps a step that falls between two samples
+    of a 10 Hz recording from looking like a slow analyser. A delay above a
+    sample interval is fitted again with the windows starting before the
+    step as the analyser shows it, and breaths whose own best delay is an
+    outlier are left out of a last fit (:func:`_consistent_steps`).
 
     Parameters
     ----------
