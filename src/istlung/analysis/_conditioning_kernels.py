@@ -759,139 +759,6 @@ def advance(t, f, by, keep):
 
 
 @njit(cache=True)
-def _order_stats(x, ranks):
-    """The values of the finite samples of ``x`` at the sorted positions ``ranks``
-    (0-based, ascending order of the values): a histogram pass finds the
-    bins that hold them, a second pass collects those bins' samples, which
-    are sorted."""
-    lo = np.inf
-    hi = -np.inf
-    for v in x:
-        if math.isfinite(v):
-            lo = min(lo, v)
-            hi = max(hi, v)
-    out = np.empty(ranks.size)
-    if not lo <= hi:
-        out[:] = np.nan
-        return out
-    if hi == lo:
-        out[:] = lo
-        return out
-    nbins = 4096
-    scale = nbins / (hi - lo)
-    below = np.zeros(nbins + 1, dtype=np.int64)
-    for v in x:
-        if math.isfinite(v):
-            below[min(int((v - lo) * scale), nbins - 1) + 1] += 1
-    for b in range(nbins):
-        below[b + 1] += below[b]          # below[b]: samples in the bins under b
-    want = np.empty(ranks.size, dtype=np.int64)
-    for i in range(ranks.size):
-        want[i] = np.searchsorted(below, ranks[i], side="right") - 1
-    size = np.zeros(ranks.size, dtype=np.int64)
-    cap = 0
-    for i in range(ranks.size):
-        cap = max(cap, below[want[i] + 1] - below[want[i]])
-    vals = np.empty((ranks.size, cap))
-    for v in x:
-        if math.isfinite(v):
-            b = min(int((v - lo) * scale), nbins - 1)
-            for i in range(ranks.size):
-                if b == want[i]:
-                    vals[i, size[i]] = v
-                    size[i] += 1
-    for i in range(ranks.size):
-        row = np.sort(vals[i, :size[i]])
-        out[i] = row[ranks[i] - below[want[i]]]
-    return out
-
-
-@njit(cache=True)
-def _tail_order_stats(q, n, ranks_lo, ranks_hi):
-    """Order statistics of the finite samples of ``q`` (``n`` of them) near the
-    bottom (``ranks_lo``) and the top (``ranks_hi``) of the sorted values.
-
-    Bounds from a sorted subsample select the few samples below and above
-    them in one pass; those are sorted. Exact: the samples at or below a
-    bound are the smallest ones of the whole signal (and at or above, the
-    largest); when a bound does not hold enough of them, or too many, the
-    histogram method (:func:`_order_stats`) is used instead.
-    """
-    stride = max(q.size // 20000, 1)
-    m = 0
-    sub = np.empty(q.size // stride + 1)
-    for i in range(0, q.size, stride):
-        if math.isfinite(q[i]):
-            sub[m] = q[i]
-            m += 1
-    if m < 100:
-        both = _order_stats(q, np.concatenate((ranks_lo, ranks_hi)))
-        return both[:ranks_lo.size], both[ranks_lo.size:]
-    sub = np.sort(sub[:m])
-    hi_rank_lo = ranks_lo.max()
-    lo_rank_hi = ranks_hi.min()
-    # bounds with a margin of several standard errors of the subsample quantile
-    f_lo = min((hi_rank_lo + 1) / n + 0.005, 0.5)
-    f_hi = max(lo_rank_hi / n - 0.005, 0.5)
-    lo_b = sub[min(int(f_lo * m), m - 1)]
-    hi_b = sub[max(int(f_hi * m), 0)]
-    cap = int(0.05 * n) + 16
-    low = np.empty(cap)
-    high = np.empty(cap)
-    nl = 0
-    nh = 0
-    for v in q:
-        if not math.isfinite(v):
-            continue
-        if v <= lo_b:
-            if nl < cap:
-                low[nl] = v
-            nl += 1
-        if v >= hi_b:
-            if nh < cap:
-                high[nh] = v
-            nh += 1
-    out_lo = np.empty(ranks_lo.size)
-    out_hi = np.empty(ranks_hi.size)
-    ok = nl <= cap and nh <= cap and nl > hi_rank_lo and nh >= n - lo_rank_hi
-    if not ok:
-        both = _order_stats(q, np.concatenate((ranks_lo, ranks_hi)))
-        return both[:ranks_lo.size], both[ranks_lo.size:]
-    low = np.partition(low[:nl], ranks_lo)
-    high = np.partition(high[:nh], ranks_hi - (n - nh))
-    for i in range(ranks_lo.size):
-        out_lo[i] = low[ranks_lo[i]]
-    for i in range(ranks_hi.size):
-        out_hi[i] = high[ranks_hi[i] - (n - nh)]
-    return out_lo, out_hi
-
-
-@njit(cache=True)
-def _percentile_range(q, n, p_lo, p_hi):
-    """``np.percentile(q[finite], [p_lo, p_hi])`` (linear method; ``n`` finite
-    samples), difference hi - lo."""
-    vi = np.array([(n - 1) * (p_lo / 100.0), (n - 1) * (p_hi / 100.0)])
-    prev = np.empty(2, dtype=np.int64)
-    nxt = np.empty(2, dtype=np.int64)
-    for i in range(2):
-        prev[i] = min(int(math.floor(vi[i])), n - 1)
-        nxt[i] = min(prev[i] + 1, n - 1)
-    if n >= 2000:
-        lo, hi = _tail_order_stats(q, n, np.array([prev[0], nxt[0]]),
-                                   np.array([prev[1], nxt[1]]))
-        vals = np.array([lo[0], lo[1], hi[0], hi[1]])
-    else:
-        vals = _order_stats(q, np.array([prev[0], nxt[0], prev[1], nxt[1]]))
-    res = np.empty(2)
-    for i in range(2):
-        a, b = vals[2 * i], vals[2 * i + 1]
-        g = vi[i] - prev[i]
-        d = b - a
-        res[i] = b - d * (1.0 - g) if g >= 0.5 else a + d * g
-    return res[1] - res[0]
-
-
-@njit(cache=True)
 def _triggers(q, h):
     """Schmitt-trigger switches: sample and new phase (+1 inspiration, -1
     expiration) where the flow passes ``+h`` or ``-h`` after the other one."""
@@ -951,16 +818,13 @@ def _merge_short(t, start, kind, min_phase):
 
 
 @njit(cache=True)
-def detect_breaths(t, q, fraction, min_phase):
+def detect_breaths(t, q, h, min_phase):
     """Breath boundaries of :func:`istlung.analysis.breaths.detect_breaths`
-    (default hysteresis ``fraction`` of the 1-99 % flow range) in one compiled
-    pass: the same Schmitt trigger, the switches moved back to the start of
-    their run of same-signed flow, phases shorter than ``min_phase`` merged
-    away shortest first. ``q`` must be finite. Returns ``(i_insp, i_exp, i_end)``."""
+    with the hysteresis ``h`` [L/s], in one compiled pass: the same Schmitt
+    trigger, the switches moved back to the start of their run of
+    same-signed flow, phases shorter than ``min_phase`` merged away shortest
+    first. ``q`` must be finite. Returns ``(i_insp, i_exp, i_end)``."""
     empty = np.zeros(0, dtype=np.int64)
-    if q.size == 0:
-        return empty, empty, empty
-    h = fraction * _percentile_range(q, q.size, 1.0, 99.0)
     trig, kind = _triggers(q, h)
     if trig.size == 0:
         return empty, empty, empty

@@ -161,7 +161,9 @@ def _phases(t: np.ndarray, q: np.ndarray):
         raise IstlungError("time_s must be finite and strictly increasing")
     if not finite:
         q = np.where(np.isfinite(q), q, 0.0)
-    i0, i1, i2 = kern.detect_breaths(t, q, HYSTERESIS_FRACTION, MIN_PHASE_S)
+    lo, hi = np.percentile(q, [1.0, 99.0])
+    h = HYSTERESIS_FRACTION * float(hi - lo)
+    i0, i1, i2 = kern.detect_breaths(t, q, h, MIN_PHASE_S)
     return pd.DataFrame({"i_insp": i0, "i_exp": i1, "i_end": i2})
 
 
