@@ -8,8 +8,9 @@ estimated, deconvolution) on
 * an 8-hour 100 Hz recording (mild noise and tidal-volume variability, as in
   ``bench_trend.py``),
 
-each timed as the median of interleaved runs beside one default
-``istlung.simulate`` (540 s), so that the ratio holds under a shared load.
+each timed (wall and process CPU time) as the median of interleaved runs
+beside one default ``istlung.simulate`` (540 s), so that the ratio holds
+under a shared load.
 Also ``analyse(rec, method="tidal")`` with the default conditioning and with
 ``delay=0, response_time=0, flow_correction="none"`` (540 s).
 Targets: 540 s <= 10 ms, 8 h <= 0.1 s.
@@ -29,15 +30,19 @@ from istlung.analysis.conditioning import condition
 PERIOD = 180.0
 
 
-def median_times(fns, runs: int) -> list[float]:
-    """Median wall time [s] of each function; runs interleaved so that load hits all alike."""
-    times: list[list[float]] = [[] for _ in fns]
+def median_times(fns, runs: int) -> tuple[list[float], list[float]]:
+    """Median wall and process (CPU) times [s] of each function; runs interleaved
+    so that load hits all alike (the CPU time is the steadier one on a shared
+    machine)."""
+    wall: list[list[float]] = [[] for _ in fns]
+    cpu: list[list[float]] = [[] for _ in fns]
     for _ in range(runs):
         for k, fn in enumerate(fns):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn()
-            times[k].append(time.perf_counter() - t0)
-    return [statistics.median(t) for t in times]
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    return ([statistics.median(t) for t in wall], [statistics.median(t) for t in cpu])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -72,15 +77,16 @@ def main(argv: list[str] | None = None) -> None:
     fns = (sim, cond_short, cond_long, tidal_default, tidal_bare)
     for fn in fns:          # warm: compile or load the cached kernels
         fn()
-    t_sim, t_short, t_long, t_td, t_tb = median_times(fns, args.runs)
+    wall, cpu = median_times(fns, args.runs)
     info = condition(short, PERIOD).info
-    print(f"simulate 540 s (reference)        {1e3 * t_sim:8.1f} ms")
-    print(f"condition 540 s, 100 Hz           {1e3 * t_short:8.1f} ms   "
-          f"({t_short / t_sim:.2f} x simulate; target 10 ms)")
-    print(f"condition {args.hours:g} h, 100 Hz             {1e3 * t_long:8.1f} ms   "
-          f"({t_long / t_sim:.2f} x simulate; target 100 ms; {len(long):,} samples)")
-    print(f"analyse tidal, default            {1e3 * t_td:8.1f} ms")
-    print(f"analyse tidal, no conditioning    {1e3 * t_tb:8.1f} ms")
+    names = ("simulate 540 s (reference)", "condition 540 s, 100 Hz",
+             f"condition {args.hours:g} h, 100 Hz", "analyse tidal, default",
+             "analyse tidal, no conditioning")
+    targets = ("", "target 10 ms", "target 100 ms", "", "")
+    print(f"{'':34s} {'wall':>9s} {'cpu':>9s}   cpu / simulate")
+    for name, w, c, tg in zip(names, wall, cpu, targets, strict=True):
+        print(f"{name:34s} {1e3 * w:6.1f} ms {1e3 * c:6.1f} ms   {c / cpu[0]:6.2f}   {tg}")
+    print(f"{len(long):,} samples in the long recording")
     print(f"estimates (540 s): delay {info['delay_s']:.4f} s, "
           f"response time {info['response_time_s']:.4f} s")
 
