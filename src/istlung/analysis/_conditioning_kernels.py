@@ -208,7 +208,8 @@ def _hinge_start(t, q, a, top, peak, sm, t_first):
 
 @njit(cache=True)
 def step_times(t, q, vol, has_vol, i0, i1):
-    """Step time [s] and spread [s] of each inspiration ``[i0, i1)``.
+    """Step time [s], spread [s] and whether the volume located it, for each
+    inspiration ``[i0, i1)``.
 
     Where the flow jumps (the largest rise between two samples before the
     peak is more than half the peak flow), the switch lies in that sample
@@ -221,6 +222,7 @@ def step_times(t, q, vol, has_vol, i0, i1):
     nb = i0.size
     t0 = np.empty(nb)
     spread = np.zeros(nb)
+    located_at = np.zeros(nb, dtype=np.bool_)
     for j in range(nb):
         a, b = i0[j], i1[j]
         mid = 0.5 * (t[a - 1] + t[a])
@@ -252,9 +254,9 @@ def step_times(t, q, vol, has_vol, i0, i1):
                                and abs(dv - qa * dtk) > tol and abs(dv - qb * dtk) > tol)
                 if math.isfinite(dv) and den > 0.0 and informative:
                     frac = (dv - qa * dtk) / (den * dtk)
-                    frac = min(max(frac, 0.0), 1.0)
-                    t0[j] = t[kj] - dtk * frac
+                    t0[j] = t[kj] - dtk * min(max(frac, 0.0), 1.0)
                     located = True
+            located_at[j] = located
             if not located:
                 t0[j] = 0.5 * (t[kj - 1] + t[kj])
                 spread[j] = dtk
@@ -271,7 +273,7 @@ def step_times(t, q, vol, has_vol, i0, i1):
         for k in range(sm.size):
             speak = max(speak, sm[k])
         t0[j] = _hinge_start(t, q, a, top, speak, sm, first)
-    return t0, spread
+    return t0, spread, located_at
 
 
 # ----------------------------------------------------------------------------- step fit

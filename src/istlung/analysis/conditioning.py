@@ -79,6 +79,11 @@ MAX_RESPONSE_S = 1.0
 #: A response time below this is not corrected [s].
 MIN_RESPONSE_S = 0.005
 
+#: A step the volume located inside its sample interval is taken as sharp
+#: only when its fit leaves at most this share of the residual of the same
+#: step spread over the interval.
+SHARP_STEP_GAIN = 0.97
+
 #: Shortest breath phase [s] (the default of
 #: :func:`~istlung.analysis.breaths.detect_breaths`).
 MIN_PHASE_S = 0.2
@@ -339,7 +344,8 @@ def check_flow_scale(t, q, breaths=None, cv=None) -> float:
 # --------------------------------------------------------------------------- analyser
 
 
-def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None):
+def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None,
+                  with_located: bool = False):
     """Step times, spreads and inspiratory durations of up to ``n_max`` usable
     inspirations spread over the recording [s].
 
@@ -372,9 +378,11 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None):
     i0, i1, t1 = i0[keep], i1[keep], t1[keep]
     has_vol = vol is not None and vol.shape == t.shape
     v = np.ascontiguousarray(vol if has_vol else t, dtype=float)
-    t0, spread = kern.step_times(np.ascontiguousarray(t, dtype=float),
-                                 np.ascontiguousarray(qz, dtype=float), v, has_vol,
-                                 i0.astype(np.int64), i1.astype(np.int64))
+    t0, spread, located = kern.step_times(np.ascontiguousarray(t, dtype=float),
+                                          np.ascontiguousarray(qz, dtype=float), v, has_vol,
+                                          i0.astype(np.int64), i1.astype(np.int64))
+    if with_located:
+        return t0, spread, t1 - t0, located
     return t0, spread, t1 - t0
 
 
@@ -547,6 +555,31 @@ def _consistent_steps(sums: _StepSums, d: float, tau: float,
     return np.flatnonzero(keep)
 
 
+def _fit_analyser(t, f, t0, width, ti_n, pre: float, dt: float, d_max: float, delay,
+                  response_time, max_response: float):
+    """The step fit of :func:`estimate_analyser` for given step times: the
+    fit, the fit again with the windows after a delayed step, and the fit
+    without outlier breaths. Returns ``(d, tau, rss, sums)``."""
+    sums = _step_sums(t, f, t0, width, ti_n, pre, 0.0, dt)
+    d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time, max_response)
+    if d_best > dt:
+        # the expired gas before a delayed step is a curve (the end of the
+        # alveolar plateau), not the straight line of the fit: look only
+        # ``pre`` before the step the analyser shows, and fit again
+        sums = _step_sums(t, f, t0, width, ti_n, pre, d_best, dt)
+        d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time,
+                                          max_response)
+    # a breath whose flow-timed step is off (noise that moved the flow's
+    # zero crossing, a misread breath) pulls the joint fit: refit without the
+    # breaths whose own best delay is an outlier
+    keep = _consistent_steps(sums, d_best, tau_best, dt)
+    if keep is not None:
+        sums = sums.subset(keep)
+        d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time,
+                                          max_response)
+    return d_best, tau_best, fx, sums
+
+
 def estimate_analyser(recording: Recording, *, delay: float | None = None,
                       response_time: float | None = None,
                       max_delay: float = MAX_DELAY_S,
@@ -610,28 +643,27 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     d_max = min(max_delay, 0.8 * t_insp) if delay is None else float(delay)
     vol = np.asarray(recording.volume_l, dtype=float)
     vol = vol if vol.shape == t.shape else None
-    t0, width, ti_n = _step_windows(t, q, breaths, d_max, vol=vol)
+    t0, width, ti_n, located = _step_windows(t, q, breaths, d_max, vol=vol,
+                                             with_located=True)
     if t0.size < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
     pre = min(0.3, 0.4 * t_insp)
-    sums = _step_sums(t, f, t0, width, ti_n, pre, 0.0, dt)
-    d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time, max_response)
-    if d_best > dt:
-        # the expired gas before a delayed step is a curve (the end of the
-        # alveolar plateau), not the straight line of the fit: look only
-        # ``pre`` before the step the analyser shows, and fit again
-        sums = _step_sums(t, f, t0, width, ti_n, pre, d_best, dt)
-        d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time,
-                                          max_response)
-    # a breath whose flow-timed step is off (noise that moved the flow's
-    # zero crossing, a misread breath) pulls the joint fit: refit without the
-    # breaths whose own best delay is an outlier
-    keep = _consistent_steps(sums, d_best, tau_best, dt)
-    if keep is not None:
-        sums = sums.subset(keep)
-        d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time,
-                                          max_response)
+    args = (dt, d_max, delay, response_time, max_response)
+    d_best, tau_best, fx, sums = _fit_analyser(t, f, t0, width, ti_n, pre, *args)
+    if located.any():
+        # a switch the volume located is a sharp step for an analyser that
+        # responds continuously; a concentration that passes from one sample
+        # to the next by interpolation (a delay or a response applied to the
+        # samples, as a simulation at the export rate does) shows it spread
+        # over the sample interval. The two fit alike but for the step's
+        # timing; the sharp step is kept only when it fits clearly better
+        k = np.clip(np.searchsorted(t, t0), 1, t.size - 1)   # the interval's end
+        mid = np.where(located, 0.5 * (t[k - 1] + t[k]), t0)
+        spread = np.where(located, t[k] - t[k - 1], width)
+        alt = _fit_analyser(t, f, mid, spread, ti_n + (t0 - mid), pre, *args)
+        if fx / max(sums.total, 1e-300) > SHARP_STEP_GAIN * alt[2] / max(alt[3].total, 1e-300):
+            d_best, tau_best, fx, sums = alt
     rel = fx / max(sums.total, 1e-300)
     # below about half a sample interval a response is not resolved
     if tau_best < 0.5 * dt and response_time is None:
