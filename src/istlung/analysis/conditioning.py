@@ -603,7 +603,10 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     of a 10 Hz recording from looking like a slow analyser. A delay above a
     sample interval is fitted again with the windows starting before the
     step as the analyser shows it, and breaths whose own best delay is an
-    outlier are left out of a last fit (:func:`_consistent_steps`).
+    outlier are left out of a last fit (:func:`_consistent_steps`). Steps
+    that the volume located inside their sample interval are fitted sharp
+    and, again, spread over the interval; the sharp fit is kept only when
+    its residual is at most :data:`SHARP_STEP_GAIN` of the spread one's.
 
     Parameters
     ----------
