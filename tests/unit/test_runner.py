@@ -109,3 +109,95 @@ def test_the_study_task_records_invalid_subjects_and_analysis_failures():
     assert "vt" in res.values[1].message
     assert isinstance(res.values[2], Failure) and res.values[2].kind == "analysis"
     assert res.failure_counts() == {"invalid": 1, "analysis": 1}
+
+
+# --- a warm pool shared by several runs --------------------------------------------------------
+
+_WARM = {"value": None}
+
+
+def warm_mark() -> None:
+    """Warm-up of the tests: leaves a mark in this process (inherited by forked workers)."""
+    _WARM["value"] = "warm"
+
+
+def pid_and_mark(i: int) -> tuple[int, int, str | None]:
+    import os
+
+    return i, os.getpid(), _WARM["value"]
+
+
+def kill_worker_at_3(item) -> int:
+    """Item ``(i, marker)``: item 3 SIGKILLs its worker the first time (the marker guards)."""
+    import os
+    import signal
+
+    i, marker = item
+    if i == 3:
+        try:
+            os.close(os.open(marker, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+        except FileExistsError:
+            pass
+        else:
+            os.kill(os.getpid(), signal.SIGKILL)
+    return i
+
+
+def test_one_worker_pool_serves_several_runs_with_the_same_processes():
+    import multiprocessing
+    import os
+
+    from istlung.runner import WorkerPool
+
+    calls = []
+    with WorkerPool(2, warm_up=lambda: calls.append(os.getpid()) or warm_mark()) as pool:
+        assert calls == [] and pool.starts == 0  # nothing starts before a run needs it
+        a = run_tasks(pid_and_mark, range(12), executor=pool, chunk_size=1, progress=False)
+        b = run_tasks(pid_and_mark, range(12), executor=pool, chunk_size=5, progress=False)
+        assert pool.starts == 1 and calls == [os.getpid()]  # warmed once, in this process
+        assert a.n_workers == b.n_workers == 2 and a.backend == "local"
+    pids_a = {p for _, p, _ in a.values}
+    pids_b = {p for _, p, _ in b.values}
+    assert os.getpid() not in pids_a and pids_a == pids_b and len(pids_a) <= 2
+    assert [i for i, _, _ in a.values] == [i for i, _, _ in b.values] == list(range(12))
+    if "fork" in multiprocessing.get_all_start_methods():  # workers inherit the warm-up
+        assert {m for _, _, m in a.values} == {"warm"}
+    plain = run_tasks(square_slowly, range(23), n_workers=2, chunk_size=3, progress=False)
+    with WorkerPool(2) as pool:
+        shared = run_tasks(square_slowly, range(23), executor=pool, progress=False)
+    assert shared.values == plain.values
+
+
+def test_a_worker_pool_replaces_a_dead_worker_and_keeps_serving(tmp_path):
+    from istlung.runner import WorkerPool
+
+    items = [(i, str(tmp_path / "killed")) for i in range(8)]
+    with WorkerPool(2) as pool:
+        res = run_tasks(kill_worker_at_3, items, executor=pool, chunk_size=1, progress=False)
+        assert (tmp_path / "killed").exists(), "no worker was killed: the test tested nothing"
+        assert res.values == list(range(8)) and pool.starts == 2
+        again = run_tasks(square_slowly, range(5), executor=pool, progress=False)
+        assert again.values == [(i, i * i) for i in range(5)] and pool.starts == 2
+
+
+def test_any_executor_can_run_the_chunks_and_is_left_running():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from istlung.runner import WorkerPool
+
+    ref = run_tasks(sometimes_fails, range(20), n_workers=1, chunk_size=3, progress=False)
+    with ThreadPoolExecutor(3) as ex:
+        res = run_tasks(sometimes_fails, range(20), executor=ex, chunk_size=3, progress=False)
+        assert ex.submit(int, "7").result() == 7  # not shut down by the run
+    assert res.values == ref.values and res.n_workers == 3
+    assert res.failure_counts() == {"invalid": 4, "analysis": 4}
+    with pytest.raises(RuntimeError, match="item 2 raised an unexpected exception"):
+        with ThreadPoolExecutor(2) as ex:
+            run_tasks(buggy, range(5), executor=ex, chunk_size=1, progress=False)
+    with pytest.raises(IstlungError, match="without scheduler and n_workers"):
+        with WorkerPool(2) as pool:
+            run_tasks(square_slowly, [1], executor=pool, n_workers=2)
+    with pytest.raises(IstlungError, match="executor = 'pool' is invalid"):
+        run_tasks(square_slowly, [1], executor="pool")
+    with pytest.raises(IstlungError, match="n_workers = 0"):
+        WorkerPool(0)

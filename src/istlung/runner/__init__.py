@@ -1,14 +1,22 @@
 """Run many independent tasks (simulate-and-analyse runs) and collect every outcome.
 
 One function, :func:`run_tasks`, is the only way a study executes its runs: on a
-local process pool (default) or a Dask distributed cluster (``scheduler=``),
+local process pool (default; a :class:`WorkerPool` given as ``executor=`` keeps
+its workers across calls) or a Dask distributed cluster (``scheduler=``),
 optionally writing every chunk of results to a resumable chunk store
 (``store=``, :mod:`istlung.runner.store`).
 """
 
 from istlung.errors import RunError
-from istlung.runner.local import Failure, LazyItems, TaskResults, check_scheduler, run_tasks
+from istlung.runner.local import (
+    Failure,
+    LazyItems,
+    TaskResults,
+    WorkerPool,
+    check_scheduler,
+    run_tasks,
+)
 from istlung.runner.store import ChunkStore
 
-__all__ = ["ChunkStore", "Failure", "LazyItems", "RunError", "TaskResults", "check_scheduler",
-           "run_tasks"]
+__all__ = ["ChunkStore", "Failure", "LazyItems", "RunError", "TaskResults", "WorkerPool",
+           "check_scheduler", "run_tasks"]

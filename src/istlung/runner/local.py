@@ -13,7 +13,10 @@ Rules every study relies on:
   not re-raised, so a study can count, drop and report failures. Any other
   exception is a bug: it is re-raised (as a ``RuntimeError`` naming the item)
   after the pool is shut down.
-* **Processes.** ``n_workers > 1`` uses a ``concurrent.futures.ProcessPoolExecutor``.
+* **Processes.** ``n_workers > 1`` uses a ``concurrent.futures.ProcessPoolExecutor``
+  (a :class:`WorkerPool`, made for the call and shut down after it, or one
+  given as ``executor=`` and kept warm across calls: a study of several
+  stages starts its workers once).
   The start method is ``fork`` when the calling process runs a single thread
   (fast: the workers inherit the imported, compiled model; with ``fork`` every
   worker is created at the first submission, before the progress bar's thread
@@ -24,7 +27,9 @@ Rules every study relies on:
   must be a picklable top-level function and the items and results picklable.
 * **Backends.** ``scheduler="tcp://HOST:PORT"`` sends the chunks to a Dask
   distributed cluster instead (:mod:`istlung.runner.dask_backend`); the results
-  are the same values.
+  are the same values. ``executor=`` takes any ``concurrent.futures.Executor``
+  as well (for example ``distributed.Client.get_executor()``); the chunks are
+  submitted to it in the same way.
 * **Chunk store.** With ``store=FOLDER`` every chunk is written as it completes
   (:mod:`istlung.runner.store`), and ``resume=True`` loads the stored chunks
   and computes only the missing ones. The values returned are then those
@@ -44,8 +49,7 @@ import math
 import multiprocessing
 import os
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, Executor, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -295,7 +299,7 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
               n_workers: int | None = None, progress: bool = True,
               description: str = "runs", scheduler: str | None = None, store=None,
               resume: bool = False, fingerprint: dict | None = None, retries: int = 2,
-              connect_timeout: float = CONNECT_TIMEOUT) -> TaskResults:
+              connect_timeout: float = CONNECT_TIMEOUT, executor=None) -> TaskResults:
     """Evaluate ``func(item)`` for every item, in parallel, keeping every failure.
 
     Parameters
@@ -314,7 +318,8 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         when continuing one. Does not change the results.
     n_workers : int, optional
         Local worker processes (default: all cores). ``1`` runs in this
-        process. Not allowed with ``scheduler`` (the cluster has its workers).
+        process. Not allowed with ``scheduler`` or ``executor`` (they have
+        their workers).
     progress : bool
         Show a Rich progress bar on stderr (only when stderr is a terminal).
     description : str
@@ -338,6 +343,12 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
     connect_timeout : float, [s]
         How long to wait for the Dask scheduler (and for its first worker is
         6 times this).
+    executor : WorkerPool or concurrent.futures.Executor, optional
+        Where the chunks run instead of a process pool made for this call: a
+        :class:`WorkerPool` (kept warm across calls, replaced when a worker
+        dies) or any executor (e.g. ``distributed.Client.get_executor()``),
+        which is used as is and never shut down here. Not allowed with
+        ``scheduler``.
 
     Returns
     -------
@@ -372,6 +383,15 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         raise IstlungError(f"chunk_size = {chunk_size} is invalid: must be >= 1")
     if isinstance(retries, bool) or int(retries) < 0:
         raise IstlungError(f"retries = {retries} is invalid: must be >= 0")
+    if executor is not None:
+        if scheduler is not None or n_workers is not None:
+            raise IstlungError("executor runs the chunks on its own workers: give it without "
+                               "scheduler and n_workers")
+        if not isinstance(executor, WorkerPool):
+            if not isinstance(executor, Executor):
+                raise IstlungError(f"executor = {executor!r} is invalid: give a WorkerPool "
+                                   "or a concurrent.futures.Executor")
+            executor = _GivenExecutor(executor)
     if scheduler is not None:
         scheduler = check_scheduler(scheduler)
         if n_workers is not None:
@@ -394,6 +414,8 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
                 opened.append(st)
         if client is not None:
             workers = dask_backend.cluster_threads(client)
+        elif executor is not None:
+            workers = executor.n_workers
         else:
             workers = default_workers() if n_workers is None else int(n_workers)
         if chunk_size is not None:
@@ -427,7 +449,7 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
                 got = st.write(c, a, b, got)
             values[a:b] = got
 
-        if client is None:
+        if client is None and executor is None:
             workers = max(1, min(workers, len(todo)))
         bar = _progress(progress and n > 0, description, n)
         if bar is not None and loaded:
@@ -438,6 +460,8 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
             elif client is not None:
                 dask_backend.run_chunks(client, func, items, chunks, todo, done, bar,
                                         retries=int(retries))
+            elif executor is not None:
+                _run_pool(func, items, chunks, todo, executor, done, bar, int(retries))
             elif workers == 1:
                 if bar is not None:
                     bar.start()
@@ -448,7 +472,8 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
                     if bar is not None:
                         bar.advance(0, b - a)
             else:
-                _run_pool(func, items, chunks, todo, workers, done, bar, int(retries))
+                with WorkerPool(workers) as pool:
+                    _run_pool(func, items, chunks, todo, pool, done, bar, int(retries))
         finally:
             if bar is not None:
                 bar.stop()
@@ -478,75 +503,161 @@ def _bug_error(index: int, text: str) -> RuntimeError:
                         f"(a bug, not a failed run):\n{text}")
 
 
-def _run_pool(func, items, chunks, todo, workers, done, bar, retries: int) -> None:
-    """Chunks ``todo`` on a process pool; a broken pool is replaced ``retries`` times."""
+def _run_pool(func, items, chunks, todo, pool: WorkerPool, done, bar, retries: int) -> None:
+    """Chunks ``todo`` on the pool's executor; a broken one is replaced ``retries`` times."""
     from collections import deque
 
     queue = deque(todo)
     breaks = 0
     started = False
+    inflight = 2 * pool.n_workers
     while queue:
-        # at least ``workers`` chunks are submitted before the progress bar's thread
-        # starts, so with ``fork`` the worker processes are created single-threaded
-        inflight = 2 * workers
-        lost: list[int] = []  # chunks of a broken pool, to resubmit
-        ctx = _context()
-        forking = ctx.get_start_method() == "fork"
-        if forking:
-            # forked workers share this process's heap (the items, loaded chunks); frozen
-            # objects are skipped by their garbage collector, so it does not write to, and
-            # copy, those pages: the workers' memory stays that of a chunk
-            gc.freeze()
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            pending: dict = {}
+        lost: list[int] = []  # chunks of a broken executor, to resubmit
+        ex = pool.executor()  # with fork, every worker is started here, single-threaded
+        pending: dict = {}
 
-            def submit(pool=pool, pending=pending) -> bool:
-                a, b = chunks[queue[0]]
-                try:
-                    fut = pool.submit(_run_chunk, func, [(i, items[i]) for i in range(a, b)])
-                except BrokenProcessPool:
-                    return False
-                pending[fut] = queue.popleft()
-                return True
-
-            broken = False
+        def submit(ex=ex, pending=pending) -> bool:
+            a, b = chunks[queue[0]]
             try:
+                fut = ex.submit(_run_chunk, func, [(i, items[i]) for i in range(a, b)])
+            except BrokenExecutor:
+                return False
+            pending[fut] = queue.popleft()
+            return True
+
+        broken = False
+        while queue and len(pending) < inflight and not broken:
+            broken = not submit()
+        if bar is not None and not started:
+            bar.start()
+            started = True
+        try:
+            while pending and not broken:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in sorted(finished, key=pending.get):
+                    c = pending.pop(fut)
+                    try:
+                        pairs = _guard(fut.result)
+                    except BrokenExecutor:
+                        lost.append(c)
+                        broken = True
+                        continue
+                    done(c, pairs)
+                    if bar is not None:
+                        bar.advance(0, chunks[c][1] - chunks[c][0])
                 while queue and len(pending) < inflight and not broken:
-                    broken = not submit()  # with fork, the first one starts every worker
+                    broken = not submit()
+            lost += list(pending.values())
+            pending.clear()
+        except BaseException:
+            for fut in pending:
+                fut.cancel()
+            raise
+        if broken:
+            breaks += 1
+            pool.discard()
+            if breaks > retries or not pool.replaceable:
+                failed = sorted(lost) or sorted(queue)[:1]
+                what = (f"giving up after {retries} restart(s) of the pool" if pool.replaceable
+                        else "the executor given cannot be restarted")
+                raise RunError(f"a worker process died {breaks} times (killed, or out of "
+                               f"memory?) while computing chunk(s) "
+                               f"{', '.join(str(c) for c in failed[:5])}: {what}")
+        queue.extendleft(sorted(lost, reverse=True))
+
+
+class WorkerPool:
+    """Local worker processes for :func:`run_tasks`, kept warm across calls.
+
+    One pool given to several :func:`run_tasks` calls (``executor=pool``)
+    starts its processes once: the stages of a study then pay the start-up
+    (process creation, imports, loading the compiled kernels) once instead of
+    once per stage. The processes are started at the first use, after
+    ``warm_up`` has run in this process, so that workers created by ``fork``
+    inherit what it imported and loaded. A pool whose worker died (killed, out
+    of memory) is replaced by a new one at the next use. Use it as a context
+    manager, or call :meth:`close`.
+
+    Parameters
+    ----------
+    n_workers : int, optional
+        Worker processes (default: all cores, :func:`default_workers`).
+    warm_up : callable, optional
+        Called once, without arguments, in this process before the workers
+        are started (for example: import the model and run it once).
+
+    Notes
+    -----
+    The start method is chosen when the processes are started (see the
+    module notes): ``fork`` when this process runs a single thread, else
+    ``forkserver`` (``spawn`` where neither exists). The workers hold no
+    state between tasks that a result could depend on: each task gets its
+    item, which carries its seed.
+    """
+
+    replaceable = True
+
+    def __init__(self, n_workers: int | None = None, warm_up: Callable | None = None) -> None:
+        if n_workers is not None and (isinstance(n_workers, bool) or int(n_workers) < 1):
+            raise IstlungError(f"n_workers = {n_workers} is invalid: must be >= 1")
+        self.n_workers = default_workers() if n_workers is None else int(n_workers)
+        self._warm_up = warm_up
+        self._executor: ProcessPoolExecutor | None = None
+        #: Process pools started so far (more than one after a worker died).
+        self.starts = 0
+
+    def executor(self) -> ProcessPoolExecutor:
+        """The running ``ProcessPoolExecutor``, started (all its workers) on first use."""
+        if self._executor is None:
+            if self._warm_up is not None:
+                warm, self._warm_up = self._warm_up, None
+                warm()
+            ctx = _context()
+            forking = ctx.get_start_method() == "fork"
+            if forking:
+                # forked workers share this process's heap; frozen objects are skipped
+                # by their garbage collector, so it does not write to, and copy, those pages
+                gc.freeze()
+            try:
+                ex = ProcessPoolExecutor(max_workers=self.n_workers, mp_context=ctx)
+                # the first task starts every worker with fork (and one with the others)
+                ex.submit(os.getpid).result()
             finally:
                 if forking:
                     gc.unfreeze()
-            if bar is not None and not started:
-                bar.start()
-                started = True
-            try:
-                while pending and not broken:
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in sorted(finished, key=pending.get):
-                        c = pending.pop(fut)
-                        try:
-                            pairs = _guard(fut.result)
-                        except BrokenProcessPool:
-                            lost.append(c)
-                            broken = True
-                            continue
-                        done(c, pairs)
-                        if bar is not None:
-                            bar.advance(0, chunks[c][1] - chunks[c][0])
-                    while queue and len(pending) < inflight and not broken:
-                        broken = not submit()
-                lost += list(pending.values())
-                pending.clear()
-            except BaseException:
-                for fut in pending:
-                    fut.cancel()
-                raise
-        if broken:
-            breaks += 1
-            if breaks > retries:
-                failed = sorted(lost) or sorted(queue)[:1]
-                raise RunError(f"a worker process died {breaks} times (killed, or out of "
-                               f"memory?) while computing chunk(s) "
-                               f"{', '.join(str(c) for c in failed[:5])}: giving up "
-                               f"after {retries} restart(s) of the pool")
-        queue.extendleft(sorted(lost, reverse=True))
+            self._executor = ex
+            self.starts += 1
+        return self._executor
+
+    def discard(self) -> None:
+        """Shut down a broken executor; the next :meth:`executor` starts a new one."""
+        ex, self._executor = self._executor, None
+        if ex is not None:
+            ex.shutdown(wait=True, cancel_futures=True)
+
+    def close(self) -> None:
+        """Stop the workers (waits for running tasks; pending ones are cancelled)."""
+        self.discard()
+
+    def __enter__(self) -> WorkerPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class _GivenExecutor:
+    """A ``concurrent.futures.Executor`` given by the caller: used as is, never shut down."""
+
+    replaceable = False
+
+    def __init__(self, executor: Executor) -> None:
+        self._executor = executor
+        n = getattr(executor, "_max_workers", None)
+        self.n_workers = int(n) if isinstance(n, int) and n > 0 else default_workers()
+
+    def executor(self) -> Executor:
+        return self._executor
+
+    def discard(self) -> None:
+        pass

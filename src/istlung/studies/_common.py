@@ -196,6 +196,72 @@ def simulate_analyse(item: dict):
     return results[0] if len(results) == 1 else results
 
 
+def warm_up() -> None:
+    """Import the model and the classic analyses and run each once (a short recording).
+
+    Loads the compiled kernels (from the cache, or compiles them) in this
+    process, so that worker processes forked afterwards start ready
+    (:class:`~istlung.runner.WorkerPool` ``warm_up``). Takes about 0.5 s with
+    the kernel cache; the results are discarded.
+    """
+    from istlung.model import simulate
+    from istlung.parameters import Protocol
+
+    rec = simulate("normal", Protocol(period=60.0, duration=240.0), truth=False)
+    for method in ("tidal", "sinusoid"):
+        analyse_one(rec, 60.0, dict(method=method, discard=60.0, window=180.0))
+
+
+@contextlib.contextmanager
+def worker_pool(n_workers: int | None = None, scheduler: str | None = None):
+    """A warm :class:`~istlung.runner.WorkerPool` for the stages of a study, or None.
+
+    None (each stage then runs as it would alone) with a Dask ``scheduler``
+    or a single worker (the runs are made in this process).
+
+    Parameters
+    ----------
+    n_workers : int, optional
+        Worker processes (default: all cores).
+    scheduler : str, optional
+        Dask scheduler address: no local pool.
+
+    Yields
+    ------
+    WorkerPool or None
+    """
+    from istlung.runner import WorkerPool
+    from istlung.runner.local import default_workers
+
+    n = default_workers() if n_workers is None else n_workers
+    if scheduler is not None or n == 1:
+        yield None
+        return
+    with WorkerPool(n, warm_up=warm_up) as pool:
+        yield pool
+
+
+@contextlib.contextmanager
+def study_workers(executor=None, n_workers: int | None = None, scheduler: str | None = None):
+    """Keyword arguments of :func:`~istlung.runner.run_tasks` that say where a study's runs go.
+
+    ``executor`` when given (a pool shared by the stages of a larger study);
+    else a warm pool of :func:`worker_pool` for this study (started only if
+    a run is left to compute), or ``n_workers`` (one worker, or a Dask
+    ``scheduler``).
+
+    Yields
+    ------
+    dict
+        ``executor=...`` or ``n_workers=...``.
+    """
+    if executor is not None:
+        yield dict(executor=executor, n_workers=n_workers)
+        return
+    with worker_pool(n_workers, scheduler) as pool:
+        yield dict(n_workers=n_workers) if pool is None else dict(executor=pool)
+
+
 def truth_of(params) -> dict:
     """Truth of docs/model.md §10.8 from subject parameters: vd, va [L], qp [L/min]."""
     p = params.to_dict() if hasattr(params, "to_dict") else params
@@ -558,6 +624,43 @@ def new_figure(**kw):
     from matplotlib.figure import Figure
 
     return Figure(**kw)
+
+
+def panel_figure(width: float, height: float, ncols: int, *, left: float = 0.75,
+                 right: float = 0.2, bottom: float = 0.6, top: float = 0.4,
+                 gap: float = 0.9):
+    """A figure of ``ncols`` panels side by side, with fixed margins.
+
+    The margins are set once from the given sizes instead of being computed
+    from the drawn labels at every save (``layout="constrained"`` measures
+    every tick label, which costs about 0.3 s per three-panel figure).
+
+    Parameters
+    ----------
+    width, height : float, [in]
+        Figure size.
+    ncols : int
+        Panels in the row.
+    left, right, bottom, top : float, [in]
+        Margins around the row of panels (room for the y label and ticks on
+        the left, the x label at the bottom, the title on top).
+    gap : float, [in]
+        Space between two panels (room for the y ticks and label of the next).
+
+    Returns
+    -------
+    fig : matplotlib.figure.Figure
+    axes : numpy.ndarray of Axes
+        The ``ncols`` panels, left to right.
+    """
+    from matplotlib.figure import Figure
+
+    panel = (width - left - right - (ncols - 1) * gap) / ncols
+    fig = Figure(figsize=(width, height))
+    fig.subplots_adjust(left=left / width, right=1.0 - right / width, bottom=bottom / height,
+                        top=1.0 - top / height, wspace=gap / panel)
+    axes = fig.subplots(1, ncols, squeeze=False)[0]
+    return fig, axes
 
 
 def provenance(seed=None, **params) -> dict:

@@ -218,7 +218,8 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
                   overwrite: bool = False, n_workers: int | None = None,
                   progress: bool = True, discard: float = cm.DISCARD,
                   window: float = cm.WINDOW, chunk_size: int = 1,
-                  scheduler: str | None = None, resume: bool = False) -> CompareResult:
+                  scheduler: str | None = None, resume: bool = False,
+                  executor=None) -> CompareResult:
     """Analyse a manifest of recordings and compare the heterogeneity ratios of two groups.
 
     Parameters
@@ -249,6 +250,12 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
     resume : bool
         Continue the study stored in an existing ``out``: the manifest and
         every recording must be unchanged (their SHA-256 is recorded).
+    executor : WorkerPool or concurrent.futures.Executor, optional
+        Where the runs go instead of a process pool started for this study
+        (e.g. the warm :class:`~istlung.runner.WorkerPool` that
+        :func:`~istlung.studies.reproduce.reproduce` shares between its
+        stages); see :func:`~istlung.runner.run_tasks`. Not with ``n_workers``
+        or ``scheduler``.
 
     Returns
     -------
@@ -294,9 +301,10 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
         fp = cm.fingerprint("compare", None, manifest=str(Path(manifest_path).resolve()),
                             method=method, delay=delay, discard=discard, window=window,
                             inputs_sha256=_inputs_sha256(manifest_path, m["file"]))
-    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder:
-        results = run_tasks(analyse_file, items, n_workers=n_workers, progress=progress,
-                            chunk_size=chunk_size, scheduler=scheduler,
+    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder, \
+            cm.study_workers(executor, n_workers, scheduler) as workers:
+        results = run_tasks(analyse_file, items, **workers,
+                            progress=progress, chunk_size=chunk_size, scheduler=scheduler,
                             description=f"Compare ({len(items)} recordings, {method})",
                             **(folder.run_options() if folder else {}))
         result = _finish(results, m, groups, short, long_, manifest_path, method, delay,
@@ -422,8 +430,7 @@ def plot_compare(result: CompareResult):
     """Fig. 3c-d: ratios per group (paired subjects joined) with the t-test p-values."""
     from istlung.studies.heterogeneity import box_strip, p_stars
 
-    fig = cm.new_figure(figsize=(9, 4.4), layout="constrained")
-    axes = fig.subplots(1, 2)
+    fig, axes = cm.panel_figure(9, 4.4, 2, bottom=0.45)
     groups = result.summary["groups"]
     short, long_ = result.summary["periods_s"]
     r = result.ratios
@@ -438,7 +445,7 @@ def plot_compare(result: CompareResult):
         t = result.tests[result.tests["ratio"] == col].iloc[0]
         label = f"{q}{short:g}/{q}{long_:g}"
         ax.set_title(f"({letter}) {label}: {t['test']} t-test p = {t['p_value']:.2g} "
-                     f"{p_stars(t['p_value'])}", fontsize=10)
+                     f"{p_stars(t['p_value'])}", fontsize=10, y=1.01)
         ax.set_ylabel(f"{label} [-]")
     return fig
 

@@ -178,7 +178,7 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
                         noise: float = 0.0, discard: float = cm.DISCARD,
                         window: float = cm.WINDOW, groups=GROUPS,
                         chunk_size: int | None = None, scheduler: str | None = None,
-                        resume: bool = False) -> HeterogeneityResult:
+                        resume: bool = False, executor=None) -> HeterogeneityResult:
     """ELV60/ELV180 and Qp60/Qp180 of populations around normal, emphysema, embolism.
 
     Parameters
@@ -213,6 +213,12 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
         Dask scheduler ``tcp://HOST:PORT`` (default: the local process pool).
     resume : bool
         Continue the study stored in an existing ``out``.
+    executor : WorkerPool or concurrent.futures.Executor, optional
+        Where the runs go instead of a process pool started for this study
+        (e.g. the warm :class:`~istlung.runner.WorkerPool` that
+        :func:`~istlung.studies.reproduce.reproduce` shares between its
+        stages); see :func:`~istlung.runner.run_tasks`. Not with ``n_workers``
+        or ``scheduler``.
 
     Returns
     -------
@@ -266,8 +272,9 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
                                             noise_f=noise),
                               seed=[seed, 7, m_i, k], analyses=analysis))
             where.append((m_i, k))
-    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder:
-        results = run_tasks(cm.simulate_analyse, items, n_workers=n_workers,
+    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder, \
+            cm.study_workers(executor, n_workers, scheduler) as workers:
+        results = run_tasks(cm.simulate_analyse, items, **workers,
                             progress=progress, chunk_size=chunk_size, scheduler=scheduler,
                             description=f"Heterogeneity ({len(members)} subjects x 2, "
                                         f"{method})",
@@ -439,8 +446,7 @@ def box_strip(ax, samples: list, labels: list, *, seed: int = 0, jitter: float =
 
 def plot_heterogeneity(result: HeterogeneityResult):
     """Fig. 3a-b: ELV60/ELV180 and Qp60/Qp180 per group with the ANOVA p-value."""
-    fig = cm.new_figure(figsize=(10, 4.4), layout="constrained")
-    axes = fig.subplots(1, 2)
+    fig, axes = cm.panel_figure(10, 4.4, 2, bottom=0.45)
     ok = result.subjects[result.subjects["status"] == "ok"]
     groups = result.summary["groups"]
     for ax, (col, label), letter in zip(axes, RATIOS, "ab", strict=True):
@@ -448,7 +454,7 @@ def plot_heterogeneity(result: HeterogeneityResult):
         box_strip(ax, samples, groups)
         a = result.anova[result.anova["ratio"] == col].iloc[0]
         ax.set_title(f"({letter}) {label}: ANOVA p = {a['p_value']:.2g} "
-                     f"{p_stars(a['p_value'])}", fontsize=10)
+                     f"{p_stars(a['p_value'])}", fontsize=10, y=1.01)
         ax.set_ylabel(f"{label} [-]")
     return fig
 

@@ -269,7 +269,7 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
                  ranges: dict | None = None, discard: float = cm.DISCARD,
                  window: float = cm.WINDOW, protocol: dict | None = None,
                  chunk_size: int | None = None, scheduler: str | None = None,
-                 resume: bool = False) -> MorrisResult:
+                 resume: bool = False, executor=None) -> MorrisResult:
     """Morris sensitivity analysis of the simulate-and-analyse IST (paper Table 2).
 
     Parameters
@@ -307,6 +307,12 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
     resume : bool
         Continue the study stored in an existing ``out`` (recompute only the
         missing chunks; same parameters, seed and versions required).
+    executor : WorkerPool or concurrent.futures.Executor, optional
+        Where the runs go instead of a process pool started for this study
+        (e.g. the warm :class:`~istlung.runner.WorkerPool` that
+        :func:`~istlung.studies.reproduce.reproduce` shares between its
+        stages); see :func:`~istlung.runner.run_tasks`. Not with ``n_workers``
+        or ``scheduler``.
 
     Returns
     -------
@@ -339,11 +345,12 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
     t0 = time.perf_counter()
     X = salib_sample.sample(problem, trajectories, num_levels=NUM_LEVELS, seed=seed)
     k = len(FACTORS)
-    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder:
+    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder, \
+            cm.study_workers(executor, n_workers, scheduler) as workers:
         results = run_tasks(cm.simulate_analyse, _items(X, method, discard, window,
                                                         dict(protocol or {})),
-                            n_workers=n_workers, progress=progress, chunk_size=chunk_size,
-                            scheduler=scheduler,
+                            **workers, progress=progress,
+                            chunk_size=chunk_size, scheduler=scheduler,
                             description=f"Morris ({trajectories} trajectories, {method})",
                             **(folder.run_options() if folder else {}))
         result = _finish(problem, X, k, results, trajectories, method, seed, discard, window,
@@ -468,8 +475,9 @@ def plot_mu_sigma(table: pd.DataFrame):
     (parallel on log-log axes): below 0.1 linear, then monotonic, almost
     monotonic, and non-monotonic above 1.
     """
-    fig = cm.new_figure(figsize=(13, 4.6), layout="constrained")
-    axes = fig.subplots(1, len(OUTPUTS))
+    from matplotlib.ticker import LogLocator, NullFormatter
+
+    fig, axes = cm.panel_figure(13, 4.6, len(OUTPUTS), right=0.6)
     for ax, o in zip(axes, OUTPUTS, strict=True):
         t = table[table["output"] == o]
         ms, sg = t["mu_star"].to_numpy(float), t["sigma"].to_numpy(float)
@@ -492,7 +500,10 @@ def plot_mu_sigma(table: pd.DataFrame):
         unit = "L" if o != "qp" else "L/min"
         ax.set_xlabel(f"μ* [{unit} per factor range]")
         ax.set_ylabel(f"σ [{unit} per factor range]")
-        ax.set_title(f"recovered {OUTPUT_LABELS[o]}")
+        ax.set_title(f"recovered {OUTPUT_LABELS[o]}", y=1.01)  # fixed: no bbox search
+        for axis in (ax.xaxis, ax.yaxis):  # minor ticks at 2 and 5 only (each tick costs)
+            axis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
+            axis.set_minor_formatter(NullFormatter())
     return fig
 
 

@@ -107,7 +107,8 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
                      n_workers: int | None = None, progress: bool = True,
                      discard: float = cm.DISCARD, window: float = cm.WINDOW,
                      protocol: dict | None = None, chunk_size: int | None = None,
-                     scheduler: str | None = None, resume: bool = False) -> RegressionResult:
+                     scheduler: str | None = None, resume: bool = False,
+                     executor=None) -> RegressionResult:
     """Linear regression of recovered against input VD, VA and Qp (paper Fig. 2).
 
     Parameters
@@ -139,6 +140,12 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
         Dask scheduler ``tcp://HOST:PORT`` (default: the local process pool).
     resume : bool
         Continue the study stored in an existing ``out``.
+    executor : WorkerPool or concurrent.futures.Executor, optional
+        Where the runs go instead of a process pool started for this study
+        (e.g. the warm :class:`~istlung.runner.WorkerPool` that
+        :func:`~istlung.studies.reproduce.reproduce` shares between its
+        stages); see :func:`~istlung.runner.run_tasks`. Not with ``n_workers``
+        or ``scheduler``.
 
     Returns
     -------
@@ -178,8 +185,9 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
                     seed=[seed, i], analyses=analysis)
 
     items = LazyItems(len(conditions) * samples, make)
-    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder:
-        results = run_tasks(cm.simulate_analyse, items, n_workers=n_workers,
+    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder, \
+            cm.study_workers(executor, n_workers, scheduler) as workers:
+        results = run_tasks(cm.simulate_analyse, items, **workers,
                             progress=progress, chunk_size=chunk_size, scheduler=scheduler,
                             description=f"Regression ({samples} subjects x 2, {method})",
                             **(folder.run_options() if folder else {}))
@@ -260,8 +268,7 @@ def fit_table(runs: pd.DataFrame, conditions) -> pd.DataFrame:
 
 def plot_regression(result: RegressionResult):
     """Fig. 2: recovered against input for VD, VA, Qp, both noise conditions."""
-    fig = cm.new_figure(figsize=(13, 4.4), layout="constrained")
-    axes = fig.subplots(1, len(TARGETS))
+    fig, axes = cm.panel_figure(13, 4.4, len(TARGETS))
     runs, fits = result.runs, result.fits
     conds = list(dict.fromkeys(runs["condition"]))
     for ax, (name, col, tcol, unit) in zip(axes, TARGETS, strict=True):
@@ -279,7 +286,7 @@ def plot_regression(result: RegressionResult):
         ax.plot([lo, hi], [lo, hi], color="0.3", lw=0.8, ls="--", label="identity")
         ax.set_xlabel(f"input {name} [{unit}]")
         ax.set_ylabel(f"recovered {name} [{unit}]")
-        ax.set_title(name)
+        ax.set_title(name, y=1.01)  # a fixed position: no search of the tick labels' boxes
         ax.legend(fontsize=7, loc="upper left")
     return fig
 

@@ -122,7 +122,7 @@ def known_vd_supported() -> bool:
 
 def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
                 progress: bool = True, variants=VARIANTS, scheduler: str | None = None,
-                run_options: dict | None = None) -> pd.DataFrame:
+                run_options: dict | None = None, executor=None) -> pd.DataFrame:
     """Which unstated choices move the headline numbers (the report's investigation table).
 
     Parameters
@@ -144,6 +144,9 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
     run_options : dict, optional
         Chunk-store options of :func:`~istlung.runner.run_tasks` (``store``,
         ``fingerprint``, ``resume``).
+    executor : WorkerPool or concurrent.futures.Executor, optional
+        Where the runs go (see :func:`~istlung.runner.run_tasks`); not with
+        ``n_workers``.
 
     Returns
     -------
@@ -183,8 +186,9 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
                                                        duration=discard + window),
                               seed=item_seed, analyses=[a]))
             where.append((v_i, kind, i, period))
-    res = run_tasks(cm.simulate_analyse, items, n_workers=n_workers, progress=progress,
-                    chunk_size=None, description="Investigation of unstated choices",
+    res = run_tasks(cm.simulate_analyse, items, n_workers=n_workers, executor=executor,
+                    progress=progress, chunk_size=None,
+                    description="Investigation of unstated choices",
                     scheduler=scheduler, **(run_options or {}))
     rows = []
     for v_i, (name, desc, _, ana) in enumerate(variants):
@@ -440,10 +444,13 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
                         example_seed=EXAMPLE_SEED)
     started = datetime.datetime.now(datetime.UTC)
     t0 = time.perf_counter()
-    kw = dict(n_workers=n_workers, progress=progress, scheduler=scheduler, resume=True)
     timings = {}
     with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp,
-                         last=("provenance.json",)) as folder:
+                         last=("provenance.json",)) as folder, \
+            cm.worker_pool(n_workers, scheduler) as pool:
+        # one warm pool for every stage (its workers are started once)
+        workers = dict(n_workers=n_workers) if pool is None else dict(executor=pool)
+        kw = dict(workers, progress=progress, scheduler=scheduler, resume=True)
         tmp = folder.root
         t = time.perf_counter()
         morris = morris_study(sizes["trajectories"], seed, "tidal", out=tmp / "morris", **kw)
@@ -461,9 +468,8 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
         cmp = compare_study(tmp / "compare-data" / "manifest.csv", out=tmp / "compare", **kw)
         timings["compare"] = time.perf_counter() - t
         t = time.perf_counter()
-        inv = investigate(sizes["inv_subjects"], sizes["inv_model"], seed,
-                          n_workers=n_workers, progress=progress, scheduler=scheduler,
-                          run_options=folder.run_options())
+        inv = investigate(sizes["inv_subjects"], sizes["inv_model"], seed, progress=progress,
+                          scheduler=scheduler, run_options=folder.run_options(), **workers)
         timings["investigation"] = time.perf_counter() - t
         comparison = headline_comparison(morris, regression, het, cmp, inv)
         mcomp = morris_comparison(morris.table)
