@@ -20,10 +20,11 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(PY) -m pytest -q
 
-# make bench   speed of simulate against the plain solve_ivp reference, and its scaling
+# make bench   every benchmark (simulate, analysis, trend, reading, fit_lung, studies,
+#              scaling), then a summary of each figure beside its reference (see
+#              benchmarks/README.md; BENCH_ARGS=--quick for reduced sizes)
 bench: $(STAMP)
-	$(PY) benchmarks/bench_simulate.py
-	$(PY) benchmarks/bench_scaling.py --quick
+	$(PY) benchmarks/run_all.py $(BENCH_ARGS)
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache .ruff_cache

@@ -120,6 +120,36 @@ def known_vd_supported() -> bool:
     return True
 
 
+def spread_order(slow: list[bool]) -> list[int]:
+    """An order of the items that spreads the slow ones evenly among the others.
+
+    Parameters
+    ----------
+    slow : list of bool
+        Per item (in its original order): True for an expensive item.
+
+    Returns
+    -------
+    list of int
+        The original positions in the new order. The slow items keep their
+        relative order, and so do the others; the first slow item comes first
+        (expensive work is started early), the others at even intervals.
+    """
+    fast = [j for j, s in enumerate(slow) if not s]
+    heavy = [j for j, s in enumerate(slow) if s]
+    if not heavy or not fast:
+        return fast + heavy
+    out: list[int] = []
+    step = len(fast) / len(heavy)
+    k = 0
+    for h_i, h in enumerate(heavy):
+        stop = round((h_i + 1) * step) if h_i + 1 < len(heavy) else len(fast)
+        out.append(h)
+        out.extend(fast[k:stop])
+        k = stop
+    return out
+
+
 def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
                 progress: bool = True, variants=VARIANTS, scheduler: str | None = None,
                 run_options: dict | None = None, executor=None) -> pd.DataFrame:
@@ -186,6 +216,11 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
                                                        duration=discard + window),
                               seed=item_seed, analyses=[a]))
             where.append((v_i, kind, i, period))
+    # the model fits cost some 30 simulate-and-analyse runs each: spread them over the
+    # chunks (instead of one chunk of them, computed last by one worker)
+    order = spread_order([it["analyses"][0].get("method") == "model" for it in items])
+    items = [items[j] for j in order]
+    where = [where[j] for j in order]
     res = run_tasks(cm.simulate_analyse, items, n_workers=n_workers, executor=executor,
                     progress=progress, chunk_size=None,
                     description="Investigation of unstated choices",
