@@ -63,3 +63,8 @@ def count_calls(item):
     if i == 13 and os.path.exists(marker):
         raise RuntimeError("simulated crash of the study at item 13")
     return {"i": i, "x": i / 7.0}
+
+
+def square(i: int) -> int:
+    """``i * i`` (a plain task)."""
+    return i * i

@@ -201,3 +201,17 @@ def test_a_chunk_that_always_kills_its_worker_ends_the_run_with_a_clear_error(tm
     stored = sorted(p.name for p in (tmp_path / "store").glob("chunk-*.parquet"))
     assert "chunk-000001.parquet" not in stored and "chunk-000000.parquet" in stored
     assert not (tmp_path / "store" / "manifest.json").exists()
+
+
+def test_a_dask_client_executor_can_run_the_chunks_with_a_store(cluster, tmp_path):
+    from distributed import Client
+
+    with Client(cluster.address, timeout=30, set_as_default=False) as client:
+        ex = client.get_executor(pure=False)
+        res = run_tasks(T.square, range(20), executor=ex, chunk_size=3, progress=False,
+                        store=tmp_path / "store")
+        assert res.values == [i * i for i in range(20)] and res.n_chunks == 7
+        assert ex.submit(T.square, 9).result() == 81  # the executor is left running
+        with pytest.raises(RuntimeError, match="item 3 raised an unexpected exception"):
+            run_tasks(T.buggy, range(6), executor=ex, chunk_size=2, progress=False)
+    assert (tmp_path / "store" / "manifest.json").is_file()
