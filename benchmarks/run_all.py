@@ -4,8 +4,8 @@ Runs each benchmark script of this folder as a subprocess (its output is
 shown as it comes), in this order: simulate, analysis, trend, reading,
 fit_lung, studies, scaling. Then prints a summary: per benchmark its exit
 status, its wall time and the lines of its output that give a figure against
-its reference or target (lines naming a target, a ratio or the RK45
-reference; the last lines when none does).
+its reference or target (lines naming a target, a ratio, the RK45
+reference or a cost per unit; the whole output when it is short).
 
 By default each script runs at the size its targets are stated for, except
 the scaling one (``--quick``). ``--quick`` runs every script at a reduced size
@@ -41,8 +41,8 @@ BENCHMARKS = (
     ("scaling", "bench_scaling.py", ["--quick"], ["--quick"]),
 )
 
-#: A line of output that gives a figure against its reference.
-FIGURE = re.compile(r"target|ratio|rk45|reference", re.IGNORECASE)
+#: A line of output that gives a figure against its reference (or a cost per unit).
+FIGURE = re.compile(r"\btarget|\bratio|rk45|\breference|\bus per\b", re.IGNORECASE)
 
 
 def run_one(script: str, args: list[str]) -> tuple[int, float, list[str]]:
@@ -59,10 +59,13 @@ def run_one(script: str, args: list[str]) -> tuple[int, float, list[str]]:
     return rc, time.perf_counter() - t0, lines
 
 
-def figures(lines: list[str], n_tail: int = 4) -> list[str]:
-    """The lines giving a figure beside its reference (or the last ``n_tail`` lines)."""
-    got = [ln for ln in lines if FIGURE.search(ln) and ln.strip()]
-    return got or [ln for ln in lines if ln.strip()][-n_tail:]
+def figures(lines: list[str], short: int = 10) -> list[str]:
+    """The lines giving a figure beside its reference; all of a short output."""
+    lines = [ln for ln in lines if ln.strip()]
+    if len(lines) <= short:
+        return lines
+    got = [ln for ln in lines if FIGURE.search(ln)]
+    return got or lines[-4:]
 
 
 def main(argv=None) -> int:
