@@ -301,3 +301,64 @@ def test_resuming_compare_after_a_recording_changed_is_refused(tmp_path):
     rec.write_bytes(rec.read_bytes() + b"\0")  # one byte more: not the analysed recording
     res = run("compare", data / "manifest.csv", "--out", out, "--resume")
     assert_clean_error(res, "cannot resume", "inputs_sha256")
+
+
+def _children(pid: int) -> set[int]:
+    """Process ids of the children of ``pid`` (Linux /proc; empty elsewhere)."""
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return set()
+    return {int(c) for c in text.split()}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+def test_reproduce_killed_in_a_later_stage_resumes_to_the_uninterrupted_tables(tmp_path):
+    """One worker pool serves every stage: SIGKILL mid-stage, its workers go, --resume completes."""
+    from istlung.studies.reproduce import reproduce
+
+    ref = tmp_path / "ref"
+    reproduce(ref, quick=True, seed=2, n_workers=2, progress=False)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "istlung.cli", "reproduce", "--quick", "--seed", "2",
+           "--out", str(out), "--workers", "2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    workers: set[int] = set()
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            workers |= _children(proc.pid)
+            if next((out / "regression" / "chunks").glob("chunk-*.parquet"), None):
+                break  # Morris is finished, the regression stage is under way
+            time.sleep(0.005)
+        assert proc.poll() is None, "reproduce ended before it could be killed"
+        workers |= _children(proc.pid)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=30)
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+    assert (out / "morris" / "summary.json").is_file()
+    assert not (out / "provenance.json").exists()
+    if Path("/proc").is_dir():
+        assert len(workers) >= 2, workers  # the pool's processes were seen
+        deadline = time.monotonic() + 30
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(_alive(p) for p in workers), "a worker outlived the killed study"
+    res = run("reproduce", "--quick", "--seed", 2, "--out", out, "--resume", "--workers", 2)
+    assert res.exit_code == 0, res.output
+    tables = sorted(p.relative_to(ref) for p in ref.rglob("*")
+                    if p.suffix in (".csv", ".parquet", ".md") and "chunks" not in p.parts)
+    assert len(tables) > 40
+    for t in tables:
+        assert (out / t).read_bytes() == (ref / t).read_bytes(), t

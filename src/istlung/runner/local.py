@@ -39,7 +39,8 @@ Rules every study relies on:
   most ``retries`` times in a run. On Dask, the scheduler reschedules the
   chunk of a dead worker (``distributed.scheduler.allowed-failures``, default
   3) and ``retries`` re-runs a chunk whose task raised on the worker. Past
-  that, :class:`~istlung.errors.RunError`; stored chunks are kept.
+  that, :class:`~istlung.errors.RunError`; stored chunks are kept. A local
+  worker whose parent is killed (SIGKILL) exits within half a second.
 """
 
 from __future__ import annotations
@@ -619,7 +620,8 @@ class WorkerPool:
                 # by their garbage collector, so it does not write to, and copy, those pages
                 gc.freeze()
             try:
-                ex = ProcessPoolExecutor(max_workers=self.n_workers, mp_context=ctx)
+                ex = ProcessPoolExecutor(max_workers=self.n_workers, mp_context=ctx,
+                                         initializer=_exit_with_parent)
                 # the first task starts every worker with fork (and one with the others)
                 ex.submit(os.getpid).result()
             finally:
@@ -644,6 +646,27 @@ class WorkerPool:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _exit_with_parent(interval: float = 0.5) -> None:
+    """Worker initializer: end this worker when its parent process is gone.
+
+    A worker of a ``ProcessPoolExecutor`` whose parent is killed (SIGKILL)
+    would otherwise wait for tasks for ever: the other workers hold the task
+    queue open. A daemon thread checks every ``interval`` [s] whether the
+    worker was re-parented, and exits the process then.
+    """
+    import threading
+    import time
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="istlung-exit-with-parent", daemon=True).start()
 
 
 class _GivenExecutor:
