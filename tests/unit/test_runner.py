@@ -189,7 +189,7 @@ def test_any_executor_can_run_the_chunks_and_is_left_running():
     with ThreadPoolExecutor(3) as ex:
         res = run_tasks(sometimes_fails, range(20), executor=ex, chunk_size=3, progress=False)
         assert ex.submit(int, "7").result() == 7  # not shut down by the run
-    assert res.values == ref.values and res.n_workers == 3
+    assert res.values == ref.values and res.n_workers == 3 and res.backend == "executor"
     assert res.failure_counts() == {"invalid": 4, "analysis": 4}
     with pytest.raises(RuntimeError, match="item 2 raised an unexpected exception"):
         with ThreadPoolExecutor(2) as ex:

@@ -100,7 +100,8 @@ class TaskResults:
     n_workers : int
         Workers used (local processes, or worker threads of the Dask cluster).
     backend : str
-        ``"local"`` or ``"dask"``.
+        ``"local"`` (a process pool), ``"dask"`` (``scheduler``) or
+        ``"executor"`` (an executor given that is not a :class:`WorkerPool`).
     chunk_size : int
         Items per chunk.
     n_chunks : int
@@ -487,9 +488,16 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
             o.close()
     failures = [(i, v) for i, v in enumerate(values) if isinstance(v, Failure)]
     return TaskResults(values=values, failures=failures, elapsed=time.perf_counter() - t0,
-                       n_workers=workers, backend="local" if scheduler is None else "dask",
+                       n_workers=workers, backend=_backend_name(scheduler, executor),
                        chunk_size=size, n_chunks=len(chunks), chunks_loaded=loaded,
                        chunks_computed=todo, store=None if st is None else st.path)
+
+
+def _backend_name(scheduler, executor) -> str:
+    """``"dask"`` (scheduler), ``"executor"`` (an executor given) or ``"local"``."""
+    if scheduler is not None:
+        return "dask"
+    return "executor" if isinstance(executor, _GivenExecutor) else "local"
 
 
 def _guard(call: Callable):
