@@ -144,8 +144,8 @@ def kill_worker_at_3(item) -> int:
 
 
 def test_one_worker_pool_serves_several_runs_with_the_same_processes():
-    import multiprocessing
     import os
+    import threading
 
     from istlung.runner import WorkerPool
 
@@ -156,11 +156,14 @@ def test_one_worker_pool_serves_several_runs_with_the_same_processes():
         b = run_tasks(pid_and_mark, range(12), executor=pool, chunk_size=5, progress=False)
         assert pool.starts == 1 and calls == [os.getpid()]  # warmed once, in this process
         assert a.n_workers == b.n_workers == 2 and a.backend == "local"
+        method = pool.start_method
+    assert method == ("fork" if threading.active_count() == 1 else "forkserver")
     pids_a = {p for _, p, _ in a.values}
     pids_b = {p for _, p, _ in b.values}
-    assert os.getpid() not in pids_a and pids_a == pids_b and len(pids_a) <= 2
+    # the same (at most 2) processes served both runs; a pool per run would make 4
+    assert os.getpid() not in pids_a | pids_b and len(pids_a | pids_b) <= 2
     assert [i for i, _, _ in a.values] == [i for i, _, _ in b.values] == list(range(12))
-    if "fork" in multiprocessing.get_all_start_methods():  # workers inherit the warm-up
+    if method == "fork":  # forked workers inherit the warm-up (forkserver ones do not)
         assert {m for _, _, m in a.values} == {"warm"}
     plain = run_tasks(square_slowly, range(23), n_workers=2, chunk_size=3, progress=False)
     with WorkerPool(2) as pool:

@@ -614,6 +614,8 @@ class WorkerPool:
         self._executor: ProcessPoolExecutor | None = None
         #: Process pools started so far (more than one after a worker died).
         self.starts = 0
+        #: Start method of the running pool's workers (``"fork"``, ...), None before.
+        self.start_method: str | None = None
 
     def executor(self) -> ProcessPoolExecutor:
         """The running ``ProcessPoolExecutor``, started (all its workers) on first use."""
@@ -637,6 +639,7 @@ class WorkerPool:
                     gc.unfreeze()
             self._executor = ex
             self.starts += 1
+            self.start_method = ctx.get_start_method()
         return self._executor
 
     def discard(self) -> None:
