@@ -88,7 +88,8 @@ def main(argv=None) -> dict:
     traj = args.trajectories or (100 if args.quick else 1000)
     w = ["--workers", str(args.workers)]
     studies = [
-        (f"morris {traj} trajectories", ["morris", "--trajectories", str(traj)] + w, 15.0),
+        (f"morris {traj} trajectories", ["morris", "--trajectories", str(traj)] + w,
+         15.0 if traj == 1000 else None),  # the target is that of 1000 trajectories
         ("morris 10 trajectories", ["morris", "--trajectories", "10"] + w, None),
         ("reproduce --quick", ["reproduce", "--quick"] + w, 4.0),
     ]
