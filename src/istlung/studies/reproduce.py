@@ -120,9 +120,39 @@ def known_vd_supported() -> bool:
     return True
 
 
+def spread_order(slow: list[bool]) -> list[int]:
+    """An order of the items that spreads the slow ones evenly among the others.
+
+    Parameters
+    ----------
+    slow : list of bool
+        Per item (in its original order): True for an expensive item.
+
+    Returns
+    -------
+    list of int
+        The original positions in the new order. The slow items keep their
+        relative order, and so do the others; the first slow item comes first
+        (expensive work is started early), the others at even intervals.
+    """
+    fast = [j for j, s in enumerate(slow) if not s]
+    heavy = [j for j, s in enumerate(slow) if s]
+    if not heavy or not fast:
+        return fast + heavy
+    out: list[int] = []
+    step = len(fast) / len(heavy)
+    k = 0
+    for h_i, h in enumerate(heavy):
+        stop = round((h_i + 1) * step) if h_i + 1 < len(heavy) else len(fast)
+        out.append(h)
+        out.extend(fast[k:stop])
+        k = stop
+    return out
+
+
 def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
                 progress: bool = True, variants=VARIANTS, scheduler: str | None = None,
-                run_options: dict | None = None) -> pd.DataFrame:
+                run_options: dict | None = None, executor=None) -> pd.DataFrame:
     """Which unstated choices move the headline numbers (the report's investigation table).
 
     Parameters
@@ -144,6 +174,9 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
     run_options : dict, optional
         Chunk-store options of :func:`~istlung.runner.run_tasks` (``store``,
         ``fingerprint``, ``resume``).
+    executor : WorkerPool or concurrent.futures.Executor, optional
+        Where the runs go (see :func:`~istlung.runner.run_tasks`); not with
+        ``n_workers``.
 
     Returns
     -------
@@ -183,8 +216,14 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
                                                        duration=discard + window),
                               seed=item_seed, analyses=[a]))
             where.append((v_i, kind, i, period))
-    res = run_tasks(cm.simulate_analyse, items, n_workers=n_workers, progress=progress,
-                    chunk_size=None, description="Investigation of unstated choices",
+    # the model fits cost some 30 simulate-and-analyse runs each: spread them over the
+    # chunks (instead of one chunk of them, computed last by one worker)
+    order = spread_order([it["analyses"][0].get("method") == "model" for it in items])
+    items = [items[j] for j in order]
+    where = [where[j] for j in order]
+    res = run_tasks(cm.simulate_analyse, items, n_workers=n_workers, executor=executor,
+                    progress=progress, chunk_size=None,
+                    description="Investigation of unstated choices",
                     scheduler=scheduler, **(run_options or {}))
     rows = []
     for v_i, (name, desc, _, ana) in enumerate(variants):
@@ -440,10 +479,13 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
                         example_seed=EXAMPLE_SEED)
     started = datetime.datetime.now(datetime.UTC)
     t0 = time.perf_counter()
-    kw = dict(n_workers=n_workers, progress=progress, scheduler=scheduler, resume=True)
     timings = {}
     with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp,
-                         last=("provenance.json",)) as folder:
+                         last=("provenance.json",)) as folder, \
+            cm.worker_pool(n_workers, scheduler) as pool:
+        # one warm pool for every stage (its workers are started once)
+        workers = dict(n_workers=n_workers) if pool is None else dict(executor=pool)
+        kw = dict(workers, progress=progress, scheduler=scheduler, resume=True)
         tmp = folder.root
         t = time.perf_counter()
         morris = morris_study(sizes["trajectories"], seed, "tidal", out=tmp / "morris", **kw)
@@ -461,9 +503,8 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
         cmp = compare_study(tmp / "compare-data" / "manifest.csv", out=tmp / "compare", **kw)
         timings["compare"] = time.perf_counter() - t
         t = time.perf_counter()
-        inv = investigate(sizes["inv_subjects"], sizes["inv_model"], seed,
-                          n_workers=n_workers, progress=progress, scheduler=scheduler,
-                          run_options=folder.run_options())
+        inv = investigate(sizes["inv_subjects"], sizes["inv_model"], seed, progress=progress,
+                          scheduler=scheduler, run_options=folder.run_options(), **workers)
         timings["investigation"] = time.perf_counter() - t
         comparison = headline_comparison(morris, regression, het, cmp, inv)
         mcomp = morris_comparison(morris.table)
