@@ -371,6 +371,14 @@ def test_reproduce_quick_writes_a_self_contained_report(quick_report):
         inv["variant"])
     ran = inv[inv["available"].astype(bool)]
     assert np.isfinite(ran.loc[ran["variant"] != "method: model", "va_slope"]).all()
+    # the readings of Table 1: 24 per heterogeneous subject, and the report says which
+    # reach the paper's ratios (the swapped tidal/volume rows reach 0.58; nothing 5.8)
+    t1 = read_both(out, "table1_readings")
+    assert len(t1) == 48 and set(t1["subject"]) == {"emphysema", "embolism"}
+    assert "Readings of Table 1" in html
+    assert "none reaches 5.8" in html
+    emph = t1[(t1["subject"] == "emphysema") & t1["reaches"].astype(bool)]
+    assert set(emph["tidal_row"]) == {"volume"}
     prov = json.loads((out / "provenance.json").read_text())
     for k in ("istlung", "seed", "run_time_s", "date", "sizes", "quick"):
         assert k in prov, k

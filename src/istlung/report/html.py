@@ -191,12 +191,36 @@ def render_report(result, figures_from) -> str:
                                       "qp_bias_l_min", "va_slope", "qp_slope",
                                       "emphysema_elv_ratio", "embolism_qp_ratio", "note"],
                left=("variant", "note")),
+        *_table1_section(result),
         "<h2>Notes on the paper's source</h2><ul>",
         *(f"<li>{html.escape(n)}</li>" for n in NOTES),
         "</ul>",
         "</body></html>",
     ]
     return "\n".join(parts)
+
+
+def _table1_section(result) -> list[str]:
+    """The readings of Table 1 and, in words, which reach the paper's ratios."""
+    readings = getattr(result, "table1", None)
+    if readings is None or readings.empty:
+        return []
+    from istlung.studies.table1 import REACH, verdict
+
+    return [
+        "<h2>Readings of Table 1: can its ratios be reached?</h2>",
+        "<p>Every reading the table leaves open, simulated at 60 and 180 s and analysed "
+        "with the paper's method (tidal, constant mixed-venous level): the three fraction "
+        "rows assigned to the tidal, volume and blood-flow fractions in each of the 6 "
+        "orders, the shunt row as L/min or as a fraction of cardiac output, and the "
+        "“Blood flow” row as cardiac output or as pulmonary blood flow. A reading reaches "
+        f"the paper when its ratio lies within {100 * REACH:g} % of the paper's.</p><ul>",
+        *(f"<li>{html.escape(line)}</li>" for line in verdict(readings)),
+        "</ul>",
+        _table(readings, ["subject", "reading", "cardiac_output", "shunt", "elv_ratio",
+                          "qp_ratio", "paper_value", "reaches", "error"],
+               left=("subject", "reading", "error")),
+    ]
 
 
 def _fmt_counts(d: dict) -> str:

@@ -83,6 +83,9 @@ class ReproduceResult:
         reaches the paper's value (:func:`investigation_reach`).
     studies : dict
         The study results (``morris``, ``regression``, ``heterogeneity``, ``compare``).
+    table1 : DataFrame
+        Every reading of the paper's Table 1 and its ratios
+        (:func:`~istlung.studies.table1.investigate_table1`).
     provenance : dict
         Version, seeds, sizes, parameters, run time [s], date.
     out : Path or None
@@ -96,6 +99,7 @@ class ReproduceResult:
     studies: dict
     provenance: dict
     out: Path | None = None
+    table1: pd.DataFrame = field(default_factory=pd.DataFrame)
     tables: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -103,6 +107,8 @@ class ReproduceResult:
                        "morris_comparison": self.morris_comparison,
                        "investigation": self.investigation,
                        "investigation_reach": self.reach}
+        if not self.table1.empty:
+            self.tables["table1_readings"] = self.table1
 
 
 def known_vd_supported() -> bool:
@@ -467,6 +473,7 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
     from istlung.studies.heterogeneity import heterogeneity_study
     from istlung.studies.morris import morris_study
     from istlung.studies.regression import DEFAULT_NOISE, regression_study
+    from istlung.studies.table1 import investigate_table1
 
     seed = cm.check_seed(seed)
     noise = DEFAULT_NOISE if noise is None else cm.check_fraction("noise", noise, 0.0, 0.5)
@@ -506,6 +513,9 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
         inv = investigate(sizes["inv_subjects"], sizes["inv_model"], seed, progress=progress,
                           scheduler=scheduler, run_options=folder.run_options(), **workers)
         timings["investigation"] = time.perf_counter() - t
+        t = time.perf_counter()
+        readings = investigate_table1()
+        timings["table1_readings"] = time.perf_counter() - t
         comparison = headline_comparison(morris, regression, het, cmp, inv)
         mcomp = morris_comparison(morris.table)
         prov = cm.provenance(
@@ -524,7 +534,7 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
                                  investigation=inv, reach=investigation_reach(inv),
                                  studies=dict(morris=morris, regression=regression,
                                               heterogeneity=het, compare=cmp),
-                                 provenance=prov)
+                                 provenance=prov, table1=readings)
         for name, df in result.tables.items():
             cm.write_table(df, folder.final, name)
         prov["run_time_s"] = time.perf_counter() - t0
