@@ -150,9 +150,9 @@ def test_conditioned_once(normal, monkeypatch):
     calls = []
     real = trend_mod.condition
     monkeypatch.setattr(trend_mod, "condition", lambda *a, **k: calls.append(1) or real(*a, **k))
-    real_detect = trend_mod.detect_breaths
+    real_detect = trend_mod.detect_breath_arrays
     detect = []
-    monkeypatch.setattr(trend_mod, "detect_breaths",
+    monkeypatch.setattr(trend_mod, "detect_breath_arrays",
                         lambda *a, **k: detect.append(1) or real_detect(*a, **k))
     df = analyse_trend(normal, PERIOD, step=30.0)
     assert len(df) > 5 and calls == [1] and detect == [1]

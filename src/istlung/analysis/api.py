@@ -26,11 +26,16 @@ import math
 
 import numpy as np
 
+from istlung.analysis import _kernels
 from istlung.analysis.breaths import (
     END_TIDAL_FRACTION,
-    breath_table,
-    detect_breaths,
-    fresh_inspired_integral,
+    HYSTERESIS_FRACTION,
+    TIME_AXIS_ERROR,
+    BreathArrays,
+    Integrals,
+    _detect_options,
+    breath_volume,
+    table_arrays,
 )
 from istlung.analysis.conditioning import condition
 from istlung.analysis.deadspace import bohr_deadspace
@@ -362,8 +367,7 @@ def analysis_window(t: np.ndarray, period: float, discard: float | None = None,
     """
     t0, t_last = float(t[0]), float(t[-1])
     span = t_last - t0
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    slack = max(WINDOW_SLACK * period, 2.0 * dt)
+    slack = window_slack(t, period)
     notes: list[str] = []
     if discard is None:
         discard = period
@@ -386,6 +390,21 @@ def analysis_window(t: np.ndarray, period: float, discard: float | None = None,
                            f"{span:g} s (t = {t0:g} to {t_last:g} s): shorten the window to at "
                            f"most {rest:g} s")
     return t0 + discard, t0 + discard + window, notes
+
+
+def window_slack(t: np.ndarray, period: float) -> float:
+    """How far [s] a window may end beyond the last sample: :data:`WINDOW_SLACK` of a
+    period, at least two median sample intervals of ``t``.
+
+    The median is computed only when it can matter: it cannot exceed the
+    longest interval, and that is mostly far below the period's share.
+    """
+    base = WINDOW_SLACK * period
+    if t.size < 2:
+        return max(base, 0.0)
+    if 2.0 * _kernels.max_step(np.ascontiguousarray(t, dtype=float)) <= base:
+        return base
+    return max(base, 2.0 * float(np.median(np.diff(t))))
 
 
 def _auto(rec, model_in, p, win, lam, options) -> ISTResult:
@@ -459,64 +478,95 @@ def _volume(recording, t):
     return v if v.shape == t.shape and np.isfinite(v).any() else None
 
 
-def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
-             options: dict, v=None, guard: int = 0, breaths=None, table=None) -> ISTResult:
-    """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings.
+class WindowBreaths:
+    """What the classic methods need of a recording's breaths for one window.
 
-    ``breaths``: a :func:`detect_breaths` table of these signals, when the
-    caller has detected the breaths already (a trend detects them once for
-    the whole recording); default: detected here. ``table``: the
-    :func:`breath_table` of those of ``breaths`` that lie in the window,
-    when the caller has it already; default: built here.
+    ``table``: the :class:`~istlung.analysis.breaths.BreathArrays` of the
+    breaths inside the window; ``integrals``: the recording's
+    :class:`~istlung.analysis.breaths.Integrals` (for the fresh-gas integral);
+    ``n_recording``: breaths in the whole recording; ``hysteresis`` [L/s]:
+    of the detection.
     """
-    w0, w1 = win
-    warns: list[str] = []
-    tol = _EPS * max(1.0, abs(w1))
-    a = np.searchsorted(t, w0 - tol, side="left")
-    b = np.searchsorted(t, w1 + tol, side="right")
-    fw = f[a:b]
-    fw = fw[np.isfinite(fw)]
-    if fw.size == 0:
+
+    __slots__ = ("table", "integrals", "n_recording", "hysteresis")
+
+    def __init__(self, table: BreathArrays, integrals: Integrals, n_recording: int,
+                 hysteresis: float) -> None:
+        self.table = table
+        self.integrals = integrals
+        self.n_recording = int(n_recording)
+        self.hysteresis = float(hysteresis)
+
+
+def _fractions(options: dict) -> tuple[float, float]:
+    etf = options.get("end_tidal_fraction", END_TIDAL_FRACTION)
+    eif = options.get("end_inspired_fraction", END_TIDAL_FRACTION)
+    for name, frac in (("end_tidal_fraction", etf), ("end_inspired_fraction", eif)):
+        if not (np.isfinite(frac) and 0.0 < frac <= 1.0):
+            raise IstlungError(f"{name} = {frac!r} is invalid: must lie in (0, 1]")
+    return float(etf), float(eif)
+
+
+def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
+                   guard: int = 0) -> WindowBreaths:
+    """Detect the breaths of a recording and tabulate those inside ``[w0, w1]`` [s].
+
+    One compiled pass (:func:`istlung.analysis._kernels.classic_pass`): the
+    numbers of :func:`~istlung.analysis.breaths.detect_breaths` and
+    :func:`~istlung.analysis.breaths.breath_table` (options ``hysteresis``,
+    ``min_phase_s``, ``end_tidal_fraction``, ``end_inspired_fraction``; ``v``
+    the volume signal or None; ``guard`` the end-tidal guard). The window
+    bounds are taken as given (the caller adds its tolerance).
+    """
+    h = _detect_options(options.get("hysteresis"), options.get("min_phase_s", 0.2))
+    etf, eif = _fractions(options)
+    t = np.ascontiguousarray(t, dtype=float)
+    q = np.ascontiguousarray(q, dtype=float)
+    f = np.ascontiguousarray(f, dtype=float)
+    if not _kernels.strictly_increasing(t):
+        raise IstlungError(TIME_AXIS_ERROR)
+    vol, use_v = breath_volume(v, t)
+    (i0, i1, i2, h, first, stop, cq, cqf, bad, vals,
+     valid) = _kernels.classic_pass(t, q, f, vol, use_v, h, HYSTERESIS_FRACTION,
+                                    float(options.get("min_phase_s", 0.2)), float(w0),
+                                    float(w1), etf, eif, int(guard))
+    ig = Integrals.of_arrays(t, q, f, vol, use_v, cq, cqf, bad)
+    table = table_arrays(i0[first:stop], i1[first:stop], i2[first:stop], vals, valid, etf,
+                         eif)
+    return WindowBreaths(table, ig, i0.size, h)
+
+
+def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
+    n, lo, hi = _kernels.finite_range(np.ascontiguousarray(f, dtype=float), a, b)
+    if n == 0:
         raise IstlungError(f"fn2o has no finite samples in the analysis window [{w0:g}, "
                            f"{w1:g}] s")
-    if float(fw.max() - fw.min()) <= 1e-9:
-        raise IstlungError(f"fn2o is constant ({fw[0]:g}) in the analysis window [{w0:g}, "
+    if float(hi - lo) <= 1e-9:
+        raise IstlungError(f"fn2o is constant ({lo:g}) in the analysis window [{w0:g}, "
                            f"{w1:g}] s: the IST needs a sinusoidally forced inspired "
                            "concentration")
 
-    if breaths is None:
-        det = {k: options[k] for k in ("hysteresis", "min_phase_s") if k in options}
-        breaths = detect_breaths(t, q, **det)
-    h = breaths.attrs.get("hysteresis", float("nan"))
-    n_recording = int(breaths.attrs.get("n_recording", len(breaths)))
-    if len(breaths) == 0:
+
+def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
+                   options: dict) -> tuple[np.ndarray, int, float]:
+    """Validity mask, valid count and mean breath duration of the window; the
+    errors of too few breaths or a period the breaths cannot resolve."""
+    w0, w1 = win
+    h = wb.hysteresis
+    if wb.n_recording == 0:
         raise IstlungError(f"no breaths detected in flow_l_s: a breath needs the flow to rise "
                            f"above +{h:.3g} L/s (inspiration) and fall below -{h:.3g} L/s "
                            "(expiration), each phase lasting at least "
                            f"{options.get('min_phase_s', 0.2):g} s")
-    ts, te = t[breaths["i_insp"].to_numpy()], t[breaths["i_end"].to_numpy()]
-    inside = (ts >= w0 - tol) & (te <= w1 + tol)
-    etf = options.get("end_tidal_fraction", END_TIDAL_FRACTION)
-    eif = options.get("end_inspired_fraction", END_TIDAL_FRACTION)
-    if table is None:
-        table = breath_table(t, q, f, breaths[inside].reset_index(drop=True),
-                             end_tidal_fraction=etf, end_inspired_fraction=eif, volume_l=v,
-                             end_tidal_guard=guard)
-    valid = table["valid"].to_numpy()
-    n_valid = int(valid.sum())
+    valid = np.asarray(wb.table["valid"], dtype=bool)
+    n_valid = int(np.count_nonzero(valid))
     drift = bool(options.get("drift", True))
     need = MIN_EQUATIONS + 1 if meth == "tidal" else n_coefficients(drift) + 1
     if n_valid < need:
         raise IstlungError(f"the analysis window [{w0:g}, {w1:g}] s holds {n_valid} valid "
-                           f"breath(s) ({n_recording} in the whole recording): the {meth} "
+                           f"breath(s) ({wb.n_recording} in the whole recording): the {meth} "
                            f"method needs at least {need}")
-    n_invalid = len(table) - n_valid
-    if n_invalid:
-        warns.append(f"{n_invalid} invalid breath(s) dropped from the window (non-finite "
-                     "flow or concentration samples, or a non-positive volume)")
-
-    good = table[valid]
-    tb_mean = float(good["duration_s"].mean())
+    tb_mean = float(np.mean(wb.table["duration_s"][valid]))
     wlen = w1 - w0
     if period > wlen + tol:
         raise IstlungError(f"period = {period:g} s is longer than the analysis window "
@@ -526,11 +576,38 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
                            f"{MIN_BREATHS_PER_PERIOD:g} breaths (mean breath {tb_mean:.3g} s, "
                            f"so at least {MIN_BREATHS_PER_PERIOD * tb_mean:.3g} s): the "
                            "breath-by-breath series cannot resolve the forcing")
+    return valid, n_valid, tb_mean
+
+
+def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
+             options: dict, v=None, guard: int = 0,
+             breaths: WindowBreaths | None = None) -> ISTResult:
+    """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings.
+
+    ``breaths``: the :func:`window_breaths` of this window, when the caller
+    has them already (a trend detects and tabulates the breaths once for the
+    whole recording); default: computed here.
+    """
+    w0, w1 = win
+    warns: list[str] = []
+    tol = _EPS * max(1.0, abs(w1))
+    a = int(np.searchsorted(t, w0 - tol, side="left"))
+    b = int(np.searchsorted(t, w1 + tol, side="right"))
+    _check_fn2o(f, a, b, w0, w1)
+    wb = breaths if breaths is not None else window_breaths(t, q, f, v, options, w0 - tol,
+                                                            w1 + tol, guard)
+    table = wb.table
+    valid, n_valid, tb_mean = _check_breaths(meth, period, win, tol, wb, options)
+    n_invalid = len(table) - n_valid
+    if n_invalid:
+        warns.append(f"{n_invalid} invalid breath(s) dropped from the window (non-finite "
+                     "flow or concentration samples, or a non-positive volume)")
+    wlen = w1 - w0
     n_periods = wlen / period
     if n_periods < MIN_PERIODS - 1e-9:
         warns.append(f"the window holds {n_periods:.3g} forcing periods ({wlen:g} s / "
                      f"{period:g} s): at least {MIN_PERIODS:g} are recommended")
-    vi = good["vi_l"].to_numpy()
+    vi = table["vi_l"][valid]
     vt_mean = float(vi.mean())
     vt_cv = float(vi.std(ddof=1) / vt_mean) if vi.size > 1 else 0.0
     if vt_cv > MAX_VT_CV:
@@ -542,31 +619,40 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
         warns.append(f"implausible deadspace: the Bohr regression gives vd = {vd:.3g} L, "
                      f"outside (0, mean tidal volume {vt_mean:.3g} L)")
 
-    diag = dict(hysteresis=h, end_tidal_fraction=float(etf),
+    etf, eif = table.attrs["end_tidal_fraction"], table.attrs["end_inspired_fraction"]
+    diag = dict(hysteresis=wb.hysteresis, end_tidal_fraction=float(etf),
                 end_inspired_fraction=float(eif), n_invalid=n_invalid,
-                n_breaths_recording=n_recording, vt_mean=vt_mean, vt_cv=vt_cv,
+                n_breaths_recording=wb.n_recording, vt_mean=vt_mean, vt_cv=vt_cv,
                 breath_period_mean=tb_mean, periods_in_window=n_periods)
-    recirc = {k: options[k] for k in ("recirculation", "body") if k in options}
-    if meth == "tidal":
-        fresh = fresh_inspired_integral(t, q, f, table, vd, volume_l=v)
-        table["fresh_l"] = fresh
-        fit = tidal_fit(table, fresh, vd, ostwald=lam, period=period, **recirc)
-        if not fit["r2"] >= MIN_R2:
-            warns.append(f"{UNRELIABLE} poor fit: the tidal breath-pair regression has "
-                         f"r2 = {fit['r2']:.3f} (below {MIN_R2:g})")
-    else:
-        kw = {"inspired_time": options["inspired_time"]} if "inspired_time" in options else {}
-        fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=drift, vd_se=vd_se, **kw,
-                           **recirc)
-        for key, label in (("r2_et", "end-tidal"), ("r2_insp", "inspired")):
-            if not fit[key] >= MIN_R2:
-                warns.append(f"{UNRELIABLE} poor fit: the {label} sine fit has r2 = "
-                             f"{fit[key]:.3f} (below {MIN_R2:g})")
+    fit = _fit(meth, table, wb, vd, vd_se, period, lam, options, warns)
     warns.extend(fit.pop("warnings", []))
     diag.update({k: v for k, v in fit.items() if k not in ("elv", "qp", "elv_se", "qp_se")})
     return ISTResult(vd=vd, elv=fit["elv"], qp=fit["qp"], vd_se=vd_se, elv_se=fit["elv_se"],
                      qp_se=fit["qp_se"], method=meth, period=period, n_breaths=n_valid,
                      window=(w0, w1), breaths=table, diagnostics=diag, warnings=warns)
+
+
+def _fit(meth: str, table: BreathArrays, wb: WindowBreaths, vd: float, vd_se: float,
+         period: float, lam: float, options: dict, warns: list) -> dict:
+    """The tidal or sinusoid fit of the window's table, with its poor-fit warnings."""
+    recirc = {k: options[k] for k in ("recirculation", "body") if k in options}
+    if meth == "tidal":
+        i0, i1, i2 = table["i_insp"], table["i_exp"], table["i_end"]
+        fresh = wb.integrals.fresh(i0, i1, i2, vd)
+        table["fresh_l"] = fresh
+        fit = tidal_fit(table, fresh, vd, ostwald=lam, period=period, **recirc)
+        if not fit["r2"] >= MIN_R2:
+            warns.append(f"{UNRELIABLE} poor fit: the tidal breath-pair regression has "
+                         f"r2 = {fit['r2']:.3f} (below {MIN_R2:g})")
+        return fit
+    kw = {"inspired_time": options["inspired_time"]} if "inspired_time" in options else {}
+    fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=bool(options.get("drift", True)),
+                       vd_se=vd_se, **kw, **recirc)
+    for key, label in (("r2_et", "end-tidal"), ("r2_insp", "inspired")):
+        if not fit[key] >= MIN_R2:
+            warns.append(f"{UNRELIABLE} poor fit: the {label} sine fit has r2 = "
+                         f"{fit[key]:.3f} (below {MIN_R2:g})")
+    return fit
 
 
 analyze = analyse

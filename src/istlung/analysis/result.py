@@ -6,6 +6,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import pandas as pd
+
 #: Keys every :meth:`ISTResult.to_dict` has (``period_s`` and ``window_s`` are extra).
 RESULT_KEYS = ("vd_l", "elv_l", "qp_l_min", "vd_se_l", "elv_se_l", "qp_se_l_min", "n_breaths",
                "method", "warnings")
@@ -46,6 +48,9 @@ class ISTResult:
     breaths : pandas.DataFrame or None
         Breath table of the window (see
         :func:`~istlung.analysis.breaths.breath_table`), invalid breaths included.
+        The classic methods keep it as arrays
+        (:class:`~istlung.analysis.breaths.BreathArrays`) and build the
+        DataFrame on first access.
     diagnostics : dict
         Fit diagnostics (r2, rmse, number of equations, ...), method specific.
     warnings : list of str
@@ -153,3 +158,21 @@ class ISTResult:
         else:
             lines.append("  warnings: none")
         return "\n".join(lines)
+
+
+def _get_breaths(self):
+    table = self.__dict__.get("_breaths")
+    if table is not None and not isinstance(table, pd.DataFrame) and hasattr(table, "to_frame"):
+        table = table.to_frame()
+        self.__dict__["_breaths"] = table
+    return table
+
+
+def _set_breaths(self, table) -> None:
+    self.__dict__["_breaths"] = table
+
+
+# the breath table is built as a DataFrame on first access (the dataclass field keeps
+# its name, default and place in __init__; its value lives in __dict__["_breaths"])
+ISTResult.breaths = property(_get_breaths, _set_breaths, doc="Breath table of the window "
+                             "(pandas.DataFrame or None), built on first access.")

@@ -7,9 +7,11 @@ ELV and Qp with their standard errors.
 The recording is read and conditioned once (unit, sign and scale checks,
 analyser delay and response, flow offset or leak: see
 :func:`~istlung.analysis.conditioning.condition`), and its breaths are
-detected once. Each window then only builds its breath table and fits, on
-the samples of that window alone, so a trend over 8 hours costs little more
-than one analysis of the whole recording.
+detected and tabulated once, with the cumulative flow and tracer integrals
+of the whole recording. Each window then takes the rows of its breaths,
+integrates their fresh gas from those cumulative integrals and fits, so a
+trend over 8 hours costs little more than one analysis of the whole
+recording.
 
 * Windows are whole forcing periods long (default two) and start one
   ``step`` apart (default one period), from ``t0 + discard`` (default one
@@ -40,12 +42,7 @@ import pandas as pd
 
 from istlung.analysis import api
 from istlung.analysis.api import ImplausibleResult, judge
-from istlung.analysis.breaths import (
-    BREATH_COLUMNS,
-    END_TIDAL_FRACTION,
-    breath_table,
-    detect_breaths,
-)
+from istlung.analysis.breaths import Integrals, detect_breath_arrays
 from istlung.analysis.conditioning import condition
 from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O
@@ -114,8 +111,7 @@ def trend_windows(t, period: float, window: float | None = None, step: float | N
     s = p if step is None else api._number("step", step, positive=True)
     d = p if discard is None else api._number("discard", discard, positive=False)
     t0, t_last = float(t[0]), float(t[-1])
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    slack = max(api.WINDOW_SLACK * p, 2.0 * dt)
+    slack = api.window_slack(t, p)
     first = t0 + d
     room = t_last + slack - first - w
     if room < -1e-9 * max(1.0, abs(t_last)):
@@ -144,71 +140,40 @@ def _row(w0: float, w1: float, res) -> dict:
 
 
 class _Signals:
-    """The conditioned recording, its breaths, and per-window slices of both."""
+    """The conditioned recording, its breaths and breath table, detected and built
+    once; each window takes the rows of its breaths (array views) and the
+    recording's cumulative integrals for its fresh-gas integral."""
 
     def __init__(self, rec, options: dict) -> None:
         self.rec = rec
-        self.t = np.asarray(rec.time_s, dtype=float)
-        self.q = np.asarray(rec.flow_l_s, dtype=float)
-        self.f = np.asarray(rec.fn2o, dtype=float)
-        self.v = api._volume(rec, self.t)
+        self.t = np.ascontiguousarray(rec.time_s, dtype=float)
+        self.q = np.ascontiguousarray(rec.flow_l_s, dtype=float)
+        self.f = np.ascontiguousarray(rec.fn2o, dtype=float)
         self.guard = int(bool((rec.meta or {}).get("delay_corrected_s")))
         det = {k: options[k] for k in ("hysteresis", "min_phase_s") if k in options}
-        self.breaths = detect_breaths(self.t, self.q, **det)
-        self.i0 = self.breaths["i_insp"].to_numpy()
-        self.i2 = self.breaths["i_end"].to_numpy()
-        self.ts, self.te = self.t[self.i0], self.t[self.i2]
-        self.table = self._table(options)
+        i0, i1, i2, self.hysteresis = detect_breath_arrays(self.t, self.q, **det)
+        etf, eif = api._fractions(options)
+        self.n_breaths = int(i0.size)
+        stop = int(i2[-1]) + 1 if i2.size else 0
+        self.integrals = Integrals(self.t, self.q, self.f, api._volume(rec, self.t), stop)
+        self.table = self.integrals.table(i0, i1, i2, etf, eif, self.guard)
+        self.ts, self.te = self.t[i0], self.t[i2]
 
-    def _table(self, options: dict, chunk: int = 400) -> pd.DataFrame:
-        """The breath table of every breath, built in chunks of ``chunk`` breaths on
-        their own samples (so that no temporary is as long as the recording)."""
-        b = self.breaths
-        kw = dict(end_tidal_fraction=options.get("end_tidal_fraction", END_TIDAL_FRACTION),
-                  end_inspired_fraction=options.get("end_inspired_fraction",
-                                                    END_TIDAL_FRACTION),
-                  end_tidal_guard=self.guard)
-        parts = []
-        for k in range(0, len(b), chunk):
-            sub = b.iloc[k:k + chunk]
-            a = int(sub["i_insp"].iloc[0]) - 1
-            e = int(sub["i_end"].iloc[-1]) + 1
-            v = None if self.v is None else self.v[a:e]
-            tab = breath_table(self.t[a:e], self.q[a:e], self.f[a:e],
-                               (sub - a).reset_index(drop=True), volume_l=v, **kw)
-            for c in BREATH_COLUMNS:
-                tab[c] += a
-            parts.append(tab)
-        if not parts:
-            return breath_table(self.t, self.q, self.f, b, volume_l=self.v, **kw)
-        out = pd.concat(parts, ignore_index=True)
-        out.attrs = dict(parts[0].attrs)
-        return out
-
-    def inside(self, w0: float, w1: float) -> np.ndarray:
+    def inside(self, w0: float, w1: float) -> tuple[int, int]:
+        """First and one-past-last breath inside the window (a contiguous run: the
+        start and end times both increase)."""
         tol = api._EPS * max(1.0, abs(w1))
-        return np.flatnonzero((self.ts >= w0 - tol) & (self.te <= w1 + tol))
+        first = int(np.searchsorted(self.ts, w0 - tol, side="left"))
+        stop = int(np.searchsorted(self.te, w1 + tol, side="right"))
+        return first, max(first, stop)
 
     def classic(self, meth: str, p: float, w0: float, w1: float, lam: float, options: dict):
-        """Tidal or sinusoid fit of one window, on that window's samples only."""
-        t = self.t
-        idx = self.inside(w0, w1)
-        tol = api._EPS * max(1.0, abs(w1))
-        a = int(np.searchsorted(t, w0 - tol, side="left"))
-        b = int(np.searchsorted(t, w1 + tol, side="right"))
-        if idx.size:
-            # the breath table reads the sample before each inspiration's first one
-            a = min(a, int(self.i0[idx[0]]) - 1)
-            b = max(b, int(self.i2[idx[-1]]) + 1)
-        a, b = max(a, 0), min(b, t.size)
-        sub = self.breaths.iloc[idx].reset_index(drop=True) - a
-        sub.attrs = dict(self.breaths.attrs, n_recording=len(self.breaths))
-        table = self.table.iloc[idx].reset_index(drop=True)
-        for c in BREATH_COLUMNS:
-            table[c] -= a
-        v = None if self.v is None else self.v[a:b]
-        return api._classic(t[a:b], self.q[a:b], self.f[a:b], meth, p, (w0, w1), lam,
-                            options, v, self.guard, breaths=sub, table=table)
+        """Tidal or sinusoid fit of one window."""
+        first, stop = self.inside(w0, w1)
+        wb = api.WindowBreaths(self.table.take(first, stop), self.integrals, self.n_breaths,
+                               self.hysteresis)
+        return api._classic(self.t, self.q, self.f, meth, p, (w0, w1), lam, options,
+                            guard=self.guard, breaths=wb)
 
 
 def _slice(rec, a: int, b: int):
@@ -339,8 +304,8 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
         except ImplausibleResult as exc:
             rows.append(_failed_row(w0, w1, str(exc), exc.result.n_breaths))
         except (IstlungError, np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
-            rows.append(_failed_row(w0, w1, str(exc) or type(exc).__name__,
-                                    sig.inside(w0, w1).size))
+            first, stop = sig.inside(w0, w1)
+            rows.append(_failed_row(w0, w1, str(exc) or type(exc).__name__, stop - first))
         if progress is not None:
             progress(k + 1, len(windows))
     out = pd.DataFrame(rows, columns=list(TREND_COLUMNS))

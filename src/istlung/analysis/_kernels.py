@@ -1,0 +1,584 @@
+"""Compiled kernels of the breath-by-breath analysis (docs/model.md §10.1-10.2).
+
+One pass over the samples finds the breaths (:func:`detect`), the cumulative
+flow and ``flow * F`` integrals (:func:`cumulative`), and per breath its zero
+crossings, volumes, tracer integrals and end-tidal / end-inspiratory means
+(:func:`table`); :func:`fresh` integrates the fresh gas of each inspiration
+once the deadspace is known. :func:`classic_pass` chains detection, the
+cumulative integrals and the table of the breaths inside an analysis window
+in one call. The functions of :mod:`istlung.analysis.breaths` wrap these and
+document the rules; every arithmetic expression here is written in the order
+of the NumPy formulation there (no fast-math, no fused multiply-add), so that
+the cumulative integrals, crossings and breath values are the same floating
+point numbers.
+
+Time is in s, volumes in L, flows in L/s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# columns of the float block returned by :func:`table`, in order
+TABLE_FLOATS = ("t_start", "t_exp", "t_end", "vi_l", "ve_l", "fet", "fe_mixed", "fi_int_l",
+                "fi_end", "fi_mean")
+_NF = len(TABLE_FLOATS)
+
+
+# --------------------------------------------------------------------------- percentiles
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _lerp(a, b, g):
+    """NumPy's interpolation between neighbouring order statistics (``_lerp``)."""
+    d = b - a
+    if g >= 0.5:
+        return b - d * (1.0 - g)
+    return a + d * g
+
+
+@njit(cache=True, error_model="numpy")
+def _pair(low, nl, thr, j):
+    """Order statistics ``j`` and ``j+1`` of the values ``low[:nl]`` (those below
+    ``thr``, sorted here) followed by copies of ``thr``."""
+    s = np.sort(low[:nl])
+    a = s[j] if j < nl else thr
+    b = s[j + 1] if j + 1 < nl else thr
+    return a, b
+
+
+@njit(cache=True, error_model="numpy")
+def _tails(x, n, need_lo, need_hi):
+    """The ``need_lo`` smallest and ``need_hi`` largest finite values of ``x``, in
+    parts: values beyond a threshold each side (collected), how many equal it,
+    and the thresholds; ``ok`` False when the thresholds missed (too few
+    values beyond them, or more than the buffers hold)."""
+    step = max(1, x.size // 2048)
+    sub = x[::step]
+    sub = np.sort(sub[np.isfinite(sub)])
+    ns = sub.size
+    # thresholds at 1.5 times the wanted share of the subsample, plus a margin
+    r_lo = min(ns - 1, int(1.5 * need_lo / n * ns) + 8)
+    r_hi = min(ns - 1, int(1.5 * need_hi / n * ns) + 8)
+    t_lo = sub[r_lo]
+    t_hi = sub[ns - 1 - r_hi]
+    cap_lo = min(n, 4 * (int(r_lo * (n / ns)) + 64))
+    cap_hi = min(n, 4 * (int(r_hi * (n / ns)) + 64))
+    low = np.empty(cap_lo)
+    high = np.empty(cap_hi)
+    nl = 0
+    nh = 0
+    el = 0
+    eh = 0
+    # blocks of 16 values, skipped at once when none reaches a threshold (most)
+    for k0 in range(0, x.size, 16):
+        k1 = min(k0 + 16, x.size)
+        hit = False
+        for k in range(k0, k1):
+            v = x[k]
+            hit |= (v <= t_lo) | (v >= t_hi)
+        if not hit:
+            continue
+        for k in range(k0, k1):
+            v = x[k]
+            if v < t_lo:
+                if nl < cap_lo:
+                    low[nl] = v
+                nl += 1
+            elif v == t_lo:
+                el += 1
+            if v > t_hi:
+                if nh < cap_hi:
+                    high[nh] = -v
+                nh += 1
+            elif v == t_hi:
+                eh += 1
+    ok = (nl <= cap_lo and nh <= cap_hi and nl + el >= need_lo and nh + eh >= need_hi)
+    return ok, low, nl, t_lo, high, nh, t_hi
+
+
+@njit(cache=True, error_model="numpy")
+def finite_percentiles(x, p_lo, p_hi):
+    """Number of finite values of ``x`` and their ``p_lo``-th and ``p_hi``-th
+    percentiles [same unit as ``x``], as ``numpy.percentile`` (method
+    ``"linear"``) of the finite values; NaN percentiles when none is finite.
+
+    Instead of a sort or a selection over all values: thresholds from a sorted
+    subsample of about 2000 values, then one pass that keeps the values
+    beyond them (about 1.5 times the tail wanted) and counts the values equal
+    to them, and a sort of the kept ones. Exact: the thresholds are values of
+    ``x``, and where they miss (a tail not below the threshold) all finite
+    values are sorted instead.
+    """
+    n = 0
+    for k in range(x.size):
+        n += math.isfinite(x[k])
+    if n == 0:
+        return 0, np.nan, np.nan
+    vi = np.array([(n - 1) * (p_lo / 100.0), (n - 1) * (p_hi / 100.0)])
+    j = np.floor(vi).astype(np.int64)
+    out = np.empty(2)
+    if vi[1] < n - 1 and n >= 64:
+        ok, low, nl, t_lo, high, nh, t_hi = _tails(x, n, j[0] + 2, n - j[1])
+        if ok:
+            a, b = _pair(low, nl, t_lo, j[0])
+            out[0] = _lerp(a, b, vi[0] - j[0])
+            # the upper tail is the lower one of -x: order statistic n-1-i is -(i-th of -x)
+            nb, na = _pair(high, nh, -t_hi, n - 2 - j[1])
+            out[1] = _lerp(-na, -nb, vi[1] - j[1])
+            return n, out[0], out[1]
+    vals = np.sort(x[np.isfinite(x)])
+    for side in range(2):
+        if vi[side] >= n - 1:
+            out[side] = vals[n - 1]
+        else:
+            out[side] = _lerp(vals[j[side]], vals[j[side] + 1], vi[side] - j[side])
+    return n, out[0], out[1]
+
+
+# --------------------------------------------------------------------------- detection
+
+
+@njit(cache=True, error_model="numpy")
+def _switch_loop(q, h, start, kind):
+    """Phase switches of the Schmitt trigger into ``start`` (first sample of the
+    run of same-signed flow that reaches the threshold) and ``kind`` (+1:
+    inspiration, -1: expiration), as far as they fit; returns their number."""
+    m = 0
+    level = 0
+    last_nonpos = -1
+    last_nonneg = -1
+    cap = start.size
+    for k in range(q.size):
+        x = q[k]
+        if x > h:
+            lvl = 1
+        elif x < -h:
+            lvl = -1
+        else:
+            lvl = 0
+        if lvl != 0 and lvl != level:
+            if level != 0:
+                if m < cap:
+                    start[m] = (last_nonpos if lvl == 1 else last_nonneg) + 1
+                    kind[m] = lvl
+                m += 1
+            level = lvl
+        if x <= 0.0:
+            last_nonpos = k
+        if x >= 0.0:
+            last_nonneg = k
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def _switches(q, h):
+    """Phase switches (start sample, kind) of the flow ``q`` with hysteresis ``h``."""
+    cap = q.size // 64 + 16
+    start = np.empty(cap, dtype=np.int64)
+    kind = np.empty(cap, dtype=np.int8)
+    m = _switch_loop(q, h, start, kind)
+    if m > cap:
+        start = np.empty(m, dtype=np.int64)
+        kind = np.empty(m, dtype=np.int8)
+        _switch_loop(q, h, start, kind)
+    return start[:m], kind[:m]
+
+
+@njit(cache=True, error_model="numpy")
+def _merge_short(t, start, kind, min_phase_s):
+    """Remove phases shorter than ``min_phase_s``, shortest first (the first of
+    equal ones), with the phase after each; returns the kept count."""
+    m = start.size
+    while m >= 2:
+        best = 0
+        dmin = t[start[1]] - t[start[0]]
+        for i in range(1, m - 1):
+            d = t[start[i + 1]] - t[start[i]]
+            if d < dmin:
+                dmin = d
+                best = i
+        if dmin >= min_phase_s:
+            break
+        for i in range(best, m - 2):
+            start[i] = start[i + 2]
+            kind[i] = kind[i + 2]
+        m -= 2
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def detect(t, q, h, min_phase_s):
+    """Complete breaths ``(i_insp, i_exp, i_end)`` of the flow ``q`` with hysteresis
+    ``h`` [L/s] and shortest phase ``min_phase_s`` [s] (see ``detect_breaths``)."""
+    start, kind = _switches(q, h)
+    m = start.size
+    if min_phase_s > 0.0 and m > 1:
+        m = _merge_short(t, start, kind, min_phase_s)
+    nb = 0
+    for i in range(m - 2):
+        if kind[i] == 1:
+            nb += 1
+    i0 = np.empty(nb, dtype=np.int64)
+    i1 = np.empty(nb, dtype=np.int64)
+    i2 = np.empty(nb, dtype=np.int64)
+    b = 0
+    for i in range(m - 2):
+        if kind[i] == 1:
+            i0[b] = start[i]
+            i1[b] = start[i + 1]
+            i2[b] = start[i + 2]
+            b += 1
+    return i0, i1, i2
+
+
+@njit(cache=True, error_model="numpy")
+def hysteresis_detect(t, q, h, fraction, min_phase_s):
+    """:func:`detect` with the default hysteresis when ``h`` is NaN: ``fraction``
+    times the 1st-99th percentile range of the finite flow. Returns the breaths,
+    the hysteresis used and the number of finite flow samples."""
+    n_finite, lo, hi = finite_percentiles(q, 1.0, 99.0)
+    if math.isnan(h):
+        h = fraction * (hi - lo) if n_finite > 0 else 0.0
+    if n_finite == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e.copy(), e.copy(), h, n_finite
+    i0, i1, i2 = detect(t, q, h, min_phase_s)
+    return i0, i1, i2, h, n_finite
+
+
+# --------------------------------------------------------------------------- integrals
+
+
+@njit(cache=True, error_model="numpy")
+def volume_usable(t, v):
+    """True when ``v`` (lung volume [L]) has the samples' shape and at least one
+    finite change: the breath integrals then read volumes from it."""
+    if v.size != t.size:
+        return False
+    for k in range(1, v.size):
+        if math.isfinite(v[k] - v[k - 1]):
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _good(q, f, k):
+    return math.isfinite(q[k]) and math.isfinite(f[k])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _dv(t, q, f, v, k):
+    """Volume change over ``[k-1, k]`` [L]: from ``v``, or the flow trapezoid where
+    ``v`` has a gap."""
+    d = v[k] - v[k - 1]
+    if math.isfinite(d):
+        return d
+    qa = q[k - 1] if _good(q, f, k - 1) else 0.0
+    qb = q[k] if _good(q, f, k) else 0.0
+    return 0.5 * (t[k] - t[k - 1]) * (qb + qa)
+
+
+@njit(cache=True, error_model="numpy")
+def _cumulative_loop(t, q, f, v, use_v, cq, cqf, bad):
+    """Fill ``cq`` and ``cqf`` (see :func:`cumulative`) and, as far as it fits,
+    ``bad``; returns the number of bad samples."""
+    stop = cq.size
+    cap = bad.size
+    cq[0] = 0.0
+    cqf[0] = 0.0
+    g = math.isfinite(q[0]) and math.isfinite(f[0])
+    qa = q[0] if g else 0.0
+    fa = f[0] if g else 0.0
+    qfa = q[0] * f[0] if g else 0.0
+    nbad = 0
+    if not g:
+        if cap > 0:
+            bad[0] = 0
+        nbad = 1
+    sq = 0.0
+    sqf = 0.0
+    for k in range(1, stop):
+        qb = q[k]
+        fb = f[k]
+        if math.isfinite(qb) and math.isfinite(fb):
+            qfb = qb * fb
+        else:
+            qb = 0.0
+            fb = 0.0
+            qfb = 0.0
+            if nbad < cap:
+                bad[nbad] = k
+            nbad += 1
+        if use_v:
+            d = v[k] - v[k - 1]
+            if not math.isfinite(d):
+                d = 0.5 * (t[k] - t[k - 1]) * (qb + qa)
+            sq += d
+            sqf += 0.5 * (fb + fa) * d
+        else:
+            w = 0.5 * (t[k] - t[k - 1])
+            sq += w * (qb + qa)
+            sqf += w * (qfb + qfa)
+        cq[k] = sq
+        cqf[k] = sqf
+        qa = qb
+        fa = fb
+        qfa = qfb
+    return nbad
+
+
+@njit(cache=True, error_model="numpy")
+def cumulative(t, q, f, v, use_v, stop):
+    """Cumulative integrals ``cq`` [L] and ``cqf`` [L tracer] from sample 0 to each
+    sample ``k < stop`` (non-finite flow or F counted as zero), and the sorted
+    sample numbers where flow or F is not finite."""
+    cq = np.empty(stop)
+    cqf = np.empty(stop)
+    bad = np.empty(16, dtype=np.int64)
+    if stop == 0:
+        return cq, cqf, bad[:0]
+    nbad = _cumulative_loop(t, q, f, v, use_v, cq, cqf, bad)
+    if nbad > bad.size:
+        bad = np.empty(nbad, dtype=np.int64)
+        _cumulative_loop(t, q, f, v, use_v, cq, cqf, bad)
+    return cq, cqf, bad[:nbad]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _crossing(t, q, f, k):
+    """Zero crossing [s] of the linearly interpolated flow in ``[k-1, k]``."""
+    qa = q[k - 1] if _good(q, f, k - 1) else 0.0
+    qb = q[k] if _good(q, f, k) else 0.0
+    den = qa - qb
+    frac = qa / den if den != 0.0 else 0.0
+    frac = min(max(frac, 0.0), 1.0)
+    return t[k - 1] + (t[k] - t[k - 1]) * frac
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _after(t, q, f, v, k):
+    """Volume [L] from the crossing in ``[k-1, k]`` to sample ``k`` (volume signal)."""
+    dv = _dv(t, q, f, v, k)
+    qa = q[k - 1] if _good(q, f, k - 1) else 0.0
+    return min(dv, 0.0) if qa > 0.0 else max(dv, 0.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _at_crossing(t, q, f, v, use_v, cq, cqf, k, tc):
+    """Cumulative flow and flow*F integrals at the crossing ``tc`` in ``[k-1, k]``."""
+    g = _good(q, f, k)
+    if not use_v:
+        w = 0.5 * (t[k] - tc)
+        qk = q[k] if g else 0.0
+        qfk = q[k] * f[k] if g else 0.0
+        return cq[k] - w * qk, cqf[k] - w * qfk
+    after = _after(t, q, f, v, k)
+    fk = f[k] if g else 0.0
+    return cq[k] - after, cqf[k] - after * fk
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _between(t, q, f, v, use_v, cq, cqf, ka, ta, kb, tb):
+    """Flow and flow*F integrals from the crossing ``ta`` in ``[ka-1, ka]`` to the
+    crossing ``tb`` in ``[kb-1, kb]``."""
+    if not use_v:
+        ga, gb = _good(q, f, ka), _good(q, f, kb - 1)
+        qa = q[ka] if ga else 0.0
+        qfa = q[ka] * f[ka] if ga else 0.0
+        qb = q[kb - 1] if gb else 0.0
+        qfb = q[kb - 1] * f[kb - 1] if gb else 0.0
+        wa = 0.5 * (t[ka] - ta)
+        wb = 0.5 * (tb - t[kb - 1])
+        vq = wa * qa + (cq[kb - 1] - cq[ka]) + wb * qb
+        vqf = wa * qfa + (cqf[kb - 1] - cqf[ka]) + wb * qfb
+        return vq, vqf
+    piece_b = _dv(t, q, f, v, kb) - _after(t, q, f, v, kb)
+    ca, cfa = _at_crossing(t, q, f, v, use_v, cq, cqf, ka, ta)
+    fb = f[kb - 1] if _good(q, f, kb - 1) else 0.0
+    return cq[kb - 1] + piece_b - ca, cqf[kb - 1] + piece_b * fb - cfa
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _n_bad(bad, a, b):
+    """Bad samples in ``[a, b]``."""
+    return np.searchsorted(bad, b, side="right") - np.searchsorted(bad, a, side="left")
+
+
+@njit(cache=True, error_model="numpy")
+def _tail_mean(f, cq, a, b, base, volume, fraction, sign, guard):
+    """Mean F of the samples ``a .. b-1`` in the last ``fraction`` of the phase's
+    volume (the last ``guard`` samples left out, the last one kept always in)."""
+    last = max(b - 1 - guard, a)
+    tot = 0.0
+    cnt = 0
+    lim = (1.0 - fraction) * volume
+    for k in range(a, last + 1):
+        if sign * (cq[k] - base) >= lim or k == last:
+            fk = f[k]
+            tot += fk if math.isfinite(fk) else 0.0
+            cnt += 1
+    return tot / cnt
+
+
+@njit(cache=True, error_model="numpy")
+def _breath_row(t, q, f, v, use_v, cq, cqf, bad, a, e, n, etf, eif, guard, out):
+    """Fill ``out[:, :]`` (rows :data:`TABLE_FLOATS`) for the breath ``(a, e, n)``;
+    returns its validity."""
+    c0 = _crossing(t, q, f, a)
+    c1 = _crossing(t, q, f, e)
+    c2 = _crossing(t, q, f, n)
+    vi, fi_int = _between(t, q, f, v, use_v, cq, cqf, a, c0, e, c1)
+    vq_e, vqf_e = _between(t, q, f, v, use_v, cq, cqf, e, c1, n, c2)
+    ve = -vq_e
+    out[0], out[1], out[2] = c0, c1, c2
+    if _n_bad(bad, a - 1, n) > 0:
+        for c in range(3, _NF):
+            out[c] = np.nan
+        return False
+    base0 = _at_crossing(t, q, f, v, use_v, cq, cqf, a, c0)[0]
+    base1 = _at_crossing(t, q, f, v, use_v, cq, cqf, e, c1)[0]
+    out[3] = vi
+    out[4] = ve
+    out[5] = _tail_mean(f, cq, e, n, base1, ve, etf, -1.0, guard)
+    out[6] = -vqf_e / ve
+    out[7] = fi_int
+    out[8] = _tail_mean(f, cq, a, e, base0, vi, eif, 1.0, 0)
+    out[9] = fi_int / vi
+    return vi > 0.0 and ve > 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def table(t, q, f, v, use_v, cq, cqf, bad, i0, i1, i2, etf, eif, guard):
+    """Per-breath floats (rows :data:`TABLE_FLOATS`, one column per breath) and
+    validity of the breaths ``(i0, i1, i2)``; the quantities of a breath with a
+    non-finite sample are NaN (see ``breath_table``)."""
+    nb = i0.size
+    vals = np.empty((_NF, nb))
+    valid = np.empty(nb, dtype=np.bool_)
+    row = np.empty(_NF)
+    for b in range(nb):
+        valid[b] = _breath_row(t, q, f, v, use_v, cq, cqf, bad, i0[b], i1[b], i2[b], etf, eif,
+                               guard, row)
+        for c in range(_NF):
+            vals[c, b] = row[c]
+    return vals, valid
+
+
+# --------------------------------------------------------------------------- fresh gas
+
+
+@njit(cache=True, error_model="numpy")
+def _fresh_one(t, q, f, v, use_v, cq, cqf, a, e, vd):
+    """Tracer [L] inspired with the first ``V_I - V_D`` litres of the inspiration
+    ``a .. e-1`` (``np.interp`` on the running-maximum volume axis)."""
+    c0 = _crossing(t, q, f, a)
+    c1 = _crossing(t, q, f, e)
+    vi, fi_int = _between(t, q, f, v, use_v, cq, cqf, a, c0, e, c1)
+    if vi <= vd:
+        return 0.0
+    base_q, base_f = _at_crossing(t, q, f, v, use_v, cq, cqf, a, c0)
+    x = max(vi - max(vd, 0.0), 0.0)
+    # nodes: the start crossing (0, 0), samples a .. e-1, the end crossing (vi, fi_int)
+    ax0 = 0.0
+    g0 = 0.0
+    for k in range(a, e + 1):
+        if k < e:
+            vk = cq[k] - base_q
+            gk = cqf[k] - base_f
+        else:
+            vk = vi
+            gk = fi_int
+        ax1 = max(ax0, max(vk, 0.0))
+        if ax1 > x:
+            if ax0 == x:
+                return g0
+            slope = (gk - g0) / (ax1 - ax0)
+            res = slope * (x - ax0) + g0
+            if math.isnan(res):
+                res = slope * (x - ax1) + gk
+                if math.isnan(res) and g0 == gk:
+                    res = g0
+            return res
+        ax0 = ax1
+        g0 = gk
+    return g0
+
+
+@njit(cache=True, error_model="numpy")
+def fresh(t, q, f, v, use_v, cq, cqf, bad, i0, i1, i2, vd):
+    """:func:`_fresh_one` of each breath; NaN for a breath with a non-finite sample."""
+    out = np.empty(i0.size)
+    for b in range(i0.size):
+        if _n_bad(bad, i0[b] - 1, i2[b]) > 0:
+            out[b] = np.nan
+        else:
+            out[b] = _fresh_one(t, q, f, v, use_v, cq, cqf, i0[b], i1[b], vd)
+    return out
+
+
+# --------------------------------------------------------------------------- one pass
+
+
+@njit(cache=True, error_model="numpy")
+def finite_range(f, a, b):
+    """Number, minimum and maximum of the finite values of ``f[a:b]``."""
+    n = 0
+    lo = np.inf
+    hi = -np.inf
+    for k in range(a, b):
+        x = f[k]
+        if math.isfinite(x):
+            n += 1
+            lo = min(lo, x)
+            hi = max(hi, x)
+    return n, lo, hi
+
+
+@njit(cache=True, error_model="numpy")
+def classic_pass(t, q, f, v, use_v, h, fraction, min_phase_s, w0, w1, etf, eif, guard):
+    """Breaths of the recording and the table of those inside ``[w0, w1]`` [s].
+
+    ``h`` NaN: the default hysteresis (:func:`hysteresis_detect`). A breath is
+    inside when ``t[i_insp] >= w0`` and ``t[i_end] <= w1`` (the caller widens
+    the window by its tolerance). Returns the breaths ``(i0, i1, i2)`` of the
+    recording, ``h``, the first and one-past-last breath inside, the
+    cumulative integrals and bad samples up to the last breath inside, and its
+    :func:`table`.
+    """
+    i0, i1, i2, h, _ = hysteresis_detect(t, q, h, fraction, min_phase_s)
+    first = 0
+    while first < i0.size and not (t[i0[first]] >= w0 and t[i2[first]] <= w1):
+        first += 1
+    stop = first
+    while stop < i0.size and t[i0[stop]] >= w0 and t[i2[stop]] <= w1:
+        stop += 1
+    n_cum = i2[stop - 1] + 1 if stop > first else 0
+    cq, cqf, bad = cumulative(t, q, f, v, use_v, n_cum)
+    vals, valid = table(t, q, f, v, use_v, cq, cqf, bad, i0[first:stop], i1[first:stop],
+                        i2[first:stop], etf, eif, guard)
+    return i0, i1, i2, h, first, stop, cq, cqf, bad, vals, valid
+
+
+@njit(cache=True, error_model="numpy")
+def max_step(t):
+    """Longest sample interval of ``t`` [s] (NaN when an interval is NaN)."""
+    out = -np.inf
+    bad = False
+    for k in range(1, t.size):
+        d = t[k] - t[k - 1]
+        bad |= d != d
+        out = max(out, d)
+    return np.nan if bad else out
+
+
+@njit(cache=True, error_model="numpy")
+def strictly_increasing(t):
+    """True when every interval of ``t`` is > 0 (and not NaN)."""
+    n = 0
+    for k in range(1, t.size):
+        n += not (t[k] > t[k - 1])
+    return n == 0
