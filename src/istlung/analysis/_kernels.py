@@ -416,12 +416,14 @@ def _tail_mean(f, cq, a, b, base, volume, fraction, sign, guard):
     tot = 0.0
     cnt = 0
     lim = (1.0 - fraction) * volume
-    for k in range(a, last + 1):
-        if sign * (cq[k] - base) >= lim or k == last:
+    for k in range(a, last):
+        if sign * (cq[k] - base) >= lim:
             fk = f[k]
             tot += fk if math.isfinite(fk) else 0.0
             cnt += 1
-    return tot / cnt
+    fk = f[last]
+    tot += fk if math.isfinite(fk) else 0.0
+    return tot / (cnt + 1)
 
 
 @njit(cache=True, error_model="numpy")
@@ -561,18 +563,6 @@ def classic_pass(t, q, f, v, use_v, h, fraction, min_phase_s, w0, w1, etf, eif, 
     vals, valid = table(t, q, f, v, use_v, cq, cqf, bad, i0[first:stop], i1[first:stop],
                         i2[first:stop], etf, eif, guard)
     return i0, i1, i2, h, first, stop, cq, cqf, bad, vals, valid
-
-
-@njit(cache=True, error_model="numpy")
-def max_step(t):
-    """Longest sample interval of ``t`` [s] (NaN when an interval is NaN)."""
-    out = -np.inf
-    bad = False
-    for k in range(1, t.size):
-        d = t[k] - t[k - 1]
-        bad |= d != d
-        out = max(out, d)
-    return np.nan if bad else out
 
 
 @njit(cache=True, error_model="numpy")

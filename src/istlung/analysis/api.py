@@ -396,13 +396,17 @@ def window_slack(t: np.ndarray, period: float) -> float:
     """How far [s] a window may end beyond the last sample: :data:`WINDOW_SLACK` of a
     period, at least two median sample intervals of ``t``.
 
-    The median is computed only when it can matter: it cannot exceed the
-    longest interval, and that is mostly far below the period's share.
+    The median is computed only when it can matter. For a strictly increasing
+    ``t`` at least half of the ``n - 1`` intervals are at or above their
+    median, so the median is at most ``2 (t[-1] - t[0]) / (n - 1)``; that
+    bound is mostly far below the period's share.
     """
     base = WINDOW_SLACK * period
     if t.size < 2:
         return max(base, 0.0)
-    if 2.0 * _kernels.max_step(np.ascontiguousarray(t, dtype=float)) <= base:
+    t = np.ascontiguousarray(t, dtype=float)
+    bound = 2.0 * (float(t[-1]) - float(t[0])) / (t.size - 1)
+    if 2.0 * bound <= base and _kernels.strictly_increasing(t):
         return base
     return max(base, 2.0 * float(np.median(np.diff(t))))
 

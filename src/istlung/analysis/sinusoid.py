@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from istlung.analysis.recirculation import (
+    _body,
     body_transfer_slope,
     check_mode,
     solve_with_recirculation,
@@ -15,10 +16,32 @@ from istlung.analysis.recirculation import (
 from istlung.errors import IstlungError
 from istlung.parameters.protocol import OSTWALD_N2O
 
+_STANDARD_BODY = []
+
+
+def resolve_body(body):
+    """The Body of the recirculation correction, the standard one built once (a Body
+    is immutable); a Body or dict as :func:`~istlung.analysis.recirculation.body_transfer`
+    takes it."""
+    if body is not None:
+        return _body(body)
+    if not _STANDARD_BODY:
+        from istlung.parameters import standard_body
+
+        _STANDARD_BODY.append(standard_body())
+    return _STANDARD_BODY[0]
+
 
 def n_coefficients(drift: bool) -> int:
     """Number of fitted coefficients per series (mean, sine, cosine, drift)."""
     return 4 if drift else 3
+
+
+def _cond_sym(a: np.ndarray) -> float:
+    """Condition number of a symmetric positive semi-definite matrix (eigenvalue
+    ratio; infinite when singular)."""
+    ev = np.linalg.eigvalsh(a)
+    return float(ev[-1] / ev[0]) if ev[0] > 0.0 else float("inf")
 
 
 def fit_sine(t, y, omega: float, *, drift: bool = True) -> dict:
@@ -51,7 +74,7 @@ def fit_sine(t, y, omega: float, *, drift: bool = True) -> dict:
         cols.append(t - t.mean())
     x = np.column_stack(cols)
     xtx = x.T @ x
-    if t.size <= p or np.linalg.cond(xtx) > 1e12:
+    if t.size <= p or _cond_sym(xtx) > 1e12:
         raise IstlungError(f"the sinusoid fit needs more than {p} breaths spread over the "
                            f"forcing period; got {t.size}")
     unit = np.linalg.inv(xtx)
@@ -227,6 +250,8 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
     va_dot = (vt - vd) / tb  # [L/s]
     u, w = math.cos(phi) / ratio, math.sin(phi) / ratio
     mode = check_mode(recirculation)
+    if mode == "standard":
+        body = resolve_body(body)
 
     def qp_of(h: complex) -> float:  # [L/s]
         return va_dot * (u - 1.0) / ostwald / (1.0 - h.real)

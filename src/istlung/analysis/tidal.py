@@ -12,12 +12,30 @@ from istlung.analysis.recirculation import (
     solve_with_recirculation,
     transfer_diagnostics,
 )
-from istlung.analysis.sinusoid import fit_sine
+from istlung.analysis.sinusoid import fit_sine, resolve_body
 from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O
 
 #: Fewest breath-pair equations the tidal fit accepts (2 unknowns + 1 residual dof).
 MIN_EQUATIONS = 3
+
+
+def _solve_2x2(s00: float, s01: float, s11: float, r0: float, r1: float):
+    """Least-squares coefficients ``(AᵀA)⁻¹ Aᵀy`` and ``(AᵀA)⁻¹`` of a two-column
+    design from its sums ``AᵀA = [[s00, s01], [s01, s11]]`` and ``Aᵀy = [r0, r1]``.
+
+    Refuses a singular system: condition number of ``AᵀA`` (its eigenvalue
+    ratio, symmetric positive semi-definite) above 1e14.
+    """
+    half = 0.5 * (s00 + s11)
+    disc = np.hypot(0.5 * (s00 - s11), s01)
+    lo = half - disc
+    if not (lo > 0.0 and (half + disc) / lo <= 1e14):
+        raise IstlungError("the tidal fit is singular: the end-tidal concentration does "
+                           "not vary within the window")
+    det = s00 * s11 - s01 * s01
+    inv = np.array([[s11, -s01], [-s01, s00]]) / det
+    return inv @ np.array([r0, r1]), inv
 
 
 def tidal_pairs(table) -> np.ndarray:
@@ -209,17 +227,18 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         venous = mixed_venous_levels(table, float(period), 0j)
         m_a, z = venous["mean"], venous["phasor"][n]
 
+    lam_dur = ostwald * dur[n]
+    fet_n = fet[n]
+    # the first column and its sums do not depend on H
+    s00 = float(col0 @ col0)
+    r0 = float(col0 @ y)
+
     def solve(h: complex) -> dict:
         fv = fv_const if mode == "none" else m_a + np.real(h * z)
-        a = np.column_stack((col0, ostwald * dur[n] * (fv - fet[n])))
-        ata = a.T @ a
-        if np.linalg.cond(ata) > 1e14:
-            raise IstlungError("the tidal fit is singular: the end-tidal concentration does "
-                               "not vary within the window")
-        cov_unit = np.linalg.inv(ata)
-        coef = cov_unit @ (a.T @ y)
-        resid = y - a @ coef
-        return dict(coef=coef, a=a, cov_unit=cov_unit, resid=resid, fv=float(np.mean(fv)))
+        col1 = lam_dur * (fv - fet_n)
+        coef, cov_unit = _solve_2x2(s00, float(col0 @ col1), float(col1 @ col1), r0,
+                                    float(col1 @ y))
+        return dict(coef=coef, col1=col1, cov_unit=cov_unit, fv=fv)
 
     last: dict = {}
 
@@ -228,16 +247,18 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         last.update(solve(h))
         return float(last["coef"][1]) * 60.0
 
+    body = resolve_body(body) if mode == "standard" else body
     _, h, iterations, warning = solve_with_recirculation(solve_qp, omega, body, mode)
-    coef, cov_unit, resid = last["coef"], last["cov_unit"], last["resid"]
+    coef, cov_unit, col1 = last["coef"], last["cov_unit"], last["col1"]
+    resid = y - (col0 * coef[0] + col1 * coef[1])
     if h != 0j:
         # F_v̄ depends on Q_P through H: the Gauss-Newton covariance uses the Jacobian
         # d(model)/dQ_P = λ T_n (F_v̄,n - F_E'n) + Q_P λ T_n Re{H'(Q_P) z_n}
         qp_l_s = float(coef[1])
         hp = 60.0 * body_transfer_slope(omega, 60.0 * qp_l_s, body)  # [1/(L/s)]
-        jac = last["a"].copy()
-        jac[:, 1] += qp_l_s * ostwald * dur[n] * np.real(hp * z)
-        cov_unit = np.linalg.inv(jac.T @ jac)
+        jac1 = col1 + qp_l_s * ostwald * dur[n] * np.real(hp * z)
+        cov_unit = np.linalg.inv(np.array([[s00, float(col0 @ jac1)],
+                                           [float(col0 @ jac1), float(jac1 @ jac1)]]))
     rss = float(resid @ resid)
     dof = n.size - 2
     s2 = rss / dof
@@ -251,7 +272,7 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         r2=1.0 - rss / sst if sst > 0.0 else float("nan"),
         rmse=float(np.sqrt(rss / n.size)),
         n=int(n.size),
-        fv=last["fv"],
+        fv=float(np.mean(last["fv"])),
     )
     out.update(transfer_diagnostics(mode, h, iterations))
     out["warnings"] = [warning] if warning else []
