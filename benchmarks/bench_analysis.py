@@ -1,16 +1,38 @@
-"""Speed of the IST analysis on a 540 s, 100 Hz recording.
+"""Speed of the IST analysis of a 540 s, 100 Hz recording, against simulating it.
 
-Targets: `tidal` and `sinusoid` <= 50 ms, `model` <= 2 s. For scale, the same
-run of a plain solve_ivp RK45 (rtol 1e-6) simulation is timed as well.
+One run, every call interleaved with the others so that they see the same
+machine load; each time is the **median** of ``--repeats`` calls (the plain
+RK45 reference of ``--reference-runs``), and each ratio is to the median of
+the default ``istlung.simulate`` measured in the same run (BLAS on one
+thread, as the simulation kernel runs on one):
 
-    python benchmarks/bench_analysis.py
+* ``istlung.simulate(subject, Protocol(period=180.0))`` (default, the unit);
+* one plain solve_ivp RK45 run of ``tests/reference_model.py``
+  (``reference_simulate(subject, method="RK45", rtol=1e-6, atol=1e-9)``);
+* ``istlung.analyse`` with the methods tidal, sinusoid, model and auto, each
+  on the path without signal conditioning (``delay=0, response_time=0,
+  flow_correction="none"``: what the studies run on simulated recordings)
+  and as the default call (conditioning on).
+
+Targets (no-conditioning path): tidal and sinusoid <= 1x the default
+simulate, model <= 20x. The recovered VD, ELV and Qp are printed with each.
+
+    python benchmarks/bench_analysis.py [--repeats 15] [--reference-runs 3]
 """
 
 from __future__ import annotations
 
+import argparse
+import os
+import statistics
 import sys
 import time
 from pathlib import Path
+
+# one BLAS thread: after the model fit's matrix products, idle BLAS workers spin and
+# take the CPU from the next (sub-millisecond) calls on a shared machine
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -18,28 +40,55 @@ sys.path.insert(0, str(ROOT / "tests"))
 import istlung  # noqa: E402
 from reference_model import reference_simulate  # noqa: E402
 
-
-def best(fn, repeats: int) -> float:
-    out = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        out = min(out, time.perf_counter() - t0)
-    return out
+PERIOD = 180.0
+PLAIN = dict(delay=0, response_time=0, flow_correction="none")
+TARGETS = {"tidal": 1.0, "sinusoid": 1.0, "model": 20.0}
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=15,
+                    help="calls per median (analysis and simulate; at least 10)")
+    ap.add_argument("--reference-runs", type=int, default=3,
+                    help="plain RK45 runs (about 1-2 s each)")
+    args = ap.parse_args()
     subject = istlung.load_subject("normal")
-    rec = istlung.simulate(subject, istlung.Protocol(period=180.0))
-    for method, reps in (("tidal", 20), ("sinusoid", 20), ("model", 3)):
-        istlung.analyse(rec, method=method)  # warm
-        dt = best(lambda m=method: istlung.analyse(rec, method=m), reps)
-        res = istlung.analyse(rec, method=method)
-        print(f"{method:9s} {dt * 1e3:9.1f} ms   VD {res.vd:.4f} L  ELV {res.elv:.3f} L  "
-              f"Qp {res.qp:.3f} L/min")
-    t0 = time.perf_counter()
-    reference_simulate(subject, method="RK45", rtol=1e-6, atol=1e-9)
-    print(f"(one plain solve_ivp RK45 simulation: {(time.perf_counter() - t0) * 1e3:.0f} ms)")
+    proto = istlung.Protocol(period=PERIOD)
+    rec = istlung.simulate(subject, proto)
+
+    cases = {"simulate (default)": lambda: istlung.simulate(subject, proto)}
+    for method in ("tidal", "sinusoid", "model", "auto"):
+        cases[f"{method}, no conditioning"] = (
+            lambda m=method: istlung.analyse(rec, method=m, **PLAIN))
+        cases[f"{method}, default"] = lambda m=method: istlung.analyse(rec, method=m)
+    results = {name: fn() for name, fn in cases.items()}  # warm: imports, compiled kernels
+    times: dict[str, list[float]] = {name: [] for name in cases}
+    times["plain RK45 (rtol 1e-6)"] = []
+    for k in range(max(args.repeats, args.reference_runs)):
+        for name, fn in cases.items():
+            if k < args.repeats:
+                t0 = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t0)
+        if k < args.reference_runs:
+            t0 = time.perf_counter()
+            reference_simulate(subject, method="RK45", rtol=1e-6, atol=1e-9)
+            times["plain RK45 (rtol 1e-6)"].append(time.perf_counter() - t0)
+
+    med = {name: statistics.median(v) for name, v in times.items()}
+    unit = med["simulate (default)"]
+    print(f"540 s, 100 Hz recording of 'normal' (period {PERIOD:g} s); medians of "
+          f"{args.repeats} interleaved calls ({args.reference_runs} for RK45)")
+    print(f"{'':32s} {'median':>11s} {'/ simulate':>11s}   recovered")
+    for name, dt in med.items():
+        line = f"{name:32s} {dt * 1e3:8.3f} ms {dt / unit:10.2f}x"
+        res = results.get(name)
+        if res is not None and hasattr(res, "vd"):
+            line += f"   VD {res.vd:.4f} L  ELV {res.elv:.3f} L  Qp {res.qp:.3f} L/min"
+        method = name.split(",")[0]
+        if name.endswith("no conditioning") and method in TARGETS:
+            line += f"   (target <= {TARGETS[method]:g}x)"
+        print(line)
 
 
 if __name__ == "__main__":

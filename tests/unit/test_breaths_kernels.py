@@ -1,0 +1,192 @@
+"""The compiled breath pass against the plain NumPy formulation (tests/reference_breaths.py).
+
+The kernels (istlung.analysis._kernels) carry out the same floating point
+operations in the same order as the NumPy formulation: sequential cumulative
+sums, the same products and quotients, no fused multiply-add. Breath indices
+and validity must therefore be equal, and the breath table's floats equal to
+round-off (rtol 1e-13 leaves room for nothing but the last bits). The one
+place where they differ by construction is the fresh-gas integral: the NumPy
+version interpolates every breath on one long axis, breath ``n`` shifted by
+``n`` times twice the largest volume, whose rounding (about 1e-16 of the
+shift) moves the interpolation weights; the kernel interpolates each breath
+on its own axis. That gives relative differences up to a few 1e-13 on these
+recordings, hence rtol 1e-11 there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import istlung
+import reference_breaths as ref
+from istlung.analysis import _kernels, breaths
+from istlung.analysis.api import analyse
+
+FLOAT_COLUMNS = ("t_start", "t_exp", "t_end", "duration_s", "vi_l", "ve_l", "fet", "fe_mixed",
+                 "fi_int_l", "fi_end", "fi_mean")
+
+
+def _recordings():
+    base = istlung.Protocol(period=180.0)
+    yield "normal 100 Hz", istlung.simulate("normal", base)
+    yield "normal 10 Hz", istlung.simulate("normal", base.replace(fs=10.0))
+    yield "normal 25 Hz", istlung.simulate("normal", base.replace(fs=25.0, period=60.0,
+                                                                  duration=300.0))
+    yield "emphysema", istlung.simulate("emphysema", base.replace(duration=360.0))
+    irregular = base.replace(vt_cv=0.15, noise_flow=0.02, noise_f=0.001, duration=360.0)
+    yield "irregular, noisy", istlung.simulate("normal", irregular, seed=4)
+    rec = istlung.simulate("normal", base.replace(duration=360.0), seed=1)
+    t = rec.time_s
+    q = rec.flow_l_s.copy()
+    q[(t % 40.0 > 4.3) & (t % 40.0 < 5.0)] = 0.0   # end-expiratory pauses
+    q[(t > 100.0) & (t < 100.4)] = np.nan          # a gap in the flow
+    f = rec.fn2o.copy()
+    f[(t > 200.0) & (t < 200.05)] = np.nan          # and one in the concentration
+    v = rec.volume_l.copy()
+    v[(t > 250.0) & (t < 250.3)] = np.nan           # and one in the volume
+    yield "pauses and gaps", dataclasses.replace(rec, flow_l_s=q, fn2o=f, volume_l=v)
+
+
+RECORDINGS = dict(_recordings())
+
+
+@pytest.fixture(params=list(RECORDINGS), scope="module")
+def rec(request):
+    return RECORDINGS[request.param]
+
+
+@pytest.mark.parametrize("options", [{}, dict(hysteresis=0.0, min_phase_s=0.0),
+                                     dict(hysteresis=0.05, min_phase_s=0.5)])
+def test_detection_equals_numpy(rec, options):
+    new = breaths.detect_breaths(rec.time_s, rec.flow_l_s, **options)
+    old = ref.detect_breaths(rec.time_s, rec.flow_l_s, **options)
+    assert len(new) > 20
+    assert new.equals(old)
+    assert new.attrs == old.attrs
+
+
+@pytest.mark.parametrize("volume", [False, True])
+@pytest.mark.parametrize("guard", [0, 1])
+def test_breath_table_equals_numpy(rec, volume, guard):
+    b = ref.detect_breaths(rec.time_s, rec.flow_l_s)
+    v = rec.volume_l if volume else None
+    kw = dict(volume_l=v, end_tidal_guard=guard, end_tidal_fraction=0.1,
+              end_inspired_fraction=0.05)
+    new = breaths.breath_table(rec.time_s, rec.flow_l_s, rec.fn2o, b, **kw)
+    old = ref.breath_table(rec.time_s, rec.flow_l_s, rec.fn2o, b, **kw)
+    assert list(new.columns) == list(old.columns)
+    assert new.attrs == old.attrs
+    for c in ("i_insp", "i_exp", "i_end", "valid"):
+        np.testing.assert_array_equal(new[c], old[c], err_msg=c)
+        assert new[c].dtype == old[c].dtype
+    for c in FLOAT_COLUMNS:
+        np.testing.assert_allclose(new[c], old[c], rtol=1e-13, atol=0.0, err_msg=c)
+
+
+@pytest.mark.parametrize("volume", [False, True])
+@pytest.mark.parametrize("vd", [0.15, 0.0, -0.05, 0.3, 2.0])
+def test_fresh_integral_equals_numpy(rec, volume, vd):
+    b = ref.detect_breaths(rec.time_s, rec.flow_l_s)
+    v = rec.volume_l if volume else None
+    new = breaths.fresh_inspired_integral(rec.time_s, rec.flow_l_s, rec.fn2o, b, vd,
+                                          volume_l=v)
+    old = ref.fresh_inspired_integral(rec.time_s, rec.flow_l_s, rec.fn2o, b, vd,
+                                      volume_l=v)
+    np.testing.assert_array_equal(np.isnan(new), np.isnan(old))
+    # see the module notes for the 1e-11
+    np.testing.assert_allclose(new, old, rtol=1e-11, atol=0.0)
+
+
+def test_window_pass_equals_the_steps(rec):
+    """analyse's one pass gives the table of the public steps, breath for breath."""
+    t, q, f, v = rec.time_s, rec.flow_l_s, rec.fn2o, rec.volume_l
+    from istlung.analysis.api import window_breaths
+
+    wb = window_breaths(t, q, f, v, {}, 100.0, 300.0)
+    b = breaths.detect_breaths(t, q)
+    inside = (t[b["i_insp"]] >= 100.0) & (t[b["i_end"]] <= 300.0)
+    tab = breaths.breath_table(t, q, f, b[inside], volume_l=v)
+    assert wb.n_recording == len(b) and wb.hysteresis == b.attrs["hysteresis"]
+    frame = wb.table.to_frame()
+    assert list(frame.columns) == list(tab.columns)
+    for c in frame.columns:
+        np.testing.assert_array_equal(frame[c].to_numpy(), tab[c].to_numpy(), err_msg=c)
+    fresh = wb.integrals.fresh(wb.table["i_insp"], wb.table["i_exp"], wb.table["i_end"], 0.15)
+    np.testing.assert_array_equal(fresh, breaths.fresh_inspired_integral(t, q, f, tab, 0.15,
+                                                                         volume_l=v))
+
+
+@pytest.mark.parametrize("method", ["tidal", "sinusoid"])
+def test_analysis_equals_the_numpy_pipeline(method):
+    """VD, ELV and Qp of analyse equal those of the NumPy steps and the fits."""
+    from istlung.analysis.deadspace import bohr_deadspace
+    from istlung.analysis.sinusoid import sinusoid_fit
+    from istlung.analysis.tidal import tidal_fit
+
+    rec = RECORDINGS["irregular, noisy"]
+    res = analyse(rec, method=method, delay=0, response_time=0, flow_correction="none")
+    t, q, f, v = rec.time_s, rec.flow_l_s, rec.fn2o, rec.volume_l
+    b = ref.detect_breaths(t, q)
+    w0, w1 = res.window
+    inside = (t[b["i_insp"]] >= w0 - 1e-6) & (t[b["i_end"]] <= w1 + 1e-6)
+    tab = ref.breath_table(t, q, f, b[inside].reset_index(drop=True), volume_l=v)
+    vd, vd_se = bohr_deadspace(tab)
+    if method == "tidal":
+        fresh = ref.fresh_inspired_integral(t, q, f, tab, vd, volume_l=v)
+        fit = tidal_fit(tab, fresh, vd, period=180.0)
+    else:
+        fit = sinusoid_fit(tab, 180.0, vd, vd_se=vd_se)
+    assert res.vd == pytest.approx(vd, rel=1e-13)
+    # the fresh-gas integrals differ by up to ~1e-13 (module notes); the fit carries it
+    assert res.elv == pytest.approx(fit["elv"], rel=1e-11)
+    assert res.qp == pytest.approx(fit["qp"], rel=1e-11)
+    assert res.elv_se == pytest.approx(fit["elv_se"], rel=1e-9)
+
+
+def test_percentiles_equal_numpy():
+    rng = np.random.default_rng(7)
+    for trial in range(400):
+        n = int(rng.integers(1, 6000))
+        x = rng.standard_normal(n)
+        kind = trial % 6
+        if kind == 1:
+            x = np.round(x, 1)                       # many ties
+        elif kind == 2:
+            x[rng.random(n) < 0.3] = np.nan          # missing samples
+        elif kind == 3:
+            x = np.where(rng.random(n) < 0.5, 0.35, x)  # a plateau (square flow)
+        elif kind == 4:
+            x = np.sort(x)
+        elif kind == 5:
+            x[rng.random(n) < 0.02] = 50.0           # spikes
+        fin = x[np.isfinite(x)]
+        got = _kernels.finite_percentiles(x, 1.0, 99.0)
+        assert got[0] == fin.size
+        if fin.size:
+            lo, hi = np.percentile(fin, [1.0, 99.0])
+            assert (got[1], got[2]) == (lo, hi), (trial, n, kind)
+
+
+def test_breath_arrays_reads_like_the_table():
+    rec = RECORDINGS["normal 10 Hz"]
+    b = breaths.detect_breaths(rec.time_s, rec.flow_l_s)
+    arr = breaths.breath_arrays(rec.time_s, rec.flow_l_s, rec.fn2o, b, volume_l=rec.volume_l)
+    tab = breaths.breath_table(rec.time_s, rec.flow_l_s, rec.fn2o, b, volume_l=rec.volume_l)
+    assert len(arr) == len(tab) and arr.columns == list(tab.columns)
+    assert arr.to_frame().equals(tab) and arr.attrs == tab.attrs
+    arr["fresh_l"] = np.zeros(len(arr))
+    assert "fresh_l" in arr
+    with pytest.raises(istlung.IstlungError, match="rows"):
+        arr["x"] = np.zeros(len(arr) + 1)
+
+
+def test_result_builds_its_table_on_first_access():
+    rec = RECORDINGS["normal 100 Hz"]
+    res = analyse(rec, method="tidal", delay=0, response_time=0, flow_correction="none")
+    assert isinstance(res.__dict__["_breaths"], breaths.BreathArrays)
+    tab = res.breaths
+    assert tab is res.breaths and "fresh_l" in tab.columns
+    assert len(tab) == res.n_breaths == int(tab["valid"].sum())
