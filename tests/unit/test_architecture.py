@@ -80,7 +80,6 @@ KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = {
 #: fails on a new name, and on a listed one that fell to 20 or below).
 MAX_COMPLEXITY = 20
 KNOWN_COMPLEX: dict[str, int] = {
-    "analysis/api.py:_classic": 26,
     "analysis/conditioning.py:estimate_analyser": 24,
     "analysis/trend.py:analyse_trend": 29,
     "cli.py:analyze": 22,
