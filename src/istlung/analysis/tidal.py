@@ -20,22 +20,17 @@ from istlung.parameters.protocol import OSTWALD_N2O
 MIN_EQUATIONS = 3
 
 
-def _solve_2x2(s00: float, s01: float, s11: float, r0: float, r1: float):
-    """Least-squares coefficients ``(AᵀA)⁻¹ Aᵀy`` and ``(AᵀA)⁻¹`` of a two-column
-    design from its sums ``AᵀA = [[s00, s01], [s01, s11]]`` and ``Aᵀy = [r0, r1]``.
-
-    Refuses a singular system: condition number of ``AᵀA`` (its eigenvalue
-    ratio, symmetric positive semi-definite) above 1e14.
-    """
+def _det_2x2(s00: float, s01: float, s11: float) -> float:
+    """Determinant of the normal matrix ``AᵀA = [[s00, s01], [s01, s11]]`` of a
+    two-column design; refuses a singular one: condition number (eigenvalue
+    ratio, the matrix being symmetric positive semi-definite) above 1e14."""
     half = 0.5 * (s00 + s11)
-    disc = np.hypot(0.5 * (s00 - s11), s01)
+    disc = math.hypot(0.5 * (s00 - s11), s01)
     lo = half - disc
     if not (lo > 0.0 and (half + disc) / lo <= 1e14):
         raise IstlungError("the tidal fit is singular: the end-tidal concentration does "
                            "not vary within the window")
-    det = s00 * s11 - s01 * s01
-    inv = np.array([[s11, -s01], [-s01, s00]]) / det
-    return inv @ np.array([r0, r1]), inv
+    return s00 * s11 - s01 * s01
 
 
 def tidal_pairs(table) -> np.ndarray:
@@ -233,23 +228,22 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
     s00 = float(col0 @ col0)
     r0 = float(col0 @ y)
 
-    def solve(h: complex) -> dict:
-        fv = fv_const if mode == "none" else m_a + np.real(h * z)
-        col1 = lam_dur * (fv - fet_n)
-        coef, cov_unit = _solve_2x2(s00, float(col0 @ col1), float(col1 @ col1), r0,
-                                    float(col1 @ y))
-        return dict(coef=coef, col1=col1, cov_unit=cov_unit, fv=fv)
-
     last: dict = {}
 
     def solve_qp(h: complex) -> float:
-        last.clear()
-        last.update(solve(h))
-        return float(last["coef"][1]) * 60.0
+        """Least squares with the design ``[col0, col1(h)]`` from its normal sums."""
+        fv = fv_const if mode == "none" else m_a + np.real(h * z)
+        col1 = lam_dur * (fv - fet_n)
+        s01, s11, r1 = float(col0 @ col1), float(col1 @ col1), float(col1 @ y)
+        det = _det_2x2(s00, s01, s11)
+        coef = np.array([(s11 * r0 - s01 * r1) / det, (s00 * r1 - s01 * r0) / det])
+        last.update(coef=coef, col1=col1, fv=fv, s01=s01, s11=s11, det=det)
+        return float(coef[1]) * 60.0
 
     body = resolve_body(body) if mode == "standard" else body
     _, h, iterations, warning = solve_with_recirculation(solve_qp, omega, body, mode)
-    coef, cov_unit, col1 = last["coef"], last["cov_unit"], last["col1"]
+    coef, col1 = last["coef"], last["col1"]
+    cov_unit = np.array([[last["s11"], -last["s01"]], [-last["s01"], s00]]) / last["det"]
     resid = y - (col0 * coef[0] + col1 * coef[1])
     if h != 0j:
         # F_v̄ depends on Q_P through H: the Gauss-Newton covariance uses the Jacobian
