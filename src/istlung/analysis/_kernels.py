@@ -73,13 +73,16 @@ def _tails(x, n, need_lo, need_hi):
     nh = 0
     el = 0
     eh = 0
-    # blocks of 16 values, skipped at once when none reaches a threshold (most)
+    for k in range(x.size):  # vectorised counts of the ties (NaN is equal to nothing)
+        el += x[k] == t_lo
+        eh += x[k] == t_hi
+    # the values beyond the thresholds, by blocks of 16: a block without one (most
+    # of them) is passed over after a vectorised test
     for k0 in range(0, x.size, 16):
         k1 = min(k0 + 16, x.size)
         hit = False
         for k in range(k0, k1):
-            v = x[k]
-            hit |= (v <= t_lo) | (v >= t_hi)
+            hit |= (x[k] < t_lo) | (x[k] > t_hi)
         if not hit:
             continue
         for k in range(k0, k1):
@@ -88,14 +91,10 @@ def _tails(x, n, need_lo, need_hi):
                 if nl < cap_lo:
                     low[nl] = v
                 nl += 1
-            elif v == t_lo:
-                el += 1
             if v > t_hi:
                 if nh < cap_hi:
                     high[nh] = -v
                 nh += 1
-            elif v == t_hi:
-                eh += 1
     ok = (nl <= cap_lo and nh <= cap_hi and nl + el >= need_lo and nh + eh >= need_hi)
     return ok, low, nl, t_lo, high, nh, t_hi
 

@@ -522,13 +522,14 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     the volume signal or None; ``guard`` the end-tidal guard). The window
     bounds are taken as given (the caller adds its tolerance).
     """
-    h = _detect_options(options.get("hysteresis"), options.get("min_phase_s", 0.2))
-    etf, eif = _fractions(options)
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
     f = np.ascontiguousarray(f, dtype=float)
+    # the checks of detect_breaths and breath_table, in their order
     if not _kernels.strictly_increasing(t):
         raise IstlungError(TIME_AXIS_ERROR)
+    h = _detect_options(options.get("hysteresis"), options.get("min_phase_s", 0.2))
+    etf, eif = _fractions(options)
     vol, use_v = breath_volume(v, t)
     (i0, i1, i2, h, first, stop, cq, cqf, bad, vals,
      valid) = _kernels.classic_pass(t, q, f, vol, use_v, h, HYSTERESIS_FRACTION,
