@@ -40,10 +40,10 @@ from istlung.analysis.breaths import (
 from istlung.analysis.conditioning import condition
 from istlung.analysis.deadspace import bohr_deadspace
 from istlung.analysis.result import ISTResult
-from istlung.analysis.sinusoid import n_coefficients, sinusoid_fit
+from istlung.analysis.sinusoid import fit_sine, n_coefficients, sinusoid_fit
 from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
 from istlung.errors import IstlungError, fail
-from istlung.parameters.protocol import OSTWALD_N2O
+from istlung.parameters.protocol import OSTWALD_N2O, common_period
 
 METHODS = ("auto", "model", "tidal", "sinusoid")
 
@@ -87,7 +87,8 @@ _MODEL_OPTIONS = ("x0", "body", "max_nfev", "fit_analyser")
 _RECIRCULATION_OPTIONS = ("recirculation", "body")
 _OPTIONS = {
     "tidal": _COMMON_OPTIONS + _RECIRCULATION_OPTIONS,
-    "sinusoid": _COMMON_OPTIONS + ("drift", "inspired_time") + _RECIRCULATION_OPTIONS,
+    "sinusoid": _COMMON_OPTIONS + ("drift", "inspired_time", "lung_model")
+    + _RECIRCULATION_OPTIONS,
     "model": _MODEL_OPTIONS,
     "auto": _COMMON_OPTIONS + ("recirculation",) + _MODEL_OPTIONS,
 }
@@ -144,12 +145,29 @@ def judge(res: ISTResult, *, strict: bool = True) -> str:
 _EPS = 1e-9
 
 
+def _meta_periods(recording) -> tuple[float, ...] | None:
+    """The forcing periods in ``recording.meta`` [s], or None."""
+    periods = getattr(recording, "periods", None)
+    if periods is None and (getattr(recording, "meta", None) or {}).get("period") is not None:
+        periods = tuple(float(x) for x in np.atleast_1d(recording.meta["period"]))
+    return periods
+
+
 def _period(recording, period) -> float:
     if period is None:
-        period = (getattr(recording, "meta", None) or {}).get("period")
-        if period is None:
+        periods = _meta_periods(recording)
+        if periods is None:
             raise IstlungError("period is not given and recording.meta has no 'period': pass "
                                "the forcing period, e.g. analyse(recording, period=180.0) [s]")
+        if len(periods) > 1:
+            raise IstlungError(
+                "the recording is a multi-forcing test (periods "
+                f"{', '.join(f'{x:g}' for x in periods)} s): give the period to analyse, "
+                f"e.g. period={periods[0]:g}")
+        period = periods[0]
+    elif not np.isscalar(period) and np.size(period) > 1:
+        raise fail("period", period, "analyse() takes one forcing period [s]; for a "
+                   "multi-forcing test analyse each period in turn")
     try:
         p = float(period)
     except (TypeError, ValueError):
@@ -157,6 +175,31 @@ def _period(recording, period) -> float:
     if not (math.isfinite(p) and p > 0.0):
         raise fail("period", p, "must be a finite number > 0 [s]")
     return p
+
+
+def forcing_periods(recording, period: float) -> tuple[float, ...]:
+    """All forcing periods of a recording analysed at ``period`` [s].
+
+    The recording's own periods when ``period`` is one of them (a
+    multi-forcing test), otherwise ``(period,)``.
+    """
+    periods = _meta_periods(recording)
+    if periods and any(abs(x - period) <= 1e-6 * period for x in periods):
+        return periods
+    return (float(period),)
+
+
+def window_period(recording, period=None) -> float:
+    """The unit of the analysis window [s]: the period, or for a multi-forcing
+    test the time after which its whole waveform repeats."""
+    periods = _meta_periods(recording)
+    if period is None and periods is not None and len(periods) > 1:
+        return common_period(periods)
+    if period is not None and not np.isscalar(period) and np.size(period) > 1:
+        given = tuple(_period(recording, x) for x in np.atleast_1d(period))
+        return common_period(given)
+    p = _period(recording, period)
+    return common_period(forcing_periods(recording, p))
 
 
 def _number(name: str, value, *, positive: bool) -> float:
@@ -290,10 +333,20 @@ def analyse(recording, period: float | None = None, method: str = "auto",
     if not (math.isfinite(lam) and lam > 0.0):
         raise fail("ostwald", ostwald, "must be a finite number > 0")
     t, _, _ = _signals(recording)
+    forcing = forcing_periods(recording, p)
+    multi = len(forcing) > 1
+    others = tuple(x for x in forcing if abs(x - p) > 1e-6 * p)
     cond = condition(recording, p, delay=delay, response_time=response_time,
                      flow_correction=flow_correction)
-    w0, w1, wnotes = analysis_window(t, p, discard, window)
+    # whole periods of the whole waveform: of every sine of a multi-forcing test
+    w0, w1, wnotes = analysis_window(t, common_period(forcing), discard, window)
     rec = cond.recording
+    if multi and meth == "auto":
+        meth = "tidal"
+        wnotes = wnotes + [
+            f"multi-forcing test: the tidal result at {p:g} s is reported (the model-based "
+            "fit of one compartment fits the whole inspired waveform and so cannot tell the "
+            "periods apart; istlung.fit_lung fits the lung behind them)"]
     if meth in ("auto", "model"):
         # the model-based fit models the analyser response instead of deconvolving
         tau = cond.info.get("response_time_s", 0.0)
@@ -304,7 +357,7 @@ def analyse(recording, period: float | None = None, method: str = "auto",
             res = _dispatch(model_in[0], "model", p, (w0, w1), lam,
                             dict(options, response_time=model_in[1]))
     else:
-        res = _dispatch(rec, meth, p, (w0, w1), lam, options)
+        res = _dispatch(rec, meth, p, (w0, w1), lam, options, others)
     res.conditioning = dict(cond.info)
     if res.method == "model" and options.get("fit_analyser"):
         res.conditioning["delay_s"] = (cond.info.get("delay_s", 0.0)
@@ -460,7 +513,7 @@ def _auto(rec, model_in, p, win, lam, options) -> ISTResult:
     return model
 
 
-def _dispatch(recording, meth, p, win, lam, options) -> ISTResult:
+def _dispatch(recording, meth, p, win, lam, options, others=()) -> ISTResult:
     t, q, f = _signals(recording)
     w0, w1 = win
     if meth == "model":
@@ -470,7 +523,30 @@ def _dispatch(recording, meth, p, win, lam, options) -> ISTResult:
         return model_fit(recording, period=p, discard=w0 - t0, window=w1 - w0, ostwald=lam,
                          **options)
     guard = int(bool((recording.meta or {}).get("delay_corrected_s")))
-    return _classic(t, q, f, meth, p, (w0, w1), lam, options, _volume(recording, t), guard)
+    return _classic(t, q, f, meth, p, (w0, w1), lam, options, _volume(recording, t), guard,
+                    others=others)
+
+
+#: Smallest inspired amplitude at a period of a multi-forcing test, as a share of
+#: the largest at its periods, below which that sine is taken to be absent.
+MIN_FORCING_SHARE = 0.05
+
+
+def _check_forcing(table, valid, period: float, others) -> None:
+    """Refuse a period of a multi-forcing test that the inspired series (of the valid
+    breaths of ``table``) does not show."""
+    periods = (period, *others)
+    t = 0.5 * (table["t_start"][valid] + table["t_end"][valid])
+    ws = [2.0 * math.pi / x for x in periods]
+    fit = fit_sine(t, table["fi_mean"][valid], ws[0], drift=True, others=tuple(ws[1:]))
+    c = fit["coef"]
+    amps = [math.hypot(c[1], c[2])] + [math.hypot(c[4 + 2 * k], c[5 + 2 * k])
+                                       for k in range(len(others))]
+    if not amps[0] >= MIN_FORCING_SHARE * max(amps):
+        raise IstlungError(
+            f"the inspired N2O shows no sine at {period:g} s (amplitude {amps[0]:.2g}, "
+            f"against {max(amps):.2g} at the other periods): check the forcing periods "
+            f"given ({', '.join(f'{x:g}' for x in sorted(periods))} s)")
 
 
 def _volume(recording, t):
@@ -553,9 +629,10 @@ def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
 
 
 def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
-                   options: dict) -> tuple[np.ndarray, int, float]:
+                   options: dict, others=()) -> tuple[np.ndarray, int, float]:
     """Validity mask, valid count and mean breath duration of the window; the
-    errors of too few breaths or a period the breaths cannot resolve."""
+    errors of too few breaths, a sine of a multi-forcing test that is absent
+    (``others``: its other periods), or a period the breaths cannot resolve."""
     w0, w1 = win
     h = wb.hysteresis
     if wb.n_recording == 0:
@@ -566,11 +643,15 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
     valid = np.asarray(wb.table["valid"], dtype=bool)
     n_valid = int(np.count_nonzero(valid))
     drift = bool(options.get("drift", True))
-    need = MIN_EQUATIONS + 1 if meth == "tidal" else n_coefficients(drift) + 1
+    need = MIN_EQUATIONS + 1 if meth == "tidal" else n_coefficients(drift, len(others)) + 1
+    if others and meth == "tidal":
+        need = max(need, n_coefficients(True, len(others)) + 1)
     if n_valid < need:
         raise IstlungError(f"the analysis window [{w0:g}, {w1:g}] s holds {n_valid} valid "
                            f"breath(s) ({wb.n_recording} in the whole recording): the {meth} "
                            f"method needs at least {need}")
+    if others:
+        _check_forcing(wb.table, valid, period, others)
     tb_mean = float(np.mean(wb.table["duration_s"][valid]))
     wlen = w1 - w0
     if period > wlen + tol:
@@ -586,8 +667,11 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
              options: dict, v=None, guard: int = 0,
-             breaths: WindowBreaths | None = None) -> ISTResult:
+             breaths: WindowBreaths | None = None, others=()) -> ISTResult:
     """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings.
+
+    ``others``: the other forcing periods of a multi-forcing test [s]; the
+    fits then separate the sines and give this ``period``'s ELV and Qp.
 
     ``breaths``: the :func:`window_breaths` of this window, when the caller
     has them already (a trend detects and tabulates the breaths once for the
@@ -602,7 +686,7 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     wb = breaths if breaths is not None else window_breaths(t, q, f, v, options, w0 - tol,
                                                             w1 + tol, guard)
     table = wb.table
-    valid, n_valid, tb_mean = _check_breaths(meth, period, win, tol, wb, options)
+    valid, n_valid, tb_mean = _check_breaths(meth, period, win, tol, wb, options, others)
     n_invalid = len(table) - n_valid
     if n_invalid:
         warns.append(f"{n_invalid} invalid breath(s) dropped from the window (non-finite "
@@ -629,7 +713,7 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
                 end_inspired_fraction=float(eif), n_invalid=n_invalid,
                 n_breaths_recording=wb.n_recording, vt_mean=vt_mean, vt_cv=vt_cv,
                 breath_period_mean=tb_mean, periods_in_window=n_periods)
-    fit = _fit(meth, table, wb, vd, vd_se, period, lam, options, warns)
+    fit = _fit(meth, table, wb, vd, vd_se, period, lam, options, warns, others)
     warns.extend(fit.pop("warnings", []))
     diag.update({k: v for k, v in fit.items() if k not in ("elv", "qp", "elv_se", "qp_se")})
     return ISTResult(vd=vd, elv=fit["elv"], qp=fit["qp"], vd_se=vd_se, elv_se=fit["elv_se"],
@@ -638,26 +722,88 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
 
 
 def _fit(meth: str, table: BreathArrays, wb: WindowBreaths, vd: float, vd_se: float,
-         period: float, lam: float, options: dict, warns: list) -> dict:
+         period: float, lam: float, options: dict, warns: list, others=()) -> dict:
     """The tidal or sinusoid fit of the window's table, with its poor-fit warnings."""
     recirc = {k: options[k] for k in ("recirculation", "body") if k in options}
+
+    def fresh() -> np.ndarray:
+        out = wb.integrals.fresh(table["i_insp"], table["i_exp"], table["i_end"], vd)
+        table["fresh_l"] = out
+        return out
+
     if meth == "tidal":
-        i0, i1, i2 = table["i_insp"], table["i_exp"], table["i_end"]
-        fresh = wb.integrals.fresh(i0, i1, i2, vd)
-        table["fresh_l"] = fresh
-        fit = tidal_fit(table, fresh, vd, ostwald=lam, period=period, **recirc)
+        fit = tidal_fit(table, fresh(), vd, ostwald=lam, period=period, others=others,
+                        **recirc)
         if not fit["r2"] >= MIN_R2:
             warns.append(f"{UNRELIABLE} poor fit: the tidal breath-pair regression has "
                          f"r2 = {fit['r2']:.3f} (below {MIN_R2:g})")
         return fit
-    kw = {"inspired_time": options["inspired_time"]} if "inspired_time" in options else {}
+    kw = {k: options[k] for k in ("inspired_time", "lung_model") if k in options}
+    if kw.get("lung_model") == "per_breath":
+        kw["fresh"] = fresh()
     fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=bool(options.get("drift", True)),
-                       vd_se=vd_se, **kw, **recirc)
+                       vd_se=vd_se, **kw, others=others, **recirc)
     for key, label in (("r2_et", "end-tidal"), ("r2_insp", "inspired")):
         if not fit[key] >= MIN_R2:
             warns.append(f"{UNRELIABLE} poor fit: the {label} sine fit has r2 = "
                          f"{fit[key]:.3f} (below {MIN_R2:g})")
     return fit
+
+
+def analyse_periods(recording, periods=None, method: str = "auto", **options) -> dict:
+    """Analyse a multi-forcing test at each of its forcing periods.
+
+    Parameters
+    ----------
+    recording : Recording, path, DataFrame or dict of arrays
+        One recording whose inspired concentration is a sum of sines.
+    periods : sequence of float, optional, [s]
+        Its forcing periods; default ``recording.meta['period']``. Given
+        periods replace the metadata's.
+    method : str
+        As in :func:`analyse` (``"auto"``: the tidal method for a
+        multi-forcing test, see there).
+    **options
+        Further options of :func:`analyse`, used at every period.
+
+    Returns
+    -------
+    dict
+        ``results`` (period [s] -> :class:`ISTResult`, shortest period first)
+        and ``ratios``: ``periods`` ``[short, long]`` (the shortest and the
+        longest period), ``elv_ratio`` = ELV(short)/ELV(long) and
+        ``qp_ratio`` = Qp(short)/Qp(long) (ELV60/ELV180 and Qp60/Qp180 for a
+        60 s + 180 s test).
+
+    Examples
+    --------
+    >>> import istlung
+    >>> rec = istlung.simulate("normal", istlung.Protocol(period=(60.0, 180.0)))
+    >>> out = istlung.analyse_periods(rec, method="tidal")
+    >>> round(out["ratios"]["elv_ratio"], 2)
+    1.0
+    """
+    reader = {k: options.pop(k) for k in list(options) if k in READER_OPTIONS}
+    rec = _as_recording(recording, reader)
+    if periods is None:
+        plist = _meta_periods(rec)
+        if plist is None:
+            raise IstlungError("periods are not given and recording.meta has no 'period': "
+                               "pass the forcing periods, e.g. periods=(60.0, 180.0) [s]")
+    else:
+        plist = tuple(_period(rec, p) for p in np.atleast_1d(np.asarray(periods, float)))
+        if len(plist) > 1:
+            import dataclasses
+
+            rec = dataclasses.replace(rec, meta=dict(rec.meta or {}, period=plist))
+    plist = tuple(sorted(plist))
+    results = {p: analyse(rec, period=p, method=method, **options) for p in plist}
+    ratios = {}
+    if len(plist) >= 2:
+        a, b = results[plist[0]], results[plist[-1]]
+        ratios = {"periods": [plist[0], plist[-1]], "elv_ratio": a.elv / b.elv,
+                  "qp_ratio": a.qp / b.qp}
+    return {"results": results, "ratios": ratios}
 
 
 analyze = analyse
