@@ -1,10 +1,14 @@
 """Speed of the IST analysis of a 540 s, 100 Hz recording, against simulating it.
 
-One run, every call interleaved with the others so that they see the same
-machine load; each time is the **median** of ``--repeats`` calls (the plain
-RK45 reference of ``--reference-runs``), and each ratio is to the median of
-the default ``istlung.simulate`` measured in the same run (BLAS on one
-thread, as the simulation kernel runs on one):
+One run, the calls interleaved in rounds so that they see the same machine
+load; each time is the **median** over ``--repeats`` rounds (the plain RK45
+reference over ``--reference-runs``), and each ratio is to the median of the
+default ``istlung.simulate`` measured in the same run (BLAS on one thread, as
+the simulation kernel runs on one). Each round runs every slow call once,
+then the sub-millisecond ones (simulate, tidal and sinusoid without
+conditioning) :data:`FAST_ROTATIONS` times in rotation, each round starting
+with the next of them: the call right after a second-long one runs on cold
+caches, and every fast call takes that turn equally often.
 
 * ``istlung.simulate(subject, Protocol(period=180.0))`` (default, the unit);
 * one plain solve_ivp RK45 run of ``tests/reference_model.py``
@@ -44,6 +48,10 @@ PERIOD = 180.0
 PLAIN = dict(delay=0, response_time=0, flow_correction="none")
 TARGETS = {"tidal": 1.0, "sinusoid": 1.0, "model": 20.0}
 
+#: Calls of each sub-millisecond case (simulate, tidal and sinusoid without
+#: conditioning) per round, rotating among themselves.
+FAST_ROTATIONS = 5
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -56,29 +64,44 @@ def main() -> None:
     proto = istlung.Protocol(period=PERIOD)
     rec = istlung.simulate(subject, proto)
 
-    cases = {"simulate (default)": lambda: istlung.simulate(subject, proto)}
+    fast = {"simulate (default)": lambda: istlung.simulate(subject, proto)}
+    slow = {}
     for method in ("tidal", "sinusoid", "model", "auto"):
-        cases[f"{method}, no conditioning"] = (
-            lambda m=method: istlung.analyse(rec, method=m, **PLAIN))
-        cases[f"{method}, default"] = lambda m=method: istlung.analyse(rec, method=m)
+        plain = lambda m=method: istlung.analyse(rec, method=m, **PLAIN)  # noqa: E731
+        default = lambda m=method: istlung.analyse(rec, method=m)  # noqa: E731
+        (fast if method in ("tidal", "sinusoid") else slow)[f"{method}, no conditioning"] = plain
+        slow[f"{method}, default"] = default
+    cases = {**fast, **slow}
     results = {name: fn() for name, fn in cases.items()}  # warm: imports, compiled kernels
     times: dict[str, list[float]] = {name: [] for name in cases}
     times["plain RK45 (rtol 1e-6)"] = []
+
+    def timed(name, fn):
+        t0 = time.perf_counter()
+        fn()
+        times[name].append(time.perf_counter() - t0)
+
     for k in range(max(args.repeats, args.reference_runs)):
-        for name, fn in cases.items():
-            if k < args.repeats:
-                t0 = time.perf_counter()
-                fn()
-                times[name].append(time.perf_counter() - t0)
+        if k < args.repeats:
+            for name, fn in slow.items():
+                timed(name, fn)
+            # the sub-millisecond calls rotate FAST_ROTATIONS times after the slow ones,
+            # starting each round with the next one: right after a call of a second the
+            # caches are cold for whichever call comes first, and each takes that turn
+            order = list(fast.items())
+            order = order[k % len(order):] + order[:k % len(order)]
+            for _ in range(FAST_ROTATIONS):
+                for name, fn in order:
+                    timed(name, fn)
         if k < args.reference_runs:
-            t0 = time.perf_counter()
-            reference_simulate(subject, method="RK45", rtol=1e-6, atol=1e-9)
-            times["plain RK45 (rtol 1e-6)"].append(time.perf_counter() - t0)
+            timed("plain RK45 (rtol 1e-6)",
+                  lambda: reference_simulate(subject, method="RK45", rtol=1e-6, atol=1e-9))
 
     med = {name: statistics.median(v) for name, v in times.items()}
     unit = med["simulate (default)"]
     print(f"540 s, 100 Hz recording of 'normal' (period {PERIOD:g} s); medians of "
-          f"{args.repeats} interleaved calls ({args.reference_runs} for RK45)")
+          f"{args.repeats} interleaved rounds ({FAST_ROTATIONS} calls per round of the "
+          f"sub-millisecond cases, {args.reference_runs} RK45 runs)")
     print(f"{'':32s} {'median':>11s} {'/ simulate':>11s}   recovered")
     for name, dt in med.items():
         line = f"{name:32s} {dt * 1e3:8.3f} ms {dt / unit:10.2f}x"
