@@ -150,7 +150,9 @@ TIME_AXIS_ERROR = "time_s must be finite and strictly increasing"
 
 def _breath_indices(breaths, n_samples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     try:
-        i0, i1, i2 = (np.ascontiguousarray(breaths[c], dtype=np.int64) for c in BREATH_COLUMNS)
+        # copies: writable like the arrays of analyse and the trend, so that the
+        # kernels are compiled (and cached) once for all callers
+        i0, i1, i2 = (np.array(breaths[c], dtype=np.int64) for c in BREATH_COLUMNS)
     except (KeyError, TypeError, ValueError) as exc:
         raise IstlungError("breaths must be the table of detect_breaths, with integer "
                            f"columns {', '.join(BREATH_COLUMNS)}") from exc
