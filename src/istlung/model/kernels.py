@@ -49,6 +49,17 @@ sample is put on it, so that half-open phases hold exactly).
   their arrays packed in a few blocks, because a call with twenty array
   arguments costs more than a small step's arithmetic.
 
+* **Driven steps** (:func:`driven_schedule`, :func:`simulate_driven`). A
+  sampled flow is cut into pieces of constant flow (a sample interval, or its
+  two parts around a switch); a step gathers consecutive pieces that move gas
+  the same way, up to ``max_step``, so it spans about ten samples at 100 Hz
+  instead of one. The step's inspired input is the quadratic in volume
+  through the concentration at its ends whose integral is the tracer the
+  pieces carry; the time at which half its volume has moved (for the
+  alveolar outflow) follows from the pieces. Samples inside an expiratory
+  step read the mouth from the step's closed form as above. The layout is a
+  function of the signals alone and is built once per recording.
+
 Accuracy at the default ``max_step = 0.1 s``: mouth concentration within
 1.3e-7 of a solve_ivp RK45 (rtol 1e-10) reference at every sample for the
 built-in subjects (tests/validation/test_reference_agreement.py); within
@@ -962,14 +973,278 @@ def simulate_breathing(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega,
                            np.empty((3, int(math.ceil(max_step * fs)) + 3)))
 
 
+# Driven steps (docs/model.md §2, driven breathing). The sampled flow is cut into
+# pieces of constant flow (one per sample interval, two where it changes sign);
+# consecutive pieces that move gas the same way form one step of at most max_step,
+# laid out once per signal by driven_schedule (it depends on the signals only, so a
+# fit that runs the model many times builds it once). Columns of a step row:
+_SC_T1, _SC_H, _SC_DV, _SC_THETA, _SC_FI0, _SC_FIM, _SC_FI1 = range(7)
+_NSC = 7
+_DCAP = 256  # pieces per step (a step with more ends early)
 @njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
-def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step, init_f,
-                 out_f, truth_fa, truth_blood, cons, y, m, b, wk, bk, coef, v0, v1, fa_s, w):
-    """The time loop of :func:`simulate_driven` (no allocation, no reference counting)."""
+def _schedule_row(steps, k, pcs, npc, t0, f0, sdir, cum):
+    """Write row ``k`` of the schedule: the step from ``t0`` over pieces ``pcs[:, :npc]``.
+
+    ``pcs`` holds per piece its end time [s], the volume moved since ``t0``
+    [L], the inspired concentration at its end and the integral of the
+    inspired concentration over the volume moved since ``t0`` [L]; ``sdir`` is the sign of
+    the step's flow (0: no gas moves), ``cum`` the volume it moves [L].
+    """
+    t1 = pcs[0, npc - 1]
+    f1 = pcs[2, npc - 1]
+    theta = 0.5
+    fim = 0.5 * (f0 + f1)
+    if cum > 0.0:
+        # time (and inspired concentration) at which half of the step's volume has
+        # moved: the volume is linear in time within a piece
+        half = 0.5 * cum
+        i = 0
+        while i < npc - 1 and pcs[1, i] < half:
+            i += 1
+        tp = t0 if i == 0 else pcs[0, i - 1]
+        cp = 0.0 if i == 0 else pcs[1, i - 1]
+        dc = pcs[1, i] - cp
+        frac = (half - cp) / dc if dc > 0.0 else 0.5
+        th = tp + (pcs[0, i] - tp) * frac
+        theta = (th - t0) / (t1 - t0)
+        # the middle point of the quadratic input makes its integral (Simpson's
+        # rule) the tracer the pieces carry, so no inspired sample is lost
+        fim = (6.0 * pcs[3, npc - 1] / cum - f0 - f1) * 0.25
+    steps[k, _SC_T1] = t1
+    steps[k, _SC_H] = t1 - t0
+    steps[k, _SC_DV] = sdir * cum
+    steps[k, _SC_THETA] = theta
+    steps[k, _SC_FI0] = f0
+    steps[k, _SC_FIM] = fim
+    steps[k, _SC_FI1] = f1
+
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _switch(ta, dt, qa, qb, dv):
+    """Switch time [s] inside a sample interval and the volume [L] moved before it.
+
+    When the sampled flows ``qa``, ``qb`` share a sign (no switch) the whole
+    interval is one piece: returns ``(ta + dt, dv)``. Otherwise the flow is
+    ``qa`` until the switch and ``qb`` after it, the switch placed so the
+    interval moves ``dv`` (where no such place exists: at the linear
+    interpolation's zero, the volume shared in proportion).
+    """
+    if not ((qa > 0.0 and qb <= 0.0) or (qa < 0.0 and qb >= 0.0)):
+        return ta + dt, dv
+    frac = (dv / dt - qb) / (qa - qb)
+    if 0.0 <= frac <= 1.0:
+        return ta + frac * dt, qa * frac * dt
+    tz = ta + dt * qa / (qa - qb)
+    return tz, (dv * (tz - ta) / dt if dv * qa > 0.0 else 0.0)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _sign(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _add_piece(pcs, i, e1, cum, fe, f0, vol):
+    """Piece ``i`` of the open step: end [s], volume since the start [L], fi there.
+
+    ``pcs[3]`` accumulates the tracer the pieces carry [L] (fi is linear in
+    volume within a piece); ``f0`` is fi at the step's start.
+    """
+    fprev = f0 if i == 0 else pcs[2, i - 1]
+    pcs[0, i] = e1
+    pcs[1, i] = cum
+    pcs[2, i] = fe
+    pcs[3, i] = (0.0 if i == 0 else pcs[3, i - 1]) + 0.5 * vol * (fprev + fe)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _close_step(steps, send, scum, k, pcs, npc, t0, f0, sdir, cum, last, at_end):
+    """Write the open step as row ``k``; returns ``k + 1`` and the next step's start and fi.
+
+    ``last`` is the last sample placed (it ends the step when ``at_end``).
+    """
+    _schedule_row(steps, k, pcs, npc, t0, f0, sdir, cum)
+    send[k] = last
+    if at_end:
+        scum[last] = -1.0  # the sample is the step's end
+    return k + 1, pcs[0, npc - 1], pcs[2, npc - 1]
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA)
+def driven_schedule(time, flow, dvol, fi, max_step):
+    """Lay out the steps of the driven model (see :func:`simulate_driven`).
+
+    Parameters
+    ----------
+    time : array (ns,), [s]
+        Strictly increasing sample times.
+    flow : array (ns,), [L/s]
+        Mouth flow at the samples, positive on inspiration.
+    dvol : array (ns - 1,), [L]
+        Volume moved between consecutive samples.
+    fi : array (ns,), [fraction]
+        Inspired concentration at the samples (linear in time between them).
+    max_step : float, [s]
+        Longest step.
+
+    Returns
+    -------
+    steps : array (n_steps, 7)
+        Per step: end time [s], length [s], signed volume moved [L] (positive
+        inspired), time fraction at which half of it has moved, inspired
+        concentration after 0, half and all of the volume.
+    send : array (n_steps,) of int
+        Last sample at or before the step's end (-1 before the first sample's
+        step).
+    scum : array (ns,), [L]
+        Per sample, the volume moved since the start of its step; -1 for a
+        sample at its step's end.
+
+    Notes
+    -----
+    Between samples ``n`` and ``n+1`` the flow is piecewise constant and moves
+    ``dvol[n]``: one piece when the sampled flows share a sign, otherwise flow
+    ``flow[n]`` until a switch and ``flow[n+1]`` after it, the switch placed to
+    match ``dvol[n]``. A piece longer than ``max_step`` is cut into equal
+    parts. A step gathers consecutive pieces that move gas the same way (or
+    none) and ends at a change of direction, when it would pass ``max_step``,
+    and at a sample that reads the deadspace (flow <= 0) unless the step is
+    an expiration, whose samples are evaluated inside it.
+    """
+    ns = time.shape[0]
+    span = time[ns - 1] - time[0]
+    cap = 2 * ns + int(math.ceil(span / max_step)) * 2 + 4
+    steps = np.empty((cap, _NSC))
+    send = np.empty(cap, dtype=np.int64)
+    scum = np.zeros(ns)
+    pcs = np.empty((4, _DCAP))
+    lim = max_step * (1.0 + 1e-9)
+    k = 0
+    t0 = time[0]  # the open step: start, inspired concentration there, direction,
+    f0 = fi[0]  # volume moved, pieces
+    sdir = 0.0
+    cum = 0.0
+    npc = 0
+    last = 0  # the last sample placed, and whether it ends the open step
+    at_end = True
+    for s in range(1, ns):
+        ta = time[s - 1]
+        dt = time[s] - ta
+        tz, va_ = _switch(ta, dt, flow[s - 1], flow[s], dvol[s - 1])
+        for piece in range(2):
+            p0 = ta if piece == 0 else tz
+            p1 = tz if piece == 0 else time[s]
+            if p1 <= p0:
+                continue
+            vpiece = va_ if piece == 0 else dvol[s - 1] - va_
+            nsub = 1
+            if p1 - p0 > max_step:
+                nsub = int(math.ceil((p1 - p0) / max_step - 1e-9))
+            vol = vpiece / nsub
+            d = _sign(vol)
+            for q in range(nsub):
+                e1 = p1 if q == nsub - 1 else p0 + (p1 - p0) * (q + 1) / nsub
+                if npc > 0 and (d * sdir < 0.0 or e1 - t0 > lim or npc == _DCAP):
+                    k, t0, f0 = _close_step(steps, send, scum, k, pcs, npc, t0, f0, sdir, cum,
+                                            last, at_end)
+                    sdir = 0.0
+                    cum = 0.0
+                    npc = 0
+                at_end = False
+                if d != 0.0:
+                    sdir = d
+                cum += abs(vol)
+                _add_piece(pcs, npc, e1, cum, fi[s - 1] + (fi[s] - fi[s - 1]) * ((e1 - ta) / dt),
+                           f0, abs(vol))
+                npc += 1
+        scum[s] = cum
+        last = s
+        at_end = True
+        # a sample that reads the deadspace ends any step but an expiration
+        if flow[s] <= 0.0 and sdir >= 0.0 and npc > 0:
+            k, t0, f0 = _close_step(steps, send, scum, k, pcs, npc, t0, f0, sdir, cum, s, True)
+            sdir = 0.0
+            cum = 0.0
+            npc = 0
+    if npc > 0:
+        k, t0, f0 = _close_step(steps, send, scum, k, pcs, npc, t0, f0, sdir, cum, last, at_end)
+    return steps[:k], send[:k], scum
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _closed_form_wanted(flow, scum, need, every, s0, s1):
+    """Whether a sample in ``[s0, s1)`` reads the mouth inside its (expiration) step."""
+    for s in range(s0, s1):
+        if flow[s] <= 0.0 and scum[s] >= 0.0 and (every or need[s]):
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _mouth_setup(y0, cons, dz, apoly):
+    """Mouth closed form of an expiration step of ``dz`` turnovers, chain ``y0`` at its start.
+
+    ``cons[4:7]`` hold the step's chain input after 0, half and all of its
+    volume (:func:`_phase_step`). Fills ``apoly`` with the coefficients of
+    :func:`_mouth_polynomial` and, after them, the input's ``u0``, slope and
+    curvature per turnover and whether the polynomial form is accurate.
+    """
+    u0 = cons[4]
+    um = cons[5]
+    u1 = cons[6]
+    idz = 1.0 / dz
+    cq = 2.0 * (u1 - 2.0 * um + u0) * (idz * idz)
+    bq = (u1 - u0) * idz - cq * dz
+    _mouth_polynomial(y0, u0, bq, cq, apoly)
+    apoly[_NPOLY + 3] = u0
+    apoly[_NPOLY + 4] = bq
+    apoly[_NPOLY + 5] = cq
+    apoly[_NPOLY + 6] = 1.0 if _mouth_poly_ok(apoly, dz) else 0.0
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _step_mouth(out_f, flow, fi, scum, need, every, s0, s1, inner, apoly, y0, ivm, mouth):
+    """Mouth concentration at the samples ``[s0, s1)`` of a step.
+
+    ``fi`` where the flow is positive; inside an expiration step (``inner``)
+    the closed form set up by :func:`_mouth_setup` at the sample's turnovers;
+    else ``mouth``, the mouth compartment at the step's end. Samples not in
+    ``need`` (unless ``every``) are NaN.
+    """
+    use_poly = apoly[_NPOLY + 6] != 0.0
+    u0 = apoly[_NPOLY + 3]
+    bq = apoly[_NPOLY + 4]
+    cq = apoly[_NPOLY + 5]
+    for s in range(s0, s1):
+        if not (every or need[s]):
+            out_f[s] = np.nan
+        elif flow[s] > 0.0:
+            out_f[s] = fi[s]
+        elif inner and scum[s] >= 0.0:
+            z = scum[s] * ivm
+            if use_poly:
+                out_f[s] = _mouth_eval(apoly, z, math.exp(-z))
+            else:
+                out_f[s] = _mouth_in_expiration(y0, z, u0 + (bq + cq * z) * z,
+                                                bq + 2.0 * cq * z, cq)
+        else:
+            out_f[s] = mouth
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps, send, scum,
+                 need, init_f, out_f, truth_fa, truth_blood, cons, y, y0, m, b, m0, b0, wk, bk,
+                 coef, v0, v1, fa_s, b_s, apoly, w):
+    """The step loop of :func:`simulate_driven` (no allocation, no reference counting)."""
     n = vbar.shape[0]
+    nk = qk.shape[0]
     ns = time.shape[0]
     rec_truth = truth_fa.shape[0] == ns
+    every = need.shape[0] != ns
     iqt = 1.0 / qt
+    ivm = 1.0 / vm
+    ivs = bk[_IVS]
     _initial_state(y, m, b, vbar, vstar, init_f, lam, False)
     for j in range(n):
         v0[j] = vbar[j]
@@ -977,96 +1252,91 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi,
     cons[1] = 0.0
     cons[2] = _content(y, m, b, vm)
     along_inspiration = True  # y is ordered mouth first (see _chain_step)
-    for s in range(ns):
-        if s > 0:
-            ta = time[s - 1]
-            tb_ = time[s]
-            qa = flow[s - 1]
-            qb = flow[s]
-            fa = fi[s - 1]
-            fb = fi[s]
-            dt = tb_ - ta
-            dv = dvol[s - 1]
-            # piecewise-constant flow that moves exactly dv: one phase, or, when the
-            # sampled flow changes sign, the first sample's flow until a switch at
-            # tz and the second's after it (tz chosen to match dv)
-            tz = tb_
-            va_ = dv
-            if (qa > 0.0 and qb <= 0.0) or (qa < 0.0 and qb >= 0.0):
-                frac = (dv / dt - qb) / (qa - qb)
-                if 0.0 <= frac <= 1.0:
-                    tz = ta + frac * dt
-                    va_ = qa * frac * dt
-                else:
-                    tz = ta + dt * qa / (qa - qb)
-                    va_ = dv * (tz - ta) / dt if dv * qa > 0.0 else 0.0
-            for piece in range(2):
-                p0 = ta if piece == 0 else tz
-                p1 = tz if piece == 0 else tb_
-                if p1 <= p0:
-                    continue
-                vpiece = va_ if piece == 0 else dv - va_
-                nsub = int(math.ceil((p1 - p0) / max_step - 1e-9))
-                if nsub < 1:
-                    nsub = 1
-                for q in range(nsub):
-                    s0 = p0 + (p1 - p0) * q / nsub
-                    s1 = p1 if q == nsub - 1 else p0 + (p1 - p0) * (q + 1) / nsub
-                    w0 = (s0 - ta) / dt
-                    w1 = (s1 - ta) / dt
-                    dstep = vpiece / nsub
-                    for j in range(n):
-                        v1[j] = v0[j] + ft[j] * dstep
-                        if v1[j] <= 0.0:
-                            return STATUS_NEGATIVE_VOLUME
-                    fi0 = fa + (fb - fa) * w0
-                    fim = fa + (fb - fa) * (0.5 * (w0 + w1))
-                    fi1 = fa + (fb - fa) * w1
-                    if dstep != 0.0 and (dstep > 0.0) != along_inspiration:
-                        _reverse(y)
-                        along_inspiration = dstep > 0.0
-                    _phase_step(y, m, b, v0, v1, abs(dstep), fi0, fim, fi1, 0.5, s1 - s0, vm,
-                                wk, bk, iqt, qs, lam, coef, w, cons)
-                    for j in range(n):
-                        v0[j] = v1[j]
-        if flow[s] > 0.0:
-            out_f[s] = fi[s]
-        else:
-            out_f[s] = y[0] if along_inspiration else y[ND - 1]
+    out_f[0] = np.nan if not (every or need[0]) else (fi[0] if flow[0] > 0.0 else y[0])
+    if rec_truth:
+        for j in range(n):
+            fa_s[j] = m[j] / v0[j]
+        _record_truth(0, fa_s, b, qj, qk, ivs, iqt, qs, lam, truth_fa, truth_blood)
+    done = 0
+    t0 = time[0]
+    for k in range(steps.shape[0]):
+        t1 = steps[k, _SC_T1]
+        h = steps[k, _SC_H]
+        dsg = steps[k, _SC_DV]
+        se = send[k]
+        for j in range(n):
+            v1[j] = v0[j] + ft[j] * dsg
+            if v1[j] <= 0.0:
+                return STATUS_NEGATIVE_VOLUME
+        if dsg != 0.0 and (dsg > 0.0) != along_inspiration:
+            _reverse(y)
+            along_inspiration = dsg > 0.0
+        # samples inside an expiration read the mouth from the step's closed form
+        inner = dsg < 0.0 and _closed_form_wanted(flow, scum, need, every, done + 1, se + 1)
+        if inner:
+            for i in range(ND):
+                y0[i] = y[i]
         if rec_truth:
             for j in range(n):
-                fa_s[j] = m[j] / v0[j]
-            _record_truth(s, fa_s, b, qj, qk, bk[_IVS], iqt, qs, lam, truth_fa, truth_blood)
+                m0[j] = m[j] / v0[j]
+            for kk in range(nk):
+                b0[kk] = b[kk]
+        ds = abs(dsg)
+        _phase_step(y, m, b, v0, v1, ds, steps[k, _SC_FI0], steps[k, _SC_FIM],
+                    steps[k, _SC_FI1], steps[k, _SC_THETA], h, vm, wk, bk, iqt, qs, lam, coef,
+                    w, cons)
+        if inner:
+            _mouth_setup(y0, cons, ds * ivm, apoly)
+        _step_mouth(out_f, flow, fi, scum, need, every, done + 1, se + 1, inner, apoly, y0,
+                    ivm, y[0] if along_inspiration else y[ND - 1])
+        if rec_truth:
+            for s in range(done + 1, se + 1):
+                w1 = (time[s] - t0) / h if h > 0.0 else 1.0
+                if w1 > 1.0 or scum[s] < 0.0:
+                    w1 = 1.0
+                # concentrations (not amounts) interpolated, as the parametric kernel
+                for j in range(n):
+                    fa_s[j] = m0[j] + (m[j] / v1[j] - m0[j]) * w1
+                for kk in range(nk):
+                    b_s[kk] = b0[kk] + (b[kk] - b0[kk]) * w1
+                _record_truth(s, fa_s, b_s, qj, qk, ivs, iqt, qs, lam, truth_fa, truth_blood)
+        if se > done:
+            done = se
+        for j in range(n):
+            v0[j] = v1[j]
+        t0 = t1
     cons[3] = _content(y, m, b, vm)
     return STATUS_OK
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FMA)
-def simulate_driven(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step,
-                    init_f, out_f, truth_fa, truth_blood, cons):
+def simulate_driven(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps, send, scum,
+                    need, init_f, out_f, truth_fa, truth_blood, cons):
     """Drive the model with a sampled mouth flow and inspired concentration.
 
-    Between samples ``n`` and ``n+1`` the flow is piecewise constant and moves
-    exactly ``dvol[n]`` litres: one phase when the sampled flows share a sign;
-    otherwise flow ``flow[n]`` until a switch and ``flow[n+1]`` after it, the
-    switch placed to match ``dvol[n]`` (no step straddles it). The inspired
-    concentration is linear in time between samples. Mouth flow is shared among
-    compartments by ``ft`` in both phases. Compartment ``j`` starts at ``vbar[j]``. The mouth
-    concentration is ``fi`` while the flow is positive and the first deadspace
-    compartment otherwise. ``init_f`` is the initial gas concentration (blood
-    at ``lam * init_f``). Returns a status code.
+    The steps are those of :func:`driven_schedule` (``steps``, ``send``,
+    ``scum``). Within a step the chain is solved exactly for an input
+    quadratic in volume (the inspired concentration at 0, half and all of the
+    step's volume during inspiration; the alveolar mixture during
+    expiration), and the alveolar and body compartments by the implicit
+    trapezoidal rule (see the module notes), as in the parametric kernel. The
+    mouth concentration is ``fi`` while the flow is positive and the mouth
+    compartment otherwise: at a sample inside an expiration step from the
+    closed-form solution of the step cut at the sample's volume. Ground
+    truth at samples inside a step is interpolated linearly in time between
+    the step ends. Compartment ``j`` starts at ``vbar[j]``, the flow is shared
+    among compartments by ``ft``. ``init_f`` is the initial gas concentration
+    (blood at ``lam * init_f``). ``need`` (uint8, one per sample, or empty
+    for all samples) marks the samples whose mouth concentration is wanted;
+    the others are NaN. Returns a status code.
     """
     n = vbar.shape[0]
     nk = qk.shape[0]
-    y = np.empty(ND)
-    m = np.empty(n)
-    b = np.empty(nk)
     wk, bk = _blocks(qj, qk, vstar)
     coef = np.empty(_NCOEF)
     coef[_KEY] = -1.0  # no D yet
-    v0 = np.empty(n)
-    v1 = np.empty(n)
-    fa_s = np.empty(n)
-    return _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, dvol, fi, max_step,
-                        init_f, out_f, truth_fa, truth_blood, cons, y, m, b, wk, bk, coef, v0, v1,
-                        fa_s, np.empty(ND))
+    return _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps, send,
+                        scum, need, init_f, out_f, truth_fa, truth_blood, cons,
+                        np.empty(ND), np.empty(ND), np.empty(n), np.empty(nk), np.empty(n),
+                        np.empty(nk), wk, bk, coef, np.empty(n), np.empty(n), np.empty(n),
+                        np.empty(nk), np.zeros(_NPOLY + 7), np.empty(ND))
