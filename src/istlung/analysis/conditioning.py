@@ -26,9 +26,10 @@ of ordinary ways; each is checked here, in this order, and either corrected
    of time constant ``response_time``. Both are estimated jointly from the
    inspiratory steps (:func:`estimate_analyser`) unless given, then
    removed: the concentration is advanced by the delay and deconvolved
-   (:func:`deconvolve`, about ``F + tau dF/dt``). Every analysed quantity is
-   an integral or mean over a breath phase, where the noise the derivative
-   amplifies largely cancels.
+   (:func:`deconvolve`, about ``F + tau dF/dt``), the deconvolved one
+   advanced by its own lag as well (:func:`deconvolution_lag`, about half a
+   sample interval). Every analysed quantity is an integral or mean over a
+   breath phase, where the noise the derivative amplifies largely cancels.
 6. **Volume balance.** Over whole breaths the inspired and expired volumes
    of an inert, dilute tracer test are equal. An imbalance is either a flow
    offset (a constant added to the flow) or an expiratory leak (expired flow
@@ -45,8 +46,14 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
-from istlung.analysis.breaths import detect_breaths, volume_after_crossing, zero_crossing
+from istlung.analysis.breaths import (
+    HYSTERESIS_FRACTION,
+    detect_breaths,
+    volume_after_crossing,
+    zero_crossing,
+)
 from istlung.errors import IstlungError
 from istlung.recording import Recording
 
@@ -71,6 +78,15 @@ MAX_RESPONSE_S = 1.0
 
 #: A response time below this is not corrected [s].
 MIN_RESPONSE_S = 0.005
+
+#: A step the volume located inside its sample interval is taken as sharp
+#: only when its fit leaves at most this share of the residual of the same
+#: step spread over the interval.
+SHARP_STEP_GAIN = 0.97
+
+#: Shortest breath phase [s] (the default of
+#: :func:`~istlung.analysis.breaths.detect_breaths`).
+MIN_PHASE_S = 0.2
 
 _FLOW_UNITS = {"L/min": 1.0 / 60.0, "mL/s": 1e-3, "mL/min": 1e-3 / 60.0}
 
@@ -109,6 +125,13 @@ class Conditioned:
 # --------------------------------------------------------------------------- helpers
 
 
+def _kern():
+    """The compiled kernels (imported on first use: importing numba takes time)."""
+    from istlung.analysis import _conditioning_kernels
+
+    return _conditioning_kernels
+
+
 def _read_meta(recording) -> dict:
     meta = getattr(recording, "meta", None) or {}
     read = meta.get("read")
@@ -124,9 +147,64 @@ def _explicit(recording, role: str) -> bool:
     return False
 
 
+def _percentiles_1_99(q: np.ndarray) -> tuple[float, float]:
+    """``np.percentile(q, [1, 99])`` of a finite signal, from its tails only.
+
+    Bounds from every ~n/20000-th sample select the samples at or below the
+    lower bound (the smallest ones of the signal) and at or above the upper
+    one; the order statistics are taken from those (``np.partition``) and
+    interpolated as numpy's linear method does. Falls back to
+    ``np.percentile`` when a bound does not hold the rank it must.
+    """
+    n = q.size
+    if n < 20_000:
+        lo, hi = np.percentile(q, [1.0, 99.0])
+        return float(lo), float(hi)
+    sub = q[::max(n // 20_000, 1)]
+    b_lo, b_hi = np.percentile(sub, [1.5, 98.5])
+    low = q[q <= b_lo]
+    high = q[q >= b_hi]
+    virtual = (n - 1) * (np.array([1.0, 99.0]) / 100.0)
+    prev = np.minimum(np.floor(virtual).astype(np.int64), n - 1)
+    nxt = np.minimum(prev + 1, n - 1)
+    gamma = virtual - prev
+    if low.size <= nxt[0] or n - high.size > prev[1]:
+        lo, hi = np.percentile(q, [1.0, 99.0])
+        return float(lo), float(hi)
+    lp = np.partition(low, [prev[0], nxt[0]])
+    ranks_hi = np.array([prev[1], nxt[1]]) - (n - high.size)
+    hp = np.partition(high, ranks_hi)
+    out = []
+    for a, b, g in ((lp[prev[0]], lp[nxt[0]], gamma[0]),
+                    (hp[ranks_hi[0]], hp[ranks_hi[1]], gamma[1])):
+        d = b - a
+        out.append(float(b - d * (1.0 - g)) if g >= 0.5 else float(a + d * g))
+    return out[0], out[1]
+
+
 def _phases(t: np.ndarray, q: np.ndarray):
-    """Breaths (detect_breaths table) of a flow with NaNs treated as zero."""
-    return detect_breaths(t, np.where(np.isfinite(q), q, 0.0))
+    """Breaths (the :func:`~istlung.analysis.breaths.detect_breaths` table, with
+    its default hysteresis and shortest phase) of a flow with NaNs treated as
+    zero.
+
+    A compiled copy of that detection (identical boundaries), so that the
+    conditioning of a long recording does not pay for its intermediate
+    arrays.
+    """
+    kern = _kern()
+    t = np.ascontiguousarray(t, dtype=float)
+    q = np.ascontiguousarray(q, dtype=float)
+    if t.ndim != 1 or t.size < 3 or q.shape != t.shape:
+        return detect_breaths(t, q)          # raises the message for the shapes
+    increasing, finite = kern.increasing_finite(t, q)
+    if not increasing:
+        raise IstlungError("time_s must be finite and strictly increasing")
+    if not finite:
+        q = np.where(np.isfinite(q), q, 0.0)
+    lo, hi = _percentiles_1_99(q)
+    h = HYSTERESIS_FRACTION * float(hi - lo)
+    i0, i1, i2 = kern.detect_breaths(t, q, h, MIN_PHASE_S)
+    return pd.DataFrame({"i_insp": i0, "i_exp": i1, "i_end": i2})
 
 
 def _phase_means(t, f, starts, stops):
@@ -134,13 +212,9 @@ def _phase_means(t, f, starts, stops):
     n = stops - starts
     lo = starts + (0.2 * n).astype(np.int64)
     hi = np.maximum(starts + (0.8 * n).astype(np.int64), lo + 1)
-    fz = np.where(np.isfinite(f), f, 0.0)
-    ok = np.isfinite(f).astype(float)
-    cf = np.concatenate(([0.0], np.cumsum(fz)))
-    co = np.concatenate(([0.0], np.cumsum(ok)))
-    cnt = co[hi] - co[lo]
+    cnt, tot = _kern().range_sums(f, lo.astype(np.int64), hi.astype(np.int64))
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = (cf[hi] - cf[lo]) / cnt
+        mean = tot / cnt
     mid = 0.5 * (t[lo] + t[np.minimum(hi, t.size - 1)])
     good = cnt > 0
     return mid[good], mean[good]
@@ -156,8 +230,9 @@ def _sine_amplitude(tm, y, omega) -> float:
 
 
 def _integrate(t, q):
-    qz = np.where(np.isfinite(q), q, 0.0)
-    return np.concatenate(([0.0], np.cumsum(0.5 * (qz[1:] + qz[:-1]) * np.diff(t))))
+    """Running trapezoidal integral [L] of the flow [L/s] from 0 (gaps read as 0)."""
+    return _kern().integrate(np.ascontiguousarray(t, dtype=float),
+                             np.ascontiguousarray(q, dtype=float))
 
 
 # --------------------------------------------------------------------------- checks
@@ -168,9 +243,10 @@ def _median_dt(t: np.ndarray) -> float:
     return float(np.median(np.diff(t[:100_001])))
 
 
-def check_time_axis(t: np.ndarray) -> float:
-    """Sampling rate [Hz] from the median interval; refuse implausible rates."""
-    dt = _median_dt(t)
+def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
+    """Sampling rate [Hz] from the median interval ``dt`` [s] (computed when not
+    given); refuse implausible rates."""
+    dt = _median_dt(t) if dt is None else dt
     fs = 1.0 / dt if dt > 0 else float("inf")
     if fs < MIN_FS:
         hint = (" (is the time column in milliseconds? give the time unit, e.g. "
@@ -186,14 +262,16 @@ def check_time_axis(t: np.ndarray) -> float:
 
 def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarray, float]:
     """Return the concentration as a fraction and the scale applied."""
-    fin = f[np.isfinite(f)]
-    if fin.size == 0:
+    n_fin, fmax, n_neg = _kern().concentration_stats(np.ascontiguousarray(f, dtype=float))
+    if n_fin == 0:
         raise IstlungError("fn2o has no finite samples")
-    fmax = float(fin.max())
-    if float(np.median(fin)) < 0.0:
-        raise IstlungError(f"fn2o has a negative median ({float(np.median(fin)):g}): a "
-                           "concentration cannot be negative (allowed: fraction 0-1 or "
-                           "percent 0-100)")
+    fmax = float(fmax)
+    # the median is negative only when at least half the samples are
+    if 2 * n_neg >= n_fin:
+        med = float(np.median(f[np.isfinite(f)]))
+        if med < 0.0:
+            raise IstlungError(f"fn2o has a negative median ({med:g}): a concentration "
+                               "cannot be negative (allowed: fraction 0-1 or percent 0-100)")
     if fmax <= 1.0:
         return f, 1.0
     if fmax > 100.0:
@@ -244,13 +322,16 @@ def _unit_hint(vt: float) -> str:
     return ": check the flow column and its unit"
 
 
-def check_flow_scale(t, q, breaths=None) -> float:
-    """Median inspired volume [L]; refuse one outside :data:`VT_RANGE` naming the unit."""
+def check_flow_scale(t, q, breaths=None, cv=None) -> float:
+    """Median inspired volume [L]; refuse one outside :data:`VT_RANGE` naming the unit.
+
+    ``cv`` is the flow's running integral [L] (:func:`_integrate`) when known.
+    """
     breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 2:
         raise IstlungError("no breaths detected in the flow: a breath needs the flow to "
                            "change sign, with each phase lasting at least 0.2 s")
-    cv = _integrate(t, q)
+    cv = _integrate(t, q) if cv is None else cv
     vi = cv[breaths["i_exp"].to_numpy()] - cv[breaths["i_insp"].to_numpy()]
     vt = float(np.median(vi))
     lo, hi = VT_RANGE
@@ -263,61 +344,46 @@ def check_flow_scale(t, q, breaths=None) -> float:
 # --------------------------------------------------------------------------- analyser
 
 
-def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60):
+def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None,
+                  with_located: bool = False):
     """Step times, spreads and inspiratory durations of up to ``n_max`` usable
     inspirations spread over the recording [s].
 
-    Where the flow rises smoothly, the step time (spread 0) is where the
-    rising flow starts (:func:`_rise_start`). Where
-    the flow jumps (a square inspiratory flow: the step over the crossing
-    interval is more than half the peak inspiratory flow), the gas
-    changed somewhere in that sample interval, so the step is placed at its
-    middle and spread over it (:func:`_step_response`).
+    Where the flow jumps (a square inspiratory flow: the largest rise between
+    two samples before the peak is more than half the peak inspiratory flow),
+    the gas changed somewhere in that sample interval. The volume ``vol``
+    (a spirometer integrates the flow between the samples) places the switch
+    inside it: with the flow ``q[k-1]`` before and ``q[k]`` after,
+    ``t_k - (dV - q[k-1] dt) / (q[k] - q[k-1])``. A volume integrated from
+    the samples themselves (the trapezoid or a rectangle rule) holds no such
+    information: the step is then placed at the middle of the interval and
+    spread over it
+    (:func:`_step_response`). Where the flow rises smoothly the step time
+    (spread 0) is where the flow leaves zero: the kink of a hinge fitted by
+    least squares to the samples around it, a straight line through zero
+    before (the end of the expiration, or a pause) and a parabola through
+    zero after, with the samples chosen by time, not by value, so that
+    flowmeter noise does not bias the choice (exactly zero samples, a
+    deadband's, are left out).
     """
+    from istlung.analysis import _conditioning_kernels as kern
+
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
-    qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
+    qz = q if kern.all_finite(q) else np.where(np.isfinite(q), q, 0.0)
 
     t1 = zero_crossing(t, qz, i1)
     keep = np.flatnonzero((t[i0] - 0.5 > t[0]) & (t1 + max_delay < t[-1]))
     if keep.size > n_max:
         keep = keep[np.linspace(0, keep.size - 1, n_max).round().astype(int)]
     i0, i1, t1 = i0[keep], i1[keep], t1[keep]
-    peak = np.array([qz[a:b].max() if b > a else 0.0 for a, b in zip(i0, i1, strict=True)])
-    jump = (qz[i0] - qz[i0 - 1]) > 0.5 * peak
-    t0 = np.where(jump, 0.5 * (t[i0 - 1] + t[i0]), zero_crossing(t, qz, i0))
-    for j in np.flatnonzero(~jump):
-        t0[j] = _rise_start(t, qz, i0[j], i1[j], t0[j])
-    spread = np.where(jump, t[i0] - t[i0 - 1], 0.0)
+    has_vol = vol is not None and vol.shape == t.shape
+    v = np.ascontiguousarray(vol if has_vol else t, dtype=float)
+    t0, spread, located = kern.step_times(np.ascontiguousarray(t, dtype=float),
+                                          np.ascontiguousarray(qz, dtype=float), v, has_vol,
+                                          i0.astype(np.int64), i1.astype(np.int64))
+    if with_located:
+        return t0, spread, t1 - t0, located
     return t0, spread, t1 - t0
-
-
-def _rise_start(t, q, a: int, b: int, fallback: float) -> float:
-    """Where a smoothly rising inspiratory flow starts [s].
-
-    A straight line through the samples between 10 % and 40 % of the
-    inspiration's peak flow, extrapolated back to zero flow. Samples near
-    zero flow are left out: there the flowmeter noise decides the sign, and
-    the first positive sample can come well before the rise.
-    """
-    seg = q[a:b]
-    if seg.size < 3:
-        return fallback
-    top = int(np.argmax(seg))
-    peak = float(seg[top])
-    rise = seg[:top + 1]
-    sel = np.flatnonzero((rise >= 0.1 * peak) & (rise <= 0.4 * peak))
-    if sel.size < 2:
-        above = np.flatnonzero(rise >= 0.1 * peak)
-        if above.size == 0 or above[0] == 0:
-            return fallback
-        sel = np.array([above[0] - 1, above[0]])
-    tt = t[a + sel]
-    slope, icpt = np.polyfit(tt - tt[0], seg[sel], 1)
-    if not slope > 0.0:
-        return fallback
-    start = tt[0] - icpt / slope
-    # never before the last expiratory sample, never after the rise is under way
-    return float(np.clip(start, t[a - 1], tt[-1]))
 
 
 def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
@@ -345,24 +411,202 @@ def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
     return np.where((w > 0.0) & (z < w), inside, after)
 
 
+class _StepSums:
+    """The windows of the step fit and their suffix sums (compiled kernels' inputs)."""
+
+    def __init__(self, r, m, rc, yp, width, n, srr, syy):
+        from istlung.analysis import _conditioning_kernels as kern
+
+        self.kern = kern
+        self.arrays = (r, m, rc, yp, width, n, srr, syy)
+        self.args = self.arrays + tuple(kern.static_sums(r, m, rc, yp))
+        self.total = float(syy.sum())
+
+    def subset(self, rows: np.ndarray) -> _StepSums:
+        return _StepSums(*(np.ascontiguousarray(a[rows]) for a in self.arrays))
+
+    def table(self, d_grid, tau_grid) -> np.ndarray:
+        """Summed residual, rows: delays [s], columns: time constants [s]."""
+        return self.kern.rss_table(*self.args, np.asarray(d_grid, dtype=float),
+                                   np.asarray(tau_grid, dtype=float))
+
+    def rows(self, d_grid, tau: float) -> np.ndarray:
+        """Residual of every breath (rows) at every delay (columns)."""
+        return self.kern.rss_rows(*self.args, np.asarray(d_grid, dtype=float), float(tau))
+
+
+def _step_sums(t, f, t0, width, ti_n, pre: float, shift: float, dt: float) -> _StepSums:
+    """The step fit's windows: one fixed window per breath for every candidate
+    (so that residuals compare), from ``pre`` before ``t0 + shift`` (the step
+    as the analyser shows it, at the delay ``shift``) to the end of the
+    inspiration (where expired gas could reach the analyser at the shortest
+    delay); per breath the levels before and after the step drift with the
+    forcing sine, so a constant and a slope are projected out.
+
+    Raises
+    ------
+    IstlungError
+        Fewer than 3 windows without gaps.
+    """
+    end = np.maximum(ti_n, shift + 3 * dt)
+    k0 = np.searchsorted(t, t0 + shift)
+    n_pre = int(math.ceil(pre / dt)) + 1
+    n_post = int(math.ceil(float((end - shift).max()) / dt)) + 1
+    idx = np.clip(k0[:, None] + np.arange(-n_pre, n_post + 1)[None, :], 0, t.size - 1)
+    y = f[idx]
+    r = t[idx] - t0[:, None]
+    inside = (r >= shift - pre) & (r < end[:, None])
+    y = np.where(inside, y, 0.0)
+    rows = np.all(np.isfinite(y), axis=1) & (inside.sum(axis=1) >= 4)
+    y, r, inside, width = y[rows], r[rows], inside[rows], width[rows]
+    if y.shape[0] < 3:
+        raise IstlungError("cannot estimate the analyser delay: fewer than 3 inspirations "
+                           "without gaps")
+    m = inside.astype(float)
+    n = m.sum(axis=1)
+    rbar = (m * r).sum(axis=1) / n
+    rc = np.where(inside, r - rbar[:, None], 0.0)
+    srr = (rc * rc).sum(axis=1)
+    ybar = (m * y).sum(axis=1) / n
+    yc = np.where(inside, y - ybar[:, None], 0.0)
+    yp = yc - ((rc * yc).sum(axis=1) / srr)[:, None] * rc
+    syy = (yp * yp).sum(axis=1)
+    return _StepSums(*(np.ascontiguousarray(a, dtype=float)
+                       for a in (r, m, rc, yp, width, n, srr, syy)))
+
+
+def _fit_steps(sums: _StepSums, dt: float, d_max: float, delay, response_time,
+               max_response: float) -> tuple[float, float, float]:
+    """Least-squares ``(d, tau)`` of the step fit: a coarse grid, a fine grid
+    around its best pair, then a simplex search in ``(d, log tau)``."""
+    def search(d_grid, tau_grid):
+        tab = sums.table(d_grid, tau_grid)
+        kd, kt = np.unravel_index(int(np.argmin(tab)), tab.shape)
+        return tab, kd, kt
+
+    tau_all = np.concatenate(([0.0], np.geomspace(0.01, max_response, 24)))
+    taus = tau_all[::3] if response_time is None else np.array([float(response_time)])
+    d_coarse = (np.arange(0.0, d_max + 1e-9, max(0.05, dt)) if delay is None
+                else np.array([float(delay)]))
+    _, kd, kt = search(d_coarse, taus)
+    d_fine = d_coarse
+    if delay is None:
+        lo, hi = max(0.0, d_coarse[kd] - 0.05), min(d_max, d_coarse[kd] + 0.05)
+        d_fine = np.linspace(lo, hi, 11)
+    tau_fine = taus
+    if response_time is None:
+        j = int(np.searchsorted(tau_all, taus[kt]))
+        tau_fine = tau_all[max(0, j - 2):j + 3]
+    tab, kd, kt = search(d_fine, tau_fine)
+    d_best, tau_best, best = float(d_fine[kd]), float(tau_fine[kt]), float(tab[kd, kt])
+    free_d, free_tau = delay is None, response_time is None and tau_best > 0.0
+    if free_d or free_tau:
+        x0 = ([d_best] if free_d else []) + ([math.log(tau_best)] if free_tau else [])
+        steps = ([max(dt, 0.01)] if free_d else []) + ([0.2] if free_tau else [])
+        x, fx = sums.kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
+                                      free_d, free_tau, d_best, tau_best, float(d_max),
+                                      float(max_response), 1e-4, 120, *sums.args)
+        if fx <= best:
+            best = float(fx)
+            if free_d:
+                d_best = float(x[0])
+            if free_tau:
+                tau_best = float(math.exp(x[-1]))
+    return d_best, tau_best, best
+
+
+#: A breath whose own best delay is further than this many robust standard
+#: deviations (1.4826 median absolute deviations) from the median is refitted
+#: without.
+STEP_OUTLIER_SD = 3.5
+
+
+def _consistent_steps(sums: _StepSums, d: float, tau: float,
+                      dt: float) -> np.ndarray | None:
+    """Rows whose own best delay (each breath fitted alone, ``tau`` fixed)
+    agrees with the others, or None when all do.
+
+    The spread allowed is :data:`STEP_OUTLIER_SD` robust standard deviations,
+    and never less than half a sample interval (a step time is only
+    resolved to about that). A breath whose step is small (twice per forcing
+    period the inspired and the expired concentration are nearly equal) has
+    a poorly resolved step time and may be left out too; it weighs little in
+    the fit anyway.
+    """
+    n_rows = sums.arrays[0].shape[0]
+    if n_rows < 8:
+        return None
+    step = min(0.25 * dt, 0.005)
+    grid = np.arange(max(0.0, d - 0.25), d + 0.25 + 0.5 * step, step)
+    if grid.size < 3:
+        return None
+    res = sums.rows(grid, tau)
+    k = np.clip(np.argmin(res, axis=1), 1, grid.size - 2)
+    ii = np.arange(n_rows)
+    a, b, c = res[ii, k - 1], res[ii, k], res[ii, k + 1]
+    den = a - 2.0 * b + c
+    off = np.where(den > 0.0, 0.5 * (a - c) / np.where(den > 0.0, den, 1.0), 0.0)
+    own = grid[k] + np.clip(off, -1.0, 1.0) * step
+    med = float(np.median(own))
+    mad = 1.4826 * float(np.median(np.abs(own - med)))
+    keep = np.abs(own - med) <= max(STEP_OUTLIER_SD * mad, 0.5 * dt)
+    if keep.all() or keep.sum() < max(3, n_rows // 2):
+        return None
+    return np.flatnonzero(keep)
+
+
+def _fit_analyser(t, f, t0, width, ti_n, pre: float, dt: float, d_max: float, delay,
+                  response_time, max_response: float):
+    """The step fit of :func:`estimate_analyser` for given step times: the
+    fit, the fit again with the windows after a delayed step, and the fit
+    without outlier breaths. Returns ``(d, tau, rss, sums)``."""
+    sums = _step_sums(t, f, t0, width, ti_n, pre, 0.0, dt)
+    d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time, max_response)
+    if d_best > dt:
+        # the expired gas before a delayed step is a curve (the end of the
+        # alveolar plateau), not the straight line of the fit: look only
+        # ``pre`` before the step the analyser shows, and fit again
+        sums = _step_sums(t, f, t0, width, ti_n, pre, d_best, dt)
+        d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time,
+                                          max_response)
+    # a breath whose flow-timed step is off (noise that moved the flow's
+    # zero crossing, a misread breath) pulls the joint fit: refit without the
+    # breaths whose own best delay is an outlier
+    keep = _consistent_steps(sums, d_best, tau_best, dt)
+    if keep is not None:
+        sums = sums.subset(keep)
+        d_best, tau_best, fx = _fit_steps(sums, dt, d_max, delay, response_time,
+                                          max_response)
+    return d_best, tau_best, fx, sums
+
+
 def estimate_analyser(recording: Recording, *, delay: float | None = None,
                       response_time: float | None = None,
                       max_delay: float = MAX_DELAY_S,
                       max_response: float = MAX_RESPONSE_S,
-                      breaths=None) -> tuple[float, float, float]:
+                      breaths=None, sample_interval: float | None = None
+                      ) -> tuple[float, float, float]:
     """Estimate the analyser transport delay and first-order response time.
 
     At the start of each inspiration the gas at the mouth changes from
-    expired to inspired: a step at the flow's zero crossing ``t0``. The
-    analyser shows it as ``a + c t + b (1 - exp(-(t - t0 - d) / tau))`` after
-    the delay ``d`` (``a + c t`` before it; the slope follows the forcing
-    sine). The estimate minimises the squared residual of that shape at the
-    recorded samples, with ``a``, ``b`` and ``c`` free for every breath, over
-    up to 60 inspirations spread over the recording: a coarse grid of ``d``
-    and ``tau``, then a fine one around the best pair, polished by a simplex
-    search. Evaluating the shape at the samples
-    (not interpolating between them) keeps a step that falls between two
-    samples of a 10 Hz recording from looking like a slow analyser.
+    expired to inspired: a step at the flow's zero crossing ``t0``
+    (:func:`_step_windows`: from the volume where the flow jumps, from a
+    hinge fitted to the flow where it rises smoothly). The analyser shows it
+    as ``a + c t + b (1 - exp(-(t - t0 - d) / tau))`` after the delay ``d``
+    (``a + c t`` before it; the slope follows the forcing sine). The
+    estimate minimises the squared residual of that shape at the recorded
+    samples, with ``a``, ``b`` and ``c`` free for every breath, over up to
+    60 inspirations spread over the recording: a coarse grid of ``d`` and
+    ``tau``, then a fine one around the best pair, polished by a simplex
+    search (:func:`_fit_steps`). Evaluating the shape at the samples (not
+    interpolating between them) keeps a step that falls between two samples
+    of a 10 Hz recording from looking like a slow analyser. A delay above a
+    sample interval is fitted again with the windows starting before the
+    step as the analyser shows it, and breaths whose own best delay is an
+    outlier are left out of a last fit (:func:`_consistent_steps`). Steps
+    that the volume located inside their sample interval are fitted sharp
+    and, again, spread over the interval; the sharp fit is kept only when
+    its residual is at most :data:`SHARP_STEP_GAIN` of the spread one's.
 
     Parameters
     ----------
@@ -372,6 +616,11 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
         Known values: only the other one is estimated.
     max_delay, max_response : float, [s]
         Search ranges.
+    breaths : DataFrame, optional
+        The recording's breaths (:func:`~istlung.analysis.breaths.detect_breaths`),
+        when already detected.
+    sample_interval : float, optional, [s]
+        The median sample interval, when already known.
 
     Returns
     -------
@@ -391,109 +640,34 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
-    dt = _median_dt(t)
+    dt = _median_dt(t) if sample_interval is None else float(sample_interval)
     ti = t[breaths["i_exp"].to_numpy()] - t[breaths["i_insp"].to_numpy()]
     t_insp = float(np.median(ti))
     d_max = min(max_delay, 0.8 * t_insp) if delay is None else float(delay)
-    t0, width, ti_n = _step_windows(t, q, breaths, d_max)
+    vol = np.asarray(recording.volume_l, dtype=float)
+    vol = vol if vol.shape == t.shape else None
+    t0, width, ti_n, located = _step_windows(t, q, breaths, d_max, vol=vol,
+                                             with_located=True)
     if t0.size < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
-    # one fixed window per breath for every candidate (so residuals compare):
-    # the end of the expiration before it, and the inspiration up to where
-    # expired gas could reach the analyser (its end plus the shortest delay)
     pre = min(0.3, 0.4 * t_insp)
-    end = np.maximum(ti_n, 3 * dt)
-    k0 = np.searchsorted(t, t0)
-    n_pre = int(math.ceil(pre / dt)) + 1
-    n_post = int(math.ceil(float(end.max()) / dt)) + 1
-    idx = np.clip(k0[:, None] + np.arange(-n_pre, n_post + 1)[None, :], 0, t.size - 1)
-    y = f[idx]
-    r = t[idx] - t0[:, None]
-    inside = (r >= -pre) & (r < end[:, None])
-    y = np.where(inside, y, 0.0)
-    rows = np.all(np.isfinite(y), axis=1) & (inside.sum(axis=1) >= 4)
-    y, r, inside, width = y[rows], r[rows], inside[rows], width[rows]
-    if y.shape[0] < 3:
-        raise IstlungError("cannot estimate the analyser delay: fewer than 3 inspirations "
-                           "without gaps")
-
-    m = inside.astype(float)
-    # per breath, the levels before and after the step drift with the forcing
-    # sine: project out a constant and a slope (masked least squares)
-    n = m.sum(axis=1)
-    rbar = (m * r).sum(axis=1) / n
-    rc = np.where(inside, r - rbar[:, None], 0.0)
-    srr = (rc * rc).sum(axis=1)
-    ybar = (m * y).sum(axis=1) / n
-    yc = np.where(inside, y - ybar[:, None], 0.0)
-    yp = yc - ((rc * yc).sum(axis=1) / srr)[:, None] * rc
-    syy = (yp * yp).sum(axis=1)
-
-    def rss_many(d: np.ndarray, tau: float) -> np.ndarray:
-        """Residual sum of squares for each delay in ``d`` at one ``tau``."""
-        x = r[None, :, :] - np.asarray(d, dtype=float)[:, None, None]
-        u = _step_response(x.reshape(-1, x.shape[-1]), tau,
-                           np.tile(width, len(d))).reshape(x.shape) * m
-        su = u.sum(axis=2)
-        sru = (rc * u).sum(axis=2)
-        suu = (u * u).sum(axis=2) - su * su / n - sru * sru / srr
-        suy = (u * yp).sum(axis=2)
-        good = suu > 1e-12
-        res = np.where(good, syy - np.divide(suy * suy, suu, out=np.zeros_like(suu),
-                                             where=good), syy)
-        return res.sum(axis=1)
-
-    def rss(d: float, tau: float) -> tuple[float, float]:
-        return float(rss_many(np.array([d]), tau)[0]), float(syy.sum())
-
-    def search(d_grid, tau_grid):
-        table = np.column_stack([rss_many(d_grid, tau) for tau in tau_grid])
-        kd, kt = np.unravel_index(int(np.argmin(table)), table.shape)
-        return table, kd, kt, float(syy.sum())
-
-    tau_all = np.concatenate(([0.0], np.geomspace(0.01, max_response, 24)))
-    taus = tau_all[::3] if response_time is None else np.array([float(response_time)])
-    d_coarse = (np.arange(0.0, d_max + 1e-9, max(0.05, dt)) if delay is None
-                else np.array([float(delay)]))
-    _, kd, kt, _ = search(d_coarse, taus)
-    if delay is None:
-        lo, hi = max(0.0, d_coarse[kd] - 0.05), min(d_max, d_coarse[kd] + 0.05)
-        d_fine = np.linspace(lo, hi, 11)
-    else:
-        d_fine = d_coarse
-    if response_time is None:
-        j = int(np.searchsorted(tau_all, taus[kt]))
-        tau_fine = tau_all[max(0, j - 2):j + 3]
-    else:
-        tau_fine = taus
-    table, kd, kt, total = search(d_fine, tau_fine)
-    d_best, tau_best = float(d_fine[kd]), float(tau_fine[kt])
-    # polish (d, log tau) from the best grid point
-    from scipy.optimize import minimize
-
-    free_d, free_tau = delay is None, response_time is None and tau_best > 0.0
-    if free_d or free_tau:
-        def obj(x):
-            d = x[0] if free_d else d_best
-            tau = math.exp(x[-1]) if free_tau else tau_best
-            if not (0.0 <= d <= d_max) or tau > max_response:
-                return np.inf
-            return rss(d, tau)[0]
-
-        x0 = ([d_best] if free_d else []) + ([math.log(tau_best)] if free_tau else [])
-        steps = ([max(dt, 0.01)] if free_d else []) + ([0.2] if free_tau else [])
-        sim = np.array([x0] + [np.array(x0) + np.eye(len(x0))[i] * steps[i]
-                               for i in range(len(x0))])
-        sol = minimize(obj, x0, method="Nelder-Mead",
-                       options=dict(initial_simplex=sim, xatol=1e-4, fatol=0.0,
-                                    maxfev=120))
-        if sol.fun <= table[kd, kt]:
-            if free_d:
-                d_best = float(sol.x[0])
-            if free_tau:
-                tau_best = float(math.exp(sol.x[-1]))
-    rel = rss(d_best, tau_best)[0] / max(total, 1e-300)
+    args = (dt, d_max, delay, response_time, max_response)
+    d_best, tau_best, fx, sums = _fit_analyser(t, f, t0, width, ti_n, pre, *args)
+    if located.any():
+        # a switch the volume located is a sharp step for an analyser that
+        # responds continuously; a concentration that passes from one sample
+        # to the next by interpolation (a delay or a response applied to the
+        # samples, as a simulation at the export rate does) shows it spread
+        # over the sample interval. The two fit alike but for the step's
+        # timing; the sharp step is kept only when it fits clearly better
+        k = np.clip(np.searchsorted(t, t0), 1, t.size - 1)   # the interval's end
+        mid = np.where(located, 0.5 * (t[k - 1] + t[k]), t0)
+        spread = np.where(located, t[k] - t[k - 1], width)
+        alt = _fit_analyser(t, f, mid, spread, ti_n + (t0 - mid), pre, *args)
+        if fx / max(sums.total, 1e-300) > SHARP_STEP_GAIN * alt[2] / max(alt[3].total, 1e-300):
+            d_best, tau_best, fx, sums = alt
+    rel = fx / max(sums.total, 1e-300)
     # below about half a sample interval a response is not resolved
     if tau_best < 0.5 * dt and response_time is None:
         tau_best = 0.0
@@ -508,17 +682,33 @@ def deconvolve(t: np.ndarray, f: np.ndarray, tau: float) -> np.ndarray:
     The exact inverse of the sampled first-order lag
     ``y[n] = a y[n-1] + (1 - a) x[n]``, ``a = exp(-dt / tau)``:
     ``x[n] = y[n] + a / (1 - a) (y[n] - y[n-1])``, which tends to
-    ``F + tau dF/dt`` for ``dt << tau``. It looks only backwards, so the last
-    sample of an expiration never borrows gas from the next inspiration.
-    The first sample and gaps stay as they are.
+    ``F + tau dF/dt`` for ``dt << tau``. For an analyser that responds
+    continuously, ``x[n]`` is its input averaged over the interval before
+    ``t_n`` (weighted by ``exp(-(t_n - s) / tau)``), whose centre lies
+    :func:`deconvolution_lag` before ``t_n``; :func:`condition` advances the
+    result by that lag. It looks only backwards, so the last sample of an
+    expiration never borrows gas from the next inspiration. The first sample
+    and gaps stay as they are.
     """
     if tau <= 0.0:
         return f
-    dt = np.diff(t)
-    a = np.exp(-dt / tau)
-    out = f.copy()
-    out[1:] = f[1:] + a / (1.0 - a) * (f[1:] - f[:-1])
-    return out
+    return _kern().deconvolve(np.ascontiguousarray(t, dtype=float),
+                              np.ascontiguousarray(f, dtype=float), float(tau))
+
+
+def deconvolution_lag(dt: float, tau: float) -> float:
+    """Lag [s] of the deconvolved concentration behind the analyser input.
+
+    The deconvolved sample ``x[n]`` (:func:`deconvolve`) is the input
+    averaged over ``(t_n - dt, t_n]`` with the weight
+    ``exp(-(t_n - s) / tau)``; the centre of that weight lies
+    ``tau - dt a / (1 - a)`` before ``t_n`` (``a = exp(-dt / tau)``): half a
+    sample interval for ``dt << tau`` (20 ms at 25 Hz), 0 for ``tau = 0``.
+    """
+    if tau <= 0.0 or dt <= 0.0:
+        return 0.0
+    a = math.exp(-dt / tau)
+    return float(max(tau - dt * a / (1.0 - a), 0.0))
 
 
 # --------------------------------------------------------------------------- balance
@@ -573,8 +763,9 @@ def _volumes(t, q, vol, breaths):
         return vol[k] - volume_after_crossing(qz[k - 1], vol[k] - vol[k - 1])
 
     v0, v1, v2 = at(i0), at(i1), at(i2)
-    bad_c = np.concatenate(([0], np.cumsum(~np.isfinite(q) | ~np.isfinite(vol))))
-    bad = (bad_c[i2 + 1] - bad_c[i0 - 1]) > 0
+    bad = _kern().bad_in_ranges(np.ascontiguousarray(q, dtype=float),
+                                np.ascontiguousarray(vol, dtype=float),
+                                (i0 - 1).astype(np.int64), (i2 + 1).astype(np.int64))
     vi = np.where(bad, np.nan, v1 - v0)
     ve = np.where(bad, np.nan, v1 - v2)
     return vi, ve, zero_crossing(t, qz, i2) - zero_crossing(t, qz, i0)
@@ -677,6 +868,36 @@ def _number_or_auto(name: str, value, hi: float) -> float | None:
     return v
 
 
+def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: list,
+                  info: dict):
+    """Checks 3-5 and 6 of the module notes: inspiration sign, flow scale,
+    volume column, volume balance. Returns the flow [L/s], the volume [L],
+    the inspiration sign and the breaths of the returned flow (None when
+    they must be detected again)."""
+    breaths = _phases(t, q)
+    sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period, breaths)
+    info["sign_ratio"] = ratio
+    given = (_read_meta(recording).get("inspiration_sign") or {}).get("source") == "option"
+    if sign < 0 and given:
+        raise IstlungError(f"the negative-flow phases carry the inspired sine ({ratio:.2f} "
+                           "times the amplitude of the positive phases), so inspiration "
+                           "is negative in this flow although the inspiration sign was "
+                           "given: give the other sign (--inspiration-sign)")
+    if sign < 0:
+        q, vol = -q, -vol
+        warns.append(f"the expiratory (negative-flow) phases carry the inspired sine "
+                     f"({ratio:.2f} times the amplitude of the positive phases): the "
+                     "flow is inspiration-negative and was inverted")
+        breaths = _phases(t, q)
+    cv = _integrate(t, q)
+    info["vt_l"] = check_flow_scale(t, q, breaths, cv)
+    vol = _consistent_volume(t, vol, cv, notes)
+    q, vol = balance_flow(t, q, vol, notes, warns, info, breaths)
+    if info.get("balance_correction", "none") != "none":
+        breaths = None   # the corrected flow crosses zero elsewhere: detect again
+    return q, vol, sign, breaths
+
+
 def condition(recording: Recording, period: float, *, delay="auto", response_time="auto",
               flow_correction: str = "auto") -> Conditioned:
     """Check and correct a recording for the IST analysis (see the module notes).
@@ -720,34 +941,14 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     q = np.asarray(recording.flow_l_s, dtype=float)
     f = np.asarray(recording.fn2o, dtype=float)
     vol = np.asarray(recording.volume_l, dtype=float)
-    check_time_axis(t)
+    dt0 = _median_dt(t)
+    check_time_axis(t, dt0)
     f, fscale = check_concentration(recording, f, warns)
     info["concentration_scale"] = fscale
-    sign = 1
+    sign, breaths = 1, None
     if flow_correction == "auto":
-        breaths = _phases(t, q)
-        sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period, breaths)
-        info["sign_ratio"] = ratio
-        given = (_read_meta(recording).get("inspiration_sign") or {}).get("source") == "option"
-        if sign < 0 and given:
-            raise IstlungError(f"the negative-flow phases carry the inspired sine ({ratio:.2f} "
-                               "times the amplitude of the positive phases), so inspiration "
-                               "is negative in this flow although the inspiration sign was "
-                               "given: give the other sign (--inspiration-sign)")
-        if sign < 0:
-            q, vol = -q, -vol
-            warns.append(f"the expiratory (negative-flow) phases carry the inspired sine "
-                         f"({ratio:.2f} times the amplitude of the positive phases): the "
-                         "flow is inspiration-negative and was inverted")
-        if sign < 0:
-            breaths = _phases(t, q)
-        info["vt_l"] = check_flow_scale(t, q, breaths)
-        vol = _consistent_volume(t, vol, _integrate(t, q), notes)
-        q, vol = balance_flow(t, q, vol, notes, warns, info, breaths)
-        if info.get("balance_correction", "none") != "none":
-            breaths = None   # the corrected flow crosses zero elsewhere: detect again
-    else:
-        breaths = None
+        q, vol, sign, breaths = _correct_flow(recording, t, q, f, vol, period, notes, warns,
+                                              info)
     info["inspiration_sign"] = sign
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
     try:
@@ -755,7 +956,7 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
             d, tau, rel = d_given, r_given, float("nan")
         else:
             d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given,
-                                            breaths=breaths)
+                                            breaths=breaths, sample_interval=dt0)
     except IstlungError as exc:
         d = d_given or 0.0
         tau = r_given or 0.0
@@ -771,35 +972,55 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     if tau > 0.5:
         warns.append(f"slow analyser: response time {tau:.2f} s (10-90 % rise "
                      f"{tau * math.log(9.0):.2f} s); the correction amplifies noise")
-    from istlung.analysis.preprocess import shift_concentration
-
-    if d > 0.0:
-        rec = shift_concentration(rec, float(d))
-        # the last `d` seconds were never analysed by the analyser: drop them
-        keep = int(np.searchsorted(t, t[-1] - d, side="right"))
-        rec = dataclasses.replace(rec, time_s=t[:keep], flow_l_s=rec.flow_l_s[:keep],
-                                  fn2o=rec.fn2o[:keep], volume_l=rec.volume_l[:keep])
-        t = t[:keep]
-    aligned = rec
-    if tau >= MIN_RESPONSE_S:
-        rec = dataclasses.replace(rec, fn2o=deconvolve(t, rec.fn2o, tau))
-    else:
+    # the deconvolved sample n is the analyser input averaged over the interval
+    # before t_n: it is advanced by that average's lag as well as by the delay
+    lag = deconvolution_lag(dt0, tau) if tau >= MIN_RESPONSE_S else 0.0
+    if tau < MIN_RESPONSE_S:
         info["response_time_s"] = 0.0
+    info["deconvolution_lag_s"] = float(lag)
+    aligned = _advance(rec, t, f, float(d), float(d + lag))
+    if tau >= MIN_RESPONSE_S:
+        fd = _advance(rec, t, deconvolve(t, f, tau), float(d + lag), float(d + lag)).fn2o
+        rec = dataclasses.replace(aligned, fn2o=fd,
+                                  meta=dict(aligned.meta, delay_corrected_s=float(d + lag)))
+    else:
+        rec = aligned
     return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns)
+
+
+def _advance(rec: Recording, t: np.ndarray, f: np.ndarray, by: float,
+             drop: float) -> Recording:
+    """``rec`` with the concentration ``f`` advanced by ``by`` seconds
+    (``F(t) <- f(t + by)``, linear interpolation) and the last ``drop``
+    seconds, which the analyser never showed, dropped."""
+    if drop <= 0.0:
+        return dataclasses.replace(rec, fn2o=f)
+    if drop >= t[-1] - t[0]:
+        raise IstlungError(f"delay = {drop:g} s is invalid: longer than the recording "
+                           f"({t[-1] - t[0]:g} s)")
+    keep = int(np.searchsorted(t, t[-1] - drop, side="right"))
+    fa = (_kern().advance(np.ascontiguousarray(t, dtype=float),
+                          np.ascontiguousarray(f, dtype=float), float(by), keep)
+          if by > 0.0 else f[:keep])
+    meta = dict(rec.meta or {}, delay_corrected_s=by) if by > 0.0 else rec.meta
+    return dataclasses.replace(rec, time_s=t[:keep], flow_l_s=rec.flow_l_s[:keep],
+                               volume_l=rec.volume_l[:keep], fn2o=fa, meta=meta)
 
 
 def _consistent_volume(t, vol, vol_flow, notes) -> np.ndarray:
     """Keep the recorded volume when it moves with the flow, else the flow's integral."""
-    if vol.shape != t.shape or not np.all(np.isfinite(vol)):
+    if vol.shape != t.shape:
         return vol_flow
-    d_rec = np.diff(vol)
-    d_flow = np.diff(vol_flow)
-    den = float(d_flow @ d_flow)
-    if den <= 0.0:
+    srr, srf, sff = _kern().increment_products(np.ascontiguousarray(vol, dtype=float),
+                                               np.ascontiguousarray(vol_flow, dtype=float))
+    den = float(sff)
+    # a gap in the volume makes the sums NaN
+    if not (math.isfinite(srr) and math.isfinite(srf)) or den <= 0.0:
         return vol_flow
-    gain = float(d_rec @ d_flow) / den
-    resid = d_rec - gain * d_flow
-    if abs(gain - 1.0) > 0.05 or float(resid @ resid) > 0.1 * den:
+    gain = float(srf) / den
+    # squared residual of the recorded increments about gain times the flow's
+    resid2 = max(float(srr) - 2.0 * gain * float(srf) + gain * gain * den, 0.0)
+    if abs(gain - 1.0) > 0.05 or resid2 > 0.1 * den:
         notes.append(f"the volume column does not follow the integrated flow (it changes "
                      f"{gain:.3g} times as fast): the integrated flow was used instead")
         return vol_flow
