@@ -12,12 +12,25 @@ from istlung.analysis.recirculation import (
     solve_with_recirculation,
     transfer_diagnostics,
 )
-from istlung.analysis.sinusoid import fit_sine
+from istlung.analysis.sinusoid import fit_sine, resolve_body
 from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O
 
 #: Fewest breath-pair equations the tidal fit accepts (2 unknowns + 1 residual dof).
 MIN_EQUATIONS = 3
+
+
+def _det_2x2(s00: float, s01: float, s11: float) -> float:
+    """Determinant of the normal matrix ``AᵀA = [[s00, s01], [s01, s11]]`` of a
+    two-column design; refuses a singular one: condition number (eigenvalue
+    ratio, the matrix being symmetric positive semi-definite) above 1e14."""
+    half = 0.5 * (s00 + s11)
+    disc = math.hypot(0.5 * (s00 - s11), s01)
+    lo = half - disc
+    if not (lo > 0.0 and (half + disc) / lo <= 1e14):
+        raise IstlungError("the tidal fit is singular: the end-tidal concentration does "
+                           "not vary within the window")
+    return s00 * s11 - s01 * s01
 
 
 def tidal_pairs(table) -> np.ndarray:
@@ -230,40 +243,44 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         ws = tuple(2.0 * math.pi / float(x) for x in others)
         y_fit = fit_sine(t_mid, y, omega, drift=True, others=ws)
 
-    def solve(h: complex) -> dict:
-        fv = fv_const if mode == "none" else m_a + np.real(h * z)
-        a = np.column_stack((col0, ostwald * dur[n] * (fv - fet[n])))
-        if others:
-            return dict(_solve_at_frequency(a, y_fit, t_mid, omega, ws),
-                        fv=float(np.mean(fv)))
-        ata = a.T @ a
-        if np.linalg.cond(ata) > 1e14:
-            raise IstlungError("the tidal fit is singular: the end-tidal concentration does "
-                               "not vary within the window")
-        cov_unit = np.linalg.inv(ata)
-        coef = cov_unit @ (a.T @ y)
-        resid = y - a @ coef
-        return dict(coef=coef, a=a, cov_unit=cov_unit, resid=resid, fv=float(np.mean(fv)))
+    lam_dur = ostwald * dur[n]
+    fet_n = fet[n]
+    # the first column and its sums do not depend on H
+    s00 = float(col0 @ col0)
+    r0 = float(col0 @ y)
 
     last: dict = {}
 
     def solve_qp(h: complex) -> float:
-        last.clear()
-        last.update(solve(h))
-        return float(last["coef"][1]) * 60.0
+        """Least squares with the design ``[col0, col1(h)]`` from its normal sums (a
+        multi-forcing test: the amplitudes at this period, :func:`_solve_at_frequency`)."""
+        fv = fv_const if mode == "none" else m_a + np.real(h * z)
+        col1 = lam_dur * (fv - fet_n)
+        if others:
+            last.update(_solve_at_frequency(np.column_stack((col0, col1)), y_fit, t_mid, omega,
+                                            ws), fv=float(np.mean(fv)))
+            return float(last["coef"][1]) * 60.0
+        s01, s11, r1 = float(col0 @ col1), float(col1 @ col1), float(col1 @ y)
+        det = _det_2x2(s00, s01, s11)
+        coef = np.array([(s11 * r0 - s01 * r1) / det, (s00 * r1 - s01 * r0) / det])
+        last.update(coef=coef, col1=col1, fv=fv, s01=s01, s11=s11, det=det)
+        return float(coef[1]) * 60.0
 
+    body = resolve_body(body) if mode == "standard" else body
     _, h, iterations, warning = solve_with_recirculation(solve_qp, omega, body, mode)
-    coef, cov_unit, resid = last["coef"], last["cov_unit"], last["resid"]
     if others:
         return _projected_result(last, n.size, mode, h, iterations, warning)
+    coef, col1 = last["coef"], last["col1"]
+    cov_unit = np.array([[last["s11"], -last["s01"]], [-last["s01"], s00]]) / last["det"]
+    resid = y - (col0 * coef[0] + col1 * coef[1])
     if h != 0j:
         # F_v̄ depends on Q_P through H: the Gauss-Newton covariance uses the Jacobian
         # d(model)/dQ_P = λ T_n (F_v̄,n - F_E'n) + Q_P λ T_n Re{H'(Q_P) z_n}
         qp_l_s = float(coef[1])
         hp = 60.0 * body_transfer_slope(omega, 60.0 * qp_l_s, body)  # [1/(L/s)]
-        jac = last["a"].copy()
-        jac[:, 1] += qp_l_s * ostwald * dur[n] * np.real(hp * z)
-        cov_unit = np.linalg.inv(jac.T @ jac)
+        jac1 = col1 + qp_l_s * ostwald * dur[n] * np.real(hp * z)
+        cov_unit = np.linalg.inv(np.array([[s00, float(col0 @ jac1)],
+                                           [float(col0 @ jac1), float(jac1 @ jac1)]]))
     rss = float(resid @ resid)
     dof = n.size - 2
     s2 = rss / dof
@@ -277,7 +294,7 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         r2=1.0 - rss / sst if sst > 0.0 else float("nan"),
         rmse=float(np.sqrt(rss / n.size)),
         n=int(n.size),
-        fv=last["fv"],
+        fv=float(np.mean(last["fv"])),
     )
     out.update(transfer_diagnostics(mode, h, iterations))
     out["warnings"] = [warning] if warning else []
