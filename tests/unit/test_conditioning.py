@@ -14,7 +14,6 @@ from istlung.analysis.breaths import detect_breaths
 from istlung.analysis.conditioning import (
     _consistent_steps,
     _fit_steps,
-    _percentiles_1_99,
     _phases,
     _step_response,
     _step_sums,
@@ -142,7 +141,7 @@ def test_compiled_step_fit_is_the_direct_residual():
     assert one == pytest.approx(_direct_rss(sums, 0.3, 0.2), rel=1e-10)
 
 
-def test_compiled_breath_detection_is_detect_breaths(rec):
+def test_conditioning_breaths_are_detect_breaths(rec):
     rng = np.random.default_rng(3)
     flows = [(rec.time_s, rec.flow_l_s), (rec.time_s, -rec.flow_l_s)]
     for k in range(60):
@@ -159,20 +158,6 @@ def test_compiled_breath_detection_is_detect_breaths(rec):
         ref, got = detect_breaths(t, q), _phases(t, q)
         for c in ("i_insp", "i_exp", "i_end"):
             np.testing.assert_array_equal(got[c].to_numpy(), ref[c].to_numpy())
-
-
-def test_tail_percentiles_are_numpys():
-    rng = np.random.default_rng(0)
-    for k in range(40):
-        q = rng.normal(0.0, 1.0, int(rng.integers(20_000, 120_000)))
-        if k % 3 == 0:
-            q = np.round(q, 1)                      # ties
-        if k % 4 == 0:
-            q[rng.random(q.size) < 0.4] = q.max()   # a square flow's plateau
-        if k % 5 == 0:
-            q = np.sort(q)
-        # exactly: the hysteresis decides which samples switch the phase
-        assert _percentiles_1_99(q) == tuple(np.percentile(q, [1.0, 99.0]))
 
 
 def _square_breaths(fs: float, switch_frac: float, n_breaths: int = 12):

@@ -49,7 +49,7 @@ import numpy as np
 import pandas as pd
 
 from istlung.analysis.breaths import (
-    HYSTERESIS_FRACTION,
+    detect_breath_arrays,
     detect_breaths,
     volume_after_crossing,
     zero_crossing,
@@ -147,50 +147,11 @@ def _explicit(recording, role: str) -> bool:
     return False
 
 
-def _percentiles_1_99(q: np.ndarray) -> tuple[float, float]:
-    """``np.percentile(q, [1, 99])`` of a finite signal, from its tails only.
-
-    Bounds from every ~n/20000-th sample select the samples at or below the
-    lower bound (the smallest ones of the signal) and at or above the upper
-    one; the order statistics are taken from those (``np.partition``) and
-    interpolated as numpy's linear method does. Falls back to
-    ``np.percentile`` when a bound does not hold the rank it must.
-    """
-    n = q.size
-    if n < 20_000:
-        lo, hi = np.percentile(q, [1.0, 99.0])
-        return float(lo), float(hi)
-    sub = q[::max(n // 20_000, 1)]
-    b_lo, b_hi = np.percentile(sub, [1.5, 98.5])
-    low = q[q <= b_lo]
-    high = q[q >= b_hi]
-    virtual = (n - 1) * (np.array([1.0, 99.0]) / 100.0)
-    prev = np.minimum(np.floor(virtual).astype(np.int64), n - 1)
-    nxt = np.minimum(prev + 1, n - 1)
-    gamma = virtual - prev
-    if low.size <= nxt[0] or n - high.size > prev[1]:
-        lo, hi = np.percentile(q, [1.0, 99.0])
-        return float(lo), float(hi)
-    lp = np.partition(low, [prev[0], nxt[0]])
-    ranks_hi = np.array([prev[1], nxt[1]]) - (n - high.size)
-    hp = np.partition(high, ranks_hi)
-    out = []
-    for a, b, g in ((lp[prev[0]], lp[nxt[0]], gamma[0]),
-                    (hp[ranks_hi[0]], hp[ranks_hi[1]], gamma[1])):
-        d = b - a
-        out.append(float(b - d * (1.0 - g)) if g >= 0.5 else float(a + d * g))
-    return out[0], out[1]
-
-
 def _phases(t: np.ndarray, q: np.ndarray):
     """Breaths (the :func:`~istlung.analysis.breaths.detect_breaths` table, with
     its default hysteresis and shortest phase) of a flow with NaNs treated as
-    zero.
-
-    A compiled copy of that detection (identical boundaries), so that the
-    conditioning of a long recording does not pay for its intermediate
-    arrays.
-    """
+    zero, from the compiled detection of :mod:`istlung.analysis.breaths`
+    without its intermediate table."""
     kern = _kern()
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
@@ -201,9 +162,7 @@ def _phases(t: np.ndarray, q: np.ndarray):
         raise IstlungError("time_s must be finite and strictly increasing")
     if not finite:
         q = np.where(np.isfinite(q), q, 0.0)
-    lo, hi = _percentiles_1_99(q)
-    h = HYSTERESIS_FRACTION * float(hi - lo)
-    i0, i1, i2 = kern.detect_breaths(t, q, h, MIN_PHASE_S)
+    i0, i1, i2, _ = detect_breath_arrays(t, q, min_phase_s=MIN_PHASE_S)
     return pd.DataFrame({"i_insp": i0, "i_exp": i1, "i_end": i2})
 
 
