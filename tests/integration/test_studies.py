@@ -370,6 +370,7 @@ def test_reproduce_quick_writes_a_self_contained_report(quick_report):
     assert {"baseline", "initial state: washin", "method: sinusoid", "method: model"} <= set(
         inv["variant"])
     ran = inv[inv["available"].astype(bool)]
+    assert "deadspace: true VD" in set(ran["variant"])  # analyse(..., vd=) runs it
     assert np.isfinite(ran.loc[ran["variant"] != "method: model", "va_slope"]).all()
     # the readings of Table 1: 24 per heterogeneous subject, and the report says which
     # reach the paper's ratios (the swapped tidal/volume rows reach 0.58; nothing 5.8)

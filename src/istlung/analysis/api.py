@@ -82,7 +82,8 @@ UNRELIABLE = "unreliable:"
 READER_OPTIONS = ("time_col", "flow_col", "volume_col", "fn2o_col", "time_unit", "flow_unit",
                   "volume_unit", "concentration", "inspiration_sign")
 
-_COMMON_OPTIONS = ("hysteresis", "min_phase_s", "end_tidal_fraction", "end_inspired_fraction")
+_COMMON_OPTIONS = ("hysteresis", "min_phase_s", "end_tidal_fraction", "end_inspired_fraction",
+                   "vd")
 _MODEL_OPTIONS = ("x0", "body", "max_nfev", "fit_analyser")
 _RECIRCULATION_OPTIONS = ("recirculation", "body")
 _OPTIONS = {
@@ -202,13 +203,14 @@ def window_period(recording, period=None) -> float:
     return common_period(forcing_periods(recording, p))
 
 
-def _number(name: str, value, *, positive: bool) -> float:
+def _number(name: str, value, *, positive: bool, unit: str = "s") -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise fail(name, value, "must be a number [s]") from None
+        raise fail(name, value, f"must be a number [{unit}]") from None
     if not math.isfinite(v) or (v <= 0.0 if positive else v < 0.0):
-        raise fail(name, v, f"must be a finite number {'> 0' if positive else '>= 0'} [s]")
+        raise fail(name, v, f"must be a finite number {'> 0' if positive else '>= 0'} "
+                   f"[{unit}]")
     return v
 
 
@@ -284,7 +286,9 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         ``concentration``, ``inspiration_sign``, column names);
         ``hysteresis`` [L/s], ``min_phase_s`` [s] (:func:`detect_breaths`),
         ``end_tidal_fraction``, ``end_inspired_fraction`` [-]
-        (:func:`breath_table`); sinusoid only: ``drift`` (bool, default
+        (:func:`breath_table`); tidal and sinusoid: ``vd`` [L], a known
+        deadspace used instead of the Bohr regression's (its standard error
+        taken as 0); sinusoid only: ``drift`` (bool, default
         True), ``inspired_time``; tidal and sinusoid: ``recirculation``
         (``"standard"``, default: the mixed-venous tracer returning from the
         body, or ``"none"``: a constant mixed-venous level, the classic
@@ -703,10 +707,13 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
         warns.append(f"unstable tidal volume: the coefficient of variation of the inspired "
                      f"volume is {100 * vt_cv:.1f} % (above {100 * MAX_VT_CV:g} %)")
 
-    vd, vd_se = bohr_deadspace(table)
-    if not (0.0 < vd < vt_mean):
-        warns.append(f"implausible deadspace: the Bohr regression gives vd = {vd:.3g} L, "
-                     f"outside (0, mean tidal volume {vt_mean:.3g} L)")
+    if options.get("vd") is not None:
+        vd, vd_se = _known_deadspace(options["vd"], vt_mean), 0.0
+    else:
+        vd, vd_se = bohr_deadspace(table)
+        if not (0.0 < vd < vt_mean):
+            warns.append(f"implausible deadspace: the Bohr regression gives vd = {vd:.3g} L, "
+                         f"outside (0, mean tidal volume {vt_mean:.3g} L)")
 
     etf, eif = table.attrs["end_tidal_fraction"], table.attrs["end_inspired_fraction"]
     diag = dict(hysteresis=wb.hysteresis, end_tidal_fraction=float(etf),
@@ -719,6 +726,15 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     return ISTResult(vd=vd, elv=fit["elv"], qp=fit["qp"], vd_se=vd_se, elv_se=fit["elv_se"],
                      qp_se=fit["qp_se"], method=meth, period=period, n_breaths=n_valid,
                      window=(w0, w1), breaths=table, diagnostics=diag, warnings=warns)
+
+
+def _known_deadspace(value, vt_mean: float) -> float:
+    """A deadspace given by the user [L], checked against the breaths' tidal volume."""
+    vd = _number("vd", value, positive=True, unit="L")
+    if vd >= vt_mean:
+        raise fail("vd", vd, f"must be below the mean tidal volume of the window "
+                   f"({vt_mean:.3g} L) [L]")
+    return vd
 
 
 def _fit(meth: str, table: BreathArrays, wb: WindowBreaths, vd: float, vd_se: float,

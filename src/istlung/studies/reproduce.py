@@ -111,21 +111,6 @@ class ReproduceResult:
             self.tables["table1_readings"] = self.table1
 
 
-def known_vd_supported() -> bool:
-    """True when :func:`~istlung.analysis.api.analyse` accepts a known deadspace ``vd``."""
-    from istlung.analysis.api import analyse
-    from istlung.errors import IstlungError
-    from istlung.model import simulate
-    from istlung.parameters import Protocol
-
-    rec = simulate("normal", Protocol(period=60.0, duration=240.0), truth=False)
-    try:
-        analyse(rec, period=60.0, discard=60.0, window=180.0, vd=0.15)
-    except (IstlungError, TypeError):
-        return False
-    return True
-
-
 def spread_order(slow: list[bool]) -> list[int]:
     """An order of the items that spreads the slow ones evenly among the others.
 
@@ -202,11 +187,8 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
     subjects = sample_subjects(n_subjects, seed)
     nominal = {g: {k: v for k, v in SUBJECTS[g].items() if k != "source"} | {"name": g}
                for g in ("emphysema", "embolism")}
-    vd_ok = known_vd_supported()
     items, where = [], []
     for v_i, (_, _, proto, ana) in enumerate(variants):
-        if ana.get("vd") == "truth" and not vd_ok:
-            continue
         discard = float(ana.get("discard", cm.DISCARD))
         window = float(ana.get("window", cm.WINDOW))
         n_here = min(n_model, n_subjects) if ana.get("method") == "model" else n_subjects
@@ -232,13 +214,8 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
                     description="Investigation of unstated choices",
                     scheduler=scheduler, **(run_options or {}))
     rows = []
-    for v_i, (name, desc, _, ana) in enumerate(variants):
+    for v_i, (name, desc, _, _ana) in enumerate(variants):
         row = dict(variant=name, description=desc, available=True, note="")
-        if ana.get("vd") == "truth" and not vd_ok:
-            row.update(available=False, note="skipped: analyse() has no option to pass a "
-                       "known deadspace, so Bohr VD cannot be replaced by the true VD")
-            rows.append(row)
-            continue
         got = [(w, v) for w, v in zip(where, res.values, strict=True) if w[0] == v_i]
         samp = [(subjects[w[2]], v) for w, v in got if w[1] == "sample"]
         ok = [(s, v) for s, v in samp if not isinstance(v, Failure)]
