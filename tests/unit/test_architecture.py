@@ -61,10 +61,8 @@ ALLOWED_UPWARD: dict[tuple[str, str], str] = {
 #: Import cycles among modules today: strongly connected components of the
 #: import graph with more than one module.
 KNOWN_CYCLES: set[frozenset[str]] = {
-    frozenset({"istlung.analysis.api", "istlung.analysis.model_fit"}),
     frozenset({"istlung.io", "istlung.io.csvfile", "istlung.io.edf", "istlung.io.parquetfile",
                "istlung.io.tables", "istlung.io.wfdbfile", "istlung.recording"}),
-    frozenset({"istlung.runner.dask_backend", "istlung.runner.local", "istlung.runner.store"}),
 }
 
 #: Import cycles among the top-level units (subpackages and top-level modules,

@@ -907,9 +907,27 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     return out
 
 
+def _tidal_start(recording, period, discard, window, ostwald):
+    """Starting point of the fit from the classic tidal analysis (fast)."""
+    from istlung.analysis.api import analyse
+
+    try:
+        res = analyse(recording, period=period, method="tidal", discard=discard,
+                      window=window, ostwald=ostwald, delay=0.0, response_time=0.0,
+                      flow_correction="none", strict=False, recirculation="none")
+        x = (res.vd, res.elv, res.qp)
+    except IstlungError:
+        return (0.15, 2.5, 5.0)
+    from istlung.analysis.model_fit import BOUNDS
+
+    lo, hi = BOUNDS
+    if not all(np.isfinite(v) and a < v < b for v, a, b in zip(x, lo, hi, strict=True)):
+        return (0.15, 2.5, 5.0)
+    return x
+
+
 def _start(rec, period, conds: list[dict], ostwald: float) -> tuple[float, float, float]:
     """(VD, ELV, Qp) to start from: the tidal method on the first recording."""
-    from istlung.analysis.model_fit import _tidal_start
 
     w0, w1 = conds[0]["drive"].window
     t0 = float(np.asarray(rec.time_s)[0])

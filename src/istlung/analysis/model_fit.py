@@ -86,23 +86,6 @@ def _bridge(support, x):
     return out
 
 
-def _tidal_start(recording, period, discard, window, ostwald):
-    """Starting point of the fit from the classic tidal analysis (fast)."""
-    from istlung.analysis.api import analyse
-
-    try:
-        res = analyse(recording, period=period, method="tidal", discard=discard,
-                      window=window, ostwald=ostwald, delay=0.0, response_time=0.0,
-                      flow_correction="none", strict=False, recirculation="none")
-        x = (res.vd, res.elv, res.qp)
-    except IstlungError:
-        return (0.15, 2.5, 5.0)
-    lo, hi = BOUNDS
-    if not all(np.isfinite(v) and a < v < b for v, a, b in zip(x, lo, hi, strict=True)):
-        return (0.15, 2.5, 5.0)
-    return x
-
-
 @dataclass
 class Drive:
     """The signals that drive the one- or multi-compartment model, and the fitted samples.
@@ -283,7 +266,8 @@ def _table_start(t, flow, f, table, ostwald):
     """Starting point from the classic equations on the fit's own breath table (fast).
 
     The Bohr deadspace of the table and the tidal breath-pair regression
-    without the recirculation correction (as :func:`_tidal_start`); the
+    without the recirculation correction (as the start of
+    :func:`~istlung.analysis.fit_lung.fit_lung`); the
     breaths and their table are the ones the fit reports, so the estimate
     costs the regressions only. Falls back to (0.15, 2.5, 5) where they fail
     or leave the bounds.

@@ -35,7 +35,7 @@ import uuid
 from collections import deque
 
 from istlung.errors import IstlungError, RunError
-from istlung.runner.local import _bug_error, _run_chunk, _TaskBug
+from istlung.runner.results import _bug_error, _run_chunk, _TaskBug
 
 
 def _remote_chunk(func, chunk):

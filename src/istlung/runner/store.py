@@ -172,7 +172,7 @@ def encode_values(values: list, start: int = 0):
     """Encode task results as an Arrow table (see module notes); exact and typed."""
     import pyarrow as pa
 
-    from istlung.runner.local import Failure
+    from istlung.runner.results import Failure
 
     n = len(values)
     cols: dict[str, list] = {"item": list(range(start, start + n)), "multi": [], "n_parts": []}
@@ -251,7 +251,7 @@ def _value_column(pa, cells: list):
 
 def decode_values(table, pickled=()) -> list:
     """Inverse of :func:`encode_values`: the task results, equal and of the same types."""
-    from istlung.runner.local import Failure
+    from istlung.runner.results import Failure
 
     pickled = set(pickled)
     out = []
@@ -490,7 +490,7 @@ class ChunkStore:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        from istlung.runner.local import Failure
+        from istlung.runner.results import Failure
 
         table, pickled = encode_values(values, start)
         meta = {"format": FORMAT, "chunk": c, "start": start, "stop": stop,
@@ -507,7 +507,7 @@ class ChunkStore:
 
     def finish(self, chunks: list[tuple[int, int]], values: list) -> None:
         """Write ``manifest.json`` (last): every chunk is stored."""
-        from istlung.runner.local import Failure
+        from istlung.runner.results import Failure
 
         entries = []
         for c, (start, stop) in enumerate(chunks):

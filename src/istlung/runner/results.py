@@ -1,0 +1,138 @@
+"""What the tasks of :func:`~istlung.runner.run_tasks` return: results and failures.
+
+A small module of its own, below the local pool, the chunk store and the Dask
+backend, which all use it: the failure marker a task returns, the results of
+a run, and how one chunk of tasks is evaluated in a worker.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from istlung.errors import IstlungError
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Marker of a failed task.
+
+    A task may return ``Failure("why")`` instead of raising; the runner also
+    builds one for every task that raised :class:`~istlung.errors.IstlungError`.
+
+    Parameters
+    ----------
+    message : str
+        What went wrong (one line).
+    kind : str
+        Short category, e.g. ``"invalid"`` (rejected input) or ``"analysis"``.
+    """
+
+    message: str
+    kind: str = "failed"
+
+    def __bool__(self) -> bool:  # a failure is falsy, so ``if result:`` reads naturally
+        return False
+
+
+@dataclass
+class TaskResults:
+    """Outcome of :func:`run_tasks`, in input order.
+
+    Attributes
+    ----------
+    values : list
+        One entry per item: the task's return value, or a :class:`Failure`.
+    failures : list of (int, Failure)
+        Position and failure of every failed item, in input order.
+    elapsed : float, [s]
+        Wall-clock time of the run.
+    n_workers : int
+        Workers used (local processes, or worker threads of the Dask cluster).
+    backend : str
+        ``"local"`` (a process pool), ``"dask"`` (``scheduler``) or
+        ``"executor"`` (an executor given that is not a :class:`WorkerPool`).
+    chunk_size : int
+        Items per chunk.
+    n_chunks : int
+        Number of chunks.
+    chunks_loaded : list of int
+        Chunks read from the store (computed by an earlier run).
+    chunks_computed : list of int
+        Chunks computed by this run.
+    store : Path or None
+        The chunk store, if any.
+    """
+
+    values: list
+    failures: list = field(default_factory=list)
+    elapsed: float = 0.0
+    n_workers: int = 1
+    backend: str = "local"
+    chunk_size: int = 1
+    n_chunks: int = 0
+    chunks_loaded: list = field(default_factory=list)
+    chunks_computed: list = field(default_factory=list)
+    store: Path | None = None
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    def __iter__(self):
+        return iter(self.values)
+
+    def __getitem__(self, i):
+        return self.values[i]
+
+    @property
+    def n_failed(self) -> int:
+        """Number of failed items."""
+        return len(self.failures)
+
+    @property
+    def ok(self) -> list[bool]:
+        """Per item: True when it succeeded."""
+        return [not isinstance(v, Failure) for v in self.values]
+
+    def failure_counts(self) -> dict[str, int]:
+        """Number of failures by :attr:`Failure.kind`."""
+        counts: dict[str, int] = {}
+        for _, f in self.failures:
+            counts[f.kind] = counts.get(f.kind, 0) + 1
+        return counts
+
+    def failure_messages(self, limit: int | None = None) -> list[str]:
+        """``"item i: message"`` for the failures (the first ``limit`` of them)."""
+        sel = self.failures if limit is None else self.failures[:limit]
+        return [f"item {i}: {f.message}" for i, f in sel]
+
+
+class _TaskBug(Exception):
+    """An unexpected exception inside a task, carried back from a worker."""
+
+    def __init__(self, index: int, text: str) -> None:
+        super().__init__(index, text)
+        self.index = index
+        self.text = text
+
+
+def _run_chunk(func: Callable, chunk: Sequence[tuple[int, object]]) -> list[tuple[int, object]]:
+    """Evaluate ``func`` on each (index, item) of a chunk; failures become markers."""
+    out = []
+    for index, item in chunk:
+        try:
+            value = func(item)
+        except IstlungError as exc:
+            value = Failure(" ".join(str(exc).split()), "invalid")
+        except Exception as exc:  # a bug: report it with the item, do not mask it
+            import traceback
+
+            raise _TaskBug(index, "".join(traceback.format_exception(exc))) from None
+        out.append((index, value))
+    return out
+
+
+def _bug_error(index: int, text: str) -> RuntimeError:
+    return RuntimeError(f"task for item {index} raised an unexpected exception "
+                        f"(a bug, not a failed run):\n{text}")
