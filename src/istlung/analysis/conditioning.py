@@ -197,9 +197,15 @@ def _integrate(t, q):
 # --------------------------------------------------------------------------- checks
 
 
-def _median_dt(t: np.ndarray) -> float:
-    """Median sample interval [s] (of the first 100,000 intervals: enough, and cheap)."""
-    return float(np.median(np.diff(t[:100_001])))
+#: Intervals whose median gives the sampling rate that is only checked, not
+#: used (no analyser estimate, no deconvolution): plenty for a plausibility check.
+CHECK_INTERVALS = 2_000
+
+
+def _median_dt(t: np.ndarray, n: int = 100_000) -> float:
+    """Median sample interval [s] of the first ``n`` intervals (100,000: enough, and
+    cheap)."""
+    return float(np.median(np.diff(t[:n + 1])))
 
 
 def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
@@ -900,7 +906,10 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     q = np.asarray(recording.flow_l_s, dtype=float)
     f = np.asarray(recording.fn2o, dtype=float)
     vol = np.asarray(recording.volume_l, dtype=float)
-    dt0 = _median_dt(t)
+    # the median interval feeds the analyser estimate and the deconvolution; when
+    # neither runs it only gives the sampling rate checked here
+    only_checked = d_given is not None and r_given is not None and r_given < MIN_RESPONSE_S
+    dt0 = _median_dt(t, CHECK_INTERVALS if only_checked else 100_000)
     check_time_axis(t, dt0)
     f, fscale = check_concentration(recording, f, warns)
     info["concentration_scale"] = fscale

@@ -29,6 +29,7 @@ changes by less than :data:`QP_TOL`.
 from __future__ import annotations
 
 import cmath
+import functools
 import math
 from collections.abc import Callable
 
@@ -55,11 +56,19 @@ def check_mode(recirculation) -> str:
     return mode
 
 
+@functools.lru_cache(maxsize=1)
+def _standard_body():
+    """The standard body, built once (a Body is immutable)."""
+    from istlung.parameters import standard_body
+
+    return standard_body()
+
+
 def _body(body):
-    from istlung.parameters import Body, standard_body
+    from istlung.parameters import Body
 
     if body is None:
-        return standard_body()
+        return _standard_body()
     if isinstance(body, Body):
         return body
     if isinstance(body, dict):
@@ -116,12 +125,21 @@ def body_transfer(omega: float, qp: float, body=None) -> complex:
 
 def _time_constants(qp: float, body) -> tuple[np.ndarray, np.ndarray]:
     """Flow fractions ``q_k`` > 0 and time constants ``τ_k = V*_k / (q_k Q_P)`` [s]."""
-    b = _body(body)
+    frac, vstar = _flowing(_body(body))
+    return frac, vstar / (frac * (qp / 60.0))
+
+
+@functools.lru_cache(maxsize=64)
+def _flowing(b) -> tuple[np.ndarray, np.ndarray]:
+    """Flow fractions ``q_k`` and volumes ``V*_k`` [L] of the compartments with flow
+    (a compartment without flow returns nothing), per body (read-only arrays)."""
     frac = np.asarray(b.flow_fraction, dtype=float)
     vstar = np.asarray(b.effective_volume, dtype=float)
-    keep = frac > 0.0  # a compartment without flow returns nothing
+    keep = frac > 0.0
     frac, vstar = frac[keep], vstar[keep]
-    return frac, vstar / (frac * (qp / 60.0))
+    frac.setflags(write=False)
+    vstar.setflags(write=False)
+    return frac, vstar
 
 
 def body_transfer_slope(omega: float, qp: float, body=None) -> complex:
