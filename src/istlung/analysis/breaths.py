@@ -494,3 +494,13 @@ def fresh_inspired_integral(time_s, flow_l_s, fn2o, breaths, vd: float, *,
         return np.zeros(0)
     ig = Integrals(t, q, f, volume_l, int(i2.max()) + 1)
     return ig.fresh(i0, i1, i2, vd)
+
+
+def fresh_per_row(fresh, table) -> np.ndarray:
+    """The fresh-gas integrals [L] as a float array, one per row of ``table``, or
+    an error naming the mismatch."""
+    fresh = np.asarray(fresh, dtype=float)
+    if fresh.shape != (len(table),):
+        raise IstlungError(f"fresh has {fresh.size} values but the breath table has "
+                           f"{len(table)} rows")
+    return fresh

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from istlung.analysis.breaths import fresh_per_row
 from istlung.analysis.recirculation import (
     _body,
     body_transfer_slope,
@@ -368,10 +369,7 @@ def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, d
     if fresh is None:
         raise IstlungError("lung_model='per_breath' needs the fresh-gas integral of each "
                            "breath (fresh=...)")
-    fresh = np.asarray(fresh, dtype=float)
-    if fresh.shape != (len(table),):
-        raise IstlungError(f"fresh has {fresh.size} values but the breath table has "
-                           f"{len(table)} rows")
+    fresh = fresh_per_row(fresh, table)
     ok = np.asarray(table["valid"], dtype=bool)
     cols = ("t_start", "t_exp", "t_end", "fet", "vi_l", "duration_s")
     v = {c: np.asarray(table[c], dtype=float)[ok] for c in cols}

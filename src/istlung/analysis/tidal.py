@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from istlung.analysis.breaths import fresh_per_row
 from istlung.analysis.recirculation import (
     body_transfer_slope,
     check_mode,
@@ -206,10 +207,7 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
     tidal IST); Hahn C.E.W. & Farmery A.D., Br J Anaesth 2003.
     """
     mode = check_mode(recirculation)
-    fresh = np.asarray(fresh, dtype=float)
-    if fresh.shape != (len(table),):
-        raise IstlungError(f"fresh has {fresh.size} values but the breath table has "
-                           f"{len(table)} rows")
+    fresh = fresh_per_row(fresh, table)
     omega = float("nan")
     if mode == "standard" or others:
         if period is None:
@@ -242,6 +240,8 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
                        + np.asarray(table["t_end"], dtype=float)[n])
         ws = tuple(2.0 * math.pi / float(x) for x in others)
         y_fit = fit_sine(t_mid, y, omega, drift=True, others=ws)
+        # the first column's amplitude does not depend on H: fitted once
+        x0 = _amplitude(fit_sine(t_mid, col0, omega, drift=True, others=ws))
 
     lam_dur = ostwald * dur[n]
     fet_n = fet[n]
@@ -257,8 +257,8 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         fv = fv_const if mode == "none" else m_a + np.real(h * z)
         col1 = lam_dur * (fv - fet_n)
         if others:
-            last.update(_solve_at_frequency(np.column_stack((col0, col1)), y_fit, t_mid, omega,
-                                            ws), fv=float(np.mean(fv)))
+            last.update(_solve_at_frequency(x0, col1, y_fit, t_mid, omega, ws),
+                        fv=float(np.mean(fv)))
             return float(last["coef"][1]) * 60.0
         s01, s11, r1 = float(col0 @ col1), float(col1 @ col1), float(col1 @ y)
         det = _det_2x2(s00, s01, s11)
@@ -306,12 +306,12 @@ def _amplitude(fit: dict) -> complex:
     return complex(float(fit["coef"][2]), -float(fit["coef"][1]))
 
 
-def _solve_at_frequency(a: np.ndarray, y_fit: dict, t: np.ndarray, omega: float,
-                        others: tuple) -> dict:
-    """``(V_A, Q_P)`` from the complex amplitudes at ``omega`` of the columns of ``a``
-    and of the right-hand side (whose fit is ``y_fit``): see :func:`tidal_fit`."""
-    x0 = _amplitude(fit_sine(t, a[:, 0], omega, drift=True, others=others))
-    x1 = _amplitude(fit_sine(t, a[:, 1], omega, drift=True, others=others))
+def _solve_at_frequency(x0: complex, col1: np.ndarray, y_fit: dict, t: np.ndarray,
+                        omega: float, others: tuple) -> dict:
+    """``(V_A, Q_P)`` from the complex amplitudes at ``omega`` of the first column
+    (``x0``), of the second (``col1``, fitted here) and of the right-hand side (whose
+    fit is ``y_fit``): see :func:`tidal_fit`."""
+    x1 = _amplitude(fit_sine(t, col1, omega, drift=True, others=others))
     yk = _amplitude(y_fit)
     m = np.array([[x0.real, x1.real], [x0.imag, x1.imag]])
     if np.linalg.cond(m) > 1e12:
@@ -322,8 +322,7 @@ def _solve_at_frequency(a: np.ndarray, y_fit: dict, t: np.ndarray, omega: float,
     # covariance of (Re Y, Im Y) = (b, -a) from the fit's covariance of (a, b)
     c = y_fit["cov"]
     cov_y = np.array([[c[2, 2], -c[1, 2]], [-c[1, 2], c[1, 1]]])
-    return dict(coef=coef, cov=minv @ cov_y @ minv.T, r2=y_fit["r2"], rmse=y_fit["rmse"],
-                resid=None, cov_unit=None, a=a)
+    return dict(coef=coef, cov=minv @ cov_y @ minv.T, r2=y_fit["r2"], rmse=y_fit["rmse"])
 
 
 def _projected_result(last: dict, n: int, mode: str, h: complex, iterations: int,
