@@ -332,6 +332,39 @@ def _decay_sums(r, m, rc, yp, step, tau, p0, p1, py, p2):
             p2[i, j] = m[i, j] + rj2 * p2[i, j + 1]
 
 
+@njit(cache=True, inline="always")
+def _inside_step(r, m, rc, yp, i, j0, w, h, d, tau):
+    """The step-fit sums of breath ``i`` over its samples inside the step spread
+    over ``[d - h, d + h]`` (``j0``: the first sample after it)."""
+    su = 0.0
+    sru = 0.0
+    suy = 0.0
+    suu = 0.0
+    j = j0 - 1
+    while j >= 0 and w > 0.0 and r[i, j] > d - h:
+        z = r[i, j] - d + h
+        if tau > 0.0:
+            u = (z - tau * (1.0 - math.exp(-z / tau))) / w
+        else:
+            u = z / w
+        u *= m[i, j]
+        su += u
+        sru += rc[i, j] * u
+        suy += yp[i, j] * u
+        suu += u * u
+        j -= 1
+    return su, sru, suy, suu
+
+
+@njit(cache=True, inline="always")
+def _breath_rss(su, sru, suy, suu, n, srr, syy):
+    """Residual of one breath's step fit from its sums."""
+    suu = suu - su * su / n - sru * sru / srr
+    if suu > 1e-12:
+        return syy - suy * suy / suu
+    return syy
+
+
 @njit(cache=True)
 def rss_one(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, d, tau):
     """Summed residual of the step fit at one delay ``d`` and time constant
@@ -351,23 +384,7 @@ def rss_one(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, d, tau):
             else:
                 hi = mid
         j0 = lo
-        su = 0.0
-        sru = 0.0
-        suy = 0.0
-        suu = 0.0
-        j = j0 - 1
-        while j >= 0 and w > 0.0 and r[i, j] > d - h:
-            z = r[i, j] - d + h
-            if tau > 0.0:
-                u = (z - tau * (1.0 - math.exp(-z / tau))) / w
-            else:
-                u = z / w
-            u *= m[i, j]
-            su += u
-            sru += rc[i, j] * u
-            suy += yp[i, j] * u
-            suu += u * u
-            j -= 1
+        su, sru, suy, suu = _inside_step(r, m, rc, yp, i, j0, w, h, d, tau)
         if j0 < nc:
             if tau > 0.0:
                 grow = (tau / w) * math.expm1(min(w / tau, 50.0)) if w > 0.0 else 1.0
@@ -397,11 +414,7 @@ def rss_one(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, d, tau):
                 sru += c1[i, j0]
                 suy += cy[i, j0]
                 suu += c0[i, j0]
-        suu = suu - su * su / n[i] - sru * sru / srr[i]
-        if suu > 1e-12:
-            tot += syy[i] - suy * suy / suu
-        else:
-            tot += syy[i]
+        tot += _breath_rss(su, sru, suy, suu, n[i], srr[i], syy[i])
     return tot
 
 
@@ -426,24 +439,7 @@ def _rows_at(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, p0, p1, py, p2, ds, t
                 j0 = 0
             while j0 < nc and r[i, j0] < x:
                 j0 += 1
-            su = 0.0
-            sru = 0.0
-            suy = 0.0
-            suu = 0.0
-            # inside the spread step
-            j = j0 - 1
-            while j >= 0 and w > 0.0 and r[i, j] > d - h:
-                z = r[i, j] - d + h
-                if tau > 0.0:
-                    u = (z - tau * (1.0 - math.exp(-z / tau))) / w
-                else:
-                    u = z / w
-                u *= m[i, j]
-                su += u
-                sru += rc[i, j] * u
-                suy += yp[i, j] * u
-                suu += u * u
-                j -= 1
+            su, sru, suy, suu = _inside_step(r, m, rc, yp, i, j0, w, h, d, tau)
             # after it: u = 1 - amp exp(-(r - r[j0]) / tau)
             if j0 < nc:
                 if tau > 0.0:
@@ -457,11 +453,7 @@ def _rows_at(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, p0, p1, py, p2, ds, t
                     sru += c1[i, j0]
                     suy += cy[i, j0]
                     suu += c0[i, j0]
-            suu = suu - su * su / n[i] - sru * sru / srr[i]
-            if suu > 1e-12:
-                out[i, k] = syy[i] - suy * suy / suu
-            else:
-                out[i, k] = syy[i]
+            out[i, k] = _breath_rss(su, sru, suy, suu, n[i], srr[i], syy[i])
 
 
 @njit(cache=True)
