@@ -92,13 +92,7 @@ def _cli(name: str, folder: Path) -> acc.Outcome:
 #: failure that must fail (a known failure that passes is an error, so the list
 #: only shrinks). Every one is flagged "check" or within 5 % (no silent wrong
 #: answer: TestNoSilentWrongAnswer holds for all of them).
-KNOWN_FAILURES = {
-    ("default", "rise_0.25s"): "a two-pole analyser read as first order: VD 3.5 % low (its "
-                               "step fits a first-order response spread over the sample "
-                               "interval as well as a sharp one, and the spread one times it "
-                               "5 ms late)",
-    ("cli", "rise_0.25s"): "as on the default route",
-}
+KNOWN_FAILURES: dict[tuple[str, str], str] = {}
 
 
 def _check(case, outcome: acc.Outcome, strict_known: bool = True) -> None:

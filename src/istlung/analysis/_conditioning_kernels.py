@@ -504,12 +504,106 @@ def rss_table(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, ds, taus):
     return out
 
 
+@njit(cache=True, inline="always")
+def _two_pole_after(ta, tb, w):
+    """Coefficients of the two-pole step response after its spread:
+    ``u = 1 - (ca + cz z) exp(-z / ta) - cb exp(-z / tb)``, ``z`` the time since
+    the spread step began (``z >= w``); ``tb = ta`` (equal poles, within 1e-5)
+    gives ``cb = 0``, ``tb = 0`` the first-order response."""
+    if tb > 0.0 and ta - tb <= 1e-5 * ta:
+        tau = ta
+        if w > 0.0:
+            e = math.expm1(min(w / tau, 50.0))
+            return (2.0 * tau * e - w * (e + 1.0)) / w, e / w, 0.0
+        return 1.0, 1.0 / tau, 0.0
+    if w > 0.0:
+        ea = math.expm1(min(w / ta, 50.0))
+        eb = math.expm1(min(w / tb, 50.0)) if tb > 0.0 else 0.0
+        return ta * ta * ea / ((ta - tb) * w), 0.0, -tb * tb * eb / ((ta - tb) * w)
+    return ta / (ta - tb), 0.0, -tb / (ta - tb)
+
+
+@njit(cache=True, inline="always")
+def _two_pole_inside(z, ta, tb, w):
+    """The two-pole response inside the spread (``0 < z < w``): the integral of
+    the sharp step response over ``[0, z]``, over ``w``."""
+    if tb > 0.0 and ta - tb <= 1e-5 * ta:
+        tau = ta
+        return (z - 2.0 * tau + (2.0 * tau + z) * math.exp(-z / tau)) / w
+    ua = z + ta * math.expm1(-z / ta)
+    ub = z + tb * math.expm1(-z / tb) if tb > 0.0 else z
+    return (ta * ua - tb * ub) / ((ta - tb) * w)
+
+
 @njit(cache=True)
-def _objective(x, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-               r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step):
-    d = x[0] if free_d else d_fix
-    tau = math.exp(x[x.size - 1]) if free_tau else tau_fix
-    if not (0.0 <= d <= d_max) or tau > max_response:
+def rss_two(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, d, ta, tb):
+    """Summed residual of the step fit for a two-pole analyser (time constants
+    ``ta >= tb >= 0`` [s], delay ``d`` [s]): the response to a step spread over
+    each breath's width, evaluated sample by sample (one exponential per pole
+    and row where the row is evenly sampled), the suffix sums taken once both
+    decays fall below 1e-18."""
+    nr, nc = m.shape
+    if tb > 0.0 and ta - tb <= 1e-5 * ta:
+        tb = ta
+    tot = 0.0
+    for i in range(nr):
+        w = width[i]
+        h = 0.5 * w
+        ca, cz, cb = _two_pole_after(ta, tb, w)
+        su = 0.0
+        sru = 0.0
+        suy = 0.0
+        suu = 0.0
+        even = step[i] >= 0.0
+        rho_a = math.exp(-step[i] / ta) if even else 0.0
+        rho_b = math.exp(-step[i] / tb) if (even and tb > 0.0) else 0.0
+        ea = -1.0
+        eb = 0.0
+        for k in range(nc):
+            z = r[i, k] - d + h
+            if z < 0.0 or (z == 0.0 and w > 0.0):
+                continue
+            if z < w:
+                u = _two_pole_inside(z, ta, tb, w) * m[i, k]
+            else:
+                if ea < 0.0 or not even:
+                    ea = math.exp(-z / ta)
+                    eb = math.exp(-z / tb) if tb > 0.0 else 0.0
+                elif k > 0:
+                    ea *= rho_a
+                    eb *= rho_b
+                if ea < 1e-18 and eb < 1e-18:
+                    su += c0[i, k]
+                    sru += c1[i, k]
+                    suy += cy[i, k]
+                    suu += c0[i, k]
+                    break
+                u = (1.0 - (ca + cz * z) * ea - cb * eb) * m[i, k]
+            su += u
+            sru += rc[i, k] * u
+            suy += yp[i, k] * u
+            suu += u * u
+        tot += _breath_rss(su, sru, suy, suu, n[i], srr[i], syy[i])
+    return tot
+
+
+@njit(cache=True)
+def _objective(x, cfg, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step):
+    """The simplex search's objective; ``cfg``: free delay (1/0), free response
+    (1/0), the fixed delay and response [s], the largest delay and response
+    [s], and two poles (1/0: ``x`` ends with ``log ta`` and ``tb / ta``)."""
+    free_d = cfg[0] > 0.0
+    d = x[0] if free_d else cfg[2]
+    if not (0.0 <= d <= cfg[4]):
+        return np.inf
+    if cfg[6] > 0.0:
+        ta = math.exp(x[x.size - 2])
+        kappa = x[x.size - 1]
+        if ta > cfg[5] or not (0.0 <= kappa <= 1.0):
+            return np.inf
+        return rss_two(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, d, ta, kappa * ta)
+    tau = math.exp(x[x.size - 1]) if cfg[1] > 0.0 else cfg[3]
+    if tau > cfg[5]:
         return np.inf
     return rss_one(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, d, tau)
 
@@ -530,8 +624,8 @@ def _order(sim, fsim):
 
 
 @njit(cache=True)
-def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                xatol, maxfev, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step):
+def nelder_mead(x0, steps, cfg, xatol, maxfev, r, m, rc, yp, width, n, srr, syy, c0, c1, cy,
+                step):
     """Nelder-Mead simplex (the standard coefficients 1, 2, 0.5, 0.5) from the
     simplex ``x0 + diag(steps)``; stops when the simplex is within ``xatol``
     in every coordinate and its values are equal, or after ``maxfev``
@@ -545,8 +639,7 @@ def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response
         sim[k + 1, k] += steps[k]
     nfev = 0
     for k in range(nd + 1):
-        fsim[k] = _objective(sim[k], free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                             r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
+        fsim[k] = _objective(sim[k], cfg, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
         nfev += 1
 
     _order(sim, fsim)
@@ -564,14 +657,12 @@ def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response
             xbar += sim[k]
         xbar /= nd
         xr = 2.0 * xbar - sim[nd]
-        fxr = _objective(xr, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                         r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
+        fxr = _objective(xr, cfg, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
         nfev += 1
         shrink = False
         if fxr < fsim[0]:
             xe = 3.0 * xbar - 2.0 * sim[nd]
-            fxe = _objective(xe, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                             r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
+            fxe = _objective(xe, cfg, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
             nfev += 1
             if fxe < fxr:
                 sim[nd] = xe
@@ -585,8 +676,7 @@ def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response
         else:
             if fxr < fsim[nd]:
                 xc = 1.5 * xbar - 0.5 * sim[nd]
-                fxc = _objective(xc, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                                 r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
+                fxc = _objective(xc, cfg, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
                 nfev += 1
                 if fxc <= fxr:
                     sim[nd] = xc
@@ -595,8 +685,7 @@ def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response
                     shrink = True
             else:
                 xcc = 0.5 * xbar + 0.5 * sim[nd]
-                fxcc = _objective(xcc, free_d, free_tau, d_fix, tau_fix, d_max, max_response,
-                                  r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
+                fxcc = _objective(xcc, cfg, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step)
                 nfev += 1
                 if fxcc < fsim[nd]:
                     sim[nd] = xcc
@@ -606,9 +695,8 @@ def nelder_mead(x0, steps, free_d, free_tau, d_fix, tau_fix, d_max, max_response
             if shrink:
                 for k in range(1, nd + 1):
                     sim[k] = sim[0] + 0.5 * (sim[k] - sim[0])
-                    fsim[k] = _objective(sim[k], free_d, free_tau, d_fix, tau_fix, d_max,
-                                         max_response, r, m, rc, yp, width, n, srr, syy,
-                                         c0, c1, cy, step)
+                    fsim[k] = _objective(sim[k], cfg, r, m, rc, yp, width, n, srr, syy, c0,
+                                         c1, cy, step)
                     nfev += 1
         _order(sim, fsim)
     return sim[0].copy(), fsim[0]

@@ -37,7 +37,7 @@ from istlung.analysis.breaths import (
     breath_volume,
     table_arrays,
 )
-from istlung.analysis.conditioning import condition
+from istlung.analysis.conditioning import analyser_time_constants, condition
 from istlung.analysis.deadspace import bohr_deadspace
 from istlung.analysis.result import ISTResult
 from istlung.analysis.sinusoid import fit_sine, n_coefficients, sinusoid_fit
@@ -353,8 +353,8 @@ def analyse(recording, period: float | None = None, method: str = "auto",
             "periods apart; istlung.fit_lung fits the lung behind them)"]
     if meth in ("auto", "model"):
         # the model-based fit models the analyser response instead of deconvolving
-        tau = cond.info.get("response_time_s", 0.0)
-        model_in = (cond.aligned, tau)
+        taus = analyser_time_constants(cond.info)
+        model_in = (cond.aligned, taus[0] if len(taus) == 1 else taus)
         if meth == "auto":
             res = _auto(rec, model_in, p, (w0, w1), lam, options)
         else:

@@ -468,9 +468,10 @@ def _fit_steps(sums: _StepSums, dt: float, d_max: float, delay, response_time,
     if free_d or free_tau:
         x0 = ([d_best] if free_d else []) + ([math.log(tau_best)] if free_tau else [])
         steps = ([max(dt, 0.01)] if free_d else []) + ([0.2] if free_tau else [])
+        cfg = np.array([free_d, free_tau, d_best, tau_best, d_max, max_response, 0.0],
+                       dtype=float)
         x, fx = sums.kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
-                                      free_d, free_tau, d_best, tau_best, float(d_max),
-                                      float(max_response), 1e-4, 120, *sums.args)
+                                      cfg, 1e-4, 120, *sums.args)
         if fx <= best:
             best = float(fx)
             if free_d:
@@ -545,6 +546,116 @@ def _fit_analyser(t, f, t0, width, ti_n, pre: float, dt: float, d_max: float, de
     return d_best, tau_best, fx, sums
 
 
+@dataclass(frozen=True)
+class AnalyserResponse:
+    """The analyser's delay and response as estimated from the inspiratory steps.
+
+    Attributes
+    ----------
+    delay : float, [s]
+        Transport delay.
+    time_constants : tuple of float, [s]
+        One first-order time constant, or two (largest first) for an analyser
+        that responds as two first-order stages in series (``(0.0,)``: no
+        resolved response).
+    rel_rss : float
+        Residual of the step fit over the total variance of its windows.
+    """
+
+    delay: float
+    time_constants: tuple
+    rel_rss: float
+
+    @property
+    def rise_time(self) -> float:
+        """10-90 % rise time of the response [s] (0 when there is none)."""
+        return rise_time_10_90(self.time_constants)
+
+
+#: The second pole of the analyser response is kept only when it lowers the
+#: step fit's residual to at most this fraction of the first-order one, and
+#: is resolved (at least half a sample interval).
+TWO_POLE_GAIN = 0.9
+
+#: A second pole is looked for only when the first-order time constant spans
+#: at least this many sample intervals (a faster response shows no shape).
+TWO_POLE_MIN_SAMPLES = 2.0
+
+#: Breaths the two-pole search uses at most (spread over the recording).
+TWO_POLE_ROWS = 20
+
+
+def _fit_two_pole(sums: _StepSums, dt: float, d_max: float, delay, d1: float, tau1: float,
+                  max_response: float):
+    """Least-squares two-pole analyser ``(d, ta, tb, rss)`` (``ta >= tb``) from
+    the first-order fit ``(d1, tau1)``: a simplex search in
+    ``(d, log ta, tb / ta)`` started from the same delay and a summed time
+    constant equal to ``tau1``; None when it fails."""
+    free_d = delay is None
+    kappa0 = 0.7
+    x0 = ([d1] if free_d else []) + [math.log(tau1 / (1.0 + kappa0)), kappa0]
+    steps = ([max(dt, 0.01)] if free_d else []) + [0.2, 0.25]
+    cfg = np.array([free_d, 1.0, d1, tau1, d_max, max_response, 1.0], dtype=float)
+    # the search on at most TWO_POLE_ROWS breaths spread over the recording,
+    # its result judged on all of them
+    n_rows = sums.arrays[0].shape[0]
+    few = sums if n_rows <= TWO_POLE_ROWS else sums.subset(
+        np.unique(np.linspace(0, n_rows - 1, TWO_POLE_ROWS).round().astype(int)))
+    x, fx = sums.kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
+                                  cfg, 1e-3, 200, *few.args)
+    if not math.isfinite(fx):
+        return None
+    d = float(x[0]) if free_d else d1
+    ta = math.exp(x[-2])
+    tb = float(x[-1]) * ta
+    return d, ta, tb, float(sums.kern.rss_two(*sums.args, d, ta, tb))
+
+
+def analyser_time_constants(info: dict) -> tuple:
+    """The analyser time constants [s] that :func:`condition` found or was
+    given, from its ``info`` (``response_time_s``, and ``response_time_2_s``
+    for a second stage): one or two values, largest first, or ``(0.0,)``."""
+    taus = tuple(float(info.get(k, 0.0)) for k in ("response_time_s", "response_time_2_s"))
+    return tuple(x for x in taus if x > 0.0) or (0.0,)
+
+
+def rise_time_10_90(time_constants) -> float:
+    """10-90 % rise time [s] of first-order stages in series with the given
+    time constants [s] (``ln 9`` times the time constant for one stage)."""
+    taus = [float(x) for x in time_constants if x > 0.0]
+    if not taus:
+        return 0.0
+    if len(taus) == 1:
+        return taus[0] * math.log(9.0)
+    from scipy.optimize import brentq
+
+    ta, tb = max(taus), min(taus)
+
+    def step(x, level):
+        if ta - tb <= 1e-5 * ta:
+            return 1.0 - (1.0 + x / ta) * math.exp(-x / ta) - level
+        return 1.0 - (ta * math.exp(-x / ta) - tb * math.exp(-x / tb)) / (ta - tb) - level
+
+    top = 50.0 * (ta + tb)
+    return float(brentq(step, 0.0, top, args=(0.9,)) - brentq(step, 0.0, top, args=(0.1,)))
+
+
+def _fit_response(t, f, t0, width, ti_n, pre: float, dt: float, d_max: float, delay,
+                  response_time, max_response: float, poles):
+    """The first-order step fit (:func:`_fit_analyser`) for given step times,
+    and the two-pole one from it where ``poles`` allows and the data show a
+    second pole. Returns ``(d, time_constants, rss, sums)``."""
+    d, tau, fx, sums = _fit_analyser(t, f, t0, width, ti_n, pre, dt, d_max, delay,
+                                     response_time, max_response)
+    if poles == 1 or response_time is not None or tau < TWO_POLE_MIN_SAMPLES * dt:
+        return d, (tau,), fx, sums
+    two = _fit_two_pole(sums, dt, d_max, delay, d, tau, max_response)
+    if two is not None and (poles == 2 or (two[3] <= TWO_POLE_GAIN * fx
+                                           and two[2] >= 0.5 * dt)):
+        return two[0], (two[1], two[2]), two[3], sums
+    return d, (tau,), fx, sums
+
+
 def estimate_analyser(recording: Recording, *, delay: float | None = None,
                       response_time: float | None = None,
                       max_delay: float = MAX_DELAY_S,
@@ -552,6 +663,26 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
                       breaths=None, sample_interval: float | None = None
                       ) -> tuple[float, float, float]:
     """Estimate the analyser transport delay and first-order response time.
+
+    The first-order case of :func:`estimate_response` (which see), as
+    ``(delay, response_time, rel_rss)``: ``delay`` [s], ``response_time``
+    (first-order time constant) [s] and the relative residual of the step
+    fit (residual over the total variance of the windows; small when the
+    steps are clean).
+    """
+    est = estimate_response(recording, delay=delay, response_time=response_time,
+                            max_delay=max_delay, max_response=max_response, breaths=breaths,
+                            sample_interval=sample_interval, poles=1)
+    return est.delay, est.time_constants[0], est.rel_rss
+
+
+def estimate_response(recording: Recording, *, delay: float | None = None,
+                      response_time: float | None = None,
+                      max_delay: float = MAX_DELAY_S,
+                      max_response: float = MAX_RESPONSE_S,
+                      breaths=None, sample_interval: float | None = None,
+                      poles="auto") -> AnalyserResponse:
+    """Estimate the analyser transport delay and response (one or two poles).
 
     At the start of each inspiration the gas at the mouth changes from
     expired to inspired: a step at the flow's zero crossing ``t0``
@@ -573,12 +704,25 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     and, again, spread over the interval; the sharp fit is kept only when
     its residual is at most :data:`SHARP_STEP_GAIN` of the spread one's.
 
+    Many analysers respond as more than one stage (a sampling line that
+    disperses the gas, then a sensor): their step response starts with a
+    horizontal tangent, which one exponential times late. When the
+    first-order time constant spans :data:`TWO_POLE_MIN_SAMPLES` sample
+    intervals or more, the same windows are fitted by two first-order stages
+    in series, ``1 - (ta exp(-x / ta) - tb exp(-x / tb)) / (ta - tb)``
+    (``1 - (1 + x / ta) exp(-x / ta)`` for equal ones), by a simplex search
+    in ``(d, log ta, tb / ta)`` (:func:`_fit_two_pole`); the second pole is
+    kept when it lowers the residual to :data:`TWO_POLE_GAIN` of the
+    first-order one or less and is resolved (at least half a sample
+    interval).
+
     Parameters
     ----------
     recording : Recording
         Flow positive on inspiration [L/s], concentration [fraction].
     delay, response_time : float, optional, [s]
-        Known values: only the other one is estimated.
+        Known values: only the other one is estimated (a known response time
+        is first order).
     max_delay, max_response : float, [s]
         Search ranges.
     breaths : DataFrame, optional
@@ -586,19 +730,24 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
         when already detected.
     sample_interval : float, optional, [s]
         The median sample interval, when already known.
+    poles : {"auto", 1, 2}
+        ``"auto"``: a second pole where the data show it (above); 1: first
+        order only; 2: always two poles (where a response is resolved).
 
     Returns
     -------
-    (delay, response_time, rel_rss) : tuple of float
-        ``delay`` [s], ``response_time`` (first-order time constant) [s] and
+    AnalyserResponse
+        ``delay`` [s], ``time_constants`` [s] (one or two, largest first) and
         the relative residual of the step fit (residual over the total
         variance of the windows; small when the steps are clean).
 
     Raises
     ------
     IstlungError
-        Fewer than 3 usable inspirations.
+        Fewer than 3 usable inspirations, or ``poles`` not one of those allowed.
     """
+    if poles not in ("auto", 1, 2):
+        raise IstlungError(f"poles = {poles!r} is invalid: allowed are 'auto', 1 and 2")
     t = np.asarray(recording.time_s, dtype=float)
     q = np.asarray(recording.flow_l_s, dtype=float)
     f = np.asarray(recording.fn2o, dtype=float)
@@ -617,8 +766,8 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
     pre = min(0.3, 0.4 * t_insp)
-    args = (dt, d_max, delay, response_time, max_response)
-    d_best, tau_best, fx, sums = _fit_analyser(t, f, t0, width, ti_n, pre, *args)
+    args = (pre, dt, d_max, delay, response_time, max_response, poles)
+    d_best, taus, fx, sums = _fit_response(t, f, t0, width, ti_n, *args)
     if located.any():
         # a switch the volume located is a sharp step for an analyser that
         # responds continuously; a concentration that passes from one sample
@@ -629,16 +778,16 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
         k = np.clip(np.searchsorted(t, t0), 1, t.size - 1)   # the interval's end
         mid = np.where(located, 0.5 * (t[k - 1] + t[k]), t0)
         spread = np.where(located, t[k] - t[k - 1], width)
-        alt = _fit_analyser(t, f, mid, spread, ti_n + (t0 - mid), pre, *args)
+        alt = _fit_response(t, f, mid, spread, ti_n + (t0 - mid), *args)
         if fx / max(sums.total, 1e-300) > SHARP_STEP_GAIN * alt[2] / max(alt[3].total, 1e-300):
-            d_best, tau_best, fx, sums = alt
+            d_best, taus, fx, sums = alt
     rel = fx / max(sums.total, 1e-300)
     # below about half a sample interval a response is not resolved
-    if tau_best < 0.5 * dt and response_time is None:
-        tau_best = 0.0
+    if response_time is None:
+        taus = tuple(x for x in taus if x >= 0.5 * dt) or (0.0,)
     if d_best < 0.25 * dt and delay is None:
         d_best = 0.0
-    return max(d_best, 0.0), tau_best, float(rel)
+    return AnalyserResponse(max(d_best, 0.0), taus, float(rel))
 
 
 def deconvolve(t: np.ndarray, f: np.ndarray, tau: float) -> np.ndarray:
@@ -921,34 +1070,43 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
     try:
         if d_given is not None and r_given is not None:
-            d, tau, rel = d_given, r_given, float("nan")
+            d, taus, rel = d_given, (r_given,), float("nan")
         else:
-            d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given,
-                                            breaths=breaths, sample_interval=dt0)
+            est = estimate_response(rec, delay=d_given, response_time=r_given,
+                                    breaths=breaths, sample_interval=dt0)
+            d, taus, rel = est.delay, est.time_constants, est.rel_rss
     except IstlungError as exc:
         d = d_given or 0.0
-        tau = r_given or 0.0
+        taus = (r_given or 0.0,)
         rel = float("nan")
         warns.append(f"analyser delay and response not estimated ({exc}); "
-                     f"using delay {d:g} s, response time {tau:g} s")
+                     f"using delay {d:g} s, response time {taus[0]:g} s")
+    taus = tuple(float(x) for x in taus if x >= MIN_RESPONSE_S)
+    rise = rise_time_10_90(taus)
     info["delay_s"] = float(d)
     info["delay_source"] = "given" if d_given is not None else "estimated"
-    info["response_time_s"] = float(tau)
+    info["response_time_s"] = taus[0] if taus else 0.0
+    info["response_time_2_s"] = taus[1] if len(taus) > 1 else 0.0
+    info["analyser_poles"] = len(taus)
     info["response_source"] = "given" if r_given is not None else "estimated"
-    info["rise_time_10_90_s"] = float(tau * math.log(9.0))
+    info["rise_time_10_90_s"] = rise
     info["step_fit_residual"] = rel
-    if tau > 0.5:
-        warns.append(f"slow analyser: response time {tau:.2f} s (10-90 % rise "
-                     f"{tau * math.log(9.0):.2f} s); the correction amplifies noise")
+    if len(taus) > 1:
+        notes.append(f"analyser response of two stages: time constants {taus[0]:.3f} s and "
+                     f"{taus[1]:.3f} s (10-90 % rise {rise:.2f} s), both deconvolved")
+    if sum(taus) > 0.5:
+        warns.append(f"slow analyser: response time {sum(taus):.2f} s (10-90 % rise "
+                     f"{rise:.2f} s); the correction amplifies noise")
     # the deconvolved sample n is the analyser input averaged over the interval
     # before t_n: it is advanced by that average's lag as well as by the delay
-    lag = deconvolution_lag(dt0, tau) if tau >= MIN_RESPONSE_S else 0.0
-    if tau < MIN_RESPONSE_S:
-        info["response_time_s"] = 0.0
+    lag = sum(deconvolution_lag(dt0, x) for x in taus)
     info["deconvolution_lag_s"] = float(lag)
     aligned = _advance(rec, t, f, float(d), float(d + lag))
-    if tau >= MIN_RESPONSE_S:
-        fd = _advance(rec, t, deconvolve(t, f, tau), float(d + lag), float(d + lag)).fn2o
+    if taus:
+        fd = f
+        for x in taus:
+            fd = deconvolve(t, fd, x)
+        fd = _advance(rec, t, fd, float(d + lag), float(d + lag)).fn2o
         rec = dataclasses.replace(aligned, fn2o=fd,
                                   meta=dict(aligned.meta, delay_corrected_s=float(d + lag)))
     else:

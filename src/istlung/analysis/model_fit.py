@@ -131,8 +131,29 @@ class Drive:
     warnings: list = field(default_factory=list)
 
 
+def time_constants(response_time) -> tuple:
+    """The analyser's time constants [s] as a tuple of the positive ones.
+
+    Parameters
+    ----------
+    response_time : float or sequence of float, [s]
+        One first-order time constant, or the time constants of first-order
+        stages in series (0: no response).
+
+    Raises
+    ------
+    IstlungError
+        A time constant that is negative or not finite.
+    """
+    values = np.atleast_1d(np.asarray(response_time, dtype=float)).ravel()
+    if not np.all(np.isfinite(values)) or np.any(values < 0.0):
+        raise IstlungError(f"response_time = {response_time!r} is invalid: give one or more "
+                           "time constants in seconds (>= 0)")
+    return tuple(float(x) for x in values if x > 0.0)
+
+
 def prepare_drive(recording: Recording, discard: float, window: float,
-                  response_time: float = 0.0) -> Drive:
+                  response_time=0.0) -> Drive:
     """Drive signals and fitted samples of a recording (see the module notes).
 
     Parameters
@@ -142,9 +163,9 @@ def prepare_drive(recording: Recording, discard: float, window: float,
         is modelled).
     discard, window : float, [s]
         The fitted samples lie in ``[t0 + discard, t0 + discard + window]``.
-    response_time : float, [s]
-        Analyser time constant: the inspired concentration is taken from the
-        deconvolved recording.
+    response_time : float or sequence of float, [s]
+        Analyser time constant (or those of its stages in series): the
+        inspired concentration is taken from the deconvolved recording.
 
     Returns
     -------
@@ -206,10 +227,10 @@ def prepare_drive(recording: Recording, discard: float, window: float,
     if support.sum() < 2:
         support = insp
     f_in = f
-    if response_time > 0.0:
+    for tau in time_constants(response_time):
         from istlung.analysis.conditioning import deconvolve
 
-        f_in = deconvolve(t, f, float(response_time))
+        f_in = deconvolve(t, f_in, tau)
     fi = _bridge(support, np.ascontiguousarray(f_in, dtype=float))
     fbar = float(np.mean(fi[t >= w0])) if np.any(t >= w0) else float(np.mean(fi))
 
@@ -521,7 +542,7 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev, jac_fun=None):
 
 def model_fit(recording: Recording, period: float | None = None, discard: float = 180.0,
               window: float = 360.0, *, ostwald: float = 0.47, x0=None, body=None,
-              max_nfev: int = 60, response_time: float = 0.0, fit_analyser: bool = False):
+              max_nfev: int = 60, response_time=0.0, fit_analyser: bool = False):
     """Fit V_D, ELV and Q_P of a one-compartment lung to a recording.
 
     Parameters
@@ -542,8 +563,9 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         Body compartments (default: standard 70 kg man).
     max_nfev : int
         Most model evaluations of the optimiser.
-    response_time : float, [s]
-        First-order time constant of the analyser. The model's mouth
+    response_time : float or sequence of float, [s]
+        First-order time constant of the analyser (or the time constants of
+        its first-order stages in series, each applied). The model's mouth
         concentration passes through the same response before it is compared
         with the recording (so the recording is not deconvolved and its noise
         not amplified); the inspired concentration that drives the model is
@@ -582,7 +604,8 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     from istlung.model.artefacts import analyser
     from istlung.model.engine import DrivenSignals
 
-    d = prepare_drive(recording, discard, window, response_time)
+    taus = time_constants(response_time)
+    d = prepare_drive(recording, discard, window, taus)
     t, use, target = d.t, d.use, d.target
     w0, w1 = d.window
     tol = 1e-9 * max(1.0, abs(w1))  # round-off of sample times, as the classic methods
@@ -596,7 +619,7 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     if not fit_analyser:
         models[JAC_MAX_STEP] = signals.with_max_step(JAC_MAX_STEP)
     # only the fitted samples are needed unless the output is filtered or shifted
-    samples = use if (response_time <= 0.0 and not fit_analyser) else None
+    samples = use if (not taus and not fit_analyser) else None
     fs = 1.0 / float(np.median(np.diff(t)))
 
     cache: dict = {}
@@ -612,16 +635,19 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
 
     def residual(x, step=MAX_STEP):
         fm = simulated(x[:3], step)
-        shift, tau = (float(x[3]), float(x[4])) if fit_analyser else (0.0, float(response_time))
+        # a fitted response replaces the first (largest) time constant
+        shift, stages = (float(x[3]), (float(x[4]),) + taus[1:]) if fit_analyser else (0.0, taus)
         if shift != 0.0:
             fm = np.interp(t - shift, t, fm)
-        if tau > 0.0:
-            fm = analyser(fm, fs, 0.0, tau)
+        for tau in stages:
+            if tau > 0.0:
+                fm = analyser(fm, fs, 0.0, tau)
         return fm[use] - target
 
     if x0 is None:
         x0 = _table_start(t, d.flow_raw, d.f_raw, table, ostwald)
-    x_start, lo, hi, scale = _start_and_bounds(x0, d.min_elv, response_time, fit_analyser)
+    tau0 = taus[0] if taus else 0.0
+    x_start, lo, hi, scale = _start_and_bounds(x0, d.min_elv, tau0, fit_analyser)
     try:
         # the analyser's delay and response move the output by a fraction of a sample
         # interval, which the coarse steps do not resolve: their fit keeps its own model
@@ -629,7 +655,7 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
         sol = gauss_newton(residual, x_start, lo, hi, scale, max_nfev, jac_fun=coarse)
     except IstlungError as exc:
         raise IstlungError(f"model fit failed: {exc}") from None
-    return _result(sol, d, table, lo, hi, period, fit_analyser, response_time)
+    return _result(sol, d, table, lo, hi, period, fit_analyser, tau0)
 
 
 def _start_and_bounds(x0, min_elv, response_time, fit_analyser):
