@@ -134,11 +134,11 @@ def test_analysis_equals_the_numpy_pipeline(method):
     inside = (t[b["i_insp"]] >= w0 - 1e-6) & (t[b["i_end"]] <= w1 + 1e-6)
     tab = ref.breath_table(t, q, f, b[inside].reset_index(drop=True), volume_l=v)
     vd, vd_se = bohr_deadspace(tab)
+    fresh = ref.fresh_inspired_integral(t, q, f, tab, vd, volume_l=v)
     if method == "tidal":
-        fresh = ref.fresh_inspired_integral(t, q, f, tab, vd, volume_l=v)
         fit = tidal_fit(tab, fresh, vd, period=180.0)
-    else:
-        fit = sinusoid_fit(tab, 180.0, vd, vd_se=vd_se)
+    else:   # the default lung model of the sinusoid method
+        fit = sinusoid_fit(tab, 180.0, vd, vd_se=vd_se, lung_model="per_breath", fresh=fresh)
     assert res.vd == pytest.approx(vd, rel=1e-13)
     # the fresh-gas integrals differ by up to ~1e-13 (module notes); the fit carries it
     assert res.elv == pytest.approx(fit["elv"], rel=1e-11)

@@ -189,3 +189,16 @@ def test_model_fit_applies_every_stage_given():
     assert time_constants((0.1, 0.0, 0.05)) == (0.1, 0.05)
     with pytest.raises(IstlungError, match="response_time"):
         time_constants(-0.1)
+
+
+def test_a_known_two_stage_response_is_used_as_given():
+    rec = _with_analyser((TWO, TWO), noise=0.0)
+    cond = condition(rec, 180.0, response_time=(TWO, TWO))
+    assert cond.info["response_source"] == "given"
+    assert (cond.info["response_time_s"], cond.info["response_time_2_s"]) == (TWO, TWO)
+    # the delay is still estimated: none was applied
+    assert cond.info["delay_s"] == pytest.approx(0.0, abs=0.005)
+    both = condition(rec, 180.0, delay=0.0, response_time=(TWO, TWO))
+    assert both.info["delay_s"] == 0.0 and both.info["analyser_poles"] == 2
+    with pytest.raises(IstlungError, match="two stages"):
+        condition(rec, 180.0, response_time=(0.1, 0.1, 0.1))

@@ -7,20 +7,25 @@ default protocol: 540 s, 180 s discarded, 360 s analysed, 100 Hz.
 Recovered values for the record (noise-free, errors against V_D, V̄_A, Q_P),
 with the venous recirculation of the standard body corrected
 (``recirculation="standard"``, the default) and ignored (``"none"``, the
-classic methods):
+classic methods); the sinusoid method with its default per-breath lung model
+(``pb``) and the published continuous-ventilation one (``cont.``):
 
-===========  ======  =======  ========  ======  =======  ========
-subject      period  method   recirc.   VD      ELV      Qp
-===========  ======  =======  ========  ======  =======  ========
-normal       60 s    tidal    standard  +1.4 %  -3.8 %   +1.3 %
-normal       60 s    tidal    none      +1.4 %  -2.9 %   +0.9 %
-normal       60 s    sinusoid standard  +1.4 %  +0.5 %   -27.8 %
-normal       60 s    sinusoid none      +1.4 %  +0.9 %   -28.0 %
-normal       180 s   tidal    standard  +3.1 %  -4.3 %   -1.1 %
-normal       180 s   tidal    none      +3.1 %  +2.7 %   -4.3 %
-normal       180 s   sinusoid standard  +3.1 %  +1.0 %   -1.9 %
-normal       180 s   sinusoid none      +3.1 %  +7.8 %   -5.1 %
-===========  ======  =======  ========  ======  =======  ========
+===========  ======  ==============  ========  ======  =======  ========
+subject      period  method          recirc.   VD      ELV      Qp
+===========  ======  ==============  ========  ======  =======  ========
+normal       60 s    tidal           standard  -0.3 %  -2.9 %   +3.2 %
+normal       60 s    tidal           none      -0.3 %  -2.0 %   +2.7 %
+normal       60 s    sinusoid pb     standard  -0.3 %  -3.0 %   +4.4 %
+normal       60 s    sinusoid pb     none      -0.3 %  -2.1 %   +3.9 %
+normal       60 s    sinusoid cont.  standard  -0.3 %  +1.3 %   -27.0 %
+normal       60 s    sinusoid cont.  none      -0.3 %  +1.7 %   -27.1 %
+normal       180 s   tidal           standard  +1.4 %  -3.8 %   +1.7 %
+normal       180 s   tidal           none      +1.4 %  +3.6 %   -1.9 %
+normal       180 s   sinusoid pb     standard  +1.4 %  -3.8 %   +2.8 %
+normal       180 s   sinusoid pb     none      +1.4 %  +3.8 %   -0.9 %
+normal       180 s   sinusoid cont.  standard  +1.4 %  +1.9 %   -1.2 %
+normal       180 s   sinusoid cont.  none      +1.4 %  +8.8 %   -4.5 %
+===========  ======  ==============  ========  ======  =======  ========
 """
 
 from __future__ import annotations
@@ -97,11 +102,15 @@ def test_sinusoid_deadspace_and_fit_quality(recordings):
     assert res.diagnostics["r2_et"] > 0.999 and res.warnings == []
 
 
-def test_sinusoid_method_normal_180_within_5_percent(recordings):
+@pytest.mark.parametrize("lung_model", [None, "continuous"])
+def test_sinusoid_method_normal_180_within_5_percent(recordings, lung_model):
     # At a 180 s period the standard body returns 16 % of the alveolar oscillation,
-    # 78 deg late; corrected for it, ELV +1.0 %, Qp -1.9 %.
-    res = analyse(recordings["normal", 180.0], method="sinusoid")
+    # 78 deg late; corrected for it, ELV -3.8 %, Qp +2.8 % (default, per-breath lung
+    # model) and ELV +1.9 %, Qp -1.2 % (the published continuous model).
+    kw = {} if lung_model is None else {"lung_model": lung_model}
+    res = analyse(recordings["normal", 180.0], method="sinusoid", **kw)
     assert res.diagnostics["recirculation"] == "standard"
+    assert res.diagnostics["lung_model"] == (lung_model or "per_breath")
     _check(res, load_subject("normal"))
     # the transfer function at the recovered Qp (4.9 L/min), a few fits to converge
     assert res.diagnostics["h_abs"] == pytest.approx(0.16, abs=0.005)
@@ -111,8 +120,9 @@ def test_sinusoid_method_normal_180_within_5_percent(recordings):
 
 def test_sinusoid_method_normal_180_without_correction_is_off(recordings):
     # The classic equations assume a constant mixed venous level and read the
-    # returning tracer as extra volume: ELV +7.8 % (outside 5 %), Qp -5.1 %.
-    res = analyse(recordings["normal", 180.0], method="sinusoid", recirculation="none")
+    # returning tracer as extra volume: ELV +8.8 % (outside 5 %), Qp -4.5 %.
+    res = analyse(recordings["normal", 180.0], method="sinusoid", recirculation="none",
+                  lung_model="continuous")
     assert _err(res.elv, 2.5) > TOL
     assert res.diagnostics["h_abs"] == 0.0
 
@@ -133,11 +143,12 @@ def test_sinusoid_error_at_180_s_is_recirculation():
     s = load_subject("normal")
     inert = _inert_body()
     rec = istlung.simulate(s.replace(body=inert), Protocol(period=180.0))
-    _check(analyse(rec, method="sinusoid", recirculation="none"), s)
-    told = analyse(rec, method="sinusoid", body=inert)
+    cont = {"lung_model": "continuous"}
+    _check(analyse(rec, method="sinusoid", recirculation="none", **cont), s)
+    told = analyse(rec, method="sinusoid", body=inert, **cont)
     _check(told, s)
     assert told.diagnostics["h_abs"] < 1e-3
-    wrong = analyse(rec, method="sinusoid")
+    wrong = analyse(rec, method="sinusoid", **cont)
     assert _err(wrong.elv, s.va) < -TOL  # over-corrected by about 7 %
 
 
@@ -146,7 +157,7 @@ def test_sinusoid_method_normal_60(recordings):
     # continuous model scales cos(phi)/R by about cos(15 deg), and Qp, the small
     # difference cos(phi)/R - 1, comes out 28 % low. VD and ELV are within 5 %.
     s = load_subject("normal")
-    res = analyse(recordings["normal", 60.0], method="sinusoid")
+    res = analyse(recordings["normal", 60.0], method="sinusoid", lung_model="continuous")
     _check(res, s, quantities=("vd", "elv"))
     # pinned so that a change in this known bias is noticed
     assert -0.35 < _err(res.qp, s.qp) < -0.20
@@ -184,14 +195,24 @@ def test_homogeneous_lung_qp_ratio_is_one_with_standard_recirculation(recordings
     # ELV60/ELV180 must be 1; 5 % is the bound asked of every classic method.
     r = {p: analyse(recordings["normal", p], method=method) for p in (60.0, 180.0)}
     assert r[60.0].elv / r[180.0].elv == pytest.approx(1.0, abs=TOL)
-    if method == "sinusoid":
-        # The per-breath sampling bias of the sinusoid method at 60 s (Qp -28 %,
-        # test_sinusoid_method_normal_60) is not a recirculation effect: at 60 s
-        # the body returns only 5 % of the oscillation (Re H = 0.004), so the
-        # correction moves Qp60 by 0.4 % and the ratio stays near 0.74.
-        assert r[60.0].qp / r[180.0].qp == pytest.approx(0.74, abs=0.03)
-        pytest.xfail("sinusoid Qp60/Qp180 = 0.74: per-breath sampling bias at 60 s")
     assert r[60.0].qp / r[180.0].qp == pytest.approx(1.0, abs=TOL)
+
+
+def test_sinusoid_per_breath_60_within_5_percent(recordings):
+    # The per-breath lung model (the default) carries no once-per-breath sampling
+    # bias: at 60 s, where the continuous model reads Qp 27 % low, all three within
+    # the 5 % of every classic method (ELV -3.0 %, Qp +4.4 %).
+    _check(analyse(recordings["normal", 60.0], method="sinusoid"), load_subject("normal"))
+
+
+def test_continuous_sinusoid_qp_ratio_of_a_homogeneous_lung_is_biased(recordings):
+    # The published continuous model: the per-breath sampling bias at 60 s (Qp -27 %,
+    # test_sinusoid_method_normal_60) is not a recirculation effect: at 60 s the body
+    # returns only 5 % of the oscillation (Re H = 0.004), so the correction moves Qp60
+    # by 0.4 % and the ratio stays near 0.74. Pinned so that a change is noticed.
+    r = {p: analyse(recordings["normal", p], method="sinusoid", lung_model="continuous")
+         for p in (60.0, 180.0)}
+    assert r[60.0].qp / r[180.0].qp == pytest.approx(0.74, abs=0.03)
 
 
 # ------------------------------------------------------------------ classic regression
@@ -252,8 +273,9 @@ def test_recirculation_none_is_the_classic_method(recordings, period, method):
     # recirculation="none" is the classic method: an independent re-solution of its
     # equations from the same breath table agrees to round-off, and the errors are
     # the recorded ones (to the 0.05 percentage points of their rounding).
+    kw = {"lung_model": "continuous"} if method == "sinusoid" else {}
     res = analyse(recordings["normal", period], method=method, recirculation="none",
-                  discard=180.0, window=360.0)
+                  discard=180.0, window=360.0, **kw)
     elv, qp = (_classic_tidal if method == "tidal" else _classic_sinusoid)(res)
     assert res.elv == pytest.approx(elv, rel=1e-9)
     assert res.qp == pytest.approx(qp, rel=1e-9)

@@ -26,9 +26,20 @@ def test_homogeneous_lung_ratios_are_one(recordings):
     r = {p: _fit(recordings["normal", p]) for p in (60.0, 180.0)}
     assert r[60.0].elv / r[180.0].elv == pytest.approx(1.0, abs=0.05)
     assert r[60.0].qp / r[180.0].qp == pytest.approx(1.0, abs=0.05)
-    continuous = {p: istlung.analyse(recordings["normal", p], method="sinusoid")
-                  for p in (60.0, 180.0)}
+    continuous = {p: istlung.analyse(recordings["normal", p], method="sinusoid",
+                                     lung_model="continuous") for p in (60.0, 180.0)}
     assert continuous[60.0].qp / continuous[180.0].qp < 0.8  # the bias this model removes
+
+
+def test_per_breath_is_the_default_and_inspired_time_selects_the_continuous_model(recordings):
+    rec = recordings["normal", 60.0]
+    default = istlung.analyse(rec, method="sinusoid")
+    assert default.diagnostics["lung_model"] == "per_breath"
+    assert default.qp == _fit(rec).qp
+    timed = istlung.analyse(rec, method="sinusoid", inspired_time="mid_breath")
+    assert timed.diagnostics["lung_model"] == "continuous"
+    with pytest.raises(IstlungError, match="inspired_time applies to lung_model='continuous'"):
+        _fit(rec, inspired_time="mid_breath")
 
 
 @pytest.mark.parametrize("period", [60.0, 180.0])

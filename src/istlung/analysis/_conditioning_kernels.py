@@ -591,12 +591,16 @@ def rss_two(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, d, ta, tb):
 def _objective(x, cfg, r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step):
     """The simplex search's objective; ``cfg``: free delay (1/0), free response
     (1/0), the fixed delay and response [s], the largest delay and response
-    [s], and two poles (1/0: ``x`` ends with ``log ta`` and ``tb / ta``)."""
+    [s], two poles (1/0: ``x`` ends with ``log ta`` and ``tb / ta`` when the
+    response is free), and a fixed second time constant [s]."""
     free_d = cfg[0] > 0.0
     d = x[0] if free_d else cfg[2]
     if not (0.0 <= d <= cfg[4]):
         return np.inf
     if cfg[6] > 0.0:
+        if cfg[1] <= 0.0:   # both stages given (cfg[3], cfg[7])
+            return rss_two(r, m, rc, yp, width, n, srr, syy, c0, c1, cy, step, d, cfg[3],
+                           cfg[7])
         ta = math.exp(x[x.size - 2])
         kappa = x[x.size - 1]
         if ta > cfg[5] or not (0.0 <= kappa <= 1.0):

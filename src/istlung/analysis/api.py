@@ -95,6 +95,12 @@ _OPTIONS = {
 }
 
 
+#: The sinusoid method's lung model unless one is given: the per-breath
+#: recurrence (the published continuous model reads Qp60/Qp180 = 0.74 for a
+#: homogeneous lung; the studies, which reproduce the paper, ask for it).
+SINUSOID_LUNG_MODEL = "per_breath"
+
+
 class ImplausibleResult(IstlungError):
     """The analysis ran but its result cannot be a lung's (see :data:`PLAUSIBLE`).
 
@@ -289,7 +295,13 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         (:func:`breath_table`); tidal and sinusoid: ``vd`` [L], a known
         deadspace used instead of the Bohr regression's (its standard error
         taken as 0); sinusoid only: ``drift`` (bool, default
-        True), ``inspired_time``; tidal and sinusoid: ``recirculation``
+        True), ``lung_model`` (``"per_breath"``, default: the tidal lung's
+        breath-by-breath recurrence, which holds at every forcing period;
+        ``"continuous"``: the published continuous-ventilation method, whose
+        once-per-breath sampling reads Qp about 28 % low at 60 s; see
+        :func:`~istlung.analysis.sinusoid.sinusoid_fit`), ``inspired_time``
+        (of the continuous model; giving it without ``lung_model`` selects
+        that model); tidal and sinusoid: ``recirculation``
         (``"standard"``, default: the mixed-venous tracer returning from the
         body, or ``"none"``: a constant mixed-venous level, the classic
         method); ``body`` (the Body of the recirculation and of the
@@ -755,7 +767,11 @@ def _fit(meth: str, table: BreathArrays, wb: WindowBreaths, vd: float, vd_se: fl
                          f"r2 = {fit['r2']:.3f} (below {MIN_R2:g})")
         return fit
     kw = {k: options[k] for k in ("inspired_time", "lung_model") if k in options}
-    if kw.get("lung_model") == "per_breath":
+    kw.setdefault("lung_model", "continuous" if "inspired_time" in kw else SINUSOID_LUNG_MODEL)
+    if kw["lung_model"] == "per_breath" and "inspired_time" in kw:
+        raise IstlungError("inspired_time applies to lung_model='continuous' only (the "
+                           "per-breath model times each breath's fresh gas itself)")
+    if kw["lung_model"] == "per_breath":
         kw["fresh"] = fresh()
     fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=bool(options.get("drift", True)),
                        vd_se=vd_se, **kw, others=others, **recirc)

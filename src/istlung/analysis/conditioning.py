@@ -104,7 +104,10 @@ class Conditioned:
         The same, aligned but not deconvolved (for a method that models the
         analyser response itself).
     info : dict
-        ``delay_s`` [s], ``response_time_s`` [s], ``flow_offset_l_s`` [L/s],
+        ``delay_s`` [s], ``response_time_s`` [s] (the largest time constant),
+        ``response_time_2_s`` [s] (a second stage's, 0 without),
+        ``analyser_poles`` (stages resolved: 0, 1 or 2), ``rise_time_10_90_s``
+        [s], ``flow_offset_l_s`` [L/s],
         ``expiratory_gain`` [-], ``volume_balance_pct`` (before) and
         ``volume_balance_corrected_pct`` (after) [%], ``inspiration_sign``,
         ``concentration_scale``, and how each was obtained (``*_source``:
@@ -468,7 +471,7 @@ def _fit_steps(sums: _StepSums, dt: float, d_max: float, delay, response_time,
     if free_d or free_tau:
         x0 = ([d_best] if free_d else []) + ([math.log(tau_best)] if free_tau else [])
         steps = ([max(dt, 0.01)] if free_d else []) + ([0.2] if free_tau else [])
-        cfg = np.array([free_d, free_tau, d_best, tau_best, d_max, max_response, 0.0],
+        cfg = np.array([free_d, free_tau, d_best, tau_best, d_max, max_response, 0.0, 0.0],
                        dtype=float)
         x, fx = sums.kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
                                       cfg, 1e-4, 120, *sums.args)
@@ -595,7 +598,7 @@ def _fit_two_pole(sums: _StepSums, dt: float, d_max: float, delay, d1: float, ta
     kappa0 = 0.7
     x0 = ([d1] if free_d else []) + [math.log(tau1 / (1.0 + kappa0)), kappa0]
     steps = ([max(dt, 0.01)] if free_d else []) + [0.2, 0.25]
-    cfg = np.array([free_d, 1.0, d1, tau1, d_max, max_response, 1.0], dtype=float)
+    cfg = np.array([free_d, 1.0, d1, tau1, d_max, max_response, 1.0, 0.0], dtype=float)
     # the search on at most TWO_POLE_ROWS breaths spread over the recording,
     # its result judged on all of them
     n_rows = sums.arrays[0].shape[0]
@@ -640,11 +643,29 @@ def rise_time_10_90(time_constants) -> float:
     return float(brentq(step, 0.0, top, args=(0.9,)) - brentq(step, 0.0, top, args=(0.1,)))
 
 
+def _fit_delay_two(t, f, t0, width, ti_n, pre, dt, d_max, delay, taus: tuple, max_response):
+    """The delay for a known response of two stages ``taus`` [s]: the
+    first-order fit at their summed time constant, then a simplex search of
+    the delay with both stages. Returns ``(d, taus, rss, sums)``."""
+    d, _, fx, sums = _fit_analyser(t, f, t0, width, ti_n, pre, dt, d_max, delay, sum(taus),
+                                   max_response)
+    if delay is not None:
+        return d, taus, float(sums.kern.rss_two(*sums.args, d, *taus)), sums
+    ta, tb = max(taus), min(taus)
+    cfg = np.array([1.0, 0.0, d, ta, d_max, max_response, 1.0, tb], dtype=float)
+    x, fx = sums.kern.nelder_mead(np.array([d]), np.array([max(dt, 0.01)]), cfg, 1e-4, 100,
+                                  *sums.args)
+    return float(x[0]), (ta, tb), float(fx), sums
+
+
 def _fit_response(t, f, t0, width, ti_n, pre: float, dt: float, d_max: float, delay,
                   response_time, max_response: float, poles):
     """The first-order step fit (:func:`_fit_analyser`) for given step times,
     and the two-pole one from it where ``poles`` allows and the data show a
     second pole. Returns ``(d, time_constants, rss, sums)``."""
+    if isinstance(response_time, tuple):
+        return _fit_delay_two(t, f, t0, width, ti_n, pre, dt, d_max, delay, response_time,
+                              max_response)
     d, tau, fx, sums = _fit_analyser(t, f, t0, width, ti_n, pre, dt, d_max, delay,
                                      response_time, max_response)
     if poles == 1 or response_time is not None or tau < TWO_POLE_MIN_SAMPLES * dt:
@@ -722,7 +743,7 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
         Flow positive on inspiration [L/s], concentration [fraction].
     delay, response_time : float, optional, [s]
         Known values: only the other one is estimated (a known response time
-        is first order).
+        is one first-order stage, or a tuple of two stages' time constants).
     max_delay, max_response : float, [s]
         Search ranges.
     breaths : DataFrame, optional
@@ -1012,64 +1033,32 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     return q, vol, sign, breaths
 
 
-def condition(recording: Recording, period: float, *, delay="auto", response_time="auto",
-              flow_correction: str = "auto") -> Conditioned:
-    """Check and correct a recording for the IST analysis (see the module notes).
+def _response_or_auto(value):
+    """None ("auto"), one time constant [s], or a tuple of the stages' (two at most)."""
+    if isinstance(value, (list, tuple, np.ndarray)):
+        vals = tuple(_number_or_auto("response_time", v, 10.0) for v in value)
+        if not 1 <= len(vals) <= 2 or None in vals:
+            raise IstlungError(f"response_time = {value!r} is invalid: give 'auto', one time "
+                               "constant or those of two stages in series [s]")
+        return vals if len(vals) > 1 else vals[0]
+    return _number_or_auto("response_time", value, 10.0)
 
-    Parameters
-    ----------
-    recording : Recording
-        As read; flow [L/s] nominally positive on inspiration, concentration
-        nominally a fraction.
-    period : float, [s]
-        Forcing period (for the inspiration-sign check).
-    delay : float or "auto", [s]
-        Analyser transport delay; ``"auto"`` estimates it.
-    response_time : float or "auto", [s]
-        First-order analyser time constant; ``"auto"`` estimates it.
-    flow_correction : {"auto", "none"}
-        ``"auto"``: unit, sign and volume-balance checks and corrections;
-        ``"none"``: the flow is used as it is (simulated or already
-        conditioned data).
 
-    Returns
-    -------
-    Conditioned
+def _delay_only(rec: Recording, taus: tuple, breaths, dt0: float):
+    """The delay for a known two-stage response (:func:`estimate_response`)."""
+    est = estimate_response(rec, response_time=taus, breaths=breaths, sample_interval=dt0)
+    return est.delay, taus, est.rel_rss
 
-    Raises
-    ------
-    IstlungError
-        A time axis, unit or flow scale that cannot be right, with the fix.
-    """
-    if flow_correction not in ("auto", "none"):
-        raise IstlungError(f"flow_correction = {flow_correction!r} is invalid: allowed are "
-                           "'auto' and 'none'")
-    d_given = _number_or_auto("delay", delay, 10.0)
-    r_given = _number_or_auto("response_time", response_time, 10.0)
-    notes: list[str] = []
-    # what the reader had to guess (a unit from the values, a truncated line) is
-    # for the user to check
-    warns: list[str] = [f"reading: {w}" for w in _read_meta(recording).get("warnings", [])]
-    info: dict = {}
-    t = np.asarray(recording.time_s, dtype=float)
-    q = np.asarray(recording.flow_l_s, dtype=float)
-    f = np.asarray(recording.fn2o, dtype=float)
-    vol = np.asarray(recording.volume_l, dtype=float)
-    # the median interval feeds the analyser estimate and the deconvolution; when
-    # neither runs it only gives the sampling rate checked here
-    only_checked = d_given is not None and r_given is not None and r_given < MIN_RESPONSE_S
-    dt0 = _median_dt(t, CHECK_INTERVALS if only_checked else 100_000)
-    check_time_axis(t, dt0)
-    f, fscale = check_concentration(recording, f, warns)
-    info["concentration_scale"] = fscale
-    sign, breaths = 1, None
-    if flow_correction == "auto":
-        q, vol, sign, breaths = _correct_flow(recording, t, q, f, vol, period, notes, warns,
-                                              info)
-    info["inspiration_sign"] = sign
-    rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
+
+def _analyser(rec: Recording, d_given, r_given, breaths, dt0: float, info: dict,
+              notes: list, warns: list) -> tuple[float, tuple]:
+    """The analyser delay [s] and time constants [s] of :func:`condition`:
+    given, or estimated (:func:`estimate_response`), recorded in ``info``."""
     try:
-        if d_given is not None and r_given is not None:
+        if isinstance(r_given, tuple):   # the stages of a known response
+            d, taus, rel = (d_given, r_given, float("nan")) if d_given is not None else \
+                _delay_only(rec, r_given, breaths, dt0)
+        elif d_given is not None and r_given is not None:
             d, taus, rel = d_given, (r_given,), float("nan")
         else:
             est = estimate_response(rec, delay=d_given, response_time=r_given,
@@ -1077,7 +1066,7 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
             d, taus, rel = est.delay, est.time_constants, est.rel_rss
     except IstlungError as exc:
         d = d_given or 0.0
-        taus = (r_given or 0.0,)
+        taus = r_given if isinstance(r_given, tuple) else (r_given or 0.0,)
         rel = float("nan")
         warns.append(f"analyser delay and response not estimated ({exc}); "
                      f"using delay {d:g} s, response time {taus[0]:g} s")
@@ -1097,6 +1086,69 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     if sum(taus) > 0.5:
         warns.append(f"slow analyser: response time {sum(taus):.2f} s (10-90 % rise "
                      f"{rise:.2f} s); the correction amplifies noise")
+    return float(d), taus
+
+
+def condition(recording: Recording, period: float, *, delay="auto", response_time="auto",
+              flow_correction: str = "auto") -> Conditioned:
+    """Check and correct a recording for the IST analysis (see the module notes).
+
+    Parameters
+    ----------
+    recording : Recording
+        As read; flow [L/s] nominally positive on inspiration, concentration
+        nominally a fraction.
+    period : float, [s]
+        Forcing period (for the inspiration-sign check).
+    delay : float or "auto", [s]
+        Analyser transport delay; ``"auto"`` estimates it.
+    response_time : float, pair of float or "auto", [s]
+        First-order analyser time constant, or the time constants of two
+        first-order stages in series; ``"auto"`` estimates it (one stage or
+        two, :func:`estimate_response`).
+    flow_correction : {"auto", "none"}
+        ``"auto"``: unit, sign and volume-balance checks and corrections;
+        ``"none"``: the flow is used as it is (simulated or already
+        conditioned data).
+
+    Returns
+    -------
+    Conditioned
+
+    Raises
+    ------
+    IstlungError
+        A time axis, unit or flow scale that cannot be right, with the fix.
+    """
+    if flow_correction not in ("auto", "none"):
+        raise IstlungError(f"flow_correction = {flow_correction!r} is invalid: allowed are "
+                           "'auto' and 'none'")
+    d_given = _number_or_auto("delay", delay, 10.0)
+    r_given = _response_or_auto(response_time)
+    notes: list[str] = []
+    # what the reader had to guess (a unit from the values, a truncated line) is
+    # for the user to check
+    warns: list[str] = [f"reading: {w}" for w in _read_meta(recording).get("warnings", [])]
+    info: dict = {}
+    t = np.asarray(recording.time_s, dtype=float)
+    q = np.asarray(recording.flow_l_s, dtype=float)
+    f = np.asarray(recording.fn2o, dtype=float)
+    vol = np.asarray(recording.volume_l, dtype=float)
+    # the median interval feeds the analyser estimate and the deconvolution; when
+    # neither runs it only gives the sampling rate checked here
+    only_checked = (d_given is not None and r_given is not None
+                    and max(np.atleast_1d(r_given)) < MIN_RESPONSE_S)
+    dt0 = _median_dt(t, CHECK_INTERVALS if only_checked else 100_000)
+    check_time_axis(t, dt0)
+    f, fscale = check_concentration(recording, f, warns)
+    info["concentration_scale"] = fscale
+    sign, breaths = 1, None
+    if flow_correction == "auto":
+        q, vol, sign, breaths = _correct_flow(recording, t, q, f, vol, period, notes, warns,
+                                              info)
+    info["inspiration_sign"] = sign
+    rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
+    d, taus = _analyser(rec, d_given, r_given, breaths, dt0, info, notes, warns)
     # the deconvolved sample n is the analyser input averaged over the interval
     # before t_n: it is advanced by that average's lag as well as by the delay
     lag = sum(deconvolution_lag(dt0, x) for x in taus)

@@ -358,6 +358,7 @@ def sinusoid_fit(table, period: float, vd: float, *, ostwald: float = OSTWALD_N2
         n=fe["n"],
         amplitude_et=fe["amplitude"],
         amplitude_insp=fi["amplitude"],
+        lung_model="continuous",
         **transfer_diagnostics(mode, h, iterations),
         warnings=[warning] if warning else [],
     )

@@ -68,12 +68,12 @@ def _new_figure(n: int, height: float = 2.3, sharex: bool = True):
 
 def _conditioned(recording, result, flow_correction: str):
     """The conditioned recording the analysis used (delay and response as found)."""
-    from istlung.analysis.conditioning import condition
+    from istlung.analysis.conditioning import analyser_time_constants, condition
 
     # a delay refined by the model-based fit (fit_analyser) is applied inside the fit
     delay = float(result.delay_s) - float(result.diagnostics.get("delay_adjust_s", 0.0))
     return condition(recording, float(result.period), delay=max(delay, 0.0),
-                     response_time=float(result.response_time_s),
+                     response_time=analyser_time_constants(result.conditioning),
                      flow_correction=flow_correction)
 
 
@@ -189,11 +189,11 @@ def _tidal_figure(res, ostwald: float) -> str:
                      f"{res.qp:.3f} L/min, and the residual of each breath.")
 
 
-def _model_prediction(rec, res, tau: float, ostwald: float, body=None):
+def _model_prediction(rec, res, tau, ostwald: float, body=None):
     """Mouth N2O predicted by the fitted one-compartment model, driven as the fit is
     (:func:`istlung.analysis.model_fit.prepare_drive`), with the analyser response
     and any residual delay the fit applied."""
-    from istlung.analysis.model_fit import prepare_drive
+    from istlung.analysis.model_fit import prepare_drive, time_constants
     from istlung.model.artefacts import analyser
     from istlung.model.engine import simulate_driven
     from istlung.parameters import Subject
@@ -208,12 +208,12 @@ def _model_prediction(rec, res, tau: float, ostwald: float, body=None):
     shift = float(res.diagnostics.get("delay_adjust_s", 0.0))
     if shift != 0.0:
         fm = np.interp(d.t - shift, d.t, fm)
-    if tau > 0.0:
-        fm = analyser(fm, 1.0 / float(np.median(np.diff(d.t))), 0.0, tau)
+    for stage in time_constants(tau):   # every stage of the analyser, as the fit
+        fm = analyser(fm, 1.0 / float(np.median(np.diff(d.t))), 0.0, stage)
     return d.t, d.f, fm, ~(d.flow > 0)
 
 
-def _model_figure(rec_aligned, res, tau: float, ostwald: float, span) -> str:
+def _model_figure(rec_aligned, res, tau, ostwald: float, span) -> str:
     try:
         pred = _model_prediction(rec_aligned, res, tau, ostwald)
     except (IstlungError, ValueError) as exc:
@@ -370,7 +370,9 @@ def render_report(result, recording, *, title: str | None = None,
     if tidal is not None:
         parts.append(_tidal_figure(tidal, ostwald))
     if res.method == "model":
-        tau = float(res.response_time_s)
+        from istlung.analysis.conditioning import analyser_time_constants
+
+        tau = analyser_time_constants(res.conditioning)
         model_rec = cond.aligned if cond.aligned is not None else rec
         parts.append(_model_figure(model_rec, res, tau if model_rec is cond.aligned else 0.0,
                                    ostwald, span))

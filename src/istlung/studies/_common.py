@@ -129,7 +129,8 @@ def analyse_one(rec, period: float, opts: dict):
     """Analyse ``rec``; a dict of results or a :class:`Failure` (never raises for bad data).
 
     The tidal and sinusoid methods get ``recirculation =`` :data:`RECIRCULATION`
-    (the paper's method) unless ``opts`` says otherwise.
+    and the sinusoid method ``lung_model="continuous"`` (the paper's method)
+    unless ``opts`` says otherwise.
     """
     from istlung.analysis.api import analyse
 
@@ -137,6 +138,8 @@ def analyse_one(rec, period: float, opts: dict):
     method = opts.pop("method", "tidal")
     if method in ("tidal", "sinusoid"):
         opts.setdefault("recirculation", RECIRCULATION)
+    if method == "sinusoid":
+        opts.setdefault("lung_model", "continuous")  # the published sinusoid method
     discard = opts.pop("discard", DISCARD)
     window = opts.pop("window", WINDOW)
     # simulated runs are analysed as they are: the conditioning for real
