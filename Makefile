@@ -1,11 +1,13 @@
 # Two entry points, both set everything up on a fresh machine (Python >= 3.11 and pip):
 #   make demo   simulate the standard subject and write a recording and its figure
-#   make test   lint and run the test suite
+#   make test-all   lint and run the whole test suite (what CI runs)
+# and, for everyday work:
+#   make test       lint and run the fast tier (every test not marked slow)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench clean
+.PHONY: demo test test-all bench clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -17,6 +19,10 @@ demo: $(STAMP)
 	$(VENV)/bin/istlung demo --out demo-output
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check src tests benchmarks
+	$(PY) -m pytest -q -m "not slow"
+
+test-all: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(PY) -m pytest -q
 
