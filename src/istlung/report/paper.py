@@ -2,8 +2,7 @@
 
 Source: M.C. Tran, D.C. Crockett, P.A. Phan, S.J. Payne, A.D. Farmery, "A tidal
 lung simulation to quantify lung heterogeneity with the Inspired Sinewave
-Test" (IEEE EMBC conference paper; LaTeX source in the project's
-``shared/paper/tidal-lung-ist.tex``): Table 2 ("Morris method results ...")
+Test" (IEEE EMBC conference paper): Table 2 ("Morris method results ...")
 and the Results and Discussion sections. Values are as printed; see
 :data:`NOTES` for inconsistencies in the source.
 """
@@ -12,7 +11,7 @@ from __future__ import annotations
 
 SOURCE = ("Tran M.C., Crockett D.C., Phan P.A., Payne S.J., Farmery A.D., 'A tidal lung "
           "simulation to quantify lung heterogeneity with the Inspired Sinewave Test', "
-          "IEEE EMBC (paper/tidal-lung-ist.tex): Table 2, Results, Discussion")
+          "IEEE EMBC: Table 2, Results, Discussion")
 
 #: Table 2 as printed: factor -> output -> (rank, relationship, error % or None for "-").
 #: Outputs: "vd" (VD), "elv" (the paper's VA column, i.e. the recovered ELV), "qp".
