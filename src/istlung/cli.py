@@ -267,42 +267,55 @@ def analyze(
     opts = dict(period=periods[0] if len(periods) == 1 else None, discard=discard, delay=delay,
                 response_time=response_time)
     try:
-        if len(periods) > 1 and (trend or len(recordings) > 1 or out is not None
-                                 or report is not None or plot is not None):
-            raise IstlungError("several --period values (a multi-forcing test) are analysed "
-                               "for one recording on the console or with --json; --trend, "
-                               "--out, --report, --plot and batches take one --period")
-        if plot is not None:
-            from istlung.plotting.signals import plot_format
-
-            plot_format(plot)
-        if out is not None and out.is_dir():
-            raise IstlungError(f"--out {str(out)!r} is a folder: give a .csv file")
-        if step is not None and not trend:
-            raise IstlungError("--step needs --trend")
+        _check_analyze(recordings, periods, trend, step, out, report, plot)
         if trend:
-            if len(recordings) != 1:
-                raise IstlungError(f"--trend analyses one recording; got {len(recordings)} "
-                                   "files")
-            if report is not None and report.suffix.lower() not in (".html", ".htm"):
-                raise IstlungError(f"--report {str(report)!r}: give an .html file")
             _analyze_trend(recordings[0], reader, opts, method or "tidal", window, step, out,
                            plot, report, json_out)
             return
         if len(recordings) > 1 or out is not None:
-            if plot is not None and len(recordings) > 1:
-                raise IstlungError("--plot takes one recording: with several files use "
-                                   "--report FOLDER for the figures of each")
             code = _analyze_batch(recordings, reader, dict(opts, window=window),
                                   method or "auto", out, report, json_out, plot)
             raise typer.Exit(code=code)
-        if report is not None and report.suffix.lower() not in (".html", ".htm"):
-            raise IstlungError(f"--report {str(report)!r}: give an .html file for one "
-                               "recording")
     except (IstlungError, OSError) as exc:
         raise _fail(exc) from None
     _analyze_one(recordings[0], reader, dict(opts, window=window), method or "auto", plot,
                  report, json_out, periods)
+
+
+def _check_analyze(recordings: list[Path], periods: list, trend: bool, step, out, report,
+                   plot) -> None:
+    """Refuse the combinations of ``analyze`` options it cannot honour (IstlungError)."""
+    batch = len(recordings) > 1 or out is not None
+    if len(periods) > 1 and (trend or batch or report is not None or plot is not None):
+        raise IstlungError("several --period values (a multi-forcing test) are analysed "
+                           "for one recording on the console or with --json; --trend, "
+                           "--out, --report, --plot and batches take one --period")
+    _check_targets(recordings, trend, step, out, plot)
+    if report is not None and (trend or not batch):
+        _check_html(report, "" if trend else " for one recording")
+
+
+def _check_targets(recordings: list[Path], trend: bool, step, out, plot) -> None:
+    """Refuse a bad --plot, --out or --step, or --trend of several files (IstlungError)."""
+    if plot is not None:
+        from istlung.plotting.signals import plot_format
+
+        plot_format(plot)
+    if out is not None and out.is_dir():
+        raise IstlungError(f"--out {str(out)!r} is a folder: give a .csv file")
+    if step is not None and not trend:
+        raise IstlungError("--step needs --trend")
+    if trend and len(recordings) != 1:
+        raise IstlungError(f"--trend analyses one recording; got {len(recordings)} files")
+    if not trend and plot is not None and len(recordings) > 1:
+        raise IstlungError("--plot takes one recording: with several files use "
+                           "--report FOLDER for the figures of each")
+
+
+def _check_html(report: Path, what: str) -> None:
+    """Refuse a ``--report`` target that is not an .html file (IstlungError)."""
+    if report.suffix.lower() not in (".html", ".htm"):
+        raise IstlungError(f"--report {str(report)!r}: give an .html file{what}")
 
 
 def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path | None,

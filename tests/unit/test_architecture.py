@@ -77,12 +77,6 @@ KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = {
 #: fails on a new name, and on a listed one that fell to 20 or below).
 MAX_COMPLEXITY = 20
 KNOWN_COMPLEX: dict[str, int] = {
-    "analysis/trend.py:analyse_trend": 29,
-    "cli.py:analyze": 22,
-    "io/columns.py:map_columns": 33,
-    "io/csvfile.py:read_csv": 25,
-    "io/sniff.py:_labchart": 30,
-    "io/sniff.py:sniff": 41,
     "model/kernels.py:_breathing_loop": 69,
     "model/kernels.py:_driven_loop": 27,
     "runner/local.py:_run_pool": 23,

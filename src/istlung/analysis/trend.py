@@ -255,16 +255,7 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
         for one window) or of the options. A problem of one window is a
         failed row instead.
     """
-    meth = str(method).strip().lower()
-    if meth not in TREND_METHODS:
-        raise fail("method", method, "a trend uses " + ", ".join(map(repr, TREND_METHODS)))
-    options = dict(options)
-    reader = {k: options.pop(k) for k in api.READER_OPTIONS if k in options}
-    allowed = api._OPTIONS[meth] + (api._OPTIONS["tidal"] if meth == "model" else ())
-    unknown = sorted(set(options) - set(allowed))
-    if unknown:
-        raise IstlungError(f"unknown option(s) {', '.join(unknown)} for method {meth!r}: "
-                           f"allowed are {', '.join(allowed)}")
+    meth, reader, options = _trend_options(method, options)
     rec = api._as_recording(recording, reader)
     p = api._period(rec, period)
     lam = float(ostwald)
@@ -284,28 +275,16 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
     # deconvolving it
     model_rec = cond.aligned if cond.aligned is not None else cond.recording
     model_tau = tau if cond.aligned is not None else 0.0
+
+    def fit(w0: float, w1: float):
+        if meth != "model":
+            return sig.classic(meth, p, w0, w1, lam, classic_opts)
+        x0 = _tidal_start(sig, p, w0, w1, lam, classic_opts)
+        return _model_window(model_rec, model_tau, p, w0, w1, lam, model_opts, x0)
+
     rows = []
     for k, (w0, w1) in enumerate(windows):
-        try:
-            if meth == "model":
-                x0 = None
-                try:
-                    tid = sig.classic("tidal", p, w0, w1, lam, classic_opts)
-                    if all(math.isfinite(x) and x > 0 for x in (tid.vd, tid.elv, tid.qp)):
-                        x0 = (tid.vd, tid.elv, tid.qp)
-                except IstlungError:
-                    pass
-                res = _model_window(model_rec, model_tau, p, w0, w1, lam, model_opts, x0)
-            else:
-                res = sig.classic(meth, p, w0, w1, lam, classic_opts)
-            res.warnings = cond.warnings + res.warnings
-            judge(res, strict=True)
-            rows.append(_row(w0, w1, res))
-        except ImplausibleResult as exc:
-            rows.append(_failed_row(w0, w1, str(exc), exc.result.n_breaths))
-        except (IstlungError, np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
-            first, stop = sig.inside(w0, w1)
-            rows.append(_failed_row(w0, w1, str(exc) or type(exc).__name__, stop - first))
+        rows.append(_window_row(fit, sig, w0, w1, cond.warnings))
         if progress is not None:
             progress(k + 1, len(windows))
     out = pd.DataFrame(rows, columns=list(TREND_COLUMNS))
@@ -318,6 +297,48 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
                      response_time_s=tau, conditioning=dict(cond.info),
                      notes=list(cond.notes), warnings=list(cond.warnings))
     return out
+
+
+def _trend_options(method, options: dict) -> tuple[str, dict, dict]:
+    """(method, reading options, the method's options); IstlungError for an unknown one."""
+    meth = str(method).strip().lower()
+    if meth not in TREND_METHODS:
+        raise fail("method", method, "a trend uses " + ", ".join(map(repr, TREND_METHODS)))
+    options = dict(options)
+    reader = {k: options.pop(k) for k in api.READER_OPTIONS if k in options}
+    allowed = api._OPTIONS[meth] + (api._OPTIONS["tidal"] if meth == "model" else ())
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise IstlungError(f"unknown option(s) {', '.join(unknown)} for method {meth!r}: "
+                           f"allowed are {', '.join(allowed)}")
+    return meth, reader, options
+
+
+def _tidal_start(sig: _Signals, p: float, w0: float, w1: float, lam: float,
+                 options: dict) -> tuple[float, float, float] | None:
+    """(VD, ELV, Qp) of the window's tidal fit, the model fit's start; None if the tidal
+    fit fails or is not positive."""
+    try:
+        tid = sig.classic("tidal", p, w0, w1, lam, options)
+    except IstlungError:
+        return None
+    if all(math.isfinite(x) and x > 0 for x in (tid.vd, tid.elv, tid.qp)):
+        return (tid.vd, tid.elv, tid.qp)
+    return None
+
+
+def _window_row(fit, sig: _Signals, w0: float, w1: float, warnings: list[str]) -> dict:
+    """The trend row of one window: ``fit(w0, w1)`` judged strictly, or a failed row."""
+    try:
+        res = fit(w0, w1)
+        res.warnings = warnings + res.warnings
+        judge(res, strict=True)
+        return _row(w0, w1, res)
+    except ImplausibleResult as exc:
+        return _failed_row(w0, w1, str(exc), exc.result.n_breaths)
+    except (IstlungError, np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        first, stop = sig.inside(w0, w1)
+        return _failed_row(w0, w1, str(exc) or type(exc).__name__, stop - first)
 
 
 analyze_trend = analyse_trend

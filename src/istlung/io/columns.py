@@ -183,56 +183,65 @@ def map_columns(headers: list[str], options: dict, *, source: str,
     """
     names = [str(h).strip() for h in headers]
     split = [split_header(h) for h in names]
-    found: dict[str, int | None] = {}
-    for role in roles:
-        opt = options.get(OPTION[role])
-        if role == "volume" and opt is None:
-            found[role] = None
-            continue
-        if opt is not None and opt != "auto":
-            found[role] = _explicit(role, str(opt), names, split, source)
-            continue
-        exact = [i for i, n in enumerate(names) if n == ISTLUNG_NAMES[role]]
-        if exact:
-            found[role] = exact[0]
-            continue
-        cands = [i for i, (n, _) in enumerate(split) if role_of(n) == role]
-        if len(cands) > 1:
-            shown = ", ".join(repr(names[i]) for i in cands)
-            raise IstlungError(
-                f"{source}: more than one {LABEL[role]} column ({shown}); choose one with "
-                f"{OPTION[role]}=...")
-        if not cands:
-            if role == "volume":
-                found[role] = None
-                continue
-            raise IstlungError(
-                f"{source}: missing column {ISTLUNG_NAMES[role]!r} (no {LABEL[role]} column "
-                f"recognised); found columns {describe(names)}; name it with "
-                f"{OPTION[role]}=...")
-        found[role] = cands[0]
+    found = {role: _choose(role, options.get(OPTION[role]), names, split, source)
+             for role in roles}
     units: dict[str, tuple[str, str]] = {}
     for role, i in found.items():
-        if i is None:
-            continue
-        unit = _unit_from(role, split[i][1], names[i], source)
-        where = unit_key
-        if units_row is not None and i < len(units_row) and str(units_row[i]).strip():
-            row_unit = _unit_from(role, str(units_row[i]), names[i], source)
-            if unit is not None and row_unit is not None and row_unit != unit:
-                raise IstlungError(
-                    f"{source}: column {names[i]!r} says {unit} but the units row says "
-                    f"{row_unit}; give the unit with {UNIT_OPTION[role]}=...")
-            if unit is None and row_unit is not None:
-                unit, where = row_unit, "units_row"
-        if unit is not None:
-            units[role] = (unit, where)
+        if i is not None:
+            unit = _stated_unit(role, i, names, split, units_row, unit_key, source)
+            if unit is not None:
+                units[role] = unit
+    _check_distinct(found, names, source)
+    return found, units
+
+
+def _choose(role: str, opt, names: list[str], split, source: str) -> int | None:
+    """Index of the column of ``role``: named by its option, else detected."""
+    if role == "volume" and opt is None:
+        return None
+    if opt is not None and opt != "auto":
+        return _explicit(role, str(opt), names, split, source)
+    exact = [i for i, n in enumerate(names) if n == ISTLUNG_NAMES[role]]
+    if exact:
+        return exact[0]
+    cands = [i for i, (n, _) in enumerate(split) if role_of(n) == role]
+    if len(cands) > 1:
+        shown = ", ".join(repr(names[i]) for i in cands)
+        raise IstlungError(
+            f"{source}: more than one {LABEL[role]} column ({shown}); choose one with "
+            f"{OPTION[role]}=...")
+    if cands:
+        return cands[0]
+    if role == "volume":
+        return None
+    raise IstlungError(
+        f"{source}: missing column {ISTLUNG_NAMES[role]!r} (no {LABEL[role]} column "
+        f"recognised); found columns {describe(names)}; name it with {OPTION[role]}=...")
+
+
+def _stated_unit(role: str, i: int, names: list[str], split, units_row, unit_key: str,
+                 source: str) -> tuple[str, str] | None:
+    """(unit, where found) the file states for column ``i``: its name, else the units row."""
+    unit = _unit_from(role, split[i][1], names[i], source)
+    where = unit_key
+    if units_row is not None and i < len(units_row) and str(units_row[i]).strip():
+        row_unit = _unit_from(role, str(units_row[i]), names[i], source)
+        if unit is not None and row_unit is not None and row_unit != unit:
+            raise IstlungError(
+                f"{source}: column {names[i]!r} says {unit} but the units row says "
+                f"{row_unit}; give the unit with {UNIT_OPTION[role]}=...")
+        if unit is None and row_unit is not None:
+            unit, where = row_unit, "units_row"
+    return None if unit is None else (unit, where)
+
+
+def _check_distinct(found: dict, names: list[str], source: str) -> None:
+    """Refuse one column chosen for two roles."""
     used = [i for i in found.values() if i is not None]
     if len(set(used)) != len(used):
         dup = next(i for i in used if used.count(i) > 1)
         raise IstlungError(f"{source}: column {names[dup]!r} was chosen for two roles; "
                            "name each with time_col=, flow_col=, fn2o_col=")
-    return found, units
 
 
 def _unit_from(role: str, text: str | None, column: str, source: str) -> str | None:

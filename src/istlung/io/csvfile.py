@@ -60,8 +60,7 @@ def read_csv(path: str | PathLike, **options) -> Recording:
     Also ``delimiter`` (``','``, ``';'``, ``'tab'``, ``'whitespace'``) and
     ``decimal`` (``'.'`` or ``','``) override the detection.
     """
-    from istlung.io import columns as C
-    from istlung.io.sniff import WHITESPACE, sniff
+    from istlung.io.sniff import sniff
     from istlung.io.tables import TABLE_OPTIONS, build_recording, check_options, unit_options
 
     p = Path(path)
@@ -74,50 +73,78 @@ def read_csv(path: str | PathLike, **options) -> Recording:
     meta = metadata_from_preamble(lay.preamble)
     lab = lay.labchart
     header = lay.header
+    found, units = _map_columns(p, lay, options)
     if lab is not None:
-        if not lab["time_column"] and options["time_col"] is not None:
-            raise IstlungError(f"{p.name}: this LabChart export has no time column (time comes "
-                               "from Interval=); leave out time_col")
-        found, units = C.map_columns(header, options, source=p.name, units_row=lay.units_row,
-                                     roles=C.ROLES if lab["time_column"] else C.ROLES[1:])
-        units = {r: (u, "header") for r, (u, _) in units.items()}
-        if found.get("time") is not None and "time" not in units:
-            # the time column is in the unit of the Interval= line
-            units["time"] = (lab["interval_unit"], "header")
         meta.setdefault("fs", 1.0 / lab["interval_s"])
-    else:
-        found, units = C.map_columns(header, options, source=p.name, units_row=lay.units_row)
     warnings: list[str] = []
     roles = [r for r, i in found.items() if i is not None]
     idx = [found[r] for r in roles]
     data = _parse(p, lay, roles, idx, header, warnings)
-    read = {
+    read = _read_record(lay, warnings)
+    time_s = None
+    if lab is not None:
+        read["labchart"] = lab
+        time_s = _labchart_time(lab, data, warnings)
+    ignored = [h for j, h in enumerate(header) if j not in idx]
+    if lay.clock_time and found.get("time") == 0:
+        units["time"] = ("s", "clock_time")
+    return build_recording(data, {r: header[found[r]] for r in roles}, units, options,
+                           source=p.name, meta=meta, read=read, ignored=ignored, time_s=time_s)
+
+
+def _map_columns(p: Path, lay, options: dict) -> tuple[dict, dict]:
+    """The columns of the roles and their units (:func:`istlung.io.columns.map_columns`).
+
+    In a LabChart export the units come from its ``UnitName=`` line, and a time
+    column without one is in the unit of its ``Interval=`` line.
+    """
+    from istlung.io import columns as C
+
+    lab = lay.labchart
+    if lab is None:
+        return C.map_columns(lay.header, options, source=p.name, units_row=lay.units_row)
+    if not lab["time_column"] and options["time_col"] is not None:
+        raise IstlungError(f"{p.name}: this LabChart export has no time column (time comes "
+                           "from Interval=); leave out time_col")
+    found, units = C.map_columns(lay.header, options, source=p.name, units_row=lay.units_row,
+                                 roles=C.ROLES if lab["time_column"] else C.ROLES[1:])
+    units = {r: (u, "header") for r, (u, _) in units.items()}
+    if found.get("time") is not None and "time" not in units:
+        # the time column is in the unit of the Interval= line
+        units["time"] = (lab["interval_unit"], "header")
+    return found, units
+
+
+def _read_record(lay, warnings: list[str]) -> dict:
+    """What was detected, for ``meta["read"]`` (``warnings`` is filled later)."""
+    from istlung.io.sniff import WHITESPACE
+
+    lab = lay.labchart
+    return {
         "format": "labchart" if lab else "text",
         "encoding": lay.encoding,
         "delimiter": "whitespace" if lay.delimiter == WHITESPACE else lay.delimiter,
         "decimal": lay.decimal,
         "header_line": lay.header_line + 1,
         "data_line": lay.first_data_line + 1,
-        "header": header,
+        "header": lay.header,
         "units_row": lay.units_row if lab is None else None,
         "preamble_lines": len(lay.preamble),
         "preamble": [line[:200] for line in lay.preamble[:50]],
         "warnings": warnings,
     }
-    time_s = None
-    if lab is not None:
-        read["labchart"] = lab
-        if not lab["time_column"]:
-            n = next(iter(data.values())).size
-            time_s = np.arange(n, dtype=np.float64) * lab["interval_s"]
-        elif lab["time_format"] and lab["time_format"] != "StartOfBlock":
-            warnings.append(f"LabChart TimeFormat={lab['time_format']}: the time column is read "
-                            "as seconds")
-    ignored = [h for j, h in enumerate(header) if j not in idx]
-    if lay.clock_time and found.get("time") == 0:
-        units["time"] = ("s", "clock_time")
-    return build_recording(data, {r: header[found[r]] for r in roles}, units, options,
-                           source=p.name, meta=meta, read=read, ignored=ignored, time_s=time_s)
+
+
+def _labchart_time(lab: dict, data: dict, warnings: list[str]):
+    """Sample times [s] of a LabChart export without a time column (from ``Interval=``);
+    None when it has one."""
+    if not lab["time_column"]:
+        n = next(iter(data.values())).size
+        return np.arange(n, dtype=np.float64) * lab["interval_s"]
+    if lab["time_format"] and lab["time_format"] != "StartOfBlock":
+        warnings.append(f"LabChart TimeFormat={lab['time_format']}: the time column is read "
+                        "as seconds")
+    return None
 
 
 def _parse(p: Path, lay, roles: list[str], idx: list[int], header: list[str],

@@ -118,6 +118,32 @@ def sniff(path: Path, *, delimiter: str | None = None, decimal: str | None = Non
     IstlungError
         Empty file, no numeric rows, no header line above them.
     """
+    lines, enc, whole = _sample_lines(path)
+    if sum(line.startswith(LABCHART_KEYS) for line in lines[:40]) >= 3:
+        return _labchart(path, lines, enc, decimal)
+    ndata, delim, dec, kinds = _best_layout(lines, _candidates(delimiter, decimal))
+    if ndata == 0:
+        raise _no_data_rows(path, lines, whole)
+    first = _first_run(kinds)
+    above = [i for i in range(first) if lines[i].strip()]
+    if not above:
+        raise IstlungError(
+            f"{path.name}: no header line above the first row of numbers (line {first + 1}); "
+            "add a line naming the columns, e.g. Time (s),Flow (L/s),N2O (%)")
+    n_fields = _modal_width(lines, kinds, delim, first)
+    hdr_i, header, units_row = _header_and_units(lines, above, delim)
+    preamble = [lines[i] for i in range(hdr_i) if lines[i].strip()]
+    clock = is_clock(split_line(lines[first], delim)[0])
+    return Layout(encoding=enc, delimiter=delim, decimal=dec, header_line=hdr_i, header=header,
+                  units_row=units_row, first_data_line=first, n_fields=n_fields,
+                  preamble=preamble, clock_time=clock)
+
+
+def _sample_lines(path: Path) -> tuple[list[str], str, bool]:
+    """(the whole lines of the sample, at most :data:`MAX_LINES`, encoding, whole file read).
+
+    Raises IstlungError for an empty file.
+    """
     text, enc, whole = read_sample(path)
     lines = text.splitlines()
     if not whole and lines:
@@ -126,15 +152,22 @@ def sniff(path: Path, *, delimiter: str | None = None, decimal: str | None = Non
     if not any(line.strip() for line in lines):
         raise IstlungError(f"{path.name}: the file is empty; expected a header line naming "
                            "the columns and one row of numbers per sample")
-    if sum(line.startswith(LABCHART_KEYS) for line in lines[:40]) >= 3:
-        return _labchart(path, lines, enc, decimal)
-    if delimiter is not None or decimal is not None:
-        cands = [(d if delimiter is None else _delim_option(delimiter),
-                  c if decimal is None else decimal)
-                 for d, c in _CANDIDATES]
-        cands = list(dict.fromkeys(c for c in cands if c[0] != "," or c[1] != ","))
-    else:
-        cands = list(_CANDIDATES)
+    return lines, enc, whole
+
+
+def _candidates(delimiter: str | None, decimal: str | None) -> list[tuple[str, str]]:
+    """The (delimiter, decimal) pairs to score, the options fixing either."""
+    if delimiter is None and decimal is None:
+        return list(_CANDIDATES)
+    cands = [(d if delimiter is None else _delim_option(delimiter),
+              c if decimal is None else decimal)
+             for d, c in _CANDIDATES]
+    return list(dict.fromkeys(c for c in cands if c[0] != "," or c[1] != ","))
+
+
+def _best_layout(lines: list[str], cands) -> tuple[int, str, str, list]:
+    """(number of data rows, delimiter, decimal, kind of each line) of the best candidate:
+    the most data rows, then the widest median data row; the first on a tie."""
     best = None
     for delim, dec in cands:
         kinds = [_row_kind(split_line(line, delim), dec) if line.strip() else (False, 0)
@@ -145,36 +178,33 @@ def sniff(path: Path, *, delimiter: str | None = None, decimal: str | None = Non
         if best is None or score > best[0]:
             best = (score, delim, dec, kinds)
     (ndata, _), delim, dec, kinds = best
-    if ndata == 0:
-        text_lines = [i for i, line in enumerate(lines)
-                      if line.strip() and not line.startswith("#")]
-        if len(text_lines) == 1 and whole and max(len(split_line(lines[text_lines[-1]], d))
-                                        for d, _ in _CANDIDATES) >= 2:
-            raise IstlungError(f"{path.name}: the table has a header (line "
-                               f"{text_lines[-1] + 1}) but no data rows")
-        raise IstlungError(
-            f"{path.name}: no rows of numbers found (looked for comma, semicolon, tab or "
-            "space separated values with a decimal point or comma); expected a header line "
-            "and one row of numbers per sample")
-    first = _first_run(kinds)
-    above = [i for i in range(first) if lines[i].strip()]
-    if not above:
-        raise IstlungError(
-            f"{path.name}: no header line above the first row of numbers (line {first + 1}); "
-            "add a line naming the columns, e.g. Time (s),Flow (L/s),N2O (%)")
-    n_fields = _modal_width(lines, kinds, delim, first)
+    return ndata, delim, dec, kinds
+
+
+def _no_data_rows(path: Path, lines: list[str], whole: bool) -> IstlungError:
+    """The error for a sample without rows of numbers (a lone header, or no table)."""
+    text_lines = [i for i, line in enumerate(lines)
+                  if line.strip() and not line.startswith("#")]
+    if len(text_lines) == 1 and whole and max(len(split_line(lines[text_lines[-1]], d))
+                                    for d, _ in _CANDIDATES) >= 2:
+        return IstlungError(f"{path.name}: the table has a header (line "
+                            f"{text_lines[-1] + 1}) but no data rows")
+    return IstlungError(
+        f"{path.name}: no rows of numbers found (looked for comma, semicolon, tab or "
+        "space separated values with a decimal point or comma); expected a header line "
+        "and one row of numbers per sample")
+
+
+def _header_and_units(lines: list[str], above: list[int], delim: str):
+    """(header line, header cells, units row or None) from the non-empty lines
+    ``above`` the data: the last one, or the one before it when the last is units."""
     hdr_i = above[-1]
     header = split_line(lines[hdr_i], delim)
-    units_row = None
     if len(above) >= 2 and _looks_like_units(header):
         prev = split_line(lines[above[-2]], delim)
         if abs(len(prev) - len(header)) <= 1 and not _looks_like_units(prev):
-            units_row, hdr_i, header = header, above[-2], prev
-    preamble = [lines[i] for i in range(hdr_i) if lines[i].strip()]
-    clock = is_clock(split_line(lines[first], delim)[0])
-    return Layout(encoding=enc, delimiter=delim, decimal=dec, header_line=hdr_i, header=header,
-                  units_row=units_row, first_data_line=first, n_fields=n_fields,
-                  preamble=preamble, clock_time=clock)
+            return above[-2], prev, header
+    return hdr_i, header, None
 
 
 def _delim_option(value: str) -> str:
@@ -225,6 +255,33 @@ def _looks_like_units(cells: list[str]) -> bool:
 
 def _labchart(path: Path, lines: list[str], enc: str, decimal: str | None) -> Layout:
     """Layout of a LabChart text export (tab-delimited, ``Key=`` header block)."""
+    info, i = _labchart_info(lines)
+    if "ChannelTitle" not in info:
+        raise IstlungError(f"{path.name}: LabChart text export without a ChannelTitle= line; "
+                           "export with channel titles")
+    if i >= len(lines):
+        raise IstlungError(f"{path.name}: LabChart text export without data rows")
+    titles = info["ChannelTitle"]
+    units = info.get("UnitName", [""] * len(titles))
+    dec = _labchart_decimal(lines[i]) if decimal is None else decimal
+    first_cells = [c.strip() for c in lines[i].split("\t")]
+    nnum = sum(_is_num(c, dec) for c in first_cells if c)
+    has_time = nnum >= len(titles) + 1
+    interval_s, iunit = _labchart_interval(path, info.get("Interval", [""])[0])
+    header = (["Time"] if has_time else []) + titles
+    unit_cells = ([""] if has_time else []) + [u if u != "*" else "" for u in units]
+    fmt = info.get("TimeFormat", [""])[0]
+    lab = {"interval_s": interval_s, "interval_unit": iunit, "channels": titles,
+           "units": units, "time_column": has_time, "time_format": fmt,
+           "excel_date_time": info.get("ExcelDateTime", [None])[-1]}
+    preamble = [line for line in lines[:i] if line.strip()]
+    return Layout(encoding=enc, delimiter="\t", decimal=dec, header_line=i - 1, header=header,
+                  units_row=unit_cells, first_data_line=i, n_fields=len(first_cells),
+                  preamble=preamble, labchart=lab)
+
+
+def _labchart_info(lines: list[str]) -> tuple[dict, int]:
+    """The ``Key=`` block of a LabChart export: (key -> list of cells, first line after it)."""
     info: dict = {}
     i = 0
     while i < len(lines) and (not lines[i].strip() or "=" in lines[i].split("\t", 1)[0]):
@@ -234,22 +291,19 @@ def _labchart(path: Path, lines: list[str], enc: str, decimal: str | None) -> La
             info[key.strip()] = [c.strip() for c in rest.split("\t")[1:]] if "\t" in rest \
                 else [rest.strip()]
         i += 1
-    if "ChannelTitle" not in info:
-        raise IstlungError(f"{path.name}: LabChart text export without a ChannelTitle= line; "
-                           "export with channel titles")
-    if i >= len(lines):
-        raise IstlungError(f"{path.name}: LabChart text export without data rows")
-    titles = info["ChannelTitle"]
-    units = info.get("UnitName", [""] * len(titles))
-    dec = decimal
-    if dec is None:
-        cells = lines[i].split("\t")
-        dec = "," if all(_is_num(c.strip(), ",") for c in cells[:2] if c.strip()) and \
-            any("," in c for c in cells) else "."
-    first_cells = [c.strip() for c in lines[i].split("\t")]
-    nnum = sum(_is_num(c, dec) for c in first_cells if c)
-    has_time = nnum >= len(titles) + 1
-    interval = info.get("Interval", [""])[0]
+    return info, i
+
+
+def _labchart_decimal(line: str) -> str:
+    """Decimal mark of a LabChart data row: a comma when its first two cells read as numbers
+    with one and a cell holds a comma, else a point."""
+    cells = line.split("\t")
+    return "," if all(_is_num(c.strip(), ",") for c in cells[:2] if c.strip()) and \
+        any("," in c for c in cells) else "."
+
+
+def _labchart_interval(path: Path, interval: str) -> tuple[float, str]:
+    """(sample interval [s], its unit as written) from the text of ``Interval=``."""
     m = re.match(r"^\s*([0-9.,eE+-]+)\s*(\w+)?", interval)
     if not m:
         raise IstlungError(f"{path.name}: LabChart export without a readable Interval= line "
@@ -263,13 +317,4 @@ def _labchart(path: Path, lines: list[str], enc: str, decimal: str | None) -> La
     if scale is None or not value > 0 or value == float("inf"):
         raise IstlungError(f"{path.name}: LabChart Interval= {interval!r} is invalid: expected a "
                            "positive interval in s, ms or min")
-    header = (["Time"] if has_time else []) + titles
-    unit_cells = ([""] if has_time else []) + [u if u != "*" else "" for u in units]
-    fmt = info.get("TimeFormat", [""])[0]
-    lab = {"interval_s": value * scale, "interval_unit": iunit, "channels": titles, "units": units,
-           "time_column": has_time, "time_format": fmt,
-           "excel_date_time": info.get("ExcelDateTime", [None])[-1]}
-    preamble = [line for line in lines[:i] if line.strip()]
-    return Layout(encoding=enc, delimiter="\t", decimal=dec, header_line=i - 1, header=header,
-                  units_row=unit_cells, first_data_line=i, n_fields=len(first_cells),
-                  preamble=preamble, labchart=lab)
+    return value * scale, iunit
