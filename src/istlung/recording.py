@@ -9,6 +9,8 @@ from os import PathLike
 
 import numpy as np
 
+from istlung._writers import writer
+
 COLUMNS = ("time_s", "flow_l_s", "volume_l", "fn2o")
 _COMPUTE_LOCK = threading.Lock()  # guards the first access to deferred truths
 
@@ -176,21 +178,15 @@ class Recording:
 
     def to_csv(self, path: str | PathLike) -> None:
         """Write the CSV format (see README): metadata lines, header, one row per sample."""
-        from istlung.io.csvfile import write_csv
-
-        write_csv(self, path)
+        writer("csv")(self, path)
 
     def to_parquet(self, path: str | PathLike) -> None:
         """Write Parquet with the same columns; metadata in the schema."""
-        from istlung.io.parquetfile import write_parquet
-
-        write_parquet(self, path)
+        writer("parquet")(self, path)
 
     def save(self, path: str | PathLike) -> None:
         """Write CSV or Parquet, chosen by the file extension."""
-        from istlung.io import write_recording
-
-        write_recording(self, path)
+        writer("path")(self, path)
 
     @classmethod
     def from_arrays(cls, time_s, flow_l_s, fn2o, volume_l=None, *, meta: dict | None = None,

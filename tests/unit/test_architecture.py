@@ -33,7 +33,7 @@ PACKAGE = "istlung"
 #: Layers, lowest first: each is a tuple of module prefixes (a prefix covers the
 #: module and its submodules; the longest matching prefix decides).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("istlung.errors", "istlung._version"),
+    ("istlung.errors", "istlung._version", "istlung._writers"),
     ("istlung.parameters",),
     ("istlung.model",),
     ("istlung.io", "istlung.recording"),
@@ -60,15 +60,11 @@ ALLOWED_UPWARD: dict[tuple[str, str], str] = {
 
 #: Import cycles among modules today: strongly connected components of the
 #: import graph with more than one module.
-KNOWN_CYCLES: set[frozenset[str]] = {
-    frozenset({"istlung.io", "istlung.io.csvfile", "istlung.io.edf", "istlung.io.parquetfile",
-               "istlung.io.tables", "istlung.io.wfdbfile", "istlung.recording"}),
-}
+KNOWN_CYCLES: set[frozenset[str]] = set()
 
 #: Import cycles among the top-level units (subpackages and top-level modules,
 #: the root package's own ``__init__`` counted as ``istlung``) today.
 KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = {
-    frozenset({"istlung.io", "istlung.recording"}),
     frozenset({"istlung.report", "istlung.studies"}),
 }
 

@@ -116,6 +116,31 @@ def test_save_method_and_upper_case_extension(rec, tmp_path):
     assert read_recording(path).meta["subject"] == "normal"
 
 
+def test_recording_writes_without_importing_the_readers_itself(tmp_path):
+    # istlung.recording imports nothing of istlung.io; a fresh interpreter that imports
+    # only istlung.recording still writes, through the writers istlung.io registers
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from istlung.recording import Recording\n"
+            "r = Recording.from_arrays([0.0, 0.5], [0.1, 0.2], [0.0, 0.03], fs=2.0)\n"
+            "r.to_csv(sys.argv[1] + '/a.csv'); r.to_parquet(sys.argv[1] + '/b.parquet')\n"
+            "r.save(sys.argv[1] + '/c.txt')\n")
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True)
+    for name in ("a.csv", "b.parquet", "c.txt"):
+        back = read_recording(tmp_path / name)
+        np.testing.assert_array_equal(back.flow_l_s, [0.1, 0.2])
+        assert back.meta["fs"] == 2.0
+
+
+def test_an_unregistered_writer_is_a_lookup_error():
+    from istlung import _writers
+
+    with pytest.raises(LookupError, match="'hdf5'"):
+        _writers.writer("hdf5")
+
+
 @pytest.mark.parametrize("value", ["1", "12.5", "true", "null", "[1, 2]", '"quoted"',
                                    " padded ", "plain text"])
 @pytest.mark.parametrize("ext", [".csv", ".parquet"])

@@ -11,6 +11,7 @@ from __future__ import annotations
 from os import PathLike
 from pathlib import Path
 
+from istlung import _writers
 from istlung.errors import IstlungError
 
 _FORMATS = {".csv": "csv", ".tsv": "csv", ".txt": "csv", ".dat": "csv",
@@ -44,15 +45,25 @@ def _read_format(path: Path) -> str:
 
 def write_recording(recording, path: str | PathLike) -> None:
     """Write a Recording as CSV or Parquet by extension (atomically)."""
-    fmt = _format(path)
-    if fmt == "csv":
-        from istlung.io.csvfile import write_csv
+    (_write_csv if _format(path) == "csv" else _write_parquet)(recording, path)
 
-        write_csv(recording, path)
-    else:
-        from istlung.io.parquetfile import write_parquet
 
-        write_parquet(recording, path)
+def _write_csv(recording, path: str | PathLike) -> None:
+    from istlung.io.csvfile import write_csv
+
+    write_csv(recording, path)
+
+
+def _write_parquet(recording, path: str | PathLike) -> None:
+    from istlung.io.parquetfile import write_parquet
+
+    write_parquet(recording, path)
+
+
+# the writers of Recording.to_csv, to_parquet and save (istlung.recording imports no io)
+_writers.register("csv", _write_csv)
+_writers.register("parquet", _write_parquet)
+_writers.register("path", write_recording)
 
 
 def read_recording(path, **options):
