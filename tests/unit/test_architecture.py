@@ -7,7 +7,7 @@ import statement wherever it stands (module level, inside functions, under
 import y`` is an edge to ``istlung.x.y`` when that is a module, else to
 ``istlung.x``. The layers (``docs/architecture.md``), lowest first::
 
-    foundation < parameters < model < io/recording < analysis/plotting
+    foundation < parameters < recording < model < io < analysis/plotting
                < runner < studies < report < cli/facade
 
 A module may import its own layer and the layers below it. The lists below
@@ -35,8 +35,9 @@ PACKAGE = "istlung"
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("istlung.errors", "istlung._version", "istlung._writers"),
     ("istlung.parameters",),
+    ("istlung.recording",),
     ("istlung.model",),
-    ("istlung.io", "istlung.recording"),
+    ("istlung.io",),
     ("istlung.analysis", "istlung.plotting"),
     ("istlung.runner",),
     ("istlung.studies",),
@@ -46,8 +47,6 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 
 #: Imports that go up the layers today, (importer, imported) -> reason.
 ALLOWED_UPWARD: dict[tuple[str, str], str] = {
-    ("istlung.model.engine", "istlung.recording"):
-        "simulate() returns a Recording, whose class sits with the readers and writers",
     ("istlung.runner.store", "istlung"):
         "reads __version__ through the facade for the fingerprint (istlung._version has it)",
     ("istlung.studies._common", "istlung"):
