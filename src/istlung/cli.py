@@ -162,25 +162,10 @@ def _summary(rec, out: Path, plot: Path | None) -> None:
         console.print(f"[bold]plot[/]         {escape(str(plot))}")
 
 
-def _json_ready(obj):
-    """Replace non-finite floats by None so the output is strict JSON."""
-    import math
-
-    if isinstance(obj, dict):
-        return {str(k): _json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_ready(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
-        return _json_ready(obj.item())
-    return obj
-
-
 def _print_json(obj) -> None:
-    import json
+    from istlung._json import dumps
 
-    typer.echo(json.dumps(_json_ready(obj), allow_nan=False))
+    typer.echo(dumps(obj))
 
 
 @app.command()

@@ -29,25 +29,10 @@ def _fail(exc: BaseException) -> typer.Exit:
     return typer.Exit(code=EXIT_BAD_INPUT)
 
 
-def _json_ready(obj):
-    """Replace non-finite floats by None and numpy scalars by Python ones (strict JSON)."""
-    import math
-
-    if isinstance(obj, dict):
-        return {str(k): _json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_ready(v) for v in obj]
-    if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def _print_json(obj) -> None:
-    import json
+    from istlung._json import dumps
 
-    typer.echo(json.dumps(_json_ready(obj), allow_nan=False))
+    typer.echo(dumps(obj))
 
 
 def _print_table(fit) -> None:

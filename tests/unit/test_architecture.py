@@ -33,7 +33,7 @@ PACKAGE = "istlung"
 #: Layers, lowest first: each is a tuple of module prefixes (a prefix covers the
 #: module and its submodules; the longest matching prefix decides).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("istlung.errors", "istlung._version", "istlung._writers"),
+    ("istlung.errors", "istlung._version", "istlung._writers", "istlung._json"),
     ("istlung.parameters",),
     ("istlung.recording",),
     ("istlung.model",),

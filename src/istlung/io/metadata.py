@@ -4,17 +4,7 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
-
-
-def _plain(value):
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
+from istlung._json import plain
 
 
 def encode(meta: dict) -> list[tuple[str, str]]:
@@ -26,9 +16,9 @@ def encode(meta: dict) -> list[tuple[str, str]]:
     """
     out = []
     for k, v in meta.items():
-        v = _plain(v)
-        plain = isinstance(v, str) and "\n" not in v and decode(v) == v
-        text = v if plain else json.dumps(v, sort_keys=True)
+        v = plain(v, nonfinite="keep")
+        bare = isinstance(v, str) and "\n" not in v and decode(v) == v
+        text = v if bare else json.dumps(v, sort_keys=True)
         out.append((str(k), text))
     return out
 
