@@ -364,3 +364,26 @@ def test_failed_write_leaves_old_file_and_no_part_file(rec, tmp_path, ext):
         write_recording(bad, out)
     assert out.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]
+
+
+def test_atomic_path_with_fsync_flushes_before_the_rename(tmp_path, monkeypatch):
+    import os
+
+    from istlung.io._atomic import atomic_path
+
+    out = tmp_path / "data.bin"
+    synced = []
+    real = os.fsync
+
+    def spy(fd):
+        synced.append(os.fstat(fd).st_size)
+        assert not out.exists()  # before the rename
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", spy)
+    with atomic_path(out, fsync=True) as tmp:
+        tmp.write_bytes(b"12345")
+    assert synced == [5] and out.read_bytes() == b"12345"
+    with atomic_path(out) as tmp:
+        tmp.write_bytes(b"67")
+    assert synced == [5] and out.read_bytes() == b"67"  # no fsync by default
