@@ -330,9 +330,11 @@ def test_options_pass_through_read_recording(tmp_path):
 @pytest.mark.parametrize(
     ("options", "fragment"),
     [
-        (dict(flow_unit="m3/s"), "'m3/s'"),
-        (dict(concentration="ppm"), "'ppm'"),
-        (dict(inspiration_sign=0), "inspiration sign"),
+        (dict(flow_unit="m3/s"),
+         "^flow_unit = 'm3/s' is invalid: allowed are L/s, L/min, mL/s, mL/min$"),
+        (dict(concentration="ppm"),
+         "^concentration = 'ppm' is invalid: allowed are fraction, percent$"),
+        (dict(inspiration_sign=0), "^inspiration_sign = 0 is invalid: allowed are 1 and -1$"),
     ],
 )
 def test_invalid_options(options, fragment):

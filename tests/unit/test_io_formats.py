@@ -180,8 +180,10 @@ def test_explicit_delimiter_and_decimal(tmp_path):
     text = _table({"Time": T, "Flow": FLOW, "N2O": FN2O}, sep=";", decimal=",")
     rec = read_recording(_write(tmp_path / "x.csv", text), delimiter=";", decimal=",")
     _check(rec)
-    assert "'|'" in _message(tmp_path / "x.csv", delimiter="|")
-    assert "decimal" in _message(tmp_path / "x.csv", decimal=":")
+    assert _message(tmp_path / "x.csv", delimiter="|") == (
+        "delimiter = '|' is invalid: allowed are ',', ';', 'tab', 'whitespace'")
+    assert _message(tmp_path / "x.csv", decimal=":") == (
+        "decimal = ':' is invalid: allowed are '.' and ','")
 
 
 # --------------------------------------------------------------------------- units

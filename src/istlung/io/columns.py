@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 
-from istlung.errors import IstlungError
+from istlung.errors import IstlungError, fail
 
 ROLES = ("time", "flow", "volume", "fn2o")
 OPTION = {"time": "time_col", "flow": "flow_col", "volume": "volume_col", "fn2o": "fn2o_col"}
@@ -95,10 +95,8 @@ def option_unit(role: str, value: str) -> str:
     """Canonical unit of an explicit unit option; IstlungError if not allowed."""
     aliases = _OPTION_ALIASES[role]
     if value not in aliases:
-        allowed = ", ".join(dict.fromkeys(aliases.values()))
-        what = {"time": "time unit", "flow": "flow unit", "volume": "volume unit",
-                "fn2o": "concentration unit"}[role]
-        raise IstlungError(f"{what} {value!r} is invalid: allowed are {allowed}")
+        raise fail(UNIT_OPTION[role], value,
+                   f"allowed are {', '.join(dict.fromkeys(aliases.values()))}")
     return aliases[value]
 
 

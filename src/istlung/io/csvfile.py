@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from istlung.errors import IstlungError
+from istlung.errors import IstlungError, fail
 from istlung.io._atomic import atomic_path
 from istlung.io.metadata import decode, encode
 from istlung.recording import COLUMNS, Recording
@@ -68,7 +68,7 @@ def read_csv(path: str | PathLike, **options) -> Recording:
     unit_options(options)
     dec = options.pop("decimal")
     if dec not in (None, ".", ","):
-        raise IstlungError(f"decimal {dec!r} is invalid: allowed are '.' and ','")
+        raise fail("decimal", dec, "allowed are '.' and ','")
     lay = sniff(p, delimiter=options.pop("delimiter"), decimal=dec)
     meta = metadata_from_preamble(lay.preamble)
     lab = lay.labchart

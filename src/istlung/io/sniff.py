@@ -13,7 +13,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from istlung.errors import IstlungError
+from istlung.errors import IstlungError, fail
 from istlung.io import columns
 
 SAMPLE_BYTES = 32 * 1024
@@ -212,8 +212,7 @@ def _delim_option(value: str) -> str:
              "whitespace": WHITESPACE, " ": WHITESPACE}
     value = names.get(value, value)
     if value not in (",", ";", "\t", WHITESPACE):
-        raise IstlungError(f"delimiter {value!r} is invalid: allowed are ',', ';', 'tab', "
-                           "'whitespace'")
+        raise fail("delimiter", value, "allowed are ',', ';', 'tab', 'whitespace'")
     return value
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from istlung.errors import IstlungError
+from istlung.errors import IstlungError, fail
 from istlung.io import columns as C
 from istlung.recording import Recording, _checked_signals
 
@@ -45,7 +45,7 @@ def unit_options(options: dict) -> dict:
             given[role] = C.option_unit(role, value)
     sign = options.get("inspiration_sign")
     if sign is not None and sign not in (1, -1):
-        raise IstlungError(f"inspiration sign {sign!r} is invalid: allowed 1 or -1")
+        raise fail("inspiration_sign", sign, "allowed are 1 and -1")
     return given
 
 
