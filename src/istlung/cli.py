@@ -20,7 +20,7 @@ from typing import Annotated
 import typer
 
 from istlung._version import __version__
-from istlung.errors import IstlungError
+from istlung.errors import EXIT_BAD_INPUT, IstlungError, one_line
 
 app = typer.Typer(
     name="istlung",
@@ -31,13 +31,9 @@ app = typer.Typer(
     rich_markup_mode=None,
 )
 
-EXIT_BAD_INPUT = 2
-
-
 def _fail(exc: BaseException) -> typer.Exit:
     """Print ``error: <message>`` as one line on stderr; return the Exit to raise."""
-    msg = " ".join(str(exc).split())
-    typer.echo(f"error: {msg}", err=True)
+    typer.echo(f"error: {one_line(exc)}", err=True)
     return typer.Exit(code=EXIT_BAD_INPUT)
 
 

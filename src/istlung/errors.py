@@ -17,6 +17,33 @@ def fail(name: str, value: object, allowed: str) -> IstlungError:
     return IstlungError(f"{name} = {_fmt(value)} is invalid: {allowed}")
 
 
+#: Exit status of the command line for bad input.
+EXIT_BAD_INPUT = 2
+
+
+def one_line(exc: BaseException, *, oserror: str | None = None) -> str:
+    """The message of ``exc`` on one line, as the command line prints it.
+
+    Parameters
+    ----------
+    exc : BaseException
+        The error; runs of whitespace in its message become one space.
+    oserror : str, optional
+        With it, an OSError that is not an :class:`IstlungError` reads
+        ``<oserror>: <reason> (<file name>)``.
+
+    Returns
+    -------
+    str
+    """
+    msg = " ".join(str(exc).split())
+    if oserror is not None and isinstance(exc, OSError) and not isinstance(exc, IstlungError):
+        msg = f"{oserror}: {exc.strerror or exc}"
+        if getattr(exc, "filename", None):
+            msg += f" ({exc.filename})"
+    return msg
+
+
 def _fmt(value: object) -> str:
     if isinstance(value, float):
         return f"{value:g}"

@@ -14,18 +14,12 @@ from typing import Annotated
 
 import typer
 
-from istlung.errors import IstlungError
-
-EXIT_BAD_INPUT = 2
+from istlung.errors import EXIT_BAD_INPUT, IstlungError, one_line
 
 
 def _fail(exc: BaseException) -> typer.Exit:
-    msg = " ".join(str(exc).split())
-    if isinstance(exc, OSError) and not isinstance(exc, IstlungError):
-        msg = f"cannot read or write a file: {exc.strerror or exc}"
-        if getattr(exc, "filename", None):
-            msg += f" ({exc.filename})"
-    typer.echo(f"error: {msg}", err=True)
+    """Print ``error: <message>`` as one line on stderr; return the Exit to raise."""
+    typer.echo(f"error: {one_line(exc, oserror='cannot read or write a file')}", err=True)
     return typer.Exit(code=EXIT_BAD_INPUT)
 
 
