@@ -389,3 +389,19 @@ def test_atomic_path_with_fsync_flushes_before_the_rename(tmp_path, monkeypatch)
     with atomic_path(out) as tmp:
         tmp.write_bytes(b"67")
     assert synced == [5] and out.read_bytes() == b"67"  # no fsync by default
+
+
+def test_unknown_extensions_are_refused_with_the_allowed_ones(rec, tmp_path):
+    from istlung.plotting.signals import plot_format
+
+    with pytest.raises(IstlungError) as info:
+        write_recording(rec, tmp_path / "run.xlsx")
+    assert str(info.value) == (f"file {str(tmp_path / 'run.xlsx')!r} has extension '.xlsx': "
+                               "allowed are .csv, .parquet, .pq, .txt")
+    assert _message(tmp_path / "run") == (f"file {str(tmp_path / 'run')!r} has extension "
+                                          "'(none)': allowed are .csv, .dat, .edf, .hea, "
+                                          ".parquet, .pq, .tsv, .txt")
+    assert plot_format("fig.PNG") == "png"
+    with pytest.raises(IstlungError, match=r"^plot file 'fig\.jpg' has extension '\.jpg': "
+                                           r"allowed are \.pdf, \.png, \.svg$"):
+        plot_format("fig.jpg")

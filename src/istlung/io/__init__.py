@@ -20,27 +20,45 @@ _FORMATS = {".csv": "csv", ".tsv": "csv", ".txt": "csv", ".dat": "csv",
 _WRITABLE = {".csv": "csv", ".txt": "csv", ".parquet": "parquet", ".pq": "parquet"}
 
 
+def by_extension(path: str | PathLike, formats: dict[str, str], what: str = "file") -> str:
+    """The format of ``path`` chosen by its extension.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file.
+    formats : dict
+        Extension (lower case, with its dot) -> format.
+    what : str
+        What the file is called in the message ("file", "plot file").
+
+    Returns
+    -------
+    str
+        ``formats`` at the extension of ``path`` (in any case).
+
+    Raises
+    ------
+    IstlungError
+        An extension not in ``formats``; the message names the allowed ones.
+    """
+    ext = Path(path).suffix.lower()
+    if ext not in formats:
+        raise IstlungError(f"{what} {str(path)!r} has extension {ext or '(none)'!r}: allowed "
+                           f"are {', '.join(sorted(formats))}")
+    return formats[ext]
+
+
 def _format(path: str | PathLike) -> str:
     """Format written for ``path`` by its extension (csv or parquet)."""
-    ext = Path(path).suffix.lower()
-    if ext not in _WRITABLE:
-        raise IstlungError(
-            f"file {str(path)!r} has extension {ext or '(none)'!r}: allowed are "
-            f"{', '.join(sorted(_WRITABLE))}"
-        )
-    return _WRITABLE[ext]
+    return by_extension(path, _WRITABLE)
 
 
 def _read_format(path: Path) -> str:
-    ext = path.suffix.lower()
-    if ext not in _FORMATS:
-        raise IstlungError(
-            f"file {str(path)!r} has extension {ext or '(none)'!r}: allowed are "
-            f"{', '.join(sorted(_FORMATS))}"
-        )
-    if ext == ".dat" and path.with_suffix(".hea").is_file():
+    fmt = by_extension(path, _FORMATS)
+    if path.suffix.lower() == ".dat" and path.with_suffix(".hea").is_file():
         return "wfdb"  # the signal file of a WFDB record
-    return _FORMATS[ext]
+    return fmt
 
 
 def write_recording(recording, path: str | PathLike) -> None:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from os import PathLike
-from pathlib import Path
 
 import numpy as np
 
 from istlung.errors import IstlungError
+from istlung.io import by_extension
 
 #: File extensions :func:`save_figure` writes, and the matplotlib format of each.
 PLOT_FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
@@ -163,13 +163,7 @@ def plot_recording(recording, path: str | PathLike | None = None, *, ax=None):
 
 def plot_format(path: str | PathLike) -> str:
     """matplotlib format for ``path`` by its extension; IstlungError if unsupported."""
-    ext = Path(path).suffix.lower()
-    if ext not in PLOT_FORMATS:
-        raise IstlungError(
-            f"plot file {str(path)!r} has extension {ext or '(none)'!r}: allowed are "
-            f"{', '.join(sorted(PLOT_FORMATS))}"
-        )
-    return PLOT_FORMATS[ext]
+    return by_extension(path, PLOT_FORMATS, "plot file")
 
 
 def save_figure(fig, path: str | PathLike) -> None:
