@@ -12,9 +12,10 @@ from os import PathLike
 from pathlib import Path
 
 from istlung.errors import IstlungError
+from istlung.io.tables import INSTALL, channels_to_recording, optional_library
 from istlung.recording import Recording
 
-INSTALL = "pip install 'istlung[formats]'"
+__all__ = ["INSTALL", "read_edf"]
 
 
 def read_edf(path: str | PathLike, **options) -> Recording:
@@ -25,13 +26,13 @@ def read_edf(path: str | PathLike, **options) -> Recording:
     path : str or path-like
         ``.edf`` file (EDF or continuous EDF+).
     **options
-        ``flow_col``, ``volume_col``, ``fn2o_col`` (channel labels), unit
-        options and ``inspiration_sign``.
+        The reading options of :func:`istlung.io.read_recording` but
+        ``time_col`` and ``time_unit``; the column options name channel labels.
 
     Returns
     -------
     Recording
-        Time from the flow channel's sampling rate [s], starting at 0.
+        Its time [s] starts at 0, sampled at the rate of the flow channel.
 
     Raises
     ------
@@ -39,12 +40,7 @@ def read_edf(path: str | PathLike, **options) -> Recording:
         ``edfio`` not installed, unreadable or discontinuous file, channels
         missing or ambiguous.
     """
-    try:
-        import edfio
-    except ImportError:
-        raise IstlungError(f"reading EDF needs the optional extra: {INSTALL}") from None
-    from istlung.io.tables import channels_to_recording
-
+    edfio = optional_library("edfio", "EDF")
     p = Path(path)
     try:
         with warnings.catch_warnings(record=True) as caught:

@@ -245,6 +245,26 @@ def build_recording(data: dict, names: dict, file_units: dict, options: dict, *,
     return Recording(time_s=t, flow_l_s=flow, volume_l=vol, fn2o=fn2o, meta=meta)
 
 
+#: How to install the optional libraries of the EDF and WFDB readers.
+INSTALL = "pip install 'istlung[formats]'"
+
+
+def optional_library(module: str, what: str):
+    """Import the optional library ``module`` that reading ``what`` (EDF, WFDB) needs.
+
+    Raises
+    ------
+    IstlungError
+        The library is not installed; the message says how to install it.
+    """
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise IstlungError(f"reading {what} needs the optional extra: {INSTALL}") from None
+
+
 def channels_to_recording(labels: list[str], dims: list[str], rates: list[float], load,
                           options: dict, *, source: str, meta: dict, read: dict) -> Recording:
     """Build a Recording from the channels of a biosignal file (EDF, WFDB).

@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from istlung.errors import IstlungError
+from istlung.io.tables import INSTALL, channels_to_recording, optional_library
 from istlung.recording import Recording
 
-INSTALL = "pip install 'istlung[formats]'"
+__all__ = ["INSTALL", "read_wfdb"]
 
 
 def read_wfdb(path: str | PathLike, **options) -> Recording:
@@ -39,12 +40,7 @@ def read_wfdb(path: str | PathLike, **options) -> Recording:
     IstlungError
         ``wfdb`` not installed, unreadable record, signals missing or ambiguous.
     """
-    try:
-        import wfdb
-    except ImportError:
-        raise IstlungError(f"reading WFDB needs the optional extra: {INSTALL}") from None
-    from istlung.io.tables import channels_to_recording
-
+    wfdb = optional_library("wfdb", "WFDB")
     p = Path(path)
     name = str(p.with_suffix(""))
     try:
