@@ -25,29 +25,28 @@ __all__ = ["Body", "BreathingPattern", "Circulation", "Lung", "N_DEADSPACE", "RA
 class Subject:
     """A validated virtual (or fitted) subject.
 
+    The fields are those of its three parts, each validated there:
+    :class:`Lung` (``vd``, ``va`` and the fractions), :class:`BreathingPattern`
+    (``vt``, ``ti``, ``rr``, ``gamma``) and :class:`Circulation` (``shunt``,
+    ``cardiac_output``, ``body``); the subject adds that ``vt`` must exceed
+    ``vd``.
+
     Parameters
     ----------
-    vd : float, [L]
-        Serial (anatomical) deadspace ``V_D``; split into 10 equal compartments.
-    va : float, [L]
-        Relaxed (end-expiratory) alveolar volume ``V̄_A``.
+    vd, va : float, [L]
+        Serial deadspace ``V_D`` and relaxed alveolar volume ``V̄_A``.
     vt : float, [L]
-        Tidal volume ``V_T``; must exceed ``vd``.
+        Tidal volume ``V_T``, greater than ``vd``.
     ti : float, [s]
-        Inspiratory time ``t_I``; must be shorter than the breath period ``60/rr``.
+        Inspiratory time ``t_I``.
     rr : float, [breaths/min]
         Respiratory rate.
     gamma : float, [1/s]
         Passive expiratory rate constant.
-    shunt : float, [L/min]
-        Shunt flow ``Q_S``, ``0 <= Q_S < cardiac_output``.
-    cardiac_output : float, [L/min]
-        Cardiac output ``Q_T``.
+    shunt, cardiac_output : float, [L/min]
+        Shunt flow ``Q_S`` and cardiac output ``Q_T``.
     tidal_fraction, volume_fraction, perfusion_fraction : tuple of float, [-]
-        Shares ``f_T``, ``f_V``, ``f_Q`` of tidal volume, relaxed volume and
-        pulmonary capillary flow for each of the N alveolar compartments; each
-        non-negative and summing to 1 (within 1e-6). Volume fractions must be
-        strictly positive (a compartment needs gas to exist).
+        Shares ``f_T``, ``f_V``, ``f_Q`` of the N alveolar compartments.
     body : Body
         Body compartments (default: standard 70 kg man, docs/model.md §5).
     name, source : str
@@ -138,23 +137,23 @@ class Subject:
     # -- derived quantities -------------------------------------------------
     @property
     def n_compartments(self) -> int:
-        """Number of parallel alveolar compartments N."""
-        return len(self.tidal_fraction)
+        """Number of parallel alveolar compartments N (:attr:`Lung.n_compartments`)."""
+        return self._lung.n_compartments
 
     @property
     def breath_period(self) -> float:
-        """Breath period ``T_b = 60 / RR`` [s]."""
-        return 60.0 / self.rr
+        """Breath period [s] (:attr:`BreathingPattern.breath_period`)."""
+        return self._breathing.breath_period
 
     @property
     def te(self) -> float:
-        """Expiratory time ``T_E = T_b - t_I`` [s]."""
-        return self.breath_period - self.ti
+        """Expiratory time [s] (:attr:`BreathingPattern.te`)."""
+        return self._breathing.te
 
     @property
     def qp(self) -> float:
-        """Pulmonary capillary blood flow ``Q_P = Q_T - Q_S`` [L/min] (the IST's Qp)."""
-        return self.cardiac_output - self.shunt
+        """Pulmonary capillary blood flow [L/min], the IST's Qp (:attr:`Circulation.qp`)."""
+        return self._circulation.qp
 
     @property
     def periodic_eev(self) -> float:
