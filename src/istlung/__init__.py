@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import importlib
 
-import istlung.io  # noqa: F401  (light; registers the writers of Recording.to_csv and save)
+from istlung import io as _io  # noqa: F401  (light; registers Recording's writers)
 from istlung._version import __version__
 from istlung.errors import IstlungError
 
