@@ -7,6 +7,12 @@ import json
 from istlung._json import plain
 
 
+def _plain(value):
+    """``value`` as plain JSON data, non-finite floats kept (:func:`istlung._json.plain`):
+    metadata is written with Python's ``json``, which reads back ``NaN``."""
+    return plain(value, nonfinite="keep")
+
+
 def encode(meta: dict) -> list[tuple[str, str]]:
     """Return (key, text) pairs; values are JSON unless they are plain strings.
 
@@ -16,7 +22,7 @@ def encode(meta: dict) -> list[tuple[str, str]]:
     """
     out = []
     for k, v in meta.items():
-        v = plain(v, nonfinite="keep")
+        v = _plain(v)
         bare = isinstance(v, str) and "\n" not in v and decode(v) == v
         text = v if bare else json.dumps(v, sort_keys=True)
         out.append((str(k), text))

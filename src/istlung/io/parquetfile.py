@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from istlung._json import plain
 from istlung.errors import IstlungError
 from istlung.io._atomic import atomic_path
+from istlung.io.metadata import _plain
 from istlung.recording import COLUMNS, Recording
 
 META_KEY = b"istlung"
@@ -22,7 +22,7 @@ def write_parquet(rec: Recording, path: str | PathLike) -> None:
     import pyarrow.parquet as pq
 
     table = pa.table({c: np.asarray(getattr(rec, c), dtype=float) for c in COLUMNS})
-    table = table.replace_schema_metadata({META_KEY: json.dumps(plain(rec.meta, nonfinite="keep"))})
+    table = table.replace_schema_metadata({META_KEY: json.dumps(_plain(rec.meta))})
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp)
 
