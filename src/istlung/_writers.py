@@ -32,5 +32,5 @@ def writer(name: str) -> Callable:
     try:
         return _WRITERS[name]
     except KeyError:
-        raise LookupError(f"no recording writer {name!r} is registered (istlung.io registers "
-                          f"{', '.join(map(repr, ('csv', 'parquet', 'path')))})") from None
+        raise LookupError(f"no recording writer {name!r} is registered (registered: "
+                          f"{', '.join(map(repr, sorted(_WRITERS))) or 'none'})") from None

@@ -137,7 +137,8 @@ def test_recording_writes_without_importing_the_readers_itself(tmp_path):
 def test_an_unregistered_writer_is_a_lookup_error():
     from istlung import _writers
 
-    with pytest.raises(LookupError, match="'hdf5'"):
+    with pytest.raises(LookupError, match=r"^no recording writer 'hdf5' is registered "
+                                          r"\(registered: 'csv', 'parquet', 'path'\)$"):
         _writers.writer("hdf5")
 
 
