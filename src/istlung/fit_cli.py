@@ -14,40 +14,19 @@ from typing import Annotated
 
 import typer
 
-from istlung.errors import IstlungError
-
-EXIT_BAD_INPUT = 2
+from istlung.errors import EXIT_BAD_INPUT, IstlungError, one_line
 
 
 def _fail(exc: BaseException) -> typer.Exit:
-    msg = " ".join(str(exc).split())
-    if isinstance(exc, OSError) and not isinstance(exc, IstlungError):
-        msg = f"cannot read or write a file: {exc.strerror or exc}"
-        if getattr(exc, "filename", None):
-            msg += f" ({exc.filename})"
-    typer.echo(f"error: {msg}", err=True)
+    """Print ``error: <message>`` as one line on stderr; return the Exit to raise."""
+    typer.echo(f"error: {one_line(exc, oserror='cannot read or write a file')}", err=True)
     return typer.Exit(code=EXIT_BAD_INPUT)
 
 
-def _json_ready(obj):
-    """Replace non-finite floats by None and numpy scalars by Python ones (strict JSON)."""
-    import math
-
-    if isinstance(obj, dict):
-        return {str(k): _json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_ready(v) for v in obj]
-    if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def _print_json(obj) -> None:
-    import json
+    from istlung._json import dumps
 
-    typer.echo(json.dumps(_json_ready(obj), allow_nan=False))
+    typer.echo(dumps(obj))
 
 
 def _print_table(fit) -> None:

@@ -7,7 +7,7 @@ import statement wherever it stands (module level, inside functions, under
 import y`` is an edge to ``istlung.x.y`` when that is a module, else to
 ``istlung.x``. The layers (``docs/architecture.md``), lowest first::
 
-    foundation < parameters < model < io/recording < analysis/plotting
+    foundation < parameters < recording < model < io < analysis/plotting
                < runner < studies < report < cli/facade
 
 A module may import its own layer and the layers below it. The lists below
@@ -33,10 +33,11 @@ PACKAGE = "istlung"
 #: Layers, lowest first: each is a tuple of module prefixes (a prefix covers the
 #: module and its submodules; the longest matching prefix decides).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("istlung.errors", "istlung._version"),
+    ("istlung.errors", "istlung._version", "istlung._writers", "istlung._json"),
     ("istlung.parameters",),
+    ("istlung.recording",),
     ("istlung.model",),
-    ("istlung.io", "istlung.recording"),
+    ("istlung.io",),
     ("istlung.analysis", "istlung.plotting"),
     ("istlung.runner",),
     ("istlung.studies",),
@@ -46,8 +47,6 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 
 #: Imports that go up the layers today, (importer, imported) -> reason.
 ALLOWED_UPWARD: dict[tuple[str, str], str] = {
-    ("istlung.model.engine", "istlung.recording"):
-        "simulate() returns a Recording, whose class sits with the readers and writers",
     ("istlung.runner.store", "istlung"):
         "reads __version__ through the facade for the fingerprint (istlung._version has it)",
     ("istlung.studies._common", "istlung"):
@@ -60,15 +59,11 @@ ALLOWED_UPWARD: dict[tuple[str, str], str] = {
 
 #: Import cycles among modules today: strongly connected components of the
 #: import graph with more than one module.
-KNOWN_CYCLES: set[frozenset[str]] = {
-    frozenset({"istlung.io", "istlung.io.csvfile", "istlung.io.edf", "istlung.io.parquetfile",
-               "istlung.io.tables", "istlung.io.wfdbfile", "istlung.recording"}),
-}
+KNOWN_CYCLES: set[frozenset[str]] = set()
 
 #: Import cycles among the top-level units (subpackages and top-level modules,
 #: the root package's own ``__init__`` counted as ``istlung``) today.
 KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = {
-    frozenset({"istlung.io", "istlung.recording"}),
     frozenset({"istlung.report", "istlung.studies"}),
 }
 
@@ -77,12 +72,6 @@ KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = {
 #: fails on a new name, and on a listed one that fell to 20 or below).
 MAX_COMPLEXITY = 20
 KNOWN_COMPLEX: dict[str, int] = {
-    "analysis/trend.py:analyse_trend": 29,
-    "cli.py:analyze": 22,
-    "io/columns.py:map_columns": 33,
-    "io/csvfile.py:read_csv": 25,
-    "io/sniff.py:_labchart": 30,
-    "io/sniff.py:sniff": 41,
     "model/kernels.py:_breathing_loop": 69,
     "model/kernels.py:_driven_loop": 27,
     "runner/local.py:_run_pool": 23,

@@ -116,6 +116,32 @@ def test_save_method_and_upper_case_extension(rec, tmp_path):
     assert read_recording(path).meta["subject"] == "normal"
 
 
+def test_recording_writes_without_importing_the_readers_itself(tmp_path):
+    # istlung.recording imports nothing of istlung.io; a fresh interpreter that imports
+    # only istlung.recording still writes, through the writers istlung.io registers
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from istlung.recording import Recording\n"
+            "r = Recording.from_arrays([0.0, 0.5], [0.1, 0.2], [0.0, 0.03], fs=2.0)\n"
+            "r.to_csv(sys.argv[1] + '/a.csv'); r.to_parquet(sys.argv[1] + '/b.parquet')\n"
+            "r.save(sys.argv[1] + '/c.txt')\n")
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True)
+    for name in ("a.csv", "b.parquet", "c.txt"):
+        back = read_recording(tmp_path / name)
+        np.testing.assert_array_equal(back.flow_l_s, [0.1, 0.2])
+        assert back.meta["fs"] == 2.0
+
+
+def test_an_unregistered_writer_is_a_lookup_error():
+    from istlung import _writers
+
+    with pytest.raises(LookupError, match=r"^no recording writer 'hdf5' is registered "
+                                          r"\(registered: 'csv', 'parquet', 'path'\)$"):
+        _writers.writer("hdf5")
+
+
 @pytest.mark.parametrize("value", ["1", "12.5", "true", "null", "[1, 2]", '"quoted"',
                                    " padded ", "plain text"])
 @pytest.mark.parametrize("ext", [".csv", ".parquet"])
@@ -305,9 +331,11 @@ def test_options_pass_through_read_recording(tmp_path):
 @pytest.mark.parametrize(
     ("options", "fragment"),
     [
-        (dict(flow_unit="m3/s"), "'m3/s'"),
-        (dict(concentration="ppm"), "'ppm'"),
-        (dict(inspiration_sign=0), "inspiration sign"),
+        (dict(flow_unit="m3/s"),
+         "^flow_unit = 'm3/s' is invalid: allowed are L/s, L/min, mL/s, mL/min$"),
+        (dict(concentration="ppm"),
+         "^concentration = 'ppm' is invalid: allowed are fraction, percent$"),
+        (dict(inspiration_sign=0), "^inspiration_sign = 0 is invalid: allowed are 1 and -1$"),
     ],
 )
 def test_invalid_options(options, fragment):
@@ -339,3 +367,42 @@ def test_failed_write_leaves_old_file_and_no_part_file(rec, tmp_path, ext):
         write_recording(bad, out)
     assert out.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]
+
+
+def test_atomic_path_with_fsync_flushes_before_the_rename(tmp_path, monkeypatch):
+    import os
+
+    from istlung.io._atomic import atomic_path
+
+    out = tmp_path / "data.bin"
+    synced = []
+    real = os.fsync
+
+    def spy(fd):
+        synced.append(os.fstat(fd).st_size)
+        assert not out.exists()  # before the rename
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", spy)
+    with atomic_path(out, fsync=True) as tmp:
+        tmp.write_bytes(b"12345")
+    assert synced == [5] and out.read_bytes() == b"12345"
+    with atomic_path(out) as tmp:
+        tmp.write_bytes(b"67")
+    assert synced == [5] and out.read_bytes() == b"67"  # no fsync by default
+
+
+def test_unknown_extensions_are_refused_with_the_allowed_ones(rec, tmp_path):
+    from istlung.plotting.signals import plot_format
+
+    with pytest.raises(IstlungError) as info:
+        write_recording(rec, tmp_path / "run.xlsx")
+    assert str(info.value) == (f"file {str(tmp_path / 'run.xlsx')!r} has extension '.xlsx': "
+                               "allowed are .csv, .parquet, .pq, .txt")
+    assert _message(tmp_path / "run") == (f"file {str(tmp_path / 'run')!r} has extension "
+                                          "'(none)': allowed are .csv, .dat, .edf, .hea, "
+                                          ".parquet, .pq, .tsv, .txt")
+    assert plot_format("fig.PNG") == "png"
+    with pytest.raises(IstlungError, match=r"^plot file 'fig\.jpg' has extension '\.jpg': "
+                                           r"allowed are \.pdf, \.png, \.svg$"):
+        plot_format("fig.jpg")

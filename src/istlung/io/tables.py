@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from istlung.errors import IstlungError
+from istlung.errors import IstlungError, fail
 from istlung.io import columns as C
 from istlung.recording import Recording, _checked_signals
 
@@ -45,7 +45,7 @@ def unit_options(options: dict) -> dict:
             given[role] = C.option_unit(role, value)
     sign = options.get("inspiration_sign")
     if sign is not None and sign not in (1, -1):
-        raise IstlungError(f"inspiration sign {sign!r} is invalid: allowed 1 or -1")
+        raise fail("inspiration_sign", sign, "allowed are 1 and -1")
     return given
 
 
@@ -243,6 +243,26 @@ def build_recording(data: dict, names: dict, file_units: dict, options: dict, *,
         read["units"]["volume"] = {"unit": "L", "source": "integrated"}
     meta["read"] = read
     return Recording(time_s=t, flow_l_s=flow, volume_l=vol, fn2o=fn2o, meta=meta)
+
+
+#: How to install the optional libraries of the EDF and WFDB readers.
+INSTALL = "pip install 'istlung[formats]'"
+
+
+def optional_library(module: str, what: str):
+    """Import the optional library ``module`` that reading ``what`` (EDF, WFDB) needs.
+
+    Raises
+    ------
+    IstlungError
+        The library is not installed; the message says how to install it.
+    """
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise IstlungError(f"reading {what} needs the optional extra: {INSTALL}") from None
 
 
 def channels_to_recording(labels: list[str], dims: list[str], rates: list[float], load,
