@@ -480,6 +480,17 @@ def _specs() -> dict[str, Spec]:
     c["mis_flow_ml_s"] = S("flow in mL/s under an L/s header: implied tidal volume 700 L, "
                            "only mL/s gives 0.7 L; correct loudly or refuse",
                            expect=rr, mistake="flow_ml_s", fix_words=_MISTAKE_WORDS["flow"])
+    c["slow_line_60s"] = S("decelerating-flow breathing at period 60 s through a long "
+                           "sampling line: delay 0.8 s, two-pole rise 0.4 s, flow offset "
+                           "0.02 L/s; the unshifted breath phases see the inspired gas "
+                           "mostly during expiration", pattern="decel", period=60.0,
+                           delay=0.8, rise=0.4, offset=0.02)
+    c["slow_line_60s_sign"] = S("as slow_line_60s, exported expiration-positive: the sign "
+                                "must be read from the phases with the analyser's delay "
+                                "allowed for; correct loudly or refuse", expect=rr,
+                                pattern="decel", period=60.0, delay=0.8, rise=0.4,
+                                offset=0.02, mistake="flow_sign",
+                                fix_words=_MISTAKE_WORDS["sign"])
     c["mis_flow_sign"] = S("expiration-positive flow: the inspired sine (larger amplitude) "
                            "is seen while the flow is negative, which identifies the sign; "
                            "correct loudly or refuse", expect=rr, mistake="flow_sign",

@@ -83,6 +83,20 @@ def test_inspiration_sign_from_where_the_inspired_sine_is_seen(rec):
     assert sign == -1 and ratio > 1.25
 
 
+@pytest.mark.parametrize("flip", [1.0, -1.0])
+def test_inspiration_sign_allows_for_a_slow_analyser(rec, flip):
+    # 1.2 s of delay and a 0.2 s response on short inspirations: unshifted, the
+    # inspired gas is seen mostly during the expirations and the sign reads
+    # wrong or not at all (checked below); with the delays tried it reads right
+    f = analyser(np.asarray(rec.fn2o), 100.0, 1.2, 0.2)
+    w = 2 * np.pi / 180.0
+    sign, ratio = check_sign(rec.time_s, flip * rec.flow_l_s, f, w)
+    assert sign == flip
+    assert (ratio < 0.8) if flip > 0 else (ratio > 1.25)
+    unshifted, _ = check_sign(rec.time_s, flip * rec.flow_l_s, f, w, max_delay=0.0)
+    assert unshifted != flip
+
+
 # --------------------------------------------------------------------------- analyser
 
 

@@ -254,24 +254,84 @@ def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarr
     return f * 0.01, 0.01
 
 
-def check_sign(t, q, f, omega: float, breaths=None) -> tuple[int, float]:
+#: Step of the analyser delays the inspiration-sign check tries [s].
+SIGN_SHIFT_STEP_S = 0.1
+
+
+def _window_means(cf, cn, lo, hi, k):
+    """Means of the finite samples over ``[lo + k, hi + k)`` from the running
+    sums ``cf`` (values) and ``cn`` (counts)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (cf[hi + k] - cf[lo + k]) / (cn[hi + k] - cn[lo + k])
+
+
+def _sine_projector(tm, omega):
+    """The least-squares map from values at ``tm`` to (mean, sin, cos, trend)."""
+    x = np.column_stack([np.ones_like(tm), np.sin(omega * tm), np.cos(omega * tm),
+                         tm - tm.mean()])
+    return np.linalg.pinv(x)
+
+
+def check_sign(t, q, f, omega: float, breaths=None,
+               max_delay: float = MAX_DELAY_S) -> tuple[int, float]:
     """Inspiration sign of the flow from where the inspired sine is seen.
+
+    The forcing sine is fitted to the mean concentration of the middle 60 %
+    of each positive-flow and each negative-flow phase. The analyser shows
+    the gas late, so the concentration is looked at advanced by 0 s,
+    :data:`SIGN_SHIFT_STEP_S`, ... up to ``max_delay`` (and no more than 0.8 of
+    the shorter phase's median duration), and the advance at which the two
+    phases differ most (the largest ``|log ratio|``) decides: a slow analyser
+    with a long sampling line (0.8 s delay and 0.4 s rise on 1.7 s
+    inspirations) shows the inspired gas mostly in the middle of the
+    expirations, and the unshifted phases read the sign the wrong way round.
 
     Returns ``(sign, ratio)``: ``sign`` is -1 when the negative-flow phases
     carry the larger forcing sine by more than :data:`SIGN_RATIO`, and
-    ``ratio`` is that amplitude ratio (negative / positive phases).
+    ``ratio`` is that amplitude ratio (negative / positive phases) at the
+    deciding advance.
     """
     breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 6:
         return 1, float("nan")
     i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
-    tp, mp = _phase_means(t, f, i0, i1)
-    tn, mn = _phase_means(t, f, i1, i2)
-    ap, an = _sine_amplitude(tp, mp, omega), _sine_amplitude(tn, mn, omega)
-    if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0:
+    n = t.size
+    dt = (float(t[-1]) - float(t[0])) / max(n - 1, 1)
+    shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
+    k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
+    k_step = max(1, int(round(SIGN_SHIFT_STEP_S / dt)))
+    fin = np.isfinite(f)
+    cf = np.concatenate(([0.0], np.cumsum(np.where(fin, f, 0.0))))
+    cn = np.concatenate(([0], np.cumsum(fin)))
+    phases = []
+    for a, b in ((i0, i1), (i1, i2)):
+        m = b - a
+        lo = a + (0.2 * m).astype(np.int64)
+        hi = np.maximum(a + (0.8 * m).astype(np.int64), lo + 1)
+        keep = hi + k_max <= n
+        # the same phases at every advance (each with finite samples at all of them)
+        for k in range(0, k_max + 1, k_step):
+            keep &= (cn[np.minimum(hi + k, n)] - cn[np.minimum(lo + k, n)]) > 0
+        lo, hi = lo[keep], hi[keep]
+        tm = 0.5 * (t[lo] + t[np.minimum(hi, n - 1)])
+        if tm.size < 6:
+            return 1, float("nan")
+        phases.append((lo, hi, _sine_projector(tm, omega)))
+    best, best_ratio = -1.0, float("nan")
+    for k in range(0, k_max + 1, k_step):
+        amp = []
+        for lo, hi, proj in phases:
+            c = proj @ _window_means(cf, cn, lo, hi, k)
+            amp.append(math.hypot(c[1], c[2]))
+        ap, an = amp
+        if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0 or an <= 0.0:
+            continue
+        contrast = abs(math.log(an / ap))
+        if contrast > best:
+            best, best_ratio = contrast, an / ap
+    if not math.isfinite(best_ratio):
         return 1, float("nan")
-    ratio = an / ap
-    return (-1 if ratio > SIGN_RATIO else 1), ratio
+    return (-1 if best_ratio > SIGN_RATIO else 1), best_ratio
 
 
 def _unit_hint(vt: float) -> str:
