@@ -43,7 +43,7 @@ import pandas as pd
 from istlung.analysis import api
 from istlung.analysis.api import ImplausibleResult, judge
 from istlung.analysis.breaths import Integrals, detect_breath_arrays
-from istlung.analysis.conditioning import condition
+from istlung.analysis.conditioning import analyser_time_constants, condition
 from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O
 
@@ -181,7 +181,7 @@ def _slice(rec, a: int, b: int):
                                volume_l=rec.volume_l[a:b], fn2o=rec.fn2o[a:b])
 
 
-def _model_window(model_rec, tau: float, p: float, w0: float, w1: float, lam: float,
+def _model_window(model_rec, tau, p: float, w0: float, w1: float, lam: float,
                   options: dict, x0):
     """Model-based fit of one window, simulated from a warm-up before its start."""
     from istlung.analysis.model_fit import model_fit
@@ -274,7 +274,8 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
     # as analyse(): the model-based fit models the analyser response instead of
     # deconvolving it
     model_rec = cond.aligned if cond.aligned is not None else cond.recording
-    model_tau = tau if cond.aligned is not None else 0.0
+    stages = analyser_time_constants(cond.info)   # one or two analyser stages
+    model_tau = (stages[0] if len(stages) == 1 else stages) if cond.aligned is not None else 0.0
 
     def fit(w0: float, w1: float):
         if meth != "model":

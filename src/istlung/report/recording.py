@@ -424,14 +424,14 @@ def render_trend_report(trend, recording, *, title: str | None = None) -> str:
     The recording's signals, the conditioning applied, the figure of VD, ELV
     and Qp over time and the table of every window.
     """
-    from istlung.analysis.conditioning import condition
+    from istlung.analysis.conditioning import analyser_time_constants, condition
     from istlung.plotting.trend import plot_trend
 
     a = trend.attrs
     name = title or str((recording.meta or {}).get("source") or "recording")
     c = a.get("conditioning", {})
     cond = condition(recording, a["period_s"], delay=a["delay_s"],
-                     response_time=a["response_time_s"])
+                     response_time=analyser_time_constants(c) if c else a["response_time_s"])
     rec = cond.recording
     span = (float(trend["t_start"].min()), float(trend["t_end"].max()))
     n_bad = int((trend["quality"] == "failed").sum())
