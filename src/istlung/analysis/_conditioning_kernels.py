@@ -280,6 +280,79 @@ def step_times(t, q, vol, has_vol, i0, i1):
 
 
 @njit(cache=True)
+def step_windows(t, f, k0, t0, end, lo, n_pre, n_post):
+    """The step fit's windows (see ``conditioning._step_sums``): per breath the
+    samples ``k0 - n_pre .. k0 + n_post`` (clipped to the recording) with
+    ``lo <= t - t0 < end``; rows with a non-finite sample inside or fewer than
+    4 inside are dropped. Returns the kept rows' indices and ``r``, ``m``,
+    ``rc``, ``yp``, ``n``, ``srr``, ``syy`` (a constant and a slope projected
+    out of each row)."""
+    nb = k0.size
+    nc = n_pre + n_post + 1
+    last = t.size - 1
+    keep = np.zeros(nb, dtype=np.bool_)
+    for i in range(nb):
+        cnt = 0
+        ok = True
+        for j in range(nc):
+            k = min(max(k0[i] - n_pre + j, 0), last)
+            x = t[k] - t0[i]
+            if lo <= x < end[i]:
+                cnt += 1
+                if not math.isfinite(f[k]):
+                    ok = False
+                    break
+        keep[i] = ok and cnt >= 4
+    rows = np.flatnonzero(keep)
+    nr = rows.size
+    r = np.zeros((nr, nc))
+    m = np.zeros((nr, nc))
+    rc = np.zeros((nr, nc))
+    yp = np.zeros((nr, nc))
+    n = np.zeros(nr)
+    srr = np.zeros(nr)
+    syy = np.zeros(nr)
+    yc = np.zeros(nc)
+    for a in range(nr):
+        i = rows[a]
+        sn = 0.0
+        sr = 0.0
+        sy = 0.0
+        for j in range(nc):
+            k = min(max(k0[i] - n_pre + j, 0), last)
+            x = t[k] - t0[i]
+            r[a, j] = x
+            if lo <= x < end[i]:
+                m[a, j] = 1.0
+                sn += 1.0
+                sr += x
+                sy += f[k]
+        rbar = sr / sn
+        ybar = sy / sn
+        s_rr = 0.0
+        s_ry = 0.0
+        for j in range(nc):
+            if m[a, j] > 0.0:
+                k = min(max(k0[i] - n_pre + j, 0), last)
+                rc[a, j] = r[a, j] - rbar
+                yc[j] = f[k] - ybar
+                s_rr += rc[a, j] * rc[a, j]
+                s_ry += rc[a, j] * yc[j]
+            else:
+                yc[j] = 0.0
+        beta = s_ry / s_rr
+        s_yy = 0.0
+        for j in range(nc):
+            if m[a, j] > 0.0:
+                yp[a, j] = yc[j] - beta * rc[a, j]
+                s_yy += yp[a, j] * yp[a, j]
+        n[a] = sn
+        srr[a] = s_rr
+        syy[a] = s_yy
+    return rows, r, m, rc, yp, n, srr, syy
+
+
+@njit(cache=True)
 def static_sums(r, m, rc, yp):
     """Suffix sums along each row of the mask, ``rc`` and ``yp``, and each
     row's sample interval (-1 when the row is not evenly sampled)."""

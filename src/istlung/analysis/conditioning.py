@@ -480,33 +480,27 @@ def _step_sums(t, f, t0, width, ti_n, pre: float, shift: float, dt: float) -> _S
     k0 = np.searchsorted(t, t0 + shift)
     n_pre = int(math.ceil(pre / dt)) + 1
     n_post = int(math.ceil(float((end - shift).max()) / dt)) + 1
-    idx = np.clip(k0[:, None] + np.arange(-n_pre, n_post + 1)[None, :], 0, t.size - 1)
-    y = f[idx]
-    r = t[idx] - t0[:, None]
-    inside = (r >= shift - pre) & (r < end[:, None])
-    y = np.where(inside, y, 0.0)
-    rows = np.all(np.isfinite(y), axis=1) & (inside.sum(axis=1) >= 4)
-    y, r, inside, width = y[rows], r[rows], inside[rows], width[rows]
-    if y.shape[0] < 3:
+    rows, r, m, rc, yp, n, srr, syy = _kern().step_windows(
+        np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float),
+        k0.astype(np.int64), np.ascontiguousarray(t0, dtype=float),
+        np.ascontiguousarray(end, dtype=float), float(shift - pre), n_pre, n_post)
+    if rows.size < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 inspirations "
                            "without gaps")
-    m = inside.astype(float)
-    n = m.sum(axis=1)
-    rbar = (m * r).sum(axis=1) / n
-    rc = np.where(inside, r - rbar[:, None], 0.0)
-    srr = (rc * rc).sum(axis=1)
-    ybar = (m * y).sum(axis=1) / n
-    yc = np.where(inside, y - ybar[:, None], 0.0)
-    yp = yc - ((rc * yc).sum(axis=1) / srr)[:, None] * rc
-    syy = (yp * yp).sum(axis=1)
-    return _StepSums(*(np.ascontiguousarray(a, dtype=float)
-                       for a in (r, m, rc, yp, width, n, srr, syy)))
+    width = np.ascontiguousarray(np.asarray(width, dtype=float)[rows])
+    return _StepSums(r, m, rc, yp, width, n, srr, syy)
+
+
+#: Breaths the coarse grid of the step fit uses at most (the fine grid and the
+#: simplex use all).
+COARSE_ROWS = 20
 
 
 def _fit_steps(sums: _StepSums, dt: float, d_max: float, delay, response_time,
                max_response: float) -> tuple[float, float, float]:
-    """Least-squares ``(d, tau)`` of the step fit: a coarse grid, a fine grid
-    around its best pair, then a simplex search in ``(d, log tau)``."""
+    """Least-squares ``(d, tau)`` of the step fit: a coarse grid (on at most
+    :data:`COARSE_ROWS` breaths), a fine grid around its best pair, then a
+    simplex search in ``(d, log tau)``."""
     def search(d_grid, tau_grid):
         tab = sums.table(d_grid, tau_grid)
         kd, kt = np.unravel_index(int(np.argmin(tab)), tab.shape)
@@ -516,7 +510,12 @@ def _fit_steps(sums: _StepSums, dt: float, d_max: float, delay, response_time,
     taus = tau_all[::3] if response_time is None else np.array([float(response_time)])
     d_coarse = (np.arange(0.0, d_max + 1e-9, max(0.05, dt)) if delay is None
                 else np.array([float(delay)]))
-    _, kd, kt = search(d_coarse, taus)
+    # the coarse grid on at most COARSE_ROWS breaths spread over the recording
+    n_rows = sums.arrays[0].shape[0]
+    coarse = sums if n_rows <= COARSE_ROWS else sums.subset(
+        np.unique(np.linspace(0, n_rows - 1, COARSE_ROWS).round().astype(int)))
+    tab = coarse.table(d_coarse, taus)
+    kd, kt = np.unravel_index(int(np.argmin(tab)), tab.shape)
     d_fine = d_coarse
     if delay is None:
         lo, hi = max(0.0, d_coarse[kd] - 0.05), min(d_max, d_coarse[kd] + 0.05)
