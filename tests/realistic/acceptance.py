@@ -37,6 +37,9 @@ from istlung.errors import IstlungError
 TOL_MODEL = 0.03
 TOL_TIDAL = 0.10
 SILENT_LIMIT = 0.25
+#: Random stacks of artefacts (``tests/validation/test_realistic_combinations.py``),
+#: default route: the bound asked of the independent recordings.
+TOL_COMBINATION = 0.12
 KEYS = ("vd_l", "elv_l", "qp_l_min")
 ROUTES = ("default", "tidal", "cli")
 
@@ -171,8 +174,11 @@ def tolerance(route: str) -> float:
     """Tolerance of a route: 10 % for the classic methods, else 3 %.
 
     The default and the command line are judged as model-based (3 %): that is
-    what a user gets without choosing a method.
+    what a user gets without choosing a method; a stack of artefacts
+    (``"combination"``) at :data:`TOL_COMBINATION`.
     """
+    if route == "combination":
+        return TOL_COMBINATION
     return TOL_TIDAL if route in ("tidal", "sinusoid") else TOL_MODEL
 
 

@@ -575,3 +575,72 @@ def make_case(name: str, seed: int = 0, **overrides) -> Case:
     return Case(name=name, recording=rec, truth=target, period=spec.period,
                 expect=spec.expect, user_options=dict(spec.user_options),
                 fix_words=spec.fix_words, description=spec.description, slow=spec.slow)
+
+
+# ----------------------------------------------------------------------------- combinations
+
+#: Export mistakes a combination may carry, and what the analysis must do with them.
+_COMBINATION_MISTAKES = {
+    "flow_l_min": ("recover-or-refuse", _MISTAKE_WORDS["flow"]),
+    "flow_l_min_sign": ("recover-or-refuse", _MISTAKE_WORDS["flow"]),
+    "flow_sign": ("recover-or-refuse", _MISTAKE_WORDS["sign"]),
+    "n2o_percent": ("recover-or-refuse", _MISTAKE_WORDS["percent"]),
+    "volume_ml": ("recover-or-refuse", _MISTAKE_WORDS["volume"]),
+}
+
+
+def random_combination(seed: int) -> Case:
+    """A recording with a random combination of the artefacts above.
+
+    Drawn per seed: the breathing (parametric or one of the realistic
+    waveforms), sampling rate (25-200 Hz), forcing period and length, an
+    analyser delay (0.05-0.8 s), a first-order response (0.03-0.3 s) or a
+    two-stage one (rise 0.15-0.4 s), a flow offset or an expiratory leak, a
+    flowmeter gain error, noise on F and flow, a deadband, and (one time in
+    three) an export mistake. Such stacks are what a bedside file holds; the
+    single-artefact cases above isolate each.
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the draw and of the recording.
+
+    Returns
+    -------
+    Case
+        Named ``combination_<seed>``; its description lists what was drawn.
+    """
+    rng = np.random.default_rng([seed, 2027])
+    patterns = (None, None, "halfsine", "decel", "sighs", "pauses", "slow_irregular")
+    ov: dict = {"pattern": patterns[rng.integers(len(patterns))],
+                "fs": float(rng.choice([25.0, 50.0, 100.0, 100.0, 200.0])),
+                "period": float(rng.choice([60.0, 180.0, 180.0]))}
+    ov["duration"] = float(rng.choice([400.0, 540.0, 600.0])) if ov["period"] == 180.0 \
+        else 540.0
+    if rng.random() < 0.6:
+        ov["delay"] = float(rng.choice([0.05, 0.1, 0.3, 0.5, 0.8]))
+    r = rng.random()
+    if r < 0.4:
+        ov["tau"] = float(rng.choice([0.03, 0.05, 0.1, 0.15, 0.3]))
+    elif r < 0.55:
+        ov["rise"] = float(rng.choice([0.15, 0.25, 0.4]))
+    if rng.random() < 0.3:
+        ov["offset"] = float(rng.choice([-0.01, 0.005, 0.01, 0.02]))
+    elif rng.random() < 0.3:
+        ov["leak"] = float(rng.choice([0.03, 0.05, 0.1]))
+    if rng.random() < 0.2:
+        ov["gain"] = float(rng.choice([-0.05, 0.03, 0.05]))
+    if rng.random() < 0.5:
+        ov["noise_f"] = float(rng.choice([0.0002, 0.0005, 0.001]))
+        ov["noise_flow"] = float(rng.choice([0.0, 0.005, 0.01]))
+    if rng.random() < 0.15:
+        ov["deadband"] = 0.02
+    expect, words = "recover", ()
+    if rng.random() < 1.0 / 3.0:
+        names = sorted(_COMBINATION_MISTAKES)
+        ov["mistake"] = names[rng.integers(len(names))]
+        expect, words = _COMBINATION_MISTAKES[ov["mistake"]]
+    text = ", ".join(f"{k} {v}" for k, v in ov.items() if v is not None)
+    case = make_case("clean_540", seed=seed, expect=expect, fix_words=words,
+                     description=f"combination: {text}", **ov)
+    return replace(case, name=f"combination_{seed}")
