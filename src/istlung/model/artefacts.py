@@ -44,3 +44,60 @@ def add_noise(x: np.ndarray, sd: float, rng: np.random.Generator) -> np.ndarray:
     if sd == 0.0:
         return np.asarray(x, dtype=float)
     return x + sd * rng.standard_normal(x.shape)
+
+
+def _lag_kernel():
+    """The compiled lag of :func:`lag_at_times` (numba imported on first use)."""
+    global _LAG
+    if _LAG is None:
+        from numba import njit
+
+        @njit(cache=True)
+        def lag(t, x, tau, out):
+            out[0] = x[0]
+            last_h = -1.0
+            a = b0 = b1 = 0.0
+            for n in range(1, x.size):
+                h = t[n] - t[n - 1]
+                if h != last_h:
+                    a = np.exp(-h / tau)
+                    k = tau / h
+                    b0 = 1.0 - k * (1.0 - a)
+                    b1 = k * (1.0 - a) - a
+                    last_h = h
+                out[n] = a * out[n - 1] + b0 * x[n] + b1 * x[n - 1]
+            return out
+
+        _LAG = lag
+    return _LAG
+
+
+_LAG = None
+
+
+def lag_at_times(t: np.ndarray, f: np.ndarray, response_time: float) -> np.ndarray:
+    """A first-order response (time constant [s]) applied to samples at any times.
+
+    The exact response to a signal held linear between its samples (first-order
+    hold), step by step with each step's own interval: :func:`analyser`'s
+    response for samples that are not evenly spaced (a fit that keeps extra
+    samples around the breath switches). Starts in steady state at ``f[0]``.
+
+    Parameters
+    ----------
+    t : ndarray, [s]
+        Sample times, strictly increasing.
+    f : ndarray
+        Signal at ``t``.
+    response_time : float, [s]
+        Time constant (0: ``f`` itself).
+
+    Returns
+    -------
+    ndarray
+    """
+    f = np.ascontiguousarray(f, dtype=float)
+    if response_time <= 0.0 or f.size == 0:
+        return f
+    out = np.empty_like(f)
+    return _lag_kernel()(np.ascontiguousarray(t, dtype=float), f, float(response_time), out)
