@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 from istlung.cli import app
 from istlung.errors import IstlungError, RunError
 from istlung.runner import run_tasks
-from istlung.studies import _common as cm
+from istlung.studies import engine
 
 runner = CliRunner()
 TABLES = ("table2", "sensitivity", "runs", "failures")
@@ -75,7 +75,7 @@ def test_a_study_killed_part_way_resumes_to_the_uninterrupted_tables(tmp_path):
     ref.mkdir()
     for name, df in morris_study(traj, seed, n_workers=2, chunk_size=7,
                                  progress=False).tables.items():
-        cm.write_table(df, ref, name)
+        engine.write_table(df, ref, name)
 
     out = tmp_path / "out"
     store = out / "chunks"
@@ -247,9 +247,9 @@ def test_resume_of_a_missing_folder_starts_the_study(tmp_path):
 ])
 def test_a_failed_study_keeps_its_folder_only_when_resumable(tmp_path, exc, kept):
     out = tmp_path / "study"
-    fp = cm.fingerprint("unit", 0)
+    fp = engine.fingerprint("unit", 0)
     with pytest.raises(type(exc)) as info:
-        with cm.study_output(out, fingerprint=fp) as folder:
+        with engine.study_output(out, fingerprint=fp) as folder:
             run_tasks(T.buggy, range(3), n_workers=1, progress=False,
                       **folder.run_options())  # stores chunks 0..
             raise exc
@@ -264,7 +264,7 @@ def test_a_failed_study_keeps_its_folder_only_when_resumable(tmp_path, exc, kept
 def test_a_failed_study_without_stored_chunks_leaves_nothing(tmp_path):
     out = tmp_path / "study"
     with pytest.raises(RunError):
-        with cm.study_output(out, fingerprint=cm.fingerprint("unit", 0)):
+        with engine.study_output(out, fingerprint=engine.fingerprint("unit", 0)):
             raise RunError("cannot reach the Dask scheduler")
     assert not out.exists()
 
@@ -279,7 +279,7 @@ def test_the_summary_is_written_last(tmp_path, monkeypatch):
         return real(a, b)
 
     out = tmp_path / "study"
-    with cm.study_output(out, fingerprint=cm.fingerprint("unit", 0)) as folder:
+    with engine.study_output(out, fingerprint=engine.fingerprint("unit", 0)) as folder:
         for name in ("summary.json", "a.csv", "z.csv"):
             (folder.final / name).write_text(name)
         monkeypatch.setattr(os, "replace", spy)

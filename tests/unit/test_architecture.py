@@ -50,8 +50,6 @@ ALLOWED_UPWARD: dict[tuple[str, str], str] = {
         "simulate() returns a Recording, whose class sits with the readers and writers",
     ("istlung.runner.store", "istlung"):
         "reads __version__ through the facade for the fingerprint (istlung._version has it)",
-    ("istlung.studies._common", "istlung"):
-        "reads __version__ through the facade for the provenance (istlung._version has it)",
     ("istlung.studies.reproduce", "istlung.report.html"):
         "reproduce() writes the HTML report itself",
     ("istlung.studies.reproduce", "istlung.report.paper"):
@@ -87,9 +85,6 @@ KNOWN_COMPLEX: dict[str, int] = {
     "model/kernels.py:_driven_loop": 27,
     "runner/local.py:_run_pool": 23,
     "runner/local.py:run_tasks": 48,
-    "studies/compare.py:read_manifest": 30,
-    "studies/heterogeneity.py:_subject_table": 21,
-    "studies/reproduce.py:investigate": 38,
 }
 
 

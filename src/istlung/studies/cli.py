@@ -14,6 +14,8 @@ the local process pool (``--workers``). Any
 
 from __future__ import annotations
 
+import functools
+import inspect
 from pathlib import Path
 from typing import Annotated
 
@@ -57,9 +59,18 @@ def _fail(exc: BaseException) -> typer.Exit:
     return typer.Exit(code=EXIT_BAD_INPUT)
 
 
-def _check_common(out: Path, overwrite: bool, workers: int | None, resume: bool = False,
-                  scheduler: str | None = None, chunk_size: int | None = None) -> None:
+#: The options every study command shares, declared once: name -> (annotation, default).
+SHARED = {"out": (OutOpt, inspect.Parameter.empty), "overwrite": (OverwriteOpt, False),
+          "workers": (WorkersOpt, None), "scheduler": (SchedulerOpt, None),
+          "resume": (ResumeOpt, False), "chunk_size": (ChunkOpt, None)}
+
+
+def _run_options(out: Path, overwrite: bool = False, workers: int | None = None,
+                 scheduler: str | None = None, resume: bool = False,
+                 chunk_size: int | None = None) -> dict:
+    """The shared options checked, as keyword arguments of the study functions."""
     from istlung.studies import _common as cm
+    from istlung.studies.engine import check_output
 
     if workers is not None:
         cm.check_count("workers", workers, 1)
@@ -71,7 +82,36 @@ def _check_common(out: Path, overwrite: bool, workers: int | None, resume: bool 
             raise IstlungError("--workers sets the local process pool; with --scheduler the "
                                "Dask cluster's workers are used (start them with "
                                "`dask worker`): give one of the two")
-    cm.check_output(out, overwrite, resume)
+    check_output(out, overwrite, resume)
+    kw = dict(out=out, overwrite=overwrite, n_workers=workers, scheduler=scheduler,
+              resume=resume)
+    return kw if chunk_size is None else dict(kw, chunk_size=chunk_size)
+
+
+def study_command(app: typer.Typer, *, chunked: bool = True):
+    """Register a study command: its own options, then the shared ones of :data:`SHARED`.
+
+    The decorated function takes the checked shared options as its first argument
+    (a dict of keyword arguments of the study functions) and its own options after.
+    """
+    names = [n for n in SHARED if chunked or n != "chunk_size"]
+
+    def decorate(fn):
+        own = list(inspect.signature(fn, eval_str=True).parameters.values())[1:]
+        shared = [inspect.Parameter(n, inspect.Parameter.KEYWORD_ONLY,
+                                    annotation=SHARED[n][0], default=SHARED[n][1])
+                  for n in names]
+
+        @functools.wraps(fn)
+        def command(**kw):
+            opts = _run(lambda: _run_options(**{n: kw.pop(n) for n in names}))
+            return fn(opts, **kw)
+
+        command.__signature__ = inspect.Signature(own + shared)
+        command.__annotations__ = {p.name: p.annotation for p in own + shared}
+        return app.command(name=fn.__name__)(command)
+
+    return decorate
 
 
 def _run(call):
@@ -110,26 +150,18 @@ def _done(out: Path, summary: dict, extra: str = "") -> None:
 def register(app: typer.Typer) -> None:
     """Add the study commands to the main ``istlung`` Typer app."""
 
-    @app.command()
+    @study_command(app)
     def morris(
-        out: OutOpt,
+        opts: dict,
         trajectories: Annotated[int, typer.Option(help="Morris trajectories (runs = 10 x "
                                                        "trajectories).")] = 1000,
         seed: SeedOpt = 1,
         method: MethodOpt = "tidal",
-        overwrite: OverwriteOpt = False,
-        workers: WorkersOpt = None,
-        scheduler: SchedulerOpt = None,
-        resume: ResumeOpt = False,
-        chunk_size: ChunkOpt = None,
     ) -> None:
         """Morris sensitivity analysis (paper Table 2): ranks, classes, errors."""
-        _run(lambda: _check_common(out, overwrite, workers, resume, scheduler, chunk_size))
         from istlung.studies.morris import morris_study
 
-        res = _run(lambda: morris_study(trajectories, seed, method, out, overwrite=overwrite,
-                                        n_workers=workers, scheduler=scheduler,
-                                        resume=resume, chunk_size=chunk_size))
+        res = _run(lambda: morris_study(trajectories, seed, method, **opts))
         from rich.table import Table
 
         t = Table(title=f"Morris, {method} method: rank (class) by output")
@@ -142,31 +174,22 @@ def register(app: typer.Typer) -> None:
                            for o in ("vd", "elv", "qp")))
         _console().print(t)
         s = res.summary
-        _done(out, s, f"[bold]trajectories[/] {s['trajectories_kept']} kept, "
-                      f"{s['trajectories_dropped']} dropped")
+        _done(opts["out"], s, f"[bold]trajectories[/] {s['trajectories_kept']} kept, "
+                              f"{s['trajectories_dropped']} dropped")
 
-    @app.command()
+    @study_command(app)
     def regression(
-        out: OutOpt,
+        opts: dict,
         samples: Annotated[int, typer.Option(help="Number of sampled subjects.")] = 1000,
         noise: Annotated[float, typer.Option(help="SD of the noise on the N2O fraction in "
                                                   "the noisy condition [fraction].")] = 0.002,
         seed: SeedOpt = 1,
         method: MethodOpt = "tidal",
-        overwrite: OverwriteOpt = False,
-        workers: WorkersOpt = None,
-        scheduler: SchedulerOpt = None,
-        resume: ResumeOpt = False,
-        chunk_size: ChunkOpt = None,
     ) -> None:
         """Recovered against input VD, VA, Qp with and without noise (paper Fig. 2)."""
-        _run(lambda: _check_common(out, overwrite, workers, resume, scheduler, chunk_size))
         from istlung.studies.regression import regression_study
 
-        res = _run(lambda: regression_study(samples, noise, seed, method, out,
-                                            overwrite=overwrite, n_workers=workers,
-                                            scheduler=scheduler, resume=resume,
-                                            chunk_size=chunk_size))
+        res = _run(lambda: regression_study(samples, noise, seed, method, **opts))
         from rich.table import Table
 
         t = Table(title=f"Regression of recovered on input ({method}, period 180 s)")
@@ -176,31 +199,22 @@ def register(app: typer.Typer) -> None:
             t.add_row(r.quantity, r.condition, str(r.n), f"{r.slope:.3f}",
                       f"{r.intercept:.3g}", f"{r.r2:.3f}")
         _console().print(t)
-        _done(out, res.summary)
+        _done(opts["out"], res.summary)
 
-    @app.command()
+    @study_command(app)
     def heterogeneity(
-        out: OutOpt,
+        opts: dict,
         per_group: Annotated[int, typer.Option("--per-group", help="Subjects per "
                                                                    "population.")] = 100,
         jitter: Annotated[float, typer.Option(help="Relative SD of the parameter jitter "
                                                    "[-].")] = 0.1,
         seed: SeedOpt = 1,
         method: MethodOpt = "tidal",
-        overwrite: OverwriteOpt = False,
-        workers: WorkersOpt = None,
-        scheduler: SchedulerOpt = None,
-        resume: ResumeOpt = False,
-        chunk_size: ChunkOpt = None,
     ) -> None:
         """ELV60/ELV180 and Qp60/Qp180 of normal, emphysema, embolism populations (Fig. 3a-b)."""
-        _run(lambda: _check_common(out, overwrite, workers, resume, scheduler, chunk_size))
         from istlung.studies.heterogeneity import heterogeneity_study
 
-        res = _run(lambda: heterogeneity_study(per_group, jitter, seed, method, out,
-                                               overwrite=overwrite, n_workers=workers,
-                                               scheduler=scheduler, resume=resume,
-                                               chunk_size=chunk_size))
+        res = _run(lambda: heterogeneity_study(per_group, jitter, seed, method, **opts))
         from rich.table import Table
 
         t = Table(title=f"Heterogeneity ratios ({method}), mean ± SD")
@@ -214,27 +228,22 @@ def register(app: typer.Typer) -> None:
         _console().print(t)
         a = res.anova.set_index("ratio")
         s = res.summary
-        _done(out, s, f"[bold]ANOVA[/]        ELV ratio p = {a.loc['elv_ratio', 'p_value']:.3g}, "
-                      f"Qp ratio p = {a.loc['qp_ratio', 'p_value']:.3g}\n"
-                      f"[bold]redraws[/]      {s['redraws_total']} (invalid combinations)")
+        _done(opts["out"], s,
+              f"[bold]ANOVA[/]        ELV ratio p = {a.loc['elv_ratio', 'p_value']:.3g}, "
+              f"Qp ratio p = {a.loc['qp_ratio', 'p_value']:.3g}\n"
+              f"[bold]redraws[/]      {s['redraws_total']} (invalid combinations)")
 
-    @app.command()
+    @study_command(app)
     def compare(
+        opts: dict,
         manifest: Annotated[Path, typer.Argument(help="Manifest CSV: subject,group,period,path "
                                                       "(paths relative to its folder).",
                                                  show_default=False)],
-        out: OutOpt,
         method: MethodOpt = "tidal",
         delay: Annotated[str, typer.Option(help="Analyser delay [s] or 'auto', for rows "
                                                 "without a delay_s column value.")] = "auto",
-        overwrite: OverwriteOpt = False,
-        workers: WorkersOpt = None,
-        scheduler: SchedulerOpt = None,
-        resume: ResumeOpt = False,
-        chunk_size: ChunkOpt = None,
     ) -> None:
         """Compare heterogeneity ratios of two groups of recordings (paper Fig. 3c-d)."""
-        _run(lambda: _check_common(out, overwrite, workers, resume, scheduler, chunk_size))
         from istlung.studies.compare import compare_study
 
         def call():
@@ -245,9 +254,7 @@ def register(app: typer.Typer) -> None:
                 except ValueError:
                     raise IstlungError(f"delay = {delay!r} is invalid: give seconds (>= 0) "
                                        "or 'auto'") from None
-            return compare_study(manifest, out, method, delay=d, overwrite=overwrite,
-                                 n_workers=workers, scheduler=scheduler, resume=resume,
-                                 chunk_size=1 if chunk_size is None else chunk_size)
+            return compare_study(manifest, method=method, delay=d, **opts)
 
         res = _run(call)
         from rich.table import Table
@@ -259,25 +266,19 @@ def register(app: typer.Typer) -> None:
         for r in res.tests.itertuples():
             t.add_row(r.label, r.test, f"{r.mean_a:.3f}", f"{r.mean_b:.3f}", f"{r.p_value:.3g}")
         _console().print(t)
-        _done(out, s)
+        _done(opts["out"], s)
 
-    @app.command()
+    @study_command(app, chunked=False)
     def reproduce(
-        out: OutOpt,
+        opts: dict,
         quick: Annotated[bool, typer.Option("--quick", help="Small sizes (a first look, "
                                                             "tests).")] = False,
         seed: SeedOpt = 1,
-        overwrite: OverwriteOpt = False,
-        workers: WorkersOpt = None,
-        scheduler: SchedulerOpt = None,
-        resume: ResumeOpt = False,
     ) -> None:
         """Run every study (paper sizes, or --quick) and write report.html beside them."""
-        _run(lambda: _check_common(out, overwrite, workers, resume, scheduler))
         from istlung.studies.reproduce import reproduce as run
 
-        res = _run(lambda: run(out, quick=quick, seed=seed, overwrite=overwrite,
-                               n_workers=workers, scheduler=scheduler, resume=resume))
+        res = _run(lambda: run(quick=quick, seed=seed, **opts))
         from rich.markup import escape
         from rich.table import Table
 
@@ -291,4 +292,4 @@ def register(app: typer.Typer) -> None:
         c = _console()
         c.print(t)
         c.print(f"[bold]run time[/]     {res.provenance['run_time_s']:.1f} s")
-        c.print(f"[bold]report[/]       {escape(str(Path(out) / 'report.html'))}")
+        c.print(f"[bold]report[/]       {escape(str(Path(opts['out']) / 'report.html'))}")

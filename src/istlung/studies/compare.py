@@ -37,8 +37,7 @@ a ratio in both groups; otherwise an **unpaired** Student t-test
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +46,7 @@ import pandas as pd
 from istlung.errors import IstlungError
 from istlung.runner import Failure
 from istlung.studies import _common as cm
+from istlung.studies.engine import RunOptions, Study, run_study
 
 MANIFEST_COLUMNS = ("subject", "group", "period", "path")
 
@@ -80,11 +80,11 @@ class CompareResult:
     tests: pd.DataFrame
     summary: dict
     out: Path | None = None
-    tables: dict = field(default_factory=dict, repr=False)
 
-    def __post_init__(self) -> None:
-        self.tables = {"recordings": self.recordings, "ratios": self.ratios,
-                       "tests": self.tests}
+    @property
+    def tables(self) -> dict:
+        """The tables by file name."""
+        return {"recordings": self.recordings, "ratios": self.ratios, "tests": self.tests}
 
 
 def _fmt_list(values, limit: int = 5) -> str:
@@ -109,6 +109,34 @@ def read_manifest(manifest_path) -> pd.DataFrame:
         Any of the problems listed in the module notes.
     """
     p = Path(manifest_path)
+    m = _read_table(p)
+    _check_periods_and_groups(m, p.name)
+    _check_duplicates(m, p.name)
+    base = p.resolve().parent
+    m["file"] = [Path(s) if Path(s).is_absolute() else base / s for s in m["path"]]
+    lost = [f"{r.path} (line {r.row})" for r in m.itertuples() if not Path(r.file).is_file()]
+    if lost:
+        raise IstlungError(f"manifest {p.name!r}: {len(lost)} recording file(s) not found "
+                           f"(paths are relative to {str(base)!r}): {_fmt_list(lost, 3)}")
+    for r in m.itertuples() if "delay_s" in m.columns else ():
+        d = str(r.delay_s).lower()
+        if d not in ("", "auto") and not 0.0 <= _number(d) <= 10.0:
+            raise IstlungError(f"manifest {p.name!r} line {r.row}: delay_s = "
+                               f"{r.delay_s!r} is invalid: seconds in [0, 10] or 'auto'")
+    return m.reset_index(drop=True)
+
+
+def _number(text: str) -> float:
+    """``float(text)``, NaN when it is not a finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        return math.nan
+    return v if math.isfinite(v) else math.nan
+
+
+def _read_table(p: Path) -> pd.DataFrame:
+    """The manifest's cells as stripped text, the four columns present, a ``row`` column."""
     if not p.is_file():
         raise IstlungError(f"manifest {str(p)!r} does not exist")
     try:
@@ -136,53 +164,41 @@ def read_manifest(manifest_path) -> pd.DataFrame:
         if empty:
             raise IstlungError(f"manifest {p.name!r} has an empty {c!r} on line(s) "
                                f"{_fmt_list(empty)}")
+    return m
+
+
+def _check_periods_and_groups(m: pd.DataFrame, name: str) -> None:
+    """Periods > 0 [s] (made floats), exactly two of them and exactly two groups."""
     periods = pd.to_numeric(m["period"], errors="coerce")
     bad = m.loc[~(np.isfinite(periods) & (periods > 0)), ["row", "period"]]
     if len(bad):
         r = bad.iloc[0]
-        raise IstlungError(f"manifest {p.name!r} line {r['row']}: period = {r['period']!r} is "
+        raise IstlungError(f"manifest {name!r} line {r['row']}: period = {r['period']!r} is "
                            "invalid: must be a number of seconds > 0")
     m["period"] = periods.astype(float)
     distinct = sorted(m["period"].unique())
     if len(distinct) != 2:
-        raise IstlungError(f"manifest {p.name!r} has {len(distinct)} distinct period(s) "
+        raise IstlungError(f"manifest {name!r} has {len(distinct)} distinct period(s) "
                            f"({_fmt_list(f'{v:g} s' for v in distinct)}): it needs exactly "
                            "two (e.g. 60 and 180 s) to form the ratios")
     groups = list(dict.fromkeys(m["group"]))
     if len(groups) != 2:
-        raise IstlungError(f"manifest {p.name!r} has {len(groups)} group(s) "
+        raise IstlungError(f"manifest {name!r} has {len(groups)} group(s) "
                            f"({_fmt_list(repr(g) for g in groups)}): it needs exactly two "
                            "groups (any two labels, e.g. control and injured)")
+
+
+def _check_duplicates(m: pd.DataFrame, name: str) -> None:
     key = ["subject", "group", "period"]
     dup = m[m.duplicated(key, keep=False)]
     if len(dup):
         first = dup.iloc[0]
-        rows = dup.loc[(dup["subject"] == first["subject"]) & (dup["group"] == first["group"])
-                       & (dup["period"] == first["period"]), "row"].tolist()
-        raise IstlungError(f"manifest {p.name!r} has duplicate rows: subject "
+        rows = dup.loc[(dup[key] == first[key]).all(axis=1), "row"].tolist()
+        raise IstlungError(f"manifest {name!r} has duplicate rows: subject "
                            f"{first['subject']!r}, group {first['group']!r}, period "
                            f"{first['period']:g} s appears on lines {_fmt_list(rows)} "
                            f"({len(dup)} duplicated row(s) in all); each (subject, group, "
                            "period) must appear once")
-    base = p.resolve().parent
-    m["file"] = [Path(s) if Path(s).is_absolute() else base / s for s in m["path"]]
-    lost = [f"{r.path} (line {r.row})" for r in m.itertuples() if not Path(r.file).is_file()]
-    if lost:
-        raise IstlungError(f"manifest {p.name!r}: {len(lost)} recording file(s) not found "
-                           f"(paths are relative to {str(base)!r}): {_fmt_list(lost, 3)}")
-    if "delay_s" in m.columns:
-        for r in m.itertuples():
-            d = str(r.delay_s).lower()
-            if d in ("", "auto"):
-                continue
-            try:
-                v = float(d)
-            except ValueError:
-                v = math.nan
-            if not (math.isfinite(v) and 0.0 <= v <= 10.0):
-                raise IstlungError(f"manifest {p.name!r} line {r.row}: delay_s = "
-                                   f"{r.delay_s!r} is invalid: seconds in [0, 10] or 'auto'")
-    return m.reset_index(drop=True)
 
 
 def analyse_file(item: dict):
@@ -226,36 +242,19 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
     ----------
     manifest_path : path-like
         The manifest CSV (see module notes).
-    out : path-like, optional
-        Folder for ``recordings``, ``ratios``, ``tests`` (CSV + Parquet),
-        ``summary.json`` and ``compare.png``, written atomically.
     method : {"tidal", "sinusoid", "model"}
         Analysis method.
     delay : float or "auto", [s]
         Analyser delay for rows without a ``delay_s`` value.
-    overwrite : bool
-        Replace an existing ``out``.
-    n_workers : int, optional
-        Worker processes (default: all cores).
-    progress : bool
-        Show a progress bar.
+    out, overwrite, resume, n_workers, scheduler, chunk_size, progress, executor
+        How the study runs (:class:`~istlung.studies.engine.RunOptions`); ``out``
+        receives ``recordings``, ``ratios``, ``tests`` (CSV + Parquet),
+        ``summary.json`` and ``compare.png``. ``chunk_size`` counts recordings
+        (default 1); with ``scheduler`` every worker must see the recordings at
+        the same paths; ``resume`` needs the manifest and every recording
+        unchanged (their SHA-256 is recorded).
     discard, window : float, [s]
         Analysis window.
-    chunk_size : int
-        Recordings per chunk (worker task and stored file; does not change
-        the results).
-    scheduler : str, optional
-        Dask scheduler ``tcp://HOST:PORT`` (default: the local process pool);
-        every worker must see the recordings at the same paths.
-    resume : bool
-        Continue the study stored in an existing ``out``: the manifest and
-        every recording must be unchanged (their SHA-256 is recorded).
-    executor : WorkerPool or concurrent.futures.Executor, optional
-        Where the runs go instead of a process pool started for this study
-        (e.g. the warm :class:`~istlung.runner.WorkerPool` that
-        :func:`~istlung.studies.reproduce.reproduce` shares between its
-        stages); see :func:`~istlung.runner.run_tasks`. Not with ``n_workers``
-        or ``scheduler``.
 
     Returns
     -------
@@ -264,56 +263,37 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
     Raises
     ------
     IstlungError
-        A bad manifest, an unknown method, an existing ``out`` (without
-        ``overwrite`` / ``resume``), a folder of another study to resume, or
-        too few subjects with ratios for the test.
+        A bad manifest, an unknown method, bad run options, or too few
+        subjects with ratios for the test.
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    from istlung.runner import run_tasks
-
     method = cm.check_method(method)
     discard = cm.check_fraction("discard", discard, 0.0)
     window = cm.check_fraction("window", window, 1e-9)
     if not (isinstance(delay, str) and delay.strip().lower() == "auto"):
         delay = cm.check_fraction("delay", delay, 0.0, 10.0)
     chunk_size = cm.check_count("chunk_size", chunk_size, 1)
-    cm.check_output(out, overwrite, resume)
-    scheduler = cm.check_scheduler(scheduler)
-    t0 = time.perf_counter()
+    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
+                      executor).checked()
     m = read_manifest(manifest_path)
-    groups = list(dict.fromkeys(m["group"]))
-    short, long_ = sorted(m["period"].unique())
     analysis = dict(method=method, discard=discard, window=window)
     items = []
     for r in m.itertuples():
         d = str(getattr(r, "delay_s", "")).strip() if "delay_s" in m.columns else ""
-        if d == "":
-            d = delay
-        elif d.lower() == "auto":
-            d = "auto"
-        else:
-            d = float(d)
+        d = delay if d == "" else "auto" if d.lower() == "auto" else float(d)
         items.append(dict(file=str(r.file), period=float(r.period), delay=d,
                           analysis=analysis))
-    fp = None
-    if out is not None:
-        fp = cm.fingerprint("compare", None, manifest=str(Path(manifest_path).resolve()),
-                            method=method, delay=delay, discard=discard, window=window,
-                            inputs_sha256=_inputs_sha256(manifest_path, m["file"]))
-    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder, \
-            cm.study_workers(executor, n_workers, scheduler) as workers:
-        results = run_tasks(analyse_file, items, **workers,
-                            progress=progress, chunk_size=chunk_size, scheduler=scheduler,
-                            description=f"Compare ({len(items)} recordings, {method})",
-                            **(folder.run_options() if folder else {}))
-        result = _finish(results, m, groups, short, long_, manifest_path, method, delay,
-                         discard, window, t0)
-        if folder is not None:
-            write_outputs(result, folder.final)
-    if out is not None:
-        result.out = Path(out)
-    return result
+    settings = dict(manifest=str(Path(manifest_path)), method=method, delay=delay,
+                    discard_s=discard, window_s=window)
+    study = Study("compare", None,
+                  lambda: dict(manifest=str(Path(manifest_path).resolve()), method=method,
+                               delay=delay, discard=discard, window=window,
+                               inputs_sha256=_inputs_sha256(manifest_path, m["file"])),
+                  items, lambda results: _tabulate(results, m, settings), plot_compare,
+                  "compare.png", f"Compare ({len(items)} recordings, {method})",
+                  task=analyse_file)
+    return run_study(study, opts)
 
 
 def _inputs_sha256(manifest_path, files) -> str:
@@ -329,8 +309,7 @@ def _inputs_sha256(manifest_path, files) -> str:
     return h.hexdigest()
 
 
-def _finish(results, m, groups, short, long_, manifest_path, method, delay, discard, window,
-            t0) -> CompareResult:
+def _tabulate(results, m: pd.DataFrame, settings: dict) -> CompareResult:
     """Tables and tests of the analysed recordings (everything after the runner)."""
     rows = []
     for r, v in zip(m.itertuples(), results.values, strict=True):
@@ -345,22 +324,21 @@ def _finish(results, m, groups, short, long_, manifest_path, method, delay, disc
                                           "n_breaths")}, status="ok", message=v["warning"])
         rows.append(row)
     recs = pd.DataFrame(rows)
+    groups = list(dict.fromkeys(m["group"]))
+    short, long_ = sorted(m["period"].unique())
     ratios = ratio_table(recs, short, long_)
     same = {g: set(m.loc[m["group"] == g, "subject"]) for g in groups}
     paired = same[groups[0]] == same[groups[1]]
     tests = group_tests(ratios, groups, paired)
     summary = dict(
-        study="compare", manifest=str(Path(manifest_path)), method=method,
+        study="compare", manifest=settings["manifest"], method=settings["method"],
         groups=groups, periods_s=[float(short), float(long_)],
         design="paired (same subjects in both groups)" if paired else
-        "unpaired (different subjects)", paired=paired, delay=delay,
-        discard_s=discard, window_s=window, n_recordings=len(recs),
-        n_failed=results.n_failed, failures_by_kind=results.failure_counts(),
-        failures=results.failure_messages(), n_ratios=len(ratios),
-        elapsed_s=time.perf_counter() - t0, n_workers=results.n_workers,
-        runner=cm.runner_info(results),
-    )
-    summary["provenance"] = cm.provenance()
+        "unpaired (different subjects)", paired=paired, delay=settings["delay"],
+        discard_s=settings["discard_s"], window_s=settings["window_s"],
+        n_recordings=len(recs), n_failed=results.n_failed,
+        failures_by_kind=results.failure_counts(), failures=results.failure_messages(),
+        n_ratios=len(ratios))
     return CompareResult(recordings=recs, ratios=ratios, tests=tests, summary=summary)
 
 
@@ -449,7 +427,3 @@ def plot_compare(result: CompareResult):
         ax.set_ylabel(f"{label} [-]")
     return fig
 
-
-def write_outputs(result: CompareResult, folder: Path) -> None:
-    """Write the tables, summary and figure of a comparison into ``folder``."""
-    cm.write_study(result.tables, result.summary, plot_compare(result), folder, "compare.png")

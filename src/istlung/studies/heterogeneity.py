@@ -33,15 +33,16 @@ and Tukey's HSD (``scipy.stats.tukey_hsd``) on the subjects with ratios.
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from istlung.errors import IstlungError
+from istlung.runner import Failure
 from istlung.studies import _common as cm
+from istlung.studies.engine import RunOptions, Study, run_study
 
 #: The populations, centred on the built-in subjects of Table 1.
 GROUPS = ("normal", "emphysema", "embolism")
@@ -93,11 +94,12 @@ class HeterogeneityResult:
     groups: pd.DataFrame
     summary: dict
     out: Path | None = None
-    tables: dict = field(default_factory=dict, repr=False)
 
-    def __post_init__(self) -> None:
-        self.tables = {"subjects": self.subjects, "anova": self.anova, "tukey": self.tukey,
-                       "groups": self.groups}
+    @property
+    def tables(self) -> dict:
+        """The tables by file name."""
+        return {"subjects": self.subjects, "anova": self.anova, "tukey": self.tukey,
+                "groups": self.groups}
 
 
 def _truncated_normal(rng: np.random.Generator, size: int) -> np.ndarray:
@@ -191,34 +193,16 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
         Seed of the populations (and of the noise, if any).
     method : {"tidal", "sinusoid", "model"}
         Analysis method.
-    out : path-like, optional
-        Folder for ``subjects``, ``anova``, ``tukey``, ``groups`` (CSV +
-        Parquet), ``summary.json`` and ``heterogeneity.png``, written
-        atomically.
-    overwrite : bool
-        Replace an existing ``out``.
-    n_workers : int, optional
-        Worker processes (default: all cores).
-    progress : bool
-        Show a progress bar.
+    out, overwrite, resume, n_workers, scheduler, chunk_size, progress, executor
+        How the study runs (:class:`~istlung.studies.engine.RunOptions`); ``out``
+        receives ``subjects``, ``anova``, ``tukey``, ``groups`` (CSV + Parquet),
+        ``summary.json`` and ``heterogeneity.png``.
     noise : float, [fraction]
         SD of noise on the recorded N2O (default none).
     discard, window : float, [s]
         Analysis window.
     groups : sequence of str
         Built-in subjects to centre populations on (default all three).
-    chunk_size : int, optional
-        Runs per chunk (worker task and stored file; does not change the results).
-    scheduler : str, optional
-        Dask scheduler ``tcp://HOST:PORT`` (default: the local process pool).
-    resume : bool
-        Continue the study stored in an existing ``out``.
-    executor : WorkerPool or concurrent.futures.Executor, optional
-        Where the runs go instead of a process pool started for this study
-        (e.g. the warm :class:`~istlung.runner.WorkerPool` that
-        :func:`~istlung.studies.reproduce.reproduce` shares between its
-        stages); see :func:`~istlung.runner.run_tasks`. Not with ``n_workers``
-        or ``scheduler``.
 
     Returns
     -------
@@ -227,14 +211,12 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
     Raises
     ------
     IstlungError
-        ``per_group < 2``, a bad jitter, an unknown group or method, an
-        existing ``out`` (without ``overwrite`` / ``resume``), a folder of
-        another study to resume, or fewer than 2 subjects with ratios in a group.
+        ``per_group < 2``, a bad jitter, an unknown group or method, bad run
+        options, or fewer than 2 subjects with ratios in a group.
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
     from istlung.parameters import SUBJECTS
-    from istlung.runner import run_tasks
 
     per_group = cm.check_count("per_group", per_group, 2)
     jitter = cm.check_fraction("jitter", jitter, 0.0, 0.45)
@@ -250,117 +232,80 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
                                f"{', '.join(SUBJECTS)}")
     if len(groups) < 2:
         raise IstlungError("heterogeneity_study needs at least 2 groups")
-    cm.check_output(out, overwrite, resume)
-    scheduler = cm.check_scheduler(scheduler)
-    fp = cm.fingerprint("heterogeneity", seed, per_group=per_group, jitter=jitter,
-                        method=method, noise_f=noise, discard=discard, window=window,
-                        groups=list(groups), periods=list(PERIODS), truncation=TRUNCATION,
-                        max_redraws=MAX_REDRAWS)
-    t0 = time.perf_counter()
-    members = []
-    for g in groups:
-        for i, d in enumerate(draw_population(g, per_group, jitter, seed)):
-            members.append(dict(group=g, index=i, **d))
+    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
+                      executor).checked()
+    members = [dict(group=g, index=i, **d) for g in groups
+               for i, d in enumerate(draw_population(g, per_group, jitter, seed))]
     analysis = [dict(method=method, discard=discard, window=window)]
     items, where = [], []
     for m_i, m in enumerate(members):
-        if m["params"] is None:
-            continue
-        for k, period in enumerate(PERIODS):
+        for k, period in enumerate(PERIODS if m["params"] is not None else ()):
             items.append(dict(subject=m["params"],
                               protocol=dict(period=period, duration=discard + window,
                                             noise_f=noise),
                               seed=[seed, 7, m_i, k], analyses=analysis))
             where.append((m_i, k))
-    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder, \
-            cm.study_workers(executor, n_workers, scheduler) as workers:
-        results = run_tasks(cm.simulate_analyse, items, **workers,
-                            progress=progress, chunk_size=chunk_size, scheduler=scheduler,
-                            description=f"Heterogeneity ({len(members)} subjects x 2, "
-                                        f"{method})",
-                            **(folder.run_options() if folder else {}))
-        result = _finish(results, members, where, items, groups, per_group, jitter, method,
-                         seed, noise, discard, window, t0)
-        if folder is not None:
-            write_outputs(result, folder.final)
-    if out is not None:
-        result.out = Path(out)
-    return result
+    settings = dict(per_group=per_group, jitter=jitter, truncation_sd=TRUNCATION,
+                    max_redraws=MAX_REDRAWS, groups=list(groups), periods_s=list(PERIODS),
+                    method=method, seed=seed, noise_f=noise, discard_s=discard,
+                    window_s=window)
 
+    def tabulate(results) -> HeterogeneityResult:
+        subjects = _subject_table(members, dict(zip(where, results.values, strict=True)))
+        anova, tukey, gstats = group_statistics(subjects, groups)
+        n_ok = int((subjects["status"] == "ok").sum())
+        summary = dict(
+            study="heterogeneity", **settings, n_subjects=len(subjects), n_subjects_ok=n_ok,
+            n_subjects_failed=len(subjects) - n_ok,
+            redraws_total=int(subjects["redraws"].sum()),
+            redraws_by_group={g: int(subjects.loc[subjects["group"] == g, "redraws"].sum())
+                              for g in groups},
+            n_runs=len(items), n_failed_runs=results.n_failed,
+            failures_by_kind=results.failure_counts(),
+            rule="x * (1 + jitter * e), e ~ N(0,1) truncated at +/-2; fractions jittered the "
+                 "same way and renormalised; invalid draws redrawn (at most "
+                 f"{MAX_REDRAWS} times per subject)")
+        return HeterogeneityResult(subjects=subjects, anova=anova, tukey=tukey, groups=gstats,
+                                   summary=summary)
 
-def _finish(results, members, where, items, groups, per_group, jitter, method, seed, noise,
-            discard, window, t0) -> HeterogeneityResult:
-    """Tables and tests of the runs (everything after the runner)."""
-    per = {(m_i, k): v for (m_i, k), v in zip(where, results.values, strict=True)}
-    subjects = _subject_table(members, per)
-    anova, tukey, gstats = group_statistics(subjects, groups)
-    n_ok = int((subjects["status"] == "ok").sum())
-    summary = dict(
-        study="heterogeneity", per_group=per_group, jitter=jitter, truncation_sd=TRUNCATION,
-        max_redraws=MAX_REDRAWS, groups=list(groups), periods_s=list(PERIODS), method=method,
-        seed=seed, noise_f=noise, discard_s=discard, window_s=window,
-        n_subjects=len(subjects), n_subjects_ok=n_ok, n_subjects_failed=len(subjects) - n_ok,
-        redraws_total=int(subjects["redraws"].sum()),
-        redraws_by_group={g: int(subjects.loc[subjects["group"] == g, "redraws"].sum())
-                          for g in groups},
-        n_runs=len(items), n_failed_runs=results.n_failed,
-        failures_by_kind=results.failure_counts(),
-        rule="x * (1 + jitter * e), e ~ N(0,1) truncated at +/-2; fractions jittered the "
-             "same way and renormalised; invalid draws redrawn (at most "
-             f"{MAX_REDRAWS} times per subject)",
-        elapsed_s=time.perf_counter() - t0, n_workers=results.n_workers,
-        runner=cm.runner_info(results),
-    )
-    summary["provenance"] = cm.provenance(seed=seed)
-    return HeterogeneityResult(subjects=subjects, anova=anova, tukey=tukey, groups=gstats,
-                               summary=summary)
+    study = Study("heterogeneity", seed, dict(per_group=per_group, jitter=jitter,
+                                              method=method, noise_f=noise, discard=discard,
+                                              window=window, groups=list(groups),
+                                              periods=list(PERIODS), truncation=TRUNCATION,
+                                              max_redraws=MAX_REDRAWS),
+                  items, tabulate, plot_heterogeneity, "heterogeneity.png",
+                  f"Heterogeneity ({len(members)} subjects x 2, {method})")
+    return run_study(study, opts)
 
 
 def _subject_table(members: list, per: dict) -> pd.DataFrame:
-    from istlung.runner import Failure
-
+    """One row per subject: parameters, truth, the values at each period and the ratios."""
     rows = []
+    short, long_ = (f"{p:g}" for p in PERIODS)
     for m_i, m in enumerate(members):
         p = m["params"] or {}
+        truth = cm.truth_of(p) if p else dict(vd=np.nan, va=np.nan, qp=np.nan)
         row = dict(group=m["group"], index=m["index"], subject=f"{m['group']}{m['index']}",
-                   redraws=m["redraws"])
-        for k in SCALARS:
-            row[k] = p.get(k, np.nan)
-        for k in FRACTIONS:
-            row[k] = " ".join(f"{v:.6g}" for v in p[k]) if p else ""
-        if p:
-            truth = cm.truth_of(p)
-            row.update(truth_vd=truth["vd"], truth_va=truth["va"], truth_qp=truth["qp"])
-        else:
-            row.update(truth_vd=np.nan, truth_va=np.nan, truth_qp=np.nan)
-        status, messages = "ok", []
-        if m["params"] is None:
-            status, messages = "invalid", [m["message"]]
-        vals = {}
+                   redraws=m["redraws"], **{k: p.get(k, np.nan) for k in SCALARS},
+                   **{k: " ".join(f"{v:.6g}" for v in p[k]) if p else "" for k in FRACTIONS},
+                   truth_vd=truth["vd"], truth_va=truth["va"], truth_qp=truth["qp"])
+        status, messages = ("ok", []) if p else ("invalid", [m["message"]])
         for k, period in enumerate(PERIODS):
             v = per.get((m_i, k))
             tag = f"{period:g}"
-            if v is None or isinstance(v, Failure):
-                if v is not None:
-                    status = v.kind if status == "ok" else status
-                    messages.append(f"{tag} s: {v.message}")
-                for q in ("vd", "elv", "qp"):
-                    vals[f"{q}_{tag}"] = np.nan
-            else:
-                for q in ("vd", "elv", "qp"):
-                    vals[f"{q}_{tag}"] = v[q]
-        row.update(vals)
-        short, long_ = (f"{p:g}" for p in PERIODS)
+            if isinstance(v, Failure):
+                status = v.kind if status == "ok" else status
+                messages.append(f"{tag} s: {v.message}")
+            for q in ("vd", "elv", "qp"):
+                row[f"{q}_{tag}"] = v[q] if isinstance(v, dict) else np.nan
         if status == "ok":
-            row["elv_ratio"] = vals[f"elv_{short}"] / vals[f"elv_{long_}"]
-            row["qp_ratio"] = vals[f"qp_{short}"] / vals[f"qp_{long_}"]
+            row["elv_ratio"] = row[f"elv_{short}"] / row[f"elv_{long_}"]
+            row["qp_ratio"] = row[f"qp_{short}"] / row[f"qp_{long_}"]
             if not (np.isfinite(row["elv_ratio"]) and np.isfinite(row["qp_ratio"])):
                 status, messages = "analysis", messages + ["non-finite ratio"]
         if status != "ok":
             row["elv_ratio"] = row["qp_ratio"] = np.nan
-        row["status"] = status
-        row["message"] = "; ".join(messages)
-        rows.append(row)
+        rows.append(dict(row, status=status, message="; ".join(messages)))
     return pd.DataFrame(rows)
 
 
@@ -458,8 +403,3 @@ def plot_heterogeneity(result: HeterogeneityResult):
         ax.set_ylabel(f"{label} [-]")
     return fig
 
-
-def write_outputs(result: HeterogeneityResult, folder: Path) -> None:
-    """Write the tables, summary and figure of a heterogeneity study into ``folder``."""
-    cm.write_study(result.tables, result.summary, plot_heterogeneity(result), folder,
-                   "heterogeneity.png")

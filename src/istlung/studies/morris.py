@@ -55,8 +55,7 @@ Build 2016; Herman J. & Usher W., J Open Source Softw 2017 (SALib).
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +63,7 @@ import pandas as pd
 
 from istlung.errors import IstlungError
 from istlung.studies import _common as cm
+from istlung.studies.engine import RunOptions, Study, run_study
 
 #: The Morris factors (docs/model.md §9), in the paper's Table 2 order.
 FACTORS = ("vd", "va", "vt", "ti", "rr", "gamma", "shunt", "cardiac_output", "period")
@@ -241,27 +241,12 @@ class MorrisResult:
     failures: pd.DataFrame
     summary: dict
     out: Path | None = None
-    tables: dict = field(default_factory=dict, repr=False)
 
-    def __post_init__(self) -> None:
-        self.tables = {"table2": self.table, "sensitivity": self.sensitivity,
-                       "runs": self.runs, "failures": self.failures}
-
-
-def _items(X: np.ndarray, method: str, discard: float, window: float, protocol: dict):
-    """The runs of the sampled points, made on demand (the study never holds them all)."""
-    from istlung.runner import LazyItems
-
-    analyses = [dict(method=method, discard=discard, window=window)]  # shared: read only
-
-    def make(i: int) -> dict:
-        p = dict(zip(FACTORS, (float(v) for v in X[i]), strict=True))
-        period = p.pop("period")
-        subject = dict(p, name="morris")
-        proto = dict(protocol, period=period, duration=discard + window)
-        return dict(subject=subject, protocol=proto, seed=None, analyses=analyses)
-
-    return LazyItems(len(X), make)
+    @property
+    def tables(self) -> dict:
+        """The tables by file name."""
+        return {"table2": self.table, "sensitivity": self.sensitivity, "runs": self.runs,
+                "failures": self.failures}
 
 
 def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal", out=None, *,
@@ -280,17 +265,10 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
         Seed of the SALib sampler and of the bootstrap confidence intervals.
     method : {"tidal", "sinusoid", "model"}
         Analysis method.
-    out : path-like, optional
-        Folder for ``table2.csv/.parquet/.md``, ``sensitivity``, ``runs``,
-        ``failures`` (CSV + Parquet), ``summary.json`` and
-        ``morris_mu_sigma.png``; written atomically (see module notes of
-        :mod:`istlung.studies._common`).
-    overwrite : bool
-        Replace an existing ``out``.
-    n_workers : int, optional
-        Worker processes (default: all cores).
-    progress : bool
-        Show a progress bar.
+    out, overwrite, resume, n_workers, scheduler, chunk_size, progress, executor
+        How the study runs (:class:`~istlung.studies.engine.RunOptions`); ``out``
+        receives ``table2.csv/.parquet/.md``, ``sensitivity``, ``runs``,
+        ``failures`` (CSV + Parquet), ``summary.json`` and ``morris_mu_sigma.png``.
     ranges : dict, optional
         Override factor ranges, ``{factor: (lo, hi)}`` in the units of
         :data:`FACTOR_LABELS`.
@@ -299,20 +277,6 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
     protocol : dict, optional
         Extra :class:`~istlung.Protocol` fields (e.g. ``noise_f``,
         ``initial``); ``period`` and ``duration`` are set per run.
-    chunk_size : int, optional
-        Runs per chunk: one worker task and one stored file (does not change
-        the results; default: see :func:`~istlung.runner.run_tasks`).
-    scheduler : str, optional
-        Dask scheduler ``tcp://HOST:PORT`` (default: the local process pool).
-    resume : bool
-        Continue the study stored in an existing ``out`` (recompute only the
-        missing chunks; same parameters, seed and versions required).
-    executor : WorkerPool or concurrent.futures.Executor, optional
-        Where the runs go instead of a process pool started for this study
-        (e.g. the warm :class:`~istlung.runner.WorkerPool` that
-        :func:`~istlung.studies.reproduce.reproduce` shares between its
-        stages); see :func:`~istlung.runner.run_tasks`. Not with ``n_workers``
-        or ``scheduler``.
 
     Returns
     -------
@@ -321,74 +285,69 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
     Raises
     ------
     IstlungError
-        ``trajectories < 2``, an unknown method, an existing ``out`` without
-        ``overwrite`` or ``resume``, a folder of another study to resume, or
-        fewer than 2 complete trajectories after failures.
+        ``trajectories < 2``, an unknown method, bad run options, or fewer
+        than 2 complete trajectories after failures.
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
     from SALib.sample import morris as salib_sample
-
-    from istlung.runner import run_tasks
 
     trajectories = cm.check_count("trajectories", trajectories, 2)
     seed = cm.check_seed(seed)
     method = cm.check_method(method)
     discard = cm.check_fraction("discard", discard, 0.0)
     window = cm.check_fraction("window", window, 1e-9)
-    cm.check_output(out, overwrite, resume)
-    scheduler = cm.check_scheduler(scheduler)
+    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
+                      executor).checked()
     problem = problem_spec(ranges)
-    fp = cm.fingerprint("morris", seed, trajectories=trajectories, method=method,
-                        discard=discard, window=window, num_levels=NUM_LEVELS,
-                        ranges=problem["bounds"], protocol=dict(protocol or {}))
-    t0 = time.perf_counter()
+    protocol = dict(protocol or {})
     X = salib_sample.sample(problem, trajectories, num_levels=NUM_LEVELS, seed=seed)
-    k = len(FACTORS)
-    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder, \
-            cm.study_workers(executor, n_workers, scheduler) as workers:
-        results = run_tasks(cm.simulate_analyse, _items(X, method, discard, window,
-                                                        dict(protocol or {})),
-                            **workers, progress=progress,
-                            chunk_size=chunk_size, scheduler=scheduler,
-                            description=f"Morris ({trajectories} trajectories, {method})",
-                            **(folder.run_options() if folder else {}))
-        result = _finish(problem, X, k, results, trajectories, method, seed, discard, window,
-                         protocol, t0)
-        if folder is not None:
-            write_outputs(result, folder.final)
-    if out is not None:
-        result.out = Path(out)
-    return result
+    analyses = [dict(method=method, discard=discard, window=window)]  # shared: read only
+    items = []
+    for x in X:
+        p = dict(zip(FACTORS, (float(v) for v in x), strict=True))
+        proto = dict(protocol, period=p.pop("period"), duration=discard + window)
+        items.append(dict(subject=dict(p, name="morris"), protocol=proto, seed=None,
+                          analyses=analyses))
+    settings = dict(trajectories=trajectories, factors=list(FACTORS), num_levels=NUM_LEVELS,
+                    method=method, seed=seed, discard_s=discard, window_s=window,
+                    ranges={f: list(b) for f, b in zip(FACTORS, problem["bounds"],
+                                                        strict=True)},
+                    protocol=protocol)
+    study = Study("morris", seed, dict(trajectories=trajectories, method=method,
+                                       discard=discard, window=window, num_levels=NUM_LEVELS,
+                                       ranges=problem["bounds"], protocol=protocol),
+                  items, lambda results: _analyse(problem, X, results, settings),
+                  lambda result: plot_mu_sigma(result.table), "morris_mu_sigma.png",
+                  f"Morris ({trajectories} trajectories, {method})", extra=_write_markdown)
+    return run_study(study, opts)
 
 
-def _finish(problem, X, k, results, trajectories, method, seed, discard, window, protocol,
-            t0) -> MorrisResult:
+def _write_markdown(result: MorrisResult, folder: Path) -> None:
+    (folder / "table2.md").write_text(table2_markdown(result.table, result.summary),
+                                      encoding="utf-8")
+
+
+def _analyse(problem: dict, X: np.ndarray, results, settings: dict) -> MorrisResult:
     """The Morris analysis of the runs (everything after the runner)."""
-    runs = _runs_table(X, results.values, k)
+    runs = _runs_table(X, results.values, len(FACTORS))
     complete = runs.groupby("trajectory")["status"].apply(lambda s: bool((s == "ok").all()))
     kept = complete.index[complete.to_numpy()].to_numpy()
-    n_kept = int(kept.size)
+    n_kept, trajectories = int(kept.size), settings["trajectories"]
     if n_kept < 2:
         raise IstlungError(
             f"only {n_kept} of {trajectories} Morris trajectories are complete "
             f"({results.n_failed} of {len(runs)} runs failed: "
             f"{'; '.join(results.failure_messages(3))}): the analysis needs at least 2")
     keep_rows = runs["trajectory"].isin(kept).to_numpy()
-    Xk = X[keep_rows]
     outs = {o: runs.loc[keep_rows, o].to_numpy(float) for o in OUTPUTS + ERROR_OUTPUTS}
-    sens = morris_statistics(problem, Xk, outs, seed=seed)
+    sens = morris_statistics(problem, X[keep_rows], outs, seed=settings["seed"])
     table = _table2(sens, runs[keep_rows])
     failures = runs.loc[runs["status"] != "ok",
                         ["trajectory", "step", "moved", "status", "message"]]
-    failures = failures.reset_index(drop=True)
     ok = runs[keep_rows]
     summary = dict(
-        study="morris", trajectories=trajectories, factors=list(FACTORS), num_levels=NUM_LEVELS,
-        method=method, seed=seed, discard_s=discard, window_s=window,
-        ranges={f: list(b) for f, b in zip(FACTORS, problem["bounds"], strict=True)},
-        protocol=dict(protocol or {}),
-        n_runs=len(runs), n_failed=results.n_failed,
+        study="morris", **settings, n_runs=len(runs), n_failed=results.n_failed,
         failures_by_kind=results.failure_counts(),
         trajectories_kept=n_kept, trajectories_dropped=trajectories - n_kept,
         drop_rule="a trajectory with any failed run is dropped as a whole",
@@ -396,17 +355,13 @@ def _finish(problem, X, k, results, trajectories, method, seed, discard, window,
         mean_abs_error_pct={o: float(ok[f"{o}_error_pct"].abs().mean()) for o in OUTPUTS},
         qp_bias_l_min=float((ok["qp"] - ok["truth_qp"]).mean()),
         elv_bias_l=float((ok["elv"] - ok["truth_va"]).mean()),
-        vd_bias_l=float((ok["vd"] - ok["truth_vd"]).mean()),
-        elapsed_s=time.perf_counter() - t0, n_workers=results.n_workers,
-        runner=cm.runner_info(results),
-    )
-    summary["provenance"] = cm.provenance(seed=seed)
-    return MorrisResult(table=table, sensitivity=sens, runs=runs, failures=failures,
-                        summary=summary)
+        vd_bias_l=float((ok["vd"] - ok["truth_vd"]).mean()))
+    return MorrisResult(table=table, sensitivity=sens, runs=runs,
+                        failures=failures.reset_index(drop=True), summary=summary)
 
 
 def _runs_table(X: np.ndarray, values: list, k: int) -> pd.DataFrame:
-    rows = cm.Rows()
+    rows = []
     for i, (x, v) in enumerate(zip(X, values, strict=True)):
         traj, step = divmod(i, k + 1)
         p = dict(zip(FACTORS, (float(a) for a in x), strict=True))
@@ -419,7 +374,7 @@ def _runs_table(X: np.ndarray, values: list, k: int) -> pd.DataFrame:
                    truth_vd=truth["vd"], truth_va=truth["va"], truth_qp=truth["qp"])
         row.update(cm.result_columns(v, truth))
         rows.append(row)
-    return rows.frame()
+    return pd.DataFrame(rows)
 
 
 def _table2(sens: pd.DataFrame, ok_runs: pd.DataFrame) -> pd.DataFrame:
@@ -506,10 +461,3 @@ def plot_mu_sigma(table: pd.DataFrame):
             axis.set_minor_formatter(NullFormatter())
     return fig
 
-
-def write_outputs(result: MorrisResult, folder: Path) -> None:
-    """Write the tables, Markdown, summary and figure of a Morris study into ``folder``."""
-    cm.write_study(result.tables, result.summary, plot_mu_sigma(result.table), folder,
-                   "morris_mu_sigma.png")
-    (folder / "table2.md").write_text(table2_markdown(result.table, result.summary),
-                                      encoding="utf-8")

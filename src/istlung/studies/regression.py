@@ -22,8 +22,7 @@ Design
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +30,7 @@ import pandas as pd
 
 from istlung.errors import IstlungError
 from istlung.studies import _common as cm
+from istlung.studies.engine import RunOptions, Study, run_study
 
 #: Forcing period of the regression study [s].
 PERIOD = 180.0
@@ -69,10 +69,11 @@ class RegressionResult:
     runs: pd.DataFrame
     summary: dict
     out: Path | None = None
-    tables: dict = field(default_factory=dict, repr=False)
 
-    def __post_init__(self) -> None:
-        self.tables = {"fits": self.fits, "runs": self.runs}
+    @property
+    def tables(self) -> dict:
+        """The tables by file name."""
+        return {"fits": self.fits, "runs": self.runs}
 
 
 def sample_subjects(samples: int, seed: int, ranges: dict | None = None) -> list[dict]:
@@ -121,31 +122,14 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
         Seed of the subject draw and of the noise.
     method : {"tidal", "sinusoid", "model"}
         Analysis method.
-    out : path-like, optional
-        Folder for ``fits`` and ``runs`` (CSV + Parquet), ``summary.json`` and
-        ``regression.png``, written atomically.
-    overwrite : bool
-        Replace an existing ``out``.
-    n_workers : int, optional
-        Worker processes (default: all cores).
-    progress : bool
-        Show a progress bar.
+    out, overwrite, resume, n_workers, scheduler, chunk_size, progress, executor
+        How the study runs (:class:`~istlung.studies.engine.RunOptions`); ``out``
+        receives ``fits`` and ``runs`` (CSV + Parquet), ``summary.json`` and
+        ``regression.png``.
     discard, window : float, [s]
         Analysis window.
     protocol : dict, optional
         Extra :class:`~istlung.Protocol` fields for both conditions.
-    chunk_size : int, optional
-        Runs per chunk (worker task and stored file; does not change the results).
-    scheduler : str, optional
-        Dask scheduler ``tcp://HOST:PORT`` (default: the local process pool).
-    resume : bool
-        Continue the study stored in an existing ``out``.
-    executor : WorkerPool or concurrent.futures.Executor, optional
-        Where the runs go instead of a process pool started for this study
-        (e.g. the warm :class:`~istlung.runner.WorkerPool` that
-        :func:`~istlung.studies.reproduce.reproduce` shares between its
-        stages); see :func:`~istlung.runner.run_tasks`. Not with ``n_workers``
-        or ``scheduler``.
 
     Returns
     -------
@@ -154,82 +138,61 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
     Raises
     ------
     IstlungError
-        ``samples < 3``, a negative noise, an unknown method, an existing
-        ``out`` (without ``overwrite`` / ``resume``), a folder of another study
-        to resume, or fewer than 3 successful runs in a condition.
+        ``samples < 3``, a negative noise, an unknown method, bad run options,
+        or fewer than 3 successful runs in a condition.
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    from istlung.runner import LazyItems, run_tasks
-
     samples = cm.check_count("samples", samples, 3)
     noise = cm.check_fraction("noise", noise, 0.0, 0.5)
     seed = cm.check_seed(seed)
     method = cm.check_method(method)
     discard = cm.check_fraction("discard", discard, 0.0)
     window = cm.check_fraction("window", window, 1e-9)
-    cm.check_output(out, overwrite, resume)
-    scheduler = cm.check_scheduler(scheduler)
-    fp = cm.fingerprint("regression", seed, samples=samples, noise_f=noise, method=method,
-                        discard=discard, window=window, period=PERIOD,
-                        protocol=dict(protocol or {}))
-    t0 = time.perf_counter()
+    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
+                      executor).checked()
+    protocol = dict(protocol or {})
     subjects = sample_subjects(samples, seed)
     conditions = (("no noise", 0.0), (f"noise SD {noise:g}", noise))
-    base = dict(protocol or {}, period=PERIOD, duration=discard + window)
+    base = dict(protocol, period=PERIOD, duration=discard + window)
     analysis = [dict(method=method, discard=discard, window=window)]
-
-    def make(j: int) -> dict:  # run j: condition j // samples, subject j % samples
-        c, i = divmod(j, samples)
-        return dict(subject=subjects[i], protocol=dict(base, noise_f=conditions[c][1]),
-                    seed=[seed, i], analyses=analysis)
-
-    items = LazyItems(len(conditions) * samples, make)
-    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp) as folder, \
-            cm.study_workers(executor, n_workers, scheduler) as workers:
-        results = run_tasks(cm.simulate_analyse, items, **workers,
-                            progress=progress, chunk_size=chunk_size, scheduler=scheduler,
-                            description=f"Regression ({samples} subjects x 2, {method})",
-                            **(folder.run_options() if folder else {}))
-        result = _finish(results, subjects, conditions, samples, noise, method, seed, discard,
-                         window, protocol, t0)
-        if folder is not None:
-            write_outputs(result, folder.final)
-    if out is not None:
-        result.out = Path(out)
-    return result
+    # run j: condition j // samples, subject j % samples
+    items = [dict(subject=s, protocol=dict(base, noise_f=sd), seed=[seed, i], analyses=analysis)
+             for _, sd in conditions for i, s in enumerate(subjects)]
+    settings = dict(samples=samples, noise_f=noise, period_s=PERIOD, method=method, seed=seed,
+                    discard_s=discard, window_s=window, protocol=protocol)
+    study = Study("regression", seed, dict(samples=samples, noise_f=noise, method=method,
+                                           discard=discard, window=window, period=PERIOD,
+                                           protocol=protocol),
+                  items, lambda results: _tabulate(results, subjects, conditions, settings),
+                  plot_regression, "regression.png",
+                  f"Regression ({samples} subjects x 2, {method})")
+    return run_study(study, opts)
 
 
-def _finish(results, subjects, conditions, samples, noise, method, seed, discard, window,
-            protocol, t0) -> RegressionResult:
+def _tabulate(results, subjects, conditions, settings: dict) -> RegressionResult:
     """Tables and fits of the runs (everything after the runner)."""
-    rows = cm.Rows()
+    rows = []
+    n = len(subjects)
     for c, (label, sd) in enumerate(conditions):
-        for i, s in enumerate(subjects):
-            v = results.values[c * samples + i]
+        for i, (s, v) in enumerate(zip(subjects, results.values[c * n:(c + 1) * n],
+                                       strict=True)):
             truth = cm.truth_of(s)
             row = dict(subject=i, condition=label, noise_f=sd,
                        **{f: s[f] for f in SUBJECT_FACTORS}, period=PERIOD,
                        truth_vd=truth["vd"], truth_va=truth["va"], truth_qp=truth["qp"])
-            row.update(cm.result_columns(v, truth))
+            row.update(cm.result_columns(v, truth))  # vd: the recovered value
             rows.append(row)
-    runs = rows.frame()
-    fits = fit_table(runs, [c[0] for c in conditions])
+    runs = pd.DataFrame(rows)
+    labels = [c[0] for c in conditions]
+    failed = runs["status"] != "ok"
     summary = dict(
-        study="regression", samples=samples, noise_f=noise, period_s=PERIOD, method=method,
-        seed=seed, discard_s=discard, window_s=window, protocol=dict(protocol or {}),
-        n_runs=len(runs), n_failed=results.n_failed,
+        study="regression", **settings, n_runs=len(runs), n_failed=results.n_failed,
         failures_by_kind=results.failure_counts(),
-        failures_by_condition={label: int((runs["condition"] == label).sum()
-                                          - ((runs["condition"] == label)
-                                             & (runs["status"] == "ok")).sum())
-                               for label, _ in conditions},
-        conditions=[c[0] for c in conditions],
-        elapsed_s=time.perf_counter() - t0, n_workers=results.n_workers,
-        runner=cm.runner_info(results),
-    )
-    summary["provenance"] = cm.provenance(seed=seed)
-    return RegressionResult(fits=fits, runs=runs, summary=summary)
+        failures_by_condition={label: int((failed & (runs["condition"] == label)).sum())
+                               for label in labels},
+        conditions=labels)
+    return RegressionResult(fits=fit_table(runs, labels), runs=runs, summary=summary)
 
 
 def fit_table(runs: pd.DataFrame, conditions) -> pd.DataFrame:
@@ -289,11 +252,4 @@ def plot_regression(result: RegressionResult):
         ax.set_title(name, y=1.01)  # a fixed position: no search of the tick labels' boxes
         ax.legend(fontsize=7, loc="upper left")
     return fig
-
-
-def write_outputs(result: RegressionResult, folder: Path) -> None:
-    """Write the tables, summary and figure of a regression study into ``folder``."""
-    cm.write_study(result.tables, result.summary, plot_regression(result), folder,
-                   "regression.png")
-
 

@@ -33,6 +33,15 @@ import pandas as pd
 
 from istlung.runner import Failure
 from istlung.studies import _common as cm
+from istlung.studies.engine import (
+    check_output,
+    fingerprint,
+    provenance,
+    study_output,
+    worker_pool,
+    write_json,
+    write_table,
+)
 
 #: Study sizes of the paper (and of the investigation).
 FULL = dict(trajectories=1000, samples=1000, per_group=100, inv_subjects=300, inv_model=30)
@@ -178,20 +187,37 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
         ``emphysema_elv_ratio`` and ``embolism_qp_ratio`` (nominal subjects,
         60 s / 180 s), ``available`` and ``note``.
     """
-    from scipy.stats import linregress
-
-    from istlung.parameters import SUBJECTS
     from istlung.runner import run_tasks
     from istlung.studies.regression import sample_subjects
 
     subjects = sample_subjects(n_subjects, seed)
+    items, where = _investigation_items(subjects, n_model, seed, variants)
+    res = run_tasks(cm.simulate_analyse, items, n_workers=n_workers, executor=executor,
+                    progress=progress, chunk_size=None,
+                    description="Investigation of unstated choices",
+                    scheduler=scheduler, **(run_options or {}))
+    rows = []
+    for v_i, (name, desc, _, _) in enumerate(variants):
+        got = [(w, v) for w, v in zip(where, res.values, strict=True) if w[0] == v_i]
+        rows.append(dict(dict(variant=name, description=desc, available=True, note=""),
+                         **_variant_values(subjects, got)))
+    cols = ["variant", "description", "available", "n", "n_failed", "vd_error_pct",
+            "elv_error_pct", "qp_error_pct", "elv_bias_l", "qp_bias_l_min", "va_slope",
+            "qp_slope", "emphysema_elv_ratio", "embolism_qp_ratio", "note"]
+    return pd.DataFrame(rows).reindex(columns=cols)
+
+
+def _investigation_items(subjects: list, n_model: int, seed: int, variants) -> tuple:
+    """The runs of the investigation, the model fits spread out, and where each belongs."""
+    from istlung.parameters import SUBJECTS
+
     nominal = {g: {k: v for k, v in SUBJECTS[g].items() if k != "source"} | {"name": g}
                for g in ("emphysema", "embolism")}
     items, where = [], []
     for v_i, (_, _, proto, ana) in enumerate(variants):
         discard = float(ana.get("discard", cm.DISCARD))
         window = float(ana.get("window", cm.WINDOW))
-        n_here = min(n_model, n_subjects) if ana.get("method") == "model" else n_subjects
+        n_here = min(n_model, len(subjects)) if ana.get("method") == "model" else len(subjects)
         runs = [("sample", i, s, 180.0, [seed, 11, i]) for i, s in enumerate(subjects[:n_here])]
         runs += [(g, 0, nominal[g], p, [seed, 12, j, k]) for j, g in enumerate(nominal)
                  for k, p in enumerate((60.0, 180.0))]
@@ -207,46 +233,35 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
     # the model fits cost some 30 simulate-and-analyse runs each: spread them over the
     # chunks (instead of one chunk of them, computed last by one worker)
     order = spread_order([it["analyses"][0].get("method") == "model" for it in items])
-    items = [items[j] for j in order]
-    where = [where[j] for j in order]
-    res = run_tasks(cm.simulate_analyse, items, n_workers=n_workers, executor=executor,
-                    progress=progress, chunk_size=None,
-                    description="Investigation of unstated choices",
-                    scheduler=scheduler, **(run_options or {}))
-    rows = []
-    for v_i, (name, desc, _, _ana) in enumerate(variants):
-        row = dict(variant=name, description=desc, available=True, note="")
-        got = [(w, v) for w, v in zip(where, res.values, strict=True) if w[0] == v_i]
-        samp = [(subjects[w[2]], v) for w, v in got if w[1] == "sample"]
-        ok = [(s, v) for s, v in samp if not isinstance(v, Failure)]
-        row.update(n=len(samp), n_failed=len(samp) - len(ok))
-        if len(ok) >= 3:
-            tv = np.array([cm.truth_of(s)["vd"] for s, _ in ok])
-            ta = np.array([cm.truth_of(s)["va"] for s, _ in ok])
-            tq = np.array([cm.truth_of(s)["qp"] for s, _ in ok])
-            rv = np.array([v["vd"] for _, v in ok])
-            ra = np.array([v["elv"] for _, v in ok])
-            rq = np.array([v["qp"] for _, v in ok])
-            row.update(vd_error_pct=float(np.mean(100 * (rv - tv) / tv)),
-                       elv_error_pct=float(np.mean(100 * (ra - ta) / ta)),
-                       qp_error_pct=float(np.mean(100 * (rq - tq) / tq)),
-                       elv_bias_l=float(np.mean(ra - ta)), qp_bias_l_min=float(np.mean(rq - tq)),
-                       va_slope=float(linregress(ta, ra).slope),
-                       qp_slope=float(linregress(tq, rq).slope))
-        else:
-            row["note"] = f"only {len(ok)} successful runs: no regression"
-        nom = {(w[1], w[3]): v for w, v in got if w[1] != "sample"}
-        e60, e180 = nom.get(("emphysema", 60.0)), nom.get(("emphysema", 180.0))
-        b60, b180 = nom.get(("embolism", 60.0)), nom.get(("embolism", 180.0))
-        if isinstance(e60, dict) and isinstance(e180, dict):
-            row["emphysema_elv_ratio"] = e60["elv"] / e180["elv"]
-        if isinstance(b60, dict) and isinstance(b180, dict):
-            row["embolism_qp_ratio"] = b60["qp"] / b180["qp"]
-        rows.append(row)
-    cols = ["variant", "description", "available", "n", "n_failed", "vd_error_pct",
-            "elv_error_pct", "qp_error_pct", "elv_bias_l", "qp_bias_l_min", "va_slope",
-            "qp_slope", "emphysema_elv_ratio", "embolism_qp_ratio", "note"]
-    return pd.DataFrame(rows).reindex(columns=cols)
+    return [items[j] for j in order], [where[j] for j in order]
+
+
+def _variant_values(subjects: list, got: list) -> dict:
+    """The investigation's numbers of one variant from its runs ``(where, value)``."""
+    from scipy.stats import linregress
+
+    samp = [(subjects[w[2]], v) for w, v in got if w[1] == "sample"]
+    ok = [(s, v) for s, v in samp if not isinstance(v, Failure)]
+    row = dict(n=len(samp), n_failed=len(samp) - len(ok))
+    if len(ok) >= 3:
+        truth = [cm.truth_of(s) for s, _ in ok]
+        tv, ta, tq = (np.array([t[k] for t in truth]) for k in ("vd", "va", "qp"))
+        rv, ra, rq = (np.array([v[k] for _, v in ok]) for k in ("vd", "elv", "qp"))
+        row.update(vd_error_pct=float(np.mean(100 * (rv - tv) / tv)),
+                   elv_error_pct=float(np.mean(100 * (ra - ta) / ta)),
+                   qp_error_pct=float(np.mean(100 * (rq - tq) / tq)),
+                   elv_bias_l=float(np.mean(ra - ta)), qp_bias_l_min=float(np.mean(rq - tq)),
+                   va_slope=float(linregress(ta, ra).slope),
+                   qp_slope=float(linregress(tq, rq).slope))
+    else:
+        row["note"] = f"only {len(ok)} successful runs: no regression"
+    nom = {(w[1], w[3]): v for w, v in got if w[1] != "sample"}
+    for key, group, q in (("emphysema_elv_ratio", "emphysema", "elv"),
+                          ("embolism_qp_ratio", "embolism", "qp")):
+        short, long_ = nom.get((group, 60.0)), nom.get((group, 180.0))
+        if isinstance(short, dict) and isinstance(long_, dict):
+            row[key] = short[q] / long_[q]
+    return row
 
 
 # ------------------------------------------------------------------------------ comparison
@@ -456,17 +471,17 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
     noise = DEFAULT_NOISE if noise is None else cm.check_fraction("noise", noise, 0.0, 0.5)
     if n_workers is not None:
         n_workers = cm.check_count("workers", n_workers, 1)
-    cm.check_output(out, overwrite, resume)
+    check_output(out, overwrite, resume)
     scheduler = cm.check_scheduler(scheduler)
     sizes = QUICK if quick else FULL
-    fp = cm.fingerprint("reproduce", seed, quick=bool(quick), sizes=dict(sizes), noise_f=noise,
+    fp = fingerprint("reproduce", seed, quick=bool(quick), sizes=dict(sizes), noise_f=noise,
                         example_seed=EXAMPLE_SEED)
     started = datetime.datetime.now(datetime.UTC)
     t0 = time.perf_counter()
     timings = {}
-    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp,
+    with study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp,
                          last=("provenance.json",)) as folder, \
-            cm.worker_pool(n_workers, scheduler) as pool:
+            worker_pool(n_workers, scheduler) as pool:
         # one warm pool for every stage (its workers are started once)
         workers = dict(n_workers=n_workers) if pool is None else dict(executor=pool)
         kw = dict(workers, progress=progress, scheduler=scheduler, resume=True)
@@ -495,7 +510,7 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
         timings["table1_readings"] = time.perf_counter() - t
         comparison = headline_comparison(morris, regression, het, cmp, inv)
         mcomp = morris_comparison(morris.table)
-        prov = cm.provenance(
+        prov = provenance(
             seed=seed, quick=bool(quick), sizes=dict(sizes), method="tidal",
             regression_noise_f=noise, heterogeneity_jitter=0.1, example_seed=EXAMPLE_SEED,
             n_workers=morris.summary["n_workers"], started=started.isoformat(
@@ -513,10 +528,10 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
                                               heterogeneity=het, compare=cmp),
                                  provenance=prov, table1=readings)
         for name, df in result.tables.items():
-            cm.write_table(df, folder.final, name)
+            write_table(df, folder.final, name)
         prov["run_time_s"] = time.perf_counter() - t0
         write_report(result, folder.final / "report.html", figures_from=tmp)
-        cm.write_json(prov, folder.final / "provenance.json")
+        write_json(prov, folder.final / "provenance.json")
     result.out = Path(out)
     for name, r in result.studies.items():
         r.out = Path(out) / name

@@ -1,0 +1,489 @@
+"""The study engine: one :func:`run_study` for every study, and its output folder.
+
+A study module describes its science as a :class:`Study` (the runs, what
+identifies them, how the results become tables and a figure); how it runs is a
+:class:`RunOptions` (folder, workers, chunks, progress), the same for every
+study. :func:`run_study` owns the rest: the folder, the chunk store, resume,
+the workers, the summary's run information and the files.
+
+Output folders
+--------------
+A study given ``out`` keeps its runs in a chunk store ``out/chunks/``
+(:mod:`istlung.runner.store`): each chunk of runs is written as it completes,
+then the tables and figures, each file atomically, and the summary
+(``summary.json``, for reproduce ``provenance.json``) last, so a folder
+without it is not finished:
+
+* ``out`` missing: it is created and the study runs in it;
+* ``out`` exists: refused, unless ``resume=True`` (continue the study stored
+  in it: same study, parameters, seed and versions, else refused with the
+  reason) or ``overwrite=True`` (the new study is built in a temporary
+  folder beside ``out``, ``.<name>.tmp-XXXX``, which replaces ``out`` only
+  after success; such a run cannot be resumed);
+* a study that fails with an error (bad data, too few successful runs)
+  removes the folder it created; one that is interrupted (Ctrl-C, SIGKILL, a
+  lost cluster) keeps it when it holds stored chunks, for ``resume``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from istlung.errors import IstlungError, RunError
+from istlung.studies import _common as cm
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How a study runs, the same for every study.
+
+    Attributes
+    ----------
+    out : path-like, optional
+        Study folder (tables CSV + Parquet, figure, ``summary.json``, the
+        chunk store ``chunks/``), written as described in the module notes.
+    overwrite : bool
+        Replace an existing ``out`` (only after success).
+    resume : bool
+        Continue the study stored in an existing ``out`` (recompute only the
+        missing chunks; same parameters, seed and versions required).
+    n_workers : int, optional
+        Local worker processes (default: all cores).
+    scheduler : str, optional
+        Dask scheduler ``tcp://HOST:PORT`` (default: the local process pool).
+    chunk_size : int, optional
+        Runs per chunk: one worker task and one stored file (does not change
+        the results; default: see :func:`~istlung.runner.run_tasks`).
+    progress : bool
+        Show a progress bar.
+    executor : WorkerPool or concurrent.futures.Executor, optional
+        Where the runs go instead of a process pool started for this study
+        (e.g. the warm pool that :func:`~istlung.studies.reproduce.reproduce`
+        shares between its stages); not with ``n_workers`` or ``scheduler``.
+    """
+
+    out: object = None
+    overwrite: bool = False
+    resume: bool = False
+    n_workers: int | None = None
+    scheduler: str | None = None
+    chunk_size: int | None = None
+    progress: bool = True
+    executor: object = None
+
+    def checked(self) -> RunOptions:
+        """These options with the folder and the scheduler checked (IstlungError if bad)."""
+        check_output(self.out, self.overwrite, self.resume)
+        return replace(self, scheduler=cm.check_scheduler(self.scheduler))
+
+
+@dataclass
+class Study:
+    """A study's science: its runs and what becomes of their results.
+
+    Attributes
+    ----------
+    name : str
+        Name in the fingerprint and the summary (``"morris"``, ...).
+    seed : int or None
+        The study's seed (fingerprint and provenance).
+    params : dict or callable
+        Everything else that shapes the runs or the tables (JSON-able), for the
+        fingerprint; a callable is called only when there is a folder.
+    items : sequence
+        One item per run, for ``task``.
+    tabulate : callable
+        ``tabulate(results)`` -> the study's result (``tables``, ``summary``,
+        ``out``) from the :class:`~istlung.runner.TaskResults`.
+    figure : callable
+        ``figure(result)`` -> a matplotlib Figure, saved as ``figure_name``.
+    figure_name : str
+        File name of the figure.
+    description : str
+        Label of the progress bar.
+    task : callable
+        The picklable task of each item.
+    extra : callable, optional
+        ``extra(result, folder)`` writes further files.
+    """
+
+    name: str
+    seed: int | None
+    params: dict | Callable[[], dict]
+    items: Sequence
+    tabulate: Callable
+    figure: Callable
+    figure_name: str
+    description: str
+    task: Callable = cm.simulate_analyse
+    extra: Callable | None = None
+
+
+def run_study(study: Study, options: RunOptions):
+    """Run ``study`` as ``options`` say: folder, chunk store, resume, workers, files.
+
+    Parameters
+    ----------
+    study : Study
+        The runs and their tables.
+    options : RunOptions
+        Folder, workers, chunks and progress.
+
+    Returns
+    -------
+    object
+        The result of ``study.tabulate``, its summary completed with
+        ``elapsed_s`` [s], ``n_workers``, ``runner`` and ``provenance``, and
+        ``out`` set when written.
+
+    Raises
+    ------
+    IstlungError
+        Bad options, an existing ``out`` without ``overwrite`` / ``resume``, a
+        folder of another study to resume, or an error of the study itself.
+    RunError
+        The Dask cluster cannot be reached or was lost (stored chunks are kept).
+    """
+    from istlung.runner import run_tasks
+
+    opts = options.checked()
+    t0 = time.perf_counter()
+    fp = None
+    if opts.out is not None:
+        params = study.params() if callable(study.params) else study.params
+        fp = fingerprint(study.name, study.seed, **params)
+    with study_output(opts.out, overwrite=opts.overwrite, resume=opts.resume,
+                      fingerprint=fp) as folder, \
+            study_workers(opts.executor, opts.n_workers, opts.scheduler) as workers:
+        results = run_tasks(study.task, study.items, **workers, progress=opts.progress,
+                            chunk_size=opts.chunk_size, scheduler=opts.scheduler,
+                            description=study.description,
+                            **(folder.run_options() if folder else {}))
+        result = study.tabulate(results)
+        result.summary.update(elapsed_s=time.perf_counter() - t0, n_workers=results.n_workers,
+                              runner=runner_info(results))
+        result.summary["provenance"] = provenance(seed=study.seed)
+        if folder is not None:
+            for name, df in result.tables.items():
+                write_table(df, folder.final, name)
+            write_json(result.summary, folder.final / "summary.json")
+            study.figure(result).savefig(folder.final / study.figure_name, format="png",
+                                         dpi=110)
+            if study.extra is not None:
+                study.extra(result, folder.final)
+    if opts.out is not None:
+        result.out = Path(opts.out)
+    return result
+
+
+# ------------------------------------------------------------------------------ workers
+
+
+@contextlib.contextmanager
+def worker_pool(n_workers: int | None = None, scheduler: str | None = None):
+    """A warm :class:`~istlung.runner.WorkerPool` for the stages of a study, or None.
+
+    None (each stage then runs as it would alone) with a Dask ``scheduler``
+    or a single worker (the runs are made in this process).
+    """
+    from istlung.runner import WorkerPool
+    from istlung.runner.local import default_workers
+
+    n = default_workers() if n_workers is None else n_workers
+    if scheduler is not None or n == 1:
+        yield None
+        return
+    with WorkerPool(n, warm_up=cm.warm_up) as pool:
+        yield pool
+
+
+@contextlib.contextmanager
+def study_workers(executor=None, n_workers: int | None = None, scheduler: str | None = None):
+    """Keyword arguments of :func:`~istlung.runner.run_tasks` saying where the runs go.
+
+    ``executor`` when given (a pool shared by the stages of a larger study);
+    else a warm pool of :func:`worker_pool` for this study, or ``n_workers``
+    (one worker, or a Dask ``scheduler``).
+    """
+    if executor is not None:
+        yield dict(executor=executor, n_workers=n_workers)
+        return
+    with worker_pool(n_workers, scheduler) as pool:
+        yield dict(n_workers=n_workers) if pool is None else dict(executor=pool)
+
+
+def runner_info(results) -> dict:
+    """How the runs were executed (for a study's summary)."""
+    return dict(backend=results.backend, n_workers=results.n_workers,
+                chunk_size=results.chunk_size, n_chunks=results.n_chunks,
+                chunks_loaded=len(results.chunks_loaded),
+                chunks_computed=len(results.chunks_computed))
+
+
+# ------------------------------------------------------------------------------ the folder
+
+
+def check_output(out, overwrite: bool, resume: bool = False) -> Path | None:
+    """Validate an output folder before a study runs.
+
+    An existing folder is refused unless ``overwrite`` (replace it after success)
+    or ``resume`` (continue the study stored in it); the two exclude each other.
+    """
+    if out is None:
+        if resume:
+            raise IstlungError("resume needs an output folder (--out) holding the study "
+                               "to continue")
+        return None
+    if resume and overwrite:
+        raise IstlungError("--resume and --overwrite exclude each other: --resume continues "
+                           "the study in the folder, --overwrite replaces it")
+    path = Path(out)
+    if path.exists() or path.is_symlink():
+        if not path.is_dir():
+            raise IstlungError(f"output {str(path)!r} exists and is not a folder")
+        if resume:
+            _check_resumable(path)
+        elif not overwrite:
+            raise IstlungError(f"output folder {str(path)!r} already exists: choose another "
+                               "folder, pass --resume to continue the study stored in it, "
+                               "or --overwrite (overwrite=True) to replace it")
+    parent = path.parent
+    if parent.exists() and not parent.is_dir():
+        raise IstlungError(f"cannot create {str(path)!r}: {str(parent)!r} is not a folder")
+    return path
+
+
+def _check_resumable(path: Path) -> None:
+    from istlung.runner.store import FINGERPRINT
+
+    entries = list(path.iterdir())
+    empty = not entries or (len(entries) == 1 and entries[0].name == "chunks"
+                            and entries[0].is_dir() and not any(entries[0].iterdir()))
+    if (path / "chunks" / FINGERPRINT).is_file() or empty:
+        return
+    raise IstlungError(f"cannot resume {str(path)!r}: it holds no istlung study (no "
+                       f"chunks/{FINGERPRINT}); a folder written by another program or by "
+                       "an istlung without chunk stores cannot be continued")
+
+
+def fingerprint(name: str, seed, **params) -> dict:
+    """What a study computes, for its chunk store: name, seed and parameters (JSON-able)."""
+    from istlung.runner.store import canonical
+
+    return canonical({"name": name, "seed": seed, "params": params})
+
+
+@dataclass
+class StudyFolder:
+    """Where a running study keeps its chunk store and writes its files.
+
+    Attributes
+    ----------
+    root : Path
+        The study folder while it runs (``out``, or the staging folder beside it
+        with ``overwrite``); sub-studies go here.
+    final : Path
+        Where the tables, figures and summary are written; moved into ``root``
+        (the summary last) when the study succeeds.
+    store : ChunkStore
+        The chunk store in ``root / "chunks"``, opened (fingerprint checked).
+    """
+
+    root: Path
+    final: Path
+    store: object
+
+    def run_options(self) -> dict:
+        """Keyword arguments of :func:`~istlung.runner.run_tasks` for this folder's store."""
+        return dict(store=self.store)
+
+
+def _holds_chunks(path: Path) -> bool:
+    return next(path.rglob("chunk-*.parquet"), None) is not None
+
+
+@contextlib.contextmanager
+def study_output(out, *, overwrite: bool = False, resume: bool = False,
+                 fingerprint: dict | None = None,
+                 last: tuple = ("summary.json",)) -> Iterator[StudyFolder | None]:
+    """The folder of a study: created, continued (``resume``) or staged (``overwrite``).
+
+    Parameters
+    ----------
+    out : path-like or None
+        The study folder (None: nothing written, yields None).
+    overwrite : bool
+        Replace an existing ``out``, only after success (built beside it).
+    resume : bool
+        Continue the study stored in an existing ``out``.
+    fingerprint : dict, optional
+        The study's fingerprint, checked against the stored one before any work.
+    last : tuple of str
+        Files moved into the folder last (the marks of a finished study).
+
+    Yields
+    ------
+    StudyFolder or None
+
+    Raises
+    ------
+    IstlungError
+        ``out`` exists without ``resume`` / ``overwrite``, it holds another
+        study (the message says how it differs), or it cannot be created.
+
+    Notes
+    -----
+    On an error raised by the study (an :class:`~istlung.errors.IstlungError`
+    other than :class:`~istlung.errors.RunError`), a folder created by this
+    call is removed. On anything else (interrupt, lost cluster, a bug), it is
+    kept when it holds stored chunks, so that the study can be resumed.
+    """
+    from istlung.runner.store import ChunkStore
+
+    path = check_output(out, overwrite, resume)
+    if path is None:
+        yield None
+        return
+    if path.exists() and overwrite:
+        with _staged(path) as tmp:
+            store = ChunkStore.open(tmp / "chunks", fingerprint, label=str(path))
+            try:
+                yield StudyFolder(root=tmp, final=tmp, store=store)
+            finally:
+                store.close()
+        return
+    created = not path.exists()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise IstlungError(f"cannot create {str(path)!r}: {exc.strerror or exc}") from None
+    final = store = None
+    try:
+        store = ChunkStore.open(path / "chunks", fingerprint, resume=True, label=str(path))
+        for old in path.glob(".final-*"):  # files of a run killed while writing them
+            shutil.rmtree(old, ignore_errors=True)
+        final = Path(tempfile.mkdtemp(prefix=".final-", dir=path))
+        os.chmod(final, 0o777 & ~_umask())
+        yield StudyFolder(root=path, final=final, store=store)
+        _publish(final, path, last)
+        store.close()
+    except BaseException as exc:
+        if store is not None:
+            store.close()
+        if final is not None:
+            shutil.rmtree(final, ignore_errors=True)
+        study_error = isinstance(exc, IstlungError) and not isinstance(exc, RunError)
+        if created and (study_error or not _holds_chunks(path)):
+            shutil.rmtree(path, ignore_errors=True)
+        elif isinstance(exc, RunError) and _holds_chunks(path) and "--resume" not in str(exc):
+            raise RunError(f"{exc}; the completed chunks are kept in {str(path)!r}: run the "
+                           "same command with --resume to continue") from None
+        raise
+
+
+def _publish(final: Path, path: Path, last: tuple) -> None:
+    """Move the files of ``final`` into ``path`` (each atomically), ``last`` ones last."""
+    entries = sorted(final.iterdir(), key=lambda p: (p.name in last, last.index(p.name)
+                                                     if p.name in last else 0, p.name))
+    for e in entries:
+        target = path / e.name
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        os.replace(e, target)
+    final.rmdir()
+
+
+@contextlib.contextmanager
+def _staged(path: Path) -> Iterator[Path]:
+    """A temporary folder beside the existing ``path``; it replaces ``path`` on success."""
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    except OSError as exc:
+        raise IstlungError(f"cannot create {str(path)!r}: {exc.strerror or exc}") from None
+    try:
+        yield tmp
+        os.chmod(tmp, 0o777 & ~_umask())
+        old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
+        old.rmdir()
+        if path.exists():
+            os.replace(path, old)
+        os.replace(tmp, path)
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+# ------------------------------------------------------------------------------ the files
+
+
+def write_table(df, folder: Path, name: str) -> list[str]:
+    """Write ``df`` as ``name.csv`` and ``name.parquet`` in ``folder``; return the names."""
+    df.to_csv(folder / f"{name}.csv", index=False)
+    pq = df.copy()
+    for c in pq.columns:  # Parquet needs one type per column: mixed objects become text
+        if pq[c].dtype == object and not all(isinstance(v, str) for v in pq[c]):
+            if not all(isinstance(v, (bool, np.bool_)) for v in pq[c]):
+                pq[c] = [v if isinstance(v, str) else ("" if v is None else str(v))
+                         for v in pq[c]]
+    pq.to_parquet(folder / f"{name}.parquet", index=False)
+    return [f"{name}.csv", f"{name}.parquet"]
+
+
+def write_json(obj, path: Path) -> None:
+    """Write ``obj`` as strict JSON (non-finite floats become null)."""
+    path.write_text(json.dumps(_json_ready(obj), indent=2, allow_nan=False) + "\n",
+                    encoding="utf-8")
+
+
+def _json_ready(obj):
+    if isinstance(obj, dict):
+        return {str(k): _json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_ready(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def provenance(seed=None, **params) -> dict:
+    """Versions, date and parameters of a study run."""
+    import datetime
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    import scipy
+
+    from istlung._version import __version__
+
+    try:
+        salib = version("SALib")
+    except PackageNotFoundError:  # pragma: no cover - SALib metadata missing
+        salib = "unknown"
+    return {
+        "istlung": __version__, "numpy": np.__version__, "scipy": scipy.__version__,
+        "SALib": salib, "python": platform.python_version(), "platform": platform.platform(),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "seed": seed, **params,
+    }
