@@ -48,8 +48,6 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 ALLOWED_UPWARD: dict[tuple[str, str], str] = {
     ("istlung.model.engine", "istlung.recording"):
         "simulate() returns a Recording, whose class sits with the readers and writers",
-    ("istlung.runner.store", "istlung"):
-        "reads __version__ through the facade for the fingerprint (istlung._version has it)",
     ("istlung.studies.reproduce", "istlung.report.html"):
         "reproduce() writes the HTML report itself",
     ("istlung.studies.reproduce", "istlung.report.paper"):
@@ -83,8 +81,6 @@ KNOWN_COMPLEX: dict[str, int] = {
     "io/sniff.py:sniff": 41,
     "model/kernels.py:_breathing_loop": 69,
     "model/kernels.py:_driven_loop": 27,
-    "runner/local.py:_run_pool": 23,
-    "runner/local.py:run_tasks": 48,
 }
 
 

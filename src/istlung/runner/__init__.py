@@ -8,9 +8,9 @@ optionally writing every chunk of results to a resumable chunk store
 """
 
 from istlung.errors import RunError
-from istlung.runner.local import LazyItems, WorkerPool, check_scheduler, run_tasks
+from istlung.runner.local import WorkerPool, check_scheduler, run_tasks
 from istlung.runner.results import Failure, TaskResults
 from istlung.runner.store import ChunkStore
 
-__all__ = ["ChunkStore", "Failure", "LazyItems", "RunError", "TaskResults", "WorkerPool",
+__all__ = ["ChunkStore", "Failure", "RunError", "TaskResults", "WorkerPool",
            "check_scheduler", "run_tasks"]

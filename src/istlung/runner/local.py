@@ -23,8 +23,9 @@ Rules every study relies on:
   starts), and ``forkserver`` otherwise (a clean single-threaded parent, safe
   when the caller runs threads); ``spawn`` where neither exists. With
   ``forkserver`` or ``spawn`` a script must guard its entry point with
-  ``if __name__ == "__main__":``. ``n_workers = 1`` runs in-process. The task
-  must be a picklable top-level function and the items and results picklable.
+  ``if __name__ == "__main__":``. ``n_workers = 1`` runs in-process (through
+  the same executor interface). The task must be a picklable top-level function
+  and the items and results picklable.
 * **Backends.** ``scheduler="tcp://HOST:PORT"`` sends the chunks to a Dask
   distributed cluster instead (:mod:`istlung.runner.dask_backend`); the results
   are the same values. ``executor=`` takes any ``concurrent.futures.Executor``
@@ -45,12 +46,22 @@ Rules every study relies on:
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
 import multiprocessing
 import os
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import FIRST_COMPLETED, BrokenExecutor, Executor, ProcessPoolExecutor, wait
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from concurrent.futures import (
+    FIRST_COMPLETED,
+    BrokenExecutor,
+    Executor,
+    Future,
+    ProcessPoolExecutor,
+    wait,
+)
 
 from istlung.errors import IstlungError, RunError
 from istlung.runner.results import Failure, TaskResults, _bug_error, _run_chunk, _TaskBug
@@ -62,55 +73,14 @@ CONNECT_TIMEOUT = 5.0
 _PRELOAD = ["numpy", "pandas", "scipy.stats", "istlung.model.engine", "istlung.analysis.api"]
 
 
-class LazyItems(Sequence):
-    """Items made on demand: ``make(i)`` for ``i`` in ``range(n)`` (a read-only sequence).
-
-    A study passes one to :func:`run_tasks` instead of a list so that the
-    parent process (and the forked workers, which share its memory) never
-    hold all the items: each is built when its chunk is sent (and once for the
-    fingerprint). ``make`` must be deterministic.
-
-    Parameters
-    ----------
-    n : int
-        Number of items.
-    make : callable
-        ``make(i)`` returns item ``i``.
-    """
-
-    def __init__(self, n: int, make: Callable) -> None:
-        self._n = int(n)
-        self._make = make
-
-    def __len__(self) -> int:
-        return self._n
-
-    def __getitem__(self, i):
-        if isinstance(i, slice):
-            return [self[j] for j in range(*i.indices(self._n))]
-        i = int(i)
-        if i < 0:
-            i += self._n
-        if not 0 <= i < self._n:
-            raise IndexError(i)
-        return self._make(i)
-
-
 def default_workers() -> int:
     """All cores: ``os.cpu_count()`` (at least 1)."""
     return max(1, os.cpu_count() or 1)
 
 
-def _chunks(n: int, size: int) -> list[tuple[int, int]]:
-    """``(start, stop)`` of each chunk."""
-    return [(s, min(s + size, n)) for s in range(0, n, size)]
-
-
 def _auto_chunk(n: int, workers: int) -> int:
     """About 8 chunks per worker (balance against overhead), at most 64 items each."""
-    if n == 0:
-        return 1
-    return max(1, min(64, math.ceil(n / (8 * workers))))
+    return max(1, min(64, math.ceil(n / (8 * workers)))) if n else 1
 
 
 def store_chunk_size(n: int) -> int:
@@ -140,11 +110,15 @@ def check_scheduler(address) -> str:
     return a
 
 
+@contextlib.contextmanager
 def _progress(enabled: bool, description: str, total: int):
-    """A Rich progress bar on stderr, or None when disabled or not on a terminal."""
-    if not enabled:
-        return None
+    """A Rich progress bar on stderr (stopped at the end), or a stand-in without one."""
     from rich.console import Console
+
+    console = Console(stderr=True)
+    if not (enabled and console.is_terminal):  # no bar in logs and captured output
+        yield _NoBar()
+        return
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -154,14 +128,14 @@ def _progress(enabled: bool, description: str, total: int):
         TimeRemainingColumn,
     )
 
-    console = Console(stderr=True)
-    if not console.is_terminal:  # no bar in logs and captured output
-        return None
     bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                    TimeElapsedColumn(), TimeRemainingColumn(), console=console,
                    transient=False)
     bar.add_task(description, total=total)
-    return bar
+    try:
+        yield bar
+    finally:
+        bar.stop()
 
 
 def _context():
@@ -192,7 +166,6 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         to mark the item failed.
     items : iterable
         The items (picklable). Each carries its own seed if the task is random.
-        A :class:`LazyItems` is used as is (its items are made when needed).
     chunk_size : int, optional
         Items per chunk: one task sent to a worker and, with a store, one file.
         Default: about 8 chunks per worker, at most 64 items (local pool, no
@@ -252,13 +225,46 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         A task raised an exception other than IstlungError (a bug); the
         message names the item and holds the worker's traceback.
     """
-    import time
+    from istlung.runner import dask_backend
 
-    from istlung.runner.store import ChunkStore, items_sha256, task_name
-
-    if not isinstance(items, (list, tuple, range, LazyItems)):
-        items = list(items)
+    items = items if isinstance(items, (list, tuple, range)) else list(items)
     n = len(items)
+    pool, scheduler = _check(n_workers, chunk_size, retries, executor, scheduler)
+    backend = ("dask" if scheduler is not None else
+               "executor" if isinstance(pool, _GivenExecutor) else "local")
+    t0 = time.perf_counter()
+    with contextlib.ExitStack() as stack:
+        client = None
+        if scheduler is not None and n > 0:
+            client = dask_backend.connect(scheduler, connect_timeout)
+            stack.callback(dask_backend.close, client)
+        st = _open_store(store, fingerprint, resume, stack)
+        workers, size = _sizes(client, pool, n_workers, chunk_size, st, n)
+        chunks = [(s, min(s + size, n)) for s in range(0, n, size)]
+        values: list = [None] * n
+        loaded = _load(st, func, items, size, chunks, values)
+        todo = [c for c in range(len(chunks)) if c not in set(loaded)]
+        if st is not None and todo:
+            st.invalidate_manifest()
+            st.log("run", backend=backend, scheduler=scheduler, chunks_loaded=len(loaded),
+                   chunks_todo=len(todo))
+        if client is None and pool is None:
+            workers = max(1, min(workers, len(todo)))
+        with _progress(progress and n > 0, description, n) as bar:
+            bar.advance(0, sum(chunks[c][1] - chunks[c][0] for c in loaded))
+            _execute(func, items, chunks, todo, _keeper(st, chunks, values), bar, client, pool,
+                     workers, int(retries))
+        if st is not None:
+            st.finish(chunks, values)
+    failures = [(i, v) for i, v in enumerate(values) if isinstance(v, Failure)]
+    return TaskResults(values=values, failures=failures, elapsed=time.perf_counter() - t0,
+                       n_workers=workers, backend=backend, chunk_size=size,
+                       n_chunks=len(chunks), chunks_loaded=loaded, chunks_computed=todo,
+                       store=None if st is None else st.path)
+
+
+def _check(n_workers, chunk_size, retries, executor, scheduler) -> tuple:
+    """The options of :func:`run_tasks` checked: (the pool to use or None, the scheduler)."""
     if n_workers is not None and int(n_workers) < 1:
         raise IstlungError(f"n_workers = {n_workers} is invalid: must be >= 1")
     if chunk_size is not None and int(chunk_size) < 1:
@@ -269,10 +275,10 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         if scheduler is not None or n_workers is not None:
             raise IstlungError("executor runs the chunks on its own workers: give it without "
                                "scheduler and n_workers")
+        if not isinstance(executor, (WorkerPool, Executor)):
+            raise IstlungError(f"executor = {executor!r} is invalid: give a WorkerPool "
+                               "or a concurrent.futures.Executor")
         if not isinstance(executor, WorkerPool):
-            if not isinstance(executor, Executor):
-                raise IstlungError(f"executor = {executor!r} is invalid: give a WorkerPool "
-                                   "or a concurrent.futures.Executor")
             executor = _GivenExecutor(executor)
     if scheduler is not None:
         scheduler = check_scheduler(scheduler)
@@ -280,104 +286,78 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
             raise IstlungError("n_workers (--workers) sets the local process pool; with a "
                                "Dask scheduler the cluster's workers are used (start them "
                                "with `dask worker`): give one of the two")
-    t0 = time.perf_counter()
-    client = None
-    opened: list = []  # a store opened here is closed (unlocked) here
-    if scheduler is not None and n > 0:
-        from istlung.runner import dask_backend
+    return executor, scheduler
 
-        client = dask_backend.connect(scheduler, connect_timeout)
-    try:
-        st = None
-        if store is not None:
-            st = store if isinstance(store, ChunkStore) else ChunkStore.open(
-                store, fingerprint, resume=resume)
-            if st is not store:
-                opened.append(st)
-        if client is not None:
-            workers = dask_backend.cluster_threads(client)
-        elif executor is not None:
-            workers = executor.n_workers
-        else:
-            workers = default_workers() if n_workers is None else int(n_workers)
-        if chunk_size is not None:
-            size = int(chunk_size)
-        elif st is not None:
-            size = st.chunk_size or store_chunk_size(n)
-        else:
-            size = _auto_chunk(n, workers)
-        chunks = _chunks(n, size)
-        values: list = [None] * n
-        loaded: list[int] = []
-        if st is not None:
-            st.bind(dict(task=task_name(func), n_items=n, chunk_size=size,
-                         n_chunks=len(chunks), items_sha256=items_sha256(items)))
-            for c, (a, b) in enumerate(chunks):
-                got = st.load(c, a, b)
-                if got is not None:
-                    values[a:b] = got
-                    loaded.append(c)
-        have = set(loaded)
-        todo = [c for c in range(len(chunks)) if c not in have]
-        if st is not None and todo:
-            st.invalidate_manifest()
-            st.log("run", backend="dask" if client is not None else "local",
-                   scheduler=scheduler, chunks_loaded=len(loaded), chunks_todo=len(todo))
 
-        def done(c: int, pairs: list) -> None:
-            a, b = chunks[c]
-            got = [v for _, v in pairs]
-            if st is not None:
-                got = st.write(c, a, b, got)
+def _sizes(client, pool, n_workers, chunk_size, st, n: int) -> tuple[int, int]:
+    """The workers and the chunk size of a run (see :func:`run_tasks`)."""
+    from istlung.runner import dask_backend
+
+    if client is not None:
+        workers = dask_backend.cluster_threads(client)
+    else:
+        workers = pool.n_workers if pool is not None else int(n_workers or default_workers())
+    if chunk_size is not None:
+        return workers, int(chunk_size)
+    if st is not None:
+        return workers, st.chunk_size or store_chunk_size(n)
+    return workers, _auto_chunk(n, workers)
+
+
+def _open_store(store, fingerprint, resume: bool, stack: contextlib.ExitStack):
+    """The :class:`ChunkStore` of ``store`` (one opened here is closed with ``stack``)."""
+    from istlung.runner.store import ChunkStore
+
+    if store is None or isinstance(store, ChunkStore):
+        return store
+    st = ChunkStore.open(store, fingerprint, resume=resume)
+    stack.callback(st.close)
+    return st
+
+
+def _load(st, func, items, size: int, chunks: list, values: list) -> list[int]:
+    """Bind the store to these runs and put its stored chunks into ``values``; their numbers."""
+    from istlung.runner.store import items_sha256, task_name
+
+    if st is None:
+        return []
+    st.bind(dict(task=task_name(func), n_items=len(items), chunk_size=size,
+                 n_chunks=len(chunks), items_sha256=items_sha256(items)))
+    loaded = []
+    for c, (a, b) in enumerate(chunks):
+        got = st.load(c, a, b)
+        if got is not None:
             values[a:b] = got
-
-        if client is None and executor is None:
-            workers = max(1, min(workers, len(todo)))
-        bar = _progress(progress and n > 0, description, n)
-        if bar is not None and loaded:
-            bar.advance(0, sum(chunks[c][1] - chunks[c][0] for c in loaded))
-        try:
-            if not todo:
-                pass
-            elif client is not None:
-                dask_backend.run_chunks(client, func, items, chunks, todo, done, bar,
-                                        retries=int(retries))
-            elif executor is not None:
-                _run_pool(func, items, chunks, todo, executor, done, bar, int(retries))
-            elif workers == 1:
-                if bar is not None:
-                    bar.start()
-                for c in todo:
-                    a, b = chunks[c]
-                    done(c, _guard(lambda a=a, b=b: _run_chunk(
-                        func, [(i, items[i]) for i in range(a, b)])))
-                    if bar is not None:
-                        bar.advance(0, b - a)
-            else:
-                with WorkerPool(workers) as pool:
-                    _run_pool(func, items, chunks, todo, pool, done, bar, int(retries))
-        finally:
-            if bar is not None:
-                bar.stop()
-        if st is not None:
-            st.finish(chunks, values)
-    finally:
-        if client is not None:
-            dask_backend.close(client)
-        for o in opened:
-            o.close()
-    failures = [(i, v) for i, v in enumerate(values) if isinstance(v, Failure)]
-    return TaskResults(values=values, failures=failures, elapsed=time.perf_counter() - t0,
-                       n_workers=workers, backend=_backend_name(scheduler, executor),
-                       chunk_size=size, n_chunks=len(chunks), chunks_loaded=loaded,
-                       chunks_computed=todo, store=None if st is None else st.path)
+            loaded.append(c)
+    return loaded
 
 
-def _backend_name(scheduler, executor) -> str:
-    """``"dask"`` (scheduler), ``"executor"`` (an executor given) or ``"local"``."""
-    if scheduler is not None:
-        return "dask"
-    return "executor" if isinstance(executor, _GivenExecutor) else "local"
+def _keeper(st, chunks: list, values: list) -> Callable:
+    """``done(c, pairs)``: put chunk ``c``'s results into ``values`` (stored first, if a store)."""
+
+    def done(c: int, pairs: list) -> None:
+        a, b = chunks[c]
+        got = [v for _, v in pairs]
+        values[a:b] = got if st is None else st.write(c, a, b, got)
+
+    return done
+
+
+def _execute(func, items, chunks, todo, done, bar, client, pool, workers: int,
+             retries: int) -> None:
+    """Chunks ``todo`` on the cluster, the pool given, this process or a new local pool."""
+    from istlung.runner import dask_backend
+
+    if not todo:
+        return
+    if client is not None:
+        dask_backend.run_chunks(client, func, items, chunks, todo, done, bar, retries=retries)
+        return
+    with contextlib.ExitStack() as stack:
+        if pool is None:
+            pool = (_GivenExecutor(_InProcess()) if workers == 1
+                    else stack.enter_context(WorkerPool(workers)))
+        _run_pool(func, items, chunks, todo, pool, done, bar, retries)
 
 
 def _guard(call: Callable):
@@ -387,67 +367,65 @@ def _guard(call: Callable):
         raise _bug_error(bug.index, bug.text) from None
 
 
-def _run_pool(func, items, chunks, todo, pool: WorkerPool, done, bar, retries: int) -> None:
+def _run_pool(func, items, chunks, todo, pool, done, bar, retries: int) -> None:
     """Chunks ``todo`` on the pool's executor; a broken one is replaced ``retries`` times."""
-    from collections import deque
-
     queue = deque(todo)
     breaks = 0
-    started = False
-    inflight = 2 * pool.n_workers
     while queue:
-        lost: list[int] = []  # chunks of a broken executor, to resubmit
         ex = pool.executor()  # with fork, every worker is started here, single-threaded
-        pending: dict = {}
+        bar.start()  # after: the bar's thread would make the next pool use forkserver
+        lost = _drain(func, items, chunks, queue, ex, 2 * pool.n_workers, done, bar)
+        if lost is None:
+            continue
+        breaks += 1
+        pool.discard()
+        if breaks > retries or not pool.replaceable:
+            failed = sorted(lost) or sorted(queue)[:1]
+            what = (f"giving up after {retries} restart(s) of the pool" if pool.replaceable
+                    else "the executor given cannot be restarted")
+            raise RunError(f"a worker process died {breaks} times (killed, or out of "
+                           f"memory?) while computing chunk(s) "
+                           f"{', '.join(str(c) for c in failed[:5])}: {what}")
+        queue.extendleft(sorted(lost, reverse=True))
 
-        def submit(ex=ex, pending=pending) -> bool:
+
+def _drain(func, items, chunks, queue: deque, ex: Executor, inflight: int, done,
+           bar) -> list | None:
+    """Run the queued chunks on ``ex``, ``inflight`` at a time, until the queue is empty
+    (None) or ``ex`` breaks (the chunks it lost, to resubmit)."""
+    pending: dict = {}
+
+    def fill() -> bool:
+        while queue and len(pending) < inflight:
             a, b = chunks[queue[0]]
             try:
                 fut = ex.submit(_run_chunk, func, [(i, items[i]) for i in range(a, b)])
             except BrokenExecutor:
                 return False
             pending[fut] = queue.popleft()
-            return True
+        return True
 
-        broken = False
-        while queue and len(pending) < inflight and not broken:
-            broken = not submit()
-        if bar is not None and not started:
-            bar.start()
-            started = True
-        try:
-            while pending and not broken:
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in sorted(finished, key=pending.get):
-                    c = pending.pop(fut)
-                    try:
-                        pairs = _guard(fut.result)
-                    except BrokenExecutor:
-                        lost.append(c)
-                        broken = True
-                        continue
-                    done(c, pairs)
-                    if bar is not None:
-                        bar.advance(0, chunks[c][1] - chunks[c][0])
-                while queue and len(pending) < inflight and not broken:
-                    broken = not submit()
-            lost += list(pending.values())
-            pending.clear()
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            raise
-        if broken:
-            breaks += 1
-            pool.discard()
-            if breaks > retries or not pool.replaceable:
-                failed = sorted(lost) or sorted(queue)[:1]
-                what = (f"giving up after {retries} restart(s) of the pool" if pool.replaceable
-                        else "the executor given cannot be restarted")
-                raise RunError(f"a worker process died {breaks} times (killed, or out of "
-                               f"memory?) while computing chunk(s) "
-                               f"{', '.join(str(c) for c in failed[:5])}: {what}")
-        queue.extendleft(sorted(lost, reverse=True))
+    lost: list[int] = []
+    try:
+        broken = not fill()
+        while pending and not broken:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in sorted(finished, key=pending.get):
+                c = pending.pop(fut)
+                try:
+                    pairs = _guard(fut.result)
+                except BrokenExecutor:
+                    lost.append(c)
+                    broken = True
+                    continue
+                done(c, pairs)
+                bar.advance(0, chunks[c][1] - chunks[c][0])
+            broken = broken or not fill()
+    except BaseException:
+        for fut in pending:
+            fut.cancel()
+        raise
+    return lost + list(pending.values()) if broken else None
 
 
 class WorkerPool:
@@ -569,4 +547,31 @@ class _GivenExecutor:
         return self._executor
 
     def discard(self) -> None:
+        pass
+
+
+class _InProcess(Executor):
+    """An executor that runs each task in this process when it is submitted."""
+
+    _max_workers = 1
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        fut: Future = Future()
+        try:
+            fut.set_result(fn(*args, **kwargs))
+        except Exception as exc:
+            fut.set_exception(exc)
+        return fut
+
+
+class _NoBar:
+    """Stands in for the progress bar when there is none."""
+
+    def start(self) -> None:
+        pass
+
+    def advance(self, task: int, k: int) -> None:
+        pass
+
+    def stop(self) -> None:
         pass

@@ -78,7 +78,7 @@ def versions() -> dict:
     import numpy
     import scipy
 
-    from istlung import __version__
+    from istlung._version import __version__
 
     return {"istlung": __version__, "numpy": numpy.__version__, "scipy": scipy.__version__,
             "numba": numba.__version__, "python": platform.python_version()}
