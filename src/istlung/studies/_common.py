@@ -78,6 +78,12 @@ def check_fraction(name: str, value, lo: float = 0.0, hi: float = math.inf) -> f
     return v
 
 
+def check_analysis(method: str, discard, window) -> tuple[str, float, float]:
+    """A study's analysis checked: ``method``, ``discard`` [s] >= 0, ``window`` [s] > 0."""
+    return (check_method(method), check_fraction("discard", discard, 0.0),
+            check_fraction("window", window, 1e-9))
+
+
 def check_scheduler(scheduler) -> str | None:
     """``None``, or a valid Dask scheduler address ``tcp://HOST:PORT``."""
     if scheduler is None:

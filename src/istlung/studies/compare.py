@@ -46,45 +46,11 @@ import pandas as pd
 from istlung.errors import IstlungError
 from istlung.runner import Failure
 from istlung.studies import _common as cm
-from istlung.studies.engine import RunOptions, Study, run_study
+from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 MANIFEST_COLUMNS = ("subject", "group", "period", "path")
 
 RATIOS = (("elv_ratio", "ELV ratio"), ("qp_ratio", "Qp ratio"))
-
-
-@dataclass
-class CompareResult:
-    """Results of :func:`compare_study`.
-
-    Attributes
-    ----------
-    recordings : DataFrame
-        One row per manifest row: subject, group, period, path, delay used
-        [s], recovered ``vd``, ``elv`` [L], ``qp`` [L/min], standard errors,
-        breaths, status, message.
-    ratios : DataFrame
-        One row per (subject, group) with both periods: ``elv_short``,
-        ``elv_long``, ``qp_short``, ``qp_long``, ``elv_ratio``, ``qp_ratio``.
-    tests : DataFrame
-        Per ratio: ``test`` (``paired`` or ``unpaired``), ``statistic``,
-        ``p_value``, ``df``, group sizes and means.
-    summary : dict
-        Groups, periods, design, counts, parameters, provenance, elapsed [s].
-    out : Path or None
-        Output folder, if written.
-    """
-
-    recordings: pd.DataFrame
-    ratios: pd.DataFrame
-    tests: pd.DataFrame
-    summary: dict
-    out: Path | None = None
-
-    @property
-    def tables(self) -> dict:
-        """The tables by file name."""
-        return {"recordings": self.recordings, "ratios": self.ratios, "tests": self.tests}
 
 
 def _fmt_list(values, limit: int = 5) -> str:
@@ -230,6 +196,30 @@ def analyse_file(item: dict):
     return res
 
 
+@dataclass
+class CompareResult(StudyResult):
+    """Results of :func:`compare_study`.
+
+    Attributes
+    ----------
+    recordings : DataFrame
+        One row per manifest row: subject, group, period, path, delay used
+        [s], recovered ``vd``, ``elv`` [L], ``qp`` [L/min], standard errors,
+        breaths, status, message.
+    ratios : DataFrame
+        One row per (subject, group) with both periods: ``elv_short``,
+        ``elv_long``, ``qp_short``, ``qp_long``, ``elv_ratio``, ``qp_ratio``.
+    tests : DataFrame
+        Per ratio: ``test`` (``paired`` or ``unpaired``), ``statistic``,
+        ``p_value``, ``df``, group sizes and means.
+    """
+
+    recordings: pd.DataFrame
+    ratios: pd.DataFrame
+    tests: pd.DataFrame
+    TABLES = {"recordings": "recordings", "ratios": "ratios", "tests": "tests"}
+
+
 def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto",
                   overwrite: bool = False, n_workers: int | None = None,
                   progress: bool = True, discard: float = cm.DISCARD,
@@ -268,9 +258,7 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    method = cm.check_method(method)
-    discard = cm.check_fraction("discard", discard, 0.0)
-    window = cm.check_fraction("window", window, 1e-9)
+    method, discard, window = cm.check_analysis(method, discard, window)
     if not (isinstance(delay, str) and delay.strip().lower() == "auto"):
         delay = cm.check_fraction("delay", delay, 0.0, 10.0)
     chunk_size = cm.check_count("chunk_size", chunk_size, 1)

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import shutil
 import tempfile
@@ -37,6 +36,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -128,6 +128,31 @@ class Study:
     description: str
     task: Callable = cm.simulate_analyse
     extra: Callable | None = None
+
+
+@dataclass(kw_only=True)
+class StudyResult:
+    """What every study result has: ``summary``, ``out`` and its ``tables``.
+
+    Attributes
+    ----------
+    summary : dict
+        Counts, failures by kind, parameters, seed, ``elapsed_s`` [s],
+        ``n_workers``, ``runner`` (how the runs were executed) and ``provenance``.
+    out : Path or None
+        Output folder, if written.
+    tables : dict of str -> DataFrame
+        The tables by file name (``TABLES``: file name -> attribute).
+    """
+
+    summary: dict
+    out: Path | None = None
+    TABLES: ClassVar[dict] = {}
+
+    @property
+    def tables(self) -> dict:
+        """The tables by file name."""
+        return {name: getattr(self, attr) for name, attr in self.TABLES.items()}
 
 
 def run_study(study: Study, options: RunOptions):
@@ -449,22 +474,10 @@ def write_table(df, folder: Path, name: str) -> list[str]:
 
 def write_json(obj, path: Path) -> None:
     """Write ``obj`` as strict JSON (non-finite floats become null)."""
-    path.write_text(json.dumps(_json_ready(obj), indent=2, allow_nan=False) + "\n",
+    from istlung.runner.store import canonical
+
+    path.write_text(json.dumps(canonical(obj, None), indent=2, allow_nan=False) + "\n",
                     encoding="utf-8")
-
-
-def _json_ready(obj):
-    if isinstance(obj, dict):
-        return {str(k): _json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_ready(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def provenance(seed=None, **params) -> dict:

@@ -34,7 +34,6 @@ and Tukey's HSD (``scipy.stats.tukey_hsd``) on the subjects with ratios.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -42,7 +41,7 @@ import pandas as pd
 from istlung.errors import IstlungError
 from istlung.runner import Failure
 from istlung.studies import _common as cm
-from istlung.studies.engine import RunOptions, Study, run_study
+from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 #: The populations, centred on the built-in subjects of Table 1.
 GROUPS = ("normal", "emphysema", "embolism")
@@ -64,7 +63,7 @@ RATIOS = (("elv_ratio", "ELV60/ELV180"), ("qp_ratio", "Qp60/Qp180"))
 
 
 @dataclass
-class HeterogeneityResult:
+class HeterogeneityResult(StudyResult):
     """Results of :func:`heterogeneity_study`.
 
     Attributes
@@ -81,25 +80,13 @@ class HeterogeneityResult:
         confidence interval.
     groups : DataFrame
         Per ratio and group: n, mean, SD, median.
-    summary : dict
-        Counts (subjects, redraws, failures), parameters, seed, provenance,
-        elapsed time [s].
-    out : Path or None
-        Output folder, if written.
     """
 
     subjects: pd.DataFrame
     anova: pd.DataFrame
     tukey: pd.DataFrame
     groups: pd.DataFrame
-    summary: dict
-    out: Path | None = None
-
-    @property
-    def tables(self) -> dict:
-        """The tables by file name."""
-        return {"subjects": self.subjects, "anova": self.anova, "tukey": self.tukey,
-                "groups": self.groups}
+    TABLES = {"subjects": "subjects", "anova": "anova", "tukey": "tukey", "groups": "groups"}
 
 
 def _truncated_normal(rng: np.random.Generator, size: int) -> np.ndarray:
@@ -219,17 +206,13 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
     from istlung.parameters import SUBJECTS
 
     per_group = cm.check_count("per_group", per_group, 2)
-    jitter = cm.check_fraction("jitter", jitter, 0.0, 0.45)
-    seed = cm.check_seed(seed)
-    method = cm.check_method(method)
-    noise = cm.check_fraction("noise", noise, 0.0, 0.5)
-    discard = cm.check_fraction("discard", discard, 0.0)
-    window = cm.check_fraction("window", window, 1e-9)
-    groups = tuple(groups)
-    for g in groups:
-        if g not in SUBJECTS:
-            raise IstlungError(f"group {g!r} is not a built-in subject: allowed are "
-                               f"{', '.join(SUBJECTS)}")
+    jitter, seed = cm.check_fraction("jitter", jitter, 0.0, 0.45), cm.check_seed(seed)
+    method, discard, window = cm.check_analysis(method, discard, window)
+    noise, groups = cm.check_fraction("noise", noise, 0.0, 0.5), tuple(groups)
+    unknown = [g for g in groups if g not in SUBJECTS]
+    if unknown:
+        raise IstlungError(f"group {unknown[0]!r} is not a built-in subject: allowed are "
+                           f"{', '.join(SUBJECTS)}")
     if len(groups) < 2:
         raise IstlungError("heterogeneity_study needs at least 2 groups")
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,

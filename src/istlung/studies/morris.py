@@ -63,7 +63,7 @@ import pandas as pd
 
 from istlung.errors import IstlungError
 from istlung.studies import _common as cm
-from istlung.studies.engine import RunOptions, Study, run_study
+from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 #: The Morris factors (docs/model.md §9), in the paper's Table 2 order.
 FACTORS = ("vd", "va", "vt", "ti", "rr", "gamma", "shunt", "cardiac_output", "period")
@@ -212,7 +212,7 @@ def morris_statistics(problem: dict, X: np.ndarray, outputs: dict, *, seed: int 
 
 
 @dataclass
-class MorrisResult:
+class MorrisResult(StudyResult):
     """Results of :func:`morris_study`.
 
     Attributes
@@ -228,25 +228,14 @@ class MorrisResult:
         values, truth, recovered values, errors, status and message.
     failures : DataFrame
         The failed runs (trajectory, step, status, message).
-    summary : dict
-        Counts (runs, failures by kind, trajectories kept/dropped), mean
-        errors, parameters, seed, provenance and elapsed time [s].
-    out : Path or None
-        Output folder, if written.
     """
 
     table: pd.DataFrame
     sensitivity: pd.DataFrame
     runs: pd.DataFrame
     failures: pd.DataFrame
-    summary: dict
-    out: Path | None = None
-
-    @property
-    def tables(self) -> dict:
-        """The tables by file name."""
-        return {"table2": self.table, "sensitivity": self.sensitivity, "runs": self.runs,
-                "failures": self.failures}
+    TABLES = {"table2": "table", "sensitivity": "sensitivity", "runs": "runs",
+              "failures": "failures"}
 
 
 def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal", out=None, *,
@@ -294,9 +283,7 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
 
     trajectories = cm.check_count("trajectories", trajectories, 2)
     seed = cm.check_seed(seed)
-    method = cm.check_method(method)
-    discard = cm.check_fraction("discard", discard, 0.0)
-    window = cm.check_fraction("window", window, 1e-9)
+    method, discard, window = cm.check_analysis(method, discard, window)
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
                       executor).checked()
     problem = problem_spec(ranges)

@@ -23,14 +23,13 @@ Design
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from istlung.errors import IstlungError
 from istlung.studies import _common as cm
-from istlung.studies.engine import RunOptions, Study, run_study
+from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 #: Forcing period of the regression study [s].
 PERIOD = 180.0
@@ -47,7 +46,7 @@ DEFAULT_NOISE = 0.002
 
 
 @dataclass
-class RegressionResult:
+class RegressionResult(StudyResult):
     """Results of :func:`regression_study`.
 
     Attributes
@@ -59,21 +58,11 @@ class RegressionResult:
     runs : DataFrame
         One row per (subject, condition): inputs, truth, recovered, errors,
         status, message.
-    summary : dict
-        Counts, parameters, seed, provenance, elapsed time [s].
-    out : Path or None
-        Output folder, if written.
     """
 
     fits: pd.DataFrame
     runs: pd.DataFrame
-    summary: dict
-    out: Path | None = None
-
-    @property
-    def tables(self) -> dict:
-        """The tables by file name."""
-        return {"fits": self.fits, "runs": self.runs}
+    TABLES = {"fits": "fits", "runs": "runs"}
 
 
 def sample_subjects(samples: int, seed: int, ranges: dict | None = None) -> list[dict]:
@@ -146,9 +135,7 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
     samples = cm.check_count("samples", samples, 3)
     noise = cm.check_fraction("noise", noise, 0.0, 0.5)
     seed = cm.check_seed(seed)
-    method = cm.check_method(method)
-    discard = cm.check_fraction("discard", discard, 0.0)
-    window = cm.check_fraction("window", window, 1e-9)
+    method, discard, window = cm.check_analysis(method, discard, window)
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
                       executor).checked()
     protocol = dict(protocol or {})
