@@ -19,7 +19,7 @@ from scipy import stats
 from typer.testing import CliRunner
 
 from istlung.cli import app
-from istlung.studies.morris import CLASSES, FACTORS
+from istlung.studies.morris import FACTORS
 
 runner = CliRunner()
 REPO = Path(__file__).resolve().parents[2]
@@ -69,6 +69,27 @@ def is_png(path: Path) -> bool:
     return path.is_file() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def _elementary_effects(runs: pd.DataFrame, ranges: dict, output: str) -> dict:
+    """Per factor, the elementary effects of ``output`` in the complete trajectories.
+
+    Computed from the runs table alone (Morris 1991): each step of a trajectory moves one
+    factor; its effect is the change of the output per unit of the normalised range.
+    The ``vd`` column holds the recovered VD, so the factor's value is ``truth_vd``.
+    """
+    x_cols = ["truth_vd" if f == "vd" else f for f in FACTORS]
+    ee: dict = {f: [] for f in FACTORS}
+    for _, t in runs.groupby("trajectory"):
+        if not (t["status"] == "ok").all():
+            continue
+        t = t.sort_values("step")
+        x, y = t[x_cols].to_numpy(float), t[output].to_numpy(float)
+        for k in range(1, len(t)):
+            (j,) = np.flatnonzero(x[k] != x[k - 1])
+            lo, hi = ranges[FACTORS[j]]
+            ee[FACTORS[j]].append((y[k] - y[k - 1]) / ((x[k, j] - x[k - 1, j]) / (hi - lo)))
+    return ee
+
+
 # ---------------------------------------------------------------------------- morris
 
 
@@ -78,12 +99,21 @@ def test_morris_command_writes_a_complete_table2(tmp_path):
     assert_ok(res)
     assert "failed runs" in res.stdout
     t = read_both(out, "table2")
+    runs = read_both(out, "runs")
+    s = json.loads((out / "summary.json").read_text())
     assert set(t["output"]) == {"vd", "elv", "qp"}
     for o, sub in t.groupby("output"):
         assert sorted(sub["factor"]) == sorted(FACTORS), o
         assert sorted(sub["rank"]) == list(range(1, 10)), o
-        assert set(sub["relationship"]) <= set(CLASSES), o
-        assert (sub["mu_star"] >= 0).all() and np.isfinite(sub["mu_star_conf"]).all()
+        assert np.isfinite(sub["mu_star_conf"]).all()
+        # mu, mu* and sigma are those of the elementary effects of the written runs
+        ee = _elementary_effects(runs, s["ranges"], o)
+        by = sub.set_index("factor")
+        for f in FACTORS:
+            np.testing.assert_allclose(
+                by.loc[f, ["mu", "mu_star", "sigma"]].to_numpy(float),
+                [np.mean(ee[f]), np.mean(np.abs(ee[f])), np.std(ee[f], ddof=1)],
+                rtol=1e-9, atol=1e-12, err_msg=f"{o} {f}")  # the same sums, other order
         # the rank is by mu_star
         assert sub.sort_values("rank")["mu_star"].is_monotonic_decreasing
         # the class follows sigma / mu_star
@@ -94,12 +124,13 @@ def test_morris_command_writes_a_complete_table2(tmp_path):
     sens = read_both(out, "sensitivity")
     assert set(sens["output"]) == {"vd", "elv", "qp", "vd_error_pct", "elv_error_pct",
                                    "qp_error_pct"}
-    runs = read_both(out, "runs")
-    assert len(runs) == 40 and set(runs["status"]) <= {"ok", "invalid", "analysis"}
-    s = json.loads((out / "summary.json").read_text())
+    # every combination of the default ranges is a valid subject: no run is "invalid"
+    assert len(runs) == 40 and not (runs["status"] == "invalid").any()
     assert s["n_runs"] == 40 and isinstance(s["n_failed"], int)
     assert s["n_failed"] == int((runs["status"] != "ok").sum())
-    assert s["trajectories_kept"] + s["trajectories_dropped"] == 4
+    complete = runs.groupby("trajectory")["status"].apply(lambda x: (x == "ok").all())
+    assert s["trajectories_kept"] == int(complete.sum())
+    assert s["trajectories_dropped"] == 4 - int(complete.sum())
     assert s["provenance"]["istlung"] and s["seed"] == 1
     md = (out / "table2.md").read_text()
     assert "Table 2" in md and all(w in md for w in ("Tidal volume", "| VD rank"))
@@ -117,16 +148,24 @@ def test_regression_command_fits_both_noise_conditions(tmp_path):
     assert len(fits) == 6
     assert set(fits["quantity"]) == {"VD", "VA", "Qp"}
     assert fits["condition"].nunique() == 2
-    assert np.isfinite(fits[["slope", "intercept", "r2"]]).all().all()
-    assert ((fits["r2"] >= 0) & (fits["r2"] <= 1)).all()
     assert ((fits["n"] + fits["n_failed"]) == 8).all()
     runs = read_both(out, "runs")
     assert len(runs) == 16
-    # the written fit is linregress of the written runs
-    ok = runs[(runs["status"] == "ok") & (runs["noise_f"] == 0)]
-    lr = stats.linregress(ok["truth_va"], ok["elv"])
-    row = fits[(fits["quantity"] == "VA") & (fits["condition"] == "no noise")].iloc[0]
-    assert row["slope"] == pytest.approx(lr.slope, rel=1e-12)
+    # every written fit is linregress of the written runs
+    columns = {"VD": ("truth_vd", "vd"), "VA": ("truth_va", "elv"), "Qp": ("truth_qp", "qp")}
+    for r in fits.itertuples():
+        ok = runs[(runs["status"] == "ok") & (runs["condition"] == r.condition)]
+        lr = stats.linregress(*(ok[c] for c in columns[r.quantity]))
+        np.testing.assert_allclose([r.slope, r.intercept, r.r2, r.p_value],
+                                   [lr.slope, lr.intercept, lr.rvalue ** 2, lr.pvalue],
+                                   rtol=1e-12)
+    # what the model implies: ELV and Qp are recovered within a few % (docs/studies.md),
+    # against inputs spread by about +-17 % (VA 1.75-3.25 L, Qp about 2.75-6.5 L/min), so
+    # without noise the fit explains most of the spread and its slope is near 1
+    clean = fits[fits["condition"] == "no noise"].set_index("quantity")
+    for q in ("VA", "Qp"):
+        assert clean.loc[q, "r2"] > 0.9, clean.loc[q]
+        assert abs(clean.loc[q, "slope"] - 1.0) < 0.15, clean.loc[q]
     s = json.loads((out / "summary.json").read_text())
     assert s["period_s"] == 180.0 and "n_failed" in s and s["noise_f"] == 0.002
     assert is_png(out / "regression.png")
@@ -150,19 +189,65 @@ def test_heterogeneity_anova_agrees_with_scipy_on_the_written_table(tmp_path):
         direct = stats.f_oneway(*samples)
         assert anova.loc[col, "F"] == pytest.approx(direct.statistic, rel=1e-9)
         assert anova.loc[col, "p_value"] == pytest.approx(direct.pvalue, rel=1e-9)
-        assert 0.0 <= anova.loc[col, "p_value"] <= 1.0
         # the ratio is the ratio of the written per-period values
         q = col.split("_")[0]
         np.testing.assert_allclose(ok[col], ok[f"{q}_60"] / ok[f"{q}_180"], rtol=1e-12)
-    tukey = read_both(out, "tukey")
-    assert len(tukey) == 6 and tukey["p_value"].between(0, 1).all()
+        hsd = stats.tukey_hsd(*samples)
+        tk = read_both(out, "tukey").query("ratio == @col")
+        np.testing.assert_allclose(tk["p_value"], [hsd.pvalue[0, 1], hsd.pvalue[0, 2],
+                                                   hsd.pvalue[1, 2]], rtol=1e-9)
     s = json.loads((out / "summary.json").read_text())
-    assert s["n_subjects"] == 9 and s["redraws_total"] >= 0
+    # jitter 0.1 moves every parameter by at most 20 % (truncation at 2 SD), and every
+    # such corner of the three built-in subjects is a valid subject: no draw is redrawn
+    assert s["n_subjects"] == 9 and s["redraws_total"] == 0
+    assert (subj["redraws"] == 0).all() and (subj["status"] == "ok").all()
     assert "n_failed_runs" in s and "truncated" in s["rule"]
     assert is_png(out / "heterogeneity.png")
 
 
+def test_group_statistics_tell_a_known_difference_from_a_known_equality():
+    from istlung.studies.heterogeneity import group_statistics
+
+    base = 1.0 + 0.01 * np.random.default_rng(0).standard_normal(6)
+    table = pd.DataFrame(dict(group=["a"] * 6 + ["b"] * 6 + ["c"] * 6, status="ok",
+                              elv_ratio=np.r_[base, base, base + 0.5],
+                              qp_ratio=np.r_[base, base, base + 0.5]))
+    # a and b hold the same values: F = 0, p = 1 (exactly, up to rounding of the sums)
+    anova, _, _ = group_statistics(table, ["a", "b"])
+    np.testing.assert_allclose(anova["p_value"], 1.0, rtol=1e-12)
+    # c lies 50 SD above: the ANOVA and Tukey's a-c and b-c comparisons find it, a-b not
+    anova, tukey, _ = group_statistics(table, ["a", "b", "c"])
+    assert (anova["p_value"] < 1e-10).all()
+    t = tukey[tukey["ratio"] == "elv_ratio"].set_index(["group_a", "group_b"])["p_value"]
+    assert t[("a", "b")] == pytest.approx(1.0, rel=1e-9)
+    assert t[("a", "c")] < 1e-6 and t[("b", "c")] < 1e-6
+
+
 # ---------------------------------------------------------------------------- compare
+
+
+def test_group_tests_tell_a_known_difference_from_a_known_equality():
+    from istlung.studies.compare import group_tests
+
+    rng = np.random.default_rng(0)
+    base = 1.0 + 0.01 * rng.standard_normal(6)
+    moved = base + 0.5 + 0.01 * rng.standard_normal(6)
+
+    def ratios(a, b, subjects_b):
+        return pd.DataFrame(dict(subject=[f"s{i}" for i in range(6)] + subjects_b,
+                                 group=["a"] * 6 + ["b"] * 6, elv_ratio=np.r_[a, b],
+                                 qp_ratio=np.r_[a, b]))
+
+    others = [f"t{i}" for i in range(6)]
+    # the same values in two groups of different subjects: t = 0, p = 1
+    same = group_tests(ratios(base, base, others), ["a", "b"], paired=False)
+    assert (same["statistic"] == 0.0).all() and (same["p_value"] == 1.0).all()
+    # shifted by 50 SD: both designs find it
+    unpaired = group_tests(ratios(base, moved, others), ["a", "b"], paired=False)
+    paired = group_tests(ratios(base, moved, [f"s{i}" for i in range(6)]), ["a", "b"],
+                         paired=True)
+    assert (unpaired["p_value"] < 1e-10).all() and (paired["p_value"] < 1e-6).all()
+    assert (paired["df"] == 5).all() and (unpaired["df"] == 10).all()
 
 
 def test_shipped_example_is_small_synthetic_and_paired(tmp_path):
@@ -183,7 +268,11 @@ def test_shipped_example_is_small_synthetic_and_paired(tmp_path):
     assert len(ratios) == 10
     tests = read_both(out, "tests").set_index("ratio")
     assert (tests["test"] == "paired").all()
-    assert tests["p_value"].between(0, 1).all()
+    # the injured state is built more heterogeneous (examples/compare/README.md): lower
+    # ELV ratio, higher Qp ratio in every animal, so both paired tests find it
+    assert tests.loc["elv_ratio", "mean_b"] < tests.loc["elv_ratio", "mean_a"]
+    assert tests.loc["qp_ratio", "mean_b"] > tests.loc["qp_ratio", "mean_a"]
+    assert (tests["p_value"] < 0.05).all()
     a = ratios[ratios["group"] == "control"].set_index("subject").sort_index()
     b = ratios[ratios["group"] == "injured"].set_index("subject").sort_index()
     for col in ("elv_ratio", "qp_ratio"):

@@ -65,8 +65,10 @@ def test_classify_boundaries_and_degenerate_cases():
     assert classify(sigma, mu_star).tolist() == ["L", "L", "M", "M", "AM", "AM", "NM", "NM",
                                                  "L", "NM"]
     assert sigma_ratio(0.0, 0.0) == 0.0 and np.isinf(sigma_ratio(1.0, 0.0))
-    assert set(classify(np.random.default_rng(0).uniform(0, 2, 100), np.ones(100))) <= set(
-        CLASSES)
+    ratio = np.random.default_rng(0).uniform(0, 2, 100)
+    expect = np.select([ratio < 0.1, ratio < 0.5, ratio < 1.0], ["L", "M", "AM"], "NM")
+    assert classify(ratio, np.ones(100)).tolist() == expect.tolist()
+    assert set(expect) == set(CLASSES)  # the draw reaches every class
 
 
 def test_rank_is_a_permutation_even_with_ties():
@@ -91,17 +93,18 @@ def test_study_drops_trajectories_with_failed_runs_and_reports_them():
     assert s["n_runs"] == 60 and len(r.runs) == 60
     assert s["n_failed"] == len(r.failures) > 0
     assert s["failures_by_kind"] == {"invalid": s["n_failed"]}
-    assert s["trajectories_dropped"] > 0
-    assert s["trajectories_kept"] + s["trajectories_dropped"] == 6
     bad = set(r.failures["trajectory"])
-    assert len(bad) == s["trajectories_dropped"]
+    assert s["trajectories_dropped"] == len(bad) > 0
+    assert s["trajectories_kept"] == 6 - len(bad)
     assert r.failures["message"].str.contains("vt").all()
     assert isinstance(r.table, pd.DataFrame)
     for o in ("vd", "elv", "qp"):
         sub = r.table[r.table["output"] == o]
         assert sorted(sub["factor"]) == sorted(FACTORS)
         assert sorted(sub["rank"]) == list(range(1, 10))
-        assert set(sub["relationship"]) <= set(CLASSES)
+        ratio = sub["sigma"] / sub["mu_star"]
+        expect = np.select([ratio < 0.1, ratio < 0.5, ratio < 1.0], ["L", "M", "AM"], "NM")
+        assert sub["relationship"].tolist() == expect.tolist()
         assert np.all(np.isfinite(sub[["mu", "mu_star", "sigma", "mu_star_conf"]]))
 
 
