@@ -65,7 +65,6 @@ KNOWN_CYCLES: set[frozenset[str]] = {
 #: the root package's own ``__init__`` counted as ``istlung``) today.
 KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = {
     frozenset({"istlung.io", "istlung.recording"}),
-    frozenset({"istlung.report", "istlung.studies"}),
 }
 
 #: Functions above cyclomatic complexity 20 (radon grade D or worse) today,

@@ -146,7 +146,7 @@ def render_report(result, figures_from) -> str:
         f"({_fmt_counts(st['morris'].summary['failures_by_kind'])}); "
         f"{st['morris'].summary['trajectories_dropped']} trajectories dropped "
         "(a trajectory with any failed run is dropped as a whole).</p>",
-        _morris_wide(result.morris_comparison),
+        _morris_wide(result.morris_comparison, result.labels),
         _img(figs / FIGURES[0][0], FIGURES[0][1]),
         "<h2>Regression (Fig. 2)</h2>",
         f"<p>{st['regression'].summary['samples']} subjects drawn uniformly from the Morris "
@@ -205,8 +205,6 @@ def _table1_section(result) -> list[str]:
     readings = getattr(result, "table1", None)
     if readings is None or readings.empty:
         return []
-    from istlung.studies.table1 import REACH, verdict
-
     return [
         "<h2>Readings of Table 1: can its ratios be reached?</h2>",
         "<p>Every reading the table leaves open, simulated at 60 and 180 s and analysed "
@@ -214,8 +212,9 @@ def _table1_section(result) -> list[str]:
         "rows assigned to the tidal, volume and blood-flow fractions in each of the 6 "
         "orders, the shunt row as L/min or as a fraction of cardiac output, and the "
         "“Blood flow” row as cardiac output or as pulmonary blood flow. A reading reaches "
-        f"the paper when its ratio lies within {100 * REACH:g} % of the paper's.</p><ul>",
-        *(f"<li>{html.escape(line)}</li>" for line in verdict(readings)),
+        f"the paper when its ratio lies within {100 * result.table1_reach:g} % of the "
+        "paper's.</p><ul>",
+        *(f"<li>{html.escape(line)}</li>" for line in result.table1_verdict),
         "</ul>",
         _table(readings, ["subject", "reading", "cardiac_output", "shunt", "elv_ratio",
                           "qp_ratio", "paper_value", "reaches", "error"],
@@ -281,22 +280,21 @@ def _provenance(prov: dict) -> str:
     return "<table>" + "".join(rows) + "</table>"
 
 
-def _morris_wide(mc) -> str:
-    from istlung.studies.morris import FACTOR_LABELS, FACTORS, OUTPUT_LABELS, OUTPUTS
-
+def _morris_wide(mc, labels: dict) -> str:
+    factor_labels, output_labels = labels["factors"], labels["outputs"]
     by = mc.set_index(["factor", "output"])
     head = ["<table><thead><tr><th class='l' rowspan='2'>factor</th>"]
-    for o in OUTPUTS:
-        head.append(f"<th colspan='5'>{OUTPUT_LABELS[o]}</th>")
+    for o in output_labels:
+        head.append(f"<th colspan='5'>{output_labels[o]}</th>")
     head.append("</tr><tr>")
-    for _ in OUTPUTS:
+    for _ in output_labels:
         head.append("<th>rank paper</th><th>rank ours</th><th>class paper</th>"
                     "<th>class ours</th><th>error % paper / ours</th>")
     head.append("</tr></thead><tbody>")
     body = []
-    for f in FACTORS:
-        cells = [f"<td class='l'>{html.escape(FACTOR_LABELS[f])}</td>"]
-        for o in OUTPUTS:
+    for f in factor_labels:
+        cells = [f"<td class='l'>{html.escape(factor_labels[f])}</td>"]
+        for o in output_labels:
             r = by.loc[(f, o)]
             rs = "" if r["rank_agrees"] else " style='background:#fdecea'"
             cs = "" if r["class_agrees"] else " style='background:#fdecea'"

@@ -97,6 +97,11 @@ class ReproduceResult:
         (:func:`~istlung.studies.table1.investigate_table1`).
     provenance : dict
         Version, seeds, sizes, parameters, run time [s], date.
+    table1_verdict : list of str
+        :func:`~istlung.studies.table1.verdict` of ``table1``, and
+        ``table1_reach`` its tolerance (relative).
+    labels : dict
+        ``factors`` and ``outputs``: the Morris factor and output labels, in order.
     out : Path or None
         Output folder.
     """
@@ -109,6 +114,9 @@ class ReproduceResult:
     provenance: dict
     out: Path | None = None
     table1: pd.DataFrame = field(default_factory=pd.DataFrame)
+    table1_verdict: list = field(default_factory=list)
+    table1_reach: float = float("nan")
+    labels: dict = field(default_factory=dict)
     tables: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -463,9 +471,9 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
     from istlung.studies.compare import compare_study
     from istlung.studies.example_data import make_example_dataset
     from istlung.studies.heterogeneity import heterogeneity_study
-    from istlung.studies.morris import morris_study
+    from istlung.studies.morris import FACTOR_LABELS, FACTORS, OUTPUT_LABELS, OUTPUTS, morris_study
     from istlung.studies.regression import DEFAULT_NOISE, regression_study
-    from istlung.studies.table1 import investigate_table1
+    from istlung.studies.table1 import REACH, investigate_table1, verdict
 
     seed = cm.check_seed(seed)
     noise = DEFAULT_NOISE if noise is None else cm.check_fraction("noise", noise, 0.0, 0.5)
@@ -526,7 +534,10 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
                                  investigation=inv, reach=investigation_reach(inv),
                                  studies=dict(morris=morris, regression=regression,
                                               heterogeneity=het, compare=cmp),
-                                 provenance=prov, table1=readings)
+                                 provenance=prov, table1=readings,
+                                 table1_verdict=verdict(readings), table1_reach=REACH,
+                                 labels=dict(factors={f: FACTOR_LABELS[f] for f in FACTORS},
+                                             outputs={o: OUTPUT_LABELS[o] for o in OUTPUTS}))
         for name, df in result.tables.items():
             write_table(df, folder.final, name)
         prov["run_time_s"] = time.perf_counter() - t0
