@@ -82,6 +82,11 @@ KNOWN_COMPLEX: dict[str, int] = {
     "model/kernels.py:_driven_loop": 27,
 }
 
+#: Lines of ``studies/*.py`` and ``runner/*.py`` together (as ``wc -l`` counts them): the
+#: budget they may not exceed. The target is 2,500; lower this number whenever the two
+#: packages shrink, never raise it.
+MAX_STUDIES_RUNNER_LINES = 5100
+
 
 # --------------------------------------------------------------------------- the graph
 
@@ -330,6 +335,27 @@ def test_complex_functions_are_the_known_ones():
     for name, cc in sorted(found.items(), key=lambda kv: -kv[1]):
         print(f"  {cc:3d}  {name}")
     _ratchet(set(found), set(KNOWN_COMPLEX), f"functions above complexity {MAX_COMPLEXITY}")
+
+
+def studies_runner_lines(src: Path = SRC, package: str = PACKAGE) -> int:
+    """Lines of the modules directly in ``studies/`` and ``runner/`` (newlines, as wc -l)."""
+    files = [*sorted((src / package / "studies").glob("*.py")),
+             *sorted((src / package / "runner").glob("*.py"))]
+    return sum(p.read_bytes().count(b"\n") for p in files)
+
+
+def test_studies_and_runner_stay_within_their_line_budget():
+    n = studies_runner_lines()
+    print(f"\nstudies/ + runner/: {n} lines (budget {MAX_STUDIES_RUNNER_LINES}, target 2500)")
+    assert n <= MAX_STUDIES_RUNNER_LINES, (
+        f"studies/ + runner/ hold {n} lines, above the budget of "
+        f"{MAX_STUDIES_RUNNER_LINES}: make them shorter (the target is 2,500)")
+
+
+def test_line_count_reads_newlines_like_wc(tmp_path):
+    src = _write_package(tmp_path, {"studies/a.py": "x = 1\ny = 2\n", "runner/b.py": "z\n",
+                                    "other/c.py": "ignored\n"})
+    assert studies_runner_lines(src, "pkg") == 3
 
 
 def test_import_linter_contract_holds():
