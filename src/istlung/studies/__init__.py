@@ -9,20 +9,24 @@ Each study is a library function returning its tables as pandas DataFrames
 * :func:`~istlung.studies.compare.compare_study` - recorded groups (Fig. 3c-d);
 * :func:`~istlung.studies.reproduce.reproduce` - all of them and the HTML report.
 
-Every study runs through :func:`istlung.runner.run_tasks`.
+Each describes its runs and tables as a :class:`~istlung.studies.engine.Study`
+and runs it with :func:`~istlung.studies.engine.run_study` and the caller's
+:class:`~istlung.studies.engine.RunOptions` (folder, resume, workers, chunks);
+every run goes through :func:`istlung.runner.run_tasks`.
 """
 
 from __future__ import annotations
 
 __all__ = ["morris_study", "regression_study", "heterogeneity_study", "compare_study",
-           "reproduce"]
+           "reproduce", "RunOptions", "Study", "run_study"]
 
 
 def __getattr__(name: str):
     # lazy: importing istlung.studies stays cheap (the CLI imports it at start-up)
     mods = {"morris_study": "morris", "regression_study": "regression",
             "heterogeneity_study": "heterogeneity", "compare_study": "compare",
-            "reproduce": "reproduce"}
+            "reproduce": "reproduce", "RunOptions": "engine", "Study": "engine",
+            "run_study": "engine"}
     if name in mods:
         import importlib
 
