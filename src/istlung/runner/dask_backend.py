@@ -12,7 +12,8 @@ numpy, scipy, numba and Python versions as the client: this is checked when
 connecting (a study's results must not depend on where a chunk ran).
 
 * **Chunks.** One task per chunk of items (the same chunks as the local
-  pool), so the per-task overhead (a few ms) stays small against the compute
+  pool), submitted through ``client.get_executor()`` by the same loop that
+  feeds the local pool (:class:`ClusterPool`), so the per-task overhead (a few ms) stays small against the compute
   (about 17 ms per simulate-and-analyse run, 64 runs per chunk by default).
   At most two chunks per worker thread are in flight, so neither the client
   nor the scheduler holds the whole study; results come back as they
@@ -31,19 +32,8 @@ connecting (a study's results must not depend on where a chunk ran).
 from __future__ import annotations
 
 import time
-import uuid
-from collections import deque
 
 from istlung.errors import IstlungError, RunError
-from istlung.runner.results import _bug_error, _run_chunk, _TaskBug
-
-
-def _remote_chunk(func, chunk):
-    """Run on a worker: a chunk's results, or the bug report (never retried)."""
-    try:
-        return ("ok", _run_chunk(func, chunk))
-    except _TaskBug as bug:
-        return ("bug", bug.index, bug.text)
 
 
 def _worker_versions() -> dict:
@@ -165,89 +155,56 @@ def close(client) -> None:
         pass
 
 
-def run_chunks(client, func, items, chunks: list, todo: list, done, bar, *,
-               retries: int) -> None:
-    """Compute chunks ``todo`` on the cluster; call ``done(c, pairs)`` as each completes.
+class ClusterPool:
+    """The cluster as the runner's pool: ``client.get_executor()`` and its worker threads.
 
     Parameters
     ----------
     client : distributed.Client
         From :func:`connect`.
-    func : callable
-        The task (importable on the workers).
-    items : sequence
-        All items; chunk ``c`` is ``items[a:b]`` with ``(a, b) = chunks[c]``.
-    chunks : list of (int, int)
-        ``(start, stop)`` of every chunk.
-    todo : list of int
-        The chunks to compute.
-    done : callable
-        ``done(c, [(index, value), ...])``, called in this process.
-    bar : rich.progress.Progress or None
-        Progress bar to start and advance.
     retries : int
         Dask ``retries`` of each chunk task.
-
-    Raises
-    ------
-    RunError
-        A chunk killed ``allowed-failures`` workers, raised on the workers after
-        ``retries`` retries, or the scheduler was lost.
-    RuntimeError
-        A task raised an exception other than IstlungError (a bug).
     """
-    from distributed import KilledWorker, as_completed
 
-    tag = uuid.uuid4().hex[:10]
-    queue = deque(todo)
-    futs: dict = {}
-    ac = as_completed(loop=client.loop)
-    threads = cluster_threads(client)
-    checked = time.monotonic()
+    replaceable = False
 
-    def submit() -> None:
-        c = queue.popleft()
-        a, b = chunks[c]
-        f = client.submit(_remote_chunk, func, [(i, items[i]) for i in range(a, b)],
-                          key=f"istlung-chunk-{c}-{tag}", retries=retries, pure=False)
-        futs[f] = c
-        ac.add(f)
+    def __init__(self, client, retries: int) -> None:
+        self._client = client
+        self._executor = client.get_executor(retries=retries, pure=False)
+        self._retries = retries
+        self._threads, self._checked = cluster_threads(client), time.monotonic()
 
-    while queue and len(futs) < 2 * threads:
-        submit()
-    if bar is not None:
-        bar.start()
-    try:
-        for f in ac:
-            c = futs.pop(f)
-            status = f.status
-            if status == "finished":
-                out = f.result()
-            elif status == "error":
-                exc = f.exception()
-                a, b = chunks[c]
-                if isinstance(exc, KilledWorker):
-                    raise RunError(f"chunk {c} (items {a}-{b - 1}) was running on every "
-                                   "worker that died (the scheduler's allowed-failures "
-                                   "limit): it crashes workers (out of memory?)") from None
-                raise RunError(f"chunk {c} (items {a}-{b - 1}) failed on the cluster after "
-                               f"{retries} retries: {_one_line(exc)}") from None
-            else:
-                raise RunError(f"lost the Dask scheduler (chunk {c} is {status}): the "
-                               "completed chunks are kept") from None
-            f.release()
-            if out[0] == "bug":
-                raise _bug_error(out[1], out[2])
-            done(c, out[1])
-            if bar is not None:
-                bar.advance(0, chunks[c][1] - chunks[c][0])
-            if time.monotonic() - checked > 2.0:
-                threads, checked = cluster_threads(client), time.monotonic()
-            while queue and len(futs) < 2 * threads:
-                submit()
-    except BaseException:
-        try:
-            client.cancel(list(futs))
-        except Exception:
-            pass
-        raise
+    @property
+    def n_workers(self) -> int:
+        """Worker threads of the cluster (asked again every 2 s: workers come and go)."""
+        if time.monotonic() - self._checked > 2.0:
+            self._threads, self._checked = cluster_threads(self._client), time.monotonic()
+        return self._threads
+
+    def executor(self):
+        return self._executor
+
+    def failure(self, exc: BaseException, c: int, a: int, b: int) -> RunError:
+        """The error of a run whose chunk ``c`` (items ``a:b``) the cluster failed."""
+        from concurrent.futures import CancelledError
+
+        from distributed import KilledWorker
+
+        if isinstance(exc, KilledWorker):
+            return RunError(f"chunk {c} (items {a}-{b - 1}) was running on every worker that "
+                            "died (the scheduler's allowed-failures limit): it crashes "
+                            "workers (out of memory?)")
+        if isinstance(exc, CancelledError):
+            return RunError(f"lost the Dask scheduler (chunk {c} was cancelled): the "
+                            "completed chunks are kept")
+        return RunError(f"chunk {c} (items {a}-{b - 1}) failed on the cluster after "
+                        f"{self._retries} retries: {_one_line(exc)}")
+
+    def discard(self) -> None:
+        pass
+
+    def __enter__(self) -> ClusterPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._executor.shutdown(wait=False)

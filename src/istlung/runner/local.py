@@ -64,7 +64,7 @@ from concurrent.futures import (
 )
 
 from istlung.errors import IstlungError, RunError
-from istlung.runner.results import Failure, TaskResults, _bug_error, _run_chunk, _TaskBug
+from istlung.runner.results import Failure, TaskResults, _Bug, _run_chunk
 
 #: Seconds to wait for a Dask scheduler to answer before giving up.
 CONNECT_TIMEOUT = 5.0
@@ -350,21 +350,13 @@ def _execute(func, items, chunks, todo, done, bar, client, pool, workers: int,
 
     if not todo:
         return
-    if client is not None:
-        dask_backend.run_chunks(client, func, items, chunks, todo, done, bar, retries=retries)
-        return
     with contextlib.ExitStack() as stack:
-        if pool is None:
+        if client is not None:
+            pool = stack.enter_context(dask_backend.ClusterPool(client, retries))
+        elif pool is None:
             pool = (_GivenExecutor(_InProcess()) if workers == 1
                     else stack.enter_context(WorkerPool(workers)))
         _run_pool(func, items, chunks, todo, pool, done, bar, retries)
-
-
-def _guard(call: Callable):
-    try:
-        return call()
-    except _TaskBug as bug:
-        raise _bug_error(bug.index, bug.text) from None
 
 
 def _run_pool(func, items, chunks, todo, pool, done, bar, retries: int) -> None:
@@ -374,7 +366,7 @@ def _run_pool(func, items, chunks, todo, pool, done, bar, retries: int) -> None:
     while queue:
         ex = pool.executor()  # with fork, every worker is started here, single-threaded
         bar.start()  # after: the bar's thread would make the next pool use forkserver
-        lost = _drain(func, items, chunks, queue, ex, 2 * pool.n_workers, done, bar)
+        lost = _drain(func, items, chunks, queue, ex, pool, done, bar)
         if lost is None:
             continue
         breaks += 1
@@ -389,14 +381,13 @@ def _run_pool(func, items, chunks, todo, pool, done, bar, retries: int) -> None:
         queue.extendleft(sorted(lost, reverse=True))
 
 
-def _drain(func, items, chunks, queue: deque, ex: Executor, inflight: int, done,
-           bar) -> list | None:
-    """Run the queued chunks on ``ex``, ``inflight`` at a time, until the queue is empty
-    (None) or ``ex`` breaks (the chunks it lost, to resubmit)."""
+def _drain(func, items, chunks, queue: deque, ex: Executor, pool, done, bar) -> list | None:
+    """Run the queued chunks on ``ex``, two per worker of ``pool`` at a time, until the
+    queue is empty (None) or ``ex`` breaks (the chunks it lost, to resubmit)."""
     pending: dict = {}
 
     def fill() -> bool:
-        while queue and len(pending) < inflight:
+        while queue and len(pending) < 2 * pool.n_workers:
             a, b = chunks[queue[0]]
             try:
                 fut = ex.submit(_run_chunk, func, [(i, items[i]) for i in range(a, b)])
@@ -413,11 +404,15 @@ def _drain(func, items, chunks, queue: deque, ex: Executor, inflight: int, done,
             for fut in sorted(finished, key=pending.get):
                 c = pending.pop(fut)
                 try:
-                    pairs = _guard(fut.result)
+                    pairs = fut.result()
                 except BrokenExecutor:
                     lost.append(c)
                     broken = True
                     continue
+                except Exception as exc:  # the executor failed the chunk, not its tasks
+                    raise pool.failure(exc, c, *chunks[c]) from None
+                if isinstance(pairs, _Bug):
+                    raise pairs.error()
                 done(c, pairs)
                 bar.advance(0, chunks[c][1] - chunks[c][0])
             broken = broken or not fill()
@@ -495,6 +490,11 @@ class WorkerPool:
             self.start_method = ctx.get_start_method()
         return self._executor
 
+    def failure(self, exc: BaseException, c: int, a: int, b: int) -> RunError:
+        """The error of a run whose chunk ``c`` (items ``a:b``) the executor failed."""
+        return RunError(f"chunk {c} (items {a}-{b - 1}) failed in its executor: "
+                        f"{' '.join(f'{type(exc).__name__}: {exc}'.split())}")
+
     def discard(self) -> None:
         """Shut down a broken executor; the next :meth:`executor` starts a new one."""
         ex, self._executor = self._executor, None
@@ -545,6 +545,8 @@ class _GivenExecutor:
 
     def executor(self) -> Executor:
         return self._executor
+
+    failure = WorkerPool.failure
 
     def discard(self) -> None:
         pass

@@ -108,17 +108,24 @@ class TaskResults:
         return [f"item {i}: {f.message}" for i, f in sel]
 
 
-class _TaskBug(Exception):
-    """An unexpected exception inside a task, carried back from a worker."""
+@dataclass(frozen=True)
+class _Bug:
+    """An unexpected exception inside a task: the item and the worker's traceback."""
 
-    def __init__(self, index: int, text: str) -> None:
-        super().__init__(index, text)
-        self.index = index
-        self.text = text
+    index: int
+    text: str
+
+    def error(self) -> RuntimeError:
+        return RuntimeError(f"task for item {self.index} raised an unexpected exception "
+                            f"(a bug, not a failed run):\n{self.text}")
 
 
-def _run_chunk(func: Callable, chunk: Sequence[tuple[int, object]]) -> list[tuple[int, object]]:
-    """Evaluate ``func`` on each (index, item) of a chunk; failures become markers."""
+def _run_chunk(func: Callable, chunk: Sequence[tuple[int, object]]) -> list | _Bug:
+    """Evaluate ``func`` on each (index, item) of a chunk; failures become markers.
+
+    Returns the ``(index, value)`` pairs, or the :class:`_Bug` that stopped the chunk
+    (returned, not raised, so that no executor retries a bug).
+    """
     out = []
     for index, item in chunk:
         try:
@@ -128,11 +135,6 @@ def _run_chunk(func: Callable, chunk: Sequence[tuple[int, object]]) -> list[tupl
         except Exception as exc:  # a bug: report it with the item, do not mask it
             import traceback
 
-            raise _TaskBug(index, "".join(traceback.format_exception(exc))) from None
+            return _Bug(index, "".join(traceback.format_exception(exc)))
         out.append((index, value))
     return out
-
-
-def _bug_error(index: int, text: str) -> RuntimeError:
-    return RuntimeError(f"task for item {index} raised an unexpected exception "
-                        f"(a bug, not a failed run):\n{text}")
