@@ -13,8 +13,9 @@ connecting (a study's results must not depend on where a chunk ran).
 
 * **Chunks.** One task per chunk of items (the same chunks as the local
   pool), submitted through ``client.get_executor()`` by the same loop that
-  feeds the local pool (:class:`ClusterPool`), so the per-task overhead (a few ms) stays small against the compute
-  (about 17 ms per simulate-and-analyse run, 64 runs per chunk by default).
+  feeds the local pool (:class:`ClusterPool`), so the per-task overhead (a
+  few ms) stays small against the compute (about 17 ms per
+  simulate-and-analyse run, 64 runs per chunk by default).
   At most two chunks per worker thread are in flight, so neither the client
   nor the scheduler holds the whole study; results come back as they
   complete and are written to the chunk store by the client.
@@ -22,8 +23,8 @@ connecting (a study's results must not depend on where a chunk ran).
   that chunk on another worker; after ``distributed.scheduler.allowed-failures``
   deaths (default 3) it gives up on the chunk, and so does the run, with a
   :class:`~istlung.errors.RunError` (stored chunks are kept). ``retries``
-  re-runs a chunk whose task raised on the worker; a bug inside the study
-  task is not retried: it is reported at once, naming the item.
+  re-runs a chunk that failed on a worker; a bug inside the study task comes
+  back as a value and is not retried: it is reported at once, naming the item.
 * **Timeouts.** The scheduler must answer within ``timeout`` seconds, and at
   least one worker must be connected within 6 ``timeout``; otherwise a
   :class:`~istlung.errors.RunError` says so instead of waiting forever.

@@ -39,7 +39,7 @@ Rules every study relies on:
   breaks the pool; the unfinished chunks are resubmitted to a new pool, at
   most ``retries`` times in a run. On Dask, the scheduler reschedules the
   chunk of a dead worker (``distributed.scheduler.allowed-failures``, default
-  3) and ``retries`` re-runs a chunk whose task raised on the worker. Past
+  3) and ``retries`` re-runs a chunk that failed on a worker. Past
   that, :class:`~istlung.errors.RunError`; stored chunks are kept. A local
   worker whose parent is killed (SIGKILL) exits within half a second.
 """
@@ -442,14 +442,7 @@ class WorkerPool:
     warm_up : callable, optional
         Called once, without arguments, in this process before the workers
         are started (for example: import the model and run it once).
-
-    Notes
-    -----
-    The start method is chosen when the processes are started (see the
-    module notes): ``fork`` when this process runs a single thread, else
-    ``forkserver`` (``spawn`` where neither exists). The workers hold no
-    state between tasks that a result could depend on: each task gets its
-    item, which carries its seed.
+    The start method (see the module notes) is chosen when the processes start.
     """
 
     replaceable = True

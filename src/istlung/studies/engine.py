@@ -216,36 +216,25 @@ def run_study(study: Study, options: RunOptions):
 
 
 @contextlib.contextmanager
-def worker_pool(n_workers: int | None = None, scheduler: str | None = None):
-    """A warm :class:`~istlung.runner.WorkerPool` for the stages of a study, or None.
+def study_workers(executor=None, n_workers: int | None = None, scheduler: str | None = None):
+    """Keyword arguments of :func:`~istlung.runner.run_tasks` saying where a study's runs go.
 
-    None (each stage then runs as it would alone) with a Dask ``scheduler``
-    or a single worker (the runs are made in this process).
+    ``executor`` when given (a pool shared by the stages of a larger study);
+    else a warm :class:`~istlung.runner.WorkerPool` for every stage of this
+    study (its workers start once, after :func:`~istlung.studies._common.warm_up`),
+    or ``n_workers`` alone with one worker (the runs are made in this process)
+    or a Dask ``scheduler``.
     """
     from istlung.runner import WorkerPool
     from istlung.runner.local import default_workers
 
-    n = default_workers() if n_workers is None else n_workers
-    if scheduler is not None or n == 1:
-        yield None
-        return
-    with WorkerPool(n, warm_up=cm.warm_up) as pool:
-        yield pool
-
-
-@contextlib.contextmanager
-def study_workers(executor=None, n_workers: int | None = None, scheduler: str | None = None):
-    """Keyword arguments of :func:`~istlung.runner.run_tasks` saying where the runs go.
-
-    ``executor`` when given (a pool shared by the stages of a larger study);
-    else a warm pool of :func:`worker_pool` for this study, or ``n_workers``
-    (one worker, or a Dask ``scheduler``).
-    """
     if executor is not None:
         yield dict(executor=executor, n_workers=n_workers)
-        return
-    with worker_pool(n_workers, scheduler) as pool:
-        yield dict(n_workers=n_workers) if pool is None else dict(executor=pool)
+    elif scheduler is not None or (default_workers() if n_workers is None else n_workers) == 1:
+        yield dict(n_workers=n_workers)
+    else:
+        with WorkerPool(n_workers, warm_up=cm.warm_up) as pool:
+            yield dict(executor=pool)
 
 
 def runner_info(results) -> dict:
@@ -367,12 +356,9 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
         ``out`` exists without ``resume`` / ``overwrite``, it holds another
         study (the message says how it differs), or it cannot be created.
 
-    Notes
-    -----
-    On an error raised by the study (an :class:`~istlung.errors.IstlungError`
-    other than :class:`~istlung.errors.RunError`), a folder created by this
-    call is removed. On anything else (interrupt, lost cluster, a bug), it is
-    kept when it holds stored chunks, so that the study can be resumed.
+    A folder created by this call is removed on an error of the study (an
+    :class:`~istlung.errors.IstlungError` but a :class:`~istlung.errors.RunError`)
+    and kept on anything else when it holds stored chunks (see the module notes).
     """
     from istlung.runner.store import ChunkStore
 

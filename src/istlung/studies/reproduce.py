@@ -38,7 +38,7 @@ from istlung.studies.engine import (
     fingerprint,
     provenance,
     study_output,
-    worker_pool,
+    study_workers,
     write_json,
     write_table,
 )
@@ -275,8 +275,24 @@ def _variant_values(subjects: list, got: list) -> dict:
 # ------------------------------------------------------------------------------ comparison
 
 
+#: Agreement with a headline value of the paper: key -> (tolerance, relative or absolute).
+TOLERANCES = {"va_slope_clean": (0.05, False), "va_slope_noise": (0.05, False),
+              "qp_slope_clean": (0.05, False), "qp_slope_noise": (0.05, False),
+              "qp_bias_l_min": (0.2, False), "elv_bias_l": (0.1, False),
+              "emphysema_elv_ratio": (0.15, True), "embolism_qp_ratio": (0.15, True)}
+
+
 def _verdict(ok: bool) -> str:
     return "agrees" if ok else "differs"
+
+
+def _close(key: str, value: float) -> bool:
+    """``value`` within :data:`TOLERANCES` of the paper's headline ``key``."""
+    from istlung.report.paper import HEADLINE
+
+    tol, rel = TOLERANCES[key]
+    paper = HEADLINE[key][0]
+    return (abs(value / paper - 1.0) if rel else abs(value - paper)) <= tol
 
 
 def morris_comparison(table: pd.DataFrame) -> pd.DataFrame:
@@ -332,7 +348,7 @@ def headline_comparison(morris, regression, het, compare, inv) -> pd.DataFrame:
     for key, q, c in (("va_slope_clean", "VA", conds[0]), ("va_slope_noise", "VA", conds[1]),
                       ("qp_slope_clean", "Qp", conds[0]), ("qp_slope_noise", "Qp", conds[1])):
         s = float(f.loc[(q, c), "slope"])
-        add("Regression (Fig. 2)", key, s, abs(s - HEADLINE[key][0]) <= 0.05,
+        add("Regression (Fig. 2)", key, s, _close(key, s),
             noise_note if "noise" in key else f"{regression.summary['samples']} subjects, 180 s")
     r2 = float(f.loc[("VA", conds[0]), "r2"])
     r2_all = ", ".join(f"{q} {float(f.loc[(q, conds[0]), 'r2']):.3f}" for q in ("VD", "VA", "Qp"))
@@ -346,21 +362,21 @@ def headline_comparison(morris, regression, het, compare, inv) -> pd.DataFrame:
         + "; mean |error|: " + ", ".join(f"{k.upper()} {v:.1f} %" for k, v in
                                          morris.summary["mean_abs_error_pct"].items()))
     qb = morris.summary["qp_bias_l_min"]
-    add("Accuracy", "qp_bias_l_min", qb, abs(qb - HEADLINE["qp_bias_l_min"][0]) <= 0.2,
+    add("Accuracy", "qp_bias_l_min", qb, _close("qp_bias_l_min", qb),
         "mean recovered - true Qp over the Morris runs [L/min]")
     eb = morris.summary["elv_bias_l"]
-    add("Accuracy", "elv_bias_l", eb, abs(eb - HEADLINE["elv_bias_l"][0]) <= 0.1,
+    add("Accuracy", "elv_bias_l", eb, _close("elv_bias_l", eb),
         "mean recovered ELV - V̄_A over the Morris runs [L]")
     g = het.groups.set_index(["ratio", "group"])
     emph = float(g.loc[("elv_ratio", "emphysema"), "mean"])
     emb = float(g.loc[("qp_ratio", "embolism"), "mean"])
     base = inv[inv["variant"] == "baseline"].iloc[0]
     add("Heterogeneity (Fig. 3a-b)", "emphysema_elv_ratio", emph,
-        abs(emph / HEADLINE["emphysema_elv_ratio"][0] - 1) <= 0.15,
+        _close("emphysema_elv_ratio", emph),
         f"population mean (n = {int(g.loc[('elv_ratio', 'emphysema'), 'n'])}); nominal "
         f"subject {base['emphysema_elv_ratio']:.3f}")
     add("Heterogeneity (Fig. 3a-b)", "embolism_qp_ratio", emb,
-        abs(emb / HEADLINE["embolism_qp_ratio"][0] - 1) <= 0.15,
+        _close("embolism_qp_ratio", emb),
         f"population mean (n = {int(g.loc[('qp_ratio', 'embolism'), 'n'])}); nominal "
         f"subject {base['embolism_qp_ratio']:.3f}")
     a = het.anova.set_index("ratio")
@@ -381,11 +397,11 @@ def headline_comparison(morris, regression, het, compare, inv) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-#: Investigation metrics compared with the paper: column, headline key, tolerance, relative.
-REACH = (("va_slope", "va_slope_clean", 0.05, False), ("qp_slope", "qp_slope_clean", 0.05, False),
-         ("qp_bias_l_min", "qp_bias_l_min", 0.2, False), ("elv_bias_l", "elv_bias_l", 0.1, False),
-         ("emphysema_elv_ratio", "emphysema_elv_ratio", 0.15, True),
-         ("embolism_qp_ratio", "embolism_qp_ratio", 0.15, True))
+#: Investigation metrics compared with the paper: column, headline key.
+REACH = (("va_slope", "va_slope_clean"), ("qp_slope", "qp_slope_clean"),
+         ("qp_bias_l_min", "qp_bias_l_min"), ("elv_bias_l", "elv_bias_l"),
+         ("emphysema_elv_ratio", "emphysema_elv_ratio"),
+         ("embolism_qp_ratio", "embolism_qp_ratio"))
 
 
 def investigation_reach(inv: pd.DataFrame) -> pd.DataFrame:
@@ -402,8 +418,9 @@ def investigation_reach(inv: pd.DataFrame) -> pd.DataFrame:
 
     rows = []
     avail = inv[inv["available"].astype(bool)]
-    for col, key, tol, rel in REACH:
+    for col, key in REACH:
         paper = HEADLINE[key][0]
+        tol, rel = TOLERANCES[key]
         vals = avail[["variant", col]].dropna()
         base = inv.loc[inv["variant"] == "baseline", col]
         row = dict(metric=col, paper=paper,
@@ -468,12 +485,12 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
     import datetime
 
     from istlung.report.html import write_report
+    from istlung.studies import table1
     from istlung.studies.compare import compare_study
     from istlung.studies.example_data import make_example_dataset
     from istlung.studies.heterogeneity import heterogeneity_study
     from istlung.studies.morris import FACTOR_LABELS, FACTORS, OUTPUT_LABELS, OUTPUTS, morris_study
     from istlung.studies.regression import DEFAULT_NOISE, regression_study
-    from istlung.studies.table1 import REACH, investigate_table1, verdict
 
     seed = cm.check_seed(seed)
     noise = DEFAULT_NOISE if noise is None else cm.check_fraction("noise", noise, 0.0, 0.5)
@@ -483,39 +500,39 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
     scheduler = cm.check_scheduler(scheduler)
     sizes = QUICK if quick else FULL
     fp = fingerprint("reproduce", seed, quick=bool(quick), sizes=dict(sizes), noise_f=noise,
-                        example_seed=EXAMPLE_SEED)
+                     example_seed=EXAMPLE_SEED)
     started = datetime.datetime.now(datetime.UTC)
     t0 = time.perf_counter()
     timings = {}
     with study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp,
-                         last=("provenance.json",)) as folder, \
-            worker_pool(n_workers, scheduler) as pool:
-        # one warm pool for every stage (its workers are started once)
-        workers = dict(n_workers=n_workers) if pool is None else dict(executor=pool)
+                      last=("provenance.json",)) as folder, \
+            study_workers(None, n_workers, scheduler) as workers:  # one pool for every stage
         kw = dict(workers, progress=progress, scheduler=scheduler, resume=True)
         tmp = folder.root
-        t = time.perf_counter()
-        morris = morris_study(sizes["trajectories"], seed, "tidal", out=tmp / "morris", **kw)
-        timings["morris"] = time.perf_counter() - t
-        t = time.perf_counter()
-        regression = regression_study(sizes["samples"], noise, seed, "tidal",
-                                      out=tmp / "regression", **kw)
-        timings["regression"] = time.perf_counter() - t
-        t = time.perf_counter()
-        het = heterogeneity_study(sizes["per_group"], 0.1, seed, "tidal",
-                                  out=tmp / "heterogeneity", **kw)
-        timings["heterogeneity"] = time.perf_counter() - t
-        t = time.perf_counter()
-        make_example_dataset(tmp / "compare-data", seed=EXAMPLE_SEED)
-        cmp = compare_study(tmp / "compare-data" / "manifest.csv", out=tmp / "compare", **kw)
-        timings["compare"] = time.perf_counter() - t
-        t = time.perf_counter()
-        inv = investigate(sizes["inv_subjects"], sizes["inv_model"], seed, progress=progress,
-                          scheduler=scheduler, run_options=folder.run_options(), **workers)
-        timings["investigation"] = time.perf_counter() - t
-        t = time.perf_counter()
-        readings = investigate_table1()
-        timings["table1_readings"] = time.perf_counter() - t
+
+        def timed(name: str, call):
+            t = time.perf_counter()
+            value = call()
+            timings[name] = time.perf_counter() - t
+            return value
+
+        morris = timed("morris", lambda: morris_study(
+            sizes["trajectories"], seed, "tidal", out=tmp / "morris", **kw))
+        regression = timed("regression", lambda: regression_study(
+            sizes["samples"], noise, seed, "tidal", out=tmp / "regression", **kw))
+        het = timed("heterogeneity", lambda: heterogeneity_study(
+            sizes["per_group"], 0.1, seed, "tidal", out=tmp / "heterogeneity", **kw))
+
+        def compare():
+            make_example_dataset(tmp / "compare-data", seed=EXAMPLE_SEED)
+            return compare_study(tmp / "compare-data" / "manifest.csv", out=tmp / "compare",
+                                 **kw)
+
+        cmp = timed("compare", compare)
+        inv = timed("investigation", lambda: investigate(
+            sizes["inv_subjects"], sizes["inv_model"], seed, progress=progress,
+            scheduler=scheduler, run_options=folder.run_options(), **workers))
+        readings = timed("table1_readings", table1.investigate_table1)
         comparison = headline_comparison(morris, regression, het, cmp, inv)
         mcomp = morris_comparison(morris.table)
         prov = provenance(
@@ -535,7 +552,8 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
                                  studies=dict(morris=morris, regression=regression,
                                               heterogeneity=het, compare=cmp),
                                  provenance=prov, table1=readings,
-                                 table1_verdict=verdict(readings), table1_reach=REACH,
+                                 table1_verdict=table1.verdict(readings),
+                                 table1_reach=table1.REACH,
                                  labels=dict(factors={f: FACTOR_LABELS[f] for f in FACTORS},
                                              outputs={o: OUTPUT_LABELS[o] for o in OUTPUTS}))
         for name, df in result.tables.items():
