@@ -62,6 +62,7 @@ from concurrent.futures import (
     ProcessPoolExecutor,
     wait,
 )
+from types import SimpleNamespace
 
 from istlung.errors import IstlungError, RunError
 from istlung.runner.results import Failure, TaskResults, _Bug, _run_chunk
@@ -117,7 +118,7 @@ def _progress(enabled: bool, description: str, total: int):
 
     console = Console(stderr=True)
     if not (enabled and console.is_terminal):  # no bar in logs and captured output
-        yield _NoBar()
+        yield SimpleNamespace(start=lambda: None, advance=lambda task, k: None)  # no bar
         return
     from rich.progress import (
         BarColumn,
@@ -558,15 +559,3 @@ class _InProcess(Executor):
             fut.set_exception(exc)
         return fut
 
-
-class _NoBar:
-    """Stands in for the progress bar when there is none."""
-
-    def start(self) -> None:
-        pass
-
-    def advance(self, task: int, k: int) -> None:
-        pass
-
-    def stop(self) -> None:
-        pass

@@ -234,11 +234,8 @@ def result_columns(value, truth: dict, prefix: str = "") -> dict:
 def panel_figure(width: float, height: float, ncols: int, *, left: float = 0.75,
                  right: float = 0.2, bottom: float = 0.6, top: float = 0.4,
                  gap: float = 0.9):
-    """A figure of ``ncols`` panels side by side, with fixed margins.
-
-    The margins are set once from the given sizes instead of being computed
-    from the drawn labels at every save (``layout="constrained"`` measures
-    every tick label, which costs about 0.3 s per three-panel figure).
+    """A figure of ``ncols`` panels side by side, with fixed margins (not measured from the
+    drawn labels at every save, as ``layout="constrained"`` does: about 0.3 s a figure).
 
     Parameters
     ----------
@@ -246,11 +243,9 @@ def panel_figure(width: float, height: float, ncols: int, *, left: float = 0.75,
         Figure size.
     ncols : int
         Panels in the row.
-    left, right, bottom, top : float, [in]
-        Margins around the row of panels (room for the y label and ticks on
-        the left, the x label at the bottom, the title on top).
-    gap : float, [in]
-        Space between two panels (room for the y ticks and label of the next).
+    left, right, bottom, top, gap : float, [in]
+        Margins around the row of panels (y label and ticks on the left, x label
+        at the bottom, title on top) and the space between two panels.
 
     Returns
     -------
