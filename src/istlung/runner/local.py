@@ -244,7 +244,7 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         chunks = [(s, min(s + size, n)) for s in range(0, n, size)]
         values: list = [None] * n
         loaded = _load(st, func, items, size, chunks, values)
-        todo = [c for c in range(len(chunks)) if c not in set(loaded)]
+        todo = sorted(set(range(len(chunks))) - set(loaded))
         if st is not None and todo:
             st.invalidate_manifest()
             st.log("run", backend=backend, scheduler=scheduler, chunks_loaded=len(loaded),
