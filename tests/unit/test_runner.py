@@ -204,3 +204,38 @@ def test_any_executor_can_run_the_chunks_and_is_left_running():
         run_tasks(square_slowly, [1], executor="pool")
     with pytest.raises(IstlungError, match="n_workers = 0"):
         WorkerPool(0)
+
+
+def test_what_the_cluster_does_to_a_chunk_becomes_a_run_error_naming_it():
+    from concurrent.futures import CancelledError
+
+    from distributed import KilledWorker
+
+    from istlung.errors import RunError
+    from istlung.runner.dask_backend import ClusterPool
+
+    pool = ClusterPool.__new__(ClusterPool)  # the messages need no cluster
+    pool._retries = 2
+    killed = pool.failure(KilledWorker("chunk", "worker", 3), 3, 10, 20)
+    assert isinstance(killed, RunError)
+    assert "chunk 3 (items 10-19)" in str(killed) and "allowed-failures" in str(killed)
+    assert "lost the Dask scheduler" in str(pool.failure(CancelledError(), 3, 10, 20))
+    other = pool.failure(ValueError("no such file"), 3, 10, 20)
+    assert "chunk 3 (items 10-19) failed on the cluster after 2 retries: ValueError: no such" \
+           " file" in str(other)
+
+
+def test_a_bug_stops_its_chunk_and_comes_back_as_a_value():
+    from istlung.runner.results import _Bug, _run_chunk
+
+    def task(x):
+        if x == 2:
+            raise ZeroDivisionError("a bug")
+        if x == 1:
+            raise IstlungError("bad item")
+        return x
+
+    assert _run_chunk(task, [(0, 0), (1, 1)]) == [(0, 0), (1, Failure("bad item", "invalid"))]
+    bug = _run_chunk(task, [(5, 0), (6, 2), (7, 3)])
+    assert isinstance(bug, _Bug) and bug.index == 6 and "ZeroDivisionError: a bug" in bug.text
+    assert "task for item 6 raised an unexpected exception" in str(bug.error())
