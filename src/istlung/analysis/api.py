@@ -37,7 +37,7 @@ from istlung.analysis.breaths import (
     breath_volume,
     table_arrays,
 )
-from istlung.analysis.conditioning import condition
+from istlung.analysis.conditioning import analyser_time_constants, condition
 from istlung.analysis.deadspace import bohr_deadspace
 from istlung.analysis.result import ISTResult
 from istlung.analysis.sinusoid import fit_sine, n_coefficients, sinusoid_fit
@@ -93,6 +93,12 @@ _OPTIONS = {
     "model": _MODEL_OPTIONS,
     "auto": _COMMON_OPTIONS + ("recirculation",) + _MODEL_OPTIONS,
 }
+
+
+#: The sinusoid method's lung model unless one is given: the per-breath
+#: recurrence (the published continuous model reads Qp60/Qp180 = 0.74 for a
+#: homogeneous lung; the studies, which reproduce the paper, ask for it).
+SINUSOID_LUNG_MODEL = "per_breath"
 
 
 class ImplausibleResult(IstlungError):
@@ -289,7 +295,13 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         (:func:`breath_table`); tidal and sinusoid: ``vd`` [L], a known
         deadspace used instead of the Bohr regression's (its standard error
         taken as 0); sinusoid only: ``drift`` (bool, default
-        True), ``inspired_time``; tidal and sinusoid: ``recirculation``
+        True), ``lung_model`` (``"per_breath"``, default: the tidal lung's
+        breath-by-breath recurrence, which holds at every forcing period;
+        ``"continuous"``: the published continuous-ventilation method, whose
+        once-per-breath sampling reads Qp about 28 % low at 60 s; see
+        :func:`~istlung.analysis.sinusoid.sinusoid_fit`), ``inspired_time``
+        (of the continuous model; giving it without ``lung_model`` selects
+        that model); tidal and sinusoid: ``recirculation``
         (``"standard"``, default: the mixed-venous tracer returning from the
         body, or ``"none"``: a constant mixed-venous level, the classic
         method); ``body`` (the Body of the recirculation and of the
@@ -353,8 +365,8 @@ def analyse(recording, period: float | None = None, method: str = "auto",
             "periods apart; istlung.fit_lung fits the lung behind them)"]
     if meth in ("auto", "model"):
         # the model-based fit models the analyser response instead of deconvolving
-        tau = cond.info.get("response_time_s", 0.0)
-        model_in = (cond.aligned, tau)
+        taus = analyser_time_constants(cond.info)
+        model_in = (cond.aligned, taus[0] if len(taus) == 1 else taus)
         if meth == "auto":
             res = _auto(rec, model_in, p, (w0, w1), lam, options)
         else:
@@ -755,7 +767,11 @@ def _fit(meth: str, table: BreathArrays, wb: WindowBreaths, vd: float, vd_se: fl
                          f"r2 = {fit['r2']:.3f} (below {MIN_R2:g})")
         return fit
     kw = {k: options[k] for k in ("inspired_time", "lung_model") if k in options}
-    if kw.get("lung_model") == "per_breath":
+    kw.setdefault("lung_model", "continuous" if "inspired_time" in kw else SINUSOID_LUNG_MODEL)
+    if kw["lung_model"] == "per_breath" and "inspired_time" in kw:
+        raise IstlungError("inspired_time applies to lung_model='continuous' only (the "
+                           "per-breath model times each breath's fresh gas itself)")
+    if kw["lung_model"] == "per_breath":
         kw["fresh"] = fresh()
     fit = sinusoid_fit(table, period, vd, ostwald=lam, drift=bool(options.get("drift", True)),
                        vd_se=vd_se, **kw, others=others, **recirc)

@@ -104,7 +104,10 @@ class Conditioned:
         The same, aligned but not deconvolved (for a method that models the
         analyser response itself).
     info : dict
-        ``delay_s`` [s], ``response_time_s`` [s], ``flow_offset_l_s`` [L/s],
+        ``delay_s`` [s], ``response_time_s`` [s] (the largest time constant),
+        ``response_time_2_s`` [s] (a second stage's, 0 without),
+        ``analyser_poles`` (stages resolved: 0, 1 or 2), ``rise_time_10_90_s``
+        [s], ``flow_offset_l_s`` [L/s],
         ``expiratory_gain`` [-], ``volume_balance_pct`` (before) and
         ``volume_balance_corrected_pct`` (after) [%], ``inspiration_sign``,
         ``concentration_scale``, and how each was obtained (``*_source``:
@@ -251,24 +254,84 @@ def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarr
     return f * 0.01, 0.01
 
 
-def check_sign(t, q, f, omega: float, breaths=None) -> tuple[int, float]:
+#: Step of the analyser delays the inspiration-sign check tries [s].
+SIGN_SHIFT_STEP_S = 0.1
+
+
+def _window_means(cf, cn, lo, hi, k):
+    """Means of the finite samples over ``[lo + k, hi + k)`` from the running
+    sums ``cf`` (values) and ``cn`` (counts)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (cf[hi + k] - cf[lo + k]) / (cn[hi + k] - cn[lo + k])
+
+
+def _sine_projector(tm, omega):
+    """The least-squares map from values at ``tm`` to (mean, sin, cos, trend)."""
+    x = np.column_stack([np.ones_like(tm), np.sin(omega * tm), np.cos(omega * tm),
+                         tm - tm.mean()])
+    return np.linalg.pinv(x)
+
+
+def check_sign(t, q, f, omega: float, breaths=None,
+               max_delay: float = MAX_DELAY_S) -> tuple[int, float]:
     """Inspiration sign of the flow from where the inspired sine is seen.
+
+    The forcing sine is fitted to the mean concentration of the middle 60 %
+    of each positive-flow and each negative-flow phase. The analyser shows
+    the gas late, so the concentration is looked at advanced by 0 s,
+    :data:`SIGN_SHIFT_STEP_S`, ... up to ``max_delay`` (and no more than 0.8 of
+    the shorter phase's median duration), and the advance at which the two
+    phases differ most (the largest ``|log ratio|``) decides: a slow analyser
+    with a long sampling line (0.8 s delay and 0.4 s rise on 1.7 s
+    inspirations) shows the inspired gas mostly in the middle of the
+    expirations, and the unshifted phases read the sign the wrong way round.
 
     Returns ``(sign, ratio)``: ``sign`` is -1 when the negative-flow phases
     carry the larger forcing sine by more than :data:`SIGN_RATIO`, and
-    ``ratio`` is that amplitude ratio (negative / positive phases).
+    ``ratio`` is that amplitude ratio (negative / positive phases) at the
+    deciding advance.
     """
     breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 6:
         return 1, float("nan")
     i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
-    tp, mp = _phase_means(t, f, i0, i1)
-    tn, mn = _phase_means(t, f, i1, i2)
-    ap, an = _sine_amplitude(tp, mp, omega), _sine_amplitude(tn, mn, omega)
-    if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0:
+    n = t.size
+    dt = (float(t[-1]) - float(t[0])) / max(n - 1, 1)
+    shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
+    k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
+    k_step = max(1, int(round(SIGN_SHIFT_STEP_S / dt)))
+    fin = np.isfinite(f)
+    cf = np.concatenate(([0.0], np.cumsum(np.where(fin, f, 0.0))))
+    cn = np.concatenate(([0], np.cumsum(fin)))
+    phases = []
+    for a, b in ((i0, i1), (i1, i2)):
+        m = b - a
+        lo = a + (0.2 * m).astype(np.int64)
+        hi = np.maximum(a + (0.8 * m).astype(np.int64), lo + 1)
+        keep = hi + k_max <= n
+        # the same phases at every advance (each with finite samples at all of them)
+        for k in range(0, k_max + 1, k_step):
+            keep &= (cn[np.minimum(hi + k, n)] - cn[np.minimum(lo + k, n)]) > 0
+        lo, hi = lo[keep], hi[keep]
+        tm = 0.5 * (t[lo] + t[np.minimum(hi, n - 1)])
+        if tm.size < 6:
+            return 1, float("nan")
+        phases.append((lo, hi, _sine_projector(tm, omega)))
+    best, best_ratio = -1.0, float("nan")
+    for k in range(0, k_max + 1, k_step):
+        amp = []
+        for lo, hi, proj in phases:
+            c = proj @ _window_means(cf, cn, lo, hi, k)
+            amp.append(math.hypot(c[1], c[2]))
+        ap, an = amp
+        if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0 or an <= 0.0:
+            continue
+        contrast = abs(math.log(an / ap))
+        if contrast > best:
+            best, best_ratio = contrast, an / ap
+    if not math.isfinite(best_ratio):
         return 1, float("nan")
-    ratio = an / ap
-    return (-1 if ratio > SIGN_RATIO else 1), ratio
+    return (-1 if best_ratio > SIGN_RATIO else 1), best_ratio
 
 
 def _unit_hint(vt: float) -> str:
@@ -468,9 +531,10 @@ def _fit_steps(sums: _StepSums, dt: float, d_max: float, delay, response_time,
     if free_d or free_tau:
         x0 = ([d_best] if free_d else []) + ([math.log(tau_best)] if free_tau else [])
         steps = ([max(dt, 0.01)] if free_d else []) + ([0.2] if free_tau else [])
+        cfg = np.array([free_d, free_tau, d_best, tau_best, d_max, max_response, 0.0, 0.0],
+                       dtype=float)
         x, fx = sums.kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
-                                      free_d, free_tau, d_best, tau_best, float(d_max),
-                                      float(max_response), 1e-4, 120, *sums.args)
+                                      cfg, 1e-4, 120, *sums.args)
         if fx <= best:
             best = float(fx)
             if free_d:
@@ -545,6 +609,134 @@ def _fit_analyser(t, f, t0, width, ti_n, pre: float, dt: float, d_max: float, de
     return d_best, tau_best, fx, sums
 
 
+@dataclass(frozen=True)
+class AnalyserResponse:
+    """The analyser's delay and response as estimated from the inspiratory steps.
+
+    Attributes
+    ----------
+    delay : float, [s]
+        Transport delay.
+    time_constants : tuple of float, [s]
+        One first-order time constant, or two (largest first) for an analyser
+        that responds as two first-order stages in series (``(0.0,)``: no
+        resolved response).
+    rel_rss : float
+        Residual of the step fit over the total variance of its windows.
+    """
+
+    delay: float
+    time_constants: tuple
+    rel_rss: float
+
+    @property
+    def rise_time(self) -> float:
+        """10-90 % rise time of the response [s] (0 when there is none)."""
+        return rise_time_10_90(self.time_constants)
+
+
+#: The second pole of the analyser response is kept only when it lowers the
+#: step fit's residual to at most this fraction of the first-order one, and
+#: is resolved (at least half a sample interval).
+TWO_POLE_GAIN = 0.9
+
+#: A second pole is looked for only when the first-order time constant spans
+#: at least this many sample intervals (a faster response shows no shape).
+TWO_POLE_MIN_SAMPLES = 2.0
+
+#: Breaths the two-pole search uses at most (spread over the recording).
+TWO_POLE_ROWS = 20
+
+
+def _fit_two_pole(sums: _StepSums, dt: float, d_max: float, delay, d1: float, tau1: float,
+                  max_response: float):
+    """Least-squares two-pole analyser ``(d, ta, tb, rss)`` (``ta >= tb``) from
+    the first-order fit ``(d1, tau1)``: a simplex search in
+    ``(d, log ta, tb / ta)`` started from the same delay and a summed time
+    constant equal to ``tau1``; None when it fails."""
+    free_d = delay is None
+    kappa0 = 0.7
+    x0 = ([d1] if free_d else []) + [math.log(tau1 / (1.0 + kappa0)), kappa0]
+    steps = ([max(dt, 0.01)] if free_d else []) + [0.2, 0.25]
+    cfg = np.array([free_d, 1.0, d1, tau1, d_max, max_response, 1.0, 0.0], dtype=float)
+    # the search on at most TWO_POLE_ROWS breaths spread over the recording,
+    # its result judged on all of them
+    n_rows = sums.arrays[0].shape[0]
+    few = sums if n_rows <= TWO_POLE_ROWS else sums.subset(
+        np.unique(np.linspace(0, n_rows - 1, TWO_POLE_ROWS).round().astype(int)))
+    x, fx = sums.kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
+                                  cfg, 1e-3, 200, *few.args)
+    if not math.isfinite(fx):
+        return None
+    d = float(x[0]) if free_d else d1
+    ta = math.exp(x[-2])
+    tb = float(x[-1]) * ta
+    return d, ta, tb, float(sums.kern.rss_two(*sums.args, d, ta, tb))
+
+
+def analyser_time_constants(info: dict) -> tuple:
+    """The analyser time constants [s] that :func:`condition` found or was
+    given, from its ``info`` (``response_time_s``, and ``response_time_2_s``
+    for a second stage): one or two values, largest first, or ``(0.0,)``."""
+    taus = tuple(float(info.get(k, 0.0)) for k in ("response_time_s", "response_time_2_s"))
+    return tuple(x for x in taus if x > 0.0) or (0.0,)
+
+
+def rise_time_10_90(time_constants) -> float:
+    """10-90 % rise time [s] of first-order stages in series with the given
+    time constants [s] (``ln 9`` times the time constant for one stage)."""
+    taus = [float(x) for x in time_constants if x > 0.0]
+    if not taus:
+        return 0.0
+    if len(taus) == 1:
+        return taus[0] * math.log(9.0)
+    from scipy.optimize import brentq
+
+    ta, tb = max(taus), min(taus)
+
+    def step(x, level):
+        if ta - tb <= 1e-5 * ta:
+            return 1.0 - (1.0 + x / ta) * math.exp(-x / ta) - level
+        return 1.0 - (ta * math.exp(-x / ta) - tb * math.exp(-x / tb)) / (ta - tb) - level
+
+    top = 50.0 * (ta + tb)
+    return float(brentq(step, 0.0, top, args=(0.9,)) - brentq(step, 0.0, top, args=(0.1,)))
+
+
+def _fit_delay_two(t, f, t0, width, ti_n, pre, dt, d_max, delay, taus: tuple, max_response):
+    """The delay for a known response of two stages ``taus`` [s]: the
+    first-order fit at their summed time constant, then a simplex search of
+    the delay with both stages. Returns ``(d, taus, rss, sums)``."""
+    d, _, fx, sums = _fit_analyser(t, f, t0, width, ti_n, pre, dt, d_max, delay, sum(taus),
+                                   max_response)
+    if delay is not None:
+        return d, taus, float(sums.kern.rss_two(*sums.args, d, *taus)), sums
+    ta, tb = max(taus), min(taus)
+    cfg = np.array([1.0, 0.0, d, ta, d_max, max_response, 1.0, tb], dtype=float)
+    x, fx = sums.kern.nelder_mead(np.array([d]), np.array([max(dt, 0.01)]), cfg, 1e-4, 100,
+                                  *sums.args)
+    return float(x[0]), (ta, tb), float(fx), sums
+
+
+def _fit_response(t, f, t0, width, ti_n, pre: float, dt: float, d_max: float, delay,
+                  response_time, max_response: float, poles):
+    """The first-order step fit (:func:`_fit_analyser`) for given step times,
+    and the two-pole one from it where ``poles`` allows and the data show a
+    second pole. Returns ``(d, time_constants, rss, sums)``."""
+    if isinstance(response_time, tuple):
+        return _fit_delay_two(t, f, t0, width, ti_n, pre, dt, d_max, delay, response_time,
+                              max_response)
+    d, tau, fx, sums = _fit_analyser(t, f, t0, width, ti_n, pre, dt, d_max, delay,
+                                     response_time, max_response)
+    if poles == 1 or response_time is not None or tau < TWO_POLE_MIN_SAMPLES * dt:
+        return d, (tau,), fx, sums
+    two = _fit_two_pole(sums, dt, d_max, delay, d, tau, max_response)
+    if two is not None and (poles == 2 or (two[3] <= TWO_POLE_GAIN * fx
+                                           and two[2] >= 0.5 * dt)):
+        return two[0], (two[1], two[2]), two[3], sums
+    return d, (tau,), fx, sums
+
+
 def estimate_analyser(recording: Recording, *, delay: float | None = None,
                       response_time: float | None = None,
                       max_delay: float = MAX_DELAY_S,
@@ -552,6 +744,26 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
                       breaths=None, sample_interval: float | None = None
                       ) -> tuple[float, float, float]:
     """Estimate the analyser transport delay and first-order response time.
+
+    The first-order case of :func:`estimate_response` (which see), as
+    ``(delay, response_time, rel_rss)``: ``delay`` [s], ``response_time``
+    (first-order time constant) [s] and the relative residual of the step
+    fit (residual over the total variance of the windows; small when the
+    steps are clean).
+    """
+    est = estimate_response(recording, delay=delay, response_time=response_time,
+                            max_delay=max_delay, max_response=max_response, breaths=breaths,
+                            sample_interval=sample_interval, poles=1)
+    return est.delay, est.time_constants[0], est.rel_rss
+
+
+def estimate_response(recording: Recording, *, delay: float | None = None,
+                      response_time: float | None = None,
+                      max_delay: float = MAX_DELAY_S,
+                      max_response: float = MAX_RESPONSE_S,
+                      breaths=None, sample_interval: float | None = None,
+                      poles="auto") -> AnalyserResponse:
+    """Estimate the analyser transport delay and response (one or two poles).
 
     At the start of each inspiration the gas at the mouth changes from
     expired to inspired: a step at the flow's zero crossing ``t0``
@@ -573,12 +785,25 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
     and, again, spread over the interval; the sharp fit is kept only when
     its residual is at most :data:`SHARP_STEP_GAIN` of the spread one's.
 
+    Many analysers respond as more than one stage (a sampling line that
+    disperses the gas, then a sensor): their step response starts with a
+    horizontal tangent, which one exponential times late. When the
+    first-order time constant spans :data:`TWO_POLE_MIN_SAMPLES` sample
+    intervals or more, the same windows are fitted by two first-order stages
+    in series, ``1 - (ta exp(-x / ta) - tb exp(-x / tb)) / (ta - tb)``
+    (``1 - (1 + x / ta) exp(-x / ta)`` for equal ones), by a simplex search
+    in ``(d, log ta, tb / ta)`` (:func:`_fit_two_pole`); the second pole is
+    kept when it lowers the residual to :data:`TWO_POLE_GAIN` of the
+    first-order one or less and is resolved (at least half a sample
+    interval).
+
     Parameters
     ----------
     recording : Recording
         Flow positive on inspiration [L/s], concentration [fraction].
     delay, response_time : float, optional, [s]
-        Known values: only the other one is estimated.
+        Known values: only the other one is estimated (a known response time
+        is one first-order stage, or a tuple of two stages' time constants).
     max_delay, max_response : float, [s]
         Search ranges.
     breaths : DataFrame, optional
@@ -586,19 +811,24 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
         when already detected.
     sample_interval : float, optional, [s]
         The median sample interval, when already known.
+    poles : {"auto", 1, 2}
+        ``"auto"``: a second pole where the data show it (above); 1: first
+        order only; 2: always two poles (where a response is resolved).
 
     Returns
     -------
-    (delay, response_time, rel_rss) : tuple of float
-        ``delay`` [s], ``response_time`` (first-order time constant) [s] and
+    AnalyserResponse
+        ``delay`` [s], ``time_constants`` [s] (one or two, largest first) and
         the relative residual of the step fit (residual over the total
         variance of the windows; small when the steps are clean).
 
     Raises
     ------
     IstlungError
-        Fewer than 3 usable inspirations.
+        Fewer than 3 usable inspirations, or ``poles`` not one of those allowed.
     """
+    if poles not in ("auto", 1, 2):
+        raise IstlungError(f"poles = {poles!r} is invalid: allowed are 'auto', 1 and 2")
     t = np.asarray(recording.time_s, dtype=float)
     q = np.asarray(recording.flow_l_s, dtype=float)
     f = np.asarray(recording.fn2o, dtype=float)
@@ -617,8 +847,8 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
     pre = min(0.3, 0.4 * t_insp)
-    args = (dt, d_max, delay, response_time, max_response)
-    d_best, tau_best, fx, sums = _fit_analyser(t, f, t0, width, ti_n, pre, *args)
+    args = (pre, dt, d_max, delay, response_time, max_response, poles)
+    d_best, taus, fx, sums = _fit_response(t, f, t0, width, ti_n, *args)
     if located.any():
         # a switch the volume located is a sharp step for an analyser that
         # responds continuously; a concentration that passes from one sample
@@ -629,16 +859,16 @@ def estimate_analyser(recording: Recording, *, delay: float | None = None,
         k = np.clip(np.searchsorted(t, t0), 1, t.size - 1)   # the interval's end
         mid = np.where(located, 0.5 * (t[k - 1] + t[k]), t0)
         spread = np.where(located, t[k] - t[k - 1], width)
-        alt = _fit_analyser(t, f, mid, spread, ti_n + (t0 - mid), pre, *args)
+        alt = _fit_response(t, f, mid, spread, ti_n + (t0 - mid), *args)
         if fx / max(sums.total, 1e-300) > SHARP_STEP_GAIN * alt[2] / max(alt[3].total, 1e-300):
-            d_best, tau_best, fx, sums = alt
+            d_best, taus, fx, sums = alt
     rel = fx / max(sums.total, 1e-300)
     # below about half a sample interval a response is not resolved
-    if tau_best < 0.5 * dt and response_time is None:
-        tau_best = 0.0
+    if response_time is None:
+        taus = tuple(x for x in taus if x >= 0.5 * dt) or (0.0,)
     if d_best < 0.25 * dt and delay is None:
         d_best = 0.0
-    return max(d_best, 0.0), tau_best, float(rel)
+    return AnalyserResponse(max(d_best, 0.0), taus, float(rel))
 
 
 def deconvolve(t: np.ndarray, f: np.ndarray, tau: float) -> np.ndarray:
@@ -863,6 +1093,62 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     return q, vol, sign, breaths
 
 
+def _response_or_auto(value):
+    """None ("auto"), one time constant [s], or a tuple of the stages' (two at most)."""
+    if isinstance(value, (list, tuple, np.ndarray)):
+        vals = tuple(_number_or_auto("response_time", v, 10.0) for v in value)
+        if not 1 <= len(vals) <= 2 or None in vals:
+            raise IstlungError(f"response_time = {value!r} is invalid: give 'auto', one time "
+                               "constant or those of two stages in series [s]")
+        return vals if len(vals) > 1 else vals[0]
+    return _number_or_auto("response_time", value, 10.0)
+
+
+def _delay_only(rec: Recording, taus: tuple, breaths, dt0: float):
+    """The delay for a known two-stage response (:func:`estimate_response`)."""
+    est = estimate_response(rec, response_time=taus, breaths=breaths, sample_interval=dt0)
+    return est.delay, taus, est.rel_rss
+
+
+def _analyser(rec: Recording, d_given, r_given, breaths, dt0: float, info: dict,
+              notes: list, warns: list) -> tuple[float, tuple]:
+    """The analyser delay [s] and time constants [s] of :func:`condition`:
+    given, or estimated (:func:`estimate_response`), recorded in ``info``."""
+    try:
+        if isinstance(r_given, tuple):   # the stages of a known response
+            d, taus, rel = (d_given, r_given, float("nan")) if d_given is not None else \
+                _delay_only(rec, r_given, breaths, dt0)
+        elif d_given is not None and r_given is not None:
+            d, taus, rel = d_given, (r_given,), float("nan")
+        else:
+            est = estimate_response(rec, delay=d_given, response_time=r_given,
+                                    breaths=breaths, sample_interval=dt0)
+            d, taus, rel = est.delay, est.time_constants, est.rel_rss
+    except IstlungError as exc:
+        d = d_given or 0.0
+        taus = r_given if isinstance(r_given, tuple) else (r_given or 0.0,)
+        rel = float("nan")
+        warns.append(f"analyser delay and response not estimated ({exc}); "
+                     f"using delay {d:g} s, response time {taus[0]:g} s")
+    taus = tuple(float(x) for x in taus if x >= MIN_RESPONSE_S)
+    rise = rise_time_10_90(taus)
+    info["delay_s"] = float(d)
+    info["delay_source"] = "given" if d_given is not None else "estimated"
+    info["response_time_s"] = taus[0] if taus else 0.0
+    info["response_time_2_s"] = taus[1] if len(taus) > 1 else 0.0
+    info["analyser_poles"] = len(taus)
+    info["response_source"] = "given" if r_given is not None else "estimated"
+    info["rise_time_10_90_s"] = rise
+    info["step_fit_residual"] = rel
+    if len(taus) > 1:
+        notes.append(f"analyser response of two stages: time constants {taus[0]:.3f} s and "
+                     f"{taus[1]:.3f} s (10-90 % rise {rise:.2f} s), both deconvolved")
+    if sum(taus) > 0.5:
+        warns.append(f"slow analyser: response time {sum(taus):.2f} s (10-90 % rise "
+                     f"{rise:.2f} s); the correction amplifies noise")
+    return float(d), taus
+
+
 def condition(recording: Recording, period: float, *, delay="auto", response_time="auto",
               flow_correction: str = "auto") -> Conditioned:
     """Check and correct a recording for the IST analysis (see the module notes).
@@ -876,8 +1162,10 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
         Forcing period (for the inspiration-sign check).
     delay : float or "auto", [s]
         Analyser transport delay; ``"auto"`` estimates it.
-    response_time : float or "auto", [s]
-        First-order analyser time constant; ``"auto"`` estimates it.
+    response_time : float, pair of float or "auto", [s]
+        First-order analyser time constant, or the time constants of two
+        first-order stages in series; ``"auto"`` estimates it (one stage or
+        two, :func:`estimate_response`).
     flow_correction : {"auto", "none"}
         ``"auto"``: unit, sign and volume-balance checks and corrections;
         ``"none"``: the flow is used as it is (simulated or already
@@ -896,7 +1184,7 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
         raise IstlungError(f"flow_correction = {flow_correction!r} is invalid: allowed are "
                            "'auto' and 'none'")
     d_given = _number_or_auto("delay", delay, 10.0)
-    r_given = _number_or_auto("response_time", response_time, 10.0)
+    r_given = _response_or_auto(response_time)
     notes: list[str] = []
     # what the reader had to guess (a unit from the values, a truncated line) is
     # for the user to check
@@ -908,7 +1196,8 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     vol = np.asarray(recording.volume_l, dtype=float)
     # the median interval feeds the analyser estimate and the deconvolution; when
     # neither runs it only gives the sampling rate checked here
-    only_checked = d_given is not None and r_given is not None and r_given < MIN_RESPONSE_S
+    only_checked = (d_given is not None and r_given is not None
+                    and max(np.atleast_1d(r_given)) < MIN_RESPONSE_S)
     dt0 = _median_dt(t, CHECK_INTERVALS if only_checked else 100_000)
     check_time_axis(t, dt0)
     f, fscale = check_concentration(recording, f, warns)
@@ -919,36 +1208,17 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
                                               info)
     info["inspiration_sign"] = sign
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
-    try:
-        if d_given is not None and r_given is not None:
-            d, tau, rel = d_given, r_given, float("nan")
-        else:
-            d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given,
-                                            breaths=breaths, sample_interval=dt0)
-    except IstlungError as exc:
-        d = d_given or 0.0
-        tau = r_given or 0.0
-        rel = float("nan")
-        warns.append(f"analyser delay and response not estimated ({exc}); "
-                     f"using delay {d:g} s, response time {tau:g} s")
-    info["delay_s"] = float(d)
-    info["delay_source"] = "given" if d_given is not None else "estimated"
-    info["response_time_s"] = float(tau)
-    info["response_source"] = "given" if r_given is not None else "estimated"
-    info["rise_time_10_90_s"] = float(tau * math.log(9.0))
-    info["step_fit_residual"] = rel
-    if tau > 0.5:
-        warns.append(f"slow analyser: response time {tau:.2f} s (10-90 % rise "
-                     f"{tau * math.log(9.0):.2f} s); the correction amplifies noise")
+    d, taus = _analyser(rec, d_given, r_given, breaths, dt0, info, notes, warns)
     # the deconvolved sample n is the analyser input averaged over the interval
     # before t_n: it is advanced by that average's lag as well as by the delay
-    lag = deconvolution_lag(dt0, tau) if tau >= MIN_RESPONSE_S else 0.0
-    if tau < MIN_RESPONSE_S:
-        info["response_time_s"] = 0.0
+    lag = sum(deconvolution_lag(dt0, x) for x in taus)
     info["deconvolution_lag_s"] = float(lag)
     aligned = _advance(rec, t, f, float(d), float(d + lag))
-    if tau >= MIN_RESPONSE_S:
-        fd = _advance(rec, t, deconvolve(t, f, tau), float(d + lag), float(d + lag)).fn2o
+    if taus:
+        fd = f
+        for x in taus:
+            fd = deconvolve(t, fd, x)
+        fd = _advance(rec, t, fd, float(d + lag), float(d + lag)).fn2o
         rec = dataclasses.replace(aligned, fn2o=fd,
                                   meta=dict(aligned.meta, delay_corrected_s=float(d + lag)))
     else:
