@@ -73,7 +73,7 @@ KNOWN_COMPLEX: dict[str, int] = {
 #: Lines of ``studies/*.py`` and ``runner/*.py`` together (as ``wc -l`` counts them): the
 #: budget they may not exceed. The target is 2,500; lower this number whenever the two
 #: packages shrink, never raise it.
-MAX_STUDIES_RUNNER_LINES = 5012
+MAX_STUDIES_RUNNER_LINES = 5009
 
 
 # --------------------------------------------------------------------------- the graph

@@ -84,19 +84,18 @@ def versions() -> dict:
             "numba": numba.__version__, "python": platform.python_version()}
 
 
-def canonical(obj, nonfinite=repr):
-    """``obj`` as plain JSON data: tuples as lists, paths and other objects as text,
-    non-finite floats as ``nonfinite(x)`` (their ``repr``; ``None``: null)."""
+def canonical(obj):
+    """``obj`` as plain JSON data (tuples as lists, non-finite floats as strings)."""
     if isinstance(obj, dict):
-        return {str(k): canonical(v, nonfinite) for k, v in obj.items()}
+        return {str(k): canonical(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [canonical(v, nonfinite) for v in obj]
+        return [canonical(v) for v in obj]
     if isinstance(obj, Path):
         return str(obj)
     if hasattr(obj, "item") and callable(obj.item) and type(obj).__module__ == "numpy":
         obj = obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):
-        return None if nonfinite is None else nonfinite(obj)
+        return repr(obj)
     if obj is None or isinstance(obj, (bool, int, float, str)):
         return obj
     return repr(obj)

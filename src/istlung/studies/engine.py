@@ -28,7 +28,6 @@ without it is not finished:
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import shutil
 import tempfile
@@ -460,10 +459,9 @@ def write_table(df, folder: Path, name: str) -> list[str]:
 
 def write_json(obj, path: Path) -> None:
     """Write ``obj`` as strict JSON (non-finite floats become null)."""
-    from istlung.runner.store import canonical
+    from istlung._json import dumps
 
-    path.write_text(json.dumps(canonical(obj, None), indent=2, allow_nan=False) + "\n",
-                    encoding="utf-8")
+    path.write_text(dumps(obj, indent=2) + "\n", encoding="utf-8")
 
 
 def provenance(seed=None, **params) -> dict:
