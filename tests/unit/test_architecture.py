@@ -47,10 +47,6 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 
 #: Imports that go up the layers today, (importer, imported) -> reason.
 ALLOWED_UPWARD: dict[tuple[str, str], str] = {
-    ("istlung.runner.store", "istlung"):
-        "reads __version__ through the facade for the fingerprint (istlung._version has it)",
-    ("istlung.studies._common", "istlung"):
-        "reads __version__ through the facade for the provenance (istlung._version has it)",
     ("istlung.studies.reproduce", "istlung.report.html"):
         "reproduce() writes the HTML report itself",
     ("istlung.studies.reproduce", "istlung.report.paper"):
@@ -63,9 +59,7 @@ KNOWN_CYCLES: set[frozenset[str]] = set()
 
 #: Import cycles among the top-level units (subpackages and top-level modules,
 #: the root package's own ``__init__`` counted as ``istlung``) today.
-KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = {
-    frozenset({"istlung.report", "istlung.studies"}),
-}
+KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = set()
 
 #: Functions above cyclomatic complexity 20 (radon grade D or worse) today,
 #: "path:qualified name" -> complexity when listed (for information; the test
@@ -74,12 +68,12 @@ MAX_COMPLEXITY = 20
 KNOWN_COMPLEX: dict[str, int] = {
     "model/kernels.py:_breathing_loop": 69,
     "model/kernels.py:_driven_loop": 27,
-    "runner/local.py:_run_pool": 23,
-    "runner/local.py:run_tasks": 48,
-    "studies/compare.py:read_manifest": 30,
-    "studies/heterogeneity.py:_subject_table": 21,
-    "studies/reproduce.py:investigate": 38,
 }
+
+#: Lines of ``studies/*.py`` and ``runner/*.py`` together (as ``wc -l`` counts them): the
+#: budget they may not exceed. The target is 2,500; lower this number whenever the two
+#: packages shrink, never raise it.
+MAX_STUDIES_RUNNER_LINES = 5009
 
 
 # --------------------------------------------------------------------------- the graph
@@ -329,6 +323,27 @@ def test_complex_functions_are_the_known_ones():
     for name, cc in sorted(found.items(), key=lambda kv: -kv[1]):
         print(f"  {cc:3d}  {name}")
     _ratchet(set(found), set(KNOWN_COMPLEX), f"functions above complexity {MAX_COMPLEXITY}")
+
+
+def studies_runner_lines(src: Path = SRC, package: str = PACKAGE) -> int:
+    """Lines of the modules directly in ``studies/`` and ``runner/`` (newlines, as wc -l)."""
+    files = [*sorted((src / package / "studies").glob("*.py")),
+             *sorted((src / package / "runner").glob("*.py"))]
+    return sum(p.read_bytes().count(b"\n") for p in files)
+
+
+def test_studies_and_runner_stay_within_their_line_budget():
+    n = studies_runner_lines()
+    print(f"\nstudies/ + runner/: {n} lines (budget {MAX_STUDIES_RUNNER_LINES}, target 2500)")
+    assert n <= MAX_STUDIES_RUNNER_LINES, (
+        f"studies/ + runner/ hold {n} lines, above the budget of "
+        f"{MAX_STUDIES_RUNNER_LINES}: make them shorter (the target is 2,500)")
+
+
+def test_line_count_reads_newlines_like_wc(tmp_path):
+    src = _write_package(tmp_path, {"studies/a.py": "x = 1\ny = 2\n", "runner/b.py": "z\n",
+                                    "other/c.py": "ignored\n"})
+    assert studies_runner_lines(src, "pkg") == 3
 
 
 def test_import_linter_contract_holds():

@@ -33,6 +33,15 @@ import pandas as pd
 
 from istlung.runner import Failure
 from istlung.studies import _common as cm
+from istlung.studies.engine import (
+    check_output,
+    fingerprint,
+    provenance,
+    study_output,
+    study_workers,
+    write_json,
+    write_table,
+)
 
 #: Study sizes of the paper (and of the investigation).
 FULL = dict(trajectories=1000, samples=1000, per_group=100, inv_subjects=300, inv_model=30)
@@ -88,6 +97,11 @@ class ReproduceResult:
         (:func:`~istlung.studies.table1.investigate_table1`).
     provenance : dict
         Version, seeds, sizes, parameters, run time [s], date.
+    table1_verdict : list of str
+        :func:`~istlung.studies.table1.verdict` of ``table1``, and
+        ``table1_reach`` its tolerance (relative).
+    labels : dict
+        ``factors`` and ``outputs``: the Morris factor and output labels, in order.
     out : Path or None
         Output folder.
     """
@@ -100,6 +114,9 @@ class ReproduceResult:
     provenance: dict
     out: Path | None = None
     table1: pd.DataFrame = field(default_factory=pd.DataFrame)
+    table1_verdict: list = field(default_factory=list)
+    table1_reach: float = float("nan")
+    labels: dict = field(default_factory=dict)
     tables: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -178,20 +195,37 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
         ``emphysema_elv_ratio`` and ``embolism_qp_ratio`` (nominal subjects,
         60 s / 180 s), ``available`` and ``note``.
     """
-    from scipy.stats import linregress
-
-    from istlung.parameters import SUBJECTS
     from istlung.runner import run_tasks
     from istlung.studies.regression import sample_subjects
 
     subjects = sample_subjects(n_subjects, seed)
+    items, where = _investigation_items(subjects, n_model, seed, variants)
+    res = run_tasks(cm.simulate_analyse, items, n_workers=n_workers, executor=executor,
+                    progress=progress, chunk_size=None,
+                    description="Investigation of unstated choices",
+                    scheduler=scheduler, **(run_options or {}))
+    rows = []
+    for v_i, (name, desc, _, _) in enumerate(variants):
+        got = [(w, v) for w, v in zip(where, res.values, strict=True) if w[0] == v_i]
+        rows.append(dict(dict(variant=name, description=desc, available=True, note=""),
+                         **_variant_values(subjects, got)))
+    cols = ["variant", "description", "available", "n", "n_failed", "vd_error_pct",
+            "elv_error_pct", "qp_error_pct", "elv_bias_l", "qp_bias_l_min", "va_slope",
+            "qp_slope", "emphysema_elv_ratio", "embolism_qp_ratio", "note"]
+    return pd.DataFrame(rows).reindex(columns=cols)
+
+
+def _investigation_items(subjects: list, n_model: int, seed: int, variants) -> tuple:
+    """The runs of the investigation, the model fits spread out, and where each belongs."""
+    from istlung.parameters import SUBJECTS
+
     nominal = {g: {k: v for k, v in SUBJECTS[g].items() if k != "source"} | {"name": g}
                for g in ("emphysema", "embolism")}
     items, where = [], []
     for v_i, (_, _, proto, ana) in enumerate(variants):
         discard = float(ana.get("discard", cm.DISCARD))
         window = float(ana.get("window", cm.WINDOW))
-        n_here = min(n_model, n_subjects) if ana.get("method") == "model" else n_subjects
+        n_here = min(n_model, len(subjects)) if ana.get("method") == "model" else len(subjects)
         runs = [("sample", i, s, 180.0, [seed, 11, i]) for i, s in enumerate(subjects[:n_here])]
         runs += [(g, 0, nominal[g], p, [seed, 12, j, k]) for j, g in enumerate(nominal)
                  for k, p in enumerate((60.0, 180.0))]
@@ -207,53 +241,58 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
     # the model fits cost some 30 simulate-and-analyse runs each: spread them over the
     # chunks (instead of one chunk of them, computed last by one worker)
     order = spread_order([it["analyses"][0].get("method") == "model" for it in items])
-    items = [items[j] for j in order]
-    where = [where[j] for j in order]
-    res = run_tasks(cm.simulate_analyse, items, n_workers=n_workers, executor=executor,
-                    progress=progress, chunk_size=None,
-                    description="Investigation of unstated choices",
-                    scheduler=scheduler, **(run_options or {}))
-    rows = []
-    for v_i, (name, desc, _, _ana) in enumerate(variants):
-        row = dict(variant=name, description=desc, available=True, note="")
-        got = [(w, v) for w, v in zip(where, res.values, strict=True) if w[0] == v_i]
-        samp = [(subjects[w[2]], v) for w, v in got if w[1] == "sample"]
-        ok = [(s, v) for s, v in samp if not isinstance(v, Failure)]
-        row.update(n=len(samp), n_failed=len(samp) - len(ok))
-        if len(ok) >= 3:
-            tv = np.array([cm.truth_of(s)["vd"] for s, _ in ok])
-            ta = np.array([cm.truth_of(s)["va"] for s, _ in ok])
-            tq = np.array([cm.truth_of(s)["qp"] for s, _ in ok])
-            rv = np.array([v["vd"] for _, v in ok])
-            ra = np.array([v["elv"] for _, v in ok])
-            rq = np.array([v["qp"] for _, v in ok])
-            row.update(vd_error_pct=float(np.mean(100 * (rv - tv) / tv)),
-                       elv_error_pct=float(np.mean(100 * (ra - ta) / ta)),
-                       qp_error_pct=float(np.mean(100 * (rq - tq) / tq)),
-                       elv_bias_l=float(np.mean(ra - ta)), qp_bias_l_min=float(np.mean(rq - tq)),
-                       va_slope=float(linregress(ta, ra).slope),
-                       qp_slope=float(linregress(tq, rq).slope))
-        else:
-            row["note"] = f"only {len(ok)} successful runs: no regression"
-        nom = {(w[1], w[3]): v for w, v in got if w[1] != "sample"}
-        e60, e180 = nom.get(("emphysema", 60.0)), nom.get(("emphysema", 180.0))
-        b60, b180 = nom.get(("embolism", 60.0)), nom.get(("embolism", 180.0))
-        if isinstance(e60, dict) and isinstance(e180, dict):
-            row["emphysema_elv_ratio"] = e60["elv"] / e180["elv"]
-        if isinstance(b60, dict) and isinstance(b180, dict):
-            row["embolism_qp_ratio"] = b60["qp"] / b180["qp"]
-        rows.append(row)
-    cols = ["variant", "description", "available", "n", "n_failed", "vd_error_pct",
-            "elv_error_pct", "qp_error_pct", "elv_bias_l", "qp_bias_l_min", "va_slope",
-            "qp_slope", "emphysema_elv_ratio", "embolism_qp_ratio", "note"]
-    return pd.DataFrame(rows).reindex(columns=cols)
+    return [items[j] for j in order], [where[j] for j in order]
+
+
+def _variant_values(subjects: list, got: list) -> dict:
+    """The investigation's numbers of one variant from its runs ``(where, value)``."""
+    from scipy.stats import linregress
+
+    samp = [(subjects[w[2]], v) for w, v in got if w[1] == "sample"]
+    ok = [(s, v) for s, v in samp if not isinstance(v, Failure)]
+    row = dict(n=len(samp), n_failed=len(samp) - len(ok))
+    if len(ok) >= 3:
+        truth = [cm.truth_of(s) for s, _ in ok]
+        tv, ta, tq = (np.array([t[k] for t in truth]) for k in ("vd", "va", "qp"))
+        rv, ra, rq = (np.array([v[k] for _, v in ok]) for k in ("vd", "elv", "qp"))
+        row.update(vd_error_pct=float(np.mean(100 * (rv - tv) / tv)),
+                   elv_error_pct=float(np.mean(100 * (ra - ta) / ta)),
+                   qp_error_pct=float(np.mean(100 * (rq - tq) / tq)),
+                   elv_bias_l=float(np.mean(ra - ta)), qp_bias_l_min=float(np.mean(rq - tq)),
+                   va_slope=float(linregress(ta, ra).slope),
+                   qp_slope=float(linregress(tq, rq).slope))
+    else:
+        row["note"] = f"only {len(ok)} successful runs: no regression"
+    nom = {(w[1], w[3]): v for w, v in got if w[1] != "sample"}
+    for key, group, q in (("emphysema_elv_ratio", "emphysema", "elv"),
+                          ("embolism_qp_ratio", "embolism", "qp")):
+        short, long_ = nom.get((group, 60.0)), nom.get((group, 180.0))
+        if isinstance(short, dict) and isinstance(long_, dict):
+            row[key] = short[q] / long_[q]
+    return row
 
 
 # ------------------------------------------------------------------------------ comparison
 
 
+#: Agreement with a headline value of the paper: key -> (tolerance, relative or absolute).
+TOLERANCES = {"va_slope_clean": (0.05, False), "va_slope_noise": (0.05, False),
+              "qp_slope_clean": (0.05, False), "qp_slope_noise": (0.05, False),
+              "qp_bias_l_min": (0.2, False), "elv_bias_l": (0.1, False),
+              "emphysema_elv_ratio": (0.15, True), "embolism_qp_ratio": (0.15, True)}
+
+
 def _verdict(ok: bool) -> str:
     return "agrees" if ok else "differs"
+
+
+def _close(key: str, value: float) -> bool:
+    """``value`` within :data:`TOLERANCES` of the paper's headline ``key``."""
+    from istlung.report.paper import HEADLINE
+
+    tol, rel = TOLERANCES[key]
+    paper = HEADLINE[key][0]
+    return (abs(value / paper - 1.0) if rel else abs(value - paper)) <= tol
 
 
 def morris_comparison(table: pd.DataFrame) -> pd.DataFrame:
@@ -309,7 +348,7 @@ def headline_comparison(morris, regression, het, compare, inv) -> pd.DataFrame:
     for key, q, c in (("va_slope_clean", "VA", conds[0]), ("va_slope_noise", "VA", conds[1]),
                       ("qp_slope_clean", "Qp", conds[0]), ("qp_slope_noise", "Qp", conds[1])):
         s = float(f.loc[(q, c), "slope"])
-        add("Regression (Fig. 2)", key, s, abs(s - HEADLINE[key][0]) <= 0.05,
+        add("Regression (Fig. 2)", key, s, _close(key, s),
             noise_note if "noise" in key else f"{regression.summary['samples']} subjects, 180 s")
     r2 = float(f.loc[("VA", conds[0]), "r2"])
     r2_all = ", ".join(f"{q} {float(f.loc[(q, conds[0]), 'r2']):.3f}" for q in ("VD", "VA", "Qp"))
@@ -323,21 +362,21 @@ def headline_comparison(morris, regression, het, compare, inv) -> pd.DataFrame:
         + "; mean |error|: " + ", ".join(f"{k.upper()} {v:.1f} %" for k, v in
                                          morris.summary["mean_abs_error_pct"].items()))
     qb = morris.summary["qp_bias_l_min"]
-    add("Accuracy", "qp_bias_l_min", qb, abs(qb - HEADLINE["qp_bias_l_min"][0]) <= 0.2,
+    add("Accuracy", "qp_bias_l_min", qb, _close("qp_bias_l_min", qb),
         "mean recovered - true Qp over the Morris runs [L/min]")
     eb = morris.summary["elv_bias_l"]
-    add("Accuracy", "elv_bias_l", eb, abs(eb - HEADLINE["elv_bias_l"][0]) <= 0.1,
+    add("Accuracy", "elv_bias_l", eb, _close("elv_bias_l", eb),
         "mean recovered ELV - V̄_A over the Morris runs [L]")
     g = het.groups.set_index(["ratio", "group"])
     emph = float(g.loc[("elv_ratio", "emphysema"), "mean"])
     emb = float(g.loc[("qp_ratio", "embolism"), "mean"])
     base = inv[inv["variant"] == "baseline"].iloc[0]
     add("Heterogeneity (Fig. 3a-b)", "emphysema_elv_ratio", emph,
-        abs(emph / HEADLINE["emphysema_elv_ratio"][0] - 1) <= 0.15,
+        _close("emphysema_elv_ratio", emph),
         f"population mean (n = {int(g.loc[('elv_ratio', 'emphysema'), 'n'])}); nominal "
         f"subject {base['emphysema_elv_ratio']:.3f}")
     add("Heterogeneity (Fig. 3a-b)", "embolism_qp_ratio", emb,
-        abs(emb / HEADLINE["embolism_qp_ratio"][0] - 1) <= 0.15,
+        _close("embolism_qp_ratio", emb),
         f"population mean (n = {int(g.loc[('qp_ratio', 'embolism'), 'n'])}); nominal "
         f"subject {base['embolism_qp_ratio']:.3f}")
     a = het.anova.set_index("ratio")
@@ -358,11 +397,11 @@ def headline_comparison(morris, regression, het, compare, inv) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-#: Investigation metrics compared with the paper: column, headline key, tolerance, relative.
-REACH = (("va_slope", "va_slope_clean", 0.05, False), ("qp_slope", "qp_slope_clean", 0.05, False),
-         ("qp_bias_l_min", "qp_bias_l_min", 0.2, False), ("elv_bias_l", "elv_bias_l", 0.1, False),
-         ("emphysema_elv_ratio", "emphysema_elv_ratio", 0.15, True),
-         ("embolism_qp_ratio", "embolism_qp_ratio", 0.15, True))
+#: Investigation metrics compared with the paper: column, headline key.
+REACH = (("va_slope", "va_slope_clean"), ("qp_slope", "qp_slope_clean"),
+         ("qp_bias_l_min", "qp_bias_l_min"), ("elv_bias_l", "elv_bias_l"),
+         ("emphysema_elv_ratio", "emphysema_elv_ratio"),
+         ("embolism_qp_ratio", "embolism_qp_ratio"))
 
 
 def investigation_reach(inv: pd.DataFrame) -> pd.DataFrame:
@@ -379,8 +418,9 @@ def investigation_reach(inv: pd.DataFrame) -> pd.DataFrame:
 
     rows = []
     avail = inv[inv["available"].astype(bool)]
-    for col, key, tol, rel in REACH:
+    for col, key in REACH:
         paper = HEADLINE[key][0]
+        tol, rel = TOLERANCES[key]
         vals = avail[["variant", col]].dropna()
         base = inv.loc[inv["variant"] == "baseline", col]
         row = dict(metric=col, paper=paper,
@@ -445,57 +485,57 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
     import datetime
 
     from istlung.report.html import write_report
+    from istlung.studies import table1
     from istlung.studies.compare import compare_study
     from istlung.studies.example_data import make_example_dataset
     from istlung.studies.heterogeneity import heterogeneity_study
-    from istlung.studies.morris import morris_study
+    from istlung.studies.morris import FACTOR_LABELS, FACTORS, OUTPUT_LABELS, OUTPUTS, morris_study
     from istlung.studies.regression import DEFAULT_NOISE, regression_study
-    from istlung.studies.table1 import investigate_table1
 
     seed = cm.check_seed(seed)
     noise = DEFAULT_NOISE if noise is None else cm.check_fraction("noise", noise, 0.0, 0.5)
     if n_workers is not None:
         n_workers = cm.check_count("workers", n_workers, 1)
-    cm.check_output(out, overwrite, resume)
+    check_output(out, overwrite, resume)
     scheduler = cm.check_scheduler(scheduler)
     sizes = QUICK if quick else FULL
-    fp = cm.fingerprint("reproduce", seed, quick=bool(quick), sizes=dict(sizes), noise_f=noise,
-                        example_seed=EXAMPLE_SEED)
+    fp = fingerprint("reproduce", seed, quick=bool(quick), sizes=dict(sizes), noise_f=noise,
+                     example_seed=EXAMPLE_SEED)
     started = datetime.datetime.now(datetime.UTC)
     t0 = time.perf_counter()
     timings = {}
-    with cm.study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp,
-                         last=("provenance.json",)) as folder, \
-            cm.worker_pool(n_workers, scheduler) as pool:
-        # one warm pool for every stage (its workers are started once)
-        workers = dict(n_workers=n_workers) if pool is None else dict(executor=pool)
+    with study_output(out, overwrite=overwrite, resume=resume, fingerprint=fp,
+                      last=("provenance.json",)) as folder, \
+            study_workers(None, n_workers, scheduler) as workers:  # one pool for every stage
         kw = dict(workers, progress=progress, scheduler=scheduler, resume=True)
         tmp = folder.root
-        t = time.perf_counter()
-        morris = morris_study(sizes["trajectories"], seed, "tidal", out=tmp / "morris", **kw)
-        timings["morris"] = time.perf_counter() - t
-        t = time.perf_counter()
-        regression = regression_study(sizes["samples"], noise, seed, "tidal",
-                                      out=tmp / "regression", **kw)
-        timings["regression"] = time.perf_counter() - t
-        t = time.perf_counter()
-        het = heterogeneity_study(sizes["per_group"], 0.1, seed, "tidal",
-                                  out=tmp / "heterogeneity", **kw)
-        timings["heterogeneity"] = time.perf_counter() - t
-        t = time.perf_counter()
-        make_example_dataset(tmp / "compare-data", seed=EXAMPLE_SEED)
-        cmp = compare_study(tmp / "compare-data" / "manifest.csv", out=tmp / "compare", **kw)
-        timings["compare"] = time.perf_counter() - t
-        t = time.perf_counter()
-        inv = investigate(sizes["inv_subjects"], sizes["inv_model"], seed, progress=progress,
-                          scheduler=scheduler, run_options=folder.run_options(), **workers)
-        timings["investigation"] = time.perf_counter() - t
-        t = time.perf_counter()
-        readings = investigate_table1()
-        timings["table1_readings"] = time.perf_counter() - t
+
+        def timed(name: str, call):
+            t = time.perf_counter()
+            value = call()
+            timings[name] = time.perf_counter() - t
+            return value
+
+        morris = timed("morris", lambda: morris_study(
+            sizes["trajectories"], seed, "tidal", out=tmp / "morris", **kw))
+        regression = timed("regression", lambda: regression_study(
+            sizes["samples"], noise, seed, "tidal", out=tmp / "regression", **kw))
+        het = timed("heterogeneity", lambda: heterogeneity_study(
+            sizes["per_group"], 0.1, seed, "tidal", out=tmp / "heterogeneity", **kw))
+
+        def compare():
+            make_example_dataset(tmp / "compare-data", seed=EXAMPLE_SEED)
+            return compare_study(tmp / "compare-data" / "manifest.csv", out=tmp / "compare",
+                                 **kw)
+
+        cmp = timed("compare", compare)
+        inv = timed("investigation", lambda: investigate(
+            sizes["inv_subjects"], sizes["inv_model"], seed, progress=progress,
+            scheduler=scheduler, run_options=folder.run_options(), **workers))
+        readings = timed("table1_readings", table1.investigate_table1)
         comparison = headline_comparison(morris, regression, het, cmp, inv)
         mcomp = morris_comparison(morris.table)
-        prov = cm.provenance(
+        prov = provenance(
             seed=seed, quick=bool(quick), sizes=dict(sizes), method="tidal",
             regression_noise_f=noise, heterogeneity_jitter=0.1, example_seed=EXAMPLE_SEED,
             n_workers=morris.summary["n_workers"], started=started.isoformat(
@@ -511,12 +551,16 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
                                  investigation=inv, reach=investigation_reach(inv),
                                  studies=dict(morris=morris, regression=regression,
                                               heterogeneity=het, compare=cmp),
-                                 provenance=prov, table1=readings)
+                                 provenance=prov, table1=readings,
+                                 table1_verdict=table1.verdict(readings),
+                                 table1_reach=table1.REACH,
+                                 labels=dict(factors={f: FACTOR_LABELS[f] for f in FACTORS},
+                                             outputs={o: OUTPUT_LABELS[o] for o in OUTPUTS}))
         for name, df in result.tables.items():
-            cm.write_table(df, folder.final, name)
+            write_table(df, folder.final, name)
         prov["run_time_s"] = time.perf_counter() - t0
         write_report(result, folder.final / "report.html", figures_from=tmp)
-        cm.write_json(prov, folder.final / "provenance.json")
+        write_json(prov, folder.final / "provenance.json")
     result.out = Path(out)
     for name, r in result.studies.items():
         r.out = Path(out) / name
