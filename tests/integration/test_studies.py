@@ -7,6 +7,7 @@ is ``istlung reproduce --out DIR`` (timed in benchmarks/, not here).
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -19,6 +20,7 @@ from scipy import stats
 from typer.testing import CliRunner
 
 from istlung.cli import app
+from istlung.errors import IstlungError
 from istlung.studies.morris import FACTORS
 
 runner = CliRunner()
@@ -203,6 +205,55 @@ def test_heterogeneity_anova_agrees_with_scipy_on_the_written_table(tmp_path):
     assert (subj["redraws"] == 0).all() and (subj["status"] == "ok").all()
     assert "n_failed_runs" in s and "truncated" in s["rule"]
     assert is_png(out / "heterogeneity.png")
+
+
+def test_heterogeneity_fits_every_subjects_lung_beside_the_truth(tmp_path):
+    out = tmp_path / "het_fit"
+    res = run("heterogeneity", "--per-group", 2, "--jitter", 0.1, "--seed", 3,
+              "--fit-compartments", 1, "--out", out)
+    assert_ok(res)
+    fits = read_both(out, "lung_fits")
+    subj = read_both(out, "subjects").set_index("subject")
+    assert len(fits) == 6 and (fits["status"] == "ok").all()
+    # one compartment fitted: its fractions are 1 by construction, and the true ones
+    # only where the subject has one compartment (the normal population)
+    assert np.allclose(fits["fit_volume_fraction_1"], 1.0)
+    normal = fits[fits["group"] == "normal"]
+    assert (normal["true_compartments"] == 1).all()
+    assert np.allclose(normal["true_volume_fraction_1"], 1.0)
+    assert fits.loc[fits["group"] != "normal", "true_volume_fraction_1"].isna().all()
+    # a homogeneous lung fitted as one: the model-based accuracy on noise-free
+    # recordings (well inside 3 %), and no spread
+    for _, row in normal.iterrows():
+        truth = subj.loc[row["subject"]]
+        assert row["fit_elv"] == pytest.approx(truth["truth_va"], rel=0.03)
+        assert row["fit_qp"] == pytest.approx(truth["truth_qp"], rel=0.03)
+    assert np.allclose(fits["fit_sd_log_sv"], 0.0) and np.allclose(normal["true_sd_log_sv"], 0)
+    # the heterogeneous truths have a spread (emphysema: three compartments)
+    assert (fits.loc[fits["group"] == "emphysema", "true_sd_log_sv"] > 0.5).all()
+    assert json.loads((out / "summary.json").read_text())["fit_compartments"] == 1
+    assert is_png(out / "lung_fits.png")
+
+
+def test_heterogeneity_without_lung_fits_writes_none(tmp_path):
+    from istlung.studies.heterogeneity import heterogeneity_study
+
+    res = heterogeneity_study(per_group=2, groups=("normal", "embolism"), seed=4,
+                              out=tmp_path / "h", n_workers=1, progress=False)
+    assert res.lung_fits is None and not (tmp_path / "h" / "lung_fits.csv").exists()
+    with pytest.raises(IstlungError, match="fit_compartments"):
+        heterogeneity_study(per_group=2, fit_compartments=4, progress=False)
+
+
+def test_spread_indices_of_known_lungs():
+    from istlung.studies.heterogeneity import spread_indices
+
+    # equal ventilation into a quarter and three quarters of the volume: specific
+    # ventilations 2 and 2/3, half the ventilation each -> SD of their logs = ln(3) / 2
+    sd_sv, sd_vq = spread_indices((0.25, 0.75), (0.5, 0.5), (0.5, 0.5))
+    assert sd_sv == pytest.approx(math.log(3.0) / 2.0, rel=1e-12)
+    assert sd_vq == pytest.approx(0.0, abs=1e-12)   # V/Q equal in both
+    assert spread_indices((1.0,), (1.0,), (1.0,)) == (0.0, 0.0)
 
 
 def test_group_statistics_tell_a_known_difference_from_a_known_equality():

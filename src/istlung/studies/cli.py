@@ -195,11 +195,15 @@ def register(app: typer.Typer) -> None:
                                                                    "population.")] = 100,
         jitter: Annotated[float, typer.Option(help="Relative SD of the parameter jitter "
                                                    "[-].")] = 0.1,
+        fit_compartments: Annotated[int, typer.Option(
+            "--fit-compartments", help="Also fit every subject's lung with this many "
+            "compartments (1-3; 0: no fit): table lung_fits and lung_fits.png.")] = 0,
     ) -> None:
         """ELV60/ELV180 and Qp60/Qp180 of normal, emphysema, embolism populations (Fig. 3a-b)."""
         from istlung.studies.heterogeneity import heterogeneity_study
 
-        res = _run(lambda: heterogeneity_study(per_group, jitter, **opts))
+        res = _run(lambda: heterogeneity_study(per_group, jitter, **opts,
+                                               fit_compartments=fit_compartments))
         g = res.groups.set_index(["ratio", "group"])
         _print_table(f"Heterogeneity ratios ({opts['method']}), mean ± SD",
                      ("group", "ELV60/ELV180", "Qp60/Qp180"),

@@ -29,6 +29,18 @@ Each subject is simulated at T_f = 60 s and 180 s (no artefacts unless
 with a failed analysis at either period has no ratios and is counted as
 failed. Per ratio: one-way ANOVA across the groups (``scipy.stats.f_oneway``)
 and Tukey's HSD (``scipy.stats.tukey_hsd``) on the subjects with ratios.
+
+Fitted lungs
+------------
+With ``fit_compartments = N`` the two recordings of every subject (the same
+ones the analysis gets) are also fitted together by
+:func:`istlung.fit_lung` with N compartments. The ``lung_fits`` table holds
+per subject the fitted VD, ELV, Qp, the selected number of compartments, the
+compartments' fractions (in increasing specific ventilation) with their
+identifiability, and the two spread indices (ventilation-weighted SD of log
+specific ventilation, perfusion-weighted SD of log V/Q) beside the true ones;
+the true fractions where the subject has N compartments. ``lung_fits.png``
+shows recovered against true over the population.
 """
 
 from __future__ import annotations
@@ -80,12 +92,15 @@ class HeterogeneityResult(StudyResult):
         confidence interval.
     groups : DataFrame
         Per ratio and group: n, mean, SD, median.
+    lung_fits : DataFrame or None
+        With ``fit_compartments``: one row per subject (module notes), else None.
     """
 
     subjects: pd.DataFrame
     anova: pd.DataFrame
     tukey: pd.DataFrame
     groups: pd.DataFrame
+    lung_fits: pd.DataFrame | None = None
     TABLES = {"subjects": "subjects", "anova": "anova", "tukey": "tukey", "groups": "groups"}
 
 
@@ -167,7 +182,8 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
                         noise: float = 0.0, discard: float = cm.DISCARD,
                         window: float = cm.WINDOW, groups=GROUPS,
                         chunk_size: int | None = None, scheduler: str | None = None,
-                        resume: bool = False, executor=None) -> HeterogeneityResult:
+                        resume: bool = False, executor=None,
+                        fit_compartments: int = 0) -> HeterogeneityResult:
     """ELV60/ELV180 and Qp60/Qp180 of populations around normal, emphysema, embolism.
 
     Parameters
@@ -190,6 +206,10 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
         Analysis window.
     groups : sequence of str
         Built-in subjects to centre populations on (default all three).
+    fit_compartments : int
+        0 (default): no lung fit; 1-3: also fit every subject's two recordings
+        with that many compartments (module notes; ``lung_fits`` table and
+        figure).
 
     Returns
     -------
@@ -209,6 +229,9 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
     jitter, seed = cm.check_fraction("jitter", jitter, 0.0, 0.45), cm.check_seed(seed)
     method, discard, window = cm.check_analysis(method, discard, window)
     noise, groups = cm.check_fraction("noise", noise, 0.0, 0.5), tuple(groups)
+    if fit_compartments not in (0, 1, 2, 3):
+        raise IstlungError(f"fit_compartments = {fit_compartments!r} is invalid: allowed are "
+                           "0 (no lung fit), 1, 2 and 3")
     unknown = [g for g in groups if g not in SUBJECTS]
     if unknown:
         raise IstlungError(f"group {unknown[0]!r} is not a built-in subject: allowed are "
@@ -228,13 +251,21 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
                                             noise_f=noise),
                               seed=[seed, 7, m_i, k], analyses=analysis))
             where.append((m_i, k))
+        if fit_compartments and m["params"] is not None:
+            items.append(dict(subject=m["params"], compartments=fit_compartments,
+                              protocols=[dict(period=p, duration=discard + window,
+                                              noise_f=noise) for p in PERIODS],
+                              seeds=[[seed, 7, m_i, k] for k in range(len(PERIODS))],
+                              discard=discard, window=window))
+            where.append((m_i, "fit"))
     settings = dict(per_group=per_group, jitter=jitter, truncation_sd=TRUNCATION,
                     max_redraws=MAX_REDRAWS, groups=list(groups), periods_s=list(PERIODS),
                     method=method, seed=seed, noise_f=noise, discard_s=discard,
                     window_s=window)
 
     def tabulate(results) -> HeterogeneityResult:
-        subjects = _subject_table(members, dict(zip(where, results.values, strict=True)))
+        per = dict(zip(where, results.values, strict=True))
+        subjects = _subject_table(members, per)
         anova, tukey, gstats = group_statistics(subjects, groups)
         n_ok = int((subjects["status"] == "ok").sum())
         summary = dict(
@@ -248,17 +279,167 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
             rule="x * (1 + jitter * e), e ~ N(0,1) truncated at +/-2; fractions jittered the "
                  "same way and renormalised; invalid draws redrawn (at most "
                  f"{MAX_REDRAWS} times per subject)")
+        fits = (_fit_table(members, per, fit_compartments) if fit_compartments else None)
+        if fits is not None:
+            summary["fit_compartments"] = fit_compartments
+            summary["n_lung_fits_ok"] = int((fits["status"] == "ok").sum())
         return HeterogeneityResult(subjects=subjects, anova=anova, tukey=tukey, groups=gstats,
-                                   summary=summary)
+                                   summary=summary, lung_fits=fits)
 
-    study = Study("heterogeneity", seed, dict(per_group=per_group, jitter=jitter,
-                                              method=method, noise_f=noise, discard=discard,
-                                              window=window, groups=list(groups),
-                                              periods=list(PERIODS), truncation=TRUNCATION,
-                                              max_redraws=MAX_REDRAWS),
-                  items, tabulate, plot_heterogeneity, "heterogeneity.png",
-                  f"Heterogeneity ({len(members)} subjects x 2, {method})")
+    params = dict(per_group=per_group, jitter=jitter, method=method, noise_f=noise,
+                  discard=discard, window=window, groups=list(groups), periods=list(PERIODS),
+                  truncation=TRUNCATION, max_redraws=MAX_REDRAWS)
+    if fit_compartments:
+        params["fit_compartments"] = fit_compartments
+    study = Study("heterogeneity", seed, params, items, tabulate, plot_heterogeneity,
+                  "heterogeneity.png", f"Heterogeneity ({len(members)} subjects x 2, {method})",
+                  task=run_item, extra=_write_lung_fits)
     return run_study(study, opts)
+
+
+# ------------------------------------------------------------------------------ lung fits
+
+#: The fractions of a fitted compartment and the Subject fields that hold their truth.
+FIT_FRACTIONS = (("volume_fraction", "volume_fraction"),
+                 ("ventilation_fraction", "tidal_fraction"),
+                 ("perfusion_fraction", "perfusion_fraction"))
+
+
+def run_item(item: dict):
+    """The study's task: a lung fit for a fit item, else simulate and analyse."""
+    return simulate_fit(item) if "compartments" in item else cm.simulate_analyse(item)
+
+
+def simulate_fit(item: dict):
+    """Simulate one subject at every protocol of ``item`` and fit its lung.
+
+    Parameters
+    ----------
+    item : dict
+        ``subject`` (Subject keyword arguments), ``protocols`` (Protocol keyword
+        arguments, one per recording), ``seeds`` (one per recording),
+        ``compartments`` (N), ``discard`` and ``window`` [s].
+
+    Returns
+    -------
+    dict or Failure
+        ``vd``, ``elv`` [L], ``qp`` [L/min], ``selected``, the two spread
+        indices, and per compartment j its fractions and whether each is
+        identifiable (``volume_fraction_j``, ``volume_fraction_j_identifiable``,
+        ...); a Failure when the fit fails.
+    """
+    from istlung.analysis.fit_lung import fit_lung
+    from istlung.model import simulate
+    from istlung.parameters import Protocol, Subject
+
+    subject = Subject(**item["subject"])
+    recs = [simulate(subject, Protocol(**p), seed=sd, truth=False)
+            for p, sd in zip(item["protocols"], item["seeds"], strict=True)]
+    try:
+        # simulated recordings: no analyser or flow artefacts to estimate
+        fit = fit_lung(recs, compartments=item["compartments"], discard=item["discard"],
+                       window=item["window"], delay=0.0, response_time=0.0,
+                       flow_correction="none", ratios=False)
+    except (IstlungError, np.linalg.LinAlgError, ArithmeticError) as exc:
+        return Failure("lung fit failed: " + " ".join(str(exc).split()), "analysis")
+    out = dict(vd=float(fit.vd_l), elv=float(fit.elv_l), qp=float(fit.qp_l_min),
+               selected=int(fit.selected_compartments),
+               sd_log_sv=float(fit.indices["sd_log_specific_ventilation"]),
+               sd_log_vq=float(fit.indices["sd_log_vq"]))
+    for j in range(fit.n_compartments):
+        for name, _ in FIT_FRACTIONS:
+            out[f"{name}_{j + 1}"] = float(fit.compartments[name].iloc[j])
+            out[f"{name}_{j + 1}_identifiable"] = bool(fit.identifiable[f"{name}_{j + 1}"])
+    return out
+
+
+def spread_indices(fv, ft, fq) -> tuple[float, float]:
+    """Ventilation-weighted SD of log specific ventilation and perfusion-weighted SD of
+    log V/Q [-] of compartments with volume, ventilation and perfusion fractions."""
+    fv, ft, fq = (np.asarray(x, dtype=float) for x in (fv, ft, fq))
+    ls = np.log(ft / fv)
+    sd_sv = float(np.sqrt(max(np.sum(ft * (ls - np.sum(ft * ls)) ** 2), 0.0)))
+    lq = np.log(ft / np.clip(fq, 1e-12, None))
+    sd_vq = float(np.sqrt(max(np.sum(fq * (lq - np.sum(fq * lq)) ** 2), 0.0)))
+    return sd_sv, sd_vq
+
+
+def _true_lung(params: dict) -> dict:
+    """The true fractions in increasing specific ventilation, and the spread indices."""
+    fv, ft, fq = (np.asarray(params[a], dtype=float) for _, a in FIT_FRACTIONS)
+    order = np.argsort(ft / fv, kind="stable")
+    sd_sv, sd_vq = spread_indices(fv, ft, fq)
+    return dict(n=int(fv.size), sd_log_sv=sd_sv, sd_log_vq=sd_vq,
+                **{name: np.asarray(params[a], dtype=float)[order] for name, a in FIT_FRACTIONS})
+
+
+def _fit_table(members: list, per: dict, n: int) -> pd.DataFrame:
+    """One row per subject: the fitted lung beside the true one (module notes)."""
+    rows = []
+    for m_i, m in enumerate(members):
+        p = m["params"]
+        row = dict(group=m["group"], index=m["index"], subject=f"{m['group']}{m['index']}")
+        v = per.get((m_i, "fit"))
+        true = _true_lung(p) if p else None
+        row.update(true_compartments=true["n"] if true else 0,
+                   true_sd_log_sv=true["sd_log_sv"] if true else np.nan,
+                   true_sd_log_vq=true["sd_log_vq"] if true else np.nan)
+        for j in range(n):
+            for name, _ in FIT_FRACTIONS:
+                same = true is not None and true["n"] == n
+                row[f"true_{name}_{j + 1}"] = float(true[name][j]) if same else np.nan
+        if isinstance(v, dict):
+            row.update({f"fit_{k}" if not k.endswith("_identifiable") else k: x
+                        for k, x in v.items()}, status="ok", message="")
+        else:
+            row.update(status=v.kind if isinstance(v, Failure) else "invalid",
+                       message=v.message if isinstance(v, Failure) else m.get("message", ""))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _write_lung_fits(result: HeterogeneityResult, folder) -> None:
+    """The ``lung_fits`` table and its figure, when the study fitted lungs."""
+    from istlung.studies.engine import write_table
+
+    if result.lung_fits is None:
+        return
+    write_table(result.lung_fits, folder, "lung_fits")
+    plot_lung_fits(result).savefig(folder / "lung_fits.png", format="png", dpi=110)
+
+
+def plot_lung_fits(result: HeterogeneityResult):
+    """Recovered against true fractions and spread indices over the population."""
+    fits = result.lung_fits
+    n = int(result.summary["fit_compartments"])
+    ok = fits[fits["status"] == "ok"]
+    fig, axes = cm.panel_figure(16, 3.8, 5, bottom=0.6)
+    panels = [(name, name.replace("_", " ")) for name, _ in FIT_FRACTIONS]
+    panels += [("sd_log_sv", "SD log specific ventilation"), ("sd_log_vq", "SD log V/Q")]
+    for ax, (key, label) in zip(axes, panels, strict=True):
+        for g_i, g in enumerate(result.summary["groups"]):
+            rows = ok[ok["group"] == g]
+            colour = f"C{g_i}"
+            if key.startswith("sd_"):
+                ax.scatter(rows[f"true_{key}"], rows[f"fit_{key}"], s=10, color=colour,
+                           label=g)
+                continue
+            for j in range(1, n + 1):
+                known = rows[f"{key}_{j}_identifiable"].astype(bool)
+                x, y = rows[f"true_{key}_{j}"], rows[f"fit_{key}_{j}"]
+                ax.scatter(x[known], y[known], s=10, color=colour,
+                           label=g if j == 1 else None)
+                ax.scatter(x[~known], y[~known], s=10, facecolors="none",
+                           edgecolors=colour)
+        lims = [0.0, 1.0] if not key.startswith("sd_") else [0.0, max(
+            1e-3, float(np.nanmax(ok[[f"true_{key}", f"fit_{key}"]].to_numpy(float))))]
+        ax.plot(lims, lims, color="0.5", lw=0.8)
+        ax.set_xlabel(f"true {label}")
+        ax.set_ylabel(f"recovered {label}")
+    axes[0].legend(fontsize=8, frameon=False)
+    fig.suptitle(f"Lungs fitted with {n} compartments (filled: identifiable; fractions "
+                 f"only for subjects with {n} true compartments)", fontsize=10)
+    return fig
 
 
 def _subject_table(members: list, per: dict) -> pd.DataFrame:
