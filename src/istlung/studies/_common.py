@@ -115,12 +115,13 @@ def _analysis_failure(exc: BaseException) -> Failure:
     return Failure(f"analysis failed: {msg}", "analysis")
 
 
-def analyse_one(rec, period: float, opts: dict):
+def analyse_one(rec, period: float, opts: dict, keep: tuple = ()):
     """Analyse ``rec``; a dict of results or a :class:`Failure` (never raises for bad data).
 
     The tidal and sinusoid methods get ``recirculation =`` :data:`RECIRCULATION`
     and the sinusoid method ``lung_model="continuous"`` (the paper's method)
-    unless ``opts`` says otherwise.
+    unless ``opts`` says otherwise. ``keep`` names keys of the result's
+    ``conditioning`` to return as well (e.g. ``"delay_s"``).
     """
     from istlung.analysis.api import analyse
 
@@ -151,6 +152,7 @@ def analyse_one(rec, period: float, opts: dict):
     out["n_breaths"] = int(res.n_breaths)
     out["n_warnings"] = len(res.warnings)
     out["warning"] = res.warnings[0] if res.warnings else ""
+    out.update({k: float(res.conditioning.get(k, math.nan)) for k in keep})
     return out
 
 

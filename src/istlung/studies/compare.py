@@ -20,9 +20,11 @@ Checked before anything is analysed, each failure one message:
 
 Analysis
 --------
-Each recording is read (:func:`istlung.read_recording`), its concentration
-shifted by the delay (:func:`istlung.analysis.preprocess.prepare`) and
-analysed at its manifest period with ``method`` over the default window. A
+Each recording is read (:func:`istlung.read_recording`), conditioned as
+:func:`istlung.analyse` conditions a recording (units, flow sign, volume
+balance, the analyser delay, estimated unless the manifest or the ``delay``
+argument gives it, and its response) and analysed at its manifest period with
+``method`` over the default window. A
 recording whose analysis fails is counted and listed; its subject then has no
 ratio in that group. Ratios need both periods of a (subject, group).
 
@@ -168,7 +170,7 @@ def _check_duplicates(m: pd.DataFrame, name: str) -> None:
 
 
 def analyse_file(item: dict):
-    """Read one recording, remove the analyser delay, analyse it (a runner task).
+    """Read one recording, condition it as a recording, analyse it (a runner task).
 
     Parameters
     ----------
@@ -180,20 +182,20 @@ def analyse_file(item: dict):
     -------
     dict or Failure
         The analysis result dict of :func:`~istlung.studies._common.analyse_one`
-        plus ``delay_s``; a Failure when the file cannot be read or analysed.
+        plus ``delay_s`` (the delay removed); a Failure when the file cannot be
+        read or analysed.
     """
-    from istlung.analysis.preprocess import prepare
     from istlung.io import read_recording
 
     try:
         rec = read_recording(item["file"])
-        rec, used = prepare(rec, item["delay"])
     except IstlungError as exc:
         return Failure(" ".join(str(exc).split()), "invalid")
-    res = cm.analyse_one(rec, float(item["period"]), item["analysis"])
-    if isinstance(res, dict):
-        res["delay_s"] = float(used)
-    return res
+    # a recording, not a simulated run: the conditioning of istlung.analyse (units,
+    # sign, volume balance, the analyser response), with the manifest's delay
+    opts = dict(item["analysis"], delay=item["delay"], response_time="auto",
+                flow_correction="auto")
+    return cm.analyse_one(rec, float(item["period"]), opts, keep=("delay_s",))
 
 
 @dataclass
