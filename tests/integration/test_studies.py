@@ -246,7 +246,7 @@ def test_heterogeneity_without_lung_fits_writes_none(tmp_path):
 
 
 def test_spread_indices_of_known_lungs():
-    from istlung.studies.heterogeneity import spread_indices
+    from istlung.analysis.compartments import spread_indices
 
     # equal ventilation into a quarter and three quarters of the volume: specific
     # ventilations 2 and 2/3, half the ventilation each -> SD of their logs = ln(3) / 2

@@ -50,6 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from istlung.analysis.compartments import FIT_FRACTIONS, simulate_fit, true_compartments
 from istlung.errors import IstlungError
 from istlung.runner import Failure
 from istlung.studies import _common as cm
@@ -299,78 +300,14 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
 
 # ------------------------------------------------------------------------------ lung fits
 
-#: The fractions of a fitted compartment and the Subject fields that hold their truth.
-FIT_FRACTIONS = (("volume_fraction", "volume_fraction"),
-                 ("ventilation_fraction", "tidal_fraction"),
-                 ("perfusion_fraction", "perfusion_fraction"))
-
-
 def run_item(item: dict):
     """The study's task: a lung fit for a fit item, else simulate and analyse."""
-    return simulate_fit(item) if "compartments" in item else cm.simulate_analyse(item)
-
-
-def simulate_fit(item: dict):
-    """Simulate one subject at every protocol of ``item`` and fit its lung.
-
-    Parameters
-    ----------
-    item : dict
-        ``subject`` (Subject keyword arguments), ``protocols`` (Protocol keyword
-        arguments, one per recording), ``seeds`` (one per recording),
-        ``compartments`` (N), ``discard`` and ``window`` [s].
-
-    Returns
-    -------
-    dict or Failure
-        ``vd``, ``elv`` [L], ``qp`` [L/min], ``selected``, the two spread
-        indices, and per compartment j its fractions and whether each is
-        identifiable (``volume_fraction_j``, ``volume_fraction_j_identifiable``,
-        ...); a Failure when the fit fails.
-    """
-    from istlung.analysis.fit_lung import fit_lung
-    from istlung.model import simulate
-    from istlung.parameters import Protocol, Subject
-
-    subject = Subject(**item["subject"])
-    recs = [simulate(subject, Protocol(**p), seed=sd, truth=False)
-            for p, sd in zip(item["protocols"], item["seeds"], strict=True)]
+    if "compartments" not in item:
+        return cm.simulate_analyse(item)
     try:
-        # simulated recordings: no analyser or flow artefacts to estimate
-        fit = fit_lung(recs, compartments=item["compartments"], discard=item["discard"],
-                       window=item["window"], delay=0.0, response_time=0.0,
-                       flow_correction="none", ratios=False)
-    except (IstlungError, np.linalg.LinAlgError, ArithmeticError) as exc:
+        return simulate_fit(item)
+    except IstlungError as exc:
         return Failure("lung fit failed: " + " ".join(str(exc).split()), "analysis")
-    out = dict(vd=float(fit.vd_l), elv=float(fit.elv_l), qp=float(fit.qp_l_min),
-               selected=int(fit.selected_compartments),
-               sd_log_sv=float(fit.indices["sd_log_specific_ventilation"]),
-               sd_log_vq=float(fit.indices["sd_log_vq"]))
-    for j in range(fit.n_compartments):
-        for name, _ in FIT_FRACTIONS:
-            out[f"{name}_{j + 1}"] = float(fit.compartments[name].iloc[j])
-            out[f"{name}_{j + 1}_identifiable"] = bool(fit.identifiable[f"{name}_{j + 1}"])
-    return out
-
-
-def spread_indices(fv, ft, fq) -> tuple[float, float]:
-    """Ventilation-weighted SD of log specific ventilation and perfusion-weighted SD of
-    log V/Q [-] of compartments with volume, ventilation and perfusion fractions."""
-    fv, ft, fq = (np.asarray(x, dtype=float) for x in (fv, ft, fq))
-    ls = np.log(ft / fv)
-    sd_sv = float(np.sqrt(max(np.sum(ft * (ls - np.sum(ft * ls)) ** 2), 0.0)))
-    lq = np.log(ft / np.clip(fq, 1e-12, None))
-    sd_vq = float(np.sqrt(max(np.sum(fq * (lq - np.sum(fq * lq)) ** 2), 0.0)))
-    return sd_sv, sd_vq
-
-
-def _true_lung(params: dict) -> dict:
-    """The true fractions in increasing specific ventilation, and the spread indices."""
-    fv, ft, fq = (np.asarray(params[a], dtype=float) for _, a in FIT_FRACTIONS)
-    order = np.argsort(ft / fv, kind="stable")
-    sd_sv, sd_vq = spread_indices(fv, ft, fq)
-    return dict(n=int(fv.size), sd_log_sv=sd_sv, sd_log_vq=sd_vq,
-                **{name: np.asarray(params[a], dtype=float)[order] for name, a in FIT_FRACTIONS})
 
 
 def _fit_table(members: list, per: dict, n: int) -> pd.DataFrame:
@@ -380,7 +317,7 @@ def _fit_table(members: list, per: dict, n: int) -> pd.DataFrame:
         p = m["params"]
         row = dict(group=m["group"], index=m["index"], subject=f"{m['group']}{m['index']}")
         v = per.get((m_i, "fit"))
-        true = _true_lung(p) if p else None
+        true = true_compartments(p) if p else None
         row.update(true_compartments=true["n"] if true else 0,
                    true_sd_log_sv=true["sd_log_sv"] if true else np.nan,
                    true_sd_log_vq=true["sd_log_vq"] if true else np.nan)
@@ -404,42 +341,12 @@ def _write_lung_fits(result: HeterogeneityResult, folder) -> None:
 
     if result.lung_fits is None:
         return
+    from istlung.plotting.lung_fits import plot_lung_fits
+
     write_table(result.lung_fits, folder, "lung_fits")
-    plot_lung_fits(result).savefig(folder / "lung_fits.png", format="png", dpi=110)
-
-
-def plot_lung_fits(result: HeterogeneityResult):
-    """Recovered against true fractions and spread indices over the population."""
-    fits = result.lung_fits
-    n = int(result.summary["fit_compartments"])
-    ok = fits[fits["status"] == "ok"]
-    fig, axes = cm.panel_figure(16, 3.8, 5, bottom=0.6)
-    panels = [(name, name.replace("_", " ")) for name, _ in FIT_FRACTIONS]
-    panels += [("sd_log_sv", "SD log specific ventilation"), ("sd_log_vq", "SD log V/Q")]
-    for ax, (key, label) in zip(axes, panels, strict=True):
-        for g_i, g in enumerate(result.summary["groups"]):
-            rows = ok[ok["group"] == g]
-            colour = f"C{g_i}"
-            if key.startswith("sd_"):
-                ax.scatter(rows[f"true_{key}"], rows[f"fit_{key}"], s=10, color=colour,
-                           label=g)
-                continue
-            for j in range(1, n + 1):
-                known = rows[f"{key}_{j}_identifiable"].astype(bool)
-                x, y = rows[f"true_{key}_{j}"], rows[f"fit_{key}_{j}"]
-                ax.scatter(x[known], y[known], s=10, color=colour,
-                           label=g if j == 1 else None)
-                ax.scatter(x[~known], y[~known], s=10, facecolors="none",
-                           edgecolors=colour)
-        lims = [0.0, 1.0] if not key.startswith("sd_") else [0.0, max(
-            1e-3, float(np.nanmax(ok[[f"true_{key}", f"fit_{key}"]].to_numpy(float))))]
-        ax.plot(lims, lims, color="0.5", lw=0.8)
-        ax.set_xlabel(f"true {label}")
-        ax.set_ylabel(f"recovered {label}")
-    axes[0].legend(fontsize=8, frameon=False)
-    fig.suptitle(f"Lungs fitted with {n} compartments (filled: identifiable; fractions "
-                 f"only for subjects with {n} true compartments)", fontsize=10)
-    return fig
+    plot_lung_fits(result.lung_fits, int(result.summary["fit_compartments"]),
+                   result.summary["groups"]).savefig(folder / "lung_fits.png", format="png",
+                                                     dpi=110)
 
 
 def _subject_table(members: list, per: dict) -> pd.DataFrame:
