@@ -163,10 +163,9 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         Forcing period ``T_f`` (``ω = 2π / T_f``); required with
         ``recirculation="standard"``.
     recirculation : {"standard", "none"}
-        Mixed-venous model, see above.
+        Mixed-venous model, see above; ``body`` (default the standard 70 kg
+        man) gives the compartments of its transfer function.
     body : Body, optional
-        Body compartments of the transfer function; default the standard
-        70 kg man.
     others : sequence of float, [s]
         The other forcing periods of a multi-forcing test. The breath
         equations then mix the sines, so the fit is made frequency by

@@ -21,6 +21,11 @@ __all__ = ["Body", "BreathingPattern", "Circulation", "Lung", "N_DEADSPACE", "RA
            "Subject"]
 
 
+def _part(part: str, name: str, doc: str) -> property:
+    """A read-only property of ``Subject`` that reads ``name`` of one of its parts."""
+    return property(lambda self: getattr(getattr(self, part), name), doc=doc)
+
+
 @dataclass(frozen=True)
 class Subject:
     """A validated virtual (or fitted) subject.
@@ -135,25 +140,13 @@ class Subject:
         return self._breathing
 
     # -- derived quantities -------------------------------------------------
-    @property
-    def n_compartments(self) -> int:
-        """Number of parallel alveolar compartments N (:attr:`Lung.n_compartments`)."""
-        return self._lung.n_compartments
-
-    @property
-    def breath_period(self) -> float:
-        """Breath period [s] (:attr:`BreathingPattern.breath_period`)."""
-        return self._breathing.breath_period
-
-    @property
-    def te(self) -> float:
-        """Expiratory time [s] (:attr:`BreathingPattern.te`)."""
-        return self._breathing.te
-
-    @property
-    def qp(self) -> float:
-        """Pulmonary capillary blood flow [L/min], the IST's Qp (:attr:`Circulation.qp`)."""
-        return self._circulation.qp
+    n_compartments = _part("_lung", "n_compartments", "Number of parallel alveolar "
+                           "compartments N (:attr:`Lung.n_compartments`).")
+    breath_period = _part("_breathing", "breath_period",
+                          "Breath period [s] (:attr:`BreathingPattern.breath_period`).")
+    te = _part("_breathing", "te", "Expiratory time [s] (:attr:`BreathingPattern.te`).")
+    qp = _part("_circulation", "qp", "Pulmonary capillary blood flow [L/min], the IST's Qp "
+               "(:attr:`Circulation.qp`).")
 
     @property
     def periodic_eev(self) -> float:
