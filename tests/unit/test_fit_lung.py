@@ -16,16 +16,19 @@ from istlung.cli import app
 fl = importlib.import_module("istlung.analysis.fit_lung")
 
 
-def test_softmax_parametrisation_round_trip():
+def test_stick_breaking_parametrisation_round_trip():
     x = fl._pack(0.15, 2.5, 5.0, [0.2, 0.5, 0.3], [0.1, 0.3, 0.6], [0.5, 0.25, 0.25])
     vd, elv, qp, fv, ft, fq = fl._unpack(x, 3)
     assert (vd, elv, qp) == pytest.approx((0.15, 2.5, 5.0), rel=1e-12)
     np.testing.assert_allclose(fv, [0.2, 0.5, 0.3], rtol=1e-12)
     np.testing.assert_allclose(ft, [0.1, 0.3, 0.6], rtol=1e-12)
     np.testing.assert_allclose(fq, [0.5, 0.25, 0.25], rtol=1e-12)
-    # fractions sum to 1 for any logits, also at the bounds
-    for z in (-fl.LOGIT_BOUND, 0.0, fl.LOGIT_BOUND):
-        f = fl._unpack(np.array([0.0, 0.0, 0.0, z, -z, z, z, -z, 0.0]), 3)[3:]
+    # proportions: f2 = s2, f3 = (1 - s2) s3 (worked by hand for fv)
+    np.testing.assert_allclose(x[3:5], [0.5, 0.3 / 0.5], rtol=1e-12)
+    # fractions are positive and sum to 1 anywhere in the box, also at its corners
+    b = fl.FRACTION_BOUND
+    for s2, s3 in ((b, b), (b, 1 - b), (1 - b, b), (1 - b, 1 - b), (0.5, 0.5)):
+        f = fl._unpack(np.array([0.0, 0.0, 0.0, s2, s3, s2, s3, s3, s2]), 3)[3:]
         for v in f:
             assert v.sum() == pytest.approx(1.0, abs=1e-15) and np.all(v > 0)
 

@@ -77,12 +77,12 @@ def test_embolism_selected_totals_within_3_percent(embolism_fit):
     assert fit.elv_l == pytest.approx(s.va, rel=0.03)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Qp of the requested 2-compartment fit: 3.27 L/min against 2.96 (+10 %), its 95 % "
-    "interval 1.95-5.49 L/min covers the truth and the fit reports Qp as not identifiable; "
-    "the BIC selects one compartment, whose Qp is within 3 %"))
 def test_embolism_two_compartment_qp_within_3_percent(embolism_fit):
     s, fit = embolism_fit
+    # required bound: 3 %. The 2-compartment fit's Qp is poorly constrained here (the two
+    # compartments differ only in perfusion per volume; its interval is wide and Qp is
+    # reported as not identifiable), so this holds only where the optimiser reaches the
+    # minimum of the flat valley rather than stopping on its way along it
     assert fit.qp_l_min == pytest.approx(s.qp, rel=0.03)
 
 

@@ -80,8 +80,8 @@ FIT_FS = 25.0
 SWITCH_SAMPLES = 3
 #: Deadspace volumes from the start of expiration fitted sample by sample (not averaged).
 FRONT_DEADSPACES = 3.0
-#: Bound of the softmax logits [-].
-LOGIT_BOUND = 7.0
+#: Bound of the stick-breaking proportions, [b, 1 - b] [-].
+FRACTION_BOUND = 1e-3
 #: SD of the vague prior on every natural coordinate (log total or fraction) [-].
 PRIOR_SD = 10.0
 #: Largest 95 % half-width of an identifiable fraction [-].
@@ -91,6 +91,19 @@ RELATIVE_HALF_WIDTH = 0.1
 #: Relative tolerance of the cost and parameter steps of the optimiser [-]
 #: (on a cost of about half the sample count, 1e-6 is far below one unit of chi-square).
 FTOL = 1e-6
+#: Absolute cost tolerance of the optimiser [-]: the residuals are in units of their noise
+#: SD, so the cost is half the chi-square, and 0.02 of it is statistically nothing
+#: (a 95 % interval spans 3.84 units of chi-square).
+COST_TOL = 0.02
+#: Typical step of a stick-breaking proportion, against a unit of the log totals [-].
+PROPORTION_SCALE = 0.5
+#: Initial (and least after a failed step) Levenberg-Marquardt damping [-].
+MU0 = 1e-3
+#: Longest optimiser step, in those units [-].
+TRUST = 1.0
+#: The Jacobian's finite differences are taken again where the fit has moved this far
+#: from where they were last taken, in those units (in between, secant updates) [-].
+REFRESH = 1.0
 #: A fraction below this puts its compartment at the edge of the fit [-].
 EDGE_FRACTION = 0.005
 #: Most compartments.
@@ -128,14 +141,36 @@ class _Data:
     warnings: list = field(default_factory=list)
     _signals: object = field(default=None, repr=False, compare=False)
 
+    _coarse: object = field(default=None, repr=False, compare=False)
+    _need: object = field(default=None, repr=False, compare=False)
+
     @property
     def signals(self):
         """The drive's :class:`~istlung.model.engine.DrivenSignals`, laid out once."""
         if self._signals is None:
+            from istlung.analysis.model_fit import MAX_STEP
             from istlung.model.engine import DrivenSignals
 
-            self._signals = DrivenSignals(self.t, self.flow, self.fi, volume_l=self.vol)
+            self._signals = DrivenSignals(self.t, self.flow, self.fi, volume_l=self.vol,
+                                          max_step=MAX_STEP)
         return self._signals
+
+    @property
+    def coarse_signals(self):
+        """The same drive laid out with the Jacobian's longer steps."""
+        if self._coarse is None:
+            from istlung.analysis.model_fit import JAC_MAX_STEP
+
+            self._coarse = self.signals.with_max_step(JAC_MAX_STEP)
+        return self._coarse
+
+    @property
+    def need(self) -> np.ndarray:
+        """The fitted samples as a mask of the drive's samples."""
+        if self._need is None:
+            self._need = np.zeros(self.t.size, dtype=bool)
+            self._need[self.idx] = True
+        return self._need
 
 
 def _noise_sd(f: np.ndarray, use: np.ndarray) -> float:
@@ -159,16 +194,26 @@ def _pattern(t: np.ndarray, flow: np.ndarray, vol: np.ndarray, breaths, w0: floa
     vt = float(np.median(vol[ie] - vol[ii]))
     tb = float(np.median(t[iend] - t[ii]))
     ti = float(np.median(t[ie] - t[ii]))
-    # passive expiration: |flow| decays as exp(-gamma t); slope of log|flow| over the
-    # middle of each expiration
-    slopes = []
-    for a, b in zip(ie, iend, strict=True):
-        n = b - a
-        lo, hi = a + n // 5, a + (4 * n) // 5
-        q = -flow[lo:hi]
-        if hi - lo >= 4 and np.all(q > 0):
-            slopes.append(-np.polyfit(t[lo:hi], np.log(q), 1)[0])
-    gamma = float(np.median(slopes)) if slopes else 1.0
+    # passive expiration: |flow| decays as exp(-gamma t); least-squares slope of log|flow|
+    # over the middle of each expiration (sums over each breath's samples at once)
+    n = iend - ie
+    lo, hi = ie + n // 5, ie + (4 * n) // 5
+    ok = hi - lo >= 4
+    slopes = np.empty(0)
+    if ok.any():
+        lo, hi = lo[ok], hi[ok]
+        a, b = int(lo[0]), int(hi[-1])
+        q = -np.asarray(flow[a:b + 1], dtype=float)  # one sample more: hi may be the end
+        pos = q > 0
+        y = np.log(np.where(pos, q, 1.0))
+        tt = np.asarray(t[a:b + 1], dtype=float) - float(t[a])
+        at = np.ravel(np.column_stack([lo - a, hi - a]))
+        k, st, stt, sy, sty, bad = (np.add.reduceat(c, at)[::2] for c in (
+            np.ones_like(tt), tt, tt * tt, y, tt * y, (~pos).astype(float)))
+        sxx = stt - st * st / k
+        good = (bad == 0) & (sxx > 0)
+        slopes = -(sty - st * sy / k)[good] / sxx[good]
+    gamma = float(np.median(slopes)) if slopes.size else 1.0
     return dict(vt=vt, rr=60.0 / tb if tb > 0 else float("nan"), ti=ti,
                 gamma=float(np.clip(gamma, 0.05, 20.0)) if math.isfinite(gamma) else 1.0)
 
@@ -210,7 +255,10 @@ def _at_rate(c: dict, fit_fs: float, vd_guess: float) -> _Data:
     insp = d.flow > 0
     sw = np.flatnonzero(insp[1:] != insp[:-1])
     near = (sw[:, None] + np.arange(1 - SWITCH_SAMPLES, SWITCH_SAMPLES + 1)[None, :]).ravel()
-    sel = np.union1d(grid, near[(near >= 0) & (near < n)])
+    keep = np.zeros(n, dtype=bool)
+    keep[grid] = True
+    keep[near[(near >= 0) & (near < n)]] = True
+    sel = np.flatnonzero(keep)
     # centred mean of 2h+1 samples where they all lie in the same expiration (in `use`)
     cs_f = np.concatenate([[0.0], np.cumsum(d.f)])
     cs_u = np.concatenate([[0], np.cumsum(use.astype(np.int64))])
@@ -242,37 +290,63 @@ def _at_rate(c: dict, fit_fs: float, vd_guess: float) -> _Data:
 # --------------------------------------------------------------------------- model
 
 
-def _softmax(z: np.ndarray) -> np.ndarray:
-    e = np.exp(z - np.max(z))
-    return e / e.sum()
+def _fractions(s: np.ndarray) -> np.ndarray:
+    """Fractions of N compartments from their N - 1 stick-breaking proportions.
+
+    ``f_j = s_j (1 - f_2 - ... - f_{j-1})`` for j = 2 .. N, and the first
+    compartment holds the rest: positive fractions summing to 1 for every
+    ``s`` in the open unit box, and for N = 2 the parameter is the fraction.
+    """
+    out = np.empty(s.size + 1)
+    rest = 1.0
+    for j, v in enumerate(s):
+        out[j + 1] = rest * float(v)
+        rest -= out[j + 1]
+    out[0] = rest
+    return out
+
+
+def _proportions(f: np.ndarray) -> np.ndarray:
+    """Stick-breaking proportions of fractions 2 .. N (the inverse of :func:`_fractions`)."""
+    out = np.empty(f.size - 1)
+    rest = 1.0
+    for j in range(1, f.size):
+        out[j - 1] = float(f[j]) / rest if rest > 0.0 else 0.0
+        rest -= float(f[j])
+    return out
 
 
 def _unpack(x: np.ndarray, n: int):
     """(vd, elv, qp, fV, fT, fQ) of a parameter vector (compartments unsorted)."""
     vd, elv, qp = (math.exp(float(v)) for v in x[:3])
-    fr = []
-    for g in range(3):
-        z = np.concatenate([[0.0], x[3 + g * (n - 1): 3 + (g + 1) * (n - 1)]])
-        fr.append(_softmax(z))
+    fr = [_fractions(x[3 + g * (n - 1): 3 + (g + 1) * (n - 1)]) for g in range(3)]
     return vd, elv, qp, fr[0], fr[1], fr[2]
 
 
 def _pack(vd, elv, qp, fv, ft, fq) -> np.ndarray:
     out = [math.log(vd), math.log(elv), math.log(qp)]
+    lo, hi = FRACTION_BOUND * 1.01, 1.0 - FRACTION_BOUND * 1.01
     for f in (fv, ft, fq):
         f = np.clip(np.asarray(f, dtype=float), 1e-6, None)
-        z = np.log(f / f[0])[1:]
-        out.extend(np.clip(z, -LOGIT_BOUND * 0.99, LOGIT_BOUND * 0.99))
+        out.extend(np.clip(_proportions(f / f.sum()), lo, hi))
     return np.array(out, dtype=float)
 
 
 class _Model:
-    """Weighted residuals of an N-compartment lung over all recordings."""
+    """Weighted residuals of an N-compartment lung over all recordings.
+
+    :meth:`residual` runs the driven model with the engine's longest step
+    (:data:`~istlung.analysis.model_fit.MAX_STEP`); :meth:`coarse_residual`
+    with :data:`~istlung.analysis.model_fit.JAC_MAX_STEP`, about a fifth of
+    the cost, whose finite differences give the Jacobian and on which the
+    starts are ranked and first fitted.
+    """
 
     def __init__(self, data: list[_Data], n: int, body, ostwald: float):
         self.data, self.n, self.body, self.ostwald = data, n, body, ostwald
         self.nfev = 0
         self.m = int(sum(d.target.size for d in data))
+        self._last = None
 
     def subject(self, x):
         from istlung.parameters import Subject
@@ -283,26 +357,45 @@ class _Model:
                        volume_fraction=tuple(fv), perfusion_fraction=tuple(fq),
                        body=self.body, name="fit")
 
-    def mouth(self, x, d: _Data) -> np.ndarray:
+    def mouth(self, x, d: _Data, coarse: bool = False) -> np.ndarray:
+        """Modelled mouth concentration of recording ``d`` (all samples, or the fitted ones)."""
         from istlung.model.artefacts import analyser
 
-        fm, _ = d.signals.run(self.subject(x), ostwald=self.ostwald, initial_f=d.fbar)
+        vd, elv, qp, fv, ft, fq = _unpack(x, self.n)
+        signals = d.coarse_signals if coarse else d.signals
+        # without an analyser response to apply only the fitted samples are needed
+        fm = signals.run_lung(vd, elv, qp, body=self.body, ostwald=self.ostwald,
+                              initial_f=d.fbar, fractions=(fv, ft, fq),
+                              samples=d.need if d.tau <= 0.0 else None)
         if d.tau > 0.0:
             fm = analyser(fm, d.fs, 0.0, d.tau)
         return fm
 
-    def residual(self, x) -> np.ndarray:
-        self.nfev += 1
+    def fitted(self, x, coarse: bool = False) -> list[np.ndarray]:
+        """Modelled concentration at each recording's fitted samples (the last kept)."""
+        key = (coarse, np.asarray(x, dtype=float).tobytes())
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        if not coarse:
+            self.nfev += 1
         out = []
         for d in self.data:
             try:
-                fm = self.mouth(x, d)[d.idx]
+                out.append(self.mouth(x, d, coarse)[d.idx])
             except IstlungError:
                 # the flow empties a compartment: a large, constant misfit the optimiser
                 # steps back from
-                fm = d.target + 0.05
-            out.append(d.weight * (fm - d.target))
-        return np.concatenate(out)
+                out.append(d.target + 0.05)
+        self._last = (key, out)
+        return out
+
+    def residual(self, x, coarse: bool = False) -> np.ndarray:
+        fm = self.fitted(x, coarse)
+        return np.concatenate([d.weight * (f - d.target)
+                               for d, f in zip(self.data, fm, strict=True)])
+
+    def coarse_residual(self, x) -> np.ndarray:
+        return self.residual(x, coarse=True)
 
 
 def _bounds(n: int, data: list[_Data]):
@@ -310,7 +403,7 @@ def _bounds(n: int, data: list[_Data]):
           math.log(BOUNDS[0][2])]
     hi = [math.log(BOUNDS[1][0]), math.log(BOUNDS[1][1]), math.log(BOUNDS[1][2])]
     k = 3 * (n - 1)
-    return np.array(lo + [-LOGIT_BOUND] * k), np.array(hi + [LOGIT_BOUND] * k)
+    return (np.array(lo + [FRACTION_BOUND] * k), np.array(hi + [1.0 - FRACTION_BOUND] * k))
 
 
 def _candidates(n: int, base: tuple[float, float, float], prev=None) -> list[np.ndarray]:
@@ -373,25 +466,150 @@ class _Solution:
         return self.m * math.log(max(self.rss, 1e-300) / self.m) + 2.0 * self.p
 
 
-def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int,
-           nfev0: int = 0) -> _Solution:
-    from scipy.optimize import least_squares
+@dataclass
+class _Fit:
+    """Outcome of :func:`_levenberg_marquardt`."""
 
+    x: np.ndarray
+    cost: float              # 0.5 |fun(x)|^2 (after an unevaluated last step: its prediction)
+    jac_t: np.ndarray        # Jacobian transposed (p, m), taken at `at` and secant-updated
+    at: np.ndarray           # where its finite differences were taken
+    nfev: int
+    njev: int
+    success: bool
+    message: str
+
+
+def _damped_step(a, g, mu: float, room_down, room_up) -> tuple[np.ndarray, float]:
+    """Levenberg-Marquardt step, with the damping raised until it is at most TRUST long."""
+    from istlung.analysis.model_fit import _bounded_step
+
+    dz = _bounded_step(a, g, mu, room_down, room_up)
+    while float(np.max(np.abs(dz))) > TRUST:
+        mu = max(4.0 * mu, MU0)
+        dz = _bounded_step(a, g, mu, room_down, room_up)
+    return dz, mu
+
+
+def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
+                         jac0=None) -> _Fit:
+    """Bounded least squares ``min 0.5 |fun(x)|^2``, ``lo <= x <= hi``, for a sloppy model.
+
+    The building blocks of :func:`~istlung.analysis.model_fit.gauss_newton`
+    (forward-difference Jacobians, of ``jac_fun`` when given, secant-updated
+    along every step and recomputed where the fit has moved more than
+    :data:`REFRESH` scales; steps held at
+    the bounds), with the damping a problem with nearly flat directions
+    needs: steps at most :data:`TRUST` long (in units of ``scale``), and
+    Nielsen's update of the damping from the ratio of the actual to the
+    predicted decrease (so a valley that needs damping keeps it). Converged
+    when the next step would lower the cost by less than :data:`COST_TOL`,
+    moves no parameter by more than
+    :data:`~istlung.analysis.model_fit.STEP_TOL` of its scale, or the last step
+    gained less than :data:`COST_TOL`, with a Jacobian taken within
+    :data:`~istlung.analysis.model_fit.JAC_FINAL` (else it is taken again and
+    the fit goes on). ``jac0`` = (Jacobian transposed, where it was taken)
+    starts from a Jacobian already at hand.
+    """
+    from istlung.analysis.model_fit import (
+        JAC_FINAL,
+        STEP_TOL,
+        _fd_jacobian,
+        _normal_equations,
+        _secant_update,
+    )
+
+    x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    r = np.ascontiguousarray(fun(x), dtype=float)
+    cost = 0.5 * _dot_self(r)
+    nfev, njev = 1, 0
+    if jac0 is not None and np.max(np.abs(x - jac0[1]) / scale) <= JAC_FINAL:
+        jac, at = np.array(jac0[0]), np.array(jac0[1])
+    else:
+        jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), 1
+    scratch = np.empty(r.size)
+    mu, nu = MU0, 2.0
+    message, success = f"the evaluation budget ({max_nfev}) ran out", False
+
+    def fresh() -> bool:
+        return float(np.max(np.abs(x - at) / scale)) <= JAC_FINAL
+
+    while True:
+        a, g, _ = _normal_equations(jac, r, scale)
+        try:
+            dz, mu = _damped_step(a, g, mu, (x - lo) / scale, (hi - x) / scale)
+        except np.linalg.LinAlgError:
+            message = "the Jacobian is singular"
+            break
+        xn = np.clip(x + dz * scale, lo, hi)
+        dzn = (xn - x) / scale
+        predicted = -float(g @ dzn + 0.5 * dzn @ a @ dzn)
+        if float(np.max(np.abs(dzn))) <= STEP_TOL or predicted <= COST_TOL:
+            if fresh():
+                success, message = True, "converged: the next step would not lower the cost"
+                break
+            jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), njev + 1
+            continue
+        if nfev >= max_nfev:
+            break
+        rn = np.ascontiguousarray(fun(xn), dtype=float)
+        nfev += 1
+        # secant (Broyden) update along the step, whether or not it is taken
+        cost_n = 0.5 * _secant_update(jac, rn, r, xn - x, dzn / scale / float(dzn @ dzn),
+                                      scratch)
+        if cost_n < cost:
+            gain = cost - cost_n
+            x, r, cost = xn, rn, cost_n
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain / predicted - 1.0) ** 3)
+            nu = 2.0
+            if gain < COST_TOL and fresh():
+                success, message = True, "converged: the last step lowered the cost by less " \
+                                         "than the tolerance"
+                break
+            refresh = float(np.max(np.abs(x - at) / scale)) > REFRESH
+        else:
+            refresh = not np.array_equal(at, x)  # a Jacobian carried from elsewhere: renew
+            if not refresh:
+                mu, nu = max(mu, MU0) * nu, 2.0 * nu
+        if refresh:
+            jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), njev + 1
+    return _Fit(x=x, cost=cost, jac_t=jac, at=at, nfev=nfev, njev=njev, success=success,
+                message=message)
+
+
+def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int) -> _Solution:
+    """Least squares from the best-ranked starts: on the coarse model, then the full one.
+
+    Every start is ranked by its cost on the coarse model; the best
+    ``n_starts`` are fitted on it (:func:`_levenberg_marquardt`, finite
+    differences of the coarse model itself), and the best of those is refined
+    on the full model, its Jacobian still the coarse model's (secant-updated
+    along the steps): near a lung's solution the two models differ by about
+    1e-6 in the fraction, so that takes a few full runs.
+    """
     lo, hi = _bounds(model.n, model.data)
     starts = [np.clip(s, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo)) for s in starts]
+    # typical steps: a unit in the log totals, PROPORTION_SCALE in the proportions
+    scale = np.concatenate([np.ones(3), np.full(lo.size - 3, PROPORTION_SCALE)])
     if len(starts) > n_starts:
-        costs = [float(np.sum(model.residual(s) ** 2)) for s in starts]
+        costs = [_dot_self(model.coarse_residual(s)) for s in starts]
         order = np.argsort(costs, kind="stable")[:n_starts]
         starts = [starts[i] for i in order]
     best = None
     for s in starts:
-        sol = least_squares(model.residual, s, bounds=(lo, hi), diff_step=1e-4,
-                            max_nfev=max_nfev, method="dogbox", x_scale="jac",
-                            ftol=FTOL, xtol=FTOL)
+        sol = _levenberg_marquardt(model.coarse_residual, s, lo, hi, scale, max_nfev)
         if best is None or sol.cost < best.cost:
             best = sol
-    return _Solution(n=model.n, x=best.x, cost=float(best.cost), jac=best.jac, m=model.m,
-                     nfev=model.nfev + nfev0, message=str(best.message), success=bool(best.success))
+    sol = _levenberg_marquardt(model.residual, best.x, lo, hi, scale, max_nfev,
+                               jac_fun=model.coarse_residual, jac0=(best.jac_t, best.at))
+    return _Solution(n=model.n, x=sol.x, cost=float(sol.cost), jac=sol.jac_t.T, m=model.m,
+                     nfev=model.nfev, message=str(sol.message), success=bool(sol.success))
+
+
+def _dot_self(r: np.ndarray) -> float:
+    from istlung.analysis.model_fit import _dot
+
+    return float(_dot(r, r))
 
 
 # --------------------------------------------------------------------------- result
@@ -516,8 +734,7 @@ def _from_natural(u: np.ndarray, n: int) -> np.ndarray:
     out = [u[0], u[1], u[2]]
     for g in range(3):
         rest = u[3 + g * (n - 1): 3 + (g + 1) * (n - 1)]
-        first = 1.0 - float(np.sum(rest))
-        out.extend(np.log(rest / first))
+        out.extend(_proportions(np.concatenate([[1.0 - float(np.sum(rest))], rest])))
     return np.array(out, dtype=float)
 
 
@@ -646,17 +863,17 @@ def _table(fr, frac_ci: dict, elv: float, qp: float, va_dot: float) -> pd.DataFr
     """The compartment table (compartments sorted by specific ventilation)."""
     fv, ft, fq = fr
     n = fv.size
-    table = pd.DataFrame({"compartment": np.arange(1, n + 1)})
+    cols = {"compartment": np.arange(1, n + 1)}
     for name, vals in zip(_FRACTIONS, fr, strict=True):
-        table[name] = vals
-        table[name + "_ci_low"] = [c[0] for c in frac_ci[name]]
-        table[name + "_ci_high"] = [c[1] for c in frac_ci[name]]
-    table["volume_l"] = fv * elv
-    table["ventilation_l_min"] = ft * va_dot
-    table["perfusion_l_min"] = fq * qp
-    table["specific_ventilation_per_min"] = ft * va_dot / (fv * elv)
-    table["vq"] = ft * va_dot / np.clip(fq * qp, 1e-12, None)
-    return table
+        cols[name] = vals
+        cols[name + "_ci_low"] = [c[0] for c in frac_ci[name]]
+        cols[name + "_ci_high"] = [c[1] for c in frac_ci[name]]
+    cols["volume_l"] = fv * elv
+    cols["ventilation_l_min"] = ft * va_dot
+    cols["perfusion_l_min"] = fq * qp
+    cols["specific_ventilation_per_min"] = ft * va_dot / (fv * elv)
+    cols["vq"] = ft * va_dot / np.clip(fq * qp, 1e-12, None)
+    return pd.DataFrame(cols)
 
 
 def _sd_index_intervals(z, se, n: int, va_dot: float) -> dict:
@@ -715,8 +932,7 @@ def _identify_fractions(fr, frac_ci: dict, selected: int, ident: dict, notes: li
 
 def _traces(sol: _Solution, model: _Model) -> tuple[list, list]:
     rms, traces = [], []
-    for d in model.data:
-        fm = model.mouth(sol.x, d)[d.idx]
+    for d, fm in zip(model.data, model.fitted(sol.x), strict=True):
         rms.append(float(np.sqrt(np.mean((fm - d.target) ** 2))))
         traces.append({"time_s": d.t[d.idx], "measured": d.target, "fitted": fm,
                        "period": d.period})

@@ -385,12 +385,14 @@ class DrivenSignals:
 
 
     def run_lung(self, vd: float, elv: float, qp: float, *, body=None, ostwald: float = 0.47,
-                 initial_f: float | None = None, samples=None) -> np.ndarray:
-        """Mouth concentration of one alveolar compartment without shunt (the model fit's lung).
+                 initial_f: float | None = None, samples=None,
+                 fractions=None) -> np.ndarray:
+        """Mouth concentration of a lung without shunt (the model fits' lungs).
 
         The same as :meth:`run` with ``Subject(vd=vd, va=elv, shunt=0,
-        cardiac_output=qp, body=body)``, without building and checking a
-        Subject for each parameter set.
+        cardiac_output=qp, body=body)`` (and the compartments' fractions of
+        ``fractions``), without building and checking a Subject for each
+        parameter set.
 
         Parameters
         ----------
@@ -402,6 +404,10 @@ class DrivenSignals:
             Body compartments (default: the standard body).
         ostwald, initial_f, samples
             As :meth:`run`.
+        fractions : (array, array, array), optional, [-]
+            Volume, ventilation and perfusion fractions of the alveolar
+            compartments (each positive, renormalised to sum to 1); default:
+            one compartment.
 
         Returns
         -------
@@ -417,8 +423,13 @@ class DrivenSignals:
             raise IstlungError(f"vd, elv and qp must be positive, got {vd}, {elv}, {qp}")
         base = _lung_template(body, float(ostwald))
         qt = float(qp) / 60.0
-        a = dict(base, vm=float(vd) / kernels.ND, qt=qt, qs=0.0, vbar=np.array([float(elv)]),
-                 ft=np.ones(1), qj=np.array([qt]), qk=base["qk"] * (qt / base["qt"]))
+        if fractions is None:
+            vbar, ft, qj = np.array([float(elv)]), np.ones(1), np.array([qt])
+        else:
+            fv, ft, fq = (np.asarray(f, dtype=float) for f in fractions)
+            vbar, ft, qj = float(elv) * fv / fv.sum(), ft / ft.sum(), qt * fq / fq.sum()
+        a = dict(base, vm=float(vd) / kernels.ND, qt=qt, qs=0.0, vbar=vbar, ft=ft, qj=qj,
+                 qk=base["qk"] * (qt / base["qt"]))
         return self._kernel(a, initial_f, samples, False)[0]
 
     def _kernel(self, a: dict, initial_f, samples, truth: bool):
