@@ -74,6 +74,10 @@ import pandas as pd
 
 from istlung.errors import IstlungError
 
+#: Longest step of the driven model the starts are ranked and first fitted on [s].
+COARSE_STEP = 0.5
+#: ... and of the one whose finite differences give the Jacobian [s].
+JACOBIAN_STEP = 1.0
 #: Target sampling rate of the fit [Hz].
 FIT_FS = 25.0
 #: Samples kept on either side of every flow reversal in the fit's drive.
@@ -139,30 +143,27 @@ class _Data:
     pattern: dict            # breathing pattern: vt [L], rr [1/min], ti [s], gamma [1/s]
     window: tuple[float, float]
     warnings: list = field(default_factory=list)
-    _signals: object = field(default=None, repr=False, compare=False)
-
-    _coarse: object = field(default=None, repr=False, compare=False)
+    _layouts: dict = field(default_factory=dict, repr=False, compare=False)
     _need: object = field(default=None, repr=False, compare=False)
 
-    @property
-    def signals(self):
-        """The drive's :class:`~istlung.model.engine.DrivenSignals`, laid out once."""
-        if self._signals is None:
+    def signals(self, level: int = 0):
+        """The drive's :class:`~istlung.model.engine.DrivenSignals` at a model level.
+
+        Level 0 steps at most :data:`~istlung.analysis.model_fit.MAX_STEP` (the
+        fitted model), 1 at most :data:`COARSE_STEP`, 2 at most
+        :data:`JACOBIAN_STEP`; each laid out once.
+        """
+        if level not in self._layouts:
             from istlung.analysis.model_fit import MAX_STEP
             from istlung.model.engine import DrivenSignals
 
-            self._signals = DrivenSignals(self.t, self.flow, self.fi, volume_l=self.vol,
-                                          max_step=MAX_STEP)
-        return self._signals
-
-    @property
-    def coarse_signals(self):
-        """The same drive laid out with the Jacobian's longer steps."""
-        if self._coarse is None:
-            from istlung.analysis.model_fit import JAC_MAX_STEP
-
-            self._coarse = self.signals.with_max_step(JAC_MAX_STEP)
-        return self._coarse
+            step = (MAX_STEP, COARSE_STEP, JACOBIAN_STEP)[level]
+            if level == 0:
+                self._layouts[0] = DrivenSignals(self.t, self.flow, self.fi, volume_l=self.vol,
+                                                 max_step=step)
+            else:
+                self._layouts[level] = self.signals(0).with_max_step(step)
+        return self._layouts[level]
 
     @property
     def need(self) -> np.ndarray:
@@ -335,11 +336,12 @@ def _pack(vd, elv, qp, fv, ft, fq) -> np.ndarray:
 class _Model:
     """Weighted residuals of an N-compartment lung over all recordings.
 
-    :meth:`residual` runs the driven model with the engine's longest step
-    (:data:`~istlung.analysis.model_fit.MAX_STEP`); :meth:`coarse_residual`
-    with :data:`~istlung.analysis.model_fit.JAC_MAX_STEP`, about a fifth of
-    the cost, whose finite differences give the Jacobian and on which the
-    starts are ranked and first fitted.
+    Three levels of the driven model: 0, the fitted one (the engine's longest
+    step, :data:`~istlung.analysis.model_fit.MAX_STEP`); 1, longer steps
+    (:data:`COARSE_STEP`, about a quarter of the cost), on which the starts are
+    ranked and first fitted; 2, longer still (:data:`JACOBIAN_STEP`), whose
+    finite differences give the Jacobian. Near a lung's solution the levels
+    differ by about 1e-6 in the fraction, against a noise of 5e-4.
     """
 
     def __init__(self, data: list[_Data], n: int, body, ostwald: float):
@@ -357,31 +359,30 @@ class _Model:
                        volume_fraction=tuple(fv), perfusion_fraction=tuple(fq),
                        body=self.body, name="fit")
 
-    def mouth(self, x, d: _Data, coarse: bool = False) -> np.ndarray:
+    def mouth(self, x, d: _Data, level: int = 0) -> np.ndarray:
         """Modelled mouth concentration of recording ``d`` (all samples, or the fitted ones)."""
         from istlung.model.artefacts import analyser
 
         vd, elv, qp, fv, ft, fq = _unpack(x, self.n)
-        signals = d.coarse_signals if coarse else d.signals
         # without an analyser response to apply only the fitted samples are needed
-        fm = signals.run_lung(vd, elv, qp, body=self.body, ostwald=self.ostwald,
-                              initial_f=d.fbar, fractions=(fv, ft, fq),
-                              samples=d.need if d.tau <= 0.0 else None)
+        fm = d.signals(level).run_lung(vd, elv, qp, body=self.body, ostwald=self.ostwald,
+                                       initial_f=d.fbar, fractions=(fv, ft, fq),
+                                       samples=d.need if d.tau <= 0.0 else None)
         if d.tau > 0.0:
             fm = analyser(fm, d.fs, 0.0, d.tau)
         return fm
 
-    def fitted(self, x, coarse: bool = False) -> list[np.ndarray]:
-        """Modelled concentration at each recording's fitted samples (the last kept)."""
-        key = (coarse, np.asarray(x, dtype=float).tobytes())
+    def fitted(self, x, level: int = 0) -> list[np.ndarray]:
+        """Modelled concentration at each recording's fitted samples (the last one kept)."""
+        key = (level, np.asarray(x, dtype=float).tobytes())
         if self._last is not None and self._last[0] == key:
             return self._last[1]
-        if not coarse:
+        if level == 0:
             self.nfev += 1
         out = []
         for d in self.data:
             try:
-                out.append(self.mouth(x, d, coarse)[d.idx])
+                out.append(self.mouth(x, d, level)[d.idx])
             except IstlungError:
                 # the flow empties a compartment: a large, constant misfit the optimiser
                 # steps back from
@@ -389,13 +390,16 @@ class _Model:
         self._last = (key, out)
         return out
 
-    def residual(self, x, coarse: bool = False) -> np.ndarray:
-        fm = self.fitted(x, coarse)
+    def residual(self, x, level: int = 0) -> np.ndarray:
+        fm = self.fitted(x, level)
         return np.concatenate([d.weight * (f - d.target)
                                for d, f in zip(self.data, fm, strict=True)])
 
     def coarse_residual(self, x) -> np.ndarray:
-        return self.residual(x, coarse=True)
+        return self.residual(x, 1)
+
+    def jacobian_residual(self, x) -> np.ndarray:
+        return self.residual(x, 2)
 
 
 def _bounds(n: int, data: list[_Data]):
@@ -580,12 +584,12 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
 def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int) -> _Solution:
     """Least squares from the best-ranked starts: on the coarse model, then the full one.
 
-    Every start is ranked by its cost on the coarse model; the best
-    ``n_starts`` are fitted on it (:func:`_levenberg_marquardt`, finite
-    differences of the coarse model itself), and the best of those is refined
-    on the full model, its Jacobian still the coarse model's (secant-updated
-    along the steps): near a lung's solution the two models differ by about
-    1e-6 in the fraction, so that takes a few full runs.
+    Every start is ranked by its cost on the coarse model (level 1 of
+    :class:`_Model`); the best ``n_starts`` are fitted on it
+    (:func:`_levenberg_marquardt`), and the best of those is refined on the
+    full model (level 0), which near the solution differs by little, so that
+    takes a few full runs. The Jacobians are finite differences of level 2,
+    secant-updated along the steps.
     """
     lo, hi = _bounds(model.n, model.data)
     starts = [np.clip(s, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo)) for s in starts]
@@ -597,11 +601,12 @@ def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int
         starts = [starts[i] for i in order]
     best = None
     for s in starts:
-        sol = _levenberg_marquardt(model.coarse_residual, s, lo, hi, scale, max_nfev)
+        sol = _levenberg_marquardt(model.coarse_residual, s, lo, hi, scale, max_nfev,
+                                   jac_fun=model.jacobian_residual)
         if best is None or sol.cost < best.cost:
             best = sol
     sol = _levenberg_marquardt(model.residual, best.x, lo, hi, scale, max_nfev,
-                               jac_fun=model.coarse_residual, jac0=(best.jac_t, best.at))
+                               jac_fun=model.jacobian_residual, jac0=(best.jac_t, best.at))
     return _Solution(n=model.n, x=sol.x, cost=float(sol.cost), jac=sol.jac_t.T, m=model.m,
                      nfev=model.nfev, message=str(sol.message), success=bool(sol.success))
 
