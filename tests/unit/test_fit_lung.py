@@ -151,3 +151,28 @@ def test_cli_fit_json_and_errors(tmp_path):
     assert res.exit_code == 2 and "one per file" in res.stderr
     res = runner.invoke(app, ["fit", str(tmp_path / "missing.csv"), "--compartments", "1"])
     assert res.exit_code == 2 and res.stderr.startswith("error:")
+
+
+def _linear_solution(jac, r, size):
+    m = r.size
+    return fl._Solution(n=1, x=np.zeros(3), cost=0.5 * float(r @ r), jac=jac, m=m, nfev=0,
+                        message="", success=True, residual=r,
+                        clusters=np.arange(0, m, size))
+
+
+def test_interval_covariance_counts_correlated_residuals_once():
+    # a linear model with 1000 expirations of 4 samples whose Jacobian rows are equal
+    # within an expiration: with independent residuals the sandwich is the Gauss-Newton
+    # inverse; with one shared error per expiration the 4 samples carry the information of
+    # one, and the variance of the estimate is 4 times what Gauss-Newton says
+    # ((J'J)^-1 J' S J (J'J)^-1 with S the block of ones: 16 / 4)
+    rng = np.random.default_rng(7)
+    rows = rng.normal(size=(1000, 3))
+    jac = np.repeat(rows, 4, axis=0)
+    gauss_newton = np.linalg.inv(jac.T @ jac)
+    for noise, factor in ((rng.normal(size=4000), 1.0),
+                          (np.repeat(rng.normal(size=1000), 4), 4.0)):
+        _, cov, s2 = fl._covariance(_linear_solution(jac, noise, 4))
+        ratio = np.diag(cov) / (s2 * np.diag(gauss_newton))
+        # the sandwich's own sampling error with 1000 clusters is ~sqrt(2/1000) = 4.5 %
+        np.testing.assert_allclose(ratio, factor, rtol=0.15)

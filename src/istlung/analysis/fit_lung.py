@@ -452,6 +452,8 @@ class _Solution:
     nfev: int
     message: str
     success: bool
+    residual: np.ndarray = None   # weighted residuals at x
+    clusters: np.ndarray = None   # first residual of each expiration (of every recording)
 
     @property
     def p(self) -> int:
@@ -475,7 +477,8 @@ class _Fit:
     """Outcome of :func:`_levenberg_marquardt`."""
 
     x: np.ndarray
-    cost: float              # 0.5 |fun(x)|^2 (after an unevaluated last step: its prediction)
+    cost: float              # 0.5 |fun(x)|^2
+    r: np.ndarray            # fun(x)
     jac_t: np.ndarray        # Jacobian transposed (p, m), taken at `at` and secant-updated
     at: np.ndarray           # where its finite differences were taken
     nfev: int
@@ -577,7 +580,7 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
                 mu, nu = max(mu, MU0) * nu, 2.0 * nu
         if refresh:
             jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), njev + 1
-    return _Fit(x=x, cost=cost, jac_t=jac, at=at, nfev=nfev, njev=njev, success=success,
+    return _Fit(x=x, cost=cost, r=r, jac_t=jac, at=at, nfev=nfev, njev=njev, success=success,
                 message=message)
 
 
@@ -608,7 +611,23 @@ def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int
     sol = _levenberg_marquardt(model.residual, best.x, lo, hi, scale, max_nfev,
                                jac_fun=model.jacobian_residual, jac0=(best.jac_t, best.at))
     return _Solution(n=model.n, x=sol.x, cost=float(sol.cost), jac=sol.jac_t.T, m=model.m,
-                     nfev=model.nfev, message=str(sol.message), success=bool(sol.success))
+                     nfev=model.nfev, message=str(sol.message), success=bool(sol.success),
+                     residual=sol.r, clusters=_expirations(model.data))
+
+
+def _expirations(data: list[_Data]) -> np.ndarray:
+    """Index of the first stacked residual of each expiration of every recording.
+
+    A recording's fitted samples lie on a regular grid; a gap of more than one
+    grid interval is an inspiration (or left-out samples) between them.
+    """
+    starts, offset = [], 0
+    for d in data:
+        t = d.t[d.idx]
+        new = np.concatenate([[True], np.diff(t) > 1.5 / d.fs])
+        starts.append(offset + np.flatnonzero(new))
+        offset += t.size
+    return np.concatenate(starts)
 
 
 def _dot_self(r: np.ndarray) -> float:
@@ -783,22 +802,38 @@ def _sd_indices(fv, ft, fq) -> tuple[float, float]:
 def _covariance(sol: _Solution) -> tuple[np.ndarray, np.ndarray, float]:
     """Natural coordinates at the solution and their covariance, and the scale s^2.
 
-    The Gauss-Newton information is taken in the natural coordinates (log VD,
-    log ELV, log Qp, fractions), not in the logits: at a fraction near 0 the
-    logit Jacobian vanishes and would hide how the totals trade off against it.
-    A vague prior (SD :data:`PRIOR_SD`) keeps unconstrained directions finite.
+    Taken in the natural coordinates (log VD, log ELV, log Qp, fractions), not
+    in the fit's proportions: at a fraction near 0 they would hide how the
+    totals trade off against it. A vague prior (SD :data:`PRIOR_SD`) keeps
+    unconstrained directions finite. The covariance is the sandwich
+    ``H^-1 (B + P) H^-1`` with ``H = J^T J / s^2 + P`` (``P`` the prior's
+    precision) and ``B`` the cluster-robust variance of the score: the sum
+    over expirations of the outer products of each expiration's summed
+    scores ``J_i r_i / s^2`` (times ``G / (G - 1)`` for G expirations). It
+    equals the Gauss-Newton ``H^-1`` for independent residuals, and stays
+    right where the residuals of one expiration are correlated: neighbouring
+    fitted means share a recorded sample, the analyser smooths the signal and
+    a misfit of the model lasts for a whole expiration; with correlated
+    residuals the Gauss-Newton information counts more independent samples
+    than there are, and its intervals are too narrow.
     """
     n = sol.n
     dof = max(sol.m - sol.p, 1)
-    s2 = sol.rss / dof
+    s2 = max(sol.rss / dof, 1e-300)
     u = _to_natural(sol.x, n)
     if n == 1:
         jac_u = sol.jac
     else:
         dxdu = _gradient(lambda v: _from_natural(v, n), u, h=1e-7)
         jac_u = sol.jac @ dxdu
-    info = jac_u.T @ jac_u / max(s2, 1e-300) + np.eye(sol.p) / PRIOR_SD ** 2
-    return u, np.linalg.inv(info), s2
+    prior = np.eye(sol.p) / PRIOR_SD ** 2
+    h_inv = np.linalg.inv(jac_u.T @ jac_u / s2 + prior)
+    if sol.residual is None or sol.clusters is None:
+        return u, h_inv, s2
+    scores = np.add.reduceat(jac_u * (sol.residual / s2)[:, None], sol.clusters, axis=0)
+    g = scores.shape[0]
+    meat = scores.T @ scores * (g / max(g - 1, 1)) + prior
+    return u, h_inv @ meat @ h_inv, s2
 
 
 def _gradient(fun, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
