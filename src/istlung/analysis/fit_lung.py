@@ -13,9 +13,12 @@ its expiratory samples in its analysis window.
 Choices (documented in ``docs/heterogeneity.md``):
 
 * **Parameters.** ``log VD``, ``log ELV``, ``log Qp`` and, for each of the
-  three fraction vectors, N - 1 softmax logits (the first compartment's logit
-  is 0), bounded to [-:data:`LOGIT_BOUND`, +:data:`LOGIT_BOUND`]. Fractions are
-  positive and sum to 1 by construction, bounds are boxes. Compartments are
+  three fraction vectors, N - 1 stick-breaking proportions (``f_2 = s_2``,
+  ``f_3 = (1 - f_2) s_3``, the first compartment the rest), bounded to
+  [:data:`FRACTION_BOUND`, 1 - :data:`FRACTION_BOUND`]. Fractions are
+  positive and sum to 1 by construction, bounds are boxes, and for N = 2 the
+  parameters are the fractions themselves (a softmax logit flattens out
+  towards a fraction of 0, where the optimiser would crawl). Compartments are
   reported in increasing order of specific ventilation (ventilation fraction
   over volume fraction), which removes label switching.
 * **No shunt.** The pulmonary blood flow is the cardiac output of the fitted
@@ -23,8 +26,8 @@ Choices (documented in ``docs/heterogeneity.md``):
 * **Resolution.** The recordings are fitted at about :data:`FIT_FS` Hz: the
   drive is sampled every k-th sample and each fitted concentration is the mean
   of the k (even k: k + 1) recorded samples centred on it (within one
-  expiration), which keeps the information of the full-rate data while the
-  simulation costs about k times less. The drive keeps
+  expiration), which keeps the information of the full-rate data in a k times
+  shorter residual vector. The drive keeps
   :data:`SWITCH_SAMPLES` samples on either side of every flow reversal, so
   the coarse drive stays within about 1e-5 of the full-rate one (uniform
   sampling alone is 4e-5 off at 25 Hz and 2e-4 at 12.5 Hz at the expiration
@@ -42,20 +45,28 @@ Choices (documented in ``docs/heterogeneity.md``):
   candidate distributions (the (N-1)-compartment solution with one
   compartment split in two, and spreads of specific ventilation with
   perfusion following volume, ventilation, or neither), ranked by cost.
-* **Intervals.** 95 % intervals from the Jacobian at the solution (Gauss-
-  Newton information) in the natural coordinates (log VD, log ELV, log Qp and
-  the fractions themselves), with a vague prior (SD :data:`PRIOR_SD` on each)
-  so that unconstrained directions give wide, finite intervals rather than a
-  singular matrix; derived quantities by the delta method; positive
-  quantities on the log scale, fractions on their own scale clipped to
-  [0, 1]. (In the logits, a fraction near 0 has a vanishing Jacobian, which
-  hides how ELV and Qp trade off against it and gives too narrow intervals.)
+* **Optimiser.** :func:`_levenberg_marquardt`, on three levels of the driven
+  model (:class:`_Model`): the starts are ranked on one with steps of up to
+  :data:`JACOBIAN_STEP`, fitted on one with steps of up to
+  :data:`COARSE_STEP` and refined on the fitted model (the engine's 0.1 s
+  steps) in a few runs; the Jacobians are finite differences of the first,
+  secant-updated along the steps.
+* **Intervals.** 95 % intervals in the natural coordinates (log VD, log ELV,
+  log Qp and the fractions themselves), with a vague prior (SD
+  :data:`PRIOR_SD` on each) so that unconstrained directions give wide,
+  finite intervals rather than a singular matrix; the covariance is the
+  sandwich with the cluster-robust variance of the score over expirations
+  (:func:`_covariance`), which counts residuals correlated within an
+  expiration once (the Gauss-Newton information alone counts them as
+  independent, and its intervals were too narrow); derived quantities by the
+  delta method; positive quantities on the log scale, fractions on their own
+  scale clipped to [0, 1].
 * **Model selection.** BIC on the weighted stacked residuals with unknown
   common scale, ``m log(RSS/m) + p log m``, over N = 1 .. ``compartments``.
 * **Identifiability.** A fraction is identifiable when its 95 % interval has
   half-width below :data:`FRACTION_HALF_WIDTH`, no compartment lies at the
   edge of the fit (a fraction below :data:`EDGE_FRACTION`, where the
-  Fisher-information intervals fail) and the BIC supports N compartments;
+  linearised intervals fail) and the BIC supports N compartments;
   VD, ELV and Qp when the relative half-width is below
   :data:`RELATIVE_HALF_WIDTH`.
 * **Paper ratios.** ELV60/ELV180 and Qp60/Qp180 of the fitted lung: it is
@@ -74,7 +85,7 @@ import pandas as pd
 
 from istlung.errors import IstlungError
 
-#: Longest step of the driven model the starts are ranked and first fitted on [s].
+#: Longest step of the driven model the starts are first fitted on [s].
 COARSE_STEP = 0.5
 #: ... and of the one whose finite differences give the Jacobian [s].
 JACOBIAN_STEP = 1.0
@@ -92,9 +103,6 @@ PRIOR_SD = 10.0
 FRACTION_HALF_WIDTH = 0.1
 #: Largest relative 95 % half-width of an identifiable VD, ELV or Qp [-].
 RELATIVE_HALF_WIDTH = 0.1
-#: Relative tolerance of the cost and parameter steps of the optimiser [-]
-#: (on a cost of about half the sample count, 1e-6 is far below one unit of chi-square).
-FTOL = 1e-6
 #: Absolute cost tolerance of the optimiser [-]: the residuals are in units of their noise
 #: SD, so the cost is half the chi-square, and 0.02 of it is statistically nothing
 #: (a 95 % interval spans 3.84 units of chi-square).
@@ -339,8 +347,8 @@ class _Model:
     Three levels of the driven model: 0, the fitted one (the engine's longest
     step, :data:`~istlung.analysis.model_fit.MAX_STEP`); 1, longer steps
     (:data:`COARSE_STEP`, about a quarter of the cost), on which the starts are
-    ranked and first fitted; 2, longer still (:data:`JACOBIAN_STEP`), whose
-    finite differences give the Jacobian. Near a lung's solution the levels
+    first fitted; 2, longer still (:data:`JACOBIAN_STEP`), on which the starts
+    are ranked and whose finite differences give the Jacobian. Near a lung's solution the levels
     differ by about 1e-6 in the fraction, against a noise of 5e-4.
     """
 
@@ -587,8 +595,8 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
 def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int) -> _Solution:
     """Least squares from the best-ranked starts: on the coarse model, then the full one.
 
-    Every start is ranked by its cost on the coarse model (level 1 of
-    :class:`_Model`); the best ``n_starts`` are fitted on it
+    Every start is ranked by its cost on level 2 of :class:`_Model`; the best
+    ``n_starts`` are fitted on the coarse model (level 1)
     (:func:`_levenberg_marquardt`), and the best of those is refined on the
     full model (level 0), which near the solution differs by little, so that
     takes a few full runs. The Jacobians are finite differences of level 2,
@@ -599,7 +607,7 @@ def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int
     # typical steps: a unit in the log totals, PROPORTION_SCALE in the proportions
     scale = np.concatenate([np.ones(3), np.full(lo.size - 3, PROPORTION_SCALE)])
     if len(starts) > n_starts:
-        costs = [_dot_self(model.coarse_residual(s)) for s in starts]
+        costs = [_dot_self(model.jacobian_residual(s)) for s in starts]
         order = np.argsort(costs, kind="stable")[:n_starts]
         starts = [starts[i] for i in order]
     best = None
