@@ -7,7 +7,9 @@ forcing, analyser noise 0.0005) of the built-in embolism subject. Target: the
 median fit time at most 100 times the median time of one default
 ``istlung.simulate`` measured in the same run. The fit with the analyser
 given (no delay estimation) and without the ratios is timed as well, to show
-where the time goes.
+where the time goes. On a loaded machine a long task is preempted more than a
+millisecond one, which inflates the wall-time ratio; the ratio of the
+process (CPU) times is printed beside it.
 
     python benchmarks/bench_fit_lung.py [--repeats N]
 """
@@ -23,12 +25,12 @@ import istlung
 TARGET_RATIO = 100.0
 
 
-def median_time(fn, repeats: int) -> float:
+def median_time(fn, repeats: int, clock=time.perf_counter) -> float:
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return statistics.median(times)
 
 
@@ -49,11 +51,19 @@ def main() -> None:
     t_sim2 = median_time(lambda: istlung.simulate("normal"), max(10, 5 * args.repeats))
     t_sim = statistics.median([t_sim, t_sim2])
     ratio = t_fit / t_sim
+    cpu_fit = median_time(lambda: istlung.fit_lung(recs, compartments=2), args.repeats,
+                          time.process_time)
+    cpu_sim = median_time(lambda: istlung.simulate("normal"), max(20, 10 * args.repeats),
+                          time.process_time)
     print(f"default simulate           {t_sim * 1e3:8.1f} ms (median, before and after)")
     print(f"fit_lung, 2 compartments   {t_fit:8.2f} s  = {ratio:6.1f} x simulate "
           f"(target <= {TARGET_RATIO:g} x): {'met' if ratio <= TARGET_RATIO else 'NOT met'}")
     print(f"  analyser given, no ratios {t_bare:7.2f} s  = {t_bare / t_sim:6.1f} x simulate")
-    print(f"  residual evaluations     {fit.diagnostics['nfev']:8d} (two recordings each)")
+    print(f"  CPU time                 {cpu_fit:8.2f} s  = {cpu_fit / cpu_sim:6.1f} x simulate "
+          f"({cpu_sim * 1e3:.2f} ms)")
+    runs = fit.diagnostics["model_runs"]
+    print(f"  model runs (two recordings each): {runs[0]} fitted (0.1 s steps), {runs[1]} "
+          f"coarse (0.5 s), {runs[2]} Jacobian (1 s)")
     print(f"  ELV {fit.elv_l:.3f} L (truth {subject.va:g}), Qp {fit.qp_l_min:.3f} L/min "
           f"(truth {subject.qp:g}), selected N = {fit.selected_compartments}")
 

@@ -355,6 +355,7 @@ class _Model:
     def __init__(self, data: list[_Data], n: int, body, ostwald: float):
         self.data, self.n, self.body, self.ostwald = data, n, body, ostwald
         self.nfev = 0
+        self.runs = [0, 0, 0]  # residual evaluations per model level
         self.m = int(sum(d.target.size for d in data))
         self._last = None
 
@@ -387,6 +388,7 @@ class _Model:
             return self._last[1]
         if level == 0:
             self.nfev += 1
+        self.runs[level] += 1
         out = []
         for d in self.data:
             try:
@@ -462,6 +464,7 @@ class _Solution:
     success: bool
     residual: np.ndarray = None   # weighted residuals at x
     clusters: np.ndarray = None   # first residual of each expiration (of every recording)
+    runs: tuple = (0, 0, 0)       # residual evaluations per model level (all recordings)
 
     @property
     def p(self) -> int:
@@ -620,7 +623,7 @@ def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int
                                jac_fun=model.jacobian_residual, jac0=(best.jac_t, best.at))
     return _Solution(n=model.n, x=sol.x, cost=float(sol.cost), jac=sol.jac_t.T, m=model.m,
                      nfev=model.nfev, message=str(sol.message), success=bool(sol.success),
-                     residual=sol.r, clusters=_expirations(model.data))
+                     residual=sol.r, clusters=_expirations(model.data), runs=tuple(model.runs))
 
 
 def _expirations(data: list[_Data]) -> np.ndarray:
@@ -684,7 +687,9 @@ class LungFit:
     periods : list of float
         Forcing period of each recording [s].
     diagnostics : dict
-        Noise levels, residual RMS per recording, scale factor, evaluations.
+        Noise levels, residual RMS per recording, scale factor, evaluations
+        (``nfev``: of the fitted model; ``model_runs``: of the fitted, coarse
+        and Jacobian models, each of all recordings, see :class:`_Model`).
     warnings : list of str
     subject : Subject
         The fitted lung as a subject (breathing pattern placeholder, no shunt).
@@ -1022,6 +1027,8 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
         warnings.append(f"the optimiser stopped without converging ({sol.message})")
     diagnostics = {"noise_sd": [d.sigma for d in data], "rms": rms, "scale": math.sqrt(s2),
                    "nfev": int(sum(s.nfev for s in sols.values())),
+                   "model_runs": [int(v) for v in np.sum([s.runs for s in sols.values()],
+                                                         axis=0)],
                    "fit_fs_hz": [d.fs for d in data], "n_samples": sol.m,
                    "windows": [list(d.window) for d in data],
                    "response_time_s": [d.tau for d in data]}
