@@ -122,7 +122,7 @@ def test_emphysema_totals_reported_as_not_identifiable(emphysema_fit):
     "the ventilation (time constant ~9 min); fits with a third of the volume match both "
     "recordings as well as the truth (weighted cost 4780 at the truth vs 4779 at ELV 1.6 L "
     "in a check on 100 Hz recordings), so "
-    "ELV comes out at 1.55 L (interval 1.26-1.90 L) against 4.5 L, with Qp 4.04 against "
+    "ELV comes out at 1.61 L (interval 1.14-2.28 L) against 4.5 L, with Qp 4.41 against "
     "4.985 L/min, both flagged not identifiable; the BIC selects one compartment"))
 def test_emphysema_totals_within_3_percent(emphysema_fit):
     s, fit = emphysema_fit
@@ -133,9 +133,10 @@ def test_emphysema_totals_within_3_percent(emphysema_fit):
 #: Outcome of the full population study, run by hand (the bounds it misses are xfail).
 FULL_STUDY = (
     "the 100-subject study (ISTLUNG_FIT_SUBJECTS=100) does not meet it: ELV intervals cover "
-    "the truth in 77 % and Qp intervals in 75 % of subjects (median |error| 3.4 % and 2.8 %); "
-    "194 fractions identified, the worst 0.55 off (a confident local minimum); the "
-    "10-subject default tier passes (100 %, 90 %; worst identified 0.077)")
+    "the truth in 88 % and Qp intervals in 87 % of subjects (median |error| 2.6 % and 2.6 %); "
+    "166 fractions identified, 14 more than 0.1 off, the worst 0.31 (fits in another basin "
+    "of a likelihood with several, see docs/heterogeneity.md); the 10-subject default tier "
+    "passes (100 %, 100 %; worst identified 0.057)")
 
 
 def _random_subjects(n: int, seed: int):
@@ -198,10 +199,9 @@ def test_population_identified_fractions_within_0_1(population):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason=(
-    "the Fisher-information intervals of the fractions are too narrow where the fit ends "
-    "near a degenerate lung: coverage of the volume, ventilation and perfusion fractions "
-    "74 %, 63 %, 68 % in the 100-subject study (80 %, 70 %, 90 % in the 10-subject tier); "
-    "see docs/heterogeneity.md"))
+    "coverage of the volume, ventilation and perfusion fractions 90 %, 85 %, 87 % in the "
+    "100-subject study (90 %, 90 %, 100 % in the 10-subject tier): the misses are fits in "
+    "another basin of the likelihood; see docs/heterogeneity.md"))
 def test_population_fraction_intervals_cover_the_truth(population):
     rates = {name: _rate(population, name + "_cov") for name, _ in FRACTIONS}
     print("fraction coverage", rates)
