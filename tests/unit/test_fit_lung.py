@@ -176,3 +176,25 @@ def test_interval_covariance_counts_correlated_residuals_once():
         ratio = np.diag(cov) / (s2 * np.diag(gauss_newton))
         # the sandwich's own sampling error with 1000 clusters is ~sqrt(2/1000) = 4.5 %
         np.testing.assert_allclose(ratio, factor, rtol=0.15)
+
+
+def _rosenbrock(x):
+    # residuals of Rosenbrock's valley, scaled so that the absolute cost tolerance (0.02)
+    # corresponds to about 2e-3 in x
+    return 100.0 * np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
+
+
+def test_levenberg_marquardt_follows_a_curved_valley_to_its_minimum():
+    lo, hi = np.array([-2.0, -2.0]), np.array([2.0, 2.0])
+    sol = fl._levenberg_marquardt(_rosenbrock, np.array([-1.2, 1.0]), lo, hi, np.ones(2), 200)
+    assert sol.success, sol.message
+    np.testing.assert_allclose(sol.x, [1.0, 1.0], atol=0.01)  # the minimum of the valley
+    assert sol.cost == pytest.approx(0.5 * float(_rosenbrock(sol.x) @ _rosenbrock(sol.x)))
+
+
+def test_levenberg_marquardt_stops_at_a_bound():
+    # the minimum (1, 1) lies outside the box: the solution is on its edge x0 = 0.5, where
+    # the valley's floor is x1 = 0.25
+    lo, hi = np.array([-2.0, -2.0]), np.array([0.5, 2.0])
+    sol = fl._levenberg_marquardt(_rosenbrock, np.array([-1.2, 1.0]), lo, hi, np.ones(2), 200)
+    np.testing.assert_allclose(sol.x, [0.5, 0.25], atol=0.01)

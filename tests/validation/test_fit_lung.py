@@ -133,8 +133,8 @@ def test_emphysema_totals_within_3_percent(emphysema_fit):
 #: Outcome of the full population study, run by hand (the bounds it misses are xfail).
 FULL_STUDY = (
     "the 100-subject study (ISTLUNG_FIT_SUBJECTS=100) does not meet it: ELV intervals cover "
-    "the truth in 88 % and Qp intervals in 87 % of subjects (median |error| 2.6 % and 2.6 %); "
-    "166 fractions identified, 14 more than 0.1 off, the worst 0.31 (fits in another basin "
+    "the truth in 89 % and Qp intervals in 88 % of subjects (median |error| 2.6 % and 2.6 %); "
+    "176 fractions identified, 16 more than 0.1 off, the worst 0.31 (fits in another basin "
     "of a likelihood with several, see docs/heterogeneity.md); the 10-subject default tier "
     "passes (100 %, 100 %; worst identified 0.057)")
 
@@ -199,7 +199,7 @@ def test_population_identified_fractions_within_0_1(population):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason=(
-    "coverage of the volume, ventilation and perfusion fractions 90 %, 85 %, 87 % in the "
+    "coverage of the volume, ventilation and perfusion fractions 91 %, 86 %, 88 % in the "
     "100-subject study (90 %, 90 %, 100 % in the 10-subject tier): the misses are fits in "
     "another basin of the likelihood; see docs/heterogeneity.md"))
 def test_population_fraction_intervals_cover_the_truth(population):

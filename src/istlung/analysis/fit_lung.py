@@ -499,13 +499,25 @@ class _Fit:
 
 
 def _damped_step(a, g, mu: float, room_down, room_up) -> tuple[np.ndarray, float]:
-    """Levenberg-Marquardt step, with the damping raised until it is at most TRUST long."""
+    """Levenberg-Marquardt step, at most TRUST long and cut back to the box.
+
+    The damping is raised until the step is at most :data:`TRUST` long; a step
+    that would leave the box is shortened along its direction to where it
+    meets the first bound (which it then lands on exactly), so it still lowers
+    the damped model (clipping it component by component may not).
+    """
     from istlung.analysis.model_fit import _bounded_step
 
     dz = _bounded_step(a, g, mu, room_down, room_up)
     while float(np.max(np.abs(dz))) > TRUST:
         mu = max(4.0 * mu, MU0)
         dz = _bounded_step(a, g, mu, room_down, room_up)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(dz < 0.0, room_down / -dz, np.where(dz > 0.0, room_up / dz, np.inf))
+    k = int(np.argmin(room))
+    if room[k] < 1.0:
+        dz = dz * room[k]
+        dz[k] = -room_down[k] if dz[k] < 0.0 else room_up[k]
     return dz, mu
 
 
@@ -562,11 +574,14 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
         xn = np.clip(x + dz * scale, lo, hi)
         dzn = (xn - x) / scale
         predicted = -float(g @ dzn + 0.5 * dzn @ a @ dzn)
-        if float(np.max(np.abs(dzn))) <= STEP_TOL or predicted <= COST_TOL:
+        if float(np.max(np.abs(dzn))) <= STEP_TOL or 0.0 <= predicted <= COST_TOL:
             if fresh():
                 success, message = True, "converged: the next step would not lower the cost"
                 break
             jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), njev + 1
+            continue
+        if predicted < 0.0:  # round-off of a step held at the bounds: damp it
+            mu, nu = max(mu, MU0) * nu, 2.0 * nu
             continue
         if nfev >= max_nfev:
             break
