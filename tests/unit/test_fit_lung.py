@@ -16,16 +16,19 @@ from istlung.cli import app
 fl = importlib.import_module("istlung.analysis.fit_lung")
 
 
-def test_softmax_parametrisation_round_trip():
+def test_stick_breaking_parametrisation_round_trip():
     x = fl._pack(0.15, 2.5, 5.0, [0.2, 0.5, 0.3], [0.1, 0.3, 0.6], [0.5, 0.25, 0.25])
     vd, elv, qp, fv, ft, fq = fl._unpack(x, 3)
     assert (vd, elv, qp) == pytest.approx((0.15, 2.5, 5.0), rel=1e-12)
     np.testing.assert_allclose(fv, [0.2, 0.5, 0.3], rtol=1e-12)
     np.testing.assert_allclose(ft, [0.1, 0.3, 0.6], rtol=1e-12)
     np.testing.assert_allclose(fq, [0.5, 0.25, 0.25], rtol=1e-12)
-    # fractions sum to 1 for any logits, also at the bounds
-    for z in (-fl.LOGIT_BOUND, 0.0, fl.LOGIT_BOUND):
-        f = fl._unpack(np.array([0.0, 0.0, 0.0, z, -z, z, z, -z, 0.0]), 3)[3:]
+    # proportions: f2 = s2, f3 = (1 - s2) s3 (worked by hand for fv)
+    np.testing.assert_allclose(x[3:5], [0.5, 0.3 / 0.5], rtol=1e-12)
+    # fractions are positive and sum to 1 anywhere in the box, also at its corners
+    b = fl.FRACTION_BOUND
+    for s2, s3 in ((b, b), (b, 1 - b), (1 - b, b), (1 - b, 1 - b), (0.5, 0.5)):
+        f = fl._unpack(np.array([0.0, 0.0, 0.0, s2, s3, s2, s3, s3, s2]), 3)[3:]
         for v in f:
             assert v.sum() == pytest.approx(1.0, abs=1e-15) and np.all(v > 0)
 
@@ -148,3 +151,50 @@ def test_cli_fit_json_and_errors(tmp_path):
     assert res.exit_code == 2 and "one per file" in res.stderr
     res = runner.invoke(app, ["fit", str(tmp_path / "missing.csv"), "--compartments", "1"])
     assert res.exit_code == 2 and res.stderr.startswith("error:")
+
+
+def _linear_solution(jac, r, size):
+    m = r.size
+    return fl._Solution(n=1, x=np.zeros(3), cost=0.5 * float(r @ r), jac=jac, m=m, nfev=0,
+                        message="", success=True, residual=r,
+                        clusters=np.arange(0, m, size))
+
+
+def test_interval_covariance_counts_correlated_residuals_once():
+    # a linear model with 1000 expirations of 4 samples whose Jacobian rows are equal
+    # within an expiration: with independent residuals the sandwich is the Gauss-Newton
+    # inverse; with one shared error per expiration the 4 samples carry the information of
+    # one, and the variance of the estimate is 4 times what Gauss-Newton says
+    # ((J'J)^-1 J' S J (J'J)^-1 with S the block of ones: 16 / 4)
+    rng = np.random.default_rng(7)
+    rows = rng.normal(size=(1000, 3))
+    jac = np.repeat(rows, 4, axis=0)
+    gauss_newton = np.linalg.inv(jac.T @ jac)
+    for noise, factor in ((rng.normal(size=4000), 1.0),
+                          (np.repeat(rng.normal(size=1000), 4), 4.0)):
+        _, cov, s2 = fl._covariance(_linear_solution(jac, noise, 4))
+        ratio = np.diag(cov) / (s2 * np.diag(gauss_newton))
+        # the sandwich's own sampling error with 1000 clusters is ~sqrt(2/1000) = 4.5 %
+        np.testing.assert_allclose(ratio, factor, rtol=0.15)
+
+
+def _rosenbrock(x):
+    # residuals of Rosenbrock's valley, scaled so that the absolute cost tolerance (0.02)
+    # corresponds to about 2e-3 in x
+    return 100.0 * np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
+
+
+def test_levenberg_marquardt_follows_a_curved_valley_to_its_minimum():
+    lo, hi = np.array([-2.0, -2.0]), np.array([2.0, 2.0])
+    sol = fl._levenberg_marquardt(_rosenbrock, np.array([-1.2, 1.0]), lo, hi, np.ones(2), 200)
+    assert sol.success, sol.message
+    np.testing.assert_allclose(sol.x, [1.0, 1.0], atol=0.01)  # the minimum of the valley
+    assert sol.cost == pytest.approx(0.5 * float(_rosenbrock(sol.x) @ _rosenbrock(sol.x)))
+
+
+def test_levenberg_marquardt_stops_at_a_bound():
+    # the minimum (1, 1) lies outside the box: the solution is on its edge x0 = 0.5, where
+    # the valley's floor is x1 = 0.25
+    lo, hi = np.array([-2.0, -2.0]), np.array([0.5, 2.0])
+    sol = fl._levenberg_marquardt(_rosenbrock, np.array([-1.2, 1.0]), lo, hi, np.ones(2), 200)
+    np.testing.assert_allclose(sol.x, [0.5, 0.25], atol=0.01)

@@ -13,9 +13,12 @@ its expiratory samples in its analysis window.
 Choices (documented in ``docs/heterogeneity.md``):
 
 * **Parameters.** ``log VD``, ``log ELV``, ``log Qp`` and, for each of the
-  three fraction vectors, N - 1 softmax logits (the first compartment's logit
-  is 0), bounded to [-:data:`LOGIT_BOUND`, +:data:`LOGIT_BOUND`]. Fractions are
-  positive and sum to 1 by construction, bounds are boxes. Compartments are
+  three fraction vectors, N - 1 stick-breaking proportions (``f_2 = s_2``,
+  ``f_3 = (1 - f_2) s_3``, the first compartment the rest), bounded to
+  [:data:`FRACTION_BOUND`, 1 - :data:`FRACTION_BOUND`]. Fractions are
+  positive and sum to 1 by construction, bounds are boxes, and for N = 2 the
+  parameters are the fractions themselves (a softmax logit flattens out
+  towards a fraction of 0, where the optimiser would crawl). Compartments are
   reported in increasing order of specific ventilation (ventilation fraction
   over volume fraction), which removes label switching.
 * **No shunt.** The pulmonary blood flow is the cardiac output of the fitted
@@ -23,8 +26,8 @@ Choices (documented in ``docs/heterogeneity.md``):
 * **Resolution.** The recordings are fitted at about :data:`FIT_FS` Hz: the
   drive is sampled every k-th sample and each fitted concentration is the mean
   of the k (even k: k + 1) recorded samples centred on it (within one
-  expiration), which keeps the information of the full-rate data while the
-  simulation costs about k times less. The drive keeps
+  expiration), which keeps the information of the full-rate data in a k times
+  shorter residual vector. The drive keeps
   :data:`SWITCH_SAMPLES` samples on either side of every flow reversal, so
   the coarse drive stays within about 1e-5 of the full-rate one (uniform
   sampling alone is 4e-5 off at 25 Hz and 2e-4 at 12.5 Hz at the expiration
@@ -42,20 +45,28 @@ Choices (documented in ``docs/heterogeneity.md``):
   candidate distributions (the (N-1)-compartment solution with one
   compartment split in two, and spreads of specific ventilation with
   perfusion following volume, ventilation, or neither), ranked by cost.
-* **Intervals.** 95 % intervals from the Jacobian at the solution (Gauss-
-  Newton information) in the natural coordinates (log VD, log ELV, log Qp and
-  the fractions themselves), with a vague prior (SD :data:`PRIOR_SD` on each)
-  so that unconstrained directions give wide, finite intervals rather than a
-  singular matrix; derived quantities by the delta method; positive
-  quantities on the log scale, fractions on their own scale clipped to
-  [0, 1]. (In the logits, a fraction near 0 has a vanishing Jacobian, which
-  hides how ELV and Qp trade off against it and gives too narrow intervals.)
+* **Optimiser.** :func:`_levenberg_marquardt`, on three levels of the driven
+  model (:class:`_Model`): the starts are ranked on one with steps of up to
+  :data:`JACOBIAN_STEP`, fitted on one with steps of up to
+  :data:`COARSE_STEP` and refined on the fitted model (the engine's 0.1 s
+  steps) in a few runs; the Jacobians are finite differences of the first,
+  secant-updated along the steps.
+* **Intervals.** 95 % intervals in the natural coordinates (log VD, log ELV,
+  log Qp and the fractions themselves), with a vague prior (SD
+  :data:`PRIOR_SD` on each) so that unconstrained directions give wide,
+  finite intervals rather than a singular matrix; the covariance is the
+  sandwich with the cluster-robust variance of the score over expirations
+  (:func:`_covariance`), which counts residuals correlated within an
+  expiration once (the Gauss-Newton information alone counts them as
+  independent, and its intervals were too narrow); derived quantities by the
+  delta method; positive quantities on the log scale, fractions on their own
+  scale clipped to [0, 1].
 * **Model selection.** BIC on the weighted stacked residuals with unknown
   common scale, ``m log(RSS/m) + p log m``, over N = 1 .. ``compartments``.
 * **Identifiability.** A fraction is identifiable when its 95 % interval has
   half-width below :data:`FRACTION_HALF_WIDTH`, no compartment lies at the
   edge of the fit (a fraction below :data:`EDGE_FRACTION`, where the
-  Fisher-information intervals fail) and the BIC supports N compartments;
+  linearised intervals fail) and the BIC supports N compartments;
   VD, ELV and Qp when the relative half-width is below
   :data:`RELATIVE_HALF_WIDTH`.
 * **Paper ratios.** ELV60/ELV180 and Qp60/Qp180 of the fitted lung: it is
@@ -74,23 +85,37 @@ import pandas as pd
 
 from istlung.errors import IstlungError
 
+#: Longest step of the driven model the starts are first fitted on [s].
+COARSE_STEP = 0.5
+#: ... and of the one whose finite differences give the Jacobian [s].
+JACOBIAN_STEP = 1.0
 #: Target sampling rate of the fit [Hz].
 FIT_FS = 25.0
 #: Samples kept on either side of every flow reversal in the fit's drive.
 SWITCH_SAMPLES = 3
 #: Deadspace volumes from the start of expiration fitted sample by sample (not averaged).
 FRONT_DEADSPACES = 3.0
-#: Bound of the softmax logits [-].
-LOGIT_BOUND = 7.0
+#: Bound of the stick-breaking proportions, [b, 1 - b] [-].
+FRACTION_BOUND = 1e-3
 #: SD of the vague prior on every natural coordinate (log total or fraction) [-].
 PRIOR_SD = 10.0
 #: Largest 95 % half-width of an identifiable fraction [-].
 FRACTION_HALF_WIDTH = 0.1
 #: Largest relative 95 % half-width of an identifiable VD, ELV or Qp [-].
 RELATIVE_HALF_WIDTH = 0.1
-#: Relative tolerance of the cost and parameter steps of the optimiser [-]
-#: (on a cost of about half the sample count, 1e-6 is far below one unit of chi-square).
-FTOL = 1e-6
+#: Absolute cost tolerance of the optimiser [-]: the residuals are in units of their noise
+#: SD, so the cost is half the chi-square, and 0.02 of it is statistically nothing
+#: (a 95 % interval spans 3.84 units of chi-square).
+COST_TOL = 0.02
+#: Typical step of a stick-breaking proportion, against a unit of the log totals [-].
+PROPORTION_SCALE = 0.5
+#: Initial (and least after a failed step) Levenberg-Marquardt damping [-].
+MU0 = 1e-3
+#: Longest optimiser step, in those units [-].
+TRUST = 1.0
+#: The Jacobian's finite differences are taken again where the fit has moved this far
+#: from where they were last taken, in those units (in between, secant updates) [-].
+REFRESH = 1.0
 #: A fraction below this puts its compartment at the edge of the fit [-].
 EDGE_FRACTION = 0.005
 #: Most compartments.
@@ -126,16 +151,35 @@ class _Data:
     pattern: dict            # breathing pattern: vt [L], rr [1/min], ti [s], gamma [1/s]
     window: tuple[float, float]
     warnings: list = field(default_factory=list)
-    _signals: object = field(default=None, repr=False, compare=False)
+    _layouts: dict = field(default_factory=dict, repr=False, compare=False)
+    _need: object = field(default=None, repr=False, compare=False)
 
-    @property
-    def signals(self):
-        """The drive's :class:`~istlung.model.engine.DrivenSignals`, laid out once."""
-        if self._signals is None:
+    def signals(self, level: int = 0):
+        """The drive's :class:`~istlung.model.engine.DrivenSignals` at a model level.
+
+        Level 0 steps at most :data:`~istlung.analysis.model_fit.MAX_STEP` (the
+        fitted model), 1 at most :data:`COARSE_STEP`, 2 at most
+        :data:`JACOBIAN_STEP`; each laid out once.
+        """
+        if level not in self._layouts:
+            from istlung.analysis.model_fit import MAX_STEP
             from istlung.model.engine import DrivenSignals
 
-            self._signals = DrivenSignals(self.t, self.flow, self.fi, volume_l=self.vol)
-        return self._signals
+            step = (MAX_STEP, COARSE_STEP, JACOBIAN_STEP)[level]
+            if level == 0:
+                self._layouts[0] = DrivenSignals(self.t, self.flow, self.fi, volume_l=self.vol,
+                                                 max_step=step)
+            else:
+                self._layouts[level] = self.signals(0).with_max_step(step)
+        return self._layouts[level]
+
+    @property
+    def need(self) -> np.ndarray:
+        """The fitted samples as a mask of the drive's samples."""
+        if self._need is None:
+            self._need = np.zeros(self.t.size, dtype=bool)
+            self._need[self.idx] = True
+        return self._need
 
 
 def _noise_sd(f: np.ndarray, use: np.ndarray) -> float:
@@ -159,16 +203,26 @@ def _pattern(t: np.ndarray, flow: np.ndarray, vol: np.ndarray, breaths, w0: floa
     vt = float(np.median(vol[ie] - vol[ii]))
     tb = float(np.median(t[iend] - t[ii]))
     ti = float(np.median(t[ie] - t[ii]))
-    # passive expiration: |flow| decays as exp(-gamma t); slope of log|flow| over the
-    # middle of each expiration
-    slopes = []
-    for a, b in zip(ie, iend, strict=True):
-        n = b - a
-        lo, hi = a + n // 5, a + (4 * n) // 5
-        q = -flow[lo:hi]
-        if hi - lo >= 4 and np.all(q > 0):
-            slopes.append(-np.polyfit(t[lo:hi], np.log(q), 1)[0])
-    gamma = float(np.median(slopes)) if slopes else 1.0
+    # passive expiration: |flow| decays as exp(-gamma t); least-squares slope of log|flow|
+    # over the middle of each expiration (sums over each breath's samples at once)
+    n = iend - ie
+    lo, hi = ie + n // 5, ie + (4 * n) // 5
+    ok = hi - lo >= 4
+    slopes = np.empty(0)
+    if ok.any():
+        lo, hi = lo[ok], hi[ok]
+        a, b = int(lo[0]), int(hi[-1])
+        q = -np.asarray(flow[a:b + 1], dtype=float)  # one sample more: hi may be the end
+        pos = q > 0
+        y = np.log(np.where(pos, q, 1.0))
+        tt = np.asarray(t[a:b + 1], dtype=float) - float(t[a])
+        at = np.ravel(np.column_stack([lo - a, hi - a]))
+        k, st, stt, sy, sty, bad = (np.add.reduceat(c, at)[::2] for c in (
+            np.ones_like(tt), tt, tt * tt, y, tt * y, (~pos).astype(float)))
+        sxx = stt - st * st / k
+        good = (bad == 0) & (sxx > 0)
+        slopes = -(sty - st * sy / k)[good] / sxx[good]
+    gamma = float(np.median(slopes)) if slopes.size else 1.0
     return dict(vt=vt, rr=60.0 / tb if tb > 0 else float("nan"), ti=ti,
                 gamma=float(np.clip(gamma, 0.05, 20.0)) if math.isfinite(gamma) else 1.0)
 
@@ -210,7 +264,10 @@ def _at_rate(c: dict, fit_fs: float, vd_guess: float) -> _Data:
     insp = d.flow > 0
     sw = np.flatnonzero(insp[1:] != insp[:-1])
     near = (sw[:, None] + np.arange(1 - SWITCH_SAMPLES, SWITCH_SAMPLES + 1)[None, :]).ravel()
-    sel = np.union1d(grid, near[(near >= 0) & (near < n)])
+    keep = np.zeros(n, dtype=bool)
+    keep[grid] = True
+    keep[near[(near >= 0) & (near < n)]] = True
+    sel = np.flatnonzero(keep)
     # centred mean of 2h+1 samples where they all lie in the same expiration (in `use`)
     cs_f = np.concatenate([[0.0], np.cumsum(d.f)])
     cs_u = np.concatenate([[0], np.cumsum(use.astype(np.int64))])
@@ -242,37 +299,65 @@ def _at_rate(c: dict, fit_fs: float, vd_guess: float) -> _Data:
 # --------------------------------------------------------------------------- model
 
 
-def _softmax(z: np.ndarray) -> np.ndarray:
-    e = np.exp(z - np.max(z))
-    return e / e.sum()
+def _fractions(s: np.ndarray) -> np.ndarray:
+    """Fractions of N compartments from their N - 1 stick-breaking proportions.
+
+    ``f_j = s_j (1 - f_2 - ... - f_{j-1})`` for j = 2 .. N, and the first
+    compartment holds the rest: positive fractions summing to 1 for every
+    ``s`` in the open unit box, and for N = 2 the parameter is the fraction.
+    """
+    out = np.empty(s.size + 1)
+    rest = 1.0
+    for j, v in enumerate(s):
+        out[j + 1] = rest * float(v)
+        rest -= out[j + 1]
+    out[0] = rest
+    return out
+
+
+def _proportions(f: np.ndarray) -> np.ndarray:
+    """Stick-breaking proportions of fractions 2 .. N (the inverse of :func:`_fractions`)."""
+    out = np.empty(f.size - 1)
+    rest = 1.0
+    for j in range(1, f.size):
+        out[j - 1] = float(f[j]) / rest if rest > 0.0 else 0.0
+        rest -= float(f[j])
+    return out
 
 
 def _unpack(x: np.ndarray, n: int):
     """(vd, elv, qp, fV, fT, fQ) of a parameter vector (compartments unsorted)."""
     vd, elv, qp = (math.exp(float(v)) for v in x[:3])
-    fr = []
-    for g in range(3):
-        z = np.concatenate([[0.0], x[3 + g * (n - 1): 3 + (g + 1) * (n - 1)]])
-        fr.append(_softmax(z))
+    fr = [_fractions(x[3 + g * (n - 1): 3 + (g + 1) * (n - 1)]) for g in range(3)]
     return vd, elv, qp, fr[0], fr[1], fr[2]
 
 
 def _pack(vd, elv, qp, fv, ft, fq) -> np.ndarray:
     out = [math.log(vd), math.log(elv), math.log(qp)]
+    lo, hi = FRACTION_BOUND * 1.01, 1.0 - FRACTION_BOUND * 1.01
     for f in (fv, ft, fq):
         f = np.clip(np.asarray(f, dtype=float), 1e-6, None)
-        z = np.log(f / f[0])[1:]
-        out.extend(np.clip(z, -LOGIT_BOUND * 0.99, LOGIT_BOUND * 0.99))
+        out.extend(np.clip(_proportions(f / f.sum()), lo, hi))
     return np.array(out, dtype=float)
 
 
 class _Model:
-    """Weighted residuals of an N-compartment lung over all recordings."""
+    """Weighted residuals of an N-compartment lung over all recordings.
+
+    Three levels of the driven model: 0, the fitted one (the engine's longest
+    step, :data:`~istlung.analysis.model_fit.MAX_STEP`); 1, longer steps
+    (:data:`COARSE_STEP`, about a quarter of the cost), on which the starts are
+    first fitted; 2, longer still (:data:`JACOBIAN_STEP`), on which the starts
+    are ranked and whose finite differences give the Jacobian. Near a lung's solution the levels
+    differ by about 1e-6 in the fraction, against a noise of 5e-4.
+    """
 
     def __init__(self, data: list[_Data], n: int, body, ostwald: float):
         self.data, self.n, self.body, self.ostwald = data, n, body, ostwald
         self.nfev = 0
+        self.runs = [0, 0, 0]  # residual evaluations per model level
         self.m = int(sum(d.target.size for d in data))
+        self._last = None
 
     def subject(self, x):
         from istlung.parameters import Subject
@@ -283,26 +368,48 @@ class _Model:
                        volume_fraction=tuple(fv), perfusion_fraction=tuple(fq),
                        body=self.body, name="fit")
 
-    def mouth(self, x, d: _Data) -> np.ndarray:
+    def mouth(self, x, d: _Data, level: int = 0) -> np.ndarray:
+        """Modelled mouth concentration of recording ``d`` (all samples, or the fitted ones)."""
         from istlung.model.artefacts import analyser
 
-        fm, _ = d.signals.run(self.subject(x), ostwald=self.ostwald, initial_f=d.fbar)
+        vd, elv, qp, fv, ft, fq = _unpack(x, self.n)
+        # without an analyser response to apply only the fitted samples are needed
+        fm = d.signals(level).run_lung(vd, elv, qp, body=self.body, ostwald=self.ostwald,
+                                       initial_f=d.fbar, fractions=(fv, ft, fq),
+                                       samples=d.need if d.tau <= 0.0 else None)
         if d.tau > 0.0:
             fm = analyser(fm, d.fs, 0.0, d.tau)
         return fm
 
-    def residual(self, x) -> np.ndarray:
-        self.nfev += 1
+    def fitted(self, x, level: int = 0) -> list[np.ndarray]:
+        """Modelled concentration at each recording's fitted samples (the last one kept)."""
+        key = (level, np.asarray(x, dtype=float).tobytes())
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        if level == 0:
+            self.nfev += 1
+        self.runs[level] += 1
         out = []
         for d in self.data:
             try:
-                fm = self.mouth(x, d)[d.idx]
+                out.append(self.mouth(x, d, level)[d.idx])
             except IstlungError:
                 # the flow empties a compartment: a large, constant misfit the optimiser
                 # steps back from
-                fm = d.target + 0.05
-            out.append(d.weight * (fm - d.target))
-        return np.concatenate(out)
+                out.append(d.target + 0.05)
+        self._last = (key, out)
+        return out
+
+    def residual(self, x, level: int = 0) -> np.ndarray:
+        fm = self.fitted(x, level)
+        return np.concatenate([d.weight * (f - d.target)
+                               for d, f in zip(self.data, fm, strict=True)])
+
+    def coarse_residual(self, x) -> np.ndarray:
+        return self.residual(x, 1)
+
+    def jacobian_residual(self, x) -> np.ndarray:
+        return self.residual(x, 2)
 
 
 def _bounds(n: int, data: list[_Data]):
@@ -310,7 +417,7 @@ def _bounds(n: int, data: list[_Data]):
           math.log(BOUNDS[0][2])]
     hi = [math.log(BOUNDS[1][0]), math.log(BOUNDS[1][1]), math.log(BOUNDS[1][2])]
     k = 3 * (n - 1)
-    return np.array(lo + [-LOGIT_BOUND] * k), np.array(hi + [LOGIT_BOUND] * k)
+    return (np.array(lo + [FRACTION_BOUND] * k), np.array(hi + [1.0 - FRACTION_BOUND] * k))
 
 
 def _candidates(n: int, base: tuple[float, float, float], prev=None) -> list[np.ndarray]:
@@ -355,6 +462,9 @@ class _Solution:
     nfev: int
     message: str
     success: bool
+    residual: np.ndarray = None   # weighted residuals at x
+    clusters: np.ndarray = None   # first residual of each expiration (of every recording)
+    runs: tuple = (0, 0, 0)       # residual evaluations per model level (all recordings)
 
     @property
     def p(self) -> int:
@@ -373,25 +483,183 @@ class _Solution:
         return self.m * math.log(max(self.rss, 1e-300) / self.m) + 2.0 * self.p
 
 
-def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int,
-           nfev0: int = 0) -> _Solution:
-    from scipy.optimize import least_squares
+@dataclass
+class _Fit:
+    """Outcome of :func:`_levenberg_marquardt`."""
 
+    x: np.ndarray
+    cost: float              # 0.5 |fun(x)|^2
+    r: np.ndarray            # fun(x)
+    jac_t: np.ndarray        # Jacobian transposed (p, m), taken at `at` and secant-updated
+    at: np.ndarray           # where its finite differences were taken
+    nfev: int
+    njev: int
+    success: bool
+    message: str
+
+
+def _damped_step(a, g, mu: float, room_down, room_up) -> tuple[np.ndarray, float]:
+    """Levenberg-Marquardt step, at most TRUST long and cut back to the box.
+
+    The damping is raised until the step is at most :data:`TRUST` long; a step
+    that would leave the box is shortened along its direction to where it
+    meets the first bound (which it then lands on exactly), so it still lowers
+    the damped model (clipping it component by component may not).
+    """
+    from istlung.analysis.model_fit import _bounded_step
+
+    dz = _bounded_step(a, g, mu, room_down, room_up)
+    while float(np.max(np.abs(dz))) > TRUST:
+        mu = max(4.0 * mu, MU0)
+        dz = _bounded_step(a, g, mu, room_down, room_up)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(dz < 0.0, room_down / -dz, np.where(dz > 0.0, room_up / dz, np.inf))
+    k = int(np.argmin(room))
+    if room[k] < 1.0:
+        dz = dz * room[k]
+        dz[k] = -room_down[k] if dz[k] < 0.0 else room_up[k]
+    return dz, mu
+
+
+def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
+                         jac0=None) -> _Fit:
+    """Bounded least squares ``min 0.5 |fun(x)|^2``, ``lo <= x <= hi``, for a sloppy model.
+
+    The building blocks of :func:`~istlung.analysis.model_fit.gauss_newton`
+    (forward-difference Jacobians, of ``jac_fun`` when given, secant-updated
+    along every step and recomputed where the fit has moved more than
+    :data:`REFRESH` scales; steps held at
+    the bounds), with the damping a problem with nearly flat directions
+    needs: steps at most :data:`TRUST` long (in units of ``scale``), and
+    Nielsen's update of the damping from the ratio of the actual to the
+    predicted decrease (so a valley that needs damping keeps it). Converged
+    when the next step would lower the cost by less than :data:`COST_TOL`,
+    moves no parameter by more than
+    :data:`~istlung.analysis.model_fit.STEP_TOL` of its scale, or the last step
+    gained less than :data:`COST_TOL`, with a Jacobian taken within
+    :data:`~istlung.analysis.model_fit.JAC_FINAL` (else it is taken again and
+    the fit goes on). ``jac0`` = (Jacobian transposed, where it was taken)
+    starts from a Jacobian already at hand.
+    """
+    from istlung.analysis.model_fit import (
+        JAC_FINAL,
+        STEP_TOL,
+        _fd_jacobian,
+        _normal_equations,
+        _secant_update,
+    )
+
+    x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    r = np.ascontiguousarray(fun(x), dtype=float)
+    cost = 0.5 * _dot_self(r)
+    nfev, njev = 1, 0
+    if jac0 is not None and np.max(np.abs(x - jac0[1]) / scale) <= JAC_FINAL:
+        jac, at = np.array(jac0[0]), np.array(jac0[1])
+    else:
+        jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), 1
+    scratch = np.empty(r.size)
+    mu, nu = MU0, 2.0
+    message, success = f"the evaluation budget ({max_nfev}) ran out", False
+
+    def fresh() -> bool:
+        return float(np.max(np.abs(x - at) / scale)) <= JAC_FINAL
+
+    while True:
+        a, g, _ = _normal_equations(jac, r, scale)
+        try:
+            dz, mu = _damped_step(a, g, mu, (x - lo) / scale, (hi - x) / scale)
+        except np.linalg.LinAlgError:
+            message = "the Jacobian is singular"
+            break
+        xn = np.clip(x + dz * scale, lo, hi)
+        dzn = (xn - x) / scale
+        predicted = -float(g @ dzn + 0.5 * dzn @ a @ dzn)
+        if float(np.max(np.abs(dzn))) <= STEP_TOL or 0.0 <= predicted <= COST_TOL:
+            if fresh():
+                success, message = True, "converged: the next step would not lower the cost"
+                break
+            jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), njev + 1
+            continue
+        if predicted < 0.0:  # round-off of a step held at the bounds: damp it
+            mu, nu = max(mu, MU0) * nu, 2.0 * nu
+            continue
+        if nfev >= max_nfev:
+            break
+        rn = np.ascontiguousarray(fun(xn), dtype=float)
+        nfev += 1
+        # secant (Broyden) update along the step, whether or not it is taken
+        cost_n = 0.5 * _secant_update(jac, rn, r, xn - x, dzn / scale / float(dzn @ dzn),
+                                      scratch)
+        if cost_n < cost:
+            gain = cost - cost_n
+            x, r, cost = xn, rn, cost_n
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain / predicted - 1.0) ** 3)
+            nu = 2.0
+            if gain < COST_TOL and fresh():
+                success, message = True, "converged: the last step lowered the cost by less " \
+                                         "than the tolerance"
+                break
+            refresh = float(np.max(np.abs(x - at) / scale)) > REFRESH
+        else:
+            refresh = not np.array_equal(at, x)  # a Jacobian carried from elsewhere: renew
+            if not refresh:
+                mu, nu = max(mu, MU0) * nu, 2.0 * nu
+        if refresh:
+            jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), njev + 1
+    return _Fit(x=x, cost=cost, r=r, jac_t=jac, at=at, nfev=nfev, njev=njev, success=success,
+                message=message)
+
+
+def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int) -> _Solution:
+    """Least squares from the best-ranked starts: on the coarse model, then the full one.
+
+    Every start is ranked by its cost on level 2 of :class:`_Model`; the best
+    ``n_starts`` are fitted on the coarse model (level 1)
+    (:func:`_levenberg_marquardt`), and the best of those is refined on the
+    full model (level 0), which near the solution differs by little, so that
+    takes a few full runs. The Jacobians are finite differences of level 2,
+    secant-updated along the steps.
+    """
     lo, hi = _bounds(model.n, model.data)
     starts = [np.clip(s, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo)) for s in starts]
+    # typical steps: a unit in the log totals, PROPORTION_SCALE in the proportions
+    scale = np.concatenate([np.ones(3), np.full(lo.size - 3, PROPORTION_SCALE)])
     if len(starts) > n_starts:
-        costs = [float(np.sum(model.residual(s) ** 2)) for s in starts]
+        costs = [_dot_self(model.jacobian_residual(s)) for s in starts]
         order = np.argsort(costs, kind="stable")[:n_starts]
         starts = [starts[i] for i in order]
     best = None
     for s in starts:
-        sol = least_squares(model.residual, s, bounds=(lo, hi), diff_step=1e-4,
-                            max_nfev=max_nfev, method="dogbox", x_scale="jac",
-                            ftol=FTOL, xtol=FTOL)
+        sol = _levenberg_marquardt(model.coarse_residual, s, lo, hi, scale, max_nfev,
+                                   jac_fun=model.jacobian_residual)
         if best is None or sol.cost < best.cost:
             best = sol
-    return _Solution(n=model.n, x=best.x, cost=float(best.cost), jac=best.jac, m=model.m,
-                     nfev=model.nfev + nfev0, message=str(best.message), success=bool(best.success))
+    sol = _levenberg_marquardt(model.residual, best.x, lo, hi, scale, max_nfev,
+                               jac_fun=model.jacobian_residual, jac0=(best.jac_t, best.at))
+    return _Solution(n=model.n, x=sol.x, cost=float(sol.cost), jac=sol.jac_t.T, m=model.m,
+                     nfev=model.nfev, message=str(sol.message), success=bool(sol.success),
+                     residual=sol.r, clusters=_expirations(model.data), runs=tuple(model.runs))
+
+
+def _expirations(data: list[_Data]) -> np.ndarray:
+    """Index of the first stacked residual of each expiration of every recording.
+
+    A recording's fitted samples lie on a regular grid; a gap of more than one
+    grid interval is an inspiration (or left-out samples) between them.
+    """
+    starts, offset = [], 0
+    for d in data:
+        t = d.t[d.idx]
+        new = np.concatenate([[True], np.diff(t) > 1.5 / d.fs])
+        starts.append(offset + np.flatnonzero(new))
+        offset += t.size
+    return np.concatenate(starts)
+
+
+def _dot_self(r: np.ndarray) -> float:
+    from istlung.analysis.model_fit import _dot
+
+    return float(_dot(r, r))
 
 
 # --------------------------------------------------------------------------- result
@@ -434,7 +702,9 @@ class LungFit:
     periods : list of float
         Forcing period of each recording [s].
     diagnostics : dict
-        Noise levels, residual RMS per recording, scale factor, evaluations.
+        Noise levels, residual RMS per recording, scale factor, evaluations
+        (``nfev``: of the fitted model; ``model_runs``: of the fitted, coarse
+        and Jacobian models, each of all recordings, see :class:`_Model`).
     warnings : list of str
     subject : Subject
         The fitted lung as a subject (breathing pattern placeholder, no shunt).
@@ -516,8 +786,7 @@ def _from_natural(u: np.ndarray, n: int) -> np.ndarray:
     out = [u[0], u[1], u[2]]
     for g in range(3):
         rest = u[3 + g * (n - 1): 3 + (g + 1) * (n - 1)]
-        first = 1.0 - float(np.sum(rest))
-        out.extend(np.log(rest / first))
+        out.extend(_proportions(np.concatenate([[1.0 - float(np.sum(rest))], rest])))
     return np.array(out, dtype=float)
 
 
@@ -561,22 +830,38 @@ def _sd_indices(fv, ft, fq) -> tuple[float, float]:
 def _covariance(sol: _Solution) -> tuple[np.ndarray, np.ndarray, float]:
     """Natural coordinates at the solution and their covariance, and the scale s^2.
 
-    The Gauss-Newton information is taken in the natural coordinates (log VD,
-    log ELV, log Qp, fractions), not in the logits: at a fraction near 0 the
-    logit Jacobian vanishes and would hide how the totals trade off against it.
-    A vague prior (SD :data:`PRIOR_SD`) keeps unconstrained directions finite.
+    Taken in the natural coordinates (log VD, log ELV, log Qp, fractions), not
+    in the fit's proportions: at a fraction near 0 they would hide how the
+    totals trade off against it. A vague prior (SD :data:`PRIOR_SD`) keeps
+    unconstrained directions finite. The covariance is the sandwich
+    ``H^-1 (B + P) H^-1`` with ``H = J^T J / s^2 + P`` (``P`` the prior's
+    precision) and ``B`` the cluster-robust variance of the score: the sum
+    over expirations of the outer products of each expiration's summed
+    scores ``J_i r_i / s^2`` (times ``G / (G - 1)`` for G expirations). It
+    equals the Gauss-Newton ``H^-1`` for independent residuals, and stays
+    right where the residuals of one expiration are correlated: neighbouring
+    fitted means share a recorded sample, the analyser smooths the signal and
+    a misfit of the model lasts for a whole expiration; with correlated
+    residuals the Gauss-Newton information counts more independent samples
+    than there are, and its intervals are too narrow.
     """
     n = sol.n
     dof = max(sol.m - sol.p, 1)
-    s2 = sol.rss / dof
+    s2 = max(sol.rss / dof, 1e-300)
     u = _to_natural(sol.x, n)
     if n == 1:
         jac_u = sol.jac
     else:
         dxdu = _gradient(lambda v: _from_natural(v, n), u, h=1e-7)
         jac_u = sol.jac @ dxdu
-    info = jac_u.T @ jac_u / max(s2, 1e-300) + np.eye(sol.p) / PRIOR_SD ** 2
-    return u, np.linalg.inv(info), s2
+    prior = np.eye(sol.p) / PRIOR_SD ** 2
+    h_inv = np.linalg.inv(jac_u.T @ jac_u / s2 + prior)
+    if sol.residual is None or sol.clusters is None:
+        return u, h_inv, s2
+    scores = np.add.reduceat(jac_u * (sol.residual / s2)[:, None], sol.clusters, axis=0)
+    g = scores.shape[0]
+    meat = scores.T @ scores * (g / max(g - 1, 1)) + prior
+    return u, h_inv @ meat @ h_inv, s2
 
 
 def _gradient(fun, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
@@ -646,17 +931,17 @@ def _table(fr, frac_ci: dict, elv: float, qp: float, va_dot: float) -> pd.DataFr
     """The compartment table (compartments sorted by specific ventilation)."""
     fv, ft, fq = fr
     n = fv.size
-    table = pd.DataFrame({"compartment": np.arange(1, n + 1)})
+    cols = {"compartment": np.arange(1, n + 1)}
     for name, vals in zip(_FRACTIONS, fr, strict=True):
-        table[name] = vals
-        table[name + "_ci_low"] = [c[0] for c in frac_ci[name]]
-        table[name + "_ci_high"] = [c[1] for c in frac_ci[name]]
-    table["volume_l"] = fv * elv
-    table["ventilation_l_min"] = ft * va_dot
-    table["perfusion_l_min"] = fq * qp
-    table["specific_ventilation_per_min"] = ft * va_dot / (fv * elv)
-    table["vq"] = ft * va_dot / np.clip(fq * qp, 1e-12, None)
-    return table
+        cols[name] = vals
+        cols[name + "_ci_low"] = [c[0] for c in frac_ci[name]]
+        cols[name + "_ci_high"] = [c[1] for c in frac_ci[name]]
+    cols["volume_l"] = fv * elv
+    cols["ventilation_l_min"] = ft * va_dot
+    cols["perfusion_l_min"] = fq * qp
+    cols["specific_ventilation_per_min"] = ft * va_dot / (fv * elv)
+    cols["vq"] = ft * va_dot / np.clip(fq * qp, 1e-12, None)
+    return pd.DataFrame(cols)
 
 
 def _sd_index_intervals(z, se, n: int, va_dot: float) -> dict:
@@ -715,8 +1000,7 @@ def _identify_fractions(fr, frac_ci: dict, selected: int, ident: dict, notes: li
 
 def _traces(sol: _Solution, model: _Model) -> tuple[list, list]:
     rms, traces = [], []
-    for d in model.data:
-        fm = model.mouth(sol.x, d)[d.idx]
+    for d, fm in zip(model.data, model.fitted(sol.x), strict=True):
         rms.append(float(np.sqrt(np.mean((fm - d.target) ** 2))))
         traces.append({"time_s": d.t[d.idx], "measured": d.target, "fitted": fm,
                        "period": d.period})
@@ -758,6 +1042,8 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
         warnings.append(f"the optimiser stopped without converging ({sol.message})")
     diagnostics = {"noise_sd": [d.sigma for d in data], "rms": rms, "scale": math.sqrt(s2),
                    "nfev": int(sum(s.nfev for s in sols.values())),
+                   "model_runs": [int(v) for v in np.sum([s.runs for s in sols.values()],
+                                                         axis=0)],
                    "fit_fs_hz": [d.fs for d in data], "n_samples": sol.m,
                    "windows": [list(d.window) for d in data],
                    "response_time_s": [d.tau for d in data]}
