@@ -363,3 +363,19 @@ def test_judge_refuses_what_cannot_be_a_lung():
     res = _result(elv=154.0)
     assert judge(res, strict=False) == "unreliable"
     assert res.warnings[0].startswith("unreliable:")
+
+
+def test_steps_lost_in_noise_are_not_used_for_the_analyser():
+    # N2O noise of SD 0.05, larger than the forcing sine's 0.03: the step fit explains
+    # almost none of the windows' variance, and whatever delay it finds is noise
+    loud = istlung.simulate("normal", istlung.Protocol(period=180.0, noise_f=0.05), seed=2,
+                            truth=False)
+    cond = condition(loud, 180.0)
+    assert cond.info["delay_s"] == 0.0 and cond.info["response_time_s"] == 0.0
+    assert any("lost in noise" in w for w in cond.warnings)
+    # ordinary analyser noise keeps its estimate
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, noise_f=0.002, delay=0.3),
+                           seed=2, truth=False)
+    quiet = condition(rec, 180.0)
+    assert quiet.info["delay_s"] == pytest.approx(0.3, abs=0.02)
+    assert not any("lost in noise" in w for w in quiet.warnings)

@@ -97,6 +97,25 @@ def test_embolism_identified_fractions_within_0_1(embolism_fit):
     assert sum("not constrained" in w for w in fit.identifiability_notes) == n_not
 
 
+@pytest.mark.slow
+def test_an_analyser_response_is_fitted_at_the_recorded_rate():
+    # a real analyser: transport delay 0.3 s, first-order response 0.1 s, noise;
+    # estimated by the conditioning and modelled on the output. Modelled at the
+    # reduced fit rate (25 Hz) it read Qp 15-20 % high; at the recorded rate the
+    # selected lung's totals are within the 3 % of a clean recording
+    s = istlung.load_subject("embolism")
+    recs = [istlung.simulate(s, istlung.Protocol(period=p, fs=100.0, noise_f=NOISE,
+                                                 delay=0.3, response_time=0.1),
+                             seed=[31, k], truth=False) for k, p in enumerate((60.0, 180.0))]
+    fit = istlung.fit_lung(recs, compartments=2, ratios=False)
+    assert fit.diagnostics["fit_fs_hz"] == pytest.approx([100.0, 100.0])
+    assert fit.diagnostics["response_time_s"] == pytest.approx([0.1, 0.1], abs=0.01)
+    sel = fit.selected
+    assert sel.elv_l == pytest.approx(s.va, rel=0.03)
+    assert sel.qp_l_min == pytest.approx(s.qp, rel=0.03)
+    assert sel.vd_l == pytest.approx(s.vd, rel=0.03)
+
+
 @pytest.fixture(scope="module")
 def emphysema_fit():
     s = istlung.load_subject("emphysema")

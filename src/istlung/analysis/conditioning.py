@@ -643,6 +643,12 @@ TWO_POLE_GAIN = 0.9
 #: at least this many sample intervals (a faster response shows no shape).
 TWO_POLE_MIN_SAMPLES = 2.0
 
+#: An estimate of the analyser whose step fit leaves more than this fraction of
+#: the windows' variance is not used (a warning says so): the steps are lost in
+#: noise (clean recordings leave 0.01-0.1 %, an analyser noise of 0.002 about 20 %,
+#: one larger than the forcing sine 99 %).
+MAX_STEP_FIT_RESIDUAL = 0.5
+
 #: Breaths the two-pole search uses at most (spread over the recording).
 TWO_POLE_ROWS = 20
 
@@ -1123,6 +1129,10 @@ def _analyser(rec: Recording, d_given, r_given, breaths, dt0: float, info: dict,
             est = estimate_response(rec, delay=d_given, response_time=r_given,
                                     breaths=breaths, sample_interval=dt0)
             d, taus, rel = est.delay, est.time_constants, est.rel_rss
+        if rel > MAX_STEP_FIT_RESIDUAL:
+            raise IstlungError(f"the inspiratory steps are lost in noise: the step fit "
+                               f"leaves {100 * rel:.0f} % of their variance; give the "
+                               "analyser delay and response time if known")
     except IstlungError as exc:
         d = d_given or 0.0
         taus = r_given if isinstance(r_given, tuple) else (r_given or 0.0,)

@@ -144,7 +144,7 @@ class _Data:
     target: np.ndarray       # fitted concentrations [fraction]
     weight: np.ndarray       # 1 / noise SD of each fitted concentration [1/fraction]
     sigma: float             # noise SD of one recorded sample [fraction]
-    tau: float               # analyser response time modelled [s]
+    tau: tuple               # time constants of the analyser stages modelled [s]
     fs: float                # fit sampling rate [Hz]
     period: float
     min_elv: float
@@ -230,14 +230,15 @@ def _pattern(t: np.ndarray, flow: np.ndarray, vol: np.ndarray, breaths, w0: floa
 def _condition(recording, period: float, discard, window, options: dict):
     """Condition one recording; its full-rate drive, analyser response and pattern."""
     from istlung.analysis.api import analysis_window
-    from istlung.analysis.conditioning import condition
+    from istlung.analysis.conditioning import analyser_time_constants, condition
     from istlung.analysis.model_fit import prepare_drive
 
     cond = condition(recording, period, delay=options.get("delay", "auto"),
                      response_time=options.get("response_time", "auto"),
                      flow_correction=options.get("flow_correction", "auto"))
     rec = cond.aligned
-    tau = float(cond.info.get("response_time_s", 0.0))
+    # every stage of the analyser's response (one or two), modelled on the output
+    tau = tuple(x for x in analyser_time_constants(cond.info) if x > 0.0)
     t_all = np.asarray(rec.time_s, dtype=float)
     w0, w1, _ = analysis_window(t_all, period, discard, window)
     t0 = float(t_all[0])
@@ -376,9 +377,9 @@ class _Model:
         # without an analyser response to apply only the fitted samples are needed
         fm = d.signals(level).run_lung(vd, elv, qp, body=self.body, ostwald=self.ostwald,
                                        initial_f=d.fbar, fractions=(fv, ft, fq),
-                                       samples=d.need if d.tau <= 0.0 else None)
-        if d.tau > 0.0:
-            fm = analyser(fm, d.fs, 0.0, d.tau)
+                                       samples=d.need if not d.tau else None)
+        for stage in d.tau:
+            fm = analyser(fm, d.fs, 0.0, stage)
         return fm
 
     def fitted(self, x, level: int = 0) -> list[np.ndarray]:
@@ -1046,7 +1047,8 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
                                                          axis=0)],
                    "fit_fs_hz": [d.fs for d in data], "n_samples": sol.m,
                    "windows": [list(d.window) for d in data],
-                   "response_time_s": [d.tau for d in data]}
+                   "response_time_s": [d.tau[0] if d.tau else 0.0 for d in data],
+                   "response_time_2_s": [d.tau[1] if len(d.tau) > 1 else 0.0 for d in data]}
     return LungFit(vd_l=vd, elv_l=elv, qp_l_min=qp, vd_ci=cis[0], elv_ci=cis[1],
                    qp_ci=cis[2], compartments=_table(fr, frac_ci, elv, qp, va_dot),
                    indices=indices, selected_compartments=selected, identifiable=ident,
@@ -1106,7 +1108,7 @@ def _recordings_and_periods(recordings, periods) -> tuple[list, list]:
 
 def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, window=None,
              ostwald: float = 0.47, body=None, delay="auto", response_time="auto",
-             flow_correction: str = "auto", fit_fs: float = FIT_FS, n_starts: int = 1,
+             flow_correction: str = "auto", fit_fs: float | None = None, n_starts: int = 1,
              max_nfev: int = 30, ratios: bool = True) -> LungFit:
     """Fit a lung of N alveolar compartments jointly to recordings of one subject.
 
@@ -1136,8 +1138,13 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
         default).
     flow_correction : {"auto", "none"}
         Flow checks and corrections of the conditioning.
-    fit_fs : float, [Hz]
+    fit_fs : float, [Hz], optional
         Sampling rate of the fit (the recording is averaged down to it).
+        Default: :data:`FIT_FS`, but the recording's own rate where an
+        analyser response is modelled: a response applied to the model's
+        output at the reduced rate smears the expiration front over the
+        coarse interval (Qp 15-20 % high on the embolism subject with a
+        0.1 s analyser at 25 Hz, within 0.5 % at the recorded 100 Hz).
     n_starts : int
         Optimiser runs per N, from the best-ranked deterministic candidates.
     max_nfev : int
@@ -1166,7 +1173,7 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     """
     nmax = _check_compartments(compartments)
     recs, plist = _recordings_and_periods(recordings, periods)
-    if not (math.isfinite(fit_fs) and fit_fs > 0):
+    if fit_fs is not None and not (math.isfinite(fit_fs) and fit_fs > 0):
         raise IstlungError(f"fit_fs = {fit_fs!r} is invalid: must be a number > 0 [Hz]")
     conds = []
     for i, (r, p) in enumerate(zip(recs, plist, strict=True)):
@@ -1177,7 +1184,8 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
         except IstlungError as exc:
             raise IstlungError(f"recording {i + 1}: {exc}") from None
     base = _start(recs[0], plist[0], conds, float(ostwald))
-    data = [_at_rate(c, fit_fs, base[0]) for c in conds]
+    data = [_at_rate(c, fit_fs if fit_fs is not None else
+                     (math.inf if c["tau"] else FIT_FS), base[0]) for c in conds]
     sols: dict[int, _Solution] = {}
     models: dict[int, _Model] = {}
     prev = None
