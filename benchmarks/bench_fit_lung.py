@@ -7,9 +7,10 @@ forcing, analyser noise 0.0005) of the built-in embolism subject. Target: the
 median fit time at most 100 times the median time of one default
 ``istlung.simulate`` measured in the same run. The fit with the analyser
 given (no delay estimation) and without the ratios is timed as well, to show
-where the time goes. On a loaded machine a long task is preempted more than a
-millisecond one, which inflates the wall-time ratio; the ratio of the
-process (CPU) times is printed beside it.
+where the time goes, and a fit of recordings with an analyser response (as a
+laboratory's are), which is fitted at the recorded rate. On a loaded machine a
+long task is preempted more than a millisecond one, which inflates the
+wall-time ratio; the ratio of the process (CPU) times is printed beside it.
 
     python benchmarks/bench_fit_lung.py [--repeats N]
 """
@@ -66,6 +67,17 @@ def main() -> None:
           f"coarse (0.5 s), {runs[2]} Jacobian (1 s)")
     print(f"  ELV {fit.elv_l:.3f} L (truth {subject.va:g}), Qp {fit.qp_l_min:.3f} L/min "
           f"(truth {subject.qp:g}), selected N = {fit.selected_compartments}")
+    # what a laboratory recording costs: an analyser response to model (fitted at the
+    # recorded rate, not 25 Hz)
+    lab = [istlung.simulate(subject, istlung.Protocol(period=p, noise_f=5e-4, delay=0.3,
+                                                      response_time=0.1), seed=k, truth=False)
+           for k, p in enumerate((60.0, 180.0))]
+    lab_fit = istlung.fit_lung(lab, compartments=2)
+    t_lab = median_time(lambda: istlung.fit_lung(lab, compartments=2), args.repeats)
+    print(f"  with an analyser (delay 0.3 s, response 0.1 s; fitted at "
+          f"{lab_fit.diagnostics['fit_fs_hz'][0]:.0f} Hz) {t_lab:6.2f} s = "
+          f"{t_lab / t_sim:6.1f} x simulate; selected ELV {lab_fit.selected.elv_l:.3f} L, "
+          f"Qp {lab_fit.selected.qp_l_min:.3f} L/min")
 
 
 if __name__ == "__main__":
