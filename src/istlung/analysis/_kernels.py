@@ -43,11 +43,13 @@ def _lerp(a, b, g):
 @njit(cache=True, error_model="numpy")
 def _pair(low, nl, thr, j):
     """Order statistics ``j`` and ``j+1`` of the values ``low[:nl]`` (those below
-    ``thr``, sorted here) followed by copies of ``thr``."""
-    s = np.sort(low[:nl])
-    a = s[j] if j < nl else thr
-    b = s[j + 1] if j + 1 < nl else thr
-    return a, b
+    ``thr``, selected here) followed by copies of ``thr``."""
+    if j + 1 < nl:
+        s = np.partition(low[:nl], j)
+        return s[j], s[j + 1:].min()
+    if j < nl:
+        return low[:nl].max(), thr
+    return thr, thr
 
 
 @njit(cache=True, error_model="numpy")
@@ -58,13 +60,13 @@ def _tails(x, n, need_lo, need_hi):
     values beyond them, or more than the buffers hold)."""
     step = max(1, x.size // 2048)
     sub = x[::step]
-    sub = np.sort(sub[np.isfinite(sub)])
+    sub = sub[np.isfinite(sub)]
     ns = sub.size
     # thresholds at 1.5 times the wanted share of the subsample, plus a margin
     r_lo = min(ns - 1, int(1.5 * need_lo / n * ns) + 8)
     r_hi = min(ns - 1, int(1.5 * need_hi / n * ns) + 8)
-    t_lo = sub[r_lo]
-    t_hi = sub[ns - 1 - r_hi]
+    t_lo = np.partition(sub, r_lo)[r_lo]
+    t_hi = np.partition(sub, ns - 1 - r_hi)[ns - 1 - r_hi]
     cap_lo = min(n, 4 * (int(r_lo * (n / ns)) + 64))
     cap_hi = min(n, 4 * (int(r_hi * (n / ns)) + 64))
     low = np.empty(cap_lo)

@@ -48,8 +48,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from istlung.analysis._flow_kernels import integrate_against, interval_counts, intervals_between
+from istlung.analysis._kernels import hysteresis_detect
 from istlung.analysis.breaths import (
-    detect_breath_arrays,
+    HYSTERESIS_FRACTION,
+    breaths_frame,
     detect_breaths,
     volume_after_crossing,
     zero_crossing,
@@ -147,23 +150,58 @@ def _explicit(recording, role: str) -> bool:
     return False
 
 
-def _phases(t: np.ndarray, q: np.ndarray):
-    """Breaths (the :func:`~istlung.analysis.breaths.detect_breaths` table, with
-    its default hysteresis and shortest phase) of a flow with NaNs treated as
-    zero, from the compiled detection of :mod:`istlung.analysis.breaths`
-    without its intermediate table."""
+class _Phases:
+    """Breaths of a flow as arrays: the columns ``i_insp``, ``i_exp``, ``i_end`` of
+    :func:`~istlung.analysis.breaths.detect_breaths` (read as ``breaths[name]``),
+    its ``hysteresis`` [L/s] and whether the flow was all finite."""
+
+    __slots__ = ("i_insp", "i_exp", "i_end", "hysteresis", "finite")
+
+    def __init__(self, i0, i1, i2, hysteresis: float, finite: bool) -> None:
+        self.i_insp, self.i_exp, self.i_end = i0, i1, i2
+        self.hysteresis = float(hysteresis)
+        self.finite = bool(finite)
+
+    def __len__(self) -> int:
+        return int(self.i_insp.size)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return getattr(self, name)
+
+    def frame(self) -> pd.DataFrame:
+        """The :func:`~istlung.analysis.breaths.detect_breaths` table."""
+        return breaths_frame(self.i_insp, self.i_exp, self.i_end, self.hysteresis)
+
+
+def _columns(breaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(i_insp, i_exp, i_end)`` of a breath table (DataFrame or :class:`_Phases`)."""
+    return tuple(np.asarray(breaths[c]) for c in ("i_insp", "i_exp", "i_end"))
+
+
+def _phase_arrays(t: np.ndarray, q: np.ndarray) -> _Phases:
+    """Breaths of a flow with NaNs treated as zero (the
+    :func:`~istlung.analysis.breaths.detect_breaths` breaths, with its default
+    hysteresis and shortest phase), from the compiled detection without a
+    table."""
     kern = _kern()
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
     if t.ndim != 1 or t.size < 3 or q.shape != t.shape:
-        return detect_breaths(t, q)          # raises the message for the shapes
+        detect_breaths(t, q)          # raises the message for the shapes
     increasing, finite = kern.increasing_finite(t, q)
     if not increasing:
         raise IstlungError("time_s must be finite and strictly increasing")
-    if not finite:
-        q = np.where(np.isfinite(q), q, 0.0)
-    i0, i1, i2, _ = detect_breath_arrays(t, q, min_phase_s=MIN_PHASE_S)
-    return pd.DataFrame({"i_insp": i0, "i_exp": i1, "i_end": i2})
+    qz = q if finite else np.where(np.isfinite(q), q, 0.0)
+    i0, i1, i2, h, _ = hysteresis_detect(t, qz, float("nan"), HYSTERESIS_FRACTION,
+                                         MIN_PHASE_S)
+    return _Phases(i0, i1, i2, h, finite)
+
+
+def _phases(t: np.ndarray, q: np.ndarray) -> pd.DataFrame:
+    """Breaths (the :func:`~istlung.analysis.breaths.detect_breaths` table, with
+    its default hysteresis and shortest phase) of a flow with NaNs treated as
+    zero (:func:`_phase_arrays` as a table)."""
+    return _phase_arrays(t, q).frame()
 
 
 def _phase_means(t, f, starts, stops):
@@ -204,8 +242,43 @@ CHECK_INTERVALS = 2_000
 
 def _median_dt(t: np.ndarray, n: int = 100_000) -> float:
     """Median sample interval [s] of the first ``n`` intervals (100,000: enough, and
-    cheap)."""
+    cheap): exactly ``np.median(np.diff(t[:n + 1]))``.
+
+    Above :data:`MEDIAN_SUBSAMPLE` intervals, the sorted intervals of a
+    subsample give two values of the intervals bracketing the median, one
+    compiled pass counts the intervals below, at, between and above them
+    (:func:`~istlung.analysis._flow_kernels.interval_counts`), and the middle
+    order statistics are read off the counts and the sorted few between;
+    numpy's median where the bracket misses or holds too many.
+    """
+    t = np.asarray(t, dtype=float)
+    m = min(int(n), t.size - 1)
+    if t.ndim == 1 and m > 4 * MEDIAN_SUBSAMPLE:
+        step = m // MEDIAN_SUBSAMPLE
+        sub = np.sort(t[1:m + 1:step] - t[:m:step])
+        ns = sub.size
+        centre = ((m - 1) // 2) * ns // m
+        width = int(2.0 * math.sqrt(ns)) + 4
+        lo, hi = float(sub[max(centre - width, 0)]), float(sub[min(centre + width, ns - 1)])
+        tc = np.ascontiguousarray(t)
+        n_lt, n_lo, n_mid, n_hi, n_gt, n_nan = interval_counts(tc, m, lo, hi)
+        r_lo, r_hi = (m - 1) // 2, m // 2   # ranks of the middle order statistics
+        if n_nan:
+            return float("nan")
+        if n_lt <= r_lo and n_gt <= m - 1 - r_hi and n_mid <= m // 4:
+            between = np.sort(intervals_between(tc, m, lo, hi, n_mid)) if n_mid else sub[:0]
+
+            def value(j):
+                j -= n_lt
+                return lo if j < n_lo else (float(between[j - n_lo]) if j - n_lo < n_mid
+                                            else hi)
+
+            return (value(r_lo) + value(r_hi)) / 2.0
     return float(np.median(np.diff(t[:n + 1])))
+
+
+#: Subsample of the sample intervals in :func:`_median_dt`.
+MEDIAN_SUBSAMPLE = 1024
 
 
 def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
@@ -258,10 +331,10 @@ def check_sign(t, q, f, omega: float, breaths=None) -> tuple[int, float]:
     carry the larger forcing sine by more than :data:`SIGN_RATIO`, and
     ``ratio`` is that amplitude ratio (negative / positive phases).
     """
-    breaths = _phases(t, q) if breaths is None else breaths
+    breaths = _phase_arrays(t, q) if breaths is None else breaths
     if len(breaths) < 6:
         return 1, float("nan")
-    i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
+    i0, i1, i2 = _columns(breaths)
     tp, mp = _phase_means(t, f, i0, i1)
     tn, mn = _phase_means(t, f, i1, i2)
     ap, an = _sine_amplitude(tp, mp, omega), _sine_amplitude(tn, mn, omega)
@@ -292,12 +365,13 @@ def check_flow_scale(t, q, breaths=None, cv=None) -> float:
 
     ``cv`` is the flow's running integral [L] (:func:`_integrate`) when known.
     """
-    breaths = _phases(t, q) if breaths is None else breaths
+    breaths = _phase_arrays(t, q) if breaths is None else breaths
     if len(breaths) < 2:
         raise IstlungError("no breaths detected in the flow: a breath needs the flow to "
                            "change sign, with each phase lasting at least 0.2 s")
     cv = _integrate(t, q) if cv is None else cv
-    vi = cv[breaths["i_exp"].to_numpy()] - cv[breaths["i_insp"].to_numpy()]
+    i0, i1, _ = _columns(breaths)
+    vi = cv[i1] - cv[i0]
     vt = float(np.median(vi))
     lo, hi = VT_RANGE
     if not (lo <= vt <= hi):
@@ -685,7 +759,7 @@ def _expiratory_asymptote(t, q, breaths) -> float:
     Each expiration's last 60 % is fitted by ``c + a exp(-g (t - t_e))`` with a
     rate ``g`` common to all breaths (grid search); ``c`` is the asymptote.
     """
-    i1, i2 = breaths["i_exp"].to_numpy(), breaths["i_end"].to_numpy()
+    _, i1, i2 = _columns(breaths)
     n = i2 - i1
     lo = i1 + (0.4 * n).astype(np.int64)
     sel = np.flatnonzero((i2 - lo) >= 5)
@@ -714,25 +788,29 @@ def _expiratory_asymptote(t, q, breaths) -> float:
     return fit(math.exp(sol.x))[1]
 
 
-def _volumes(t, q, vol, breaths):
+def _volumes(t, q, vol, breaths, finite: bool = False):
     """Inspired and expired volume [L] and duration [s] of each breath.
 
     The same volumes as :func:`~istlung.analysis.breaths.breath_table` with the
     volume signal (the volume at a crossing is the extreme of its two
-    neighbours), computed at the breath boundaries only.
+    neighbours), computed at the breath boundaries only. ``finite``: ``q`` and
+    ``vol`` are known to be finite everywhere (no breath is then looked over
+    for gaps).
     """
-    i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
-    qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
+    i0, i1, i2 = _columns(breaths)
+    qz = q if finite or np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
 
     def at(k):
         return vol[k] - volume_after_crossing(qz[k - 1], vol[k] - vol[k - 1])
 
     v0, v1, v2 = at(i0), at(i1), at(i2)
-    bad = _kern().bad_in_ranges(np.ascontiguousarray(q, dtype=float),
-                                np.ascontiguousarray(vol, dtype=float),
-                                (i0 - 1).astype(np.int64), (i2 + 1).astype(np.int64))
-    vi = np.where(bad, np.nan, v1 - v0)
-    ve = np.where(bad, np.nan, v1 - v2)
+    vi, ve = v1 - v0, v1 - v2
+    if not finite:
+        bad = _kern().bad_in_ranges(np.ascontiguousarray(q, dtype=float),
+                                    np.ascontiguousarray(vol, dtype=float),
+                                    (i0 - 1).astype(np.int64), (i2 + 1).astype(np.int64))
+        vi = np.where(bad, np.nan, vi)
+        ve = np.where(bad, np.nan, ve)
     return vi, ve, zero_crossing(t, qz, i2) - zero_crossing(t, qz, i0)
 
 
@@ -745,7 +823,8 @@ def _offset_curve(t, breaths, vi_n, ve_n, dur, ok, mean_offset: float) -> np.nda
     averaged over :data:`OFFSET_BREATHS` breaths, so that an offset that drifts
     (a warming flowmeter) is followed; constant at the ends of the recording."""
     c = np.where(ok, (vi_n - ve_n) / np.where(dur > 0, dur, 1.0), np.nan)
-    mid = 0.5 * (t[breaths["i_insp"].to_numpy()] + t[breaths["i_end"].to_numpy()])
+    i0, _, i2 = _columns(breaths)
+    mid = 0.5 * (t[i0] + t[i2])
     good = np.isfinite(c)
     if good.sum() < OFFSET_BREATHS:
         return np.full(t.shape, mean_offset)
@@ -756,20 +835,23 @@ def _offset_curve(t, breaths, vi_n, ve_n, dur, ok, mean_offset: float) -> np.nda
     return np.interp(t, mid, smooth)
 
 
-def balance_flow(t, q, vol, notes: list, warnings: list, info: dict, breaths=None):
+def balance_flow(t, q, vol, notes: list, warnings: list, info: dict, breaths=None,
+                 finite: bool = False):
     """Remove a flow offset or an expiratory leak so that whole breaths balance.
 
     Returns the corrected flow [L/s] and volume [L] (the same correction
-    applied to both).
+    applied to both). ``breaths``: those of ``q`` when known
+    (:func:`~istlung.analysis.breaths.detect_breaths`); ``finite``: ``q`` and
+    ``vol`` are known to hold no NaN.
     """
-    breaths = _phases(t, q) if breaths is None else breaths
+    breaths = _phase_arrays(t, q) if breaths is None else breaths
     info["volume_balance_pct"] = float("nan")
     info["flow_offset_l_s"] = 0.0
     info["expiratory_gain"] = 1.0
     info["balance_correction"] = "none"
     if len(breaths) < 3:
         return q, vol
-    vi_n, ve_n, dur = _volumes(t, q, vol, breaths)
+    vi_n, ve_n, dur = _volumes(t, q, vol, breaths, finite)
     ok = np.isfinite(vi_n) & np.isfinite(ve_n)
     vi, ve, total_t = float(vi_n[ok].sum()), float(ve_n[ok].sum()), float(dur[ok].sum())
     imbalance = (vi - ve) / vi if vi > 0 else float("nan")
@@ -839,7 +921,7 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     volume column, volume balance. Returns the flow [L/s], the volume [L],
     the inspiration sign and the breaths of the returned flow (None when
     they must be detected again)."""
-    breaths = _phases(t, q)
+    breaths = _phase_arrays(t, q)
     sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period, breaths)
     info["sign_ratio"] = ratio
     given = (_read_meta(recording).get("inspiration_sign") or {}).get("source") == "option"
@@ -853,11 +935,19 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
         warns.append(f"the expiratory (negative-flow) phases carry the inspired sine "
                      f"({ratio:.2f} times the amplitude of the positive phases): the "
                      "flow is inspiration-negative and was inverted")
-        breaths = _phases(t, q)
-    cv = _integrate(t, q)
+        breaths = _phase_arrays(t, q)
+    has_vol = vol.shape == t.shape
+    tc = np.ascontiguousarray(t, dtype=float)
+    cv, *sums = integrate_against(tc, np.ascontiguousarray(q, dtype=float),
+                                  np.ascontiguousarray(vol, dtype=float) if has_vol else tc,
+                                  has_vol)
     info["vt_l"] = check_flow_scale(t, q, breaths, cv)
-    vol = _consistent_volume(t, vol, cv, notes)
-    q, vol = balance_flow(t, q, vol, notes, warns, info, breaths)
+    vol = _consistent_volume(t, vol, cv, notes, sums if has_vol else None)
+    # a finite flow and volume have no gaps to look for: the volume kept passed the
+    # increments' sums (NaN with a gap), the flow's integral is finite when its end is
+    finite = breaths.finite and (math.isfinite(cv[-1]) if vol is cv
+                                 else all(math.isfinite(x) for x in sums))
+    q, vol = balance_flow(t, q, vol, notes, warns, info, breaths, finite)
     if info.get("balance_correction", "none") != "none":
         breaths = None   # the corrected flow crosses zero elsewhere: detect again
     return q, vol, sign, breaths
@@ -923,8 +1013,10 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
         if d_given is not None and r_given is not None:
             d, tau, rel = d_given, r_given, float("nan")
         else:
+            # the estimate reads the breaths as the detect_breaths table
+            table = None if breaths is None else breaths.frame()
             d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given,
-                                            breaths=breaths, sample_interval=dt0)
+                                            breaths=table, sample_interval=dt0)
     except IstlungError as exc:
         d = d_given or 0.0
         tau = r_given or 0.0
@@ -975,12 +1067,16 @@ def _advance(rec: Recording, t: np.ndarray, f: np.ndarray, by: float,
                                volume_l=rec.volume_l[:keep], fn2o=fa, meta=meta)
 
 
-def _consistent_volume(t, vol, vol_flow, notes) -> np.ndarray:
-    """Keep the recorded volume when it moves with the flow, else the flow's integral."""
+def _consistent_volume(t, vol, vol_flow, notes, sums=None) -> np.ndarray:
+    """Keep the recorded volume when it moves with the flow, else the flow's integral.
+
+    ``sums``: the sums of ``dvol^2``, ``dvol dvol_flow`` and ``dvol_flow^2`` over the
+    increments, when known (:func:`~istlung.analysis._flow_kernels.integrate_against`).
+    """
     if vol.shape != t.shape:
         return vol_flow
-    srr, srf, sff = _kern().increment_products(np.ascontiguousarray(vol, dtype=float),
-                                               np.ascontiguousarray(vol_flow, dtype=float))
+    srr, srf, sff = (sums if sums is not None else _kern().increment_products(
+        np.ascontiguousarray(vol, dtype=float), np.ascontiguousarray(vol_flow, dtype=float)))
     den = float(sff)
     # a gap in the volume makes the sums NaN
     if not (math.isfinite(srr) and math.isfinite(srf)) or den <= 0.0:

@@ -1,0 +1,87 @@
+"""Compiled kernels of the conditioning's signal checks (:mod:`istlung.analysis.conditioning`).
+
+* :func:`interval_counts`, :func:`intervals_between`: the counting pass of
+  the median sample interval of :func:`istlung.analysis.conditioning._median_dt`
+  (exactly ``numpy.median`` of ``numpy.diff``, without a selection over every
+  interval).
+* :func:`integrate_against`: the flow's running trapezoidal integral and, in
+  the same pass, the sums of products of its increments with a volume
+  signal's (the volume-column check).
+
+Every arithmetic expression is written in the order of the NumPy
+formulation it replaces (no fast-math), so that the results are the same
+floating point numbers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, error_model="numpy")
+def interval_counts(t, m, lo, hi):
+    """Of the intervals ``t[k+1] - t[k]``, ``k < m``: how many are below ``lo``, equal
+    to ``lo``, strictly between ``lo`` and ``hi``, equal to ``hi`` (when above
+    ``lo``), above ``hi``, and NaN (a branch-free pass)."""
+    n_lt = 0
+    n_eq_lo = 0
+    n_mid = 0
+    n_eq_hi = 0
+    n_gt = 0
+    n_nan = 0
+    for k in range(m):
+        d = t[k + 1] - t[k]
+        n_lt += d < lo
+        n_eq_lo += d == lo
+        n_mid += (d > lo) & (d < hi)
+        n_eq_hi += (d == hi) & (hi > lo)
+        n_gt += d > hi
+        n_nan += d != d
+    return n_lt, n_eq_lo, n_mid, n_eq_hi, n_gt, n_nan
+
+
+@njit(cache=True, error_model="numpy")
+def intervals_between(t, m, lo, hi, n_mid):
+    """The ``n_mid`` intervals ``t[k+1] - t[k]``, ``k < m``, strictly between ``lo``
+    and ``hi``, in sample order."""
+    out = np.empty(n_mid)
+    j = 0
+    for k in range(m):
+        d = t[k + 1] - t[k]
+        if d > lo and d < hi:
+            out[j] = d
+            j += 1
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def integrate_against(t, q, vol, with_vol):
+    """Running trapezoidal integral ``cv`` of ``q`` over ``t`` from 0 (NaN read as
+    0) and, when ``with_vol``, the sums of ``dvol^2``, ``dvol dcv`` and ``dcv^2``
+    over the increments (NaN when ``vol`` has a gap)."""
+    n = t.size
+    out = np.empty(n)
+    srr = 0.0
+    srf = 0.0
+    sff = 0.0
+    if n == 0:
+        return out, srr, srf, sff
+    out[0] = 0.0
+    acc = 0.0
+    prev = q[0] if math.isfinite(q[0]) else 0.0
+    for k in range(1, n):
+        cur = q[k] if math.isfinite(q[k]) else 0.0
+        new = acc + 0.5 * (cur + prev) * (t[k] - t[k - 1])
+        out[k] = new
+        if with_vol:
+            da = vol[k] - vol[k - 1]
+            db = new - acc
+            srr += da * da
+            srf += da * db
+            sff += db * db
+        acc = new
+        prev = cur
+    return out, srr, srf, sff

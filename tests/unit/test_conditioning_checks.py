@@ -1,0 +1,111 @@
+"""The conditioning's signal checks on arrays: the same numbers as their NumPy definitions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import istlung
+from istlung.analysis.breaths import detect_breaths
+from istlung.analysis.conditioning import (
+    _consistent_volume,
+    _integrate,
+    _median_dt,
+    _phase_arrays,
+    _volumes,
+    balance_flow,
+)
+
+
+def _intervals(rng, kind: int, n: int) -> np.ndarray:
+    if kind == 0:                       # distinct values (a jittered clock)
+        return rng.uniform(0.5, 1.5, n)
+    if kind == 1:                       # a few values near one (a float grid), ties
+        return rng.choice([0.01, 0.01 + 1e-15, 0.01 - 1e-15, 0.02], n,
+                          p=rng.dirichlet(np.ones(4)))
+    if kind == 2:                       # rounded: many ties among many values
+        return np.round(rng.normal(1.0, 0.1, n), 2)
+    return rng.choice([1.0, 2.0], n)    # two values, the median often between them
+
+
+@pytest.mark.parametrize("kind", range(4))
+def test_median_interval_is_numpys(kind):
+    rng = np.random.default_rng(kind)
+    for k in range(150):
+        n = int(rng.integers(3, 30_000))
+        t = np.concatenate(([0.0], np.cumsum(_intervals(rng, kind, n))))
+        if k % 25 == 0:
+            t[rng.integers(0, n)] = np.nan
+        for first in (2_000, 100_000):
+            ref = np.median(np.diff(t[:first + 1]))
+            got = _median_dt(t, first)
+            assert got == ref or (np.isnan(got) and np.isnan(ref)), (k, n, first)
+
+
+def test_median_interval_of_a_simulated_time_axis():
+    t = istlung.simulate("normal", istlung.Protocol(period=180.0), truth=False).time_s
+    # the float grid k * 0.01 has 18 distinct intervals; the median is the most common
+    assert _median_dt(t) == np.median(np.diff(t))
+    assert _median_dt(t, 2_000) == np.median(np.diff(t[:2_001]))
+
+
+@pytest.fixture(scope="module")
+def gappy():
+    """A recording with flow and volume gaps, its volume a little off the flow's."""
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, duration=300.0),
+                           truth=False)
+    q, vol = rec.flow_l_s.copy(), rec.volume_l * 1.01
+    q[[1000, 1001, 7000]] = np.nan
+    vol[[15_000, 22_222]] = np.nan
+    return rec.time_s, q, vol
+
+
+def test_phase_arrays_are_detect_breaths_of_the_gap_free_flow(gappy):
+    t, q, _ = gappy
+    ph = _phase_arrays(t, q)
+    ref = detect_breaths(t, np.where(np.isfinite(q), q, 0.0))
+    assert not ph.finite and _phase_arrays(t, np.nan_to_num(q)).finite
+    assert len(ph) == len(ref)
+    for c in ("i_insp", "i_exp", "i_end"):
+        np.testing.assert_array_equal(ph[c], ref[c].to_numpy())
+    assert ph.hysteresis == ref.attrs["hysteresis"]
+    assert ph.frame().equals(ref)
+
+
+def test_volumes_without_gaps_need_no_gap_search(gappy):
+    t, q, vol = gappy
+    qf, vf = np.nan_to_num(q), np.nan_to_num(vol)
+    ph = _phase_arrays(t, qf)
+    for a, b in zip(_volumes(t, qf, vf, ph), _volumes(t, qf, vf, ph, finite=True),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    # with gaps the breaths holding them are NaN
+    vi, _, _ = _volumes(t, q, vol, ph)
+    assert 0 < np.count_nonzero(np.isnan(vi)) < 10
+
+
+def test_one_pass_volume_sums_are_the_increment_products(gappy):
+    from istlung.analysis._flow_kernels import integrate_against
+
+    t, q, vol = gappy
+    for v in (vol, np.nan_to_num(vol), np.nan_to_num(vol) / 1.01):
+        cv, *sums = integrate_against(t, q, v, True)
+        np.testing.assert_array_equal(cv, _integrate(t, q))
+        a, b = [], []
+        assert _consistent_volume(t, v, cv, a, sums) is _consistent_volume(t, v, cv, b)
+        assert a == b
+
+
+def test_balance_from_arrays_is_the_balance_from_the_table(gappy):
+    t, q, vol = gappy
+    qf = np.nan_to_num(q) + 0.01            # an offset to remove
+    vf = _integrate(t, qf)
+    outs = []
+    for breaths, finite in ((detect_breaths(t, qf), False), (_phase_arrays(t, qf), True)):
+        notes, warns, info = [], [], {}
+        qc, vc = balance_flow(t, qf, vf, notes, warns, info, breaths, finite)
+        outs.append((qc, vc, notes, warns, info))
+    (q1, v1, *rest1), (q2, v2, *rest2) = outs
+    np.testing.assert_array_equal(q1, q2)
+    np.testing.assert_array_equal(v1, v2)
+    assert rest1 == rest2 and rest1[2]["balance_correction"] == "offset"
