@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -109,3 +111,36 @@ def test_balance_from_arrays_is_the_balance_from_the_table(gappy):
     np.testing.assert_array_equal(q1, q2)
     np.testing.assert_array_equal(v1, v2)
     assert rest1 == rest2 and rest1[2]["balance_correction"] == "offset"
+
+
+def test_the_checks_breaths_are_those_of_the_conditioned_flow():
+    from istlung.analysis.api import window_breaths
+    from istlung.analysis.conditioning import condition
+
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0), truth=False)
+    cond = condition(rec, 180.0)
+    out = cond.recording
+    ref = detect_breaths(out.time_s, out.flow_l_s)
+    i0, i1, i2, h = cond.breaths
+    for got, c in ((i0, "i_insp"), (i1, "i_exp"), (i2, "i_end")):
+        np.testing.assert_array_equal(got, ref[c].to_numpy())
+    assert h == ref.attrs["hysteresis"]
+    args = (out.time_s, out.flow_l_s, out.fn2o, out.volume_l)
+    fresh = window_breaths(*args, {}, 180.0, 540.0)
+    reused = window_breaths(*args, {}, 180.0, 540.0, detected=cond.breaths)
+    for c in fresh.table.keys():
+        np.testing.assert_array_equal(reused.table[c], fresh.table[c])
+    assert (reused.n_recording, reused.hysteresis) == (fresh.n_recording, fresh.hysteresis)
+    # other detection options detect again
+    own = window_breaths(*args, {"min_phase_s": 0.5}, 180.0, 540.0, detected=([], [], [], 0))
+    assert own.n_recording == fresh.n_recording
+    # a delay shortens the flow, a corrected or unchecked flow is another: none to reuse
+    late = dataclasses.replace(rec, fn2o=np.concatenate((rec.fn2o[:1].repeat(30),
+                                                         rec.fn2o[:-30])))
+    delayed = condition(late, 180.0)
+    assert delayed.info["delay_s"] > 0.2 and delayed.breaths is None
+    assert condition(rec, 180.0, flow_correction="none").breaths is None
+    leak = dataclasses.replace(rec, flow_l_s=np.where(rec.flow_l_s < 0, 0.9, 1.0)
+                               * rec.flow_l_s, volume_l=None)
+    leaky = condition(leak, 180.0)
+    assert leaky.info["balance_correction"] == "expiratory gain" and leaky.breaths is None

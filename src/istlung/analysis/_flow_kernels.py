@@ -4,6 +4,8 @@
   the median sample interval of :func:`istlung.analysis.conditioning._median_dt`
   (exactly ``numpy.median`` of ``numpy.diff``, without a selection over every
   interval).
+* :func:`phase_means`: the mean concentration over the middle of each
+  breath phase (the inspiration-sign check).
 * :func:`integrate_against`: the flow's running trapezoidal integral and, in
   the same pass, the sums of products of its increments with a volume
   signal's (the volume-column check).
@@ -85,3 +87,31 @@ def integrate_against(t, q, vol, with_vol):
         acc = new
         prev = cur
     return out, srr, srf, sff
+
+
+@njit(cache=True, error_model="numpy")
+def phase_means(t, f, starts, stops):
+    """Mean of the finite ``f`` over the middle 60 % of each phase ``[start, stop)``
+    (samples ``start + int(0.2 n)`` to ``max(start + int(0.8 n), that + 1)``,
+    ``n = stop - start``) and the mid time [s] of those samples, for the phases
+    with a finite sample there."""
+    nb = starts.size
+    mid = np.empty(nb)
+    mean = np.empty(nb)
+    g = 0
+    for j in range(nb):
+        n = stops[j] - starts[j]
+        lo = starts[j] + np.int64(0.2 * n)
+        hi = max(starts[j] + np.int64(0.8 * n), lo + 1)
+        c = 0.0
+        s = 0.0
+        for k in range(lo, hi):
+            v = f[k]
+            if math.isfinite(v):
+                c += 1.0
+                s += v
+        if c > 0.0:
+            mean[g] = s / c
+            mid[g] = 0.5 * (t[lo] + t[min(hi, t.size - 1)])
+            g += 1
+    return mid[:g], mean[:g]

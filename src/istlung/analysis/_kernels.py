@@ -6,7 +6,8 @@ crossings, volumes, tracer integrals and end-tidal / end-inspiratory means
 (:func:`table`); :func:`fresh` integrates the fresh gas of each inspiration
 once the deadspace is known. :func:`classic_pass` chains detection, the
 cumulative integrals and the table of the breaths inside an analysis window
-in one call. The functions of :mod:`istlung.analysis.breaths` wrap these and
+in one call (:func:`window_table` the last two, for breaths detected
+already). The functions of :mod:`istlung.analysis.breaths` wrap these and
 document the rules; every arithmetic expression here is written in the order
 of the NumPy formulation there (no fast-math, no fused multiply-add), so that
 the cumulative integrals, crossings and breath values are the same floating
@@ -144,34 +145,58 @@ def finite_percentiles(x, p_lo, p_hi):
 
 
 @njit(cache=True, error_model="numpy")
+def _run_start(q, k, sign):
+    """First sample of the run before ``k`` of flow of the sign ``sign`` (+1: > 0,
+    -1: < 0): one past the last sample before ``k`` that is not (NaN included)."""
+    j = k - 1
+    if sign > 0:
+        while j >= 0 and not (q[j] <= 0.0):
+            j -= 1
+    else:
+        while j >= 0 and not (q[j] >= 0.0):
+            j -= 1
+    return j + 1
+
+
+@njit(cache=True, error_model="numpy")
 def _switch_loop(q, h, start, kind):
     """Phase switches of the Schmitt trigger into ``start`` (first sample of the
     run of same-signed flow that reaches the threshold) and ``kind`` (+1:
-    inspiration, -1: expiration), as far as they fit; returns their number."""
-    m = 0
-    level = 0
-    last_nonpos = -1
-    last_nonneg = -1
+    inspiration, -1: expiration), as far as they fit; returns their number.
+
+    Held in a phase, the trigger only looks for the opposite threshold (a
+    tight forward scan); the run start is found by scanning back from the
+    switch."""
+    n = q.size
     cap = start.size
-    for k in range(q.size):
+    m = 0
+    k = 0
+    level = 0
+    while k < n:     # before the first phase: the first sample beyond either threshold
         x = q[k]
         if x > h:
-            lvl = 1
-        elif x < -h:
-            lvl = -1
+            level = 1
+            break
+        if x < -h:
+            level = -1
+            break
+        k += 1
+    lo = -h
+    while k < n:
+        if level == 1:
+            while k < n and not (q[k] < lo):
+                k += 1
         else:
-            lvl = 0
-        if lvl != 0 and lvl != level:
-            if level != 0:
-                if m < cap:
-                    start[m] = (last_nonpos if lvl == 1 else last_nonneg) + 1
-                    kind[m] = lvl
-                m += 1
-            level = lvl
-        if x <= 0.0:
-            last_nonpos = k
-        if x >= 0.0:
-            last_nonneg = k
+            while k < n and not (q[k] > h):
+                k += 1
+        if k >= n:
+            break
+        level = -level
+        if m < cap:
+            start[m] = _run_start(q, k, level)
+            kind[m] = level
+        m += 1
+        k += 1
     return m
 
 
@@ -527,32 +552,28 @@ def fresh(t, q, f, v, use_v, cq, cqf, bad, i0, i1, i2, vd):
 
 
 @njit(cache=True, error_model="numpy")
-def finite_range(f, a, b):
-    """Number, minimum and maximum of the finite values of ``f[a:b]``."""
-    n = 0
-    lo = np.inf
-    hi = -np.inf
-    for k in range(a, b):
-        x = f[k]
-        if math.isfinite(x):
-            n += 1
-            lo = min(lo, x)
-            hi = max(hi, x)
-    return n, lo, hi
-
-
-@njit(cache=True, error_model="numpy")
 def classic_pass(t, q, f, v, use_v, h, fraction, min_phase_s, w0, w1, etf, eif, guard):
     """Breaths of the recording and the table of those inside ``[w0, w1]`` [s].
 
-    ``h`` NaN: the default hysteresis (:func:`hysteresis_detect`). A breath is
-    inside when ``t[i_insp] >= w0`` and ``t[i_end] <= w1`` (the caller widens
-    the window by its tolerance). Returns the breaths ``(i0, i1, i2)`` of the
-    recording, ``h``, the first and one-past-last breath inside, the
-    cumulative integrals and bad samples up to the last breath inside, and its
-    :func:`table`.
+    ``h`` NaN: the default hysteresis (:func:`hysteresis_detect`). Returns the
+    breaths ``(i0, i1, i2)`` of the recording, ``h``, and the
+    :func:`window_table` of the window.
     """
     i0, i1, i2, h, _ = hysteresis_detect(t, q, h, fraction, min_phase_s)
+    first, stop, cq, cqf, bad, vals, valid = window_table(t, q, f, v, use_v, i0, i1, i2, w0,
+                                                          w1, etf, eif, guard)
+    return i0, i1, i2, h, first, stop, cq, cqf, bad, vals, valid
+
+
+@njit(cache=True, error_model="numpy")
+def window_table(t, q, f, v, use_v, i0, i1, i2, w0, w1, etf, eif, guard):
+    """The table of the breaths ``(i0, i1, i2)`` inside ``[w0, w1]`` [s].
+
+    A breath is inside when ``t[i_insp] >= w0`` and ``t[i_end] <= w1`` (the
+    caller widens the window by its tolerance). Returns the first and
+    one-past-last breath inside, the cumulative integrals and bad samples up
+    to the last breath inside, and its :func:`table`.
+    """
     first = 0
     while first < i0.size and not (t[i0[first]] >= w0 and t[i2[first]] <= w1):
         first += 1
@@ -563,7 +584,7 @@ def classic_pass(t, q, f, v, use_v, h, fraction, min_phase_s, w0, w1, etf, eif, 
     cq, cqf, bad = cumulative(t, q, f, v, use_v, n_cum)
     vals, valid = table(t, q, f, v, use_v, cq, cqf, bad, i0[first:stop], i1[first:stop],
                         i2[first:stop], etf, eif, guard)
-    return i0, i1, i2, h, first, stop, cq, cqf, bad, vals, valid
+    return first, stop, cq, cqf, bad, vals, valid
 
 
 @njit(cache=True, error_model="numpy")

@@ -37,6 +37,7 @@ from istlung.analysis.breaths import (
     breath_volume,
     table_arrays,
 )
+from istlung.analysis.conditioning import MIN_PHASE_S as DEFAULT_MIN_PHASE_S
 from istlung.analysis.conditioning import condition
 from istlung.analysis.deadspace import bohr_deadspace
 from istlung.analysis.result import ISTResult
@@ -356,12 +357,12 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         tau = cond.info.get("response_time_s", 0.0)
         model_in = (cond.aligned, tau)
         if meth == "auto":
-            res = _auto(rec, model_in, p, (w0, w1), lam, options)
+            res = _auto(rec, model_in, p, (w0, w1), lam, options, cond.breaths)
         else:
             res = _dispatch(model_in[0], "model", p, (w0, w1), lam,
                             dict(options, response_time=model_in[1]))
     else:
-        res = _dispatch(rec, meth, p, (w0, w1), lam, options, others)
+        res = _dispatch(rec, meth, p, (w0, w1), lam, options, others, cond.breaths)
     res.conditioning = dict(cond.info)
     if res.method == "model" and options.get("fit_analyser"):
         res.conditioning["delay_s"] = (cond.info.get("delay_s", 0.0)
@@ -468,18 +469,19 @@ def window_slack(t: np.ndarray, period: float) -> float:
     return max(base, 2.0 * float(np.median(np.diff(t))))
 
 
-def _auto(rec, model_in, p, win, lam, options) -> ISTResult:
+def _auto(rec, model_in, p, win, lam, options, detected=None) -> ISTResult:
     """Model-based result with the tidal one beside it (method ``"auto"``).
 
     ``model_in`` is the recording the model-based fit gets and the analyser
-    response time it models.
+    response time it models; ``detected`` the breaths of ``rec``'s flow when
+    known.
     """
     classic = {k: v for k, v in options.items() if k in _OPTIONS["tidal"]}
     model_opts = {k: v for k, v in options.items() if k in _MODEL_OPTIONS}
     model_opts["response_time"] = model_in[1]
     tidal = None
     try:
-        tidal = _dispatch(rec, "tidal", p, win, lam, classic)
+        tidal = _dispatch(rec, "tidal", p, win, lam, classic, detected=detected)
     except IstlungError as exc:
         tidal_error = str(exc)
     if tidal is not None and "x0" not in model_opts:
@@ -517,7 +519,9 @@ def _auto(rec, model_in, p, win, lam, options) -> ISTResult:
     return model
 
 
-def _dispatch(recording, meth, p, win, lam, options, others=()) -> ISTResult:
+def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None) -> ISTResult:
+    """Run ``meth`` on the window ``win`` [s]; ``detected``: the breaths of the
+    recording's flow when known (see :func:`window_breaths`)."""
     t, q, f = _signals(recording)
     w0, w1 = win
     if meth == "model":
@@ -528,7 +532,7 @@ def _dispatch(recording, meth, p, win, lam, options, others=()) -> ISTResult:
                          **options)
     guard = int(bool((recording.meta or {}).get("delay_corrected_s")))
     return _classic(t, q, f, meth, p, (w0, w1), lam, options, _volume(recording, t), guard,
-                    others=others)
+                    others=others, detected=detected)
 
 
 #: Smallest inspired amplitude at a period of a multi-forcing test, as a share of
@@ -592,7 +596,7 @@ def _fractions(options: dict) -> tuple[float, float]:
 
 
 def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
-                   guard: int = 0) -> WindowBreaths:
+                   guard: int = 0, detected=None) -> WindowBreaths:
     """Detect the breaths of a recording and tabulate those inside ``[w0, w1]`` [s].
 
     One compiled pass (:func:`istlung.analysis._kernels.classic_pass`): the
@@ -601,6 +605,12 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     ``min_phase_s``, ``end_tidal_fraction``, ``end_inspired_fraction``; ``v``
     the volume signal or None; ``guard`` the end-tidal guard). The window
     bounds are taken as given (the caller adds its tolerance).
+
+    ``detected``: ``(i_insp, i_exp, i_end, hysteresis)``, the
+    :func:`~istlung.analysis.breaths.detect_breaths` breaths of this ``t`` and
+    ``q`` with the default hysteresis and shortest phase, when known (the
+    conditioning detected them); used only when ``options`` ask for those
+    defaults.
     """
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
@@ -611,10 +621,16 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     h = _detect_options(options.get("hysteresis"), options.get("min_phase_s", 0.2))
     etf, eif = _fractions(options)
     vol, use_v = breath_volume(v, t)
-    (i0, i1, i2, h, first, stop, cq, cqf, bad, vals,
-     valid) = _kernels.classic_pass(t, q, f, vol, use_v, h, HYSTERESIS_FRACTION,
-                                    float(options.get("min_phase_s", 0.2)), float(w0),
-                                    float(w1), etf, eif, int(guard))
+    min_phase = float(options.get("min_phase_s", 0.2))
+    if detected is not None and math.isnan(h) and min_phase == DEFAULT_MIN_PHASE_S:
+        i0, i1, i2, h = detected
+        first, stop, cq, cqf, bad, vals, valid = _kernels.window_table(
+            t, q, f, vol, use_v, i0, i1, i2, float(w0), float(w1), etf, eif, int(guard))
+    else:
+        (i0, i1, i2, h, first, stop, cq, cqf, bad, vals,
+         valid) = _kernels.classic_pass(t, q, f, vol, use_v, h, HYSTERESIS_FRACTION,
+                                        min_phase, float(w0), float(w1), etf, eif,
+                                        int(guard))
     ig = Integrals.of_arrays(t, q, f, vol, use_v, cq, cqf, bad)
     table = table_arrays(i0[first:stop], i1[first:stop], i2[first:stop], vals, valid, etf,
                          eif)
@@ -622,7 +638,12 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
 
 
 def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
-    n, lo, hi = _kernels.finite_range(np.ascontiguousarray(f, dtype=float), a, b)
+    x = np.asarray(f, dtype=float)[a:b]
+    fin = np.isfinite(x)
+    n = int(np.count_nonzero(fin))
+    if n < x.size:
+        x = x[fin]
+    lo, hi = (float(x.min()), float(x.max())) if n else (np.inf, -np.inf)
     if n == 0:
         raise IstlungError(f"fn2o has no finite samples in the analysis window [{w0:g}, "
                            f"{w1:g}] s")
@@ -671,7 +692,7 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
              options: dict, v=None, guard: int = 0,
-             breaths: WindowBreaths | None = None, others=()) -> ISTResult:
+             breaths: WindowBreaths | None = None, others=(), detected=None) -> ISTResult:
     """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings.
 
     ``others``: the other forcing periods of a multi-forcing test [s]; the
@@ -679,7 +700,8 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
 
     ``breaths``: the :func:`window_breaths` of this window, when the caller
     has them already (a trend detects and tabulates the breaths once for the
-    whole recording); default: computed here.
+    whole recording); default: computed here, from the breaths ``detected``
+    when known (see :func:`window_breaths`).
     """
     w0, w1 = win
     warns: list[str] = []
@@ -688,7 +710,7 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     b = int(np.searchsorted(t, w1 + tol, side="right"))
     _check_fn2o(f, a, b, w0, w1)
     wb = breaths if breaths is not None else window_breaths(t, q, f, v, options, w0 - tol,
-                                                            w1 + tol, guard)
+                                                            w1 + tol, guard, detected)
     table = wb.table
     valid, n_valid, tb_mean = _check_breaths(meth, period, win, tol, wb, options, others)
     n_invalid = len(table) - n_valid

@@ -48,7 +48,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from istlung.analysis._flow_kernels import integrate_against, interval_counts, intervals_between
+from istlung.analysis._flow_kernels import (
+    integrate_against,
+    interval_counts,
+    intervals_between,
+    phase_means,
+)
 from istlung.analysis._kernels import hysteresis_detect
 from istlung.analysis.breaths import (
     HYSTERESIS_FRACTION,
@@ -116,6 +121,11 @@ class Conditioned:
         Corrections made (informational).
     warnings : list of str
         Findings that put the result in question.
+    breaths : tuple or None
+        ``(i_insp, i_exp, i_end, hysteresis)``: the breaths of ``recording``'s
+        flow as :func:`~istlung.analysis.breaths.detect_breaths` finds them
+        with its defaults, when the checks detected them on that very flow
+        (finite, not corrected, not shortened by a delay); else None.
     """
 
     recording: Recording
@@ -123,6 +133,7 @@ class Conditioned:
     info: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    breaths: tuple | None = None
 
 
 # --------------------------------------------------------------------------- helpers
@@ -205,23 +216,22 @@ def _phases(t: np.ndarray, q: np.ndarray) -> pd.DataFrame:
 
 
 def _phase_means(t, f, starts, stops):
-    """Mean of ``f`` over the middle 60 % of each phase ``[start, stop)`` and its mid time."""
-    n = stops - starts
-    lo = starts + (0.2 * n).astype(np.int64)
-    hi = np.maximum(starts + (0.8 * n).astype(np.int64), lo + 1)
-    cnt, tot = _kern().range_sums(f, lo.astype(np.int64), hi.astype(np.int64))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = tot / cnt
-    mid = 0.5 * (t[lo] + t[np.minimum(hi, t.size - 1)])
-    good = cnt > 0
-    return mid[good], mean[good]
+    """Mean of ``f`` over the middle 60 % of each phase ``[start, stop)`` and its mid
+    time (:func:`~istlung.analysis._flow_kernels.phase_means`)."""
+    return phase_means(np.ascontiguousarray(t, dtype=float),
+                       np.ascontiguousarray(f, dtype=float),
+                       np.ascontiguousarray(starts, dtype=np.int64),
+                       np.ascontiguousarray(stops, dtype=np.int64))
 
 
 def _sine_amplitude(tm, y, omega) -> float:
     if tm.size < 6:
         return float("nan")
-    x = np.column_stack([np.ones_like(tm), np.sin(omega * tm), np.cos(omega * tm),
-                         tm - tm.mean()])
+    x = np.empty((tm.size, 4))
+    x[:, 0] = 1.0
+    x[:, 1] = np.sin(omega * tm)
+    x[:, 2] = np.cos(omega * tm)
+    x[:, 3] = tm - tm.mean()
     coef, *_ = np.linalg.lstsq(x, y, rcond=None)
     return float(math.hypot(coef[1], coef[2]))
 
@@ -298,9 +308,20 @@ def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
     return fs
 
 
+def _finite_stats(f: np.ndarray) -> tuple[int, float, int]:
+    """Count of the finite samples of ``f``, their maximum (-inf without any) and
+    the count of the negative ones (NumPy's vectorised reductions)."""
+    fin = np.isfinite(f)
+    n_fin = int(np.count_nonzero(fin))
+    x = f if n_fin == f.size else f[fin]
+    if n_fin == 0:
+        return 0, float("-inf"), 0
+    return n_fin, float(x.max()), int(np.count_nonzero(x < 0.0))
+
+
 def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarray, float]:
     """Return the concentration as a fraction and the scale applied."""
-    n_fin, fmax, n_neg = _kern().concentration_stats(np.ascontiguousarray(f, dtype=float))
+    n_fin, fmax, n_neg = _finite_stats(f)
     if n_fin == 0:
         raise IstlungError("fn2o has no finite samples")
     fmax = float(fmax)
@@ -1039,13 +1060,19 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
         info["response_time_s"] = 0.0
     info["deconvolution_lag_s"] = float(lag)
     aligned = _advance(rec, t, f, float(d), float(d + lag))
+    # the breaths of the returned flow, unless the delay shortened it (the default
+    # hysteresis then comes from fewer samples) or NaNs were read as zero flow
+    detected = None
+    if breaths is not None and breaths.finite and float(d + lag) <= 0.0:
+        detected = (breaths.i_insp, breaths.i_exp, breaths.i_end, breaths.hysteresis)
     if tau >= MIN_RESPONSE_S:
         fd = _advance(rec, t, deconvolve(t, f, tau), float(d + lag), float(d + lag)).fn2o
         rec = dataclasses.replace(aligned, fn2o=fd,
                                   meta=dict(aligned.meta, delay_corrected_s=float(d + lag)))
     else:
         rec = aligned
-    return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns)
+    return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns,
+                       breaths=detected)
 
 
 def _advance(rec: Recording, t: np.ndarray, f: np.ndarray, by: float,
