@@ -558,12 +558,14 @@ def _check_forcing(table, valid, period: float, others) -> None:
 
 
 def _volume(recording, t):
-    """The recording's volume column when it is usable for the breath integrals."""
+    """The recording's volume column when it has the samples' shape (whether the
+    breath integrals use it, :func:`~istlung.analysis.breaths.breath_volume`
+    decides: not without a finite change)."""
     v = getattr(recording, "volume_l", None)
     if v is None:
         return None
     v = np.asarray(v, dtype=float)
-    return v if v.shape == t.shape and np.isfinite(v).any() else None
+    return v if v.shape == t.shape else None
 
 
 class WindowBreaths:
@@ -615,8 +617,9 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
     f = np.ascontiguousarray(f, dtype=float)
-    # the checks of detect_breaths and breath_table, in their order
-    if not _kernels.strictly_increasing(t):
+    # the checks of detect_breaths and breath_table, in their order (breaths detected
+    # already were detected on a checked time axis)
+    if detected is None and not _kernels.strictly_increasing(t):
         raise IstlungError(TIME_AXIS_ERROR)
     h = _detect_options(options.get("hysteresis"), options.get("min_phase_s", 0.2))
     etf, eif = _fractions(options)

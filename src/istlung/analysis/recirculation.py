@@ -123,6 +123,13 @@ def body_transfer(omega: float, qp: float, body=None) -> complex:
     return complex(np.sum(frac / (1.0 + 1j * w * tau)))
 
 
+def _transfer(omega: float, qp: float, frac: np.ndarray, vstar: np.ndarray) -> complex:
+    """:func:`body_transfer` of checked arguments, from the compartments' flow
+    fractions and volumes (:func:`_flowing`): the same arithmetic."""
+    tau = vstar / (frac * (qp / 60.0))
+    return complex(np.sum(frac / (1.0 + 1j * omega * tau)))
+
+
 def _time_constants(qp: float, body) -> tuple[np.ndarray, np.ndarray]:
     """Flow fractions ``q_k`` > 0 and time constants ``τ_k = V*_k / (q_k Q_P)`` [s]."""
     frac, vstar = _flowing(_body(body))
@@ -208,6 +215,7 @@ def solve_with_recirculation(solve: Callable[[complex], float], omega: float, bo
     if mode == "none":
         return qp, h, 1, ""
     b = _body(body)
+    flowing = None
     for it in range(2, MAX_ITERATIONS + 1):
         if not (math.isfinite(qp) and qp > 0.0):
             if h != 0j:  # the last fit used a correction: fall back to the uncorrected fit
@@ -217,7 +225,11 @@ def solve_with_recirculation(solve: Callable[[complex], float], omega: float, bo
             return qp, 0j, it, (
                 f"recirculation correction not applied: the fit gives Qp = {qp:.4g} L/min, "
                 "for which the body has no transfer function (Qp must be > 0)")
-        h = body_transfer(omega, qp, b)
+        if flowing is None:
+            h = body_transfer(omega, qp, b)      # checks omega and the body once
+            flowing = _flowing(b)
+        else:
+            h = _transfer(float(omega), qp, *flowing)
         new = float(solve(h))
         if abs(new - qp) < QP_TOL:
             return new, h, it, ""
