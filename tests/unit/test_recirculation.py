@@ -121,6 +121,29 @@ def test_iteration_stops_converges_and_warns():
         solve_with_recirculation(lambda h: 4.0, 0.03, mode="full")
 
 
+def test_iteration_uses_body_transfer_at_every_step():
+    b = Body(names=("a", "b"), blood_volume=(1.0, 0.5), tissue_volume=(3.0, 10.0),
+             partition=(1.5, 2.0), flow_fraction=(0.6, 0.4))
+    for body in (None, b):
+        seen = []
+
+        def qp_of(h):
+            return 4.0 + 3.0 * h.real - 0.5 * h.imag   # a contraction with a fixed point
+
+        def fit(h, seen=seen):
+            seen.append(h)
+            return qp_of(h)
+
+        qp, h, it, _ = solve_with_recirculation(fit, 2 * math.pi / 120.0, body)
+        assert it == len(seen) >= 4 and qp == qp_of(h)
+        # every correction is exactly body_transfer at the previous fit's Qp
+        for k in range(1, it):
+            assert seen[k] == body_transfer(2 * math.pi / 120.0, qp_of(seen[k - 1]), body)
+        assert h == seen[-1]
+    with pytest.raises(IstlungError, match="omega"):
+        solve_with_recirculation(lambda h: 5.0, float("nan"))
+
+
 # ------------------------------------------------------------------ synthetic tables
 
 
