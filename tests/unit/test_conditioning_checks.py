@@ -144,3 +144,21 @@ def test_the_checks_breaths_are_those_of_the_conditioned_flow():
                                * rec.flow_l_s, volume_l=None)
     leaky = condition(leak, 180.0)
     assert leaky.info["balance_correction"] == "expiratory gain" and leaky.breaths is None
+
+
+def test_breath_volumes_are_the_numpy_formulation(gappy):
+    from istlung.analysis.breaths import volume_after_crossing, zero_crossing
+
+    t, q, vol = gappy
+    qz = np.nan_to_num(q)
+    ph = _phase_arrays(t, qz)
+    i0, i1, i2 = (ph[c] for c in ("i_insp", "i_exp", "i_end"))
+
+    def at(k):
+        return vol[k] - volume_after_crossing(qz[k - 1], vol[k] - vol[k - 1])
+
+    vi, ve, dur = _volumes(t, qz, vol, ph)
+    bad = np.isnan(vi)
+    np.testing.assert_array_equal(vi[~bad], (at(i1) - at(i0))[~bad])
+    np.testing.assert_array_equal(ve[~bad], (at(i1) - at(i2))[~bad])
+    np.testing.assert_array_equal(dur, zero_crossing(t, qz, i2) - zero_crossing(t, qz, i0))

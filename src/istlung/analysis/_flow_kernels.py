@@ -6,6 +6,8 @@
   interval).
 * :func:`phase_means`: the mean concentration over the middle of each
   breath phase (the inspiration-sign check).
+* :func:`breath_volumes`: inspired and expired volume and duration of each
+  breath from the volume signal (the volume-balance check).
 * :func:`integrate_against`: the flow's running trapezoidal integral and, in
   the same pass, the sums of products of its increments with a volume
   signal's (the volume-column check).
@@ -115,3 +117,47 @@ def phase_means(t, f, starts, stops):
             mid[g] = 0.5 * (t[lo] + t[min(hi, t.size - 1)])
             g += 1
     return mid[:g], mean[:g]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _volume_at(qz, vol, k):
+    """Volume [L] at the flow crossing in ``[k-1, k]``: the more extreme of the two
+    samples (``vol[k]`` less ``volume_after_crossing``, NaN kept as NumPy's
+    ``minimum`` / ``maximum`` keep it)."""
+    dv = vol[k] - vol[k - 1]
+    if dv != dv:
+        after = dv
+    elif qz[k - 1] > 0.0:
+        after = dv if dv < 0.0 else 0.0
+    else:
+        after = dv if dv > 0.0 else 0.0
+    return vol[k] - after
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _crossing_time(t, qz, k):
+    """Zero crossing [s] of the flow ``qz`` (no NaNs) in ``[k-1, k]`` (``zero_crossing``)."""
+    qa = qz[k - 1]
+    den = qa - qz[k]
+    frac = qa / den if den != 0.0 else 0.0
+    frac = min(max(frac, 0.0), 1.0)
+    return t[k - 1] + (t[k] - t[k - 1]) * frac
+
+
+@njit(cache=True, error_model="numpy")
+def breath_volumes(t, qz, vol, i0, i1, i2):
+    """Inspired and expired volume [L] (volume signal ``vol``, crossings at the
+    extreme neighbour) and duration [s] (between the flow's zero crossings) of
+    each breath ``(i0, i1, i2)`` of the flow ``qz`` (no NaNs)."""
+    nb = i0.size
+    vi = np.empty(nb)
+    ve = np.empty(nb)
+    dur = np.empty(nb)
+    for b in range(nb):
+        v0 = _volume_at(qz, vol, i0[b])
+        v1 = _volume_at(qz, vol, i1[b])
+        v2 = _volume_at(qz, vol, i2[b])
+        vi[b] = v1 - v0
+        ve[b] = v1 - v2
+        dur[b] = _crossing_time(t, qz, i2[b]) - _crossing_time(t, qz, i0[b])
+    return vi, ve, dur

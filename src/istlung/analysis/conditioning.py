@@ -49,6 +49,7 @@ import numpy as np
 import pandas as pd
 
 from istlung.analysis._flow_kernels import (
+    breath_volumes,
     integrate_against,
     interval_counts,
     intervals_between,
@@ -59,7 +60,6 @@ from istlung.analysis.breaths import (
     HYSTERESIS_FRACTION,
     breaths_frame,
     detect_breaths,
-    volume_after_crossing,
     zero_crossing,
 )
 from istlung.errors import IstlungError
@@ -818,21 +818,18 @@ def _volumes(t, q, vol, breaths, finite: bool = False):
     ``vol`` are known to be finite everywhere (no breath is then looked over
     for gaps).
     """
-    i0, i1, i2 = _columns(breaths)
+    i0, i1, i2 = (np.ascontiguousarray(x, dtype=np.int64) for x in _columns(breaths))
+    q = np.ascontiguousarray(q, dtype=float)
     qz = q if finite or np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
-
-    def at(k):
-        return vol[k] - volume_after_crossing(qz[k - 1], vol[k] - vol[k - 1])
-
-    v0, v1, v2 = at(i0), at(i1), at(i2)
-    vi, ve = v1 - v0, v1 - v2
+    vi, ve, dur = breath_volumes(np.ascontiguousarray(t, dtype=float), qz,
+                                 np.ascontiguousarray(vol, dtype=float), i0, i1, i2)
     if not finite:
         bad = _kern().bad_in_ranges(np.ascontiguousarray(q, dtype=float),
                                     np.ascontiguousarray(vol, dtype=float),
                                     (i0 - 1).astype(np.int64), (i2 + 1).astype(np.int64))
         vi = np.where(bad, np.nan, vi)
         ve = np.where(bad, np.nan, ve)
-    return vi, ve, zero_crossing(t, qz, i2) - zero_crossing(t, qz, i0)
+    return vi, ve, dur
 
 
 #: Breaths over which a drifting flow offset is averaged.
