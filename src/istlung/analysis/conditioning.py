@@ -1057,11 +1057,6 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
         info["response_time_s"] = 0.0
     info["deconvolution_lag_s"] = float(lag)
     aligned = _advance(rec, t, f, float(d), float(d + lag))
-    # the breaths of the returned flow, unless the delay shortened it (the default
-    # hysteresis then comes from fewer samples) or NaNs were read as zero flow
-    detected = None
-    if breaths is not None and breaths.finite and float(d + lag) <= 0.0:
-        detected = (breaths.i_insp, breaths.i_exp, breaths.i_end, breaths.hysteresis)
     if tau >= MIN_RESPONSE_S:
         fd = _advance(rec, t, deconvolve(t, f, tau), float(d + lag), float(d + lag)).fn2o
         rec = dataclasses.replace(aligned, fn2o=fd,
@@ -1069,7 +1064,17 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     else:
         rec = aligned
     return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns,
-                       breaths=detected)
+                       breaths=_reusable(breaths, float(d + lag)))
+
+
+def _reusable(breaths: _Phases | None, advanced: float) -> tuple | None:
+    """The breaths of the checks as :attr:`Conditioned.breaths`: those of the
+    returned flow, unless the concentration was advanced (``advanced`` [s] > 0
+    drops the recording's end, and the default hysteresis then comes from
+    fewer samples) or NaNs of the flow were read as zero flow."""
+    if breaths is None or not breaths.finite or advanced > 0.0:
+        return None
+    return breaths.i_insp, breaths.i_exp, breaths.i_end, breaths.hysteresis
 
 
 def _advance(rec: Recording, t: np.ndarray, f: np.ndarray, by: float,
