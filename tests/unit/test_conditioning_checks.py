@@ -162,3 +162,16 @@ def test_breath_volumes_are_the_numpy_formulation(gappy):
     np.testing.assert_array_equal(vi[~bad], (at(i1) - at(i0))[~bad])
     np.testing.assert_array_equal(ve[~bad], (at(i1) - at(i2))[~bad])
     np.testing.assert_array_equal(dur, zero_crossing(t, qz, i2) - zero_crossing(t, qz, i0))
+
+
+def test_concentration_counts_are_numpys():
+    from istlung.analysis.conditioning import _finite_stats
+
+    rng = np.random.default_rng(2)
+    for k in range(200):
+        f = rng.normal(0.05, 0.05, int(rng.integers(1, 3000)))
+        if k % 2:
+            f[rng.random(f.size) < 0.1] = rng.choice([np.nan, np.inf, -np.inf, -0.0])
+        fin = f[np.isfinite(f)]
+        want = (fin.size, fin.max() if fin.size else -np.inf, np.count_nonzero(fin < 0.0))
+        assert _finite_stats(f) == want

@@ -4,6 +4,8 @@
   the median sample interval of :func:`istlung.analysis.conditioning._median_dt`
   (exactly ``numpy.median`` of ``numpy.diff``, without a selection over every
   interval).
+* :func:`finite_negative_counts`: how many samples are finite, and negative
+  (the concentration-unit check).
 * :func:`phase_means`: the mean concentration over the middle of each
   breath phase (the inspiration-sign check).
 * :func:`breath_volumes`: inspired and expired volume and duration of each
@@ -161,3 +163,17 @@ def breath_volumes(t, qz, vol, i0, i1, i2):
         ve[b] = v1 - v2
         dur[b] = _crossing_time(t, qz, i2[b]) - _crossing_time(t, qz, i0[b])
     return vi, ve, dur
+
+
+@njit(cache=True, error_model="numpy")
+def finite_negative_counts(x):
+    """Counts of the finite values of ``x`` and of the finite negative ones (a
+    branch-free, vectorised pass)."""
+    n = 0
+    neg = 0
+    for k in range(x.size):
+        v = x[k]
+        fin = math.isfinite(v)
+        n += fin
+        neg += fin & (v < 0.0)
+    return n, neg

@@ -50,6 +50,7 @@ import pandas as pd
 
 from istlung.analysis._flow_kernels import (
     breath_volumes,
+    finite_negative_counts,
     integrate_against,
     interval_counts,
     intervals_between,
@@ -254,8 +255,9 @@ def _median_dt(t: np.ndarray, n: int = 100_000) -> float:
     """Median sample interval [s] of the first ``n`` intervals (100,000: enough, and
     cheap): exactly ``np.median(np.diff(t[:n + 1]))``.
 
-    Above :data:`MEDIAN_SUBSAMPLE` intervals, the sorted intervals of a
-    subsample give two values of the intervals bracketing the median, one
+    From 512 intervals on, the sorted intervals of a subsample (of at most
+    :data:`MEDIAN_SUBSAMPLE`, at most an eighth of them) give two values of
+    the intervals bracketing the median, one
     compiled pass counts the intervals below, at, between and above them
     (:func:`~istlung.analysis._flow_kernels.interval_counts`), and the middle
     order statistics are read off the counts and the sorted few between;
@@ -263,8 +265,8 @@ def _median_dt(t: np.ndarray, n: int = 100_000) -> float:
     """
     t = np.asarray(t, dtype=float)
     m = min(int(n), t.size - 1)
-    if t.ndim == 1 and m > 4 * MEDIAN_SUBSAMPLE:
-        step = m // MEDIAN_SUBSAMPLE
+    if t.ndim == 1 and m >= 8 * 64:
+        step = max(m // MEDIAN_SUBSAMPLE, 8)      # a subsample of at most 1/8
         sub = np.sort(t[1:m + 1:step] - t[:m:step])
         ns = sub.size
         centre = ((m - 1) // 2) * ns // m
@@ -275,7 +277,7 @@ def _median_dt(t: np.ndarray, n: int = 100_000) -> float:
         r_lo, r_hi = (m - 1) // 2, m // 2   # ranks of the middle order statistics
         if n_nan:
             return float("nan")
-        if n_lt <= r_lo and n_gt <= m - 1 - r_hi and n_mid <= m // 4:
+        if n_lt <= r_lo and n_gt <= m - 1 - r_hi and n_mid <= max(m // 4, 4096):
             between = np.sort(intervals_between(tc, m, lo, hi, n_mid)) if n_mid else sub[:0]
 
             def value(j):
@@ -310,13 +312,13 @@ def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
 
 def _finite_stats(f: np.ndarray) -> tuple[int, float, int]:
     """Count of the finite samples of ``f``, their maximum (-inf without any) and
-    the count of the negative ones (NumPy's vectorised reductions)."""
-    fin = np.isfinite(f)
-    n_fin = int(np.count_nonzero(fin))
-    x = f if n_fin == f.size else f[fin]
+    the count of the negative ones (vectorised passes)."""
+    f = np.ascontiguousarray(f, dtype=float).ravel()
+    n_fin, n_neg = finite_negative_counts(f)
     if n_fin == 0:
         return 0, float("-inf"), 0
-    return n_fin, float(x.max()), int(np.count_nonzero(x < 0.0))
+    top = f.max() if n_fin == f.size else f[np.isfinite(f)].max()
+    return int(n_fin), float(top), int(n_neg)
 
 
 def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarray, float]:
