@@ -254,9 +254,12 @@ def _detect_options(hysteresis, min_phase_s) -> float:
 
 def breaths_frame(i0, i1, i2, hysteresis: float) -> pd.DataFrame:
     """The :func:`detect_breaths` table of the breath boundaries ``i0, i1, i2``."""
-    out = pd.DataFrame({"i_insp": np.asarray(i0, dtype=np.int64),
-                        "i_exp": np.asarray(i1, dtype=np.int64),
-                        "i_end": np.asarray(i2, dtype=np.int64)})
+    # one int64 block (pandas copies it into contiguous columns): a third of the
+    # time of a frame from a dict of columns
+    out = pd.DataFrame(np.column_stack((np.asarray(i0, dtype=np.int64),
+                                        np.asarray(i1, dtype=np.int64),
+                                        np.asarray(i2, dtype=np.int64))).reshape(-1, 3),
+                       columns=list(BREATH_COLUMNS))
     out.attrs["hysteresis"] = hysteresis
     return out
 
