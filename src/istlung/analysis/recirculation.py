@@ -127,7 +127,7 @@ def _transfer(omega: float, qp: float, frac: np.ndarray, vstar: np.ndarray) -> c
     """:func:`body_transfer` of checked arguments, from the compartments' flow
     fractions and volumes (:func:`_flowing`): the same arithmetic."""
     tau = vstar / (frac * (qp / 60.0))
-    return complex(np.sum(frac / (1.0 + 1j * omega * tau)))
+    return complex((frac / (1.0 + 1j * omega * tau)).sum())
 
 
 def _time_constants(qp: float, body) -> tuple[np.ndarray, np.ndarray]:

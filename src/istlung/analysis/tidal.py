@@ -254,7 +254,7 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
     def solve_qp(h: complex) -> float:
         """Least squares with the design ``[col0, col1(h)]`` from its normal sums (a
         multi-forcing test: the amplitudes at this period, :func:`_solve_at_frequency`)."""
-        fv = fv_const if mode == "none" else m_a + np.real(h * z)
+        fv = fv_const if mode == "none" else m_a + (h * z).real
         col1 = lam_dur * (fv - fet_n)
         if others:
             last.update(_solve_at_frequency(x0, col1, y_fit, t_mid, omega, ws),
