@@ -175,3 +175,22 @@ def test_concentration_counts_are_numpys():
         fin = f[np.isfinite(f)]
         want = (fin.size, fin.max() if fin.size else -np.inf, np.count_nonzero(fin < 0.0))
         assert _finite_stats(f) == want
+
+
+def test_the_estimate_reads_the_breaths_view_as_the_table():
+    from istlung.analysis.conditioning import _TableView, estimate_analyser
+
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, delay=0.3,
+                                                      response_time=0.1), truth=False)
+    ph = _phase_arrays(rec.time_s, rec.flow_l_s)
+    view, table = _TableView(ph), ph.frame()
+    assert len(view) == len(table) and view.attrs == table.attrs
+    for c in ("i_insp", "i_exp", "i_end"):
+        col = view[c].to_numpy()
+        assert type(col) is np.ndarray and col.flags.c_contiguous
+        np.testing.assert_array_equal(col, table[c].to_numpy())
+    # the rest of a DataFrame from the table itself
+    assert view.columns.tolist() == table.columns.tolist() and view.shape == table.shape
+    assert view[["i_insp", "i_end"]].equals(table[["i_insp", "i_end"]])
+    assert (estimate_analyser(rec, breaths=view, sample_interval=0.01)
+            == estimate_analyser(rec, breaths=table, sample_interval=0.01))

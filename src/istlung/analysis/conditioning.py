@@ -185,6 +185,52 @@ class _Phases:
         return breaths_frame(self.i_insp, self.i_exp, self.i_end, self.hysteresis)
 
 
+class _TableColumn(np.ndarray):
+    """A column of :class:`_TableView`: the array, with the ``to_numpy()`` and
+    ``values`` of a pandas column (both the plain array)."""
+
+    def to_numpy(self, dtype=None, copy: bool = False) -> np.ndarray:
+        out = self.view(np.ndarray)
+        return out.astype(dtype, copy=copy) if dtype is not None or copy else out
+
+    @property
+    def values(self) -> np.ndarray:
+        return self.view(np.ndarray)
+
+
+class _TableView:
+    """:class:`_Phases` read as the :func:`~istlung.analysis.breaths.detect_breaths`
+    table: ``len(view)``, ``view[name]`` (a column with ``to_numpy()``) and
+    ``attrs`` without building the DataFrame; anything else of a DataFrame
+    (``iloc``, a list of columns, ...) from the table built on first use."""
+
+    __slots__ = ("_phases", "_frame", "attrs")
+
+    def __init__(self, phases: _Phases) -> None:
+        self._phases = phases
+        self._frame = None
+        self.attrs = {"hysteresis": phases.hysteresis}
+
+    def __len__(self) -> int:
+        return len(self._phases)
+
+    def __getitem__(self, key):
+        if isinstance(key, str) and key in _Phases.__slots__[:3]:
+            return getattr(self._phases, key).view(_TableColumn)
+        return self.frame()[key]
+
+    def frame(self) -> pd.DataFrame:
+        """The DataFrame (built once)."""
+        if self._frame is None:
+            self._frame = self._phases.frame()
+        return self._frame
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self.frame(), name)
+
+
 def _columns(breaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(i_insp, i_exp, i_end)`` of a breath table (DataFrame or :class:`_Phases`)."""
     return tuple(np.asarray(breaths[c]) for c in ("i_insp", "i_exp", "i_end"))
@@ -1033,8 +1079,9 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
         if d_given is not None and r_given is not None:
             d, tau, rel = d_given, r_given, float("nan")
         else:
-            # the estimate reads the breaths as the detect_breaths table
-            table = None if breaths is None else breaths.frame()
+            # the estimate reads the breaths as the detect_breaths table (a view of
+            # the arrays: building the DataFrame would take a fifth of a millisecond)
+            table = None if breaths is None else _TableView(breaths)
             d, tau, rel = estimate_analyser(rec, delay=d_given, response_time=r_given,
                                             breaths=table, sample_interval=dt0)
     except IstlungError as exc:
