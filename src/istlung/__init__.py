@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib
 
+from istlung import io as _io  # noqa: F401  (light; registers Recording's writers)
 from istlung._version import __version__
 from istlung.errors import IstlungError
 
