@@ -194,3 +194,55 @@ def test_the_estimate_reads_the_breaths_view_as_the_table():
     assert view[["i_insp", "i_end"]].equals(table[["i_insp", "i_end"]])
     assert (estimate_analyser(rec, breaths=view, sample_interval=0.01)
             == estimate_analyser(rec, breaths=table, sample_interval=0.01))
+
+
+def _check_sign_numpy(t, f, omega, breaths, max_delay=2.0, step_s=0.1):
+    """The inspiration-sign check in plain NumPy (the ratio at the deciding advance)."""
+    from istlung.analysis.conditioning import _columns, _sine_projector
+
+    i0, i1, i2 = _columns(breaths)
+    n = t.size
+    dt = (float(t[-1]) - float(t[0])) / max(n - 1, 1)
+    shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
+    k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
+    k_step = max(1, int(round(step_s / dt)))
+    fin = np.isfinite(f)
+    cf = np.concatenate(([0.0], np.cumsum(np.where(fin, f, 0.0))))
+    cn = np.concatenate(([0], np.cumsum(fin)))
+    phases = []
+    for a, b in ((i0, i1), (i1, i2)):
+        m = b - a
+        lo = a + (0.2 * m).astype(np.int64)
+        hi = np.maximum(a + (0.8 * m).astype(np.int64), lo + 1)
+        keep = hi + k_max <= n
+        for k in range(0, k_max + 1, k_step):
+            keep &= (cn[np.minimum(hi + k, n)] - cn[np.minimum(lo + k, n)]) > 0
+        lo, hi = lo[keep], hi[keep]
+        phases.append((lo, hi, _sine_projector(0.5 * (t[lo] + t[np.minimum(hi, n - 1)]),
+                                               omega)))
+    best, ratio = -1.0, float("nan")
+    for k in range(0, k_max + 1, k_step):
+        amp = [np.hypot(*(proj @ ((cf[hi + k] - cf[lo + k]) / (cn[hi + k] - cn[lo + k])))[1:3])
+               for lo, hi, proj in phases]
+        if min(amp) > 0.0 and abs(np.log(amp[1] / amp[0])) > best:
+            best, ratio = abs(np.log(amp[1] / amp[0])), amp[1] / amp[0]
+    return ratio
+
+
+@pytest.mark.parametrize("case", ["plain", "slow analyser", "gaps", "inverted"])
+def test_sign_check_is_its_numpy_formulation(case):
+    from istlung.analysis.conditioning import check_sign
+
+    slow = case == "slow analyser"
+    rec = istlung.simulate("normal", istlung.Protocol(
+        period=180.0, duration=360.0, delay=0.8 if slow else 0.0,
+        response_time=0.4 if slow else 0.0, noise_f=1e-4), seed=3, truth=False)
+    t, q, f = rec.time_s, rec.flow_l_s, rec.fn2o.copy()
+    if case == "gaps":
+        f[(t % 37.0) < 0.3] = np.nan
+    if case == "inverted":
+        q = -q
+    w = 2 * np.pi / 180.0
+    ph = _phase_arrays(t, q)
+    _, ratio = check_sign(t, q, f, w, ph)
+    assert ratio == _check_sign_numpy(t, f, w, ph)

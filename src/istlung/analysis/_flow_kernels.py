@@ -8,6 +8,8 @@
   (the concentration-unit check).
 * :func:`breath_volumes`: inspired and expired volume and duration of each
   breath from the volume signal (the volume-balance check).
+* :func:`running_sums`, :func:`shifted_keep`, :func:`shifted_means`: the
+  phase means of the inspiration-sign check at every analyser advance tried.
 * :func:`integrate_against`: the flow's running trapezoidal integral and, in
   the same pass, the sums of products of its increments with a volume
   signal's (the volume-column check).
@@ -147,3 +149,53 @@ def finite_negative_counts(x):
         n += fin
         neg += fin & (v < 0.0)
     return n, neg
+
+
+@njit(cache=True, error_model="numpy")
+def running_sums(f):
+    """Running sums from 0 of the finite values of ``f`` (NaN and inf read as 0) and
+    of their count: ``numpy.cumsum`` of each, after a leading 0 (length
+    ``f.size + 1``)."""
+    n = f.size
+    cf = np.empty(n + 1)
+    cn = np.empty(n + 1, dtype=np.int64)
+    cf[0] = 0.0
+    cn[0] = 0
+    acc = 0.0
+    c = 0
+    for k in range(n):
+        v = f[k]
+        fin = math.isfinite(v)
+        x = v if fin else 0.0
+        acc = x if k == 0 else acc + x
+        c += fin
+        cf[k + 1] = acc
+        cn[k + 1] = c
+    return cf, cn
+
+
+@njit(cache=True, error_model="numpy")
+def shifted_keep(cn, lo, hi, k_max, k_step, n):
+    """Which windows ``[lo, hi)`` hold a finite sample at every advance ``k = 0,
+    k_step, ... <= k_max`` (``cn`` the running count of :func:`running_sums`) and
+    end, advanced by ``k_max``, within the ``n`` samples."""
+    keep = np.empty(lo.size, dtype=np.bool_)
+    for j in range(lo.size):
+        ok = hi[j] + k_max <= n
+        for k in range(0, k_max + 1, k_step):
+            ok &= (cn[min(hi[j] + k, n)] - cn[min(lo[j] + k, n)]) > 0
+        keep[j] = ok
+    return keep
+
+
+@njit(cache=True, error_model="numpy")
+def shifted_means(cf, cn, lo, hi, k_max, k_step):
+    """Means of the finite samples over ``[lo + k, hi + k)``, one row per advance
+    ``k = 0, k_step, ... <= k_max``, from the running sums of :func:`running_sums`
+    (windows of :func:`shifted_keep`)."""
+    out = np.empty((k_max // k_step + 1, lo.size))
+    for i in range(out.shape[0]):
+        k = i * k_step
+        for j in range(lo.size):
+            out[i, j] = (cf[hi[j] + k] - cf[lo[j] + k]) / (cn[hi[j] + k] - cn[lo[j] + k])
+    return out

@@ -54,6 +54,9 @@ from istlung.analysis._flow_kernels import (
     integrate_against,
     interval_counts,
     intervals_between,
+    running_sums,
+    shifted_keep,
+    shifted_means,
 )
 from istlung.analysis._kernels import hysteresis_detect
 from istlung.analysis.breaths import (
@@ -378,13 +381,6 @@ def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarr
 SIGN_SHIFT_STEP_S = 0.1
 
 
-def _window_means(cf, cn, lo, hi, k):
-    """Means of the finite samples over ``[lo + k, hi + k)`` from the running
-    sums ``cf`` (values) and ``cn`` (counts)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return (cf[hi + k] - cf[lo + k]) / (cn[hi + k] - cn[lo + k])
-
-
 def _sine_projector(tm, omega):
     """The least-squares map from values at ``tm`` to (mean, sin, cos, trend)."""
     x = np.column_stack([np.ones_like(tm), np.sin(omega * tm), np.cos(omega * tm),
@@ -420,28 +416,27 @@ def check_sign(t, q, f, omega: float, breaths=None,
     shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
     k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
     k_step = max(1, int(round(SIGN_SHIFT_STEP_S / dt)))
-    fin = np.isfinite(f)
-    cf = np.concatenate(([0.0], np.cumsum(np.where(fin, f, 0.0))))
-    cn = np.concatenate(([0], np.cumsum(fin)))
+    # running sums of the finite samples and their count (compiled passes)
+    cf, cn = running_sums(np.ascontiguousarray(f, dtype=float))
     phases = []
     for a, b in ((i0, i1), (i1, i2)):
         m = b - a
         lo = a + (0.2 * m).astype(np.int64)
         hi = np.maximum(a + (0.8 * m).astype(np.int64), lo + 1)
-        keep = hi + k_max <= n
         # the same phases at every advance (each with finite samples at all of them)
-        for k in range(0, k_max + 1, k_step):
-            keep &= (cn[np.minimum(hi + k, n)] - cn[np.minimum(lo + k, n)]) > 0
+        keep = shifted_keep(cn, lo, hi, k_max, k_step, n)
         lo, hi = lo[keep], hi[keep]
         tm = 0.5 * (t[lo] + t[np.minimum(hi, n - 1)])
         if tm.size < 6:
             return 1, float("nan")
-        phases.append((lo, hi, _sine_projector(tm, omega)))
+        # the window means at every advance, one row each
+        phases.append((shifted_means(cf, cn, lo, hi, k_max, k_step),
+                       _sine_projector(tm, omega)))
     best, best_ratio = -1.0, float("nan")
-    for k in range(0, k_max + 1, k_step):
+    for row, _ in enumerate(range(0, k_max + 1, k_step)):
         amp = []
-        for lo, hi, proj in phases:
-            c = proj @ _window_means(cf, cn, lo, hi, k)
+        for means, proj in phases:
+            c = proj @ means[row]
             amp.append(math.hypot(c[1], c[2]))
         ap, an = amp
         if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0 or an <= 0.0:
