@@ -48,10 +48,21 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from istlung.analysis._flow_kernels import (
+    breath_volumes,
+    finite_negative_counts,
+    integrate_against,
+    interval_counts,
+    intervals_between,
+    running_sums,
+    shifted_keep,
+    shifted_means,
+)
+from istlung.analysis._kernels import hysteresis_detect
 from istlung.analysis.breaths import (
-    detect_breath_arrays,
+    HYSTERESIS_FRACTION,
+    breaths_frame,
     detect_breaths,
-    volume_after_crossing,
     zero_crossing,
 )
 from istlung.errors import IstlungError
@@ -116,6 +127,11 @@ class Conditioned:
         Corrections made (informational).
     warnings : list of str
         Findings that put the result in question.
+    breaths : tuple or None
+        ``(i_insp, i_exp, i_end, hysteresis)``: the breaths of ``recording``'s
+        flow as :func:`~istlung.analysis.breaths.detect_breaths` finds them
+        with its defaults, when the checks detected them on that very flow
+        (finite, not corrected, not shortened by a delay); else None.
     """
 
     recording: Recording
@@ -123,6 +139,7 @@ class Conditioned:
     info: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    breaths: tuple | None = None
 
 
 # --------------------------------------------------------------------------- helpers
@@ -150,45 +167,104 @@ def _explicit(recording, role: str) -> bool:
     return False
 
 
-def _phases(t: np.ndarray, q: np.ndarray):
-    """Breaths (the :func:`~istlung.analysis.breaths.detect_breaths` table, with
-    its default hysteresis and shortest phase) of a flow with NaNs treated as
-    zero, from the compiled detection of :mod:`istlung.analysis.breaths`
-    without its intermediate table."""
+class _Phases:
+    """Breaths of a flow as arrays: the columns ``i_insp``, ``i_exp``, ``i_end`` of
+    :func:`~istlung.analysis.breaths.detect_breaths` (read as ``breaths[name]``),
+    its ``hysteresis`` [L/s] and whether the flow was all finite."""
+
+    __slots__ = ("i_insp", "i_exp", "i_end", "hysteresis", "finite")
+
+    def __init__(self, i0, i1, i2, hysteresis: float, finite: bool) -> None:
+        self.i_insp, self.i_exp, self.i_end = i0, i1, i2
+        self.hysteresis = float(hysteresis)
+        self.finite = bool(finite)
+
+    def __len__(self) -> int:
+        return int(self.i_insp.size)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return getattr(self, name)
+
+    def frame(self) -> pd.DataFrame:
+        """The :func:`~istlung.analysis.breaths.detect_breaths` table."""
+        return breaths_frame(self.i_insp, self.i_exp, self.i_end, self.hysteresis)
+
+
+class _TableColumn(np.ndarray):
+    """A column of :class:`_TableView`: the array, with the ``to_numpy()`` and
+    ``values`` of a pandas column (both the plain array)."""
+
+    def to_numpy(self, dtype=None, copy: bool = False) -> np.ndarray:
+        out = self.view(np.ndarray)
+        return out.astype(dtype, copy=copy) if dtype is not None or copy else out
+
+    @property
+    def values(self) -> np.ndarray:
+        return self.view(np.ndarray)
+
+
+class _TableView:
+    """:class:`_Phases` read as the :func:`~istlung.analysis.breaths.detect_breaths`
+    table: ``len(view)``, ``view[name]`` (a column with ``to_numpy()``) and
+    ``attrs`` without building the DataFrame; anything else of a DataFrame
+    (``iloc``, a list of columns, ...) from the table built on first use."""
+
+    __slots__ = ("_phases", "_frame", "attrs")
+
+    def __init__(self, phases: _Phases) -> None:
+        self._phases = phases
+        self._frame = None
+        self.attrs = {"hysteresis": phases.hysteresis}
+
+    def __len__(self) -> int:
+        return len(self._phases)
+
+    def __getitem__(self, key):
+        if isinstance(key, str) and key in _Phases.__slots__[:3]:
+            return getattr(self._phases, key).view(_TableColumn)
+        return self.frame()[key]
+
+    def frame(self) -> pd.DataFrame:
+        """The DataFrame (built once)."""
+        if self._frame is None:
+            self._frame = self._phases.frame()
+        return self._frame
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self.frame(), name)
+
+
+def _columns(breaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(i_insp, i_exp, i_end)`` of a breath table (DataFrame or :class:`_Phases`)."""
+    return tuple(np.asarray(breaths[c]) for c in ("i_insp", "i_exp", "i_end"))
+
+
+def _phase_arrays(t: np.ndarray, q: np.ndarray) -> _Phases:
+    """Breaths of a flow with NaNs treated as zero (the
+    :func:`~istlung.analysis.breaths.detect_breaths` breaths, with its default
+    hysteresis and shortest phase), from the compiled detection without a
+    table."""
     kern = _kern()
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
     if t.ndim != 1 or t.size < 3 or q.shape != t.shape:
-        return detect_breaths(t, q)          # raises the message for the shapes
+        detect_breaths(t, q)          # raises the message for the shapes
     increasing, finite = kern.increasing_finite(t, q)
     if not increasing:
         raise IstlungError("time_s must be finite and strictly increasing")
-    if not finite:
-        q = np.where(np.isfinite(q), q, 0.0)
-    i0, i1, i2, _ = detect_breath_arrays(t, q, min_phase_s=MIN_PHASE_S)
-    return pd.DataFrame({"i_insp": i0, "i_exp": i1, "i_end": i2})
+    qz = q if finite else np.where(np.isfinite(q), q, 0.0)
+    i0, i1, i2, h, _ = hysteresis_detect(t, qz, float("nan"), HYSTERESIS_FRACTION,
+                                         MIN_PHASE_S)
+    return _Phases(i0, i1, i2, h, finite)
 
 
-def _phase_means(t, f, starts, stops):
-    """Mean of ``f`` over the middle 60 % of each phase ``[start, stop)`` and its mid time."""
-    n = stops - starts
-    lo = starts + (0.2 * n).astype(np.int64)
-    hi = np.maximum(starts + (0.8 * n).astype(np.int64), lo + 1)
-    cnt, tot = _kern().range_sums(f, lo.astype(np.int64), hi.astype(np.int64))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = tot / cnt
-    mid = 0.5 * (t[lo] + t[np.minimum(hi, t.size - 1)])
-    good = cnt > 0
-    return mid[good], mean[good]
-
-
-def _sine_amplitude(tm, y, omega) -> float:
-    if tm.size < 6:
-        return float("nan")
-    x = np.column_stack([np.ones_like(tm), np.sin(omega * tm), np.cos(omega * tm),
-                         tm - tm.mean()])
-    coef, *_ = np.linalg.lstsq(x, y, rcond=None)
-    return float(math.hypot(coef[1], coef[2]))
+def _phases(t: np.ndarray, q: np.ndarray) -> pd.DataFrame:
+    """Breaths (the :func:`~istlung.analysis.breaths.detect_breaths` table, with
+    its default hysteresis and shortest phase) of a flow with NaNs treated as
+    zero (:func:`_phase_arrays` as a table)."""
+    return _phase_arrays(t, q).frame()
 
 
 def _integrate(t, q):
@@ -207,8 +283,44 @@ CHECK_INTERVALS = 2_000
 
 def _median_dt(t: np.ndarray, n: int = 100_000) -> float:
     """Median sample interval [s] of the first ``n`` intervals (100,000: enough, and
-    cheap)."""
+    cheap): exactly ``np.median(np.diff(t[:n + 1]))``.
+
+    From 512 intervals on, the sorted intervals of a subsample (of at most
+    :data:`MEDIAN_SUBSAMPLE`, at most an eighth of them) give two values of
+    the intervals bracketing the median, one
+    compiled pass counts the intervals below, at, between and above them
+    (:func:`~istlung.analysis._flow_kernels.interval_counts`), and the middle
+    order statistics are read off the counts and the sorted few between;
+    numpy's median where the bracket misses or holds too many.
+    """
+    t = np.asarray(t, dtype=float)
+    m = min(int(n), t.size - 1)
+    if t.ndim == 1 and m >= 8 * 64:
+        step = max(m // MEDIAN_SUBSAMPLE, 8)      # a subsample of at most 1/8
+        sub = np.sort(t[1:m + 1:step] - t[:m:step])
+        ns = sub.size
+        centre = ((m - 1) // 2) * ns // m
+        width = int(2.0 * math.sqrt(ns)) + 4
+        lo, hi = float(sub[max(centre - width, 0)]), float(sub[min(centre + width, ns - 1)])
+        tc = np.ascontiguousarray(t)
+        n_lt, n_lo, n_mid, n_hi, n_gt, n_nan = interval_counts(tc, m, lo, hi)
+        r_lo, r_hi = (m - 1) // 2, m // 2   # ranks of the middle order statistics
+        if n_nan:
+            return float("nan")
+        if n_lt <= r_lo and n_gt <= m - 1 - r_hi and n_mid <= max(m // 4, 4096):
+            between = np.sort(intervals_between(tc, m, lo, hi, n_mid)) if n_mid else sub[:0]
+
+            def value(j):
+                j -= n_lt
+                return lo if j < n_lo else (float(between[j - n_lo]) if j - n_lo < n_mid
+                                            else hi)
+
+            return (value(r_lo) + value(r_hi)) / 2.0
     return float(np.median(np.diff(t[:n + 1])))
+
+
+#: Subsample of the sample intervals in :func:`_median_dt`.
+MEDIAN_SUBSAMPLE = 1024
 
 
 def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
@@ -228,9 +340,20 @@ def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
     return fs
 
 
+def _finite_stats(f: np.ndarray) -> tuple[int, float, int]:
+    """Count of the finite samples of ``f``, their maximum (-inf without any) and
+    the count of the negative ones (vectorised passes)."""
+    f = np.ascontiguousarray(f, dtype=float).ravel()
+    n_fin, n_neg = finite_negative_counts(f)
+    if n_fin == 0:
+        return 0, float("-inf"), 0
+    top = f.max() if n_fin == f.size else f[np.isfinite(f)].max()
+    return int(n_fin), float(top), int(n_neg)
+
+
 def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarray, float]:
     """Return the concentration as a fraction and the scale applied."""
-    n_fin, fmax, n_neg = _kern().concentration_stats(np.ascontiguousarray(f, dtype=float))
+    n_fin, fmax, n_neg = _finite_stats(f)
     if n_fin == 0:
         raise IstlungError("fn2o has no finite samples")
     fmax = float(fmax)
@@ -256,13 +379,6 @@ def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarr
 
 #: Step of the analyser delays the inspiration-sign check tries [s].
 SIGN_SHIFT_STEP_S = 0.1
-
-
-def _window_means(cf, cn, lo, hi, k):
-    """Means of the finite samples over ``[lo + k, hi + k)`` from the running
-    sums ``cf`` (values) and ``cn`` (counts)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return (cf[hi + k] - cf[lo + k]) / (cn[hi + k] - cn[lo + k])
 
 
 def _sine_projector(tm, omega):
@@ -291,37 +407,36 @@ def check_sign(t, q, f, omega: float, breaths=None,
     ``ratio`` is that amplitude ratio (negative / positive phases) at the
     deciding advance.
     """
-    breaths = _phases(t, q) if breaths is None else breaths
+    breaths = _phase_arrays(t, q) if breaths is None else breaths
     if len(breaths) < 6:
         return 1, float("nan")
-    i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
+    i0, i1, i2 = _columns(breaths)
     n = t.size
     dt = (float(t[-1]) - float(t[0])) / max(n - 1, 1)
     shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
     k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
     k_step = max(1, int(round(SIGN_SHIFT_STEP_S / dt)))
-    fin = np.isfinite(f)
-    cf = np.concatenate(([0.0], np.cumsum(np.where(fin, f, 0.0))))
-    cn = np.concatenate(([0], np.cumsum(fin)))
+    # running sums of the finite samples and their count (compiled passes)
+    cf, cn = running_sums(np.ascontiguousarray(f, dtype=float))
     phases = []
     for a, b in ((i0, i1), (i1, i2)):
         m = b - a
         lo = a + (0.2 * m).astype(np.int64)
         hi = np.maximum(a + (0.8 * m).astype(np.int64), lo + 1)
-        keep = hi + k_max <= n
         # the same phases at every advance (each with finite samples at all of them)
-        for k in range(0, k_max + 1, k_step):
-            keep &= (cn[np.minimum(hi + k, n)] - cn[np.minimum(lo + k, n)]) > 0
+        keep = shifted_keep(cn, lo, hi, k_max, k_step, n)
         lo, hi = lo[keep], hi[keep]
         tm = 0.5 * (t[lo] + t[np.minimum(hi, n - 1)])
         if tm.size < 6:
             return 1, float("nan")
-        phases.append((lo, hi, _sine_projector(tm, omega)))
+        # the window means at every advance, one row each
+        phases.append((shifted_means(cf, cn, lo, hi, k_max, k_step),
+                       _sine_projector(tm, omega)))
     best, best_ratio = -1.0, float("nan")
-    for k in range(0, k_max + 1, k_step):
+    for row, _ in enumerate(range(0, k_max + 1, k_step)):
         amp = []
-        for lo, hi, proj in phases:
-            c = proj @ _window_means(cf, cn, lo, hi, k)
+        for means, proj in phases:
+            c = proj @ means[row]
             amp.append(math.hypot(c[1], c[2]))
         ap, an = amp
         if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0 or an <= 0.0:
@@ -355,12 +470,13 @@ def check_flow_scale(t, q, breaths=None, cv=None) -> float:
 
     ``cv`` is the flow's running integral [L] (:func:`_integrate`) when known.
     """
-    breaths = _phases(t, q) if breaths is None else breaths
+    breaths = _phase_arrays(t, q) if breaths is None else breaths
     if len(breaths) < 2:
         raise IstlungError("no breaths detected in the flow: a breath needs the flow to "
                            "change sign, with each phase lasting at least 0.2 s")
     cv = _integrate(t, q) if cv is None else cv
-    vi = cv[breaths["i_exp"].to_numpy()] - cv[breaths["i_insp"].to_numpy()]
+    i0, i1, _ = _columns(breaths)
+    vi = cv[i1] - cv[i0]
     vt = float(np.median(vi))
     lo, hi = VT_RANGE
     if not (lo <= vt <= hi):
@@ -920,7 +1036,7 @@ def _expiratory_asymptote(t, q, breaths) -> float:
     Each expiration's last 60 % is fitted by ``c + a exp(-g (t - t_e))`` with a
     rate ``g`` common to all breaths (grid search); ``c`` is the asymptote.
     """
-    i1, i2 = breaths["i_exp"].to_numpy(), breaths["i_end"].to_numpy()
+    _, i1, i2 = _columns(breaths)
     n = i2 - i1
     lo = i1 + (0.4 * n).astype(np.int64)
     sel = np.flatnonzero((i2 - lo) >= 5)
@@ -949,26 +1065,27 @@ def _expiratory_asymptote(t, q, breaths) -> float:
     return fit(math.exp(sol.x))[1]
 
 
-def _volumes(t, q, vol, breaths):
+def _volumes(t, q, vol, breaths, finite: bool = False):
     """Inspired and expired volume [L] and duration [s] of each breath.
 
     The same volumes as :func:`~istlung.analysis.breaths.breath_table` with the
     volume signal (the volume at a crossing is the extreme of its two
-    neighbours), computed at the breath boundaries only.
+    neighbours), computed at the breath boundaries only. ``finite``: ``q`` and
+    ``vol`` are known to be finite everywhere (no breath is then looked over
+    for gaps).
     """
-    i0, i1, i2 = (breaths[c].to_numpy() for c in ("i_insp", "i_exp", "i_end"))
-    qz = q if np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
-
-    def at(k):
-        return vol[k] - volume_after_crossing(qz[k - 1], vol[k] - vol[k - 1])
-
-    v0, v1, v2 = at(i0), at(i1), at(i2)
-    bad = _kern().bad_in_ranges(np.ascontiguousarray(q, dtype=float),
-                                np.ascontiguousarray(vol, dtype=float),
-                                (i0 - 1).astype(np.int64), (i2 + 1).astype(np.int64))
-    vi = np.where(bad, np.nan, v1 - v0)
-    ve = np.where(bad, np.nan, v1 - v2)
-    return vi, ve, zero_crossing(t, qz, i2) - zero_crossing(t, qz, i0)
+    i0, i1, i2 = (np.ascontiguousarray(x, dtype=np.int64) for x in _columns(breaths))
+    q = np.ascontiguousarray(q, dtype=float)
+    qz = q if finite or np.isfinite(q).all() else np.where(np.isfinite(q), q, 0.0)
+    vi, ve, dur = breath_volumes(np.ascontiguousarray(t, dtype=float), qz,
+                                 np.ascontiguousarray(vol, dtype=float), i0, i1, i2)
+    if not finite:
+        bad = _kern().bad_in_ranges(np.ascontiguousarray(q, dtype=float),
+                                    np.ascontiguousarray(vol, dtype=float),
+                                    (i0 - 1).astype(np.int64), (i2 + 1).astype(np.int64))
+        vi = np.where(bad, np.nan, vi)
+        ve = np.where(bad, np.nan, ve)
+    return vi, ve, dur
 
 
 #: Breaths over which a drifting flow offset is averaged.
@@ -980,7 +1097,8 @@ def _offset_curve(t, breaths, vi_n, ve_n, dur, ok, mean_offset: float) -> np.nda
     averaged over :data:`OFFSET_BREATHS` breaths, so that an offset that drifts
     (a warming flowmeter) is followed; constant at the ends of the recording."""
     c = np.where(ok, (vi_n - ve_n) / np.where(dur > 0, dur, 1.0), np.nan)
-    mid = 0.5 * (t[breaths["i_insp"].to_numpy()] + t[breaths["i_end"].to_numpy()])
+    i0, _, i2 = _columns(breaths)
+    mid = 0.5 * (t[i0] + t[i2])
     good = np.isfinite(c)
     if good.sum() < OFFSET_BREATHS:
         return np.full(t.shape, mean_offset)
@@ -991,20 +1109,23 @@ def _offset_curve(t, breaths, vi_n, ve_n, dur, ok, mean_offset: float) -> np.nda
     return np.interp(t, mid, smooth)
 
 
-def balance_flow(t, q, vol, notes: list, warnings: list, info: dict, breaths=None):
+def balance_flow(t, q, vol, notes: list, warnings: list, info: dict, breaths=None,
+                 finite: bool = False):
     """Remove a flow offset or an expiratory leak so that whole breaths balance.
 
     Returns the corrected flow [L/s] and volume [L] (the same correction
-    applied to both).
+    applied to both). ``breaths``: those of ``q`` when known
+    (:func:`~istlung.analysis.breaths.detect_breaths`); ``finite``: ``q`` and
+    ``vol`` are known to hold no NaN.
     """
-    breaths = _phases(t, q) if breaths is None else breaths
+    breaths = _phase_arrays(t, q) if breaths is None else breaths
     info["volume_balance_pct"] = float("nan")
     info["flow_offset_l_s"] = 0.0
     info["expiratory_gain"] = 1.0
     info["balance_correction"] = "none"
     if len(breaths) < 3:
         return q, vol
-    vi_n, ve_n, dur = _volumes(t, q, vol, breaths)
+    vi_n, ve_n, dur = _volumes(t, q, vol, breaths, finite)
     ok = np.isfinite(vi_n) & np.isfinite(ve_n)
     vi, ve, total_t = float(vi_n[ok].sum()), float(ve_n[ok].sum()), float(dur[ok].sum())
     imbalance = (vi - ve) / vi if vi > 0 else float("nan")
@@ -1074,7 +1195,7 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     volume column, volume balance. Returns the flow [L/s], the volume [L],
     the inspiration sign and the breaths of the returned flow (None when
     they must be detected again)."""
-    breaths = _phases(t, q)
+    breaths = _phase_arrays(t, q)
     sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period, breaths)
     info["sign_ratio"] = ratio
     given = (_read_meta(recording).get("inspiration_sign") or {}).get("source") == "option"
@@ -1088,11 +1209,19 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
         warns.append(f"the expiratory (negative-flow) phases carry the inspired sine "
                      f"({ratio:.2f} times the amplitude of the positive phases): the "
                      "flow is inspiration-negative and was inverted")
-        breaths = _phases(t, q)
-    cv = _integrate(t, q)
+        breaths = _phase_arrays(t, q)
+    has_vol = vol.shape == t.shape
+    tc = np.ascontiguousarray(t, dtype=float)
+    cv, *sums = integrate_against(tc, np.ascontiguousarray(q, dtype=float),
+                                  np.ascontiguousarray(vol, dtype=float) if has_vol else tc,
+                                  has_vol)
     info["vt_l"] = check_flow_scale(t, q, breaths, cv)
-    vol = _consistent_volume(t, vol, cv, notes)
-    q, vol = balance_flow(t, q, vol, notes, warns, info, breaths)
+    vol = _consistent_volume(t, vol, cv, notes, sums if has_vol else None)
+    # a finite flow and volume have no gaps to look for: the volume kept passed the
+    # increments' sums (NaN with a gap), the flow's integral is finite when its end is
+    finite = breaths.finite and (math.isfinite(cv[-1]) if vol is cv
+                                 else all(math.isfinite(x) for x in sums))
+    q, vol = balance_flow(t, q, vol, notes, warns, info, breaths, finite)
     if info.get("balance_correction", "none") != "none":
         breaths = None   # the corrected flow crosses zero elsewhere: detect again
     return q, vol, sign, breaths
@@ -1119,6 +1248,10 @@ def _analyser(rec: Recording, d_given, r_given, breaths, dt0: float, info: dict,
               notes: list, warns: list) -> tuple[float, tuple]:
     """The analyser delay [s] and time constants [s] of :func:`condition`:
     given, or estimated (:func:`estimate_response`), recorded in ``info``."""
+    if isinstance(breaths, _Phases):
+        # the estimate reads the breaths as the detect_breaths table (a view of the
+        # arrays: building the DataFrame would take a fifth of a millisecond)
+        breaths = _TableView(breaths)
     try:
         if isinstance(r_given, tuple):   # the stages of a known response
             d, taus, rel = (d_given, r_given, float("nan")) if d_given is not None else \
@@ -1232,7 +1365,18 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
                                   meta=dict(aligned.meta, delay_corrected_s=float(d + lag)))
     else:
         rec = aligned
-    return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns)
+    return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns,
+                       breaths=_reusable(breaths, float(d + lag)))
+
+
+def _reusable(breaths: _Phases | None, advanced: float) -> tuple | None:
+    """The breaths of the checks as :attr:`Conditioned.breaths`: those of the
+    returned flow, unless the concentration was advanced (``advanced`` [s] > 0
+    drops the recording's end, and the default hysteresis then comes from
+    fewer samples) or NaNs of the flow were read as zero flow."""
+    if breaths is None or not breaths.finite or advanced > 0.0:
+        return None
+    return breaths.i_insp, breaths.i_exp, breaths.i_end, breaths.hysteresis
 
 
 def _advance(rec: Recording, t: np.ndarray, f: np.ndarray, by: float,
@@ -1254,12 +1398,16 @@ def _advance(rec: Recording, t: np.ndarray, f: np.ndarray, by: float,
                                volume_l=rec.volume_l[:keep], fn2o=fa, meta=meta)
 
 
-def _consistent_volume(t, vol, vol_flow, notes) -> np.ndarray:
-    """Keep the recorded volume when it moves with the flow, else the flow's integral."""
+def _consistent_volume(t, vol, vol_flow, notes, sums=None) -> np.ndarray:
+    """Keep the recorded volume when it moves with the flow, else the flow's integral.
+
+    ``sums``: the sums of ``dvol^2``, ``dvol dvol_flow`` and ``dvol_flow^2`` over the
+    increments, when known (:func:`~istlung.analysis._flow_kernels.integrate_against`).
+    """
     if vol.shape != t.shape:
         return vol_flow
-    srr, srf, sff = _kern().increment_products(np.ascontiguousarray(vol, dtype=float),
-                                               np.ascontiguousarray(vol_flow, dtype=float))
+    srr, srf, sff = (sums if sums is not None else _kern().increment_products(
+        np.ascontiguousarray(vol, dtype=float), np.ascontiguousarray(vol_flow, dtype=float)))
     den = float(sff)
     # a gap in the volume makes the sums NaN
     if not (math.isfinite(srr) and math.isfinite(srf)) or den <= 0.0:

@@ -1,0 +1,201 @@
+"""Compiled kernels of the conditioning's signal checks (:mod:`istlung.analysis.conditioning`).
+
+* :func:`interval_counts`, :func:`intervals_between`: the counting pass of
+  the median sample interval of :func:`istlung.analysis.conditioning._median_dt`
+  (exactly ``numpy.median`` of ``numpy.diff``, without a selection over every
+  interval).
+* :func:`finite_negative_counts`: how many samples are finite, and negative
+  (the concentration-unit check).
+* :func:`breath_volumes`: inspired and expired volume and duration of each
+  breath from the volume signal (the volume-balance check).
+* :func:`running_sums`, :func:`shifted_keep`, :func:`shifted_means`: the
+  phase means of the inspiration-sign check at every analyser advance tried.
+* :func:`integrate_against`: the flow's running trapezoidal integral and, in
+  the same pass, the sums of products of its increments with a volume
+  signal's (the volume-column check).
+
+Every arithmetic expression is written in the order of the NumPy
+formulation it replaces (no fast-math), so that the results are the same
+floating point numbers.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, error_model="numpy")
+def interval_counts(t, m, lo, hi):
+    """Of the intervals ``t[k+1] - t[k]``, ``k < m``: how many are below ``lo``, equal
+    to ``lo``, strictly between ``lo`` and ``hi``, equal to ``hi`` (when above
+    ``lo``), above ``hi``, and NaN (a branch-free pass)."""
+    n_lt = 0
+    n_eq_lo = 0
+    n_mid = 0
+    n_eq_hi = 0
+    n_gt = 0
+    n_nan = 0
+    for k in range(m):
+        d = t[k + 1] - t[k]
+        n_lt += d < lo
+        n_eq_lo += d == lo
+        n_mid += (d > lo) & (d < hi)
+        n_eq_hi += (d == hi) & (hi > lo)
+        n_gt += d > hi
+        n_nan += d != d
+    return n_lt, n_eq_lo, n_mid, n_eq_hi, n_gt, n_nan
+
+
+@njit(cache=True, error_model="numpy")
+def intervals_between(t, m, lo, hi, n_mid):
+    """The ``n_mid`` intervals ``t[k+1] - t[k]``, ``k < m``, strictly between ``lo``
+    and ``hi``, in sample order."""
+    out = np.empty(n_mid)
+    j = 0
+    for k in range(m):
+        d = t[k + 1] - t[k]
+        if d > lo and d < hi:
+            out[j] = d
+            j += 1
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def integrate_against(t, q, vol, with_vol):
+    """Running trapezoidal integral ``cv`` of ``q`` over ``t`` from 0 (NaN read as
+    0) and, when ``with_vol``, the sums of ``dvol^2``, ``dvol dcv`` and ``dcv^2``
+    over the increments (NaN when ``vol`` has a gap)."""
+    n = t.size
+    out = np.empty(n)
+    srr = 0.0
+    srf = 0.0
+    sff = 0.0
+    if n == 0:
+        return out, srr, srf, sff
+    out[0] = 0.0
+    acc = 0.0
+    prev = q[0] if math.isfinite(q[0]) else 0.0
+    for k in range(1, n):
+        cur = q[k] if math.isfinite(q[k]) else 0.0
+        new = acc + 0.5 * (cur + prev) * (t[k] - t[k - 1])
+        out[k] = new
+        if with_vol:
+            da = vol[k] - vol[k - 1]
+            db = new - acc
+            srr += da * da
+            srf += da * db
+            sff += db * db
+        acc = new
+        prev = cur
+    return out, srr, srf, sff
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _volume_at(qz, vol, k):
+    """Volume [L] at the flow crossing in ``[k-1, k]``: the more extreme of the two
+    samples (``vol[k]`` less ``volume_after_crossing``, NaN kept as NumPy's
+    ``minimum`` / ``maximum`` keep it)."""
+    dv = vol[k] - vol[k - 1]
+    if dv != dv:
+        after = dv
+    elif qz[k - 1] > 0.0:
+        after = dv if dv < 0.0 else 0.0
+    else:
+        after = dv if dv > 0.0 else 0.0
+    return vol[k] - after
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _crossing_time(t, qz, k):
+    """Zero crossing [s] of the flow ``qz`` (no NaNs) in ``[k-1, k]`` (``zero_crossing``)."""
+    qa = qz[k - 1]
+    den = qa - qz[k]
+    frac = qa / den if den != 0.0 else 0.0
+    frac = min(max(frac, 0.0), 1.0)
+    return t[k - 1] + (t[k] - t[k - 1]) * frac
+
+
+@njit(cache=True, error_model="numpy")
+def breath_volumes(t, qz, vol, i0, i1, i2):
+    """Inspired and expired volume [L] (volume signal ``vol``, crossings at the
+    extreme neighbour) and duration [s] (between the flow's zero crossings) of
+    each breath ``(i0, i1, i2)`` of the flow ``qz`` (no NaNs)."""
+    nb = i0.size
+    vi = np.empty(nb)
+    ve = np.empty(nb)
+    dur = np.empty(nb)
+    for b in range(nb):
+        v0 = _volume_at(qz, vol, i0[b])
+        v1 = _volume_at(qz, vol, i1[b])
+        v2 = _volume_at(qz, vol, i2[b])
+        vi[b] = v1 - v0
+        ve[b] = v1 - v2
+        dur[b] = _crossing_time(t, qz, i2[b]) - _crossing_time(t, qz, i0[b])
+    return vi, ve, dur
+
+
+@njit(cache=True, error_model="numpy")
+def finite_negative_counts(x):
+    """Counts of the finite values of ``x`` and of the finite negative ones (a
+    branch-free, vectorised pass)."""
+    n = 0
+    neg = 0
+    for k in range(x.size):
+        v = x[k]
+        fin = math.isfinite(v)
+        n += fin
+        neg += fin & (v < 0.0)
+    return n, neg
+
+
+@njit(cache=True, error_model="numpy")
+def running_sums(f):
+    """Running sums from 0 of the finite values of ``f`` (NaN and inf read as 0) and
+    of their count: ``numpy.cumsum`` of each, after a leading 0 (length
+    ``f.size + 1``)."""
+    n = f.size
+    cf = np.empty(n + 1)
+    cn = np.empty(n + 1, dtype=np.int64)
+    cf[0] = 0.0
+    cn[0] = 0
+    acc = 0.0
+    c = 0
+    for k in range(n):
+        v = f[k]
+        fin = math.isfinite(v)
+        x = v if fin else 0.0
+        acc = x if k == 0 else acc + x
+        c += fin
+        cf[k + 1] = acc
+        cn[k + 1] = c
+    return cf, cn
+
+
+@njit(cache=True, error_model="numpy")
+def shifted_keep(cn, lo, hi, k_max, k_step, n):
+    """Which windows ``[lo, hi)`` hold a finite sample at every advance ``k = 0,
+    k_step, ... <= k_max`` (``cn`` the running count of :func:`running_sums`) and
+    end, advanced by ``k_max``, within the ``n`` samples."""
+    keep = np.empty(lo.size, dtype=np.bool_)
+    for j in range(lo.size):
+        ok = hi[j] + k_max <= n
+        for k in range(0, k_max + 1, k_step):
+            ok &= (cn[min(hi[j] + k, n)] - cn[min(lo[j] + k, n)]) > 0
+        keep[j] = ok
+    return keep
+
+
+@njit(cache=True, error_model="numpy")
+def shifted_means(cf, cn, lo, hi, k_max, k_step):
+    """Means of the finite samples over ``[lo + k, hi + k)``, one row per advance
+    ``k = 0, k_step, ... <= k_max``, from the running sums of :func:`running_sums`
+    (windows of :func:`shifted_keep`)."""
+    out = np.empty((k_max // k_step + 1, lo.size))
+    for i in range(out.shape[0]):
+        k = i * k_step
+        for j in range(lo.size):
+            out[i, j] = (cf[hi[j] + k] - cf[lo[j] + k]) / (cn[hi[j] + k] - cn[lo[j] + k])
+    return out

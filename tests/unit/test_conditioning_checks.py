@@ -1,0 +1,248 @@
+"""The conditioning's signal checks on arrays: the same numbers as their NumPy definitions."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import istlung
+from istlung.analysis.breaths import detect_breaths
+from istlung.analysis.conditioning import (
+    _consistent_volume,
+    _integrate,
+    _median_dt,
+    _phase_arrays,
+    _volumes,
+    balance_flow,
+)
+
+
+def _intervals(rng, kind: int, n: int) -> np.ndarray:
+    if kind == 0:                       # distinct values (a jittered clock)
+        return rng.uniform(0.5, 1.5, n)
+    if kind == 1:                       # a few values near one (a float grid), ties
+        return rng.choice([0.01, 0.01 + 1e-15, 0.01 - 1e-15, 0.02], n,
+                          p=rng.dirichlet(np.ones(4)))
+    if kind == 2:                       # rounded: many ties among many values
+        return np.round(rng.normal(1.0, 0.1, n), 2)
+    return rng.choice([1.0, 2.0], n)    # two values, the median often between them
+
+
+@pytest.mark.parametrize("kind", range(4))
+def test_median_interval_is_numpys(kind):
+    rng = np.random.default_rng(kind)
+    for k in range(150):
+        n = int(rng.integers(3, 30_000))
+        t = np.concatenate(([0.0], np.cumsum(_intervals(rng, kind, n))))
+        if k % 25 == 0:
+            t[rng.integers(0, n)] = np.nan
+        for first in (2_000, 100_000):
+            ref = np.median(np.diff(t[:first + 1]))
+            got = _median_dt(t, first)
+            assert got == ref or (np.isnan(got) and np.isnan(ref)), (k, n, first)
+
+
+def test_median_interval_of_a_simulated_time_axis():
+    t = istlung.simulate("normal", istlung.Protocol(period=180.0), truth=False).time_s
+    # the float grid k * 0.01 has 18 distinct intervals; the median is the most common
+    assert _median_dt(t) == np.median(np.diff(t))
+    assert _median_dt(t, 2_000) == np.median(np.diff(t[:2_001]))
+
+
+@pytest.fixture(scope="module")
+def gappy():
+    """A recording with flow and volume gaps, its volume a little off the flow's."""
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, duration=300.0),
+                           truth=False)
+    q, vol = rec.flow_l_s.copy(), rec.volume_l * 1.01
+    q[[1000, 1001, 7000]] = np.nan
+    vol[[15_000, 22_222]] = np.nan
+    return rec.time_s, q, vol
+
+
+def test_phase_arrays_are_detect_breaths_of_the_gap_free_flow(gappy):
+    t, q, _ = gappy
+    ph = _phase_arrays(t, q)
+    ref = detect_breaths(t, np.where(np.isfinite(q), q, 0.0))
+    assert not ph.finite and _phase_arrays(t, np.nan_to_num(q)).finite
+    assert len(ph) == len(ref)
+    for c in ("i_insp", "i_exp", "i_end"):
+        np.testing.assert_array_equal(ph[c], ref[c].to_numpy())
+    assert ph.hysteresis == ref.attrs["hysteresis"]
+    assert ph.frame().equals(ref)
+
+
+def test_volumes_without_gaps_need_no_gap_search(gappy):
+    t, q, vol = gappy
+    qf, vf = np.nan_to_num(q), np.nan_to_num(vol)
+    ph = _phase_arrays(t, qf)
+    for a, b in zip(_volumes(t, qf, vf, ph), _volumes(t, qf, vf, ph, finite=True),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    # with gaps the breaths holding them are NaN
+    vi, _, _ = _volumes(t, q, vol, ph)
+    assert 0 < np.count_nonzero(np.isnan(vi)) < 10
+
+
+def test_one_pass_volume_sums_are_the_increment_products(gappy):
+    from istlung.analysis._flow_kernels import integrate_against
+
+    t, q, vol = gappy
+    for v in (vol, np.nan_to_num(vol), np.nan_to_num(vol) / 1.01):
+        cv, *sums = integrate_against(t, q, v, True)
+        np.testing.assert_array_equal(cv, _integrate(t, q))
+        a, b = [], []
+        assert _consistent_volume(t, v, cv, a, sums) is _consistent_volume(t, v, cv, b)
+        assert a == b
+
+
+def test_balance_from_arrays_is_the_balance_from_the_table(gappy):
+    t, q, vol = gappy
+    qf = np.nan_to_num(q) + 0.01            # an offset to remove
+    vf = _integrate(t, qf)
+    outs = []
+    for breaths, finite in ((detect_breaths(t, qf), False), (_phase_arrays(t, qf), True)):
+        notes, warns, info = [], [], {}
+        qc, vc = balance_flow(t, qf, vf, notes, warns, info, breaths, finite)
+        outs.append((qc, vc, notes, warns, info))
+    (q1, v1, *rest1), (q2, v2, *rest2) = outs
+    np.testing.assert_array_equal(q1, q2)
+    np.testing.assert_array_equal(v1, v2)
+    assert rest1 == rest2 and rest1[2]["balance_correction"] == "offset"
+
+
+def test_the_checks_breaths_are_those_of_the_conditioned_flow():
+    from istlung.analysis.api import window_breaths
+    from istlung.analysis.conditioning import condition
+
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0), truth=False)
+    cond = condition(rec, 180.0)
+    out = cond.recording
+    ref = detect_breaths(out.time_s, out.flow_l_s)
+    i0, i1, i2, h = cond.breaths
+    for got, c in ((i0, "i_insp"), (i1, "i_exp"), (i2, "i_end")):
+        np.testing.assert_array_equal(got, ref[c].to_numpy())
+    assert h == ref.attrs["hysteresis"]
+    args = (out.time_s, out.flow_l_s, out.fn2o, out.volume_l)
+    fresh = window_breaths(*args, {}, 180.0, 540.0)
+    reused = window_breaths(*args, {}, 180.0, 540.0, detected=cond.breaths)
+    for c in fresh.table.keys():
+        np.testing.assert_array_equal(reused.table[c], fresh.table[c])
+    assert (reused.n_recording, reused.hysteresis) == (fresh.n_recording, fresh.hysteresis)
+    # other detection options detect again
+    own = window_breaths(*args, {"min_phase_s": 0.5}, 180.0, 540.0, detected=([], [], [], 0))
+    assert own.n_recording == fresh.n_recording
+    # a delay shortens the flow, a corrected or unchecked flow is another: none to reuse
+    late = dataclasses.replace(rec, fn2o=np.concatenate((rec.fn2o[:1].repeat(30),
+                                                         rec.fn2o[:-30])))
+    delayed = condition(late, 180.0)
+    assert delayed.info["delay_s"] > 0.2 and delayed.breaths is None
+    assert condition(rec, 180.0, flow_correction="none").breaths is None
+    leak = dataclasses.replace(rec, flow_l_s=np.where(rec.flow_l_s < 0, 0.9, 1.0)
+                               * rec.flow_l_s, volume_l=None)
+    leaky = condition(leak, 180.0)
+    assert leaky.info["balance_correction"] == "expiratory gain" and leaky.breaths is None
+
+
+def test_breath_volumes_are_the_numpy_formulation(gappy):
+    from istlung.analysis.breaths import volume_after_crossing, zero_crossing
+
+    t, q, vol = gappy
+    qz = np.nan_to_num(q)
+    ph = _phase_arrays(t, qz)
+    i0, i1, i2 = (ph[c] for c in ("i_insp", "i_exp", "i_end"))
+
+    def at(k):
+        return vol[k] - volume_after_crossing(qz[k - 1], vol[k] - vol[k - 1])
+
+    vi, ve, dur = _volumes(t, qz, vol, ph)
+    bad = np.isnan(vi)
+    np.testing.assert_array_equal(vi[~bad], (at(i1) - at(i0))[~bad])
+    np.testing.assert_array_equal(ve[~bad], (at(i1) - at(i2))[~bad])
+    np.testing.assert_array_equal(dur, zero_crossing(t, qz, i2) - zero_crossing(t, qz, i0))
+
+
+def test_concentration_counts_are_numpys():
+    from istlung.analysis.conditioning import _finite_stats
+
+    rng = np.random.default_rng(2)
+    for k in range(200):
+        f = rng.normal(0.05, 0.05, int(rng.integers(1, 3000)))
+        if k % 2:
+            f[rng.random(f.size) < 0.1] = rng.choice([np.nan, np.inf, -np.inf, -0.0])
+        fin = f[np.isfinite(f)]
+        want = (fin.size, fin.max() if fin.size else -np.inf, np.count_nonzero(fin < 0.0))
+        assert _finite_stats(f) == want
+
+
+def test_the_estimate_reads_the_breaths_view_as_the_table():
+    from istlung.analysis.conditioning import _TableView, estimate_analyser
+
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, delay=0.3,
+                                                      response_time=0.1), truth=False)
+    ph = _phase_arrays(rec.time_s, rec.flow_l_s)
+    view, table = _TableView(ph), ph.frame()
+    assert len(view) == len(table) and view.attrs == table.attrs
+    for c in ("i_insp", "i_exp", "i_end"):
+        col = view[c].to_numpy()
+        assert type(col) is np.ndarray and col.flags.c_contiguous
+        np.testing.assert_array_equal(col, table[c].to_numpy())
+    # the rest of a DataFrame from the table itself
+    assert view.columns.tolist() == table.columns.tolist() and view.shape == table.shape
+    assert view[["i_insp", "i_end"]].equals(table[["i_insp", "i_end"]])
+    assert (estimate_analyser(rec, breaths=view, sample_interval=0.01)
+            == estimate_analyser(rec, breaths=table, sample_interval=0.01))
+
+
+def _check_sign_numpy(t, f, omega, breaths, max_delay=2.0, step_s=0.1):
+    """The inspiration-sign check in plain NumPy (the ratio at the deciding advance)."""
+    from istlung.analysis.conditioning import _columns, _sine_projector
+
+    i0, i1, i2 = _columns(breaths)
+    n = t.size
+    dt = (float(t[-1]) - float(t[0])) / max(n - 1, 1)
+    shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
+    k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
+    k_step = max(1, int(round(step_s / dt)))
+    fin = np.isfinite(f)
+    cf = np.concatenate(([0.0], np.cumsum(np.where(fin, f, 0.0))))
+    cn = np.concatenate(([0], np.cumsum(fin)))
+    phases = []
+    for a, b in ((i0, i1), (i1, i2)):
+        m = b - a
+        lo = a + (0.2 * m).astype(np.int64)
+        hi = np.maximum(a + (0.8 * m).astype(np.int64), lo + 1)
+        keep = hi + k_max <= n
+        for k in range(0, k_max + 1, k_step):
+            keep &= (cn[np.minimum(hi + k, n)] - cn[np.minimum(lo + k, n)]) > 0
+        lo, hi = lo[keep], hi[keep]
+        phases.append((lo, hi, _sine_projector(0.5 * (t[lo] + t[np.minimum(hi, n - 1)]),
+                                               omega)))
+    best, ratio = -1.0, float("nan")
+    for k in range(0, k_max + 1, k_step):
+        amp = [np.hypot(*(proj @ ((cf[hi + k] - cf[lo + k]) / (cn[hi + k] - cn[lo + k])))[1:3])
+               for lo, hi, proj in phases]
+        if min(amp) > 0.0 and abs(np.log(amp[1] / amp[0])) > best:
+            best, ratio = abs(np.log(amp[1] / amp[0])), amp[1] / amp[0]
+    return ratio
+
+
+@pytest.mark.parametrize("case", ["plain", "slow analyser", "gaps", "inverted"])
+def test_sign_check_is_its_numpy_formulation(case):
+    from istlung.analysis.conditioning import check_sign
+
+    slow = case == "slow analyser"
+    rec = istlung.simulate("normal", istlung.Protocol(
+        period=180.0, duration=360.0, delay=0.8 if slow else 0.0,
+        response_time=0.4 if slow else 0.0, noise_f=1e-4), seed=3, truth=False)
+    t, q, f = rec.time_s, rec.flow_l_s, rec.fn2o.copy()
+    if case == "gaps":
+        f[(t % 37.0) < 0.3] = np.nan
+    if case == "inverted":
+        q = -q
+    w = 2 * np.pi / 180.0
+    ph = _phase_arrays(t, q)
+    _, ratio = check_sign(t, q, f, w, ph)
+    assert ratio == _check_sign_numpy(t, f, w, ph)
