@@ -468,12 +468,9 @@ def fresh_inspired_integral(time_s, flow_l_s, fn2o, breaths, vd: float, *,
 
     Parameters
     ----------
-    time_s : array, [s]
-        Strictly increasing sample times.
-    flow_l_s : array, [L/s]
-        Mouth flow, positive on inspiration.
-    fn2o : array, [fraction]
-        Mouth tracer concentration.
+    time_s, flow_l_s, fn2o : array
+        Sample times [s], mouth flow [L/s] and tracer concentration
+        [fraction], as for :func:`breath_table`.
     breaths : DataFrame
         Output of :func:`detect_breaths` (or :func:`breath_table`).
     vd : float, [L]

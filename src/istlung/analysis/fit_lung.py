@@ -547,7 +547,7 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
         STEP_TOL,
         _fd_jacobian,
         _normal_equations,
-        _secant_update,
+        trial_step,
     )
 
     x = np.clip(np.asarray(x0, dtype=float), lo, hi)
@@ -586,11 +586,8 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
             continue
         if nfev >= max_nfev:
             break
-        rn = np.ascontiguousarray(fun(xn), dtype=float)
+        rn, cost_n = trial_step(fun, jac, x, xn, r, dzn, scale, scratch)
         nfev += 1
-        # secant (Broyden) update along the step, whether or not it is taken
-        cost_n = 0.5 * _secant_update(jac, rn, r, xn - x, dzn / scale / float(dzn @ dzn),
-                                      scratch)
         if cost_n < cost:
             gain = cost - cost_n
             x, r, cost = xn, rn, cost_n

@@ -438,6 +438,15 @@ def _bounded_step(a, g, mu, room_down, room_up):
     return dz
 
 
+def trial_step(fun, jac, x, xn, r, dzn, scale, scratch):
+    """The residual at the trial point ``xn`` and its cost, with the Jacobian
+    secant-updated (Broyden) along the step in place, whether or not the step
+    is taken."""
+    rn = np.ascontiguousarray(fun(xn), dtype=float)
+    cost_n = 0.5 * _secant_update(jac, rn, r, xn - x, dzn / scale / float(dzn @ dzn), scratch)
+    return rn, cost_n
+
+
 def gauss_newton(fun, x0, lo, hi, scale, max_nfev, jac_fun=None):
     """Bounded least squares by Levenberg-Marquardt steps with a secant-updated Jacobian.
 
@@ -517,11 +526,8 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev, jac_fun=None):
             continue
         if nfev >= max_nfev:
             break
-        rn = np.ascontiguousarray(fun(xn), dtype=float)
+        rn, cost_n = trial_step(fun, jac, x, xn, r, dzn, scale, scratch)
         nfev += 1
-        # secant (Broyden) update along the step, whether or not it is taken
-        cost_n = 0.5 * _secant_update(jac, rn, r, xn - x, dzn / scale / float(dzn @ dzn),
-                                      scratch)
         if cost_n < cost:
             x, r, cost = xn, rn, cost_n
             mu = 0.0 if mu < 1e-4 else mu * 0.1
