@@ -67,7 +67,6 @@ KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = set()
 MAX_COMPLEXITY = 20
 KNOWN_COMPLEX: dict[str, int] = {
     "model/kernels.py:_breathing_loop": 69,
-    "model/kernels.py:_driven_loop": 27,
 }
 
 #: Lines of ``studies/*.py`` and ``runner/*.py`` together (as ``wc -l`` counts them): the

@@ -1233,12 +1233,47 @@ def _step_mouth(out_f, flow, fi, scum, need, every, s0, s1, inner, apoly, y0, iv
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _advance_volumes(v0, v1, ft, dsg):
+    """Each compartment's volume after the step's volume ``dsg`` [L] (``v1``); False
+    when one would empty."""
+    for j in range(v0.shape[0]):
+        v1[j] = v0[j] + ft[j] * dsg
+        if v1[j] <= 0.0:
+            return False
+    return True
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _truth_snapshot(m, v0, b, m0, b0):
+    """The alveolar concentrations and body contents at a step's start (for the truth)."""
+    for j in range(m.shape[0]):
+        m0[j] = m[j] / v0[j]
+    for kk in range(b.shape[0]):
+        b0[kk] = b[kk]
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
+def _truth_between(first, stop, time, scum, t0, h, m0, m, v1, b0, b, fa_s, b_s, qj, qk, ivs,
+                   iqt, qs, lam, truth_fa, truth_blood):
+    """The truth at the samples ``first .. stop - 1`` inside a step of ``h`` [s] from
+    ``t0``: concentrations (not amounts) interpolated, as the parametric kernel."""
+    for s in range(first, stop):
+        w1 = (time[s] - t0) / h if h > 0.0 else 1.0
+        if w1 > 1.0 or scum[s] < 0.0:
+            w1 = 1.0
+        for j in range(m.shape[0]):
+            fa_s[j] = m0[j] + (m[j] / v1[j] - m0[j]) * w1
+        for kk in range(b.shape[0]):
+            b_s[kk] = b0[kk] + (b[kk] - b0[kk]) * w1
+        _record_truth(s, fa_s, b_s, qj, qk, ivs, iqt, qs, lam, truth_fa, truth_blood)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps, send, scum,
                  need, init_f, out_f, truth_fa, truth_blood, cons, y, y0, m, b, m0, b0, wk, bk,
                  coef, v0, v1, fa_s, b_s, apoly, w):
     """The step loop of :func:`simulate_driven` (no allocation, no reference counting)."""
     n = vbar.shape[0]
-    nk = qk.shape[0]
     ns = time.shape[0]
     rec_truth = truth_fa.shape[0] == ns
     every = need.shape[0] != ns
@@ -1264,10 +1299,8 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps
         h = steps[k, _SC_H]
         dsg = steps[k, _SC_DV]
         se = send[k]
-        for j in range(n):
-            v1[j] = v0[j] + ft[j] * dsg
-            if v1[j] <= 0.0:
-                return STATUS_NEGATIVE_VOLUME
+        if not _advance_volumes(v0, v1, ft, dsg):
+            return STATUS_NEGATIVE_VOLUME
         if dsg != 0.0 and (dsg > 0.0) != along_inspiration:
             _reverse(y)
             along_inspiration = dsg > 0.0
@@ -1277,10 +1310,7 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps
             for i in range(ND):
                 y0[i] = y[i]
         if rec_truth:
-            for j in range(n):
-                m0[j] = m[j] / v0[j]
-            for kk in range(nk):
-                b0[kk] = b[kk]
+            _truth_snapshot(m, v0, b, m0, b0)
         ds = abs(dsg)
         _phase_step(y, m, b, v0, v1, ds, steps[k, _SC_FI0], steps[k, _SC_FIM],
                     steps[k, _SC_FI1], steps[k, _SC_THETA], h, vm, wk, bk, iqt, qs, lam, coef,
@@ -1290,16 +1320,8 @@ def _driven_loop(vm, qt, qs, lam, vbar, ft, qj, qk, vstar, time, flow, fi, steps
         _step_mouth(out_f, flow, fi, scum, need, every, done + 1, se + 1, inner, apoly, y0,
                     ivm, y[0] if along_inspiration else y[ND - 1])
         if rec_truth:
-            for s in range(done + 1, se + 1):
-                w1 = (time[s] - t0) / h if h > 0.0 else 1.0
-                if w1 > 1.0 or scum[s] < 0.0:
-                    w1 = 1.0
-                # concentrations (not amounts) interpolated, as the parametric kernel
-                for j in range(n):
-                    fa_s[j] = m0[j] + (m[j] / v1[j] - m0[j]) * w1
-                for kk in range(nk):
-                    b_s[kk] = b0[kk] + (b[kk] - b0[kk]) * w1
-                _record_truth(s, fa_s, b_s, qj, qk, ivs, iqt, qs, lam, truth_fa, truth_blood)
+            _truth_between(done + 1, se + 1, time, scum, t0, h, m0, m, v1, b0, b, fa_s, b_s,
+                           qj, qk, ivs, iqt, qs, lam, truth_fa, truth_blood)
         if se > done:
             done = se
         for j in range(n):
