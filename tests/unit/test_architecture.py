@@ -65,9 +65,7 @@ KNOWN_PACKAGE_CYCLES: set[frozenset[str]] = set()
 #: "path:qualified name" -> complexity when listed (for information; the test
 #: fails on a new name, and on a listed one that fell to 20 or below).
 MAX_COMPLEXITY = 20
-KNOWN_COMPLEX: dict[str, int] = {
-    "model/kernels.py:_breathing_loop": 69,
-}
+KNOWN_COMPLEX: dict[str, int] = {}
 
 #: Lines of ``studies/*.py`` and ``runner/*.py`` together (as ``wc -l`` counts them): the
 #: budget they may not exceed. The target is 2,500; lower this number whenever the two

@@ -636,6 +636,262 @@ def _samples_before(t1, fs, start, ns, last):
     return k
 
 
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _phase_span(breath, tb, ti, insp, fs, duration, before_end):
+    """Start and end [s] of a breath's inspiration or expiration on the sample grid,
+    whether the run ends in it, and whether it has any part to simulate."""
+    pa = _snap(breath * tb if insp else breath * tb + ti, fs)
+    pb = _snap(breath * tb + ti if insp else breath * tb + tb, fs)
+    # the run's last sample belongs to the phase the run ends in (phases
+    # are half-open, so a run ending on a switch ends in a zero-length phase)
+    ends_here = pb > duration + 1e-9
+    if pb > duration:
+        pb = duration
+    if pb <= pa:
+        if not (ends_here and before_end and pa <= duration + 1e-9):
+            return pa, pb, ends_here, False
+        pb = pa
+    return pa, pb, ends_here, True
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _refresh_table(grid, gkey, phase, insp, length, nmac, ti, gamma):
+    """Whether the phase's steps fit the step table, which is rebuilt when the phase
+    length changed: every breath repeats the same steps, so the table is built once
+    per phase kind."""
+    tab = nmac <= grid.shape[1] - 1
+    if tab and not (gkey[phase, 0] == nmac and abs(gkey[phase, 1] - length) <= _SAME_PHASE):
+        for q in range(nmac):
+            _grid_row(insp, length, nmac, q, ti, gamma, grid[phase, q])
+        gkey[phase, 0] = nmac
+        gkey[phase, 1] = length
+    return tab
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _phase_excess(vstart, vbar, ex):
+    """The volume at the phase start and each compartment's excess over its relaxed
+    volume (``ex``); returns (total start volume, total excess) [L]."""
+    sv_start = 0.0
+    xs = 0.0
+    for j in range(vstart.shape[0]):
+        sv_start += vstart[j]
+        ex[j] = vstart[j] - vbar[j]
+        xs += ex[j]
+    return sv_start, xs
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _step_volumes(insp, vt, xs, row, vstart, vbar, ft, ex, v1, dv, iv1, y, y0):
+    """The compartments' volumes at the step's end, their changes and inverses; the
+    chain at the start of an expiratory step (``y0``). Returns the volume moved [L]."""
+    n = vstart.shape[0]
+    if insp:
+        ds = vt * row[2]
+        for j in range(n):
+            v1[j] = vstart[j] + ft[j] * vt * row[1]
+            dv[j] = ft[j] * vt * row[2]
+            iv1[j] = 1.0 / v1[j]
+        return ds
+    ds = xs * row[2]
+    for j in range(n):
+        v1[j] = vbar[j] + ex[j] * row[1]
+        dv[j] = -ex[j] * row[2]
+        iv1[j] = 1.0 / v1[j]
+    for i in range(ND):
+        y0[i] = y[i]
+    return ds
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _snapshot(m, iv0, b, m0, b0):
+    """Alveolar concentrations and body contents at a step's start (for the truth)."""
+    for j in range(m.shape[0]):
+        m0[j] = m[j] * iv0[j]
+    for k in range(b.shape[0]):
+        b0[k] = b[k]
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _advance_step(insp, ds, q, row, y, vm, fipts, coef, w, cons, gain, ft, m, b, wk, bk,
+                  h, iqt, qs, lam, dv, iv0, iv1):
+    """One step of the chain and the alveolar and body state. Returns the chain
+    input of an expiratory step at its start, middle and end (0 otherwise)."""
+    n = ft.shape[0]
+    u0 = 0.0
+    um = 0.0
+    u1 = 0.0
+    if ds > 0.0 and insp:
+        fi0 = fipts[2 * q]
+        fim = fipts[2 * q + 1]
+        fi1 = fipts[2 * q + 2]
+        through = _chain_step(y, ds, vm, fi0, fim, fi1, coef, w)
+        cons[0] += ds * (fi0 + 4.0 * fim + fi1) / 6.0
+        for j in range(n):
+            gain[j] = through * ft[j]
+        _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
+    elif ds > 0.0:
+        wb = row[4]
+        f0 = 0.0
+        for j in range(n):
+            f0 -= dv[j] * m[j] * iv0[j]
+        out = _core_step(m, b, wk, bk, h, wb, iqt, qs, lam)
+        # chain input quadratic in volume: u0, u1 the mixtures at the step
+        # ends, the middle value interpolated in time; its integral is
+        # exactly what left
+        ids = 1.0 / ds
+        u0 = f0 * ids
+        u1 = (out * ids - (1.0 - wb) * u0) * row[5]
+        um = (1.0 - row[3]) * u0 + row[3] * u1
+        cons[1] += _chain_step(y, ds, vm, u0, um, u1, coef, w)
+    else:
+        for j in range(n):
+            gain[j] = 0.0
+            dv[j] = 0.0
+            iv1[j] = iv0[j]
+        _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
+    return u0, um, u1
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _expiration_mouth(insp, ds, ivm, u0, um, u1, y0, apoly):
+    """The mouth polynomial of an expiratory step and whether it may be used; returns
+    (use it, the input's slope and curvature per turnover)."""
+    if not (ds > 0.0 and not insp):
+        return False, 0.0, 0.0
+    dz = ds * ivm
+    idz = 1.0 / dz  # depends on the volumes only
+    cq = 2.0 * (u1 - 2.0 * um + u0) * (idz * idz)
+    bq = (u1 - u0) * idz - cq * dz
+    _mouth_polynomial(y0, u0, bq, cq, apoly)
+    # K and e^-z P cancel where the input's slope or curvature per
+    # turnover is large (little volume moving, late in a long
+    # expiration): there the series keeps its accuracy
+    return _mouth_poly_ok(apoly, dz), bq, cq
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _inspiration_samples(sample, s_end, fs, first, sn, cs, omega, rot_c, rot_s, flow_in,
+                         fbar, famp, exs, pa, out_t, out_flow, out_f, out_vol):
+    """The samples of an inspiratory step; returns the sine's recurrence state."""
+    for s in range(sample, s_end):
+        ts = s / fs
+        out_t[s] = ts
+        # sin(omega t) advances by a constant rotation from sample to
+        # sample, seeded at the phase's first sample
+        if first:
+            first = False
+            sn = math.sin(omega * ts)
+            cs = math.cos(omega * ts)
+        else:
+            sn, cs = sn * rot_c + cs * rot_s, cs * rot_c - sn * rot_s
+        out_flow[s] = flow_in
+        out_f[s] = fbar + famp * sn
+        out_vol[s] = exs + flow_in * (ts - pa)
+    return first, sn, cs
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _expiration_samples(sample, s_end, fs, first, dec, gamma, pa, dec_step, exs, xs, dprev,
+                        ivm, ds, use_poly, apoly, y0, u0, bq, cq, out_t, out_flow, out_f,
+                        out_vol, sbuf):
+    """The samples of an expiratory step; returns the decay's recurrence state."""
+    # three passes: the recurrences, the exponentials, then the mouth
+    # polynomial (a loop without calls, which vectorises)
+    for s in range(sample, s_end):
+        ts = s / fs
+        out_t[s] = ts
+        if first:
+            first = False
+            dec = math.exp(-gamma * (ts - pa))
+        else:
+            dec *= dec_step
+        xv = exs * dec  # volume above relaxed
+        out_flow[s] = -gamma * xv
+        out_vol[s] = xv
+        sbuf[0, s - sample] = dec
+        # turnovers since the step start, from the same decay factors
+        # as the step's volume (no cancellation of whole volumes)
+        sbuf[1, s - sample] = xs * (dprev - dec) * ivm
+    cnt = s_end - sample
+    if ds > 0.0 and use_poly:
+        for k in range(cnt):
+            sbuf[2, k] = math.exp(-sbuf[1, k])
+        for k in range(cnt):
+            out_f[sample + k] = _mouth_eval(apoly, sbuf[1, k], sbuf[2, k])
+    elif ds > 0.0:
+        for k in range(cnt):
+            z = sbuf[1, k]
+            out_f[sample + k] = _mouth_in_expiration(
+                y0, z, u0 + (bq + cq * z) * z, bq + 2.0 * cq * z, cq)
+    else:
+        for k in range(cnt):
+            out_f[sample + k] = y0[ND - 1]
+    return first, dec
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _truth_in_step(sample, s_end, out_t, t0, t1, insp, vt, pa, iti, vstart, vbar, ft, ex,
+                   sbuf, m0, m, iv1, b0, b, vi, fa_s, b_s, qj, qk, ivs, iqt, qs, lam, truth_fa,
+                   truth_blood):
+    """The truth at the samples of one step."""
+    n = vstart.shape[0]
+    for s in range(sample, s_end):
+        ts = out_t[s]
+        w1 = (ts - t0) / (t1 - t0) if t1 > t0 else 0.0
+        if w1 > 1.0:
+            w1 = 1.0
+        for j in range(n):
+            if insp:
+                vi[j] = vstart[j] + ft[j] * vt * ((ts - pa) * iti)
+            else:
+                vi[j] = vbar[j] + ex[j] * sbuf[0, s - sample]
+        # concentrations (not amounts) interpolated, so a constant
+        # state reads constant whatever the volume does
+        for j in range(n):
+            fa_s[j] = m0[j] + (m[j] * iv1[j] - m0[j]) * w1
+        for k in range(b.shape[0]):
+            b_s[k] = b0[k] + (b[k] - b0[k]) * w1
+        _record_truth(s, fa_s, b_s, qj, qk, ivs, iqt, qs, lam, truth_fa, truth_blood)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _phase_steps(length, max_step):
+    """Steps of a phase of ``length`` [s]: at most ``max_step`` [s] each, at least one."""
+    nmac = int(math.ceil(length / max_step - 1e-9))
+    return nmac if nmac >= 1 else 1
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _phase_inputs(insp, pa, length, nmac, omega, fbar, famp, fipts, gain):
+    """An inspiration's inspired concentrations at its step points; no gain into the
+    compartments during an expiration."""
+    if insp and length > 0.0:
+        inspired_points(pa, length, nmac, omega, fbar, famp, fipts)
+    if not insp:
+        for j in range(gain.shape[0]):
+            gain[j] = 0.0
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _step_row(grid, phase, q, tab, insp, length, nmac, ti, gamma):
+    """The step table's row of step ``q`` (built in the spare row when the phase has
+    more steps than the table)."""
+    if tab:
+        return grid[phase, q]
+    row = grid[phase, grid.shape[1] - 1]
+    _grid_row(insp, length, nmac, q, ti, gamma, row)
+    return row
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False, inline="always")
+def _end_step(v0, v1, iv0, iv1):
+    """The step's end volumes (and inverses) become the next step's start."""
+    for j in range(v0.shape[0]):
+        v0[j] = v1[j]
+        iv0[j] = iv1[j]
+
+
 @njit(cache=True, error_model="numpy", fastmath=_FMA, _nrt=False)
 def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft, qj, qk, vstar,
                     vt_breath, fs, max_step, washin, out_t, out_f, out_flow, out_vol, truth_fa,
@@ -651,7 +907,6 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
     the table). ``wk``, ``bk`` are the blocks of :func:`_core_step`.
     """
     n = vbar.shape[0]
-    nk = qk.shape[0]
     ns = out_f.shape[0]
     cap = grid.shape[1] - 1
     rec_truth = truth_fa.shape[0] == ns
@@ -685,46 +940,22 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
         flow_in = vt / ti
         for phase in range(2):
             insp = phase == 0
-            pa = _snap(breath * tb if insp else breath * tb + ti, fs)
-            pb = _snap(breath * tb + ti if insp else breath * tb + tb, fs)
-            # the run's last sample belongs to the phase the run ends in (phases
-            # are half-open, so a run ending on a switch ends in a zero-length phase)
-            ends_here = pb > duration + 1e-9
-            if pb > duration:
-                pb = duration
-            if pb <= pa:
-                if not (ends_here and sample < ns and pa <= duration + 1e-9):
-                    continue
-                pb = pa
+            pa, pb, ends_here, keep = _phase_span(breath, tb, ti, insp, fs, duration,
+                                                  sample < ns)
+            if not keep:
+                continue
             if insp != along_inspiration:
                 _reverse(y)
                 along_inspiration = insp
             length = pb - pa
-            nmac = int(math.ceil(length / max_step - 1e-9))
-            if nmac < 1:
-                nmac = 1
+            nmac = _phase_steps(length, max_step)
             # step tables: every breath repeats the same steps, so they are built
             # once per phase kind (again only when the phase length changes)
-            tab = nmac <= cap
-            if tab and not (gkey[phase, 0] == nmac
-                            and abs(gkey[phase, 1] - length) <= _SAME_PHASE):
-                for q in range(nmac):
-                    _grid_row(insp, length, nmac, q, ti, gamma, grid[phase, q])
-                gkey[phase, 0] = nmac
-                gkey[phase, 1] = length
+            tab = _refresh_table(grid, gkey, phase, insp, length, nmac, ti, gamma)
             h = (gkey[phase, 1] if tab else length) / nmac
-            sv_start = 0.0
-            xs = 0.0
-            for j in range(n):
-                sv_start += vstart[j]
-                ex[j] = vstart[j] - vbar[j]
-                xs += ex[j]
+            sv_start, xs = _phase_excess(vstart, vbar, ex)
             exs = sv_start - vabar
-            if insp and length > 0.0:
-                inspired_points(pa, length, nmac, omega, fbar, famp, fipts)
-            if not insp:
-                for j in range(n):
-                    gain[j] = 0.0
+            _phase_inputs(insp, pa, length, nmac, omega, fbar, famp, fipts, gain)
             first = True
             sn = 0.0
             cs = 1.0
@@ -732,151 +963,36 @@ def _breathing_loop(vm, tb, ti, gamma, qt, qs, lam, fbar, famp, omega, vbar, ft,
             dprev = 1.0  # expiration: decay factor at the step's start
             t0 = pa
             for q in range(nmac):
-                row = grid[phase, q] if tab else grid[phase, cap]
-                if not tab:
-                    _grid_row(insp, length, nmac, q, ti, gamma, row)
+                row = _step_row(grid, phase, q, tab, insp, length, nmac, ti, gamma)
                 t1 = pb if q == nmac - 1 else pa + row[0]
                 slot = q if tab else cap
-                sv0 = 0.0
-                for j in range(n):
-                    sv0 += v0[j]
-                if insp:
-                    ds = vt * row[2]
-                    for j in range(n):
-                        v1[j] = vstart[j] + ft[j] * vt * row[1]
-                        dv[j] = ft[j] * vt * row[2]
-                        iv1[j] = 1.0 / v1[j]
-                else:
-                    ds = xs * row[2]
-                    for j in range(n):
-                        v1[j] = vbar[j] + ex[j] * row[1]
-                        dv[j] = -ex[j] * row[2]
-                        iv1[j] = 1.0 / v1[j]
-                    for i in range(ND):
-                        y0[i] = y[i]
+                ds = _step_volumes(insp, vt, xs, row, vstart, vbar, ft, ex, v1, dv, iv1, y,
+                                   y0)
                 if rec_truth:
-                    for j in range(n):
-                        m0[j] = m[j] * iv0[j]  # concentration at the step start
-                    for k in range(nk):
-                        b0[k] = b[k]
+                    _snapshot(m, iv0, b, m0, b0)  # concentrations at the step start
                 # gamma coefficients of this step index, kept while its D repeats
-                coef = coefs[phase, slot]
-                u0 = 0.0
-                um = 0.0
-                u1 = 0.0
-                if ds > 0.0 and insp:
-                    fi0 = fipts[2 * q]
-                    fim = fipts[2 * q + 1]
-                    fi1 = fipts[2 * q + 2]
-                    through = _chain_step(y, ds, vm, fi0, fim, fi1, coef, w)
-                    cons[0] += ds * (fi0 + 4.0 * fim + fi1) / 6.0
-                    for j in range(n):
-                        gain[j] = through * ft[j]
-                    _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
-                elif ds > 0.0:
-                    wb = row[4]
-                    f0 = 0.0
-                    for j in range(n):
-                        f0 -= dv[j] * m[j] * iv0[j]
-                    out = _core_step(m, b, wk, bk, h, wb, iqt, qs, lam)
-                    # chain input quadratic in volume: u0, u1 the mixtures at the step
-                    # ends, the middle value interpolated in time; its integral is
-                    # exactly what left
-                    ids = 1.0 / ds
-                    u0 = f0 * ids
-                    u1 = (out * ids - (1.0 - wb) * u0) * row[5]
-                    um = (1.0 - row[3]) * u0 + row[3] * u1
-                    cons[1] += _chain_step(y, ds, vm, u0, um, u1, coef, w)
-                else:
-                    for j in range(n):
-                        gain[j] = 0.0
-                        dv[j] = 0.0
-                        iv1[j] = iv0[j]
-                    _core_step(m, b, wk, bk, h, 0.5, iqt, qs, lam)
-                use_poly = False
-                if ds > 0.0 and not insp:
-                    dz = ds * ivm
-                    idz = 1.0 / dz  # depends on the volumes only
-                    cq = 2.0 * (u1 - 2.0 * um + u0) * (idz * idz)
-                    bq = (u1 - u0) * idz - cq * dz
-                    _mouth_polynomial(y0, u0, bq, cq, apoly)
-                    # K and e^-z P cancel where the input's slope or curvature per
-                    # turnover is large (little volume moving, late in a long
-                    # expiration): there the series keeps its accuracy
-                    use_poly = _mouth_poly_ok(apoly, dz)
+                u0, um, u1 = _advance_step(insp, ds, q, row, y, vm, fipts, coefs[phase, slot],
+                                           w, cons, gain, ft, m, b, wk, bk, h, iqt, qs, lam,
+                                           dv, iv0, iv1)
+                use_poly, bq, cq = _expiration_mouth(insp, ds, ivm, u0, um, u1, y0, apoly)
                 # samples in [t0, t1) (and the very last sample at the end of the run)
                 last = q == nmac - 1 and ends_here
                 s_end = _samples_before(t1, fs, sample, ns, last)
                 if insp:
-                    for s in range(sample, s_end):
-                        ts = s / fs
-                        out_t[s] = ts
-                        # sin(omega t) advances by a constant rotation from sample to
-                        # sample, seeded at the phase's first sample
-                        if first:
-                            first = False
-                            sn = math.sin(omega * ts)
-                            cs = math.cos(omega * ts)
-                        else:
-                            sn, cs = sn * rot_c + cs * rot_s, cs * rot_c - sn * rot_s
-                        out_flow[s] = flow_in
-                        out_f[s] = fbar + famp * sn
-                        out_vol[s] = exs + flow_in * (ts - pa)
+                    first, sn, cs = _inspiration_samples(
+                        sample, s_end, fs, first, sn, cs, omega, rot_c, rot_s, flow_in, fbar,
+                        famp, exs, pa, out_t, out_flow, out_f, out_vol)
                 else:
-                    # three passes: the recurrences, the exponentials, then the mouth
-                    # polynomial (a loop without calls, which vectorises)
-                    for s in range(sample, s_end):
-                        ts = s / fs
-                        out_t[s] = ts
-                        if first:
-                            first = False
-                            dec = math.exp(-gamma * (ts - pa))
-                        else:
-                            dec *= dec_step
-                        xv = exs * dec  # volume above relaxed
-                        out_flow[s] = -gamma * xv
-                        out_vol[s] = xv
-                        sbuf[0, s - sample] = dec
-                        # turnovers since the step start, from the same decay factors
-                        # as the step's volume (no cancellation of whole volumes)
-                        sbuf[1, s - sample] = xs * (dprev - dec) * ivm
-                    cnt = s_end - sample
-                    if ds > 0.0 and use_poly:
-                        for k in range(cnt):
-                            sbuf[2, k] = math.exp(-sbuf[1, k])
-                        for k in range(cnt):
-                            out_f[sample + k] = _mouth_eval(apoly, sbuf[1, k], sbuf[2, k])
-                    elif ds > 0.0:
-                        for k in range(cnt):
-                            z = sbuf[1, k]
-                            out_f[sample + k] = _mouth_in_expiration(
-                                y0, z, u0 + (bq + cq * z) * z, bq + 2.0 * cq * z, cq)
-                    else:
-                        for k in range(cnt):
-                            out_f[sample + k] = y0[ND - 1]
+                    first, dec = _expiration_samples(
+                        sample, s_end, fs, first, dec, gamma, pa, dec_step, exs, xs, dprev,
+                        ivm, ds, use_poly, apoly, y0, u0, bq, cq, out_t, out_flow, out_f,
+                        out_vol, sbuf)
                 if rec_truth:
-                    for s in range(sample, s_end):
-                        ts = out_t[s]
-                        w1 = (ts - t0) / (t1 - t0) if t1 > t0 else 0.0
-                        if w1 > 1.0:
-                            w1 = 1.0
-                        for j in range(n):
-                            if insp:
-                                vi[j] = vstart[j] + ft[j] * vt * ((ts - pa) * iti)
-                            else:
-                                vi[j] = vbar[j] + ex[j] * sbuf[0, s - sample]
-                        # concentrations (not amounts) interpolated, so a constant
-                        # state reads constant whatever the volume does
-                        for j in range(n):
-                            fa_s[j] = m0[j] + (m[j] * iv1[j] - m0[j]) * w1
-                        for k in range(nk):
-                            b_s[k] = b0[k] + (b[k] - b0[k]) * w1
-                        _record_truth(s, fa_s, b_s, qj, qk, ivs, iqt, qs, lam, truth_fa,
-                                      truth_blood)
+                    _truth_in_step(sample, s_end, out_t, t0, t1, insp, vt, pa, iti, vstart, vbar,
+                                   ft, ex, sbuf, m0, m, iv1, b0, b, vi, fa_s, b_s, qj, qk, ivs,
+                                   iqt, qs, lam, truth_fa, truth_blood)
                 sample = s_end
-                for j in range(n):
-                    v0[j] = v1[j]
-                    iv0[j] = iv1[j]
+                _end_step(v0, v1, iv0, iv1)
                 t0 = t1
                 dprev = row[1]
             for j in range(n):
