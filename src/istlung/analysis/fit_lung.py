@@ -547,6 +547,7 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
         STEP_TOL,
         _fd_jacobian,
         _normal_equations,
+        clipped_step,
         trial_step,
     )
 
@@ -572,9 +573,7 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
         except np.linalg.LinAlgError:
             message = "the Jacobian is singular"
             break
-        xn = np.clip(x + dz * scale, lo, hi)
-        dzn = (xn - x) / scale
-        predicted = -float(g @ dzn + 0.5 * dzn @ a @ dzn)
+        xn, dzn, predicted = clipped_step(x, dz, scale, lo, hi, a, g)
         if float(np.max(np.abs(dzn))) <= STEP_TOL or 0.0 <= predicted <= COST_TOL:
             if fresh():
                 success, message = True, "converged: the next step would not lower the cost"

@@ -438,6 +438,15 @@ def _bounded_step(a, g, mu, room_down, room_up):
     return dz
 
 
+def clipped_step(x, dz, scale, lo, hi, a, g):
+    """The step ``dz`` (in scaled parameters) from ``x`` held inside the bounds: the
+    new point, the step taken (scaled) and the cost decrease the quadratic model
+    ``a``, ``g`` predicts for it."""
+    xn = np.clip(x + dz * scale, lo, hi)
+    dzn = (xn - x) / scale
+    return xn, dzn, -float(g @ dzn + 0.5 * dzn @ a @ dzn)
+
+
 def trial_step(fun, jac, x, xn, r, dzn, scale, scratch):
     """The residual at the trial point ``xn`` and its cost, with the Jacobian
     secant-updated (Broyden) along the step in place, whether or not the step
@@ -501,9 +510,7 @@ def gauss_newton(fun, x0, lo, hi, scale, max_nfev, jac_fun=None):
         except np.linalg.LinAlgError:
             message = "the Jacobian is singular"
             break
-        xn = np.clip(x + dz * scale, lo, hi)
-        dzn = (xn - x) / scale
-        predicted = -float(g @ dzn + 0.5 * dzn @ a @ dzn)
+        xn, dzn, predicted = clipped_step(x, dz, scale, lo, hi, a, g)
         small = float(np.max(np.abs(dzn))) <= STEP_TOL and predicted >= 0.0
         if small or predicted <= COST_TOL * cost:
             if small:
