@@ -11,34 +11,15 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from istlung.analysis.breaths import (
+from istlung.analysis.breaths import (  # the input checks are not what is tested here
     BREATH_COLUMNS,
     END_TIDAL_FRACTION,
     HYSTERESIS_FRACTION,
+    _signals,
     volume_after_crossing,
     zero_crossing,
 )
 from istlung.errors import IstlungError
-
-
-def _signals(time_s, flow_l_s, fn2o=None) -> tuple[np.ndarray, ...]:
-    """Return contiguous float arrays; check shapes and the time axis."""
-    t = np.ascontiguousarray(time_s, dtype=float)
-    q = np.ascontiguousarray(flow_l_s, dtype=float)
-    out = [t, q]
-    names = ["time_s", "flow_l_s"]
-    if fn2o is not None:
-        out.append(np.ascontiguousarray(fn2o, dtype=float))
-        names.append("fn2o")
-    if t.ndim != 1 or t.size < 3:
-        raise IstlungError(f"time_s has shape {t.shape}: it must be 1-D with at least 3 samples")
-    for name, x in zip(names[1:], out[1:], strict=True):
-        if x.shape != t.shape:
-            raise IstlungError(f"{name} has shape {x.shape} but time_s has shape {t.shape}: "
-                               "the signals must have one value per sample")
-    if not np.all(np.diff(t) > 0.0):
-        raise IstlungError("time_s must be finite and strictly increasing")
-    return tuple(out)
 
 
 def _empty_breaths() -> pd.DataFrame:
@@ -59,51 +40,7 @@ def _breath_indices(breaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def detect_breaths(time_s, flow_l_s, *, hysteresis: float | None = None,
                    min_phase_s: float = 0.2) -> pd.DataFrame:
-    """Find the complete breaths of a mouth-flow signal.
-
-    A Schmitt trigger on the flow: the phase switches to inspiration when the
-    flow rises above ``+h`` and to expiration when it falls below ``-h``; in
-    between the phase is held. Each switch is moved back to the zero crossing
-    that precedes it (the first sample of the positive, resp. negative, run
-    that reaches the threshold). Phases shorter than ``min_phase_s`` are then
-    removed, shortest first, by merging them into the surrounding phase (a
-    noise blip inside an expiration disappears with the spurious switch back).
-    A breath runs from one observed expiration-to-inspiration switch to the
-    next; the stretches before the first and after the last such switch are
-    partial breaths and are dropped (a recording that starts at the very start
-    of an inspiration still loses that first breath, because its start was not
-    observed).
-
-    Parameters
-    ----------
-    time_s : array, [s]
-        Strictly increasing sample times.
-    flow_l_s : array, [L/s]
-        Mouth flow, positive on inspiration. NaN samples carry no phase
-        information: the trigger holds its phase across them (the breath that
-        contains them is marked invalid by :func:`breath_table`).
-    hysteresis : float, optional, [L/s]
-        Threshold ``h``. Default: ``0.02`` times the robust flow range, the
-        difference of the 99th and 1st percentiles of the finite flow samples
-        (0.021 L/s for the ``normal`` subject; see :data:`HYSTERESIS_FRACTION`).
-        Percentiles rather than the extremes, so that spikes do not set it.
-    min_phase_s : float, [s]
-        Shortest inspiration or expiration accepted.
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per complete breath, integer columns ``i_insp`` (first sample
-        of the inspiration), ``i_exp`` (first sample of the expiration) and
-        ``i_end`` (first sample of the next inspiration). ``attrs`` holds the
-        ``hysteresis`` used [L/s].
-
-    Raises
-    ------
-    IstlungError
-        Mismatched arrays, a non-increasing time axis, or a negative or
-        non-finite ``hysteresis`` / ``min_phase_s``.
-    """
+    """NumPy reference of :func:`istlung.analysis.breaths.detect_breaths` (documented there)."""
     t, q = _signals(time_s, flow_l_s)
     if not np.isfinite(min_phase_s) or min_phase_s < 0.0:
         raise IstlungError(f"min_phase_s = {min_phase_s!r} is invalid: must be a finite "
@@ -284,66 +221,7 @@ def breath_table(time_s, flow_l_s, fn2o, breaths, *,
                  end_tidal_fraction: float = END_TIDAL_FRACTION,
                  end_inspired_fraction: float = END_TIDAL_FRACTION,
                  volume_l=None, end_tidal_guard: int = 0) -> pd.DataFrame:
-    """Per-breath volumes, times and tracer concentrations.
-
-    Parameters
-    ----------
-    time_s : array, [s]
-        Strictly increasing sample times.
-    flow_l_s : array, [L/s]
-        Mouth flow, positive on inspiration.
-    fn2o : array, [fraction]
-        Mouth tracer concentration, aligned with the flow.
-    breaths : DataFrame
-        Output of :func:`detect_breaths`.
-    end_tidal_fraction : float, [-]
-        The end-tidal value ``F_E'`` is the mean of the samples in the last
-        ``end_tidal_fraction`` of the breath's expired volume (default 0.05,
-        a short end-expiratory window in the spirit of the ERS/ATS inert-gas
-        washout consensus: late enough to be free of deadspace gas, short
-        enough to be timed at the breath's end: 0.05 of 0.7 L spans the last
-        0.6 s of the ``normal`` subject's expiration). The last expiratory
-        sample is always included. Must lie in (0, 1].
-    end_inspired_fraction : float, [-]
-        Likewise, ``F_I,end`` (``fi_end``) is the mean of the samples in the
-        last ``end_inspired_fraction`` of the inspired volume (default 0.05:
-        10 samples for the ``normal`` subject at 100 Hz, last sample always
-        included). A single sample would make the Bohr regression's
-        regressor as noisy as one analyser reading, and the regression
-        through the origin attenuates with regressor noise (errors in
-        variables); with F sinusoidal over minutes, the window's 0.1 s lag is
-        negligible.
-    end_tidal_guard : int
-        Samples left out at the very end of each expiration for ``fet``: after
-        a delay correction that falls between samples, the last expiratory
-        sample is interpolated with the next inspiration's gas (1 then keeps
-        it out; default 0).
-    volume_l : array, optional, [L]
-        Lung volume at the samples (a recording's volume column). When given,
-        volumes are read from it instead of integrating the flow (see
-        :class:`_Integrals`): exact at low sampling rates, where a flow that
-        changes abruptly at the phase switch is poorly integrated.
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per breath, columns
-
-        * ``i_insp``, ``i_exp``, ``i_end`` : sample indices (from ``breaths``);
-        * ``t_start``, ``t_exp``, ``t_end`` [s]: interpolated zero crossings
-          starting the inspiration, the expiration and the next inspiration;
-        * ``duration_s`` [s]: ``t_end - t_start``;
-        * ``vi_l``, ``ve_l`` [L]: inspired and expired volume;
-        * ``fet`` [fraction]: end-tidal concentration ``F_E'``;
-        * ``fe_mixed`` [fraction]: mixed expired ``F_Ē = -∫ V̇ F dt / V_E``
-          over the expiration (``|V̇| = -V̇`` there; signed so noise cancels);
-        * ``fi_int_l`` [L]: inspired tracer ``∫ V̇ F dt`` over the inspiration;
-        * ``fi_end`` [fraction]: end-inspiratory F (see ``end_inspired_fraction``);
-        * ``fi_mean`` [fraction]: ``fi_int_l / vi_l``;
-        * ``valid`` : False if any flow or F sample the breath uses (from the
-          sample before ``i_insp`` to ``i_end``) is not finite, or if a volume
-          is not positive. Quantities of invalid breaths may be NaN.
-    """
+    """NumPy reference of :func:`istlung.analysis.breaths.breath_table` (documented there)."""
     t, q, f = _signals(time_s, flow_l_s, fn2o)
     for name, frac in (("end_tidal_fraction", end_tidal_fraction),
                        ("end_inspired_fraction", end_inspired_fraction)):
@@ -387,39 +265,8 @@ def breath_table(time_s, flow_l_s, fn2o, breaths, *,
 
 def fresh_inspired_integral(time_s, flow_l_s, fn2o, breaths, vd: float, *,
                             volume_l=None) -> np.ndarray:
-    """Tracer inspired with the first ``V_I - V_D`` litres of each inspiration.
-
-    The cumulative inspired volume and tracer (``∫ V̇ F dt``) are known at the
-    inspiration's start crossing, at each inspiratory sample and at its end
-    crossing (trapezoidal rule, see the module notes); the point where the
-    inspired volume reaches ``V_I - V_D`` is found between two of these nodes
-    and the tracer integral is interpolated linearly in volume there (exact
-    when F is constant across that sample interval). The inspired volume is
-    made non-decreasing (running maximum) so that a noisy flow cannot produce
-    two crossings.
-
-    Parameters
-    ----------
-    time_s : array, [s]
-        Strictly increasing sample times.
-    flow_l_s : array, [L/s]
-        Mouth flow, positive on inspiration.
-    fn2o : array, [fraction]
-        Mouth tracer concentration.
-    breaths : DataFrame
-        Output of :func:`detect_breaths` (or :func:`breath_table`).
-    vd : float, [L]
-        Serial deadspace.
-    volume_l : array, optional, [L]
-        Lung volume at the samples (see :func:`breath_table`).
-
-    Returns
-    -------
-    ndarray, [L]
-        ``∫_fresh V̇ F dt`` per breath: 0 where ``V_I <= V_D``, the whole
-        inspired tracer where ``V_D <= 0``, NaN for breaths with non-finite
-        samples.
-    """
+    """NumPy reference of :func:`istlung.analysis.breaths.fresh_inspired_integral`
+    (documented there)."""
     t, q, f = _signals(time_s, flow_l_s, fn2o)
     vd = float(vd)
     if not np.isfinite(vd):

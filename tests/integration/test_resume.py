@@ -65,6 +65,30 @@ def assert_same_tables(a: Path, b: Path) -> None:
 # ------------------------------------------------------------------------------ kill & resume
 
 
+def _kill_when(cmd, ready, timeout: float, message: str, watch=None) -> None:
+    """Run ``cmd`` and SIGKILL it as soon as ``ready()`` holds (within ``timeout`` s);
+    ``watch(pid)`` is called while it runs and just before the kill."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and proc.poll() is None:
+            if watch is not None:
+                watch(proc.pid)
+            if ready():
+                break
+            time.sleep(0.005)
+        assert proc.poll() is None, message
+        if watch is not None:
+            watch(proc.pid)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=30)
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+
+
 def test_a_study_killed_part_way_resumes_to_the_uninterrupted_tables(tmp_path):
     from istlung.studies.morris import morris_study
 
@@ -81,21 +105,8 @@ def test_a_study_killed_part_way_resumes_to_the_uninterrupted_tables(tmp_path):
     store = out / "chunks"
     cmd = [sys.executable, "-m", "istlung.cli", "morris", "--trajectories", str(traj),
            "--seed", str(seed), "--out", str(out), "--workers", "1", "--chunk-size", "3"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:
-            if store.is_dir() and len(list(store.glob("chunk-*.parquet"))) >= 4:
-                break
-            time.sleep(0.005)
-        assert proc.poll() is None, "the study ended before it could be killed"
-        proc.send_signal(signal.SIGKILL)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=30)
-        proc.stderr.close()
-    assert proc.returncode == -signal.SIGKILL
+    _kill_when(cmd, lambda: store.is_dir() and len(list(store.glob("chunk-*.parquet"))) >= 4,
+               60, "the study ended before it could be killed")
     done_before = sorted(int(p.stem.split("-")[1]) for p in store.glob("chunk-*.parquet"))
     assert 4 <= len(done_before) < 27, done_before  # part way: some chunks, not all
     assert not (store / "manifest.json").exists() and not (out / "summary.json").exists()
@@ -329,24 +340,12 @@ def test_reproduce_killed_in_a_later_stage_resumes_to_the_uninterrupted_tables(t
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "istlung.cli", "reproduce", "--quick", "--seed", "2",
            "--out", str(out), "--workers", "2"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     workers: set[int] = set()
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            workers |= _children(proc.pid)
-            if next((out / "regression" / "chunks").glob("chunk-*.parquet"), None):
-                break  # Morris is finished, the regression stage is under way
-            time.sleep(0.005)
-        assert proc.poll() is None, "reproduce ended before it could be killed"
-        workers |= _children(proc.pid)
-        proc.send_signal(signal.SIGKILL)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=30)
-        proc.stderr.close()
-    assert proc.returncode == -signal.SIGKILL
+    # killed once Morris is finished and the regression stage is under way
+    _kill_when(cmd, lambda: next((out / "regression" / "chunks").glob("chunk-*.parquet"),
+                                 None) is not None,
+               120, "reproduce ended before it could be killed",
+               watch=lambda pid: workers.update(_children(pid)))
     assert (out / "morris" / "summary.json").is_file()
     assert not (out / "provenance.json").exists()
     if Path("/proc").is_dir():

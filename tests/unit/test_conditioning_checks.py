@@ -196,16 +196,14 @@ def test_the_estimate_reads_the_breaths_view_as_the_table():
             == estimate_analyser(rec, breaths=table, sample_interval=0.01))
 
 
-def _check_sign_numpy(t, f, omega, breaths, max_delay=2.0, step_s=0.1):
-    """The inspiration-sign check in plain NumPy (the ratio at the deciding advance)."""
-    from istlung.analysis.conditioning import _columns, _sine_projector
+def _check_sign_numpy(t, f, omega, breaths, max_delay=2.0):
+    """The inspiration-sign check in plain NumPy (the ratio at the deciding advance),
+    over the same advances (:func:`~istlung.analysis.conditioning.sign_shifts`)."""
+    from istlung.analysis.conditioning import _columns, _sine_projector, sign_shifts
 
     i0, i1, i2 = _columns(breaths)
     n = t.size
-    dt = (float(t[-1]) - float(t[0])) / max(n - 1, 1)
-    shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
-    k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
-    k_step = max(1, int(round(step_s / dt)))
+    k_max, k_step = sign_shifts(t, i0, i1, i2, max_delay)
     fin = np.isfinite(f)
     cf = np.concatenate(([0.0], np.cumsum(np.where(fin, f, 0.0))))
     cn = np.concatenate(([0], np.cumsum(fin)))

@@ -388,6 +388,16 @@ def _sine_projector(tm, omega):
     return np.linalg.pinv(x)
 
 
+def sign_shifts(t, i0, i1, i2, max_delay: float) -> tuple[int, int]:
+    """The analyser advances :func:`check_sign` tries, in samples: up to ``max_delay``
+    [s] and 0.8 of the shorter phase's median duration, every
+    :data:`SIGN_SHIFT_STEP_S`. Returns ``(largest, step)``."""
+    dt = (float(t[-1]) - float(t[0])) / max(t.size - 1, 1)
+    shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
+    k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
+    return k_max, max(1, int(round(SIGN_SHIFT_STEP_S / dt)))
+
+
 def check_sign(t, q, f, omega: float, breaths=None,
                max_delay: float = MAX_DELAY_S) -> tuple[int, float]:
     """Inspiration sign of the flow from where the inspired sine is seen.
@@ -412,10 +422,7 @@ def check_sign(t, q, f, omega: float, breaths=None,
         return 1, float("nan")
     i0, i1, i2 = _columns(breaths)
     n = t.size
-    dt = (float(t[-1]) - float(t[0])) / max(n - 1, 1)
-    shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
-    k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
-    k_step = max(1, int(round(SIGN_SHIFT_STEP_S / dt)))
+    k_max, k_step = sign_shifts(t, i0, i1, i2, max_delay)
     # running sums of the finite samples and their count (compiled passes)
     cf, cn = running_sums(np.ascontiguousarray(f, dtype=float))
     phases = []
