@@ -304,3 +304,21 @@ def fresh_inspired_integral(time_s, flow_l_s, fn2o, breaths, vd: float, *,
     fresh = np.where(vi <= vd, 0.0, fresh)
     bad = ig.n_bad(i0 - 1, i2) > 0
     return np.where(bad, np.nan, fresh)
+
+
+def awkward_flow(rng: np.random.Generator, k: int, n_min: int = 3, nan_every: int = 0):
+    """A random flow for the detection tests: a sine of random period and amplitude
+    with noise, irregular sampling, and for trial ``k`` ties at zero (every third),
+    gaps (every ``nan_every``-th, 0: none) and coarse rounding (every fifth).
+    Returns ``(t, q)``."""
+    n = int(rng.integers(n_min, 4000))
+    t = np.cumsum(rng.uniform(0.005, 0.02, n))
+    q = (rng.uniform(0.1, 1.0) * np.sin(2 * np.pi * t / rng.uniform(0.3, 5.0))
+         + rng.normal(0.0, rng.uniform(0.0, 0.3), n))
+    if k % 3 == 0:
+        q[rng.random(n) < 0.1] = 0.0      # ties at zero and with the percentiles
+    if nan_every and k % nan_every == 0:
+        q[rng.random(n) < 0.05] = np.nan
+    if k % 5 == 0:
+        q = np.round(q, 1)
+    return t, q

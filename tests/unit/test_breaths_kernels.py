@@ -72,16 +72,7 @@ def test_detection_of_random_flows_equals_numpy():
     # noise, ties at zero, gaps and coarse rounding: every branch of the trigger
     rng = np.random.default_rng(5)
     for k in range(150):
-        n = int(rng.integers(3, 4000))
-        t = np.cumsum(rng.uniform(0.005, 0.02, n))
-        q = (rng.uniform(0.1, 1.0) * np.sin(2 * np.pi * t / rng.uniform(0.3, 5.0))
-             + rng.normal(0.0, rng.uniform(0.0, 0.3), n))
-        if k % 3 == 0:
-            q[rng.random(n) < 0.1] = 0.0
-        if k % 4 == 0:
-            q[rng.random(n) < 0.05] = np.nan
-        if k % 5 == 0:
-            q = np.round(q, 1)
+        t, q = ref.awkward_flow(rng, k, nan_every=4)
         for options in ({}, dict(hysteresis=0.0, min_phase_s=0.0),
                         dict(hysteresis=0.05, min_phase_s=0.5)):
             new = breaths.detect_breaths(t, q, **options)

@@ -32,6 +32,7 @@ from istlung.analysis.conditioning import (
 from istlung.analysis.result import ISTResult
 from istlung.errors import IstlungError
 from istlung.model.artefacts import analyser
+from reference_breaths import awkward_flow
 
 
 @pytest.fixture(scope="module")
@@ -159,15 +160,7 @@ def test_conditioning_breaths_are_detect_breaths(rec):
     rng = np.random.default_rng(3)
     flows = [(rec.time_s, rec.flow_l_s), (rec.time_s, -rec.flow_l_s)]
     for k in range(60):
-        n = int(rng.integers(50, 4000))
-        t = np.cumsum(rng.uniform(0.005, 0.02, n))
-        q = (rng.uniform(0.1, 1.0) * np.sin(2 * np.pi * t / rng.uniform(0.3, 5.0))
-             + rng.normal(0.0, rng.uniform(0.0, 0.3), n))
-        if k % 3 == 0:
-            q[rng.random(n) < 0.1] = 0.0      # ties at zero and with the percentiles
-        if k % 5 == 0:
-            q = np.round(q, 1)
-        flows.append((t, q))
+        flows.append(awkward_flow(rng, k, n_min=50))
     for t, q in flows:
         ref, got = detect_breaths(t, q), _phases(t, q)
         for c in ("i_insp", "i_exp", "i_end"):
