@@ -825,41 +825,6 @@ def increment_products(a, b):
 
 
 @njit(cache=True)
-def concentration_stats(f):
-    """Count of finite samples, their maximum, and the count of negative ones."""
-    cnt = 0
-    neg = 0
-    top = -np.inf
-    for v in f:
-        if math.isfinite(v):
-            cnt += 1
-            if v > top:
-                top = v
-            if v < 0.0:
-                neg += 1
-    return cnt, top, neg
-
-
-@njit(cache=True)
-def range_sums(f, lo, hi):
-    """Per range ``[lo, hi)``: the count and the sum of the finite samples of ``f``."""
-    nb = lo.size
-    cnt = np.zeros(nb)
-    tot = np.zeros(nb)
-    for j in range(nb):
-        c = 0.0
-        s = 0.0
-        for k in range(lo[j], hi[j]):
-            v = f[k]
-            if math.isfinite(v):
-                c += 1.0
-                s += v
-        cnt[j] = c
-        tot[j] = s
-    return cnt, tot
-
-
-@njit(cache=True)
 def bad_in_ranges(q, vol, lo, hi):
     """Per range ``[lo, hi)``: True when ``q`` or ``vol`` holds a non-finite sample."""
     nb = lo.size
