@@ -198,3 +198,18 @@ def test_levenberg_marquardt_stops_at_a_bound():
     lo, hi = np.array([-2.0, -2.0]), np.array([0.5, 2.0])
     sol = fl._levenberg_marquardt(_rosenbrock, np.array([-1.2, 1.0]), lo, hi, np.ones(2), 200)
     np.testing.assert_allclose(sol.x, [0.5, 0.25], atol=0.01)
+
+
+def test_levenberg_marquardt_damps_before_renewing_a_carried_jacobian():
+    # along Rosenbrock's valley a secant-updated Jacobian whose step fails is first damped
+    # (one residual evaluation) rather than renewed by finite differences (two here, and
+    # one per parameter of the lung fit): the same minimum with fewer Jacobians
+    lo, hi = np.array([-2.0, -2.0]), np.array([2.0, 2.0])
+    every = fl._levenberg_marquardt(_rosenbrock, np.array([-1.2, 1.0]), lo, hi, np.ones(2),
+                                    200, stale_failures=1)
+    damped = fl._levenberg_marquardt(_rosenbrock, np.array([-1.2, 1.0]), lo, hi, np.ones(2),
+                                     200, stale_failures=2)
+    assert every.success and damped.success
+    np.testing.assert_allclose(damped.x, [1.0, 1.0], atol=0.01)
+    assert damped.njev < every.njev
+    assert damped.nfev + 2 * damped.njev < every.nfev + 2 * every.njev

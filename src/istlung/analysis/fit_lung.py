@@ -116,6 +116,9 @@ TRUST = 1.0
 #: The Jacobian's finite differences are taken again where the fit has moved this far
 #: from where they were last taken, in those units (in between, secant updates) [-].
 REFRESH = 1.0
+#: Failed steps in a row after which a Jacobian not taken where the fit is is renewed
+#: (before, the damping is raised) [-].
+STALE_FAILURES = 2
 #: A fraction below this puts its compartment at the edge of the fit [-].
 EDGE_FRACTION = 0.005
 #: Most compartments.
@@ -523,13 +526,15 @@ def _damped_step(a, g, mu: float, room_down, room_up) -> tuple[np.ndarray, float
 
 
 def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
-                         jac0=None) -> _Fit:
+                         jac0=None, stale_failures: int = 1) -> _Fit:
     """Bounded least squares ``min 0.5 |fun(x)|^2``, ``lo <= x <= hi``, for a sloppy model.
 
     The building blocks of :func:`~istlung.analysis.model_fit.gauss_newton`
     (forward-difference Jacobians, of ``jac_fun`` when given, secant-updated
     along every step and recomputed where the fit has moved more than
-    :data:`REFRESH` scales; steps held at
+    :data:`REFRESH` scales or after ``stale_failures`` failed steps in a row
+    (the damping raised before; the coarse fit of :func:`_solve` uses
+    :data:`STALE_FAILURES`); steps held at
     the bounds), with the damping a problem with nearly flat directions
     needs: steps at most :data:`TRUST` long (in units of ``scale``), and
     Nielsen's update of the damping from the ratio of the actual to the
@@ -561,6 +566,7 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
         jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), 1
     scratch = np.empty(r.size)
     mu, nu = MU0, 2.0
+    fails = 0
     message, success = f"the evaluation budget ({max_nfev}) ran out", False
 
     def fresh() -> bool:
@@ -597,11 +603,16 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
                                          "than the tolerance"
                 break
             refresh = float(np.max(np.abs(x - at) / scale)) > REFRESH
+            fails = 0
         else:
-            refresh = not np.array_equal(at, x)  # a Jacobian carried from elsewhere: renew
+            # a Jacobian carried from elsewhere (secant-updated, also along this step) is
+            # renewed only after `stale_failures` failed steps in a row; before, more damping
+            fails += 1
+            refresh = fails >= stale_failures and not np.array_equal(at, x)
             if not refresh:
                 mu, nu = max(mu, MU0) * nu, 2.0 * nu
         if refresh:
+            fails = 0
             jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), njev + 1
     return _Fit(x=x, cost=cost, r=r, jac_t=jac, at=at, nfev=nfev, njev=njev, success=success,
                 message=message)
@@ -628,7 +639,8 @@ def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int
     best = None
     for s in starts:
         sol = _levenberg_marquardt(model.coarse_residual, s, lo, hi, scale, max_nfev,
-                                   jac_fun=model.jacobian_residual)
+                                   jac_fun=model.jacobian_residual,
+                                   stale_failures=STALE_FAILURES)
         if best is None or sol.cost < best.cost:
             best = sol
     sol = _levenberg_marquardt(model.residual, best.x, lo, hi, scale, max_nfev,
