@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import math
 
 import numpy as np
 import pytest
@@ -213,3 +214,67 @@ def test_levenberg_marquardt_damps_before_renewing_a_carried_jacobian():
     np.testing.assert_allclose(damped.x, [1.0, 1.0], atol=0.01)
     assert damped.njev < every.njev
     assert damped.nfev + 2 * damped.njev < every.nfev + 2 * every.njev
+
+
+class _FakeModel:
+    """The parts of a lung model the profile uses: one residual function at every level."""
+
+    def __init__(self, fun):
+        from types import SimpleNamespace
+
+        self.n, self.data, self.runs = 2, [SimpleNamespace(min_elv=0.0)], [0, 0, 0]
+        self.coarse_residual = self.jacobian_residual = fun
+
+
+def _profile_problem(curve=None):
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(60, 6)) * 20.0
+    if curve is not None:
+        a[:, 1] = 0.0  # log ELV only in the curved residual
+    x_hat = np.array([np.log(0.15), np.log(2.5), np.log(5.0), 0.5, 0.4, 0.6])
+    noise = rng.normal(size=60)
+    noise -= a @ np.linalg.lstsq(a, noise, rcond=None)[0]  # x_hat is the least-squares fit
+
+    def fun(x):
+        r = a @ (x - x_hat) + noise
+        if curve is not None:  # a residual that flattens out along log ELV
+            r = np.append(r, curve(x[1] - x_hat[1]))
+        return r
+
+    r0 = fun(x_hat)
+    sol = fl._Solution(n=2, x=x_hat, cost=0.5 * float(r0 @ r0), jac=a if curve is None else
+                       np.vstack([a, np.eye(6)[1] * 25.0]), m=r0.size, nfev=0, message="",
+                       success=True)
+    s2 = 1.0
+    cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2
+    return sol, _FakeModel(fun), cov, s2
+
+
+def test_profile_ends_of_a_linear_model_are_the_linearised_ends():
+    sol, model, cov, s2 = _profile_problem()
+    ends, rise = fl._profile_ends(sol, model, cov, s2)
+    se = np.sqrt(np.diag(cov))
+    # order: log ELV low, high, log Qp low, high; a quadratic cost gives the Wald ends
+    for e, (k, side) in zip(ends, ((1, -1), (1, 1), (2, -1), (2, 1)), strict=True):
+        assert e[k] == pytest.approx(sol.x[k] + side * fl.Z95 * se[k], rel=1e-4)
+    # at the stepped lung (half-way) the cost rises by a quarter of the threshold
+    np.testing.assert_allclose(rise, 0.25, rtol=1e-3)
+
+
+def test_profile_reaches_past_the_linearised_end_where_the_cost_flattens():
+    # log ELV is in one residual 2.5 tanh(d / 0.1): the cost is quadratic at the solution
+    # and flatter away from it; it rises by the threshold 0.5 * 1.96^2 at d = 0.1055, the
+    # linearised end is at 0.0784, the profile's extrapolation from half-way at 0.0824
+    sol, model, cov, s2 = _profile_problem(lambda d: 2.5 * np.tanh(d / 0.1))
+    ends, _ = fl._profile_ends(sol, model, cov, s2)
+    se1 = math.sqrt(cov[1, 1])
+    wald = fl.Z95 * se1
+    reached = ends[1][1] - sol.x[1]
+    assert wald == pytest.approx(0.0784, abs=1e-4)
+    assert reached == pytest.approx(0.0824, abs=2e-4)
+    # and not past the end of the exact profile (where the cost rises by the threshold)
+    c0 = sol.cost
+    x = sol.x.copy()
+    x[1] += reached
+    assert 0.5 * float(model.coarse_residual(x) @ model.coarse_residual(x)) - c0 <= \
+        0.5 * fl.Z95 ** 2 * s2 * 1.01

@@ -141,7 +141,7 @@ def test_emphysema_totals_reported_as_not_identifiable(emphysema_fit):
     "the ventilation (time constant ~9 min); fits with a third of the volume match both "
     "recordings as well as the truth (weighted cost 4780 at the truth vs 4779 at ELV 1.6 L "
     "in a check on 100 Hz recordings), so "
-    "ELV comes out at 1.61 L (interval 1.14-2.28 L) against 4.5 L, with Qp 4.41 against "
+    "ELV comes out at 1.61 L (interval 0.92-2.80 L) against 4.5 L, with Qp 4.37 against "
     "4.985 L/min, both flagged not identifiable; the BIC selects one compartment"))
 def test_emphysema_totals_within_3_percent(emphysema_fit):
     s, fit = emphysema_fit

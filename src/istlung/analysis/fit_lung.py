@@ -60,11 +60,17 @@ Choices (documented in ``docs/heterogeneity.md``):
   expiration once (the Gauss-Newton information alone counts them as
   independent, and its intervals were too narrow); derived quantities by the
   delta method; positive quantities on the log scale, fractions on their own
-  scale clipped to [0, 1].
+  scale clipped to [0, 1]. For N >= 2 every interval is then widened to hold
+  the values at the ends of approximate profile-likelihood intervals of ELV
+  and Qp (:func:`_profile_ends`): lungs the data do not reject, along the
+  likelihood's flat, curved valleys, where the linearised intervals alone
+  covered the truth in 88-89 % of random subjects.
 * **Model selection.** BIC on the weighted stacked residuals with unknown
   common scale, ``m log(RSS/m) + p log m``, over N = 1 .. ``compartments``.
-* **Identifiability.** A fraction is identifiable when its 95 % interval has
-  half-width below :data:`FRACTION_HALF_WIDTH`, no compartment lies at the
+* **Identifiability.** A fraction is identifiable when its 95 % interval lies
+  within :data:`FRACTION_HALF_WIDTH` of it on both sides (so a lung at a
+  profile's end whose fraction differs by more makes it not identifiable), no
+  compartment lies at the
   edge of the fit (a fraction below :data:`EDGE_FRACTION`, where the
   linearised intervals fail) and the BIC supports N compartments;
   VD, ELV and Qp when the relative half-width is below
@@ -99,7 +105,7 @@ FRONT_DEADSPACES = 3.0
 FRACTION_BOUND = 1e-3
 #: SD of the vague prior on every natural coordinate (log total or fraction) [-].
 PRIOR_SD = 10.0
-#: Largest 95 % half-width of an identifiable fraction [-].
+#: Farthest the 95 % interval of an identifiable fraction reaches from it, each side [-].
 FRACTION_HALF_WIDTH = 0.1
 #: Largest relative 95 % half-width of an identifiable VD, ELV or Qp [-].
 RELATIVE_HALF_WIDTH = 0.1
@@ -125,6 +131,14 @@ EDGE_FRACTION = 0.005
 MAX_COMPARTMENTS = 3
 #: Two-sided 95 % normal quantile.
 Z95 = 1.959963984540054
+#: Gauss-Newton steps of the other parameters at each point of a likelihood profile [-].
+PROFILE_STEPS = 2
+#: Model level (:class:`_Model`) of the profiles.
+PROFILE_LEVEL = 1
+#: Where the profile's stepped lung is taken, in units of the linearised half-width [-].
+PROFILE_START = 0.5
+#: Farthest a profile's end is extrapolated, in units of the linearised half-width [-].
+PROFILE_REACH = 3.0
 #: Bounds of VD [L], ELV [L] and Qp [L/min] (the Subject's physiological ranges).
 BOUNDS = ((0.01, 0.1, 0.1), (1.0, 15.0, 40.0))
 
@@ -179,9 +193,9 @@ class _Data:
     @property
     def need(self) -> np.ndarray:
         """The fitted samples as a mask of the drive's samples."""
-        if self._need is None:
-            self._need = np.zeros(self.t.size, dtype=bool)
-            self._need[self.idx] = True
+        if self._need is None:  # as the kernel takes it (no conversion per run)
+            self._need = np.zeros(self.t.size, dtype=np.uint8)
+            self._need[self.idx] = 1
         return self._need
 
 
@@ -374,9 +388,12 @@ class _Model:
 
     def mouth(self, x, d: _Data, level: int = 0) -> np.ndarray:
         """Modelled mouth concentration of recording ``d`` (all samples, or the fitted ones)."""
+        return self._mouth(_unpack(x, self.n), d, level)
+
+    def _mouth(self, lung: tuple, d: _Data, level: int) -> np.ndarray:
         from istlung.model.artefacts import analyser
 
-        vd, elv, qp, fv, ft, fq = _unpack(x, self.n)
+        vd, elv, qp, fv, ft, fq = lung
         # without an analyser response to apply only the fitted samples are needed
         fm = d.signals(level).run_lung(vd, elv, qp, body=self.body, ostwald=self.ostwald,
                                        initial_f=d.fbar, fractions=(fv, ft, fq),
@@ -394,9 +411,10 @@ class _Model:
             self.nfev += 1
         self.runs[level] += 1
         out = []
+        lung = _unpack(x, self.n)
         for d in self.data:
             try:
-                out.append(self.mouth(x, d, level)[d.idx])
+                out.append(self._mouth(lung, d, level)[d.idx])
             except IstlungError:
                 # the flow empties a compartment: a large, constant misfit the optimiser
                 # steps back from
@@ -405,9 +423,14 @@ class _Model:
         return out
 
     def residual(self, x, level: int = 0) -> np.ndarray:
-        fm = self.fitted(x, level)
-        return np.concatenate([d.weight * (f - d.target)
-                               for d, f in zip(self.data, fm, strict=True)])
+        out = np.empty(self.m)
+        at = 0
+        for d, f in zip(self.data, self.fitted(x, level), strict=True):
+            seg = out[at:at + f.size]
+            np.subtract(f, d.target, out=seg)
+            seg *= d.weight
+            at += f.size
+        return out
 
     def coarse_residual(self, x) -> np.ndarray:
         return self.residual(x, 1)
@@ -873,6 +896,127 @@ def _covariance(sol: _Solution) -> tuple[np.ndarray, np.ndarray, float]:
     return u, h_inv @ meat @ h_inv, s2
 
 
+def _profile_ends(sol: _Solution, model: _Model, cov: np.ndarray, s2: float) -> tuple:
+    """Lungs at the ends of the 95 % profile-likelihood intervals of ELV and Qp.
+
+    On the model of level :data:`PROFILE_LEVEL` (:class:`_Model`), with the
+    solution's Jacobian (secant-updated along the steps): the minimum of
+    that level near the solution first (:data:`PROFILE_STEPS` damped
+    Gauss-Newton steps; the levels' costs differ by a few units there).
+    Then for ``k`` = log ELV and log Qp (fit coordinates 1 and 2) and each
+    side, the lung :data:`PROFILE_START` of the way to the linearised end
+    (``k`` moved by that part of 1.96 sandwich SE, the others along the
+    linear profile trace ``C[:, k] / C[k, k]`` of the Gauss-Newton
+    covariance ``C``) gets :data:`PROFILE_STEPS` steps of the other
+    parameters with ``k`` held. Its cost rise ``D`` is compared with the
+    adjusted likelihood-ratio threshold ``0.5 chi2_1(0.95) c s^2``, ``c``
+    the ratio of the sandwich to the Gauss-Newton variance of ``k`` (at
+    least 1: residuals correlated within an expiration make the rise of the
+    cost ``c`` times its chi-square), so that for a quadratic cost the
+    profile's end is the linearised one. The end is the lung on the line
+    from the minimum through the stepped lung at ``sqrt(threshold / D)``
+    times its distance (the signed root of the rise is linear in the
+    distance for a quadratic cost), at most :data:`PROFILE_REACH` linearised
+    half-widths: past the linearised end where the cost rises slower than
+    its curvature at the solution says (a flat or curved valley), short of it
+    where faster. Returns the four lungs (parameter vectors: ELV low, high,
+    Qp low, high) and ``D`` over the threshold at each stepped lung.
+    """
+    lo, hi = _bounds(model.n, model.data)
+    fun = model.coarse_residual if PROFILE_LEVEL == 1 else model.jacobian_residual
+    jt = np.ascontiguousarray(sol.jac.T)
+    # the profile's own minimum: the levels' costs differ by a few units near the solution
+    x0, c0 = _profile_point(fun, sol.x, None, jt, lo, hi)
+    ridge = np.eye(sol.p) * (s2 / PRIOR_SD ** 2)
+    gn = np.linalg.inv(jt @ jt.T + ridge) * s2
+    ends, ratios = [], []
+    for k in (1, 2):
+        se = math.sqrt(max(float(cov[k, k]), 0.0))
+        threshold = 0.5 * Z95 ** 2 * s2 * max(float(cov[k, k]) / float(gn[k, k]), 1.0)
+        trace = gn[:, k] / gn[k, k]
+        for side in (-1.0, 1.0):
+            x = np.clip(x0 + trace * (side * PROFILE_START * Z95 * se), lo, hi)
+            x, cost = _profile_point(fun, x, k, jt, lo, hi)
+            rise = cost - c0
+            most = PROFILE_REACH / PROFILE_START
+            reach = most if rise <= 0.0 else min(math.sqrt(threshold / rise), most)
+            ends.append(np.clip(x0 + (x - x0) * reach, lo, hi))
+            ratios.append(rise / threshold)
+    return ends, ratios
+
+
+def _profile_point(fun, x: np.ndarray, k: int | None, jt: np.ndarray, lo, hi) -> tuple:
+    """:data:`PROFILE_STEPS` damped Gauss-Newton steps of all parameters but ``k``.
+
+    ``jt`` is the Jacobian (transposed) at the solution; a copy of its other
+    rows is secant-updated along the steps. Returns the lung and its cost.
+    """
+    from istlung.analysis.model_fit import _normal_equations, clipped_step, trial_step
+
+    free = np.arange(x.size) != (-1 if k is None else k)
+    scale = np.concatenate([np.ones(3), np.full(x.size - 3, PROPORTION_SCALE)])[free]
+    jac = np.array(jt[free])
+    lo_, hi_ = lo[free], hi[free]
+
+    def reduced(y):
+        z = x.copy()
+        z[free] = y
+        return fun(z)
+
+    y = x[free].copy()
+    r = np.ascontiguousarray(reduced(y), dtype=float)
+    cost = 0.5 * _dot_self(r)
+    scratch = np.empty(r.size)
+    mu = MU0
+    for _ in range(PROFILE_STEPS):
+        a, g, _ = _normal_equations(jac, r, scale)
+        try:
+            dz, mu = _damped_step(a, g, mu, (y - lo_) / scale, (hi_ - y) / scale)
+        except np.linalg.LinAlgError:
+            break
+        yn, dzn, predicted = clipped_step(y, dz, scale, lo_, hi_, a, g)
+        if predicted <= COST_TOL:
+            break
+        rn, cost_n = trial_step(reduced, jac, y, yn, r, dzn, scale, scratch)
+        if cost_n < cost:
+            y, r, cost = yn, rn, cost_n
+        else:
+            mu = max(mu, MU0) * 4.0
+    out = x.copy()
+    out[free] = y
+    return out, cost
+
+
+def _profile_widen(sol: _Solution, model: _Model, cov_s2: tuple, fun, intervals) -> list:
+    """Widen the linearised intervals (in place) to hold the lungs of :func:`_profile_ends`.
+
+    ``intervals`` = (the totals' intervals, the fractions' intervals by name,
+    the indices with the SD indices' intervals); ``fun`` maps natural
+    coordinates to the quantities of :func:`_derived`. Every reported
+    interval becomes the union of its linearised interval and the values at
+    the four profile ends (lungs the data do not reject). Returns the cost
+    rise over its threshold at each end's stepped lung.
+    """
+    cis, frac_ci, indices = intervals
+    n = sol.n
+    ends, rise = _profile_ends(sol, model, *cov_s2)
+    vals = np.array([fun(_to_natural(x, n)) for x in ends])
+    for i in range(3):
+        cis[i] = _widen(cis[i], np.exp(vals[:, i]))
+    for gi, name in enumerate(_FRACTIONS):
+        for j in range(n):
+            frac_ci[name][j] = _widen(frac_ci[name][j], np.clip(vals[:, 3 + gi * n + j], 0, 1))
+    i_sd = 3 + 5 * n
+    for off, key in enumerate(("sd_log_specific_ventilation_ci", "sd_log_vq_ci")):
+        indices[key] = _widen(indices[key], np.clip(vals[:, i_sd + off], 0.0, None))
+    return [float(v) for v in rise]
+
+
+def _widen(ci: tuple, values) -> tuple:
+    """The interval ``ci`` widened to hold ``values``."""
+    return (min(ci[0], *values), max(ci[1], *values))
+
+
 def _gradient(fun, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
     f0 = fun(x)
     g = np.empty((f0.size, x.size))
@@ -1000,7 +1144,8 @@ def _identify_fractions(fr, frac_ci: dict, selected: int, ident: dict, notes: li
     for name in _FRACTIONS:
         for j in range(n):
             lo_, hi_ = frac_ci[name][j]
-            ok = (hi_ - lo_) / 2.0 < FRACTION_HALF_WIDTH and not edge and not unsupported
+            f = fr[_FRACTIONS.index(name)][j]
+            ok = max(f - lo_, hi_ - f) < FRACTION_HALF_WIDTH and not edge and not unsupported
             ident[f"{name}_{j + 1}"] = bool(ok)
             if not ok:
                 notes.append(f"the {_WORDS[name]} of compartment {j + 1} is not constrained "
@@ -1036,6 +1181,10 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
     cis = [_ci_back(z[i], se[i]) for i in range(3)]
     frac_ci = _fraction_intervals(z, se, n)
     indices = _sd_index_intervals(z, se, n, va_dot)
+    runs0 = list(model.runs)
+    profile = (_profile_widen(sol, model, (cov, s2), fun, (cis, frac_ci, indices))
+               if n > 1 else [])
+    profile_runs = [b - a for a, b in zip(runs0, model.runs, strict=True)]
     if ratios:
         indices.update(_paper_ratios(model.subject(sol.x), data, warnings))
     models = pd.DataFrame([{"n_compartments": k, "n_parameters": s.p, "rss": s.rss,
@@ -1051,8 +1200,9 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
         warnings.append(f"the optimiser stopped without converging ({sol.message})")
     diagnostics = {"noise_sd": [d.sigma for d in data], "rms": rms, "scale": math.sqrt(s2),
                    "nfev": int(sum(s.nfev for s in sols.values())),
-                   "model_runs": [int(v) for v in np.sum([s.runs for s in sols.values()],
-                                                         axis=0)],
+                   "model_runs": [int(v) for v in np.sum([s.runs for s in sols.values()]
+                                                         + [profile_runs], axis=0)],
+                   "profile_rise": profile,
                    "fit_fs_hz": [d.fs for d in data], "n_samples": sol.m,
                    "windows": [list(d.window) for d in data],
                    "response_time_s": [d.tau[0] if d.tau else 0.0 for d in data],
