@@ -287,20 +287,25 @@ def _at_rate(c: dict, fit_fs: float, vd_guess: float) -> _Data:
     keep[near[(near >= 0) & (near < n)]] = True
     sel = np.flatnonzero(keep)
     # centred mean of 2h+1 samples where they all lie in the same expiration (in `use`)
-    cs_f = np.concatenate([[0.0], np.cumsum(d.f)])
-    cs_u = np.concatenate([[0], np.cumsum(use.astype(np.int64))])
+    cs_f = np.empty(n + 1)
+    cs_f[0] = 0.0
+    np.cumsum(d.f, out=cs_f[1:])
+    cs_u = np.empty(n + 1, dtype=np.int64)
+    cs_u[0] = 0
+    np.cumsum(use, out=cs_u[1:])
     fit_idx = grid[use[grid]]
     lo = np.clip(fit_idx - h, 0, n)
     hi = np.clip(fit_idx + h + 1, 0, n)
     full = (cs_u[hi] - cs_u[lo]) == (2 * h + 1)
     # at the expiration front (the first FRONT_DEADSPACES deadspace volumes expired) the
     # concentration curves too much for a mean to stand for the centre value: the
-    # recorded sample itself is fitted there
-    start = np.maximum.accumulate(np.where(np.concatenate([[True], insp[:-1]]) & ~insp,
-                                           np.arange(n), 0))
-    expired = d.vol[start] - d.vol
-    front = ~insp & (expired < FRONT_DEADSPACES * vd_guess)
-    full &= ~front[fit_idx]
+    # recorded sample itself is fitted there (the start of each fitted sample's
+    # expiration: the last sample at or before it that follows a non-expiration, else 0)
+    begins = np.flatnonzero(~insp & np.concatenate([[True], insp[:-1]]))
+    at = np.searchsorted(begins, fit_idx, side="right") - 1
+    start = np.where(at >= 0, begins[np.maximum(at, 0)], 0) if begins.size else 0
+    expired = d.vol[start] - d.vol[fit_idx]
+    full &= ~(~insp[fit_idx] & (expired < FRONT_DEADSPACES * vd_guess))
     mean = np.where(full, (cs_f[hi] - cs_f[lo]) / (2 * h + 1), d.f[fit_idx])
     count = np.where(full, 2 * h + 1, 1)
     sigma = c["sigma"]
@@ -375,7 +380,9 @@ class _Model:
         self.nfev = 0
         self.runs = [0, 0, 0]  # residual evaluations per model level
         self.m = int(sum(d.target.size for d in data))
-        self._last = None
+        # per level, the last evaluations: a step and its trial; on level 2 also the ranked
+        # starts (the first Jacobian's base)
+        self._last: dict = {}
 
     def subject(self, x):
         from istlung.parameters import Subject
@@ -403,10 +410,11 @@ class _Model:
         return fm
 
     def fitted(self, x, level: int = 0) -> list[np.ndarray]:
-        """Modelled concentration at each recording's fitted samples (the last one kept)."""
-        key = (level, np.asarray(x, dtype=float).tobytes())
-        if self._last is not None and self._last[0] == key:
-            return self._last[1]
+        """Modelled concentration at each recording's fitted samples (the last ones kept)."""
+        key = np.asarray(x, dtype=float).tobytes()
+        last = self._last.setdefault(level, {})
+        if key in last:
+            return last[key]
         if level == 0:
             self.nfev += 1
         self.runs[level] += 1
@@ -419,7 +427,9 @@ class _Model:
                 # the flow empties a compartment: a large, constant misfit the optimiser
                 # steps back from
                 out.append(d.target + 0.05)
-        self._last = (key, out)
+        if len(last) >= (16 if level == 2 else 2):
+            del last[next(iter(last))]
+        last[key] = out
         return out
 
     def residual(self, x, level: int = 0) -> np.ndarray:
@@ -948,43 +958,39 @@ def _profile_ends(sol: _Solution, model: _Model, cov: np.ndarray, s2: float) -> 
 def _profile_point(fun, x: np.ndarray, k: int | None, jt: np.ndarray, lo, hi) -> tuple:
     """:data:`PROFILE_STEPS` damped Gauss-Newton steps of all parameters but ``k``.
 
-    ``jt`` is the Jacobian (transposed) at the solution; a copy of its other
-    rows is secant-updated along the steps. Returns the lung and its cost.
+    ``jt`` is the Jacobian (transposed) at the solution, used for every step
+    (a chord method: two steps from close to the valley's floor need no
+    update). Returns the lung and its cost.
     """
-    from istlung.analysis.model_fit import _normal_equations, clipped_step, trial_step
+    from istlung.analysis.model_fit import _normal_equations, clipped_step
 
     free = np.arange(x.size) != (-1 if k is None else k)
-    scale = np.concatenate([np.ones(3), np.full(x.size - 3, PROPORTION_SCALE)])[free]
-    jac = np.array(jt[free])
-    lo_, hi_ = lo[free], hi[free]
-
-    def reduced(y):
-        z = x.copy()
-        z[free] = y
-        return fun(z)
-
-    y = x[free].copy()
-    r = np.ascontiguousarray(reduced(y), dtype=float)
+    scale = np.concatenate([np.ones(3), np.full(x.size - 3, PROPORTION_SCALE)])
+    a_full, _, _ = _normal_equations(jt, np.zeros(jt.shape[1]), scale)
+    a = a_full[np.ix_(free, free)]
+    lo_, hi_, sc = lo[free], hi[free], scale[free]
+    x = x.copy()
+    r = np.ascontiguousarray(fun(x), dtype=float)
     cost = 0.5 * _dot_self(r)
-    scratch = np.empty(r.size)
     mu = MU0
     for _ in range(PROFILE_STEPS):
-        a, g, _ = _normal_equations(jac, r, scale)
+        g = (jt @ r)[free] * sc
         try:
-            dz, mu = _damped_step(a, g, mu, (y - lo_) / scale, (hi_ - y) / scale)
+            dz, mu = _damped_step(a, g, mu, (x[free] - lo_) / sc, (hi_ - x[free]) / sc)
         except np.linalg.LinAlgError:
             break
-        yn, dzn, predicted = clipped_step(y, dz, scale, lo_, hi_, a, g)
+        yn, _, predicted = clipped_step(x[free], dz, sc, lo_, hi_, a, g)
         if predicted <= COST_TOL:
             break
-        rn, cost_n = trial_step(reduced, jac, y, yn, r, dzn, scale, scratch)
+        xn = x.copy()
+        xn[free] = yn
+        rn = np.ascontiguousarray(fun(xn), dtype=float)
+        cost_n = 0.5 * _dot_self(rn)
         if cost_n < cost:
-            y, r, cost = yn, rn, cost_n
+            x, r, cost = xn, rn, cost_n
         else:
             mu = max(mu, MU0) * 4.0
-    out = x.copy()
-    out[free] = y
-    return out, cost
+    return x, cost
 
 
 def _profile_widen(sol: _Solution, model: _Model, cov_s2: tuple, fun, intervals) -> list:
