@@ -891,19 +891,28 @@ def _covariance(sol: _Solution) -> tuple[np.ndarray, np.ndarray, float]:
     dof = max(sol.m - sol.p, 1)
     s2 = max(sol.rss / dof, 1e-300)
     u = _to_natural(sol.x, n)
-    if n == 1:
-        jac_u = sol.jac
-    else:
-        dxdu = _gradient(lambda v: _from_natural(v, n), u, h=1e-7)
-        jac_u = sol.jac @ dxdu
+    # J_u = J dx/du, formed through the narrow products only (J^T J compiled, the scores
+    # summed per expiration first): a threaded BLAS is slow on tall, narrow matrices
+    dxdu = (np.eye(sol.p) if n == 1 else
+            _gradient(lambda v: _from_natural(v, n), u, h=1e-7))
+    jtj = _gram(sol.jac)
     prior = np.eye(sol.p) / PRIOR_SD ** 2
-    h_inv = np.linalg.inv(jac_u.T @ jac_u / s2 + prior)
+    h_inv = np.linalg.inv(dxdu.T @ jtj @ dxdu / s2 + prior)
     if sol.residual is None or sol.clusters is None:
         return u, h_inv, s2
-    scores = np.add.reduceat(jac_u * (sol.residual / s2)[:, None], sol.clusters, axis=0)
+    scores = np.add.reduceat(sol.jac * (sol.residual / s2)[:, None], sol.clusters,
+                             axis=0) @ dxdu
     g = scores.shape[0]
     meat = scores.T @ scores * (g / max(g - 1, 1)) + prior
     return u, h_inv @ meat @ h_inv, s2
+
+
+def _gram(jac: np.ndarray) -> np.ndarray:
+    """``J^T J`` of a tall Jacobian ``J`` (m, p) by the compiled normal equations."""
+    from istlung.analysis.model_fit import _normal_equations
+
+    jt = np.ascontiguousarray(jac.T)
+    return _normal_equations(jt, np.zeros(jt.shape[1]), np.ones(jt.shape[0]))[0]
 
 
 def _profile_ends(sol: _Solution, model: _Model, cov: np.ndarray, s2: float) -> tuple:
@@ -935,10 +944,10 @@ def _profile_ends(sol: _Solution, model: _Model, cov: np.ndarray, s2: float) -> 
     lo, hi = _bounds(model.n, model.data)
     fun = model.coarse_residual if PROFILE_LEVEL == 1 else model.jacobian_residual
     jt = np.ascontiguousarray(sol.jac.T)
+    jtj = _gram(sol.jac)
     # the profile's own minimum: the levels' costs differ by a few units near the solution
-    x0, c0 = _profile_point(fun, sol.x, None, jt, lo, hi)
-    ridge = np.eye(sol.p) * (s2 / PRIOR_SD ** 2)
-    gn = np.linalg.inv(jt @ jt.T + ridge) * s2
+    x0, c0 = _profile_point(fun, sol.x, None, (jt, jtj), lo, hi)
+    gn = np.linalg.inv(jtj + np.eye(sol.p) * (s2 / PRIOR_SD ** 2)) * s2
     ends, ratios = [], []
     for k in (1, 2):
         se = math.sqrt(max(float(cov[k, k]), 0.0))
@@ -946,7 +955,7 @@ def _profile_ends(sol: _Solution, model: _Model, cov: np.ndarray, s2: float) -> 
         trace = gn[:, k] / gn[k, k]
         for side in (-1.0, 1.0):
             x = np.clip(x0 + trace * (side * PROFILE_START * Z95 * se), lo, hi)
-            x, cost = _profile_point(fun, x, k, jt, lo, hi)
+            x, cost = _profile_point(fun, x, k, (jt, jtj), lo, hi)
             rise = cost - c0
             most = PROFILE_REACH / PROFILE_START
             reach = most if rise <= 0.0 else min(math.sqrt(threshold / rise), most)
@@ -955,26 +964,26 @@ def _profile_ends(sol: _Solution, model: _Model, cov: np.ndarray, s2: float) -> 
     return ends, ratios
 
 
-def _profile_point(fun, x: np.ndarray, k: int | None, jt: np.ndarray, lo, hi) -> tuple:
+def _profile_point(fun, x: np.ndarray, k: int | None, jac: tuple, lo, hi) -> tuple:
     """:data:`PROFILE_STEPS` damped Gauss-Newton steps of all parameters but ``k``.
 
-    ``jt`` is the Jacobian (transposed) at the solution, used for every step
-    (a chord method: two steps from close to the valley's floor need no
-    update). Returns the lung and its cost.
+    ``jac`` = (Jacobian transposed, ``J^T J``) at the solution, used for
+    every step (a chord method: two steps from close to the valley's floor
+    need no update). Returns the lung and its cost.
     """
-    from istlung.analysis.model_fit import _normal_equations, clipped_step
+    from istlung.analysis.model_fit import _dot, clipped_step
 
+    jt, jtj = jac
     free = np.arange(x.size) != (-1 if k is None else k)
     scale = np.concatenate([np.ones(3), np.full(x.size - 3, PROPORTION_SCALE)])
-    a_full, _, _ = _normal_equations(jt, np.zeros(jt.shape[1]), scale)
-    a = a_full[np.ix_(free, free)]
+    a = (jtj * np.outer(scale, scale))[np.ix_(free, free)]
     lo_, hi_, sc = lo[free], hi[free], scale[free]
     x = x.copy()
     r = np.ascontiguousarray(fun(x), dtype=float)
     cost = 0.5 * _dot_self(r)
     mu = MU0
     for _ in range(PROFILE_STEPS):
-        g = (jt @ r)[free] * sc
+        g = np.array([_dot(jt[i], r) for i in np.flatnonzero(free)]) * sc
         try:
             dz, mu = _damped_step(a, g, mu, (x[free] - lo_) / sc, (hi_ - x[free]) / sc)
         except np.linalg.LinAlgError:
