@@ -1,16 +1,17 @@
 """Speed of a 2-compartment lung fit against one default simulation, in one run.
 
 A 2-compartment fit (``istlung.fit_lung(..., compartments=2)``: conditioning,
-the N = 1 and N = 2 fits for the model selection, intervals and the paper's
-ratios of the fitted lung) of two 540 s, 100 Hz recordings (60 s and 180 s
-forcing, analyser noise 0.0005) of the built-in embolism subject. Target: the
-median fit time at most 100 times the median time of one default
-``istlung.simulate`` measured in the same run. The fit with the analyser
-given (no delay estimation) and without the ratios is timed as well, to show
-where the time goes, and a fit of recordings with an analyser response (as a
-laboratory's are), which is fitted at the recorded rate. On a loaded machine a
-long task is preempted more than a millisecond one, which inflates the
-wall-time ratio; the ratio of the process (CPU) times is printed beside it.
+the N = 1 and N = 2 fits for the model selection, intervals with the profile
+widening of the N = 2 fit, and the paper's ratios of the fitted lung) of two
+540 s, 100 Hz recordings (60 s and 180 s forcing, analyser noise 0.0005) of
+the built-in embolism subject. Target: the median fit time at most 100 times
+the median time of one default ``istlung.simulate`` measured in the same run.
+The fit with the analyser given (no delay estimation) and without the ratios
+is timed as well, to show where the time goes, and a fit of recordings with an
+analyser response (as a laboratory's are), which is fitted at the recorded
+rate. On a loaded machine a long task is preempted more than a millisecond
+one, which inflates the wall-time ratio; the ratio of the process (CPU) times
+is printed beside it.
 
     python benchmarks/bench_fit_lung.py [--repeats N]
 """
@@ -64,7 +65,8 @@ def main() -> None:
           f"({cpu_sim * 1e3:.2f} ms)")
     runs = fit.diagnostics["model_runs"]
     print(f"  model runs (two recordings each): {runs[0]} fitted (0.1 s steps), {runs[1]} "
-          f"coarse (0.5 s), {runs[2]} Jacobian (1 s)")
+          f"coarse (0.5 s), {runs[2]} Jacobian (1 s); "
+          f"{fit.diagnostics['ranked_starts']} starts ranked (one recording each)")
     print(f"  ELV {fit.elv_l:.3f} L (truth {subject.va:g}), Qp {fit.qp_l_min:.3f} L/min "
           f"(truth {subject.qp:g}), selected N = {fit.selected_compartments}")
     # what a laboratory recording costs: an analyser response to model (fitted at the

@@ -149,13 +149,14 @@ def test_emphysema_totals_within_3_percent(emphysema_fit):
     assert fit.qp_l_min == pytest.approx(s.qp, rel=0.03)
 
 
-#: Outcome of the full population study, run by hand (the bounds it misses are xfail).
+#: Outcome of the full population study (ISTLUNG_FIT_SUBJECTS=100), run by hand.
 FULL_STUDY = (
-    "the 100-subject study (ISTLUNG_FIT_SUBJECTS=100) does not meet it: ELV intervals cover "
-    "the truth in 89 % and Qp intervals in 88 % of subjects (median |error| 2.6 % and 2.6 %); "
-    "176 fractions identified, 16 more than 0.1 off, the worst 0.31 (fits in another basin "
-    "of a likelihood with several, see docs/heterogeneity.md); the 10-subject default tier "
-    "passes (100 %, 100 %; worst identified 0.057)")
+    "the 100-subject study: ELV intervals cover the truth in 93 % and Qp intervals in 92 % "
+    "of subjects (median |error| 2.4 % and 2.6 %); fraction intervals 95 %, 91 %, 93 %; 152 "
+    "fractions identified, 2 more than 0.1 off (the worst 0.117), both of random subject 83, "
+    "whose data prefer a lung with ELV 19 % low and Qp 20 % high to the true one by 26 units "
+    "of cost (52 of chi-square) and whose intervals miss; the 10-subject default tier: "
+    "100 %, 100 %; 90 %, 90 %, 100 %; 20 identified, the worst 0.056")
 
 
 def _random_subjects(n: int, seed: int):
@@ -195,10 +196,9 @@ def _rate(rows, key) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="required bound >= 90 %: " + FULL_STUDY)
 def test_population_total_intervals_cover_the_truth(population):
     # required bound: 95 % intervals cover the truth in >= 90 % of subjects (at the default
-    # size of 10 subjects: at most one miss)
+    # size of 10 subjects: at most one miss). Measured: see FULL_STUDY
     rates = {k: _rate(population, k) for k in ("elv_cov", "qp_cov")}
     print("coverage", rates, "median |ELV err|",
           np.median(np.abs([r["elv_err"] for r in population])), "median |Qp err|",
@@ -207,7 +207,7 @@ def test_population_total_intervals_cover_the_truth(population):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="required bound 0.1: " + FULL_STUDY)
+@pytest.mark.xfail(N_SUBJECTS > 83, strict=True, reason="required bound 0.1: " + FULL_STUDY)
 def test_population_identified_fractions_within_0_1(population):
     errs = [e for r in population for e in r["identified_errors"]]
     assert errs, "no fraction identified in the whole population"
@@ -217,11 +217,9 @@ def test_population_identified_fractions_within_0_1(population):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason=(
-    "coverage of the volume, ventilation and perfusion fractions 91 %, 86 %, 88 % in the "
-    "100-subject study (90 %, 90 %, 100 % in the 10-subject tier): the misses are fits in "
-    "another basin of the likelihood; see docs/heterogeneity.md"))
 def test_population_fraction_intervals_cover_the_truth(population):
+    # required bound: >= 90 % of subjects (FULL_STUDY: 95 %, 91 %, 93 %; 90 %, 90 %, 100 %
+    # in the 10-subject tier)
     rates = {name: _rate(population, name + "_cov") for name, _ in FRACTIONS}
     print("fraction coverage", rates)
     assert all(v >= 0.9 for v in rates.values()), rates
