@@ -1194,16 +1194,15 @@ def _traces(sol: _Solution, model: _Model) -> tuple[list, list]:
     return rms, traces
 
 
-def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
+def _intervals(sol: _Solution, model: _Model, order: np.ndarray, va_dot: float) -> tuple:
+    """The 95 % intervals of the totals, the fractions and the SD indices.
+
+    Linearised (sandwich covariance, delta method), for N >= 2 widened by
+    :func:`_profile_widen`. Returns (the totals' intervals, the fractions'
+    by name, the indices, the scale s^2, the profile's (cost rises over
+    their threshold, its model runs per level)).
+    """
     n = sol.n
-    data = model.data
-    warnings: list[str] = list(dict.fromkeys(w for d in data for w in d.warnings))
-    vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
-    order = np.argsort(ft / fv, kind="stable")
-    fr = (fv[order], ft[order], fq[order])
-    va_dot = _alveolar_ventilation(data, vd)
-    if not (va_dot > 0):
-        va_dot = float("nan")
     u, cov, s2 = _covariance(sol)
     fun = lambda v: _derived(v, n, order, va_dot)  # noqa: E731
     z = fun(u)
@@ -1215,9 +1214,39 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
     frac_ci = _fraction_intervals(z, se, n)
     indices = _sd_index_intervals(z, se, n, va_dot)
     runs0 = list(model.runs)
-    profile = (_profile_widen(sol, model, (cov, s2), fun, (cis, frac_ci, indices))
-               if n > 1 else [])
-    profile_runs = [b - a for a, b in zip(runs0, model.runs, strict=True)]
+    rise = (_profile_widen(sol, model, (cov, s2), fun, (cis, frac_ci, indices))
+            if n > 1 else [])
+    runs = [b - a for a, b in zip(runs0, model.runs, strict=True)]
+    return cis, frac_ci, indices, s2, (rise, runs)
+
+
+def _diagnostics(sol: _Solution, sols: dict, data: list, rms: list, s2: float,
+                 profile: tuple) -> dict:
+    """The fit's diagnostics (see :class:`LungFit`)."""
+    rise, profile_runs = profile
+    return {"noise_sd": [d.sigma for d in data], "rms": rms, "scale": math.sqrt(s2),
+            "nfev": int(sum(s.nfev for s in sols.values())),
+            "model_runs": [int(v) for v in np.sum([s.runs for s in sols.values()]
+                                                  + [profile_runs], axis=0)],
+            "ranked_starts": int(sum(s.ranked for s in sols.values())),
+            "profile_rise": rise,
+            "fit_fs_hz": [d.fs for d in data], "n_samples": sol.m,
+            "windows": [list(d.window) for d in data],
+            "response_time_s": [d.tau[0] if d.tau else 0.0 for d in data],
+            "response_time_2_s": [d.tau[1] if len(d.tau) > 1 else 0.0 for d in data]}
+
+
+def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
+    n = sol.n
+    data = model.data
+    warnings: list[str] = list(dict.fromkeys(w for d in data for w in d.warnings))
+    vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
+    order = np.argsort(ft / fv, kind="stable")
+    fr = (fv[order], ft[order], fq[order])
+    va_dot = _alveolar_ventilation(data, vd)
+    if not (va_dot > 0):
+        va_dot = float("nan")
+    cis, frac_ci, indices, s2, profile = _intervals(sol, model, order, va_dot)
     if ratios:
         indices.update(_paper_ratios(model.subject(sol.x), data, warnings))
     models = pd.DataFrame([{"n_compartments": k, "n_parameters": s.p, "rss": s.rss,
@@ -1231,16 +1260,7 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
     rms, traces = _traces(sol, model)
     if not sol.success:
         warnings.append(f"the optimiser stopped without converging ({sol.message})")
-    diagnostics = {"noise_sd": [d.sigma for d in data], "rms": rms, "scale": math.sqrt(s2),
-                   "nfev": int(sum(s.nfev for s in sols.values())),
-                   "model_runs": [int(v) for v in np.sum([s.runs for s in sols.values()]
-                                                         + [profile_runs], axis=0)],
-                   "ranked_starts": int(sum(s.ranked for s in sols.values())),
-                   "profile_rise": profile,
-                   "fit_fs_hz": [d.fs for d in data], "n_samples": sol.m,
-                   "windows": [list(d.window) for d in data],
-                   "response_time_s": [d.tau[0] if d.tau else 0.0 for d in data],
-                   "response_time_2_s": [d.tau[1] if len(d.tau) > 1 else 0.0 for d in data]}
+    diagnostics = _diagnostics(sol, sols, data, rms, s2, profile)
     return LungFit(vd_l=vd, elv_l=elv, qp_l_min=qp, vd_ci=cis[0], elv_ci=cis[1],
                    qp_ci=cis[2], compartments=_table(fr, frac_ci, elv, qp, va_dot),
                    indices=indices, selected_compartments=selected, identifiable=ident,
