@@ -969,14 +969,17 @@ def _profile_ends(sol: _Solution, model: _Model, cov: np.ndarray, s2: float) -> 
     ends, ratios = [], []
     for k in (1, 2):
         se = math.sqrt(max(float(cov[k, k]), 0.0))
-        threshold = 0.5 * Z95 ** 2 * s2 * max(float(cov[k, k]) / float(gn[k, k]), 1.0)
+        c = float(cov[k, k]) / float(gn[k, k])
+        threshold = 0.5 * Z95 ** 2 * s2 * (c if math.isfinite(c) and c > 1.0 else 1.0)
         trace = gn[:, k] / gn[k, k]
         for side in (-1.0, 1.0):
             x = np.clip(x0 + trace * (side * PROFILE_START * Z95 * se), lo, hi)
             x, cost = _profile_point(fun, x, k, (jt, jtj), lo, hi)
             rise = cost - c0
             most = PROFILE_REACH / PROFILE_START
-            reach = most if rise <= 0.0 else min(math.sqrt(threshold / rise), most)
+            # a cost that did not rise (or could not be evaluated): as far as allowed
+            reach = (min(math.sqrt(threshold / rise), most)
+                     if math.isfinite(rise) and rise > 0.0 else most)
             ends.append(np.clip(x0 + (x - x0) * reach, lo, hi))
             ratios.append(rise / threshold)
     return ends, ratios
