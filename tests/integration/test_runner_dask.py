@@ -125,7 +125,8 @@ def test_a_worker_killed_mid_chunk_is_retried_and_the_run_completes(cluster, tmp
     # chunk 2 holds items 4 and 5: item 4 was computed by the killed worker before item 5
     # killed it, and the whole chunk was recomputed by a live worker
     assert res.values[4]["pid"] != killed and res.values[5]["pid"] != killed
-    assert len({v["pid"] for v in res.values}) >= 2  # both workers took part
+    # (which workers took the other chunks depends on the machine's load: a loaded
+    # machine may leave them all to the surviving worker while the killed one restarts)
     log = [json.loads(line) for line in (tmp_path / "store" / "log.jsonl").read_text()
            .splitlines()]
     assert sorted(e["chunk"] for e in log if e["event"] == "chunk") == list(range(8))

@@ -364,8 +364,9 @@ def _fd_jacobian(fun, x, r, lo, hi, jac_fun=None):
     return jac
 
 
-# sums over the residuals may be reordered (vectorised): they are dot products
-_SUMS = {"reassoc", "contract"}
+# sums over the residuals may be reordered (vectorised): they are dot products; no
+# "contract", which fuses differently in a fresh compile than in a cached one
+_SUMS = {"reassoc"}
 
 
 @njit(cache=True, error_model="numpy", fastmath=_SUMS)

@@ -78,9 +78,11 @@ from numba import njit
 ND = 10  # serial deadspace compartments (docs/model.md §3)
 _TAIL = 26  # extra Poisson terms for the incomplete gamma tail when D <= 2
 
-# a * b + c may be fused into one correctly rounded operation (more accurate, and
-# shorter dependency chains); no reassociation or other fast-math liberties
-_FMA = {"contract"}
+# strict IEEE arithmetic, no fast-math flags at all: even "contract" (fusing a * b + c)
+# lets LLVM fuse differently when a kernel is compiled afresh than when it is loaded
+# from the cache, and the same call then differs in the last bits between processes
+# (tests/integration/test_determinism.py)
+_FMA: set = set()
 
 STATUS_OK = 0
 STATUS_NEGATIVE_VOLUME = 1
