@@ -44,7 +44,8 @@ Choices (documented in ``docs/heterogeneity.md``):
   method; an N-compartment fit starts from the best ``n_starts`` of a fixed set of
   candidate distributions (the (N-1)-compartment solution with one
   compartment split in two, and spreads of specific ventilation with
-  perfusion following volume, ventilation, or neither), ranked by cost.
+  perfusion following volume, ventilation, or neither), ranked by cost
+  (of the first recording).
 * **Optimiser.** :func:`_levenberg_marquardt`, on three levels of the driven
   model (:class:`_Model`): the starts are ranked on one with steps of up to
   :data:`JACOBIAN_STEP`, fitted on one with steps of up to
@@ -60,11 +61,17 @@ Choices (documented in ``docs/heterogeneity.md``):
   expiration once (the Gauss-Newton information alone counts them as
   independent, and its intervals were too narrow); derived quantities by the
   delta method; positive quantities on the log scale, fractions on their own
-  scale clipped to [0, 1].
+  scale clipped to [0, 1]. For N >= 2 every interval is then widened to hold
+  the values at the ends of approximate profile-likelihood intervals of ELV
+  and Qp (:func:`_profile_ends`): lungs the data do not reject, along the
+  likelihood's flat, curved valleys, where the linearised intervals alone
+  covered the truth in 88-89 % of random subjects.
 * **Model selection.** BIC on the weighted stacked residuals with unknown
   common scale, ``m log(RSS/m) + p log m``, over N = 1 .. ``compartments``.
-* **Identifiability.** A fraction is identifiable when its 95 % interval has
-  half-width below :data:`FRACTION_HALF_WIDTH`, no compartment lies at the
+* **Identifiability.** A fraction is identifiable when its 95 % interval lies
+  within :data:`FRACTION_HALF_WIDTH` of it on both sides (so a lung at a
+  profile's end whose fraction differs by more makes it not identifiable), no
+  compartment lies at the
   edge of the fit (a fraction below :data:`EDGE_FRACTION`, where the
   linearised intervals fail) and the BIC supports N compartments;
   VD, ELV and Qp when the relative half-width is below
@@ -99,7 +106,7 @@ FRONT_DEADSPACES = 3.0
 FRACTION_BOUND = 1e-3
 #: SD of the vague prior on every natural coordinate (log total or fraction) [-].
 PRIOR_SD = 10.0
-#: Largest 95 % half-width of an identifiable fraction [-].
+#: Farthest the 95 % interval of an identifiable fraction reaches from it, each side [-].
 FRACTION_HALF_WIDTH = 0.1
 #: Largest relative 95 % half-width of an identifiable VD, ELV or Qp [-].
 RELATIVE_HALF_WIDTH = 0.1
@@ -116,12 +123,23 @@ TRUST = 1.0
 #: The Jacobian's finite differences are taken again where the fit has moved this far
 #: from where they were last taken, in those units (in between, secant updates) [-].
 REFRESH = 1.0
+#: Failed steps in a row after which a Jacobian not taken where the fit is is renewed
+#: (before, the damping is raised) [-].
+STALE_FAILURES = 2
 #: A fraction below this puts its compartment at the edge of the fit [-].
 EDGE_FRACTION = 0.005
 #: Most compartments.
 MAX_COMPARTMENTS = 3
 #: Two-sided 95 % normal quantile.
 Z95 = 1.959963984540054
+#: Gauss-Newton steps of the other parameters at each point of a likelihood profile [-].
+PROFILE_STEPS = 2
+#: Model level (:class:`_Model`) of the profiles.
+PROFILE_LEVEL = 1
+#: Where the profile's stepped lung is taken, in units of the linearised half-width [-].
+PROFILE_START = 0.5
+#: Farthest a profile's end is extrapolated, in units of the linearised half-width [-].
+PROFILE_REACH = 3.0
 #: Bounds of VD [L], ELV [L] and Qp [L/min] (the Subject's physiological ranges).
 BOUNDS = ((0.01, 0.1, 0.1), (1.0, 15.0, 40.0))
 
@@ -176,9 +194,9 @@ class _Data:
     @property
     def need(self) -> np.ndarray:
         """The fitted samples as a mask of the drive's samples."""
-        if self._need is None:
-            self._need = np.zeros(self.t.size, dtype=bool)
-            self._need[self.idx] = True
+        if self._need is None:  # as the kernel takes it (no conversion per run)
+            self._need = np.zeros(self.t.size, dtype=np.uint8)
+            self._need[self.idx] = 1
         return self._need
 
 
@@ -270,20 +288,25 @@ def _at_rate(c: dict, fit_fs: float, vd_guess: float) -> _Data:
     keep[near[(near >= 0) & (near < n)]] = True
     sel = np.flatnonzero(keep)
     # centred mean of 2h+1 samples where they all lie in the same expiration (in `use`)
-    cs_f = np.concatenate([[0.0], np.cumsum(d.f)])
-    cs_u = np.concatenate([[0], np.cumsum(use.astype(np.int64))])
+    cs_f = np.empty(n + 1)
+    cs_f[0] = 0.0
+    np.cumsum(d.f, out=cs_f[1:])
+    cs_u = np.empty(n + 1, dtype=np.int64)
+    cs_u[0] = 0
+    np.cumsum(use, out=cs_u[1:])
     fit_idx = grid[use[grid]]
     lo = np.clip(fit_idx - h, 0, n)
     hi = np.clip(fit_idx + h + 1, 0, n)
     full = (cs_u[hi] - cs_u[lo]) == (2 * h + 1)
     # at the expiration front (the first FRONT_DEADSPACES deadspace volumes expired) the
     # concentration curves too much for a mean to stand for the centre value: the
-    # recorded sample itself is fitted there
-    start = np.maximum.accumulate(np.where(np.concatenate([[True], insp[:-1]]) & ~insp,
-                                           np.arange(n), 0))
-    expired = d.vol[start] - d.vol
-    front = ~insp & (expired < FRONT_DEADSPACES * vd_guess)
-    full &= ~front[fit_idx]
+    # recorded sample itself is fitted there (the start of each fitted sample's
+    # expiration: the last sample at or before it that follows a non-expiration, else 0)
+    begins = np.flatnonzero(~insp & np.concatenate([[True], insp[:-1]]))
+    at = np.searchsorted(begins, fit_idx, side="right") - 1
+    start = np.where(at >= 0, begins[np.maximum(at, 0)], 0) if begins.size else 0
+    expired = d.vol[start] - d.vol[fit_idx]
+    full &= ~(~insp[fit_idx] & (expired < FRONT_DEADSPACES * vd_guess))
     mean = np.where(full, (cs_f[hi] - cs_f[lo]) / (2 * h + 1), d.f[fit_idx])
     count = np.where(full, 2 * h + 1, 1)
     sigma = c["sigma"]
@@ -358,7 +381,8 @@ class _Model:
         self.nfev = 0
         self.runs = [0, 0, 0]  # residual evaluations per model level
         self.m = int(sum(d.target.size for d in data))
-        self._last = None
+        self.ranked = 0  # starts ranked (runs of the first recording on level 2)
+        self._last: dict = {}  # per level, the last two evaluations (a step and its trial)
 
     def subject(self, x):
         from istlung.parameters import Subject
@@ -371,9 +395,12 @@ class _Model:
 
     def mouth(self, x, d: _Data, level: int = 0) -> np.ndarray:
         """Modelled mouth concentration of recording ``d`` (all samples, or the fitted ones)."""
+        return self._mouth(_unpack(x, self.n), d, level)
+
+    def _mouth(self, lung: tuple, d: _Data, level: int) -> np.ndarray:
         from istlung.model.artefacts import analyser
 
-        vd, elv, qp, fv, ft, fq = _unpack(x, self.n)
+        vd, elv, qp, fv, ft, fq = lung
         # without an analyser response to apply only the fitted samples are needed
         fm = d.signals(level).run_lung(vd, elv, qp, body=self.body, ostwald=self.ostwald,
                                        initial_f=d.fbar, fractions=(fv, ft, fq),
@@ -383,28 +410,47 @@ class _Model:
         return fm
 
     def fitted(self, x, level: int = 0) -> list[np.ndarray]:
-        """Modelled concentration at each recording's fitted samples (the last one kept)."""
-        key = (level, np.asarray(x, dtype=float).tobytes())
-        if self._last is not None and self._last[0] == key:
-            return self._last[1]
+        """Modelled concentration at each recording's fitted samples (the last ones kept)."""
+        key = np.asarray(x, dtype=float).tobytes()
+        last = self._last.setdefault(level, {})
+        if key in last:
+            return last[key]
         if level == 0:
             self.nfev += 1
         self.runs[level] += 1
         out = []
+        lung = _unpack(x, self.n)
         for d in self.data:
             try:
-                out.append(self.mouth(x, d, level)[d.idx])
+                out.append(self._mouth(lung, d, level)[d.idx])
             except IstlungError:
                 # the flow empties a compartment: a large, constant misfit the optimiser
                 # steps back from
                 out.append(d.target + 0.05)
-        self._last = (key, out)
+        if len(last) >= 2:
+            del last[next(iter(last))]
+        last[key] = out
         return out
 
     def residual(self, x, level: int = 0) -> np.ndarray:
-        fm = self.fitted(x, level)
-        return np.concatenate([d.weight * (f - d.target)
-                               for d, f in zip(self.data, fm, strict=True)])
+        out = np.empty(self.m)
+        at = 0
+        for d, f in zip(self.data, self.fitted(x, level), strict=True):
+            seg = out[at:at + f.size]
+            np.subtract(f, d.target, out=seg)
+            seg *= d.weight
+            at += f.size
+        return out
+
+    def rank_cost(self, x) -> float:
+        """Weighted RSS of a start on level 2, on the first recording only (its ranking)."""
+        d = self.data[0]
+        self.ranked += 1
+        try:
+            f = self._mouth(_unpack(x, self.n), d, 2)[d.idx]
+        except IstlungError:
+            f = d.target + 0.05
+        return _dot_self(d.weight * (f - d.target))
 
     def coarse_residual(self, x) -> np.ndarray:
         return self.residual(x, 1)
@@ -466,6 +512,7 @@ class _Solution:
     residual: np.ndarray = None   # weighted residuals at x
     clusters: np.ndarray = None   # first residual of each expiration (of every recording)
     runs: tuple = (0, 0, 0)       # residual evaluations per model level (all recordings)
+    ranked: int = 0               # starts ranked (on the first recording)
 
     @property
     def p(self) -> int:
@@ -523,13 +570,15 @@ def _damped_step(a, g, mu: float, room_down, room_up) -> tuple[np.ndarray, float
 
 
 def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
-                         jac0=None) -> _Fit:
+                         jac0=None, stale_failures: int = 1) -> _Fit:
     """Bounded least squares ``min 0.5 |fun(x)|^2``, ``lo <= x <= hi``, for a sloppy model.
 
     The building blocks of :func:`~istlung.analysis.model_fit.gauss_newton`
     (forward-difference Jacobians, of ``jac_fun`` when given, secant-updated
     along every step and recomputed where the fit has moved more than
-    :data:`REFRESH` scales; steps held at
+    :data:`REFRESH` scales or after ``stale_failures`` failed steps in a row
+    (the damping raised before; the coarse fit of :func:`_solve` uses
+    :data:`STALE_FAILURES`); steps held at
     the bounds), with the damping a problem with nearly flat directions
     needs: steps at most :data:`TRUST` long (in units of ``scale``), and
     Nielsen's update of the damping from the ratio of the actual to the
@@ -561,6 +610,7 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
         jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), 1
     scratch = np.empty(r.size)
     mu, nu = MU0, 2.0
+    fails = 0
     message, success = f"the evaluation budget ({max_nfev}) ran out", False
 
     def fresh() -> bool:
@@ -597,11 +647,16 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
                                          "than the tolerance"
                 break
             refresh = float(np.max(np.abs(x - at) / scale)) > REFRESH
+            fails = 0
         else:
-            refresh = not np.array_equal(at, x)  # a Jacobian carried from elsewhere: renew
+            # a Jacobian carried from elsewhere (secant-updated, also along this step) is
+            # renewed only after `stale_failures` failed steps in a row; before, more damping
+            fails += 1
+            refresh = fails >= stale_failures and not np.array_equal(at, x)
             if not refresh:
                 mu, nu = max(mu, MU0) * nu, 2.0 * nu
         if refresh:
+            fails = 0
             jac, at, njev = _fd_jacobian(fun, x, r, lo, hi, jac_fun), x.copy(), njev + 1
     return _Fit(x=x, cost=cost, r=r, jac_t=jac, at=at, nfev=nfev, njev=njev, success=success,
                 message=message)
@@ -610,7 +665,10 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
 def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int) -> _Solution:
     """Least squares from the best-ranked starts: on the coarse model, then the full one.
 
-    Every start is ranked by its cost on level 2 of :class:`_Model`; the best
+    Every start is ranked by its cost on level 2 of :class:`_Model` for the
+    first recording (:meth:`_Model.rank_cost`; the candidates differ grossly,
+    and the ranking by all recordings agreed in every one of 100 random
+    subjects); the best
     ``n_starts`` are fitted on the coarse model (level 1)
     (:func:`_levenberg_marquardt`), and the best of those is refined on the
     full model (level 0), which near the solution differs by little, so that
@@ -622,20 +680,22 @@ def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int
     # typical steps: a unit in the log totals, PROPORTION_SCALE in the proportions
     scale = np.concatenate([np.ones(3), np.full(lo.size - 3, PROPORTION_SCALE)])
     if len(starts) > n_starts:
-        costs = [_dot_self(model.jacobian_residual(s)) for s in starts]
+        costs = [model.rank_cost(s) for s in starts]
         order = np.argsort(costs, kind="stable")[:n_starts]
         starts = [starts[i] for i in order]
     best = None
     for s in starts:
         sol = _levenberg_marquardt(model.coarse_residual, s, lo, hi, scale, max_nfev,
-                                   jac_fun=model.jacobian_residual)
+                                   jac_fun=model.jacobian_residual,
+                                   stale_failures=STALE_FAILURES)
         if best is None or sol.cost < best.cost:
             best = sol
     sol = _levenberg_marquardt(model.residual, best.x, lo, hi, scale, max_nfev,
                                jac_fun=model.jacobian_residual, jac0=(best.jac_t, best.at))
     return _Solution(n=model.n, x=sol.x, cost=float(sol.cost), jac=sol.jac_t.T, m=model.m,
                      nfev=model.nfev, message=str(sol.message), success=bool(sol.success),
-                     residual=sol.r, clusters=_expirations(model.data), runs=tuple(model.runs))
+                     residual=sol.r, clusters=_expirations(model.data), runs=tuple(model.runs),
+                     ranked=model.ranked)
 
 
 def _expirations(data: list[_Data]) -> np.ndarray:
@@ -701,7 +761,10 @@ class LungFit:
     diagnostics : dict
         Noise levels, residual RMS per recording, scale factor, evaluations
         (``nfev``: of the fitted model; ``model_runs``: of the fitted, coarse
-        and Jacobian models, each of all recordings, see :class:`_Model`).
+        and Jacobian models, each of all recordings, see :class:`_Model`;
+        ``ranked_starts``: starts ranked, each one run of the first
+        recording's Jacobian model), ``profile_rise``: the cost rise over its
+        threshold at each profile's stepped lung (:func:`_profile_ends`).
     warnings : list of str
     subject : Subject
         The fitted lung as a subject (breathing pattern placeholder, no shunt).
@@ -846,19 +909,148 @@ def _covariance(sol: _Solution) -> tuple[np.ndarray, np.ndarray, float]:
     dof = max(sol.m - sol.p, 1)
     s2 = max(sol.rss / dof, 1e-300)
     u = _to_natural(sol.x, n)
-    if n == 1:
-        jac_u = sol.jac
-    else:
-        dxdu = _gradient(lambda v: _from_natural(v, n), u, h=1e-7)
-        jac_u = sol.jac @ dxdu
+    # J_u = J dx/du, formed through the narrow products only (J^T J compiled, the scores
+    # summed per expiration first): a threaded BLAS is slow on tall, narrow matrices
+    dxdu = (np.eye(sol.p) if n == 1 else
+            _gradient(lambda v: _from_natural(v, n), u, h=1e-7))
+    jtj = _gram(sol.jac)
     prior = np.eye(sol.p) / PRIOR_SD ** 2
-    h_inv = np.linalg.inv(jac_u.T @ jac_u / s2 + prior)
+    h_inv = np.linalg.inv(dxdu.T @ jtj @ dxdu / s2 + prior)
     if sol.residual is None or sol.clusters is None:
         return u, h_inv, s2
-    scores = np.add.reduceat(jac_u * (sol.residual / s2)[:, None], sol.clusters, axis=0)
+    scores = np.add.reduceat(sol.jac * (sol.residual / s2)[:, None], sol.clusters,
+                             axis=0) @ dxdu
     g = scores.shape[0]
     meat = scores.T @ scores * (g / max(g - 1, 1)) + prior
     return u, h_inv @ meat @ h_inv, s2
+
+
+def _gram(jac: np.ndarray) -> np.ndarray:
+    """``J^T J`` of a tall Jacobian ``J`` (m, p) by the compiled normal equations."""
+    from istlung.analysis.model_fit import _normal_equations
+
+    jt = np.ascontiguousarray(jac.T)
+    return _normal_equations(jt, np.zeros(jt.shape[1]), np.ones(jt.shape[0]))[0]
+
+
+def _profile_ends(sol: _Solution, model: _Model, cov: np.ndarray, s2: float) -> tuple:
+    """Lungs at the ends of the 95 % profile-likelihood intervals of ELV and Qp.
+
+    On the model of level :data:`PROFILE_LEVEL` (:class:`_Model`), with the
+    solution's Jacobian (secant-updated along the steps): the minimum of
+    that level near the solution first (:data:`PROFILE_STEPS` damped
+    Gauss-Newton steps; the levels' costs differ by a few units there).
+    Then for ``k`` = log ELV and log Qp (fit coordinates 1 and 2) and each
+    side, the lung :data:`PROFILE_START` of the way to the linearised end
+    (``k`` moved by that part of 1.96 sandwich SE, the others along the
+    linear profile trace ``C[:, k] / C[k, k]`` of the Gauss-Newton
+    covariance ``C``) gets :data:`PROFILE_STEPS` steps of the other
+    parameters with ``k`` held. Its cost rise ``D`` is compared with the
+    adjusted likelihood-ratio threshold ``0.5 chi2_1(0.95) c s^2``, ``c``
+    the ratio of the sandwich to the Gauss-Newton variance of ``k`` (at
+    least 1: residuals correlated within an expiration make the rise of the
+    cost ``c`` times its chi-square), so that for a quadratic cost the
+    profile's end is the linearised one. The end is the lung on the line
+    from the minimum through the stepped lung at ``sqrt(threshold / D)``
+    times its distance (the signed root of the rise is linear in the
+    distance for a quadratic cost), at most :data:`PROFILE_REACH` linearised
+    half-widths: past the linearised end where the cost rises slower than
+    its curvature at the solution says (a flat or curved valley), short of it
+    where faster. Returns the four lungs (parameter vectors: ELV low, high,
+    Qp low, high) and ``D`` over the threshold at each stepped lung.
+    """
+    lo, hi = _bounds(model.n, model.data)
+    fun = model.coarse_residual if PROFILE_LEVEL == 1 else model.jacobian_residual
+    jt = np.ascontiguousarray(sol.jac.T)
+    jtj = _gram(sol.jac)
+    # the profile's own minimum: the levels' costs differ by a few units near the solution
+    x0, c0 = _profile_point(fun, sol.x, None, (jt, jtj), lo, hi)
+    gn = np.linalg.inv(jtj + np.eye(sol.p) * (s2 / PRIOR_SD ** 2)) * s2
+    ends, ratios = [], []
+    for k in (1, 2):
+        se = math.sqrt(max(float(cov[k, k]), 0.0))
+        c = float(cov[k, k]) / float(gn[k, k])
+        threshold = 0.5 * Z95 ** 2 * s2 * (c if math.isfinite(c) and c > 1.0 else 1.0)
+        trace = gn[:, k] / gn[k, k]
+        for side in (-1.0, 1.0):
+            x = np.clip(x0 + trace * (side * PROFILE_START * Z95 * se), lo, hi)
+            x, cost = _profile_point(fun, x, k, (jt, jtj), lo, hi)
+            rise = cost - c0
+            most = PROFILE_REACH / PROFILE_START
+            # a cost that did not rise (or could not be evaluated): as far as allowed
+            reach = (min(math.sqrt(threshold / rise), most)
+                     if math.isfinite(rise) and rise > 0.0 else most)
+            ends.append(np.clip(x0 + (x - x0) * reach, lo, hi))
+            ratios.append(rise / threshold)
+    return ends, ratios
+
+
+def _profile_point(fun, x: np.ndarray, k: int | None, jac: tuple, lo, hi) -> tuple:
+    """:data:`PROFILE_STEPS` damped Gauss-Newton steps of all parameters but ``k``.
+
+    ``jac`` = (Jacobian transposed, ``J^T J``) at the solution, used for
+    every step (a chord method: two steps from close to the valley's floor
+    need no update). Returns the lung and its cost.
+    """
+    from istlung.analysis.model_fit import _dot, clipped_step
+
+    jt, jtj = jac
+    free = np.arange(x.size) != (-1 if k is None else k)
+    scale = np.concatenate([np.ones(3), np.full(x.size - 3, PROPORTION_SCALE)])
+    a = (jtj * np.outer(scale, scale))[np.ix_(free, free)]
+    lo_, hi_, sc = lo[free], hi[free], scale[free]
+    x = x.copy()
+    r = np.ascontiguousarray(fun(x), dtype=float)
+    cost = 0.5 * _dot_self(r)
+    mu = MU0
+    for _ in range(PROFILE_STEPS):
+        g = np.array([_dot(jt[i], r) for i in np.flatnonzero(free)]) * sc
+        try:
+            dz, mu = _damped_step(a, g, mu, (x[free] - lo_) / sc, (hi_ - x[free]) / sc)
+        except np.linalg.LinAlgError:
+            break
+        yn, _, predicted = clipped_step(x[free], dz, sc, lo_, hi_, a, g)
+        if predicted <= COST_TOL:
+            break
+        xn = x.copy()
+        xn[free] = yn
+        rn = np.ascontiguousarray(fun(xn), dtype=float)
+        cost_n = 0.5 * _dot_self(rn)
+        if cost_n < cost:
+            x, r, cost = xn, rn, cost_n
+        else:
+            mu = max(mu, MU0) * 4.0
+    return x, cost
+
+
+def _profile_widen(sol: _Solution, model: _Model, cov_s2: tuple, fun, intervals) -> list:
+    """Widen the linearised intervals (in place) to hold the lungs of :func:`_profile_ends`.
+
+    ``intervals`` = (the totals' intervals, the fractions' intervals by name,
+    the indices with the SD indices' intervals); ``fun`` maps natural
+    coordinates to the quantities of :func:`_derived`. Every reported
+    interval becomes the union of its linearised interval and the values at
+    the four profile ends (lungs the data do not reject). Returns the cost
+    rise over its threshold at each end's stepped lung.
+    """
+    cis, frac_ci, indices = intervals
+    n = sol.n
+    ends, rise = _profile_ends(sol, model, *cov_s2)
+    vals = np.array([fun(_to_natural(x, n)) for x in ends])
+    for i in range(3):
+        cis[i] = _widen(cis[i], np.exp(vals[:, i]))
+    for gi, name in enumerate(_FRACTIONS):
+        for j in range(n):
+            frac_ci[name][j] = _widen(frac_ci[name][j], np.clip(vals[:, 3 + gi * n + j], 0, 1))
+    i_sd = 3 + 5 * n
+    for off, key in enumerate(("sd_log_specific_ventilation_ci", "sd_log_vq_ci")):
+        indices[key] = _widen(indices[key], np.clip(vals[:, i_sd + off], 0.0, None))
+    return [float(v) for v in rise]
+
+
+def _widen(ci: tuple, values) -> tuple:
+    """The interval ``ci`` widened to hold ``values``."""
+    return (min(ci[0], *values), max(ci[1], *values))
 
 
 def _gradient(fun, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
@@ -988,7 +1180,8 @@ def _identify_fractions(fr, frac_ci: dict, selected: int, ident: dict, notes: li
     for name in _FRACTIONS:
         for j in range(n):
             lo_, hi_ = frac_ci[name][j]
-            ok = (hi_ - lo_) / 2.0 < FRACTION_HALF_WIDTH and not edge and not unsupported
+            f = fr[_FRACTIONS.index(name)][j]
+            ok = max(f - lo_, hi_ - f) < FRACTION_HALF_WIDTH and not edge and not unsupported
             ident[f"{name}_{j + 1}"] = bool(ok)
             if not ok:
                 notes.append(f"the {_WORDS[name]} of compartment {j + 1} is not constrained "
@@ -1004,16 +1197,15 @@ def _traces(sol: _Solution, model: _Model) -> tuple[list, list]:
     return rms, traces
 
 
-def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
+def _intervals(sol: _Solution, model: _Model, order: np.ndarray, va_dot: float) -> tuple:
+    """The 95 % intervals of the totals, the fractions and the SD indices.
+
+    Linearised (sandwich covariance, delta method), for N >= 2 widened by
+    :func:`_profile_widen`. Returns (the totals' intervals, the fractions'
+    by name, the indices, the scale s^2, the profile's (cost rises over
+    their threshold, its model runs per level)).
+    """
     n = sol.n
-    data = model.data
-    warnings: list[str] = list(dict.fromkeys(w for d in data for w in d.warnings))
-    vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
-    order = np.argsort(ft / fv, kind="stable")
-    fr = (fv[order], ft[order], fq[order])
-    va_dot = _alveolar_ventilation(data, vd)
-    if not (va_dot > 0):
-        va_dot = float("nan")
     u, cov, s2 = _covariance(sol)
     fun = lambda v: _derived(v, n, order, va_dot)  # noqa: E731
     z = fun(u)
@@ -1024,6 +1216,40 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
     cis = [_ci_back(z[i], se[i]) for i in range(3)]
     frac_ci = _fraction_intervals(z, se, n)
     indices = _sd_index_intervals(z, se, n, va_dot)
+    runs0 = list(model.runs)
+    rise = (_profile_widen(sol, model, (cov, s2), fun, (cis, frac_ci, indices))
+            if n > 1 else [])
+    runs = [b - a for a, b in zip(runs0, model.runs, strict=True)]
+    return cis, frac_ci, indices, s2, (rise, runs)
+
+
+def _diagnostics(sol: _Solution, sols: dict, data: list, rms: list, s2: float,
+                 profile: tuple) -> dict:
+    """The fit's diagnostics (see :class:`LungFit`)."""
+    rise, profile_runs = profile
+    return {"noise_sd": [d.sigma for d in data], "rms": rms, "scale": math.sqrt(s2),
+            "nfev": int(sum(s.nfev for s in sols.values())),
+            "model_runs": [int(v) for v in np.sum([s.runs for s in sols.values()]
+                                                  + [profile_runs], axis=0)],
+            "ranked_starts": int(sum(s.ranked for s in sols.values())),
+            "profile_rise": rise,
+            "fit_fs_hz": [d.fs for d in data], "n_samples": sol.m,
+            "windows": [list(d.window) for d in data],
+            "response_time_s": [d.tau[0] if d.tau else 0.0 for d in data],
+            "response_time_2_s": [d.tau[1] if len(d.tau) > 1 else 0.0 for d in data]}
+
+
+def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
+    n = sol.n
+    data = model.data
+    warnings: list[str] = list(dict.fromkeys(w for d in data for w in d.warnings))
+    vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
+    order = np.argsort(ft / fv, kind="stable")
+    fr = (fv[order], ft[order], fq[order])
+    va_dot = _alveolar_ventilation(data, vd)
+    if not (va_dot > 0):
+        va_dot = float("nan")
+    cis, frac_ci, indices, s2, profile = _intervals(sol, model, order, va_dot)
     if ratios:
         indices.update(_paper_ratios(model.subject(sol.x), data, warnings))
     models = pd.DataFrame([{"n_compartments": k, "n_parameters": s.p, "rss": s.rss,
@@ -1037,14 +1263,7 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
     rms, traces = _traces(sol, model)
     if not sol.success:
         warnings.append(f"the optimiser stopped without converging ({sol.message})")
-    diagnostics = {"noise_sd": [d.sigma for d in data], "rms": rms, "scale": math.sqrt(s2),
-                   "nfev": int(sum(s.nfev for s in sols.values())),
-                   "model_runs": [int(v) for v in np.sum([s.runs for s in sols.values()],
-                                                         axis=0)],
-                   "fit_fs_hz": [d.fs for d in data], "n_samples": sol.m,
-                   "windows": [list(d.window) for d in data],
-                   "response_time_s": [d.tau[0] if d.tau else 0.0 for d in data],
-                   "response_time_2_s": [d.tau[1] if len(d.tau) > 1 else 0.0 for d in data]}
+    diagnostics = _diagnostics(sol, sols, data, rms, s2, profile)
     return LungFit(vd_l=vd, elv_l=elv, qp_l_min=qp, vd_ci=cis[0], elv_ci=cis[1],
                    qp_ci=cis[2], compartments=_table(fr, frac_ci, elv, qp, va_dot),
                    indices=indices, selected_compartments=selected, identifiable=ident,
