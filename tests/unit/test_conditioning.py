@@ -112,6 +112,72 @@ def test_analyser_delay_and_response_are_recovered(delay, tau):
     assert rel < 0.01
 
 
+def _full_step_fit(monkeypatch):
+    """Make :func:`estimate_response` run the step fit even where the steps show
+    no analyser response."""
+    from istlung.analysis import _conditioning_kernels as kern
+
+    monkeypatch.setattr(kern, "steps_at_samples", lambda *args: False)
+
+
+def _steps_at_samples(r) -> bool:
+    from istlung.analysis import _conditioning_kernels as kern
+    from istlung.analysis.conditioning import NO_RESPONSE_BEND, _median_dt
+
+    t, q = np.asarray(r.time_s, dtype=float), np.asarray(r.flow_l_s, dtype=float)
+    t0, width, _ = _step_windows(t, q, _phases(t, q), 1.6, vol=np.asarray(r.volume_l))
+    return bool(kern.steps_at_samples(t, np.asarray(r.fn2o, dtype=float), t0, width,
+                                      _median_dt(t), NO_RESPONSE_BEND))
+
+
+def test_steps_without_analyser_response_skip_the_fit_with_its_answer(rec, monkeypatch):
+    # a simulated recording switches the gas at the sample the flow reverses
+    assert _steps_at_samples(rec)
+    est = istlung.analysis.conditioning.estimate_response(rec)
+    _full_step_fit(monkeypatch)
+    full = istlung.analysis.conditioning.estimate_response(rec)
+    assert (est.delay, est.time_constants) == (full.delay, full.time_constants) == (0.0, (0.0,))
+    # the residual at no delay and no response, on every step (the full fit's
+    # leaves out outlier breaths): the same to a percent
+    assert est.rel_rss == pytest.approx(full.rel_rss, rel=0.01)
+
+
+@pytest.mark.parametrize(("delay", "tau"), [(0.01, 0.0), (0.005, 0.0), (0.0, 0.005),
+                                            (0.0, 0.01), (0.0, 0.002), (0.3, 0.1)])
+def test_a_delay_or_response_of_a_fraction_of_a_sample_is_fitted(rec, delay, tau,
+                                                                  monkeypatch):
+    # one sample interval (100 Hz) of delay, half of one, a time constant of a
+    # fifth, a half and a whole sample interval: each one moves or bends the steps
+    r = dataclasses.replace(rec, fn2o=analyser(rec.fn2o, 100.0, delay, tau))
+    assert not _steps_at_samples(r)
+    est = istlung.analysis.conditioning.estimate_response(r)
+    _full_step_fit(monkeypatch)
+    assert est == istlung.analysis.conditioning.estimate_response(r)
+    if delay == 0.01 or tau == 0.01:
+        # a whole sample interval is resolved: a tenth of a sample on either
+        assert est.delay == pytest.approx(delay, abs=0.001)
+        assert est.time_constants[0] == pytest.approx(tau, abs=0.001)
+
+
+@pytest.mark.parametrize("name", ["delay_0.1s", "tau_0.05s", "rise_0.25s", "delay_tau",
+                                  "combination_1", "combination_3", "combination_6",
+                                  "combination_7"])
+def test_realistic_analyser_recordings_never_skip_the_step_fit(name, monkeypatch):
+    # cases of the generator with a delay, a first-order or a two-stage response
+    # (the combinations: 0.05 s and 0.3 s; 0.03 s with noise; 0.1 s and a 0.4 s
+    # rise; 0.1 s at 200 Hz)
+    from istlung.analysis import _conditioning_kernels as kern
+    from realistic.generator import make_case, random_combination
+
+    case = (random_combination(int(name.split("_")[1])) if name.startswith("combination")
+            else make_case(name))
+    seen = []
+    check = kern.steps_at_samples
+    monkeypatch.setattr(kern, "steps_at_samples", lambda *a: seen.append(check(*a)) or False)
+    condition(case.recording, case.period)
+    assert seen == [False]
+
+
 def test_step_response_limits():
     x = np.linspace(-0.1, 1.0, 111)[None, :]
     # no spread: the plain exponential; no response: a ramp over the spread

@@ -276,6 +276,48 @@ def step_times(t, q, vol, has_vol, i0, i1):
     return t0, spread, located_at
 
 
+@njit(cache=True)
+def steps_at_samples(t, f, t0, width, dt, tol):
+    """True when every step shows no analyser response: the concentration
+    passes from the expired to the inspired level between the two samples
+    around the step time ``t0`` (the first sample at or after it is the
+    first one changed) and bends nowhere else near it.
+
+    Per step, ``J = f[k] - f[k-1]`` with ``t[k - 1] < t0 <= t[k]``, and the
+    second differences of the two sample intervals before and the two after
+    it; summed over the steps, their squares must stay below ``tol**2``
+    times the sum of ``J**2`` (a response of a fifth of a sample interval
+    leaves ``exp(-5) J`` in the interval after the step, a delay of one
+    sample moves the whole step there), and each interval's own change
+    below ``0.01`` of it (a step, not a drift). A sharp step (``width`` 0)
+    must lie within a quarter of a sample interval before ``t[k]``: further,
+    a delay up to ``t[k] - t0`` would show the same samples. Any step
+    without three finite samples before it and two after fails.
+    """
+    n = t.size
+    s_jump = 0.0
+    s_bend = 0.0
+    s_drift = 0.0
+    for j in range(t0.size):
+        k = np.searchsorted(t, t0[j])
+        if k < 3 or k + 2 >= n:
+            return False
+        if width[j] <= 0.0 and t[k] - t0[j] > 0.25 * dt:
+            return False
+        for i in range(k - 3, k + 3):
+            if not math.isfinite(f[i]):
+                return False
+        jump = f[k] - f[k - 1]
+        before = f[k - 1] - f[k - 2]
+        after = f[k + 1] - f[k]
+        bend_before = before - (f[k - 2] - f[k - 3])
+        bend_after = after - (f[k + 2] - f[k + 1])
+        s_jump += jump * jump
+        s_bend += bend_before * bend_before + bend_after * bend_after
+        s_drift += before * before + after * after
+    return s_jump > 0.0 and s_bend <= tol * tol * s_jump and s_drift <= 1e-4 * s_jump
+
+
 # ----------------------------------------------------------------------------- step fit
 
 

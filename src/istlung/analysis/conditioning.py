@@ -614,6 +614,14 @@ def _step_sums(t, f, t0, width, ti_n, pre: float, shift: float, dt: float) -> _S
     return _StepSums(r, m, rc, yp, width, n, srr, syy)
 
 
+#: The step fit is skipped (no delay, no response) when the concentration
+#: bends, in the two sample intervals before and the two after every step,
+#: by at most this fraction of the step (summed squares; the step between
+#: the samples around the flow's reversal: a first-order response of a fifth
+#: of a sample interval bends 7 times as much, a delay of one sample moves
+#: the whole step; :func:`~istlung.analysis._conditioning_kernels.steps_at_samples`).
+NO_RESPONSE_BEND = 1e-3
+
 #: Breaths the coarse grid of the step fit uses at most (the fine grid and the
 #: simplex use all).
 COARSE_ROWS = 20
@@ -975,6 +983,13 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
     pre = min(0.3, 0.4 * t_insp)
+    if delay is None and response_time is None and _kern().steps_at_samples(
+            np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float), t0,
+            width, dt, NO_RESPONSE_BEND):
+        # no analyser response to fit: the steps are where the flow reverses
+        sums = _step_sums(t, f, t0, width, ti_n, pre, 0.0, dt)
+        fx = float(sums.table([0.0], [0.0])[0, 0])
+        return AnalyserResponse(0.0, (0.0,), fx / max(sums.total, 1e-300))
     args = (pre, dt, d_max, delay, response_time, max_response, poles)
     d_best, taus, fx, sums = _fit_response(t, f, t0, width, ti_n, *args)
     if located.any():
