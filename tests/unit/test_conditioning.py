@@ -142,6 +142,27 @@ def test_steps_without_analyser_response_skip_the_fit_with_its_answer(rec, monke
     assert est.rel_rss == pytest.approx(full.rel_rss, rel=0.01)
 
 
+@pytest.mark.parametrize("spread", [0.0, 0.01])
+def test_residual_at_no_response_is_the_step_fits(rec, spread):
+    from istlung.analysis.conditioning import _residual_at_zero
+
+    t, q = np.asarray(rec.time_s, dtype=float), np.asarray(rec.flow_l_s, dtype=float)
+    f = np.array(rec.fn2o, dtype=float)
+    t0, _, ti_n = _step_windows(t, q, _phases(t, q), 1.6)
+    t0 = t0 + 0.003                      # steps off the samples, sharp or spread
+    width = np.full(t0.size, spread)
+    f[np.searchsorted(t, t0[4]) + 20] = np.nan   # a gap drops that window
+    # the first window reaches back to before the recording's first sample
+    first = int(np.searchsorted(t, t0[0])) - 10
+    t, f = t[first:], f[first:]
+    sums = _step_sums(t, f, t0, width, ti_n, 0.3, 0.0, 0.01)
+    assert sums.arrays[0].shape[0] == t0.size - 1
+    assert sums.arrays[5][0] > 21 and sums.arrays[7][0] > 0.01 * sums.arrays[7].mean()
+    ref = sums.table([0.0], [0.0])[0, 0] / sums.total
+    # one pass of raw moments against the centred windows: agreement to rounding
+    assert _residual_at_zero(t, f, t0, width, ti_n, 0.3, 0.01) == pytest.approx(ref, rel=1e-9)
+
+
 @pytest.mark.parametrize(("delay", "tau"), [(0.01, 0.0), (0.005, 0.0), (0.0, 0.005),
                                             (0.0, 0.01), (0.0, 0.002), (0.3, 0.1)])
 def test_a_delay_or_response_of_a_fraction_of_a_sample_is_fitted(rec, delay, tau,

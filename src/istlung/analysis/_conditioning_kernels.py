@@ -395,6 +395,78 @@ def step_windows(t, f, k0, t0, end, lo, n_pre, n_post):
 
 
 @njit(cache=True)
+def rss_no_response(t, f, k0, t0, end, lo, n_pre, n_post, width):
+    """The step fit's summed residual at no delay and no response, and the
+    windows' summed variance (the ``rss_table`` entry at ``d = tau = 0`` and
+    the ``syy`` total of :func:`step_windows` with the same arguments), in
+    one pass over the windows without building them (a window clipped at an
+    end of the recording counts its end sample as often as ``step_windows``)."""
+    last = t.size - 1
+    rss = 0.0
+    total = 0.0
+    for i in range(k0.size):
+        a = max(k0[i] - n_pre, 0)
+        b = min(k0[i] + n_post, last)
+        # how often the window holds each end sample: the indices clipped to it
+        wa = 1 + max(n_pre - k0[i], 0)
+        wb = 1 + max(k0[i] + n_post - last, 0)
+        while a <= b and t[a] - t0[i] < lo:
+            a += 1
+            wa = 1
+        while b >= a and not t[b] - t0[i] < end[i]:
+            b -= 1
+            wb = 1
+        # moments about the window's first sample (its values are then of the
+        # size of the step, and the centred sums lose no significant digits)
+        y0 = f[a] if a <= b else 0.0
+        sn = 0.0
+        sx = 0.0
+        sy = 0.0
+        sxx = 0.0
+        sxy = 0.0
+        syy = 0.0
+        su = 0.0
+        sux = 0.0
+        suy = 0.0
+        suu = 0.0
+        ok = True
+        w = width[i]
+        for k in range(a, b + 1):
+            c = wa if k == a else (wb if k == b else 1)
+            y = f[k] - y0
+            if not math.isfinite(y):
+                ok = False
+                break
+            x = t[k] - t0[i]
+            if w > 0.0:
+                u = min(max(x + 0.5 * w, 0.0) / w, 1.0)
+            else:
+                u = 1.0 if x >= 0.0 else 0.0
+            sn += c
+            sx += c * x
+            sy += c * y
+            sxx += c * x * x
+            sxy += c * x * y
+            syy += c * y * y
+            su += c * u
+            sux += c * u * x
+            suy += c * u * y
+            suu += c * u * u
+        if not ok or sn < 4:
+            continue
+        # centred, then the slope projected out (as step_windows does)
+        s_rr = sxx - sx * sx / sn
+        s_ry = sxy - sx * sy / sn
+        s_ur = sux - su * sx / sn
+        beta = s_ry / s_rr
+        s_yy = (syy - sy * sy / sn) - beta * s_ry
+        s_uy = (suy - su * sy / sn) - beta * s_ur
+        rss += _breath_rss(su, s_ur, s_uy, suu, sn, s_rr, s_yy)
+        total += s_yy
+    return rss, total
+
+
+@njit(cache=True)
 def static_sums(r, m, rc, yp):
     """Suffix sums along each row of the mask, ``rc`` and ``yp``, and each
     row's sample interval (-1 when the row is not evenly sampled)."""

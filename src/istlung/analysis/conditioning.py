@@ -622,6 +622,18 @@ def _step_sums(t, f, t0, width, ti_n, pre: float, shift: float, dt: float) -> _S
 #: the whole step; :func:`~istlung.analysis._conditioning_kernels.steps_at_samples`).
 NO_RESPONSE_BEND = 1e-3
 
+def _residual_at_zero(t, f, t0, width, ti_n, pre: float, dt: float) -> float:
+    """The relative residual of the step fit (:func:`_step_sums`) at no delay
+    and no response."""
+    end = np.maximum(ti_n, 3 * dt)
+    rss, total = _kern().rss_no_response(
+        np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float),
+        np.searchsorted(t, t0).astype(np.int64), np.ascontiguousarray(t0, dtype=float),
+        np.ascontiguousarray(end, dtype=float), -float(pre), int(math.ceil(pre / dt)) + 1,
+        int(math.ceil(float(end.max()) / dt)) + 1, np.ascontiguousarray(width, dtype=float))
+    return float(rss / max(total, 1e-300))
+
+
 #: Breaths the coarse grid of the step fit uses at most (the fine grid and the
 #: simplex use all).
 COARSE_ROWS = 20
@@ -987,9 +999,7 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
             np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float), t0,
             width, dt, NO_RESPONSE_BEND):
         # no analyser response to fit: the steps are where the flow reverses
-        sums = _step_sums(t, f, t0, width, ti_n, pre, 0.0, dt)
-        fx = float(sums.table([0.0], [0.0])[0, 0])
-        return AnalyserResponse(0.0, (0.0,), fx / max(sums.total, 1e-300))
+        return AnalyserResponse(0.0, (0.0,), _residual_at_zero(t, f, t0, width, ti_n, pre, dt))
     args = (pre, dt, d_max, delay, response_time, max_response, poles)
     d_best, taus, fx, sums = _fit_response(t, f, t0, width, ti_n, *args)
     if located.any():
