@@ -16,10 +16,15 @@ caches, and every fast call takes that turn equally often.
 * ``istlung.analyse`` with the methods tidal, sinusoid, model and auto, each
   on the path without signal conditioning (``delay=0, response_time=0,
   flow_correction="none"``: what the studies run on simulated recordings)
-  and as the default call (conditioning on).
+  and as the default call (conditioning on);
+* the default tidal and sinusoid calls on the same recording as an analyser
+  shows it (:data:`ANALYSER`: a transport delay and a first-order response,
+  :func:`istlung.model.artefacts.analyser`), whose conditioning estimates
+  and removes them: what a laboratory file costs.
 
-Targets (no-conditioning path): tidal and sinusoid <= 1x the default
-simulate, model <= 20x. The recovered VD, ELV and Qp are printed with each.
+Targets (the default call and the no-conditioning path): tidal and
+sinusoid <= 1x the default simulate, model <= 20x. The recovered VD, ELV
+and Qp are printed with each.
 
     python benchmarks/bench_analysis.py [--repeats 15] [--reference-runs 3]
 """
@@ -27,6 +32,7 @@ simulate, model <= 20x. The recovered VD, ELV and Qp are printed with each.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import sys
@@ -42,9 +48,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 import istlung  # noqa: E402
+from istlung.model.artefacts import analyser  # noqa: E402
 from reference_model import reference_simulate  # noqa: E402
 
 PERIOD = 180.0
+#: Analyser delay [s] and first-order time constant [s] of the "analyser" cases.
+ANALYSER = (0.3, 0.1)
 PLAIN = dict(delay=0, response_time=0, flow_correction="none")
 TARGETS = {"tidal": 1.0, "sinusoid": 1.0, "model": 20.0}
 
@@ -63,6 +72,8 @@ def main() -> None:
     subject = istlung.load_subject("normal")
     proto = istlung.Protocol(period=PERIOD)
     rec = istlung.simulate(subject, proto)
+    fs = 1.0 / float(rec.time_s[1] - rec.time_s[0])
+    lab = dataclasses.replace(rec, fn2o=analyser(rec.fn2o, fs, *ANALYSER), truth=None)
 
     fast = {"simulate (default)": lambda: istlung.simulate(subject, proto)}
     slow = {}
@@ -71,6 +82,9 @@ def main() -> None:
         default = lambda m=method: istlung.analyse(rec, method=m)  # noqa: E731
         (fast if method in ("tidal", "sinusoid") else slow)[f"{method}, no conditioning"] = plain
         slow[f"{method}, default"] = default
+        if method in ("tidal", "sinusoid"):
+            slow[f"{method}, default, analyser"] = \
+                lambda m=method: istlung.analyse(lab, method=m)  # noqa: E731
     cases = {**fast, **slow}
     results = {name: fn() for name, fn in cases.items()}  # warm: imports, compiled kernels
     times: dict[str, list[float]] = {name: [] for name in cases}
@@ -109,8 +123,12 @@ def main() -> None:
         if res is not None and hasattr(res, "vd"):
             line += f"   VD {res.vd:.4f} L  ELV {res.elv:.3f} L  Qp {res.qp:.3f} L/min"
         method = name.split(",")[0]
-        if name.endswith("no conditioning") and method in TARGETS:
+        if name.endswith(("no conditioning", "default")) and method in TARGETS:
             line += f"   (target <= {TARGETS[method]:g}x)"
+        if name.endswith("analyser"):
+            est = results[name].conditioning
+            line += (f"   (estimated delay {est['delay_s']:.3f} s, time constant "
+                     f"{est['response_time_s']:.3f} s)")
         print(line)
 
 

@@ -199,7 +199,13 @@ def test_the_estimate_reads_the_breaths_view_as_the_table():
 def _check_sign_numpy(t, f, omega, breaths, max_delay=2.0):
     """The inspiration-sign check in plain NumPy (the ratio at the deciding advance),
     over the same advances (:func:`~istlung.analysis.conditioning.sign_shifts`)."""
-    from istlung.analysis.conditioning import _columns, _sine_projector, sign_shifts
+    from istlung.analysis.conditioning import _columns, sign_shifts
+
+    def _sine_projector(tm, omega):
+        # the least-squares map from values at tm to (mean, sin, cos, trend)
+        x = np.column_stack([np.ones_like(tm), np.sin(omega * tm), np.cos(omega * tm),
+                             tm - tm.mean()])
+        return np.linalg.pinv(x)
 
     i0, i1, i2 = _columns(breaths)
     n = t.size
@@ -243,4 +249,7 @@ def test_sign_check_is_its_numpy_formulation(case):
     w = 2 * np.pi / 180.0
     ph = _phase_arrays(t, q)
     _, ratio = check_sign(t, q, f, w, ph)
-    assert ratio == _check_sign_numpy(t, f, w, ph)
+    # the same windows and means; the sine fitted through an orthonormalised
+    # design instead of the pseudo-inverse: the same ratio to rounding (the realistic
+    # cases differ by 4e-12 at most)
+    assert ratio == pytest.approx(_check_sign_numpy(t, f, w, ph), rel=1e-10)

@@ -9,7 +9,10 @@
 * :func:`breath_volumes`: inspired and expired volume and duration of each
   breath from the volume signal (the volume-balance check).
 * :func:`running_sums`, :func:`shifted_keep`, :func:`shifted_means`: the
-  phase means of the inspiration-sign check at every analyser advance tried.
+  phase means of the inspiration-sign check at every analyser advance tried;
+  :func:`sine_amplitudes`: the forcing sine's amplitude in each advance's means;
+  :func:`phase_amplitudes`: all of it for one set of phases;
+  :func:`shorter_median_phase`: the shorter of the median phase durations.
 * :func:`integrate_against`: the flow's running trapezoidal integral and, in
   the same pass, the sums of products of its increments with a volume
   signal's (the volume-column check).
@@ -199,3 +202,99 @@ def shifted_means(cf, cn, lo, hi, k_max, k_step):
         for j in range(lo.size):
             out[i, j] = (cf[hi[j] + k] - cf[lo[j] + k]) / (cn[hi[j] + k] - cn[lo[j] + k])
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def sine_amplitudes(tm, omega, means):
+    """Amplitude ``hypot(a, b)`` of the least-squares fit of
+    ``M + a sin(omega t) + b cos(omega t) + c (t - mean t)`` to each row of
+    ``means`` (values at the times ``tm``).
+
+    The design's columns are orthonormalised once (Gram-Schmidt, each
+    projection done twice; the trend scaled to at most 1, which leaves ``a``
+    and ``b`` as they are), and each row's coefficients follow from its four
+    projections by back-substitution: the least-squares solution of a
+    full-rank design, as from the pseudo-inverse, up to rounding.
+    """
+    n = tm.size
+    q = np.empty((4, n))
+    centre = 0.0
+    for k in range(n):
+        centre += tm[k]
+    centre /= n
+    scale = 0.0
+    for k in range(n):
+        scale = max(scale, abs(tm[k] - centre))
+    scale = scale if scale > 0.0 else 1.0
+    for k in range(n):
+        q[0, k] = 1.0
+        q[1, k] = math.sin(omega * tm[k])
+        q[2, k] = math.cos(omega * tm[k])
+        q[3, k] = (tm[k] - centre) / scale
+    r = np.zeros((4, 4))
+    for j in range(4):
+        for _ in range(2):
+            for i in range(j):
+                d = 0.0
+                for k in range(n):
+                    d += q[i, k] * q[j, k]
+                r[i, j] += d
+                for k in range(n):
+                    q[j, k] -= d * q[i, k]
+        norm = 0.0
+        for k in range(n):
+            norm += q[j, k] * q[j, k]
+        norm = math.sqrt(norm)
+        r[j, j] = norm
+        for k in range(n):
+            q[j, k] /= norm
+    out = np.empty(means.shape[0])
+    b = np.empty(4)
+    c = np.empty(4)
+    for row in range(means.shape[0]):
+        for i in range(4):
+            d = 0.0
+            for k in range(n):
+                d += q[i, k] * means[row, k]
+            b[i] = d
+        for i in range(3, -1, -1):
+            v = b[i]
+            for j in range(i + 1, 4):
+                v -= r[i, j] * c[j]
+            c[i] = v / r[i, i]
+        out[row] = math.hypot(c[1], c[2])
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def phase_amplitudes(t, cf, cn, a, b, k_max, k_step, omega):
+    """The inspiration-sign check's sine amplitudes for the phases ``[a, b)``
+    (:func:`~istlung.analysis.conditioning.check_sign`): the middle 60 % of each
+    phase, the phases with finite samples at every advance
+    (:func:`shifted_keep`), their means at each advance (:func:`shifted_means`,
+    from the running sums ``cf``, ``cn`` of :func:`running_sums`) and the
+    amplitude of the sine in each advance's means (:func:`sine_amplitudes`) at
+    the phases' middle times. Empty when fewer than 6 phases are kept."""
+    n = t.size
+    m = b - a
+    lo = np.empty(a.size, dtype=np.int64)
+    hi = np.empty(a.size, dtype=np.int64)
+    for j in range(a.size):
+        lo[j] = a[j] + np.int64(0.2 * m[j])
+        hi[j] = max(a[j] + np.int64(0.8 * m[j]), lo[j] + 1)
+    keep = np.flatnonzero(shifted_keep(cn, lo, hi, k_max, k_step, n))
+    if keep.size < 6:
+        return np.empty(0)
+    lo = lo[keep]
+    hi = hi[keep]
+    tm = np.empty(lo.size)
+    for j in range(lo.size):
+        tm[j] = 0.5 * (t[lo[j]] + t[min(hi[j], n - 1)])
+    return sine_amplitudes(tm, omega, shifted_means(cf, cn, lo, hi, k_max, k_step))
+
+
+@njit(cache=True, error_model="numpy")
+def shorter_median_phase(t, i0, i1, i2):
+    """The smaller of the median durations [s] of the phases ``[i0, i1)`` and
+    ``[i1, i2)`` (``numpy.median`` of ``t[i1] - t[i0]`` and of ``t[i2] - t[i1]``)."""
+    return min(np.median(t[i1] - t[i0]), np.median(t[i2] - t[i1]))

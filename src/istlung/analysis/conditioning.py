@@ -54,9 +54,9 @@ from istlung.analysis._flow_kernels import (
     integrate_against,
     interval_counts,
     intervals_between,
+    phase_amplitudes,
     running_sums,
-    shifted_keep,
-    shifted_means,
+    shorter_median_phase,
 )
 from istlung.analysis._kernels import hysteresis_detect
 from istlung.analysis.breaths import (
@@ -381,19 +381,12 @@ def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarr
 SIGN_SHIFT_STEP_S = 0.1
 
 
-def _sine_projector(tm, omega):
-    """The least-squares map from values at ``tm`` to (mean, sin, cos, trend)."""
-    x = np.column_stack([np.ones_like(tm), np.sin(omega * tm), np.cos(omega * tm),
-                         tm - tm.mean()])
-    return np.linalg.pinv(x)
-
-
 def sign_shifts(t, i0, i1, i2, max_delay: float) -> tuple[int, int]:
     """The analyser advances :func:`check_sign` tries, in samples: up to ``max_delay``
     [s] and 0.8 of the shorter phase's median duration, every
     :data:`SIGN_SHIFT_STEP_S`. Returns ``(largest, step)``."""
     dt = (float(t[-1]) - float(t[0])) / max(t.size - 1, 1)
-    shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
+    shorter = float(shorter_median_phase(*(np.ascontiguousarray(x) for x in (t, i0, i1, i2))))
     k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
     return k_max, max(1, int(round(SIGN_SHIFT_STEP_S / dt)))
 
@@ -420,32 +413,18 @@ def check_sign(t, q, f, omega: float, breaths=None,
     breaths = _phase_arrays(t, q) if breaths is None else breaths
     if len(breaths) < 6:
         return 1, float("nan")
-    i0, i1, i2 = _columns(breaths)
-    n = t.size
-    k_max, k_step = sign_shifts(t, i0, i1, i2, max_delay)
-    # running sums of the finite samples and their count (compiled passes)
+    i0, i1, i2 = (np.ascontiguousarray(x, dtype=np.int64) for x in _columns(breaths))
+    tc = np.ascontiguousarray(t, dtype=float)
+    k_max, k_step = sign_shifts(tc, i0, i1, i2, max_delay)
+    # running sums of the finite samples and their count, then per phase sign the
+    # sine's amplitude in the means of the same phases at every advance (compiled)
     cf, cn = running_sums(np.ascontiguousarray(f, dtype=float))
-    phases = []
-    for a, b in ((i0, i1), (i1, i2)):
-        m = b - a
-        lo = a + (0.2 * m).astype(np.int64)
-        hi = np.maximum(a + (0.8 * m).astype(np.int64), lo + 1)
-        # the same phases at every advance (each with finite samples at all of them)
-        keep = shifted_keep(cn, lo, hi, k_max, k_step, n)
-        lo, hi = lo[keep], hi[keep]
-        tm = 0.5 * (t[lo] + t[np.minimum(hi, n - 1)])
-        if tm.size < 6:
-            return 1, float("nan")
-        # the window means at every advance, one row each
-        phases.append((shifted_means(cf, cn, lo, hi, k_max, k_step),
-                       _sine_projector(tm, omega)))
+    phases = [phase_amplitudes(tc, cf, cn, a, b, k_max, k_step, float(omega))
+              for a, b in ((i0, i1), (i1, i2))]
+    if phases[0].size == 0 or phases[1].size == 0:
+        return 1, float("nan")
     best, best_ratio = -1.0, float("nan")
-    for row, _ in enumerate(range(0, k_max + 1, k_step)):
-        amp = []
-        for means, proj in phases:
-            c = proj @ means[row]
-            amp.append(math.hypot(c[1], c[2]))
-        ap, an = amp
+    for ap, an in zip(phases[0].tolist(), phases[1].tolist(), strict=True):
         if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0 or an <= 0.0:
             continue
         contrast = abs(math.log(an / ap))
