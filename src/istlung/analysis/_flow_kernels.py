@@ -12,7 +12,8 @@
   phase means of the inspiration-sign check at every analyser advance tried;
   :func:`sine_amplitudes`: the forcing sine's amplitude in each advance's means;
   :func:`phase_amplitudes`: all of it for one set of phases;
-  :func:`shorter_median_phase`: the shorter of the median phase durations.
+  :func:`shorter_median_phase`: the shorter of the median phase durations;
+  :func:`median_difference`: the median inspired volume (the flow-scale check).
 * :func:`integrate_against`: the flow's running trapezoidal integral and, in
   the same pass, the sums of products of its increments with a volume
   signal's (the volume-column check).
@@ -298,3 +299,9 @@ def shorter_median_phase(t, i0, i1, i2):
     """The smaller of the median durations [s] of the phases ``[i0, i1)`` and
     ``[i1, i2)`` (``numpy.median`` of ``t[i1] - t[i0]`` and of ``t[i2] - t[i1]``)."""
     return min(np.median(t[i1] - t[i0]), np.median(t[i2] - t[i1]))
+
+
+@njit(cache=True, error_model="numpy")
+def median_difference(x, b, a):
+    """``numpy.median(x[b] - x[a])``."""
+    return np.median(x[b] - x[a])

@@ -54,6 +54,7 @@ from istlung.analysis._flow_kernels import (
     integrate_against,
     interval_counts,
     intervals_between,
+    median_difference,
     phase_amplitudes,
     running_sums,
     shorter_median_phase,
@@ -223,6 +224,11 @@ class _TableView:
         if isinstance(key, str) and key in _Phases.__slots__[:3]:
             return getattr(self._phases, key).view(_TableColumn)
         return self.frame()[key]
+
+    @property
+    def finite(self) -> bool:
+        """Whether the flow the breaths were detected on was all finite."""
+        return self._phases.finite
 
     def frame(self) -> pd.DataFrame:
         """The DataFrame (built once)."""
@@ -462,8 +468,8 @@ def check_flow_scale(t, q, breaths=None, cv=None) -> float:
                            "change sign, with each phase lasting at least 0.2 s")
     cv = _integrate(t, q) if cv is None else cv
     i0, i1, _ = _columns(breaths)
-    vi = cv[i1] - cv[i0]
-    vt = float(np.median(vi))
+    vt = float(median_difference(np.ascontiguousarray(cv, dtype=float),
+                                 np.ascontiguousarray(i1), np.ascontiguousarray(i0)))
     lo, hi = VT_RANGE
     if not (lo <= vt <= hi):
         raise IstlungError(f"the flow implies a tidal volume of {vt:.3g} L, outside the "
@@ -499,7 +505,9 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None,
     from istlung.analysis import _conditioning_kernels as kern
 
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
-    qz = q if kern.all_finite(q) else np.where(np.isfinite(q), q, 0.0)
+    # the breaths of the checks know whether the flow was finite
+    known = isinstance(breaths, _TableView) and breaths.finite
+    qz = q if known or kern.all_finite(q) else np.where(np.isfinite(q), q, 0.0)
 
     t1 = zero_crossing(t, qz, i1)
     keep = np.flatnonzero((t[i0] - 0.5 > t[0]) & (t1 + max_delay < t[-1]))
