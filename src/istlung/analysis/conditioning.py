@@ -971,8 +971,9 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
     if len(breaths) < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
     dt = _median_dt(t) if sample_interval is None else float(sample_interval)
-    ti = t[breaths["i_exp"].to_numpy()] - t[breaths["i_insp"].to_numpy()]
-    t_insp = float(np.median(ti))
+    t_insp = float(median_difference(np.ascontiguousarray(t),
+                                     *(np.ascontiguousarray(breaths[c].to_numpy(), dtype=np.int64)
+                                       for c in ("i_exp", "i_insp"))))
     d_max = min(max_delay, 0.8 * t_insp) if delay is None else float(delay)
     vol = np.asarray(recording.volume_l, dtype=float)
     vol = vol if vol.shape == t.shape else None
