@@ -919,6 +919,10 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
     that the volume located inside their sample interval are fitted sharp
     and, again, spread over the interval; the sharp fit is kept only when
     its residual is at most :data:`SHARP_STEP_GAIN` of the spread one's.
+    When both are estimated and the steps show no analyser response at all
+    (the concentration changes between the samples around every step and
+    bends nowhere near it, :data:`NO_RESPONSE_BEND`), the fit is skipped:
+    no delay, no response, and the residual at those.
 
     Many analysers respond as more than one stage (a sampling line that
     disperses the gas, then a sensor): their step response starts with a
