@@ -289,6 +289,25 @@ def test_constant_concentration_is_an_error(rec180):
            _with(rec180, fn2o=np.full_like(rec180.fn2o, 0.06)))
 
 
+def test_a_window_without_finite_concentration_is_an_error(rec180):
+    f = rec180.fn2o.copy()
+    f[rec180.time_s >= 170.0] = np.nan
+    _error(["fn2o has no finite samples in the analysis window [180, 540] s"],
+           _with(rec180, fn2o=f), method="tidal", delay=0, response_time=0,
+           flow_correction="none")
+
+
+def test_window_concentration_range_is_numpys():
+    from istlung.analysis._kernels import finite_range
+
+    x = np.random.default_rng(2).normal(0.05, 0.01, 500)
+    x[[3, 40, 41, 499]] = [np.nan, np.inf, -np.inf, np.nan]
+    for a, b in ((0, 500), (10, 60), (38, 44), (41, 42), (200, 100), (490, 600)):
+        y = x[a:b][np.isfinite(x[a:b])]
+        want = (y.size, y.min(), y.max()) if y.size else (0, np.inf, -np.inf)
+        assert finite_range(x, a, b) == want
+
+
 def test_no_breaths_is_an_error(rec180):
     _error(["no breaths detected in the flow"],
            _with(rec180, flow_l_s=np.zeros_like(rec180.flow_l_s)))

@@ -594,3 +594,19 @@ def strictly_increasing(t):
     for k in range(1, t.size):
         n += not (t[k] > t[k - 1])
     return n == 0
+
+
+@njit(cache=True, error_model="numpy")
+def finite_range(x, a, b):
+    """Number, smallest and largest of the finite values of ``x[a:b]`` (``inf`` and
+    ``-inf`` without any)."""
+    n = 0
+    lo = np.inf
+    hi = -np.inf
+    for k in range(max(a, 0), min(b, x.size)):
+        v = x[k]
+        if math.isfinite(v):
+            n += 1
+            lo = min(lo, v)
+            hi = max(hi, v)
+    return n, lo, hi

@@ -653,12 +653,7 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
 
 
 def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
-    x = np.asarray(f, dtype=float)[a:b]
-    fin = np.isfinite(x)
-    n = int(np.count_nonzero(fin))
-    if n < x.size:
-        x = x[fin]
-    lo, hi = (float(x.min()), float(x.max())) if n else (np.inf, -np.inf)
+    n, lo, hi = _kernels.finite_range(np.ascontiguousarray(f, dtype=float), int(a), int(b))
     if n == 0:
         raise IstlungError(f"fn2o has no finite samples in the analysis window [{w0:g}, "
                            f"{w1:g}] s")
