@@ -276,6 +276,48 @@ def step_times(t, q, vol, has_vol, i0, i1):
     return t0, spread, located_at
 
 
+@njit(cache=True)
+def steps_at_samples(t, f, t0, width, dt, tol):
+    """True when every step shows no analyser response: the concentration
+    passes from the expired to the inspired level between the two samples
+    around the step time ``t0`` (the first sample at or after it is the
+    first one changed) and bends nowhere else near it.
+
+    Per step, ``J = f[k] - f[k-1]`` with ``t[k - 1] < t0 <= t[k]``, and the
+    second differences of the two sample intervals before and the two after
+    it; summed over the steps, their squares must stay below ``tol**2``
+    times the sum of ``J**2`` (a response of a fifth of a sample interval
+    leaves ``exp(-5) J`` in the interval after the step, a delay of one
+    sample moves the whole step there), and each interval's own change
+    below ``0.01`` of it (a step, not a drift). A sharp step (``width`` 0)
+    must lie within a quarter of a sample interval before ``t[k]``: further,
+    a delay up to ``t[k] - t0`` would show the same samples. Any step
+    without three finite samples before it and two after fails.
+    """
+    n = t.size
+    s_jump = 0.0
+    s_bend = 0.0
+    s_drift = 0.0
+    for j in range(t0.size):
+        k = np.searchsorted(t, t0[j])
+        if k < 3 or k + 2 >= n:
+            return False
+        if width[j] <= 0.0 and t[k] - t0[j] > 0.25 * dt:
+            return False
+        for i in range(k - 3, k + 3):
+            if not math.isfinite(f[i]):
+                return False
+        jump = f[k] - f[k - 1]
+        before = f[k - 1] - f[k - 2]
+        after = f[k + 1] - f[k]
+        bend_before = before - (f[k - 2] - f[k - 3])
+        bend_after = after - (f[k + 2] - f[k + 1])
+        s_jump += jump * jump
+        s_bend += bend_before * bend_before + bend_after * bend_after
+        s_drift += before * before + after * after
+    return s_jump > 0.0 and s_bend <= tol * tol * s_jump and s_drift <= 1e-4 * s_jump
+
+
 # ----------------------------------------------------------------------------- step fit
 
 
@@ -350,6 +392,78 @@ def step_windows(t, f, k0, t0, end, lo, n_pre, n_post):
         srr[a] = s_rr
         syy[a] = s_yy
     return rows, r, m, rc, yp, n, srr, syy
+
+
+@njit(cache=True)
+def rss_no_response(t, f, k0, t0, end, lo, n_pre, n_post, width):
+    """The step fit's summed residual at no delay and no response, and the
+    windows' summed variance (the ``rss_table`` entry at ``d = tau = 0`` and
+    the ``syy`` total of :func:`step_windows` with the same arguments), in
+    one pass over the windows without building them (a window clipped at an
+    end of the recording counts its end sample as often as ``step_windows``)."""
+    last = t.size - 1
+    rss = 0.0
+    total = 0.0
+    for i in range(k0.size):
+        a = max(k0[i] - n_pre, 0)
+        b = min(k0[i] + n_post, last)
+        # how often the window holds each end sample: the indices clipped to it
+        wa = 1 + max(n_pre - k0[i], 0)
+        wb = 1 + max(k0[i] + n_post - last, 0)
+        while a <= b and t[a] - t0[i] < lo:
+            a += 1
+            wa = 1
+        while b >= a and not t[b] - t0[i] < end[i]:
+            b -= 1
+            wb = 1
+        # moments about the window's first sample (its values are then of the
+        # size of the step, and the centred sums lose no significant digits)
+        y0 = f[a] if a <= b else 0.0
+        sn = 0.0
+        sx = 0.0
+        sy = 0.0
+        sxx = 0.0
+        sxy = 0.0
+        syy = 0.0
+        su = 0.0
+        sux = 0.0
+        suy = 0.0
+        suu = 0.0
+        ok = True
+        w = width[i]
+        for k in range(a, b + 1):
+            c = wa if k == a else (wb if k == b else 1)
+            y = f[k] - y0
+            if not math.isfinite(y):
+                ok = False
+                break
+            x = t[k] - t0[i]
+            if w > 0.0:
+                u = min(max(x + 0.5 * w, 0.0) / w, 1.0)
+            else:
+                u = 1.0 if x >= 0.0 else 0.0
+            sn += c
+            sx += c * x
+            sy += c * y
+            sxx += c * x * x
+            sxy += c * x * y
+            syy += c * y * y
+            su += c * u
+            sux += c * u * x
+            suy += c * u * y
+            suu += c * u * u
+        if not ok or sn < 4:
+            continue
+        # centred, then the slope projected out (as step_windows does)
+        s_rr = sxx - sx * sx / sn
+        s_ry = sxy - sx * sy / sn
+        s_ur = sux - su * sx / sn
+        beta = s_ry / s_rr
+        s_yy = (syy - sy * sy / sn) - beta * s_ry
+        s_uy = (suy - su * sy / sn) - beta * s_ur
+        rss += _breath_rss(su, s_ur, s_uy, suu, sn, s_rr, s_yy)
+        total += s_yy
+    return rss, total
 
 
 @njit(cache=True)

@@ -54,9 +54,10 @@ from istlung.analysis._flow_kernels import (
     integrate_against,
     interval_counts,
     intervals_between,
+    median_difference,
+    phase_amplitudes,
     running_sums,
-    shifted_keep,
-    shifted_means,
+    shorter_median_phase,
 )
 from istlung.analysis._kernels import hysteresis_detect
 from istlung.analysis.breaths import (
@@ -224,6 +225,11 @@ class _TableView:
             return getattr(self._phases, key).view(_TableColumn)
         return self.frame()[key]
 
+    @property
+    def finite(self) -> bool:
+        """Whether the flow the breaths were detected on was all finite."""
+        return self._phases.finite
+
     def frame(self) -> pd.DataFrame:
         """The DataFrame (built once)."""
         if self._frame is None:
@@ -381,19 +387,12 @@ def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarr
 SIGN_SHIFT_STEP_S = 0.1
 
 
-def _sine_projector(tm, omega):
-    """The least-squares map from values at ``tm`` to (mean, sin, cos, trend)."""
-    x = np.column_stack([np.ones_like(tm), np.sin(omega * tm), np.cos(omega * tm),
-                         tm - tm.mean()])
-    return np.linalg.pinv(x)
-
-
 def sign_shifts(t, i0, i1, i2, max_delay: float) -> tuple[int, int]:
     """The analyser advances :func:`check_sign` tries, in samples: up to ``max_delay``
     [s] and 0.8 of the shorter phase's median duration, every
     :data:`SIGN_SHIFT_STEP_S`. Returns ``(largest, step)``."""
     dt = (float(t[-1]) - float(t[0])) / max(t.size - 1, 1)
-    shorter = min(float(np.median(t[i1] - t[i0])), float(np.median(t[i2] - t[i1])))
+    shorter = float(shorter_median_phase(*(np.ascontiguousarray(x) for x in (t, i0, i1, i2))))
     k_max = int(max(0.0, min(max_delay, 0.8 * shorter)) / dt)
     return k_max, max(1, int(round(SIGN_SHIFT_STEP_S / dt)))
 
@@ -420,32 +419,18 @@ def check_sign(t, q, f, omega: float, breaths=None,
     breaths = _phase_arrays(t, q) if breaths is None else breaths
     if len(breaths) < 6:
         return 1, float("nan")
-    i0, i1, i2 = _columns(breaths)
-    n = t.size
-    k_max, k_step = sign_shifts(t, i0, i1, i2, max_delay)
-    # running sums of the finite samples and their count (compiled passes)
+    i0, i1, i2 = (np.ascontiguousarray(x, dtype=np.int64) for x in _columns(breaths))
+    tc = np.ascontiguousarray(t, dtype=float)
+    k_max, k_step = sign_shifts(tc, i0, i1, i2, max_delay)
+    # running sums of the finite samples and their count, then per phase sign the
+    # sine's amplitude in the means of the same phases at every advance (compiled)
     cf, cn = running_sums(np.ascontiguousarray(f, dtype=float))
-    phases = []
-    for a, b in ((i0, i1), (i1, i2)):
-        m = b - a
-        lo = a + (0.2 * m).astype(np.int64)
-        hi = np.maximum(a + (0.8 * m).astype(np.int64), lo + 1)
-        # the same phases at every advance (each with finite samples at all of them)
-        keep = shifted_keep(cn, lo, hi, k_max, k_step, n)
-        lo, hi = lo[keep], hi[keep]
-        tm = 0.5 * (t[lo] + t[np.minimum(hi, n - 1)])
-        if tm.size < 6:
-            return 1, float("nan")
-        # the window means at every advance, one row each
-        phases.append((shifted_means(cf, cn, lo, hi, k_max, k_step),
-                       _sine_projector(tm, omega)))
+    phases = [phase_amplitudes(tc, cf, cn, a, b, k_max, k_step, float(omega))
+              for a, b in ((i0, i1), (i1, i2))]
+    if phases[0].size == 0 or phases[1].size == 0:
+        return 1, float("nan")
     best, best_ratio = -1.0, float("nan")
-    for row, _ in enumerate(range(0, k_max + 1, k_step)):
-        amp = []
-        for means, proj in phases:
-            c = proj @ means[row]
-            amp.append(math.hypot(c[1], c[2]))
-        ap, an = amp
+    for ap, an in zip(phases[0].tolist(), phases[1].tolist(), strict=True):
         if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0 or an <= 0.0:
             continue
         contrast = abs(math.log(an / ap))
@@ -483,8 +468,8 @@ def check_flow_scale(t, q, breaths=None, cv=None) -> float:
                            "change sign, with each phase lasting at least 0.2 s")
     cv = _integrate(t, q) if cv is None else cv
     i0, i1, _ = _columns(breaths)
-    vi = cv[i1] - cv[i0]
-    vt = float(np.median(vi))
+    vt = float(median_difference(np.ascontiguousarray(cv, dtype=float),
+                                 np.ascontiguousarray(i1), np.ascontiguousarray(i0)))
     lo, hi = VT_RANGE
     if not (lo <= vt <= hi):
         raise IstlungError(f"the flow implies a tidal volume of {vt:.3g} L, outside the "
@@ -520,7 +505,9 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None,
     from istlung.analysis import _conditioning_kernels as kern
 
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
-    qz = q if kern.all_finite(q) else np.where(np.isfinite(q), q, 0.0)
+    # the breaths of the checks know whether the flow was finite
+    known = isinstance(breaths, _TableView) and breaths.finite
+    qz = q if known or kern.all_finite(q) else np.where(np.isfinite(q), q, 0.0)
 
     t1 = zero_crossing(t, qz, i1)
     keep = np.flatnonzero((t[i0] - 0.5 > t[0]) & (t1 + max_delay < t[-1]))
@@ -612,6 +599,26 @@ def _step_sums(t, f, t0, width, ti_n, pre: float, shift: float, dt: float) -> _S
                            "without gaps")
     width = np.ascontiguousarray(np.asarray(width, dtype=float)[rows])
     return _StepSums(r, m, rc, yp, width, n, srr, syy)
+
+
+#: The step fit is skipped (no delay, no response) when the concentration
+#: bends, in the two sample intervals before and the two after every step,
+#: by at most this fraction of the step (summed squares; the step between
+#: the samples around the flow's reversal: a first-order response of a fifth
+#: of a sample interval bends 7 times as much, a delay of one sample moves
+#: the whole step; :func:`~istlung.analysis._conditioning_kernels.steps_at_samples`).
+NO_RESPONSE_BEND = 1e-3
+
+def _residual_at_zero(t, f, t0, width, ti_n, pre: float, dt: float) -> float:
+    """The relative residual of the step fit (:func:`_step_sums`) at no delay
+    and no response."""
+    end = np.maximum(ti_n, 3 * dt)
+    rss, total = _kern().rss_no_response(
+        np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float),
+        np.searchsorted(t, t0).astype(np.int64), np.ascontiguousarray(t0, dtype=float),
+        np.ascontiguousarray(end, dtype=float), -float(pre), int(math.ceil(pre / dt)) + 1,
+        int(math.ceil(float(end.max()) / dt)) + 1, np.ascontiguousarray(width, dtype=float))
+    return float(rss / max(total, 1e-300))
 
 
 #: Breaths the coarse grid of the step fit uses at most (the fine grid and the
@@ -912,6 +919,10 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
     that the volume located inside their sample interval are fitted sharp
     and, again, spread over the interval; the sharp fit is kept only when
     its residual is at most :data:`SHARP_STEP_GAIN` of the spread one's.
+    When both are estimated and the steps show no analyser response at all
+    (the concentration changes between the samples around every step and
+    bends nowhere near it, :data:`NO_RESPONSE_BEND`), the fit is skipped:
+    no delay, no response, and the residual at those.
 
     Many analysers respond as more than one stage (a sampling line that
     disperses the gas, then a sensor): their step response starts with a
@@ -964,8 +975,9 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
     if len(breaths) < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
     dt = _median_dt(t) if sample_interval is None else float(sample_interval)
-    ti = t[breaths["i_exp"].to_numpy()] - t[breaths["i_insp"].to_numpy()]
-    t_insp = float(np.median(ti))
+    t_insp = float(median_difference(np.ascontiguousarray(t),
+                                     *(np.ascontiguousarray(breaths[c].to_numpy(), dtype=np.int64)
+                                       for c in ("i_exp", "i_insp"))))
     d_max = min(max_delay, 0.8 * t_insp) if delay is None else float(delay)
     vol = np.asarray(recording.volume_l, dtype=float)
     vol = vol if vol.shape == t.shape else None
@@ -975,6 +987,11 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
     pre = min(0.3, 0.4 * t_insp)
+    if delay is None and response_time is None and _kern().steps_at_samples(
+            np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float), t0,
+            width, dt, NO_RESPONSE_BEND):
+        # no analyser response to fit: the steps are where the flow reverses
+        return AnalyserResponse(0.0, (0.0,), _residual_at_zero(t, f, t0, width, ti_n, pre, dt))
     args = (pre, dt, d_max, delay, response_time, max_response, poles)
     d_best, taus, fx, sums = _fit_response(t, f, t0, width, ti_n, *args)
     if located.any():
