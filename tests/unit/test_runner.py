@@ -212,15 +212,13 @@ def test_what_the_cluster_does_to_a_chunk_becomes_a_run_error_naming_it():
     from distributed import KilledWorker
 
     from istlung.errors import RunError
-    from istlung.runner.dask_backend import ClusterPool
+    from istlung.runner.dask_backend import chunk_failure
 
-    pool = ClusterPool.__new__(ClusterPool)  # the messages need no cluster
-    pool._retries = 2
-    killed = pool.failure(KilledWorker("chunk", "worker", 3), 3, 10, 20)
+    killed = chunk_failure(KilledWorker("chunk", "worker", 3), 3, 10, 20, retries=2)
     assert isinstance(killed, RunError)
     assert "chunk 3 (items 10-19)" in str(killed) and "allowed-failures" in str(killed)
-    assert "lost the Dask scheduler" in str(pool.failure(CancelledError(), 3, 10, 20))
-    other = pool.failure(ValueError("no such file"), 3, 10, 20)
+    assert "lost the Dask scheduler" in str(chunk_failure(CancelledError(), 3, 10, 20, 2))
+    other = chunk_failure(ValueError("no such file"), 3, 10, 20, retries=2)
     assert "chunk 3 (items 10-19) failed on the cluster after 2 retries: ValueError: no such" \
            " file" in str(other)
 

@@ -1,47 +1,17 @@
-"""The runner: chunks of items on a local process pool or a Dask cluster, in input order.
+"""The runner: chunks of items on a ``concurrent.futures.Executor``, results in input order.
 
-Rules every study relies on:
-
-* **Order.** Results come back in the order of the items, whatever the number
-  of workers or the chunk size.
-* **Determinism.** The runner draws no random numbers and gives a worker no
-  identity: an item must carry everything its task needs, including its seed
-  (one seed per item, never per worker or per chunk). The result of an item
-  then depends only on the item.
-* **No lost failures.** A task that raises :class:`~istlung.errors.IstlungError`
-  or returns a :class:`Failure` is recorded as failed with its message; it is
-  not re-raised, so a study can count, drop and report failures. Any other
-  exception is a bug: it is re-raised (as a ``RuntimeError`` naming the item)
-  after the pool is shut down.
-* **Processes.** ``n_workers > 1`` uses a ``concurrent.futures.ProcessPoolExecutor``
-  (a :class:`WorkerPool`, made for the call and shut down after it, or one
-  given as ``executor=`` and kept warm across calls: a study of several
-  stages starts its workers once).
-  The start method is ``fork`` when the calling process runs a single thread
-  (fast: the workers inherit the imported, compiled model; with ``fork`` every
-  worker is created at the first submission, before the progress bar's thread
-  starts), and ``forkserver`` otherwise (a clean single-threaded parent, safe
-  when the caller runs threads); ``spawn`` where neither exists. With
-  ``forkserver`` or ``spawn`` a script must guard its entry point with
-  ``if __name__ == "__main__":``. ``n_workers = 1`` runs in-process (through
-  the same executor interface). The task must be a picklable top-level function
-  and the items and results picklable.
-* **Backends.** ``scheduler="tcp://HOST:PORT"`` sends the chunks to a Dask
-  distributed cluster instead (:mod:`istlung.runner.dask_backend`); the results
-  are the same values. ``executor=`` takes any ``concurrent.futures.Executor``
-  as well (for example ``distributed.Client.get_executor()``); the chunks are
-  submitted to it in the same way.
-* **Chunk store.** With ``store=FOLDER`` every chunk is written as it completes
-  (:mod:`istlung.runner.store`), and ``resume=True`` loads the stored chunks
-  and computes only the missing ones. The values returned are then those
-  decoded from the stored tables, for fresh and loaded chunks alike.
-* **Worker death.** A local worker process that dies (killed, out of memory)
-  breaks the pool; the unfinished chunks are resubmitted to a new pool, at
-  most ``retries`` times in a run. On Dask, the scheduler reschedules the
-  chunk of a dead worker (``distributed.scheduler.allowed-failures``, default
-  3) and ``retries`` re-runs a chunk that failed on a worker. Past
-  that, :class:`~istlung.errors.RunError`; stored chunks are kept. A local
-  worker whose parent is killed (SIGKILL) exits within half a second.
+What every study relies on (docs/studies.md, "The runner" and "When things fail"):
+results in input order whatever the workers or chunk size; no random numbers and no
+worker identity (an item carries its own seed); a task raising
+:class:`~istlung.errors.IstlungError` or returning a :class:`Failure` is recorded, any
+other exception is a bug, re-raised naming the item. One loop submits the chunks, at
+most two per worker in flight, to a local process pool (:class:`WorkerPool`: ``fork``
+when this process runs one thread, else ``forkserver``), this process
+(``n_workers=1``), any executor given (e.g. ``distributed.Client.get_executor()``) or
+a Dask cluster (:mod:`istlung.runner.dask_backend`). A local pool broken by a dying
+worker is replaced, its unfinished chunks resubmitted, ``retries`` times; its workers
+exit when their parent is killed. With a store (:mod:`istlung.runner.store`) each chunk
+is written as it completes, and the values returned are those decoded from it.
 """
 
 from __future__ import annotations
@@ -51,6 +21,8 @@ import gc
 import math
 import multiprocessing
 import os
+import re
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -62,10 +34,13 @@ from concurrent.futures import (
     ProcessPoolExecutor,
     wait,
 )
+from functools import partial
 from types import SimpleNamespace
 
-from istlung.errors import IstlungError, RunError
+from istlung.errors import IstlungError, RunError, one_line
+from istlung.runner import dask_backend
 from istlung.runner.results import Failure, TaskResults, _Bug, _run_chunk
+from istlung.runner.store import MANIFEST, ChunkStore, items_sha256, task_name
 
 #: Seconds to wait for a Dask scheduler to answer before giving up.
 CONNECT_TIMEOUT = 5.0
@@ -79,18 +54,13 @@ def default_workers() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def _auto_chunk(n: int, workers: int) -> int:
-    """About 8 chunks per worker (balance against overhead), at most 64 items each."""
-    return max(1, min(64, math.ceil(n / (8 * workers)))) if n else 1
-
-
 def store_chunk_size(n: int) -> int:
     """Default chunk size with a store: at least 16 chunks, at most 64 items each.
 
     It depends on the number of items only (not on the workers), so the same
     study gets the same chunk files on any machine or cluster.
     """
-    return max(1, min(64, math.ceil(n / 16))) if n else 1
+    return max(1, min(64, math.ceil(n / 16)))
 
 
 def check_scheduler(address) -> str:
@@ -101,55 +71,12 @@ def check_scheduler(address) -> str:
     IstlungError
         Not of the form ``tcp://HOST:PORT`` with a port in 1-65535.
     """
-    import re
-
     a = str(address).strip()
     m = re.fullmatch(r"tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})", a)
     if m is None or not 1 <= int(m.group(2)) <= 65535:
         raise IstlungError(f"scheduler = {str(address)!r} is invalid: give the Dask scheduler "
                            "address as tcp://HOST:PORT (e.g. tcp://10.0.0.5:8786)")
     return a
-
-
-@contextlib.contextmanager
-def _progress(enabled: bool, description: str, total: int):
-    """A Rich progress bar on stderr (stopped at the end), or a stand-in without one."""
-    from rich.console import Console
-
-    console = Console(stderr=True)
-    if not (enabled and console.is_terminal):  # no bar in logs and captured output
-        yield SimpleNamespace(start=lambda: None, advance=lambda task, k: None)  # no bar
-        return
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                   TimeElapsedColumn(), TimeRemainingColumn(), console=console,
-                   transient=False)
-    bar.add_task(description, total=total)
-    try:
-        yield bar
-    finally:
-        bar.stop()
-
-
-def _context():
-    import threading
-
-    methods = multiprocessing.get_all_start_methods()
-    if "fork" in methods and threading.active_count() == 1:
-        return multiprocessing.get_context("fork")
-    method = "forkserver" if "forkserver" in methods else "spawn"
-    ctx = multiprocessing.get_context(method)
-    if method == "forkserver":
-        ctx.set_forkserver_preload(_PRELOAD)
-    return ctx
 
 
 def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
@@ -162,110 +89,93 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
     Parameters
     ----------
     func : callable
-        A picklable top-level function of one item. It may raise
-        :class:`~istlung.errors.IstlungError` or return a :class:`Failure`
-        to mark the item failed.
+        A picklable top-level function of one item; it may raise
+        :class:`~istlung.errors.IstlungError` or return a :class:`Failure`.
     items : iterable
-        The items (picklable). Each carries its own seed if the task is random.
+        The items (picklable), each with its own seed if the task is random.
     chunk_size : int, optional
-        Items per chunk: one task sent to a worker and, with a store, one file.
-        Default: about 8 chunks per worker, at most 64 items (local pool, no
-        store); :func:`store_chunk_size` with a store, or the stored chunk size
-        when continuing one. Does not change the results.
+        Items per chunk (one task for a worker, one file in a store); does not
+        change the results. Default: the stored one when continuing a store, else
+        :func:`store_chunk_size` with a store, else about 8 chunks per worker.
     n_workers : int, optional
-        Local worker processes (default: all cores). ``1`` runs in this
-        process. Not allowed with ``scheduler`` or ``executor`` (they have
-        their workers).
+        Local worker processes (default: all cores); ``1`` runs in this process.
     progress : bool
         Show a Rich progress bar on stderr (only when stderr is a terminal).
     description : str
         Label of the progress bar.
     scheduler : str, optional
-        Address ``tcp://HOST:PORT`` of a Dask distributed scheduler (started
-        with ``dask scheduler``, workers with ``dask worker``); default: the
-        local process pool.
+        ``tcp://HOST:PORT`` of a Dask scheduler whose workers run the chunks.
     store : path-like or ChunkStore, optional
-        Folder of the chunk store (:mod:`istlung.runner.store`): each chunk is
-        written there as it completes, and a manifest when all are.
+        The chunk store (:mod:`istlung.runner.store`): every chunk is written
+        there as it completes, and a manifest when all are.
     resume : bool
-        Continue a store that already holds chunks (load them, compute only
-        the missing ones). Without it such a store is refused.
+        Continue a store that holds chunks (compute only the missing ones).
     fingerprint : dict, optional
-        What is computed (name, seed, parameters), recorded in a new store and
+        What is computed (name, seed, parameters): recorded in a new store,
         required to match when continuing one.
     retries : int
-        Local pool: how many times a broken pool (a worker process died) is
-        replaced in a run. Dask: ``retries`` of each chunk task.
+        Local: how many times a pool broken by a dying worker is replaced in a
+        run. Dask: ``retries`` of each chunk task.
     connect_timeout : float, [s]
-        How long to wait for the Dask scheduler (and for its first worker is
-        6 times this).
+        How long to wait for the Dask scheduler (6 times this for a worker).
     executor : WorkerPool or concurrent.futures.Executor, optional
-        Where the chunks run instead of a process pool made for this call: a
-        :class:`WorkerPool` (kept warm across calls, replaced when a worker
-        dies) or any executor (e.g. ``distributed.Client.get_executor()``),
-        which is used as is and never shut down here. Not allowed with
-        ``scheduler``.
+        Where the chunks run instead of a pool made for this call: a
+        :class:`WorkerPool` (kept warm, replaced when a worker dies) or any
+        executor (used as is, never shut down here).
 
     Returns
     -------
     TaskResults
-        ``values`` in input order (results or :class:`Failure`), the list of
-        failures, the elapsed time [s], the workers used and the chunks
-        loaded and computed.
+        Values in input order (results or :class:`Failure`), the failures, the
+        elapsed time [s], the workers used and the chunks loaded and computed.
 
     Raises
     ------
     IstlungError
-        Invalid ``chunk_size``, ``n_workers``, ``retries`` or ``scheduler``,
-        ``n_workers`` together with ``scheduler``, or a store that cannot be
-        continued (the message says why).
+        An invalid option, two of ``n_workers``, ``scheduler`` and ``executor``
+        together, or a store that cannot be continued (the message says why).
     RunError
-        The scheduler cannot be reached or was lost, the cluster has no
-        worker, or workers kept dying; stored chunks are kept.
+        The scheduler cannot be reached or was lost, the cluster has no worker,
+        or workers kept dying; stored chunks are kept.
     RuntimeError
-        A task raised an exception other than IstlungError (a bug); the
-        message names the item and holds the worker's traceback.
+        A task raised another exception (a bug): the item and its traceback.
     """
-    from istlung.runner import dask_backend
-
     items = items if isinstance(items, (list, tuple, range)) else list(items)
     n = len(items)
-    pool, scheduler = _check(n_workers, chunk_size, retries, executor, scheduler)
-    backend = ("dask" if scheduler is not None else
-               "executor" if isinstance(pool, _GivenExecutor) else "local")
+    scheduler = _check(n_workers, chunk_size, retries, executor, scheduler)
+    backend = ("dask" if scheduler is not None else "local"
+               if executor is None or isinstance(executor, WorkerPool) else "executor")
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:
-        client = None
-        if scheduler is not None and n > 0:
-            client = dask_backend.connect(scheduler, connect_timeout)
-            stack.callback(dask_backend.close, client)
-        st = _open_store(store, fingerprint, resume, stack)
-        workers, size = _sizes(client, pool, n_workers, chunk_size, st, n)
+        pool = _given_pool(executor, scheduler, int(retries), connect_timeout, n, stack)
+        st = (store if store is None or isinstance(store, ChunkStore)
+              else stack.enter_context(ChunkStore.open(store, fingerprint, resume=resume)))
+        workers = pool.n_workers if pool is not None else int(n_workers or default_workers())
+        size = int(chunk_size or _chunk_size(st, n, workers))
         chunks = [(s, min(s + size, n)) for s in range(0, n, size)]
         values: list = [None] * n
-        loaded = _load(st, func, items, size, chunks, values)
+        loaded = _load(st, func, items, size, chunks, values, backend=backend,
+                       scheduler=scheduler)
         todo = sorted(set(range(len(chunks))) - set(loaded))
-        if st is not None and todo:
-            st.invalidate_manifest()
-            st.log("run", backend=backend, scheduler=scheduler, chunks_loaded=len(loaded),
-                   chunks_todo=len(todo))
-        if client is None and pool is None:
+        if pool is None:  # a local pool, of at most one worker per chunk to compute
             workers = max(1, min(workers, len(todo)))
+            pool = (_Given(_InProcess()) if workers == 1
+                    else stack.enter_context(WorkerPool(workers)))
         with _progress(progress and n > 0, description, n) as bar:
             bar.advance(0, sum(chunks[c][1] - chunks[c][0] for c in loaded))
-            _execute(func, items, chunks, todo, _keeper(st, chunks, values), bar, client, pool,
-                     workers, int(retries))
+            _run_pool(func, items, chunks, todo, pool, _keeper(st, chunks, values), bar,
+                      int(retries))
         if st is not None:
             st.finish(chunks, values)
-    failures = [(i, v) for i, v in enumerate(values) if isinstance(v, Failure)]
-    return TaskResults(values=values, failures=failures, elapsed=time.perf_counter() - t0,
-                       n_workers=workers, backend=backend, chunk_size=size,
-                       n_chunks=len(chunks), chunks_loaded=loaded, chunks_computed=todo,
-                       store=None if st is None else st.path)
+    return TaskResults(values=values, failures=[(i, v) for i, v in enumerate(values)
+                                                if isinstance(v, Failure)],
+                       elapsed=time.perf_counter() - t0, n_workers=workers, backend=backend,
+                       chunk_size=size, n_chunks=len(chunks), chunks_loaded=loaded,
+                       chunks_computed=todo, store=None if st is None else st.path)
 
 
-def _check(n_workers, chunk_size, retries, executor, scheduler) -> tuple:
-    """The options of :func:`run_tasks` checked: (the pool to use or None, the scheduler)."""
+def _check(n_workers, chunk_size, retries, executor, scheduler) -> str | None:
+    """The options of :func:`run_tasks` checked; the scheduler address, if any."""
     if n_workers is not None and int(n_workers) < 1:
         raise IstlungError(f"n_workers = {n_workers} is invalid: must be >= 1")
     if chunk_size is not None and int(chunk_size) < 1:
@@ -279,47 +189,36 @@ def _check(n_workers, chunk_size, retries, executor, scheduler) -> tuple:
         if not isinstance(executor, (WorkerPool, Executor)):
             raise IstlungError(f"executor = {executor!r} is invalid: give a WorkerPool "
                                "or a concurrent.futures.Executor")
-        if not isinstance(executor, WorkerPool):
-            executor = _GivenExecutor(executor)
-    if scheduler is not None:
-        scheduler = check_scheduler(scheduler)
-        if n_workers is not None:
-            raise IstlungError("n_workers (--workers) sets the local process pool; with a "
-                               "Dask scheduler the cluster's workers are used (start them "
-                               "with `dask worker`): give one of the two")
-    return executor, scheduler
+    if scheduler is None:
+        return None
+    if n_workers is not None:
+        raise IstlungError("n_workers (--workers) sets the local process pool; with a "
+                           "Dask scheduler the cluster's workers are used (start them "
+                           "with `dask worker`): give one of the two")
+    return check_scheduler(scheduler)
 
 
-def _sizes(client, pool, n_workers, chunk_size, st, n: int) -> tuple[int, int]:
-    """The workers and the chunk size of a run (see :func:`run_tasks`)."""
-    from istlung.runner import dask_backend
-
-    if client is not None:
-        workers = dask_backend.cluster_threads(client)
-    else:
-        workers = pool.n_workers if pool is not None else int(n_workers or default_workers())
-    if chunk_size is not None:
-        return workers, int(chunk_size)
+def _chunk_size(st, n: int, workers: int) -> int:
     if st is not None:
-        return workers, st.chunk_size or store_chunk_size(n)
-    return workers, _auto_chunk(n, workers)
+        return st.chunk_size or store_chunk_size(n)
+    return max(1, min(64, math.ceil(n / (8 * workers))))  # about 8 chunks per worker
 
 
-def _open_store(store, fingerprint, resume: bool, stack: contextlib.ExitStack):
-    """The :class:`ChunkStore` of ``store`` (one opened here is closed with ``stack``)."""
-    from istlung.runner.store import ChunkStore
+def _given_pool(executor, scheduler, retries: int, timeout: float, n: int, stack):
+    """The pool of the executor given or of the cluster; None: a local pool is to be made."""
+    if scheduler is not None and n > 0:
+        client = dask_backend.connect(scheduler, timeout)
+        stack.callback(dask_backend.close, client)
+        ex = client.get_executor(retries=retries, pure=False)
+        stack.callback(ex.shutdown, wait=False)
+        return _Given(ex, dask_backend.Threads(client),
+                      partial(dask_backend.chunk_failure, retries=retries))
+    return _Given(executor) if isinstance(executor, Executor) else executor
 
-    if store is None or isinstance(store, ChunkStore):
-        return store
-    st = ChunkStore.open(store, fingerprint, resume=resume)
-    stack.callback(st.close)
-    return st
 
-
-def _load(st, func, items, size: int, chunks: list, values: list) -> list[int]:
-    """Bind the store to these runs and put its stored chunks into ``values``; their numbers."""
-    from istlung.runner.store import items_sha256, task_name
-
+def _load(st, func, items, size: int, chunks: list, values: list, **info) -> list[int]:
+    """Bind the store to these runs, put its stored chunks into ``values``: their numbers.
+    While some are missing the store has no manifest (it never claims completion)."""
     if st is None:
         return []
     st.bind(dict(task=task_name(func), n_items=len(items), chunk_size=size,
@@ -330,6 +229,9 @@ def _load(st, func, items, size: int, chunks: list, values: list) -> list[int]:
         if got is not None:
             values[a:b] = got
             loaded.append(c)
+    if len(loaded) < len(chunks):
+        (st.path / MANIFEST).unlink(missing_ok=True)
+        st.log("run", **info, chunks_loaded=len(loaded), chunks_todo=len(chunks) - len(loaded))
     return loaded
 
 
@@ -344,26 +246,29 @@ def _keeper(st, chunks: list, values: list) -> Callable:
     return done
 
 
-def _execute(func, items, chunks, todo, done, bar, client, pool, workers: int,
-             retries: int) -> None:
-    """Chunks ``todo`` on the cluster, the pool given, this process or a new local pool."""
-    from istlung.runner import dask_backend
+@contextlib.contextmanager
+def _progress(enabled: bool, description: str, total: int):
+    """A Rich progress bar on stderr (stopped at the end), or a stand-in without one."""
+    from rich import progress as rp
+    from rich.console import Console
 
-    if not todo:
+    console = Console(stderr=True)
+    if not (enabled and console.is_terminal):  # no bar in logs and captured output
+        yield SimpleNamespace(start=lambda: None, advance=lambda task, k: None)
         return
-    with contextlib.ExitStack() as stack:
-        if client is not None:
-            pool = stack.enter_context(dask_backend.ClusterPool(client, retries))
-        elif pool is None:
-            pool = (_GivenExecutor(_InProcess()) if workers == 1
-                    else stack.enter_context(WorkerPool(workers)))
-        _run_pool(func, items, chunks, todo, pool, done, bar, retries)
+    bar = rp.Progress(rp.TextColumn("{task.description}"), rp.BarColumn(),
+                      rp.MofNCompleteColumn(), rp.TimeElapsedColumn(),
+                      rp.TimeRemainingColumn(), console=console)
+    bar.add_task(description, total=total)
+    try:
+        yield bar
+    finally:
+        bar.stop()
 
 
 def _run_pool(func, items, chunks, todo, pool, done, bar, retries: int) -> None:
     """Chunks ``todo`` on the pool's executor; a broken one is replaced ``retries`` times."""
-    queue = deque(todo)
-    breaks = 0
+    queue, breaks = deque(todo), 0
     while queue:
         ex = pool.executor()  # with fork, every worker is started here, single-threaded
         bar.start()  # after: the bar's thread would make the next pool use forkserver
@@ -424,17 +329,22 @@ def _drain(func, items, chunks, queue: deque, ex: Executor, pool, done, bar) -> 
     return lost + list(pending.values()) if broken else None
 
 
+def _executor_failure(exc: BaseException, c: int, a: int, b: int) -> RunError:
+    """The error of a run whose chunk ``c`` (items ``a:b``) its executor failed."""
+    return RunError(f"chunk {c} (items {a}-{b - 1}) failed in its executor: "
+                    f"{type(exc).__name__}: {one_line(exc)}")
+
+
 class WorkerPool:
     """Local worker processes for :func:`run_tasks`, kept warm across calls.
 
     One pool given to several :func:`run_tasks` calls (``executor=pool``)
     starts its processes once: the stages of a study then pay the start-up
-    (process creation, imports, loading the compiled kernels) once instead of
-    once per stage. The processes are started at the first use, after
-    ``warm_up`` has run in this process, so that workers created by ``fork``
-    inherit what it imported and loaded. A pool whose worker died (killed, out
-    of memory) is replaced by a new one at the next use. Use it as a context
-    manager, or call :meth:`close`.
+    (process creation, imports, loading the compiled kernels) once. The
+    processes start at the first use, after ``warm_up`` has run in this
+    process, so that workers created by ``fork`` inherit what it imported and
+    loaded. A pool whose worker died (killed, out of memory) is replaced by a
+    new one at the next use. Use it as a context manager, or call :meth:`close`.
 
     Parameters
     ----------
@@ -443,10 +353,17 @@ class WorkerPool:
     warm_up : callable, optional
         Called once, without arguments, in this process before the workers
         are started (for example: import the model and run it once).
-    The start method (see the module notes) is chosen when the processes start.
+
+    Attributes
+    ----------
+    starts : int
+        Process pools started so far (more than one after a worker died).
+    start_method : str or None
+        Start method of the running pool's workers (``"fork"``, ...), None before.
     """
 
     replaceable = True
+    failure = staticmethod(_executor_failure)
 
     def __init__(self, n_workers: int | None = None, warm_up: Callable | None = None) -> None:
         if n_workers is not None and (isinstance(n_workers, bool) or int(n_workers) < 1):
@@ -454,9 +371,7 @@ class WorkerPool:
         self.n_workers = default_workers() if n_workers is None else int(n_workers)
         self._warm_up = warm_up
         self._executor: ProcessPoolExecutor | None = None
-        #: Process pools started so far (more than one after a worker died).
         self.starts = 0
-        #: Start method of the running pool's workers (``"fork"``, ...), None before.
         self.start_method: str | None = None
 
     def executor(self) -> ProcessPoolExecutor:
@@ -484,11 +399,6 @@ class WorkerPool:
             self.start_method = ctx.get_start_method()
         return self._executor
 
-    def failure(self, exc: BaseException, c: int, a: int, b: int) -> RunError:
-        """The error of a run whose chunk ``c`` (items ``a:b``) the executor failed."""
-        return RunError(f"chunk {c} (items {a}-{b - 1}) failed in its executor: "
-                        f"{' '.join(f'{type(exc).__name__}: {exc}'.split())}")
-
     def discard(self) -> None:
         """Shut down a broken executor; the next :meth:`executor` starts a new one."""
         ex, self._executor = self._executor, None
@@ -506,17 +416,21 @@ class WorkerPool:
         self.close()
 
 
+def _context():
+    """``fork`` when this process runs one thread, else ``forkserver`` (or ``spawn``)."""
+    methods = multiprocessing.get_all_start_methods()
+    if "fork" in methods and threading.active_count() == 1:
+        return multiprocessing.get_context("fork")
+    method = "forkserver" if "forkserver" in methods else "spawn"
+    ctx = multiprocessing.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(_PRELOAD)
+    return ctx
+
+
 def _exit_with_parent(interval: float = 0.5) -> None:
-    """Worker initializer: end this worker when its parent process is gone.
-
-    A worker of a ``ProcessPoolExecutor`` whose parent is killed (SIGKILL)
-    would otherwise wait for tasks for ever: the other workers hold the task
-    queue open. A daemon thread checks every ``interval`` [s] whether the
-    worker was re-parented, and exits the process then.
-    """
-    import threading
-    import time
-
+    """Worker initializer: exit when the parent is gone (a worker of a SIGKILLed parent
+    would otherwise wait for tasks for ever: the other workers hold the queue open)."""
     parent = os.getppid()
 
     def watch() -> None:
@@ -527,20 +441,24 @@ def _exit_with_parent(interval: float = 0.5) -> None:
     threading.Thread(target=watch, name="istlung-exit-with-parent", daemon=True).start()
 
 
-class _GivenExecutor:
-    """A ``concurrent.futures.Executor`` given by the caller: used as is, never shut down."""
+class _Given:
+    """An executor used as is, never replaced nor shut down here: one given, the
+    cluster's or this process's; ``n_workers`` and ``failure`` as :class:`WorkerPool`."""
 
     replaceable = False
 
-    def __init__(self, executor: Executor) -> None:
-        self._executor = executor
+    def __init__(self, executor: Executor, threads: Callable[[], int] | None = None,
+                 failure: Callable = _executor_failure) -> None:
         n = getattr(executor, "_max_workers", None)
-        self.n_workers = int(n) if isinstance(n, int) and n > 0 else default_workers()
+        n = n if isinstance(n, int) and n > 0 else default_workers()
+        self._executor, self._threads, self.failure = executor, threads or (lambda: n), failure
+
+    @property
+    def n_workers(self) -> int:
+        return self._threads()
 
     def executor(self) -> Executor:
         return self._executor
-
-    failure = WorkerPool.failure
 
     def discard(self) -> None:
         pass
@@ -558,4 +476,3 @@ class _InProcess(Executor):
         except Exception as exc:
             fut.set_exception(exc)
         return fut
-

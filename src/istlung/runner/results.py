@@ -1,12 +1,13 @@
 """What the tasks of :func:`~istlung.runner.run_tasks` return: results and failures.
 
-A small module of its own, below the local pool, the chunk store and the Dask
-backend, which all use it: the failure marker a task returns, the results of
-a run, and how one chunk of tasks is evaluated in a worker.
+Below the local pool, the chunk store and the Dask backend, which all use it: the
+failure marker a task returns, the results of a run, and the evaluation of one chunk.
 """
 
 from __future__ import annotations
 
+import traceback
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -97,15 +98,11 @@ class TaskResults:
 
     def failure_counts(self) -> dict[str, int]:
         """Number of failures by :attr:`Failure.kind`."""
-        counts: dict[str, int] = {}
-        for _, f in self.failures:
-            counts[f.kind] = counts.get(f.kind, 0) + 1
-        return counts
+        return dict(Counter(f.kind for _, f in self.failures))
 
     def failure_messages(self, limit: int | None = None) -> list[str]:
         """``"item i: message"`` for the failures (the first ``limit`` of them)."""
-        sel = self.failures if limit is None else self.failures[:limit]
-        return [f"item {i}: {f.message}" for i, f in sel]
+        return [f"item {i}: {f.message}" for i, f in self.failures[:limit]]
 
 
 @dataclass(frozen=True)
@@ -121,20 +118,14 @@ class _Bug:
 
 
 def _run_chunk(func: Callable, chunk: Sequence[tuple[int, object]]) -> list | _Bug:
-    """Evaluate ``func`` on each (index, item) of a chunk; failures become markers.
-
-    Returns the ``(index, value)`` pairs, or the :class:`_Bug` that stopped the chunk
-    (returned, not raised, so that no executor retries a bug).
-    """
+    """``(index, func(item))`` per item, IstlungError as a Failure; a bug is returned as a
+    :class:`_Bug` (not raised, so that no executor retries it)."""
     out = []
     for index, item in chunk:
         try:
-            value = func(item)
+            out.append((index, func(item)))
         except IstlungError as exc:
-            value = Failure(" ".join(str(exc).split()), "invalid")
+            out.append((index, Failure(" ".join(str(exc).split()), "invalid")))
         except Exception as exc:  # a bug: report it with the item, do not mask it
-            import traceback
-
             return _Bug(index, "".join(traceback.format_exception(exc)))
-        out.append((index, value))
     return out

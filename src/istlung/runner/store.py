@@ -1,53 +1,35 @@
 """The chunk store: task results on disk, one Parquet file per chunk, resumable.
 
-Layout of a store folder (a study keeps it in ``<out>/chunks/``)::
+A store folder (a study keeps it in ``<out>/chunks/``) holds ``fingerprint.json``
+(what is computed, written first), ``chunk-000000.parquet``, ... (the results of
+one chunk each, written to a hidden temporary file and renamed, so a chunk file
+exists only when complete), ``log.jsonl`` (one JSON line per event: opened, chunk
+written, complete), ``manifest.json`` (written last, once every chunk is stored)
+and ``.lock`` (held, with :mod:`filelock`, by the one run writing the store).
 
-    fingerprint.json       what is computed (written first, atomically)
-    chunk-000000.parquet   the results of the items of chunk 0 (atomic: temp file + rename)
-    chunk-000001.parquet   ...
-    log.jsonl              one JSON line per event: run opened, chunk written, complete
-    manifest.json          written last, once every chunk is stored
-    .lock                  locked while a run writes the store (one writer at a time)
+The fingerprint holds ``study`` (what the caller says it computes: for a study its
+name, seed and every parameter that shapes the runs or the tables), ``versions``
+(:func:`versions`: results of different versions are never mixed) and ``runs``
+(the task function, the number of items, the chunk size and number of chunks, and
+a SHA-256 of the items, so that a changed sampler or input cannot slip through
+under equal parameters). Continuing a store needs all three to match; otherwise it
+is refused with the differences named. Workers, backend and machine do not enter.
 
-A chunk file exists only when it is complete (it is written to a hidden temporary
-file and renamed), so the folder always says what is done: the chunk files present
-are the finished chunks, ``manifest.json`` means all of them.
-
-Fingerprint
------------
-``fingerprint.json`` holds
-
-* ``study``: what the caller says it computes (for a study: its name, seed and
-  every parameter that shapes the runs or the tables);
-* ``versions``: istlung, numpy, scipy, numba and Python, the code that computes
-  the results (results of different versions are never mixed);
-* ``runs``: the task function, the number of items, the chunk size, the number of
-  chunks and a SHA-256 of the items themselves (so a changed sampler or input
-  cannot slip through under equal parameters).
-
-Continuing a store needs **all three to match**; otherwise it is refused with the
-differences named. The number of workers, the backend (local or Dask) and the
-machine do not enter: they do not change the results.
-
-Encoding of the results
------------------------
-Each chunk file has one row per item: ``item`` (its index), ``multi`` (the task
+A chunk file has one row per item: ``item`` (its index), ``multi`` (the task
 returned a list of parts) and ``n_parts``, then per part ``j`` the columns
 ``p{j}#kind`` (``"dict"``, ``"failure"`` or ``"pickle"``), ``p{j}#keys`` (the
 dict's keys, JSON), ``p{j}#fkind`` and ``p{j}#message`` (a
-:class:`~istlung.runner.Failure`), and one column ``p{j}.{key}`` per dict key.
-A dict column whose values are all of one of the exact types ``float``,
+:class:`~istlung.runner.Failure`), ``p{j}#pickle``, and ``p{j}.{key}`` per dict
+key. A dict column whose values are all of one of the exact types ``float``,
 ``int`` (64-bit), ``bool`` or ``str`` is stored natively (float64 bit for bit);
-any other value (a tuple, a NumPy scalar, a mixed column) is pickled, so
-decoding gives back values equal to, and of the same type as, the task's. The
-study tasks return dicts of floats, ints and strings (one row per run, never a
-signal), so their chunk files are plain columns.
-
-Chunk files hold pickles only for unusual values; load only stores you trust.
+any other is pickled, so decoding gives back values equal to, and of the same type
+as, the task's. The study tasks return dicts of floats, ints and strings, so their
+chunk files are plain columns. Load only stores you trust (pickles).
 """
 
 from __future__ import annotations
 
+import copy
 import datetime
 import hashlib
 import json
@@ -55,25 +37,27 @@ import math
 import os
 import pickle
 import platform
+import re
 import socket
 import uuid
 from pathlib import Path
 
+import filelock
+
 from istlung.errors import IstlungError
+from istlung.runner.results import Failure
 
 FORMAT = "istlung-chunks/1"
 FINGERPRINT = "fingerprint.json"
 MANIFEST = "manifest.json"
 LOG = "log.jsonl"
 _META_KEY = b"istlung"
-_NATIVE = (float, int, bool, str)
-
-
-# ------------------------------------------------------------------------------ helpers
+_DATA_COLUMN = re.compile(r"p\d+\.")  # p{j}.{key}: the values of a dict key
 
 
 def versions() -> dict:
     """Versions of the code that computes the results (recorded in the fingerprint)."""
+    import dask
     import numba
     import numpy
     import scipy
@@ -81,7 +65,8 @@ def versions() -> dict:
     from istlung._version import __version__
 
     return {"istlung": __version__, "numpy": numpy.__version__, "scipy": scipy.__version__,
-            "numba": numba.__version__, "python": platform.python_version()}
+            "numba": numba.__version__, "dask": dask.__version__,
+            "python": platform.python_version()}
 
 
 def canonical(obj):
@@ -90,29 +75,41 @@ def canonical(obj):
         return {str(k): canonical(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [canonical(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "item") and callable(obj.item) and type(obj).__module__ == "numpy":
+    if type(obj).__module__ == "numpy" and callable(getattr(obj, "item", None)):
         obj = obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):
         return repr(obj)
     if obj is None or isinstance(obj, (bool, int, float, str)):
         return obj
-    return repr(obj)
+    return str(obj) if isinstance(obj, Path) else repr(obj)
 
 
-def _dumps(obj) -> str:
-    return json.dumps(canonical(obj), sort_keys=True, allow_nan=False)
+def _sha256(obj) -> str:
+    text = json.dumps(canonical(obj), sort_keys=True, allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def items_sha256(items) -> str:
-    """SHA-256 of the items (canonical JSON per item; pickle for what JSON cannot hold)."""
+    """SHA-256 of the items: JSON per item, or its :func:`dask.base.tokenize` (stable
+    across processes; dask's version is in the fingerprint) for what JSON cannot hold.
+
+    Raises
+    ------
+    IstlungError
+        An item has no deterministic token (it could not be recognised on resume).
+    """
+    from dask.base import tokenize
+
     h = hashlib.sha256()
-    for it in items:
+    for k, it in enumerate(items):
         try:
             b = json.dumps(it, sort_keys=True, allow_nan=True).encode()
         except (TypeError, ValueError):
-            b = pickle.dumps(it, protocol=4)
+            try:
+                b = b"dask-token:" + tokenize(it, ensure_deterministic=True).encode()
+            except Exception as exc:
+                raise IstlungError(f"item {k} cannot be stored in a chunk store: it has no "
+                                   f"deterministic fingerprint ({exc})") from None
         h.update(len(b).to_bytes(8, "little"))
         h.update(b)
     return h.hexdigest()
@@ -145,20 +142,36 @@ def _show(v) -> str:
 
 def _diff(old, new, prefix: str = "") -> list[str]:
     """Human-readable differences between two canonical JSON values."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        out = []
-        for k in list(old) + [k for k in new if k not in old]:
-            name = f"{prefix}{k}"
-            if k not in new:
-                out.append(f"{name} = {_show(old[k])} in the folder, absent in this run")
-            elif k not in old:
-                out.append(f"{name} absent in the folder, {_show(new[k])} in this run")
-            else:
-                out += _diff(old[k], new[k], name + ".")
-        return out
-    if old != new:
-        return [f"{prefix.rstrip('.')} = {_show(old)} in the folder, {_show(new)} in this run"]
-    return []
+    if not (isinstance(old, dict) and isinstance(new, dict)):
+        return ([] if old == new else
+                [f"{prefix.rstrip('.')} = {_show(old)} in the folder, {_show(new)} in this run"])
+    out = []
+    for k in list(old) + [k for k in new if k not in old]:
+        if k not in new:
+            out.append(f"{prefix}{k} = {_show(old[k])} in the folder, absent in this run")
+        elif k not in old:
+            out.append(f"{prefix}{k} absent in the folder, {_show(new[k])} in this run")
+        else:
+            out += _diff(old[k], new[k], f"{prefix}{k}.")
+    return out
+
+
+def _study_reasons(old: dict, new: dict) -> list[str]:
+    """Why a stored study description differs from this run's (empty when equal)."""
+    old = old if isinstance(old, dict) else {}
+    if old.get("name") != new.get("name"):
+        return [f"it holds a {old.get('name')!r} study, not {new.get('name')!r}"]
+    reasons = []
+    if old.get("seed") != new.get("seed"):
+        reasons.append(f"it was run with seed {old.get('seed')}, this run uses "
+                       f"{new.get('seed')}")
+    rest = [{k: v for k, v in d.items() if k not in ("name", "seed", "params")}
+            for d in (old, new)]
+    d = _diff(old.get("params", {}), new.get("params", {})) + _diff(*rest)
+    if d:
+        reasons.append("its parameters differ (" + "; ".join(d[:6])
+                       + ("; ..." if len(d) > 6 else "") + ")")
+    return reasons
 
 
 # ------------------------------------------------------------------------------ codec
@@ -169,107 +182,68 @@ def _plain_dict(v) -> bool:
 
 
 def encode_values(values: list, start: int = 0):
-    """Encode task results as an Arrow table (see module notes); exact and typed."""
+    """Encode task results as an Arrow table (see module notes): the table and the names
+    of its pickled columns."""
     import pyarrow as pa
-
-    from istlung.runner.results import Failure
 
     n = len(values)
     cols: dict[str, list] = {"item": list(range(start, start + n)), "multi": [], "n_parts": []}
-    data_cols: set[str] = set()
-
-    def col(name: str) -> list:
-        if name not in cols:
-            cols[name] = [None] * n
-        return cols[name]
-
     for r, v in enumerate(values):
         multi = (type(v) is list and len(v) > 0
-                 and all(isinstance(p, Failure) or _plain_dict(p) for p in v))
+                 and all(type(p) is Failure or _plain_dict(p) for p in v))
         parts = v if multi else [v]
         cols["multi"].append(multi)
         cols["n_parts"].append(len(parts))
         for j, p in enumerate(parts):
             if type(p) is Failure:
-                col(f"p{j}#kind")[r] = "failure"
-                col(f"p{j}#fkind")[r] = str(p.kind)
-                col(f"p{j}#message")[r] = str(p.message)
+                cells = {"#kind": "failure", "#fkind": str(p.kind), "#message": str(p.message)}
             elif _plain_dict(p):
-                col(f"p{j}#kind")[r] = "dict"
-                col(f"p{j}#keys")[r] = json.dumps(list(p))
-                for k, x in p.items():
-                    data_cols.add(f"p{j}.{k}")
-                    col(f"p{j}.{k}")[r] = _Present(x)
+                cells = {"#kind": "dict", "#keys": json.dumps(list(p)),
+                         **{f".{k}": x for k, x in p.items()}}
             else:
-                col(f"p{j}#kind")[r] = "pickle"
-                col(f"p{j}#pickle")[r] = pickle.dumps(p, protocol=4)
-    arrays, names, pickled = [], [], []
+                cells = {"#kind": "pickle", "#pickle": pickle.dumps(p, protocol=4)}
+            for name, x in cells.items():
+                cols.setdefault(f"p{j}{name}", [None] * n)[r] = x
+    arrays, pickled = [], []
     for name, vals in cols.items():
-        if name in data_cols:
+        if _DATA_COLUMN.match(name):
             arr, was_pickled = _value_column(pa, vals)
-            if was_pickled:
-                pickled.append(name)
-        elif name in ("item", "n_parts"):
-            arr = pa.array(vals, type=pa.int64())
-        elif name == "multi":
-            arr = pa.array(vals, type=pa.bool_())
-        elif name.endswith("#pickle"):
-            arr = pa.array(vals, type=pa.binary())
+            pickled += [name] if was_pickled else []
         else:
-            arr = pa.array(vals, type=pa.string())
+            arr = pa.array(vals, type=pa.binary() if name.endswith("#pickle") else None)
         arrays.append(arr)
-        names.append(name)
-    table = pa.Table.from_arrays(arrays, names=names)
-    return table, pickled
+    return pa.Table.from_arrays(arrays, names=list(cols)), pickled
 
 
-class _Present:
-    """A dict value (possibly None), as opposed to an absent key."""
-
-    __slots__ = ("value",)
-
-    def __init__(self, value) -> None:
-        self.value = value
-
-
-def _value_column(pa, cells: list):
+def _value_column(pa, vals: list):
     """Arrow array of one dict key's values: native when of one exact type, else pickled."""
-    vals = [None if c is None else c.value for c in cells]
     kinds = {type(x) for x in vals if x is not None}
-    if len(kinds) <= 1:
-        kind = next(iter(kinds), type(None))
-        typ = {float: pa.float64(), int: pa.int64(), bool: pa.bool_(), str: pa.string(),
-               type(None): pa.null()}.get(kind)
-        if typ is not None:
-            try:
-                return pa.array(vals, type=typ), False
-            except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError, UnicodeError):
-                pass
-    blobs = [None if c is None else pickle.dumps(c.value, protocol=4) for c in cells]
+    if len(kinds) <= 1 and kinds <= {float, int, bool, str}:
+        try:
+            return pa.array(vals), False
+        except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError, UnicodeError):
+            pass
+    blobs = [None if x is None else pickle.dumps(x, protocol=4) for x in vals]
     return pa.array(blobs, type=pa.binary()), True
 
 
 def decode_values(table, pickled=()) -> list:
     """Inverse of :func:`encode_values`: the task results, equal and of the same types."""
-    from istlung.runner.results import Failure
-
     pickled = set(pickled)
+
+    def part(row: dict, j: int):
+        kind = row[f"p{j}#kind"]
+        if kind == "failure":
+            return Failure(row[f"p{j}#message"], row[f"p{j}#fkind"])
+        if kind == "pickle":
+            return pickle.loads(row[f"p{j}#pickle"])
+        d = {k: row[f"p{j}.{k}"] for k in json.loads(row[f"p{j}#keys"])}
+        return {k: pickle.loads(x) if f"p{j}.{k}" in pickled and x is not None else x
+                for k, x in d.items()}
+
     out = []
     for row in table.to_pylist():
-        parts = []
-        for j in range(int(row["n_parts"])):
-            kind = row[f"p{j}#kind"]
-            if kind == "failure":
-                parts.append(Failure(row[f"p{j}#message"], row[f"p{j}#fkind"]))
-            elif kind == "dict":
-                d = {}
-                for k in json.loads(row[f"p{j}#keys"]):
-                    name = f"p{j}.{k}"
-                    x = row[name]
-                    d[k] = pickle.loads(x) if name in pickled else x
-                parts.append(d)
-            else:
-                parts.append(pickle.loads(row[f"p{j}#pickle"]))
+        parts = [part(row, j) for j in range(row["n_parts"])]
         out.append(parts if row["multi"] else parts[0])
     return out
 
@@ -280,13 +254,15 @@ def decode_values(table, pickled=()) -> list:
 class ChunkStore:
     """A folder of chunk files with a fingerprint, a log and (when complete) a manifest.
 
-    Use :meth:`open`; the runner then calls :meth:`bind`, :meth:`load`,
-    :meth:`write` and :meth:`finish`.
+    Made by :meth:`open`; the runner then calls :meth:`bind`, :meth:`load`,
+    :meth:`write` and :meth:`finish`, and :meth:`close` releases the lock.
 
     Parameters
     ----------
     path : path-like
         The store folder.
+    label : str, optional
+        How messages name the store (default: its path).
     """
 
     def __init__(self, path, label: str | None = None) -> None:
@@ -296,9 +272,7 @@ class ChunkStore:
         self._fp: dict = {}
         self._fp_sha = ""
         self._runs: dict | None = None
-        self._lock_fd: int | None = None
-
-    # -- opening ---------------------------------------------------------------------------
+        self._lock = filelock.FileLock(self.path / ".lock", timeout=0)
 
     @classmethod
     def open(cls, path, study: dict | None = None, *, resume: bool = False,
@@ -324,102 +298,99 @@ class ChunkStore:
         ------
         IstlungError
             The folder holds something else than a store, holds chunks and
-            ``resume`` is False, or its fingerprint differs (the message says how).
+            ``resume`` is False, its fingerprint differs (the message says how),
+            or another run holds its lock.
         """
         st = cls(path, label)
-        p = st.path
-        name = repr(st.label)
-        study = canonical(study or {})
-        vers = versions()
+        p, study, vers = st.path, canonical(study or {}), versions()
         if p.exists() and not p.is_dir():
             raise IstlungError(f"chunk store {str(p)!r} exists and is not a folder")
-        fp_file = p / FINGERPRINT
-        if not fp_file.is_file():
+        if not (p / FINGERPRINT).is_file():
             if p.is_dir() and any(q.name.startswith("chunk-") for q in p.iterdir()):
                 raise IstlungError(f"cannot use {str(p)!r} as a chunk store: it holds chunk "
                                    f"files but no {FINGERPRINT}")
             try:
                 p.mkdir(parents=True, exist_ok=True)
-                st._fp = {"format": FORMAT, "study": study, "versions": vers}
-                st._save_fingerprint()
+                st._save({"format": FORMAT, "study": study, "versions": vers})
             except OSError as exc:
                 raise IstlungError(f"cannot create the chunk store {str(p)!r}: "
                                    f"{exc.strerror or exc}") from None
-            st._lock()
-            st.log("created")
+            st._take_lock("created")
             return st
-        try:
-            old = json.loads(fp_file.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise IstlungError(f"cannot resume {name}: {FINGERPRINT} is unreadable "
-                               f"({exc})") from None
-        if not isinstance(old, dict) or old.get("format") != FORMAT:
-            raise IstlungError(f"cannot resume {name}: {FINGERPRINT} is not an istlung "
-                               f"chunk store of format {FORMAT}")
+        old = st._read_fingerprint()
         reasons = _study_reasons(old.get("study", {}), study)
         vdiff = _diff(old.get("versions", {}), vers)
         if vdiff:
             reasons.append("it was made with other package versions, and results of "
                            "different versions are not mixed (" + "; ".join(vdiff) + ")")
         if reasons:
-            raise IstlungError(f"cannot resume {name}: " + "; ".join(reasons))
-        n_done = len(st.chunk_files())
+            raise IstlungError(f"cannot resume {st.label!r}: " + "; ".join(reasons))
+        n_done = len(list(p.glob("chunk-*.parquet")))
         if n_done and not resume:
             raise IstlungError(f"chunk store {str(p)!r} already holds {n_done} chunk(s): "
                                "pass resume=True (--resume) to continue it")
-        st._lock()
-        st._fp = old
-        st._fp_sha = hashlib.sha256(_dumps(old).encode()).hexdigest()
-        st._runs = old.get("runs")
+        st._take_lock("opened", chunks_present=n_done)
+        st._fp, st._fp_sha, st._runs = old, _sha256(old), old.get("runs")
         for q in p.glob(".chunk-*.tmp-*"):  # a write killed before its rename
             q.unlink(missing_ok=True)
-        st.log("opened", chunks_present=n_done)
         return st
 
-    def _lock(self) -> None:
-        """Hold an exclusive lock on the store while this object is open (one writer)."""
+    def _read_fingerprint(self) -> dict:
         try:
-            import fcntl
-        except ImportError:  # pragma: no cover - not POSIX: no locking
-            return
-        fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o666)
+            fp = json.loads((self.path / FINGERPRINT).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise IstlungError(f"cannot resume {self.label!r}: {FINGERPRINT} is unreadable "
+                               f"({exc})") from None
+        if not isinstance(fp, dict) or fp.get("format") != FORMAT:
+            raise IstlungError(f"cannot resume {self.label!r}: {FINGERPRINT} is not an "
+                               f"istlung chunk store of format {FORMAT}")
+        return fp
+
+    def _take_lock(self, event: str, **info) -> None:
+        """Hold the store's lock while this object is open (one writer); log ``event``."""
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            holder = os.read(fd, 200).decode(errors="replace").strip() or "unknown"
-            os.close(fd)
+            self._lock.acquire()
+        except filelock.Timeout:
             raise IstlungError(f"{self.label!r} is in use by another running study "
-                               f"(process {holder}): wait for it to end or stop it") from None
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()} on {socket.gethostname()}".encode())
-        self._lock_fd = fd
+                               f"({self._holder()}): wait for it to end or stop it") from None
+        self.log(event, **info)
+
+    def _holder(self) -> str:
+        """The process holding the lock: the last one that logged opening the store."""
+        log = self.path / LOG
+        for line in reversed(log.read_text("utf-8").splitlines() if log.is_file() else []):
+            try:
+                e = json.loads(line)
+            except ValueError:  # a line cut by a kill
+                continue
+            if e.get("event") in ("created", "opened"):
+                return f"process {e.get('pid')} on {e.get('host')}"
+        return "process unknown"
 
     def close(self) -> None:
         """Release the lock (the store's files stay); idempotent."""
-        if self._lock_fd is not None:
-            os.close(self._lock_fd)
-            self._lock_fd = None
+        self._lock.release()
 
-    def __del__(self) -> None:
-        try:
-            self.close()
-        except Exception:  # pragma: no cover - interpreter shutdown
-            pass
+    def __enter__(self) -> ChunkStore:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     @property
     def fingerprint(self) -> dict:
         """The fingerprint (a copy)."""
-        return json.loads(json.dumps(self._fp))
+        return copy.deepcopy(self._fp)
 
     @property
     def chunk_size(self) -> int | None:
         """Chunk size recorded by a previous run, if any."""
         return None if self._runs is None else int(self._runs["chunk_size"])
 
-    def _save_fingerprint(self) -> None:
-        text = json.dumps(self._fp, indent=2, sort_keys=True, allow_nan=False) + "\n"
+    def _save(self, fp: dict) -> None:
+        text = json.dumps(fp, indent=2, sort_keys=True, allow_nan=False) + "\n"
         _write_atomic(self.path / FINGERPRINT, text.encode())
-        self._fp_sha = hashlib.sha256(_dumps(self._fp).encode()).hexdigest()
+        self._fp, self._fp_sha = fp, _sha256(fp)
 
     def bind(self, runs: dict) -> None:
         """Record (fresh store) or check (continued store) the ``runs`` fingerprint.
@@ -431,28 +402,20 @@ class ChunkStore:
         """
         runs = canonical(runs)
         if self._runs is None:
-            self._fp["runs"] = runs
-            self._save_fingerprint()
+            self._save(dict(self._fp, runs=runs))
             self._runs = runs
             return
         diffs = _diff(self._runs, runs)
         if diffs:
-            hint = ""
-            if any(d.startswith("items_sha256") for d in diffs) and len(diffs) == 1:
-                hint = (" (same parameters but different runs: a changed sampler, input "
-                        "file or default?)")
+            hint = (" (same parameters but different runs: a changed sampler, input file or "
+                    "default?)" if len(diffs) == 1 and diffs[0].startswith("items_sha256")
+                    else "")
             raise IstlungError(f"cannot resume {self.label!r}: its runs differ from this "
                                f"run's: {'; '.join(diffs)}{hint}")
-
-    # -- chunks ----------------------------------------------------------------------------
 
     def chunk_file(self, c: int) -> Path:
         """Path of chunk ``c``."""
         return self.path / f"chunk-{c:06d}.parquet"
-
-    def chunk_files(self) -> list[Path]:
-        """Existing chunk files, sorted."""
-        return sorted(self.path.glob("chunk-*.parquet"))
 
     def load(self, c: int, start: int, stop: int) -> list | None:
         """The decoded results of chunk ``c`` (items ``start:stop``), or None if not stored.
@@ -468,29 +431,21 @@ class ChunkStore:
         try:
             table = pq.read_table(f)
             meta = json.loads(table.schema.metadata[_META_KEY])
-            ok = (meta.get("fingerprint_sha256") == self._fp_sha and meta.get("chunk") == c
-                  and meta.get("start") == start and meta.get("stop") == stop
-                  and table.num_rows == stop - start
-                  and table.column("item").to_pylist() == list(range(start, stop)))
-            if not ok:
+            if (meta.get("fingerprint_sha256"), meta.get("chunk"), meta.get("start"),
+                    meta.get("stop")) != (self._fp_sha, c, start, stop) \
+                    or table.column("item").to_pylist() != list(range(start, stop)):
                 self.log("ignored", chunk=c, reason="belongs to another fingerprint or range")
                 return None
-            values = decode_values(table, meta.get("pickled", ()))
+            return decode_values(table, meta.get("pickled", ()))
         except Exception as exc:  # unreadable file: recompute it
             self.log("ignored", chunk=c, reason=f"unreadable: {type(exc).__name__}: {exc}")
             return None
-        return values
 
     def write(self, c: int, start: int, stop: int, values: list) -> list:
-        """Store chunk ``c`` atomically; return the values as decoded from the stored table.
-
-        Returning the decoded values (not the task's objects) makes a fresh run and
-        a continued one hand exactly the same data to the study.
-        """
+        """Store chunk ``c`` atomically; return the values as decoded from the stored table
+        (so that a fresh run and a continued one hand the study the same data)."""
         import pyarrow as pa
         import pyarrow.parquet as pq
-
-        from istlung.runner.results import Failure
 
         table, pickled = encode_values(values, start)
         meta = {"format": FORMAT, "chunk": c, "start": start, "stop": stop,
@@ -500,20 +455,16 @@ class ChunkStore:
         pq.write_table(table, sink)
         data = sink.getvalue().to_pybytes()
         _write_atomic(self.chunk_file(c), data)
-        n_failed = sum(isinstance(v, Failure) for v in values)
-        self.log("chunk", chunk=c, start=start, stop=stop, failed=n_failed,
+        self.log("chunk", chunk=c, start=start, stop=stop,
+                 failed=sum(isinstance(v, Failure) for v in values),
                  sha256=hashlib.sha256(data).hexdigest())
         return decode_values(table, pickled)
 
     def finish(self, chunks: list[tuple[int, int]], values: list) -> None:
         """Write ``manifest.json`` (last): every chunk is stored."""
-        from istlung.runner.results import Failure
-
-        entries = []
-        for c, (start, stop) in enumerate(chunks):
-            f = self.chunk_file(c)
-            entries.append({"chunk": c, "file": f.name, "start": start, "stop": stop,
-                            "sha256": hashlib.sha256(f.read_bytes()).hexdigest()})
+        entries = [{"chunk": c, "file": self.chunk_file(c).name, "start": a, "stop": b,
+                    "sha256": hashlib.sha256(self.chunk_file(c).read_bytes()).hexdigest()}
+                   for c, (a, b) in enumerate(chunks)]
         kinds: dict[str, int] = {}
         for v in values:
             if isinstance(v, Failure):
@@ -526,36 +477,12 @@ class ChunkStore:
                       (json.dumps(man, indent=1, allow_nan=False) + "\n").encode())
         self.log("complete", n_chunks=len(chunks))
 
-    def invalidate_manifest(self) -> None:
-        """Remove ``manifest.json`` before new chunks are written (never claim completion)."""
-        (self.path / MANIFEST).unlink(missing_ok=True)
-
     def log(self, event: str, **info) -> None:
         """Append one JSON line to ``log.jsonl`` (one write, so lines never interleave)."""
         rec = {"time": _now(), "run": self.run_id, "pid": os.getpid(),
                "host": socket.gethostname(), "event": event, **info}
-        line = (json.dumps(canonical(rec)) + "\n").encode()
         fd = os.open(self.path / LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
         try:
-            os.write(fd, line)
+            os.write(fd, (json.dumps(canonical(rec)) + "\n").encode())
         finally:
             os.close(fd)
-
-
-def _study_reasons(old: dict, new: dict) -> list[str]:
-    """Why a stored study description differs from this run's (empty when equal)."""
-    if not isinstance(old, dict):
-        old = {}
-    reasons = []
-    if old.get("name") != new.get("name"):
-        return [f"it holds a {old.get('name')!r} study, not {new.get('name')!r}"]
-    if old.get("seed") != new.get("seed"):
-        reasons.append(f"it was run with seed {old.get('seed')}, this run uses "
-                       f"{new.get('seed')}")
-    d = _diff(old.get("params", {}), new.get("params", {}))
-    d += _diff({k: v for k, v in old.items() if k not in ("name", "seed", "params")},
-               {k: v for k, v in new.items() if k not in ("name", "seed", "params")})
-    if d:
-        reasons.append("its parameters differ (" + "; ".join(d[:6])
-                       + ("; ..." if len(d) > 6 else "") + ")")
-    return reasons
