@@ -68,3 +68,9 @@ def count_calls(item):
 def square(i: int) -> int:
     """``i * i`` (a plain task)."""
     return i * i
+
+
+def tag_count(item):
+    """Item ``(i, tags, weights)``, a set and an array (not JSON): ``i`` and their sizes."""
+    i, tags, weights = item
+    return {"i": i, "n": len(tags) + int(weights.sum())}

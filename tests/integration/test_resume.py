@@ -171,6 +171,44 @@ def test_a_store_without_resume_is_refused(tmp_path):
                   progress=False)
 
 
+_TAGGED = """
+import hashlib, json, pickle, sys
+import numpy as np
+sys.path.insert(0, sys.argv[2])
+import _runner_tasks as T
+from istlung.runner import run_tasks
+items = [(i, {f"tag{k}" for k in range(i + 3)}, np.arange(i, dtype=float)) for i in range(6)]
+res = run_tasks(T.tag_count, items, n_workers=1, chunk_size=2, store=sys.argv[1],
+                resume=True, progress=False)
+print(json.dumps([res.chunks_loaded, res.chunks_computed, [v["n"] for v in res.values],
+                  hashlib.sha256(pickle.dumps(items)).hexdigest()]))
+"""
+
+
+def test_items_json_cannot_hold_are_recognised_by_another_process(tmp_path):
+    """Such items (a set, an array) are fingerprinted with dask's tokenize: a store
+    written by a process of another hash seed (another set order) resumes."""
+    store = tmp_path / "store"
+
+    def run_with_seed(seed: str) -> list:
+        out = subprocess.run([sys.executable, "-c", _TAGGED, str(store),
+                              str(Path(T.__file__).parent)], capture_output=True, text=True,
+                             env=dict(os.environ, PYTHONHASHSEED=seed), check=True,
+                             timeout=300)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    first, second = run_with_seed("1"), run_with_seed("2")
+    assert first[3] != second[3], "the sets pickle alike: the test would test nothing"
+    assert first[:2] == [[], [0, 1, 2]] and second[:2] == [[0, 1, 2], []]
+    assert first[2] == second[2] == [i + 3 + i * (i - 1) // 2 for i in range(6)]
+    import numpy as np
+
+    other = [(i, {f"tag{k}" for k in range(i + 3)} | ({"new"} if i == 4 else set()),
+              np.arange(i, dtype=float)) for i in range(6)]
+    with pytest.raises(IstlungError, match="items_sha256.*different runs"):
+        run_tasks(T.tag_count, other, n_workers=1, store=store, resume=True, progress=False)
+
+
 # ------------------------------------------------------------------------------ refusals
 
 

@@ -133,3 +133,11 @@ def test_a_store_has_one_writer_at_a_time(tmp_path):
         ChunkStore.open(tmp_path / "s", study, resume=True)
     first.close()
     ChunkStore.open(tmp_path / "s", study, resume=True).close()
+
+
+def test_items_without_a_deterministic_fingerprint_are_refused_before_any_run(tmp_path):
+    calls = []
+    with pytest.raises(IstlungError, match="item 1 cannot be stored in a chunk store"):
+        run_tasks(calls.append, [1, object()], n_workers=1, store=tmp_path / "s",
+                  progress=False)
+    assert calls == [] and not list((tmp_path / "s").glob("chunk-*"))

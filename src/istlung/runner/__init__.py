@@ -1,10 +1,8 @@
 """Run many independent tasks (simulate-and-analyse runs) and collect every outcome.
 
-One function, :func:`run_tasks`, is the only way a study executes its runs: on a
-local process pool (default; a :class:`WorkerPool` given as ``executor=`` keeps
-its workers across calls) or a Dask distributed cluster (``scheduler=``),
-optionally writing every chunk of results to a resumable chunk store
-(``store=``, :mod:`istlung.runner.store`).
+:func:`run_tasks` is the one way a study executes its runs: on a local process pool
+(a :class:`WorkerPool` kept across calls, or one per call), any executor, or a Dask
+cluster, optionally into a resumable chunk store (:class:`ChunkStore`).
 """
 
 from istlung.errors import RunError

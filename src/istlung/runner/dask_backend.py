@@ -1,23 +1,11 @@
 """The Dask backend of :func:`~istlung.runner.run_tasks`: chunks on a distributed cluster.
 
-The user starts the cluster with the ``distributed`` package's own commands::
-
-    dask scheduler --port 8786                  # on the head node
-    dask worker tcp://HEAD:8786 --nthreads 1    # on every worker node (as many as wanted)
-
-and points a study at it with ``scheduler="tcp://HEAD:8786"`` (``--scheduler``).
-Every worker needs the istlung, numpy, scipy, numba, dask and Python versions of
-the client: this is checked when connecting (a result must not depend on where
-its chunk ran). The chunks (64 runs each by default, against a few ms of overhead
-per task) go through ``client.get_executor()``, fed by the loop that feeds the
-local pool: at most two per worker thread in flight, results written to the
-chunk store by the client as they complete. A worker that dies mid-chunk: the
-scheduler reschedules the chunk, up to ``distributed.scheduler.allowed-failures``
-deaths (default 3), then :class:`~istlung.errors.RunError` (stored chunks are
-kept). ``retries`` re-runs a chunk that failed on a worker; a bug in the task
-comes back as a value and is reported at once, naming the item. The scheduler
-must answer within ``timeout`` seconds and a worker be connected within 6
-``timeout``, else :class:`~istlung.errors.RunError`.
+Start the cluster with ``dask scheduler --port 8786`` and ``dask worker
+tcp://HEAD:8786 --nthreads 1`` and give ``scheduler="tcp://HEAD:8786"``. Connecting
+checks that the scheduler answers within ``timeout`` s, that a worker joins within 6
+``timeout`` and that every worker runs the client's versions (a result must not
+depend on where its chunk ran); the chunks then go through ``client.get_executor()``
+(docs/studies.md, "On a Dask cluster" and "When things fail").
 """
 
 from __future__ import annotations

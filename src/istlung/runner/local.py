@@ -338,21 +338,17 @@ def _executor_failure(exc: BaseException, c: int, a: int, b: int) -> RunError:
 class WorkerPool:
     """Local worker processes for :func:`run_tasks`, kept warm across calls.
 
-    One pool given to several :func:`run_tasks` calls (``executor=pool``)
-    starts its processes once: the stages of a study then pay the start-up
-    (process creation, imports, loading the compiled kernels) once. The
-    processes start at the first use, after ``warm_up`` has run in this
-    process, so that workers created by ``fork`` inherit what it imported and
-    loaded. A pool whose worker died (killed, out of memory) is replaced by a
-    new one at the next use. Use it as a context manager, or call :meth:`close`.
+    Given to several calls (``executor=pool``), it starts its processes once, at
+    the first use, after ``warm_up`` has run in this process (so that workers made
+    by ``fork`` inherit what it imported and compiled). A pool whose worker died is
+    replaced at the next use. Use it as a context manager, or call :meth:`close`.
 
     Parameters
     ----------
     n_workers : int, optional
         Worker processes (default: all cores, :func:`default_workers`).
     warm_up : callable, optional
-        Called once, without arguments, in this process before the workers
-        are started (for example: import the model and run it once).
+        Called once, without arguments, in this process before the workers start.
 
     Attributes
     ----------

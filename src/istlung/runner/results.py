@@ -77,15 +77,6 @@ class TaskResults:
     chunks_computed: list = field(default_factory=list)
     store: Path | None = None
 
-    def __len__(self) -> int:
-        return len(self.values)
-
-    def __iter__(self):
-        return iter(self.values)
-
-    def __getitem__(self, i):
-        return self.values[i]
-
     @property
     def n_failed(self) -> int:
         """Number of failed items."""

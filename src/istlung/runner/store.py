@@ -1,30 +1,18 @@
 """The chunk store: task results on disk, one Parquet file per chunk, resumable.
 
-A store folder (a study keeps it in ``<out>/chunks/``) holds ``fingerprint.json``
-(what is computed, written first), ``chunk-000000.parquet``, ... (the results of
-one chunk each, written to a hidden temporary file and renamed, so a chunk file
-exists only when complete), ``log.jsonl`` (one JSON line per event: opened, chunk
-written, complete), ``manifest.json`` (written last, once every chunk is stored)
-and ``.lock`` (held, with :mod:`filelock`, by the one run writing the store).
+The folder (``fingerprint.json``, ``chunk-NNNNNN.parquet``, ``log.jsonl``,
+``manifest.json``, ``.lock``) and the rules for continuing it are in
+docs/studies.md ("The study folder", "Resume"). A chunk file is written to a hidden
+temporary file and renamed, so it exists only when complete; ``manifest.json`` is
+written last; ``.lock`` (:mod:`filelock`) admits one writer at a time.
 
-The fingerprint holds ``study`` (what the caller says it computes: for a study its
-name, seed and every parameter that shapes the runs or the tables), ``versions``
-(:func:`versions`: results of different versions are never mixed) and ``runs``
-(the task function, the number of items, the chunk size and number of chunks, and
-a SHA-256 of the items, so that a changed sampler or input cannot slip through
-under equal parameters). Continuing a store needs all three to match; otherwise it
-is refused with the differences named. Workers, backend and machine do not enter.
-
-A chunk file has one row per item: ``item`` (its index), ``multi`` (the task
-returned a list of parts) and ``n_parts``, then per part ``j`` the columns
-``p{j}#kind`` (``"dict"``, ``"failure"`` or ``"pickle"``), ``p{j}#keys`` (the
-dict's keys, JSON), ``p{j}#fkind`` and ``p{j}#message`` (a
-:class:`~istlung.runner.Failure`), ``p{j}#pickle``, and ``p{j}.{key}`` per dict
-key. A dict column whose values are all of one of the exact types ``float``,
-``int`` (64-bit), ``bool`` or ``str`` is stored natively (float64 bit for bit);
-any other is pickled, so decoding gives back values equal to, and of the same type
-as, the task's. The study tasks return dicts of floats, ints and strings, so their
-chunk files are plain columns. Load only stores you trust (pickles).
+A chunk file has one row per item: ``item``, ``multi`` (the task returned a list of
+parts), ``n_parts``, and per part ``j`` the columns ``p{j}#kind`` (``dict``,
+``failure`` or ``pickle``), ``p{j}#keys`` (JSON), ``p{j}#fkind``, ``p{j}#message``,
+``p{j}#pickle`` and ``p{j}.{key}`` per dict key: native when all its values are of one
+exact type ``float`` (bit for bit), ``int`` (64-bit), ``bool`` or ``str``, else
+pickled, so decoding gives back values equal to, and of the types of, the task's.
+Load only stores you trust (pickles).
 """
 
 from __future__ import annotations
@@ -40,6 +28,7 @@ import platform
 import re
 import socket
 import uuid
+from collections import Counter
 from pathlib import Path
 
 import filelock
@@ -293,13 +282,13 @@ class ChunkStore:
         Returns
         -------
         ChunkStore
+            Holding the store's lock until :meth:`close`.
 
         Raises
         ------
         IstlungError
-            The folder holds something else than a store, holds chunks and
-            ``resume`` is False, its fingerprint differs (the message says how),
-            or another run holds its lock.
+            Not a store, chunks without ``resume``, another fingerprint (the
+            message says how it differs), or another run holds the lock.
         """
         st = cls(path, label)
         p, study, vers = st.path, canonical(study or {}), versions()
@@ -450,11 +439,10 @@ class ChunkStore:
         table, pickled = encode_values(values, start)
         meta = {"format": FORMAT, "chunk": c, "start": start, "stop": stop,
                 "fingerprint_sha256": self._fp_sha, "pickled": pickled}
-        table = table.replace_schema_metadata({_META_KEY: json.dumps(meta).encode()})
         sink = pa.BufferOutputStream()
-        pq.write_table(table, sink)
-        data = sink.getvalue().to_pybytes()
-        _write_atomic(self.chunk_file(c), data)
+        pq.write_table(table.replace_schema_metadata({_META_KEY: json.dumps(meta).encode()}),
+                       sink)
+        _write_atomic(self.chunk_file(c), data := sink.getvalue().to_pybytes())
         self.log("chunk", chunk=c, start=start, stop=stop,
                  failed=sum(isinstance(v, Failure) for v in values),
                  sha256=hashlib.sha256(data).hexdigest())
@@ -465,10 +453,7 @@ class ChunkStore:
         entries = [{"chunk": c, "file": self.chunk_file(c).name, "start": a, "stop": b,
                     "sha256": hashlib.sha256(self.chunk_file(c).read_bytes()).hexdigest()}
                    for c, (a, b) in enumerate(chunks)]
-        kinds: dict[str, int] = {}
-        for v in values:
-            if isinstance(v, Failure):
-                kinds[v.kind] = kinds.get(v.kind, 0) + 1
+        kinds = dict(Counter(v.kind for v in values if isinstance(v, Failure)))
         man = {"format": FORMAT, "complete": True, "fingerprint_sha256": self._fp_sha,
                "n_items": len(values), "chunk_size": self._runs["chunk_size"],
                "n_chunks": len(chunks), "n_failed": sum(kinds.values()),
