@@ -227,8 +227,9 @@ def decode_values(table, pickled=()) -> list:
         if kind == "pickle":
             return pickle.loads(row[f"p{j}#pickle"])
         d = {k: row[f"p{j}.{k}"] for k in json.loads(row[f"p{j}#keys"])}
-        return {k: pickle.loads(x) if f"p{j}.{k}" in pickled and x is not None else x
-                for k, x in d.items()}
+        return d if not pickled else {
+            k: pickle.loads(x) if f"p{j}.{k}" in pickled and x is not None else x
+            for k, x in d.items()}
 
     out = []
     for row in table.to_pylist():
@@ -261,7 +262,7 @@ class ChunkStore:
         self._fp: dict = {}
         self._fp_sha = ""
         self._runs: dict | None = None
-        self._lock = filelock.FileLock(self.path / ".lock", timeout=0)
+        self._lock = filelock.FileLock(self.path / ".lock", timeout=0, thread_local=False)
 
     @classmethod
     def open(cls, path, study: dict | None = None, *, resume: bool = False,
