@@ -171,17 +171,14 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
                                                 if isinstance(v, Failure)],
                        elapsed=time.perf_counter() - t0, n_workers=workers, backend=backend,
                        chunk_size=size, n_chunks=len(chunks), chunks_loaded=loaded,
-                       chunks_computed=todo, store=None if st is None else st.path)
+                       chunks_computed=todo)
 
 
 def _check(n_workers, chunk_size, retries, executor, scheduler) -> str | None:
     """The options of :func:`run_tasks` checked; the scheduler address, if any."""
-    if n_workers is not None and int(n_workers) < 1:
-        raise IstlungError(f"n_workers = {n_workers} is invalid: must be >= 1")
-    if chunk_size is not None and int(chunk_size) < 1:
-        raise IstlungError(f"chunk_size = {chunk_size} is invalid: must be >= 1")
-    if isinstance(retries, bool) or int(retries) < 0:
-        raise IstlungError(f"retries = {retries} is invalid: must be >= 0")
+    for name, value, low in (("n_workers", n_workers, 1), ("chunk_size", chunk_size, 1),
+                             ("retries", retries, 0)):
+        _at_least(name, value, low)
     if executor is not None:
         if scheduler is not None or n_workers is not None:
             raise IstlungError("executor runs the chunks on its own workers: give it without "
@@ -196,6 +193,11 @@ def _check(n_workers, chunk_size, retries, executor, scheduler) -> str | None:
                            "Dask scheduler the cluster's workers are used (start them "
                            "with `dask worker`): give one of the two")
     return check_scheduler(scheduler)
+
+
+def _at_least(name: str, value, low: int) -> None:
+    if value is not None and (isinstance(value, bool) or int(value) < low):
+        raise IstlungError(f"{name} = {value} is invalid: must be >= {low}")
 
 
 def _chunk_size(st, n: int, workers: int) -> int:
@@ -362,8 +364,7 @@ class WorkerPool:
     failure = staticmethod(_executor_failure)
 
     def __init__(self, n_workers: int | None = None, warm_up: Callable | None = None) -> None:
-        if n_workers is not None and (isinstance(n_workers, bool) or int(n_workers) < 1):
-            raise IstlungError(f"n_workers = {n_workers} is invalid: must be >= 1")
+        _at_least("n_workers", n_workers, 1)
         self.n_workers = default_workers() if n_workers is None else int(n_workers)
         self._warm_up = warm_up
         self._executor: ProcessPoolExecutor | None = None

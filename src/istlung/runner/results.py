@@ -10,7 +10,6 @@ import traceback
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from istlung.errors import IstlungError
 
@@ -62,8 +61,6 @@ class TaskResults:
         Chunks read from the store (computed by an earlier run).
     chunks_computed : list of int
         Chunks computed by this run.
-    store : Path or None
-        The chunk store, if any.
     """
 
     values: list
@@ -75,7 +72,6 @@ class TaskResults:
     n_chunks: int = 0
     chunks_loaded: list = field(default_factory=list)
     chunks_computed: list = field(default_factory=list)
-    store: Path | None = None
 
     @property
     def n_failed(self) -> int:
