@@ -6,7 +6,7 @@ Usage::
 
 Deterministic: the same seed gives the same files. The animals, artefacts and
 storage are described in ``README.md`` and in
-:mod:`istlung.studies.example_data`, which does the work.
+:mod:`istlung.datasets`, which does the work.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from istlung.studies.example_data import make_example_dataset
+from istlung.datasets import make_example_dataset
 
 HERE = Path(__file__).resolve().parent
 SEED = 2024

@@ -8,7 +8,7 @@ import y`` is an edge to ``istlung.x.y`` when that is a module, else to
 ``istlung.x``. The layers (``docs/architecture.md``), lowest first::
 
     foundation < parameters < recording < model < io < analysis/plotting
-               < runner < studies < report < cli/facade
+               < runner < studies/datasets < report < cli/facade
 
 A module may import its own layer and the layers below it. The lists below
 are the current exceptions; each test fails on a new one *and* on a listed one
@@ -40,7 +40,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("istlung.io",),
     ("istlung.analysis", "istlung.plotting"),
     ("istlung.runner",),
-    ("istlung.studies",),
+    ("istlung.studies", "istlung.datasets"),
     ("istlung.report",),
     ("istlung.cli", "istlung"),
 )

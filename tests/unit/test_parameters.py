@@ -626,11 +626,12 @@ def test_study_samplers_stay_inside_the_ranges():
     Morris and regression draw uniformly from MORRIS_RANGES; the heterogeneity
     populations scale every scalar of a built-in subject by 1 + jitter e with
     |e| <= TRUNCATION and jitter at most 0.45 (its check); the synthetic pigs
-    are built by example_data.animal."""
+    are built by datasets.animal."""
+    from istlung import datasets
     from istlung.parameters import MORRIS_RANGES, SUBJECTS
     from istlung.parameters import protocol as pr
     from istlung.parameters import subject as sj
-    from istlung.studies import example_data, heterogeneity
+    from istlung.studies import heterogeneity
 
     for name, (lo, hi) in MORRIS_RANGES.items():
         rlo, rhi = (pr.RANGES if name == "period" else sj.RANGES)[name][:2]
@@ -645,11 +646,11 @@ def test_study_samplers_stay_inside_the_ranges():
     with pytest.raises(IstlungError, match="jitter"):
         heterogeneity.heterogeneity_study(per_group=2, jitter=0.46)
     for i in range(20):  # 2024: the seed of the shipped dataset
-        a = example_data.animal(i, 2024)
-        for g in example_data.GROUPS:
+        a = datasets.animal(i, 2024)
+        for g in datasets.GROUPS:
             p = dict(a[g])
             body = p.pop("body")
             Subject(**p, body=Body(**body))
-    for k, v in example_data.PROTOCOL.items():
+    for k, v in datasets.PROTOCOL.items():
         if k in pr.RANGES:
             assert pr.RANGES[k][0] <= v <= pr.RANGES[k][1], k

@@ -174,7 +174,7 @@ def render_report(result, figures_from) -> str:
         "<h2>Group comparison on the synthetic pig dataset (Fig. 3c–d)</h2>",
         "<p><b>SYNTHETIC data</b>: five simulated 28 kg pigs, control (near-homogeneous lung) "
         "and injured (lavage-like heterogeneous lung), made by "
-        "<code>istlung.studies.example_data</code> (the files of "
+        "<code>istlung.datasets</code> (the files of "
         "<code>examples/compare</code>). They show that the command works; they are not the "
         f"paper's animals. Design: {html.escape(st['compare'].summary['design'])}.</p>",
         _table(st["compare"].tests, ["label", "test", "group_a", "group_b", "n_a", "n_b",

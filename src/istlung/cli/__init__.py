@@ -712,7 +712,7 @@ def subjects() -> None:
     console.print(f"  source: {escape(STANDARD_BODY['source'])}")
 
 
-from istlung.studies.cli import register as _register_studies  # noqa: E402
+from istlung.cli.studies import register as _register_studies  # noqa: E402
 
 _register_studies(app)
 from istlung.fit_cli import register as _register_fit  # noqa: E402
@@ -777,6 +777,3 @@ def main() -> None:
     """Console-script entry point."""
     app(args=expand_multi_value(sys.argv[1:]), prog_name="istlung")
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
