@@ -1,4 +1,4 @@
-"""Shared pieces of the studies: checks, the simulate-and-analyse task, truth and figures.
+"""Shared pieces of the studies: checks, the simulate-and-analyse task and truth.
 
 The task
 --------
@@ -234,35 +234,3 @@ def result_columns(value, truth: dict, prefix: str = "") -> dict:
     cols[prefix + "status"] = "ok"
     cols[prefix + "message"] = value.get("warning", "")
     return cols
-
-
-def panel_figure(width: float, height: float, ncols: int, *, left: float = 0.75,
-                 right: float = 0.2, bottom: float = 0.6, top: float = 0.4,
-                 gap: float = 0.9):
-    """A figure of ``ncols`` panels side by side, with fixed margins (not measured from the
-    drawn labels at every save, as ``layout="constrained"`` does: about 0.3 s a figure).
-
-    Parameters
-    ----------
-    width, height : float, [in]
-        Figure size.
-    ncols : int
-        Panels in the row.
-    left, right, bottom, top, gap : float, [in]
-        Margins around the row of panels (y label and ticks on the left, x label
-        at the bottom, title on top) and the space between two panels.
-
-    Returns
-    -------
-    fig : matplotlib.figure.Figure
-    axes : numpy.ndarray of Axes
-        The ``ncols`` panels, left to right.
-    """
-    from matplotlib.figure import Figure
-
-    panel = (width - left - right - (ncols - 1) * gap) / ncols
-    fig = Figure(figsize=(width, height))
-    fig.subplots_adjust(left=left / width, right=1.0 - right / width, bottom=bottom / height,
-                        top=1.0 - top / height, wspace=gap / panel)
-    axes = fig.subplots(1, ncols, squeeze=False)[0]
-    return fig, axes

@@ -46,6 +46,7 @@ import numpy as np
 import pandas as pd
 
 from istlung.errors import IstlungError
+from istlung.plotting.studies import p_stars, plot_ratios
 from istlung.runner import Failure
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
@@ -396,24 +397,17 @@ def group_tests(ratios: pd.DataFrame, groups: list, paired: bool) -> pd.DataFram
 
 def plot_compare(result: CompareResult):
     """Fig. 3c-d: ratios per group (paired subjects joined) with the t-test p-values."""
-    from istlung.studies.heterogeneity import box_strip, p_stars
-
-    fig, axes = cm.panel_figure(9, 4.4, 2, bottom=0.45)
-    groups = result.summary["groups"]
+    groups, paired = result.summary["groups"], result.summary["paired"]
     short, long_ = result.summary["periods_s"]
-    r = result.ratios
-    for ax, (col, _), letter, q in zip(axes, RATIOS, "cd", ("ELV", "Qp"), strict=True):
-        samples = [r.loc[r["group"] == g, col].to_numpy(float) for g in groups]
-        box_strip(ax, samples, groups, jitter=0.0 if result.summary["paired"] else 0.12)
-        if result.summary["paired"]:
-            a = r[r["group"] == groups[0]].set_index("subject")[col]
-            b = r[r["group"] == groups[1]].set_index("subject")[col]
-            for s in a.index.intersection(b.index):
-                ax.plot([1, 2], [a[s], b[s]], color="0.6", lw=0.7, zorder=1)
-        t = result.tests[result.tests["ratio"] == col].iloc[0]
-        label = f"{q}{short:g}/{q}{long_:g}"
-        ax.set_title(f"({letter}) {label}: {t['test']} t-test p = {t['p_value']:.2g} "
-                     f"{p_stars(t['p_value'])}", fontsize=10, y=1.01)
-        ax.set_ylabel(f"{label} [-]")
-    return fig
-
+    r, tests = result.ratios, result.tests.set_index("ratio")
+    samples, pairs, titles, ylabels = [], [], [], []
+    for (col, _), letter, q in zip(RATIOS, "cd", ("ELV", "Qp"), strict=True):
+        samples.append([r.loc[r["group"] == g, col].to_numpy(float) for g in groups])
+        a, b = (r[r["group"] == g].set_index("subject")[col] for g in groups)
+        pairs.append([(a[s], b[s]) for s in a.index.intersection(b.index)] if paired else [])
+        label, p = f"{q}{short:g}/{q}{long_:g}", float(tests.loc[col, "p_value"])
+        titles.append(f"({letter}) {label}: {tests.loc[col, 'test']} t-test p = {p:.2g} "
+                      f"{p_stars(p)}")
+        ylabels.append(f"{label} [-]")
+    return plot_ratios(samples, groups, titles, ylabels, width=9,
+                       jitter=0.0 if paired else 0.12, pairs=pairs)

@@ -52,6 +52,7 @@ import pandas as pd
 
 from istlung.analysis.compartments import FIT_FRACTIONS, simulate_fit, true_compartments
 from istlung.errors import IstlungError
+from istlung.plotting.studies import p_stars, plot_ratios
 from istlung.runner import Failure
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
@@ -441,36 +442,13 @@ def group_statistics(table: pd.DataFrame, groups, *, group_col: str = "group",
     return pd.DataFrame(a_rows), pd.DataFrame(t_rows), pd.DataFrame(g_rows)
 
 
-def p_stars(p: float) -> str:
-    """GraphPad-style significance: ``****`` p < 1e-4, ``***`` < 1e-3, ``**`` < 0.01,
-    ``*`` < 0.05, ``ns`` otherwise."""
-    for bound, s in ((1e-4, "****"), (1e-3, "***"), (1e-2, "**"), (0.05, "*")):
-        if p < bound:
-            return s
-    return "ns"
-
-
-def box_strip(ax, samples: list, labels: list, *, seed: int = 0, jitter: float = 0.12) -> None:
-    """Box plot with the individual points on top (horizontally jittered by ``jitter``)."""
-    rng = np.random.default_rng(seed)
-    ax.boxplot(samples, showfliers=False, widths=0.5)
-    ax.set_xticks(range(1, len(labels) + 1), labels)
-    for k, x in enumerate(samples, start=1):
-        ax.scatter(k + rng.uniform(-jitter, jitter, size=len(x)), x, s=10, alpha=0.6,
-                   color=f"C{k - 1}", zorder=3)
-
-
 def plot_heterogeneity(result: HeterogeneityResult):
     """Fig. 3a-b: ELV60/ELV180 and Qp60/Qp180 per group with the ANOVA p-value."""
-    fig, axes = cm.panel_figure(10, 4.4, 2, bottom=0.45)
     ok = result.subjects[result.subjects["status"] == "ok"]
     groups = result.summary["groups"]
-    for ax, (col, label), letter in zip(axes, RATIOS, "ab", strict=True):
-        samples = [ok.loc[ok["group"] == g, col].to_numpy(float) for g in groups]
-        box_strip(ax, samples, groups)
-        a = result.anova[result.anova["ratio"] == col].iloc[0]
-        ax.set_title(f"({letter}) {label}: ANOVA p = {a['p_value']:.2g} "
-                     f"{p_stars(a['p_value'])}", fontsize=10, y=1.01)
-        ax.set_ylabel(f"{label} [-]")
-    return fig
-
+    p = [float(result.anova.set_index("ratio").loc[col, "p_value"]) for col, _ in RATIOS]
+    return plot_ratios([[ok.loc[ok["group"] == g, col].to_numpy(float) for g in groups]
+                        for col, _ in RATIOS], groups,
+                       [f"({letter}) {label}: ANOVA p = {pv:.2g} {p_stars(pv)}"
+                        for (_, label), letter, pv in zip(RATIOS, "ab", p, strict=True)],
+                       [f"{label} [-]" for _, label in RATIOS], width=10)

@@ -62,6 +62,7 @@ import numpy as np
 import pandas as pd
 
 from istlung.errors import IstlungError
+from istlung.plotting.studies import plot_mu_sigma
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
@@ -305,7 +306,8 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
                                        discard=discard, window=window, num_levels=NUM_LEVELS,
                                        ranges=problem["bounds"], protocol=protocol),
                   items, lambda results: _analyse(problem, X, results, settings),
-                  lambda result: plot_mu_sigma(result.table), "morris_mu_sigma.png",
+                  lambda r: plot_mu_sigma(r.table, OUTPUTS, OUTPUT_LABELS, CLASS_BOUNDS),
+                  "morris_mu_sigma.png",
                   f"Morris ({trajectories} trajectories, {method})", extra=_write_markdown)
     return run_study(study, opts)
 
@@ -408,43 +410,3 @@ def table2_markdown(table: pd.DataFrame, summary: dict | None = None) -> str:
                      f"{r.rank} | {r.relationship} | {r.mean_error_pct:+.2f} | "
                      f"{r.error_mu_pct:+.3g} |")
     return "\n".join(lines) + "\n"
-
-
-def plot_mu_sigma(table: pd.DataFrame):
-    """The mu*-sigma plot: one panel per output, log-log axes, factors labelled.
-
-    The class boundaries ``sigma / mu* = 0.1, 0.5, 1`` are the dashed lines
-    (parallel on log-log axes): below 0.1 linear, then monotonic, almost
-    monotonic, and non-monotonic above 1.
-    """
-    from matplotlib.ticker import LogLocator, NullFormatter
-
-    fig, axes = cm.panel_figure(13, 4.6, len(OUTPUTS), right=0.6)
-    for ax, o in zip(axes, OUTPUTS, strict=True):
-        t = table[table["output"] == o]
-        ms, sg = t["mu_star"].to_numpy(float), t["sigma"].to_numpy(float)
-        pos = np.concatenate([ms[ms > 0], sg[sg > 0]])
-        top = float(pos.max()) * 3.0 if pos.size else 1.0
-        bottom = max(float(pos.min()) / 3.0 if pos.size else 1e-6, top * 1e-6)
-        ms_p, sg_p = np.clip(ms, bottom, None), np.clip(sg, bottom, None)
-        xs = np.array([bottom, top])
-        for bound, label in CLASS_BOUNDS:
-            ax.plot(xs, bound * xs, lw=0.8, ls="--", color="0.6")
-            ax.text(top / 1.1, bound * top / 1.1, f"σ/μ* = {bound:g}\n({label} below)",
-                    ha="right", va="top", fontsize=7, color="0.45")
-        ax.scatter(ms_p, sg_p, s=28, color="C0", zorder=3)
-        for f, x, y in zip(t["factor"], ms_p, sg_p, strict=True):
-            ax.annotate(f, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=8)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlim(bottom, top)
-        ax.set_ylim(bottom, top)
-        unit = "L" if o != "qp" else "L/min"
-        ax.set_xlabel(f"μ* [{unit} per factor range]")
-        ax.set_ylabel(f"σ [{unit} per factor range]")
-        ax.set_title(f"recovered {OUTPUT_LABELS[o]}", y=1.01)  # fixed: no bbox search
-        for axis in (ax.xaxis, ax.yaxis):  # minor ticks at 2 and 5 only (each tick costs)
-            axis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
-            axis.set_minor_formatter(NullFormatter())
-    return fig
-

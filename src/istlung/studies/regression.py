@@ -28,6 +28,7 @@ import numpy as np
 import pandas as pd
 
 from istlung.errors import IstlungError
+from istlung.plotting.studies import plot_regression
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
@@ -152,7 +153,7 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
                                            discard=discard, window=window, period=PERIOD,
                                            protocol=protocol),
                   items, lambda results: _tabulate(results, subjects, conditions, settings),
-                  plot_regression, "regression.png",
+                  lambda r: plot_regression(r.runs, r.fits, TARGETS), "regression.png",
                   f"Regression ({samples} subjects x 2, {method})")
     return run_study(study, opts)
 
@@ -214,29 +215,3 @@ def fit_table(runs: pd.DataFrame, conditions) -> pd.DataFrame:
                              bias=float(np.mean(y - x)),
                              mean_error_pct=float(np.mean(100.0 * (y - x) / x))))
     return pd.DataFrame(rows)
-
-
-def plot_regression(result: RegressionResult):
-    """Fig. 2: recovered against input for VD, VA, Qp, both noise conditions."""
-    fig, axes = cm.panel_figure(13, 4.4, len(TARGETS))
-    runs, fits = result.runs, result.fits
-    conds = list(dict.fromkeys(runs["condition"]))
-    for ax, (name, col, tcol, unit) in zip(axes, TARGETS, strict=True):
-        lo = hi = None
-        for k, label in enumerate(conds):
-            sub = runs[(runs["condition"] == label) & (runs["status"] == "ok")]
-            x, y = sub[tcol].to_numpy(float), sub[col].to_numpy(float)
-            f = fits[(fits["quantity"] == name) & (fits["condition"] == label)].iloc[0]
-            ax.scatter(x, y, s=6, alpha=0.45, color=f"C{k}",
-                       label=f"{label}: slope {f['slope']:.3f}, R² {f['r2']:.3f}")
-            xs = np.array([x.min(), x.max()])
-            ax.plot(xs, f["intercept"] + f["slope"] * xs, color=f"C{k}", lw=1.5)
-            lo = min(x.min(), y.min()) if lo is None else min(lo, x.min(), y.min())
-            hi = max(x.max(), y.max()) if hi is None else max(hi, x.max(), y.max())
-        ax.plot([lo, hi], [lo, hi], color="0.3", lw=0.8, ls="--", label="identity")
-        ax.set_xlabel(f"input {name} [{unit}]")
-        ax.set_ylabel(f"recovered {name} [{unit}]")
-        ax.set_title(name, y=1.01)  # a fixed position: no search of the tick labels' boxes
-        ax.legend(fontsize=7, loc="upper left")
-    return fig
-
