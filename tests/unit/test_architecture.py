@@ -49,8 +49,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 ALLOWED_UPWARD: dict[tuple[str, str], str] = {
     ("istlung.studies.reproduce", "istlung.report.html"):
         "reproduce() writes the HTML report itself",
-    ("istlung.studies.reproduce", "istlung.report.paper"):
-        "reproduce() compares with the paper's published values, kept in the report package",
+    ("istlung.studies.reproduce", "istlung.report.comparison"):
+        "reproduce() tabulates its comparison with the paper's values (report/comparison.py)",
 }
 
 #: Import cycles among modules today: strongly connected components of the
