@@ -1,4 +1,4 @@
-"""The readings of the paper's Table 1 (istlung.studies.table1)."""
+"""The readings of the paper's Table 1 (parameters/sets/table1_readings.py, studies.table1)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import pandas as pd
 import pytest
 
 from istlung.parameters.sets import SUBJECTS
+from istlung.parameters.sets.table1_readings import ROLES
 from istlung.studies import table1
 
 
@@ -18,8 +19,8 @@ def test_every_reading_is_listed_once(name):
     base = SUBJECTS[name]
     for r in rs:
         p = r["params"]
-        rows = {tuple(p[k]) for k in table1.ROLES}
-        assert rows == {tuple(base[k]) for k in table1.ROLES}  # a permutation of the rows
+        rows = {tuple(p[k]) for k in ROLES}
+        assert rows == {tuple(base[k]) for k in ROLES}  # a permutation of the rows
         qp = p["cardiac_output"] - p["shunt"]
         if r["flow_as"] == "pulmonary blood flow":
             assert qp == pytest.approx(base["cardiac_output"], rel=1e-12)
