@@ -1,46 +1,12 @@
 """Heterogeneity indices of virtual populations (paper Fig. 3a-b; docs/model.md §10.9).
 
-Populations
------------
-Around each of the three Table 1 subjects (``normal``, ``emphysema``,
-``embolism``; :data:`GROUPS`) ``per_group`` subjects are drawn by this rule:
-
-* every scalar parameter ``x`` (``vd, va, vt, ti, rr, gamma, shunt,
-  cardiac_output``) becomes ``x (1 + jitter e)`` with ``e ~ N(0, 1)``
-  truncated at ±2 (redrawn until ``|e| <= 2``), one ``e`` per parameter and
-  subject. A zero parameter (the normal subject's shunt) stays zero;
-* every entry of each fraction vector (tidal, volume, perfusion) is jittered
-  the same way and the vector renormalised to sum to 1 (a single-compartment
-  ``[1]`` stays ``[1]``);
-* a draw the :class:`~istlung.Subject` rejects (e.g. ``ti`` not shorter than
-  the breath period) is redrawn, at most :data:`MAX_REDRAWS` times per
-  subject; the redraws are counted per subject and in the summary. A subject
-  still invalid after that is counted as failed and left out.
-
-The generator of subject ``i`` of group ``g`` is
-``numpy.random.default_rng([seed, g, i])``: enlarging a population never
-changes the subjects already drawn.
-
-Analysis
---------
-Each subject is simulated at T_f = 60 s and 180 s (no artefacts unless
-``noise``; default window) and analysed with ``method``;
-``elv_ratio = ELV60 / ELV180`` and ``qp_ratio = Qp60 / Qp180``. A subject
-with a failed analysis at either period has no ratios and is counted as
-failed. Per ratio: one-way ANOVA across the groups (``scipy.stats.f_oneway``)
-and Tukey's HSD (``scipy.stats.tukey_hsd``) on the subjects with ratios.
-
-Fitted lungs
-------------
-With ``fit_compartments = N`` the two recordings of every subject (the same
-ones the analysis gets) are also fitted together by
-:func:`istlung.fit_lung` with N compartments. The ``lung_fits`` table holds
-per subject the fitted VD, ELV, Qp, the selected number of compartments, the
-compartments' fractions (in increasing specific ventilation) with their
-identifiability, and the two spread indices (ventilation-weighted SD of log
-specific ventilation, perfusion-weighted SD of log V/Q) beside the true ones;
-the true fractions where the subject has N compartments. ``lung_fits.png``
-shows recovered against true over the population.
+Populations around the built-in subjects (:data:`GROUPS`;
+:func:`~istlung.parameters.populations.draw_population`), each subject
+simulated at T_f = 60 s and 180 s and analysed; ``elv_ratio = ELV60/ELV180``,
+``qp_ratio = Qp60/Qp180`` (none for a subject with a failed analysis); one-way
+ANOVA and Tukey's HSD per ratio. With ``fit_compartments = N`` the same two
+recordings of every subject are also fitted by :func:`istlung.fit_lung`
+(``lung_fits`` table; docs/studies.md, Heterogeneity).
 """
 
 from __future__ import annotations
@@ -52,6 +18,13 @@ import pandas as pd
 
 from istlung.analysis.compartments import FIT_FRACTIONS, simulate_fit, true_compartments
 from istlung.errors import IstlungError
+from istlung.parameters.populations import (
+    FRACTIONS,
+    MAX_REDRAWS,
+    SCALARS,
+    TRUNCATION,
+    draw_population,
+)
 from istlung.plotting.studies import p_stars, plot_ratios
 from istlung.runner import Failure
 from istlung.studies import _common as cm
@@ -62,16 +35,6 @@ GROUPS = ("normal", "emphysema", "embolism")
 
 #: The two forcing periods [s]: ratios are short / long.
 PERIODS = (60.0, 180.0)
-
-#: Scalar parameters jittered multiplicatively.
-SCALARS = ("vd", "va", "vt", "ti", "rr", "gamma", "shunt", "cardiac_output")
-FRACTIONS = ("tidal_fraction", "volume_fraction", "perfusion_fraction")
-
-#: Redraws allowed per subject when a draw is an invalid combination.
-MAX_REDRAWS = 100
-
-#: Truncation of the standard normal jitter [SD].
-TRUNCATION = 2.0
 
 RATIOS = (("elv_ratio", "ELV60/ELV180"), ("qp_ratio", "Qp60/Qp180"))
 
@@ -95,7 +58,7 @@ class HeterogeneityResult(StudyResult):
     groups : DataFrame
         Per ratio and group: n, mean, SD, median.
     lung_fits : DataFrame or None
-        With ``fit_compartments``: one row per subject (module notes), else None.
+        With ``fit_compartments``: one row per subject (docs/studies.md, Heterogeneity), else None.
     """
 
     subjects: pd.DataFrame
@@ -104,78 +67,6 @@ class HeterogeneityResult(StudyResult):
     groups: pd.DataFrame
     lung_fits: pd.DataFrame | None = None
     TABLES = {"subjects": "subjects", "anova": "anova", "tukey": "tukey", "groups": "groups"}
-
-
-def _truncated_normal(rng: np.random.Generator, size: int) -> np.ndarray:
-    e = rng.standard_normal(size)
-    bad = np.abs(e) > TRUNCATION
-    while bad.any():
-        e[bad] = rng.standard_normal(int(bad.sum()))
-        bad = np.abs(e) > TRUNCATION
-    return e
-
-
-def jitter_subject(centre: dict, jitter: float, rng: np.random.Generator) -> dict:
-    """One draw of the population rule around ``centre`` (see module notes).
-
-    Parameters
-    ----------
-    centre : dict
-        Subject keyword arguments (scalars and fraction tuples).
-    jitter : float, [-]
-        Relative SD of the multiplicative jitter.
-    rng : numpy.random.Generator
-        Random numbers.
-
-    Returns
-    -------
-    dict
-        Jittered subject keyword arguments (not yet validated).
-    """
-    e = _truncated_normal(rng, len(SCALARS))
-    out = {k: float(centre[k]) * (1.0 + jitter * e[j]) for j, k in enumerate(SCALARS)}
-    for k in FRACTIONS:
-        f = np.asarray(centre[k], dtype=float)
-        f = f * (1.0 + jitter * _truncated_normal(rng, f.size))
-        out[k] = tuple(float(v) for v in f / f.sum())
-    return out
-
-
-def draw_population(group: str, n: int, jitter: float, seed: int) -> list[dict]:
-    """Draw ``n`` valid subjects around the built-in ``group`` subject.
-
-    Returns
-    -------
-    list of dict
-        Per subject: ``params`` (Subject keyword arguments, or None when no
-        valid draw was found), ``redraws`` (int) and ``message``.
-    """
-    from istlung.parameters import SUBJECTS, Subject
-
-    g = GROUPS.index(group) if group in GROUPS else len(GROUPS)
-    centre = {k: v for k, v in SUBJECTS[group].items() if k != "source"}
-    pop = []
-    for i in range(n):
-        rng = np.random.default_rng([int(seed), g, i])
-        message = ""
-        params = None
-        redraws = 0
-        while True:
-            p = jitter_subject(centre, jitter, rng)
-            try:
-                Subject(**p, name=f"{group}{i}")
-            except IstlungError as exc:
-                message = str(exc)
-                if redraws == MAX_REDRAWS:
-                    break
-                redraws += 1
-                continue
-            params = dict(p, name=f"{group}{i}")
-            break
-        pop.append(dict(params=params, redraws=redraws,
-                        message="" if params is not None else
-                        f"no valid draw in {MAX_REDRAWS + 1} attempts (last: {message})"))
-    return pop
 
 
 def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1,
@@ -193,7 +84,8 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
     per_group : int
         Subjects per population (paper: 100); at least 2.
     jitter : float, [-]
-        Relative SD of the parameter jitter (see module notes), in [0, 0.45].
+        Relative SD of the parameter jitter, in [0, 0.45]
+        (:func:`~istlung.parameters.populations.draw_population`).
     seed : int
         Seed of the populations (and of the noise, if any).
     method : {"tidal", "sinusoid", "model"}
@@ -210,7 +102,7 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
         Built-in subjects to centre populations on (default all three).
     fit_compartments : int
         0 (default): no lung fit; 1-3: also fit every subject's two recordings
-        with that many compartments (module notes; ``lung_fits`` table and
+        with that many compartments (docs/studies.md; ``lung_fits`` table and
         figure).
 
     Returns
@@ -312,7 +204,7 @@ def run_item(item: dict):
 
 
 def _fit_table(members: list, per: dict, n: int) -> pd.DataFrame:
-    """One row per subject: the fitted lung beside the true one (module notes)."""
+    """One row per subject: the fitted lung beside the true one."""
     rows = []
     for m_i, m in enumerate(members):
         p = m["params"]

@@ -1,55 +1,9 @@
-"""Morris elementary-effects screening of the IST (paper Table 2; docs/model.md §9, §12).
+"""Morris elementary-effects screening of the IST (paper Table 2; docs/studies.md, Morris).
 
-Design
-------
-* Factors: the nine of docs/model.md §9 (:data:`FACTORS`), each uniform on
-  :data:`~istlung.parameters.MORRIS_RANGES` (normal column mean ± SD; shunt
-  0-0.75 L/min; forcing period 60-180 s). The lung is one homogeneous
-  compartment (fractions ``[1]``), as in the paper's sensitivity analysis.
-* Sampling and analysis: SALib ``SALib.sample.morris.sample`` and
-  ``SALib.analyze.morris.analyze`` with ``num_levels = 4``, the study seed for
-  both (the sampler and the bootstrap of ``mu_star_conf``). Elementary effects
-  are in SALib's unscaled convention (change of the output per unit of the
-  normalised factor range), so ``mu_star`` is comparable across factors of
-  one output.
-* Each sampled point is simulated (protocol: default forcing 6 ± 3 % N2O,
-  100 Hz, equilibrated start, no artefacts, ``duration = discard + window``)
-  and analysed with ``method`` over the default window (discard 180 s,
-  analyse 360 s).
-* Outputs: recovered ``vd``, ``elv``, ``qp`` and their errors in % against
-  the truth of docs/model.md §10.8 (``vd``, ``va``, ``cardiac_output -
-  shunt``).
-
-Failed runs
------------
-A sampled combination the :class:`~istlung.Subject` rejects, or an analysis
-that fails, is a failed run: it is counted by kind and listed (``failures``
-table). SALib needs complete trajectories, so **a trajectory with any failed
-run is dropped as a whole** (all its ``k + 1`` points) before the analysis;
-the numbers of dropped and kept trajectories are reported. With the default
-ranges every combination is valid (``vt >= 0.4 > vd <= 0.175``,
-``ti <= 2.5 < 60/17``, ``shunt < 0.75 < cardiac_output``), so only analysis
-failures can occur. NaN never reaches SALib: the kept outputs are checked to
-be finite before the call.
-
-Table 2 equivalent
-------------------
-For each recovered output (VD, ELV, Qp) and factor: ``mu``, ``mu_star``,
-``sigma``, ``mu_star_conf``, ``rank`` (by ``mu_star``, 1 = most influential,
-ties broken by factor order so ranks are a permutation), ``relationship`` by
-``sigma / mu_star`` (:func:`classify`), ``mean_error_pct`` (the mean error %
-of that output at the points reached by moving that factor, i.e. the second
-point of each of its elementary effects), and ``error_mu_pct``, the Morris
-``mu`` of the output's error % with respect to the factor (how much moving
-the factor across its range shifts the error, in percentage points). The
-same statistics for the three error outputs are in the ``sensitivity``
-table.
-
-References
-----------
-Morris M.D., Technometrics 1991; Campolongo F. et al., Environ Model Softw
-2007; Garcia Sanchez D. et al., Energy Build 2014; Menberg K. et al., Energy
-Build 2016; Herman J. & Usher W., J Open Source Softw 2017 (SALib).
+The nine factors of docs/model.md §9 (:data:`FACTORS`) uniform on the Morris
+ranges, one homogeneous compartment, the period a factor; SALib samples and
+analyses (4 levels, the study seed for both). A trajectory with any failed run
+is dropped as a whole before the analysis, which never sees a NaN.
 """
 
 from __future__ import annotations

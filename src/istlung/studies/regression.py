@@ -1,23 +1,10 @@
 """Recovered against input: linear regression with and without noise (paper Fig. 2).
 
-Design
-------
-* ``samples`` subjects are drawn uniformly (independently per factor, with
-  ``numpy.random.default_rng(seed)``) from the Morris ranges of docs/model.md
-  §9 for the eight subject factors; the lung is one homogeneous
-  compartment. The forcing period is fixed at **180 s** (:data:`PERIOD`), the
-  paper's standard IST period, because the period is a test setting and not
-  a property of the subject.
-* Each subject is simulated twice from the same clean model output: without
-  artefacts, and with Gaussian white noise of SD ``noise`` (fraction) on the
-  recorded N2O (``Protocol(noise_f=noise)``, seed ``[seed, i]`` for subject i),
-  and each recording is analysed with ``method`` over the default window.
-* For VD (against ``vd``), VA (ELV against ``va``) and Qp (against
-  ``cardiac_output - shunt``) and each noise condition:
-  ``scipy.stats.linregress(input, recovered)`` gives slope, intercept, R²,
-  and the bias (mean recovered - input) and mean error %. Failed runs are
-  counted and left out of that condition's regression only; a condition
-  with fewer than 3 successful runs is an error (no NaN reaches linregress).
+Subjects drawn uniformly from the Morris ranges
+(:func:`~istlung.parameters.populations.sample_subjects`), each simulated at
+:data:`PERIOD` without artefacts and with noise on the N2O, analysed, and
+``linregress(input, recovered)`` per quantity and condition on the successful
+runs (docs/studies.md, Regression).
 """
 
 from __future__ import annotations
@@ -28,15 +15,13 @@ import numpy as np
 import pandas as pd
 
 from istlung.errors import IstlungError
+from istlung.parameters.populations import SUBJECT_FACTORS, sample_subjects
 from istlung.plotting.studies import plot_regression
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 #: Forcing period of the regression study [s].
 PERIOD = 180.0
-
-#: Subject factors sampled (the Morris factors without the period).
-SUBJECT_FACTORS = ("vd", "va", "vt", "ti", "rr", "gamma", "shunt", "cardiac_output")
 
 #: Quantities regressed: (name, recovered column, truth column, unit).
 TARGETS = (("VD", "vd", "truth_vd", "L"), ("VA", "elv", "truth_va", "L"),
@@ -64,33 +49,6 @@ class RegressionResult(StudyResult):
     fits: pd.DataFrame
     runs: pd.DataFrame
     TABLES = {"fits": "fits", "runs": "runs"}
-
-
-def sample_subjects(samples: int, seed: int, ranges: dict | None = None) -> list[dict]:
-    """Draw subject parameters uniformly from the Morris ranges (seeded).
-
-    Parameters
-    ----------
-    samples : int
-        Number of subjects.
-    seed : int
-        Seed of ``numpy.random.default_rng``.
-    ranges : dict, optional
-        Override ranges ``{factor: (lo, hi)}``.
-
-    Returns
-    -------
-    list of dict
-        Subject keyword arguments (one-compartment lung).
-    """
-    from istlung.parameters import MORRIS_RANGES
-
-    r = dict(MORRIS_RANGES)
-    r.update(ranges or {})
-    rng = np.random.default_rng([int(seed), 2])
-    draws = {f: rng.uniform(*r[f], size=samples) for f in SUBJECT_FACTORS}
-    return [{f: float(draws[f][i]) for f in SUBJECT_FACTORS} | {"name": f"sample{i}"}
-            for i in range(samples)]
 
 
 def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: int = 1,
