@@ -1,4 +1,4 @@
-"""Morris statistics, ranking and classification (the code path of the Morris study)."""
+"""Morris statistics, ranking and classification (analysis/sensitivity.py) and the study."""
 
 from __future__ import annotations
 
@@ -7,16 +7,15 @@ import pandas as pd
 import pytest
 from SALib.sample import morris as salib_sample
 
-from istlung.errors import IstlungError
-from istlung.studies.morris import (
+from istlung.analysis.sensitivity import (
     CLASSES,
-    FACTORS,
     classify,
     morris_statistics,
-    morris_study,
     rank_by_mu_star,
     sigma_ratio,
 )
+from istlung.errors import IstlungError
+from istlung.studies.morris import FACTORS, morris_study
 
 PROBLEM3 = {"num_vars": 3, "names": ["x1", "x2", "x3"], "bounds": [[0.0, 1.0]] * 3}
 
