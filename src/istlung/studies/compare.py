@@ -178,14 +178,11 @@ def _tabulate(results, m: pd.DataFrame, settings: dict) -> CompareResult:
     paired = same[groups[0]] == same[groups[1]]
     tests = group_tests(ratios, groups, paired)
     summary = dict(
-        study="compare", manifest=settings["manifest"], method=settings["method"],
-        groups=groups, periods_s=[float(short), float(long_)],
+        study="compare", **settings, groups=groups, periods_s=[float(short), float(long_)],
         design="paired (same subjects in both groups)" if paired else
-        "unpaired (different subjects)", paired=paired, delay=settings["delay"],
-        discard_s=settings["discard_s"], window_s=settings["window_s"],
-        n_recordings=len(recs), n_failed=results.n_failed,
-        failures_by_kind=results.failure_counts(), failures=results.failure_messages(),
-        n_ratios=len(ratios))
+        "unpaired (different subjects)", paired=paired, n_recordings=len(recs),
+        n_failed=results.n_failed, failures_by_kind=results.failure_counts(),
+        failures=results.failure_messages(), n_ratios=len(ratios))
     return CompareResult(recordings=recs, ratios=ratios, tests=tests, summary=summary)
 
 

@@ -2,27 +2,13 @@
 
 A study module describes its science as a :class:`Study` (the runs, what
 identifies them, how the results become tables and a figure); how it runs is a
-:class:`RunOptions` (folder, workers, chunks, progress), the same for every
-study. :func:`run_study` owns the rest: the folder, the chunk store, resume,
-the workers, the summary's run information and the files.
-
-Output folders
---------------
-A study given ``out`` keeps its runs in a chunk store ``out/chunks/``
-(:mod:`istlung.runner.store`): each chunk of runs is written as it completes,
-then the tables and figures, each file atomically, and the summary
-(``summary.json``, for reproduce ``provenance.json``) last, so a folder
-without it is not finished:
-
-* ``out`` missing: it is created and the study runs in it;
-* ``out`` exists: refused, unless ``resume=True`` (continue the study stored
-  in it: same study, parameters, seed and versions, else refused with the
-  reason) or ``overwrite=True`` (the new study is built in a temporary
-  folder beside ``out``, ``.<name>.tmp-XXXX``, which replaces ``out`` only
-  after success; such a run cannot be resumed);
-* a study that fails with an error (bad data, too few successful runs)
-  removes the folder it created; one that is interrupted (Ctrl-C, SIGKILL, a
-  lost cluster) keeps it when it holds stored chunks, for ``resume``.
+:class:`RunOptions`, the same for every study. :func:`run_study` owns the rest:
+the folder (created; continued with ``resume``; with ``overwrite`` built beside
+it and swapped in after success), the chunk store, resume, the workers, the
+summary and the files, each written atomically and the summary last, so that a
+folder without it is not finished. A study that fails with an error removes the
+folder it created; one that is interrupted keeps it when it holds stored
+chunks, for ``resume`` (docs/studies.md, Big studies).
 """
 
 from __future__ import annotations
@@ -51,7 +37,7 @@ class RunOptions:
     ----------
     out : path-like, optional
         Study folder (tables CSV + Parquet, figure, ``summary.json``, the
-        chunk store ``chunks/``), written as described in the module notes.
+        chunk store ``chunks/``).
     overwrite : bool
         Replace an existing ``out`` (only after success).
     resume : bool
@@ -98,8 +84,9 @@ class Study:
     seed : int or None
         The study's seed (fingerprint and provenance).
     params : dict or callable
-        Everything else that shapes the runs or the tables (JSON-able), for the
-        fingerprint; a callable is called only when there is a folder.
+        Everything else that shapes the runs or the tables (JSON-able): the
+        fingerprint, and (a dict) the head of the summary after ``study``; a
+        callable is called only when there is a folder, for the fingerprint only.
     items : sequence
         One item per run, for ``task``.
     tabulate : callable
@@ -193,11 +180,12 @@ def run_study(study: Study, options: RunOptions):
         results = run_tasks(study.task, study.items, **workers, progress=opts.progress,
                             chunk_size=opts.chunk_size, scheduler=opts.scheduler,
                             description=study.description,
-                            **(folder.run_options() if folder else {}))
+                            store=folder.store if folder else None)
         result = study.tabulate(results)
-        result.summary.update(elapsed_s=time.perf_counter() - t0, n_workers=results.n_workers,
-                              runner=runner_info(results))
-        result.summary["provenance"] = provenance(seed=study.seed)
+        head = {"study": study.name, **study.params} if isinstance(study.params, dict) else {}
+        result.summary = {**head, **result.summary, "elapsed_s": time.perf_counter() - t0,
+                          "n_workers": results.n_workers, "runner": runner_info(results),
+                          "provenance": provenance(seed=study.seed)}
         if folder is not None:
             for name, df in result.tables.items():
                 write_table(df, folder.final, name)
@@ -290,7 +278,7 @@ def _check_resumable(path: Path) -> None:
                        "an istlung without chunk stores cannot be continued")
 
 
-def fingerprint(name: str, seed, **params) -> dict:
+def fingerprint(name: str, seed, /, **params) -> dict:
     """What a study computes, for its chunk store: name, seed and parameters (JSON-able)."""
     from istlung.runner.store import canonical
 
@@ -316,10 +304,6 @@ class StudyFolder:
     root: Path
     final: Path
     store: object
-
-    def run_options(self) -> dict:
-        """Keyword arguments of :func:`~istlung.runner.run_tasks` for this folder's store."""
-        return dict(store=self.store)
 
 
 def _holds_chunks(path: Path) -> bool:
@@ -357,7 +341,7 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
 
     A folder created by this call is removed on an error of the study (an
     :class:`~istlung.errors.IstlungError` but a :class:`~istlung.errors.RunError`)
-    and kept on anything else when it holds stored chunks (see the module notes).
+    and kept on anything else when it holds stored chunks.
     """
     from istlung.runner.store import ChunkStore
 

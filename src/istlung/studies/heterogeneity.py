@@ -155,7 +155,8 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
     settings = dict(per_group=per_group, jitter=jitter, truncation_sd=TRUNCATION,
                     max_redraws=MAX_REDRAWS, groups=list(groups), periods_s=list(PERIODS),
                     method=method, seed=seed, noise_f=noise, discard_s=discard,
-                    window_s=window)
+                    window_s=window, **({"fit_compartments": fit_compartments}
+                                        if fit_compartments else {}))
 
     def tabulate(results) -> HeterogeneityResult:
         per = dict(zip(where, results.values, strict=True))
@@ -163,8 +164,7 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
         anova, tukey, gstats = group_statistics(subjects, groups)
         n_ok = int((subjects["status"] == "ok").sum())
         summary = dict(
-            study="heterogeneity", **settings, n_subjects=len(subjects), n_subjects_ok=n_ok,
-            n_subjects_failed=len(subjects) - n_ok,
+            n_subjects=len(subjects), n_subjects_ok=n_ok, n_subjects_failed=len(subjects) - n_ok,
             redraws_total=int(subjects["redraws"].sum()),
             redraws_by_group={g: int(subjects.loc[subjects["group"] == g, "redraws"].sum())
                               for g in groups},
@@ -175,17 +175,11 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
                  f"{MAX_REDRAWS} times per subject)")
         fits = (_fit_table(members, per, fit_compartments) if fit_compartments else None)
         if fits is not None:
-            summary["fit_compartments"] = fit_compartments
             summary["n_lung_fits_ok"] = int((fits["status"] == "ok").sum())
         return HeterogeneityResult(subjects=subjects, anova=anova, tukey=tukey, groups=gstats,
                                    summary=summary, lung_fits=fits)
 
-    params = dict(per_group=per_group, jitter=jitter, method=method, noise_f=noise,
-                  discard=discard, window=window, groups=list(groups), periods=list(PERIODS),
-                  truncation=TRUNCATION, max_redraws=MAX_REDRAWS)
-    if fit_compartments:
-        params["fit_compartments"] = fit_compartments
-    study = Study("heterogeneity", seed, params, items, tabulate, plot_heterogeneity,
+    study = Study("heterogeneity", seed, settings, items, tabulate, plot_heterogeneity,
                   "heterogeneity.png", f"Heterogeneity ({len(members)} subjects x 2, {method})",
                   task=run_item, extra=_write_lung_fits)
     return run_study(study, opts)

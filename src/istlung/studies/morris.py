@@ -150,9 +150,7 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
                     ranges={f: list(b) for f, b in zip(FACTORS, problem["bounds"],
                                                         strict=True)},
                     protocol=protocol)
-    study = Study("morris", seed, dict(trajectories=trajectories, method=method,
-                                       discard=discard, window=window, num_levels=NUM_LEVELS,
-                                       ranges=problem["bounds"], protocol=protocol),
+    study = Study("morris", seed, settings,
                   items, lambda results: _analyse(problem, X, results, settings),
                   lambda r: plot_mu_sigma(r.table, OUTPUTS, OUTPUT_LABELS, CLASS_BOUNDS),
                   "morris_mu_sigma.png",
@@ -184,7 +182,7 @@ def _analyse(problem: dict, X: np.ndarray, results, settings: dict) -> MorrisRes
                         ["trajectory", "step", "moved", "status", "message"]]
     ok = runs[keep_rows]
     summary = dict(
-        study="morris", **settings, n_runs=len(runs), n_failed=results.n_failed,
+        n_runs=len(runs), n_failed=results.n_failed,
         failures_by_kind=results.failure_counts(),
         trajectories_kept=n_kept, trajectories_dropped=trajectories - n_kept,
         drop_rule="a trajectory with any failed run is dropped as a whole",

@@ -107,16 +107,14 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
              for _, sd in conditions for i, s in enumerate(subjects)]
     settings = dict(samples=samples, noise_f=noise, period_s=PERIOD, method=method, seed=seed,
                     discard_s=discard, window_s=window, protocol=protocol)
-    study = Study("regression", seed, dict(samples=samples, noise_f=noise, method=method,
-                                           discard=discard, window=window, period=PERIOD,
-                                           protocol=protocol),
-                  items, lambda results: _tabulate(results, subjects, conditions, settings),
+    study = Study("regression", seed, settings,
+                  items, lambda results: _tabulate(results, subjects, conditions),
                   lambda r: plot_regression(r.runs, r.fits, TARGETS), "regression.png",
                   f"Regression ({samples} subjects x 2, {method})")
     return run_study(study, opts)
 
 
-def _tabulate(results, subjects, conditions, settings: dict) -> RegressionResult:
+def _tabulate(results, subjects, conditions) -> RegressionResult:
     """Tables and fits of the runs (everything after the runner)."""
     rows = []
     n = len(subjects)
@@ -133,7 +131,7 @@ def _tabulate(results, subjects, conditions, settings: dict) -> RegressionResult
     labels = [c[0] for c in conditions]
     failed = runs["status"] != "ok"
     summary = dict(
-        study="regression", **settings, n_runs=len(runs), n_failed=results.n_failed,
+        n_runs=len(runs), n_failed=results.n_failed,
         failures_by_kind=results.failure_counts(),
         failures_by_condition={label: int((failed & (runs["condition"] == label)).sum())
                                for label in labels},

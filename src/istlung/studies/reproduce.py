@@ -146,7 +146,7 @@ def spread_order(slow: list[bool]) -> list[int]:
 
 def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
                 progress: bool = True, variants=VARIANTS, scheduler: str | None = None,
-                run_options: dict | None = None, executor=None) -> pd.DataFrame:
+                store=None, executor=None) -> pd.DataFrame:
     """Which unstated choices move the headline numbers (the report's investigation table).
 
     Parameters
@@ -165,9 +165,8 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
         ``(name, description, protocol changes, analysis changes)``.
     scheduler : str, optional
         Dask scheduler ``tcp://HOST:PORT`` (default: the local process pool).
-    run_options : dict, optional
-        Chunk-store options of :func:`~istlung.runner.run_tasks` (``store``,
-        ``fingerprint``, ``resume``).
+    store : ChunkStore, optional
+        Where the runs are kept and resumed from (see :func:`~istlung.runner.run_tasks`).
     executor : WorkerPool or concurrent.futures.Executor, optional
         Where the runs go (see :func:`~istlung.runner.run_tasks`); not with
         ``n_workers``.
@@ -189,7 +188,7 @@ def investigate(n_subjects: int, n_model: int, seed: int, *, n_workers=None,
     res = run_tasks(cm.simulate_analyse, items, n_workers=n_workers, executor=executor,
                     progress=progress, chunk_size=None,
                     description="Investigation of unstated choices",
-                    scheduler=scheduler, **(run_options or {}))
+                    scheduler=scheduler, store=store)
     rows = []
     for v_i, (name, desc, _, _) in enumerate(variants):
         got = [(w, v) for w, v in zip(where, res.values, strict=True) if w[0] == v_i]
@@ -358,7 +357,7 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
         cmp = timed("compare", compare)
         inv = timed("investigation", lambda: investigate(
             sizes["inv_subjects"], sizes["inv_model"], seed, progress=progress,
-            scheduler=scheduler, run_options=folder.run_options(), **workers))
+            scheduler=scheduler, store=folder.store, **workers))
         readings = timed("table1_readings", table1.investigate_table1)
         comparison = headline_comparison(morris, regression, het, cmp, inv)
         mcomp = morris_comparison(morris.table)
