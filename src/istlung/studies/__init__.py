@@ -1,18 +1,12 @@
-"""Studies built from many simulate-and-analyse runs (docs/model.md §12).
+"""Studies built from many simulate-and-analyse runs (docs/studies.md).
 
 Each study is a library function returning its tables as pandas DataFrames
-(and writing CSV + Parquet + figures when given an output folder):
-
-* :func:`~istlung.studies.morris.morris_study` - Morris screening (paper Table 2);
-* :func:`~istlung.studies.regression.regression_study` - recovered vs input (Fig. 2);
-* :func:`~istlung.studies.heterogeneity.heterogeneity_study` - populations (Fig. 3a-b);
-* :func:`~istlung.studies.compare.compare_study` - recorded groups (Fig. 3c-d);
-* :func:`~istlung.studies.reproduce.reproduce` - all of them and the HTML report.
-
-Each describes its runs and tables as a :class:`~istlung.studies.engine.Study`
-and runs it with :func:`~istlung.studies.engine.run_study` and the caller's
-:class:`~istlung.studies.engine.RunOptions` (folder, resume, workers, chunks);
-every run goes through :func:`istlung.runner.run_tasks`.
+(and writing CSV + Parquet + figures when given an output folder): Morris
+screening (paper Table 2), recovered against input (Fig. 2), heterogeneity of
+populations (Fig. 3a-b), recorded groups (Fig. 3c-d) and :func:`reproduce`
+(all of them and the HTML report). Each is a :class:`~istlung.studies.engine.Study`
+run by :func:`~istlung.studies.engine.run_study` with the caller's
+:class:`~istlung.studies.engine.RunOptions`.
 """
 
 from __future__ import annotations

@@ -1,18 +1,13 @@
 """Shared pieces of the studies: checks, the simulate-and-analyse task and truth.
 
-The task
---------
-:func:`simulate_analyse` is the one top-level (picklable) function every study
-sends to :func:`istlung.runner.run_tasks`. An item (a plain ``dict``) holds
-the subject's parameters, the protocol, the artefact seed and one or more
-analyses of the same recording. Building the :class:`~istlung.Subject`
-happens in the worker, so an invalid sampled combination surfaces as an
-``IstlungError`` that the runner records as an ``"invalid"`` failure; an
-analysis that fails (``IstlungError``, a singular system, a non-finite
-result) becomes a :class:`~istlung.runner.Failure` of kind ``"analysis"``.
-The studies reproduce the paper's method: the tidal and sinusoid analyses
-take the mixed-venous level as constant (``recirculation="none"``,
-:data:`RECIRCULATION`) unless an analysis asks for the correction.
+:func:`simulate_analyse` is the picklable task of most studies: an item (a
+``dict``) holds the subject's parameters, the protocol, the artefact seed and
+one or more analyses of the same recording. The subject is built in the worker,
+so an invalid sampled combination becomes an ``"invalid"`` failure; an analysis
+that fails (``IstlungError``, a singular system, a non-finite result) a
+:class:`~istlung.runner.Failure` of kind ``"analysis"``. The tidal and sinusoid
+analyses take the mixed-venous level as constant (:data:`RECIRCULATION`, the
+paper's method) unless an analysis asks for the correction.
 """
 
 from __future__ import annotations
@@ -54,14 +49,6 @@ def check_count(name: str, value, minimum: int = 1) -> int:
     return v
 
 
-def check_method(method: str) -> str:
-    """Normalise and validate an analysis method name."""
-    m = str(method).strip().lower()
-    if m not in METHODS:
-        raise fail("method", method, "allowed methods are " + ", ".join(METHODS))
-    return m
-
-
 def check_seed(seed) -> int:
     """A seed is a non-negative whole number."""
     return check_count("seed", seed, 0)
@@ -80,8 +67,10 @@ def check_fraction(name: str, value, lo: float = 0.0, hi: float = math.inf) -> f
 
 def check_analysis(method: str, discard, window) -> tuple[str, float, float]:
     """A study's analysis checked: ``method``, ``discard`` [s] >= 0, ``window`` [s] > 0."""
-    return (check_method(method), check_fraction("discard", discard, 0.0),
-            check_fraction("window", window, 1e-9))
+    m = str(method).strip().lower()
+    if m not in METHODS:
+        raise fail("method", method, "allowed methods are " + ", ".join(METHODS))
+    return m, check_fraction("discard", discard, 0.0), check_fraction("window", window, 1e-9)
 
 
 def check_scheduler(scheduler) -> str | None:
@@ -214,13 +203,14 @@ def truth_of(params) -> dict:
             "qp": float(p["cardiac_output"]) - float(p["shunt"])}
 
 
-def result_columns(value, truth: dict, prefix: str = "") -> dict:
-    """Flatten one analysis outcome into table columns (NaN and a message on failure)."""
+def result_columns(value, truth: dict | None, prefix: str = "") -> dict:
+    """Flatten one analysis outcome into table columns (NaN and a message on failure);
+    the errors in % against ``truth`` unless it is None."""
     cols: dict = {}
     if isinstance(value, Failure):
         for k in ("vd", "elv", "qp", "vd_se", "elv_se", "qp_se"):
             cols[prefix + k] = math.nan
-        for k in ("vd", "elv", "qp"):
+        for k in ("vd", "elv", "qp") if truth is not None else ():
             cols[f"{prefix}{k}_error_pct"] = math.nan
         cols[prefix + "n_breaths"] = 0
         cols[prefix + "status"] = value.kind
@@ -228,7 +218,7 @@ def result_columns(value, truth: dict, prefix: str = "") -> dict:
         return cols
     for k in ("vd", "elv", "qp", "vd_se", "elv_se", "qp_se"):
         cols[prefix + k] = value[k]
-    for name, tkey, _ in QUANTITIES:
+    for name, tkey, _ in QUANTITIES if truth is not None else ():
         cols[f"{prefix}{name}_error_pct"] = 100.0 * (value[name] - truth[tkey]) / truth[tkey]
     cols[prefix + "n_breaths"] = value["n_breaths"]
     cols[prefix + "status"] = "ok"

@@ -162,14 +162,7 @@ def _tabulate(results, m: pd.DataFrame, settings: dict) -> CompareResult:
     for r, v in zip(m.itertuples(), results.values, strict=True):
         row = dict(subject=r.subject, group=r.group, period=float(r.period), path=r.path,
                    delay_s=(v["delay_s"] if isinstance(v, dict) else math.nan))
-        if isinstance(v, Failure):
-            row.update(vd=math.nan, elv=math.nan, qp=math.nan, vd_se=math.nan,
-                       elv_se=math.nan, qp_se=math.nan, n_breaths=0, status=v.kind,
-                       message=v.message)
-        else:
-            row.update({k: v[k] for k in ("vd", "elv", "qp", "vd_se", "elv_se", "qp_se",
-                                          "n_breaths")}, status="ok", message=v["warning"])
-        rows.append(row)
+        rows.append(dict(row, **cm.result_columns(v, None)))
     recs = pd.DataFrame(rows)
     groups = list(dict.fromkeys(m["group"]))
     short, long_ = sorted(m["period"].unique())
