@@ -72,7 +72,16 @@ KNOWN_COMPLEX: dict[str, int] = {}
 #: packages shrink. It was raised once, from 5,009 to 5,105, for a new feature (the
 #: heterogeneity study's lung fits, whose task, figure and true compartments were put
 #: in analysis/ and plotting/ to keep the rise small); refactoring never raises it.
-MAX_STUDIES_RUNNER_LINES = 5105
+MAX_STUDIES_RUNNER_LINES = 3792
+
+#: Lines of each study module (as ``wc -l`` counts them): the target is
+#: :data:`MAX_STUDY_LINES` for every one; the modules above it today are listed with
+#: their budget, which may only be lowered (and a module that reaches the target must
+#: leave the list).
+STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce", "table1")
+MAX_STUDY_LINES = 200
+LONG_STUDIES: dict[str, int] = {"morris": 258, "heterogeneity": 340, "compare": 259,
+                                "reproduce": 393}
 
 
 # --------------------------------------------------------------------------- the graph
@@ -337,6 +346,16 @@ def test_studies_and_runner_stay_within_their_line_budget():
     assert n <= MAX_STUDIES_RUNNER_LINES, (
         f"studies/ + runner/ hold {n} lines, above the budget of "
         f"{MAX_STUDIES_RUNNER_LINES}: make them shorter (the target is 2,500)")
+
+
+def test_each_study_module_stays_within_its_line_budget():
+    lines = {m: (SRC / PACKAGE / "studies" / f"{m}.py").read_bytes().count(b"\n")
+             for m in STUDY_MODULES}
+    print("\nstudy modules:", ", ".join(f"{m} {n}" for m, n in lines.items()))
+    over = {m: n for m, n in lines.items() if n > LONG_STUDIES.get(m, MAX_STUDY_LINES)}
+    assert not over, f"study modules above their line budget: {over}"
+    reached = [m for m in LONG_STUDIES if lines[m] <= MAX_STUDY_LINES]
+    assert not reached, f"{reached} reached {MAX_STUDY_LINES} lines: remove from LONG_STUDIES"
 
 
 def test_line_count_reads_newlines_like_wc(tmp_path):
