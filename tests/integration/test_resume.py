@@ -262,7 +262,7 @@ def test_a_failed_study_keeps_its_folder_only_when_resumable(tmp_path, exc, kept
     with pytest.raises(type(exc)) as info:
         with engine.study_output(out, fingerprint=fp) as folder:
             run_tasks(T.buggy, range(3), n_workers=1, progress=False,
-                      **folder.run_options())  # stores chunks 0..
+                      store=folder.store)  # stores chunks 0..
             raise exc
     assert out.exists() == kept
     if kept:
