@@ -142,3 +142,17 @@ def _check_duplicates(m: pd.DataFrame, name: str) -> None:
                            f"{first['period']:g} s appears on lines {_fmt_list(rows)} "
                            f"({len(dup)} duplicated row(s) in all); each (subject, group, "
                            "period) must appear once")
+
+
+def inputs_sha256(manifest_path, files) -> str:
+    """SHA-256 [hex] over the manifest and every recording it lists (in order): what a
+    resumed comparison must find unchanged."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for f in [Path(manifest_path), *(Path(x) for x in files)]:
+        h.update(str(f.name).encode() + b"\0")
+        with open(f, "rb") as fh:
+            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()

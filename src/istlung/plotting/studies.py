@@ -176,3 +176,67 @@ def plot_ratios(samples, groups, titles, ylabels, *, width: float, jitter: float
         ax.set_title(titles[k], fontsize=10, y=1.01)
         ax.set_ylabel(ylabels[k])
     return fig
+
+
+def plot_heterogeneity(subjects, anova, groups, ratios):
+    """Fig. 3a-b: each ratio per group with the ANOVA p-value.
+
+    Parameters
+    ----------
+    subjects : pandas.DataFrame
+        One row per subject: ``group``, ``status`` and the ratio columns [-].
+    anova : pandas.DataFrame
+        ``ratio`` and ``p_value`` per ratio.
+    groups : sequence of str
+        The groups, in order.
+    ratios : sequence of (column, label)
+        One panel each.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    ok = subjects[subjects["status"] == "ok"]
+    p = [float(anova.set_index("ratio").loc[col, "p_value"]) for col, _ in ratios]
+    return plot_ratios([[ok.loc[ok["group"] == g, col].to_numpy(float) for g in groups]
+                        for col, _ in ratios], groups,
+                       [f"({letter}) {label}: ANOVA p = {pv:.2g} {p_stars(pv)}"
+                        for (_, label), letter, pv in zip(ratios, "ab", p, strict=True)],
+                       [f"{label} [-]" for _, label in ratios], width=10)
+
+
+def plot_compare(ratios, tests, groups, periods, paired: bool, columns):
+    """Fig. 3c-d: each ratio per group (paired subjects joined) with the t-test p-value.
+
+    Parameters
+    ----------
+    ratios : pandas.DataFrame
+        One row per (subject, group): ``subject``, ``group`` and ``columns`` [-].
+    tests : pandas.DataFrame
+        ``ratio``, ``test`` and ``p_value`` per ratio.
+    groups : sequence of str
+        The two groups, in order.
+    periods : (float, float), [s]
+        The short and the long period.
+    paired : bool
+        The same subjects in both groups: their two values are joined.
+    columns : sequence of (column, quantity)
+        One panel each (e.g. ``("elv_ratio", "ELV")``).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    short, long_ = periods
+    tests = tests.set_index("ratio")
+    samples, pairs, titles, ylabels = [], [], [], []
+    for (col, q), letter in zip(columns, "cd", strict=True):
+        samples.append([ratios.loc[ratios["group"] == g, col].to_numpy(float) for g in groups])
+        a, b = (ratios[ratios["group"] == g].set_index("subject")[col] for g in groups)
+        pairs.append([(a[s], b[s]) for s in a.index.intersection(b.index)] if paired else [])
+        label, p = f"{q}{short:g}/{q}{long_:g}", float(tests.loc[col, "p_value"])
+        titles.append(f"({letter}) {label}: {tests.loc[col, 'test']} t-test p = {p:.2g} "
+                      f"{p_stars(p)}")
+        ylabels.append(f"{label} [-]")
+    return plot_ratios(samples, groups, titles, ylabels, width=9,
+                       jitter=0.0 if paired else 0.12, pairs=pairs)

@@ -17,8 +17,8 @@ import numpy as np
 import pandas as pd
 
 from istlung.errors import IstlungError
-from istlung.io.manifest import read_manifest
-from istlung.plotting.studies import p_stars, plot_ratios
+from istlung.io.manifest import inputs_sha256, read_manifest
+from istlung.plotting.studies import plot_compare
 from istlung.runner import Failure
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
@@ -136,24 +136,14 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
     study = Study("compare", None,
                   lambda: dict(manifest=str(Path(manifest_path).resolve()), method=method,
                                delay=delay, discard=discard, window=window,
-                               inputs_sha256=_inputs_sha256(manifest_path, m["file"])),
-                  items, lambda results: _tabulate(results, m, settings), plot_compare,
+                               inputs_sha256=inputs_sha256(manifest_path, m["file"])),
+                  items, lambda results: _tabulate(results, m, settings),
+                  lambda r: plot_compare(r.ratios, r.tests, r.summary["groups"],
+                                         r.summary["periods_s"], r.summary["paired"],
+                                         (("elv_ratio", "ELV"), ("qp_ratio", "Qp"))),
                   "compare.png", f"Compare ({len(items)} recordings, {method})",
                   task=analyse_file)
     return run_study(study, opts)
-
-
-def _inputs_sha256(manifest_path, files) -> str:
-    """SHA-256 over the manifest and every recording it lists (in order)."""
-    import hashlib
-
-    h = hashlib.sha256()
-    for f in [Path(manifest_path), *(Path(x) for x in files)]:
-        h.update(str(f.name).encode() + b"\0")
-        with open(f, "rb") as fh:
-            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()
 
 
 def _tabulate(results, m: pd.DataFrame, settings: dict) -> CompareResult:
@@ -239,21 +229,3 @@ def group_tests(ratios: pd.DataFrame, groups: list, paired: bool) -> pd.DataFram
                          mean_difference=float(x.mean() - y.mean()),
                          statistic=float(res.statistic), p_value=float(res.pvalue), df=df))
     return pd.DataFrame(rows)
-
-
-def plot_compare(result: CompareResult):
-    """Fig. 3c-d: ratios per group (paired subjects joined) with the t-test p-values."""
-    groups, paired = result.summary["groups"], result.summary["paired"]
-    short, long_ = result.summary["periods_s"]
-    r, tests = result.ratios, result.tests.set_index("ratio")
-    samples, pairs, titles, ylabels = [], [], [], []
-    for (col, _), letter, q in zip(RATIOS, "cd", ("ELV", "Qp"), strict=True):
-        samples.append([r.loc[r["group"] == g, col].to_numpy(float) for g in groups])
-        a, b = (r[r["group"] == g].set_index("subject")[col] for g in groups)
-        pairs.append([(a[s], b[s]) for s in a.index.intersection(b.index)] if paired else [])
-        label, p = f"{q}{short:g}/{q}{long_:g}", float(tests.loc[col, "p_value"])
-        titles.append(f"({letter}) {label}: {tests.loc[col, 'test']} t-test p = {p:.2g} "
-                      f"{p_stars(p)}")
-        ylabels.append(f"{label} [-]")
-    return plot_ratios(samples, groups, titles, ylabels, width=9,
-                       jitter=0.0 if paired else 0.12, pairs=pairs)

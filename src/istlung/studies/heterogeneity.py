@@ -25,7 +25,7 @@ from istlung.parameters.populations import (
     TRUNCATION,
     draw_population,
 )
-from istlung.plotting.studies import p_stars, plot_ratios
+from istlung.plotting.studies import plot_heterogeneity
 from istlung.runner import Failure
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
@@ -179,7 +179,8 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
         return HeterogeneityResult(subjects=subjects, anova=anova, tukey=tukey, groups=gstats,
                                    summary=summary, lung_fits=fits)
 
-    study = Study("heterogeneity", seed, settings, items, tabulate, plot_heterogeneity,
+    study = Study("heterogeneity", seed, settings, items, tabulate,
+                  lambda r: plot_heterogeneity(r.subjects, r.anova, groups, RATIOS),
                   "heterogeneity.png", f"Heterogeneity ({len(members)} subjects x 2, {method})",
                   task=run_item, extra=_write_lung_fits)
     return run_study(study, opts)
@@ -326,15 +327,3 @@ def group_statistics(table: pd.DataFrame, groups, *, group_col: str = "group",
                                    p_value=float(hsd.pvalue[i, j]),
                                    ci_low=float(ci.low[i, j]), ci_high=float(ci.high[i, j])))
     return pd.DataFrame(a_rows), pd.DataFrame(t_rows), pd.DataFrame(g_rows)
-
-
-def plot_heterogeneity(result: HeterogeneityResult):
-    """Fig. 3a-b: ELV60/ELV180 and Qp60/Qp180 per group with the ANOVA p-value."""
-    ok = result.subjects[result.subjects["status"] == "ok"]
-    groups = result.summary["groups"]
-    p = [float(result.anova.set_index("ratio").loc[col, "p_value"]) for col, _ in RATIOS]
-    return plot_ratios([[ok.loc[ok["group"] == g, col].to_numpy(float) for g in groups]
-                        for col, _ in RATIOS], groups,
-                       [f"({letter}) {label}: ANOVA p = {pv:.2g} {p_stars(pv)}"
-                        for (_, label), letter, pv in zip(RATIOS, "ab", p, strict=True)],
-                       [f"{label} [-]" for _, label in RATIOS], width=10)
