@@ -1,55 +1,9 @@
-"""Morris elementary-effects screening of the IST (paper Table 2; docs/model.md §9, §12).
+"""Morris elementary-effects screening of the IST (paper Table 2; docs/studies.md, Morris).
 
-Design
-------
-* Factors: the nine of docs/model.md §9 (:data:`FACTORS`), each uniform on
-  :data:`~istlung.parameters.MORRIS_RANGES` (normal column mean ± SD; shunt
-  0-0.75 L/min; forcing period 60-180 s). The lung is one homogeneous
-  compartment (fractions ``[1]``), as in the paper's sensitivity analysis.
-* Sampling and analysis: SALib ``SALib.sample.morris.sample`` and
-  ``SALib.analyze.morris.analyze`` with ``num_levels = 4``, the study seed for
-  both (the sampler and the bootstrap of ``mu_star_conf``). Elementary effects
-  are in SALib's unscaled convention (change of the output per unit of the
-  normalised factor range), so ``mu_star`` is comparable across factors of
-  one output.
-* Each sampled point is simulated (protocol: default forcing 6 ± 3 % N2O,
-  100 Hz, equilibrated start, no artefacts, ``duration = discard + window``)
-  and analysed with ``method`` over the default window (discard 180 s,
-  analyse 360 s).
-* Outputs: recovered ``vd``, ``elv``, ``qp`` and their errors in % against
-  the truth of docs/model.md §10.8 (``vd``, ``va``, ``cardiac_output -
-  shunt``).
-
-Failed runs
------------
-A sampled combination the :class:`~istlung.Subject` rejects, or an analysis
-that fails, is a failed run: it is counted by kind and listed (``failures``
-table). SALib needs complete trajectories, so **a trajectory with any failed
-run is dropped as a whole** (all its ``k + 1`` points) before the analysis;
-the numbers of dropped and kept trajectories are reported. With the default
-ranges every combination is valid (``vt >= 0.4 > vd <= 0.175``,
-``ti <= 2.5 < 60/17``, ``shunt < 0.75 < cardiac_output``), so only analysis
-failures can occur. NaN never reaches SALib: the kept outputs are checked to
-be finite before the call.
-
-Table 2 equivalent
-------------------
-For each recovered output (VD, ELV, Qp) and factor: ``mu``, ``mu_star``,
-``sigma``, ``mu_star_conf``, ``rank`` (by ``mu_star``, 1 = most influential,
-ties broken by factor order so ranks are a permutation), ``relationship`` by
-``sigma / mu_star`` (:func:`classify`), ``mean_error_pct`` (the mean error %
-of that output at the points reached by moving that factor, i.e. the second
-point of each of its elementary effects), and ``error_mu_pct``, the Morris
-``mu`` of the output's error % with respect to the factor (how much moving
-the factor across its range shifts the error, in percentage points). The
-same statistics for the three error outputs are in the ``sensitivity``
-table.
-
-References
-----------
-Morris M.D., Technometrics 1991; Campolongo F. et al., Environ Model Softw
-2007; Garcia Sanchez D. et al., Energy Build 2014; Menberg K. et al., Energy
-Build 2016; Herman J. & Usher W., J Open Source Softw 2017 (SALib).
+The nine factors of docs/model.md §9 (:data:`FACTORS`) uniform on the Morris
+ranges, one homogeneous compartment, the period a factor; SALib samples and
+analyses (4 levels, the study seed for both). A trajectory with any failed run
+is dropped as a whole before the analysis, which never sees a NaN.
 """
 
 from __future__ import annotations
@@ -61,7 +15,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from istlung.analysis.sensitivity import CLASS_BOUNDS, morris_statistics
 from istlung.errors import IstlungError
+from istlung.plotting.studies import plot_mu_sigma
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
@@ -81,55 +37,7 @@ OUTPUTS = ("vd", "elv", "qp")
 ERROR_OUTPUTS = tuple(f"{o}_error_pct" for o in OUTPUTS)
 OUTPUT_LABELS = {"vd": "VD", "elv": "ELV", "qp": "Qp"}
 
-#: Relationship classes by sigma / mu_star (docs/model.md §12).
-CLASS_BOUNDS = ((0.1, "L"), (0.5, "M"), (1.0, "AM"))
-CLASSES = ("L", "M", "AM", "NM")
-CLASS_NAMES = {"L": "linear", "M": "monotonic", "AM": "almost monotonic",
-               "NM": "non-monotonic"}
-
 NUM_LEVELS = 4
-
-
-def classify(sigma, mu_star) -> np.ndarray:
-    """Relationship class from ``sigma / mu_star`` (Garcia Sanchez et al. 2014).
-
-    Parameters
-    ----------
-    sigma, mu_star : array_like
-        Morris statistics (same units as the output per unit factor range).
-
-    Returns
-    -------
-    ndarray of str
-        ``"L"`` (ratio < 0.1, linear), ``"M"`` (< 0.5, monotonic), ``"AM"``
-        (< 1, almost monotonic), ``"NM"`` otherwise (non-monotonic). A factor
-        with ``mu_star = sigma = 0`` (no effect at all) has ratio 0: ``"L"``.
-    """
-    s = np.atleast_1d(np.asarray(sigma, dtype=float))
-    m = np.atleast_1d(np.asarray(mu_star, dtype=float))
-    ratio = sigma_ratio(s, m)
-    out = np.full(ratio.shape, "NM", dtype=object)
-    for bound, label in reversed(CLASS_BOUNDS):
-        out[ratio < bound] = label
-    return out
-
-
-def sigma_ratio(sigma, mu_star) -> np.ndarray:
-    """``sigma / mu_star`` with 0/0 = 0 and x/0 = inf."""
-    s = np.asarray(sigma, dtype=float)
-    m = np.asarray(mu_star, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(m > 0, s / np.where(m > 0, m, 1.0), np.where(s > 0, np.inf, 0.0))
-    return r
-
-
-def rank_by_mu_star(mu_star) -> np.ndarray:
-    """Ranks 1..k by decreasing ``mu_star`` (1 = most influential); ties keep factor order."""
-    m = np.asarray(mu_star, dtype=float)
-    order = np.argsort(-m, kind="stable")
-    ranks = np.empty(m.size, dtype=int)
-    ranks[order] = np.arange(1, m.size + 1)
-    return ranks
 
 
 def problem_spec(ranges: dict | None = None) -> dict:
@@ -150,65 +58,6 @@ def problem_spec(ranges: dict | None = None) -> dict:
             raise IstlungError(f"range of {f} = [{lo:g}, {hi:g}] is invalid: need lo < hi")
         bounds.append([lo, hi])
     return {"num_vars": len(FACTORS), "names": list(FACTORS), "bounds": bounds}
-
-
-def morris_statistics(problem: dict, X: np.ndarray, outputs: dict, *, seed: int | None = None,
-                      num_levels: int = NUM_LEVELS, num_resamples: int = 1000) -> pd.DataFrame:
-    """Morris statistics, ranks and classes of several outputs (the study's analysis step).
-
-    Parameters
-    ----------
-    problem : dict
-        SALib problem (``num_vars``, ``names``, ``bounds``).
-    X : ndarray (r (k + 1), k)
-        Complete trajectories as sampled by SALib.
-    outputs : dict of str -> ndarray (r (k + 1),)
-        Output values at the rows of ``X``; must be finite.
-    seed : int, optional
-        Seed of the bootstrap of ``mu_star_conf``.
-    num_levels : int
-        Levels of the Morris grid.
-    num_resamples : int
-        Bootstrap resamples of ``mu_star_conf``.
-
-    Returns
-    -------
-    DataFrame
-        One row per (output, factor): ``mu``, ``mu_star``, ``sigma``,
-        ``mu_star_conf``, ``sigma_over_mu_star``, ``rank``, ``relationship``.
-
-    Raises
-    ------
-    IstlungError
-        Non-finite outputs (NaN never reaches SALib) or fewer than 2 trajectories.
-    """
-    from SALib.analyze import morris as salib_morris
-
-    k = int(problem["num_vars"])
-    if X.shape[0] % (k + 1) or X.shape[0] // (k + 1) < 2:
-        raise IstlungError(f"the Morris analysis needs at least 2 complete trajectories of "
-                           f"{k + 1} points; got {X.shape[0]} points")
-    rows = []
-    for name, y in outputs.items():
-        y = np.asarray(y, dtype=float)
-        if y.shape != (X.shape[0],) or not np.all(np.isfinite(y)):
-            raise IstlungError(f"output {name!r} has non-finite values or the wrong length: "
-                               "failed runs must be dropped before the Morris analysis")
-        res = salib_morris.analyze(problem, X, y, num_resamples=num_resamples,
-                                   conf_level=0.95, num_levels=num_levels, seed=seed)
-        mu = np.asarray(res["mu"], dtype=float)
-        mu_star = np.asarray(res["mu_star"], dtype=float)
-        sigma = np.asarray(res["sigma"], dtype=float)
-        conf = np.asarray(res["mu_star_conf"], dtype=float)
-        ranks = rank_by_mu_star(mu_star)
-        classes = classify(sigma, mu_star)
-        ratio = sigma_ratio(sigma, mu_star)
-        for j, fac in enumerate(problem["names"]):
-            rows.append(dict(output=name, factor=fac, mu=mu[j], mu_star=mu_star[j],
-                             sigma=sigma[j], mu_star_conf=conf[j],
-                             sigma_over_mu_star=ratio[j], rank=int(ranks[j]),
-                             relationship=classes[j]))
-    return pd.DataFrame(rows)
 
 
 @dataclass
@@ -301,11 +150,10 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
                     ranges={f: list(b) for f, b in zip(FACTORS, problem["bounds"],
                                                         strict=True)},
                     protocol=protocol)
-    study = Study("morris", seed, dict(trajectories=trajectories, method=method,
-                                       discard=discard, window=window, num_levels=NUM_LEVELS,
-                                       ranges=problem["bounds"], protocol=protocol),
+    study = Study("morris", seed, settings,
                   items, lambda results: _analyse(problem, X, results, settings),
-                  lambda result: plot_mu_sigma(result.table), "morris_mu_sigma.png",
+                  lambda r: plot_mu_sigma(r.table, OUTPUTS, OUTPUT_LABELS, CLASS_BOUNDS),
+                  "morris_mu_sigma.png",
                   f"Morris ({trajectories} trajectories, {method})", extra=_write_markdown)
     return run_study(study, opts)
 
@@ -334,7 +182,7 @@ def _analyse(problem: dict, X: np.ndarray, results, settings: dict) -> MorrisRes
                         ["trajectory", "step", "moved", "status", "message"]]
     ok = runs[keep_rows]
     summary = dict(
-        study="morris", **settings, n_runs=len(runs), n_failed=results.n_failed,
+        n_runs=len(runs), n_failed=results.n_failed,
         failures_by_kind=results.failure_counts(),
         trajectories_kept=n_kept, trajectories_dropped=trajectories - n_kept,
         drop_rule="a trajectory with any failed run is dropped as a whole",
@@ -408,43 +256,3 @@ def table2_markdown(table: pd.DataFrame, summary: dict | None = None) -> str:
                      f"{r.rank} | {r.relationship} | {r.mean_error_pct:+.2f} | "
                      f"{r.error_mu_pct:+.3g} |")
     return "\n".join(lines) + "\n"
-
-
-def plot_mu_sigma(table: pd.DataFrame):
-    """The mu*-sigma plot: one panel per output, log-log axes, factors labelled.
-
-    The class boundaries ``sigma / mu* = 0.1, 0.5, 1`` are the dashed lines
-    (parallel on log-log axes): below 0.1 linear, then monotonic, almost
-    monotonic, and non-monotonic above 1.
-    """
-    from matplotlib.ticker import LogLocator, NullFormatter
-
-    fig, axes = cm.panel_figure(13, 4.6, len(OUTPUTS), right=0.6)
-    for ax, o in zip(axes, OUTPUTS, strict=True):
-        t = table[table["output"] == o]
-        ms, sg = t["mu_star"].to_numpy(float), t["sigma"].to_numpy(float)
-        pos = np.concatenate([ms[ms > 0], sg[sg > 0]])
-        top = float(pos.max()) * 3.0 if pos.size else 1.0
-        bottom = max(float(pos.min()) / 3.0 if pos.size else 1e-6, top * 1e-6)
-        ms_p, sg_p = np.clip(ms, bottom, None), np.clip(sg, bottom, None)
-        xs = np.array([bottom, top])
-        for bound, label in CLASS_BOUNDS:
-            ax.plot(xs, bound * xs, lw=0.8, ls="--", color="0.6")
-            ax.text(top / 1.1, bound * top / 1.1, f"σ/μ* = {bound:g}\n({label} below)",
-                    ha="right", va="top", fontsize=7, color="0.45")
-        ax.scatter(ms_p, sg_p, s=28, color="C0", zorder=3)
-        for f, x, y in zip(t["factor"], ms_p, sg_p, strict=True):
-            ax.annotate(f, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=8)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlim(bottom, top)
-        ax.set_ylim(bottom, top)
-        unit = "L" if o != "qp" else "L/min"
-        ax.set_xlabel(f"μ* [{unit} per factor range]")
-        ax.set_ylabel(f"σ [{unit} per factor range]")
-        ax.set_title(f"recovered {OUTPUT_LABELS[o]}", y=1.01)  # fixed: no bbox search
-        for axis in (ax.xaxis, ax.yaxis):  # minor ticks at 2 and 5 only (each tick costs)
-            axis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
-            axis.set_minor_formatter(NullFormatter())
-    return fig
-

@@ -1,23 +1,10 @@
 """Recovered against input: linear regression with and without noise (paper Fig. 2).
 
-Design
-------
-* ``samples`` subjects are drawn uniformly (independently per factor, with
-  ``numpy.random.default_rng(seed)``) from the Morris ranges of docs/model.md
-  §9 for the eight subject factors; the lung is one homogeneous
-  compartment. The forcing period is fixed at **180 s** (:data:`PERIOD`), the
-  paper's standard IST period, because the period is a test setting and not
-  a property of the subject.
-* Each subject is simulated twice from the same clean model output: without
-  artefacts, and with Gaussian white noise of SD ``noise`` (fraction) on the
-  recorded N2O (``Protocol(noise_f=noise)``, seed ``[seed, i]`` for subject i),
-  and each recording is analysed with ``method`` over the default window.
-* For VD (against ``vd``), VA (ELV against ``va``) and Qp (against
-  ``cardiac_output - shunt``) and each noise condition:
-  ``scipy.stats.linregress(input, recovered)`` gives slope, intercept, R²,
-  and the bias (mean recovered - input) and mean error %. Failed runs are
-  counted and left out of that condition's regression only; a condition
-  with fewer than 3 successful runs is an error (no NaN reaches linregress).
+Subjects drawn uniformly from the Morris ranges
+(:func:`~istlung.parameters.populations.sample_subjects`), each simulated at
+:data:`PERIOD` without artefacts and with noise on the N2O, analysed, and
+``linregress(input, recovered)`` per quantity and condition on the successful
+runs (docs/studies.md, Regression).
 """
 
 from __future__ import annotations
@@ -28,14 +15,13 @@ import numpy as np
 import pandas as pd
 
 from istlung.errors import IstlungError
+from istlung.parameters.populations import SUBJECT_FACTORS, sample_subjects
+from istlung.plotting.studies import plot_regression
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 #: Forcing period of the regression study [s].
 PERIOD = 180.0
-
-#: Subject factors sampled (the Morris factors without the period).
-SUBJECT_FACTORS = ("vd", "va", "vt", "ti", "rr", "gamma", "shunt", "cardiac_output")
 
 #: Quantities regressed: (name, recovered column, truth column, unit).
 TARGETS = (("VD", "vd", "truth_vd", "L"), ("VA", "elv", "truth_va", "L"),
@@ -63,33 +49,6 @@ class RegressionResult(StudyResult):
     fits: pd.DataFrame
     runs: pd.DataFrame
     TABLES = {"fits": "fits", "runs": "runs"}
-
-
-def sample_subjects(samples: int, seed: int, ranges: dict | None = None) -> list[dict]:
-    """Draw subject parameters uniformly from the Morris ranges (seeded).
-
-    Parameters
-    ----------
-    samples : int
-        Number of subjects.
-    seed : int
-        Seed of ``numpy.random.default_rng``.
-    ranges : dict, optional
-        Override ranges ``{factor: (lo, hi)}``.
-
-    Returns
-    -------
-    list of dict
-        Subject keyword arguments (one-compartment lung).
-    """
-    from istlung.parameters import MORRIS_RANGES
-
-    r = dict(MORRIS_RANGES)
-    r.update(ranges or {})
-    rng = np.random.default_rng([int(seed), 2])
-    draws = {f: rng.uniform(*r[f], size=samples) for f in SUBJECT_FACTORS}
-    return [{f: float(draws[f][i]) for f in SUBJECT_FACTORS} | {"name": f"sample{i}"}
-            for i in range(samples)]
 
 
 def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: int = 1,
@@ -148,16 +107,14 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
              for _, sd in conditions for i, s in enumerate(subjects)]
     settings = dict(samples=samples, noise_f=noise, period_s=PERIOD, method=method, seed=seed,
                     discard_s=discard, window_s=window, protocol=protocol)
-    study = Study("regression", seed, dict(samples=samples, noise_f=noise, method=method,
-                                           discard=discard, window=window, period=PERIOD,
-                                           protocol=protocol),
-                  items, lambda results: _tabulate(results, subjects, conditions, settings),
-                  plot_regression, "regression.png",
+    study = Study("regression", seed, settings,
+                  items, lambda results: _tabulate(results, subjects, conditions),
+                  lambda r: plot_regression(r.runs, r.fits, TARGETS), "regression.png",
                   f"Regression ({samples} subjects x 2, {method})")
     return run_study(study, opts)
 
 
-def _tabulate(results, subjects, conditions, settings: dict) -> RegressionResult:
+def _tabulate(results, subjects, conditions) -> RegressionResult:
     """Tables and fits of the runs (everything after the runner)."""
     rows = []
     n = len(subjects)
@@ -174,7 +131,7 @@ def _tabulate(results, subjects, conditions, settings: dict) -> RegressionResult
     labels = [c[0] for c in conditions]
     failed = runs["status"] != "ok"
     summary = dict(
-        study="regression", **settings, n_runs=len(runs), n_failed=results.n_failed,
+        n_runs=len(runs), n_failed=results.n_failed,
         failures_by_kind=results.failure_counts(),
         failures_by_condition={label: int((failed & (runs["condition"] == label)).sum())
                                for label in labels},
@@ -214,29 +171,3 @@ def fit_table(runs: pd.DataFrame, conditions) -> pd.DataFrame:
                              bias=float(np.mean(y - x)),
                              mean_error_pct=float(np.mean(100.0 * (y - x) / x))))
     return pd.DataFrame(rows)
-
-
-def plot_regression(result: RegressionResult):
-    """Fig. 2: recovered against input for VD, VA, Qp, both noise conditions."""
-    fig, axes = cm.panel_figure(13, 4.4, len(TARGETS))
-    runs, fits = result.runs, result.fits
-    conds = list(dict.fromkeys(runs["condition"]))
-    for ax, (name, col, tcol, unit) in zip(axes, TARGETS, strict=True):
-        lo = hi = None
-        for k, label in enumerate(conds):
-            sub = runs[(runs["condition"] == label) & (runs["status"] == "ok")]
-            x, y = sub[tcol].to_numpy(float), sub[col].to_numpy(float)
-            f = fits[(fits["quantity"] == name) & (fits["condition"] == label)].iloc[0]
-            ax.scatter(x, y, s=6, alpha=0.45, color=f"C{k}",
-                       label=f"{label}: slope {f['slope']:.3f}, R² {f['r2']:.3f}")
-            xs = np.array([x.min(), x.max()])
-            ax.plot(xs, f["intercept"] + f["slope"] * xs, color=f"C{k}", lw=1.5)
-            lo = min(x.min(), y.min()) if lo is None else min(lo, x.min(), y.min())
-            hi = max(x.max(), y.max()) if hi is None else max(hi, x.max(), y.max())
-        ax.plot([lo, hi], [lo, hi], color="0.3", lw=0.8, ls="--", label="identity")
-        ax.set_xlabel(f"input {name} [{unit}]")
-        ax.set_ylabel(f"recovered {name} [{unit}]")
-        ax.set_title(name, y=1.01)  # a fixed position: no search of the tick labels' boxes
-        ax.legend(fontsize=7, loc="upper left")
-    return fig
-
