@@ -144,6 +144,59 @@ def test_iteration_uses_body_transfer_at_every_step():
         solve_with_recirculation(lambda h: 5.0, float("nan"))
 
 
+@pytest.mark.parametrize("m", [1, 2, 3, 4, 5, 7, 8, 9, 13, 64, 65, 100])
+def test_transfer_has_the_bits_of_the_numpy_sum(m):
+    # the scalar H must equal NumPy's np.sum(q / (1 + i w tau)) bit for bit (the same
+    # fits as before it, the same study tables), for any number of compartments
+    rng = np.random.default_rng(m)
+    for _ in range(300):
+        frac = rng.dirichlet(np.ones(m))
+        vstar = rng.uniform(0.05, 60.0, m) * rng.choice([1e-3, 1.0, 10.0], m)
+        w = 2 * math.pi / rng.uniform(5.0, 2000.0) * rng.choice([0.0, 1.0, 1e3])
+        qp = rng.uniform(0.05, 40.0)
+        want = complex(np.sum(frac / (1.0 + 1j * w * (vstar / (frac * (qp / 60.0))))))
+        got = rc._transfer(w, qp, tuple(frac.tolist()), tuple(vstar.tolist()))
+        assert (got.real, got.imag) == (want.real, want.imag)
+        assert repr(got) == repr(want)  # signed zeros too
+    b = standard_body()
+    assert body_transfer(0.0, 5.0, b) == 1.0
+
+
+def test_solve_2x2_has_the_bits_of_numpy_solve():
+    from istlung.analysis.sinusoid import solve_2x2
+
+    rng = np.random.default_rng(7)
+    for k in range(3000):
+        m = rng.normal(size=(2, 2)) * rng.choice([1e-3, 1.0, 1e3], size=(2, 2))
+        if k % 3 == 0:          # small integers: equal pivots (no row swap on a tie)
+            m = rng.integers(-3, 4, size=(2, 2)).astype(float)
+        b = rng.normal(size=2)
+        try:
+            want = np.linalg.solve(m, b)
+        except np.linalg.LinAlgError:
+            with pytest.raises(np.linalg.LinAlgError):
+                solve_2x2(m[0, 0], m[0, 1], m[1, 0], m[1, 1], b[0], b[1])
+            continue
+        got = solve_2x2(m[0, 0], m[0, 1], m[1, 0], m[1, 1], b[0], b[1])
+        assert got == (want[0], want[1])
+
+
+def test_tidal_normal_sums_solve_the_least_squares_of_the_design():
+    from istlung.analysis.tidal import _normal_sums_solver
+
+    rng = np.random.default_rng(3)
+    n = 70
+    col0, base, zr, zi, y = (rng.normal(size=n) for _ in range(5))
+    solve = _normal_sums_solver(col0, base, zr, zi, y)
+    for h in (0j, 0.03 - 0.16j, 0.5 + 0.2j):
+        col1 = base + h.real * zr - h.imag * zi
+        coef = np.linalg.lstsq(np.column_stack((col0, col1)), y, rcond=None)[0]
+        # the normal equations of a well-conditioned design: rounding only
+        assert solve(h) == pytest.approx(60.0 * coef[1], rel=1e-12)
+    with pytest.raises(IstlungError, match="singular"):
+        _normal_sums_solver(col0, col0, zr, zi, y)(0j)
+
+
 # ------------------------------------------------------------------ synthetic tables
 
 

@@ -119,15 +119,68 @@ def body_transfer(omega: float, qp: float, body=None) -> complex:
     q = float(qp)
     if not (math.isfinite(q) and q > 0.0):
         raise fail("qp", qp, "must be a finite number > 0 [L/min]")
-    frac, tau = _time_constants(q, body)
-    return complex(np.sum(frac / (1.0 + 1j * w * tau)))
+    return _transfer(w, q, *_flowing_floats(_body(body)))
 
 
-def _transfer(omega: float, qp: float, frac: np.ndarray, vstar: np.ndarray) -> complex:
+#: Most compartments whose transfer function is summed in scalar arithmetic (beyond,
+#: NumPy's sum does it; the order of the additions below is NumPy's up to here).
+_SCALAR_COMPARTMENTS = 64
+
+
+def _transfer(omega: float, qp: float, frac: tuple, vstar: tuple) -> complex:
     """:func:`body_transfer` of checked arguments, from the compartments' flow
-    fractions and volumes (:func:`_flowing`): the same arithmetic."""
-    tau = vstar / (frac * (qp / 60.0))
-    return complex((frac / (1.0 + 1j * omega * tau)).sum())
+    fractions and volumes as floats (:func:`_flowing_floats`).
+
+    Scalar arithmetic, a few microseconds: the terms ``q_k / (1 + iωτ_k)`` by
+    Smith's division and their sum in the order of NumPy's pairwise sum, so
+    that ``H`` has the same bits as ``np.sum(frac / (1 + 1j * ω * τ))``.
+    """
+    m = len(frac)
+    if m > _SCALAR_COMPARTMENTS:
+        f, v = np.asarray(frac), np.asarray(vstar)
+        return complex(np.sum(f / (1.0 + 1j * omega * (v / (f * (qp / 60.0))))))
+    s = qp / 60.0
+    re = [0.0] * m
+    im = [0.0] * m
+    for k in range(m):
+        q = frac[k]
+        x = omega * (vstar[k] / (q * s))          # ω τ_k
+        if 1.0 >= abs(x):
+            scl = 1.0 / (1.0 + x * x)
+            re[k] = q * scl
+            im[k] = (0.0 - q * x) * scl
+        else:
+            rat = 1.0 / x
+            scl = 1.0 / (x + rat)
+            re[k] = (q * rat) * scl
+            im[k] = (0.0 - q) * scl
+    return complex(_pairwise(re), _pairwise(im))
+
+
+def _pairwise(x: list) -> float:
+    """Sum of up to :data:`_SCALAR_COMPARTMENTS` floats in the order of NumPy's
+    pairwise sum of a complex array's parts: sequential below 4 terms, else 4
+    running sums combined as ``(r0 + r1) + (r2 + r3)``, then the rest in turn."""
+    m = len(x)
+    if m < 4:
+        tot = -0.0
+        for v in x:
+            tot += v
+        return tot
+    r0, r1, r2, r3 = x[0], x[1], x[2], x[3]
+    i = 4
+    stop = m - m % 4
+    while i < stop:
+        r0 += x[i]
+        r1 += x[i + 1]
+        r2 += x[i + 2]
+        r3 += x[i + 3]
+        i += 4
+    tot = (r0 + r1) + (r2 + r3)
+    while i < m:
+        tot += x[i]
+        i += 1
+    return tot
 
 
 def _time_constants(qp: float, body) -> tuple[np.ndarray, np.ndarray]:
@@ -147,6 +200,13 @@ def _flowing(b) -> tuple[np.ndarray, np.ndarray]:
     frac.setflags(write=False)
     vstar.setflags(write=False)
     return frac, vstar
+
+
+@functools.lru_cache(maxsize=64)
+def _flowing_floats(b) -> tuple[tuple, tuple]:
+    """:func:`_flowing` as tuples of floats (for :func:`_transfer`)."""
+    frac, vstar = _flowing(b)
+    return tuple(float(x) for x in frac), tuple(float(x) for x in vstar)
 
 
 def body_transfer_slope(omega: float, qp: float, body=None) -> complex:
@@ -227,7 +287,7 @@ def solve_with_recirculation(solve: Callable[[complex], float], omega: float, bo
                 "for which the body has no transfer function (Qp must be > 0)")
         if flowing is None:
             h = body_transfer(omega, qp, b)      # checks omega and the body once
-            flowing = _flowing(b)
+            flowing = _flowing_floats(b)
         else:
             h = _transfer(float(omega), qp, *flowing)
         new = float(solve(h))

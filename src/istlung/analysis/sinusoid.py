@@ -99,6 +99,30 @@ def fit_sine(t, y, omega: float, *, drift: bool = True, others=()) -> dict:
                 rmse=math.sqrt(rss / t.size), n=int(t.size))
 
 
+def solve_2x2(a00: float, a01: float, a10: float, a11: float, b0: float,
+              b1: float) -> tuple[float, float]:
+    """Solution ``(x0, x1)`` of ``[[a00, a01], [a10, a11]] x = [b0, b1]``.
+
+    LAPACK's ``dgesv`` (what :func:`numpy.linalg.solve` runs) in scalar
+    arithmetic, operation for operation: LU with partial pivoting (rows
+    swapped when ``|a10| > |a00|``), the multiplier ``a10 * (1 / a00)``, then
+    the two triangular solves. The same bits as ``numpy.linalg.solve`` in a
+    microsecond instead of ten; a zero pivot raises
+    :class:`numpy.linalg.LinAlgError` as it does.
+    """
+    a00, a01, a10, a11, b0, b1 = (float(x) for x in (a00, a01, a10, a11, b0, b1))
+    if abs(a10) > abs(a00):
+        a00, a01, a10, a11, b0, b1 = a10, a11, a00, a01, b1, b0
+    if a00 == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    lo = a10 * (1.0 / a00)
+    u11 = a11 - lo * a01
+    if u11 == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    x1 = (b1 - lo * b0) / u11
+    return (b0 - a01 * x1) / a00, x1
+
+
 #: Allowed time stamps of the inspired series.
 INSPIRED_TIMES = ("mid_breath", "mid_inspiration")
 
@@ -399,9 +423,7 @@ def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, d
         rhs = (vt - d) * z - vt + d * back
         c0 = 1.0 - back
         c1 = ostwald * tb * (1.0 - h * half)
-        m = np.array([[c0.real, c1.real], [c0.imag, c1.imag]])
-        va, qp = np.linalg.solve(m, np.array([rhs.real, rhs.imag]))
-        return float(va), float(qp)  # [L], [L/s]
+        return solve_2x2(c0.real, c1.real, c0.imag, c1.imag, rhs.real, rhs.imag)  # [L], [L/s]
 
     p0 = np.array([fe["coef"][1], fe["coef"][2], ff["coef"][1], ff["coef"][2], vd])
     _, h, iterations, warning = solve_with_recirculation(

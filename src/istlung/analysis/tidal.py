@@ -266,7 +266,13 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         return float(coef[1]) * 60.0
 
     body = resolve_body(body) if mode == "standard" else body
-    _, h, iterations, warning = solve_with_recirculation(solve_qp, omega, body, mode)
+    # the iteration's fits from the normal sums of the design's parts (a few scalar
+    # operations each); the last one again on the arrays, for its residuals
+    fast = solve_qp if others or mode == "none" else _normal_sums_solver(
+        col0, lam_dur * (m_a - fet_n), lam_dur * z.real, lam_dur * z.imag, y)
+    _, h, iterations, warning = solve_with_recirculation(fast, omega, body, mode)
+    if fast is not solve_qp:
+        solve_qp(h)
     if others:
         return _projected_result(last, n.size, mode, h, iterations, warning)
     coef, col1 = last["coef"], last["col1"]
@@ -298,6 +304,31 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
     out.update(transfer_diagnostics(mode, h, iterations))
     out["warnings"] = [warning] if warning else []
     return out
+
+
+def _normal_sums_solver(col0: np.ndarray, base: np.ndarray, zr: np.ndarray, zi: np.ndarray,
+                        y: np.ndarray):
+    """``solve(h) -> Q_P`` [L/min] of the two-column least squares of :func:`tidal_fit`
+    with ``col1(h) = base + Re(h) zr - Im(h) zi``, from the Gram matrix of
+    ``[col0, base, zr, zi, y]`` computed once: each call is a few scalar operations
+    instead of passes over the breaths. The same solution as on the arrays up to
+    rounding (relative 1e-15 on the built-in subjects)."""
+    g = np.column_stack((col0, base, zr, zi, y))
+    g = (g.T @ g).tolist()
+    s00, r0 = g[0][0], g[0][4]
+    c01, c02, c03 = g[0][1], g[0][2], g[0][3]
+    b11, b12, b13, b22, b23, b33 = g[1][1], g[1][2], g[1][3], g[2][2], g[2][3], g[3][3]
+    y1, y2, y3 = g[1][4], g[2][4], g[3][4]
+
+    def solve(h: complex) -> float:
+        a, b = h.real, -h.imag          # col1 = base + a zr + b zi
+        s01 = c01 + a * c02 + b * c03
+        s11 = b11 + a * a * b22 + b * b * b33 + 2.0 * (a * b12 + b * b13 + a * b * b23)
+        r1 = y1 + a * y2 + b * y3
+        det = _det_2x2(s00, s01, s11)
+        return (s00 * r1 - s01 * r0) / det * 60.0
+
+    return solve
 
 
 def _amplitude(fit: dict) -> complex:
