@@ -181,6 +181,30 @@ def test_solve_2x2_has_the_bits_of_numpy_solve():
         assert got == (want[0], want[1])
 
 
+def test_inverse_2x2_and_slope_have_the_bits_of_numpy():
+    from istlung.analysis.sinusoid import inverse_2x2
+
+    rng = np.random.default_rng(11)
+    for k in range(3000):
+        m = rng.normal(size=(2, 2)) * rng.choice([1e-3, 1.0, 1e3], size=(2, 2))
+        if k % 3 == 0:          # small integers: ties and singular matrices
+            m = rng.integers(-3, 4, size=(2, 2)).astype(float)
+        try:
+            want = np.linalg.inv(m)
+        except np.linalg.LinAlgError:
+            with pytest.raises(np.linalg.LinAlgError):
+                inverse_2x2(*m.ravel())
+            continue
+        assert np.array_equal(inverse_2x2(*m.ravel()), want)
+    frac = np.asarray(standard_body().flow_fraction)
+    vstar = np.asarray(standard_body().effective_volume)
+    for w in (0.0, 2 * math.pi / 60.0, 2 * math.pi / 180.0, 3.0):
+        for qp in (0.3, 5.0, 25.0):
+            x = 1j * w * (vstar / (frac * (qp / 60.0)))
+            want = complex(np.sum(frac * x / (1.0 + x) ** 2)) / qp
+            assert repr(rc.body_transfer_slope(w, qp)) == repr(want)
+
+
 def test_tidal_normal_sums_solve_the_least_squares_of_the_design():
     from istlung.analysis.tidal import _normal_sums_solver
 

@@ -228,9 +228,33 @@ def body_transfer_slope(omega: float, qp: float, body=None) -> complex:
     """
     w, q = float(omega), float(qp)
     body_transfer(w, q, body)  # same checks
-    frac, tau = _time_constants(q, body)
-    x = 1j * w * tau
-    return complex(np.sum(frac * x / (1.0 + x) ** 2)) / q
+    frac, vstar = _flowing_floats(_body(body))
+    if len(frac) > _SCALAR_COMPARTMENTS:
+        frac, tau = _time_constants(q, body)
+        x = 1j * w * tau
+        return complex(np.sum(frac * x / (1.0 + x) ** 2)) / q
+    # np.sum(frac * x / (1 + x)**2), x = iωτ_k, operation for operation (as _transfer)
+    s = q / 60.0
+    re, im = [], []
+    for fk, vk in zip(frac, vstar, strict=True):
+        wt = w * (vk / (fk * s))
+        r, i = _quotient(0.0, fk * wt, 1.0 - wt * wt, wt + wt)
+        re.append(r)
+        im.append(i)
+    return complex(_pairwise(re), _pairwise(im)) / q
+
+
+def _quotient(ar: float, ai: float, br: float, bi: float) -> tuple[float, float]:
+    """``(ar + i ai) / (br + i bi)`` by Smith's method as NumPy divides complex
+    arrays (the reciprocal of the scaled denominator, then products); the
+    denominator is not zero (here ``(1 + iωτ)²``)."""
+    if abs(br) >= abs(bi):
+        rat = bi / br
+        scl = 1.0 / (br + bi * rat)
+        return (ar + ai * rat) * scl, (ai - ar * rat) * scl
+    rat = br / bi
+    scl = 1.0 / (bi + br * rat)
+    return (ar * rat + ai) * scl, (ai * rat - ar) * scl
 
 
 def solve_with_recirculation(solve: Callable[[complex], float], omega: float, body=None,

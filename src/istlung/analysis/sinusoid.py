@@ -123,6 +123,30 @@ def solve_2x2(a00: float, a01: float, a10: float, a11: float, b0: float,
     return (b0 - a01 * x1) / a00, x1
 
 
+def inverse_2x2(a00: float, a01: float, a10: float, a11: float) -> np.ndarray:
+    """Inverse of ``[[a00, a01], [a10, a11]]`` with the bits of
+    :func:`numpy.linalg.inv`: the LU of :func:`solve_2x2`, the triangular
+    solves of both unit columns by products with the pivots' reciprocals (as
+    the BLAS solve of several right-hand sides does). A zero pivot raises
+    :class:`numpy.linalg.LinAlgError`."""
+    a00, a01, a10, a11 = float(a00), float(a01), float(a10), float(a11)
+    swap = abs(a10) > abs(a00)
+    if swap:
+        a00, a01, a10, a11 = a10, a11, a00, a01
+    if a00 == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    lo = a10 * (1.0 / a00)
+    u11 = a11 - lo * a01
+    if u11 == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    d0, d1 = 1.0 / a00, 1.0 / u11
+    cols = []
+    for b0, b1 in ((0.0, 1.0), (1.0, 0.0)) if swap else ((1.0, 0.0), (0.0, 1.0)):
+        x1 = (b1 - lo * b0) * d1
+        cols.append(((b0 - a01 * x1) * d0, x1))
+    return np.array([[cols[0][0], cols[1][0]], [cols[0][1], cols[1][1]]])
+
+
 #: Allowed time stamps of the inspired series.
 INSPIRED_TIMES = ("mid_breath", "mid_inspiration")
 

@@ -13,7 +13,7 @@ from istlung.analysis.recirculation import (
     solve_with_recirculation,
     transfer_diagnostics,
 )
-from istlung.analysis.sinusoid import fit_sine, resolve_body
+from istlung.analysis.sinusoid import fit_sine, inverse_2x2, resolve_body
 from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O
 
@@ -284,8 +284,8 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         qp_l_s = float(coef[1])
         hp = 60.0 * body_transfer_slope(omega, 60.0 * qp_l_s, body)  # [1/(L/s)]
         jac1 = col1 + qp_l_s * ostwald * dur[n] * np.real(hp * z)
-        cov_unit = np.linalg.inv(np.array([[s00, float(col0 @ jac1)],
-                                           [float(col0 @ jac1), float(jac1 @ jac1)]]))
+        s0j = float(col0 @ jac1)
+        cov_unit = inverse_2x2(s00, s0j, s0j, float(jac1 @ jac1))
     rss = float(resid @ resid)
     dof = n.size - 2
     s2 = rss / dof
