@@ -110,7 +110,8 @@ def solve_2x2(a00: float, a01: float, a10: float, a11: float, b0: float,
     microsecond instead of ten; a zero pivot raises
     :class:`numpy.linalg.LinAlgError` as it does.
     """
-    a00, a01, a10, a11, b0, b1 = (float(x) for x in (a00, a01, a10, a11, b0, b1))
+    a00, a01, a10, a11 = float(a00), float(a01), float(a10), float(a11)
+    b0, b1 = float(b0), float(b1)
     if abs(a10) > abs(a00):
         a00, a01, a10, a11, b0, b1 = a10, a11, a00, a01, b1, b0
     if a00 == 0.0:
@@ -440,19 +441,24 @@ def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, d
     half = complex(math.cos(theta / 2), -math.sin(theta / 2))
     mode = check_mode(recirculation)
 
-    def solution(params, h: complex) -> tuple[float, float]:
+    c0 = 1.0 - back
+    shift = complex(math.cos(omega * delta), -math.sin(omega * delta))  # e^{-iωδ}
+
+    def rhs_of(params) -> complex:
+        """Right-hand side of the recurrence for (aE, bE, aI, bI, vd); not of H."""
         ae, be, ai, bi, d = params
-        z = complex(bi, -ai) / complex(be, -ae) * complex(math.cos(omega * delta),
-                                                          -math.sin(omega * delta))
-        rhs = (vt - d) * z - vt + d * back
-        c0 = 1.0 - back
+        z = complex(bi, -ai) / complex(be, -ae) * shift
+        return (vt - d) * z - vt + d * back
+
+    def solution(rhs: complex, h: complex) -> tuple[float, float]:
         c1 = ostwald * tb * (1.0 - h * half)
         return solve_2x2(c0.real, c1.real, c0.imag, c1.imag, rhs.real, rhs.imag)  # [L], [L/s]
 
     p0 = np.array([fe["coef"][1], fe["coef"][2], ff["coef"][1], ff["coef"][2], vd])
+    rhs0 = rhs_of(p0)
     _, h, iterations, warning = solve_with_recirculation(
-        lambda h: 60.0 * solution(p0, h)[1], omega, body, mode)
-    elv, qp = solution(p0, h)
+        lambda h: 60.0 * solution(rhs0, h)[1], omega, body, mode)
+    elv, qp = solution(rhs0, h)
     # first-order errors: central differences in (aE, bE, aI, bI, vd), H held
     grads = np.zeros((2, 5))
     for k in range(5):
@@ -460,7 +466,8 @@ def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, d
         up, dn = p0.copy(), p0.copy()
         up[k] += step
         dn[k] -= step
-        grads[:, k] = (np.array(solution(up, h)) - np.array(solution(dn, h))) / (2 * step)
+        grads[:, k] = (np.array(solution(rhs_of(up), h))
+                        - np.array(solution(rhs_of(dn), h))) / (2 * step)
     cov = np.zeros((5, 5))
     cov[0:2, 0:2] = fe["cov"][1:3, 1:3]
     cov[2:4, 2:4] = ff["cov"][1:3, 1:3]
