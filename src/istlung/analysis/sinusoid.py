@@ -466,8 +466,9 @@ def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, d
         up, dn = p0.copy(), p0.copy()
         up[k] += step
         dn[k] -= step
-        grads[:, k] = (np.array(solution(rhs_of(up), h))
-                        - np.array(solution(rhs_of(dn), h))) / (2 * step)
+        (ua, ub), (da, db) = solution(rhs_of(up), h), solution(rhs_of(dn), h)
+        grads[0, k] = (ua - da) / (2 * step)
+        grads[1, k] = (ub - db) / (2 * step)
     cov = np.zeros((5, 5))
     cov[0:2, 0:2] = fe["cov"][1:3, 1:3]
     cov[2:4, 2:4] = ff["cov"][1:3, 1:3]
