@@ -99,36 +99,10 @@ def fit_sine(t, y, omega: float, *, drift: bool = True, others=()) -> dict:
                 rmse=math.sqrt(rss / t.size), n=int(t.size))
 
 
-def solve_2x2(a00: float, a01: float, a10: float, a11: float, b0: float,
-              b1: float) -> tuple[float, float]:
-    """Solution ``(x0, x1)`` of ``[[a00, a01], [a10, a11]] x = [b0, b1]``.
-
-    LAPACK's ``dgesv`` (what :func:`numpy.linalg.solve` runs) in scalar
-    arithmetic, operation for operation: LU with partial pivoting (rows
-    swapped when ``|a10| > |a00|``), the multiplier ``a10 * (1 / a00)``, then
-    the two triangular solves. The same bits as ``numpy.linalg.solve`` in a
-    microsecond instead of ten; a zero pivot raises
-    :class:`numpy.linalg.LinAlgError` as it does.
-    """
-    a00, a01, a10, a11 = float(a00), float(a01), float(a10), float(a11)
-    b0, b1 = float(b0), float(b1)
-    if abs(a10) > abs(a00):
-        a00, a01, a10, a11, b0, b1 = a10, a11, a00, a01, b1, b0
-    if a00 == 0.0:
-        raise np.linalg.LinAlgError("Singular matrix")
-    lo = a10 * (1.0 / a00)
-    u11 = a11 - lo * a01
-    if u11 == 0.0:
-        raise np.linalg.LinAlgError("Singular matrix")
-    x1 = (b1 - lo * b0) / u11
-    return (b0 - a01 * x1) / a00, x1
-
-
-def inverse_2x2(a00: float, a01: float, a10: float, a11: float) -> np.ndarray:
-    """Inverse of ``[[a00, a01], [a10, a11]]`` with the bits of
-    :func:`numpy.linalg.inv`: the LU of :func:`solve_2x2`, the triangular
-    solves of both unit columns by products with the pivots' reciprocals (as
-    the BLAS solve of several right-hand sides does). A zero pivot raises
+def _lu_2x2(a00: float, a01: float, a10: float, a11: float):
+    """LU with partial pivoting of ``[[a00, a01], [a10, a11]]`` as LAPACK's
+    ``dgetrf`` computes it: ``(swap, u00, u01, multiplier, u11)``, the rows
+    swapped when ``|a10| > |a00|``; a zero pivot raises
     :class:`numpy.linalg.LinAlgError`."""
     a00, a01, a10, a11 = float(a00), float(a01), float(a10), float(a11)
     swap = abs(a10) > abs(a00)
@@ -140,11 +114,37 @@ def inverse_2x2(a00: float, a01: float, a10: float, a11: float) -> np.ndarray:
     u11 = a11 - lo * a01
     if u11 == 0.0:
         raise np.linalg.LinAlgError("Singular matrix")
-    d0, d1 = 1.0 / a00, 1.0 / u11
+    return swap, a00, a01, lo, u11
+
+
+def solve_2x2(a00: float, a01: float, a10: float, a11: float, b0: float,
+              b1: float) -> tuple[float, float]:
+    """Solution ``(x0, x1)`` of ``[[a00, a01], [a10, a11]] x = [b0, b1]``.
+
+    LAPACK's ``dgesv`` (what :func:`numpy.linalg.solve` runs) in scalar
+    arithmetic, operation for operation: the LU of :func:`_lu_2x2`, then the
+    two triangular solves. The same bits as ``numpy.linalg.solve`` in a
+    microsecond instead of ten; a zero pivot raises
+    :class:`numpy.linalg.LinAlgError` as it does.
+    """
+    swap, u00, u01, lo, u11 = _lu_2x2(a00, a01, a10, a11)
+    b0, b1 = (float(b1), float(b0)) if swap else (float(b0), float(b1))
+    x1 = (b1 - lo * b0) / u11
+    return (b0 - u01 * x1) / u00, x1
+
+
+def inverse_2x2(a00: float, a01: float, a10: float, a11: float) -> np.ndarray:
+    """Inverse of ``[[a00, a01], [a10, a11]]`` with the bits of
+    :func:`numpy.linalg.inv`: the LU of :func:`_lu_2x2`, the triangular
+    solves of both unit columns by products with the pivots' reciprocals (as
+    the BLAS solve of several right-hand sides does). A zero pivot raises
+    :class:`numpy.linalg.LinAlgError`."""
+    swap, u00, u01, lo, u11 = _lu_2x2(a00, a01, a10, a11)
+    d0, d1 = 1.0 / u00, 1.0 / u11
     cols = []
     for b0, b1 in ((0.0, 1.0), (1.0, 0.0)) if swap else ((1.0, 0.0), (0.0, 1.0)):
         x1 = (b1 - lo * b0) * d1
-        cols.append(((b0 - a01 * x1) * d0, x1))
+        cols.append(((b0 - u01 * x1) * d0, x1))
     return np.array([[cols[0][0], cols[1][0]], [cols[0][1], cols[1][1]]])
 
 
