@@ -99,6 +99,55 @@ def fit_sine(t, y, omega: float, *, drift: bool = True, others=()) -> dict:
                 rmse=math.sqrt(rss / t.size), n=int(t.size))
 
 
+def _lu_2x2(a00: float, a01: float, a10: float, a11: float):
+    """LU with partial pivoting of ``[[a00, a01], [a10, a11]]`` as LAPACK's
+    ``dgetrf`` computes it: ``(swap, u00, u01, multiplier, u11)``, the rows
+    swapped when ``|a10| > |a00|``; a zero pivot raises
+    :class:`numpy.linalg.LinAlgError`."""
+    a00, a01, a10, a11 = float(a00), float(a01), float(a10), float(a11)
+    swap = abs(a10) > abs(a00)
+    if swap:
+        a00, a01, a10, a11 = a10, a11, a00, a01
+    if a00 == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    lo = a10 * (1.0 / a00)
+    u11 = a11 - lo * a01
+    if u11 == 0.0:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return swap, a00, a01, lo, u11
+
+
+def solve_2x2(a00: float, a01: float, a10: float, a11: float, b0: float,
+              b1: float) -> tuple[float, float]:
+    """Solution ``(x0, x1)`` of ``[[a00, a01], [a10, a11]] x = [b0, b1]``.
+
+    LAPACK's ``dgesv`` (what :func:`numpy.linalg.solve` runs) in scalar
+    arithmetic, operation for operation: the LU of :func:`_lu_2x2`, then the
+    two triangular solves. The same bits as ``numpy.linalg.solve`` in a
+    microsecond instead of ten; a zero pivot raises
+    :class:`numpy.linalg.LinAlgError` as it does.
+    """
+    swap, u00, u01, lo, u11 = _lu_2x2(a00, a01, a10, a11)
+    b0, b1 = (float(b1), float(b0)) if swap else (float(b0), float(b1))
+    x1 = (b1 - lo * b0) / u11
+    return (b0 - u01 * x1) / u00, x1
+
+
+def inverse_2x2(a00: float, a01: float, a10: float, a11: float) -> np.ndarray:
+    """Inverse of ``[[a00, a01], [a10, a11]]`` with the bits of
+    :func:`numpy.linalg.inv`: the LU of :func:`_lu_2x2`, the triangular
+    solves of both unit columns by products with the pivots' reciprocals (as
+    the BLAS solve of several right-hand sides does). A zero pivot raises
+    :class:`numpy.linalg.LinAlgError`."""
+    swap, u00, u01, lo, u11 = _lu_2x2(a00, a01, a10, a11)
+    d0, d1 = 1.0 / u00, 1.0 / u11
+    cols = []
+    for b0, b1 in ((0.0, 1.0), (1.0, 0.0)) if swap else ((1.0, 0.0), (0.0, 1.0)):
+        x1 = (b1 - lo * b0) * d1
+        cols.append(((b0 - u01 * x1) * d0, x1))
+    return np.array([[cols[0][0], cols[1][0]], [cols[0][1], cols[1][1]]])
+
+
 #: Allowed time stamps of the inspired series.
 INSPIRED_TIMES = ("mid_breath", "mid_inspiration")
 
@@ -392,21 +441,24 @@ def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, d
     half = complex(math.cos(theta / 2), -math.sin(theta / 2))
     mode = check_mode(recirculation)
 
-    def solution(params, h: complex) -> tuple[float, float]:
+    c0 = 1.0 - back
+    shift = complex(math.cos(omega * delta), -math.sin(omega * delta))  # e^{-iωδ}
+
+    def rhs_of(params) -> complex:
+        """Right-hand side of the recurrence for (aE, bE, aI, bI, vd); not of H."""
         ae, be, ai, bi, d = params
-        z = complex(bi, -ai) / complex(be, -ae) * complex(math.cos(omega * delta),
-                                                          -math.sin(omega * delta))
-        rhs = (vt - d) * z - vt + d * back
-        c0 = 1.0 - back
+        z = complex(bi, -ai) / complex(be, -ae) * shift
+        return (vt - d) * z - vt + d * back
+
+    def solution(rhs: complex, h: complex) -> tuple[float, float]:
         c1 = ostwald * tb * (1.0 - h * half)
-        m = np.array([[c0.real, c1.real], [c0.imag, c1.imag]])
-        va, qp = np.linalg.solve(m, np.array([rhs.real, rhs.imag]))
-        return float(va), float(qp)  # [L], [L/s]
+        return solve_2x2(c0.real, c1.real, c0.imag, c1.imag, rhs.real, rhs.imag)  # [L], [L/s]
 
     p0 = np.array([fe["coef"][1], fe["coef"][2], ff["coef"][1], ff["coef"][2], vd])
+    rhs0 = rhs_of(p0)
     _, h, iterations, warning = solve_with_recirculation(
-        lambda h: 60.0 * solution(p0, h)[1], omega, body, mode)
-    elv, qp = solution(p0, h)
+        lambda h: 60.0 * solution(rhs0, h)[1], omega, body, mode)
+    elv, qp = solution(rhs0, h)
     # first-order errors: central differences in (aE, bE, aI, bI, vd), H held
     grads = np.zeros((2, 5))
     for k in range(5):
@@ -414,7 +466,9 @@ def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, d
         up, dn = p0.copy(), p0.copy()
         up[k] += step
         dn[k] -= step
-        grads[:, k] = (np.array(solution(up, h)) - np.array(solution(dn, h))) / (2 * step)
+        (ua, ub), (da, db) = solution(rhs_of(up), h), solution(rhs_of(dn), h)
+        grads[0, k] = (ua - da) / (2 * step)
+        grads[1, k] = (ub - db) / (2 * step)
     cov = np.zeros((5, 5))
     cov[0:2, 0:2] = fe["cov"][1:3, 1:3]
     cov[2:4, 2:4] = ff["cov"][1:3, 1:3]
