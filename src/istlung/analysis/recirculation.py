@@ -140,20 +140,11 @@ def _transfer(omega: float, qp: float, frac: tuple, vstar: tuple) -> complex:
         f, v = np.asarray(frac), np.asarray(vstar)
         return complex(np.sum(f / (1.0 + 1j * omega * (v / (f * (qp / 60.0))))))
     s = qp / 60.0
-    re = [0.0] * m
-    im = [0.0] * m
-    for k in range(m):
-        q = frac[k]
-        x = omega * (vstar[k] / (q * s))          # ω τ_k
-        if 1.0 >= abs(x):
-            scl = 1.0 / (1.0 + x * x)
-            re[k] = q * scl
-            im[k] = (0.0 - q * x) * scl
-        else:
-            rat = 1.0 / x
-            scl = 1.0 / (x + rat)
-            re[k] = (q * rat) * scl
-            im[k] = (0.0 - q) * scl
+    re, im = [], []
+    for q, v in zip(frac, vstar, strict=True):
+        r, i = _quotient(q, 0.0, 1.0, omega * (v / (q * s)))   # q_k / (1 + i ω τ_k)
+        re.append(r)
+        im.append(i)
     return complex(_pairwise(re), _pairwise(im))
 
 
@@ -247,7 +238,7 @@ def body_transfer_slope(omega: float, qp: float, body=None) -> complex:
 def _quotient(ar: float, ai: float, br: float, bi: float) -> tuple[float, float]:
     """``(ar + i ai) / (br + i bi)`` by Smith's method as NumPy divides complex
     arrays (the reciprocal of the scaled denominator, then products); the
-    denominator is not zero (here ``(1 + iωτ)²``)."""
+    denominator is not zero (here ``1 + iωτ`` and ``(1 + iωτ)²``)."""
     if abs(br) >= abs(bi):
         rat = bi / br
         scl = 1.0 / (br + bi * rat)
