@@ -609,6 +609,7 @@ def _step_sums(t, f, t0, width, ti_n, pre: float, shift: float, dt: float) -> _S
 #: the whole step; :func:`~istlung.analysis._conditioning_kernels.steps_at_samples`).
 NO_RESPONSE_BEND = 1e-3
 
+
 def _residual_at_zero(t, f, t0, width, ti_n, pre: float, dt: float) -> float:
     """The relative residual of the step fit (:func:`_step_sums`) at no delay
     and no response."""

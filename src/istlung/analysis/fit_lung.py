@@ -662,6 +662,12 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
                 message=message)
 
 
+def _step_scale(p: int) -> np.ndarray:
+    """Typical steps of the ``p`` fit coordinates: a unit in the log totals,
+    :data:`PROPORTION_SCALE` in the proportions."""
+    return np.concatenate([np.ones(3), np.full(p - 3, PROPORTION_SCALE)])
+
+
 def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int) -> _Solution:
     """Least squares from the best-ranked starts: on the coarse model, then the full one.
 
@@ -677,8 +683,7 @@ def _solve(model: _Model, starts: list[np.ndarray], n_starts: int, max_nfev: int
     """
     lo, hi = _bounds(model.n, model.data)
     starts = [np.clip(s, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo)) for s in starts]
-    # typical steps: a unit in the log totals, PROPORTION_SCALE in the proportions
-    scale = np.concatenate([np.ones(3), np.full(lo.size - 3, PROPORTION_SCALE)])
+    scale = _step_scale(lo.size)
     if len(starts) > n_starts:
         costs = [model.rank_cost(s) for s in starts]
         order = np.argsort(costs, kind="stable")[:n_starts]
@@ -996,7 +1001,7 @@ def _profile_point(fun, x: np.ndarray, k: int | None, jac: tuple, lo, hi) -> tup
 
     jt, jtj = jac
     free = np.arange(x.size) != (-1 if k is None else k)
-    scale = np.concatenate([np.ones(3), np.full(x.size - 3, PROPORTION_SCALE)])
+    scale = _step_scale(x.size)
     a = (jtj * np.outer(scale, scale))[np.ix_(free, free)]
     lo_, hi_, sc = lo[free], hi[free], scale[free]
     x = x.copy()
