@@ -41,15 +41,18 @@ VALUES = [
 
 def test_encoding_gives_back_equal_values_of_the_same_types():
     table, pickled = encode_values(VALUES, start=40)
-    assert table.column("item").to_pylist() == list(range(40, 40 + len(VALUES)))
+    # one row per result; the two parts of item 43 (a list of analyses) are two rows
+    assert table.column("item").to_pylist() == [40, 41, 42, 43] + list(range(43, 52))
+    assert table.column("part").to_pylist() == [-1, -1, -1, 0, 1] + [-1] * 8
     back = decode_values(table, pickled)
     for a, b in zip(VALUES, back, strict=True):
         assert same(a, b), (a, b)
     # the study columns are plain Parquet columns; only odd values are pickled
-    assert str(table.schema.field("p0.vd").type) == "double"
-    assert str(table.schema.field("p0.n_breaths").type) == "int64"
-    assert str(table.schema.field("p0.warning").type) == "string"
-    assert set(pickled) == {"p0.mixed", "p0.big", "p0.np", "p0.tup"}
+    assert str(table.schema.field(".vd").type) == "double"
+    assert str(table.schema.field(".n_breaths").type) == "int64"
+    assert str(table.schema.field(".warning").type) == "string"
+    assert str(table.schema.field("#message").type) == "string"
+    assert set(pickled) == {".mixed", ".big", ".np", ".tup"}
 
 
 def test_the_study_task_returns_small_rows_not_signals():

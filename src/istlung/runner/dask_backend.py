@@ -10,21 +10,21 @@ depend on where its chunk ran); the chunks then go through ``client.get_executor
 
 from __future__ import annotations
 
+import math
 import socket
 import time
+from collections.abc import Callable
 from concurrent.futures import CancelledError
+from functools import partial
 
-from istlung.errors import RunError, one_line
+from istlung.errors import RunError
+from istlung.runner.results import chunk_error, described
 from istlung.runner.store import versions
-
-
-def _described(exc: BaseException) -> str:
-    return f"{type(exc).__name__}: {one_line(exc)}"
 
 
 def _unreachable(address: str, timeout: float, exc: BaseException) -> RunError:
     return RunError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s "
-                    f"({_described(exc)}): start it with `dask scheduler` and check the "
+                    f"({described(exc)}): start it with `dask scheduler` and check the "
                     "host, the port and the firewall")
 
 
@@ -64,9 +64,7 @@ def connect(address: str, timeout: float):
 
 
 def _probe(address: str, timeout: float) -> None:
-    """Wait until something accepts TCP connections at ``address`` (at most ``timeout`` s):
-    no ``distributed.Client`` is made while nothing listens (a failed one leaves its
-    event-loop thread behind in this process)."""
+    """Wait (``timeout`` s) for a TCP listener: a failed Client would leave a thread behind."""
     host, _, port = address.split("://", 1)[1].rpartition(":")
     deadline = time.monotonic() + timeout
     while True:
@@ -91,7 +89,7 @@ def _check_cluster(client, address: str, timeout: float) -> None:
         found = client.run(versions)
     except Exception as exc:
         raise RunError(f"a Dask worker of {address} cannot run istlung tasks "
-                       f"({_described(exc)}): install this istlung in the workers' "
+                       f"({described(exc)}): install this istlung in the workers' "
                        "environment") from None
     mine = versions()
     for worker, theirs in sorted(found.items()):
@@ -103,24 +101,29 @@ def _check_cluster(client, address: str, timeout: float) -> None:
                            "install the same versions on the workers")
 
 
-def cluster_threads(client) -> int:
-    """Worker threads of the cluster now (at least 1)."""
-    try:
-        return max(1, sum(client.nthreads().values()))
-    except Exception:
-        return 1
+def threads(client) -> Callable[[], int]:
+    """Calling it: the cluster's worker threads (at least 1), asked again every 2 s."""
+    last = [-math.inf, 1]
+
+    def now() -> int:
+        if time.monotonic() - last[0] > 2.0:  # workers come and go
+            try:
+                last[1] = max(1, sum(client.nthreads().values()))
+            except Exception:
+                last[1] = 1
+            last[0] = time.monotonic()
+        return last[1]
+
+    return now
 
 
-class Threads:
-    """Calling it: the cluster's worker threads, asked again every 2 s (workers come and go)."""
-
-    def __init__(self, client) -> None:
-        self._client, self._n, self._at = client, cluster_threads(client), time.monotonic()
-
-    def __call__(self) -> int:
-        if time.monotonic() - self._at > 2.0:
-            self._n, self._at = cluster_threads(self._client), time.monotonic()
-        return self._n
+def executor(address: str, timeout: float, retries: int, stack) -> tuple:
+    """The executor of a cluster (closed by ``stack``), its thread count and chunk errors."""
+    client = connect(address, timeout)
+    stack.callback(close, client)
+    ex = client.get_executor(retries=retries, pure=False)
+    stack.callback(ex.shutdown, wait=False)
+    return ex, threads(client), partial(chunk_failure, retries=retries)
 
 
 def close(client) -> None:
@@ -142,5 +145,4 @@ def chunk_failure(exc: BaseException, c: int, a: int, b: int, retries: int) -> R
     if isinstance(exc, CancelledError):
         return RunError(f"lost the Dask scheduler (chunk {c} was cancelled): the "
                         "completed chunks are kept")
-    return RunError(f"chunk {c} (items {a}-{b - 1}) failed on the cluster after {retries} "
-                    f"retries: {_described(exc)}")
+    return chunk_error(exc, c, a, b, f"on the cluster after {retries} retries")

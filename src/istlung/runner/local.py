@@ -34,12 +34,12 @@ from concurrent.futures import (
     ProcessPoolExecutor,
     wait,
 )
-from functools import partial
+from dataclasses import dataclass
 from types import SimpleNamespace
 
-from istlung.errors import IstlungError, RunError, one_line
+from istlung.errors import IstlungError, RunError
 from istlung.runner import dask_backend
-from istlung.runner.results import Failure, TaskResults, _Bug, _run_chunk
+from istlung.runner.results import Failure, TaskResults, _Bug, _run_chunk, chunk_error
 from istlung.runner.store import MANIFEST, ChunkStore, items_sha256, task_name
 
 #: Seconds to wait for a Dask scheduler to answer before giving up.
@@ -147,24 +147,24 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
                if executor is None or isinstance(executor, WorkerPool) else "executor")
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:
-        pool = _given_pool(executor, scheduler, int(retries), connect_timeout, n, stack)
+        where = _given(executor, scheduler, int(retries), connect_timeout, n, stack)
         st = (store if store is None or isinstance(store, ChunkStore)
               else stack.enter_context(ChunkStore.open(store, fingerprint, resume=resume)))
-        workers = pool.n_workers if pool is not None else int(n_workers or default_workers())
+        workers = where.threads() if where else int(n_workers or default_workers())
         size = int(chunk_size or _chunk_size(st, n, workers))
         chunks = [(s, min(s + size, n)) for s in range(0, n, size)]
         values: list = [None] * n
         loaded = _load(st, func, items, size, chunks, values, backend=backend,
                        scheduler=scheduler)
         todo = sorted(set(range(len(chunks))) - set(loaded))
-        if pool is None:  # a local pool, of at most one worker per chunk to compute
+        if where is None:  # a local pool, of at most one worker per chunk to compute
             workers = max(1, min(workers, len(todo)))
-            pool = (_Given(_InProcess()) if workers == 1
-                    else stack.enter_context(WorkerPool(workers)))
+            where = _Workers(_InProcess() if workers == 1
+                             else stack.enter_context(WorkerPool(workers)), lambda: workers)
         with _progress(progress and n > 0, description, n) as bar:
             bar.advance(0, sum(chunks[c][1] - chunks[c][0] for c in loaded))
-            _run_pool(func, items, chunks, todo, pool, _keeper(st, chunks, values), bar,
-                      int(retries))
+            _run(func, items, chunks, todo, where, _keeper(st, chunks, values, bar),
+                 bar, int(retries))
         if st is not None:
             st.finish(chunks, values)
     return TaskResults(values=values, failures=[(i, v) for i, v in enumerate(values)
@@ -206,16 +206,27 @@ def _chunk_size(st, n: int, workers: int) -> int:
     return max(1, min(64, math.ceil(n / (8 * workers))))  # about 8 chunks per worker
 
 
-def _given_pool(executor, scheduler, retries: int, timeout: float, n: int, stack):
-    """The pool of the executor given or of the cluster; None: a local pool is to be made."""
+@dataclass
+class _Workers:
+    """Where the chunks run (a WorkerPool is replaced when broken, an executor used as is),
+    its worker count now, and the error of a chunk it failed."""
+
+    pool: WorkerPool | Executor
+    threads: Callable[[], int]
+    failure: Callable = chunk_error
+
+
+def _given(executor, scheduler, retries: int, timeout: float, n: int, stack):
+    """The workers of the executor given or of the cluster; None: a local pool is to be made."""
     if scheduler is not None and n > 0:
-        client = dask_backend.connect(scheduler, timeout)
-        stack.callback(dask_backend.close, client)
-        ex = client.get_executor(retries=retries, pure=False)
-        stack.callback(ex.shutdown, wait=False)
-        return _Given(ex, dask_backend.Threads(client),
-                      partial(dask_backend.chunk_failure, retries=retries))
-    return _Given(executor) if isinstance(executor, Executor) else executor
+        return _Workers(*dask_backend.executor(scheduler, timeout, retries, stack))
+    if isinstance(executor, WorkerPool):
+        return _Workers(executor, lambda: executor.n_workers)
+    if executor is not None:
+        m = getattr(executor, "_max_workers", None)
+        return _Workers(executor, lambda: m if isinstance(m, int) and m > 0
+                        else default_workers())
+    return None
 
 
 def _load(st, func, items, size: int, chunks: list, values: list, **info) -> list[int]:
@@ -237,13 +248,14 @@ def _load(st, func, items, size: int, chunks: list, values: list, **info) -> lis
     return loaded
 
 
-def _keeper(st, chunks: list, values: list) -> Callable:
-    """``done(c, pairs)``: put chunk ``c``'s results into ``values`` (stored first, if a store)."""
+def _keeper(st, chunks: list, values: list, bar) -> Callable:
+    """``done(c, pairs)``: chunk ``c``'s results into ``values`` (stored first, if a store)."""
 
     def done(c: int, pairs: list) -> None:
         a, b = chunks[c]
         got = [v for _, v in pairs]
         values[a:b] = got if st is None else st.write(c, a, b, got)
+        bar.advance(0, b - a)
 
     return done
 
@@ -268,73 +280,60 @@ def _progress(enabled: bool, description: str, total: int):
         bar.stop()
 
 
-def _run_pool(func, items, chunks, todo, pool, done, bar, retries: int) -> None:
-    """Chunks ``todo`` on the pool's executor; a broken one is replaced ``retries`` times."""
-    queue, breaks = deque(todo), 0
-    while queue:
-        ex = pool.executor()  # with fork, every worker is started here, single-threaded
-        bar.start()  # after: the bar's thread would make the next pool use forkserver
-        lost = _drain(func, items, chunks, queue, ex, pool, done, bar)
-        if lost is None:
-            continue
-        breaks += 1
-        pool.discard()
-        if breaks > retries or not pool.replaceable:
-            failed = sorted(lost) or sorted(queue)[:1]
-            what = (f"giving up after {retries} restart(s) of the pool" if pool.replaceable
-                    else "the executor given cannot be restarted")
-            raise RunError(f"a worker process died {breaks} times (killed, or out of "
-                           f"memory?) while computing chunk(s) "
-                           f"{', '.join(str(c) for c in failed[:5])}: {what}")
-        queue.extendleft(sorted(lost, reverse=True))
-
-
-def _drain(func, items, chunks, queue: deque, ex: Executor, pool, done, bar) -> list | None:
-    """Run the queued chunks on ``ex``, two per worker of ``pool`` at a time, until the
-    queue is empty (None) or ``ex`` breaks (the chunks it lost, to resubmit)."""
-    pending: dict = {}
-
-    def fill() -> bool:
-        while queue and len(pending) < 2 * pool.n_workers:
-            a, b = chunks[queue[0]]
-            try:
-                fut = ex.submit(_run_chunk, func, [(i, items[i]) for i in range(a, b)])
-            except BrokenExecutor:
-                return False
-            pending[fut] = queue.popleft()
-        return True
-
-    lost: list[int] = []
+def _run(func, items, chunks, todo, where: _Workers, done, bar, retries: int) -> None:
+    """The one submit/collect loop: chunks ``todo``, two per worker in flight; a broken
+    WorkerPool is replaced ``retries`` times, its unfinished chunks resubmitted."""
+    queue, pending, breaks = deque(todo), {}, 0
+    ex = _executor(where.pool)  # with fork, every worker is started here, single-threaded
+    bar.start()  # after: the bar's thread would make the next pool use forkserver
     try:
-        broken = not fill()
-        while pending and not broken:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+        while queue or pending:
+            broken = False
+            while queue and len(pending) < 2 * where.threads() and not broken:
+                a, b = chunks[queue[0]]
+                try:
+                    pending[ex.submit(_run_chunk, func, [(i, items[i]) for i in range(a, b)])] \
+                        = queue.popleft()
+                except BrokenExecutor:
+                    broken = True
+            finished = wait(pending, return_when=FIRST_COMPLETED)[0] if pending else ()
             for fut in sorted(finished, key=pending.get):
-                c = pending.pop(fut)
                 try:
                     pairs = fut.result()
                 except BrokenExecutor:
-                    lost.append(c)
                     broken = True
                     continue
                 except Exception as exc:  # the executor failed the chunk, not its tasks
-                    raise pool.failure(exc, c, *chunks[c]) from None
+                    raise where.failure(exc, pending[fut], *chunks[pending[fut]]) from None
                 if isinstance(pairs, _Bug):
                     raise pairs.error()
-                done(c, pairs)
-                bar.advance(0, chunks[c][1] - chunks[c][0])
-            broken = broken or not fill()
+                done(pending.pop(fut), pairs)
+            if broken:
+                breaks += 1
+                ex = _replaced(where.pool, sorted(pending.values()) or [queue[0]], breaks,
+                               retries)
+                queue.extendleft(sorted(pending.values(), reverse=True))
+                pending.clear()
     except BaseException:
         for fut in pending:
             fut.cancel()
         raise
-    return lost + list(pending.values()) if broken else None
 
 
-def _executor_failure(exc: BaseException, c: int, a: int, b: int) -> RunError:
-    """The error of a run whose chunk ``c`` (items ``a:b``) its executor failed."""
-    return RunError(f"chunk {c} (items {a}-{b - 1}) failed in its executor: "
-                    f"{type(exc).__name__}: {one_line(exc)}")
+def _executor(pool) -> Executor:
+    return pool.executor() if isinstance(pool, WorkerPool) else pool
+
+
+def _replaced(pool, lost: list[int], breaks: int, retries: int) -> Executor:
+    """A new executor for a broken WorkerPool, or the error that no more is to be made."""
+    if isinstance(pool, WorkerPool):
+        pool.discard()
+        if breaks <= retries:
+            return pool.executor()
+    what = (f"giving up after {retries} restart(s) of the pool" if isinstance(pool, WorkerPool)
+            else "the executor given cannot be restarted")
+    raise RunError(f"a worker process died {breaks} times (killed, or out of memory?) while "
+                   f"computing chunk(s) {', '.join(str(c) for c in lost[:5])}: {what}")
 
 
 class WorkerPool:
@@ -359,9 +358,6 @@ class WorkerPool:
     start_method : str or None
         Start method of the running pool's workers (``"fork"``, ...), None before.
     """
-
-    replaceable = True
-    failure = staticmethod(_executor_failure)
 
     def __init__(self, n_workers: int | None = None, warm_up: Callable | None = None) -> None:
         _at_least("n_workers", n_workers, 1)
@@ -426,8 +422,8 @@ def _context():
 
 
 def _exit_with_parent(interval: float = 0.5) -> None:
-    """Worker initializer: exit when the parent is gone (a worker of a SIGKILLed parent
-    would otherwise wait for tasks for ever: the other workers hold the queue open)."""
+    """Worker initializer: exit when the parent is gone (a SIGKILLed parent's worker would
+    wait for tasks for ever: the other workers hold the queue open)."""
     parent = os.getppid()
 
     def watch() -> None:
@@ -438,33 +434,8 @@ def _exit_with_parent(interval: float = 0.5) -> None:
     threading.Thread(target=watch, name="istlung-exit-with-parent", daemon=True).start()
 
 
-class _Given:
-    """An executor used as is, never replaced nor shut down here: one given, the
-    cluster's or this process's; ``n_workers`` and ``failure`` as :class:`WorkerPool`."""
-
-    replaceable = False
-
-    def __init__(self, executor: Executor, threads: Callable[[], int] | None = None,
-                 failure: Callable = _executor_failure) -> None:
-        n = getattr(executor, "_max_workers", None)
-        n = n if isinstance(n, int) and n > 0 else default_workers()
-        self._executor, self._threads, self.failure = executor, threads or (lambda: n), failure
-
-    @property
-    def n_workers(self) -> int:
-        return self._threads()
-
-    def executor(self) -> Executor:
-        return self._executor
-
-    def discard(self) -> None:
-        pass
-
-
 class _InProcess(Executor):
     """An executor that runs each task in this process when it is submitted."""
-
-    _max_workers = 1
 
     def submit(self, fn, /, *args, **kwargs) -> Future:
         fut: Future = Future()

@@ -1,7 +1,8 @@
 """What the tasks of :func:`~istlung.runner.run_tasks` return: results and failures.
 
 Below the local pool, the chunk store and the Dask backend, which all use it: the
-failure marker a task returns, the results of a run, and the evaluation of one chunk.
+failure marker a task returns, the results of a run, the evaluation of one chunk and
+the error of a chunk its executor failed.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from istlung.errors import IstlungError
+from istlung.errors import IstlungError, RunError, one_line
 
 
 @dataclass(frozen=True)
@@ -105,8 +106,8 @@ class _Bug:
 
 
 def _run_chunk(func: Callable, chunk: Sequence[tuple[int, object]]) -> list | _Bug:
-    """``(index, func(item))`` per item, IstlungError as a Failure; a bug is returned as a
-    :class:`_Bug` (not raised, so that no executor retries it)."""
+    """``(index, func(item))`` per item, IstlungError as a Failure, a bug as a _Bug (no
+    executor retries a returned value)."""
     out = []
     for index, item in chunk:
         try:
@@ -116,3 +117,14 @@ def _run_chunk(func: Callable, chunk: Sequence[tuple[int, object]]) -> list | _B
         except Exception as exc:  # a bug: report it with the item, do not mask it
             return _Bug(index, "".join(traceback.format_exception(exc)))
     return out
+
+
+def described(exc: BaseException) -> str:
+    """``"Type: message"`` of an exception, on one line."""
+    return f"{type(exc).__name__}: {one_line(exc)}"
+
+
+def chunk_error(exc: BaseException, c: int, a: int, b: int,
+                where: str = "in its executor") -> RunError:
+    """The error of a run whose chunk ``c`` (items ``a:b``) failed ``where``."""
+    return RunError(f"chunk {c} (items {a}-{b - 1}) failed {where}: {described(exc)}")

@@ -6,13 +6,13 @@ docs/studies.md ("The study folder", "Resume"). A chunk file is written to a hid
 temporary file and renamed, so it exists only when complete; ``manifest.json`` is
 written last; ``.lock`` (:mod:`filelock`) admits one writer at a time.
 
-A chunk file has one row per item: ``item``, ``multi`` (the task returned a list of
-parts), ``n_parts``, and per part ``j`` the columns ``p{j}#kind`` (``dict``,
-``failure`` or ``pickle``), ``p{j}#keys`` (JSON), ``p{j}#fkind``, ``p{j}#message``,
-``p{j}#pickle`` and ``p{j}.{key}`` per dict key: native when all its values are of one
-exact type ``float`` (bit for bit), ``int`` (64-bit), ``bool`` or ``str``, else
-pickled, so decoding gives back values equal to, and of the types of, the task's.
-Load only stores you trust (pickles).
+A chunk file is a plain table of one row per result: ``item``, ``part`` (its position
+when the task returned a list of dicts and failures, else -1), and ``.{key}`` per key
+of a dict result, ``#keys`` (their order), ``#failure`` and ``#message`` (a
+:class:`Failure`) or ``#pickle`` (any other result). A column holding values of one
+exact type ``float`` (bit for bit), ``int`` (64-bit), ``bool``, ``str`` or ``bytes``
+is native, any other is pickled, so decoding gives back values equal to, and of the
+types of, the task's. Load only stores you trust (pickles).
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ import math
 import os
 import pickle
 import platform
-import re
 import socket
 import uuid
 from collections import Counter
@@ -36,12 +35,12 @@ import filelock
 from istlung.errors import IstlungError
 from istlung.runner.results import Failure
 
-FORMAT = "istlung-chunks/1"
+FORMAT = "istlung-chunks/2"
 FINGERPRINT = "fingerprint.json"
 MANIFEST = "manifest.json"
 LOG = "log.jsonl"
 _META_KEY = b"istlung"
-_DATA_COLUMN = re.compile(r"p\d+\.")  # p{j}.{key}: the values of a dict key
+_NATIVE = {float, int, bool, str, bytes}
 
 
 def versions() -> dict:
@@ -145,8 +144,8 @@ def _diff(old, new, prefix: str = "") -> list[str]:
     return out
 
 
-def _study_reasons(old: dict, new: dict) -> list[str]:
-    """Why a stored study description differs from this run's (empty when equal)."""
+def _study_reasons(old: dict, new: dict, versions_old: dict, versions_new: dict) -> list[str]:
+    """Why a stored study and its versions differ from this run's (empty when equal)."""
     old = old if isinstance(old, dict) else {}
     if old.get("name") != new.get("name"):
         return [f"it holds a {old.get('name')!r} study, not {new.get('name')!r}"]
@@ -154,12 +153,17 @@ def _study_reasons(old: dict, new: dict) -> list[str]:
     if old.get("seed") != new.get("seed"):
         reasons.append(f"it was run with seed {old.get('seed')}, this run uses "
                        f"{new.get('seed')}")
-    rest = [{k: v for k, v in d.items() if k not in ("name", "seed", "params")}
+    rest = [{**d.get("params", {}), **{k: v for k, v in d.items()
+                                       if k not in ("name", "seed", "params")}}
             for d in (old, new)]
-    d = _diff(old.get("params", {}), new.get("params", {})) + _diff(*rest)
+    d = _diff(*rest)
     if d:
         reasons.append("its parameters differ (" + "; ".join(d[:6])
                        + ("; ..." if len(d) > 6 else "") + ")")
+    d = _diff(versions_old, versions_new)
+    if d:
+        reasons.append("it was made with other package versions, and results of "
+                       "different versions are not mixed (" + "; ".join(d) + ")")
     return reasons
 
 
@@ -171,70 +175,60 @@ def _plain_dict(v) -> bool:
 
 
 def encode_values(values: list, start: int = 0):
-    """Encode task results as an Arrow table (see module notes): the table and the names
-    of its pickled columns."""
+    """The task results as an Arrow table (module notes) and the names of its pickled
+    columns."""
     import pyarrow as pa
 
-    n = len(values)
-    cols: dict[str, list] = {"item": list(range(start, start + n)), "multi": [], "n_parts": []}
-    for r, v in enumerate(values):
+    rows = []
+    for i, v in enumerate(values, start):
         multi = (type(v) is list and len(v) > 0
                  and all(type(p) is Failure or _plain_dict(p) for p in v))
-        parts = v if multi else [v]
-        cols["multi"].append(multi)
-        cols["n_parts"].append(len(parts))
-        for j, p in enumerate(parts):
-            if type(p) is Failure:
-                cells = {"#kind": "failure", "#fkind": str(p.kind), "#message": str(p.message)}
-            elif _plain_dict(p):
-                cells = {"#kind": "dict", "#keys": json.dumps(list(p)),
-                         **{f".{k}": x for k, x in p.items()}}
-            else:
-                cells = {"#kind": "pickle", "#pickle": pickle.dumps(p, protocol=4)}
-            for name, x in cells.items():
-                cols.setdefault(f"p{j}{name}", [None] * n)[r] = x
-    arrays, pickled = [], []
-    for name, vals in cols.items():
-        if _DATA_COLUMN.match(name):
-            arr, was_pickled = _value_column(pa, vals)
-            pickled += [name] if was_pickled else []
-        else:
-            arr = pa.array(vals, type=pa.binary() if name.endswith("#pickle") else None)
-        arrays.append(arr)
-    return pa.Table.from_arrays(arrays, names=list(cols)), pickled
+        rows += [{"item": i, "part": j if multi else -1, **_cells(p)}
+                 for j, p in enumerate(v if multi else [v])]
+    columns = {name: _column(pa, [r.get(name) for r in rows])
+               for name in dict.fromkeys(k for r in rows for k in r)}
+    return (pa.table({name: arr for name, (arr, _) in columns.items()}),
+            [name for name, (_, pickled) in columns.items() if pickled])
 
 
-def _value_column(pa, vals: list):
-    """Arrow array of one dict key's values: native when of one exact type, else pickled."""
+def _cells(p) -> dict:
+    if type(p) is Failure:
+        return {"#failure": str(p.kind), "#message": str(p.message)}
+    if _plain_dict(p):
+        return {"#keys": json.dumps(list(p)), **{f".{k}": x for k, x in p.items()}}
+    return {"#pickle": pickle.dumps(p, protocol=4)}
+
+
+def _column(pa, vals: list):
+    """Arrow array of a column's values: native when of one exact type, else pickled."""
     kinds = {type(x) for x in vals if x is not None}
-    if len(kinds) <= 1 and kinds <= {float, int, bool, str}:
+    if len(kinds) <= 1 and kinds <= _NATIVE:
         try:
             return pa.array(vals), False
         except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError, UnicodeError):
             pass
-    blobs = [None if x is None else pickle.dumps(x, protocol=4) for x in vals]
-    return pa.array(blobs, type=pa.binary()), True
+    return pa.array([None if x is None else pickle.dumps(x, protocol=4) for x in vals],
+                    type=pa.binary()), True
 
 
 def decode_values(table, pickled=()) -> list:
     """Inverse of :func:`encode_values`: the task results, equal and of the same types."""
-    pickled = set(pickled)
-
-    def part(row: dict, j: int):
-        kind = row[f"p{j}#kind"]
-        if kind == "failure":
-            return Failure(row[f"p{j}#message"], row[f"p{j}#fkind"])
-        if kind == "pickle":
-            return pickle.loads(row[f"p{j}#pickle"])
-        d = {k: row[f"p{j}.{k}"] for k in json.loads(row[f"p{j}#keys"])}
-        return d if not pickled else {
-            k: pickle.loads(x) if f"p{j}.{k}" in pickled and x is not None else x
-            for k, x in d.items()}
-
-    out = []
-    for row in table.to_pylist():
-        parts = [part(row, j) for j in range(row["n_parts"])]
-        out.append(parts if row["multi"] else parts[0])
+    out: list = []
+    for r in table.to_pylist():
+        for name in pickled:
+            r[name] = None if r[name] is None else pickle.loads(r[name])
+        if r.get("#failure") is not None:
+            p = Failure(r["#message"], r["#failure"])
+        elif r.get("#keys") is not None:
+            p = {k: r[f".{k}"] for k in json.loads(r["#keys"])}
+        else:
+            p = pickle.loads(r["#pickle"])
+        if r["part"] < 0:
+            out.append(p)
+        elif r["part"] == 0:
+            out.append([p])
+        else:
+            out[-1].append(p)
     return out
 
 
@@ -308,11 +302,7 @@ class ChunkStore:
             st._take_lock("created")
             return st
         old = st._read_fingerprint()
-        reasons = _study_reasons(old.get("study", {}), study)
-        vdiff = _diff(old.get("versions", {}), vers)
-        if vdiff:
-            reasons.append("it was made with other package versions, and results of "
-                           "different versions are not mixed (" + "; ".join(vdiff) + ")")
+        reasons = _study_reasons(old.get("study", {}), study, old.get("versions", {}), vers)
         if reasons:
             raise IstlungError(f"cannot resume {st.label!r}: " + "; ".join(reasons))
         n_done = len(list(p.glob("chunk-*.parquet")))
@@ -421,15 +411,14 @@ class ChunkStore:
         try:
             table = pq.read_table(f)
             meta = json.loads(table.schema.metadata[_META_KEY])
-            if (meta.get("fingerprint_sha256"), meta.get("chunk"), meta.get("start"),
-                    meta.get("stop")) != (self._fp_sha, c, start, stop) \
-                    or table.column("item").to_pylist() != list(range(start, stop)):
-                self.log("ignored", chunk=c, reason="belongs to another fingerprint or range")
-                return None
-            return decode_values(table, meta.get("pickled", ()))
+            got = decode_values(table, meta["pickled"])
+            if (meta["fingerprint_sha256"], meta["chunk"], meta["start"], meta["stop"],
+                    len(got)) == (self._fp_sha, c, start, stop, stop - start):
+                return got
+            self.log("ignored", chunk=c, reason="belongs to another fingerprint or range")
         except Exception as exc:  # unreadable file: recompute it
             self.log("ignored", chunk=c, reason=f"unreadable: {type(exc).__name__}: {exc}")
-            return None
+        return None
 
     def write(self, c: int, start: int, stop: int, values: list) -> list:
         """Store chunk ``c`` atomically; return the values as decoded from the stored table
