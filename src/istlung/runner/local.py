@@ -1,17 +1,10 @@
 """The runner: chunks of items on a ``concurrent.futures.Executor``, results in input order.
 
-What every study relies on (docs/studies.md, "The runner" and "When things fail"):
-results in input order whatever the workers or chunk size; no random numbers and no
-worker identity (an item carries its own seed); a task raising
-:class:`~istlung.errors.IstlungError` or returning a :class:`Failure` is recorded, any
-other exception is a bug, re-raised naming the item. One loop submits the chunks, at
-most two per worker in flight, to a local process pool (:class:`WorkerPool`: ``fork``
-when this process runs one thread, else ``forkserver``), this process
-(``n_workers=1``), any executor given (e.g. ``distributed.Client.get_executor()``) or
-a Dask cluster (:mod:`istlung.runner.dask_backend`). A local pool broken by a dying
-worker is replaced, its unfinished chunks resubmitted, ``retries`` times; its workers
-exit when their parent is killed. With a store (:mod:`istlung.runner.store`) each chunk
-is written as it completes, and the values returned are those decoded from it.
+One loop submits the chunks, at most two per worker in flight, to a local process pool
+(:class:`WorkerPool`, replaced when a worker dies), this process (``n_workers=1``), any
+executor given or a Dask cluster (:mod:`istlung.runner.dask_backend`), and puts each
+result in place, through the chunk store (:mod:`istlung.runner.store`) if there is one.
+What the studies rely on: docs/studies.md, "The runner" and "When things fail".
 """
 
 from __future__ import annotations

@@ -1,18 +1,10 @@
 """The chunk store: task results on disk, one Parquet file per chunk, resumable.
 
-The folder (``fingerprint.json``, ``chunk-NNNNNN.parquet``, ``log.jsonl``,
-``manifest.json``, ``.lock``) and the rules for continuing it are in
-docs/studies.md ("The study folder", "Resume"). A chunk file is written to a hidden
-temporary file and renamed, so it exists only when complete; ``manifest.json`` is
-written last; ``.lock`` (:mod:`filelock`) admits one writer at a time.
-
-A chunk file is a plain table of one row per result: ``item``, ``part`` (its position
-when the task returned a list of dicts and failures, else -1), and ``.{key}`` per key
-of a dict result, ``#keys`` (their order), ``#failure`` and ``#message`` (a
-:class:`Failure`) or ``#pickle`` (any other result). A column holding values of one
-exact type ``float`` (bit for bit), ``int`` (64-bit), ``bool``, ``str`` or ``bytes``
-is native, any other is pickled, so decoding gives back values equal to, and of the
-types of, the task's. Load only stores you trust (pickles).
+The folder, the layout of a chunk file and the rules for continuing a store are in
+docs/studies.md ("The study folder", "Resume"). Files are written to a hidden temporary
+file and renamed, so each exists only when complete; ``manifest.json`` is written last;
+``.lock`` (:mod:`filelock`) admits one writer at a time. Load only stores you trust
+(values of no native column type are pickled).
 """
 
 from __future__ import annotations
