@@ -278,3 +278,75 @@ def test_profile_reaches_past_the_linearised_end_where_the_cost_flattens():
     x[1] += reached
     assert 0.5 * float(model.coarse_residual(x) @ model.coarse_residual(x)) - c0 <= \
         0.5 * fl.Z95 ** 2 * s2 * 1.01
+
+
+# --------------------------------------------------------------------------- Cramer-Rao bound
+
+
+@pytest.fixture(scope="module")
+def normal_recording():
+    s = istlung.load_subject("normal")
+    return s, istlung.simulate(s, istlung.Protocol(period=180.0, fs=25.0), truth=False)
+
+
+def _simulated_information(s, fs: float, period: float, noise_sd: float) -> np.ndarray:
+    """Fisher information of ln VD, ln ELV, ln Qp from the simulator itself (not the fit's
+    driven model): central differences of the recorded concentration at the samples of
+    expiration in the window (the last one before each inspiration left out, as the fit)."""
+    h = 1e-4
+    cols = []
+    for name in ("vd", "va", "cardiac_output"):
+        f = []
+        for sign in (1.0, -1.0):
+            sub = s.replace(**{name: getattr(s, name) * math.exp(sign * h)})
+            rec = istlung.simulate(sub, istlung.Protocol(period=period, fs=fs), truth=False)
+            f.append(np.asarray(rec.fn2o, dtype=float))
+        cols.append((f[0] - f[1]) / (2.0 * h))
+    t = np.asarray(rec.time_s, dtype=float)
+    insp = np.asarray(rec.flow_l_s, dtype=float) > 0.0
+    use = ~insp & ~np.concatenate([insp[1:], [True]]) & (t >= period)
+    j = np.column_stack(cols)[use] / noise_sd
+    return j.T @ j
+
+
+def test_cramer_rao_bound_agrees_with_the_simulator_and_scales_with_the_noise(
+        normal_recording):
+    s, rec = normal_recording
+    b = fl.cramer_rao_bound(rec, s, 5e-4)
+    cov = np.linalg.inv(_simulated_information(s, 25.0, 180.0, 5e-4))
+    # the fit's driven model (drive from the recording) against the simulator's own output:
+    # they differ by ~1e-5 in the fraction and the sample selection may differ at the
+    # window's edges; 3 % on an SD is far below what would change a conclusion
+    np.testing.assert_allclose([b["sd_log_vd"], b["sd_log_elv"], b["sd_log_qp"]],
+                               np.sqrt(np.diag(cov)), rtol=0.03)
+    assert b["n_compartments"] == 1 and b["covariance"].shape == (3, 3)
+    # the information is J^T J / noise_sd^2 with J noise-free: the bound is proportional to it
+    b2 = fl.cramer_rao_bound(rec, s, 1e-3)
+    assert b2["sd_log_elv"] == pytest.approx(2.0 * b["sd_log_elv"], rel=1e-12)
+    # two copies of the recording carry twice the information
+    b3 = fl.cramer_rao_bound([rec, rec], s, 5e-4)
+    assert b3["sd_log_qp"] == pytest.approx(b["sd_log_qp"] / math.sqrt(2.0), rel=1e-9)
+    assert b3["n_samples"] == 2 * b["n_samples"]
+
+
+def test_cramer_rao_bound_does_not_depend_on_the_difference_step():
+    s = istlung.load_subject("embolism").replace(shunt=0.0)
+    rec = istlung.simulate(s, istlung.Protocol(period=60.0, duration=240.0, fs=25.0),
+                           truth=False)
+    a, b = (fl.cramer_rao_bound(rec, s, 5e-4, step=h) for h in (1e-4, 1e-5))
+    # central differences of a smooth model: the default step against one 10 times
+    # smaller. This lung is ill-conditioned (its two compartments differ only in perfusion
+    # per volume; the bound of SD(ln Qp) is about 2), which magnifies the truncation error:
+    # at step 1e-3 the ELV bound was 3 % off, at 1e-4 0.03 %; 1e-3 on an SD is far below use
+    for key in ("sd_log_vd", "sd_log_elv", "sd_log_qp"):
+        assert a[key] == pytest.approx(b[key], rel=1e-3), key
+    assert a["covariance"].shape == (6, 6)
+
+
+@pytest.mark.parametrize("kw, match", (({"noise_sd": 0.0}, "noise_sd"),
+                                       ({"noise_sd": float("nan")}, "noise_sd"),
+                                       ({"noise_sd": 5e-4, "step": -1.0}, "step")))
+def test_cramer_rao_bound_rejects_bad_arguments(normal_recording, kw, match):
+    s, rec = normal_recording
+    with pytest.raises(istlung.IstlungError, match=match):
+        fl.cramer_rao_bound(rec, s, **kw)

@@ -1395,14 +1395,9 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     recs, plist = _recordings_and_periods(recordings, periods)
     if fit_fs is not None and not (math.isfinite(fit_fs) and fit_fs > 0):
         raise IstlungError(f"fit_fs = {fit_fs!r} is invalid: must be a number > 0 [Hz]")
-    conds = []
-    for i, (r, p) in enumerate(zip(recs, plist, strict=True)):
-        try:
-            conds.append(_condition(r, p, discard, window,
-                                    dict(delay=delay, response_time=response_time,
-                                         flow_correction=flow_correction)))
-        except IstlungError as exc:
-            raise IstlungError(f"recording {i + 1}: {exc}") from None
+    conds = _conditioned(recs, plist, discard, window,
+                         dict(delay=delay, response_time=response_time,
+                              flow_correction=flow_correction))
     base = _start(recs[0], plist[0], conds, float(ostwald))
     data = [_at_rate(c, fit_fs if fit_fs is not None else
                      (math.inf if c["tau"] else FIT_FS), base[0]) for c in conds]
@@ -1419,6 +1414,104 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     out.fits = {n: out if n == nmax else _result(sols[n], sols, models[n], False)
                 for n in sols}
     return out
+
+
+def _conditioned(recs: list, plist: list, discard, window, options: dict) -> list[dict]:
+    """Every recording conditioned (:func:`_condition`); an error names the recording."""
+    conds = []
+    for i, (r, p) in enumerate(zip(recs, plist, strict=True)):
+        try:
+            conds.append(_condition(r, p, discard, window, options))
+        except IstlungError as exc:
+            raise IstlungError(f"recording {i + 1}: {exc}") from None
+    return conds
+
+
+def cramer_rao_bound(recordings, subject, noise_sd: float, *, periods=None, discard=None,
+                     window=None, ostwald: float = 0.47, body=None, delay=0.0,
+                     response_time=0.0, step: float = 1e-4) -> dict:
+    """Cramer-Rao lower bound of the lung's parameters from recordings of a known lung.
+
+    The Fisher information ``J^T J / noise_sd^2`` of the expiratory samples
+    that :func:`fit_lung` fits (every recorded sample in each analysis window,
+    at the recorded rate, independent white noise of SD ``noise_sd``), with
+    ``J`` the Jacobian of the fitted model (the driven model of the engine's
+    0.1 s steps, in :func:`fit_lung`'s parametrisation, by central
+    differences) evaluated at the true lung ``subject``, inverted. No
+    unbiased estimator of these parameters from these samples has a smaller
+    variance; it is the bound of the N-compartment model with N the
+    subject's own, so a fit that selects fewer compartments (a biased
+    estimator) may come closer to the truth.
+
+    Parameters
+    ----------
+    recordings : Recording, path, or sequence of them
+        Recordings of ``subject`` (their drive: flow, volume, inspired
+        concentration; the expired concentration is not used).
+    subject : Subject
+        The true lung (1-3 compartments). With a shunt the fitted model
+        (which has none) is evaluated with Qp = the capillary flow.
+    noise_sd : float, [fraction]
+        SD of the white noise of one recorded concentration sample.
+    periods, discard, window, ostwald, body
+        As for :func:`fit_lung` [s], [s], [s], [-].
+    delay, response_time : float or "auto", [s]
+        Analyser transport delay and time constant (known: none by default).
+    step : float, [-]
+        Central-difference step in the fit's coordinates (log totals and
+        stick-breaking proportions).
+
+    Returns
+    -------
+    dict
+        ``sd_log_vd``, ``sd_log_elv``, ``sd_log_qp`` (bounds of the SD of
+        ln VD, ln ELV, ln Qp [-], ``inf`` where the information is singular),
+        ``covariance`` (the inverse information in the natural coordinates of
+        :func:`fit_lung`: ln VD, ln ELV, ln Qp, fractions 2..N of the volume,
+        ventilation and perfusion, compartments in the subject's order),
+        ``n_samples`` (samples in the information) and ``n_compartments``.
+
+    Raises
+    ------
+    IstlungError
+        ``noise_sd`` or ``step`` not a number > 0, a subject of more than 3
+        compartments, or a recording that cannot be conditioned.
+    """
+    for name, v in (("noise_sd", noise_sd), ("step", step)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise IstlungError(f"{name} = {v!r} is invalid: must be a number > 0")
+    n = len(subject.volume_fraction)
+    if not 1 <= n <= MAX_COMPARTMENTS:
+        raise IstlungError(f"the subject has {n} compartments: the fitted model has 1-3")
+    recs, plist = _recordings_and_periods(recordings, periods)
+    conds = _conditioned(recs, plist, discard, window,
+                         dict(delay=delay, response_time=response_time,
+                              flow_correction="none"))
+    data = []
+    for c in conds:
+        d = _at_rate(c, math.inf, float(subject.vd))   # every sample, each on its own
+        d.weight = np.full(d.target.size, 1.0 / float(noise_sd))
+        data.append(d)
+    model = _Model(data, n, body, float(ostwald))
+    x = _pack(subject.vd, subject.va, subject.qp, subject.volume_fraction,
+              subject.tidal_fraction, subject.perfusion_fraction)
+    jac = np.empty((model.m, x.size))
+    for i in range(x.size):
+        xp, xm = x.copy(), x.copy()
+        xp[i] += step
+        xm[i] -= step
+        jac[:, i] = (model.residual(xp) - model.residual(xm)) / (2.0 * step)
+    dxdu = (np.eye(x.size) if n == 1 else
+            _gradient(lambda v: _from_natural(v, n), _to_natural(x, n), h=1e-7))
+    ju = jac @ dxdu
+    w, v = np.linalg.eigh(ju.T @ ju)
+    # an information singular to round-off: no finite bound
+    cov = ((v / w) @ v.T if w.min() > w.max() * 1e-14
+           else np.full((x.size, x.size), np.inf))
+    sd = np.sqrt(np.diag(cov)[:3])
+    return {"sd_log_vd": float(sd[0]), "sd_log_elv": float(sd[1]),
+            "sd_log_qp": float(sd[2]), "covariance": cov, "n_samples": int(model.m),
+            "n_compartments": n}
 
 
 def _tidal_start(recording, period, discard, window, ostwald):
