@@ -123,6 +123,10 @@ def test_two_compartment_fit_is_deterministic_and_sorted():
         assert np.all((c[name + "_ci_low"] <= c[name]) & (c[name] <= c[name + "_ci_high"]))
         assert np.all((c[name + "_ci_low"] >= 0) & (c[name + "_ci_high"] <= 1))
     assert list(a.models["n_compartments"]) == [1, 2]
+    # the 1-compartment fit says its intervals assume one compartment, and gives the others
+    note = a.fits[1].identifiability_notes[-1]
+    assert "assume 1 compartment;" in note and f"{a.elv_ci[1]:.3g} L" in note
+    assert not any("assume" in w for w in a.identifiability_notes)
     assert a.selected_compartments in (1, 2)
     # every quantity has a verdict, and each one that is not identifiable is said in words
     assert len(a.identifiable) == 3 + 3 * 2

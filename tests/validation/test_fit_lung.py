@@ -159,36 +159,67 @@ FULL_STUDY = (
     "100 %, 100 %; 90 %, 90 %, 100 %; 20 identified, the worst 0.056")
 
 
-def _random_subjects(n: int, seed: int):
-    """2-compartment subjects over physiological ranges (no shunt: not identifiable)."""
+def _random_subjects(n: int, seed: int, compartments: int = 2):
+    """Subjects over physiological ranges (no shunt: not identifiable).
+
+    2 compartments: each fraction of compartment 1 uniform on 0.2-0.8; 3: each
+    compartment's weight uniform on 0.2-1, normalised, for the volume, the
+    ventilation and the perfusion independently (fractions 0.09-0.71).
+    """
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
-        fv, ft, fq = rng.uniform(0.2, 0.8, size=3)
+        if compartments == 2:
+            fr = [(f, 1 - f) for f in rng.uniform(0.2, 0.8, size=3)]
+        else:
+            fr = [tuple(w / w.sum()) for w in rng.uniform(0.2, 1.0, size=(3, compartments))]
         out.append(istlung.Subject(
             vd=rng.uniform(0.1, 0.2), va=rng.uniform(1.5, 4.0), vt=rng.uniform(0.45, 0.9),
             ti=rng.uniform(1.5, 2.5), rr=rng.uniform(9.0, 16.0), gamma=rng.uniform(0.7, 1.3),
-            shunt=0.0, cardiac_output=rng.uniform(3.5, 6.5), tidal_fraction=(ft, 1 - ft),
-            volume_fraction=(fv, 1 - fv), perfusion_fraction=(fq, 1 - fq)))
+            shunt=0.0, cardiac_output=rng.uniform(3.5, 6.5), volume_fraction=fr[0],
+            tidal_fraction=fr[1], perfusion_fraction=fr[2]))
     return out
 
 
-@pytest.fixture(scope="module")
-def population():
+def _totals(fit, s, prefix: str) -> dict:
+    return {prefix + "elv_err": fit.elv_l / s.va - 1.0,
+            prefix + "qp_err": fit.qp_l_min / s.qp - 1.0,
+            prefix + "elv_cov": fit.elv_ci[0] <= s.va <= fit.elv_ci[1],
+            prefix + "qp_cov": fit.qp_ci[0] <= s.qp <= fit.qp_ci[1]}
+
+
+def _population(compartments: int, seed: int, seed0: int) -> list[dict]:
+    """Fits with N = ``compartments`` (the truth's) of a random population, and the CRLB."""
+    from istlung.analysis.fit_lung import cramer_rao_bound
+
     rows = []
-    for i, s in enumerate(_random_subjects(N_SUBJECTS, seed=2026)):
-        fit = istlung.fit_lung(_recordings(s, 100 + i), compartments=2, ratios=False)
+    for i, s in enumerate(_random_subjects(N_SUBJECTS, seed, compartments)):
+        recs = _recordings(s, seed0 + i)
+        fit = istlung.fit_lung(recs, compartments=compartments, ratios=False)
         truth = _true_fractions(s)
-        row = {"elv_err": fit.elv_l / s.va - 1.0, "qp_err": fit.qp_l_min / s.qp - 1.0,
-               "elv_cov": fit.elv_ci[0] <= s.va <= fit.elv_ci[1],
-               "qp_cov": fit.qp_ci[0] <= s.qp <= fit.qp_ci[1],
-               "identified_errors": _identified_errors(fit, s)}
+        crlb = cramer_rao_bound(recs, s, NOISE)
+        row = {**_totals(fit, s, ""), **_totals(fit.selected, s, "selected_"),
+               "selected": fit.selected_compartments,
+               "identified_errors": _identified_errors(fit, s),
+               "crlb_elv": crlb["sd_log_elv"], "crlb_qp": crlb["sd_log_qp"],
+               "log_elv_err": float(np.log(fit.elv_l / s.va)),
+               "log_qp_err": float(np.log(fit.qp_l_min / s.qp))}
         c = fit.compartments
         for name, _ in FRACTIONS:
             row[name + "_cov"] = bool(np.all((c[name + "_ci_low"] <= truth[name] + 1e-9)
                                              & (truth[name] - 1e-9 <= c[name + "_ci_high"])))
         rows.append(row)
     return rows
+
+
+@pytest.fixture(scope="module")
+def population():
+    return _population(2, seed=2026, seed0=100)
+
+
+@pytest.fixture(scope="module")
+def population3():
+    return _population(3, seed=2027, seed0=500)
 
 
 def _rate(rows, key) -> float:
@@ -235,3 +266,124 @@ def test_homogeneous_lung_selected_as_one_compartment():
     rate = float(np.mean(np.array(selected) == 1))
     print("homogeneous lung selected as one compartment", rate, selected)
     assert rate >= 0.9, (rate, selected)
+
+
+#: Outcome of the 3-compartment study (ISTLUNG_FIT_SUBJECTS=100), run by hand.
+FULL_STUDY_3 = (
+    "the 100-subject 3-compartment study: the BIC selects 2 compartments for 90 and 1 for 10 "
+    "subjects, never 3, so no fraction is identified; the 3-compartment fit's intervals "
+    "cover ELV in 99 % and Qp in 96 % of subjects, the selected fit's in 72 % and 70 %; "
+    "fraction intervals 93 %, 91 %, 96 %; ELV / Qp within 3 %: 56 % / 48 % (selected fit "
+    "57 % / 55 %), median |error| 2.1 % / 3.3 %; the 10-subject default tier: intervals "
+    "90 %, 90 % (selected 40 %, 60 %), fraction intervals 90 %, 80 %, 90 %, within 3 %: "
+    "10 % / 10 % (selected 20 % / 20 %)")
+#: The Cramer-Rao study of both populations (ISTLUNG_FIT_SUBJECTS=100), run by hand.
+CRLB_STUDY = (
+    "1.96 CRLB of ln ELV / ln Qp exceeds 3 % for 84 % / 84 % of the 2-compartment subjects "
+    "(96 % either) and for all 3-compartment ones (medians of the CRLB 3.1 % / 3.4 % and "
+    "15.5 % / 12.3 %); no unbiased estimator meets the 3 % at noise SD 0.0005")
+
+
+def _summary(rows, prefix: str = "") -> dict:
+    """Coverage and errors of the totals of a population (of the fits named by prefix)."""
+    err = np.abs([[r[prefix + "elv_err"], r[prefix + "qp_err"]] for r in rows])
+    return {"cover": (_rate(rows, prefix + "elv_cov"), _rate(rows, prefix + "qp_cov")),
+            "median_err": tuple(np.median(err, axis=0)),
+            "within_3": tuple(np.mean(err < 0.03, axis=0))}
+
+
+@pytest.mark.slow
+def test_population3_total_intervals_cover_the_truth(population3):
+    # required bound: 95 % intervals cover the truth in >= 90 % of subjects (at the default
+    # size: at most one miss). The intervals are those of the fit that fit_lung returns,
+    # the 3-compartment one (the model that holds the true lung), whatever N the BIC
+    # selects: the selected fit's own intervals assume its fewer compartments and cover
+    # far less (printed; see FULL_STUDY_3), which its identifiability notes say
+    full, sel = _summary(population3), _summary(population3, "selected_")
+    print("3 compartments", full, "selected", sel, "selected N",
+          np.bincount([r["selected"] for r in population3], minlength=4)[1:].tolist())
+    assert min(full["cover"]) >= 0.9, full
+
+
+@pytest.mark.slow
+def test_population3_identified_fractions_within_0_1(population3):
+    # required bound 0.1 where the report calls a fraction identifiable. Measured: the BIC
+    # never selects 3 compartments (FULL_STUDY_3), and a fraction of a split the data do not
+    # support is never identifiable, so none is: the bound holds vacuously, which is the
+    # honest answer for these data, and each fit must say why
+    errs = [e for r in population3 for e in r["identified_errors"]]
+    print("identified fractions (3 compartments)", len(errs),
+          "worst", max(errs, key=lambda e: e[1]) if errs else None)
+    assert all(e[1] < 0.1 for e in errs), errs
+    assert all(r["selected"] == 3 or not r["identified_errors"] for r in population3)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(N_SUBJECTS == 10, strict=True, reason=(
+    "required bound 0.9: in the 10-subject default tier the ventilation fraction "
+    "intervals of 2 subjects miss (80 %); " + FULL_STUDY_3))
+def test_population3_fraction_intervals_cover_the_truth(population3):
+    # required bound: >= 90 % of subjects, every compartment's interval covering its truth
+    rates = {name: _rate(population3, name + "_cov") for name, _ in FRACTIONS}
+    print("fraction coverage (3 compartments)", rates)
+    assert all(v >= 0.9 for v in rates.values()), rates
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", ["population", "population3"])
+@pytest.mark.xfail(strict=True, reason=(
+    "required: ELV and Qp within 3 % (here: of >= 90 % of subjects). Not attainable by an "
+    "unbiased estimator with this noise and protocol: " + CRLB_STUDY + ". Measured: "
+    "ELV / Qp within 3 % of 58 % / 58 % of the 2-compartment subjects (selected fit 61 % / "
+    "59 %; 10-subject tier 80 % / 80 %, selected 90 % / 90 %) and of 56 % / 48 % of the "
+    "3-compartment ones (selected fit 57 % / 55 %; 10-subject tier 10 % / 10 %)"))
+def test_population_totals_within_3_percent(which, request):
+    rows = request.getfixturevalue(which)
+    full, sel = _summary(rows), _summary(rows, "selected_")
+    print(which, "within 3 %", full["within_3"], "selected", sel["within_3"])
+    assert min(full["within_3"] + sel["within_3"]) >= 0.9, (full, sel)
+
+
+def _crlb(rows) -> dict:
+    """The CRLB of SD(ln ELV), SD(ln Qp) over a population, and the fit's errors against it."""
+    crlb = np.array([[r["crlb_elv"], r["crlb_qp"]] for r in rows])
+    err = np.array([[r["log_elv_err"], r["log_qp_err"]] for r in rows])
+    # the bound is proportional to the noise SD (the Jacobian at the truth is noise-free):
+    # the noise SD at which 1.96 CRLB <= 3 % for a subject, and for 90 % of subjects
+    need = NOISE * 0.03 / (Z95 * crlb)
+    z = err / crlb
+    return {"over_3": tuple(np.mean(Z95 * crlb > 0.03, axis=0)),
+            "over_3_either": float(np.mean(np.any(Z95 * crlb > 0.03, axis=1))),
+            "median_crlb": tuple(np.median(crlb, axis=0)),
+            "crlb95_p10_p90": np.percentile(Z95 * crlb, [10, 90], axis=0).T.round(4).tolist(),
+            "noise_for_90": tuple(np.quantile(need, 0.1, axis=0, method="inverted_cdf")),
+            "noise_for_90_both": float(np.quantile(need.min(axis=1), 0.1,
+                                                   method="inverted_cdf")),
+            "rms_z": tuple(np.sqrt(np.mean(z ** 2, axis=0))),
+            "robust_z": tuple(np.median(np.abs(z), axis=0) / 0.6745)}
+
+
+#: Two-sided 95 % normal quantile.
+Z95 = 1.959963984540054
+#: Largest ratio of the fit's error to the CRLB (robust SD of the error in units of the
+#: CRLB) [-]: an efficient estimator has 1; twice the bound is still "near the limit".
+EFFICIENCY = 2.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", ["population", "population3"])
+def test_population_fit_error_within_a_factor_of_the_crlb(which, request):
+    # the fit's error of ln ELV and ln Qp over the subjects, each in units of its subject's
+    # CRLB: robust SD (median |z| / 0.6745, since near-singular lungs, with two compartments
+    # of nearly the same specific ventilation, have errors far above their local bound: a
+    # bound that no estimator reaches there) at most EFFICIENCY. For the 2-compartment
+    # lungs also at least 1 / EFFICIENCY: an estimator far below the bound would mean a
+    # wrong bound (the fit is close to unbiased there); the 3-compartment fit is not (its
+    # starts split the 2-compartment lung, and it stops in the flat valleys near it) and
+    # beats the unbiased bound by far
+    rows = request.getfixturevalue(which)
+    out = _crlb(rows)
+    print(which, out)
+    assert max(out["robust_z"]) <= EFFICIENCY, out
+    if which == "population":
+        assert min(out["robust_z"]) >= 1.0 / EFFICIENCY, out

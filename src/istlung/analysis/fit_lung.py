@@ -755,7 +755,10 @@ class LungFit:
         Per quantity (``vd_l``, ``elv_l``, ``qp_l_min``,
         ``volume_fraction_1``, ..., ``perfusion_fraction_N``).
     identifiability_notes : list of str
-        The quantities the data do not constrain, in words.
+        The quantities the data do not constrain, in words; in a fit of fewer
+        compartments than :func:`fit_lung` was asked for (in :attr:`fits`),
+        also that its intervals assume that number, with the totals'
+        intervals of the largest fit.
     models : pandas.DataFrame
         One row per N fitted: ``n_compartments``, ``n_parameters``,
         ``rss`` (weighted), ``bic``, ``aic``, ``nfev``.
@@ -1413,6 +1416,13 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     out = _result(sols[nmax], sols, models[nmax], ratios)
     out.fits = {n: out if n == nmax else _result(sols[n], sols, models[n], False)
                 for n in sols}
+    for n in range(1, nmax):
+        # a fit of fewer compartments than the lung has gives intervals that are too narrow
+        # (docs/heterogeneity.md: they covered the truth in 70-80 % of random lungs of more)
+        out.fits[n].identifiability_notes.append(
+            f"the intervals of this fit assume {n} compartment{'s' if n > 1 else ''}; those "
+            f"of the {nmax}-compartment fit allow for more: ELV {out.elv_ci[0]:.3g}-"
+            f"{out.elv_ci[1]:.3g} L, Qp {out.qp_ci[0]:.3g}-{out.qp_ci[1]:.3g} L/min")
     return out
 
 
