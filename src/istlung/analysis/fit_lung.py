@@ -1487,24 +1487,12 @@ def cramer_rao_bound(recordings, subject, noise_sd: float, *, periods=None, disc
         ``noise_sd`` or ``step`` not a number > 0, a subject of more than 3
         compartments, or a recording that cannot be conditioned.
     """
-    for name, v in (("noise_sd", noise_sd), ("step", step)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise IstlungError(f"{name} = {v!r} is invalid: must be a number > 0")
-    n = len(subject.volume_fraction)
-    if not 1 <= n <= MAX_COMPARTMENTS:
-        raise IstlungError(f"the subject has {n} compartments: the fitted model has 1-3")
-    recs, plist = _recordings_and_periods(recordings, periods)
-    conds = _conditioned(recs, plist, discard, window,
-                         dict(delay=delay, response_time=response_time,
-                              flow_correction="none"))
-    data = []
-    for c in conds:
-        d = _at_rate(c, math.inf, float(subject.vd))   # every sample, each on its own
-        d.weight = np.full(d.target.size, 1.0 / float(noise_sd))
-        data.append(d)
-    model = _Model(data, n, body, float(ostwald))
-    x = _pack(subject.vd, subject.va, subject.qp, subject.volume_fraction,
-              subject.tidal_fraction, subject.perfusion_fraction)
+    if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
+        raise IstlungError(f"step = {step!r} is invalid: must be a number > 0")
+    model, x = _bound_model(recordings, subject, noise_sd, periods=periods, discard=discard,
+                            window=window, ostwald=ostwald, body=body, delay=delay,
+                            response_time=response_time)
+    n = model.n
     jac = np.empty((model.m, x.size))
     for i in range(x.size):
         xp, xm = x.copy(), x.copy()
@@ -1522,6 +1510,34 @@ def cramer_rao_bound(recordings, subject, noise_sd: float, *, periods=None, disc
     return {"sd_log_vd": float(sd[0]), "sd_log_elv": float(sd[1]),
             "sd_log_qp": float(sd[2]), "covariance": cov, "n_samples": int(model.m),
             "n_compartments": n}
+
+
+def _bound_model(recordings, subject, noise_sd: float, *, periods=None, discard=None,
+                 window=None, ostwald: float = 0.47, body=None, delay=0.0,
+                 response_time=0.0) -> tuple[_Model, np.ndarray]:
+    """The model of :func:`cramer_rao_bound` and the true lung's parameter vector.
+
+    Every expiratory sample of each window at the recorded rate, each weighted by
+    ``1 / noise_sd`` (the known noise, not the one estimated from the data).
+    """
+    if not (isinstance(noise_sd, (int, float)) and math.isfinite(noise_sd) and noise_sd > 0):
+        raise IstlungError(f"noise_sd = {noise_sd!r} is invalid: must be a number > 0 "
+                           "[fraction]")
+    n = len(subject.volume_fraction)
+    if not 1 <= n <= MAX_COMPARTMENTS:
+        raise IstlungError(f"the subject has {n} compartments: the fitted model has 1-3")
+    recs, plist = _recordings_and_periods(recordings, periods)
+    conds = _conditioned(recs, plist, discard, window,
+                         dict(delay=delay, response_time=response_time,
+                              flow_correction="none"))
+    data = []
+    for c in conds:
+        d = _at_rate(c, math.inf, float(subject.vd))   # every sample, each on its own
+        d.weight = np.full(d.target.size, 1.0 / float(noise_sd))
+        data.append(d)
+    x = _pack(subject.vd, subject.va, subject.qp, subject.volume_fraction,
+              subject.tidal_fraction, subject.perfusion_fraction)
+    return _Model(data, n, body, float(ostwald)), x
 
 
 def _tidal_start(recording, period, discard, window, ostwald):
