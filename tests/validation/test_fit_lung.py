@@ -162,9 +162,9 @@ FULL_STUDY = (
 def _random_subjects(n: int, seed: int, compartments: int = 2):
     """Subjects over physiological ranges (no shunt: not identifiable).
 
-    2 compartments: each fraction of compartment 1 uniform on 0.2-0.8; 3: each
+    2 compartments: each fraction of compartment 1 uniform on 0.2-0.8; 1 or 3: each
     compartment's weight uniform on 0.2-1, normalised, for the volume, the
-    ventilation and the perfusion independently (fractions 0.09-0.71).
+    ventilation and the perfusion independently (3: fractions 0.09-0.71).
     """
     rng = np.random.default_rng(seed)
     out = []
@@ -220,6 +220,11 @@ def population():
 @pytest.fixture(scope="module")
 def population3():
     return _population(3, seed=2027, seed0=500)
+
+
+@pytest.fixture(scope="module")
+def population1():
+    return _population(1, seed=2028, seed0=900)
 
 
 def _rate(rows, key) -> float:
@@ -378,12 +383,37 @@ def test_population_fit_error_within_a_factor_of_the_crlb(which, request):
     # of nearly the same specific ventilation, have errors far above their local bound: a
     # bound that no estimator reaches there) at most EFFICIENCY. For the 2-compartment
     # lungs also at least 1 / EFFICIENCY: an estimator far below the bound would mean a
-    # wrong bound (the fit is close to unbiased there); the 3-compartment fit is not (its
-    # starts split the 2-compartment lung, and it stops in the flat valleys near it) and
-    # beats the unbiased bound by far
+    # wrong bound (the fit is close to unbiased there); the
+    # 3-compartment fit is not (its starts split the 2-compartment lung, and it stops in
+    # the flat valleys near it) and beats the unbiased bound by far
     rows = request.getfixturevalue(which)
     out = _crlb(rows)
     print(which, out)
     assert max(out["robust_z"]) <= EFFICIENCY, out
     if which == "population":
         assert min(out["robust_z"]) >= 1.0 / EFFICIENCY, out
+
+
+#: The 1-compartment study (ISTLUNG_FIT_SUBJECTS=100), run by hand.
+FULL_STUDY_1 = (
+    "100 random 1-compartment lungs fitted with one compartment (linearised intervals): "
+    "ELV / Qp within 3 % for all, median |error| 0.07 % / 0.28 %, 1.96 CRLB 0.11-0.15 % / "
+    "0.33-0.62 % (10th-90th percentile); the intervals cover ELV in 91 % and Qp in 87 % "
+    "(10-subject tier 90 %, 70 %): the fit's errors are 1.6 / 1.7 times the bound (robust "
+    "SD in units of the CRLB; 10-subject tier 1.0 / 2.0), and its Qp intervals too narrow")
+
+
+@pytest.mark.slow
+def test_population1_totals_within_3_percent(population1):
+    # the required 3 % holds for one-compartment lungs, where the bound allows it
+    full = _summary(population1)
+    print("1 compartment", full, _crlb(population1))
+    assert min(full["within_3"]) >= 0.9, full
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="required bound 0.9: " + FULL_STUDY_1)
+def test_population1_total_intervals_cover_the_truth(population1):
+    # required bound: 95 % intervals cover the truth in >= 90 % of subjects
+    full = _summary(population1)
+    assert min(full["cover"]) >= 0.9, full
