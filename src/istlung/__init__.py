@@ -28,6 +28,8 @@ _EXPORTS = {
     "analyse": "istlung.analysis.api",
     "analyze": "istlung.analysis.api",
     "analyse_periods": "istlung.analysis.api",
+    "estimate_period": "istlung.analysis.period",
+    "PeriodEstimate": "istlung.analysis.period",
     "ISTResult": "istlung.analysis.result",
     "run_ist": "istlung.analysis.ist",
     "fit_lung": "istlung.analysis.fit_lung",

@@ -59,6 +59,8 @@ def _print_table(fit) -> None:
     bic = ", ".join(f"N={int(r['n_compartments'])}: {r['bic']:.1f}"
                     for r in fit.models.to_dict(orient="records"))
     console.print(f"selected compartments (BIC) {fit.selected_compartments} ({bic})")
+    for i, (p, source) in enumerate(zip(fit.periods, fit.period_sources, strict=False)):
+        console.print(f"recording {i + 1}: period {p:g} s, {source}")
     for note in fit.identifiability_notes:
         typer.echo(f"note: {note}", err=True)
     for w in fit.warnings:
@@ -119,7 +121,8 @@ def register(app: typer.Typer) -> None:
                                                         ".hea).", show_default=False)],
         period: Annotated[list[float] | None, typer.Option(
             "--period", help="Forcing period [s]: one for all files or one per file "
-                             "(default: from each file's metadata).",
+                             "(default: from each file's metadata, else found from its "
+                             "inspired concentration and reported).",
             show_default=False)] = None,
         compartments: Annotated[int, typer.Option(help="Alveolar compartments N (1-3); "
                                                        "N = 1 .. N are compared.")] = 2,

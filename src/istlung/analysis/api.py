@@ -40,6 +40,7 @@ from istlung.analysis.breaths import (
 from istlung.analysis.conditioning import MIN_PHASE_S as DEFAULT_MIN_PHASE_S
 from istlung.analysis.conditioning import analyser_time_constants, condition
 from istlung.analysis.deadspace import bohr_deadspace
+from istlung.analysis.period import check_period, estimate_period
 from istlung.analysis.result import ISTResult
 from istlung.analysis.sinusoid import fit_sine, n_coefficients, sinusoid_fit
 from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
@@ -162,11 +163,31 @@ def _meta_periods(recording) -> tuple[float, ...] | None:
 
 
 def _period(recording, period) -> float:
+    return period_and_source(recording, period)[0]
+
+
+def period_and_source(recording, period=None) -> tuple[float, str]:
+    """The forcing period [s] to analyse and where it came from.
+
+    ``"given"`` (``period``), ``"metadata"`` (``recording.meta['period']``),
+    or, with neither, found from the inspired concentration
+    (:func:`~istlung.analysis.period.estimate_period`, whose
+    :attr:`~istlung.analysis.period.PeriodEstimate.source` names the estimate
+    and its standard error).
+
+    Raises
+    ------
+    IstlungError
+        A bad period, a multi-forcing recording without the period to
+        analyse, or a period that cannot be found from the data.
+    """
+    source = "given"
     if period is None:
         periods = _meta_periods(recording)
         if periods is None:
-            raise IstlungError("period is not given and recording.meta has no 'period': pass "
-                               "the forcing period, e.g. analyse(recording, period=180.0) [s]")
+            est = estimate_period(recording)
+            return est.period, est.source
+        source = "metadata"
         if len(periods) > 1:
             raise IstlungError(
                 "the recording is a multi-forcing test (periods "
@@ -182,7 +203,7 @@ def _period(recording, period) -> float:
         raise fail("period", period, "must be a number > 0 [s]") from None
     if not (math.isfinite(p) and p > 0.0):
         raise fail("period", p, "must be a finite number > 0 [s]")
-    return p
+    return p, source
 
 
 def forcing_periods(recording, period: float) -> tuple[float, ...]:
@@ -343,7 +364,7 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         raise IstlungError(f"unknown option(s) {', '.join(unknown)} for method {meth!r}: "
                            f"allowed are {', '.join(allowed)}")
     recording = _as_recording(recording, reader)
-    p = _period(recording, period)
+    p, source = period_and_source(recording, period)
     discard = None if discard is None else _number("discard", discard, positive=False)
     window = None if window is None else _number("window", window, positive=True)
     lam = float(ostwald)
@@ -381,11 +402,26 @@ def analyse(recording, period: float | None = None, method: str = "auto",
                                        + res.diagnostics.get("delay_adjust_s", 0.0))
         res.conditioning["response_time_s"] = res.diagnostics.get("response_time_s", 0.0)
         res.conditioning["analyser_source"] = "refined by the model-based fit"
-    res.notes = cond.notes + wnotes + res.notes
-    res.warnings = cond.warnings + res.warnings
+    pnotes, pwarns = _period_notes(recording, p, source, multi, flow_correction)
+    res.period_source = source
+    res.notes = pnotes + cond.notes + wnotes + res.notes
+    res.warnings = pwarns + cond.warnings + res.warnings
     res.diagnostics["delay_s"] = res.conditioning.get("delay_s", 0.0)
     judge(res, strict=strict)
     return res
+
+
+def _period_notes(recording, p: float, source: str, multi: bool,
+                  flow_correction: str) -> tuple[list[str], list[str]]:
+    """The note of an estimated period, or the warning of a given (or metadata)
+    period that disagrees with the inspired concentration's (checked with the
+    flow corrections, ``flow_correction="auto"``, for a single-forcing test)."""
+    if source not in ("given", "metadata"):
+        return [f"forcing period {p:g} s, {source}"], []
+    if multi or flow_correction != "auto":
+        return [], []
+    msg = check_period(recording, p)
+    return [], ([] if msg is None else [f"{UNRELIABLE} {msg} (the period is {source})"])
 
 
 def _as_recording(recording, reader: dict):

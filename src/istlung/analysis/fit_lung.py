@@ -763,6 +763,11 @@ class LungFit:
         N of this fit.
     periods : list of float
         Forcing period of each recording [s].
+    period_sources : list of str
+        Where each period came from: ``"given"``, ``"metadata"`` or the
+        estimate from the inspired concentration (``"estimated from the
+        inspired concentration: 59.98 +- 0.05 s"``, see
+        :func:`~istlung.analysis.period.estimate_period`).
     diagnostics : dict
         Noise levels, residual RMS per recording, scale factor, evaluations
         (``nfev``: of the fitted model; ``model_runs``: of the fitted, coarse
@@ -802,6 +807,7 @@ class LungFit:
     subject: object = None
     traces: list = field(default_factory=list, repr=False)
     fits: dict = field(default_factory=dict, repr=False)
+    period_sources: list = field(default_factory=list)
 
     @property
     def selected(self) -> LungFit:
@@ -837,6 +843,7 @@ class LungFit:
                 ("elv_ci", sel.elv_ci), ("qp_l_min", sel.qp_l_min), ("qp_ci", sel.qp_ci))},
             "models": self.models.to_dict(orient="records"),
             "periods": list(self.periods),
+            "period_sources": list(self.period_sources),
             "warnings": list(self.warnings),
         }
 
@@ -1299,9 +1306,11 @@ def _check_compartments(compartments) -> int:
     return nmax
 
 
-def _recordings_and_periods(recordings, periods) -> tuple[list, list]:
-    """The recordings as Recording objects and one forcing period [s] each."""
-    from istlung.analysis.api import _as_recording, window_period
+def _recordings_and_periods(recordings, periods) -> tuple[list, list, list]:
+    """The recordings as Recording objects, one forcing period [s] each and where
+    it came from (``"given"``, ``"metadata"`` or the estimate from the inspired
+    concentration, :func:`~istlung.analysis.api.period_and_source`)."""
+    from istlung.analysis.api import _as_recording, period_and_source, window_period
 
     recs = [_as_recording(r, {}) for r in _as_list(recordings)]
     if not recs:
@@ -1317,13 +1326,37 @@ def _recordings_and_periods(recordings, periods) -> tuple[list, list]:
         if len(plist) != len(recs):
             raise IstlungError(f"periods has {len(plist)} entries for {len(recs)} recordings: "
                                "give one period for all or one per recording")
+    sources = []
     for i, (r, p) in enumerate(zip(recs, plist, strict=True)):
-        if p is None and (getattr(r, "meta", None) or {}).get("period") is None:
-            raise IstlungError(f"recording {i + 1} has no forcing period in its metadata: "
-                               "give the periods (periods=[60.0, 180.0]; command line: "
-                               "--period 60 180) [s]")
+        if p is not None and not np.isscalar(p):    # the periods of a multi-forcing test
+            sources.append("given")
+            continue
+        if p is None and len(r.periods or ()) > 1:
+            sources.append("metadata")
+            continue
+        try:
+            plist[i], source = period_and_source(r, p)
+        except IstlungError as exc:
+            raise IstlungError(f"recording {i + 1}: {exc}") from None
+        sources.append(source)
     # the window unit: for a multi-forcing test the time its whole waveform repeats in
-    return recs, [window_period(r, p) for r, p in zip(recs, plist, strict=True)]
+    return recs, [window_period(r, p) for r, p in zip(recs, plist, strict=True)], sources
+
+
+def _period_warnings(recs, plist, sources, flow_correction: str) -> list[str]:
+    """Warnings of given (or metadata) single periods the inspired concentration
+    disagrees with (:func:`~istlung.analysis.period.check_period`)."""
+    from istlung.analysis.period import check_period
+
+    if flow_correction != "auto":
+        return []
+    out = []
+    for i, (r, p, source) in enumerate(zip(recs, plist, sources, strict=True)):
+        if source in ("given", "metadata") and len(r.periods or ()) <= 1:
+            msg = check_period(r, p)
+            if msg is not None:
+                out.append(f"recording {i + 1}: {msg} (the period is {source})")
+    return out
 
 
 def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, window=None,
@@ -1345,7 +1378,9 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
         the model selection and the result is the fit with N compartments.
     periods : float or sequence of float, optional, [s]
         Forcing period of each recording (one for all, or one each); default
-        from each recording's metadata.
+        from each recording's metadata, or, without one there, found from its
+        inspired concentration (:func:`~istlung.analysis.period.estimate_period`;
+        :attr:`LungFit.period_sources` says which).
     discard, window : float, optional, [s]
         Analysis window of each recording, as in :func:`istlung.analyse`
         (default: discard one period, fit the whole periods left).
@@ -1392,7 +1427,7 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     >>> fit.compartments[["volume_fraction", "perfusion_fraction"]]  # doctest: +SKIP
     """
     nmax = _check_compartments(compartments)
-    recs, plist = _recordings_and_periods(recordings, periods)
+    recs, plist, sources = _recordings_and_periods(recordings, periods)
     if fit_fs is not None and not (math.isfinite(fit_fs) and fit_fs > 0):
         raise IstlungError(f"fit_fs = {fit_fs!r} is invalid: must be a number > 0 [Hz]")
     conds = []
@@ -1418,6 +1453,10 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     out = _result(sols[nmax], sols, models[nmax], ratios)
     out.fits = {n: out if n == nmax else _result(sols[n], sols, models[n], False)
                 for n in sols}
+    pwarns = _period_warnings(recs, plist, sources, flow_correction)
+    for fit in out.fits.values():
+        fit.period_sources = list(sources)
+        fit.warnings = pwarns + fit.warnings
     return out
 
 

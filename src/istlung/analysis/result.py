@@ -69,6 +69,11 @@ class ISTResult:
     methods : dict
         Method name -> :meth:`summary` of each method run (``"auto"`` runs the
         model-based and the tidal method).
+    period_source : str
+        Where :attr:`period` came from: ``"given"``, ``"metadata"`` (the
+        recording's ``meta['period']``) or ``"estimated from the inspired
+        concentration: 59.98 +- 0.05 s"`` (see
+        :func:`~istlung.analysis.period.estimate_period`).
     """
 
     vd: float
@@ -88,6 +93,7 @@ class ISTResult:
     notes: list[str] = field(default_factory=list)
     conditioning: dict = field(default_factory=dict)
     methods: dict = field(default_factory=dict)
+    period_source: str = "given"
 
     @property
     def delay_s(self) -> float:
@@ -117,7 +123,9 @@ class ISTResult:
             ``vd_l``, ``elv_l``, ``qp_l_min``, ``vd_se_l``, ``elv_se_l``,
             ``qp_se_l_min`` (floats, None if not finite), ``n_breaths`` (int),
             ``method`` (str), ``warnings`` (list of str), and the extras
-            ``period_s`` [s], ``window_s`` ([start, end] [s]), ``quality``,
+            ``period_s`` [s], ``period_source`` (``"given"``, ``"metadata"``
+            or the estimate, see :attr:`period_source`), ``window_s``
+            ([start, end] [s]), ``quality``,
             ``delay_s`` and ``response_time_s`` [s], ``notes``,
             ``conditioning`` (dict) and ``methods`` (method -> summary).
         """
@@ -132,6 +140,7 @@ class ISTResult:
             "method": str(self.method),
             "warnings": [str(w) for w in self.warnings],
             "period_s": _json_float(self.period),
+            "period_source": str(self.period_source),
             "window_s": [_json_float(self.window[0]), _json_float(self.window[1])],
             "quality": str(self.quality),
             "delay_s": _json_float(self.delay_s),
@@ -147,6 +156,7 @@ class ISTResult:
         lines = [
             f"IST result ({self.method} method, period {self.period:g} s, "
             f"window {t0:g}-{t1:g} s, {self.n_breaths} breaths)",
+            f"  period: {self.period_source}",
             f"  VD  = {self.vd:.4f} ± {self.vd_se:.4f} L",
             f"  ELV = {self.elv:.3f} ± {self.elv_se:.3f} L",
             f"  Qp  = {self.qp:.3f} ± {self.qp_se:.3f} L/min",

@@ -170,7 +170,8 @@ def analyze(
         help="Recording file(s) (.csv .tsv .txt .dat, .parquet, .edf, .hea); several files "
              "are analysed one by one (batch).", show_default=False)],
     period: Annotated[list[float] | None, typer.Option(
-        help="Forcing period [s] (default: from the file's metadata); several (--period 60 "
+        help="Forcing period [s] (default: from the file's metadata, else found from the "
+             "inspired concentration and reported); several (--period 60 "
              "180) for a multi-forcing test, analysed at each period with the ratios "
              "ELV60/ELV180 and Qp60/Qp180.", show_default=False)] = None,
     method: Annotated[str | None, typer.Option(
@@ -332,6 +333,7 @@ def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path |
 
     console = Console()
     console.print(_result_table(res))
+    console.print(f"period {res.period:g} s: {res.period_source}")
     c = res.conditioning
     console.print(f"quality {res.quality}; window {res.window[0]:g}-{res.window[1]:g} s; "
                   f"{res.n_breaths} breaths; analyser delay {res.delay_s:.3f} s, response "

@@ -19,7 +19,7 @@ import numpy as np
 
 from istlung.errors import IstlungError, fail
 from istlung.io._atomic import atomic_path
-from istlung.io.metadata import decode, encode
+from istlung.io.metadata import decode, encode, normalise_keys
 from istlung.recording import COLUMNS, Recording
 
 
@@ -48,7 +48,7 @@ def metadata_from_preamble(lines: list[str]) -> dict:
         if ":" in body:
             k, v = body.split(":", 1)
             meta[k.strip()] = decode(v)
-    return meta
+    return normalise_keys(meta)
 
 
 TEXT_OPTIONS = ("delimiter", "decimal")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 from istlung._json import plain
 
@@ -36,3 +37,27 @@ def decode(text: str):
         return json.loads(t)
     except (json.JSONDecodeError, ValueError):
         return t
+
+
+#: Spellings of the forcing period's key read as ``period`` (compared in lower
+#: case, a unit ``[s]`` or ``(s)`` and the separators ``_``, ``-`` and spaces
+#: ignored).
+PERIOD_KEYS = ("period", "periods", "period_s", "forcing_period", "forcing_period_s")
+
+
+def _key(name: str) -> str:
+    k = re.sub(r"[\[(]\s*s\s*[\])]\s*$", "", str(name).strip().lower()).strip()
+    return re.sub(r"[\s\-]+", "_", k)
+
+
+def normalise_keys(meta: dict) -> dict:
+    """``meta`` with the forcing period under ``period`` when a file spells it
+    otherwise (``Period [s]``, ``period_s``, ``forcing_period``, ...: see
+    :data:`PERIOD_KEYS`); a ``period`` key already there is kept."""
+    if "period" in meta:
+        return meta
+    for k in list(meta):
+        if _key(k) in PERIOD_KEYS:
+            out = {("period" if key == k else key): v for key, v in meta.items()}
+            return out
+    return meta
