@@ -331,8 +331,15 @@ def test_nonpositive_period_is_an_error(rec180, bad):
     _error(["period =", "is invalid", "> 0 [s]"], rec180, period=bad)
 
 
-def test_missing_period_is_an_error(rec180):
-    _error(["period is not given", "meta has no 'period'"], _with(rec180, meta={}))
+def test_missing_period_is_found_from_the_data_or_an_error(rec180):
+    res = analyse(_with(rec180, meta={}), method="tidal")
+    assert res.period == 180.0
+    assert res.period_source.startswith("estimated from the inspired concentration")
+    assert res.to_dict()["period_source"] == res.period_source
+    assert analyse(rec180, method="tidal").period_source == "metadata"
+    flat = np.random.default_rng(3).normal(0.06, 5e-4, rec180.fn2o.size)
+    _error(["forcing period could not be found from the data", "--period"],
+           _with(rec180, meta={}, fn2o=flat))
 
 
 def test_period_shorter_than_four_breaths_is_an_error(rec180):
@@ -435,9 +442,9 @@ def test_result_to_dict_is_json_ready(rec180):
     res = analyse(rec180, method="sinusoid")
     d = res.to_dict()
     assert set(RESULT_KEYS) <= set(d)
-    assert set(d) - set(RESULT_KEYS) == {"period_s", "window_s", "quality", "delay_s",
-                                         "response_time_s", "notes", "conditioning",
-                                         "methods"}
+    assert set(d) - set(RESULT_KEYS) == {"period_s", "period_source", "window_s", "quality",
+                                         "delay_s", "response_time_s", "notes",
+                                         "conditioning", "methods"}
     assert d["quality"] == "good" and d["delay_s"] == 0.0
     assert json.loads(json.dumps(d, allow_nan=False)) == d
     assert d["method"] == "sinusoid" and d["n_breaths"] == 72

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import json
 import math
@@ -99,11 +100,26 @@ def test_one_period_per_recording():
         istlung.fit_lung([rec, rec], compartments=1, periods=[60.0, 180.0, 180.0])
 
 
-def test_period_needed_without_metadata():
+def test_period_found_from_the_data_without_metadata():
     rec = istlung.simulate("normal", istlung.Protocol(period=180.0, fs=25.0), truth=False)
     rec.meta = {}
-    with pytest.raises(istlung.IstlungError, match="period"):
-        istlung.fit_lung(rec, compartments=1)
+    fit = istlung.fit_lung(rec, compartments=1, max_nfev=5)
+    assert fit.periods == [180.0]
+    assert fit.period_sources[0].startswith("estimated from the inspired concentration")
+    assert fit.to_dict()["period_sources"] == fit.period_sources
+    flat = dataclasses.replace(rec, fn2o=np.random.default_rng(3).normal(0.06, 5e-4,
+                                                                         rec.fn2o.size))
+    with pytest.raises(istlung.IstlungError, match="recording 1: the forcing period could "
+                                                   "not be found from the data"):
+        istlung.fit_lung(flat, compartments=1)
+
+
+def test_a_given_period_the_data_disagree_with_is_a_warning():
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, fs=25.0), truth=False)
+    fit = istlung.fit_lung(rec, compartments=1, periods=60.0, max_nfev=5)
+    assert fit.period_sources == ["given"]
+    assert any("recording 1: the forcing period 60 s disagrees with the recording" in w
+               and "180" in w for w in fit.warnings)
 
 
 def test_two_compartment_fit_is_deterministic_and_sorted():

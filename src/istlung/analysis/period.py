@@ -47,7 +47,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
+from scipy.optimize import minimize, minimize_scalar
 
 from istlung.analysis._flow_kernels import running_sums
 from istlung.analysis.conditioning import MAX_DELAY_S, SIGN_SHIFT_STEP_S, _phase_arrays
@@ -285,6 +285,22 @@ def _second(x, resid, total, freqs, freq0, duration):
     return float(expl[k] / total), float(1.0 / freqs[away][k])
 
 
+def _two_periods(x, y, freq1: float, freq2: float) -> tuple[float, float]:
+    """The periods [s] of two sines (with a constant and a line) fitted together by
+    least squares from the frequencies ``freq1`` and ``freq2`` [Hz], shorter first."""
+    def rss(fq):
+        w1, w2 = 2.0 * np.pi * fq
+        basis = np.column_stack([np.ones_like(x), x, np.sin(w1 * x), np.cos(w1 * x),
+                                 np.sin(w2 * x), np.cos(w2 * x)])
+        coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
+        return float(np.sum((y - basis @ coef) ** 2))
+
+    sol = minimize(rss, np.array([freq1, freq2]), method="Nelder-Mead",
+                   options={"xatol": 1e-7 * freq1, "fatol": 0.0, "maxiter": 400})
+    f1, f2 = (abs(float(v)) for v in sol.x)
+    return tuple(sorted((1.0 / f1, 1.0 / f2)))
+
+
 def _whole_second(p: float) -> float:
     n = round(p)
     return float(n) if n > 0 and abs(p - n) <= WHOLE_SECOND_SHARE * p else p
@@ -350,15 +366,20 @@ def estimate_period(recording) -> PeriodEstimate:
                            f"concentration does not vary; {ADVICE}")
     period = 1.0 / fit["freq"]
     share, p2 = _second(x, fit["resid"], fit["total"], freqs, fit["freq"], duration)
-    _check(fit, freqs, period, share, p2)
+    pair = (period, p2)
+    if share > MAX_SECOND_SHARE:     # the two sines' periods for the message
+        pair = _two_periods(x, y, fit["freq"], 1.0 / p2)
+    _check(fit, freqs, pair, share)
     se = _frequency_se(x, y, fit["freq"]) / fit["freq"] ** 2
     return PeriodEstimate(period=_whole_second(period), estimate=period, se=se,
                           r2=fit["r2"], second_share=share, second_period=p2,
                           amplitude=fit["amp"], inspiration_sign=sign, n_phases=int(x.size))
 
 
-def _check(fit: dict, freqs: np.ndarray, period: float, share: float, p2: float) -> None:
-    """The quality rule of the module notes."""
+def _check(fit: dict, freqs: np.ndarray, pair: tuple[float, float], share: float) -> None:
+    """The quality rule of the module notes; ``pair``: the best sine's period and
+    the second's [s] (both fitted together when the second counts)."""
+    period = 1.0 / fit["freq"]
     lead = "the forcing period could not be found from the data: "
     if fit["k"] in (0, freqs.size - 1):
         edge = "longer than half the recording" if fit["k"] == 0 else \
@@ -370,9 +391,10 @@ def _check(fit: dict, freqs: np.ndarray, period: float, share: float, p2: float)
             f"least two whole periods must be in the recording; {ADVICE}")
     if share > MAX_SECOND_SHARE and fit["r2"] + share >= MIN_PERIOD_R2:
         raise IstlungError(
-            lead + f"the inspired N2O holds more than one sine (about {period:.4g} s and "
-            f"{p2:.4g} s; the second explains {100 * share:.1f} % of its variance, more "
-            f"than {100 * MAX_SECOND_SHARE:g} %): a multi-forcing test? give its periods "
+            lead + f"the inspired N2O holds more than one sine (periods of about "
+            f"{pair[0]:.4g} s and {pair[1]:.4g} s; the weaker explains {100 * share:.1f} % "
+            f"of its variance, more than {100 * MAX_SECOND_SHARE:g} %): a multi-forcing "
+            "test? give its periods "
             "(command line: --period 60 180; Python: periods=(60.0, 180.0)) [s]")
     if not fit["r2"] >= MIN_PERIOD_R2:
         raise IstlungError(
