@@ -137,3 +137,14 @@ def test_period_key_normalisation_keeps_other_keys():
     assert normalise_keys({"sample_period": 0.01}) == {"sample_period": 0.01}
     assert normalise_keys({"period": 60, "period_s": 180}) == {"period": 60, "period_s": 180}
     assert normalise_keys({"a": 1, "Period [s]": 60}) == {"a": 1, "period": 60}
+
+
+def test_trend_finds_the_period_too():
+    from istlung.analysis.trend import analyse_trend
+
+    rec = istlung.simulate("normal", Protocol(period=60.0, duration=360.0), truth=False)
+    rec.meta = {}
+    df = analyse_trend(rec, method="tidal")
+    assert df.attrs["period_s"] == 60.0
+    assert df.attrs["period_source"].startswith("estimated from the inspired concentration")
+    assert df.attrs["notes"][0].startswith("forcing period 60 s, estimated")

@@ -6,7 +6,8 @@ The pipeline, each step a public function of its own module::
 
 Checks, in this order (each an :class:`~istlung.errors.IstlungError` with one
 message): unknown method or option; the period (given, or the recording's
-``meta['period']``; finite and > 0); the window (``discard >= 0``,
+``meta['period']``; finite and > 0; with neither, one found from the data by
+:func:`~istlung.analysis.period.estimate_period`); the window (``discard >= 0``,
 ``window > 0``, ``discard + window`` within the recording); a concentration
 that does not vary in the window; no breaths in the flow; fewer valid breaths
 in the window than the fit needs; a period the breath series cannot support
@@ -271,7 +272,12 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         ``fn2o`` [fraction]; a path or table is read with
         :func:`istlung.io.read_recording`. Simulation ground truth is never used.
     period : float, optional, [s]
-        Forcing period; default ``recording.meta['period']``.
+        Forcing period; default ``recording.meta['period']``, else found from
+        the inspired concentration
+        (:func:`~istlung.analysis.period.estimate_period`; refused when it
+        cannot be). ``ISTResult.period_source`` says which. A given or
+        metadata period the concentration clearly disagrees with makes the
+        result unreliable (:func:`~istlung.analysis.period.check_period`).
     method : {"auto", "model", "tidal", "sinusoid"}
         ``"auto"`` (default): the model-based fit, with the tidal result
         beside it in ``methods`` as a cross-check (a disagreement beyond

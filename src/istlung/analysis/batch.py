@@ -61,7 +61,9 @@ def analyse_files(paths, period: float | None = None, *, method: str = "auto",
     paths : iterable of path-like
         Recording files (any format :func:`istlung.io.read_recording` reads).
     period : float, optional, [s]
-        Forcing period of every file; default each file's ``meta['period']``.
+        Forcing period of every file; default each file's ``meta['period']``,
+        else found from its inspired concentration
+        (:func:`~istlung.analysis.period.estimate_period`).
     method : str
         As for :func:`~istlung.analysis.api.analyse` (default ``"auto"``).
     read_options : dict, optional

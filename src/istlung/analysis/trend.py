@@ -211,7 +211,9 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
     recording : Recording, path, pandas.DataFrame or dict of arrays
         As for :func:`~istlung.analysis.api.analyse`; a path is read once.
     period : float, optional, [s]
-        Forcing period; default ``recording.meta['period']``.
+        Forcing period; default ``recording.meta['period']``, else found from
+        the inspired concentration
+        (:func:`~istlung.analysis.period.estimate_period`).
     window : float, optional, [s]
         Window length, a whole number of forcing periods (default two periods).
     step : float, optional, [s]
@@ -244,8 +246,10 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
         | ``failed``); ``n_warnings`` and ``warning`` (the window's
         warnings, the recording's conditioning warnings included, joined by
         :data:`WARNING_SEPARATOR`; for a failed window the reason).
-        ``attrs`` holds ``period_s``, ``window_s``, ``step_s``, ``method``,
-        ``delay_s``, ``response_time_s``, ``conditioning`` (dict),
+        ``attrs`` holds ``period_s``, ``period_source`` (as
+        :attr:`~istlung.analysis.result.ISTResult.period_source`),
+        ``window_s``, ``step_s``, ``method``, ``delay_s``, ``response_time_s``,
+        ``conditioning`` (dict),
         ``notes`` and ``warnings`` (of the recording as a whole).
 
     Raises
@@ -257,7 +261,7 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
     """
     meth, reader, options = _trend_options(method, options)
     rec = api._as_recording(recording, reader)
-    p = api._period(rec, period)
+    p, psource = api.period_and_source(rec, period)
     lam = float(ostwald)
     if not (math.isfinite(lam) and lam > 0.0):
         raise fail("ostwald", ostwald, "must be a finite number > 0")
@@ -291,12 +295,14 @@ def analyse_trend(recording, period: float | None = None, *, window: float | Non
     out = pd.DataFrame(rows, columns=list(TREND_COLUMNS))
     out["n_breaths"] = out["n_breaths"].astype(int)
     out["n_warnings"] = out["n_warnings"].astype(int)
-    out.attrs.update(period_s=p, window_s=windows[0][1] - windows[0][0],
+    pnote = [] if psource in ("given", "metadata") else [f"forcing period {p:g} s, {psource}"]
+    out.attrs.update(period_s=p, period_source=psource,
+                     window_s=windows[0][1] - windows[0][0],
                      step_s=(windows[1][0] - windows[0][0]) if len(windows) > 1
                      else (p if step is None else float(step)),
                      method=meth, delay_s=float(cond.info.get("delay_s", 0.0)),
                      response_time_s=tau, conditioning=dict(cond.info),
-                     notes=list(cond.notes), warnings=list(cond.warnings))
+                     notes=pnote + list(cond.notes), warnings=list(cond.warnings))
     return out
 
 

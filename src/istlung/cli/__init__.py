@@ -530,7 +530,8 @@ def _analyze_trend(path: Path, reader: dict, opts: dict, method: str, window, st
     a = df.attrs
     if json_out:
         _print_json({"file": str(path), "method": a["method"], "period_s": a["period_s"],
-                     "window_length_s": a["window_s"], "step_s": a["step_s"],
+                     "period_source": a["period_source"], "window_length_s": a["window_s"],
+                     "step_s": a["step_s"],
                      "delay_s": a["delay_s"], "response_time_s": a["response_time_s"],
                      "conditioning": a["conditioning"], "notes": a["notes"],
                      "warnings": a["warnings"], "trend": df.to_dict(orient="records")})
