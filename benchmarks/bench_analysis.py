@@ -17,6 +17,9 @@ caches, and every fast call takes that turn equally often.
   on the path without signal conditioning (``delay=0, response_time=0,
   flow_correction="none"``: what the studies run on simulated recordings)
   and as the default call (conditioning on);
+* the default tidal and sinusoid calls with the period given (``period=180``
+  instead of the recording's metadata), which checks it against the inspired
+  concentration (:func:`istlung.analysis.period.check_period`);
 * the default tidal and sinusoid calls on the same recording as an analyser
   shows it (:data:`ANALYSER`: a transport delay and a first-order response,
   :func:`istlung.model.artefacts.analyser`), whose conditioning estimates
@@ -85,6 +88,9 @@ def main() -> None:
         if method in ("tidal", "sinusoid"):
             slow[f"{method}, default, analyser"] = \
                 lambda m=method: istlung.analyse(lab, method=m)  # noqa: E731
+            # a period given (not the metadata's) is checked against the data
+            slow[f"{method}, default, period given"] = \
+                lambda m=method: istlung.analyse(rec, period=PERIOD, method=m)  # noqa: E731
     cases = {**fast, **slow}
     results = {name: fn() for name, fn in cases.items()}  # warm: imports, compiled kernels
     times: dict[str, list[float]] = {name: [] for name in cases}

@@ -119,8 +119,12 @@ def test_check_period_flags_a_period_the_data_disagree_with():
     res = istlung.analyse(rec, period=60.0, method="tidal", strict=False)
     assert res.quality == "unreliable"
     assert any(w.startswith("unreliable:") and "disagrees" in w for w in res.warnings)
-    # the metadata's period is checked too, and a right one leaves the result alone
-    assert not any("disagrees" in w for w in istlung.analyse(rec, method="tidal").warnings)
+    # a right period leaves the result alone; the metadata's is the system's own
+    assert not any("disagrees" in w for w in istlung.analyse(rec, period=180.0,
+                                                             method="tidal").warnings)
+    wrong_meta = dataclasses.replace(rec, meta=dict(rec.meta, period=60.0))
+    assert istlung.analyse(wrong_meta, method="tidal", strict=False).period_source == \
+        "metadata"
 
 
 @pytest.mark.parametrize("key", ["period", "Period [s]", "period_s", "forcing_period",

@@ -275,9 +275,9 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         Forcing period; default ``recording.meta['period']``, else found from
         the inspired concentration
         (:func:`~istlung.analysis.period.estimate_period`; refused when it
-        cannot be). ``ISTResult.period_source`` says which. A given or
-        metadata period the concentration clearly disagrees with makes the
-        result unreliable (:func:`~istlung.analysis.period.check_period`).
+        cannot be). ``ISTResult.period_source`` says which. A given period
+        the concentration clearly disagrees with makes the result unreliable
+        (:func:`~istlung.analysis.period.check_period`).
     method : {"auto", "model", "tidal", "sinusoid"}
         ``"auto"`` (default): the model-based fit, with the tidal result
         beside it in ``methods`` as a cross-check (a disagreement beyond
@@ -408,7 +408,9 @@ def analyse(recording, period: float | None = None, method: str = "auto",
                                        + res.diagnostics.get("delay_adjust_s", 0.0))
         res.conditioning["response_time_s"] = res.diagnostics.get("response_time_s", 0.0)
         res.conditioning["analyser_source"] = "refined by the model-based fit"
-    pnotes, pwarns = _period_notes(recording, p, source, multi, flow_correction)
+    pnotes, pwarns = _period_notes(recording, p, source, multi, flow_correction,
+                                   cond.breaths if cond.info.get("inspiration_sign") == 1
+                                   else None)
     res.period_source = source
     res.notes = pnotes + cond.notes + wnotes + res.notes
     res.warnings = pwarns + cond.warnings + res.warnings
@@ -417,16 +419,18 @@ def analyse(recording, period: float | None = None, method: str = "auto",
     return res
 
 
-def _period_notes(recording, p: float, source: str, multi: bool,
-                  flow_correction: str) -> tuple[list[str], list[str]]:
-    """The note of an estimated period, or the warning of a given (or metadata)
-    period that disagrees with the inspired concentration's (checked with the
-    flow corrections, ``flow_correction="auto"``, for a single-forcing test)."""
+def _period_notes(recording, p: float, source: str, multi: bool, flow_correction: str,
+                  breaths=None) -> tuple[list[str], list[str]]:
+    """The note of an estimated period, or the warning of a given period that
+    disagrees with the inspired concentration's (checked with the flow
+    corrections, ``flow_correction="auto"``, for a single-forcing test; a
+    metadata period is the recording system's own and is not checked;
+    ``breaths``: those of the recording's flow, when the conditioning kept them)."""
     if source not in ("given", "metadata"):
         return [f"forcing period {p:g} s, {source}"], []
-    if multi or flow_correction != "auto":
+    if source != "given" or multi or flow_correction != "auto":
         return [], []
-    msg = check_period(recording, p)
+    msg = check_period(recording, p, breaths)
     return [], ([] if msg is None else [f"{UNRELIABLE} {msg} (the period is {source})"])
 
 

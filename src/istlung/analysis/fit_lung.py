@@ -1344,15 +1344,15 @@ def _recordings_and_periods(recordings, periods) -> tuple[list, list, list]:
 
 
 def _period_warnings(recs, plist, sources, flow_correction: str) -> list[str]:
-    """Warnings of given (or metadata) single periods the inspired concentration
-    disagrees with (:func:`~istlung.analysis.period.check_period`)."""
+    """Warnings of given single periods the inspired concentration disagrees with
+    (:func:`~istlung.analysis.period.check_period`)."""
     from istlung.analysis.period import check_period
 
     if flow_correction != "auto":
         return []
     out = []
     for i, (r, p, source) in enumerate(zip(recs, plist, sources, strict=True)):
-        if source in ("given", "metadata") and len(r.periods or ()) <= 1:
+        if source == "given" and len(r.periods or ()) <= 1:
             msg = check_period(r, p)
             if msg is not None:
                 out.append(f"recording {i + 1}: {msg} (the period is {source})")

@@ -219,14 +219,16 @@ def _scan(x, y, freqs, step):
                 resid=resid, total=total)
 
 
-def _phases(recording):
+def _phases(recording, breaths=None):
     """Times [s], the running sums of the concentration, the phases of each sign
-    (``(start, end)`` sample indices) and the median breath duration [s]."""
+    (``(start, end)`` sample indices) and the median breath duration [s].
+    ``breaths``: the recording's ``(i_insp, i_exp, i_end)`` when known."""
     t = np.asarray(recording.time_s, dtype=float)
-    q = np.asarray(recording.flow_l_s, dtype=float)
     f = np.asarray(recording.fn2o, dtype=float)
-    ph = _phase_arrays(t, q)
-    i0, i1, i2 = (np.asarray(x, dtype=np.int64) for x in (ph.i_insp, ph.i_exp, ph.i_end))
+    if breaths is None:
+        ph = _phase_arrays(t, np.asarray(recording.flow_l_s, dtype=float))
+        breaths = (ph.i_insp, ph.i_exp, ph.i_end)
+    i0, i1, i2 = (np.asarray(x, dtype=np.int64) for x in breaths[:3])
     if i0.size < MIN_PHASES:
         raise IstlungError(f"the forcing period could not be found from the data: the flow "
                            f"shows {i0.size} breaths (at least {MIN_PHASES} are needed); "
@@ -403,7 +405,7 @@ def _check(fit: dict, freqs: np.ndarray, pair: tuple[float, float], share: float
             f"is the tracer forced with one sine? {ADVICE}")
 
 
-#: A period given (or in the metadata) is flagged when it differs from the
+#: A period given by the user is flagged when it differs from the
 #: inspired concentration's by more than this share of it and by more than
 #: :data:`DISAGREE_SE` standard errors (the estimates of the realistic test
 #: recordings are within 0.05 % of their forcing period).
@@ -411,7 +413,37 @@ DISAGREE_SHARE = 0.02
 DISAGREE_SE = 5.0
 
 
-def check_period(recording, period: float) -> str | None:
+def _r2_line_sine(x, y, freq: float) -> float:
+    """Share of the variance of ``y`` about its line that a sine at ``freq`` [Hz]
+    explains (the normal equations of the constant, line, sine and cosine)."""
+    w = 2.0 * np.pi * freq
+    basis = np.column_stack([np.ones_like(x), x, np.sin(w * x), np.cos(w * x)])
+    gram, rhs, yy = basis.T @ basis, basis.T @ y, float(y @ y)
+    try:
+        line = yy - float(rhs[:2] @ np.linalg.solve(gram[:2, :2], rhs[:2]))
+        full = yy - float(rhs @ np.linalg.solve(gram, rhs))
+    except np.linalg.LinAlgError:
+        return 0.0
+    return 1.0 - full / line if line > 0.0 else 0.0
+
+
+def _r2_at(recording, period: float, breaths=None) -> float:
+    """The share of the variance (about its line) of the unshifted phase series
+    that a sine of ``period`` [s] explains: of the positive-flow phases, or when
+    that falls short of :data:`MIN_PERIOD_R2`, the larger of both signs'."""
+    t, sums, phases, _ = _phases(recording, breaths)
+    mid = 0.5 * (t[0] + t[-1])
+    best = 0.0
+    for a, b in phases:
+        tm, y = _phase_series(t, sums, a, b)
+        if y.size >= MIN_PHASES:
+            best = max(best, _r2_line_sine(tm - mid, y - y.mean(), 1.0 / period))
+        if best >= MIN_PERIOD_R2:
+            break
+    return best
+
+
+def check_period(recording, period: float, breaths=None) -> str | None:
     """Whether a forcing period agrees with the recording's inspired concentration.
 
     Parameters
@@ -420,16 +452,24 @@ def check_period(recording, period: float) -> str | None:
         As read (see :func:`estimate_period`).
     period : float, [s]
         The period given for it.
+    breaths : tuple of ndarray, optional
+        The recording's breaths ``(i_insp, i_exp, i_end)`` (sample indices, as
+        :func:`~istlung.analysis.breaths.detect_breaths`) when known.
 
     Returns
     -------
     str or None
-        A message when the concentration follows one sine whose period
-        differs from ``period`` (by more than :data:`DISAGREE_SHARE` and
-        :data:`DISAGREE_SE` standard errors); None when it agrees or the
+        A message when a sine at ``period`` explains less than
+        :data:`MIN_PERIOD_R2` of the inspired series (the unshifted phases of
+        either sign, a fast check) and the concentration follows one sine
+        whose period differs from ``period`` by more than
+        :data:`DISAGREE_SHARE` and :data:`DISAGREE_SE` standard errors
+        (:func:`estimate_period`, run only then); None when it agrees or the
         period cannot be found from the data.
     """
     try:
+        if _r2_at(recording, float(period), breaths) >= MIN_PERIOD_R2:
+            return None      # the sine at this period explains the inspired gas
         est = estimate_period(recording)
     except IstlungError:
         return None
