@@ -37,7 +37,8 @@ def test_period_of_realistic_recordings(name, period):
     est = estimate_period(case.recording)
     assert est.period == period
     # the estimates of these recordings lie within 0.05 % of the forcing period; 0.2 %
-    # leaves room for the seed and is still 5 times inside the 1 % whole-second rule
+    # leaves room for the seed and stays inside the 0.5 % within which the whole
+    # second is taken
     assert est.estimate == pytest.approx(period, rel=2e-3)
     assert 0.0 < est.se < 1e-3 * period
     assert est.r2 >= MIN_PERIOD_R2 and est.second_share <= MAX_SECOND_SHARE

@@ -6,15 +6,19 @@ shows it during every inspiration, so ``T`` can be read from the data:
 
 1. Breath phases are cut from the flow sign; each positive- and each
    negative-flow phase gives one point, the mean concentration of its
-   middle 60 % at the phase's mid-time (the analyser delay and response
-   smear the phase edges; the mean of a phase averages the noise). The
-   phase sign whose series carries the larger sine is the inspiration
-   (as :func:`~istlung.analysis.conditioning.check_sign` reads it), which
+   middle 60 % at the phase's mid-time (the analyser response smears the
+   phase edges; the mean of a phase averages the noise). A first scan of
+   these series finds the sine; then the phase sign and the advance of the
+   concentration (0 to :data:`~istlung.analysis.conditioning.MAX_DELAY_S`
+   in steps of :data:`~istlung.analysis.conditioning.SIGN_SHIFT_STEP_S`,
+   for the analyser's transport delay) whose series carries it largest
+   give the inspired series (as
+   :func:`~istlung.analysis.conditioning.check_sign` reads the sign), which
    also covers an expiration-positive flow.
 2. A constant, a line and a sine are fitted by least squares to that series
    at every period of a grid (frequency steps of ``1 / (8 D)``, ``D`` the
    length of the recording) from :data:`MIN_PERIOD_S` (or
-   :data:`MIN_BREATHS_PER_PERIOD` mean breaths, if longer) to
+   :data:`MIN_BREATHS_PER_PERIOD` median breaths, if longer) to
    :data:`MAX_PERIOD_S` (or ``D / 2``: at least two whole periods); the
    best is refined by a one-dimensional minimisation of the residual.
 3. The standard error of ``T`` is that of the nonlinear least-squares fit
@@ -25,15 +29,15 @@ Quality rule (:func:`estimate_period` raises :class:`IstlungError`, naming
 ``--period`` / ``period=``, unless all hold):
 
 * the sine explains at least :data:`MIN_PERIOD_R2` of the series' variance
-  about its line (a forced inspired gas: about 0.99 and more for every
-  artefact the realistic test recordings carry; a flat, absent or broken
-  forcing far less);
+  about its line (a forced inspired gas: 0.986 and more for every artefact
+  the realistic test recordings carry; a flat, absent or broken forcing far
+  less);
 * after removing it, no second sine at another period explains more than
   :data:`MAX_SECOND_SHARE` of that variance (a multi-forcing test, a sum
   of sines, is refused, naming the periods seen);
 * the best period lies inside the grid, not at its ends (a period longer
   than half the recording, or as short as a few breaths, is not resolved);
-* the recording holds at least :data:`MIN_PHASES` phases of each sign.
+* the flow shows at least :data:`MIN_PHASES` breaths.
 
 Forcing periods are set in whole seconds by the IST systems described in the
 literature, so an estimate within :data:`WHOLE_SECOND_SHARE` (0.5 %) of a
