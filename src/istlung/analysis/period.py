@@ -83,7 +83,8 @@ MIN_PHASES = 8
 #: Grid oversampling: frequency steps of ``1 / (OVERSAMPLE * duration)``.
 OVERSAMPLE = 8
 
-ADVICE = "give the forcing period (command line: --period 60; Python: period=60.0) [s]"
+ADVICE = ("give the forcing period (command line: --period 60; Python: period=60.0, "
+          "fit_lung: periods=) [s]")
 
 
 @dataclass
