@@ -97,6 +97,12 @@ def test_too_short_a_recording_is_refused():
         estimate_period(rec)
 
 
+def test_a_time_axis_in_milliseconds_is_refused_as_the_analysis_refuses_it():
+    case = make_case("mis_time_ms")
+    with pytest.raises(IstlungError, match="time column in milliseconds"):
+        estimate_period(case.recording)
+
+
 def test_no_forcing_is_refused():
     case = make_case("no_tracer")
     with pytest.raises(IstlungError, match="explains") as info:

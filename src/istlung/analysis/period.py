@@ -54,7 +54,12 @@ import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
 from istlung.analysis._flow_kernels import running_sums
-from istlung.analysis.conditioning import MAX_DELAY_S, SIGN_SHIFT_STEP_S, _phase_arrays
+from istlung.analysis.conditioning import (
+    MAX_DELAY_S,
+    SIGN_SHIFT_STEP_S,
+    _phase_arrays,
+    check_time_axis,
+)
 from istlung.errors import IstlungError
 
 #: Shortest and longest forcing period looked for [s].
@@ -349,6 +354,8 @@ def estimate_period(recording) -> PeriodEstimate:
     >>> est.period
     60.0
     """
+    # a time axis in other units than seconds is refused as the analysis refuses it
+    check_time_axis(np.asarray(recording.time_s, dtype=float))
     t, sums, phases, tb = _phases(recording)
     duration = float(t[-1] - t[0])
     freqs, step = _grid(duration, tb)
