@@ -83,8 +83,9 @@ def test_a_multi_forcing_recording_is_not_taken_for_one_period(amplitudes):
     # both periods are named, fitted together (noise-free: to the 4 digits printed)
     found = [float(v) for v in re.findall(r"about ([\d.]+) s and ([\d.]+) s", msg)[0]]
     assert found == pytest.approx([60.0, 180.0], rel=1e-3)
-    with pytest.raises(IstlungError, match="more than one sine"):
-        istlung.analyse(rec)
+    for call in (istlung.analyse, istlung.analyse_periods):
+        with pytest.raises(IstlungError, match="more than one sine"):
+            call(rec)
 
 
 def test_too_short_a_recording_is_refused():

@@ -856,7 +856,9 @@ def analyse_periods(recording, periods=None, method: str = "auto", **options) ->
     recording : Recording, path, DataFrame or dict of arrays
         One recording whose inspired concentration is a sum of sines.
     periods : sequence of float, optional, [s]
-        Its forcing periods; default ``recording.meta['period']``. Given
+        Its forcing periods; default ``recording.meta['period']`` (without
+        it, the one period :func:`~istlung.analysis.period.estimate_period`
+        finds; a sum of sines is refused there, naming its periods). Given
         periods replace the metadata's.
     method : str
         As in :func:`analyse` (``"auto"``: the tidal method for a
@@ -884,10 +886,9 @@ def analyse_periods(recording, periods=None, method: str = "auto", **options) ->
     reader = {k: options.pop(k) for k in list(options) if k in READER_OPTIONS}
     rec = _as_recording(recording, reader)
     if periods is None:
-        plist = _meta_periods(rec)
-        if plist is None:
-            raise IstlungError("periods are not given and recording.meta has no 'period': "
-                               "pass the forcing periods, e.g. periods=(60.0, 180.0) [s]")
+        # without the metadata's periods, the one period found from the data (a
+        # multi-forcing test is refused there, naming its periods)
+        plist = _meta_periods(rec) or (estimate_period(rec).period,)
     else:
         plist = tuple(_period(rec, p) for p in np.atleast_1d(np.asarray(periods, float)))
         if len(plist) > 1:
