@@ -408,9 +408,7 @@ def analyse(recording, period: float | None = None, method: str = "auto",
                                        + res.diagnostics.get("delay_adjust_s", 0.0))
         res.conditioning["response_time_s"] = res.diagnostics.get("response_time_s", 0.0)
         res.conditioning["analyser_source"] = "refined by the model-based fit"
-    pnotes, pwarns = _period_notes(recording, p, source, multi, flow_correction,
-                                   cond.breaths if cond.info.get("inspiration_sign") == 1
-                                   else None)
+    pnotes, pwarns = _period_notes(recording, p, source, multi, flow_correction, cond)
     res.period_source = source
     res.notes = pnotes + cond.notes + wnotes + res.notes
     res.warnings = pwarns + cond.warnings + res.warnings
@@ -420,16 +418,18 @@ def analyse(recording, period: float | None = None, method: str = "auto",
 
 
 def _period_notes(recording, p: float, source: str, multi: bool, flow_correction: str,
-                  breaths=None) -> tuple[list[str], list[str]]:
+                  cond) -> tuple[list[str], list[str]]:
     """The note of an estimated period, or the warning of a given period that
     disagrees with the inspired concentration's (checked with the flow
     corrections, ``flow_correction="auto"``, for a single-forcing test; a
     metadata period is the recording system's own and is not checked;
-    ``breaths``: those of the recording's flow, when the conditioning kept them)."""
+    ``cond``: the :func:`condition` result, whose breaths are those of the
+    recording's flow when it kept them and did not invert the flow)."""
     if source not in ("given", "metadata"):
         return [f"forcing period {p:g} s, {source}"], []
     if source != "given" or multi or flow_correction != "auto":
         return [], []
+    breaths = cond.breaths if cond.info.get("inspiration_sign") == 1 else None
     msg = check_period(recording, p, breaths)
     return [], ([] if msg is None else [f"{UNRELIABLE} {msg} (the period is {source})"])
 
