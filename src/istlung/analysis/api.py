@@ -6,7 +6,8 @@ The pipeline, each step a public function of its own module::
 
 Checks, in this order (each an :class:`~istlung.errors.IstlungError` with one
 message): unknown method or option; the period (given, or the recording's
-``meta['period']``; finite and > 0); the window (``discard >= 0``,
+``meta['period']``; finite and > 0; with neither, one found from the data by
+:func:`~istlung.analysis.period.estimate_period`); the window (``discard >= 0``,
 ``window > 0``, ``discard + window`` within the recording); a concentration
 that does not vary in the window; no breaths in the flow; fewer valid breaths
 in the window than the fit needs; a period the breath series cannot support
@@ -40,6 +41,7 @@ from istlung.analysis.breaths import (
 from istlung.analysis.conditioning import MIN_PHASE_S as DEFAULT_MIN_PHASE_S
 from istlung.analysis.conditioning import analyser_time_constants, condition
 from istlung.analysis.deadspace import bohr_deadspace
+from istlung.analysis.period import check_period, estimate_period
 from istlung.analysis.result import ISTResult
 from istlung.analysis.sinusoid import fit_sine, n_coefficients, sinusoid_fit
 from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
@@ -162,11 +164,31 @@ def _meta_periods(recording) -> tuple[float, ...] | None:
 
 
 def _period(recording, period) -> float:
+    return period_and_source(recording, period)[0]
+
+
+def period_and_source(recording, period=None) -> tuple[float, str]:
+    """The forcing period [s] to analyse and where it came from.
+
+    ``"given"`` (``period``), ``"metadata"`` (``recording.meta['period']``),
+    or, with neither, found from the inspired concentration
+    (:func:`~istlung.analysis.period.estimate_period`, whose
+    :attr:`~istlung.analysis.period.PeriodEstimate.source` names the estimate
+    and its standard error).
+
+    Raises
+    ------
+    IstlungError
+        A bad period, a multi-forcing recording without the period to
+        analyse, or a period that cannot be found from the data.
+    """
+    source = "given"
     if period is None:
         periods = _meta_periods(recording)
         if periods is None:
-            raise IstlungError("period is not given and recording.meta has no 'period': pass "
-                               "the forcing period, e.g. analyse(recording, period=180.0) [s]")
+            est = estimate_period(recording)
+            return est.period, est.source
+        source = "metadata"
         if len(periods) > 1:
             raise IstlungError(
                 "the recording is a multi-forcing test (periods "
@@ -182,7 +204,7 @@ def _period(recording, period) -> float:
         raise fail("period", period, "must be a number > 0 [s]") from None
     if not (math.isfinite(p) and p > 0.0):
         raise fail("period", p, "must be a finite number > 0 [s]")
-    return p
+    return p, source
 
 
 def forcing_periods(recording, period: float) -> tuple[float, ...]:
@@ -250,7 +272,12 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         ``fn2o`` [fraction]; a path or table is read with
         :func:`istlung.io.read_recording`. Simulation ground truth is never used.
     period : float, optional, [s]
-        Forcing period; default ``recording.meta['period']``.
+        Forcing period; default ``recording.meta['period']``, else found from
+        the inspired concentration
+        (:func:`~istlung.analysis.period.estimate_period`; refused when it
+        cannot be). ``ISTResult.period_source`` says which. A given period
+        the concentration clearly disagrees with makes the result unreliable
+        (:func:`~istlung.analysis.period.check_period`).
     method : {"auto", "model", "tidal", "sinusoid"}
         ``"auto"`` (default): the model-based fit, with the tidal result
         beside it in ``methods`` as a cross-check (a disagreement beyond
@@ -343,7 +370,7 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         raise IstlungError(f"unknown option(s) {', '.join(unknown)} for method {meth!r}: "
                            f"allowed are {', '.join(allowed)}")
     recording = _as_recording(recording, reader)
-    p = _period(recording, period)
+    p, source = period_and_source(recording, period)
     discard = None if discard is None else _number("discard", discard, positive=False)
     window = None if window is None else _number("window", window, positive=True)
     lam = float(ostwald)
@@ -381,11 +408,30 @@ def analyse(recording, period: float | None = None, method: str = "auto",
                                        + res.diagnostics.get("delay_adjust_s", 0.0))
         res.conditioning["response_time_s"] = res.diagnostics.get("response_time_s", 0.0)
         res.conditioning["analyser_source"] = "refined by the model-based fit"
-    res.notes = cond.notes + wnotes + res.notes
-    res.warnings = cond.warnings + res.warnings
+    pnotes, pwarns = _period_notes(recording, p, source, multi, flow_correction, cond)
+    res.period_source = source
+    res.notes = pnotes + cond.notes + wnotes + res.notes
+    res.warnings = pwarns + cond.warnings + res.warnings
     res.diagnostics["delay_s"] = res.conditioning.get("delay_s", 0.0)
     judge(res, strict=strict)
     return res
+
+
+def _period_notes(recording, p: float, source: str, multi: bool, flow_correction: str,
+                  cond) -> tuple[list[str], list[str]]:
+    """The note of an estimated period, or the warning of a given period that
+    disagrees with the inspired concentration's (checked with the flow
+    corrections, ``flow_correction="auto"``, for a single-forcing test; a
+    metadata period is the recording system's own and is not checked;
+    ``cond``: the :func:`condition` result, whose breaths are those of the
+    recording's flow when it kept them and did not invert the flow)."""
+    if source not in ("given", "metadata"):
+        return [f"forcing period {p:g} s, {source}"], []
+    if source != "given" or multi or flow_correction != "auto":
+        return [], []
+    breaths = cond.breaths if cond.info.get("inspiration_sign") == 1 else None
+    msg = check_period(recording, p, breaths)
+    return [], ([] if msg is None else [f"{UNRELIABLE} {msg} (the period is {source})"])
 
 
 def _as_recording(recording, reader: dict):
@@ -810,7 +856,9 @@ def analyse_periods(recording, periods=None, method: str = "auto", **options) ->
     recording : Recording, path, DataFrame or dict of arrays
         One recording whose inspired concentration is a sum of sines.
     periods : sequence of float, optional, [s]
-        Its forcing periods; default ``recording.meta['period']``. Given
+        Its forcing periods; default ``recording.meta['period']`` (without
+        it, the one period :func:`~istlung.analysis.period.estimate_period`
+        finds; a sum of sines is refused there, naming its periods). Given
         periods replace the metadata's.
     method : str
         As in :func:`analyse` (``"auto"``: the tidal method for a
@@ -838,10 +886,9 @@ def analyse_periods(recording, periods=None, method: str = "auto", **options) ->
     reader = {k: options.pop(k) for k in list(options) if k in READER_OPTIONS}
     rec = _as_recording(recording, reader)
     if periods is None:
-        plist = _meta_periods(rec)
-        if plist is None:
-            raise IstlungError("periods are not given and recording.meta has no 'period': "
-                               "pass the forcing periods, e.g. periods=(60.0, 180.0) [s]")
+        # without the metadata's periods, the one period found from the data (a
+        # multi-forcing test is refused there, naming its periods)
+        plist = _meta_periods(rec) or (estimate_period(rec).period,)
     else:
         plist = tuple(_period(rec, p) for p in np.atleast_1d(np.asarray(periods, float)))
         if len(plist) > 1:

@@ -766,6 +766,11 @@ class LungFit:
         N of this fit.
     periods : list of float
         Forcing period of each recording [s].
+    period_sources : list of str
+        Where each period came from: ``"given"``, ``"metadata"`` or the
+        estimate from the inspired concentration (``"estimated from the
+        inspired concentration: 59.98 +- 0.05 s"``, see
+        :func:`~istlung.analysis.period.estimate_period`).
     diagnostics : dict
         Noise levels, residual RMS per recording, scale factor, evaluations
         (``nfev``: of the fitted model; ``model_runs``: of the fitted, coarse
@@ -805,6 +810,7 @@ class LungFit:
     subject: object = None
     traces: list = field(default_factory=list, repr=False)
     fits: dict = field(default_factory=dict, repr=False)
+    period_sources: list = field(default_factory=list)
 
     @property
     def selected(self) -> LungFit:
@@ -840,6 +846,7 @@ class LungFit:
                 ("elv_ci", sel.elv_ci), ("qp_l_min", sel.qp_l_min), ("qp_ci", sel.qp_ci))},
             "models": self.models.to_dict(orient="records"),
             "periods": list(self.periods),
+            "period_sources": list(self.period_sources),
             "warnings": list(self.warnings),
         }
 
@@ -1302,9 +1309,11 @@ def _check_compartments(compartments) -> int:
     return nmax
 
 
-def _recordings_and_periods(recordings, periods) -> tuple[list, list]:
-    """The recordings as Recording objects and one forcing period [s] each."""
-    from istlung.analysis.api import _as_recording, window_period
+def _recordings_and_periods(recordings, periods) -> tuple[list, list, list]:
+    """The recordings as Recording objects, one forcing period [s] each and where
+    it came from (``"given"``, ``"metadata"`` or the estimate from the inspired
+    concentration, :func:`~istlung.analysis.api.period_and_source`)."""
+    from istlung.analysis.api import _as_recording, period_and_source, window_period
 
     recs = [_as_recording(r, {}) for r in _as_list(recordings)]
     if not recs:
@@ -1320,13 +1329,37 @@ def _recordings_and_periods(recordings, periods) -> tuple[list, list]:
         if len(plist) != len(recs):
             raise IstlungError(f"periods has {len(plist)} entries for {len(recs)} recordings: "
                                "give one period for all or one per recording")
+    sources = []
     for i, (r, p) in enumerate(zip(recs, plist, strict=True)):
-        if p is None and (getattr(r, "meta", None) or {}).get("period") is None:
-            raise IstlungError(f"recording {i + 1} has no forcing period in its metadata: "
-                               "give the periods (periods=[60.0, 180.0]; command line: "
-                               "--period 60 180) [s]")
+        if p is not None and not np.isscalar(p):    # the periods of a multi-forcing test
+            sources.append("given")
+            continue
+        if p is None and len(r.periods or ()) > 1:
+            sources.append("metadata")
+            continue
+        try:
+            plist[i], source = period_and_source(r, p)
+        except IstlungError as exc:
+            raise IstlungError(f"recording {i + 1}: {exc}") from None
+        sources.append(source)
     # the window unit: for a multi-forcing test the time its whole waveform repeats in
-    return recs, [window_period(r, p) for r, p in zip(recs, plist, strict=True)]
+    return recs, [window_period(r, p) for r, p in zip(recs, plist, strict=True)], sources
+
+
+def _period_warnings(recs, plist, sources, flow_correction: str) -> list[str]:
+    """Warnings of given single periods the inspired concentration disagrees with
+    (:func:`~istlung.analysis.period.check_period`)."""
+    from istlung.analysis.period import check_period
+
+    if flow_correction != "auto":
+        return []
+    out = []
+    for i, (r, p, source) in enumerate(zip(recs, plist, sources, strict=True)):
+        if source == "given" and len(r.periods or ()) <= 1:
+            msg = check_period(r, p)
+            if msg is not None:
+                out.append(f"recording {i + 1}: {msg} (the period is {source})")
+    return out
 
 
 def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, window=None,
@@ -1348,7 +1381,9 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
         the model selection and the result is the fit with N compartments.
     periods : float or sequence of float, optional, [s]
         Forcing period of each recording (one for all, or one each); default
-        from each recording's metadata.
+        from each recording's metadata, or, without one there, found from its
+        inspired concentration (:func:`~istlung.analysis.period.estimate_period`;
+        :attr:`LungFit.period_sources` says which).
     discard, window : float, optional, [s]
         Analysis window of each recording, as in :func:`istlung.analyse`
         (default: discard one period, fit the whole periods left).
@@ -1395,7 +1430,7 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     >>> fit.compartments[["volume_fraction", "perfusion_fraction"]]  # doctest: +SKIP
     """
     nmax = _check_compartments(compartments)
-    recs, plist = _recordings_and_periods(recordings, periods)
+    recs, plist, sources = _recordings_and_periods(recordings, periods)
     if fit_fs is not None and not (math.isfinite(fit_fs) and fit_fs > 0):
         raise IstlungError(f"fit_fs = {fit_fs!r} is invalid: must be a number > 0 [Hz]")
     conds = _conditioned(recs, plist, discard, window,
@@ -1423,6 +1458,10 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
             f"the intervals of this fit assume {n} compartment{'s' if n > 1 else ''}; those "
             f"of the {nmax}-compartment fit allow for more: ELV {out.elv_ci[0]:.3g}-"
             f"{out.elv_ci[1]:.3g} L, Qp {out.qp_ci[0]:.3g}-{out.qp_ci[1]:.3g} L/min")
+    pwarns = _period_warnings(recs, plist, sources, flow_correction)
+    for fit in out.fits.values():
+        fit.period_sources = list(sources)
+        fit.warnings = pwarns + fit.warnings
     return out
 
 
@@ -1526,7 +1565,7 @@ def _bound_model(recordings, subject, noise_sd: float, *, periods=None, discard=
     n = len(subject.volume_fraction)
     if not 1 <= n <= MAX_COMPARTMENTS:
         raise IstlungError(f"the subject has {n} compartments: the fitted model has 1-3")
-    recs, plist = _recordings_and_periods(recordings, periods)
+    recs, plist, _ = _recordings_and_periods(recordings, periods)
     conds = _conditioned(recs, plist, discard, window,
                          dict(delay=delay, response_time=response_time,
                               flow_correction="none"))

@@ -170,7 +170,8 @@ def analyze(
         help="Recording file(s) (.csv .tsv .txt .dat, .parquet, .edf, .hea); several files "
              "are analysed one by one (batch).", show_default=False)],
     period: Annotated[list[float] | None, typer.Option(
-        help="Forcing period [s] (default: from the file's metadata); several (--period 60 "
+        help="Forcing period [s] (default: from the file's metadata, else found from the "
+             "inspired concentration and reported); several (--period 60 "
              "180) for a multi-forcing test, analysed at each period with the ratios "
              "ELV60/ELV180 and Qp60/Qp180.", show_default=False)] = None,
     method: Annotated[str | None, typer.Option(
@@ -332,6 +333,7 @@ def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path |
 
     console = Console()
     console.print(_result_table(res))
+    console.print(f"period {res.period:g} s: {res.period_source}")
     c = res.conditioning
     console.print(f"quality {res.quality}; window {res.window[0]:g}-{res.window[1]:g} s; "
                   f"{res.n_breaths} breaths; analyser delay {res.delay_s:.3f} s, response "
@@ -528,7 +530,8 @@ def _analyze_trend(path: Path, reader: dict, opts: dict, method: str, window, st
     a = df.attrs
     if json_out:
         _print_json({"file": str(path), "method": a["method"], "period_s": a["period_s"],
-                     "window_length_s": a["window_s"], "step_s": a["step_s"],
+                     "period_source": a["period_source"], "window_length_s": a["window_s"],
+                     "step_s": a["step_s"],
                      "delay_s": a["delay_s"], "response_time_s": a["response_time_s"],
                      "conditioning": a["conditioning"], "notes": a["notes"],
                      "warnings": a["warnings"], "trend": df.to_dict(orient="records")})
