@@ -370,3 +370,26 @@ def test_cramer_rao_bound_rejects_bad_arguments(normal_recording, kw, match):
     s, rec = normal_recording
     with pytest.raises(istlung.IstlungError, match=match):
         fl.cramer_rao_bound(rec, s, **kw)
+
+
+def test_intervals_hold_the_fit_the_bic_selects_when_it_has_fewer_compartments():
+    # the embolism lung's two compartments differ only in perfusion per volume, which
+    # these tests barely see: with this noise draw the BIC selects one compartment (Qp
+    # 2.90 L/min, truth 2.96) while the 2-compartment optimum lies at Qp 5.5 L/min, its
+    # own interval (3.45-8.84) excluding both; the reported intervals must hold the
+    # selected lung, which is a 2-compartment lung (of two alike compartments) too
+    s = istlung.load_subject("embolism")
+    recs = [istlung.simulate(s, istlung.Protocol(period=p, noise_f=5e-4), seed=3,
+                             truth=False) for p in (60.0, 180.0)]
+    fit = istlung.fit_lung(recs, compartments=2, ratios=False)
+    assert fit.selected_compartments == 1
+    one = fit.fits[1]
+    for name, key in (("vd", "vd_l"), ("elv", "elv_l"), ("qp", "qp_l_min")):
+        lo, hi = getattr(fit, name + "_ci")
+        olo, ohi = getattr(one, name + "_ci")
+        assert lo <= min(getattr(one, key), olo) and max(getattr(one, key), ohi) <= hi, name
+    assert fit.qp_ci[0] < s.cardiac_output - s.shunt < fit.qp_ci[1]
+    assert not fit.identifiable["qp_l_min"]
+    # the selected lung has no spread of specific ventilation: the indices' intervals hold 0
+    assert fit.indices["sd_log_specific_ventilation_ci"][0] == 0.0
+    assert fit.indices["sd_log_vq_ci"][0] == 0.0

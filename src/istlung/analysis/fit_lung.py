@@ -1254,7 +1254,25 @@ def _diagnostics(sol: _Solution, sols: dict, data: list, rms: list, s2: float,
             "response_time_2_s": [d.tau[1] if len(d.tau) > 1 else 0.0 for d in data]}
 
 
-def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
+def _with_selected(cis: list, indices: dict, sel: LungFit) -> None:
+    """Widen (in place) the totals' and the SD indices' intervals to hold the selected fit.
+
+    When the BIC selects fewer compartments, the selected lung is itself a lung of
+    more compartments (alike ones) that the data prefer: the intervals of the larger
+    fit become the union with the selected fit's values and intervals.
+    """
+    for i, (v, ci) in enumerate(((sel.vd_l, sel.vd_ci), (sel.elv_l, sel.elv_ci),
+                                 (sel.qp_l_min, sel.qp_ci))):
+        cis[i] = _widen(cis[i], (v, *ci))
+    for key in ("sd_log_specific_ventilation", "sd_log_vq"):
+        indices[key + "_ci"] = _widen(indices[key + "_ci"],
+                                      (sel.indices[key], *sel.indices[key + "_ci"]))
+
+
+def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool,
+            smaller: dict | None = None) -> LungFit:
+    """The LungFit of ``sol``; ``smaller``: the fits of fewer compartments by N, whose
+    BIC-selected one the intervals are widened to hold (:func:`_with_selected`)."""
     n = sol.n
     data = model.data
     warnings: list[str] = list(dict.fromkeys(w for d in data for w in d.warnings))
@@ -1271,6 +1289,8 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
                             "bic": s.bic, "aic": s.aic, "nfev": s.nfev}
                            for k, s in sorted(sols.items())])
     selected = int(models.loc[models["bic"].idxmin(), "n_compartments"])
+    if smaller and selected in smaller:
+        _with_selected(cis, indices, smaller[selected])
     ident: dict[str, bool] = {}
     notes: list[str] = []
     _identify_totals((vd, elv, qp), cis, ident, notes)
@@ -1448,9 +1468,11 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
         sols[n], models[n] = sol, model
         vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
         base, prev = (vd, elv, qp), (fv, ft, fq)
-    out = _result(sols[nmax], sols, models[nmax], ratios)
-    out.fits = {n: out if n == nmax else _result(sols[n], sols, models[n], False)
-                for n in sols}
+    fits: dict[int, LungFit] = {}
+    for n in sorted(sols):   # each fit's intervals hold a smaller BIC-selected one
+        fits[n] = _result(sols[n], sols, models[n], ratios and n == nmax, dict(fits))
+    out = fits[nmax]
+    out.fits = fits
     for n in range(1, nmax):
         # a fit of fewer compartments than the lung has gives intervals that are too narrow
         # (docs/heterogeneity.md: they covered the truth in 70-80 % of random lungs of more)
