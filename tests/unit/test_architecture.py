@@ -78,10 +78,10 @@ MAX_STUDIES_RUNNER_LINES = 3491
 #: :data:`MAX_STUDY_LINES` for every one; the modules above it today are listed with
 #: their budget, which may only be lowered (and a module that reaches the target must
 #: leave the list).
-STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce", "table1")
+STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce", "investigation",
+                 "table1")
 MAX_STUDY_LINES = 200
-LONG_STUDIES: dict[str, int] = {"morris": 258, "heterogeneity": 329, "compare": 231,
-                                "reproduce": 393}
+LONG_STUDIES: dict[str, int] = {"morris": 258, "heterogeneity": 329, "compare": 231}
 
 
 # --------------------------------------------------------------------------- the graph

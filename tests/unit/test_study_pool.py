@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from istlung.studies.reproduce import spread_order
+from istlung.studies.investigation import spread_order
 
 
 @pytest.mark.parametrize("slow", [

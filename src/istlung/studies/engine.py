@@ -90,9 +90,9 @@ class Study:
     items : sequence
         One item per run, for ``task``.
     tabulate : callable
-        ``tabulate(results)`` -> the study's result (``tables``, ``summary``,
-        ``out``) from the :class:`~istlung.runner.TaskResults`.
-    figure : callable
+        ``tabulate(results, **staged)`` -> the study's result (``tables``,
+        ``summary``, ``out``) from the :class:`~istlung.runner.TaskResults`.
+    figure : callable or None
         ``figure(result)`` -> a matplotlib Figure, saved as ``figure_name``.
     figure_name : str
         File name of the figure.
@@ -102,6 +102,12 @@ class Study:
         The picklable task of each item.
     extra : callable, optional
         ``extra(result, folder)`` writes further files.
+    stages : callable, optional
+        ``stages(root, kw)`` -> dict ``staged``: run first, in the study's folder
+        ``root`` with its workers (``kw``: the run keywords of a study function,
+        ``resume=True``), e.g. sub-studies in sub-folders. A study in stages
+        writes ``provenance.json`` (its summary: versions and parameters, the
+        stages' summaries being theirs) instead of ``summary.json``.
     """
 
     name: str
@@ -109,11 +115,12 @@ class Study:
     params: dict | Callable[[], dict]
     items: Sequence
     tabulate: Callable
-    figure: Callable
+    figure: Callable | None
     figure_name: str
     description: str
     task: Callable = cm.simulate_analyse
     extra: Callable | None = None
+    stages: Callable | None = None
 
 
 @dataclass(kw_only=True)
@@ -174,29 +181,40 @@ def run_study(study: Study, options: RunOptions):
     if opts.out is not None:
         params = study.params() if callable(study.params) else study.params
         fp = fingerprint(study.name, study.seed, **params)
+    summary_name = "summary.json" if study.stages is None else "provenance.json"
     with study_output(opts.out, overwrite=opts.overwrite, resume=opts.resume,
-                      fingerprint=fp) as folder, \
+                      fingerprint=fp, last=(summary_name,)) as folder, \
             study_workers(opts.executor, opts.n_workers, opts.scheduler) as workers:
+        staged = {} if study.stages is None else study.stages(
+            folder.root if folder else None,
+            dict(workers, progress=opts.progress, scheduler=opts.scheduler, resume=True))
         results = run_tasks(study.task, study.items, **workers, progress=opts.progress,
                             chunk_size=opts.chunk_size, scheduler=opts.scheduler,
                             description=study.description,
                             store=folder.store if folder else None)
-        result = study.tabulate(results)
-        head = {"study": study.name, **study.params} if isinstance(study.params, dict) else {}
-        result.summary = {**head, **result.summary, "elapsed_s": time.perf_counter() - t0,
-                          "n_workers": results.n_workers, "runner": runner_info(results),
-                          "provenance": provenance(seed=study.seed)}
+        result = study.tabulate(results, **staged)
+        result.summary = _summary(study, result.summary, results, time.perf_counter() - t0)
         if folder is not None:
             for name, df in result.tables.items():
                 write_table(df, folder.final, name)
-            write_json(result.summary, folder.final / "summary.json")
-            study.figure(result).savefig(folder.final / study.figure_name, format="png",
-                                         dpi=110)
+            write_json(result.summary, folder.final / summary_name)
+            if study.figure is not None:
+                study.figure(result).savefig(folder.final / study.figure_name, format="png",
+                                             dpi=110)
             if study.extra is not None:
                 study.extra(result, folder.final)
     if opts.out is not None:
         result.out = Path(opts.out)
     return result
+
+
+def _summary(study: Study, summary: dict, results, elapsed: float) -> dict:
+    """The study's summary completed: how it ran and its provenance (``elapsed`` [s])."""
+    if study.stages is not None:  # provenance.json
+        return {**provenance(seed=study.seed, **summary), "run_time_s": elapsed}
+    head = {"study": study.name, **study.params} if isinstance(study.params, dict) else {}
+    return {**head, **summary, "elapsed_s": elapsed, "n_workers": results.n_workers,
+            "runner": runner_info(results), "provenance": provenance(seed=study.seed)}
 
 
 # ------------------------------------------------------------------------------ workers
