@@ -81,7 +81,7 @@ MAX_STUDIES_RUNNER_LINES = 3491
 STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce", "investigation",
                  "table1")
 MAX_STUDY_LINES = 200
-LONG_STUDIES: dict[str, int] = {"morris": 258, "heterogeneity": 329, "compare": 231}
+LONG_STUDIES: dict[str, int] = {}
 
 
 # --------------------------------------------------------------------------- the graph

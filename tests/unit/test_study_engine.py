@@ -39,8 +39,8 @@ def toy_study(n: int, *, fail: bool = False, **run) -> ToyResult:
         fig.subplots().plot(result.table["x"], result.table["y"])
         return fig
 
-    study = Study("toy", 0, dict(n=n), [{"x": i} for i in range(n)], tabulate, figure,
-                  "toy.png", "toy", task=_square)
+    study = Study("toy", 0, dict(n=n), [{"x": i} for i in range(n)], tabulate,
+                  {"toy.png": figure}, "toy", task=_square)
     return run_study(study, RunOptions(n_workers=1, progress=False, **run))
 
 

@@ -13,6 +13,14 @@ FIT_FRACTIONS = (("volume_fraction", "volume_fraction"),
                  ("perfusion_fraction", "perfusion_fraction"))
 
 
+def check_compartments(n) -> int:
+    """``n`` compartments to fit in a study: 0 (no lung fit), 1, 2 or 3 (IstlungError if not)."""
+    if n not in (0, 1, 2, 3):
+        raise IstlungError(f"fit_compartments = {n!r} is invalid: allowed are 0 (no lung fit), "
+                           "1, 2 and 3")
+    return n
+
+
 def spread_indices(fv, ft, fq) -> tuple[float, float]:
     """Ventilation-weighted SD of log specific ventilation and perfusion-weighted SD
     of log V/Q [-] of compartments with volume ``fv``, ventilation ``ft`` and
@@ -95,3 +103,49 @@ def simulate_fit(item: dict):
             out[f"{name}_{j + 1}"] = float(fit.compartments[name].iloc[j])
             out[f"{name}_{j + 1}_identifiable"] = bool(fit.identifiable[f"{name}_{j + 1}"])
     return out
+
+
+def fit_table(members: list, fits: list, n: int):
+    """One row per subject of a population: the fitted lung beside the true one.
+
+    Parameters
+    ----------
+    members : list of dict
+        :func:`~istlung.parameters.populations.draw_population` members with
+        ``group`` and ``index`` (``params`` None: an invalid draw, ``message``).
+    fits : list
+        Per member: the dict of :func:`simulate_fit`, a failure (``kind``,
+        ``message``) or None (not fitted).
+    n : int
+        Compartments fitted.
+
+    Returns
+    -------
+    DataFrame
+        Group, index, subject, the true compartments (their number, spread
+        indices [-] and, with ``n`` of them, the fractions), the fit's columns
+        (``fit_...``), status and message.
+    """
+    import pandas as pd
+
+    rows = []
+    for m_i, m in enumerate(members):
+        p = m["params"]
+        row = dict(group=m["group"], index=m["index"], subject=f"{m['group']}{m['index']}")
+        v = fits[m_i]
+        true = true_compartments(p) if p else None
+        row.update(true_compartments=true["n"] if true else 0,
+                   true_sd_log_sv=true["sd_log_sv"] if true else np.nan,
+                   true_sd_log_vq=true["sd_log_vq"] if true else np.nan)
+        for j in range(n):
+            for name, _ in FIT_FRACTIONS:
+                same = true is not None and true["n"] == n
+                row[f"true_{name}_{j + 1}"] = float(true[name][j]) if same else np.nan
+        if isinstance(v, dict):
+            row.update({f"fit_{k}" if not k.endswith("_identifiable") else k: x
+                        for k, x in v.items()}, status="ok", message="")
+        else:
+            row.update(status=getattr(v, "kind", "invalid"),
+                       message=getattr(v, "message", m.get("message", "")))
+        rows.append(row)
+    return pd.DataFrame(rows)

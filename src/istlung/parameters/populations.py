@@ -50,6 +50,10 @@ MAX_REDRAWS = 100
 #: Truncation of the standard normal jitter [SD].
 TRUNCATION = 2.0
 
+#: The rule of :func:`draw_population`, in words.
+RULE = ("x * (1 + jitter * e), e ~ N(0,1) truncated at +/-2; fractions jittered the same way "
+        f"and renormalised; invalid draws redrawn (at most {MAX_REDRAWS} times per subject)")
+
 
 def sample_subjects(samples: int, seed: int, ranges: dict | None = None) -> list[dict]:
     """Draw subject parameters uniformly from the Morris ranges (seeded).
@@ -144,3 +148,15 @@ def draw_population(group: str, n: int, jitter: float, seed: int) -> list[dict]:
                         message="" if params is not None else
                         f"no valid draw in {MAX_REDRAWS + 1} attempts (last: {message})"))
     return pop
+
+
+def check_groups(groups) -> tuple[str, ...]:
+    """``groups`` as a tuple of at least 2 built-in subject names (IstlungError if not)."""
+    groups = tuple(groups)
+    unknown = [g for g in groups if g not in SUBJECTS]
+    if unknown:
+        raise IstlungError(f"group {unknown[0]!r} is not a built-in subject: allowed are "
+                           f"{', '.join(SUBJECTS)}")
+    if len(groups) < 2:
+        raise IstlungError("heterogeneity_study needs at least 2 groups")
+    return groups

@@ -1,4 +1,5 @@
-"""Figures of the studies (docs/studies.md): Morris, regression and group ratios.
+"""Figures of the studies (docs/studies.md): Morris, regression and group ratios; and
+the Markdown of the Morris Table 2 (:func:`table2_markdown`).
 
 Each takes the study's tables and the study's labels as arguments; the panels
 have fixed margins (:func:`panel_figure`) and fixed title positions, so that
@@ -240,3 +241,50 @@ def plot_compare(ratios, tests, groups, periods, paired: bool, columns):
         ylabels.append(f"{label} [-]")
     return plot_ratios(samples, groups, titles, ylabels, width=9,
                        jitter=0.0 if paired else 0.12, pairs=pairs)
+
+
+def table2_markdown(table, output_labels: dict, summary: dict | None = None) -> str:
+    """Markdown of the Morris study's Table 2 (a wide summary, then the long table).
+
+    Parameters
+    ----------
+    table : DataFrame
+        :attr:`~istlung.studies.morris.MorrisResult.table`.
+    output_labels : dict
+        Output -> label, in the order of the columns.
+    summary : dict, optional
+        The study's summary (method, counts, seed) for the heading.
+
+    Returns
+    -------
+    str
+    """
+    from istlung.parameters.morris import FACTOR_LABELS, FACTORS
+
+    lines = ["# Morris sensitivity analysis (Table 2 equivalent)", ""]
+    if summary:
+        lines += [f"Method `{summary['method']}`, {summary['trajectories']} trajectories "
+                  f"({summary['trajectories_kept']} complete, "
+                  f"{summary['trajectories_dropped']} dropped), {summary['n_runs']} runs, "
+                  f"{summary['n_failed']} failed, seed {summary['seed']}.", ""]
+    head = "| Factor |" + "".join(f" {output_labels[o]} rank | {output_labels[o]} class | "
+                                  f"{output_labels[o]} mean error (%) |" for o in output_labels)
+    lines += [head, "|---|" + "---:|---|---:|" * len(output_labels)]
+    by = table.set_index(["output", "factor"])
+    for f in FACTORS:
+        cells = [FACTOR_LABELS[f]]
+        for o in output_labels:
+            r = by.loc[(o, f)]
+            cells += [str(int(r["rank"])), str(r["relationship"]), f"{r['mean_error_pct']:+.2f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "L: linear (sigma/mu* < 0.1), M: monotonic (< 0.5), AM: almost monotonic "
+              "(< 1), NM: non-monotonic.", "", "## All statistics", "",
+              "| output | factor | mu | mu* | sigma | mu* conf | sigma/mu* | rank | class | "
+              "mean error (%) | mu of error (%) |",
+              "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|"]
+    for r in table.itertuples():
+        lines.append(f"| {output_labels[r.output]} | {r.factor} | {r.mu:.4g} | {r.mu_star:.4g} "
+                     f"| {r.sigma:.4g} | {r.mu_star_conf:.3g} | {r.sigma_over_mu_star:.3g} | "
+                     f"{r.rank} | {r.relationship} | {r.mean_error_pct:+.2f} | "
+                     f"{r.error_mu_pct:+.3g} |")
+    return "\n".join(lines) + "\n"

@@ -16,14 +16,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from istlung.analysis.groups import group_tests
 from istlung.errors import IstlungError
 from istlung.io.manifest import inputs_sha256, read_manifest
 from istlung.plotting.studies import plot_compare
 from istlung.runner import Failure
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
-
-RATIOS = (("elv_ratio", "ELV ratio"), ("qp_ratio", "Qp ratio"))
 
 
 def analyse_file(item: dict):
@@ -138,10 +137,10 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
                                delay=delay, discard=discard, window=window,
                                inputs_sha256=inputs_sha256(manifest_path, m["file"])),
                   items, lambda results: _tabulate(results, m, settings),
-                  lambda r: plot_compare(r.ratios, r.tests, r.summary["groups"],
-                                         r.summary["periods_s"], r.summary["paired"],
-                                         (("elv_ratio", "ELV"), ("qp_ratio", "Qp"))),
-                  "compare.png", f"Compare ({len(items)} recordings, {method})",
+                  {"compare.png": lambda r: plot_compare(
+                      r.ratios, r.tests, r.summary["groups"], r.summary["periods_s"],
+                      r.summary["paired"], (("elv_ratio", "ELV"), ("qp_ratio", "Qp")))},
+                  f"Compare ({len(items)} recordings, {method})",
                   task=analyse_file)
     return run_study(study, opts)
 
@@ -188,44 +187,3 @@ def ratio_table(recs: pd.DataFrame, short: float, long_: float) -> pd.DataFrame:
     cols = ["subject", "group", "elv_short", "elv_long", "qp_short", "qp_long", "elv_ratio",
             "qp_ratio"]
     return pd.DataFrame(rows, columns=cols)
-
-
-def group_tests(ratios: pd.DataFrame, groups: list, paired: bool) -> pd.DataFrame:
-    """Paired or unpaired t-tests of each ratio between the two groups.
-
-    Raises
-    ------
-    IstlungError
-        Fewer than 2 pairs (paired) or 2 subjects per group (unpaired).
-    """
-    from scipy.stats import ttest_ind, ttest_rel
-
-    a_name, b_name = groups
-    rows = []
-    for col, label in RATIOS:
-        a = ratios[ratios["group"] == a_name].set_index("subject")[col]
-        b = ratios[ratios["group"] == b_name].set_index("subject")[col]
-        if paired:
-            common = [s for s in a.index if s in b.index]
-            if len(common) < 2:
-                raise IstlungError(f"the paired t-test of the {label} needs at least 2 subjects "
-                                   f"with ratios in both groups; found {len(common)}")
-            x, y = a.loc[common].to_numpy(float), b.loc[common].to_numpy(float)
-            res = ttest_rel(x, y)
-            df = len(common) - 1
-        else:
-            x, y = a.to_numpy(float), b.to_numpy(float)
-            if x.size < 2 or y.size < 2:
-                raise IstlungError(f"the t-test of the {label} needs at least 2 subjects per "
-                                   f"group; found {x.size} ({a_name}) and {y.size} ({b_name})")
-            res = ttest_ind(x, y, equal_var=True)
-            df = x.size + y.size - 2
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-            raise IstlungError(f"non-finite {label} values reached the t-test")
-        rows.append(dict(ratio=col, label=label, test="paired" if paired else "unpaired",
-                         scipy_function="ttest_rel" if paired else "ttest_ind",
-                         group_a=a_name, group_b=b_name, n_a=int(x.size), n_b=int(y.size),
-                         mean_a=float(x.mean()), mean_b=float(y.mean()),
-                         mean_difference=float(x.mean() - y.mean()),
-                         statistic=float(res.statistic), p_value=float(res.pvalue), df=df))
-    return pd.DataFrame(rows)

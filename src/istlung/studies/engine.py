@@ -92,10 +92,9 @@ class Study:
     tabulate : callable
         ``tabulate(results, **staged)`` -> the study's result (``tables``,
         ``summary``, ``out``) from the :class:`~istlung.runner.TaskResults`.
-    figure : callable or None
-        ``figure(result)`` -> a matplotlib Figure, saved as ``figure_name``.
-    figure_name : str
-        File name of the figure.
+    figures : dict of str -> callable
+        File name -> ``figure(result)``: a matplotlib Figure saved there (PNG),
+        or None for none.
     description : str
         Label of the progress bar.
     task : callable
@@ -115,8 +114,7 @@ class Study:
     params: dict | Callable[[], dict]
     items: Sequence
     tabulate: Callable
-    figure: Callable | None
-    figure_name: str
+    figures: dict
     description: str
     task: Callable = cm.simulate_analyse
     extra: Callable | None = None
@@ -135,7 +133,8 @@ class StudyResult:
     out : Path or None
         Output folder, if written.
     tables : dict of str -> DataFrame
-        The tables by file name (``TABLES``: file name -> attribute).
+        The tables by file name (``TABLES``: file name -> attribute; an
+        attribute that is None is no table).
     """
 
     summary: dict
@@ -145,7 +144,8 @@ class StudyResult:
     @property
     def tables(self) -> dict:
         """The tables by file name."""
-        return {name: getattr(self, attr) for name, attr in self.TABLES.items()}
+        return {name: getattr(self, attr) for name, attr in self.TABLES.items()
+                if getattr(self, attr) is not None}
 
 
 def run_study(study: Study, options: RunOptions):
@@ -198,9 +198,10 @@ def run_study(study: Study, options: RunOptions):
             for name, df in result.tables.items():
                 write_table(df, folder.final, name)
             write_json(result.summary, folder.final / summary_name)
-            if study.figure is not None:
-                study.figure(result).savefig(folder.final / study.figure_name, format="png",
-                                             dpi=110)
+            for name, draw in study.figures.items():
+                fig = draw(result)
+                if fig is not None:
+                    fig.savefig(folder.final / name, format="png", dpi=110)
             if study.extra is not None:
                 study.extra(result, folder.final)
     if opts.out is not None:

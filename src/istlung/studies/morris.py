@@ -8,7 +8,6 @@ is dropped as a whole before the analysis, which never sees a NaN.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,20 +16,10 @@ import pandas as pd
 
 from istlung.analysis.sensitivity import CLASS_BOUNDS, morris_statistics
 from istlung.errors import IstlungError
-from istlung.plotting.studies import plot_mu_sigma
+from istlung.parameters.morris import FACTOR_LABELS, FACTORS, problem_spec
+from istlung.plotting.studies import plot_mu_sigma, table2_markdown
 from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
-
-#: The Morris factors (docs/model.md §9), in the paper's Table 2 order.
-FACTORS = ("vd", "va", "vt", "ti", "rr", "gamma", "shunt", "cardiac_output", "period")
-
-#: Factor labels with units.
-FACTOR_LABELS = {
-    "vd": "Deadspace volume [L]", "va": "Alveolar volume [L]", "vt": "Tidal volume [L]",
-    "ti": "Inhaled time [s]", "rr": "Respiratory rate [1/min]",
-    "gamma": "Expiratory flow coefficient [1/s]", "shunt": "Shunt [L/min]",
-    "cardiac_output": "Blood flow [L/min]", "period": "IST forcing period [s]",
-}
 
 #: Recovered outputs and their error outputs.
 OUTPUTS = ("vd", "elv", "qp")
@@ -38,26 +27,6 @@ ERROR_OUTPUTS = tuple(f"{o}_error_pct" for o in OUTPUTS)
 OUTPUT_LABELS = {"vd": "VD", "elv": "ELV", "qp": "Qp"}
 
 NUM_LEVELS = 4
-
-
-def problem_spec(ranges: dict | None = None) -> dict:
-    """SALib problem dict over :data:`FACTORS` with the Morris ranges (or ``ranges``)."""
-    from istlung.parameters import MORRIS_RANGES
-
-    r = dict(MORRIS_RANGES)
-    if ranges:
-        unknown = sorted(set(ranges) - set(FACTORS))
-        if unknown:
-            raise IstlungError(f"ranges has unknown factor {unknown[0]!r}: factors are "
-                               f"{', '.join(FACTORS)}")
-        r.update(ranges)
-    bounds = []
-    for f in FACTORS:
-        lo, hi = (float(v) for v in r[f])
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-            raise IstlungError(f"range of {f} = [{lo:g}, {hi:g}] is invalid: need lo < hi")
-        bounds.append([lo, hi])
-    return {"num_vars": len(FACTORS), "names": list(FACTORS), "bounds": bounds}
 
 
 @dataclass
@@ -152,14 +121,14 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
                     protocol=protocol)
     study = Study("morris", seed, settings,
                   items, lambda results: _analyse(problem, X, results, settings),
-                  lambda r: plot_mu_sigma(r.table, OUTPUTS, OUTPUT_LABELS, CLASS_BOUNDS),
-                  "morris_mu_sigma.png",
+                  {"morris_mu_sigma.png": lambda r: plot_mu_sigma(r.table, OUTPUTS, OUTPUT_LABELS,
+                                                                  CLASS_BOUNDS)},
                   f"Morris ({trajectories} trajectories, {method})", extra=_write_markdown)
     return run_study(study, opts)
 
 
 def _write_markdown(result: MorrisResult, folder: Path) -> None:
-    (folder / "table2.md").write_text(table2_markdown(result.table, result.summary),
+    (folder / "table2.md").write_text(table2_markdown(result.table, OUTPUT_LABELS, result.summary),
                                       encoding="utf-8")
 
 
@@ -225,34 +194,3 @@ def _table2(sens: pd.DataFrame, ok_runs: pd.DataFrame) -> pd.DataFrame:
     t["error_mu_pct"] = err_mu
     t.insert(2, "label", [FACTOR_LABELS[f] for f in t["factor"]])
     return t.reset_index(drop=True)
-
-
-def table2_markdown(table: pd.DataFrame, summary: dict | None = None) -> str:
-    """Markdown rendering of the Table 2 equivalent (wide summary, then the long table)."""
-    lines = ["# Morris sensitivity analysis (Table 2 equivalent)", ""]
-    if summary:
-        lines += [f"Method `{summary['method']}`, {summary['trajectories']} trajectories "
-                  f"({summary['trajectories_kept']} complete, "
-                  f"{summary['trajectories_dropped']} dropped), {summary['n_runs']} runs, "
-                  f"{summary['n_failed']} failed, seed {summary['seed']}.", ""]
-    head = "| Factor |" + "".join(f" {OUTPUT_LABELS[o]} rank | {OUTPUT_LABELS[o]} class | "
-                                  f"{OUTPUT_LABELS[o]} mean error (%) |" for o in OUTPUTS)
-    lines += [head, "|---|" + "---:|---|---:|" * len(OUTPUTS)]
-    by = table.set_index(["output", "factor"])
-    for f in FACTORS:
-        cells = [FACTOR_LABELS[f]]
-        for o in OUTPUTS:
-            r = by.loc[(o, f)]
-            cells += [str(int(r["rank"])), str(r["relationship"]), f"{r['mean_error_pct']:+.2f}"]
-        lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "L: linear (sigma/mu* < 0.1), M: monotonic (< 0.5), AM: almost monotonic "
-              "(< 1), NM: non-monotonic.", "", "## All statistics", "",
-              "| output | factor | mu | mu* | sigma | mu* conf | sigma/mu* | rank | class | "
-              "mean error (%) | mu of error (%) |",
-              "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|"]
-    for r in table.itertuples():
-        lines.append(f"| {OUTPUT_LABELS[r.output]} | {r.factor} | {r.mu:.4g} | {r.mu_star:.4g} "
-                     f"| {r.sigma:.4g} | {r.mu_star_conf:.3g} | {r.sigma_over_mu_star:.3g} | "
-                     f"{r.rank} | {r.relationship} | {r.mean_error_pct:+.2f} | "
-                     f"{r.error_mu_pct:+.3g} |")
-    return "\n".join(lines) + "\n"

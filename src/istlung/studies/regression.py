@@ -109,7 +109,7 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
                     discard_s=discard, window_s=window, protocol=protocol)
     study = Study("regression", seed, settings,
                   items, lambda results: _tabulate(results, subjects, conditions),
-                  lambda r: plot_regression(r.runs, r.fits, TARGETS), "regression.png",
+                  {"regression.png": lambda r: plot_regression(r.runs, r.fits, TARGETS)},
                   f"Regression ({samples} subjects x 2, {method})")
     return run_study(study, opts)
 

@@ -154,7 +154,7 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
 
     study = Study("reproduce", seed, dict(quick=bool(quick), sizes=dict(sizes), noise_f=noise,
                                           example_seed=EXAMPLE_SEED),
-                  items, tabulate, None, "", "Investigation of unstated choices",
+                  items, tabulate, {}, "Investigation of unstated choices",
                   extra=_write_report,
                   stages=lambda root, kw: _stages(root, kw, sizes, seed, noise))
     result = run_study(study, opts)
