@@ -181,13 +181,9 @@ def simulate_analyse(item: dict):
 
 
 def warm_up() -> None:
-    """Import the model and the classic analyses and run each once (a short recording).
-
-    Loads the compiled kernels (from the cache, or compiles them) in this
-    process, so that worker processes forked afterwards start ready
-    (:class:`~istlung.runner.WorkerPool` ``warm_up``). Takes about 0.5 s with
-    the kernel cache; the results are discarded.
-    """
+    """Run the model and the classic analyses once on a short recording (results discarded):
+    the compiled kernels loaded (or compiled) here, so that worker processes forked
+    afterwards start ready (:class:`~istlung.runner.WorkerPool` ``warm_up``; ~0.5 s)."""
     from istlung.model import simulate
     from istlung.parameters import Protocol
 
@@ -206,21 +202,13 @@ def truth_of(params) -> dict:
 def result_columns(value, truth: dict | None, prefix: str = "") -> dict:
     """Flatten one analysis outcome into table columns (NaN and a message on failure);
     the errors in % against ``truth`` unless it is None."""
-    cols: dict = {}
-    if isinstance(value, Failure):
-        for k in ("vd", "elv", "qp", "vd_se", "elv_se", "qp_se"):
-            cols[prefix + k] = math.nan
-        for k in ("vd", "elv", "qp") if truth is not None else ():
-            cols[f"{prefix}{k}_error_pct"] = math.nan
-        cols[prefix + "n_breaths"] = 0
-        cols[prefix + "status"] = value.kind
-        cols[prefix + "message"] = value.message
-        return cols
-    for k in ("vd", "elv", "qp", "vd_se", "elv_se", "qp_se"):
-        cols[prefix + k] = value[k]
+    failed = isinstance(value, Failure)
+    cols = {prefix + k: math.nan if failed else value[k]
+            for k in ("vd", "elv", "qp", "vd_se", "elv_se", "qp_se")}
     for name, tkey, _ in QUANTITIES if truth is not None else ():
-        cols[f"{prefix}{name}_error_pct"] = 100.0 * (value[name] - truth[tkey]) / truth[tkey]
-    cols[prefix + "n_breaths"] = value["n_breaths"]
-    cols[prefix + "status"] = "ok"
-    cols[prefix + "message"] = value.get("warning", "")
+        cols[f"{prefix}{name}_error_pct"] = (
+            math.nan if failed else 100.0 * (value[name] - truth[tkey]) / truth[tkey])
+    cols[prefix + "n_breaths"] = 0 if failed else value["n_breaths"]
+    cols[prefix + "status"] = value.kind if failed else "ok"
+    cols[prefix + "message"] = value.message if failed else value.get("warning", "")
     return cols

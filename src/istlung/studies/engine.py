@@ -1,14 +1,14 @@
 """The study engine: one :func:`run_study` for every study, and its output folder.
 
 A study module describes its science as a :class:`Study` (the runs, what
-identifies them, how the results become tables and a figure); how it runs is a
-:class:`RunOptions`, the same for every study. :func:`run_study` owns the rest:
-the folder (created; continued with ``resume``; with ``overwrite`` built beside
-it and swapped in after success), the chunk store, resume, the workers, the
-summary and the files, each written atomically and the summary last, so that a
-folder without it is not finished. A study that fails with an error removes the
-folder it created; one that is interrupted keeps it when it holds stored
-chunks, for ``resume`` (docs/studies.md, Big studies).
+identifies them, how the results become tables and figures, stages run before
+them); how it runs is a :class:`RunOptions`, the same for every study.
+:func:`run_study` owns the rest: the folder (created; continued with ``resume``;
+with ``overwrite`` built beside it and swapped in after success), the chunk store,
+resume, one set of workers for every stage, the summary and the files, each written
+atomically and the summary last, so that a folder without it is not finished. A
+study that fails with an error removes the folder it created; one that is
+interrupted keeps it when it holds stored chunks, for ``resume`` (docs/studies.md).
 """
 
 from __future__ import annotations
@@ -54,8 +54,7 @@ class RunOptions:
         Show a progress bar.
     executor : WorkerPool or concurrent.futures.Executor, optional
         Where the runs go instead of a process pool started for this study
-        (e.g. the warm pool that :func:`~istlung.studies.reproduce.reproduce`
-        shares between its stages); not with ``n_workers`` or ``scheduler``.
+        (e.g. a pool shared by several studies); not with ``n_workers`` or ``scheduler``.
     """
 
     out: object = None
@@ -223,14 +222,10 @@ def _summary(study: Study, summary: dict, results, elapsed: float) -> dict:
 
 @contextlib.contextmanager
 def study_workers(executor=None, n_workers: int | None = None, scheduler: str | None = None):
-    """Keyword arguments of :func:`~istlung.runner.run_tasks` saying where a study's runs go.
-
-    ``executor`` when given (a pool shared by the stages of a larger study);
-    else a warm :class:`~istlung.runner.WorkerPool` for every stage of this
-    study (its workers start once, after :func:`~istlung.studies._common.warm_up`),
-    or ``n_workers`` alone with one worker (the runs are made in this process)
-    or a Dask ``scheduler``.
-    """
+    """Keyword arguments of :func:`~istlung.runner.run_tasks` saying where a study's runs go:
+    ``executor`` when given, else one warm :class:`~istlung.runner.WorkerPool` for every
+    stage (started once, after :func:`~istlung.studies._common.warm_up`), or ``n_workers``
+    alone with one worker (in this process) or a Dask ``scheduler``."""
     from istlung.runner import WorkerPool
     from istlung.runner.local import default_workers
 
@@ -335,32 +330,18 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
                  last: tuple = ("summary.json",)) -> Iterator[StudyFolder | None]:
     """The folder of a study: created, continued (``resume``) or staged (``overwrite``).
 
-    Parameters
-    ----------
-    out : path-like or None
-        The study folder (None: nothing written, yields None).
-    overwrite : bool
-        Replace an existing ``out``, only after success (built beside it).
-    resume : bool
-        Continue the study stored in an existing ``out``.
-    fingerprint : dict, optional
-        The study's fingerprint, checked against the stored one before any work.
-    last : tuple of str
-        Files moved into the folder last (the marks of a finished study).
-
-    Yields
-    ------
-    StudyFolder or None
+    ``out`` None: nothing written, yields None. ``overwrite`` builds the study beside
+    ``out`` and replaces it only after success; ``fingerprint`` is checked against the
+    stored one before any work; the files ``last`` are moved in last (the marks of a
+    finished study). A folder created here is removed on an error of the study (an
+    :class:`~istlung.errors.IstlungError` but a :class:`~istlung.errors.RunError`) and
+    kept on anything else when it holds stored chunks.
 
     Raises
     ------
     IstlungError
         ``out`` exists without ``resume`` / ``overwrite``, it holds another
         study (the message says how it differs), or it cannot be created.
-
-    A folder created by this call is removed on an error of the study (an
-    :class:`~istlung.errors.IstlungError` but a :class:`~istlung.errors.RunError`)
-    and kept on anything else when it holds stored chunks.
     """
     from istlung.runner.store import ChunkStore
 
@@ -447,8 +428,8 @@ def _umask() -> int:
 # ------------------------------------------------------------------------------ the files
 
 
-def write_table(df, folder: Path, name: str) -> list[str]:
-    """Write ``df`` as ``name.csv`` and ``name.parquet`` in ``folder``; return the names."""
+def write_table(df, folder: Path, name: str) -> None:
+    """Write ``df`` as ``name.csv`` and ``name.parquet`` in ``folder``."""
     df.to_csv(folder / f"{name}.csv", index=False)
     pq = df.copy()
     for c in pq.columns:  # Parquet needs one type per column: mixed objects become text
@@ -457,7 +438,6 @@ def write_table(df, folder: Path, name: str) -> list[str]:
                 pq[c] = [v if isinstance(v, str) else ("" if v is None else str(v))
                          for v in pq[c]]
     pq.to_parquet(folder / f"{name}.parquet", index=False)
-    return [f"{name}.csv", f"{name}.parquet"]
 
 
 def write_json(obj, path: Path) -> None:
