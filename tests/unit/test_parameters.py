@@ -629,6 +629,7 @@ def test_study_samplers_stay_inside_the_ranges():
     are built by datasets.animal."""
     from istlung import datasets
     from istlung.parameters import MORRIS_RANGES, SUBJECTS
+    from istlung.parameters import populations as pop
     from istlung.parameters import protocol as pr
     from istlung.parameters import subject as sj
     from istlung.studies import heterogeneity
@@ -636,9 +637,9 @@ def test_study_samplers_stay_inside_the_ranges():
     for name, (lo, hi) in MORRIS_RANGES.items():
         rlo, rhi = (pr.RANGES if name == "period" else sj.RANGES)[name][:2]
         assert rlo <= lo <= hi <= rhi, name
-    extremes = (1.0 - 0.45 * heterogeneity.TRUNCATION, 1.0 + 0.45 * heterogeneity.TRUNCATION)
+    extremes = (1.0 - 0.45 * pop.TRUNCATION, 1.0 + 0.45 * pop.TRUNCATION)
     for subject in SUBJECTS.values():
-        for name in heterogeneity.SCALARS:
+        for name in pop.SCALARS:
             rlo, rhi = sj.RANGES[name][:2]
             for f in extremes:
                 assert rlo <= subject[name] * f <= rhi, (name, subject[name], f)

@@ -41,10 +41,19 @@ VARIANTS = (
 
 
 def spread_order(slow: list[bool]) -> list[int]:
-    """The positions of the items in an order that spreads the slow ones among the others.
+    """An order of the items that spreads the slow ones evenly among the others.
 
-    Each kind keeps its relative order; the first slow item comes first (expensive
-    work starts early), the others at even intervals.
+    Parameters
+    ----------
+    slow : list of bool
+        Per item (in its original order): True for an expensive item.
+
+    Returns
+    -------
+    list of int
+        The original positions in the new order. Each kind keeps its relative
+        order; the first slow item comes first (expensive work starts early),
+        the others at even intervals.
     """
     fast = [j for j, s in enumerate(slow) if not s]
     heavy = [j for j, s in enumerate(slow) if s]
@@ -62,7 +71,26 @@ def spread_order(slow: list[bool]) -> list[int]:
 
 
 def investigation_items(subjects: list, n_model: int, seed: int) -> tuple:
-    """The runs of the investigation, the model fits spread out, and where each belongs."""
+    """The runs of the investigation (:data:`VARIANTS`), the model fits spread out.
+
+    Parameters
+    ----------
+    subjects : list of dict
+        Sampled subjects (:func:`~istlung.parameters.populations.sample_subjects`),
+        run at 180 s in every variant.
+    n_model : int
+        How many of them (the first) the slow ``model`` method runs.
+    seed : int
+        Seed of the artefacts.
+
+    Returns
+    -------
+    items : list of dict
+        Items of :func:`~istlung.studies._common.simulate_analyse`.
+    where : list of tuple
+        Per item: (variant index, ``"sample"`` or the nominal subject, subject
+        index, period [s]), for :func:`investigation_table`.
+    """
     from istlung.parameters import SUBJECTS
 
     nominal = {g: {k: v for k, v in SUBJECTS[g].items() if k != "source"} | {"name": g}
@@ -125,10 +153,26 @@ COLUMNS = ("variant", "description", "available", "n", "n_failed", "vd_error_pct
 
 
 def investigation_table(subjects: list, where: list, values: list) -> pd.DataFrame:
-    """One row per variant: ``n``, ``n_failed``, mean errors [%] of ``vd``, ``elv``,
-    ``qp``, ``elv_bias_l`` [L], ``qp_bias_l_min`` [L/min], ``va_slope``, ``qp_slope``
-    (linregress of recovered on input), ``emphysema_elv_ratio`` and
-    ``embolism_qp_ratio`` (nominal subjects, 60 s / 180 s), ``available``, ``note``."""
+    """The investigation's table from its runs.
+
+    Parameters
+    ----------
+    subjects : list of dict
+        The sampled subjects of :func:`investigation_items`.
+    where : list of tuple
+        Its ``where``.
+    values : list
+        The runs' results, in the order of the items.
+
+    Returns
+    -------
+    DataFrame
+        Per variant: ``n``, ``n_failed``, mean errors [%] of ``vd``, ``elv``,
+        ``qp``, ``elv_bias_l`` [L], ``qp_bias_l_min`` [L/min], ``va_slope``,
+        ``qp_slope`` (linregress of recovered on input), ``emphysema_elv_ratio``
+        and ``embolism_qp_ratio`` (nominal subjects, 60 s / 180 s),
+        ``available`` and ``note`` (:data:`COLUMNS`).
+    """
     rows = []
     for v_i, (name, desc, _, _) in enumerate(VARIANTS):
         got = [(w, v) for w, v in zip(where, values, strict=True) if w[0] == v_i]
