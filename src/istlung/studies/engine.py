@@ -301,19 +301,11 @@ def fingerprint(name: str, seed, /, **params) -> dict:
 
 @dataclass
 class StudyFolder:
-    """Where a running study keeps its chunk store and writes its files.
-
-    Attributes
-    ----------
-    root : Path
-        The study folder while it runs (``out``, or the staging folder beside it
-        with ``overwrite``); sub-studies go here.
-    final : Path
-        Where the tables, figures and summary are written; moved into ``root``
-        (the summary last) when the study succeeds.
-    store : ChunkStore
-        The chunk store in ``root / "chunks"``, opened (fingerprint checked).
-    """
+    """Where a running study keeps its chunk store and writes its files: ``root`` the
+    study folder while it runs (``out``, or the staging folder beside it with
+    ``overwrite``; the stages' sub-folders go here), ``final`` where the tables,
+    figures and summary are written (moved into ``root``, the summary last, when the
+    study succeeds), ``store`` the chunk store of ``root / "chunks"`` (opened)."""
 
     root: Path
     final: Path
@@ -387,10 +379,9 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
 
 
 def _publish(final: Path, path: Path, last: tuple) -> None:
-    """Move the files of ``final`` into ``path`` (each atomically), ``last`` ones last."""
-    entries = sorted(final.iterdir(), key=lambda p: (p.name in last, last.index(p.name)
-                                                     if p.name in last else 0, p.name))
-    for e in entries:
+    """Move the files of ``final`` into ``path`` (each atomically), those named in ``last``
+    after the others."""
+    for e in sorted(final.iterdir(), key=lambda p: (p.name in last, p.name)):
         target = path / e.name
         if target.is_dir() and not target.is_symlink():
             shutil.rmtree(target)
