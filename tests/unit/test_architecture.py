@@ -72,16 +72,16 @@ KNOWN_COMPLEX: dict[str, int] = {}
 #: packages shrink. It was raised once, from 5,009 to 5,105, for a new feature (the
 #: heterogeneity study's lung fits, whose task, figure and true compartments were put
 #: in analysis/ and plotting/ to keep the rise small); refactoring never raises it.
-MAX_STUDIES_RUNNER_LINES = 3450
+MAX_STUDIES_RUNNER_LINES = 3182
 
 #: Lines of each study module (as ``wc -l`` counts them): the target is
 #: :data:`MAX_STUDY_LINES` for every one; the modules above it today are listed with
 #: their budget, which may only be lowered (and a module that reaches the target must
 #: leave the list).
-STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce", "table1")
+STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce", "investigation",
+                 "table1")
 MAX_STUDY_LINES = 200
-LONG_STUDIES: dict[str, int] = {"morris": 258, "heterogeneity": 329, "compare": 231,
-                                "reproduce": 393}
+LONG_STUDIES: dict[str, int] = {}
 
 
 # --------------------------------------------------------------------------- the graph

@@ -1,14 +1,14 @@
 """The study engine: one :func:`run_study` for every study, and its output folder.
 
 A study module describes its science as a :class:`Study` (the runs, what
-identifies them, how the results become tables and a figure); how it runs is a
-:class:`RunOptions`, the same for every study. :func:`run_study` owns the rest:
-the folder (created; continued with ``resume``; with ``overwrite`` built beside
-it and swapped in after success), the chunk store, resume, the workers, the
-summary and the files, each written atomically and the summary last, so that a
-folder without it is not finished. A study that fails with an error removes the
-folder it created; one that is interrupted keeps it when it holds stored
-chunks, for ``resume`` (docs/studies.md, Big studies).
+identifies them, how the results become tables and figures, stages run before
+them); how it runs is a :class:`RunOptions`, the same for every study.
+:func:`run_study` owns the rest: the folder (created; continued with ``resume``;
+with ``overwrite`` built beside it and swapped in after success), the chunk store,
+resume, one set of workers for every stage, the summary and the files, each written
+atomically and the summary last, so that a folder without it is not finished. A
+study that fails with an error removes the folder it created; one that is
+interrupted keeps it when it holds stored chunks, for ``resume`` (docs/studies.md).
 """
 
 from __future__ import annotations
@@ -54,8 +54,7 @@ class RunOptions:
         Show a progress bar.
     executor : WorkerPool or concurrent.futures.Executor, optional
         Where the runs go instead of a process pool started for this study
-        (e.g. the warm pool that :func:`~istlung.studies.reproduce.reproduce`
-        shares between its stages); not with ``n_workers`` or ``scheduler``.
+        (e.g. a pool shared by several studies); not with ``n_workers`` or ``scheduler``.
     """
 
     out: object = None
@@ -90,18 +89,23 @@ class Study:
     items : sequence
         One item per run, for ``task``.
     tabulate : callable
-        ``tabulate(results)`` -> the study's result (``tables``, ``summary``,
-        ``out``) from the :class:`~istlung.runner.TaskResults`.
-    figure : callable
-        ``figure(result)`` -> a matplotlib Figure, saved as ``figure_name``.
-    figure_name : str
-        File name of the figure.
+        ``tabulate(results, **staged)`` -> the study's result (``tables``,
+        ``summary``, ``out``) from the :class:`~istlung.runner.TaskResults`.
+    figures : dict of str -> callable
+        File name -> ``figure(result)``: a matplotlib Figure saved there (PNG),
+        or None for none.
     description : str
         Label of the progress bar.
     task : callable
         The picklable task of each item.
     extra : callable, optional
         ``extra(result, folder)`` writes further files.
+    stages : callable, optional
+        ``stages(root, kw)`` -> dict ``staged``: run first, in the study's folder
+        ``root`` with its workers (``kw``: the run keywords of a study function,
+        ``resume=True``), e.g. sub-studies in sub-folders. A study in stages
+        writes ``provenance.json`` (its summary: versions and parameters, the
+        stages' summaries being theirs) instead of ``summary.json``.
     """
 
     name: str
@@ -109,11 +113,11 @@ class Study:
     params: dict | Callable[[], dict]
     items: Sequence
     tabulate: Callable
-    figure: Callable
-    figure_name: str
+    figures: dict
     description: str
     task: Callable = cm.simulate_analyse
     extra: Callable | None = None
+    stages: Callable | None = None
 
 
 @dataclass(kw_only=True)
@@ -128,7 +132,8 @@ class StudyResult:
     out : Path or None
         Output folder, if written.
     tables : dict of str -> DataFrame
-        The tables by file name (``TABLES``: file name -> attribute).
+        The tables by file name (``TABLES``: file name -> attribute; an
+        attribute that is None is no table).
     """
 
     summary: dict
@@ -138,7 +143,8 @@ class StudyResult:
     @property
     def tables(self) -> dict:
         """The tables by file name."""
-        return {name: getattr(self, attr) for name, attr in self.TABLES.items()}
+        return {name: getattr(self, attr) for name, attr in self.TABLES.items()
+                if getattr(self, attr) is not None}
 
 
 def run_study(study: Study, options: RunOptions):
@@ -174,24 +180,27 @@ def run_study(study: Study, options: RunOptions):
     if opts.out is not None:
         params = study.params() if callable(study.params) else study.params
         fp = fingerprint(study.name, study.seed, **params)
+    summary_name = "summary.json" if study.stages is None else "provenance.json"
     with study_output(opts.out, overwrite=opts.overwrite, resume=opts.resume,
-                      fingerprint=fp) as folder, \
+                      fingerprint=fp, last=(summary_name,)) as folder, \
             study_workers(opts.executor, opts.n_workers, opts.scheduler) as workers:
+        staged = {} if study.stages is None else study.stages(
+            folder.root if folder else None,
+            dict(workers, progress=opts.progress, scheduler=opts.scheduler, resume=True))
         results = run_tasks(study.task, study.items, **workers, progress=opts.progress,
                             chunk_size=opts.chunk_size, scheduler=opts.scheduler,
                             description=study.description,
                             store=folder.store if folder else None)
-        result = study.tabulate(results)
-        head = {"study": study.name, **study.params} if isinstance(study.params, dict) else {}
-        result.summary = {**head, **result.summary, "elapsed_s": time.perf_counter() - t0,
-                          "n_workers": results.n_workers, "runner": runner_info(results),
-                          "provenance": provenance(seed=study.seed)}
+        result = study.tabulate(results, **staged)
+        result.summary = _summary(study, result.summary, results, time.perf_counter() - t0)
         if folder is not None:
             for name, df in result.tables.items():
                 write_table(df, folder.final, name)
-            write_json(result.summary, folder.final / "summary.json")
-            study.figure(result).savefig(folder.final / study.figure_name, format="png",
-                                         dpi=110)
+            write_json(result.summary, folder.final / summary_name)
+            for name, draw in study.figures.items():
+                fig = draw(result)
+                if fig is not None:
+                    fig.savefig(folder.final / name, format="png", dpi=110)
             if study.extra is not None:
                 study.extra(result, folder.final)
     if opts.out is not None:
@@ -199,19 +208,24 @@ def run_study(study: Study, options: RunOptions):
     return result
 
 
+def _summary(study: Study, summary: dict, results, elapsed: float) -> dict:
+    """The study's summary completed: how it ran and its provenance (``elapsed`` [s])."""
+    if study.stages is not None:  # provenance.json
+        return {**provenance(seed=study.seed, **summary), "run_time_s": elapsed}
+    head = {"study": study.name, **study.params} if isinstance(study.params, dict) else {}
+    return {**head, **summary, "elapsed_s": elapsed, "n_workers": results.n_workers,
+            "runner": runner_info(results), "provenance": provenance(seed=study.seed)}
+
+
 # ------------------------------------------------------------------------------ workers
 
 
 @contextlib.contextmanager
 def study_workers(executor=None, n_workers: int | None = None, scheduler: str | None = None):
-    """Keyword arguments of :func:`~istlung.runner.run_tasks` saying where a study's runs go.
-
-    ``executor`` when given (a pool shared by the stages of a larger study);
-    else a warm :class:`~istlung.runner.WorkerPool` for every stage of this
-    study (its workers start once, after :func:`~istlung.studies._common.warm_up`),
-    or ``n_workers`` alone with one worker (the runs are made in this process)
-    or a Dask ``scheduler``.
-    """
+    """Keyword arguments of :func:`~istlung.runner.run_tasks` saying where a study's runs go:
+    ``executor`` when given, else one warm :class:`~istlung.runner.WorkerPool` for every
+    stage (started once, after :func:`~istlung.studies._common.warm_up`), or ``n_workers``
+    alone with one worker (in this process) or a Dask ``scheduler``."""
     from istlung.runner import WorkerPool
     from istlung.runner.local import default_workers
 
@@ -287,19 +301,11 @@ def fingerprint(name: str, seed, /, **params) -> dict:
 
 @dataclass
 class StudyFolder:
-    """Where a running study keeps its chunk store and writes its files.
-
-    Attributes
-    ----------
-    root : Path
-        The study folder while it runs (``out``, or the staging folder beside it
-        with ``overwrite``); sub-studies go here.
-    final : Path
-        Where the tables, figures and summary are written; moved into ``root``
-        (the summary last) when the study succeeds.
-    store : ChunkStore
-        The chunk store in ``root / "chunks"``, opened (fingerprint checked).
-    """
+    """Where a running study keeps its chunk store and writes its files: ``root`` the
+    study folder while it runs (``out``, or the staging folder beside it with
+    ``overwrite``; the stages' sub-folders go here), ``final`` where the tables,
+    figures and summary are written (moved into ``root``, the summary last, when the
+    study succeeds), ``store`` the chunk store of ``root / "chunks"`` (opened)."""
 
     root: Path
     final: Path
@@ -316,32 +322,18 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
                  last: tuple = ("summary.json",)) -> Iterator[StudyFolder | None]:
     """The folder of a study: created, continued (``resume``) or staged (``overwrite``).
 
-    Parameters
-    ----------
-    out : path-like or None
-        The study folder (None: nothing written, yields None).
-    overwrite : bool
-        Replace an existing ``out``, only after success (built beside it).
-    resume : bool
-        Continue the study stored in an existing ``out``.
-    fingerprint : dict, optional
-        The study's fingerprint, checked against the stored one before any work.
-    last : tuple of str
-        Files moved into the folder last (the marks of a finished study).
-
-    Yields
-    ------
-    StudyFolder or None
+    ``out`` None: nothing written, yields None. ``overwrite`` builds the study beside
+    ``out`` and replaces it only after success; ``fingerprint`` is checked against the
+    stored one before any work; the files ``last`` are moved in last (the marks of a
+    finished study). A folder created here is removed on an error of the study (an
+    :class:`~istlung.errors.IstlungError` but a :class:`~istlung.errors.RunError`) and
+    kept on anything else when it holds stored chunks.
 
     Raises
     ------
     IstlungError
         ``out`` exists without ``resume`` / ``overwrite``, it holds another
         study (the message says how it differs), or it cannot be created.
-
-    A folder created by this call is removed on an error of the study (an
-    :class:`~istlung.errors.IstlungError` but a :class:`~istlung.errors.RunError`)
-    and kept on anything else when it holds stored chunks.
     """
     from istlung.runner.store import ChunkStore
 
@@ -387,10 +379,9 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
 
 
 def _publish(final: Path, path: Path, last: tuple) -> None:
-    """Move the files of ``final`` into ``path`` (each atomically), ``last`` ones last."""
-    entries = sorted(final.iterdir(), key=lambda p: (p.name in last, last.index(p.name)
-                                                     if p.name in last else 0, p.name))
-    for e in entries:
+    """Move the files of ``final`` into ``path`` (each atomically), those named in ``last``
+    after the others."""
+    for e in sorted(final.iterdir(), key=lambda p: (p.name in last, p.name)):
         target = path / e.name
         if target.is_dir() and not target.is_symlink():
             shutil.rmtree(target)
@@ -428,8 +419,8 @@ def _umask() -> int:
 # ------------------------------------------------------------------------------ the files
 
 
-def write_table(df, folder: Path, name: str) -> list[str]:
-    """Write ``df`` as ``name.csv`` and ``name.parquet`` in ``folder``; return the names."""
+def write_table(df, folder: Path, name: str) -> None:
+    """Write ``df`` as ``name.csv`` and ``name.parquet`` in ``folder``."""
     df.to_csv(folder / f"{name}.csv", index=False)
     pq = df.copy()
     for c in pq.columns:  # Parquet needs one type per column: mixed objects become text
@@ -438,7 +429,6 @@ def write_table(df, folder: Path, name: str) -> list[str]:
                 pq[c] = [v if isinstance(v, str) else ("" if v is None else str(v))
                          for v in pq[c]]
     pq.to_parquet(folder / f"{name}.parquet", index=False)
-    return [f"{name}.csv", f"{name}.parquet"]
 
 
 def write_json(obj, path: Path) -> None:
