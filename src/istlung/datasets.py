@@ -47,6 +47,14 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from istlung.io.metadata import _plain
+from istlung.io.parquetfile import META_KEY
+from istlung.model import simulate
+from istlung.parameters import Body, Protocol, Subject, standard_body
+from istlung.recording import COLUMNS
 
 GROUPS = ("control", "injured")
 PERIODS = (60.0, 180.0)
@@ -83,7 +91,6 @@ def animal(i: int, seed: int) -> dict:
         ``mass_kg`` and, per group, the Subject keyword arguments (``body`` as
         a dict).
     """
-    from istlung.parameters import standard_body
 
     rng = np.random.default_rng([int(seed), int(i)])
     mass = MASS_KG + MASS_SD_KG * float(_trunc(rng))
@@ -117,12 +124,6 @@ def animal(i: int, seed: int) -> dict:
 
 def write_compact_parquet(rec, path: Path) -> None:
     """Write a Recording as rounded, zstd-compressed Parquet readable by read_recording."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from istlung.io.metadata import _plain
-    from istlung.io.parquetfile import META_KEY
-    from istlung.recording import COLUMNS
 
     cols = {c: np.round(np.asarray(getattr(rec, c), dtype=float), DECIMALS[c]) for c in COLUMNS}
     table = pa.table(cols).replace_schema_metadata({META_KEY: json.dumps(_plain(rec.meta))})
@@ -148,8 +149,6 @@ def make_example_dataset(folder, seed: int = 2024, n_animals: int = 5) -> pd.Dat
     DataFrame
         The manifest (``subject, group, period, path, delay_s``).
     """
-    from istlung.model import simulate
-    from istlung.parameters import Body, Protocol, Subject
 
     folder = Path(folder)
     (folder / "data").mkdir(parents=True, exist_ok=True)

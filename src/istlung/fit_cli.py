@@ -14,7 +14,9 @@ from typing import Annotated
 
 import typer
 
+from istlung._json import dumps
 from istlung.errors import EXIT_BAD_INPUT, IstlungError, one_line
+from istlung.io import read_recording
 
 
 def _fail(exc: BaseException) -> typer.Exit:
@@ -24,12 +26,11 @@ def _fail(exc: BaseException) -> typer.Exit:
 
 
 def _print_json(obj) -> None:
-    from istlung._json import dumps
-
     typer.echo(dumps(obj))
 
 
 def _print_table(fit) -> None:
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
     from rich.table import Table
 
@@ -80,6 +81,8 @@ def plot_fit(fit, path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    # deferred: numpy costs 170 ms at import
     import numpy as np
 
     from istlung.plotting.signals import save_figure
@@ -137,8 +140,8 @@ def register(app: typer.Typer) -> None:
         fractions) jointly to recordings of one subject; intervals, model selection,
         identifiability.
         """
+        # deferred: istlung.analysis.fit_lung costs 2480 ms at import
         from istlung.analysis.fit_lung import fit_lung
-        from istlung.io import read_recording
 
         try:
             if plot is not None:

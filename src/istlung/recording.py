@@ -10,6 +10,7 @@ from os import PathLike
 import numpy as np
 
 from istlung._writers import writer
+from istlung.errors import IstlungError, fail
 
 COLUMNS = ("time_s", "flow_l_s", "volume_l", "fn2o")
 _COMPUTE_LOCK = threading.Lock()  # guards the first access to deferred truths
@@ -172,6 +173,7 @@ class Recording:
 
     def to_frame(self):
         """The four signals as a pandas DataFrame."""
+        # deferred: pandas costs 380 ms at import
         import pandas as pd
 
         return pd.DataFrame({c: getattr(self, c) for c in COLUMNS})
@@ -223,7 +225,6 @@ class Recording:
             Arrays not 1-D, of unequal length or empty, a time axis that is not
             finite and strictly increasing, infinite values, bad period or fs.
         """
-        from istlung.errors import fail
 
         meta = dict(meta or {})
         for name, value in (("period", period), ("fs", fs)):
@@ -250,7 +251,6 @@ def _checked_signals(time_s, flow_l_s, fn2o, volume_l=None, *, source: str, wher
     ``where`` names a position in messages: "data row" counts from 1,
     "index" from 0. The volume is integrated from flow when None.
     """
-    from istlung.errors import IstlungError
 
     base = 1 if where == "data row" else 0
     arrays = {}

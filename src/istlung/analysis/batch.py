@@ -15,7 +15,10 @@ from pathlib import Path
 
 import pandas as pd
 
+from istlung.analysis.api import analyse
 from istlung.errors import IstlungError
+from istlung.io import read_recording
+from istlung.io._atomic import atomic_path
 
 #: Columns of the batch table, in order.
 BATCH_COLUMNS = ("file", "quality", "vd_l", "vd_se_l", "elv_l", "elv_se_l", "qp_l_min",
@@ -87,8 +90,6 @@ def analyse_files(paths, period: float | None = None, *, method: str = "auto",
         ``window_end_s`` [s], ``n_breaths``, ``warnings`` (joined by
         :data:`WARNING_SEPARATOR`) and ``error`` (empty unless failed).
     """
-    from istlung.analysis.api import analyse
-    from istlung.io import read_recording
 
     rows = []
     for k, path in enumerate(paths):
@@ -120,7 +121,6 @@ def write_table(df: pd.DataFrame, path) -> None:
     IstlungError
         The file cannot be written (naming ``path``).
     """
-    from istlung.io._atomic import atomic_path
 
     target = Path(path)
     try:

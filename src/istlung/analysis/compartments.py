@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
+from istlung.analysis.fit_lung import fit_lung
 from istlung.errors import IstlungError
+from istlung.model import simulate
+from istlung.parameters import Protocol, Subject
 
 #: The fractions of a fitted compartment (:func:`istlung.fit_lung`) and the
 #: :class:`~istlung.Subject` fields that hold their truth.
@@ -80,9 +84,6 @@ def simulate_fit(item: dict):
     IstlungError
         The fit fails (a numerical failure included).
     """
-    from istlung.analysis.fit_lung import fit_lung
-    from istlung.model import simulate
-    from istlung.parameters import Protocol, Subject
 
     subject = Subject(**item["subject"])
     recs = [simulate(subject, Protocol(**p), seed=sd, truth=False)
@@ -126,7 +127,6 @@ def fit_table(members: list, fits: list, n: int):
         indices [-] and, with ``n`` of them, the fractions), the fit's columns
         (``fit_...``), status and message.
     """
-    import pandas as pd
 
     rows = []
     for m_i, m in enumerate(members):

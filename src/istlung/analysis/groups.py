@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from scipy.stats import f_oneway, ttest_ind, ttest_rel, tukey_hsd
 
 from istlung.errors import IstlungError
 
@@ -44,7 +45,6 @@ def group_statistics(table: pd.DataFrame, groups, *, group_col: str = "group",
     IstlungError
         A group with fewer than 2 subjects with finite ratios.
     """
-    from scipy.stats import f_oneway, tukey_hsd
 
     ok = table[table["status"] == "ok"]
     a_rows, t_rows, g_rows = [], [], []
@@ -106,7 +106,6 @@ def group_tests(ratios: pd.DataFrame, groups: list, paired: bool,
     IstlungError
         Fewer than 2 pairs (paired) or 2 subjects per group (unpaired), or non-finite values.
     """
-    from scipy.stats import ttest_ind, ttest_rel
 
     a_name, b_name = groups
     rows = []

@@ -5,6 +5,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import pandas as pd
+
+from istlung.analysis.api import analyse
+from istlung.model import simulate
 from istlung.parameters import Protocol, Subject, load_subject
 
 QUANTITIES = (("vd", "vd", "L"), ("elv", "va", "L"), ("qp", "qp", "L/min"))
@@ -79,10 +83,6 @@ def run_ist(subject: Subject | str = "normal", periods: Sequence[float] = (60.0,
     -------
     ISTRun
     """
-    import pandas as pd
-
-    from istlung.analysis.api import analyse
-    from istlung.model import simulate
 
     subj = load_subject(subject)
     base = protocol or Protocol()

@@ -39,7 +39,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from istlung.analysis.breaths import breath_table, detect_breaths, fresh_inspired_integral
+from istlung.analysis.conditioning import deconvolve
+from istlung.analysis.deadspace import bohr_deadspace
+from istlung.analysis.result import ISTResult
+from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
 from istlung.errors import IstlungError
+from istlung.model.artefacts import analyser
+from istlung.model.engine import DrivenSignals
 from istlung.recording import Recording
 
 #: Parameter bounds of the fit: V_D [L], ELV [L], Q_P [L/min].
@@ -193,8 +200,6 @@ def prepare_drive(recording: Recording, discard: float, window: float,
     vol = _fill_gaps(recording.volume_l[:end])
     warnings: list[str] = []
 
-    from istlung.analysis.breaths import detect_breaths
-
     if float(np.nanmax(f_raw[t >= w0]) - np.nanmin(f_raw[t >= w0])) <= 1e-9:
         raise IstlungError("fn2o is constant in the analysis window: the IST needs a "
                            "sinusoidally forced inspired concentration")
@@ -228,8 +233,6 @@ def prepare_drive(recording: Recording, discard: float, window: float,
         support = insp
     f_in = f
     for tau in time_constants(response_time):
-        from istlung.analysis.conditioning import deconvolve
-
         f_in = deconvolve(t, f_in, tau)
     fi = _bridge(support, np.ascontiguousarray(f_in, dtype=float))
     fbar = float(np.mean(fi[t >= w0])) if np.any(t >= w0) else float(np.mean(fi))
@@ -293,9 +296,6 @@ def _table_start(t, flow, f, table, ostwald):
     costs the regressions only. Falls back to (0.15, 2.5, 5) where they fail
     or leave the bounds.
     """
-    from istlung.analysis.breaths import fresh_inspired_integral
-    from istlung.analysis.deadspace import bohr_deadspace
-    from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
 
     default = (0.15, 2.5, 5.0)
     if int(table["valid"].sum()) < MIN_EQUATIONS + 1:
@@ -614,9 +614,6 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     to apply only the fitted samples are evaluated. The solver is
     :func:`gauss_newton`.
     """
-    from istlung.analysis.breaths import breath_table
-    from istlung.model.artefacts import analyser
-    from istlung.model.engine import DrivenSignals
 
     taus = time_constants(response_time)
     d = prepare_drive(recording, discard, window, taus)
@@ -692,7 +689,6 @@ def _start_and_bounds(x0, min_elv, response_time, fit_analyser):
 
 def _result(sol, d: Drive, table, lo, hi, period, fit_analyser, response_time):
     """The ISTResult of a solved fit: standard errors, warnings, breath table."""
-    from istlung.analysis.result import ISTResult
 
     warnings = d.warnings
     x = sol.x

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from SALib.analyze import morris as salib_morris
 
 from istlung.errors import IstlungError
 
@@ -90,7 +91,6 @@ def morris_statistics(problem: dict, X: np.ndarray, outputs: dict, *, seed: int 
     IstlungError
         Non-finite outputs (NaN never reaches SALib) or fewer than 2 trajectories.
     """
-    from SALib.analyze import morris as salib_morris
 
     k = int(problem["num_vars"])
     if X.shape[0] % (k + 1) or X.shape[0] // (k + 1) < 2:

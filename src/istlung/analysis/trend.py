@@ -44,6 +44,7 @@ from istlung.analysis import api
 from istlung.analysis.api import ImplausibleResult, judge
 from istlung.analysis.breaths import Integrals, detect_breath_arrays
 from istlung.analysis.conditioning import analyser_time_constants, condition
+from istlung.analysis.model_fit import model_fit
 from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O
 
@@ -184,7 +185,6 @@ def _slice(rec, a: int, b: int):
 def _model_window(model_rec, tau, p: float, w0: float, w1: float, lam: float,
                   options: dict, x0):
     """Model-based fit of one window, simulated from a warm-up before its start."""
-    from istlung.analysis.model_fit import model_fit
 
     t = np.asarray(model_rec.time_s, dtype=float)
     start = max(float(t[0]), w0 - max(MODEL_WARMUP_PERIODS * p, MODEL_WARMUP_S))

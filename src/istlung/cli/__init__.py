@@ -19,8 +19,12 @@ from typing import Annotated
 
 import typer
 
+from istlung._json import dumps
 from istlung._version import __version__
 from istlung.errors import EXIT_BAD_INPUT, IstlungError, one_line
+from istlung.io import _format as recording_format
+from istlung.io import read_recording
+from istlung.io._atomic import atomic_path
 
 app = typer.Typer(
     name="istlung",
@@ -85,7 +89,7 @@ def simulate(
                                                    ".svg).", show_default=False)] = None,
 ) -> None:
     """Simulate an Inspired Sinewave Test and write the recording."""
-    from istlung.io import _format as recording_format
+    # deferred: istlung.parameters costs 160 ms at import
     from istlung.parameters import Protocol, load_subject
 
     try:
@@ -104,6 +108,7 @@ def simulate(
     except IstlungError as exc:
         raise _fail(exc) from None
 
+    # deferred: istlung.model costs 380 ms at import
     from istlung.model import simulate as run
 
     try:
@@ -116,7 +121,7 @@ def simulate(
 
 def _write(rec, out: Path, fmt: str, plot: Path | None) -> None:
     """Write the recording (and plot) so that either every file appears or none does."""
-    from istlung.io._atomic import atomic_path
+    # deferred: istlung.io.csvfile costs 190 ms at import
     from istlung.io.csvfile import write_csv
     from istlung.io.parquetfile import write_parquet
 
@@ -142,6 +147,7 @@ def _naming(target: Path):
 
 
 def _summary(rec, out: Path, plot: Path | None) -> None:
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
     from rich.markup import escape
 
@@ -159,8 +165,6 @@ def _summary(rec, out: Path, plot: Path | None) -> None:
 
 
 def _print_json(obj) -> None:
-    from istlung._json import dumps
-
     typer.echo(dumps(obj))
 
 
@@ -303,8 +307,8 @@ def _check_html(report: Path, what: str) -> None:
 def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path | None,
                  report: Path | None, json_out: bool, periods: list | None = None) -> None:
     """One recording: the result table (or JSON), figure and report."""
+    # deferred: istlung.analysis.api costs 1940 ms at import
     from istlung.analysis.api import analyse
-    from istlung.io import read_recording
 
     try:
         rec = read_recording(path, **reader)
@@ -321,6 +325,7 @@ def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path |
             with _naming(plot):
                 plot_ist(res, plot)
         if report is not None:
+            # deferred: istlung.report.recording costs 1910 ms at import
             from istlung.report.recording import write_report
 
             write_report(res, rec, report, title=path.name)
@@ -329,6 +334,7 @@ def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path |
     if json_out:
         _print_json(res.to_dict())
         return
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
 
     console = Console()
@@ -353,8 +359,10 @@ def _analyze_one(path: Path, reader: dict, opts: dict, method: str, plot: Path |
 
 def _analyze_periods(path: Path, rec, opts: dict, method: str, periods, json_out: bool):
     """A multi-forcing recording: one result per forcing period and the ratios."""
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
 
+    # deferred: istlung.analysis.api costs 1940 ms at import
     from istlung.analysis.api import analyse_periods
 
     opts = {k: v for k, v in opts.items() if k != "period"}
@@ -385,6 +393,7 @@ def _analyze_periods(path: Path, rec, opts: dict, method: str, periods, json_out
 
 def _progress():
     """A Rich progress bar on stderr (stdout stays clean for --json)."""
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
@@ -421,6 +430,7 @@ def _analyze_batch(paths: list[Path], reader: dict, opts: dict, method: str,
                    plot: Path | None = None) -> int:
     """Several recordings (or one with --out): one row each; returns the exit status
     (0: all analysed). ``plot``: the figure of the only recording."""
+    # deferred: istlung.analysis.batch costs 1660 ms at import
     from istlung.analysis.batch import analyse_files, write_table
 
     if out is not None and out.parent.exists() and not out.parent.is_dir():
@@ -446,6 +456,7 @@ def _analyze_batch(paths: list[Path], reader: dict, opts: dict, method: str,
             else:
                 try:
                     if k in pages:
+                        # deferred: istlung.report.recording costs 1910 ms at import
                         from istlung.report.recording import write_report
 
                         write_report(res, rec, pages[k], title=Path(path).name)
@@ -473,8 +484,11 @@ def _analyze_batch(paths: list[Path], reader: dict, opts: dict, method: str,
 
 
 def _print_batch(df, out: Path | None, report: Path | None) -> None:
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
     from rich.markup import escape
+
+    # deferred: rich.table costs 20 ms at import
     from rich.table import Table
 
     table = Table(title=f"IST of {len(df)} recording(s)")
@@ -495,9 +509,9 @@ def _analyze_trend(path: Path, reader: dict, opts: dict, method: str, window, st
                    out: Path | None, plot: Path | None, report: Path | None,
                    json_out: bool) -> None:
     """One recording in sliding windows: the trend table, CSV, figure and report."""
+    # deferred: istlung.analysis.batch costs 1660 ms at import
     from istlung.analysis.batch import write_table
     from istlung.analysis.trend import analyse_trend
-    from istlung.io import read_recording
 
     rec = read_recording(path, **reader)
     # the bar appears once the recording is conditioned and the first window is done:
@@ -524,6 +538,7 @@ def _analyze_trend(path: Path, reader: dict, opts: dict, method: str, window, st
         with _naming(plot):
             plot_trend(df, plot)
     if report is not None:
+        # deferred: istlung.report.recording costs 1910 ms at import
         from istlung.report.recording import write_trend_report
 
         write_trend_report(df, rec, report, title=path.name)
@@ -536,6 +551,7 @@ def _analyze_trend(path: Path, reader: dict, opts: dict, method: str, window, st
                      "conditioning": a["conditioning"], "notes": a["notes"],
                      "warnings": a["warnings"], "trend": df.to_dict(orient="records")})
         return
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
     from rich.table import Table
 
@@ -559,6 +575,7 @@ def _analyze_trend(path: Path, reader: dict, opts: dict, method: str, window, st
 
 
 def _result_table(res):
+    # deferred: rich.table costs 20 ms at import
     from rich.table import Table
 
     table = Table(title=f"IST, {res.method} method, period {res.period:g} s, "
@@ -590,6 +607,7 @@ def ist(
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Simulate a subject at each forcing period, analyse, compare with the truth."""
+    # deferred: istlung.analysis.ist costs 2740 ms at import
     from istlung.analysis.ist import run_ist
     from istlung.parameters import Protocol
 
@@ -607,6 +625,7 @@ def ist(
 
 
 def _print_ist(run) -> None:
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
     from rich.table import Table
 
@@ -634,8 +653,11 @@ def demo(
     = Path("demo-output"),
 ) -> None:
     """Simulate the standard subject, analyse it, print the result, write the figures."""
+    # deferred: istlung.analysis.api costs 1940 ms at import
     from istlung.analysis.api import analyse
     from istlung.model import simulate as run
+
+    # deferred: istlung.parameters costs 160 ms at import
     from istlung.parameters import Protocol, load_subject
 
     subject = load_subject("normal")
@@ -652,6 +674,7 @@ def demo(
     except (IstlungError, OSError) as exc:
         raise _fail(exc) from None
     _summary(rec, csv, png)
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
     from rich.table import Table
 
@@ -685,10 +708,14 @@ def _fmt(value) -> str:
 @app.command()
 def subjects() -> None:
     """List the built-in subjects and the standard body, with their sources."""
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
     from rich.markup import escape
+
+    # deferred: rich.table costs 20 ms at import
     from rich.table import Table
 
+    # deferred: istlung.parameters.sets costs 290 ms at import
     from istlung.parameters.sets import STANDARD_BODY, SUBJECTS
 
     console = Console()

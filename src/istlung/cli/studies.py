@@ -55,6 +55,7 @@ def _run_options(out: Path, overwrite: bool = False, workers: int | None = None,
                  scheduler: str | None = None, resume: bool = False,
                  chunk_size: int | None = None, **science) -> dict:
     """The shared options checked, as keyword arguments of the study functions."""
+    # deferred: istlung.studies costs 2700 ms at import
     from istlung.studies import _common as cm
     from istlung.studies.engine import check_output
 
@@ -113,6 +114,7 @@ def _run(call):
 
 def _print_table(title: str, columns, rows, left=1) -> None:
     """A Rich table on stdout: ``columns``, the first ``left`` aligned left, the others right."""
+    # deferred: rich.markup costs 40 ms at import
     from rich.markup import escape
     from rich.table import Table
 
@@ -125,12 +127,14 @@ def _print_table(title: str, columns, rows, left=1) -> None:
 
 
 def _console():
+    # deferred: rich.console costs 30 ms at import
     from rich.console import Console
 
     return Console()
 
 
 def _done(out: Path, summary: dict, extra: str = "") -> None:
+    # deferred: rich.markup costs 40 ms at import
     from rich.markup import escape
 
     c = _console()
@@ -159,6 +163,7 @@ def register(app: typer.Typer) -> None:
                                                        "trajectories).")] = 1000,
     ) -> None:
         """Morris sensitivity analysis (paper Table 2): ranks, classes, errors."""
+        # deferred: istlung.studies.morris costs 3110 ms at import
         from istlung.studies.morris import morris_study
 
         res = _run(lambda: morris_study(trajectories, **opts))
@@ -179,6 +184,7 @@ def register(app: typer.Typer) -> None:
                                                   "the noisy condition [fraction].")] = 0.002,
     ) -> None:
         """Recovered against input VD, VA, Qp with and without noise (paper Fig. 2)."""
+        # deferred: istlung.studies.regression costs 3430 ms at import
         from istlung.studies.regression import regression_study
 
         res = _run(lambda: regression_study(samples, noise, **opts))
@@ -200,6 +206,7 @@ def register(app: typer.Typer) -> None:
             "compartments (1-3; 0: no fit): table lung_fits and lung_fits.png.")] = 0,
     ) -> None:
         """ELV60/ELV180 and Qp60/Qp180 of normal, emphysema, embolism populations (Fig. 3a-b)."""
+        # deferred: istlung.studies.heterogeneity costs 2560 ms at import
         from istlung.studies.heterogeneity import heterogeneity_study
 
         res = _run(lambda: heterogeneity_study(per_group, jitter, **opts,
@@ -227,6 +234,7 @@ def register(app: typer.Typer) -> None:
                                                 "without a delay_s column value.")] = "auto",
     ) -> None:
         """Compare heterogeneity ratios of two groups of recordings (paper Fig. 3c-d)."""
+        # deferred: istlung.studies.compare costs 2670 ms at import
         from istlung.studies.compare import compare_study
 
         def call():
@@ -254,8 +262,10 @@ def register(app: typer.Typer) -> None:
                                                             "tests).")] = False,
     ) -> None:
         """Run every study (paper sizes, or --quick) and write report.html beside them."""
+        # deferred: rich.markup costs 40 ms at import
         from rich.markup import escape
 
+        # deferred: istlung.studies.reproduce costs 3750 ms at import
         from istlung.studies.reproduce import reproduce as run
 
         res = _run(lambda: run(quick=quick, **opts))

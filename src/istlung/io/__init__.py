@@ -67,12 +67,14 @@ def write_recording(recording, path: str | PathLike) -> None:
 
 
 def _write_csv(recording, path: str | PathLike) -> None:
+    # deferred: istlung.io.csvfile costs 190 ms at import
     from istlung.io.csvfile import write_csv
 
     write_csv(recording, path)
 
 
 def _write_parquet(recording, path: str | PathLike) -> None:
+    # deferred: istlung.io.parquetfile costs 150 ms at import
     from istlung.io.parquetfile import write_parquet
 
     write_parquet(recording, path)
@@ -140,6 +142,7 @@ def as_recording(obj, **options):
     -------
     Recording
     """
+    # deferred: istlung.recording costs 170 ms at import
     from istlung.recording import Recording
 
     if isinstance(obj, Recording):
@@ -151,6 +154,7 @@ def as_recording(obj, **options):
     if isinstance(obj, (str, PathLike)):
         return _read_path(Path(obj), options)
     if isinstance(obj, dict):
+        # deferred: pandas costs 380 ms at import
         import pandas as pd
 
         try:
@@ -160,6 +164,7 @@ def as_recording(obj, **options):
                                "give 1-D arrays of equal length") from None
         return _read_frame(frame, "arrays", options)
     try:
+        # deferred: pandas costs 380 ms at import
         import pandas as pd
     except ImportError:  # pragma: no cover - pandas is a dependency
         pd = None
@@ -170,6 +175,7 @@ def as_recording(obj, **options):
 
 
 def _column(key, value):
+    # deferred: numpy costs 170 ms at import
     import numpy as np
 
     a = np.asarray(value)
@@ -179,6 +185,7 @@ def _column(key, value):
 
 
 def _read_frame(frame, kind: str, options: dict):
+    # deferred: istlung.io.tables costs 230 ms at import
     from istlung.io.tables import frame_to_recording
 
     rec = frame_to_recording(frame, {}, source=kind, read={"format": kind}, **options)
@@ -190,17 +197,21 @@ def _read_path(p: Path, options: dict):
     if not p.is_file():
         raise IstlungError(f"recording file {str(p)!r} does not exist")
     if fmt == "csv":
+        # deferred: istlung.io.csvfile costs 190 ms at import
         from istlung.io.csvfile import read_csv
 
         return read_csv(p, **options)
     if fmt == "edf":
+        # deferred: istlung.io.edf costs 170 ms at import
         from istlung.io.edf import read_edf
 
         return read_edf(p, **options)
     if fmt == "wfdb":
+        # deferred: istlung.io.wfdbfile costs 200 ms at import
         from istlung.io.wfdbfile import read_wfdb
 
         return read_wfdb(p, **options)
+    # deferred: istlung.io.parquetfile costs 150 ms at import
     from istlung.io.parquetfile import read_parquet
 
     return read_parquet(p, **options)

@@ -18,8 +18,17 @@ from pathlib import Path
 import numpy as np
 
 from istlung.errors import IstlungError, fail
+from istlung.io import columns as C
 from istlung.io._atomic import atomic_path
 from istlung.io.metadata import decode, encode, normalise_keys
+from istlung.io.sniff import LABCHART_KEYS, WHITESPACE, _is_num, sniff, split_line
+from istlung.io.tables import (
+    TABLE_OPTIONS,
+    build_recording,
+    check_options,
+    numeric_column,
+    unit_options,
+)
 from istlung.recording import COLUMNS, Recording
 
 
@@ -60,8 +69,6 @@ def read_csv(path: str | PathLike, **options) -> Recording:
     Also ``delimiter`` (``','``, ``';'``, ``'tab'``, ``'whitespace'``) and
     ``decimal`` (``'.'`` or ``','``) override the detection.
     """
-    from istlung.io.sniff import sniff
-    from istlung.io.tables import TABLE_OPTIONS, build_recording, check_options, unit_options
 
     p = Path(path)
     options = check_options(options, TABLE_OPTIONS + TEXT_OPTIONS)
@@ -98,7 +105,6 @@ def _map_columns(p: Path, lay, options: dict) -> tuple[dict, dict]:
     In a LabChart export the units come from its ``UnitName=`` line, and a time
     column without one is in the unit of its ``Interval=`` line.
     """
-    from istlung.io import columns as C
 
     lab = lay.labchart
     if lab is None:
@@ -117,7 +123,6 @@ def _map_columns(p: Path, lay, options: dict) -> tuple[dict, dict]:
 
 def _read_record(lay, warnings: list[str]) -> dict:
     """What was detected, for ``meta["read"]`` (``warnings`` is filled later)."""
-    from istlung.io.sniff import WHITESPACE
 
     lab = lay.labchart
     return {
@@ -150,6 +155,7 @@ def _labchart_time(lab: dict, data: dict, warnings: list[str]):
 def _parse(p: Path, lay, roles: list[str], idx: list[int], header: list[str],
            warnings: list[str]) -> dict:
     """Parse the needed columns as float64 with pandas' C parser."""
+    # deferred: pandas costs 380 ms at import
     import pandas as pd
 
     # pandas' C parser is fastest without usecols, names or skipinitialspace: read every
@@ -198,6 +204,7 @@ def _parse(p: Path, lay, roles: list[str], idx: list[int], header: list[str],
 
 def _clock_seconds(col, source: str, name: str, warnings: list[str]) -> np.ndarray:
     """Clock times ``hh:mm:ss.fff`` (or ``mm:ss.fff``) as seconds from the first sample."""
+    # deferred: pandas costs 380 ms at import
     import pandas as pd
 
     text = col.astype(str).str.strip().str.replace(",", ".", regex=False)
@@ -222,10 +229,8 @@ def _clock_seconds(col, source: str, name: str, warnings: list[str]) -> np.ndarr
 
 def _parse_slow(p, lay, roles, idx, header, warnings, kw):
     """Re-read as text to name the first non-numeric cell (or a second LabChart block)."""
+    # deferred: pandas costs 380 ms at import
     import pandas as pd
-
-    from istlung.io.sniff import LABCHART_KEYS
-    from istlung.io.tables import numeric_column
 
     frame = pd.read_csv(p, dtype=str, keep_default_na=False, **kw)
     if lay.labchart is not None:
@@ -245,7 +250,6 @@ def _parse_slow(p, lay, roles, idx, header, warnings, kw):
 
 def _last_line_short(p: Path, lay) -> bool:
     """True if the file's last non-empty line has fewer fields than the data rows."""
-    from istlung.io.sniff import _is_num, split_line
 
     with open(p, "rb") as fh:
         fh.seek(0, 2)

@@ -19,6 +19,7 @@ Checked before anything is analysed, each failure one message:
 
 from __future__ import annotations
 
+import hashlib
 import math
 from pathlib import Path
 
@@ -147,7 +148,6 @@ def _check_duplicates(m: pd.DataFrame, name: str) -> None:
 def inputs_sha256(manifest_path, files) -> str:
     """SHA-256 [hex] over the manifest and every recording it lists (in order): what a
     resumed comparison must find unchanged."""
-    import hashlib
 
     h = hashlib.sha256()
     for f in [Path(manifest_path), *(Path(x) for x in files)]:

@@ -11,6 +11,7 @@ import numpy as np
 from istlung.errors import IstlungError
 from istlung.io._atomic import atomic_path
 from istlung.io.metadata import _plain
+from istlung.io.tables import frame_to_recording
 from istlung.recording import COLUMNS, Recording
 
 META_KEY = b"istlung"
@@ -18,6 +19,7 @@ META_KEY = b"istlung"
 
 def write_parquet(rec: Recording, path: str | PathLike) -> None:
     """Write ``rec`` as Parquet (atomically); metadata under the schema key ``istlung``."""
+    # deferred: pyarrow costs 30 ms at import
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -29,10 +31,9 @@ def write_parquet(rec: Recording, path: str | PathLike) -> None:
 
 def read_parquet(path: str | PathLike, **options) -> Recording:
     """Read a Parquet recording; options as for CSV."""
+    # deferred: pyarrow costs 30 ms at import
     import pyarrow as pa
     import pyarrow.parquet as pq
-
-    from istlung.io.tables import frame_to_recording
 
     p = Path(path)
     try:

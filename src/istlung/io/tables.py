@@ -8,6 +8,8 @@ fraction), and what was decided is recorded in ``meta["read"]``.
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 
 from istlung.errors import IstlungError, fail
@@ -115,6 +117,7 @@ def frame_to_recording(frame, meta: dict | None = None, *, source: str = "record
 
 def numeric_column(col, name: str, source: str, decimal: str = ".") -> np.ndarray:
     """A column as float64; IstlungError naming the first non-numeric cell."""
+    # deferred: pandas costs 380 ms at import
     import pandas as pd
 
     if col.dtype == np.float64:
@@ -257,7 +260,6 @@ def optional_library(module: str, what: str):
     IstlungError
         The library is not installed; the message says how to install it.
     """
-    import importlib
 
     try:
         return importlib.import_module(module)

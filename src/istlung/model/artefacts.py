@@ -27,6 +27,7 @@ def analyser(f: np.ndarray, fs: float, delay: float, response_time: float) -> np
         t = np.arange(n) / fs
         out = np.interp(t - delay, t, out, left=out[0])
     if response_time > 0.0:
+        # deferred: scipy.signal costs 810 ms at import
         from scipy.signal import lfilter
 
         a = np.exp(-1.0 / (fs * response_time))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from istlung.errors import IstlungError
+
 
 def _sinusoid(t: np.ndarray, y: np.ndarray, period: float):
     """Least-squares ``M + a sin wt + b cos wt + c t``; returns a callable."""
@@ -40,8 +42,6 @@ def plot_ist(result, path=None, *, title: str | None = None):
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-
-    from istlung.errors import IstlungError
 
     b = result.breaths
     if b is None or len(b) == 0:

@@ -9,6 +9,7 @@ import numpy as np
 
 from istlung.errors import IstlungError
 from istlung.io import by_extension
+from istlung.io._atomic import atomic_path
 
 #: File extensions :func:`save_figure` writes, and the matplotlib format of each.
 PLOT_FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
@@ -183,7 +184,6 @@ def save_figure(fig, path: str | PathLike) -> None:
     OSError
         The file cannot be written.
     """
-    from istlung.io._atomic import atomic_path
 
     fmt = plot_format(path)
     with atomic_path(path) as tmp:

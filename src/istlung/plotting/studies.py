@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from istlung.parameters.morris import FACTOR_LABELS, FACTORS
+
 
 def panel_figure(width: float, height: float, ncols: int, *, left: float = 0.75,
                  right: float = 0.2, bottom: float = 0.6, top: float = 0.4,
@@ -259,7 +261,6 @@ def table2_markdown(table, output_labels: dict, summary: dict | None = None) -> 
     -------
     str
     """
-    from istlung.parameters.morris import FACTOR_LABELS, FACTORS
 
     lines = ["# Morris sensitivity analysis (Table 2 equivalent)", ""]
     if summary:

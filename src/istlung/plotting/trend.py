@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from istlung.errors import IstlungError
+
 
 def plot_trend(trend, path=None, *, title: str | None = None):
     """Plot a trend table of :func:`istlung.analysis.trend.analyse_trend`.
@@ -27,8 +29,6 @@ def plot_trend(trend, path=None, *, title: str | None = None):
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-
-    from istlung.errors import IstlungError
 
     if trend is None or len(trend) == 0:
         raise IstlungError("the trend has no windows to plot")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from scipy.stats import spearmanr
 
 from istlung.report.paper import HEADLINE, TABLE2
 
@@ -48,7 +49,6 @@ def morris_comparison(table: pd.DataFrame) -> pd.DataFrame:
 
 def headline_comparison(morris, regression, het, compare, inv) -> pd.DataFrame:
     """The report's headline table: paper value, ours, verdict and a note."""
-    from scipy.stats import spearmanr
     rows = []
 
     def add(section, key, ours, ok, note="", paper=None, quantity=None):

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from istlung.report.paper import NOTES, SOURCE
+
 FIGURES = (
     ("morris/morris_mu_sigma.png", "Morris μ*–σ plot (Table 2 equivalent), tidal method."),
     ("regression/regression.png", "Fig. 2 equivalent: recovered against input, with and "
@@ -109,7 +111,6 @@ def render_report(result, figures_from) -> str:
     str
         A complete HTML document with no external resources.
     """
-    from istlung.report.paper import NOTES, SOURCE
 
     figs = Path(figures_from)
     prov = result.provenance

@@ -30,7 +30,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from istlung.analysis.api import analyse
+from istlung.analysis.conditioning import analyser_time_constants, condition
+from istlung.analysis.model_fit import prepare_drive, time_constants
+from istlung.analysis.tidal import mixed_venous_levels, tidal_pairs
 from istlung.errors import IstlungError
+from istlung.io._atomic import atomic_path
+from istlung.model.artefacts import analyser
+from istlung.model.engine import simulate_driven
+from istlung.parameters import Subject
 from istlung.parameters.protocol import OSTWALD_N2O
 from istlung.report.html import CSS, _fmt, _table
 
@@ -68,7 +76,6 @@ def _new_figure(n: int, height: float = 2.3, sharex: bool = True):
 
 def _conditioned(recording, result, flow_correction: str):
     """The conditioned recording the analysis used (delay and response as found)."""
-    from istlung.analysis.conditioning import analyser_time_constants, condition
 
     # a delay refined by the model-based fit (fit_analyser) is applied inside the fit
     delay = float(result.delay_s) - float(result.diagnostics.get("delay_adjust_s", 0.0))
@@ -139,7 +146,6 @@ def _breaths_figure(rec, b: pd.DataFrame, span) -> str:
 
 def _tidal_equations(res, ostwald: float):
     """Breath-pair equations of a tidal result: times, recorded and predicted [L tracer]."""
-    from istlung.analysis.tidal import mixed_venous_levels, tidal_pairs
 
     b = res.breaths
     if b is None or "fresh_l" not in b:
@@ -193,10 +199,6 @@ def _model_prediction(rec, res, tau, ostwald: float, body=None):
     """Mouth N2O predicted by the fitted one-compartment model, driven as the fit is
     (:func:`istlung.analysis.model_fit.prepare_drive`), with the analyser response
     and any residual delay the fit applied."""
-    from istlung.analysis.model_fit import prepare_drive, time_constants
-    from istlung.model.artefacts import analyser
-    from istlung.model.engine import simulate_driven
-    from istlung.parameters import Subject
 
     t0 = float(rec.time_s[0])
     w0, w1 = res.window
@@ -370,8 +372,6 @@ def render_report(result, recording, *, title: str | None = None,
     if tidal is not None:
         parts.append(_tidal_figure(tidal, ostwald))
     if res.method == "model":
-        from istlung.analysis.conditioning import analyser_time_constants
-
         tau = analyser_time_constants(res.conditioning)
         model_rec = cond.aligned if cond.aligned is not None else rec
         parts.append(_model_figure(model_rec, res, tau if model_rec is cond.aligned else 0.0,
@@ -382,7 +382,6 @@ def render_report(result, recording, *, title: str | None = None,
 
 def _tidal_for_report(rec, res):
     """The tidal analysis of the same conditioned window (for its regression figure)."""
-    from istlung.analysis.api import analyse
 
     t0 = float(rec.time_s[0])
     try:
@@ -408,8 +407,6 @@ def write_report(result, recording, path, *, title: str | None = None,
 
 
 def _write(text: str, path) -> None:
-    from istlung.io._atomic import atomic_path
-
     target = Path(path)
     try:
         with atomic_path(target) as tmp:
@@ -424,7 +421,6 @@ def render_trend_report(trend, recording, *, title: str | None = None) -> str:
     The recording's signals, the conditioning applied, the figure of VD, ELV
     and Qp over time and the table of every window.
     """
-    from istlung.analysis.conditioning import analyser_time_constants, condition
     from istlung.plotting.trend import plot_trend
 
     a = trend.attrs

@@ -30,6 +30,9 @@ from concurrent.futures import (
 from dataclasses import dataclass
 from types import SimpleNamespace
 
+from rich import progress as rp
+from rich.console import Console
+
 from istlung.errors import IstlungError, RunError
 from istlung.runner import dask_backend
 from istlung.runner.results import Failure, TaskResults, _Bug, _run_chunk, chunk_error
@@ -256,8 +259,6 @@ def _keeper(st, chunks: list, values: list, bar) -> Callable:
 @contextlib.contextmanager
 def _progress(enabled: bool, description: str, total: int):
     """A Rich progress bar on stderr (stopped at the end), or a stand-in without one."""
-    from rich import progress as rp
-    from rich.console import Console
 
     console = Console(stderr=True)
     if not (enabled and console.is_terminal):  # no bar in logs and captured output

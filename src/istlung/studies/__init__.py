@@ -11,6 +11,8 @@ run by :func:`~istlung.studies.engine.run_study` with the caller's
 
 from __future__ import annotations
 
+import importlib
+
 __all__ = ["morris_study", "regression_study", "heterogeneity_study", "compare_study",
            "reproduce", "RunOptions", "Study", "run_study"]
 
@@ -22,7 +24,5 @@ def __getattr__(name: str):
             "reproduce": "reproduce", "RunOptions": "engine", "Study": "engine",
             "run_study": "engine"}
     if name in mods:
-        import importlib
-
         return getattr(importlib.import_module(f"istlung.studies.{mods[name]}"), name)
     raise AttributeError(f"module 'istlung.studies' has no attribute {name!r}")

@@ -16,8 +16,12 @@ import math
 
 import numpy as np
 
+from istlung.analysis.api import analyse
 from istlung.errors import IstlungError, fail
+from istlung.model import simulate
+from istlung.parameters import Body, Protocol, Subject
 from istlung.runner import Failure
+from istlung.runner import check_scheduler as check
 
 #: Analysis methods a study accepts.
 METHODS = ("tidal", "sinusoid", "model")
@@ -77,7 +81,6 @@ def check_scheduler(scheduler) -> str | None:
     """``None``, or a valid Dask scheduler address ``tcp://HOST:PORT``."""
     if scheduler is None:
         return None
-    from istlung.runner import check_scheduler as check
 
     return check(scheduler)
 
@@ -86,8 +89,6 @@ def check_scheduler(scheduler) -> str | None:
 
 
 def _subject(params):
-    from istlung.parameters import Body, Subject
-
     if isinstance(params, Subject):
         return params
     p = dict(params)
@@ -112,7 +113,6 @@ def analyse_one(rec, period: float, opts: dict, keep: tuple = ()):
     unless ``opts`` says otherwise. ``keep`` names keys of the result's
     ``conditioning`` to return as well (e.g. ``"delay_s"``).
     """
-    from istlung.analysis.api import analyse
 
     opts = dict(opts)
     method = opts.pop("method", "tidal")
@@ -170,8 +170,6 @@ def simulate_analyse(item: dict):
         The subject or protocol is invalid (recorded by the runner as an
         ``"invalid"`` failure).
     """
-    from istlung.model import simulate
-    from istlung.parameters import Protocol
 
     subject = _subject(item["subject"])
     protocol = Protocol(**item.get("protocol", {}))
@@ -184,8 +182,6 @@ def warm_up() -> None:
     """Run the model and the classic analyses once on a short recording (results discarded):
     the compiled kernels loaded (or compiled) here, so that worker processes forked
     afterwards start ready (:class:`~istlung.runner.WorkerPool` ``warm_up``; ~0.5 s)."""
-    from istlung.model import simulate
-    from istlung.parameters import Protocol
 
     rec = simulate("normal", Protocol(period=60.0, duration=240.0), truth=False)
     for method in ("tidal", "sinusoid"):

@@ -18,6 +18,7 @@ import pandas as pd
 
 from istlung.analysis.groups import group_tests
 from istlung.errors import IstlungError
+from istlung.io import read_recording
 from istlung.io.manifest import inputs_sha256, read_manifest
 from istlung.plotting.studies import plot_compare
 from istlung.runner import Failure
@@ -41,7 +42,6 @@ def analyse_file(item: dict):
         plus ``delay_s`` (the delay removed); a Failure when the file cannot be
         read or analysed.
     """
-    from istlung.io import read_recording
 
     try:
         rec = read_recording(item["file"])

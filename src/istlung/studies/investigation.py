@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from scipy.stats import linregress
 
+from istlung.parameters import SUBJECTS
 from istlung.runner import Failure
 from istlung.studies import _common as cm
 
@@ -91,7 +93,6 @@ def investigation_items(subjects: list, n_model: int, seed: int) -> tuple:
         Per item: (variant index, ``"sample"`` or the nominal subject, subject
         index, period [s]), for :func:`investigation_table`.
     """
-    from istlung.parameters import SUBJECTS
 
     nominal = {g: {k: v for k, v in SUBJECTS[g].items() if k != "source"} | {"name": g}
                for g in ("emphysema", "embolism")}
@@ -120,7 +121,6 @@ def investigation_items(subjects: list, n_model: int, seed: int) -> tuple:
 
 def _variant_values(subjects: list, got: list) -> dict:
     """The investigation's numbers of one variant from its runs ``(where, value)``."""
-    from scipy.stats import linregress
 
     samp = [(subjects[w[2]], v) for w, v in got if w[1] == "sample"]
     ok = [(s, v) for s, v in samp if not isinstance(v, Failure)]

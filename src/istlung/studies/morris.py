@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from SALib.sample import morris as salib_sample
 
 from istlung.analysis.sensitivity import CLASS_BOUNDS, morris_statistics
 from istlung.errors import IstlungError
@@ -97,7 +98,6 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    from SALib.sample import morris as salib_sample
 
     trajectories = cm.check_count("trajectories", trajectories, 2)
     seed = cm.check_seed(seed)

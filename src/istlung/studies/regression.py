@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from scipy.stats import linregress
 
 from istlung.errors import IstlungError
 from istlung.parameters.populations import SUBJECT_FACTORS, sample_subjects
@@ -147,7 +148,6 @@ def fit_table(runs: pd.DataFrame, conditions) -> pd.DataFrame:
     IstlungError
         Fewer than 3 successful runs, or no spread of the input, in a condition.
     """
-    from scipy.stats import linregress
 
     rows = []
     for label in conditions:

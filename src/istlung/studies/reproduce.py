@@ -9,16 +9,25 @@ the readings of its Table 1 and ``report.html`` (docs/studies.md, Reproduce).
 
 from __future__ import annotations
 
+import datetime
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
 
+from istlung.datasets import make_example_dataset
 from istlung.errors import IstlungError
+from istlung.report import comparison as rc
+from istlung.report.html import write_report
 from istlung.studies import _common as cm
+from istlung.studies import table1
+from istlung.studies.compare import compare_study
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
+from istlung.studies.heterogeneity import heterogeneity_study
 from istlung.studies.investigation import investigation_items, investigation_table
+from istlung.studies.morris import FACTOR_LABELS, FACTORS, OUTPUT_LABELS, OUTPUTS, morris_study
+from istlung.studies.regression import DEFAULT_NOISE, regression_study, sample_subjects
 
 #: Study sizes of the paper (and of the investigation), and small ones for ``quick=True``.
 FULL = dict(trajectories=1000, samples=1000, per_group=100, inv_subjects=300, inv_model=30)
@@ -111,7 +120,6 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    from istlung.studies.regression import DEFAULT_NOISE, sample_subjects
 
     seed = cm.check_seed(seed)
     noise = DEFAULT_NOISE if noise is None else cm.check_fraction("noise", noise, 0.0, 0.5)
@@ -126,10 +134,6 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
 
     def tabulate(results, studies: dict, started: str, timings: dict,
                  done: float) -> ReproduceResult:
-        from istlung.report import comparison as rc
-        from istlung.studies import table1
-        from istlung.studies.morris import FACTOR_LABELS, FACTORS, OUTPUT_LABELS, OUTPUTS
-
         timings["investigation"] = time.perf_counter() - done
         inv = investigation_table(subjects, where, results.values)
         t = time.perf_counter()
@@ -165,13 +169,6 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
 
 def _stages(root: Path, kw: dict, sizes: dict, seed: int, noise: float) -> dict:
     """The paper's studies in sub-folders of ``root`` with the workers of ``kw``, timed [s]."""
-    import datetime
-
-    from istlung.datasets import make_example_dataset
-    from istlung.studies.compare import compare_study
-    from istlung.studies.heterogeneity import heterogeneity_study
-    from istlung.studies.morris import morris_study
-    from istlung.studies.regression import regression_study
 
     started = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     studies, timings = {}, {}
@@ -193,8 +190,6 @@ def _stages(root: Path, kw: dict, sizes: dict, seed: int, noise: float) -> dict:
 
 
 def _write_report(result: ReproduceResult, folder: Path) -> None:
-    from istlung.report.html import write_report
-
     # the figures are the sub-studies', in their folders beside the report
     write_report(result, folder / "report.html",
                  figures_from=result.studies["morris"].out.parent)

@@ -19,7 +19,10 @@ import math
 import numpy as np
 import pandas as pd
 
+from istlung.analysis.api import analyse
 from istlung.errors import IstlungError
+from istlung.model import simulate
+from istlung.parameters import Protocol, Subject
 from istlung.parameters.sets.table1_readings import readings
 
 #: The ratios the paper reports: (subject, ratio, value).
@@ -54,9 +57,6 @@ def reading_ratios(params: dict, method: str = "tidal", recirculation: str = "no
     IstlungError
         The reading is not a valid subject, or an analysis fails.
     """
-    from istlung.analysis.api import analyse
-    from istlung.model import simulate
-    from istlung.parameters import Protocol, Subject
 
     subject = Subject(**params, name=name)
     extra = {"recirculation": recirculation} if method != "model" else {}

@@ -9,6 +9,7 @@ used in Gas Man, Weber et al. 2021).
 
 from __future__ import annotations
 
+from istlung.errors import IstlungError
 from istlung.parameters.body import STANDARD_BODY, standard_body
 from istlung.parameters.sets import embolism, emphysema, normal
 from istlung.parameters.sets._paper import PAPER
@@ -38,7 +39,6 @@ MORRIS_RANGES: dict[str, tuple[float, float]] = {
 
 def builtin_subject(name: str) -> Subject:
     """Return a built-in subject by name (``normal``, ``emphysema``, ``embolism``)."""
-    from istlung.errors import IstlungError
 
     key = name.strip().lower()
     if key not in SUBJECTS:
