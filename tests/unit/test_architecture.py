@@ -19,6 +19,7 @@ an upward import, a cycle or a complex function, remove it from its list.
 from __future__ import annotations
 
 import ast
+import re
 import shutil
 import subprocess
 import sys
@@ -82,6 +83,139 @@ STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce"
                  "table1")
 MAX_STUDY_LINES = 200
 LONG_STUDIES: dict[str, int] = {}
+
+#: Imports left inside functions for start-up time, (path, module) -> the measured cost:
+#: the median over 5 fresh interpreters of importing the module on top of what the
+#: file's start-up path already loads (``import istlung`` for io/__init__.py,
+#: ``import istlung.cli`` for the command line, the module itself otherwise), on a loaded
+#: 2-core machine. Each import carries a ``# deferred:`` comment at the head of its block.
+DEFERRED_IMPORTS: dict[tuple[str, str], str] = {
+    ("cli/__init__.py", "istlung.analysis.api"): "costs 1940 ms at import",
+    ("cli/__init__.py", "istlung.analysis.batch"): "costs 1660 ms at import",
+    ("cli/__init__.py", "istlung.analysis.ist"): "costs 2740 ms at import",
+    ("cli/__init__.py", "istlung.analysis.trend"): "costs 2010 ms at import",
+    ("cli/__init__.py", "istlung.io.csvfile"): "costs 190 ms at import",
+    ("cli/__init__.py", "istlung.io.parquetfile"): "costs 170 ms at import",
+    ("cli/__init__.py", "istlung.model"): "costs 380 ms at import",
+    ("cli/__init__.py", "istlung.parameters"): "costs 160 ms at import",
+    ("cli/__init__.py", "istlung.parameters.sets"): "costs 290 ms at import",
+    ("cli/__init__.py", "istlung.report.recording"): "costs 1910 ms at import",
+    ("cli/__init__.py", "rich.console"): "costs 30 ms at import",
+    ("cli/__init__.py", "rich.markup"): "costs 40 ms at import",
+    ("cli/__init__.py", "rich.progress"): "costs 30 ms at import",
+    ("cli/__init__.py", "rich.table"): "costs 20 ms at import",
+    ("cli/studies.py", "istlung.studies"): "costs 2700 ms at import",
+    ("cli/studies.py", "istlung.studies.compare"): "costs 2670 ms at import",
+    ("cli/studies.py", "istlung.studies.engine"): "costs 2540 ms at import",
+    ("cli/studies.py", "istlung.studies.heterogeneity"): "costs 2560 ms at import",
+    ("cli/studies.py", "istlung.studies.morris"): "costs 3110 ms at import",
+    ("cli/studies.py", "istlung.studies.regression"): "costs 3430 ms at import",
+    ("cli/studies.py", "istlung.studies.reproduce"): "costs 3750 ms at import",
+    ("cli/studies.py", "rich.console"): "costs 30 ms at import",
+    ("cli/studies.py", "rich.markup"): "costs 40 ms at import",
+    ("cli/studies.py", "rich.table"): "costs 20 ms at import",
+    ("fit_cli.py", "istlung.analysis.fit_lung"): "costs 2480 ms at import",
+    ("fit_cli.py", "numpy"): "costs 170 ms at import",
+    ("fit_cli.py", "rich.console"): "costs 30 ms at import",
+    ("fit_cli.py", "rich.table"): "costs 20 ms at import",
+    ("io/__init__.py", "istlung.io.csvfile"): "costs 190 ms at import",
+    ("io/__init__.py", "istlung.io.edf"): "costs 170 ms at import",
+    ("io/__init__.py", "istlung.io.parquetfile"): "costs 150 ms at import",
+    ("io/__init__.py", "istlung.io.tables"): "costs 230 ms at import",
+    ("io/__init__.py", "istlung.io.wfdbfile"): "costs 200 ms at import",
+    ("io/__init__.py", "istlung.recording"): "costs 170 ms at import",
+    ("io/__init__.py", "numpy"): "costs 170 ms at import",
+    ("io/__init__.py", "pandas"): "costs 380 ms at import",
+    ("io/csvfile.py", "pandas"): "costs 380 ms at import",
+    ("io/parquetfile.py", "pyarrow"): "costs 30 ms at import",
+    ("io/parquetfile.py", "pyarrow.parquet"): "costs 110 ms at import",
+    ("io/tables.py", "pandas"): "costs 380 ms at import",
+    ("model/artefacts.py", "scipy.signal"): "costs 810 ms at import",
+    ("recording.py", "pandas"): "costs 380 ms at import",
+}
+
+#: Function-level imports not moved to module level yet, (path, module) -> count (for
+#: information). The list may only shrink: move the imports of a pair to module level
+#: (or defer them with a measured cost), then remove the pair here.
+NOT_YET_MOVED: dict[tuple[str, str], int] = {
+    ("analysis/api.py", "dataclasses"): 1,
+    ("analysis/api.py", "istlung.analysis.model_fit"): 1,
+    ("analysis/api.py", "istlung.io"): 1,
+    ("analysis/api.py", "istlung.recording"): 1,
+    ("analysis/conditioning.py", "istlung.analysis"): 3,
+    ("analysis/conditioning.py", "scipy.optimize"): 2,
+    ("analysis/fit_lung.py", "istlung.analysis.api"): 4,
+    ("analysis/fit_lung.py", "istlung.analysis.conditioning"): 1,
+    ("analysis/fit_lung.py", "istlung.analysis.model_fit"): 8,
+    ("analysis/fit_lung.py", "istlung.analysis.period"): 1,
+    ("analysis/fit_lung.py", "istlung.model.artefacts"): 1,
+    ("analysis/fit_lung.py", "istlung.model.engine"): 2,
+    ("analysis/fit_lung.py", "istlung.parameters"): 2,
+    ("analysis/fit_lung.py", "istlung.recording"): 1,
+    ("analysis/recirculation.py", "istlung.parameters"): 2,
+    ("analysis/sinusoid.py", "istlung.parameters"): 1,
+    ("runner/store.py", "istlung._version"): 1,
+    ("runner/store.py", "numba"): 1,
+    ("runner/store.py", "numpy"): 1,
+    ("runner/store.py", "pyarrow"): 2,
+    ("runner/store.py", "pyarrow.parquet"): 2,
+    ("runner/store.py", "scipy"): 1,
+    ("studies/engine.py", "datetime"): 1,
+    ("studies/engine.py", "importlib.metadata"): 1,
+    ("studies/engine.py", "istlung._json"): 1,
+    ("studies/engine.py", "istlung._version"): 1,
+    ("studies/engine.py", "istlung.runner"): 2,
+    ("studies/engine.py", "istlung.runner.local"): 1,
+    ("studies/engine.py", "istlung.runner.store"): 3,
+    ("studies/engine.py", "platform"): 1,
+    ("studies/engine.py", "scipy"): 1,
+}
+
+#: Modules that may be imported inside functions without a listed reason: matplotlib and
+#: what imports it at import time (istlung.plotting), and the optional extras (edfio,
+#: wfdb: the ``formats`` extra; dask/distributed: only for a cluster).
+LOCAL_IMPORT_KINDS = ("matplotlib", "istlung.plotting", "edfio", "wfdb", "dask", "distributed")
+
+
+def _imported_module(node: ast.Import | ast.ImportFrom, name: str, is_package: bool) -> str:
+    """The (absolute) module an import statement names first."""
+    if isinstance(node, ast.Import):
+        return node.names[0].name
+    if not node.level:
+        return node.module or ""
+    base = name.split(".") if is_package else name.split(".")[:-1]
+    base = base[:len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def _local_imports(node, in_function: bool = False):
+    """The import statements inside functions under ``node``, outside ``TYPE_CHECKING``."""
+    for child in ast.iter_child_nodes(node):
+        if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+            yield from _local_imports(ast.Module(body=child.orelse, type_ignores=[]), in_function)
+            continue
+        if in_function and isinstance(child, (ast.Import, ast.ImportFrom)):
+            yield child
+        yield from _local_imports(child, in_function or isinstance(
+            child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)))
+
+
+def function_level_imports(src: Path = SRC, package: str = PACKAGE) -> dict[tuple[str, str], int]:
+    """``(path, module) -> count`` of the imports inside functions, outside ``TYPE_CHECKING``.
+
+    ``path`` is relative to the package (``cli/__init__.py``) and ``module`` the absolute
+    name of the module imported; matplotlib, ``istlung.plotting`` and the optional extras
+    (:data:`LOCAL_IMPORT_KINDS`) are left out, as is an import under ``if TYPE_CHECKING:``.
+    """
+    out: dict[tuple[str, str], int] = {}
+    for name, path in module_files(src, package).items():
+        rel = path.relative_to(src / package).as_posix()
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        for node in _local_imports(tree):
+            mod = _imported_module(node, name, path.name == "__init__.py")
+            if not any(mod == k or mod.startswith(k + ".") for k in LOCAL_IMPORT_KINDS):
+                out[(rel, mod)] = out.get((rel, mod), 0) + 1
+    return out
 
 
 # --------------------------------------------------------------------------- the graph
@@ -358,6 +492,47 @@ def test_each_study_module_stays_within_its_line_budget():
     assert not reached, f"{reached} reached {MAX_STUDY_LINES} lines: remove from LONG_STUDIES"
 
 
+def test_function_level_imports_are_the_allowed_ones():
+    """Imports sit at module level except the kinds allowed (issue 10).
+
+    Left inside functions: :data:`LOCAL_IMPORT_KINDS`, ``TYPE_CHECKING`` imports, the
+    :data:`DEFERRED_IMPORTS` (each with its measured start-up cost, also written as a
+    ``# deferred:`` comment above the import) and the :data:`NOT_YET_MOVED` ones.
+    """
+    for key, reason in DEFERRED_IMPORTS.items():
+        assert re.search(r"costs \d+ ms at import", reason), f"{_show(key)}: no measured cost"
+    assert not set(DEFERRED_IMPORTS) & set(NOT_YET_MOVED)
+    found = function_level_imports()
+    print(f"\nfunction-level imports: {sum(found.values())} ({len(found)} file/module pairs)")
+    _ratchet(set(found), set(DEFERRED_IMPORTS) | set(NOT_YET_MOVED), "function-level imports")
+
+
+def _has_deferred_comment(lines: list[str], k: int) -> bool:
+    """Whether the block of imports holding line ``k`` is headed by ``# deferred:``."""
+    while k >= 0:
+        stripped = lines[k].strip()
+        if stripped.startswith("# deferred:"):
+            return True
+        if not stripped.startswith(("import ", "from ", "#")):
+            return False
+        k -= 1
+    return False
+
+
+def test_deferred_imports_carry_their_comment():
+    missing = []
+    for (rel, mod) in DEFERRED_IMPORTS:
+        lines = (SRC / PACKAGE / rel).read_text(encoding="utf-8").splitlines()
+        for k, line in enumerate(lines):
+            stripped = line.strip()
+            if (line.startswith((" ", "\t")) and stripped.startswith(("import ", "from "))
+                    and re.match(rf"(from|import) {re.escape(mod)}(\s|,|$)", stripped)
+                    and not _has_deferred_comment(lines, k)):
+                missing.append(f"{rel}:{k + 1}: {stripped}")
+    assert not missing, "deferred imports without '# deferred: <what> costs N ms at import':\n" \
+        + "\n".join(missing)
+
+
 def test_line_count_reads_newlines_like_wc(tmp_path):
     src = _write_package(tmp_path, {"studies/a.py": "x = 1\ny = 2\n", "runner/b.py": "z\n",
                                     "other/c.py": "ignored\n"})
@@ -457,3 +632,17 @@ def test_complexity_counts_branches(tmp_path):
     src = _write_package(tmp_path, {"__init__.py": "", "m.py": f"def big(x):\n{body}"
                                     "    return -1\n\ndef small(x):\n    return x\n"})
     assert complex_functions(src, "pkg") == {"m.py:big": 22}
+
+
+def test_function_level_imports_are_found_and_the_allowed_kinds_left_out(tmp_path):
+    src = _write_package(tmp_path, {
+        "__init__.py": "",
+        "m.py": ("from typing import TYPE_CHECKING\nimport json\n"
+                 "def f():\n    import numpy as np\n    from . import n\n"
+                 "    import matplotlib.pyplot as plt\n    from dask import delayed\n"
+                 "    if TYPE_CHECKING:\n        from pkg.n import x\n"
+                 "    return lambda: __import__('os')\n"
+                 "class C:\n    def g(self):\n        import numpy\n"),
+        "n.py": "",
+    })
+    assert function_level_imports(src, "pkg") == {("m.py", "numpy"): 2, ("m.py", "pkg"): 1}
