@@ -117,16 +117,14 @@ def test_a_failing_window_is_a_failed_row(normal):
 
 
 def test_model_trend_fits_each_window_from_its_start(normal, monkeypatch):
-    from istlung.analysis import model_fit as mf
-
     starts = []
-    real = mf.model_fit
+    real = trend_mod.model_fit
 
     def spy(recording, *args, **kwargs):
         starts.append((float(recording.time_s[0]), float(kwargs["discard"])))
         return real(recording, *args, **kwargs)
 
-    monkeypatch.setattr(mf, "model_fit", spy)
+    monkeypatch.setattr(trend_mod, "model_fit", spy)  # the name trend.py calls
     monkeypatch.setattr(trend_mod, "MODEL_WARMUP_S", 0.0)
     df = analyse_trend(normal, PERIOD, window=120.0, step=120.0, method="model")
     assert len(df) == 3 and (df["quality"] != "failed").all()

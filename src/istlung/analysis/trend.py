@@ -185,7 +185,6 @@ def _slice(rec, a: int, b: int):
 def _model_window(model_rec, tau, p: float, w0: float, w1: float, lam: float,
                   options: dict, x0):
     """Model-based fit of one window, simulated from a warm-up before its start."""
-
     t = np.asarray(model_rec.time_s, dtype=float)
     start = max(float(t[0]), w0 - max(MODEL_WARMUP_PERIODS * p, MODEL_WARMUP_S))
     a = int(np.searchsorted(t, start, side="left"))
