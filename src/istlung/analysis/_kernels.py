@@ -53,6 +53,24 @@ def _pair(low, nl, thr, j):
     return thr, thr
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _collect(x, k0, k1, t_lo, t_hi, low, nl, high, nh):
+    """Append the values of ``x[k0:k1]`` below ``t_lo`` to ``low`` and the negated ones
+    above ``t_hi`` to ``high``, as far as they fit; returns the new counts (all
+    counted)."""
+    for k in range(k0, k1):
+        v = x[k]
+        if v < t_lo:
+            if nl < low.size:
+                low[nl] = v
+            nl += 1
+        if v > t_hi:
+            if nh < high.size:
+                high[nh] = -v
+            nh += 1
+    return nl, nh
+
+
 @njit(cache=True, error_model="numpy")
 def _tails(x, n, need_lo, need_hi):
     """The ``need_lo`` smallest and ``need_hi`` largest finite values of ``x``, in
@@ -79,25 +97,18 @@ def _tails(x, n, need_lo, need_hi):
     for k in range(x.size):  # vectorised counts of the ties (NaN is equal to nothing)
         el += x[k] == t_lo
         eh += x[k] == t_hi
-    # the values beyond the thresholds, by blocks of 16: a block without one (most
-    # of them) is passed over after a vectorised test
-    for k0 in range(0, x.size, 16):
-        k1 = min(k0 + 16, x.size)
-        hit = False
-        for k in range(k0, k1):
-            hit |= (x[k] < t_lo) | (x[k] > t_hi)
-        if not hit:
-            continue
-        for k in range(k0, k1):
+    # the values beyond the thresholds, by whole blocks of 16 (fixed bounds: the test
+    # unrolls) then the rest: a block without one (most of them) is passed over after
+    # a vectorised test
+    n_full = x.size - x.size % 16
+    for k0 in range(0, n_full, 16):
+        hit = 0
+        for k in range(k0, k0 + 16):
             v = x[k]
-            if v < t_lo:
-                if nl < cap_lo:
-                    low[nl] = v
-                nl += 1
-            if v > t_hi:
-                if nh < cap_hi:
-                    high[nh] = -v
-                nh += 1
+            hit += (v < t_lo) + (v > t_hi)
+        if hit:
+            nl, nh = _collect(x, k0, k0 + 16, t_lo, t_hi, low, nl, high, nh)
+    nl, nh = _collect(x, n_full, x.size, t_lo, t_hi, low, nl, high, nh)
     ok = (nl <= cap_lo and nh <= cap_hi and nl + el >= need_lo and nh + eh >= need_hi)
     return ok, low, nl, t_lo, high, nh, t_hi
 
@@ -158,6 +169,39 @@ def _run_start(q, k, sign):
     return j + 1
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _next_below(q, k, lo):
+    """First sample from ``k`` on with ``q < lo`` (``q.size`` without one): whole
+    blocks of 16 without one are passed over after a vectorised count."""
+    n = q.size
+    while k + 16 <= n:
+        hit = 0
+        for j in range(k, k + 16):
+            hit += q[j] < lo
+        if hit:
+            break
+        k += 16
+    while k < n and not (q[k] < lo):
+        k += 1
+    return k
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _next_above(q, k, hi):
+    """First sample from ``k`` on with ``q > hi`` (as :func:`_next_below`)."""
+    n = q.size
+    while k + 16 <= n:
+        hit = 0
+        for j in range(k, k + 16):
+            hit += q[j] > hi
+        if hit:
+            break
+        k += 16
+    while k < n and not (q[k] > hi):
+        k += 1
+    return k
+
+
 @njit(cache=True, error_model="numpy")
 def _switch_loop(q, h, start, kind):
     """Phase switches of the Schmitt trigger into ``start`` (first sample of the
@@ -183,12 +227,7 @@ def _switch_loop(q, h, start, kind):
         k += 1
     lo = -h
     while k < n:
-        if level == 1:
-            while k < n and not (q[k] < lo):
-                k += 1
-        else:
-            while k < n and not (q[k] > h):
-                k += 1
+        k = _next_below(q, k, lo) if level == 1 else _next_above(q, k, h)
         if k >= n:
             break
         level = -level
