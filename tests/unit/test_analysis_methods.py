@@ -243,6 +243,34 @@ def test_fit_sine_coefficients():
     assert fit["phase"] == pytest.approx(math.atan2(-0.02, 0.01))
 
 
+
+@pytest.mark.parametrize("log_cond", [2.0, 9.5, 10.5, 11.9, 12.1, 13.0, 15.0, 17.0])
+def test_conditioned_inverse_decides_as_the_eigenvalues(log_cond):
+    # symmetric positive semi-definite 4x4 matrices of a given eigenvalue ratio (rotated
+    # diagonals): the shortcut by the Frobenius bound keeps the eigenvalues' decision on
+    # either side of the limit of 1e12, and the inverse numpy.linalg.inv computes
+    from istlung.analysis.sinusoid import _cond_sym, _conditioned_inverse
+
+    rng = np.random.default_rng(int(10 * log_cond))
+    q, _ = np.linalg.qr(rng.standard_normal((4, 4)))
+    a = (q * np.array([1.0, 3.0, 7.0, 10.0 ** log_cond])) @ q.T
+    a = 0.5 * (a + a.T)
+    unit = _conditioned_inverse(a)
+    if _cond_sym(a) > 1e12:
+        assert unit is None
+    else:
+        assert unit is not None
+        assert unit.tobytes() == np.linalg.inv(a).tobytes()
+
+
+def test_fit_sine_refuses_a_degenerate_design():
+    # a quarter of a degree of the sine: the sine, the cosine and the drift are nearly
+    # collinear with the constant
+    t = np.linspace(100.0, 100.002, 20)
+    with pytest.raises(IstlungError, match="spread over the forcing period"):
+        fit_sine(t, np.sin(t), 2 * np.pi / 180.0)
+
+
 # --------------------------------------------------------------------------- analyse()
 
 

@@ -46,6 +46,34 @@ def _cond_sym(a: np.ndarray) -> float:
     return float(ev[-1] / ev[0]) if ev[0] > 0.0 else float("inf")
 
 
+#: Frobenius condition bound ``|A|_F |A⁻¹|_F`` below which :func:`_conditioned_inverse`
+#: takes a matrix as conditioned without its eigenvalues (100 times below the
+#: limit of 1e12: the computed inverse is accurate to far better than that).
+FROBENIUS_BOUND = 1e10
+
+
+def _conditioned_inverse(a: np.ndarray, limit: float = 1e12) -> np.ndarray | None:
+    """``numpy.linalg.inv(a)`` of a symmetric positive semi-definite matrix whose
+    condition number (:func:`_cond_sym`) is at most ``limit``, None when it is above.
+
+    The eigenvalue ratio (the 2-norm condition number) is at most the Frobenius
+    one, ``|A|_F |A⁻¹|_F``: when that, from the inverse, is below
+    :data:`FROBENIUS_BOUND` the eigenvalues are not computed (a fit's design is
+    far from singular); otherwise the decision is :func:`_cond_sym`'s.
+    """
+    try:
+        unit = np.linalg.inv(a)
+    except np.linalg.LinAlgError:
+        unit = None
+    if unit is not None:
+        bound = math.sqrt(float(np.vdot(a, a)) * float(np.vdot(unit, unit)))
+        if bound < FROBENIUS_BOUND:
+            return unit
+    if _cond_sym(a) > limit:
+        return None
+    return np.linalg.inv(a) if unit is None else unit
+
+
 def fit_sine(t, y, omega: float, *, drift: bool = True, others=()) -> dict:
     """Least-squares fit of ``M + a sin ωt + b cos ωt (+ c (t - t̄))``.
 
@@ -84,10 +112,10 @@ def fit_sine(t, y, omega: float, *, drift: bool = True, others=()) -> dict:
         cols += [np.sin(w * t), np.cos(w * t)]
     x = np.column_stack(cols)
     xtx = x.T @ x
-    if t.size <= p or _cond_sym(xtx) > 1e12:
+    unit = None if t.size <= p else _conditioned_inverse(xtx)
+    if unit is None:
         raise IstlungError(f"the sinusoid fit needs more than {p} breaths spread over the "
                            f"forcing period; got {t.size}")
-    unit = np.linalg.inv(xtx)
     coef = unit @ (x.T @ y)
     resid = y - x @ coef
     rss = float(resid @ resid)
