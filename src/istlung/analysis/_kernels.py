@@ -13,6 +13,12 @@ of the NumPy formulation there (no fast-math, no fused multiply-add), so that
 the cumulative integrals, crossings and breath values are the same floating
 point numbers.
 
+The helpers called once per breath or per phase switch take arrays and
+allocate nothing: they are compiled without the reference-counting runtime
+(``_nrt=False``) and called, not inlined. Inlined, or called with it, every
+call counts references to each array it is passed, which cost ten times the
+arithmetic of a breath's crossings and integrals.
+
 Time is in s, volumes in L, flows in L/s.
 """
 
@@ -53,7 +59,7 @@ def _pair(low, nl, thr, j):
     return thr, thr
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _collect(x, k0, k1, t_lo, t_hi, low, nl, high, nh):
     """Append the values of ``x[k0:k1]`` below ``t_lo`` to ``low`` and the negated ones
     above ``t_hi`` to ``high``, as far as they fit; returns the new counts (all
@@ -155,7 +161,7 @@ def finite_percentiles(x, p_lo, p_hi):
 # --------------------------------------------------------------------------- detection
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _run_start(q, k, sign):
     """First sample of the run before ``k`` of flow of the sign ``sign`` (+1: > 0,
     -1: < 0): one past the last sample before ``k`` that is not (NaN included)."""
@@ -169,7 +175,7 @@ def _run_start(q, k, sign):
     return j + 1
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _next_below(q, k, lo):
     """First sample from ``k`` on with ``q < lo`` (``q.size`` without one): whole
     blocks of 16 without one are passed over after a vectorised count."""
@@ -186,7 +192,7 @@ def _next_below(q, k, lo):
     return k
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _next_above(q, k, hi):
     """First sample from ``k`` on with ``q > hi`` (as :func:`_next_below`)."""
     n = q.size
@@ -330,12 +336,12 @@ def volume_usable(t, v):
     return False
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _good(q, f, k):
     return math.isfinite(q[k]) and math.isfinite(f[k])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _dv(t, q, f, v, k):
     """Volume change over ``[k-1, k]`` [L]: from ``v``, or the flow trapezoid where
     ``v`` has a gap."""
@@ -413,7 +419,7 @@ def cumulative(t, q, f, v, use_v, stop):
     return cq, cqf, bad[:nbad]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _crossing(t, q, f, k):
     """Zero crossing [s] of the linearly interpolated flow in ``[k-1, k]``."""
     qa = q[k - 1] if _good(q, f, k - 1) else 0.0
@@ -424,7 +430,7 @@ def _crossing(t, q, f, k):
     return t[k - 1] + (t[k] - t[k - 1]) * frac
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _after(t, q, f, v, k):
     """Volume [L] from the crossing in ``[k-1, k]`` to sample ``k`` (volume signal)."""
     dv = _dv(t, q, f, v, k)
@@ -432,7 +438,7 @@ def _after(t, q, f, v, k):
     return min(dv, 0.0) if qa > 0.0 else max(dv, 0.0)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _at_crossing(t, q, f, v, use_v, cq, cqf, k, tc):
     """Cumulative flow and flow*F integrals at the crossing ``tc`` in ``[k-1, k]``."""
     g = _good(q, f, k)
@@ -446,7 +452,7 @@ def _at_crossing(t, q, f, v, use_v, cq, cqf, k, tc):
     return cq[k] - after, cqf[k] - after * fk
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _between(t, q, f, v, use_v, cq, cqf, ka, ta, kb, tb):
     """Flow and flow*F integrals from the crossing ``ta`` in ``[ka-1, ka]`` to the
     crossing ``tb`` in ``[kb-1, kb]``."""
@@ -467,13 +473,13 @@ def _between(t, q, f, v, use_v, cq, cqf, ka, ta, kb, tb):
     return cq[kb - 1] + piece_b - ca, cqf[kb - 1] + piece_b * fb - cfa
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _n_bad(bad, a, b):
     """Bad samples in ``[a, b]``."""
     return np.searchsorted(bad, b, side="right") - np.searchsorted(bad, a, side="left")
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _tail_mean(f, cq, a, b, base, volume, fraction, sign, guard):
     """Mean F of the samples ``a .. b-1`` in the last ``fraction`` of the phase's
     volume (the last ``guard`` samples left out, the last one kept always in)."""
@@ -491,7 +497,7 @@ def _tail_mean(f, cq, a, b, base, volume, fraction, sign, guard):
     return tot / (cnt + 1)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _breath_row(t, q, f, v, use_v, cq, cqf, bad, a, e, n, etf, eif, guard, out):
     """Fill ``out[:, :]`` (rows :data:`TABLE_FLOATS`) for the breath ``(a, e, n)``;
     returns its validity."""
@@ -538,7 +544,7 @@ def table(t, q, f, v, use_v, cq, cqf, bad, i0, i1, i2, etf, eif, guard):
 # --------------------------------------------------------------------------- fresh gas
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _fresh_one(t, q, f, v, use_v, cq, cqf, a, e, vd):
     """Tracer [L] inspired with the first ``V_I - V_D`` litres of the inspiration
     ``a .. e-1`` (``np.interp`` on the running-maximum volume axis)."""
