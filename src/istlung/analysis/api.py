@@ -652,8 +652,21 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     return WindowBreaths(table, ig, i0.size, h)
 
 
+def _finite_range(f, a: int, b: int) -> tuple[int, float, float]:
+    """:func:`~istlung.analysis._kernels.finite_range` of ``f[a:b]``: from NumPy's
+    vectorised minimum and maximum when both are finite and not zero (then every
+    value is finite, and the extremes do not depend on the order of the values),
+    else from the compiled pass."""
+    seg = np.asarray(f, dtype=float)[max(int(a), 0):max(int(b), 0)]
+    if seg.size:
+        lo, hi = float(seg.min()), float(seg.max())
+        if math.isfinite(lo) and math.isfinite(hi) and lo != 0.0 and hi != 0.0:
+            return seg.size, lo, hi
+    return _kernels.finite_range(np.ascontiguousarray(f, dtype=float), int(a), int(b))
+
+
 def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
-    n, lo, hi = _kernels.finite_range(np.ascontiguousarray(f, dtype=float), int(a), int(b))
+    n, lo, hi = _finite_range(f, a, b)
     if n == 0:
         raise IstlungError(f"fn2o has no finite samples in the analysis window [{w0:g}, "
                            f"{w1:g}] s")
