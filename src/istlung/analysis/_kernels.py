@@ -13,6 +13,12 @@ of the NumPy formulation there (no fast-math, no fused multiply-add), so that
 the cumulative integrals, crossings and breath values are the same floating
 point numbers.
 
+The helpers called once per breath or per phase switch take arrays and
+allocate nothing: they are compiled without the reference-counting runtime
+(``_nrt=False``) and called, not inlined. Inlined, or called with it, every
+call counts references to each array it is passed, which cost ten times the
+arithmetic of a breath's crossings and integrals.
+
 Time is in s, volumes in L, flows in L/s.
 """
 
@@ -53,6 +59,24 @@ def _pair(low, nl, thr, j):
     return thr, thr
 
 
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _collect(x, k0, k1, t_lo, t_hi, low, nl, high, nh):
+    """Append the values of ``x[k0:k1]`` below ``t_lo`` to ``low`` and the negated ones
+    above ``t_hi`` to ``high``, as far as they fit; returns the new counts (all
+    counted)."""
+    for k in range(k0, k1):
+        v = x[k]
+        if v < t_lo:
+            if nl < low.size:
+                low[nl] = v
+            nl += 1
+        if v > t_hi:
+            if nh < high.size:
+                high[nh] = -v
+            nh += 1
+    return nl, nh
+
+
 @njit(cache=True, error_model="numpy")
 def _tails(x, n, need_lo, need_hi):
     """The ``need_lo`` smallest and ``need_hi`` largest finite values of ``x``, in
@@ -79,25 +103,18 @@ def _tails(x, n, need_lo, need_hi):
     for k in range(x.size):  # vectorised counts of the ties (NaN is equal to nothing)
         el += x[k] == t_lo
         eh += x[k] == t_hi
-    # the values beyond the thresholds, by blocks of 16: a block without one (most
-    # of them) is passed over after a vectorised test
-    for k0 in range(0, x.size, 16):
-        k1 = min(k0 + 16, x.size)
-        hit = False
-        for k in range(k0, k1):
-            hit |= (x[k] < t_lo) | (x[k] > t_hi)
-        if not hit:
-            continue
-        for k in range(k0, k1):
+    # the values beyond the thresholds, by whole blocks of 16 (fixed bounds: the test
+    # unrolls) then the rest: a block without one (most of them) is passed over after
+    # a vectorised test
+    n_full = x.size - x.size % 16
+    for k0 in range(0, n_full, 16):
+        hit = 0
+        for k in range(k0, k0 + 16):
             v = x[k]
-            if v < t_lo:
-                if nl < cap_lo:
-                    low[nl] = v
-                nl += 1
-            if v > t_hi:
-                if nh < cap_hi:
-                    high[nh] = -v
-                nh += 1
+            hit += (v < t_lo) + (v > t_hi)
+        if hit:
+            nl, nh = _collect(x, k0, k0 + 16, t_lo, t_hi, low, nl, high, nh)
+    nl, nh = _collect(x, n_full, x.size, t_lo, t_hi, low, nl, high, nh)
     ok = (nl <= cap_lo and nh <= cap_hi and nl + el >= need_lo and nh + eh >= need_hi)
     return ok, low, nl, t_lo, high, nh, t_hi
 
@@ -144,7 +161,7 @@ def finite_percentiles(x, p_lo, p_hi):
 # --------------------------------------------------------------------------- detection
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _run_start(q, k, sign):
     """First sample of the run before ``k`` of flow of the sign ``sign`` (+1: > 0,
     -1: < 0): one past the last sample before ``k`` that is not (NaN included)."""
@@ -156,6 +173,39 @@ def _run_start(q, k, sign):
         while j >= 0 and not (q[j] >= 0.0):
             j -= 1
     return j + 1
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _next_below(q, k, lo):
+    """First sample from ``k`` on with ``q < lo`` (``q.size`` without one): whole
+    blocks of 16 without one are passed over after a vectorised count."""
+    n = q.size
+    while k + 16 <= n:
+        hit = 0
+        for j in range(k, k + 16):
+            hit += q[j] < lo
+        if hit:
+            break
+        k += 16
+    while k < n and not (q[k] < lo):
+        k += 1
+    return k
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _next_above(q, k, hi):
+    """First sample from ``k`` on with ``q > hi`` (as :func:`_next_below`)."""
+    n = q.size
+    while k + 16 <= n:
+        hit = 0
+        for j in range(k, k + 16):
+            hit += q[j] > hi
+        if hit:
+            break
+        k += 16
+    while k < n and not (q[k] > hi):
+        k += 1
+    return k
 
 
 @njit(cache=True, error_model="numpy")
@@ -183,12 +233,7 @@ def _switch_loop(q, h, start, kind):
         k += 1
     lo = -h
     while k < n:
-        if level == 1:
-            while k < n and not (q[k] < lo):
-                k += 1
-        else:
-            while k < n and not (q[k] > h):
-                k += 1
+        k = _next_below(q, k, lo) if level == 1 else _next_above(q, k, h)
         if k >= n:
             break
         level = -level
@@ -291,12 +336,12 @@ def volume_usable(t, v):
     return False
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _good(q, f, k):
     return math.isfinite(q[k]) and math.isfinite(f[k])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _dv(t, q, f, v, k):
     """Volume change over ``[k-1, k]`` [L]: from ``v``, or the flow trapezoid where
     ``v`` has a gap."""
@@ -374,7 +419,7 @@ def cumulative(t, q, f, v, use_v, stop):
     return cq, cqf, bad[:nbad]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _crossing(t, q, f, k):
     """Zero crossing [s] of the linearly interpolated flow in ``[k-1, k]``."""
     qa = q[k - 1] if _good(q, f, k - 1) else 0.0
@@ -385,7 +430,7 @@ def _crossing(t, q, f, k):
     return t[k - 1] + (t[k] - t[k - 1]) * frac
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _after(t, q, f, v, k):
     """Volume [L] from the crossing in ``[k-1, k]`` to sample ``k`` (volume signal)."""
     dv = _dv(t, q, f, v, k)
@@ -393,7 +438,7 @@ def _after(t, q, f, v, k):
     return min(dv, 0.0) if qa > 0.0 else max(dv, 0.0)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _at_crossing(t, q, f, v, use_v, cq, cqf, k, tc):
     """Cumulative flow and flow*F integrals at the crossing ``tc`` in ``[k-1, k]``."""
     g = _good(q, f, k)
@@ -407,7 +452,7 @@ def _at_crossing(t, q, f, v, use_v, cq, cqf, k, tc):
     return cq[k] - after, cqf[k] - after * fk
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _between(t, q, f, v, use_v, cq, cqf, ka, ta, kb, tb):
     """Flow and flow*F integrals from the crossing ``ta`` in ``[ka-1, ka]`` to the
     crossing ``tb`` in ``[kb-1, kb]``."""
@@ -428,13 +473,13 @@ def _between(t, q, f, v, use_v, cq, cqf, ka, ta, kb, tb):
     return cq[kb - 1] + piece_b - ca, cqf[kb - 1] + piece_b * fb - cfa
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _n_bad(bad, a, b):
     """Bad samples in ``[a, b]``."""
     return np.searchsorted(bad, b, side="right") - np.searchsorted(bad, a, side="left")
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _tail_mean(f, cq, a, b, base, volume, fraction, sign, guard):
     """Mean F of the samples ``a .. b-1`` in the last ``fraction`` of the phase's
     volume (the last ``guard`` samples left out, the last one kept always in)."""
@@ -452,7 +497,7 @@ def _tail_mean(f, cq, a, b, base, volume, fraction, sign, guard):
     return tot / (cnt + 1)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _breath_row(t, q, f, v, use_v, cq, cqf, bad, a, e, n, etf, eif, guard, out):
     """Fill ``out[:, :]`` (rows :data:`TABLE_FLOATS`) for the breath ``(a, e, n)``;
     returns its validity."""
@@ -499,7 +544,7 @@ def table(t, q, f, v, use_v, cq, cqf, bad, i0, i1, i2, etf, eif, guard):
 # --------------------------------------------------------------------------- fresh gas
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _fresh_one(t, q, f, v, use_v, cq, cqf, a, e, vd):
     """Tracer [L] inspired with the first ``V_I - V_D`` litres of the inspiration
     ``a .. e-1`` (``np.interp`` on the running-maximum volume axis)."""
