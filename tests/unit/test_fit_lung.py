@@ -354,3 +354,38 @@ def test_cramer_rao_bound_rejects_bad_arguments(normal_recording, kw, match):
     s, rec = normal_recording
     with pytest.raises(istlung.IstlungError, match=match):
         fl.cramer_rao_bound(rec, s, **kw)
+
+
+
+def _verdicts(reach, selected: int = 2) -> dict:
+    """Verdicts on a 2-compartment lung whose fraction intervals reach ``reach`` out.
+
+    ``reach``: per fraction vector, per compartment, how far (low side, high side).
+    """
+    fr = (np.array([0.4, 0.6]), np.array([0.3, 0.7]), np.array([0.5, 0.5]))
+    ci = {name: [(f - lo, f + hi) for f, (lo, hi) in zip(vals, r, strict=True)]
+          for name, vals, r in zip(("volume_fraction", "ventilation_fraction",
+                                    "perfusion_fraction"), fr, reach, strict=True)}
+    ident: dict = {}
+    notes: list = []
+    fl._identify_fractions(fr, ci, selected, ident, notes)
+    return ident, notes
+
+
+def test_a_fraction_is_identifiable_only_within_0_05_on_both_sides():
+    # the rule (docs/heterogeneity.md, Identifiability): a 95 % interval reaching less than
+    # 0.05 out on each side, so that an error of 0.1 is about 4 standard errors; 0.06 (an
+    # error of 0.1 at 3.3 SE) is not enough, whichever side reaches out
+    ident, notes = _verdicts([[(0.04, 0.04), (0.049, 0.049)],
+                              [(0.06, 0.01), (0.01, 0.06)],
+                              [(0.03, 0.03), (0.0999, 0.0999)]])
+    assert ident == {"volume_fraction_1": True, "volume_fraction_2": True,
+                     "ventilation_fraction_1": False, "ventilation_fraction_2": False,
+                     "perfusion_fraction_1": True, "perfusion_fraction_2": False}
+    assert sum("not constrained" in w for w in notes) == 3
+
+
+def test_no_fraction_is_identifiable_when_the_bic_selects_fewer_compartments():
+    ident, notes = _verdicts([[(0.01, 0.01)] * 2] * 3, selected=1)
+    assert not any(ident.values())
+    assert any("do not support 2 compartments" in w for w in notes)

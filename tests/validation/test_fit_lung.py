@@ -9,6 +9,8 @@ tests/validation/test_fit_lung.py``); by default they run at reduced size.
 
 from __future__ import annotations
 
+import importlib
+import math
 import os
 
 import numpy as np
@@ -20,6 +22,8 @@ NOISE = 5e-4
 FS = 50.0
 N_SUBJECTS = int(os.environ.get("ISTLUNG_FIT_SUBJECTS", "10"))
 N_REPLICATES = int(os.environ.get("ISTLUNG_FIT_REPLICATES", "10"))
+#: Refits of one subject with new inspired noise (drive term test).
+REFITS = 30
 FRACTIONS = (("volume_fraction", "volume_fraction"), ("ventilation_fraction", "tidal_fraction"),
              ("perfusion_fraction", "perfusion_fraction"))
 
@@ -152,11 +156,12 @@ def test_emphysema_totals_within_3_percent(emphysema_fit):
 #: Outcome of the full population study (ISTLUNG_FIT_SUBJECTS=100), run by hand.
 FULL_STUDY = (
     "the 100-subject study: ELV intervals cover the truth in 93 % and Qp intervals in 92 % "
-    "of subjects (median |error| 2.4 % and 2.6 %); fraction intervals 95 %, 91 %, 93 %; 152 "
-    "fractions identified, 2 more than 0.1 off (the worst 0.117), both of random subject 83, "
-    "whose data prefer a lung with ELV 19 % low and Qp 20 % high to the true one by 26 units "
-    "of cost (52 of chi-square) and whose intervals miss; the 10-subject default tier: "
-    "100 %, 100 %; 90 %, 90 %, 100 %; 20 identified, the worst 0.056")
+    "of subjects (median |error| 2.4 % and 2.6 %); fraction intervals 95 %, 91 %, 93 %; 74 "
+    "fractions identified (half-width rule 0.05), 2 more than 0.1 off (the worst 0.117), both "
+    "of random subject 83 (half-width 0.0498), whose data prefer a lung with ELV 19 % low and "
+    "Qp 20 % high to the true one by 26 units of cost (52 of chi-square) and whose intervals "
+    "miss (4.6 SE); the 10-subject default tier: 100 %, 100 %; 90 %, 90 %, 100 %; 12 "
+    "identified, the worst 0.020")
 
 
 def _random_subjects(n: int, seed: int, compartments: int = 2):
@@ -396,11 +401,12 @@ def test_population_fit_error_within_a_factor_of_the_crlb(which, request):
 
 #: The 1-compartment study (ISTLUNG_FIT_SUBJECTS=100), run by hand.
 FULL_STUDY_1 = (
-    "100 random 1-compartment lungs fitted with one compartment (linearised intervals): "
-    "ELV / Qp within 3 % for all, median |error| 0.07 % / 0.28 %, 1.96 CRLB 0.11-0.15 % / "
-    "0.33-0.62 % (10th-90th percentile); the intervals cover ELV in 91 % and Qp in 87 % "
-    "(10-subject tier 90 %, 70 %): the fit's errors are 1.6 / 1.7 times the bound (robust "
-    "SD in units of the CRLB; 10-subject tier 1.0 / 2.0), and its Qp intervals too narrow")
+    "100 random 1-compartment lungs fitted with one compartment (linearised intervals "
+    "counting the inspired drive's noise): ELV / Qp within 3 % for all, median |error| "
+    "0.07 % / 0.28 %, 1.96 CRLB 0.11-0.15 % / 0.33-0.62 % (10th-90th percentile); the fit's "
+    "errors are 1.6 / 1.7 times the bound (robust SD in units of the CRLB; 10-subject tier "
+    "1.0 / 2.0; 1.0 / 1.2 with a noise-free inspired drive); the intervals cover ELV in 96 % "
+    "and Qp in 95 % (10-subject tier 90 %, 70 %; without the drive's noise 91 %, 87 %)")
 
 
 @pytest.mark.slow
@@ -412,8 +418,49 @@ def test_population1_totals_within_3_percent(population1):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="required bound 0.9: " + FULL_STUDY_1)
+@pytest.mark.xfail(N_SUBJECTS == 10, strict=True, reason=(
+    "required bound 0.9: in the 10-subject default tier the Qp intervals of 3 subjects miss "
+    "narrowly (errors of 2.1-2.2 SE; 90 %, 70 %); " + FULL_STUDY_1))
 def test_population1_total_intervals_cover_the_truth(population1):
-    # required bound: 95 % intervals cover the truth in >= 90 % of subjects
+    # required bound: 95 % intervals cover the truth in >= 90 % of subjects (at the default
+    # size: at most one miss). Measured: see FULL_STUDY_1
     full = _summary(population1)
+    print("1 compartment coverage", full["cover"])
     assert min(full["cover"]) >= 0.9, full
+
+
+def _with_inspired(recs, clean, rng):
+    """Recordings whose inspired samples are the noise-free ones plus new analyser noise."""
+    import dataclasses
+
+    out = []
+    for r, c in zip(recs, clean, strict=True):
+        insp = np.asarray(r.flow_l_s) > 0
+        f = np.where(insp, np.asarray(c.fn2o) + rng.normal(0.0, NOISE, insp.size),
+                     np.asarray(r.fn2o))
+        out.append(dataclasses.replace(r, fn2o=f))
+    return out
+
+
+def test_one_compartment_drive_term_matches_the_spread_of_refits(monkeypatch):
+    # the part of the Qp interval from the inspired drive's noise (_drive_covariance) against
+    # the spread of ln Qp over refits of the same expired samples with new noise on the
+    # inspired ones only (what that term stands for)
+    fl = importlib.import_module("istlung.analysis.fit_lung")
+    s = _random_subjects(1, 2028, 1)[0]
+    recs = _recordings(s, 77)
+    clean = [istlung.simulate(s, istlung.Protocol(period=p, fs=FS), seed=[77, k], truth=False)
+             for k, p in enumerate((60.0, 180.0))]
+    rng = np.random.default_rng(5)
+    refits = [np.log(istlung.fit_lung(_with_inspired(recs, clean, rng), compartments=1,
+                                      ratios=False).qp_l_min) for _ in range(REFITS)]
+    spread = float(np.std(refits, ddof=1))
+    fit = istlung.fit_lung(recs, compartments=1, ratios=False)
+    monkeypatch.setattr(fl, "_drive_covariance", lambda sol, model, s2: np.zeros((3, 3)))
+    plain = istlung.fit_lung(recs, compartments=1, ratios=False)
+    se = [np.log(f.qp_ci[1] / f.qp_ci[0]) / (2.0 * Z95) for f in (fit, plain)]
+    drive_se = math.sqrt(max(se[0] ** 2 - se[1] ** 2, 0.0))
+    print("drive SE of ln Qp", drive_se, "spread of refits", spread, "total SE", se)
+    # both are estimates from ~30-50 replicates (SD of an SD about 1 / sqrt(2 k): 10-13 %
+    # each): a ratio within 0.65-1.5 is about 2.5 of their joint SDs
+    assert 0.65 <= drive_se / spread <= 1.5, (drive_se, spread)

@@ -65,7 +65,12 @@ Choices (documented in ``docs/heterogeneity.md``):
   the values at the ends of approximate profile-likelihood intervals of ELV
   and Qp (:func:`_profile_ends`): lungs the data do not reject, along the
   likelihood's flat, curved valleys, where the linearised intervals alone
-  covered the truth in 88-89 % of random subjects.
+  covered the truth in 88-89 % of random subjects. For ``compartments=1``
+  the covariance also counts the noise of the recorded inspired
+  concentration that drives the model (:func:`_drive_covariance`): it
+  moves the fitted lung, and the residuals do not show it (the
+  one-compartment fit of a larger call keeps the sandwich alone, and its
+  notes point to the larger fit's intervals).
 * **Model selection.** BIC on the weighted stacked residuals with unknown
   common scale, ``m log(RSS/m) + p log m``, over N = 1 .. ``compartments``.
 * **Identifiability.** A fraction is identifiable when its 95 % interval lies
@@ -106,8 +111,9 @@ FRONT_DEADSPACES = 3.0
 FRACTION_BOUND = 1e-3
 #: SD of the vague prior on every natural coordinate (log total or fraction) [-].
 PRIOR_SD = 10.0
-#: Farthest the 95 % interval of an identifiable fraction reaches from it, each side [-].
-FRACTION_HALF_WIDTH = 0.1
+#: Farthest the 95 % interval of an identifiable fraction reaches from it, each side [-]:
+#: an error of 0.1 is then about 4 standard errors (docs/heterogeneity.md, Identifiability).
+FRACTION_HALF_WIDTH = 0.05
 #: Largest relative 95 % half-width of an identifiable VD, ELV or Qp [-].
 RELATIVE_HALF_WIDTH = 0.1
 #: Absolute cost tolerance of the optimiser [-]: the residuals are in units of their noise
@@ -128,6 +134,13 @@ REFRESH = 1.0
 STALE_FAILURES = 2
 #: A fraction below this puts its compartment at the edge of the fit [-].
 EDGE_FRACTION = 0.005
+#: Replicates of the inspired drive's noise whose effect a one-compartment fit's
+#: intervals count (:func:`_drive_covariance`); the variance they estimate is within
+#: about sqrt(2 / 16) = 35 % of its own value, and, being 10-30 % of the total, moves
+#: the intervals' width by 2-5 % [-].
+DRIVE_REPLICATES = 16
+#: Seed of those replicates (a fit is deterministic) [-].
+DRIVE_SEED = 20261224
 #: Most compartments.
 MAX_COMPARTMENTS = 3
 #: Two-sided 95 % normal quantile.
@@ -895,7 +908,7 @@ def _sd_indices(fv, ft, fq) -> tuple[float, float]:
     return sd_sv, sd_vq
 
 
-def _covariance(sol: _Solution) -> tuple[np.ndarray, np.ndarray, float]:
+def _covariance(sol: _Solution, drive=None) -> tuple[np.ndarray, np.ndarray, float]:
     """Natural coordinates at the solution and their covariance, and the scale s^2.
 
     Taken in the natural coordinates (log VD, log ELV, log Qp, fractions), not
@@ -911,7 +924,9 @@ def _covariance(sol: _Solution) -> tuple[np.ndarray, np.ndarray, float]:
     fitted means share a recorded sample, the analyser smooths the signal and
     a misfit of the model lasts for a whole expiration; with correlated
     residuals the Gauss-Newton information counts more independent samples
-    than there are, and its intervals are too narrow.
+    than there are, and its intervals are too narrow. ``drive``, the variance
+    of the score from the noise of the inspired drive (:func:`_drive_covariance`,
+    fit coordinates = natural ones for N = 1), is added to ``B``.
     """
     n = sol.n
     dof = max(sol.m - sol.p, 1)
@@ -930,7 +945,65 @@ def _covariance(sol: _Solution) -> tuple[np.ndarray, np.ndarray, float]:
                              axis=0) @ dxdu
     g = scores.shape[0]
     meat = scores.T @ scores * (g / max(g - 1, 1)) + prior
+    if drive is not None:
+        meat = meat + drive
     return u, h_inv @ meat @ h_inv, s2
+
+
+def _drive_sd(d: _Data) -> float:
+    """Noise SD of the fit's inspired drive [fraction] (second differences in inspiration).
+
+    The drive is the recorded (for a modelled analyser response, deconvolved)
+    concentration of the inspirations, so it carries the analyser's noise.
+    """
+    sd = _noise_sd(d.fi, d.flow > 0)
+    return sd if math.isfinite(sd) and sd > 0.0 else 0.0
+
+
+def _drive_covariance(sol: _Solution, model: _Model, s2: float) -> np.ndarray:
+    """Variance of the score from the noise of the inspired drive, not in the residuals.
+
+    The model is driven by the recorded inspired concentration, whose noise
+    moves the fitted lung as well: residual-based covariances miss most of
+    it, since the lung's memory spreads one breath's inspired noise over the
+    expirations of many breaths. It is estimated from
+    :data:`DRIVE_REPLICATES` replicates of white noise of the drive's own
+    noise SD (:func:`_drive_sd`) on each recording's inspired samples: the
+    change ``dr`` of the weighted fitted concentrations at the solution (on
+    the model of level 2 of :class:`_Model`, whose inspired gas per step is
+    the drive's, as the fitted model's: the change is linear in the noise)
+    gives the score ``J^T dr / s^2``, whose mean outer product over the
+    replicates is returned, in fit coordinates (= natural ones for N = 1).
+    (Less the part of it within expirations, which the cluster-robust meat
+    of :func:`_covariance` might already count, it fell short of the spread
+    of refits with new inspired noise by a third; whole, it is within the
+    replicates' scatter of it.) One model run per recording and replicate. Without it the
+    intervals of one-compartment lungs covered Qp in 87 % of random subjects,
+    with the drive's noise taken away 93 % (docs/heterogeneity.md).
+    """
+    from istlung.model.artefacts import analyser
+    from istlung.model.engine import DrivenSignals
+
+    rng = np.random.default_rng(DRIVE_SEED)
+    vd, elv, qp, fv, ft, fq = _unpack(sol.x, model.n)
+    base = model.fitted(sol.x, 2)
+    jac = sol.jac / s2
+    acc = np.zeros((sol.p, sol.p))
+    sd = [np.where(d.flow > 0, _drive_sd(d), 0.0) for d in model.data]
+    for _ in range(DRIVE_REPLICATES):
+        dr = []
+        for d, fb, sd_d in zip(model.data, base, sd, strict=True):
+            e = rng.standard_normal(d.t.size) * sd_d
+            sig = DrivenSignals(d.t, d.flow, d.fi + e, volume_l=d.vol, max_step=JACOBIAN_STEP)
+            fm = sig.run_lung(vd, elv, qp, body=model.body, ostwald=model.ostwald,
+                              initial_f=d.fbar, fractions=(fv, ft, fq),
+                              samples=d.need if not d.tau else None)
+            for stage in d.tau:
+                fm = analyser(fm, d.fs, 0.0, stage)
+            dr.append((fm[d.idx] - fb) * d.weight)
+        score = jac.T @ np.concatenate(dr)
+        acc += np.outer(score, score)
+    return acc / DRIVE_REPLICATES
 
 
 def _gram(jac: np.ndarray) -> np.ndarray:
@@ -1205,16 +1278,20 @@ def _traces(sol: _Solution, model: _Model) -> tuple[list, list]:
     return rms, traces
 
 
-def _intervals(sol: _Solution, model: _Model, order: np.ndarray, va_dot: float) -> tuple:
+def _intervals(sol: _Solution, model: _Model, order: np.ndarray, va_dot: float,
+               drive: bool = False) -> tuple:
     """The 95 % intervals of the totals, the fractions and the SD indices.
 
-    Linearised (sandwich covariance, delta method), for N >= 2 widened by
-    :func:`_profile_widen`. Returns (the totals' intervals, the fractions'
+    Linearised (sandwich covariance, delta method), for N = 1 with ``drive``
+    counting the inspired drive's noise (:func:`_drive_covariance`), for
+    N >= 2 widened by :func:`_profile_widen`. Returns (the totals' intervals, the fractions'
     by name, the indices, the scale s^2, the profile's (cost rises over
     their threshold, its model runs per level)).
     """
     n = sol.n
     u, cov, s2 = _covariance(sol)
+    if drive and n == 1 and sol.residual is not None and sol.clusters is not None:
+        u, cov, s2 = _covariance(sol, _drive_covariance(sol, model, s2))
     fun = lambda v: _derived(v, n, order, va_dot)  # noqa: E731
     z = fun(u)
     g = _gradient(fun, u, h=1e-7)
@@ -1247,7 +1324,7 @@ def _diagnostics(sol: _Solution, sols: dict, data: list, rms: list, s2: float,
             "response_time_2_s": [d.tau[1] if len(d.tau) > 1 else 0.0 for d in data]}
 
 
-def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
+def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool, drive: bool) -> LungFit:
     n = sol.n
     data = model.data
     warnings: list[str] = list(dict.fromkeys(w for d in data for w in d.warnings))
@@ -1257,7 +1334,7 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool) -> LungFit:
     va_dot = _alveolar_ventilation(data, vd)
     if not (va_dot > 0):
         va_dot = float("nan")
-    cis, frac_ci, indices, s2, profile = _intervals(sol, model, order, va_dot)
+    cis, frac_ci, indices, s2, profile = _intervals(sol, model, order, va_dot, drive)
     if ratios:
         indices.update(_paper_ratios(model.subject(sol.x), data, warnings))
     models = pd.DataFrame([{"n_compartments": k, "n_parameters": s.p, "rss": s.rss,
@@ -1413,8 +1490,10 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
         sols[n], models[n] = sol, model
         vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
         base, prev = (vd, elv, qp), (fv, ft, fq)
-    out = _result(sols[nmax], sols, models[nmax], ratios)
-    out.fits = {n: out if n == nmax else _result(sols[n], sols, models[n], False)
+    # the drive's noise is counted in the intervals of a returned one-compartment fit (those
+    # of a larger fit allow for more, and the smaller fits' notes point to them)
+    out = _result(sols[nmax], sols, models[nmax], ratios, nmax == 1)
+    out.fits = {n: out if n == nmax else _result(sols[n], sols, models[n], False, False)
                 for n in sols}
     for n in range(1, nmax):
         # a fit of fewer compartments than the lung has gives intervals that are too narrow
