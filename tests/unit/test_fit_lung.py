@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import json
 import math
@@ -99,11 +100,26 @@ def test_one_period_per_recording():
         istlung.fit_lung([rec, rec], compartments=1, periods=[60.0, 180.0, 180.0])
 
 
-def test_period_needed_without_metadata():
+def test_period_found_from_the_data_without_metadata():
     rec = istlung.simulate("normal", istlung.Protocol(period=180.0, fs=25.0), truth=False)
     rec.meta = {}
-    with pytest.raises(istlung.IstlungError, match="period"):
-        istlung.fit_lung(rec, compartments=1)
+    fit = istlung.fit_lung(rec, compartments=1, max_nfev=5)
+    assert fit.periods == [180.0]
+    assert fit.period_sources[0].startswith("estimated from the inspired concentration")
+    assert fit.to_dict()["period_sources"] == fit.period_sources
+    flat = dataclasses.replace(rec, fn2o=np.random.default_rng(3).normal(0.06, 5e-4,
+                                                                         rec.fn2o.size))
+    with pytest.raises(istlung.IstlungError, match="recording 1: the forcing period could "
+                                                   "not be found from the data"):
+        istlung.fit_lung(flat, compartments=1)
+
+
+def test_a_given_period_the_data_disagree_with_is_a_warning():
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, fs=25.0), truth=False)
+    fit = istlung.fit_lung(rec, compartments=1, periods=60.0, max_nfev=5)
+    assert fit.period_sources == ["given"]
+    assert any("recording 1: the forcing period 60 s disagrees with the recording" in w
+               and "180" in w for w in fit.warnings)
 
 
 def test_two_compartment_fit_is_deterministic_and_sorted():
@@ -389,3 +405,26 @@ def test_no_fraction_is_identifiable_when_the_bic_selects_fewer_compartments():
     ident, notes = _verdicts([[(0.01, 0.01)] * 2] * 3, selected=1)
     assert not any(ident.values())
     assert any("do not support 2 compartments" in w for w in notes)
+
+
+def test_intervals_hold_the_fit_the_bic_selects_when_it_has_fewer_compartments():
+    # the embolism lung's two compartments differ only in perfusion per volume, which
+    # these tests barely see: with this noise draw the BIC selects one compartment (Qp
+    # 2.90 L/min, truth 2.96) while the 2-compartment optimum lies at Qp 5.5 L/min, its
+    # own interval (3.45-8.84) excluding both; the reported intervals must hold the
+    # selected lung, which is a 2-compartment lung (of two alike compartments) too
+    s = istlung.load_subject("embolism")
+    recs = [istlung.simulate(s, istlung.Protocol(period=p, noise_f=5e-4), seed=3,
+                             truth=False) for p in (60.0, 180.0)]
+    fit = istlung.fit_lung(recs, compartments=2, ratios=False)
+    assert fit.selected_compartments == 1
+    one = fit.fits[1]
+    for name, key in (("vd", "vd_l"), ("elv", "elv_l"), ("qp", "qp_l_min")):
+        lo, hi = getattr(fit, name + "_ci")
+        olo, ohi = getattr(one, name + "_ci")
+        assert lo <= min(getattr(one, key), olo) and max(getattr(one, key), ohi) <= hi, name
+    assert fit.qp_ci[0] < s.cardiac_output - s.shunt < fit.qp_ci[1]
+    assert not fit.identifiable["qp_l_min"]
+    # the selected lung has no spread of specific ventilation: the indices' intervals hold 0
+    assert fit.indices["sd_log_specific_ventilation_ci"][0] == 0.0
+    assert fit.indices["sd_log_vq_ci"][0] == 0.0

@@ -779,6 +779,11 @@ class LungFit:
         N of this fit.
     periods : list of float
         Forcing period of each recording [s].
+    period_sources : list of str
+        Where each period came from: ``"given"``, ``"metadata"`` or the
+        estimate from the inspired concentration (``"estimated from the
+        inspired concentration: 59.98 +- 0.05 s"``, see
+        :func:`~istlung.analysis.period.estimate_period`).
     diagnostics : dict
         Noise levels, residual RMS per recording, scale factor, evaluations
         (``nfev``: of the fitted model; ``model_runs``: of the fitted, coarse
@@ -818,6 +823,7 @@ class LungFit:
     subject: object = None
     traces: list = field(default_factory=list, repr=False)
     fits: dict = field(default_factory=dict, repr=False)
+    period_sources: list = field(default_factory=list)
 
     @property
     def selected(self) -> LungFit:
@@ -853,6 +859,7 @@ class LungFit:
                 ("elv_ci", sel.elv_ci), ("qp_l_min", sel.qp_l_min), ("qp_ci", sel.qp_ci))},
             "models": self.models.to_dict(orient="records"),
             "periods": list(self.periods),
+            "period_sources": list(self.period_sources),
             "warnings": list(self.warnings),
         }
 
@@ -1324,7 +1331,26 @@ def _diagnostics(sol: _Solution, sols: dict, data: list, rms: list, s2: float,
             "response_time_2_s": [d.tau[1] if len(d.tau) > 1 else 0.0 for d in data]}
 
 
-def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool, drive: bool) -> LungFit:
+def _with_selected(cis: list, indices: dict, sel: LungFit) -> None:
+    """Widen (in place) the totals' and the SD indices' intervals to hold the selected fit.
+
+    When the BIC selects fewer compartments, the selected lung is itself a lung of
+    more compartments (alike ones) that the data prefer: the intervals of the larger
+    fit become the union with the selected fit's values and intervals.
+    """
+    for i, (v, ci) in enumerate(((sel.vd_l, sel.vd_ci), (sel.elv_l, sel.elv_ci),
+                                 (sel.qp_l_min, sel.qp_ci))):
+        cis[i] = _widen(cis[i], (v, *ci))
+    for key in ("sd_log_specific_ventilation", "sd_log_vq"):
+        indices[key + "_ci"] = _widen(indices[key + "_ci"],
+                                      (sel.indices[key], *sel.indices[key + "_ci"]))
+
+
+def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool,
+            smaller: dict | None = None, drive: bool = False) -> LungFit:
+    """The LungFit of ``sol``; ``smaller``: the fits of fewer compartments by N, whose
+    BIC-selected one the intervals are widened to hold (:func:`_with_selected`);
+    ``drive``: a one-compartment fit's intervals count the inspired drive's noise."""
     n = sol.n
     data = model.data
     warnings: list[str] = list(dict.fromkeys(w for d in data for w in d.warnings))
@@ -1341,6 +1367,8 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool, drive: bool
                             "bic": s.bic, "aic": s.aic, "nfev": s.nfev}
                            for k, s in sorted(sols.items())])
     selected = int(models.loc[models["bic"].idxmin(), "n_compartments"])
+    if smaller and selected in smaller:
+        _with_selected(cis, indices, smaller[selected])
     ident: dict[str, bool] = {}
     notes: list[str] = []
     _identify_totals((vd, elv, qp), cis, ident, notes)
@@ -1379,9 +1407,11 @@ def _check_compartments(compartments) -> int:
     return nmax
 
 
-def _recordings_and_periods(recordings, periods) -> tuple[list, list]:
-    """The recordings as Recording objects and one forcing period [s] each."""
-    from istlung.analysis.api import _as_recording, window_period
+def _recordings_and_periods(recordings, periods) -> tuple[list, list, list]:
+    """The recordings as Recording objects, one forcing period [s] each and where
+    it came from (``"given"``, ``"metadata"`` or the estimate from the inspired
+    concentration, :func:`~istlung.analysis.api.period_and_source`)."""
+    from istlung.analysis.api import _as_recording, period_and_source, window_period
 
     recs = [_as_recording(r, {}) for r in _as_list(recordings)]
     if not recs:
@@ -1397,13 +1427,37 @@ def _recordings_and_periods(recordings, periods) -> tuple[list, list]:
         if len(plist) != len(recs):
             raise IstlungError(f"periods has {len(plist)} entries for {len(recs)} recordings: "
                                "give one period for all or one per recording")
+    sources = []
     for i, (r, p) in enumerate(zip(recs, plist, strict=True)):
-        if p is None and (getattr(r, "meta", None) or {}).get("period") is None:
-            raise IstlungError(f"recording {i + 1} has no forcing period in its metadata: "
-                               "give the periods (periods=[60.0, 180.0]; command line: "
-                               "--period 60 180) [s]")
+        if p is not None and not np.isscalar(p):    # the periods of a multi-forcing test
+            sources.append("given")
+            continue
+        if p is None and len(r.periods or ()) > 1:
+            sources.append("metadata")
+            continue
+        try:
+            plist[i], source = period_and_source(r, p)
+        except IstlungError as exc:
+            raise IstlungError(f"recording {i + 1}: {exc}") from None
+        sources.append(source)
     # the window unit: for a multi-forcing test the time its whole waveform repeats in
-    return recs, [window_period(r, p) for r, p in zip(recs, plist, strict=True)]
+    return recs, [window_period(r, p) for r, p in zip(recs, plist, strict=True)], sources
+
+
+def _period_warnings(recs, plist, sources, flow_correction: str) -> list[str]:
+    """Warnings of given single periods the inspired concentration disagrees with
+    (:func:`~istlung.analysis.period.check_period`)."""
+    from istlung.analysis.period import check_period
+
+    if flow_correction != "auto":
+        return []
+    out = []
+    for i, (r, p, source) in enumerate(zip(recs, plist, sources, strict=True)):
+        if source == "given" and len(r.periods or ()) <= 1:
+            msg = check_period(r, p)
+            if msg is not None:
+                out.append(f"recording {i + 1}: {msg} (the period is {source})")
+    return out
 
 
 def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, window=None,
@@ -1425,7 +1479,9 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
         the model selection and the result is the fit with N compartments.
     periods : float or sequence of float, optional, [s]
         Forcing period of each recording (one for all, or one each); default
-        from each recording's metadata.
+        from each recording's metadata, or, without one there, found from its
+        inspired concentration (:func:`~istlung.analysis.period.estimate_period`;
+        :attr:`LungFit.period_sources` says which).
     discard, window : float, optional, [s]
         Analysis window of each recording, as in :func:`istlung.analyse`
         (default: discard one period, fit the whole periods left).
@@ -1472,7 +1528,7 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
     >>> fit.compartments[["volume_fraction", "perfusion_fraction"]]  # doctest: +SKIP
     """
     nmax = _check_compartments(compartments)
-    recs, plist = _recordings_and_periods(recordings, periods)
+    recs, plist, sources = _recordings_and_periods(recordings, periods)
     if fit_fs is not None and not (math.isfinite(fit_fs) and fit_fs > 0):
         raise IstlungError(f"fit_fs = {fit_fs!r} is invalid: must be a number > 0 [Hz]")
     conds = _conditioned(recs, plist, discard, window,
@@ -1490,11 +1546,14 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
         sols[n], models[n] = sol, model
         vd, elv, qp, fv, ft, fq = _unpack(sol.x, n)
         base, prev = (vd, elv, qp), (fv, ft, fq)
-    # the drive's noise is counted in the intervals of a returned one-compartment fit (those
-    # of a larger fit allow for more, and the smaller fits' notes point to them)
-    out = _result(sols[nmax], sols, models[nmax], ratios, nmax == 1)
-    out.fits = {n: out if n == nmax else _result(sols[n], sols, models[n], False, False)
-                for n in sols}
+    fits: dict[int, LungFit] = {}
+    for n in sorted(sols):   # each fit's intervals hold a smaller BIC-selected one
+        # the drive's noise is counted in the intervals of a returned one-compartment fit
+        # (those of a larger fit allow for more, and the smaller fits' notes point to them)
+        fits[n] = _result(sols[n], sols, models[n], ratios and n == nmax, dict(fits),
+                          drive=nmax == 1)
+    out = fits[nmax]
+    out.fits = fits
     for n in range(1, nmax):
         # a fit of fewer compartments than the lung has gives intervals that are too narrow
         # (docs/heterogeneity.md: they covered the truth in 70-80 % of random lungs of more)
@@ -1502,6 +1561,10 @@ def fit_lung(recordings, compartments: int = 2, *, periods=None, discard=None, w
             f"the intervals of this fit assume {n} compartment{'s' if n > 1 else ''}; those "
             f"of the {nmax}-compartment fit allow for more: ELV {out.elv_ci[0]:.3g}-"
             f"{out.elv_ci[1]:.3g} L, Qp {out.qp_ci[0]:.3g}-{out.qp_ci[1]:.3g} L/min")
+    pwarns = _period_warnings(recs, plist, sources, flow_correction)
+    for fit in out.fits.values():
+        fit.period_sources = list(sources)
+        fit.warnings = pwarns + fit.warnings
     return out
 
 
@@ -1605,7 +1668,7 @@ def _bound_model(recordings, subject, noise_sd: float, *, periods=None, discard=
     n = len(subject.volume_fraction)
     if not 1 <= n <= MAX_COMPARTMENTS:
         raise IstlungError(f"the subject has {n} compartments: the fitted model has 1-3")
-    recs, plist = _recordings_and_periods(recordings, periods)
+    recs, plist, _ = _recordings_and_periods(recordings, periods)
     conds = _conditioned(recs, plist, discard, window,
                          dict(delay=delay, response_time=response_time,
                               flow_correction="none"))
