@@ -461,6 +461,7 @@ def test_one_compartment_drive_term_matches_the_spread_of_refits(monkeypatch):
     se = [np.log(f.qp_ci[1] / f.qp_ci[0]) / (2.0 * Z95) for f in (fit, plain)]
     drive_se = math.sqrt(max(se[0] ** 2 - se[1] ** 2, 0.0))
     print("drive SE of ln Qp", drive_se, "spread of refits", spread, "total SE", se)
-    # both are estimates from ~30-50 replicates (SD of an SD about 1 / sqrt(2 k): 10-13 %
-    # each): a ratio within 0.65-1.5 is about 2.5 of their joint SDs
+    # both are estimates (SD of an SD about 1 / sqrt(2 k): 18 % for the term's 16
+    # replicates, 13 % for the 30 refits, 22 % jointly): a ratio within 0.65-1.5 is about
+    # 2 joint SDs either side; measured 0.90 (300 replicates and 120 refits: 0.89)
     assert 0.65 <= drive_se / spread <= 1.5, (drive_se, spread)

@@ -136,8 +136,8 @@ STALE_FAILURES = 2
 EDGE_FRACTION = 0.005
 #: Replicates of the inspired drive's noise whose effect a one-compartment fit's
 #: intervals count (:func:`_drive_covariance`); the variance they estimate is within
-#: about sqrt(2 / 16) = 35 % of its own value, and, being 10-30 % of the total, moves
-#: the intervals' width by 2-5 % [-].
+#: about sqrt(2 / 16) = 35 % of its own value, and, being about a third of the total,
+#: moves the intervals' width by about 6 % [-].
 DRIVE_REPLICATES = 16
 #: Seed of those replicates (a fit is deterministic) [-].
 DRIVE_SEED = 20261224
