@@ -57,3 +57,11 @@ def dumps(obj, **kwargs) -> str:
     """Strict JSON of :func:`plain` ``(obj)`` (non-finite floats as null); ``kwargs`` go to
     :func:`json.dumps` (``indent``, ``sort_keys``)."""
     return json.dumps(plain(obj), allow_nan=False, **kwargs)
+
+
+def write_json(obj, path) -> None:
+    """Write ``obj`` to the file ``path`` as strict JSON (:func:`dumps`, indented by 2,
+    non-finite floats as null), UTF-8, ending with a newline."""
+    from pathlib import Path
+
+    Path(path).write_text(dumps(obj, indent=2) + "\n", encoding="utf-8")

@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 
 from istlung.cli import app
 from istlung.errors import IstlungError, RunError
+from istlung.io.outputs import write_table
 from istlung.runner import run_tasks
 from istlung.studies import engine
 
@@ -99,7 +100,7 @@ def test_a_study_killed_part_way_resumes_to_the_uninterrupted_tables(tmp_path):
     ref.mkdir()
     for name, df in morris_study(traj, seed, n_workers=2, chunk_size=7,
                                  progress=False).tables.items():
-        engine.write_table(df, ref, name)
+        write_table(df, ref, name)
 
     out = tmp_path / "out"
     store = out / "chunks"
@@ -350,6 +351,27 @@ def test_resuming_compare_after_a_recording_changed_is_refused(tmp_path):
     rec.write_bytes(rec.read_bytes() + b"\0")  # one byte more: not the analysed recording
     res = run("compare", data / "manifest.csv", "--out", out, "--resume")
     assert_clean_error(res, "cannot resume", "inputs_sha256")
+
+
+def test_a_compare_study_moved_with_its_recordings_resumes(tmp_path):
+    """What ``reproduce --overwrite`` does to its compare sub-study: built in a staging
+    folder, renamed into place, then continued there; the stored runs must still match."""
+    import shutil
+
+    repo = Path(__file__).resolve().parents[2]
+    first = tmp_path / "first"
+    shutil.copytree(repo / "examples" / "compare", first / "compare-data")
+    res = run("compare", first / "compare-data" / "manifest.csv", "--out", first / "compare",
+              "--workers", 1)
+    assert res.exit_code == 0, res.output
+    moved = tmp_path / "moved"
+    first.rename(moved)
+    res = run("compare", moved / "compare-data" / "manifest.csv", "--out", moved / "compare",
+              "--resume")
+    assert res.exit_code == 0, res.output
+    summary = json.loads((moved / "compare" / "summary.json").read_text())
+    assert summary["runner"]["chunks_computed"] == 0  # every run read from the store
+    assert summary["runner"]["chunks_loaded"] == summary["runner"]["n_chunks"] > 0
 
 
 def _children(pid: int) -> set[int]:

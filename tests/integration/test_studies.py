@@ -257,7 +257,7 @@ def test_spread_indices_of_known_lungs():
 
 
 def test_group_statistics_tell_a_known_difference_from_a_known_equality():
-    from istlung.studies.heterogeneity import group_statistics
+    from istlung.analysis.groups import group_statistics
 
     base = 1.0 + 0.01 * np.random.default_rng(0).standard_normal(6)
     table = pd.DataFrame(dict(group=["a"] * 6 + ["b"] * 6 + ["c"] * 6, status="ok",
@@ -278,7 +278,7 @@ def test_group_statistics_tell_a_known_difference_from_a_known_equality():
 
 
 def test_group_tests_tell_a_known_difference_from_a_known_equality():
-    from istlung.studies.compare import group_tests
+    from istlung.analysis.groups import group_tests
 
     rng = np.random.default_rng(0)
     base = 1.0 + 0.01 * rng.standard_normal(6)

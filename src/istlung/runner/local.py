@@ -18,7 +18,7 @@ import re
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import (
     FIRST_COMPLETED,
     BrokenExecutor,
@@ -76,7 +76,8 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
               n_workers: int | None = None, progress: bool = True,
               description: str = "runs", scheduler: str | None = None, store=None,
               resume: bool = False, fingerprint: dict | None = None, retries: int = 2,
-              connect_timeout: float = CONNECT_TIMEOUT, executor=None) -> TaskResults:
+              connect_timeout: float = CONNECT_TIMEOUT, executor=None,
+              keys: Sequence | None = None) -> TaskResults:
     """Evaluate ``func(item)`` for every item, in parallel, keeping every failure.
 
     Parameters
@@ -115,6 +116,10 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         Where the chunks run instead of a pool made for this call: a
         :class:`WorkerPool` (kept warm, replaced when a worker dies) or any
         executor (used as is, never shut down here).
+    keys : sequence, optional
+        What identifies each item in the store (one per item; default: the items),
+        e.g. an item without the absolute paths it holds, so that a study folder
+        that moved can be continued.
 
     Returns
     -------
@@ -135,6 +140,8 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
     """
     items = items if isinstance(items, (list, tuple, range)) else list(items)
     n = len(items)
+    if keys is not None and len(keys) != n:
+        raise ValueError(f"run_tasks: {len(keys)} keys for {n} items (one per item)")
     scheduler = _check(n_workers, chunk_size, retries, executor, scheduler)
     backend = ("dask" if scheduler is not None else "local"
                if executor is None or isinstance(executor, WorkerPool) else "executor")
@@ -147,8 +154,8 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         size = int(chunk_size or _chunk_size(st, n, workers))
         chunks = [(s, min(s + size, n)) for s in range(0, n, size)]
         values: list = [None] * n
-        loaded = _load(st, func, items, size, chunks, values, backend=backend,
-                       scheduler=scheduler)
+        loaded = _load(st, func, items if keys is None else keys, size, chunks, values,
+                       backend=backend, scheduler=scheduler)
         todo = sorted(set(range(len(chunks))) - set(loaded))
         if where is None:  # a local pool, of at most one worker per chunk to compute
             workers = max(1, min(workers, len(todo)))

@@ -25,6 +25,7 @@ from pathlib import Path
 import filelock
 
 from istlung.errors import IstlungError
+from istlung.io._atomic import remove_parts, write_bytes
 from istlung.runner.results import Failure
 
 FORMAT = "istlung-chunks/2"
@@ -102,15 +103,6 @@ def task_name(func) -> str:
 
 def _now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds")
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _show(v) -> str:
@@ -303,8 +295,7 @@ class ChunkStore:
                                "pass resume=True (--resume) to continue it")
         st._take_lock("opened", chunks_present=n_done)
         st._fp, st._fp_sha, st._runs = old, _sha256(old), old.get("runs")
-        for q in p.glob(".chunk-*.tmp-*"):  # a write killed before its rename
-            q.unlink(missing_ok=True)
+        remove_parts(p, "chunk-*")  # writes killed before their rename
         return st
 
     def _read_fingerprint(self) -> dict:
@@ -361,7 +352,7 @@ class ChunkStore:
 
     def _save(self, fp: dict) -> None:
         text = json.dumps(fp, indent=2, sort_keys=True, allow_nan=False) + "\n"
-        _write_atomic(self.path / FINGERPRINT, text.encode())
+        write_bytes(self.path / FINGERPRINT, text.encode())
         self._fp, self._fp_sha = fp, _sha256(fp)
 
     def bind(self, runs: dict) -> None:
@@ -424,7 +415,7 @@ class ChunkStore:
         sink = pa.BufferOutputStream()
         pq.write_table(table.replace_schema_metadata({_META_KEY: json.dumps(meta).encode()}),
                        sink)
-        _write_atomic(self.chunk_file(c), data := sink.getvalue().to_pybytes())
+        write_bytes(self.chunk_file(c), data := sink.getvalue().to_pybytes())
         self.log("chunk", chunk=c, start=start, stop=stop,
                  failed=sum(isinstance(v, Failure) for v in values),
                  sha256=hashlib.sha256(data).hexdigest())
@@ -440,7 +431,7 @@ class ChunkStore:
                "n_items": len(values), "chunk_size": self._runs["chunk_size"],
                "n_chunks": len(chunks), "n_failed": sum(kinds.values()),
                "failures_by_kind": kinds, "finished": _now(), "chunks": entries}
-        _write_atomic(self.path / MANIFEST,
+        write_bytes(self.path / MANIFEST,
                       (json.dumps(man, indent=1, allow_nan=False) + "\n").encode())
         self.log("complete", n_chunks=len(chunks))
 

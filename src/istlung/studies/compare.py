@@ -10,6 +10,7 @@ t-test when both groups hold the same subjects, else by Student's t-test.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -124,16 +125,18 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
                       executor).checked()
     m = read_manifest(manifest_path)
     analysis = dict(method=method, discard=discard, window=window)
-    items = []
+    items, keys = [], []  # a key: the item without its absolute path (the folder may move)
     for r in m.itertuples():
         d = str(getattr(r, "delay_s", "")).strip() if "delay_s" in m.columns else ""
         d = delay if d == "" else "auto" if d.lower() == "auto" else float(d)
-        items.append(dict(file=str(r.file), period=float(r.period), delay=d,
-                          analysis=analysis))
+        key = dict(period=float(r.period), delay=d, analysis=analysis)
+        items.append(dict(key, file=str(r.file)))
+        keys.append(dict(key, path=str(r.path)))
     settings = dict(manifest=str(Path(manifest_path)), method=method, delay=delay,
                     discard_s=discard, window_s=window)
     study = Study("compare", None,
-                  lambda: dict(manifest=str(Path(manifest_path).resolve()), method=method,
+                  lambda: dict(manifest=os.path.relpath(Path(manifest_path).resolve(),
+                                                        Path(out).resolve()), method=method,
                                delay=delay, discard=discard, window=window,
                                inputs_sha256=inputs_sha256(manifest_path, m["file"])),
                   items, lambda results: _tabulate(results, m, settings),
@@ -141,7 +144,7 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
                       r.ratios, r.tests, r.summary["groups"], r.summary["periods_s"],
                       r.summary["paired"], (("elv_ratio", "ELV"), ("qp_ratio", "Qp")))},
                   f"Compare ({len(items)} recordings, {method})",
-                  task=analyse_file)
+                  task=analyse_file, keys=keys)
     return run_study(study, opts)
 
 

@@ -14,18 +14,18 @@ interrupted keeps it when it holds stored chunks, for ``resume`` (docs/studies.m
 from __future__ import annotations
 
 import contextlib
-import os
 import shutil
-import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import ClassVar
 
-import numpy as np
-
+from istlung._json import write_json
+from istlung._version import provenance
 from istlung.errors import IstlungError, RunError
+from istlung.io._atomic import published_files, staged_folder
+from istlung.io.outputs import write_table
 from istlung.studies import _common as cm
 
 
@@ -106,6 +106,10 @@ class Study:
         ``resume=True``), e.g. sub-studies in sub-folders. A study in stages
         writes ``provenance.json`` (its summary: versions and parameters, the
         stages' summaries being theirs) instead of ``summary.json``.
+    keys : sequence, optional
+        What identifies each item in the chunk store (default: the items): no
+        absolute path, so that a folder that moved (``overwrite`` moves it) can
+        be continued.
     """
 
     name: str
@@ -118,6 +122,7 @@ class Study:
     task: Callable = cm.simulate_analyse
     extra: Callable | None = None
     stages: Callable | None = None
+    keys: Sequence | None = None
 
 
 @dataclass(kw_only=True)
@@ -190,7 +195,7 @@ def run_study(study: Study, options: RunOptions):
         results = run_tasks(study.task, study.items, **workers, progress=opts.progress,
                             chunk_size=opts.chunk_size, scheduler=opts.scheduler,
                             description=study.description,
-                            store=folder.store if folder else None)
+                            store=folder.store if folder else None, keys=study.keys)
         result = study.tabulate(results, **staged)
         result.summary = _summary(study, result.summary, results, time.perf_counter() - t0)
         if folder is not None:
@@ -342,7 +347,7 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
         yield None
         return
     if path.exists() and overwrite:
-        with _staged(path) as tmp:
+        with staged_folder(path) as tmp:
             store = ChunkStore.open(tmp / "chunks", fingerprint, label=str(path))
             try:
                 yield StudyFolder(root=tmp, final=tmp, store=store)
@@ -354,21 +359,15 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise IstlungError(f"cannot create {str(path)!r}: {exc.strerror or exc}") from None
-    final = store = None
+    store = None
     try:
         store = ChunkStore.open(path / "chunks", fingerprint, resume=True, label=str(path))
-        for old in path.glob(".final-*"):  # files of a run killed while writing them
-            shutil.rmtree(old, ignore_errors=True)
-        final = Path(tempfile.mkdtemp(prefix=".final-", dir=path))
-        os.chmod(final, 0o777 & ~_umask())
-        yield StudyFolder(root=path, final=final, store=store)
-        _publish(final, path, last)
+        with published_files(path, last) as final:
+            yield StudyFolder(root=path, final=final, store=store)
         store.close()
     except BaseException as exc:
         if store is not None:
             store.close()
-        if final is not None:
-            shutil.rmtree(final, ignore_errors=True)
         study_error = isinstance(exc, IstlungError) and not isinstance(exc, RunError)
         if created and (study_error or not _holds_chunks(path)):
             shutil.rmtree(path, ignore_errors=True)
@@ -376,85 +375,3 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
             raise RunError(f"{exc}; the completed chunks are kept in {str(path)!r}: run the "
                            "same command with --resume to continue") from None
         raise
-
-
-def _publish(final: Path, path: Path, last: tuple) -> None:
-    """Move the files of ``final`` into ``path`` (each atomically), those named in ``last``
-    after the others."""
-    for e in sorted(final.iterdir(), key=lambda p: (p.name in last, p.name)):
-        target = path / e.name
-        if target.is_dir() and not target.is_symlink():
-            shutil.rmtree(target)
-        os.replace(e, target)
-    final.rmdir()
-
-
-@contextlib.contextmanager
-def _staged(path: Path) -> Iterator[Path]:
-    """A temporary folder beside the existing ``path``; it replaces ``path`` on success."""
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
-    except OSError as exc:
-        raise IstlungError(f"cannot create {str(path)!r}: {exc.strerror or exc}") from None
-    try:
-        yield tmp
-        os.chmod(tmp, 0o777 & ~_umask())
-        old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
-        old.rmdir()
-        if path.exists():
-            os.replace(path, old)
-        os.replace(tmp, path)
-        shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-# ------------------------------------------------------------------------------ the files
-
-
-def write_table(df, folder: Path, name: str) -> None:
-    """Write ``df`` as ``name.csv`` and ``name.parquet`` in ``folder``."""
-    df.to_csv(folder / f"{name}.csv", index=False)
-    pq = df.copy()
-    for c in pq.columns:  # Parquet needs one type per column: mixed objects become text
-        if pq[c].dtype == object and not all(isinstance(v, str) for v in pq[c]):
-            if not all(isinstance(v, (bool, np.bool_)) for v in pq[c]):
-                pq[c] = [v if isinstance(v, str) else ("" if v is None else str(v))
-                         for v in pq[c]]
-    pq.to_parquet(folder / f"{name}.parquet", index=False)
-
-
-def write_json(obj, path: Path) -> None:
-    """Write ``obj`` as strict JSON (non-finite floats become null)."""
-    from istlung._json import dumps
-
-    path.write_text(dumps(obj, indent=2) + "\n", encoding="utf-8")
-
-
-def provenance(seed=None, **params) -> dict:
-    """Versions, date and parameters of a study run."""
-    import datetime
-    import platform
-    from importlib.metadata import PackageNotFoundError, version
-
-    import scipy
-
-    from istlung._version import __version__
-
-    try:
-        salib = version("SALib")
-    except PackageNotFoundError:  # pragma: no cover - SALib metadata missing
-        salib = "unknown"
-    return {
-        "istlung": __version__, "numpy": np.__version__, "scipy": scipy.__version__,
-        "SALib": salib, "python": platform.python_version(), "platform": platform.platform(),
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "seed": seed, **params,
-    }
