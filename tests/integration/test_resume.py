@@ -374,6 +374,20 @@ def test_a_compare_study_moved_with_its_recordings_resumes(tmp_path):
     assert summary["runner"]["chunks_loaded"] == summary["runner"]["n_chunks"] > 0
 
 
+@pytest.mark.slow
+def test_reproduce_overwritten_then_resumed_recomputes_nothing(tmp_path):
+    """--overwrite builds the folder beside DIR and renames it: the sub-studies' stored
+    runs (compare: its manifest and recordings) must still be recognised in DIR."""
+    out = tmp_path / "D"
+    for flag in (None, "--overwrite", "--resume"):
+        res = run("reproduce", "--quick", "--out", out, "--workers", 2,
+                  *([flag] if flag else []))
+        assert res.exit_code == 0, (flag, res.output)
+    for name in ("morris", "regression", "heterogeneity", "compare"):
+        summary = json.loads((out / name / "summary.json").read_text())
+        assert summary["runner"]["chunks_computed"] == 0, name
+
+
 def _children(pid: int) -> set[int]:
     """Process ids of the children of ``pid`` (Linux /proc; empty elsewhere)."""
     try:

@@ -79,7 +79,7 @@ def test_a_damaged_chunk_file_is_recomputed_and_stale_temp_files_removed(tmp_pat
     st = tmp_path / "s"
     ref = run_tasks(square, range(10), n_workers=1, chunk_size=3, store=st, progress=False)
     (st / "chunk-000001.parquet").write_bytes(b"garbage")
-    (st / ".chunk-000002.parquet.tmp-123").write_bytes(b"half a write")
+    (st / ".chunk-000002.parquet.k3x9_q.part").write_bytes(b"half a write")  # as atomic_path
     res = run_tasks(square, range(10), n_workers=1, store=st, resume=True, progress=False)
     assert res.chunks_computed == [1] and res.chunks_loaded == [0, 2, 3]
     assert res.values == ref.values
@@ -144,3 +144,19 @@ def test_items_without_a_deterministic_fingerprint_are_refused_before_any_run(tm
         run_tasks(calls.append, [1, object()], n_workers=1, store=tmp_path / "s",
                   progress=False)
     assert calls == [] and not list((tmp_path / "s").glob("chunk-*"))
+
+
+def test_keys_identify_the_runs_in_the_store_instead_of_the_items(tmp_path):
+    st = tmp_path / "s"
+    keys = [f"run {i}" for i in range(4)]
+    ref = run_tasks(square, range(4), n_workers=1, chunk_size=2, store=st, progress=False,
+                    keys=keys)
+    # other items under the same keys: the stored runs are theirs (nothing recomputed)
+    res = run_tasks(square, range(10, 14), n_workers=1, store=st, resume=True,
+                    progress=False, keys=keys)
+    assert res.chunks_computed == [] and res.values == ref.values
+    with pytest.raises(IstlungError, match="items_sha256"):
+        run_tasks(square, range(4), n_workers=1, store=st, resume=True, progress=False)
+    with pytest.raises(ValueError, match="3 keys for 4 items"):
+        run_tasks(square, range(4), n_workers=1, store=st, resume=True, progress=False,
+                  keys=keys[:3])

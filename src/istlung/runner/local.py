@@ -140,8 +140,6 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
     """
     items = items if isinstance(items, (list, tuple, range)) else list(items)
     n = len(items)
-    if keys is not None and len(keys) != n:
-        raise ValueError(f"run_tasks: {len(keys)} keys for {n} items (one per item)")
     scheduler = _check(n_workers, chunk_size, retries, executor, scheduler)
     backend = ("dask" if scheduler is not None else "local"
                if executor is None or isinstance(executor, WorkerPool) else "executor")
@@ -154,8 +152,8 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         size = int(chunk_size or _chunk_size(st, n, workers))
         chunks = [(s, min(s + size, n)) for s in range(0, n, size)]
         values: list = [None] * n
-        loaded = _load(st, func, items if keys is None else keys, size, chunks, values,
-                       backend=backend, scheduler=scheduler)
+        loaded = _load(st, func, items, keys, size, chunks, values, backend=backend,
+                       scheduler=scheduler)
         todo = sorted(set(range(len(chunks))) - set(loaded))
         if where is None:  # a local pool, of at most one worker per chunk to compute
             workers = max(1, min(workers, len(todo)))
@@ -229,11 +227,16 @@ def _given(executor, scheduler, retries: int, timeout: float, n: int, stack):
     return None
 
 
-def _load(st, func, items, size: int, chunks: list, values: list, **info) -> list[int]:
-    """Bind the store to these runs, put its stored chunks into ``values``: their numbers.
-    While some are missing the store has no manifest (it never claims completion)."""
+def _load(st, func, items, keys, size: int, chunks: list, values: list,
+          **info) -> list[int]:
+    """Bind the store to these runs (identified by ``keys``, else the items), put its stored
+    chunks into ``values``: their numbers. While some are missing the store has no manifest
+    (it never claims completion)."""
+    if keys is not None and len(keys) != len(items):
+        raise ValueError(f"run_tasks: {len(keys)} keys for {len(items)} items (one per item)")
     if st is None:
         return []
+    items = items if keys is None else keys
     st.bind(dict(task=task_name(func), n_items=len(items), chunk_size=size,
                  n_chunks=len(chunks), items_sha256=items_sha256(items)))
     loaded = []
