@@ -98,6 +98,36 @@ def test_one_pass_volume_sums_are_the_increment_products(gappy):
         assert a == b
 
 
+def test_the_one_flow_pass_is_its_separate_definitions(gappy):
+    """The fused pass of the flow checks: the time axis and flow checks, the
+    flow's trapezoidal integral (NaN read as 0), the volume increments' sums
+    (NaN over a volume gap) and the concentration's running sums
+    (``numpy.cumsum`` after a 0, NaN and inf read as 0)."""
+    from istlung.analysis._flow_kernels import flow_pass
+
+    t, q, vol = gappy
+    f = np.sin(t / 7.0) * 0.01
+    f[[5, 2_000, 2_001]] = np.nan
+    f[300] = np.inf
+    for tt, qq in ((t, q), (t, np.nan_to_num(q)), (np.where(t > 100.0, t, 0.0), q)):
+        inc, fin, *_ = flow_pass(tt, qq, vol, True, f, True)
+        assert inc == bool(np.all(np.diff(tt) > 0.0))
+        assert fin == bool(np.isfinite(qq).all())
+    _, _, cv, srr, srf, sff, cf, cn = flow_pass(t, q, vol, True, f, True)
+    np.testing.assert_array_equal(cv, _integrate(t, q))
+    assert np.isnan([srr, srf]).all() and np.isfinite(sff)   # a volume gap, not a flow one
+    fz = np.where(np.isfinite(f), f, 0.0)
+    np.testing.assert_array_equal(cf, np.concatenate(([0.0], np.cumsum(fz))))
+    np.testing.assert_array_equal(cn, np.concatenate(([0], np.cumsum(np.isfinite(f)))))
+    v = np.nan_to_num(vol)
+    _, _, cv, srr, srf, sff, cf, _ = flow_pass(t, q, v, True, t, False)
+    np.testing.assert_array_equal(cv, _integrate(t, q))
+    dv, dc = np.diff(v), np.diff(cv)
+    # a running sum against numpy's pairwise dot: the same terms in another order
+    np.testing.assert_allclose([srr, srf, sff], [dv @ dv, dv @ dc, dc @ dc], rtol=1e-12)
+    assert cf.size == 1
+
+
 def test_balance_from_arrays_is_the_balance_from_the_table(gappy):
     t, q, vol = gappy
     qf = np.nan_to_num(q) + 0.01            # an offset to remove

@@ -68,23 +68,46 @@ def intervals_between(t, m, lo, hi, n_mid):
 
 
 @njit(cache=True, error_model="numpy")
-def integrate_against(t, q, vol, with_vol):
-    """Running trapezoidal integral ``cv`` of ``q`` over ``t`` from 0 (NaN read as
-    0) and, when ``with_vol``, the sums of ``dvol^2``, ``dvol dcv`` and ``dcv^2``
-    over the increments (NaN when ``vol`` has a gap)."""
+def flow_pass(t, q, vol, with_vol, f, with_f):
+    """One pass over the samples: whether ``t`` is strictly increasing (and
+    finite) and ``q`` finite, :func:`integrate_against`'s integral and sums
+    and, when ``with_f``, :func:`running_sums` of ``f`` (same length as
+    ``t``; else arrays of one element). The running sums are independent
+    chains of additions, each in its own order: one pass overlaps them."""
     n = t.size
     out = np.empty(n)
+    m = n + 1 if with_f else 1
+    cf = np.empty(m)
+    cn = np.empty(m, dtype=np.int64)
+    cf[0] = 0.0
+    cn[0] = 0
     srr = 0.0
     srf = 0.0
     sff = 0.0
     if n == 0:
-        return out, srr, srf, sff
+        return True, True, out, srr, srf, sff, cf, cn
     out[0] = 0.0
+    inc = True
+    fin = math.isfinite(q[0])
     acc = 0.0
-    prev = q[0] if math.isfinite(q[0]) else 0.0
+    prev = q[0] if fin else 0.0
+    fa = 0.0
+    c = 0
+    if with_f:
+        v = f[0]
+        ff = math.isfinite(v)
+        fa = v if ff else 0.0
+        c = ff
+        cf[1] = fa
+        cn[1] = c
     for k in range(1, n):
-        cur = q[k] if math.isfinite(q[k]) else 0.0
-        new = acc + 0.5 * (cur + prev) * (t[k] - t[k - 1])
+        qk = q[k]
+        qf = math.isfinite(qk)
+        fin &= qf
+        dt = t[k] - t[k - 1]
+        inc &= dt > 0.0
+        cur = qk if qf else 0.0
+        new = acc + 0.5 * (cur + prev) * dt
         out[k] = new
         if with_vol:
             da = vol[k] - vol[k - 1]
@@ -94,6 +117,22 @@ def integrate_against(t, q, vol, with_vol):
             sff += db * db
         acc = new
         prev = cur
+        if with_f:
+            v = f[k]
+            ff = math.isfinite(v)
+            fa = fa + (v if ff else 0.0)
+            c += ff
+            cf[k + 1] = fa
+            cn[k + 1] = c
+    return inc, fin, out, srr, srf, sff, cf, cn
+
+
+@njit(cache=True, error_model="numpy")
+def integrate_against(t, q, vol, with_vol):
+    """Running trapezoidal integral ``cv`` of ``q`` over ``t`` from 0 (NaN read as
+    0) and, when ``with_vol``, the sums of ``dvol^2``, ``dvol dcv`` and ``dcv^2``
+    over the increments (NaN when ``vol`` has a gap): :func:`flow_pass`."""
+    _, _, out, srr, srf, sff, _, _ = flow_pass(t, q, vol, with_vol, t, False)
     return out, srr, srf, sff
 
 

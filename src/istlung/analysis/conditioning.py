@@ -51,6 +51,7 @@ import pandas as pd
 from istlung.analysis._flow_kernels import (
     breath_volumes,
     finite_negative_counts,
+    flow_pass,
     integrate_against,
     interval_counts,
     intervals_between,
@@ -247,17 +248,24 @@ def _columns(breaths) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return tuple(np.asarray(breaths[c]) for c in ("i_insp", "i_exp", "i_end"))
 
 
-def _phase_arrays(t: np.ndarray, q: np.ndarray) -> _Phases:
+def _valid_shapes(t: np.ndarray, q: np.ndarray) -> None:
+    """Raise :func:`~istlung.analysis.breaths.detect_breaths`' message for a time
+    axis and flow that cannot hold breaths (not 1-D, fewer than 3 samples,
+    different shapes)."""
+    if t.ndim != 1 or t.size < 3 or q.shape != t.shape:
+        detect_breaths(t, q)          # raises the message for the shapes
+
+
+def _phase_arrays(t: np.ndarray, q: np.ndarray, checked=None) -> _Phases:
     """Breaths of a flow with NaNs treated as zero (the
     :func:`~istlung.analysis.breaths.detect_breaths` breaths, with its default
     hysteresis and shortest phase), from the compiled detection without a
-    table."""
-    kern = _kern()
+    table. ``checked``: ``(increasing, finite)`` of ``t`` and ``q`` when known
+    (:func:`~istlung.analysis._flow_kernels.flow_pass`)."""
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
-    if t.ndim != 1 or t.size < 3 or q.shape != t.shape:
-        detect_breaths(t, q)          # raises the message for the shapes
-    increasing, finite = kern.increasing_finite(t, q)
+    _valid_shapes(t, q)
+    increasing, finite = _kern().increasing_finite(t, q) if checked is None else checked
     if not increasing:
         raise IstlungError("time_s must be finite and strictly increasing")
     qz = q if finite else np.where(np.isfinite(q), q, 0.0)
@@ -398,7 +406,7 @@ def sign_shifts(t, i0, i1, i2, max_delay: float) -> tuple[int, int]:
 
 
 def check_sign(t, q, f, omega: float, breaths=None,
-               max_delay: float = MAX_DELAY_S) -> tuple[int, float]:
+               max_delay: float = MAX_DELAY_S, sums=None) -> tuple[int, float]:
     """Inspiration sign of the flow from where the inspired sine is seen.
 
     The forcing sine is fitted to the mean concentration of the middle 60 %
@@ -414,7 +422,9 @@ def check_sign(t, q, f, omega: float, breaths=None,
     Returns ``(sign, ratio)``: ``sign`` is -1 when the negative-flow phases
     carry the larger forcing sine by more than :data:`SIGN_RATIO`, and
     ``ratio`` is that amplitude ratio (negative / positive phases) at the
-    deciding advance.
+    deciding advance. ``sums``: the running sums of the finite ``f`` and of
+    their count (:func:`~istlung.analysis._flow_kernels.running_sums`), when
+    known.
     """
     breaths = _phase_arrays(t, q) if breaths is None else breaths
     if len(breaths) < 6:
@@ -424,7 +434,7 @@ def check_sign(t, q, f, omega: float, breaths=None,
     k_max, k_step = sign_shifts(tc, i0, i1, i2, max_delay)
     # running sums of the finite samples and their count, then per phase sign the
     # sine's amplitude in the means of the same phases at every advance (compiled)
-    cf, cn = running_sums(np.ascontiguousarray(f, dtype=float))
+    cf, cn = running_sums(np.ascontiguousarray(f, dtype=float)) if sums is None else sums
     phases = [phase_amplitudes(tc, cf, cn, a, b, k_max, k_step, float(omega))
               for a, b in ((i0, i1), (i1, i2))]
     if phases[0].size == 0 or phases[1].size == 0:
@@ -1220,8 +1230,19 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     volume column, volume balance. Returns the flow [L/s], the volume [L],
     the inspiration sign and the breaths of the returned flow (None when
     they must be detected again)."""
-    breaths = _phase_arrays(t, q)
-    sign, ratio = check_sign(t, q, f, 2.0 * math.pi / period, breaths)
+    tc = np.ascontiguousarray(t, dtype=float)
+    qc = np.ascontiguousarray(q, dtype=float)
+    _valid_shapes(tc, qc)
+    has_vol = vol.shape == t.shape
+    vc = np.ascontiguousarray(vol, dtype=float) if has_vol else tc
+    fc = np.ascontiguousarray(f, dtype=float)
+    # the time axis's and flow's checks, the flow's integral and the concentration's
+    # running sums in one pass (independent chains of additions overlap)
+    with_f = fc.shape == t.shape
+    inc, fin, cv, *rest = flow_pass(tc, qc, vc, has_vol, fc if with_f else tc, with_f)
+    sums, fsums = rest[:3], (tuple(rest[3:]) if with_f else None)
+    breaths = _phase_arrays(tc, qc, (inc, fin))
+    sign, ratio = check_sign(tc, qc, f, 2.0 * math.pi / period, breaths, sums=fsums)
     info["sign_ratio"] = ratio
     given = (_read_meta(recording).get("inspiration_sign") or {}).get("source") == "option"
     if sign < 0 and given:
@@ -1235,11 +1256,10 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
                      f"({ratio:.2f} times the amplitude of the positive phases): the "
                      "flow is inspiration-negative and was inverted")
         breaths = _phase_arrays(t, q)
-    has_vol = vol.shape == t.shape
-    tc = np.ascontiguousarray(t, dtype=float)
-    cv, *sums = integrate_against(tc, np.ascontiguousarray(q, dtype=float),
-                                  np.ascontiguousarray(vol, dtype=float) if has_vol else tc,
-                                  has_vol)
+        # the integral of the inverted flow (not the negated one: a zero's sign)
+        cv, *sums = integrate_against(tc, np.ascontiguousarray(q, dtype=float),
+                                      np.ascontiguousarray(vol, dtype=float) if has_vol
+                                      else tc, has_vol)
     info["vt_l"] = check_flow_scale(t, q, breaths, cv)
     vol = _consistent_volume(t, vol, cv, notes, sums if has_vol else None)
     # a finite flow and volume have no gaps to look for: the volume kept passed the
