@@ -18,7 +18,7 @@ import re
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import (
     FIRST_COMPLETED,
     BrokenExecutor,
@@ -79,7 +79,8 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
               n_workers: int | None = None, progress: bool = True,
               description: str = "runs", scheduler: str | None = None, store=None,
               resume: bool = False, fingerprint: dict | None = None, retries: int = 2,
-              connect_timeout: float = CONNECT_TIMEOUT, executor=None) -> TaskResults:
+              connect_timeout: float = CONNECT_TIMEOUT, executor=None,
+              keys: Sequence | None = None) -> TaskResults:
     """Evaluate ``func(item)`` for every item, in parallel, keeping every failure.
 
     Parameters
@@ -118,6 +119,10 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         Where the chunks run instead of a pool made for this call: a
         :class:`WorkerPool` (kept warm, replaced when a worker dies) or any
         executor (used as is, never shut down here).
+    keys : sequence, optional
+        What identifies each item in the store (one per item; default: the items),
+        e.g. an item without the absolute paths it holds, so that a study folder
+        that moved can be continued.
 
     Returns
     -------
@@ -150,7 +155,7 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         size = int(chunk_size or _chunk_size(st, n, workers))
         chunks = [(s, min(s + size, n)) for s in range(0, n, size)]
         values: list = [None] * n
-        loaded = _load(st, func, items, size, chunks, values, backend=backend,
+        loaded = _load(st, func, items, keys, size, chunks, values, backend=backend,
                        scheduler=scheduler)
         todo = sorted(set(range(len(chunks))) - set(loaded))
         if where is None:  # a local pool, of at most one worker per chunk to compute
@@ -225,11 +230,16 @@ def _given(executor, scheduler, retries: int, timeout: float, n: int, stack):
     return None
 
 
-def _load(st, func, items, size: int, chunks: list, values: list, **info) -> list[int]:
-    """Bind the store to these runs, put its stored chunks into ``values``: their numbers.
-    While some are missing the store has no manifest (it never claims completion)."""
+def _load(st, func, items, keys, size: int, chunks: list, values: list,
+          **info) -> list[int]:
+    """Bind the store to these runs (identified by ``keys``, else the items), put its stored
+    chunks into ``values``: their numbers. While some are missing the store has no manifest
+    (it never claims completion)."""
+    if keys is not None and len(keys) != len(items):
+        raise ValueError(f"run_tasks: {len(keys)} keys for {len(items)} items (one per item)")
     if st is None:
         return []
+    items = items if keys is None else keys
     st.bind(dict(task=task_name(func), n_items=len(items), chunk_size=size,
                  n_chunks=len(chunks), items_sha256=items_sha256(items)))
     loaded = []
