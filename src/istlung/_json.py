@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import PurePath
+from pathlib import Path, PurePath
 
 NONFINITE = ("null", "keep")
 
@@ -62,6 +62,4 @@ def dumps(obj, **kwargs) -> str:
 def write_json(obj, path) -> None:
     """Write ``obj`` to the file ``path`` as strict JSON (:func:`dumps`, indented by 2,
     non-finite floats as null), UTF-8, ending with a newline."""
-    from pathlib import Path
-
     Path(path).write_text(dumps(obj, indent=2) + "\n", encoding="utf-8")

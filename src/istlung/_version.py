@@ -1,5 +1,7 @@
 """The version of istlung, and the provenance of a result (versions, date)."""
 
+import datetime
+import platform
 from importlib.metadata import PackageNotFoundError, version
 
 try:
@@ -17,9 +19,7 @@ def provenance(seed=None, **params) -> dict:
         ``istlung``, ``numpy``, ``scipy``, ``SALib``, ``python``, ``platform``,
         ``date`` (UTC, ISO 8601, seconds), ``seed`` and ``params``.
     """
-    import datetime
-    import platform
-
+    # deferred: numpy costs 60 ms at import
     import numpy as np
     import scipy
 

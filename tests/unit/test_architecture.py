@@ -90,6 +90,8 @@ LONG_STUDIES: dict[str, int] = {}
 #: ``import istlung.cli`` for the command line, the module itself otherwise), on a loaded
 #: 2-core machine. Each import carries a ``# deferred:`` comment at the head of its block.
 DEFERRED_IMPORTS: dict[tuple[str, str], str] = {
+    ("_version.py", "numpy"): "costs 60 ms at import",
+    ("_version.py", "scipy"): "costs 70 ms at import",
     ("cli/__init__.py", "istlung.analysis.api"): "costs 1940 ms at import",
     ("cli/__init__.py", "istlung.analysis.batch"): "costs 1660 ms at import",
     ("cli/__init__.py", "istlung.analysis.ist"): "costs 2740 ms at import",
@@ -160,15 +162,9 @@ NOT_YET_MOVED: dict[tuple[str, str], int] = {
     ("runner/store.py", "pyarrow"): 2,
     ("runner/store.py", "pyarrow.parquet"): 2,
     ("runner/store.py", "scipy"): 1,
-    ("studies/engine.py", "datetime"): 1,
-    ("studies/engine.py", "importlib.metadata"): 1,
-    ("studies/engine.py", "istlung._json"): 1,
-    ("studies/engine.py", "istlung._version"): 1,
     ("studies/engine.py", "istlung.runner"): 2,
     ("studies/engine.py", "istlung.runner.local"): 1,
     ("studies/engine.py", "istlung.runner.store"): 3,
-    ("studies/engine.py", "platform"): 1,
-    ("studies/engine.py", "scipy"): 1,
 }
 
 #: Modules that may be imported inside functions without a listed reason: matplotlib and
