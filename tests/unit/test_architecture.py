@@ -90,6 +90,11 @@ LONG_STUDIES: dict[str, int] = {}
 #: ``import istlung.cli`` for the command line, the module itself otherwise), on a loaded
 #: 2-core machine. Each import carries a ``# deferred:`` comment at the head of its block.
 DEFERRED_IMPORTS: dict[tuple[str, str], str] = {
+    ("runner/store.py", "numba"): "costs 310 ms at import",
+    ("runner/store.py", "numpy"): "costs 70 ms at import",
+    ("runner/store.py", "pyarrow"): "costs 130 ms at import",
+    ("runner/store.py", "pyarrow.parquet"): "costs 130 ms at import",
+    ("runner/store.py", "scipy"): "costs 80 ms at import",
     ("_version.py", "numpy"): "costs 60 ms at import",
     ("_version.py", "scipy"): "costs 70 ms at import",
     ("cli/__init__.py", "istlung.analysis.api"): "costs 1940 ms at import",
@@ -139,33 +144,7 @@ DEFERRED_IMPORTS: dict[tuple[str, str], str] = {
 #: Function-level imports not moved to module level yet, (path, module) -> count (for
 #: information). The list may only shrink: move the imports of a pair to module level
 #: (or defer them with a measured cost), then remove the pair here.
-NOT_YET_MOVED: dict[tuple[str, str], int] = {
-    ("analysis/api.py", "dataclasses"): 1,
-    ("analysis/api.py", "istlung.analysis.model_fit"): 1,
-    ("analysis/api.py", "istlung.io"): 1,
-    ("analysis/api.py", "istlung.recording"): 1,
-    ("analysis/conditioning.py", "istlung.analysis"): 3,
-    ("analysis/conditioning.py", "scipy.optimize"): 2,
-    ("analysis/fit_lung.py", "istlung.analysis.api"): 4,
-    ("analysis/fit_lung.py", "istlung.analysis.conditioning"): 1,
-    ("analysis/fit_lung.py", "istlung.analysis.model_fit"): 8,
-    ("analysis/fit_lung.py", "istlung.analysis.period"): 1,
-    ("analysis/fit_lung.py", "istlung.model.artefacts"): 1,
-    ("analysis/fit_lung.py", "istlung.model.engine"): 2,
-    ("analysis/fit_lung.py", "istlung.parameters"): 2,
-    ("analysis/fit_lung.py", "istlung.recording"): 1,
-    ("analysis/recirculation.py", "istlung.parameters"): 2,
-    ("analysis/sinusoid.py", "istlung.parameters"): 1,
-    ("runner/store.py", "istlung._version"): 1,
-    ("runner/store.py", "numba"): 1,
-    ("runner/store.py", "numpy"): 1,
-    ("runner/store.py", "pyarrow"): 2,
-    ("runner/store.py", "pyarrow.parquet"): 2,
-    ("runner/store.py", "scipy"): 1,
-    ("studies/engine.py", "istlung.runner"): 2,
-    ("studies/engine.py", "istlung.runner.local"): 1,
-    ("studies/engine.py", "istlung.runner.store"): 3,
-}
+NOT_YET_MOVED: dict[tuple[str, str], int] = {}
 
 #: Modules that may be imported inside functions without a listed reason: matplotlib and
 #: what imports it at import time (istlung.plotting), and the optional extras (edfio,

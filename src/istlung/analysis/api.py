@@ -23,6 +23,7 @@ the inspired sine fit); invalid breaths dropped; a deadspace estimate outside
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -41,12 +42,15 @@ from istlung.analysis.breaths import (
 from istlung.analysis.conditioning import MIN_PHASE_S as DEFAULT_MIN_PHASE_S
 from istlung.analysis.conditioning import analyser_time_constants, condition
 from istlung.analysis.deadspace import bohr_deadspace
+from istlung.analysis.model_fit import model_fit
 from istlung.analysis.period import check_period, estimate_period
 from istlung.analysis.result import ISTResult
 from istlung.analysis.sinusoid import fit_sine, n_coefficients, sinusoid_fit
 from istlung.analysis.tidal import MIN_EQUATIONS, tidal_fit
 from istlung.errors import IstlungError, fail
+from istlung.io import as_recording
 from istlung.parameters.protocol import OSTWALD_N2O, common_period
+from istlung.recording import Recording
 
 METHODS = ("auto", "model", "tidal", "sinusoid")
 
@@ -440,9 +444,6 @@ def _as_recording(recording, reader: dict):
     Reading options given with a Recording describe its arrays (for example
     ``flow_unit="L/min"`` for a flow in L/min): it is read again as a table.
     """
-    from istlung.io import as_recording
-    from istlung.recording import Recording
-
     if isinstance(recording, Recording):
         if not reader:
             return recording
@@ -583,7 +584,6 @@ def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None) -
     t, q, f = _signals(recording)
     w0, w1 = win
     if meth == "model":
-        from istlung.analysis.model_fit import model_fit
 
         t0 = float(t[0])
         return model_fit(recording, period=p, discard=w0 - t0, window=w1 - w0, ostwald=lam,
@@ -905,8 +905,6 @@ def analyse_periods(recording, periods=None, method: str = "auto", **options) ->
     else:
         plist = tuple(_period(rec, p) for p in np.atleast_1d(np.asarray(periods, float)))
         if len(plist) > 1:
-            import dataclasses
-
             rec = dataclasses.replace(rec, meta=dict(rec.meta or {}, period=plist))
     plist = tuple(sorted(plist))
     results = {p: analyse(rec, period=p, method=method, **options) for p in plist}

@@ -47,7 +47,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
+from scipy.optimize import brentq, minimize_scalar
 
+from istlung.analysis import _conditioning_kernels as kern
 from istlung.analysis._flow_kernels import (
     breath_volumes,
     finite_negative_counts,
@@ -148,10 +150,8 @@ class Conditioned:
 
 
 def _kern():
-    """The compiled kernels (imported on first use: importing numba takes time)."""
-    from istlung.analysis import _conditioning_kernels
-
-    return _conditioning_kernels
+    """The compiled kernels of the analyser estimate."""
+    return kern
 
 
 def _read_meta(recording) -> dict:
@@ -512,8 +512,6 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None,
     flowmeter noise does not bias the choice (exactly zero samples, a
     deadband's, are left out).
     """
-    from istlung.analysis import _conditioning_kernels as kern
-
     i0, i1 = breaths["i_insp"].to_numpy(), breaths["i_exp"].to_numpy()
     # the breaths of the checks know whether the flow was finite
     known = isinstance(breaths, _TableView) and breaths.finite
@@ -563,8 +561,6 @@ class _StepSums:
     """The windows of the step fit and their suffix sums (compiled kernels' inputs)."""
 
     def __init__(self, r, m, rc, yp, width, n, srr, syy):
-        from istlung.analysis import _conditioning_kernels as kern
-
         self.kern = kern
         self.arrays = (r, m, rc, yp, width, n, srr, syy)
         self.args = self.arrays + tuple(kern.static_sums(r, m, rc, yp))
@@ -836,8 +832,6 @@ def rise_time_10_90(time_constants) -> float:
         return 0.0
     if len(taus) == 1:
         return taus[0] * math.log(9.0)
-    from scipy.optimize import brentq
-
     ta, tb = max(taus), min(taus)
 
     def step(x, level):
@@ -1092,8 +1086,6 @@ def _expiratory_asymptote(t, q, breaths) -> float:
 
     grid = np.geomspace(0.1, 10.0, 30)
     k = int(np.argmin([fit(g)[0] for g in grid]))
-    from scipy.optimize import minimize_scalar
-
     lo_g, hi_g = np.log(grid[max(k - 1, 0)]), np.log(grid[min(k + 1, grid.size - 1)])
     sol = minimize_scalar(lambda lg: fit(math.exp(lg))[0], bounds=(lo_g, hi_g),
                           method="bounded", options=dict(xatol=1e-4))

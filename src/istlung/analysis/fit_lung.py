@@ -95,7 +95,33 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from istlung.analysis.api import (
+    _as_recording,
+    analyse,
+    analysis_window,
+    period_and_source,
+    window_period,
+)
+from istlung.analysis.conditioning import analyser_time_constants, condition
+from istlung.analysis.model_fit import BOUNDS as MODEL_FIT_BOUNDS
+from istlung.analysis.model_fit import (
+    JAC_FINAL,
+    MAX_STEP,
+    STEP_TOL,
+    _bounded_step,
+    _dot,
+    _fd_jacobian,
+    _normal_equations,
+    clipped_step,
+    prepare_drive,
+    trial_step,
+)
+from istlung.analysis.period import check_period
 from istlung.errors import IstlungError
+from istlung.model.artefacts import analyser
+from istlung.model.engine import DrivenSignals, simulate
+from istlung.parameters import Protocol, Subject
+from istlung.recording import Recording
 
 #: Longest step of the driven model the starts are first fitted on [s].
 COARSE_STEP = 0.5
@@ -193,8 +219,6 @@ class _Data:
         :data:`JACOBIAN_STEP`; each laid out once.
         """
         if level not in self._layouts:
-            from istlung.analysis.model_fit import MAX_STEP
-            from istlung.model.engine import DrivenSignals
 
             step = (MAX_STEP, COARSE_STEP, JACOBIAN_STEP)[level]
             if level == 0:
@@ -260,10 +284,6 @@ def _pattern(t: np.ndarray, flow: np.ndarray, vol: np.ndarray, breaths, w0: floa
 
 def _condition(recording, period: float, discard, window, options: dict):
     """Condition one recording; its full-rate drive, analyser response and pattern."""
-    from istlung.analysis.api import analysis_window
-    from istlung.analysis.conditioning import analyser_time_constants, condition
-    from istlung.analysis.model_fit import prepare_drive
-
     cond = condition(recording, period, delay=options.get("delay", "auto"),
                      response_time=options.get("response_time", "auto"),
                      flow_correction=options.get("flow_correction", "auto"))
@@ -398,7 +418,6 @@ class _Model:
         self._last: dict = {}  # per level, the last two evaluations (a step and its trial)
 
     def subject(self, x):
-        from istlung.parameters import Subject
 
         vd, elv, qp, fv, ft, fq = _unpack(x, self.n)
         return Subject(vd=vd, va=elv, vt=min(2.0 * vd + 0.1, 4.9), ti=0.5, rr=30.0, gamma=1.0,
@@ -411,7 +430,6 @@ class _Model:
         return self._mouth(_unpack(x, self.n), d, level)
 
     def _mouth(self, lung: tuple, d: _Data, level: int) -> np.ndarray:
-        from istlung.model.artefacts import analyser
 
         vd, elv, qp, fv, ft, fq = lung
         # without an analyser response to apply only the fitted samples are needed
@@ -567,8 +585,6 @@ def _damped_step(a, g, mu: float, room_down, room_up) -> tuple[np.ndarray, float
     meets the first bound (which it then lands on exactly), so it still lowers
     the damped model (clipping it component by component may not).
     """
-    from istlung.analysis.model_fit import _bounded_step
-
     dz = _bounded_step(a, g, mu, room_down, room_up)
     while float(np.max(np.abs(dz))) > TRUST:
         mu = max(4.0 * mu, MU0)
@@ -604,15 +620,6 @@ def _levenberg_marquardt(fun, x0, lo, hi, scale, max_nfev: int, jac_fun=None,
     the fit goes on). ``jac0`` = (Jacobian transposed, where it was taken)
     starts from a Jacobian already at hand.
     """
-    from istlung.analysis.model_fit import (
-        JAC_FINAL,
-        STEP_TOL,
-        _fd_jacobian,
-        _normal_equations,
-        clipped_step,
-        trial_step,
-    )
-
     x = np.clip(np.asarray(x0, dtype=float), lo, hi)
     r = np.ascontiguousarray(fun(x), dtype=float)
     cost = 0.5 * _dot_self(r)
@@ -732,7 +739,6 @@ def _expirations(data: list[_Data]) -> np.ndarray:
 
 
 def _dot_self(r: np.ndarray) -> float:
-    from istlung.analysis.model_fit import _dot
 
     return float(_dot(r, r))
 
@@ -988,9 +994,6 @@ def _drive_covariance(sol: _Solution, model: _Model, s2: float) -> np.ndarray:
     intervals of one-compartment lungs covered Qp in 87 % of random subjects,
     with the drive's noise taken away 93 % (docs/heterogeneity.md).
     """
-    from istlung.model.artefacts import analyser
-    from istlung.model.engine import DrivenSignals
-
     rng = np.random.default_rng(DRIVE_SEED)
     vd, elv, qp, fv, ft, fq = _unpack(sol.x, model.n)
     base = model.fitted(sol.x, 2)
@@ -1015,8 +1018,6 @@ def _drive_covariance(sol: _Solution, model: _Model, s2: float) -> np.ndarray:
 
 def _gram(jac: np.ndarray) -> np.ndarray:
     """``J^T J`` of a tall Jacobian ``J`` (m, p) by the compiled normal equations."""
-    from istlung.analysis.model_fit import _normal_equations
-
     jt = np.ascontiguousarray(jac.T)
     return _normal_equations(jt, np.zeros(jt.shape[1]), np.ones(jt.shape[0]))[0]
 
@@ -1080,8 +1081,6 @@ def _profile_point(fun, x: np.ndarray, k: int | None, jac: tuple, lo, hi) -> tup
     every step (a chord method: two steps from close to the valley's floor
     need no update). Returns the lung and its cost.
     """
-    from istlung.analysis.model_fit import _dot, clipped_step
-
     jt, jtj = jac
     free = np.arange(x.size) != (-1 if k is None else k)
     scale = _step_scale(x.size)
@@ -1161,10 +1160,6 @@ def _alveolar_ventilation(data: list[_Data], vd: float) -> float:
 
 def _paper_ratios(sub, data: list[_Data], warnings: list) -> dict:
     """ELV60/ELV180 and Qp60/Qp180 of the fitted lung (simulated, tidal method)."""
-    from istlung.analysis.api import analyse
-    from istlung.model.engine import simulate
-    from istlung.parameters import Protocol
-
     pat = {k: float(np.median([d.pattern[k] for d in data]))
            for k in ("vt", "rr", "ti", "gamma")}
     try:
@@ -1389,7 +1384,6 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool,
 
 
 def _as_list(recordings) -> list:
-    from istlung.recording import Recording
 
     if isinstance(recordings, Recording) or not isinstance(recordings, (list, tuple)):
         return [recordings]
@@ -1411,8 +1405,6 @@ def _recordings_and_periods(recordings, periods) -> tuple[list, list, list]:
     """The recordings as Recording objects, one forcing period [s] each and where
     it came from (``"given"``, ``"metadata"`` or the estimate from the inspired
     concentration, :func:`~istlung.analysis.api.period_and_source`)."""
-    from istlung.analysis.api import _as_recording, period_and_source, window_period
-
     recs = [_as_recording(r, {}) for r in _as_list(recordings)]
     if not recs:
         raise IstlungError("recordings is empty: give at least one recording")
@@ -1447,8 +1439,6 @@ def _recordings_and_periods(recordings, periods) -> tuple[list, list, list]:
 def _period_warnings(recs, plist, sources, flow_correction: str) -> list[str]:
     """Warnings of given single periods the inspired concentration disagrees with
     (:func:`~istlung.analysis.period.check_period`)."""
-    from istlung.analysis.period import check_period
-
     if flow_correction != "auto":
         return []
     out = []
@@ -1684,8 +1674,6 @@ def _bound_model(recordings, subject, noise_sd: float, *, periods=None, discard=
 
 def _tidal_start(recording, period, discard, window, ostwald):
     """Starting point of the fit from the classic tidal analysis (fast)."""
-    from istlung.analysis.api import analyse
-
     try:
         res = analyse(recording, period=period, method="tidal", discard=discard,
                       window=window, ostwald=ostwald, delay=0.0, response_time=0.0,
@@ -1693,9 +1681,8 @@ def _tidal_start(recording, period, discard, window, ostwald):
         x = (res.vd, res.elv, res.qp)
     except IstlungError:
         return (0.15, 2.5, 5.0)
-    from istlung.analysis.model_fit import BOUNDS
 
-    lo, hi = BOUNDS
+    lo, hi = MODEL_FIT_BOUNDS
     if not all(np.isfinite(v) and a < v < b for v, a, b in zip(x, lo, hi, strict=True)):
         return (0.15, 2.5, 5.0)
     return x

@@ -36,6 +36,7 @@ from collections.abc import Callable
 import numpy as np
 
 from istlung.errors import IstlungError, fail
+from istlung.parameters import Body, standard_body
 
 #: Allowed values of the ``recirculation`` option.
 RECIRCULATION_MODES = ("standard", "none")
@@ -59,13 +60,10 @@ def check_mode(recirculation) -> str:
 @functools.lru_cache(maxsize=1)
 def _standard_body():
     """The standard body, built once (a Body is immutable)."""
-    from istlung.parameters import standard_body
-
     return standard_body()
 
 
 def _body(body):
-    from istlung.parameters import Body
 
     if body is None:
         return _standard_body()

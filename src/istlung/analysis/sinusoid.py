@@ -15,6 +15,7 @@ from istlung.analysis.recirculation import (
     transfer_diagnostics,
 )
 from istlung.errors import IstlungError
+from istlung.parameters import standard_body
 from istlung.parameters.protocol import OSTWALD_N2O
 
 _STANDARD_BODY = []
@@ -27,7 +28,6 @@ def resolve_body(body):
     if body is not None:
         return _body(body)
     if not _STANDARD_BODY:
-        from istlung.parameters import standard_body
 
         _STANDARD_BODY.append(standard_body())
     return _STANDARD_BODY[0]

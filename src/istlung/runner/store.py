@@ -24,6 +24,7 @@ from pathlib import Path
 
 import filelock
 
+from istlung._version import __version__
 from istlung.errors import IstlungError
 from istlung.io._atomic import remove_parts, write_bytes
 from istlung.runner.results import Failure
@@ -38,12 +39,12 @@ _NATIVE = {float, int, bool, str, bytes}
 
 def versions() -> dict:
     """Versions of the code that computes the results (recorded in the fingerprint)."""
+    # deferred: numba costs 310 ms at import (numpy 70 ms, scipy 80 ms: the chunk store
+    # is imported by every study command, the versions are read once per study)
     import dask
     import numba
     import numpy
     import scipy
-
-    from istlung._version import __version__
 
     return {"istlung": __version__, "numpy": numpy.__version__, "scipy": scipy.__version__,
             "numba": numba.__version__, "dask": dask.__version__,
@@ -161,6 +162,7 @@ def _plain_dict(v) -> bool:
 def encode_values(values: list, start: int = 0):
     """The task results as an Arrow table (module notes) and the names of its pickled
     columns."""
+    # deferred: pyarrow costs 130 ms at import
     import pyarrow as pa
 
     rows = []
@@ -386,6 +388,7 @@ class ChunkStore:
         A file that cannot be read or belongs to another fingerprint is treated as
         missing (it is recomputed and replaced); the log records it.
         """
+        # deferred: pyarrow costs 130 ms at import
         import pyarrow.parquet as pq
 
         f = self.chunk_file(c)
@@ -406,6 +409,7 @@ class ChunkStore:
     def write(self, c: int, start: int, stop: int, values: list) -> list:
         """Store chunk ``c`` atomically; return the values as decoded from the stored table
         (so that a fresh run and a continued one hand the study the same data)."""
+        # deferred: pyarrow costs 130 ms at import
         import pyarrow as pa
         import pyarrow.parquet as pq
 

@@ -26,6 +26,9 @@ from istlung._version import provenance
 from istlung.errors import IstlungError, RunError
 from istlung.io._atomic import published_files, staged_folder
 from istlung.io.outputs import write_table
+from istlung.runner import WorkerPool, run_tasks
+from istlung.runner.local import default_workers
+from istlung.runner.store import FINGERPRINT, ChunkStore, canonical
 from istlung.studies import _common as cm
 
 
@@ -177,8 +180,6 @@ def run_study(study: Study, options: RunOptions):
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    from istlung.runner import run_tasks
-
     opts = options.checked()
     t0 = time.perf_counter()
     fp = None
@@ -231,9 +232,6 @@ def study_workers(executor=None, n_workers: int | None = None, scheduler: str | 
     ``executor`` when given, else one warm :class:`~istlung.runner.WorkerPool` for every
     stage (started once, after :func:`~istlung.studies._common.warm_up`), or ``n_workers``
     alone with one worker (in this process) or a Dask ``scheduler``."""
-    from istlung.runner import WorkerPool
-    from istlung.runner.local import default_workers
-
     if executor is not None:
         yield dict(executor=executor, n_workers=n_workers)
     elif scheduler is not None or (default_workers() if n_workers is None else n_workers) == 1:
@@ -285,7 +283,6 @@ def check_output(out, overwrite: bool, resume: bool = False) -> Path | None:
 
 
 def _check_resumable(path: Path) -> None:
-    from istlung.runner.store import FINGERPRINT
 
     entries = list(path.iterdir())
     empty = not entries or (len(entries) == 1 and entries[0].name == "chunks"
@@ -299,8 +296,6 @@ def _check_resumable(path: Path) -> None:
 
 def fingerprint(name: str, seed, /, **params) -> dict:
     """What a study computes, for its chunk store: name, seed and parameters (JSON-able)."""
-    from istlung.runner.store import canonical
-
     return canonical({"name": name, "seed": seed, "params": params})
 
 
@@ -340,8 +335,6 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
         ``out`` exists without ``resume`` / ``overwrite``, it holds another
         study (the message says how it differs), or it cannot be created.
     """
-    from istlung.runner.store import ChunkStore
-
     path = check_output(out, overwrite, resume)
     if path is None:
         yield None
