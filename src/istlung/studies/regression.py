@@ -34,7 +34,8 @@ DEFAULT_NOISE = 0.002
 
 @dataclass
 class RegressionResult(StudyResult):
-    """Results of :func:`regression_study`.
+    """Results of :func:`regression_study`: the recovered values regressed on the true
+    ones, without and with noise on the recorded concentration.
 
     Attributes
     ----------
