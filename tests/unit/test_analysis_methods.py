@@ -12,7 +12,6 @@ import dataclasses
 import json
 import math
 import sys
-import types
 
 import numpy as np
 import pandas as pd
@@ -469,9 +468,8 @@ def test_model_method_dispatches(rec180, monkeypatch):
         calls.update(kwargs)
         return sentinel
 
-    mod = types.ModuleType("istlung.analysis.model_fit")
-    mod.model_fit = fake_model_fit
-    monkeypatch.setitem(sys.modules, "istlung.analysis.model_fit", mod)
+    # analyse() looks model_fit up in its own module (imported there at module level)
+    monkeypatch.setattr(sys.modules["istlung.analysis.api"], "model_fit", fake_model_fit)
     with pytest.raises(AttributeError):
         # the sentinel is not an ISTResult: analyse() fails when it judges it
         analyse(rec180, method="model", discard=120.0, window=300.0, ostwald=0.5,
