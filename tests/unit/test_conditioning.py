@@ -9,6 +9,7 @@ import pytest
 from scipy.signal import lfilter
 
 import istlung
+from istlung.analysis import _conditioning_kernels
 from istlung.analysis.api import ImplausibleResult, analysis_window, judge
 from istlung.analysis.breaths import detect_breaths
 from istlung.analysis.conditioning import (
@@ -239,7 +240,7 @@ def test_compiled_step_fit_is_the_direct_residual():
     # suffix sums reorder the additions: agreement to rounding
     np.testing.assert_allclose(sums.table(ds, taus), ref, rtol=1e-10)
     np.testing.assert_allclose(sums.rows(ds, 0.05).sum(axis=0), ref[:, 2], rtol=1e-10)
-    one = sums.kern.rss_one(*sums.args, 0.3, 0.2)
+    one = _conditioning_kernels.rss_one(*sums.args, 0.3, 0.2)
     assert one == pytest.approx(_direct_rss(sums, 0.3, 0.2), rel=1e-10)
 
 

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import istlung
+from istlung.analysis import _conditioning_kernels
 from istlung.analysis.conditioning import (
     TWO_POLE_MIN_SAMPLES,
     _StepSums,
@@ -86,15 +87,15 @@ def _direct_rss(sums: _StepSums, d: float, ta: float, tb: float) -> float:
 def test_two_pole_residual_is_the_direct_residual(d, ta, tb):
     sums = _random_sums()
     # the midpoint rule over 4,001 step times is exact to ~1e-8 of the response
-    assert sums.kern.rss_two(*sums.args, d, ta, tb) == pytest.approx(
+    assert _conditioning_kernels.rss_two(*sums.args, d, ta, tb) == pytest.approx(
         _direct_rss(sums, d, ta, tb), rel=1e-6)
 
 
 def test_two_pole_residual_without_a_second_pole_is_the_first_order_one():
     sums = _random_sums(2)
     for d, tau in [(0.1, 0.2), (0.4, 0.03)]:
-        assert sums.kern.rss_two(*sums.args, d, tau, 0.0) == pytest.approx(
-            sums.kern.rss_one(*sums.args, d, tau), rel=1e-10)
+        assert _conditioning_kernels.rss_two(*sums.args, d, tau, 0.0) == pytest.approx(
+            _conditioning_kernels.rss_one(*sums.args, d, tau), rel=1e-10)
 
 
 def test_rise_time_of_one_and_of_two_stages():

@@ -149,11 +149,6 @@ class Conditioned:
 # --------------------------------------------------------------------------- helpers
 
 
-def _kern():
-    """The compiled kernels of the analyser estimate."""
-    return kern
-
-
 def _read_meta(recording) -> dict:
     meta = getattr(recording, "meta", None) or {}
     read = meta.get("read")
@@ -265,7 +260,7 @@ def _phase_arrays(t: np.ndarray, q: np.ndarray, checked=None) -> _Phases:
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
     _valid_shapes(t, q)
-    increasing, finite = _kern().increasing_finite(t, q) if checked is None else checked
+    increasing, finite = kern.increasing_finite(t, q) if checked is None else checked
     if not increasing:
         raise IstlungError("time_s must be finite and strictly increasing")
     qz = q if finite else np.where(np.isfinite(q), q, 0.0)
@@ -283,7 +278,7 @@ def _phases(t: np.ndarray, q: np.ndarray) -> pd.DataFrame:
 
 def _integrate(t, q):
     """Running trapezoidal integral [L] of the flow [L/s] from 0 (gaps read as 0)."""
-    return _kern().integrate(np.ascontiguousarray(t, dtype=float),
+    return kern.integrate(np.ascontiguousarray(t, dtype=float),
                              np.ascontiguousarray(q, dtype=float))
 
 
@@ -561,7 +556,6 @@ class _StepSums:
     """The windows of the step fit and their suffix sums (compiled kernels' inputs)."""
 
     def __init__(self, r, m, rc, yp, width, n, srr, syy):
-        self.kern = kern
         self.arrays = (r, m, rc, yp, width, n, srr, syy)
         self.args = self.arrays + tuple(kern.static_sums(r, m, rc, yp))
         self.total = float(syy.sum())
@@ -571,12 +565,12 @@ class _StepSums:
 
     def table(self, d_grid, tau_grid) -> np.ndarray:
         """Summed residual, rows: delays [s], columns: time constants [s]."""
-        return self.kern.rss_table(*self.args, np.asarray(d_grid, dtype=float),
+        return kern.rss_table(*self.args, np.asarray(d_grid, dtype=float),
                                    np.asarray(tau_grid, dtype=float))
 
     def rows(self, d_grid, tau: float) -> np.ndarray:
         """Residual of every breath (rows) at every delay (columns)."""
-        return self.kern.rss_rows(*self.args, np.asarray(d_grid, dtype=float), float(tau))
+        return kern.rss_rows(*self.args, np.asarray(d_grid, dtype=float), float(tau))
 
 
 def _step_sums(t, f, t0, width, ti_n, pre: float, shift: float, dt: float) -> _StepSums:
@@ -596,7 +590,7 @@ def _step_sums(t, f, t0, width, ti_n, pre: float, shift: float, dt: float) -> _S
     k0 = np.searchsorted(t, t0 + shift)
     n_pre = int(math.ceil(pre / dt)) + 1
     n_post = int(math.ceil(float((end - shift).max()) / dt)) + 1
-    rows, r, m, rc, yp, n, srr, syy = _kern().step_windows(
+    rows, r, m, rc, yp, n, srr, syy = kern.step_windows(
         np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float),
         k0.astype(np.int64), np.ascontiguousarray(t0, dtype=float),
         np.ascontiguousarray(end, dtype=float), float(shift - pre), n_pre, n_post)
@@ -620,7 +614,7 @@ def _residual_at_zero(t, f, t0, width, ti_n, pre: float, dt: float) -> float:
     """The relative residual of the step fit (:func:`_step_sums`) at no delay
     and no response."""
     end = np.maximum(ti_n, 3 * dt)
-    rss, total = _kern().rss_no_response(
+    rss, total = kern.rss_no_response(
         np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float),
         np.searchsorted(t, t0).astype(np.int64), np.ascontiguousarray(t0, dtype=float),
         np.ascontiguousarray(end, dtype=float), -float(pre), int(math.ceil(pre / dt)) + 1,
@@ -669,7 +663,7 @@ def _fit_steps(sums: _StepSums, dt: float, d_max: float, delay, response_time,
         steps = ([max(dt, 0.01)] if free_d else []) + ([0.2] if free_tau else [])
         cfg = np.array([free_d, free_tau, d_best, tau_best, d_max, max_response, 0.0, 0.0],
                        dtype=float)
-        x, fx = sums.kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
+        x, fx = kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
                                       cfg, 1e-4, 120, *sums.args)
         if fx <= best:
             best = float(fx)
@@ -806,14 +800,14 @@ def _fit_two_pole(sums: _StepSums, dt: float, d_max: float, delay, d1: float, ta
     n_rows = sums.arrays[0].shape[0]
     few = sums if n_rows <= TWO_POLE_ROWS else sums.subset(
         np.unique(np.linspace(0, n_rows - 1, TWO_POLE_ROWS).round().astype(int)))
-    x, fx = sums.kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
+    x, fx = kern.nelder_mead(np.array(x0, dtype=float), np.array(steps, dtype=float),
                                   cfg, 1e-3, 200, *few.args)
     if not math.isfinite(fx):
         return None
     d = float(x[0]) if free_d else d1
     ta = math.exp(x[-2])
     tb = float(x[-1]) * ta
-    return d, ta, tb, float(sums.kern.rss_two(*sums.args, d, ta, tb))
+    return d, ta, tb, float(kern.rss_two(*sums.args, d, ta, tb))
 
 
 def analyser_time_constants(info: dict) -> tuple:
@@ -850,10 +844,10 @@ def _fit_delay_two(t, f, t0, width, ti_n, pre, dt, d_max, delay, taus: tuple, ma
     d, _, fx, sums = _fit_analyser(t, f, t0, width, ti_n, pre, dt, d_max, delay, sum(taus),
                                    max_response)
     if delay is not None:
-        return d, taus, float(sums.kern.rss_two(*sums.args, d, *taus)), sums
+        return d, taus, float(kern.rss_two(*sums.args, d, *taus)), sums
     ta, tb = max(taus), min(taus)
     cfg = np.array([1.0, 0.0, d, ta, d_max, max_response, 1.0, tb], dtype=float)
-    x, fx = sums.kern.nelder_mead(np.array([d]), np.array([max(dt, 0.01)]), cfg, 1e-4, 100,
+    x, fx = kern.nelder_mead(np.array([d]), np.array([max(dt, 0.01)]), cfg, 1e-4, 100,
                                   *sums.args)
     return float(x[0]), (ta, tb), float(fx), sums
 
@@ -992,7 +986,7 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete "
                            "inspirations")
     pre = min(0.3, 0.4 * t_insp)
-    if delay is None and response_time is None and _kern().steps_at_samples(
+    if delay is None and response_time is None and kern.steps_at_samples(
             np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float), t0,
             width, dt, NO_RESPONSE_BEND):
         # no analyser response to fit: the steps are where the flow reverses
@@ -1037,7 +1031,7 @@ def deconvolve(t: np.ndarray, f: np.ndarray, tau: float) -> np.ndarray:
     """
     if tau <= 0.0:
         return f
-    return _kern().deconvolve(np.ascontiguousarray(t, dtype=float),
+    return kern.deconvolve(np.ascontiguousarray(t, dtype=float),
                               np.ascontiguousarray(f, dtype=float), float(tau))
 
 
@@ -1107,7 +1101,7 @@ def _volumes(t, q, vol, breaths, finite: bool = False):
     vi, ve, dur = breath_volumes(np.ascontiguousarray(t, dtype=float), qz,
                                  np.ascontiguousarray(vol, dtype=float), i0, i1, i2)
     if not finite:
-        bad = _kern().bad_in_ranges(np.ascontiguousarray(q, dtype=float),
+        bad = kern.bad_in_ranges(np.ascontiguousarray(q, dtype=float),
                                     np.ascontiguousarray(vol, dtype=float),
                                     (i0 - 1).astype(np.int64), (i2 + 1).astype(np.int64))
         vi = np.where(bad, np.nan, vi)
@@ -1427,7 +1421,7 @@ def _advance(rec: Recording, t: np.ndarray, f: np.ndarray, by: float,
         raise IstlungError(f"delay = {drop:g} s is invalid: longer than the recording "
                            f"({t[-1] - t[0]:g} s)")
     keep = int(np.searchsorted(t, t[-1] - drop, side="right"))
-    fa = (_kern().advance(np.ascontiguousarray(t, dtype=float),
+    fa = (kern.advance(np.ascontiguousarray(t, dtype=float),
                           np.ascontiguousarray(f, dtype=float), float(by), keep)
           if by > 0.0 else f[:keep])
     meta = dict(rec.meta or {}, delay_corrected_s=by) if by > 0.0 else rec.meta
@@ -1443,7 +1437,7 @@ def _consistent_volume(t, vol, vol_flow, notes, sums=None) -> np.ndarray:
     """
     if vol.shape != t.shape:
         return vol_flow
-    srr, srf, sff = (sums if sums is not None else _kern().increment_products(
+    srr, srf, sff = (sums if sums is not None else kern.increment_products(
         np.ascontiguousarray(vol, dtype=float), np.ascontiguousarray(vol_flow, dtype=float)))
     den = float(sff)
     # a gap in the volume makes the sums NaN
