@@ -10,6 +10,27 @@ except PackageNotFoundError:  # running from a source tree
     __version__ = "0.1.0"
 
 
+def versions() -> dict:
+    """Versions of the code that computes results: istlung, numpy, scipy, numba, dask, Python.
+
+    Returns
+    -------
+    dict
+        Package -> version string (a chunk store's fingerprint, and what every Dask worker
+        must match).
+    """
+    # deferred: numba costs 310 ms at import (read once per study, by the chunk store
+    # that every study command imports)
+    import dask
+    import numba
+    import numpy
+    import scipy
+
+    return {"istlung": __version__, "numpy": numpy.__version__, "scipy": scipy.__version__,
+            "numba": numba.__version__, "dask": dask.__version__,
+            "python": platform.python_version()}
+
+
 def provenance(seed=None, **params) -> dict:
     """Versions of istlung and of what it runs on, the date, ``seed`` and ``params``.
 

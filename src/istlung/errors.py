@@ -1,6 +1,8 @@
-"""The one exception type istlung raises for bad input."""
+"""The one exception type istlung raises for bad input, and the marker of a failed task."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 
 class IstlungError(ValueError):
@@ -58,3 +60,25 @@ class RunError(IstlungError):
     Unlike other :class:`IstlungError` cases the input may be fine; the runs already
     stored in a chunk store are kept, so the study can be continued with ``--resume``.
     """
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Marker of a failed task of :func:`~istlung.runner.run_tasks`.
+
+    A task may return ``Failure("why")`` instead of raising; the runner also
+    builds one for every task that raised :class:`IstlungError`.
+
+    Parameters
+    ----------
+    message : str
+        What went wrong (one line).
+    kind : str
+        Short category, e.g. ``"invalid"`` (rejected input) or ``"analysis"``.
+    """
+
+    message: str
+    kind: str = "failed"
+
+    def __bool__(self) -> bool:  # a failure is falsy, so ``if result:`` reads naturally
+        return False

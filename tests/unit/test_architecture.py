@@ -90,11 +90,7 @@ LONG_STUDIES: dict[str, int] = {}
 #: ``import istlung.cli`` for the command line, the module itself otherwise), on a loaded
 #: 2-core machine. Each import carries a ``# deferred:`` comment at the head of its block.
 DEFERRED_IMPORTS: dict[tuple[str, str], str] = {
-    ("runner/store.py", "numba"): "costs 310 ms at import",
-    ("runner/store.py", "numpy"): "costs 70 ms at import",
-    ("runner/store.py", "pyarrow"): "costs 130 ms at import",
-    ("runner/store.py", "pyarrow.parquet"): "costs 130 ms at import",
-    ("runner/store.py", "scipy"): "costs 80 ms at import",
+    ("_version.py", "numba"): "costs 310 ms at import",
     ("_version.py", "numpy"): "costs 60 ms at import",
     ("_version.py", "scipy"): "costs 70 ms at import",
     ("cli/__init__.py", "istlung.analysis.api"): "costs 1940 ms at import",
@@ -133,6 +129,8 @@ DEFERRED_IMPORTS: dict[tuple[str, str], str] = {
     ("io/__init__.py", "istlung.recording"): "costs 170 ms at import",
     ("io/__init__.py", "numpy"): "costs 170 ms at import",
     ("io/__init__.py", "pandas"): "costs 380 ms at import",
+    ("io/chunkfile.py", "pyarrow"): "costs 130 ms at import",
+    ("io/chunkfile.py", "pyarrow.parquet"): "costs 130 ms at import",
     ("io/csvfile.py", "pandas"): "costs 380 ms at import",
     ("io/parquetfile.py", "pyarrow"): "costs 30 ms at import",
     ("io/parquetfile.py", "pyarrow.parquet"): "costs 110 ms at import",

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from istlung.errors import IstlungError
+from istlung.io.chunkfile import decode_values, encode_values
 from istlung.runner import ChunkStore, Failure, run_tasks
-from istlung.runner.store import decode_values, encode_values
 
 
 def same(a, b) -> bool:

@@ -5,9 +5,9 @@
 cluster, optionally into a resumable chunk store (:class:`ChunkStore`).
 """
 
-from istlung.errors import RunError
+from istlung.errors import Failure, RunError
 from istlung.runner.local import WorkerPool, check_scheduler, run_tasks
-from istlung.runner.results import Failure, TaskResults
+from istlung.runner.results import TaskResults
 from istlung.runner.store import ChunkStore
 
 __all__ = ["ChunkStore", "Failure", "RunError", "TaskResults", "WorkerPool",

@@ -17,9 +17,9 @@ from collections.abc import Callable
 from concurrent.futures import CancelledError
 from functools import partial
 
+from istlung._version import versions
 from istlung.errors import RunError
 from istlung.runner.results import chunk_error, described
-from istlung.runner.store import versions
 
 
 def _unreachable(address: str, timeout: float, exc: BaseException) -> RunError:

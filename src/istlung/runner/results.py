@@ -1,8 +1,9 @@
-"""What the tasks of :func:`~istlung.runner.run_tasks` return: results and failures.
+"""What :func:`~istlung.runner.run_tasks` returns, and how it evaluates a chunk.
 
-Below the local pool, the chunk store and the Dask backend, which all use it: the
-failure marker a task returns, the results of a run, the evaluation of one chunk and
-the error of a chunk its executor failed.
+Below the local pool and the Dask backend, which both use it: the results of a run,
+the evaluation of one chunk and the error of a chunk its executor failed. The marker a
+failed task returns, :class:`~istlung.errors.Failure`, sits with the errors (the chunk
+file's codec in :mod:`istlung.io` reads and writes it).
 """
 
 from __future__ import annotations
@@ -12,29 +13,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from istlung.errors import IstlungError, RunError, one_line
-
-
-@dataclass(frozen=True)
-class Failure:
-    """Marker of a failed task.
-
-    A task may return ``Failure("why")`` instead of raising; the runner also
-    builds one for every task that raised :class:`~istlung.errors.IstlungError`.
-
-    Parameters
-    ----------
-    message : str
-        What went wrong (one line).
-    kind : str
-        Short category, e.g. ``"invalid"`` (rejected input) or ``"analysis"``.
-    """
-
-    message: str
-    kind: str = "failed"
-
-    def __bool__(self) -> bool:  # a failure is falsy, so ``if result:`` reads naturally
-        return False
+from istlung.errors import Failure, IstlungError, RunError, one_line
 
 
 @dataclass

@@ -1,10 +1,10 @@
 """The chunk store: task results on disk, one Parquet file per chunk, resumable.
 
-The folder, the layout of a chunk file and the rules for continuing a store are in
-docs/studies.md ("The study folder", "Resume"). Files are written to a hidden temporary
-file and renamed, so each exists only when complete; ``manifest.json`` is written last;
-``.lock`` (:mod:`filelock`) admits one writer at a time. Load only stores you trust
-(values of no native column type are pickled).
+The folder, the layout of a chunk file (:mod:`istlung.io.chunkfile`) and the rules for
+continuing a store are in docs/studies.md ("The study folder", "Resume"). Files are
+written to a hidden temporary file and renamed, so each exists only when complete;
+``manifest.json`` is written last; ``.lock`` (:mod:`filelock`) admits one writer at a
+time. Load only stores you trust (values of no native column type are pickled).
 """
 
 from __future__ import annotations
@@ -13,10 +13,7 @@ import copy
 import datetime
 import hashlib
 import json
-import math
 import os
-import pickle
-import platform
 import socket
 import uuid
 from collections import Counter
@@ -24,46 +21,23 @@ from pathlib import Path
 
 import filelock
 
-from istlung._version import __version__
-from istlung.errors import IstlungError
+from istlung._json import differences, plain
+from istlung._version import versions
+from istlung.errors import Failure, IstlungError
 from istlung.io._atomic import remove_parts, write_bytes
-from istlung.runner.results import Failure
+from istlung.io.chunkfile import read_chunk, write_chunk
 
 FORMAT = "istlung-chunks/2"
 FINGERPRINT = "fingerprint.json"
 MANIFEST = "manifest.json"
 LOG = "log.jsonl"
-_META_KEY = b"istlung"
-_NATIVE = {float, int, bool, str, bytes}
-
-
-def versions() -> dict:
-    """Versions of the code that computes the results (recorded in the fingerprint)."""
-    # deferred: numba costs 310 ms at import (numpy 70 ms, scipy 80 ms: the chunk store
-    # is imported by every study command, the versions are read once per study)
-    import dask
-    import numba
-    import numpy
-    import scipy
-
-    return {"istlung": __version__, "numpy": numpy.__version__, "scipy": scipy.__version__,
-            "numba": numba.__version__, "dask": dask.__version__,
-            "python": platform.python_version()}
+_WHERE = ("in the folder", "in this run")
 
 
 def canonical(obj):
-    """``obj`` as plain JSON data (tuples as lists, non-finite floats as strings)."""
-    if isinstance(obj, dict):
-        return {str(k): canonical(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [canonical(v) for v in obj]
-    if type(obj).__module__ == "numpy" and callable(getattr(obj, "item", None)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return repr(obj)
-    if obj is None or isinstance(obj, (bool, int, float, str)):
-        return obj
-    return str(obj) if isinstance(obj, Path) else repr(obj)
+    """``obj`` as the JSON data of a fingerprint: :func:`~istlung._json.plain` with
+    non-finite floats and objects of no JSON type as their repr."""
+    return plain(obj, nonfinite="repr", other="repr")
 
 
 def _sha256(obj) -> str:
@@ -106,29 +80,6 @@ def _now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds")
 
 
-def _show(v) -> str:
-    if isinstance(v, str) and len(v) == 64 and all(c in "0123456789abcdef" for c in v):
-        return v[:12] + "..."
-    s = json.dumps(v) if not isinstance(v, str) else repr(v)
-    return s if len(s) <= 60 else s[:57] + "..."
-
-
-def _diff(old, new, prefix: str = "") -> list[str]:
-    """Human-readable differences between two canonical JSON values."""
-    if not (isinstance(old, dict) and isinstance(new, dict)):
-        return ([] if old == new else
-                [f"{prefix.rstrip('.')} = {_show(old)} in the folder, {_show(new)} in this run"])
-    out = []
-    for k in list(old) + [k for k in new if k not in old]:
-        if k not in new:
-            out.append(f"{prefix}{k} = {_show(old[k])} in the folder, absent in this run")
-        elif k not in old:
-            out.append(f"{prefix}{k} absent in the folder, {_show(new[k])} in this run")
-        else:
-            out += _diff(old[k], new[k], f"{prefix}{k}.")
-    return out
-
-
 def _study_reasons(old: dict, new: dict, versions_old: dict, versions_new: dict) -> list[str]:
     """Why a stored study and its versions differ from this run's (empty when equal)."""
     old = old if isinstance(old, dict) else {}
@@ -141,81 +92,15 @@ def _study_reasons(old: dict, new: dict, versions_old: dict, versions_new: dict)
     rest = [{**d.get("params", {}), **{k: v for k, v in d.items()
                                        if k not in ("name", "seed", "params")}}
             for d in (old, new)]
-    d = _diff(*rest)
+    d = differences(*rest, _WHERE)
     if d:
         reasons.append("its parameters differ (" + "; ".join(d[:6])
                        + ("; ..." if len(d) > 6 else "") + ")")
-    d = _diff(versions_old, versions_new)
+    d = differences(versions_old, versions_new, _WHERE)
     if d:
         reasons.append("it was made with other package versions, and results of "
                        "different versions are not mixed (" + "; ".join(d) + ")")
     return reasons
-
-
-# ------------------------------------------------------------------------------ codec
-
-
-def _plain_dict(v) -> bool:
-    return type(v) is dict and all(type(k) is str for k in v)
-
-
-def encode_values(values: list, start: int = 0):
-    """The task results as an Arrow table (module notes) and the names of its pickled
-    columns."""
-    # deferred: pyarrow costs 130 ms at import
-    import pyarrow as pa
-
-    rows = []
-    for i, v in enumerate(values, start):
-        multi = (type(v) is list and len(v) > 0
-                 and all(type(p) is Failure or _plain_dict(p) for p in v))
-        rows += [{"item": i, "part": j if multi else -1, **_cells(p)}
-                 for j, p in enumerate(v if multi else [v])]
-    columns = {name: _column(pa, [r.get(name) for r in rows])
-               for name in dict.fromkeys(k for r in rows for k in r)}
-    return (pa.table({name: arr for name, (arr, _) in columns.items()}),
-            [name for name, (_, pickled) in columns.items() if pickled])
-
-
-def _cells(p) -> dict:
-    if type(p) is Failure:
-        return {"#failure": str(p.kind), "#message": str(p.message)}
-    if _plain_dict(p):
-        return {"#keys": json.dumps(list(p)), **{f".{k}": x for k, x in p.items()}}
-    return {"#pickle": pickle.dumps(p, protocol=4)}
-
-
-def _column(pa, vals: list):
-    """Arrow array of a column's values: native when of one exact type, else pickled."""
-    kinds = {type(x) for x in vals if x is not None}
-    if len(kinds) <= 1 and kinds <= _NATIVE:
-        try:
-            return pa.array(vals), False
-        except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError, UnicodeError):
-            pass
-    return pa.array([None if x is None else pickle.dumps(x, protocol=4) for x in vals],
-                    type=pa.binary()), True
-
-
-def decode_values(table, pickled=()) -> list:
-    """Inverse of :func:`encode_values`: the task results, equal and of the same types."""
-    out: list = []
-    for r in table.to_pylist():
-        for name in pickled:
-            r[name] = None if r[name] is None else pickle.loads(r[name])
-        if r.get("#failure") is not None:
-            p = Failure(r["#message"], r["#failure"])
-        elif r.get("#keys") is not None:
-            p = {k: r[f".{k}"] for k in json.loads(r["#keys"])}
-        else:
-            p = pickle.loads(r["#pickle"])
-        if r["part"] < 0:
-            out.append(p)
-        elif r["part"] == 0:
-            out.append([p])
-        else:
-            out[-1].append(p)
-    return out
 
 
 # ------------------------------------------------------------------------------ the store
@@ -370,7 +255,7 @@ class ChunkStore:
             self._save(dict(self._fp, runs=runs))
             self._runs = runs
             return
-        diffs = _diff(self._runs, runs)
+        diffs = differences(self._runs, runs, _WHERE)
         if diffs:
             hint = (" (same parameters but different runs: a changed sampler, input file or "
                     "default?)" if len(diffs) == 1 and diffs[0].startswith("items_sha256")
@@ -388,16 +273,11 @@ class ChunkStore:
         A file that cannot be read or belongs to another fingerprint is treated as
         missing (it is recomputed and replaced); the log records it.
         """
-        # deferred: pyarrow costs 130 ms at import
-        import pyarrow.parquet as pq
-
         f = self.chunk_file(c)
         if not f.is_file():
             return None
         try:
-            table = pq.read_table(f)
-            meta = json.loads(table.schema.metadata[_META_KEY])
-            got = decode_values(table, meta["pickled"])
+            got, meta = read_chunk(f)
             if (meta["fingerprint_sha256"], meta["chunk"], meta["start"], meta["stop"],
                     len(got)) == (self._fp_sha, c, start, stop, stop - start):
                 return got
@@ -409,21 +289,14 @@ class ChunkStore:
     def write(self, c: int, start: int, stop: int, values: list) -> list:
         """Store chunk ``c`` atomically; return the values as decoded from the stored table
         (so that a fresh run and a continued one hand the study the same data)."""
-        # deferred: pyarrow costs 130 ms at import
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        table, pickled = encode_values(values, start)
-        meta = {"format": FORMAT, "chunk": c, "start": start, "stop": stop,
-                "fingerprint_sha256": self._fp_sha, "pickled": pickled}
-        sink = pa.BufferOutputStream()
-        pq.write_table(table.replace_schema_metadata({_META_KEY: json.dumps(meta).encode()}),
-                       sink)
-        write_bytes(self.chunk_file(c), data := sink.getvalue().to_pybytes())
+        data, got = write_chunk(values, start, {
+            "format": FORMAT, "chunk": c, "start": start, "stop": stop,
+            "fingerprint_sha256": self._fp_sha})
+        write_bytes(self.chunk_file(c), data)
         self.log("chunk", chunk=c, start=start, stop=stop,
                  failed=sum(isinstance(v, Failure) for v in values),
                  sha256=hashlib.sha256(data).hexdigest())
-        return decode_values(table, pickled)
+        return got
 
     def finish(self, chunks: list[tuple[int, int]], values: list) -> None:
         """Write ``manifest.json`` (last): every chunk is stored."""
@@ -436,7 +309,7 @@ class ChunkStore:
                "n_chunks": len(chunks), "n_failed": sum(kinds.values()),
                "failures_by_kind": kinds, "finished": _now(), "chunks": entries}
         write_bytes(self.path / MANIFEST,
-                      (json.dumps(man, indent=1, allow_nan=False) + "\n").encode())
+                    (json.dumps(man, indent=1, allow_nan=False) + "\n").encode())
         self.log("complete", n_chunks=len(chunks))
 
     def log(self, event: str, **info) -> None:
