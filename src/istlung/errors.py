@@ -46,6 +46,11 @@ def one_line(exc: BaseException, *, oserror: str | None = None) -> str:
     return msg
 
 
+def described(exc: BaseException) -> str:
+    """``"Type: message"`` of an exception, on one line (:func:`one_line`)."""
+    return f"{type(exc).__name__}: {one_line(exc)}"
+
+
 def _fmt(value: object) -> str:
     if isinstance(value, float):
         return f"{value:g}"

@@ -1,8 +1,9 @@
-"""Small validators shared by the parameter objects."""
+"""Small validators of istlung's inputs: the parameter objects and the runner's options."""
 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 
 import numpy as np
@@ -19,6 +20,17 @@ def number(name: str, value: object, unit: str = "") -> float:
     v = float(value)
     if not math.isfinite(v):
         raise fail(name, v, f"must be a finite number{_u(unit)}")
+    return v
+
+
+def count(name: str, value: object, minimum: int = 1) -> int:
+    """Return ``value`` as an int >= ``minimum`` (a float only if whole) or raise naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if not (isinstance(value, float) and value.is_integer()):
+            raise fail(name, value, f"must be a whole number >= {minimum}")
+    v = int(value)
+    if v < minimum:
+        raise fail(name, v, f"must be >= {minimum}")
     return v
 
 
@@ -118,6 +130,22 @@ def vector(name: str, value: object, *, length: int | None = None,
     if sums_to_one and abs(sum(vals) - 1.0) > FRACTION_TOL:
         raise fail(name, vals, f"must sum to 1 within {FRACTION_TOL:g} (sums to {sum(vals):.9g})")
     return tuple(vals)
+
+
+def scheduler_address(address) -> str:
+    """Validate a Dask scheduler address ``tcp://HOST:PORT``; return it stripped.
+
+    Raises
+    ------
+    IstlungError
+        Not of the form ``tcp://HOST:PORT`` with a port in 1-65535.
+    """
+    a = str(address).strip()
+    m = re.fullmatch(r"tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})", a)
+    if m is None or not 1 <= int(m.group(2)) <= 65535:
+        raise IstlungError(f"scheduler = {str(address)!r} is invalid: give the Dask scheduler "
+                           "address as tcp://HOST:PORT (e.g. tcp://10.0.0.5:8786)")
+    return a
 
 
 def _u(unit: str) -> str:

@@ -6,7 +6,8 @@ cluster, optionally into a resumable chunk store (:class:`ChunkStore`).
 """
 
 from istlung.errors import Failure, RunError
-from istlung.runner.local import WorkerPool, check_scheduler, run_tasks
+from istlung.parameters._checks import scheduler_address as check_scheduler
+from istlung.runner.local import WorkerPool, run_tasks
 from istlung.runner.results import TaskResults
 from istlung.runner.store import ChunkStore
 

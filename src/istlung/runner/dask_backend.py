@@ -10,26 +10,19 @@ depend on where its chunk ran); the chunks then go through ``client.get_executor
 
 from __future__ import annotations
 
-import math
+import contextlib
 import socket
 import time
-from collections.abc import Callable
 from concurrent.futures import CancelledError
 from functools import partial
 
 from istlung._version import versions
-from istlung.errors import RunError
-from istlung.runner.results import chunk_error, described
+from istlung.errors import RunError, described
+from istlung.runner.results import chunk_error
 
 
-def _unreachable(address: str, timeout: float, exc: BaseException) -> RunError:
-    return RunError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s "
-                    f"({described(exc)}): start it with `dask scheduler` and check the "
-                    "host, the port and the firewall")
-
-
-def connect(address: str, timeout: float):
-    """A ``distributed.Client`` connected to ``address`` with at least one suitable worker.
+def executor(address: str, timeout: float, retries: int, stack) -> tuple:
+    """The executor of the Dask cluster at ``address``, once it has a suitable worker.
 
     Parameters
     ----------
@@ -37,10 +30,16 @@ def connect(address: str, timeout: float):
         ``tcp://HOST:PORT`` of the scheduler.
     timeout : float, [s]
         Connection timeout; the first worker may take 6 times as long.
+    retries : int
+        Retries of each chunk task.
+    stack : contextlib.ExitStack
+        Closes the executor and the client.
 
     Returns
     -------
-    distributed.Client
+    executor, callable, callable
+        The ``client.get_executor()``; the cluster's worker threads now (a call); the
+        error of a chunk the cluster failed (:func:`chunk_failure`).
 
     Raises
     ------
@@ -55,16 +54,22 @@ def connect(address: str, timeout: float):
         client = Client(address, timeout=timeout, set_as_default=False)
     except Exception as exc:
         raise _unreachable(address, timeout, exc) from None
-    try:
-        _check_cluster(client, address, timeout)
-    except BaseException:
-        close(client)
-        raise
-    return client
+    stack.callback(_close, client)
+    _check_cluster(client, address, timeout)
+    ex = client.get_executor(retries=retries, pure=False)
+    stack.callback(ex.shutdown, wait=False)
+    return ex, partial(_threads, client), partial(chunk_failure, retries=retries)
+
+
+def _unreachable(address: str, timeout: float, exc: BaseException) -> RunError:
+    return RunError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s "
+                    f"({described(exc)}): start it with `dask scheduler` and check the "
+                    "host, the port and the firewall")
 
 
 def _probe(address: str, timeout: float) -> None:
-    """Wait (``timeout`` s) for a TCP listener: a failed Client would leave a thread behind."""
+    """Wait (``timeout`` s) for a TCP listener: a failed Client would leave a thread behind
+    (and a later local pool would then not fork)."""
     host, _, port = address.split("://", 1)[1].rpartition(":")
     deadline = time.monotonic() + timeout
     while True:
@@ -101,37 +106,16 @@ def _check_cluster(client, address: str, timeout: float) -> None:
                            "install the same versions on the workers")
 
 
-def threads(client) -> Callable[[], int]:
-    """Calling it: the cluster's worker threads (at least 1), asked again every 2 s."""
-    last = [-math.inf, 1]
-
-    def now() -> int:
-        if time.monotonic() - last[0] > 2.0:  # workers come and go
-            try:
-                last[1] = max(1, sum(client.nthreads().values()))
-            except Exception:
-                last[1] = 1
-            last[0] = time.monotonic()
-        return last[1]
-
-    return now
+def _threads(client) -> int:
+    try:  # workers come and go
+        return max(1, sum(client.nthreads().values()))
+    except Exception:  # a lost scheduler: the chunks in flight say so
+        return 1
 
 
-def executor(address: str, timeout: float, retries: int, stack) -> tuple:
-    """The executor of a cluster (closed by ``stack``), its thread count and chunk errors."""
-    client = connect(address, timeout)
-    stack.callback(close, client)
-    ex = client.get_executor(retries=retries, pure=False)
-    stack.callback(ex.shutdown, wait=False)
-    return ex, threads(client), partial(chunk_failure, retries=retries)
-
-
-def close(client) -> None:
-    """Close the client (never raises)."""
-    try:
+def _close(client) -> None:
+    with contextlib.suppress(Exception):
         client.close(timeout=5)
-    except Exception:
-        pass
 
 
 def chunk_failure(exc: BaseException, c: int, a: int, b: int, retries: int) -> RunError:

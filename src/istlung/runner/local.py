@@ -14,7 +14,6 @@ import gc
 import math
 import multiprocessing
 import os
-import re
 import threading
 import time
 from collections import deque
@@ -28,14 +27,14 @@ from concurrent.futures import (
     wait,
 )
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 from rich import progress as rp
 from rich.console import Console
 
-from istlung.errors import IstlungError, RunError
+from istlung.errors import Failure, IstlungError, RunError
+from istlung.parameters._checks import count, scheduler_address
 from istlung.runner import dask_backend
-from istlung.runner.results import Failure, TaskResults, _Bug, _run_chunk, chunk_error
+from istlung.runner.results import TaskResults, _Bug, _run_chunk, chunk_error
 from istlung.runner.store import MANIFEST, ChunkStore, items_sha256, task_name
 
 #: Seconds to wait for a Dask scheduler to answer before giving up.
@@ -48,31 +47,6 @@ _PRELOAD = ["numpy", "pandas", "scipy.stats", "istlung.model.engine", "istlung.a
 def default_workers() -> int:
     """All cores: ``os.cpu_count()`` (at least 1)."""
     return max(1, os.cpu_count() or 1)
-
-
-def store_chunk_size(n: int) -> int:
-    """Default chunk size with a store: at least 16 chunks, at most 64 items each.
-
-    It depends on the number of items only (not on the workers), so the same
-    study gets the same chunk files on any machine or cluster.
-    """
-    return max(1, min(64, math.ceil(n / 16)))
-
-
-def check_scheduler(address) -> str:
-    """Validate a Dask scheduler address ``tcp://HOST:PORT``; return it stripped.
-
-    Raises
-    ------
-    IstlungError
-        Not of the form ``tcp://HOST:PORT`` with a port in 1-65535.
-    """
-    a = str(address).strip()
-    m = re.fullmatch(r"tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})", a)
-    if m is None or not 1 <= int(m.group(2)) <= 65535:
-        raise IstlungError(f"scheduler = {str(address)!r} is invalid: give the Dask scheduler "
-                           "address as tcp://HOST:PORT (e.g. tcp://10.0.0.5:8786)")
-    return a
 
 
 def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
@@ -92,8 +66,10 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         The items (picklable), each with its own seed if the task is random.
     chunk_size : int, optional
         Items per chunk (one task for a worker, one file in a store); does not
-        change the results. Default: the stored one when continuing a store, else
-        :func:`store_chunk_size` with a store, else about 8 chunks per worker.
+        change the results. Default: the stored one when continuing a store; else with
+        a store at least 16 chunks of at most 64 items (by the number of items only, so
+        that a study gets the same chunk files on any machine); else about 8 chunks per
+        worker.
     n_workers : int, optional
         Local worker processes (default: all cores); ``1`` runs in this process.
     progress : bool
@@ -115,9 +91,9 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         run. Dask: ``retries`` of each chunk task.
     connect_timeout : float, [s]
         How long to wait for the Dask scheduler (6 times this for a worker).
-    executor : WorkerPool or concurrent.futures.Executor, optional
+    executor : concurrent.futures.Executor, optional
         Where the chunks run instead of a pool made for this call: a
-        :class:`WorkerPool` (kept warm, replaced when a worker dies) or any
+        :class:`WorkerPool` (kept warm, restarted when a worker dies) or any other
         executor (used as is, never shut down here).
     keys : sequence, optional
         What identifies each item in the store (one per item; default: the items),
@@ -162,10 +138,10 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
             workers = max(1, min(workers, len(todo)))
             where = _Workers(_InProcess() if workers == 1
                              else stack.enter_context(WorkerPool(workers)), lambda: workers)
-        with _progress(progress and n > 0, description, n) as bar:
-            bar.advance(0, sum(chunks[c][1] - chunks[c][0] for c in loaded))
-            _run(func, items, chunks, todo, where, _keeper(st, chunks, values, bar),
-                 bar, int(retries))
+        bar = _progress(progress and n > 0, description, n)
+        stack.callback(bar.stop)
+        bar.advance(0, sum(chunks[c][1] - chunks[c][0] for c in loaded))
+        _run(func, items, chunks, todo, where, _keeper(st, chunks, values), bar, int(retries))
         if st is not None:
             st.finish(chunks, values)
     return TaskResults(values=values, failures=[(i, v) for i, v in enumerate(values)
@@ -176,15 +152,15 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
 
 
 def _check(n_workers, chunk_size, retries, executor, scheduler) -> str | None:
-    """The options of :func:`run_tasks` checked; the scheduler address, if any."""
     for name, value, low in (("n_workers", n_workers, 1), ("chunk_size", chunk_size, 1),
                              ("retries", retries, 0)):
-        _at_least(name, value, low)
+        if value is not None:
+            count(name, value, low)
     if executor is not None:
         if scheduler is not None or n_workers is not None:
             raise IstlungError("executor runs the chunks on its own workers: give it without "
                                "scheduler and n_workers")
-        if not isinstance(executor, (WorkerPool, Executor)):
+        if not isinstance(executor, Executor):
             raise IstlungError(f"executor = {executor!r} is invalid: give a WorkerPool "
                                "or a concurrent.futures.Executor")
     if scheduler is None:
@@ -193,32 +169,24 @@ def _check(n_workers, chunk_size, retries, executor, scheduler) -> str | None:
         raise IstlungError("n_workers (--workers) sets the local process pool; with a "
                            "Dask scheduler the cluster's workers are used (start them "
                            "with `dask worker`): give one of the two")
-    return check_scheduler(scheduler)
-
-
-def _at_least(name: str, value, low: int) -> None:
-    if value is not None and (isinstance(value, bool) or int(value) < low):
-        raise IstlungError(f"{name} = {value} is invalid: must be >= {low}")
+    return scheduler_address(scheduler)
 
 
 def _chunk_size(st, n: int, workers: int) -> int:
     if st is not None:
-        return st.chunk_size or store_chunk_size(n)
-    return max(1, min(64, math.ceil(n / (8 * workers))))  # about 8 chunks per worker
+        return st.chunk_size or max(1, min(64, math.ceil(n / 16)))
+    return max(1, min(64, math.ceil(n / (8 * workers))))
 
 
 @dataclass
 class _Workers:
-    """Where the chunks run (a WorkerPool is replaced when broken, an executor used as is),
-    its worker count now, and the error of a chunk it failed."""
-
-    pool: WorkerPool | Executor
+    pool: Executor
     threads: Callable[[], int]
     failure: Callable = chunk_error
 
 
 def _given(executor, scheduler, retries: int, timeout: float, n: int, stack):
-    """The workers of the executor given or of the cluster; None: a local pool is to be made."""
+    """None: a local pool is to be made."""
     if scheduler is not None and n > 0:
         return _Workers(*dask_backend.executor(scheduler, timeout, retries, stack))
     if isinstance(executor, WorkerPool):
@@ -232,9 +200,8 @@ def _given(executor, scheduler, retries: int, timeout: float, n: int, stack):
 
 def _load(st, func, items, keys, size: int, chunks: list, values: list,
           **info) -> list[int]:
-    """Bind the store to these runs (identified by ``keys``, else the items), put its stored
-    chunks into ``values``: their numbers. While some are missing the store has no manifest
-    (it never claims completion)."""
+    """The stored chunks, put into ``values``; while some are missing the store has no
+    manifest (it never claims completion)."""
     if keys is not None and len(keys) != len(items):
         raise ValueError(f"run_tasks: {len(keys)} keys for {len(items)} items (one per item)")
     if st is None:
@@ -254,49 +221,40 @@ def _load(st, func, items, keys, size: int, chunks: list, values: list,
     return loaded
 
 
-def _keeper(st, chunks: list, values: list, bar) -> Callable:
-    """``done(c, pairs)``: chunk ``c``'s results into ``values`` (stored first, if a store)."""
-
+def _keeper(st, chunks: list, values: list) -> Callable:
     def done(c: int, pairs: list) -> None:
         a, b = chunks[c]
         got = [v for _, v in pairs]
         values[a:b] = got if st is None else st.write(c, a, b, got)
-        bar.advance(0, b - a)
 
     return done
 
 
-@contextlib.contextmanager
-def _progress(enabled: bool, description: str, total: int):
-    """A Rich progress bar on stderr (stopped at the end), or a stand-in without one."""
-
+def _progress(enabled: bool, description: str, total: int) -> rp.Progress:
     console = Console(stderr=True)
-    if not (enabled and console.is_terminal):  # no bar in logs and captured output
-        yield SimpleNamespace(start=lambda: None, advance=lambda task, k: None)
-        return
     bar = rp.Progress(rp.TextColumn("{task.description}"), rp.BarColumn(),
                       rp.MofNCompleteColumn(), rp.TimeElapsedColumn(),
-                      rp.TimeRemainingColumn(), console=console)
+                      rp.TimeRemainingColumn(), console=console,
+                      disable=not (enabled and console.is_terminal))
     bar.add_task(description, total=total)
-    try:
-        yield bar
-    finally:
-        bar.stop()
+    return bar
 
 
 def _run(func, items, chunks, todo, where: _Workers, done, bar, retries: int) -> None:
-    """The one submit/collect loop: chunks ``todo``, two per worker in flight; a broken
-    WorkerPool is replaced ``retries`` times, its unfinished chunks resubmitted."""
+    """The one submit/collect loop: two chunks per worker in flight; a broken WorkerPool is
+    restarted ``retries`` times, its unfinished chunks resubmitted."""
     queue, pending, breaks = deque(todo), {}, 0
-    ex = _executor(where.pool)  # with fork, every worker is started here, single-threaded
-    bar.start()  # after: the bar's thread would make the next pool use forkserver
+    if isinstance(where.pool, WorkerPool):
+        where.pool.start()  # with fork, every worker is started here, single-threaded
+    bar.start()  # after: the bar's thread would make the pool use forkserver
     try:
         while queue or pending:
-            broken = False
-            while queue and len(pending) < 2 * where.threads() and not broken:
+            broken, limit = False, 2 * where.threads()
+            while queue and len(pending) < limit and not broken:
                 a, b = chunks[queue[0]]
                 try:
-                    pending[ex.submit(_run_chunk, func, [(i, items[i]) for i in range(a, b)])] \
+                    pending[where.pool.submit(_run_chunk, func,
+                                              [(i, items[i]) for i in range(a, b)])] \
                         = queue.popleft()
                 except BrokenExecutor:
                     broken = True
@@ -312,10 +270,10 @@ def _run(func, items, chunks, todo, where: _Workers, done, bar, retries: int) ->
                 if isinstance(pairs, _Bug):
                     raise pairs.error()
                 done(pending.pop(fut), pairs)
+                bar.advance(0, len(pairs))
             if broken:
                 breaks += 1
-                ex = _replaced(where.pool, sorted(pending.values()) or [queue[0]], breaks,
-                               retries)
+                _restart(where.pool, sorted(pending.values()) or [queue[0]], breaks, retries)
                 queue.extendleft(sorted(pending.values(), reverse=True))
                 pending.clear()
     except BaseException:
@@ -324,29 +282,24 @@ def _run(func, items, chunks, todo, where: _Workers, done, bar, retries: int) ->
         raise
 
 
-def _executor(pool) -> Executor:
-    return pool.executor() if isinstance(pool, WorkerPool) else pool
-
-
-def _replaced(pool, lost: list[int], breaks: int, retries: int) -> Executor:
-    """A new executor for a broken WorkerPool, or the error that no more is to be made."""
+def _restart(pool, lost: list[int], breaks: int, retries: int) -> None:
     if isinstance(pool, WorkerPool):
-        pool.discard()
+        pool.shutdown(cancel_futures=True)
         if breaks <= retries:
-            return pool.executor()
+            return
     what = (f"giving up after {retries} restart(s) of the pool" if isinstance(pool, WorkerPool)
             else "the executor given cannot be restarted")
     raise RunError(f"a worker process died {breaks} times (killed, or out of memory?) while "
                    f"computing chunk(s) {', '.join(str(c) for c in lost[:5])}: {what}")
 
 
-class WorkerPool:
+class WorkerPool(Executor):
     """Local worker processes for :func:`run_tasks`, kept warm across calls.
 
     Given to several calls (``executor=pool``), it starts its processes once, at
     the first use, after ``warm_up`` has run in this process (so that workers made
     by ``fork`` inherit what it imported and compiled). A pool whose worker died is
-    replaced at the next use. Use it as a context manager, or call :meth:`close`.
+    restarted at the next use. Use it as a context manager, or call :meth:`close`.
 
     Parameters
     ----------
@@ -364,15 +317,15 @@ class WorkerPool:
     """
 
     def __init__(self, n_workers: int | None = None, warm_up: Callable | None = None) -> None:
-        _at_least("n_workers", n_workers, 1)
-        self.n_workers = default_workers() if n_workers is None else int(n_workers)
+        self.n_workers = default_workers() if n_workers is None else count("n_workers",
+                                                                           n_workers)
         self._warm_up = warm_up
         self._executor: ProcessPoolExecutor | None = None
         self.starts = 0
         self.start_method: str | None = None
 
-    def executor(self) -> ProcessPoolExecutor:
-        """The running ``ProcessPoolExecutor``, started (all its workers) on first use."""
+    def start(self) -> ProcessPoolExecutor:
+        """The running ``ProcessPoolExecutor``, started (all its workers) if it is not."""
         if self._executor is None:
             if self._warm_up is not None:
                 warm, self._warm_up = self._warm_up, None
@@ -396,18 +349,19 @@ class WorkerPool:
             self.start_method = ctx.get_start_method()
         return self._executor
 
-    def discard(self) -> None:
-        """Shut down a broken executor; the next :meth:`executor` starts a new one."""
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        """Run ``fn(*args, **kwargs)`` on a worker (starting the workers if need be)."""
+        return self.start().submit(fn, *args, **kwargs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        """Stop the workers; the next :meth:`submit` starts new ones."""
         ex, self._executor = self._executor, None
         if ex is not None:
-            ex.shutdown(wait=True, cancel_futures=True)
+            ex.shutdown(wait=wait, cancel_futures=cancel_futures)
 
     def close(self) -> None:
         """Stop the workers (waits for running tasks; pending ones are cancelled)."""
-        self.discard()
-
-    def __enter__(self) -> WorkerPool:
-        return self
+        self.shutdown(cancel_futures=True)
 
     def __exit__(self, *exc) -> None:
         self.close()
@@ -439,8 +393,6 @@ def _exit_with_parent(interval: float = 0.5) -> None:
 
 
 class _InProcess(Executor):
-    """An executor that runs each task in this process when it is submitted."""
-
     def submit(self, fn, /, *args, **kwargs) -> Future:
         fut: Future = Future()
         try:

@@ -13,7 +13,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from istlung.errors import Failure, IstlungError, RunError, one_line
+from istlung.errors import Failure, IstlungError, RunError, described, one_line
 
 
 @dataclass
@@ -92,15 +92,10 @@ def _run_chunk(func: Callable, chunk: Sequence[tuple[int, object]]) -> list | _B
         try:
             out.append((index, func(item)))
         except IstlungError as exc:
-            out.append((index, Failure(" ".join(str(exc).split()), "invalid")))
+            out.append((index, Failure(one_line(exc), "invalid")))
         except Exception as exc:  # a bug: report it with the item, do not mask it
             return _Bug(index, "".join(traceback.format_exception(exc)))
     return out
-
-
-def described(exc: BaseException) -> str:
-    """``"Type: message"`` of an exception, on one line."""
-    return f"{type(exc).__name__}: {one_line(exc)}"
 
 
 def chunk_error(exc: BaseException, c: int, a: int, b: int,
