@@ -35,7 +35,7 @@ from istlung.errors import Failure, IstlungError, RunError
 from istlung.parameters._checks import count, scheduler_address
 from istlung.runner import dask_backend
 from istlung.runner.results import TaskResults, _Bug, _run_chunk, chunk_error
-from istlung.runner.store import MANIFEST, ChunkStore, items_sha256, task_name
+from istlung.runner.store import ChunkStore
 
 #: Seconds to wait for a Dask scheduler to answer before giving up.
 CONNECT_TIMEOUT = 5.0
@@ -200,25 +200,16 @@ def _given(executor, scheduler, retries: int, timeout: float, n: int, stack):
 
 def _load(st, func, items, keys, size: int, chunks: list, values: list,
           **info) -> list[int]:
-    """The stored chunks, put into ``values``; while some are missing the store has no
-    manifest (it never claims completion)."""
+    """The chunks stored, put into ``values`` (the runs identified by ``keys``, else the
+    items)."""
     if keys is not None and len(keys) != len(items):
         raise ValueError(f"run_tasks: {len(keys)} keys for {len(items)} items (one per item)")
     if st is None:
         return []
-    items = items if keys is None else keys
-    st.bind(dict(task=task_name(func), n_items=len(items), chunk_size=size,
-                 n_chunks=len(chunks), items_sha256=items_sha256(items)))
-    loaded = []
-    for c, (a, b) in enumerate(chunks):
-        got = st.load(c, a, b)
-        if got is not None:
-            values[a:b] = got
-            loaded.append(c)
-    if len(loaded) < len(chunks):
-        (st.path / MANIFEST).unlink(missing_ok=True)
-        st.log("run", **info, chunks_loaded=len(loaded), chunks_todo=len(chunks) - len(loaded))
-    return loaded
+    stored = st.bind(func, items if keys is None else keys, size, chunks, **info)
+    for c, got in stored.items():
+        values[slice(*chunks[c])] = got
+    return sorted(stored)
 
 
 def _keeper(st, chunks: list, values: list) -> Callable:
@@ -294,7 +285,7 @@ def _restart(pool, lost: list[int], breaks: int, retries: int) -> None:
 
 
 class WorkerPool(Executor):
-    """Local worker processes for :func:`run_tasks`, kept warm across calls.
+    """Local worker processes for :func:`run_tasks`, kept warm across calls: an executor.
 
     Given to several calls (``executor=pool``), it starts its processes once, at
     the first use, after ``warm_up`` has run in this process (so that workers made
@@ -317,8 +308,7 @@ class WorkerPool(Executor):
     """
 
     def __init__(self, n_workers: int | None = None, warm_up: Callable | None = None) -> None:
-        self.n_workers = default_workers() if n_workers is None else count("n_workers",
-                                                                           n_workers)
+        self.n_workers = default_workers() if n_workers is None else count("n_workers", n_workers)
         self._warm_up = warm_up
         self._executor: ProcessPoolExecutor | None = None
         self.starts = 0
@@ -395,8 +385,5 @@ def _exit_with_parent(interval: float = 0.5) -> None:
 class _InProcess(Executor):
     def submit(self, fn, /, *args, **kwargs) -> Future:
         fut: Future = Future()
-        try:
-            fut.set_result(fn(*args, **kwargs))
-        except Exception as exc:
-            fut.set_exception(exc)
+        fut.set_result(fn(*args, **kwargs))  # _run_chunk returns what its tasks raise
         return fut

@@ -109,8 +109,8 @@ def _study_reasons(old: dict, new: dict, versions_old: dict, versions_new: dict)
 class ChunkStore:
     """A folder of chunk files with a fingerprint, a log and (when complete) a manifest.
 
-    Made by :meth:`open`; the runner then calls :meth:`bind`, :meth:`load`,
-    :meth:`write` and :meth:`finish`, and :meth:`close` releases the lock.
+    Made by :meth:`open`; the runner then calls :meth:`bind`, :meth:`write` and
+    :meth:`finish`, and :meth:`close` releases the lock.
 
     Parameters
     ----------
@@ -242,37 +242,45 @@ class ChunkStore:
         write_bytes(self.path / FINGERPRINT, text.encode())
         self._fp, self._fp_sha = fp, _sha256(fp)
 
-    def bind(self, runs: dict) -> None:
-        """Record (fresh store) or check (continued store) the ``runs`` fingerprint.
+    def bind(self, func, keys, size: int, chunks: list[tuple[int, int]],
+             **info) -> dict[int, list]:
+        """Record (fresh store) or check (continued store) the runs: task ``func``, items
+        identified by ``keys``, ``size`` per chunk, ``chunks`` (start, stop); return the
+        chunks stored, number -> decoded results.
+
+        A file that cannot be read or belongs to another fingerprint counts as missing
+        (recomputed and replaced; the log says so); while one is missing the store has
+        no manifest (it never claims completion), and the log records the run (``info``).
 
         Raises
         ------
         IstlungError
             The stored runs differ (task, number of items, chunk size or items).
         """
-        runs = canonical(runs)
+        runs = canonical(dict(task=task_name(func), n_items=len(keys), chunk_size=size,
+                              n_chunks=len(chunks), items_sha256=items_sha256(keys)))
         if self._runs is None:
             self._save(dict(self._fp, runs=runs))
             self._runs = runs
-            return
-        diffs = differences(self._runs, runs, _WHERE)
-        if diffs:
+        elif diffs := differences(self._runs, runs, _WHERE):
             hint = (" (same parameters but different runs: a changed sampler, input file or "
                     "default?)" if len(diffs) == 1 and diffs[0].startswith("items_sha256")
                     else "")
             raise IstlungError(f"cannot resume {self.label!r}: its runs differ from this "
                                f"run's: {'; '.join(diffs)}{hint}")
+        stored = {c: got for c, (a, b) in enumerate(chunks)
+                  if (got := self._load(c, a, b)) is not None}
+        if len(stored) < len(chunks):
+            (self.path / MANIFEST).unlink(missing_ok=True)
+            self.log("run", **info, chunks_loaded=len(stored),
+                     chunks_todo=len(chunks) - len(stored))
+        return stored
 
     def chunk_file(self, c: int) -> Path:
         """Path of chunk ``c``."""
         return self.path / f"chunk-{c:06d}.parquet"
 
-    def load(self, c: int, start: int, stop: int) -> list | None:
-        """The decoded results of chunk ``c`` (items ``start:stop``), or None if not stored.
-
-        A file that cannot be read or belongs to another fingerprint is treated as
-        missing (it is recomputed and replaced); the log records it.
-        """
+    def _load(self, c: int, start: int, stop: int) -> list | None:
         f = self.chunk_file(c)
         if not f.is_file():
             return None
