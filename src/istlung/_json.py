@@ -85,16 +85,13 @@ def differences(old, new, where: tuple[str, str] = ("before", "after"),
     old, new : object
         Plain JSON data (:func:`plain`).
     where : (str, str)
-        How a line places the old and the new value, e.g. ``("in the folder",
-        "in this run")``: ``a.b = 1 in the folder, 2 in this run``.
-    prefix : str
-        Put before each key path (``"runs."``).
+        How a line places the two, e.g. ``("in the folder", "in this run")`` gives
+        ``a.b = 1 in the folder, 2 in this run``; ``prefix`` heads each key path.
 
     Returns
     -------
     list of str
-        Empty when the values are equal; a SHA-256 is cut to 12 digits, a value
-        to 60 characters.
+        Empty when equal; a SHA-256 is cut to 12 digits, a value to 60 characters.
     """
     before, after = where
     if not (isinstance(old, dict) and isinstance(new, dict)):

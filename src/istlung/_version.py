@@ -11,14 +11,8 @@ except PackageNotFoundError:  # running from a source tree
 
 
 def versions() -> dict:
-    """Versions of the code that computes results: istlung, numpy, scipy, numba, dask, Python.
-
-    Returns
-    -------
-    dict
-        Package -> version string (a chunk store's fingerprint, and what every Dask worker
-        must match).
-    """
+    """Package -> version of the code that computes results: istlung, numpy, scipy, numba,
+    dask and Python (a chunk store's fingerprint; what every Dask worker must match)."""
     # deferred: numba costs 310 ms at import (read once per study, by the chunk store
     # that every study command imports)
     import dask

@@ -20,22 +20,13 @@ _NATIVE = {float, int, bool, str, bytes}
 
 
 def write_chunk(values: list, start: int, meta: dict) -> tuple[bytes, list]:
-    """The Parquet file of task results, and the results as read back from its table.
-
-    Parameters
-    ----------
-    values : list
-        The results of items ``start``, ``start + 1``, ...
-    start : int
-        Position of the first item (the ``item`` column).
-    meta : dict
-        JSON data stored in the schema metadata, with ``pickled`` (the pickled columns)
-        added.
+    """The Parquet file of the results ``values`` of items ``start``, ``start + 1``, ...
+    with ``meta`` (JSON data; ``pickled``, the pickled columns, added) in its metadata.
 
     Returns
     -------
     bytes, list
-        The file's content, and the values decoded from the table written (equal to
+        The file's content, and the values read back from its table (equal to
         ``values``, of the same types).
     """
     # deferred: pyarrow costs 130 ms at import
@@ -50,13 +41,8 @@ def write_chunk(values: list, start: int, meta: dict) -> tuple[bytes, list]:
 
 
 def read_chunk(path) -> tuple[list, dict]:
-    """The task results and the metadata of the chunk file ``path``.
-
-    Raises
-    ------
-    Exception
-        Whatever reading a damaged or foreign file raises (the caller recomputes it).
-    """
+    """The task results and the metadata of the chunk file ``path`` (a damaged or foreign
+    file raises what reading it raises)."""
     # deferred: pyarrow costs 130 ms at import
     import pyarrow.parquet as pq
 

@@ -66,10 +66,9 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         The items (picklable), each with its own seed if the task is random.
     chunk_size : int, optional
         Items per chunk (one task for a worker, one file in a store); does not
-        change the results. Default: the stored one when continuing a store; else with
-        a store at least 16 chunks of at most 64 items (by the number of items only, so
-        that a study gets the same chunk files on any machine); else about 8 chunks per
-        worker.
+        change the results. Default: the stored one when continuing a store; with a
+        store at least 16 chunks of at most 64 items (the same files on any machine);
+        else about 8 chunks per worker.
     n_workers : int, optional
         Local worker processes (default: all cores); ``1`` runs in this process.
     progress : bool
