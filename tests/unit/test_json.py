@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from istlung._json import dumps, plain
+from istlung._json import differences, dumps, plain
 
 
 def test_plain_turns_numpy_paths_tuples_and_keys_into_json_types():
@@ -38,3 +38,32 @@ def test_dumps_is_strict_json():
 def test_unknown_nonfinite_mode_is_refused():
     with pytest.raises(ValueError, match="nonfinite = 'drop' is invalid"):
         plain(1.0, nonfinite="drop")
+
+
+class _Odd:
+    def __repr__(self) -> str:
+        return "Odd()"
+
+
+def test_the_repr_modes_give_the_text_of_a_fingerprint():
+    obj = {"nan": math.nan, "inf": -np.inf, "odd": _Odd(), "b": b"x", "np": np.float64(2.5),
+           "a": np.array([1.0, np.nan]), "p": Path("a"), 5: (None, True)}
+    out = plain(obj, nonfinite="repr", other="repr")
+    assert out == {"nan": "nan", "inf": "-inf", "odd": "Odd()", "b": "b'x'", "np": 2.5,
+                   "a": [1.0, "nan"], "p": "a", "5": [None, True]}
+    assert json.loads(json.dumps(out, allow_nan=False)) == out  # strict JSON
+    assert plain(obj)["odd"] is obj["odd"]  # kept by default
+    with pytest.raises(ValueError, match="other = 'str' is invalid"):
+        plain(1.0, other="str")
+
+
+def test_differences_name_each_changed_key_path():
+    old = {"runs": {"n": 4, "sha": "ab" * 32}, "gone": 1, "same": [1, 2]}
+    new = {"runs": {"n": 5, "sha": "cd" * 32}, "new": "x", "same": [1, 2]}
+    assert differences(old, new, ("in the folder", "in this run")) == [
+        "runs.n = 4 in the folder, 5 in this run",
+        "runs.sha = abababababab... in the folder, cdcdcdcdcdcd... in this run",  # cut
+        "gone = 1 in the folder, absent in this run",
+        "new absent in the folder, 'x' in this run"]
+    assert differences(old, old) == []
+    assert differences({"a": [1]}, {"a": [2]}) == ["a = [1] before, [2] after"]

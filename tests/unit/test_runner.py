@@ -90,6 +90,8 @@ def test_empty_input_and_bad_arguments():
         run_tasks(square_slowly, [1], n_workers=0)
     with pytest.raises(IstlungError, match="chunk_size"):
         run_tasks(square_slowly, [1], chunk_size=0)
+    with pytest.raises(IstlungError, match="chunk_size = 2.5 is invalid: must be a whole"):
+        run_tasks(square_slowly, [1], chunk_size=2.5)  # not truncated to 2
 
 
 def test_the_study_task_records_invalid_subjects_and_analysis_failures():
