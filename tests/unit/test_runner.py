@@ -185,6 +185,28 @@ def test_a_worker_pool_replaces_a_dead_worker_and_keeps_serving(tmp_path):
         assert again.values == [(i, i * i) for i in range(5)] and pool.starts == 2
 
 
+def test_a_pool_found_broken_when_a_chunk_is_submitted_loses_no_chunk():
+    from concurrent.futures.process import BrokenProcessPool
+
+    from istlung.runner import WorkerPool
+
+    class BreaksOnce(WorkerPool):
+        """Its third submit finds the pool broken, as a worker that just died leaves it."""
+
+        calls = 0
+
+        def submit(self, fn, /, *args, **kwargs):
+            self.calls += 1
+            if self.calls == 3:
+                raise BrokenProcessPool("a worker died")
+            return super().submit(fn, *args, **kwargs)
+
+    with BreaksOnce(2) as pool:
+        res = run_tasks(square_slowly, range(6), executor=pool, chunk_size=1, progress=False)
+        assert pool.calls > 3 and pool.starts == 2  # the break was met, the pool restarted
+    assert res.values == [(i, i * i) for i in range(6)]  # chunk 2 too
+
+
 def test_any_executor_can_run_the_chunks_and_is_left_running():
     from concurrent.futures import ThreadPoolExecutor
 

@@ -240,14 +240,14 @@ def _run(func, items, chunks, todo, where: _Workers, done, bar, retries: int) ->
     try:
         while queue or pending:
             broken, limit = False, 2 * where.threads()
-            while queue and len(pending) < limit and not broken:
+            while queue and len(pending) < limit:
                 a, b = chunks[queue[0]]
-                try:
-                    pending[where.pool.submit(_run_chunk, func,
-                                              [(i, items[i]) for i in range(a, b)])] \
-                        = queue.popleft()
+                try:  # the chunk leaves the queue only once submitted
+                    fut = where.pool.submit(_run_chunk, func, [(i, items[i]) for i in range(a, b)])
                 except BrokenExecutor:
                     broken = True
+                    break
+                pending[fut] = queue.popleft()
             finished = wait(pending, return_when=FIRST_COMPLETED)[0] if pending else ()
             for fut in sorted(finished, key=pending.get):
                 try:
