@@ -79,8 +79,7 @@ MAX_STUDIES_RUNNER_LINES = 3093
 #: :data:`MAX_STUDY_LINES` for every one; the modules above it today are listed with
 #: their budget, which may only be lowered (and a module that reaches the target must
 #: leave the list).
-STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce", "investigation",
-                 "table1")
+STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce", "investigation")
 MAX_STUDY_LINES = 200
 LONG_STUDIES: dict[str, int] = {}
 
@@ -111,7 +110,8 @@ DEFERRED_IMPORTS: dict[tuple[str, str], str] = {
     ("cli/__init__.py", "rich.markup"): "costs 40 ms at import",
     ("cli/__init__.py", "rich.progress"): "costs 30 ms at import",
     ("cli/__init__.py", "rich.table"): "costs 20 ms at import",
-    ("cli/studies.py", "istlung.studies"): "costs 2700 ms at import",
+    ("cli/studies.py", "istlung.parameters._checks"): "costs 80 ms at import",
+    ("cli/studies.py", "istlung.runner"): "costs 90 ms at import",
     ("cli/studies.py", "istlung.studies.compare"): "costs 2670 ms at import",
     ("cli/studies.py", "istlung.studies.engine"): "costs 2540 ms at import",
     ("cli/studies.py", "istlung.studies.heterogeneity"): "costs 2560 ms at import",

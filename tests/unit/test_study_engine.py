@@ -20,8 +20,6 @@ def _square(item: dict) -> dict:
 class ToyResult(StudyResult):
     table: pd.DataFrame
 
-    TABLES = {"table": "table"}
-
 
 def toy_study(n: int, *, fail: bool = False, **run) -> ToyResult:
     """``y = x ** 2`` for ``x = 0 .. n-1``: a study of a few lines on the engine."""

@@ -1,13 +1,13 @@
-"""The readings of the paper's Table 1 (parameters/sets/table1_readings.py, studies.table1)."""
+"""The readings of the paper's Table 1 (parameters/sets/table1_readings.py, analysis.table1)."""
 
 from __future__ import annotations
 
 import pandas as pd
 import pytest
 
+from istlung.analysis import table1
 from istlung.parameters.sets import SUBJECTS
 from istlung.parameters.sets.table1_readings import ROLES
-from istlung.studies import table1
 
 
 @pytest.mark.parametrize("name", ["emphysema", "embolism"])

@@ -55,16 +55,18 @@ def _run_options(out: Path, overwrite: bool = False, workers: int | None = None,
                  scheduler: str | None = None, resume: bool = False,
                  chunk_size: int | None = None, **science) -> dict:
     """The shared options checked, as keyword arguments of the study functions."""
-    # deferred: istlung.studies costs 2700 ms at import
-    from istlung.studies import _common as cm
+    # deferred: istlung.studies costs 2700 ms at import, istlung.runner 90 ms and
+    # istlung.parameters 80 ms
+    from istlung.parameters._checks import count
+    from istlung.runner import check_scheduler
     from istlung.studies.engine import check_output
 
     if workers is not None:
-        cm.check_count("workers", workers, 1)
+        count("workers", workers, 1)
     if chunk_size is not None:
-        cm.check_count("chunk_size", chunk_size, 1)
+        count("chunk_size", chunk_size, 1)
     if scheduler is not None:
-        cm.check_scheduler(scheduler)
+        check_scheduler(scheduler)
         if workers is not None:
             raise IstlungError("--workers sets the local process pool; with --scheduler the "
                                "Dask cluster's workers are used (start them with "

@@ -1,4 +1,8 @@
-"""Small validators shared by the parameter objects."""
+"""The validators of istlung's inputs: parameter objects, studies and their run options.
+
+Each returns the value checked (converted) or raises one
+:class:`~istlung.errors.IstlungError` built by :func:`~istlung.errors.fail`.
+"""
 
 from __future__ import annotations
 
@@ -19,6 +23,28 @@ def number(name: str, value: object, unit: str = "") -> float:
     v = float(value)
     if not math.isfinite(v):
         raise fail(name, v, f"must be a finite number{_u(unit)}")
+    return v
+
+
+def count(name: str, value: object, minimum: int = 1) -> int:
+    """Return ``value`` as an int >= ``minimum`` (a whole float too) or raise naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if not (isinstance(value, float) and value.is_integer()):
+            raise fail(name, value, f"must be a whole number >= {minimum}")
+    v = int(value)
+    if v < minimum:
+        raise fail(name, v, f"must be >= {minimum}")
+    return v
+
+
+def bounded(name: str, value, lo: float = 0.0, hi: float = math.inf) -> float:
+    """Return ``value`` (anything :class:`float` reads) as a finite float in ``[lo, hi]``."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise fail(name, value, "must be a number") from None
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise fail(name, v, f"must be a finite number in [{lo:g}, {hi:g}]")
     return v
 
 

@@ -17,13 +17,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from istlung.analysis import simulated as sim
 from istlung.analysis.groups import group_tests
 from istlung.errors import IstlungError
 from istlung.io import read_recording
 from istlung.io.manifest import inputs_sha256, read_manifest
+from istlung.parameters import _checks as ck
 from istlung.plotting.studies import plot_compare
 from istlung.runner import Failure
-from istlung.studies import _common as cm
+from istlung.studies._common import analyse_one
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 
@@ -52,7 +54,7 @@ def analyse_file(item: dict):
     # sign, volume balance, the analyser response), with the manifest's delay
     opts = dict(item["analysis"], delay=item["delay"], response_time="auto",
                 flow_correction="auto")
-    return cm.analyse_one(rec, float(item["period"]), opts, keep=("delay_s",))
+    return analyse_one(rec, float(item["period"]), opts, keep=("delay_s",))
 
 
 @dataclass
@@ -76,13 +78,12 @@ class CompareResult(StudyResult):
     recordings: pd.DataFrame
     ratios: pd.DataFrame
     tests: pd.DataFrame
-    TABLES = {"recordings": "recordings", "ratios": "ratios", "tests": "tests"}
 
 
 def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto",
                   overwrite: bool = False, n_workers: int | None = None,
-                  progress: bool = True, discard: float = cm.DISCARD,
-                  window: float = cm.WINDOW, chunk_size: int = 1,
+                  progress: bool = True, discard: float = sim.DISCARD,
+                  window: float = sim.WINDOW, chunk_size: int = 1,
                   scheduler: str | None = None, resume: bool = False,
                   executor=None) -> CompareResult:
     """Analyse a manifest of recordings and compare the heterogeneity ratios of two groups.
@@ -117,10 +118,10 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    method, discard, window = cm.check_analysis(method, discard, window)
+    method, discard, window = sim.check_analysis(method, discard, window)
     if not (isinstance(delay, str) and delay.strip().lower() == "auto"):
-        delay = cm.check_fraction("delay", delay, 0.0, 10.0)
-    chunk_size = cm.check_count("chunk_size", chunk_size, 1)
+        delay = ck.bounded("delay", delay, 0.0, 10.0)
+    chunk_size = ck.count("chunk_size", chunk_size, 1)
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
                       executor).checked()
     m = read_manifest(manifest_path)
@@ -154,7 +155,7 @@ def _tabulate(results, m: pd.DataFrame, settings: dict) -> CompareResult:
     for r, v in zip(m.itertuples(), results.values, strict=True):
         row = dict(subject=r.subject, group=r.group, period=float(r.period), path=r.path,
                    delay_s=(v["delay_s"] if isinstance(v, dict) else math.nan))
-        rows.append(dict(row, **cm.result_columns(v, None)))
+        rows.append(dict(row, **sim.result_columns(v, None)))
     recs = pd.DataFrame(rows)
     groups = list(dict.fromkeys(m["group"]))
     short, long_ = sorted(m["period"].unique())

@@ -17,16 +17,18 @@ import contextlib
 import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import ClassVar
+
+import pandas as pd
 
 from istlung._json import write_json
 from istlung._version import provenance
 from istlung.errors import IstlungError, RunError
 from istlung.io._atomic import published_files, staged_folder
 from istlung.io.outputs import write_table
-from istlung.runner import WorkerPool, run_tasks
+from istlung.runner import WorkerPool, check_scheduler, run_tasks
 from istlung.runner.local import default_workers
 from istlung.runner.store import FINGERPRINT, ChunkStore, canonical
 from istlung.studies import _common as cm
@@ -72,7 +74,8 @@ class RunOptions:
     def checked(self) -> RunOptions:
         """These options with the folder and the scheduler checked (IstlungError if bad)."""
         check_output(self.out, self.overwrite, self.resume)
-        return replace(self, scheduler=cm.check_scheduler(self.scheduler))
+        return replace(self, scheduler=None if self.scheduler is None
+                       else check_scheduler(self.scheduler))
 
 
 @dataclass
@@ -140,19 +143,20 @@ class StudyResult:
     out : Path or None
         Output folder, if written.
     tables : dict of str -> DataFrame
-        The tables by file name (``TABLES``: file name -> attribute; an
-        attribute that is None is no table).
+        The tables by file name: every field holding a DataFrame, in their
+        order, named as the field unless ``FILE_NAMES`` (field -> file name)
+        renames it.
     """
 
     summary: dict
     out: Path | None = None
-    TABLES: ClassVar[dict] = {}
+    FILE_NAMES: ClassVar[dict] = {}
 
     @property
     def tables(self) -> dict:
         """The tables by file name."""
-        return {name: getattr(self, attr) for name, attr in self.TABLES.items()
-                if getattr(self, attr) is not None}
+        return {self.FILE_NAMES.get(f.name, f.name): v for f in fields(self)
+                if isinstance(v := getattr(self, f.name), pd.DataFrame)}
 
 
 def run_study(study: Study, options: RunOptions):

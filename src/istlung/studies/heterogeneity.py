@@ -14,14 +14,16 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from istlung.analysis import simulated as sim
 from istlung.analysis.compartments import check_compartments, fit_table, simulate_fit
 from istlung.analysis.groups import HETEROGENEITY_RATIOS, group_statistics
 from istlung.errors import IstlungError
+from istlung.parameters import _checks as ck
 from istlung.parameters import populations as pop
 from istlung.plotting.lung_fits import plot_lung_fits
 from istlung.plotting.studies import plot_heterogeneity
 from istlung.runner import Failure
-from istlung.studies import _common as cm
+from istlung.studies._common import simulate_analyse
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 #: The populations, centred on the built-in subjects of Table 1.
@@ -53,15 +55,13 @@ class HeterogeneityResult(StudyResult):
     tukey: pd.DataFrame
     groups: pd.DataFrame
     lung_fits: pd.DataFrame | None = None
-    TABLES = {"subjects": "subjects", "anova": "anova", "tukey": "tukey", "groups": "groups",
-              "lung_fits": "lung_fits"}
 
 
 def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1,
                         method: str = "tidal", out=None, *, overwrite: bool = False,
                         n_workers: int | None = None, progress: bool = True,
-                        noise: float = 0.0, discard: float = cm.DISCARD,
-                        window: float = cm.WINDOW, groups=GROUPS,
+                        noise: float = 0.0, discard: float = sim.DISCARD,
+                        window: float = sim.WINDOW, groups=GROUPS,
                         chunk_size: int | None = None, scheduler: str | None = None,
                         resume: bool = False, executor=None,
                         fit_compartments: int = 0) -> HeterogeneityResult:
@@ -103,10 +103,10 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    per_group = cm.check_count("per_group", per_group, 2)
-    jitter, seed = cm.check_fraction("jitter", jitter, 0.0, 0.45), cm.check_seed(seed)
-    method, discard, window = cm.check_analysis(method, discard, window)
-    noise, groups = cm.check_fraction("noise", noise, 0.0, 0.5), pop.check_groups(groups)
+    per_group = ck.count("per_group", per_group, 2)
+    jitter, seed = ck.bounded("jitter", jitter, 0.0, 0.45), ck.count("seed", seed, 0)
+    method, discard, window = sim.check_analysis(method, discard, window)
+    noise, groups = ck.bounded("noise", noise, 0.0, 0.5), pop.check_groups(groups)
     fit_compartments = check_compartments(fit_compartments)
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
                       executor).checked()
@@ -162,7 +162,7 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
 def run_item(item: dict):
     """The study's task: a lung fit for a fit item, else simulate and analyse."""
     if "compartments" not in item:
-        return cm.simulate_analyse(item)
+        return simulate_analyse(item)
     try:
         return simulate_fit(item)
     except IstlungError as exc:
@@ -175,11 +175,11 @@ def _subject_table(members: list, per: dict) -> pd.DataFrame:
     short, long_ = (f"{p:g}" for p in PERIODS)
     for m_i, m in enumerate(members):
         p = m["params"] or {}
-        truth = cm.truth_of(p) if p else dict(vd=np.nan, va=np.nan, qp=np.nan)
+        truth = sim.truth_of(p) if p else dict(vd=np.nan, va=np.nan, qp=np.nan)
         row = dict(group=m["group"], index=m["index"], subject=f"{m['group']}{m['index']}",
                    redraws=m["redraws"], **{k: p.get(k, np.nan) for k in pop.SCALARS},
                    **{k: " ".join(f"{v:.6g}" for v in p[k]) if p else "" for k in pop.FRACTIONS},
-                   truth_vd=truth["vd"], truth_va=truth["va"], truth_qp=truth["qp"])
+                   **sim.truth_columns(truth))
         status, messages = ("ok", []) if p else ("invalid", [m["message"]])
         for k, period in enumerate(PERIODS):
             v, tag = per.get((m_i, k)), f"{period:g}"

@@ -13,9 +13,9 @@ import numpy as np
 import pandas as pd
 from scipy.stats import linregress
 
+from istlung.analysis import simulated as sim
 from istlung.parameters import SUBJECTS
 from istlung.runner import Failure
-from istlung.studies import _common as cm
 
 #: Investigation variants: (name, what it changes, protocol changes, analysis changes).
 VARIANTS = (
@@ -98,8 +98,8 @@ def investigation_items(subjects: list, n_model: int, seed: int) -> tuple:
                for g in ("emphysema", "embolism")}
     items, where = [], []
     for v_i, (_, _, proto, ana) in enumerate(VARIANTS):
-        discard = float(ana.get("discard", cm.DISCARD))
-        window = float(ana.get("window", cm.WINDOW))
+        discard = float(ana.get("discard", sim.DISCARD))
+        window = float(ana.get("window", sim.WINDOW))
         n_here = min(n_model, len(subjects)) if ana.get("method") == "model" else len(subjects)
         runs = [("sample", i, s, 180.0, [seed, 11, i]) for i, s in enumerate(subjects[:n_here])]
         runs += [(g, 0, nominal[g], p, [seed, 12, j, k]) for j, g in enumerate(nominal)
@@ -126,7 +126,7 @@ def _variant_values(subjects: list, got: list) -> dict:
     ok = [(s, v) for s, v in samp if not isinstance(v, Failure)]
     row = dict(n=len(samp), n_failed=len(samp) - len(ok))
     if len(ok) >= 3:
-        truth = [cm.truth_of(s) for s, _ in ok]
+        truth = [sim.truth_of(s) for s, _ in ok]
         tv, ta, tq = (np.array([t[k] for t in truth]) for k in ("vd", "va", "qp"))
         rv, ra, rq = (np.array([v[k] for _, v in ok]) for k in ("vd", "elv", "qp"))
         row.update(vd_error_pct=float(np.mean(100 * (rv - tv) / tv)),

@@ -15,11 +15,12 @@ import numpy as np
 import pandas as pd
 from SALib.sample import morris as salib_sample
 
+from istlung.analysis import simulated as sim
 from istlung.analysis.sensitivity import CLASS_BOUNDS, morris_statistics
 from istlung.errors import IstlungError
+from istlung.parameters import _checks as ck
 from istlung.parameters.morris import FACTOR_LABELS, FACTORS, problem_spec
 from istlung.plotting.studies import plot_mu_sigma, table2_markdown
-from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 #: Recovered outputs and their error outputs.
@@ -53,14 +54,13 @@ class MorrisResult(StudyResult):
     sensitivity: pd.DataFrame
     runs: pd.DataFrame
     failures: pd.DataFrame
-    TABLES = {"table2": "table", "sensitivity": "sensitivity", "runs": "runs",
-              "failures": "failures"}
+    FILE_NAMES = {"table": "table2"}
 
 
 def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal", out=None, *,
                  overwrite: bool = False, n_workers: int | None = None, progress: bool = True,
-                 ranges: dict | None = None, discard: float = cm.DISCARD,
-                 window: float = cm.WINDOW, protocol: dict | None = None,
+                 ranges: dict | None = None, discard: float = sim.DISCARD,
+                 window: float = sim.WINDOW, protocol: dict | None = None,
                  chunk_size: int | None = None, scheduler: str | None = None,
                  resume: bool = False, executor=None) -> MorrisResult:
     """Morris sensitivity analysis of the simulate-and-analyse IST (paper Table 2).
@@ -99,9 +99,9 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
 
-    trajectories = cm.check_count("trajectories", trajectories, 2)
-    seed = cm.check_seed(seed)
-    method, discard, window = cm.check_analysis(method, discard, window)
+    trajectories = ck.count("trajectories", trajectories, 2)
+    seed = ck.count("seed", seed, 0)
+    method, discard, window = sim.check_analysis(method, discard, window)
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
                       executor).checked()
     problem = problem_spec(ranges)
@@ -173,10 +173,9 @@ def _runs_table(X: np.ndarray, values: list, k: int) -> pd.DataFrame:
         if step > 0:
             d = np.flatnonzero(X[i] != X[i - 1])
             moved = FACTORS[int(d[0])] if d.size == 1 else ""
-        truth = cm.truth_of(p)
-        row = dict(trajectory=traj, step=step, moved=moved, **p,
-                   truth_vd=truth["vd"], truth_va=truth["va"], truth_qp=truth["qp"])
-        row.update(cm.result_columns(v, truth))
+        truth = sim.truth_of(p)
+        row = dict(trajectory=traj, step=step, moved=moved, **p, **sim.truth_columns(truth))
+        row.update(sim.result_columns(v, truth))
         rows.append(row)
     return pd.DataFrame(rows)
 

@@ -15,10 +15,11 @@ import numpy as np
 import pandas as pd
 from scipy.stats import linregress
 
+from istlung.analysis import simulated as sim
 from istlung.errors import IstlungError
+from istlung.parameters import _checks as ck
 from istlung.parameters.populations import SUBJECT_FACTORS, sample_subjects
 from istlung.plotting.studies import plot_regression
-from istlung.studies import _common as cm
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 #: Forcing period of the regression study [s].
@@ -50,13 +51,12 @@ class RegressionResult(StudyResult):
 
     fits: pd.DataFrame
     runs: pd.DataFrame
-    TABLES = {"fits": "fits", "runs": "runs"}
 
 
 def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: int = 1,
                      method: str = "tidal", out=None, *, overwrite: bool = False,
                      n_workers: int | None = None, progress: bool = True,
-                     discard: float = cm.DISCARD, window: float = cm.WINDOW,
+                     discard: float = sim.DISCARD, window: float = sim.WINDOW,
                      protocol: dict | None = None, chunk_size: int | None = None,
                      scheduler: str | None = None, resume: bool = False,
                      executor=None) -> RegressionResult:
@@ -93,10 +93,10 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    samples = cm.check_count("samples", samples, 3)
-    noise = cm.check_fraction("noise", noise, 0.0, 0.5)
-    seed = cm.check_seed(seed)
-    method, discard, window = cm.check_analysis(method, discard, window)
+    samples = ck.count("samples", samples, 3)
+    noise = ck.bounded("noise", noise, 0.0, 0.5)
+    seed = ck.count("seed", seed, 0)
+    method, discard, window = sim.check_analysis(method, discard, window)
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
                       executor).checked()
     protocol = dict(protocol or {})
@@ -123,11 +123,11 @@ def _tabulate(results, subjects, conditions) -> RegressionResult:
     for c, (label, sd) in enumerate(conditions):
         for i, (s, v) in enumerate(zip(subjects, results.values[c * n:(c + 1) * n],
                                        strict=True)):
-            truth = cm.truth_of(s)
+            truth = sim.truth_of(s)
             row = dict(subject=i, condition=label, noise_f=sd,
                        **{f: s[f] for f in SUBJECT_FACTORS}, period=PERIOD,
-                       truth_vd=truth["vd"], truth_va=truth["va"], truth_qp=truth["qp"])
-            row.update(cm.result_columns(v, truth))  # vd: the recovered value
+                       **sim.truth_columns(truth))
+            row.update(sim.result_columns(v, truth))  # vd: the recovered value
             rows.append(row)
     runs = pd.DataFrame(rows)
     labels = [c[0] for c in conditions]

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import pandas as pd
 
+from istlung.analysis import simulated as sim
+from istlung.analysis import table1
 from istlung.datasets import make_example_dataset
 from istlung.errors import IstlungError
+from istlung.parameters import _checks as ck
 from istlung.report import comparison as rc
 from istlung.report.html import write_report
-from istlung.studies import _common as cm
-from istlung.studies import table1
 from istlung.studies.compare import compare_study
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 from istlung.studies.heterogeneity import heterogeneity_study
@@ -55,8 +56,8 @@ class ReproduceResult(StudyResult):
     studies : dict
         The study results (``morris``, ``regression``, ``heterogeneity``, ``compare``).
     table1 : DataFrame
-        The readings of Table 1 (:func:`~istlung.studies.table1.investigate_table1`),
-        ``table1_verdict`` their :func:`~istlung.studies.table1.verdict` and
+        The readings of Table 1 (:func:`~istlung.analysis.table1.investigate_table1`),
+        ``table1_verdict`` their :func:`~istlung.analysis.table1.verdict` and
         ``table1_reach`` its tolerance.
     labels : dict
         ``factors`` and ``outputs``: the Morris factor and output labels, in order.
@@ -73,9 +74,7 @@ class ReproduceResult(StudyResult):
     table1_verdict: list = field(default_factory=list)
     table1_reach: float = float("nan")
     labels: dict = field(default_factory=dict)
-    TABLES = {"comparison": "comparison", "morris_comparison": "morris_comparison",
-              "investigation": "investigation", "investigation_reach": "reach",
-              "table1_readings": "table1"}
+    FILE_NAMES = {"reach": "investigation_reach", "table1": "table1_readings"}
 
     @property
     def provenance(self) -> dict:
@@ -121,10 +120,10 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
 
-    seed = cm.check_seed(seed)
-    noise = DEFAULT_NOISE if noise is None else cm.check_fraction("noise", noise, 0.0, 0.5)
+    seed = ck.count("seed", seed, 0)
+    noise = DEFAULT_NOISE if noise is None else ck.bounded("noise", noise, 0.0, 0.5)
     if n_workers is not None:
-        n_workers = cm.check_count("workers", n_workers, 1)
+        n_workers = ck.count("workers", n_workers, 1)
     if out is None:
         raise IstlungError("reproduce needs an output folder (out) for its studies and report")
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, None, progress).checked()
@@ -145,7 +144,7 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
                        regression_noise_f=noise, heterogeneity_jitter=0.1,
                        example_seed=EXAMPLE_SEED, n_workers=studies["morris"].summary[
                            "n_workers"], started=started,
-                       window={"discard_s": cm.DISCARD, "window_s": cm.WINDOW},
+                       window={"discard_s": sim.DISCARD, "window_s": sim.WINDOW},
                        failures=dict(failed, investigation=int(inv["n_failed"].fillna(0).sum())),
                        timings_s=timings)
         return ReproduceResult(

@@ -12,7 +12,7 @@ every combination as the keyword arguments of a :class:`~istlung.Subject`:
   (pulmonary blood flow = cardiac output - shunt) or as the pulmonary blood
   flow itself (cardiac output = blood flow + shunt).
 
-:mod:`istlung.studies.table1` simulates and analyses each of them.
+:mod:`istlung.analysis.table1` simulates and analyses each of them.
 """
 
 from __future__ import annotations
