@@ -2,7 +2,8 @@
 
 :func:`group_statistics` compares ratios between several groups (the
 heterogeneity study, paper Fig. 3a-b), :func:`group_tests` between two (the
-comparison of recorded groups, Fig. 3c-d); both refuse too few or non-finite
+comparison of recorded groups, Fig. 3c-d, their ratios per subject by
+:func:`ratio_table`); both refuse too few or non-finite
 values with an :class:`~istlung.errors.IstlungError` (docs/studies.md).
 """
 
@@ -136,3 +137,40 @@ def group_tests(ratios: pd.DataFrame, groups: list, paired: bool,
                          mean_difference=float(x.mean() - y.mean()),
                          statistic=float(res.statistic), p_value=float(res.pvalue), df=df))
     return pd.DataFrame(rows)
+
+
+def ratio_table(recs: pd.DataFrame, short: float, long_: float) -> pd.DataFrame:
+    """ELV and Qp ratios (short / long period) per (subject, group) with both periods.
+
+    Parameters
+    ----------
+    recs : DataFrame
+        One row per recording: ``subject``, ``group``, ``period`` [s], ``status``,
+        ``elv`` [L] and ``qp`` [L/min].
+    short, long_ : float, [s]
+        The two periods.
+
+    Returns
+    -------
+    DataFrame
+        One row per (subject, group) with one successful recording at each period
+        and finite ratios: ``elv_short``, ``elv_long``, ``qp_short``, ``qp_long``,
+        ``elv_ratio``, ``qp_ratio`` (the input for :func:`group_tests`).
+    """
+    ok = recs[recs["status"] == "ok"]
+    rows = []
+    for (subject, group), _g in recs.groupby(["subject", "group"], sort=False):
+        a = ok[(ok["subject"] == subject) & (ok["group"] == group)]
+        s, lg = a[a["period"] == short], a[a["period"] == long_]
+        if len(s) != 1 or len(lg) != 1:
+            continue
+        s, lg = s.iloc[0], lg.iloc[0]
+        er, qr = s["elv"] / lg["elv"], s["qp"] / lg["qp"]
+        if not (np.isfinite(er) and np.isfinite(qr)):
+            continue
+        rows.append(dict(subject=subject, group=group, elv_short=s["elv"],
+                         elv_long=lg["elv"], qp_short=s["qp"], qp_long=lg["qp"],
+                         elv_ratio=er, qp_ratio=qr))
+    cols = ["subject", "group", "elv_short", "elv_long", "qp_short", "qp_long", "elv_ratio",
+            "qp_ratio"]
+    return pd.DataFrame(rows, columns=cols)

@@ -14,11 +14,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from istlung.analysis import simulated as sim
-from istlung.analysis.groups import group_tests
+from istlung.analysis.groups import group_tests, ratio_table
 from istlung.errors import IstlungError
 from istlung.io import read_recording
 from istlung.io.manifest import inputs_sha256, read_manifest
@@ -171,23 +170,3 @@ def _tabulate(results, m: pd.DataFrame, settings: dict) -> CompareResult:
         failures=results.failure_messages(), n_ratios=len(ratios))
     return CompareResult(recordings=recs, ratios=ratios, tests=tests, summary=summary)
 
-
-def ratio_table(recs: pd.DataFrame, short: float, long_: float) -> pd.DataFrame:
-    """ELV and Qp ratios (short / long period) per (subject, group) with both periods."""
-    ok = recs[recs["status"] == "ok"]
-    rows = []
-    for (subject, group), _g in recs.groupby(["subject", "group"], sort=False):
-        a = ok[(ok["subject"] == subject) & (ok["group"] == group)]
-        s, lg = a[a["period"] == short], a[a["period"] == long_]
-        if len(s) != 1 or len(lg) != 1:
-            continue
-        s, lg = s.iloc[0], lg.iloc[0]
-        er, qr = s["elv"] / lg["elv"], s["qp"] / lg["qp"]
-        if not (np.isfinite(er) and np.isfinite(qr)):
-            continue
-        rows.append(dict(subject=subject, group=group, elv_short=s["elv"],
-                         elv_long=lg["elv"], qp_short=s["qp"], qp_long=lg["qp"],
-                         elv_ratio=er, qp_ratio=qr))
-    cols = ["subject", "group", "elv_short", "elv_long", "qp_short", "qp_long", "elv_ratio",
-            "qp_ratio"]
-    return pd.DataFrame(rows, columns=cols)

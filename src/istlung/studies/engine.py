@@ -344,27 +344,20 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
         yield None
         return
     if path.exists() and overwrite:
-        with staged_folder(path) as tmp:
-            store = ChunkStore.open(tmp / "chunks", fingerprint, label=str(path))
-            try:
-                yield StudyFolder(root=tmp, final=tmp, store=store)
-            finally:
-                store.close()
+        with staged_folder(path) as tmp, \
+                ChunkStore.open(tmp / "chunks", fingerprint, label=str(path)) as store:
+            yield StudyFolder(root=tmp, final=tmp, store=store)
         return
     created = not path.exists()
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise IstlungError(f"cannot create {str(path)!r}: {exc.strerror or exc}") from None
-    store = None
     try:
-        store = ChunkStore.open(path / "chunks", fingerprint, resume=True, label=str(path))
-        with published_files(path, last) as final:
+        with ChunkStore.open(path / "chunks", fingerprint, resume=True,
+                             label=str(path)) as store, published_files(path, last) as final:
             yield StudyFolder(root=path, final=final, store=store)
-        store.close()
     except BaseException as exc:
-        if store is not None:
-            store.close()
         study_error = isinstance(exc, IstlungError) and not isinstance(exc, RunError)
         if created and (study_error or not _holds_chunks(path)):
             shutil.rmtree(path, ignore_errors=True)
