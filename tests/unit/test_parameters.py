@@ -8,6 +8,7 @@ import pytest
 
 import istlung
 from istlung import Body, IstlungError, Protocol, Subject, load_subject, standard_body
+from istlung.parameters import _checks as ck
 
 # The normal column of docs/model.md §9, typed here from the spec.
 NORMAL = dict(vd=0.15, va=2.5, vt=0.7, ti=2.0, rr=12.0, gamma=1.0, shunt=0.0,
@@ -655,3 +656,21 @@ def test_study_samplers_stay_inside_the_ranges():
     for k, v in datasets.PROTOCOL.items():
         if k in pr.RANGES:
             assert pr.RANGES[k][0] <= v <= pr.RANGES[k][1], k
+
+
+@pytest.mark.parametrize(("call", "message"), [
+    (lambda: ck.count("trajectories", 1, 2), "trajectories = 1 is invalid: must be >= 2"),
+    (lambda: ck.count("seed", 1.5, 0), "seed = 1.5 is invalid: must be a whole number >= 0"),
+    (lambda: ck.count("samples", True), "samples = True is invalid: must be a whole number >= 1"),
+    (lambda: ck.bounded("noise", 0.6, 0.0, 0.5),
+     r"noise = 0.6 is invalid: must be a finite number in \[0, 0.5\]"),
+    (lambda: ck.bounded("discard", "x"), "discard = 'x' is invalid: must be a number"),
+])
+def test_study_validators_name_what_is_wrong(call, message):
+    with pytest.raises(IstlungError, match=message):
+        call()
+
+
+def test_study_validators_return_the_converted_value():
+    assert ck.count("samples", 3.0) == 3 and type(ck.count("samples", 3.0)) is int
+    assert ck.bounded("window", "360", 1e-9) == 360.0

@@ -100,3 +100,17 @@ def test_a_study_error_removes_the_folder_it_created(tmp_path):
     with pytest.raises(IstlungError, match="refuses"):
         toy_study(4, out=out, fail=True)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_tables_are_the_dataframe_fields_renamed_by_file_names():
+    @dataclass
+    class Two(StudyResult):
+        first: pd.DataFrame
+        second: pd.DataFrame | None = None
+        label: str = "not a table"
+        FILE_NAMES = {"first": "table2"}
+
+    df = pd.DataFrame({"x": [1]})
+    assert list(Two(first=df, summary={}).tables) == ["table2"]  # None is no table
+    both = Two(first=df, second=df, summary={}).tables
+    assert list(both) == ["table2", "second"] and both["second"] is df
