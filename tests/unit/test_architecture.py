@@ -73,14 +73,13 @@ KNOWN_COMPLEX: dict[str, int] = {}
 #: packages shrink. It was raised once, from 5,009 to 5,105, for a new feature (the
 #: heterogeneity study's lung fits, whose task, figure and true compartments were put
 #: in analysis/ and plotting/ to keep the rise small); refactoring never raises it.
-MAX_STUDIES_RUNNER_LINES = 3093
+MAX_STUDIES_RUNNER_LINES = 2787
 
 #: Lines of each study module (as ``wc -l`` counts them): the target is
 #: :data:`MAX_STUDY_LINES` for every one; the modules above it today are listed with
 #: their budget, which may only be lowered (and a module that reaches the target must
 #: leave the list).
-STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce", "investigation",
-                 "table1")
+STUDY_MODULES = ("morris", "regression", "heterogeneity", "compare", "reproduce", "investigation")
 MAX_STUDY_LINES = 200
 LONG_STUDIES: dict[str, int] = {}
 
@@ -111,7 +110,8 @@ DEFERRED_IMPORTS: dict[tuple[str, str], str] = {
     ("cli/__init__.py", "rich.markup"): "costs 40 ms at import",
     ("cli/__init__.py", "rich.progress"): "costs 30 ms at import",
     ("cli/__init__.py", "rich.table"): "costs 20 ms at import",
-    ("cli/studies.py", "istlung.studies"): "costs 2700 ms at import",
+    ("cli/studies.py", "istlung.parameters._checks"): "costs 80 ms at import",
+    ("cli/studies.py", "istlung.runner"): "costs 90 ms at import",
     ("cli/studies.py", "istlung.studies.compare"): "costs 2670 ms at import",
     ("cli/studies.py", "istlung.studies.engine"): "costs 2540 ms at import",
     ("cli/studies.py", "istlung.studies.heterogeneity"): "costs 2560 ms at import",

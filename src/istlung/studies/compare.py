@@ -14,16 +14,17 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
-from istlung.analysis.groups import group_tests
+from istlung.analysis import simulated as sim
+from istlung.analysis.groups import group_tests, ratio_table
 from istlung.errors import IstlungError
 from istlung.io import read_recording
 from istlung.io.manifest import inputs_sha256, read_manifest
+from istlung.parameters import _checks as ck
 from istlung.plotting.studies import plot_compare
 from istlung.runner import Failure
-from istlung.studies import _common as cm
+from istlung.studies._common import analyse_one
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 
 
@@ -52,7 +53,7 @@ def analyse_file(item: dict):
     # sign, volume balance, the analyser response), with the manifest's delay
     opts = dict(item["analysis"], delay=item["delay"], response_time="auto",
                 flow_correction="auto")
-    return cm.analyse_one(rec, float(item["period"]), opts, keep=("delay_s",))
+    return analyse_one(rec, float(item["period"]), opts, keep=("delay_s",))
 
 
 @dataclass
@@ -76,13 +77,12 @@ class CompareResult(StudyResult):
     recordings: pd.DataFrame
     ratios: pd.DataFrame
     tests: pd.DataFrame
-    TABLES = {"recordings": "recordings", "ratios": "ratios", "tests": "tests"}
 
 
 def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto",
                   overwrite: bool = False, n_workers: int | None = None,
-                  progress: bool = True, discard: float = cm.DISCARD,
-                  window: float = cm.WINDOW, chunk_size: int = 1,
+                  progress: bool = True, discard: float = sim.DISCARD,
+                  window: float = sim.WINDOW, chunk_size: int = 1,
                   scheduler: str | None = None, resume: bool = False,
                   executor=None) -> CompareResult:
     """Analyse a manifest of recordings and compare the heterogeneity ratios of two groups.
@@ -117,10 +117,10 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    method, discard, window = cm.check_analysis(method, discard, window)
+    method, discard, window = sim.check_analysis(method, discard, window)
     if not (isinstance(delay, str) and delay.strip().lower() == "auto"):
-        delay = cm.check_fraction("delay", delay, 0.0, 10.0)
-    chunk_size = cm.check_count("chunk_size", chunk_size, 1)
+        delay = ck.bounded("delay", delay, 0.0, 10.0)
+    chunk_size = ck.count("chunk_size", chunk_size, 1)
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
                       executor).checked()
     m = read_manifest(manifest_path)
@@ -154,7 +154,7 @@ def _tabulate(results, m: pd.DataFrame, settings: dict) -> CompareResult:
     for r, v in zip(m.itertuples(), results.values, strict=True):
         row = dict(subject=r.subject, group=r.group, period=float(r.period), path=r.path,
                    delay_s=(v["delay_s"] if isinstance(v, dict) else math.nan))
-        rows.append(dict(row, **cm.result_columns(v, None)))
+        rows.append(dict(row, **sim.result_columns(v, None)))
     recs = pd.DataFrame(rows)
     groups = list(dict.fromkeys(m["group"]))
     short, long_ = sorted(m["period"].unique())
@@ -170,23 +170,3 @@ def _tabulate(results, m: pd.DataFrame, settings: dict) -> CompareResult:
         failures=results.failure_messages(), n_ratios=len(ratios))
     return CompareResult(recordings=recs, ratios=ratios, tests=tests, summary=summary)
 
-
-def ratio_table(recs: pd.DataFrame, short: float, long_: float) -> pd.DataFrame:
-    """ELV and Qp ratios (short / long period) per (subject, group) with both periods."""
-    ok = recs[recs["status"] == "ok"]
-    rows = []
-    for (subject, group), _g in recs.groupby(["subject", "group"], sort=False):
-        a = ok[(ok["subject"] == subject) & (ok["group"] == group)]
-        s, lg = a[a["period"] == short], a[a["period"] == long_]
-        if len(s) != 1 or len(lg) != 1:
-            continue
-        s, lg = s.iloc[0], lg.iloc[0]
-        er, qr = s["elv"] / lg["elv"], s["qp"] / lg["qp"]
-        if not (np.isfinite(er) and np.isfinite(qr)):
-            continue
-        rows.append(dict(subject=subject, group=group, elv_short=s["elv"],
-                         elv_long=lg["elv"], qp_short=s["qp"], qp_long=lg["qp"],
-                         elv_ratio=er, qp_ratio=qr))
-    cols = ["subject", "group", "elv_short", "elv_long", "qp_short", "qp_long", "elv_ratio",
-            "qp_ratio"]
-    return pd.DataFrame(rows, columns=cols)
