@@ -311,3 +311,18 @@ def test_console_script(tmp_path):
     assert bad.stdout == ""
     assert bad.stderr.count("\n") == 1 and bad.stderr.startswith("error: subject = 'nobody'")
     assert not (tmp_path / "bad.csv").exists()
+
+
+def test_python_dash_m_istlung_is_the_command(tmp_path):
+    """``python -m istlung`` runs the same command as the console script (and its errors)."""
+    out = tmp_path / "run.csv"
+    ok = subprocess.run([sys.executable, "-m", "istlung", "simulate", "--duration", "5",
+                         "--fs", "10", "--out", str(out)], capture_output=True, text=True,
+                        timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    assert len(read_recording(out)) == 51
+    bad = subprocess.run([sys.executable, "-m", "istlung", "simulate", "--subject", "nobody",
+                          "--out", str(tmp_path / "bad.csv")], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2
+    assert "nobody" in bad.stderr + bad.stdout
