@@ -17,16 +17,18 @@ import contextlib
 import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import ClassVar
+
+import pandas as pd
 
 from istlung._json import write_json
 from istlung._version import provenance
 from istlung.errors import IstlungError, RunError
 from istlung.io._atomic import published_files, staged_folder
 from istlung.io.outputs import write_table
-from istlung.runner import WorkerPool, run_tasks
+from istlung.runner import WorkerPool, check_scheduler, run_tasks
 from istlung.runner.local import default_workers
 from istlung.runner.store import FINGERPRINT, ChunkStore, canonical
 from istlung.studies import _common as cm
@@ -72,7 +74,8 @@ class RunOptions:
     def checked(self) -> RunOptions:
         """These options with the folder and the scheduler checked (IstlungError if bad)."""
         check_output(self.out, self.overwrite, self.resume)
-        return replace(self, scheduler=cm.check_scheduler(self.scheduler))
+        return replace(self, scheduler=None if self.scheduler is None
+                       else check_scheduler(self.scheduler))
 
 
 @dataclass
@@ -140,19 +143,20 @@ class StudyResult:
     out : Path or None
         Output folder, if written.
     tables : dict of str -> DataFrame
-        The tables by file name (``TABLES``: file name -> attribute; an
-        attribute that is None is no table).
+        The tables by file name: every field holding a DataFrame, in their
+        order, named as the field unless ``FILE_NAMES`` (field -> file name)
+        renames it.
     """
 
     summary: dict
     out: Path | None = None
-    TABLES: ClassVar[dict] = {}
+    FILE_NAMES: ClassVar[dict] = {}
 
     @property
     def tables(self) -> dict:
         """The tables by file name."""
-        return {name: getattr(self, attr) for name, attr in self.TABLES.items()
-                if getattr(self, attr) is not None}
+        return {self.FILE_NAMES.get(f.name, f.name): v for f in fields(self)
+                if isinstance(v := getattr(self, f.name), pd.DataFrame)}
 
 
 def run_study(study: Study, options: RunOptions):
@@ -340,27 +344,20 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
         yield None
         return
     if path.exists() and overwrite:
-        with staged_folder(path) as tmp:
-            store = ChunkStore.open(tmp / "chunks", fingerprint, label=str(path))
-            try:
-                yield StudyFolder(root=tmp, final=tmp, store=store)
-            finally:
-                store.close()
+        with staged_folder(path) as tmp, \
+                ChunkStore.open(tmp / "chunks", fingerprint, label=str(path)) as store:
+            yield StudyFolder(root=tmp, final=tmp, store=store)
         return
     created = not path.exists()
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise IstlungError(f"cannot create {str(path)!r}: {exc.strerror or exc}") from None
-    store = None
     try:
-        store = ChunkStore.open(path / "chunks", fingerprint, resume=True, label=str(path))
-        with published_files(path, last) as final:
+        with ChunkStore.open(path / "chunks", fingerprint, resume=True,
+                             label=str(path)) as store, published_files(path, last) as final:
             yield StudyFolder(root=path, final=final, store=store)
-        store.close()
     except BaseException as exc:
-        if store is not None:
-            store.close()
         study_error = isinstance(exc, IstlungError) and not isinstance(exc, RunError)
         if created and (study_error or not _holds_chunks(path)):
             shutil.rmtree(path, ignore_errors=True)
