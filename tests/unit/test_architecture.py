@@ -73,7 +73,7 @@ KNOWN_COMPLEX: dict[str, int] = {}
 #: packages shrink. It was raised once, from 5,009 to 5,105, for a new feature (the
 #: heterogeneity study's lung fits, whose task, figure and true compartments were put
 #: in analysis/ and plotting/ to keep the rise small); refactoring never raises it.
-MAX_STUDIES_RUNNER_LINES = 2787
+MAX_STUDIES_RUNNER_LINES = 2565
 
 #: Lines of each study module (as ``wc -l`` counts them): the target is
 #: :data:`MAX_STUDY_LINES` for every one; the modules above it today are listed with
@@ -89,11 +89,7 @@ LONG_STUDIES: dict[str, int] = {}
 #: ``import istlung.cli`` for the command line, the module itself otherwise), on a loaded
 #: 2-core machine. Each import carries a ``# deferred:`` comment at the head of its block.
 DEFERRED_IMPORTS: dict[tuple[str, str], str] = {
-    ("runner/store.py", "numba"): "costs 310 ms at import",
-    ("runner/store.py", "numpy"): "costs 70 ms at import",
-    ("runner/store.py", "pyarrow"): "costs 130 ms at import",
-    ("runner/store.py", "pyarrow.parquet"): "costs 130 ms at import",
-    ("runner/store.py", "scipy"): "costs 80 ms at import",
+    ("_version.py", "numba"): "costs 310 ms at import",
     ("_version.py", "numpy"): "costs 60 ms at import",
     ("_version.py", "scipy"): "costs 70 ms at import",
     ("cli/__init__.py", "istlung.analysis.api"): "costs 1940 ms at import",
@@ -133,6 +129,8 @@ DEFERRED_IMPORTS: dict[tuple[str, str], str] = {
     ("io/__init__.py", "istlung.recording"): "costs 170 ms at import",
     ("io/__init__.py", "numpy"): "costs 170 ms at import",
     ("io/__init__.py", "pandas"): "costs 380 ms at import",
+    ("io/chunkfile.py", "pyarrow"): "costs 130 ms at import",
+    ("io/chunkfile.py", "pyarrow.parquet"): "costs 130 ms at import",
     ("io/csvfile.py", "pandas"): "costs 380 ms at import",
     ("io/parquetfile.py", "pyarrow"): "costs 30 ms at import",
     ("io/parquetfile.py", "pyarrow.parquet"): "costs 110 ms at import",

@@ -90,6 +90,8 @@ def test_empty_input_and_bad_arguments():
         run_tasks(square_slowly, [1], n_workers=0)
     with pytest.raises(IstlungError, match="chunk_size"):
         run_tasks(square_slowly, [1], chunk_size=0)
+    with pytest.raises(IstlungError, match="chunk_size = 2.5 is invalid: must be a whole"):
+        run_tasks(square_slowly, [1], chunk_size=2.5)  # not truncated to 2
 
 
 def test_the_study_task_records_invalid_subjects_and_analysis_failures():
@@ -181,6 +183,28 @@ def test_a_worker_pool_replaces_a_dead_worker_and_keeps_serving(tmp_path):
         assert res.values == list(range(8)) and pool.starts == 2
         again = run_tasks(square_slowly, range(5), executor=pool, progress=False)
         assert again.values == [(i, i * i) for i in range(5)] and pool.starts == 2
+
+
+def test_a_pool_found_broken_when_a_chunk_is_submitted_loses_no_chunk():
+    from concurrent.futures.process import BrokenProcessPool
+
+    from istlung.runner import WorkerPool
+
+    class BreaksOnce(WorkerPool):
+        """Its third submit finds the pool broken, as a worker that just died leaves it."""
+
+        calls = 0
+
+        def submit(self, fn, /, *args, **kwargs):
+            self.calls += 1
+            if self.calls == 3:
+                raise BrokenProcessPool("a worker died")
+            return super().submit(fn, *args, **kwargs)
+
+    with BreaksOnce(2) as pool:
+        res = run_tasks(square_slowly, range(6), executor=pool, chunk_size=1, progress=False)
+        assert pool.calls > 3 and pool.starts == 2  # the break was met, the pool restarted
+    assert res.values == [(i, i * i) for i in range(6)]  # chunk 2 too
 
 
 def test_any_executor_can_run_the_chunks_and_is_left_running():

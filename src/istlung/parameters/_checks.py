@@ -7,6 +7,7 @@ Each returns the value checked (converted) or raises one
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 
 import numpy as np
@@ -144,6 +145,22 @@ def vector(name: str, value: object, *, length: int | None = None,
     if sums_to_one and abs(sum(vals) - 1.0) > FRACTION_TOL:
         raise fail(name, vals, f"must sum to 1 within {FRACTION_TOL:g} (sums to {sum(vals):.9g})")
     return tuple(vals)
+
+
+def scheduler_address(address) -> str:
+    """Validate a Dask scheduler address ``tcp://HOST:PORT``; return it stripped.
+
+    Raises
+    ------
+    IstlungError
+        Not of the form ``tcp://HOST:PORT`` with a port in 1-65535.
+    """
+    a = str(address).strip()
+    m = re.fullmatch(r"tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})", a)
+    if m is None or not 1 <= int(m.group(2)) <= 65535:
+        raise IstlungError(f"scheduler = {str(address)!r} is invalid: give the Dask scheduler "
+                           "address as tcp://HOST:PORT (e.g. tcp://10.0.0.5:8786)")
+    return a
 
 
 def _u(unit: str) -> str:
