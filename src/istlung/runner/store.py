@@ -20,6 +20,7 @@ import platform
 import socket
 import uuid
 from collections import Counter
+from importlib.metadata import version
 from pathlib import Path
 
 import filelock
@@ -40,14 +41,14 @@ _NATIVE = {float, int, bool, str, bytes}
 def versions() -> dict:
     """Versions of the code that computes the results (recorded in the fingerprint)."""
     # deferred: numba costs 310 ms at import (numpy 70 ms, scipy 80 ms: the chunk store
-    # is imported by every study command, the versions are read once per study)
-    import dask
+    # is imported by every study command, the versions are read once per study; dask's
+    # version is read from its metadata: importing it costs 130 ms, for a cluster only)
     import numba
     import numpy
     import scipy
 
     return {"istlung": __version__, "numpy": numpy.__version__, "scipy": scipy.__version__,
-            "numba": numba.__version__, "dask": dask.__version__,
+            "numba": numba.__version__, "dask": version("dask"),
             "python": platform.python_version()}
 
 
@@ -80,13 +81,12 @@ def items_sha256(items) -> str:
     IstlungError
         An item has no deterministic token (it could not be recognised on resume).
     """
-    from dask.base import tokenize
-
     h = hashlib.sha256()
     for k, it in enumerate(items):
         try:
             b = json.dumps(it, sort_keys=True, allow_nan=True).encode()
         except (TypeError, ValueError):
+            from dask.base import tokenize  # only for such items (dask costs 130 ms at import)
             try:
                 b = b"dask-token:" + tokenize(it, ensure_deterministic=True).encode()
             except Exception as exc:
