@@ -13,6 +13,7 @@ and the exit status is 2 unless every file was analysed.
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -53,6 +54,10 @@ def _root(
                                           help="Print the version and exit.")] = False,
 ) -> None:
     """Tidal lung simulation for the Inspired Sinewave Test (IST)."""
+    # every figure of a command goes to a file through the Agg canvas: name that backend,
+    # unless the user chose one, so that matplotlib does not resolve one (importing pyplot
+    # and probing GUI toolkits, 20-40 ms) when a figure reads its settings (box plots do)
+    os.environ.setdefault("MPLBACKEND", "agg")
 
 
 @app.command()
