@@ -22,7 +22,12 @@ Measured (2 local workers unless ``--workers``):
 ``--quick`` runs Morris with 100 trajectories and no full reproduce (about a
 minute here). ``--repeats`` repeats each study (median).
 
-    python benchmarks/bench_studies.py [--quick] [--workers 2] [--repeats 1]
+``--bytecode`` compiles istlung's modules to bytecode before anything is timed,
+as a package installed by pip has them; without it, an editable install under
+``PYTHONDONTWRITEBYTECODE=1`` (as on the VM of README.md) compiles every istlung
+module from source in each fresh process.
+
+    python benchmarks/bench_studies.py [--quick] [--workers 2] [--repeats 1] [--bytecode]
 """
 
 from __future__ import annotations
@@ -84,6 +89,11 @@ def main(argv=None) -> dict:
                     help="Morris trajectories (default 1000, --quick 100)")
     ap.add_argument("--repeats", type=int, default=1, help="runs of each study (median)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    ap.add_argument("--bytecode", action="store_true",
+                    help="compile istlung's modules to bytecode first, as an installed "
+                         "package has them (an editable install run under "
+                         "PYTHONDONTWRITEBYTECODE=1 compiles them from source in every "
+                         "fresh process, about 0.2 s here)")
     args = ap.parse_args(argv)
     traj = args.trajectories or (100 if args.quick else 1000)
     w = ["--workers", str(args.workers)]
@@ -102,6 +112,12 @@ def main(argv=None) -> dict:
     times: dict[str, list[float]] = {name: [] for name, _, _ in studies}
     cpu: dict[str, list[float]] = {name: [] for name, _, _ in studies}
     stages: dict = {}
+    if args.bytecode:  # written beside the sources (__pycache__, ignored by git)
+        import compileall
+
+        import istlung
+        compileall.compile_dir(Path(istlung.__file__).parent, quiet=1)
+        print(f"bytecode compiled in {Path(istlung.__file__).parent}", flush=True)
     with tempfile.TemporaryDirectory(prefix="istlung-bench-studies-") as tmp:
         tmp = Path(tmp)
         # compiled kernels in the cache before anything is timed
