@@ -14,14 +14,14 @@ def versions() -> dict:
     """Package -> version of the code that computes results: istlung, numpy, scipy, numba,
     dask and Python (a chunk store's fingerprint; what every Dask worker must match)."""
     # deferred: numba costs 310 ms at import (read once per study, by the chunk store
-    # that every study command imports)
-    import dask
+    # that every study command imports; dask's version from its metadata: importing dask
+    # costs 130 ms, for a cluster only)
     import numba
     import numpy
     import scipy
 
     return {"istlung": __version__, "numpy": numpy.__version__, "scipy": scipy.__version__,
-            "numba": numba.__version__, "dask": dask.__version__,
+            "numba": numba.__version__, "dask": version("dask"),
             "python": platform.python_version()}
 
 

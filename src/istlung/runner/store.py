@@ -54,13 +54,13 @@ def items_sha256(items) -> str:
     IstlungError
         An item has no deterministic token (it could not be recognised on resume).
     """
-    from dask.base import tokenize
-
     h = hashlib.sha256()
     for k, it in enumerate(items):
         try:
             b = json.dumps(it, sort_keys=True, allow_nan=True).encode()
         except (TypeError, ValueError):
+            # deferred: dask costs 130 ms at import (only for items JSON cannot hold)
+            from dask.base import tokenize
             try:
                 b = b"dask-token:" + tokenize(it, ensure_deterministic=True).encode()
             except Exception as exc:
