@@ -428,13 +428,14 @@ def _period_notes(recording, p: float, source: str, multi: bool, flow_correction
     corrections, ``flow_correction="auto"``, for a single-forcing test; a
     metadata period is the recording system's own and is not checked;
     ``cond``: the :func:`condition` result, whose breaths are those of the
-    recording's flow when it kept them and did not invert the flow)."""
+    recording's flow when it kept them and did not invert the flow, and its
+    running sums of the recording's concentration)."""
     if source not in ("given", "metadata"):
         return [f"forcing period {p:g} s, {source}"], []
     if source != "given" or multi or flow_correction != "auto":
         return [], []
     breaths = cond.breaths if cond.info.get("inspiration_sign") == 1 else None
-    msg = check_period(recording, p, breaths)
+    msg = check_period(recording, p, breaths, cond.fn2o_sums)
     return [], ([] if msg is None else [f"{UNRELIABLE} {msg} (the period is {source})"])
 
 

@@ -136,6 +136,12 @@ class Conditioned:
         flow as :func:`~istlung.analysis.breaths.detect_breaths` finds them
         with its defaults, when the checks detected them on that very flow
         (finite, not corrected, not shortened by a delay); else None.
+    fn2o_sums : tuple or None
+        ``(cf, cn)``: the running sums of the finite values of the input
+        recording's ``fn2o`` and of their count
+        (:func:`~istlung.analysis._flow_kernels.running_sums`), when the
+        checks computed them on that concentration as it was given (not
+        rescaled from percent); else None.
     """
 
     recording: Recording
@@ -144,6 +150,7 @@ class Conditioned:
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     breaths: tuple | None = None
+    fn2o_sums: tuple | None = None
 
 
 # --------------------------------------------------------------------------- helpers
@@ -1214,8 +1221,9 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
                   info: dict):
     """Checks 3-5 and 6 of the module notes: inspiration sign, flow scale,
     volume column, volume balance. Returns the flow [L/s], the volume [L],
-    the inspiration sign and the breaths of the returned flow (None when
-    they must be detected again)."""
+    the inspiration sign, the breaths of the returned flow (None when they
+    must be detected again) and the running sums of ``f`` (None when ``f``
+    has not the samples' shape)."""
     tc = np.ascontiguousarray(t, dtype=float)
     qc = np.ascontiguousarray(q, dtype=float)
     _valid_shapes(tc, qc)
@@ -1255,7 +1263,7 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     q, vol = balance_flow(t, q, vol, notes, warns, info, breaths, finite)
     if info.get("balance_correction", "none") != "none":
         breaths = None   # the corrected flow crosses zero elsewhere: detect again
-    return q, vol, sign, breaths
+    return q, vol, sign, breaths, fsums
 
 
 def _response_or_auto(value):
@@ -1375,10 +1383,10 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     check_time_axis(t, dt0)
     f, fscale = check_concentration(recording, f, warns)
     info["concentration_scale"] = fscale
-    sign, breaths = 1, None
+    sign, breaths, fsums = 1, None, None
     if flow_correction == "auto":
-        q, vol, sign, breaths = _correct_flow(recording, t, q, f, vol, period, notes, warns,
-                                              info)
+        q, vol, sign, breaths, fsums = _correct_flow(recording, t, q, f, vol, period, notes,
+                                                     warns, info)
     info["inspiration_sign"] = sign
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
     d, taus = _analyser(rec, d_given, r_given, breaths, dt0, info, notes, warns)
@@ -1397,7 +1405,8 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     else:
         rec = aligned
     return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns,
-                       breaths=_reusable(breaths, float(d + lag)))
+                       breaths=_reusable(breaths, float(d + lag)),
+                       fn2o_sums=fsums if fscale == 1.0 else None)
 
 
 def _reusable(breaths: _Phases | None, advanced: float) -> tuple | None:

@@ -229,12 +229,14 @@ def _scan(x, y, freqs, step):
                 resid=resid, total=total)
 
 
-def _phases(recording, breaths=None):
+def _phases(recording, breaths=None, sums=None, median_breath: bool = True):
     """Times [s], the running sums of the concentration, the phases of each sign
-    (``(start, end)`` sample indices) and the median breath duration [s].
-    ``breaths``: the recording's ``(i_insp, i_exp, i_end)`` when known."""
+    (``(start, end)`` sample indices) and the median breath duration [s] (NaN
+    unless ``median_breath``). ``breaths``: the recording's ``(i_insp, i_exp,
+    i_end)`` when known; ``sums``: the :func:`running_sums` of its ``fn2o``
+    when known."""
     t = np.asarray(recording.time_s, dtype=float)
-    f = np.asarray(recording.fn2o, dtype=float)
+    f = np.asarray(recording.fn2o, dtype=float) if sums is None else None
     if breaths is None:
         ph = _phase_arrays(t, np.asarray(recording.flow_l_s, dtype=float))
         breaths = (ph.i_insp, ph.i_exp, ph.i_end)
@@ -243,8 +245,10 @@ def _phases(recording, breaths=None):
         raise IstlungError(f"the forcing period could not be found from the data: the flow "
                            f"shows {i0.size} breaths (at least {MIN_PHASES} are needed); "
                            f"{ADVICE}")
-    tb = float(np.median(np.diff(t[i0])))
-    return t, running_sums(np.ascontiguousarray(f, dtype=float)), ((i0, i1), (i1, i2)), tb
+    tb = float(np.median(np.diff(t[i0]))) if median_breath else float("nan")
+    if sums is None:
+        sums = running_sums(np.ascontiguousarray(f, dtype=float))
+    return t, sums, ((i0, i1), (i1, i2)), tb
 
 
 def _shifts(t, phases) -> range:
@@ -439,11 +443,11 @@ def _r2_line_sine(x, y, freq: float) -> float:
     return 1.0 - full / line if line > 0.0 else 0.0
 
 
-def _r2_at(recording, period: float, breaths=None) -> float:
+def _r2_at(recording, period: float, breaths=None, sums=None) -> float:
     """The share of the variance (about its line) of the unshifted phase series
     that a sine of ``period`` [s] explains: of the positive-flow phases, or when
     that falls short of :data:`MIN_PERIOD_R2`, the larger of both signs'."""
-    t, sums, phases, _ = _phases(recording, breaths)
+    t, sums, phases, _ = _phases(recording, breaths, sums, median_breath=False)
     mid = 0.5 * (t[0] + t[-1])
     best = 0.0
     for a, b in phases:
@@ -455,7 +459,7 @@ def _r2_at(recording, period: float, breaths=None) -> float:
     return best
 
 
-def check_period(recording, period: float, breaths=None) -> str | None:
+def check_period(recording, period: float, breaths=None, sums=None) -> str | None:
     """Whether a forcing period agrees with the recording's inspired concentration.
 
     Parameters
@@ -467,6 +471,10 @@ def check_period(recording, period: float, breaths=None) -> str | None:
     breaths : tuple of ndarray, optional
         The recording's breaths ``(i_insp, i_exp, i_end)`` (sample indices, as
         :func:`~istlung.analysis.breaths.detect_breaths`) when known.
+    sums : tuple of ndarray, optional
+        The running sums of the recording's ``fn2o`` (its finite values, NaN
+        and inf read as 0) and of their count, when known
+        (:func:`~istlung.analysis._flow_kernels.running_sums`).
 
     Returns
     -------
@@ -480,7 +488,7 @@ def check_period(recording, period: float, breaths=None) -> str | None:
         period cannot be found from the data.
     """
     try:
-        if _r2_at(recording, float(period), breaths) >= MIN_PERIOD_R2:
+        if _r2_at(recording, float(period), breaths, sums) >= MIN_PERIOD_R2:
             return None      # the sine at this period explains the inspired gas
         est = estimate_period(recording)
     except IstlungError:
