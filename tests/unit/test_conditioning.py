@@ -426,6 +426,17 @@ def test_nine_minutes_of_samples_hold_two_periods_after_the_discard():
         analysis_window(np.arange(33_001) / 100.0, 180.0)  # 330 s
 
 
+def test_a_time_axis_that_goes_back_is_refused_before_the_window_takes_it_as_checked():
+    # analyse() tells analysis_window the time axis is increasing once the flow
+    # checks passed: those checks must refuse one that is not
+    rec = istlung.simulate("normal", istlung.Protocol(period=60.0, duration=240.0))
+    t = rec.time_s.copy()
+    t[5000], t[5001] = t[5001], t[5000]
+    bad = dataclasses.replace(rec, time_s=t, truth=None)
+    with pytest.raises(IstlungError, match="strictly increasing"):
+        istlung.analyse(bad, method="tidal")
+
+
 def _result(**values):
     base = dict(vd=0.15, elv=2.5, qp=5.0, vd_se=0.0, elv_se=0.0, qp_se=0.0, method="tidal",
                 period=180.0, n_breaths=72, window=(180.0, 540.0),

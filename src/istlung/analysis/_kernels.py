@@ -655,3 +655,32 @@ def finite_range(x, a, b):
             lo = min(lo, v)
             hi = max(hi, v)
     return n, lo, hi
+
+
+# --------------------------------------------------------------------------- tidal fit
+
+
+@njit(cache=True, error_model="numpy")
+def tidal_rows(valid, i_end, i_insp, fresh, fet, ve, vd):
+    """Rows ``n`` of the breath-pair equations of ``tidal_fit``: the ``tidal_pairs``
+    (breath and predecessor valid and contiguous) whose ``fresh[n]``, ``fet[n]``,
+    ``fet[n-1]`` and ``ve[n]`` are finite; their right-hand side
+    ``ve[n] fet[n] - vd fet[n-1] - fresh[n]`` [L tracer] and first column
+    ``fet[n-1] - fet[n]``."""
+    nb = valid.size
+    rows = np.empty(max(nb - 1, 0), dtype=np.int64)
+    m = 0
+    for k in range(1, nb):
+        if (valid[k] and valid[k - 1] and i_end[k - 1] == i_insp[k]
+                and math.isfinite(fresh[k]) and math.isfinite(fet[k])
+                and math.isfinite(fet[k - 1]) and math.isfinite(ve[k])):
+            rows[m] = k
+            m += 1
+    rows = rows[:m]
+    y = np.empty(m)
+    col0 = np.empty(m)
+    for j in range(m):
+        k = rows[j]
+        y[j] = ve[k] * fet[k] - vd * fet[k - 1] - fresh[k]
+        col0[j] = fet[k - 1] - fet[k]
+    return rows, y, col0

@@ -387,7 +387,10 @@ def analyse(recording, period: float | None = None, method: str = "auto",
     cond = condition(recording, p, delay=delay, response_time=response_time,
                      flow_correction=flow_correction)
     # whole periods of the whole waveform: of every sine of a multi-forcing test
-    w0, w1, wnotes = analysis_window(t, common_period(forcing), discard, window)
+    # the flow checks (flow_correction="auto") refuse a time axis that is not
+    # strictly increasing
+    w0, w1, wnotes = analysis_window(t, common_period(forcing), discard, window,
+                                     increasing=True if flow_correction == "auto" else None)
     rec = cond.recording
     if multi and meth == "auto":
         meth = "tidal"
@@ -454,7 +457,8 @@ def _as_recording(recording, reader: dict):
 
 
 def analysis_window(t: np.ndarray, period: float, discard: float | None = None,
-                    window: float | None = None) -> tuple[float, float, list[str]]:
+                    window: float | None = None, *,
+                    increasing: bool | None = None) -> tuple[float, float, list[str]]:
     """The analysis window ``(start, end)`` [s] for a recording of sample times ``t``.
 
     Defaults: discard one forcing period; analyse as many whole periods as
@@ -472,6 +476,10 @@ def analysis_window(t: np.ndarray, period: float, discard: float | None = None,
         Forcing period.
     discard, window : float, optional, [s]
         Given values (each checked against the recording).
+    increasing : bool, optional
+        Whether ``t`` is known to be strictly increasing (True once the
+        conditioning's checks passed it); None: looked at where it matters
+        (:func:`window_slack`).
 
     Returns
     -------
@@ -485,7 +493,7 @@ def analysis_window(t: np.ndarray, period: float, discard: float | None = None,
     """
     t0, t_last = float(t[0]), float(t[-1])
     span = t_last - t0
-    slack = window_slack(t, period)
+    slack = window_slack(t, period, increasing)
     notes: list[str] = []
     if discard is None:
         discard = period
@@ -510,21 +518,24 @@ def analysis_window(t: np.ndarray, period: float, discard: float | None = None,
     return t0 + discard, t0 + discard + window, notes
 
 
-def window_slack(t: np.ndarray, period: float) -> float:
+def window_slack(t: np.ndarray, period: float, increasing: bool | None = None) -> float:
     """How far [s] a window may end beyond the last sample: :data:`WINDOW_SLACK` of a
     period, at least two median sample intervals of ``t``.
 
     The median is computed only when it can matter. For a strictly increasing
     ``t`` at least half of the ``n - 1`` intervals are at or above their
     median, so the median is at most ``2 (t[-1] - t[0]) / (n - 1)``; that
-    bound is mostly far below the period's share.
+    bound is mostly far below the period's share. ``increasing``: whether
+    ``t`` is known to be strictly increasing (None: checked here, when the
+    bound is used).
     """
     base = WINDOW_SLACK * period
     if t.size < 2:
         return max(base, 0.0)
     t = np.ascontiguousarray(t, dtype=float)
     bound = 2.0 * (float(t[-1]) - float(t[0])) / (t.size - 1)
-    if 2.0 * bound <= base and _kernels.strictly_increasing(t):
+    if 2.0 * bound <= base and (_kernels.strictly_increasing(t) if increasing is None
+                                else increasing):
         return base
     return max(base, 2.0 * float(np.median(np.diff(t))))
 

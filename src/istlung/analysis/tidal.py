@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from istlung.analysis import _kernels
 from istlung.analysis.breaths import fresh_per_row
 from istlung.analysis.recirculation import (
     body_transfer_slope,
@@ -101,6 +102,13 @@ def mixed_venous_levels(table, period: float, h: complex, others=()) -> dict:
     breath at a 60 s period; 0.9987 at 180 s, applied to the small
     oscillation ``|H â_A|`` only), hence ``t_n`` at mid-breath.
     """
+    m_a, amp, phasor, fit = _venous_sine(table, period, others)
+    return dict(fv=m_a + np.real(h * phasor), mean=m_a, amplitude=amp, phasor=phasor, fit=fit)
+
+
+def _venous_sine(table, period: float, others=()) -> tuple[float, complex, np.ndarray, dict]:
+    """``M_A``, ``â_A``, the phasors ``â_A e^{iω t_n}`` of every row and the sine fit
+    of :func:`mixed_venous_levels` (which adds ``H`` to them)."""
     omega = 2.0 * math.pi / float(period)
     fet = np.asarray(table["fet"], dtype=float)
     ts = np.asarray(table["t_start"], dtype=float)
@@ -111,8 +119,7 @@ def mixed_venous_levels(table, period: float, h: complex, others=()) -> dict:
     m_a, a, b = (float(x) for x in fit["coef"][:3])
     amp = complex(b, -a)
     t_mid = 0.5 * (ts + te)
-    phasor = amp * np.exp(1j * omega * t_mid)
-    return dict(fv=m_a + np.real(h * phasor), mean=m_a, amplitude=amp, phasor=phasor, fit=fit)
+    return m_a, amp, amp * np.exp(1j * omega * t_mid), fit
 
 
 def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
@@ -215,25 +222,23 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
         omega = 2.0 * math.pi / float(period)
         if not (math.isfinite(omega) and omega > 0.0):
             raise fail("period", period, "must be a finite number > 0 [s]")
-    n = tidal_pairs(table)
     fet = np.asarray(table["fet"], dtype=float)
-    ve = np.asarray(table["ve_l"], dtype=float)
     dur = np.asarray(table["duration_s"], dtype=float)
-    ok = np.isfinite(fresh[n]) & np.isfinite(fet[n]) & np.isfinite(fet[n - 1]) \
-        & np.isfinite(ve[n])
-    n = n[ok]
+    valid = np.asarray(table["valid"], dtype=bool)
+    # the tidal_pairs with finite values, their right-hand side and first column
+    n, y, col0 = _kernels.tidal_rows(
+        valid, np.asarray(table["i_end"], dtype=np.int64),
+        np.asarray(table["i_insp"], dtype=np.int64), np.asarray(fresh, dtype=float), fet,
+        np.asarray(table["ve_l"], dtype=float), float(vd))
     if n.size < MIN_EQUATIONS:
         raise IstlungError(f"the tidal fit has {n.size} usable pairs of consecutive valid "
                            f"breaths: it needs at least {MIN_EQUATIONS}")
-    valid = np.asarray(table["valid"], dtype=bool) & np.isfinite(fet)
-    y = ve[n] * fet[n] - vd * fet[n - 1] - fresh[n]
-    col0 = fet[n - 1] - fet[n]
     if mode == "none":
-        fv_const = float(np.mean(fet[valid]))
+        fv_const = float(np.mean(fet[valid & np.isfinite(fet)]))
     else:
         # the end-tidal sine does not depend on H: fitted once, F_v̄,n = M_A + Re{H z_n}
-        venous = mixed_venous_levels(table, float(period), 0j, others)
-        m_a, z = venous["mean"], venous["phasor"][n]
+        m_a, _, phasor, _ = _venous_sine(table, float(period), others)
+        z = phasor[n]
     if others:
         t_mid = 0.5 * (np.asarray(table["t_start"], dtype=float)[n]
                        + np.asarray(table["t_end"], dtype=float)[n])
