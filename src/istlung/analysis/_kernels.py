@@ -684,3 +684,32 @@ def tidal_rows(valid, i_end, i_insp, fresh, fet, ve, vd):
         y[j] = ve[k] * fet[k] - vd * fet[k - 1] - fresh[k]
         col0[j] = fet[k - 1] - fet[k]
     return rows, y, col0
+
+
+# --------------------------------------------------------------------------- sinusoid fit
+
+
+@njit(cache=True, error_model="numpy")
+def per_breath_rows(valid, t_start, t_exp, t_end, fet, vi, dur, fresh, vd):
+    """Rows of the per-breath sinusoid fit: valid breaths whose times, ``fet``,
+    ``vi``, duration and ``fresh`` are finite, with ``vi > vd``. Returns the rows,
+    the time of each one's fresh gas ``t_start + (t_exp - t_start) (1 + vd / vi) / 2``
+    [s] and its mean fresh concentration ``fresh / (vi - vd)``."""
+    nb = valid.size
+    rows = np.empty(nb, dtype=np.int64)
+    m = 0
+    for k in range(nb):
+        if (valid[k] and math.isfinite(t_start[k]) and math.isfinite(t_exp[k])
+                and math.isfinite(t_end[k]) and math.isfinite(fet[k])
+                and math.isfinite(vi[k]) and math.isfinite(dur[k])
+                and math.isfinite(fresh[k]) and vi[k] > vd):
+            rows[m] = k
+            m += 1
+    rows = rows[:m]
+    t_fresh = np.empty(m)
+    f_fresh = np.empty(m)
+    for j in range(m):
+        k = rows[j]
+        t_fresh[j] = t_start[k] + (t_exp[k] - t_start[k]) * (1.0 + vd / vi[k]) / 2.0
+        f_fresh[j] = fresh[k] / (vi[k] - vd)
+    return rows, t_fresh, f_fresh

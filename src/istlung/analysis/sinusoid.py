@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from istlung.analysis import _kernels
 from istlung.analysis.breaths import fresh_per_row
 from istlung.analysis.recirculation import (
     _body,
@@ -448,17 +449,16 @@ def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, d
         raise IstlungError("lung_model='per_breath' needs the fresh-gas integral of each "
                            "breath (fresh=...)")
     fresh = fresh_per_row(fresh, table)
-    ok = np.asarray(table["valid"], dtype=bool)
     cols = ("t_start", "t_exp", "t_end", "fet", "vi_l", "duration_s")
-    v = {c: np.asarray(table[c], dtype=float)[ok] for c in cols}
-    v["fresh"] = fresh[ok]
-    fin = np.all([np.isfinite(x) for x in v.values()], axis=0) & (v["vi_l"] > vd)
-    v = {c: x[fin] for c, x in v.items()}
+    v = {c: np.asarray(table[c], dtype=float) for c in cols}
+    # the valid, finite breaths with vi > vd, the time and level of their fresh gas
+    rows, t_fresh, f_fresh = _kernels.per_breath_rows(
+        np.asarray(table["valid"], dtype=bool), *v.values(), fresh, float(vd))
+    v = {c: v[c][rows] for c in ("t_end", "fet", "vi_l", "duration_s")}
     omega = 2.0 * math.pi / period
     ws = tuple(2.0 * math.pi / float(x) for x in others)
-    t_fresh = v["t_start"] + (v["t_exp"] - v["t_start"]) * (1.0 + vd / v["vi_l"]) / 2.0
     fe = fit_sine(v["t_end"], v["fet"], omega, drift=drift, others=ws)
-    ff = fit_sine(t_fresh, v["fresh"] / (v["vi_l"] - vd), omega, drift=drift, others=ws)
+    ff = fit_sine(t_fresh, f_fresh, omega, drift=drift, others=ws)
     if fe["amplitude"] <= 0.0 or ff["amplitude"] <= 0.0:
         raise IstlungError("the sinusoid fit found no oscillation at the forcing period")
     tb = float(np.mean(v["duration_s"]))
