@@ -111,13 +111,20 @@ def body_transfer(omega: float, qp: float, body=None) -> complex:
     >>> round(abs(h), 2)
     0.16
     """
+    w, q, b = _checked(omega, qp, body)
+    return _transfer(w, q, *_flowing_floats(b))
+
+
+def _checked(omega, qp, body) -> tuple[float, float, Body]:
+    """``omega`` [rad/s] and ``qp`` [L/min] as floats and the Body, or the errors
+    of :func:`body_transfer`."""
     w = float(omega)
     if not (math.isfinite(w) and w >= 0.0):
         raise fail("omega", omega, "must be a finite number >= 0 [rad/s]")
     q = float(qp)
     if not (math.isfinite(q) and q > 0.0):
         raise fail("qp", qp, "must be a finite number > 0 [L/min]")
-    return _transfer(w, q, *_flowing_floats(_body(body)))
+    return w, q, _body(body)
 
 
 #: Most compartments whose transfer function is summed in scalar arithmetic (beyond,
@@ -215,11 +222,10 @@ def body_transfer_slope(omega: float, qp: float, body=None) -> complex:
     -------
     complex, [1/(L/min)]
     """
-    w, q = float(omega), float(qp)
-    body_transfer(w, q, body)  # same checks
-    frac, vstar = _flowing_floats(_body(body))
+    w, q, b = _checked(float(omega), float(qp), body)  # the checks of body_transfer
+    frac, vstar = _flowing_floats(b)
     if len(frac) > _SCALAR_COMPARTMENTS:
-        frac, tau = _time_constants(q, body)
+        frac, tau = _time_constants(q, b)
         x = 1j * w * tau
         return complex(np.sum(frac * x / (1.0 + x) ** 2)) / q
     # np.sum(frac * x / (1 + x)**2), x = iωτ_k, operation for operation (as _transfer)
