@@ -667,23 +667,20 @@ def tidal_rows(valid, i_end, i_insp, fresh, fet, ve, vd):
     ``fet[n-1]`` and ``ve[n]`` are finite; their right-hand side
     ``ve[n] fet[n] - vd fet[n-1] - fresh[n]`` [L tracer] and first column
     ``fet[n-1] - fet[n]``."""
-    nb = valid.size
-    rows = np.empty(max(nb - 1, 0), dtype=np.int64)
+    cap = max(valid.size - 1, 0)
+    rows = np.empty(cap, dtype=np.int64)
+    y = np.empty(cap)
+    col0 = np.empty(cap)
     m = 0
-    for k in range(1, nb):
+    for k in range(1, valid.size):
         if (valid[k] and valid[k - 1] and i_end[k - 1] == i_insp[k]
                 and math.isfinite(fresh[k]) and math.isfinite(fet[k])
                 and math.isfinite(fet[k - 1]) and math.isfinite(ve[k])):
             rows[m] = k
+            y[m] = ve[k] * fet[k] - vd * fet[k - 1] - fresh[k]
+            col0[m] = fet[k - 1] - fet[k]
             m += 1
-    rows = rows[:m]
-    y = np.empty(m)
-    col0 = np.empty(m)
-    for j in range(m):
-        k = rows[j]
-        y[j] = ve[k] * fet[k] - vd * fet[k - 1] - fresh[k]
-        col0[j] = fet[k - 1] - fet[k]
-    return rows, y, col0
+    return rows[:m], y[:m], col0[:m]
 
 
 # --------------------------------------------------------------------------- sinusoid fit
@@ -695,21 +692,13 @@ def per_breath_rows(valid, t_start, t_exp, t_end, fet, vi, dur, fresh, vd):
     ``vi``, duration and ``fresh`` are finite, with ``vi > vd``. Returns the rows,
     the time of each one's fresh gas ``t_start + (t_exp - t_start) (1 + vd / vi) / 2``
     [s] and its mean fresh concentration ``fresh / (vi - vd)``."""
-    nb = valid.size
-    rows = np.empty(nb, dtype=np.int64)
-    m = 0
-    for k in range(nb):
-        if (valid[k] and math.isfinite(t_start[k]) and math.isfinite(t_exp[k])
-                and math.isfinite(t_end[k]) and math.isfinite(fet[k])
-                and math.isfinite(vi[k]) and math.isfinite(dur[k])
-                and math.isfinite(fresh[k]) and vi[k] > vd):
-            rows[m] = k
-            m += 1
-    rows = rows[:m]
-    t_fresh = np.empty(m)
-    f_fresh = np.empty(m)
-    for j in range(m):
-        k = rows[j]
-        t_fresh[j] = t_start[k] + (t_exp[k] - t_start[k]) * (1.0 + vd / vi[k]) / 2.0
-        f_fresh[j] = fresh[k] / (vi[k] - vd)
-    return rows, t_fresh, f_fresh
+    keep = np.empty(valid.size, dtype=np.bool_)
+    for k in range(valid.size):
+        keep[k] = (valid[k] and math.isfinite(t_start[k]) and math.isfinite(t_exp[k])
+                   and math.isfinite(t_end[k]) and math.isfinite(fet[k])
+                   and math.isfinite(vi[k]) and math.isfinite(dur[k])
+                   and math.isfinite(fresh[k]) and vi[k] > vd)
+    rows = np.flatnonzero(keep)
+    ts, vr = t_start[rows], vi[rows]
+    # elementwise, each in the order of the NumPy expression it replaces
+    return rows, ts + (t_exp[rows] - ts) * (1.0 + vd / vr) / 2.0, fresh[rows] / (vr - vd)
