@@ -68,17 +68,15 @@ def intervals_between(t, m, lo, hi, n_mid):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _cumulative_step(dt, qb, fb, good, d, qa, fa, sq, sqf):
+def _cumulative_step(t, k, qb, fb, good, d, qa, fa, sq, sqf):
     """One sample of :func:`istlung.analysis._kernels.cumulative` with a volume
-    increment ``d`` over the interval ``dt`` (a gap bridged by the flow
-    trapezoid; flow and F read as 0 unless ``good``): the two sums and the flow
-    and F kept for the next one. Scalars only: inlined, it counts no
-    references."""
+    increment ``d`` (a gap bridged by the flow trapezoid; flow and F read as 0
+    unless ``good``): the two sums and the flow and F kept for the next one."""
     if not good:
         qb = 0.0
         fb = 0.0
     if not math.isfinite(d):
-        d = 0.5 * dt * (qb + qa)
+        d = 0.5 * (t[k] - t[k - 1]) * (qb + qa)
     return sq + d, sqf + 0.5 * (fb + fa) * d, qb, fb
 
 
@@ -91,17 +89,18 @@ def _first_f(t, q, f, fin, cf, cn):
     cf[1] = fa
     cn[1] = ff
     good = fin and ff
-    _, _, qa, fz = _cumulative_step(0.0, q[0], f[0], good, 0.0, 0.0, 0.0, 0.0, 0.0)
+    _, _, qa, fz = _cumulative_step(t, 0, q[0], f[0], good, 0.0, 0.0, 0.0, 0.0, 0.0)
     return fa, int(ff), qa, fz, 0 if good else 1
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
-def _note_bad(bad, nbad, k):
-    """Count the bad sample ``k``, listing it while ``bad`` has room (called, not
-    inlined, and only for a bad sample: no references counted per sample)."""
-    if nbad < bad.size:
-        bad[nbad] = k
-    return nbad + 1
+@njit(cache=True, error_model="numpy", inline="always")
+def _note_bad(bad, nbad, k, good):
+    """Count sample ``k`` when not ``good``, listing it while ``bad`` has room."""
+    if not good:
+        if nbad < bad.size:
+            bad[nbad] = k
+        nbad += 1
+    return nbad
 
 
 @njit(cache=True, error_model="numpy")
@@ -189,9 +188,8 @@ def flow_pass(t, q, vol, with_vol, f, with_f, cum=0):
             cn[k + 1] = c
             if cum > 0:
                 good = qf and ff
-                if not good:
-                    nbad = _note_bad(bad, nbad, k)
-                sq, sqf, qa, fz = _cumulative_step(dt, qk, v, good, da if cum == 1 else db,
+                nbad = _note_bad(bad, nbad, k, good)
+                sq, sqf, qa, fz = _cumulative_step(t, k, qk, v, good, da if cum == 1 else db,
                                                    qa, fz, sq, sqf)
                 cq[k] = sq
                 cqf[k] = sqf
