@@ -437,35 +437,6 @@ def test_a_time_axis_that_goes_back_is_refused_before_the_window_takes_it_as_che
         istlung.analyse(bad, method="tidal")
 
 
-def test_the_flow_pass_hands_on_the_cumulative_integrals_of_the_arrays_it_returns():
-    from istlung.analysis import _kernels
-    from istlung.analysis.breaths import breath_volume
-
-    rec = istlung.simulate("normal", istlung.Protocol(period=60.0, duration=240.0))
-    f = rec.fn2o.copy()
-    f[3000:3040] = np.nan      # bad samples listed as the analysis lists them
-    with_gap = dataclasses.replace(rec, fn2o=f, truth=None)
-    no_volume = dataclasses.replace(rec, volume_l=np.zeros(0), truth=None)
-    for r in (rec, with_gap, no_volume):
-        c = condition(r, 60.0, with_integrals=True)
-        t, q, fc, v, cq, cqf, bad = c.integrals
-        assert t is c.recording.time_s and q is c.recording.flow_l_s
-        assert fc is c.recording.fn2o and v is c.recording.volume_l
-        vol, use_v = breath_volume(v, t)
-        assert use_v
-        ref = _kernels.cumulative(t, q, fc, vol, use_v, t.size)
-        for got, want in zip((cq, cqf, bad), ref, strict=True):
-            assert np.array_equal(got, want)
-        assert condition(r, 60.0).integrals is None        # only when asked for
-    # a flow that was inverted, or a concentration deconvolved, is not the one checked
-    inverted = dataclasses.replace(rec, flow_l_s=-rec.flow_l_s, volume_l=-rec.volume_l,
-                                   truth=None)
-    assert condition(inverted, 60.0, with_integrals=True).integrals is None
-    fs = 1.0 / float(rec.time_s[1] - rec.time_s[0])
-    lab = dataclasses.replace(rec, fn2o=analyser(rec.fn2o, fs, 0.3, 0.1), truth=None)
-    assert condition(lab, 60.0, with_integrals=True).integrals is None
-
-
 def _result(**values):
     base = dict(vd=0.15, elv=2.5, qp=5.0, vd_se=0.0, elv_se=0.0, qp_se=0.0, method="tidal",
                 period=180.0, n_breaths=72, window=(180.0, 540.0),

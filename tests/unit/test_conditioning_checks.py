@@ -113,41 +113,19 @@ def test_the_one_flow_pass_is_its_separate_definitions(gappy):
         inc, fin, *_ = flow_pass(tt, qq, vol, True, f, True)
         assert inc == bool(np.all(np.diff(tt) > 0.0))
         assert fin == bool(np.isfinite(qq).all())
-    _, _, cv, srr, srf, sff, cf, cn, cq, cqf, bad = flow_pass(t, q, vol, True, f, True)
-    assert cq.size == 1 and bad.size == 0                  # no cumulative integrals unasked
+    _, _, cv, srr, srf, sff, cf, cn = flow_pass(t, q, vol, True, f, True)
     np.testing.assert_array_equal(cv, _integrate(t, q))
     assert np.isnan([srr, srf]).all() and np.isfinite(sff)   # a volume gap, not a flow one
     fz = np.where(np.isfinite(f), f, 0.0)
     np.testing.assert_array_equal(cf, np.concatenate(([0.0], np.cumsum(fz))))
     np.testing.assert_array_equal(cn, np.concatenate(([0], np.cumsum(np.isfinite(f)))))
     v = np.nan_to_num(vol)
-    _, _, cv, srr, srf, sff, cf, *_ = flow_pass(t, q, v, True, t, False)
+    _, _, cv, srr, srf, sff, cf, _ = flow_pass(t, q, v, True, t, False)
     np.testing.assert_array_equal(cv, _integrate(t, q))
     dv, dc = np.diff(v), np.diff(cv)
     # a running sum against numpy's pairwise dot: the same terms in another order
     np.testing.assert_allclose([srr, srf, sff], [dv @ dv, dv @ dc, dc @ dc], rtol=1e-12)
     assert cf.size == 1
-
-
-def test_the_flow_pass_computes_the_analysis_cumulative_integrals(gappy):
-    """With ``cum`` the pass adds :func:`~istlung.analysis._kernels.cumulative` of all
-    samples: from the volume column (1; its gaps bridged by the flow trapezoid) or
-    from the flow's own integral (2), with the bad samples (flow or F not finite,
-    more than the first guess of 16)."""
-    from istlung.analysis._flow_kernels import flow_pass
-    from istlung.analysis._kernels import cumulative
-
-    t, q, vol = gappy
-    f = np.sin(t / 7.0) * 0.01
-    f[[5, 2_000, 2_001]] = np.nan
-    f[300:330] = np.inf
-    for cum in (1, 2):
-        out = flow_pass(t, q, vol, True, f, True, cum)
-        cv, (cq, cqf, bad) = out[2], out[8:]
-        ref = cumulative(t, q, f, vol if cum == 1 else cv, True, t.size)
-        for got, want in zip((cq, cqf, bad), ref, strict=True):
-            np.testing.assert_array_equal(got, want)
-        assert bad.size > 16
 
 
 def test_balance_from_arrays_is_the_balance_from_the_table(gappy):

@@ -67,101 +67,39 @@ def intervals_between(t, m, lo, hi, n_mid):
     return out
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _cumulative_step(t, k, qb, fb, good, d, qa, fa, sq, sqf):
-    """One sample of :func:`istlung.analysis._kernels.cumulative` with a volume
-    increment ``d`` (a gap bridged by the flow trapezoid; flow and F read as 0
-    unless ``good``): the two sums and the flow and F kept for the next one."""
-    if not good:
-        qb = 0.0
-        fb = 0.0
-    if not math.isfinite(d):
-        d = 0.5 * (t[k] - t[k - 1]) * (qb + qa)
-    return sq + d, sqf + 0.5 * (fb + fa) * d, qb, fb
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _first_f(t, q, f, fin, cf, cn):
-    """The first sample's share of :func:`flow_pass`: running sums ``fa``, count
-    ``c``, the flow and F kept for the cumulative integrals and the bad count."""
-    ff = math.isfinite(f[0])
-    fa = f[0] if ff else 0.0
-    cf[1] = fa
-    cn[1] = ff
-    good = fin and ff
-    _, _, qa, fz = _cumulative_step(t, 0, q[0], f[0], good, 0.0, 0.0, 0.0, 0.0, 0.0)
-    return fa, int(ff), qa, fz, 0 if good else 1
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _note_bad(bad, nbad, k, good):
-    """Count sample ``k`` when not ``good``, listing it while ``bad`` has room."""
-    if not good:
-        if nbad < bad.size:
-            bad[nbad] = k
-        nbad += 1
-    return nbad
-
-
 @njit(cache=True, error_model="numpy")
-def _bad_samples(q, f, nbad):
-    """The ``nbad`` samples where ``q`` or ``f`` is not finite, in order."""
-    bad = np.empty(nbad, dtype=np.int64)
-    j = 0
-    for k in range(q.size):
-        if not (math.isfinite(q[k]) and math.isfinite(f[k])):
-            bad[j] = k
-            j += 1
-    return bad
-
-
-@njit(cache=True, error_model="numpy")
-def flow_pass(t, q, vol, with_vol, f, with_f, cum=0):
+def flow_pass(t, q, vol, with_vol, f, with_f):
     """One pass over the samples: whether ``t`` is strictly increasing (and
     finite) and ``q`` finite, :func:`integrate_against`'s integral and sums
     and, when ``with_f``, :func:`running_sums` of ``f`` (same length as
     ``t``; else arrays of one element). The running sums are independent
-    chains of additions, each in its own order: one pass overlaps them.
-
-    ``cum`` (with ``with_f``): 1 or 2 adds the cumulative integrals ``cq``,
-    ``cqf`` and the bad samples of :func:`istlung.analysis._kernels.cumulative`
-    over all samples, with the volume signal ``vol`` (1, ``with_vol``) or the
-    flow's own integral (2) as the volume; 0: arrays of one element and no bad
-    samples.
-    """
+    chains of additions, each in its own order: one pass overlaps them."""
     n = t.size
     out = np.empty(n)
     m = n + 1 if with_f else 1
     cf = np.empty(m)
     cn = np.empty(m, dtype=np.int64)
-    cum = cum if with_f else 0
-    cq = np.empty(n if cum > 0 else 1)
-    cqf = np.empty(cq.size)
     cf[0] = 0.0
     cn[0] = 0
     srr = 0.0
     srf = 0.0
     sff = 0.0
     if n == 0:
-        return True, True, out, srr, srf, sff, cf, cn, cq, cqf, np.empty(0, dtype=np.int64)
+        return True, True, out, srr, srf, sff, cf, cn
     out[0] = 0.0
-    cq[0] = 0.0
-    cqf[0] = 0.0
     inc = True
     fin = math.isfinite(q[0])
     acc = 0.0
     prev = q[0] if fin else 0.0
     fa = 0.0
     c = 0
-    # the cumulative integrals' sums and the flow and F of the last sample
-    sq = 0.0
-    sqf = 0.0
-    qa = 0.0
-    fz = 0.0
-    nbad = 0
     if with_f:
-        fa, c, qa, fz, nbad = _first_f(t, q, f, fin, cf, cn)
-    bad = np.zeros(16, dtype=np.int64)   # the first bad sample is 0 when there is one
+        v = f[0]
+        ff = math.isfinite(v)
+        fa = v if ff else 0.0
+        c = ff
+        cf[1] = fa
+        cn[1] = c
     for k in range(1, n):
         qk = q[k]
         qf = math.isfinite(qk)
@@ -171,9 +109,9 @@ def flow_pass(t, q, vol, with_vol, f, with_f, cum=0):
         cur = qk if qf else 0.0
         new = acc + 0.5 * (cur + prev) * dt
         out[k] = new
-        db = new - acc
-        da = vol[k] - vol[k - 1] if with_vol else db
         if with_vol:
+            da = vol[k] - vol[k - 1]
+            db = new - acc
             srr += da * da
             srf += da * db
             sff += db * db
@@ -186,18 +124,7 @@ def flow_pass(t, q, vol, with_vol, f, with_f, cum=0):
             c += ff
             cf[k + 1] = fa
             cn[k + 1] = c
-            if cum > 0:
-                good = qf and ff
-                nbad = _note_bad(bad, nbad, k, good)
-                sq, sqf, qa, fz = _cumulative_step(t, k, qk, v, good, da if cum == 1 else db,
-                                                   qa, fz, sq, sqf)
-                cq[k] = sq
-                cqf[k] = sqf
-    if cum == 0:
-        nbad = 0
-    elif nbad > bad.size:
-        bad = _bad_samples(q, f, nbad)
-    return inc, fin, out, srr, srf, sff, cf, cn, cq, cqf, bad[:nbad]
+    return inc, fin, out, srr, srf, sff, cf, cn
 
 
 @njit(cache=True, error_model="numpy")
@@ -205,7 +132,7 @@ def integrate_against(t, q, vol, with_vol):
     """Running trapezoidal integral ``cv`` of ``q`` over ``t`` from 0 (NaN read as
     0) and, when ``with_vol``, the sums of ``dvol^2``, ``dvol dcv`` and ``dcv^2``
     over the increments (NaN when ``vol`` has a gap): :func:`flow_pass`."""
-    _, _, out, srr, srf, sff, _, _, _, _, _ = flow_pass(t, q, vol, with_vol, t, False)
+    _, _, out, srr, srf, sff, _, _ = flow_pass(t, q, vol, with_vol, t, False)
     return out, srr, srf, sff
 
 

@@ -619,36 +619,17 @@ def window_table(t, q, f, v, use_v, i0, i1, i2, w0, w1, etf, eif, guard):
     one-past-last breath inside, the cumulative integrals and bad samples up
     to the last breath inside, and its :func:`table`.
     """
-    first, stop = _inside(t, i0, i2, w0, w1)
-    n_cum = i2[stop - 1] + 1 if stop > first else 0
-    cq, cqf, bad = cumulative(t, q, f, v, use_v, n_cum)
-    vals, valid = table(t, q, f, v, use_v, cq, cqf, bad, i0[first:stop], i1[first:stop],
-                        i2[first:stop], etf, eif, guard)
-    return first, stop, cq, cqf, bad, vals, valid
-
-
-@njit(cache=True, error_model="numpy")
-def _inside(t, i0, i2, w0, w1):
-    """First and one-past-last of the breaths inside ``[w0, w1]`` (see
-    :func:`window_table`)."""
     first = 0
     while first < i0.size and not (t[i0[first]] >= w0 and t[i2[first]] <= w1):
         first += 1
     stop = first
     while stop < i0.size and t[i0[stop]] >= w0 and t[i2[stop]] <= w1:
         stop += 1
-    return first, stop
-
-
-@njit(cache=True, error_model="numpy")
-def window_table_of(t, q, f, v, use_v, i0, i1, i2, w0, w1, etf, eif, guard, cq, cqf, bad):
-    """:func:`window_table` with the :func:`cumulative` integrals and bad samples
-    given (over at least the samples up to the last breath inside): the first and
-    one-past-last breath inside and the :func:`table`."""
-    first, stop = _inside(t, i0, i2, w0, w1)
+    n_cum = i2[stop - 1] + 1 if stop > first else 0
+    cq, cqf, bad = cumulative(t, q, f, v, use_v, n_cum)
     vals, valid = table(t, q, f, v, use_v, cq, cqf, bad, i0[first:stop], i1[first:stop],
                         i2[first:stop], etf, eif, guard)
-    return first, stop, vals, valid
+    return first, stop, cq, cqf, bad, vals, valid
 
 
 @njit(cache=True, error_model="numpy")

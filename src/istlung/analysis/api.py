@@ -385,9 +385,10 @@ def analyse(recording, period: float | None = None, method: str = "auto",
     multi = len(forcing) > 1
     others = tuple(x for x in forcing if abs(x - p) > 1e-6 * p)
     cond = condition(recording, p, delay=delay, response_time=response_time,
-                     flow_correction=flow_correction, with_integrals=meth != "model")
-    # whole periods of the whole waveform: of every sine of a multi-forcing test (the
-    # flow checks, flow_correction="auto", refuse a time axis that is not increasing)
+                     flow_correction=flow_correction)
+    # whole periods of the whole waveform: of every sine of a multi-forcing test
+    # the flow checks (flow_correction="auto") refuse a time axis that is not
+    # strictly increasing
     w0, w1, wnotes = analysis_window(t, common_period(forcing), discard, window,
                                      increasing=True if flow_correction == "auto" else None)
     rec = cond.recording
@@ -402,14 +403,12 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         taus = analyser_time_constants(cond.info)
         model_in = (cond.aligned, taus[0] if len(taus) == 1 else taus)
         if meth == "auto":
-            res = _auto(rec, model_in, p, (w0, w1), lam, options, cond.breaths,
-                        cond.integrals)
+            res = _auto(rec, model_in, p, (w0, w1), lam, options, cond.breaths)
         else:
             res = _dispatch(model_in[0], "model", p, (w0, w1), lam,
                             dict(options, response_time=model_in[1]))
     else:
-        res = _dispatch(rec, meth, p, (w0, w1), lam, options, others, cond.breaths,
-                        cond.integrals)
+        res = _dispatch(rec, meth, p, (w0, w1), lam, options, others, cond.breaths)
     res.conditioning = dict(cond.info)
     if res.method == "model" and options.get("fit_analyser"):
         res.conditioning["delay_s"] = (cond.info.get("delay_s", 0.0)
@@ -541,20 +540,19 @@ def window_slack(t: np.ndarray, period: float, increasing: bool | None = None) -
     return max(base, 2.0 * float(np.median(np.diff(t))))
 
 
-def _auto(rec, model_in, p, win, lam, options, detected=None, integrals=None) -> ISTResult:
+def _auto(rec, model_in, p, win, lam, options, detected=None) -> ISTResult:
     """Model-based result with the tidal one beside it (method ``"auto"``).
 
     ``model_in`` is the recording the model-based fit gets and the analyser
     response time it models; ``detected`` the breaths of ``rec``'s flow when
-    known, ``integrals`` their cumulative integrals.
+    known.
     """
     classic = {k: v for k, v in options.items() if k in _OPTIONS["tidal"]}
     model_opts = {k: v for k, v in options.items() if k in _MODEL_OPTIONS}
     model_opts["response_time"] = model_in[1]
     tidal = None
     try:
-        tidal = _dispatch(rec, "tidal", p, win, lam, classic, detected=detected,
-                          integrals=integrals)
+        tidal = _dispatch(rec, "tidal", p, win, lam, classic, detected=detected)
     except IstlungError as exc:
         tidal_error = str(exc)
     if tidal is not None and "x0" not in model_opts:
@@ -592,11 +590,9 @@ def _auto(rec, model_in, p, win, lam, options, detected=None, integrals=None) ->
     return model
 
 
-def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None,
-              integrals=None) -> ISTResult:
+def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None) -> ISTResult:
     """Run ``meth`` on the window ``win`` [s]; ``detected``: the breaths of the
-    recording's flow when known, ``integrals`` its cumulative integrals (see
-    :func:`window_breaths`)."""
+    recording's flow when known (see :func:`window_breaths`)."""
     t, q, f = _signals(recording)
     w0, w1 = win
     if meth == "model":
@@ -606,7 +602,7 @@ def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None,
                          **options)
     guard = int(bool((recording.meta or {}).get("delay_corrected_s")))
     return _classic(t, q, f, meth, p, (w0, w1), lam, options, _volume(recording, t), guard,
-                    others=others, detected=detected, integrals=integrals)
+                    others=others, detected=detected)
 
 
 #: Smallest inspired amplitude at a period of a multi-forcing test, as a share of
@@ -672,7 +668,7 @@ def _fractions(options: dict) -> tuple[float, float]:
 
 
 def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
-                   guard: int = 0, detected=None, integrals=None) -> WindowBreaths:
+                   guard: int = 0, detected=None) -> WindowBreaths:
     """Detect the breaths of a recording and tabulate those inside ``[w0, w1]`` [s].
 
     One compiled pass (:func:`istlung.analysis._kernels.classic_pass`): the
@@ -686,9 +682,7 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     :func:`~istlung.analysis.breaths.detect_breaths` breaths of this ``t`` and
     ``q`` with the default hysteresis and shortest phase, when known (the
     conditioning detected them); used only when ``options`` ask for those
-    defaults. ``integrals``: the conditioning's cumulative integrals
-    (:attr:`~istlung.analysis.conditioning.Conditioned.integrals`), used with
-    ``detected`` when they are of these very arrays and the volume is used.
+    defaults.
     """
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
@@ -703,13 +697,8 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     min_phase = float(options.get("min_phase_s", 0.2))
     if detected is not None and math.isnan(h) and min_phase == DEFAULT_MIN_PHASE_S:
         i0, i1, i2, h = detected
-        args = (t, q, f, vol, use_v, i0, i1, i2, float(w0), float(w1), etf, eif, int(guard))
-        if (integrals is not None and use_v and integrals[0] is t and integrals[1] is q
-                and integrals[2] is f and integrals[3] is vol):
-            cq, cqf, bad = integrals[4:]
-            first, stop, vals, valid = _kernels.window_table_of(*args, cq, cqf, bad)
-        else:
-            first, stop, cq, cqf, bad, vals, valid = _kernels.window_table(*args)
+        first, stop, cq, cqf, bad, vals, valid = _kernels.window_table(
+            t, q, f, vol, use_v, i0, i1, i2, float(w0), float(w1), etf, eif, int(guard))
     else:
         (i0, i1, i2, h, first, stop, cq, cqf, bad, vals,
          valid) = _kernels.classic_pass(t, q, f, vol, use_v, h, HYSTERESIS_FRACTION,
@@ -784,8 +773,7 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
              options: dict, v=None, guard: int = 0,
-             breaths: WindowBreaths | None = None, others=(), detected=None,
-             integrals=None) -> ISTResult:
+             breaths: WindowBreaths | None = None, others=(), detected=None) -> ISTResult:
     """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings.
 
     ``others``: the other forcing periods of a multi-forcing test [s]; the
@@ -794,8 +782,7 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     ``breaths``: the :func:`window_breaths` of this window, when the caller
     has them already (a trend detects and tabulates the breaths once for the
     whole recording); default: computed here, from the breaths ``detected``
-    when known (see :func:`window_breaths`), with the conditioning's
-    ``integrals``.
+    when known (see :func:`window_breaths`).
     """
     w0, w1 = win
     warns: list[str] = []
@@ -804,8 +791,7 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     b = int(np.searchsorted(t, w1 + tol, side="right"))
     _check_fn2o(f, a, b, w0, w1)
     wb = breaths if breaths is not None else window_breaths(t, q, f, v, options, w0 - tol,
-                                                            w1 + tol, guard, detected,
-                                                            integrals)
+                                                            w1 + tol, guard, detected)
     table = wb.table
     valid, n_valid, tb_mean = _check_breaths(meth, period, win, tol, wb, options, others)
     n_invalid = len(table) - n_valid

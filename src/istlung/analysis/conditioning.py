@@ -142,14 +142,6 @@ class Conditioned:
         (:func:`~istlung.analysis._flow_kernels.running_sums`), when the
         checks computed them on that concentration as it was given (not
         rescaled from percent); else None.
-    integrals : tuple or None
-        ``(t, q, f, v, cq, cqf, bad)``: the cumulative flow and flow*F integrals
-        over all samples and the bad samples
-        (:func:`~istlung.analysis._kernels.cumulative`) of the returned
-        recording's arrays ``t``, ``q``, ``f`` and volume ``v`` (the very
-        objects), computed with the volume (``use_v``), when
-        :func:`condition` was asked for them and returned those arrays as
-        they were checked (breaths kept, no deconvolution); else None.
     """
 
     recording: Recording
@@ -159,7 +151,6 @@ class Conditioned:
     warnings: list[str] = field(default_factory=list)
     breaths: tuple | None = None
     fn2o_sums: tuple | None = None
-    integrals: tuple | None = None
 
 
 # --------------------------------------------------------------------------- helpers
@@ -1227,14 +1218,12 @@ def _number_or_auto(name: str, value, hi: float) -> float | None:
 
 
 def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: list,
-                  info: dict, with_integrals: bool = False):
+                  info: dict):
     """Checks 3-5 and 6 of the module notes: inspiration sign, flow scale,
     volume column, volume balance. Returns the flow [L/s], the volume [L],
     the inspiration sign, the breaths of the returned flow (None when they
-    must be detected again), the running sums of ``f`` (None when ``f``
-    has not the samples' shape) and, ``with_integrals``, the cumulative
-    integrals of the returned signals (see :attr:`Conditioned.integrals`;
-    None when the flow or volume was changed)."""
+    must be detected again) and the running sums of ``f`` (None when ``f``
+    has not the samples' shape)."""
     tc = np.ascontiguousarray(t, dtype=float)
     qc = np.ascontiguousarray(q, dtype=float)
     _valid_shapes(tc, qc)
@@ -1244,16 +1233,8 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     # the time axis's and flow's checks, the flow's integral and the concentration's
     # running sums in one pass (independent chains of additions overlap)
     with_f = fc.shape == t.shape
-    # the analysis's cumulative integrals in the same pass, from the volume column
-    # (1) or, without one, from the flow's integral that replaces it (2)
-    cum = int(with_integrals and with_f) * (2 - has_vol)
-    inc, fin, cv, *rest = flow_pass(tc, qc, vc, has_vol, fc if with_f else tc, with_f, cum)
-    sums, fsums = rest[:3], (tuple(rest[3:5]) if with_f else None)
-    # a view with NumPy's own float64 (a compiled kernel's array carries an equal
-    # dtype object that np.asarray(..., dtype=float) replaces by a new view): the
-    # volume that replaces a missing column keeps its identity downstream
-    cv = np.asarray(cv, dtype=float)
-    integrals = (tc, qc, fc, (vc, cv)[cum - 1], *rest[5:]) if cum else None
+    inc, fin, cv, *rest = flow_pass(tc, qc, vc, has_vol, fc if with_f else tc, with_f)
+    sums, fsums = rest[:3], (tuple(rest[3:]) if with_f else None)
     breaths = _phase_arrays(tc, qc, (inc, fin))
     sign, ratio = check_sign(tc, qc, f, 2.0 * math.pi / period, breaths, sums=fsums)
     info["sign_ratio"] = ratio
@@ -1282,17 +1263,7 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     q, vol = balance_flow(t, q, vol, notes, warns, info, breaths, finite)
     if info.get("balance_correction", "none") != "none":
         breaths = None   # the corrected flow crosses zero elsewhere: detect again
-    return q, vol, sign, breaths, fsums, _kept(integrals, breaths, q, vol)
-
-
-def _kept(integrals, breaths, q, vol):
-    """The cumulative integrals of the flow checks' pass when the flow and volume
-    returned are the arrays it read (not inverted, not corrected: ``breaths`` of
-    that flow, kept), else None."""
-    if integrals is None or breaths is None or q is not integrals[1] \
-            or vol is not integrals[3]:
-        return None
-    return integrals
+    return q, vol, sign, breaths, fsums
 
 
 def _response_or_auto(value):
@@ -1360,7 +1331,7 @@ def _analyser(rec: Recording, d_given, r_given, breaths, dt0: float, info: dict,
 
 
 def condition(recording: Recording, period: float, *, delay="auto", response_time="auto",
-              flow_correction: str = "auto", with_integrals: bool = False) -> Conditioned:
+              flow_correction: str = "auto") -> Conditioned:
     """Check and correct a recording for the IST analysis (see the module notes).
 
     Parameters
@@ -1380,9 +1351,6 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
         ``"auto"``: unit, sign and volume-balance checks and corrections;
         ``"none"``: the flow is used as it is (simulated or already
         conditioned data).
-    with_integrals : bool
-        Compute :attr:`Conditioned.integrals` in the flow checks' pass (two
-        more arrays of the recording's length).
 
     Returns
     -------
@@ -1415,10 +1383,10 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     check_time_axis(t, dt0)
     f, fscale = check_concentration(recording, f, warns)
     info["concentration_scale"] = fscale
-    sign, breaths, fsums, integrals = 1, None, None, None
+    sign, breaths, fsums = 1, None, None
     if flow_correction == "auto":
-        q, vol, sign, breaths, fsums, integrals = _correct_flow(
-            recording, t, q, f, vol, period, notes, warns, info, with_integrals)
+        q, vol, sign, breaths, fsums = _correct_flow(recording, t, q, f, vol, period, notes,
+                                                     warns, info)
     info["inspiration_sign"] = sign
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
     d, taus = _analyser(rec, d_given, r_given, breaths, dt0, info, notes, warns)
@@ -1436,10 +1404,9 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
                                   meta=dict(aligned.meta, delay_corrected_s=float(d + lag)))
     else:
         rec = aligned
-    reusable = _reusable(breaths, float(d + lag))
     return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns,
-                       breaths=reusable, fn2o_sums=fsums if fscale == 1.0 else None,
-                       integrals=integrals if reusable is not None and not taus else None)
+                       breaths=_reusable(breaths, float(d + lag)),
+                       fn2o_sums=fsums if fscale == 1.0 else None)
 
 
 def _reusable(breaths: _Phases | None, advanced: float) -> tuple | None:
