@@ -1,11 +1,8 @@
 """The Dask backend of :func:`~istlung.runner.run_tasks`: chunks on a distributed cluster.
 
-Start the cluster with ``dask scheduler --port 8786`` and ``dask worker
-tcp://HEAD:8786 --nthreads 1`` and give ``scheduler="tcp://HEAD:8786"``. Connecting
-checks that the scheduler answers within ``timeout`` s, that a worker joins within 6
-``timeout`` and that every worker runs the client's versions (a result must not
-depend on where its chunk ran); the chunks then go through ``client.get_executor()``
-(docs/studies.md, "On a Dask cluster" and "When things fail").
+Connecting checks that the scheduler answers, that a worker joins and that every worker
+runs the client's versions; the chunks then go through ``client.get_executor()``
+(starting a cluster: docs/studies.md, "On a Dask cluster" and "When things fail").
 """
 
 from __future__ import annotations

@@ -1,10 +1,5 @@
-"""What :func:`~istlung.runner.run_tasks` returns, and how it evaluates a chunk.
-
-Below the local pool and the Dask backend, which both use it: the results of a run,
-the evaluation of one chunk and the error of a chunk its executor failed. The marker a
-failed task returns, :class:`~istlung.errors.Failure`, sits with the errors (the chunk
-file's codec in :mod:`istlung.io` reads and writes it).
-"""
+"""What :func:`~istlung.runner.run_tasks` returns, the evaluation of one chunk and the error
+of a chunk its executor failed: below the local pool and the Dask backend, which use them."""
 
 from __future__ import annotations
 
@@ -62,6 +57,13 @@ class TaskResults:
     def ok(self) -> list[bool]:
         """Per item: True when it succeeded."""
         return [not isinstance(v, Failure) for v in self.values]
+
+    @property
+    def runner(self) -> dict:
+        """How the runs were executed: backend, workers, chunk size and chunk counts."""
+        return dict(backend=self.backend, n_workers=self.n_workers, chunk_size=self.chunk_size,
+                    n_chunks=self.n_chunks, chunks_loaded=len(self.chunks_loaded),
+                    chunks_computed=len(self.chunks_computed))
 
     def failure_counts(self) -> dict[str, int]:
         """Number of failures by :attr:`Failure.kind`."""

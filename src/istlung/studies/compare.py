@@ -121,8 +121,7 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
     if not (isinstance(delay, str) and delay.strip().lower() == "auto"):
         delay = ck.bounded("delay", delay, 0.0, 10.0)
     chunk_size = ck.count("chunk_size", chunk_size, 1)
-    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
-                      executor).checked()
+    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress, executor)
     m = read_manifest(manifest_path)
     analysis = dict(method=method, discard=discard, window=window)
     items, keys = [], []  # a key: the item without its absolute path (the folder may move)

@@ -1,14 +1,9 @@
 """The study engine: one :func:`run_study` for every study, and its output folder.
 
-A study module describes its science as a :class:`Study` (the runs, what
-identifies them, how the results become tables and figures, stages run before
-them); how it runs is a :class:`RunOptions`, the same for every study.
-:func:`run_study` owns the rest: the folder (created; continued with ``resume``;
-with ``overwrite`` built beside it and swapped in after success), the chunk store,
-resume, one set of workers for every stage, the summary and the files, each written
-atomically and the summary last, so that a folder without it is not finished. A
-study that fails with an error removes the folder it created; one that is
-interrupted keeps it when it holds stored chunks, for ``resume`` (docs/studies.md).
+A study module describes its science as a :class:`Study`; how it runs is a
+:class:`RunOptions`, the same for every study. :func:`run_study` owns the rest: the
+folder, the chunk store, resume, the workers, the summary and the files (what a
+folder holds and when it is kept: docs/studies.md, "The study folder" and "Resume").
 """
 
 from __future__ import annotations
@@ -17,7 +12,7 @@ import contextlib
 import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import ClassVar
 
@@ -71,11 +66,10 @@ class RunOptions:
     progress: bool = True
     executor: object = None
 
-    def checked(self) -> RunOptions:
-        """These options with the folder and the scheduler checked (IstlungError if bad)."""
-        check_output(self.out, self.overwrite, self.resume)
-        return replace(self, scheduler=None if self.scheduler is None
-                       else check_scheduler(self.scheduler))
+    def __post_init__(self) -> None:
+        check_output(self.out, self.overwrite, self.resume)  # bad options fail here, early
+        if self.scheduler is not None:
+            check_scheduler(self.scheduler)
 
 
 @dataclass
@@ -184,21 +178,20 @@ def run_study(study: Study, options: RunOptions):
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-    opts = options.checked()
     t0 = time.perf_counter()
     fp = None
-    if opts.out is not None:
+    if options.out is not None:
         params = study.params() if callable(study.params) else study.params
         fp = fingerprint(study.name, study.seed, **params)
     summary_name = "summary.json" if study.stages is None else "provenance.json"
-    with study_output(opts.out, overwrite=opts.overwrite, resume=opts.resume,
+    with study_output(options.out, overwrite=options.overwrite, resume=options.resume,
                       fingerprint=fp, last=(summary_name,)) as folder, \
-            study_workers(opts.executor, opts.n_workers, opts.scheduler) as workers:
+            study_workers(options.executor, options.n_workers, options.scheduler) as workers:
         staged = {} if study.stages is None else study.stages(
             folder.root if folder else None,
-            dict(workers, progress=opts.progress, scheduler=opts.scheduler, resume=True))
-        results = run_tasks(study.task, study.items, **workers, progress=opts.progress,
-                            chunk_size=opts.chunk_size, scheduler=opts.scheduler,
+            dict(workers, progress=options.progress, scheduler=options.scheduler, resume=True))
+        results = run_tasks(study.task, study.items, **workers, progress=options.progress,
+                            chunk_size=options.chunk_size, scheduler=options.scheduler,
                             description=study.description,
                             store=folder.store if folder else None, keys=study.keys)
         result = study.tabulate(results, **staged)
@@ -213,8 +206,8 @@ def run_study(study: Study, options: RunOptions):
                     fig.savefig(folder.final / name, format="png", dpi=110)
             if study.extra is not None:
                 study.extra(result, folder.final)
-    if opts.out is not None:
-        result.out = Path(opts.out)
+    if options.out is not None:
+        result.out = Path(options.out)
     return result
 
 
@@ -224,7 +217,7 @@ def _summary(study: Study, summary: dict, results, elapsed: float) -> dict:
         return {**provenance(seed=study.seed, **summary), "run_time_s": elapsed}
     head = {"study": study.name, **study.params} if isinstance(study.params, dict) else {}
     return {**head, **summary, "elapsed_s": elapsed, "n_workers": results.n_workers,
-            "runner": runner_info(results), "provenance": provenance(seed=study.seed)}
+            "runner": results.runner, "provenance": provenance(seed=study.seed)}
 
 
 # ------------------------------------------------------------------------------ workers
@@ -233,24 +226,15 @@ def _summary(study: Study, summary: dict, results, elapsed: float) -> dict:
 @contextlib.contextmanager
 def study_workers(executor=None, n_workers: int | None = None, scheduler: str | None = None):
     """Keyword arguments of :func:`~istlung.runner.run_tasks` saying where a study's runs go:
-    ``executor`` when given, else one warm :class:`~istlung.runner.WorkerPool` for every
-    stage (started once, after :func:`~istlung.studies._common.warm_up`), or ``n_workers``
-    alone with one worker (in this process) or a Dask ``scheduler``."""
-    if executor is not None:
+    one warm :class:`~istlung.runner.WorkerPool` for every stage (after
+    :func:`~istlung.studies._common.warm_up`) unless an ``executor``, a ``scheduler`` or
+    one worker (this process) is given."""
+    one = (default_workers() if n_workers is None else n_workers) == 1
+    if executor is not None or scheduler is not None or one:
         yield dict(executor=executor, n_workers=n_workers)
-    elif scheduler is not None or (default_workers() if n_workers is None else n_workers) == 1:
-        yield dict(n_workers=n_workers)
     else:
         with WorkerPool(n_workers, warm_up=cm.warm_up) as pool:
             yield dict(executor=pool)
-
-
-def runner_info(results) -> dict:
-    """How the runs were executed (for a study's summary)."""
-    return dict(backend=results.backend, n_workers=results.n_workers,
-                chunk_size=results.chunk_size, n_chunks=results.n_chunks,
-                chunks_loaded=len(results.chunks_loaded),
-                chunks_computed=len(results.chunks_computed))
 
 
 # ------------------------------------------------------------------------------ the folder
@@ -274,9 +258,12 @@ def check_output(out, overwrite: bool, resume: bool = False) -> Path | None:
     if path.exists() or path.is_symlink():
         if not path.is_dir():
             raise IstlungError(f"output {str(path)!r} exists and is not a folder")
-        if resume:
-            _check_resumable(path)
-        elif not overwrite:
+        if resume and not (path / "chunks" / FINGERPRINT).is_file() \
+                and any(p.name != "chunks" for p in path.iterdir()):
+            raise IstlungError(f"cannot resume {str(path)!r}: it holds no istlung study (no "
+                               f"chunks/{FINGERPRINT}); a folder written by another program "
+                               "or by an istlung without chunk stores cannot be continued")
+        if not (resume or overwrite):
             raise IstlungError(f"output folder {str(path)!r} already exists: choose another "
                                "folder, pass --resume to continue the study stored in it, "
                                "or --overwrite (overwrite=True) to replace it")
@@ -284,18 +271,6 @@ def check_output(out, overwrite: bool, resume: bool = False) -> Path | None:
     if parent.exists() and not parent.is_dir():
         raise IstlungError(f"cannot create {str(path)!r}: {str(parent)!r} is not a folder")
     return path
-
-
-def _check_resumable(path: Path) -> None:
-
-    entries = list(path.iterdir())
-    empty = not entries or (len(entries) == 1 and entries[0].name == "chunks"
-                            and entries[0].is_dir() and not any(entries[0].iterdir()))
-    if (path / "chunks" / FINGERPRINT).is_file() or empty:
-        return
-    raise IstlungError(f"cannot resume {str(path)!r}: it holds no istlung study (no "
-                       f"chunks/{FINGERPRINT}); a folder written by another program or by "
-                       "an istlung without chunk stores cannot be continued")
 
 
 def fingerprint(name: str, seed, /, **params) -> dict:

@@ -108,8 +108,7 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
     method, discard, window = sim.check_analysis(method, discard, window)
     noise, groups = ck.bounded("noise", noise, 0.0, 0.5), pop.check_groups(groups)
     fit_compartments = check_compartments(fit_compartments)
-    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
-                      executor).checked()
+    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress, executor)
     members = [dict(group=g, index=i, **d) for g in groups
                for i, d in enumerate(pop.draw_population(g, per_group, jitter, seed))]
     analysis = [dict(method=method, discard=discard, window=window)]

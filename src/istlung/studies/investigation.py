@@ -40,8 +40,6 @@ VARIANTS = (
 )
 
 
-
-
 def spread_order(slow: list[bool]) -> list[int]:
     """An order of the items that spreads the slow ones evenly among the others.
 

@@ -102,8 +102,7 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
     trajectories = ck.count("trajectories", trajectories, 2)
     seed = ck.count("seed", seed, 0)
     method, discard, window = sim.check_analysis(method, discard, window)
-    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
-                      executor).checked()
+    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress, executor)
     problem = problem_spec(ranges)
     protocol = dict(protocol or {})
     X = salib_sample.sample(problem, trajectories, num_levels=NUM_LEVELS, seed=seed)

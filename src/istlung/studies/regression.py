@@ -97,8 +97,7 @@ def regression_study(samples: int = 1000, noise: float = DEFAULT_NOISE, seed: in
     noise = ck.bounded("noise", noise, 0.0, 0.5)
     seed = ck.count("seed", seed, 0)
     method, discard, window = sim.check_analysis(method, discard, window)
-    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
-                      executor).checked()
+    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress, executor)
     protocol = dict(protocol or {})
     subjects = sample_subjects(samples, seed)
     conditions = (("no noise", 0.0), (f"noise SD {noise:g}", noise))

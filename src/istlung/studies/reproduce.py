@@ -126,7 +126,7 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
         n_workers = ck.count("workers", n_workers, 1)
     if out is None:
         raise IstlungError("reproduce needs an output folder (out) for its studies and report")
-    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, None, progress).checked()
+    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, None, progress)
     sizes = QUICK if quick else FULL
     subjects = sample_subjects(sizes["inv_subjects"], seed)
     items, where = investigation_items(subjects, sizes["inv_model"], seed)
