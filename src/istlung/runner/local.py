@@ -135,8 +135,7 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         todo = sorted(set(range(len(chunks))) - set(loaded))
         if where is None:  # a local pool, of at most one worker per chunk to compute
             workers = max(1, min(workers, len(todo)))
-            where = _Workers(_InProcess() if workers == 1
-                             else stack.enter_context(WorkerPool(workers)), lambda: workers)
+            where = _Workers(stack.enter_context(WorkerPool(workers)), lambda: workers)
         bar = _progress(progress and n > 0, description, n)
         stack.callback(bar.stop)
         bar.advance(0, sum(chunks[c][1] - chunks[c][0] for c in loaded))
@@ -188,10 +187,8 @@ def _given(executor, scheduler, retries: int, timeout: float, n: int, stack):
     """None: a local pool is to be made."""
     if scheduler is not None and n > 0:
         return _Workers(*dask_backend.executor(scheduler, timeout, retries, stack))
-    if isinstance(executor, WorkerPool):
-        return _Workers(executor, lambda: executor.n_workers)
-    if executor is not None:
-        m = getattr(executor, "_max_workers", None)
+    if executor is not None:  # a WorkerPool, or the workers of a concurrent.futures pool
+        m = getattr(executor, "n_workers", getattr(executor, "_max_workers", None))
         return _Workers(executor, lambda: m if isinstance(m, int) and m > 0
                         else default_workers())
     return None
@@ -234,7 +231,7 @@ def _run(func, items, chunks, todo, where: _Workers, done, bar, retries: int) ->
     """The one submit/collect loop: two chunks per worker in flight; a broken WorkerPool is
     restarted ``retries`` times, its unfinished chunks resubmitted."""
     queue, pending, breaks = deque(todo), {}, 0
-    if isinstance(where.pool, WorkerPool):
+    if isinstance(where.pool, WorkerPool) and where.pool.n_workers > 1:
         where.pool.start()  # with fork, every worker is started here, single-threaded
     bar.start()  # after: the bar's thread would make the pool use forkserver
     try:
@@ -289,7 +286,8 @@ class WorkerPool(Executor):
     Given to several calls (``executor=pool``), it starts its processes once, at
     the first use, after ``warm_up`` has run in this process (so that workers made
     by ``fork`` inherit what it imported and compiled). A pool whose worker died is
-    restarted at the next use. Use it as a context manager, or call :meth:`close`.
+    restarted at the next use. With one worker the tasks run in this process (no
+    warm-up, no process). Use it as a context manager, or call :meth:`close`.
 
     Parameters
     ----------
@@ -339,8 +337,13 @@ class WorkerPool(Executor):
         return self._executor
 
     def submit(self, fn, /, *args, **kwargs) -> Future:
-        """Run ``fn(*args, **kwargs)`` on a worker (starting the workers if need be)."""
-        return self.start().submit(fn, *args, **kwargs)
+        """Run ``fn(*args, **kwargs)`` on a worker (starting the workers if need be), or in
+        this process with one worker."""
+        if self.n_workers > 1:
+            return self.start().submit(fn, *args, **kwargs)
+        fut: Future = Future()
+        fut.set_result(fn(*args, **kwargs))  # _run_chunk returns what its tasks raise
+        return fut
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         """Stop the workers; the next :meth:`submit` starts new ones."""
@@ -379,10 +382,3 @@ def _exit_with_parent(interval: float = 0.5) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="istlung-exit-with-parent", daemon=True).start()
-
-
-class _InProcess(Executor):
-    def submit(self, fn, /, *args, **kwargs) -> Future:
-        fut: Future = Future()
-        fut.set_result(fn(*args, **kwargs))  # _run_chunk returns what its tasks raise
-        return fut

@@ -1,10 +1,8 @@
 """The chunk store: task results on disk, one Parquet file per chunk, resumable.
 
-The folder, the layout of a chunk file (:mod:`istlung.io.chunkfile`) and the rules for
-continuing a store are in docs/studies.md ("The study folder", "Resume"). Files are
-written to a hidden temporary file and renamed, so each exists only when complete;
-``manifest.json`` is written last; ``.lock`` (:mod:`filelock`) admits one writer at a
-time. Load only stores you trust (values of no native column type are pickled).
+Its folder (each file written atomically, ``manifest.json`` last, a ``.lock`` for one
+writer), chunk files (:mod:`istlung.io.chunkfile`) and the rules for continuing it are in
+docs/studies.md ("The study folder", "Resume"). Load only stores you trust (pickles).
 """
 
 from __future__ import annotations
@@ -69,11 +67,6 @@ def items_sha256(items) -> str:
         h.update(len(b).to_bytes(8, "little"))
         h.update(b)
     return h.hexdigest()
-
-
-def task_name(func) -> str:
-    """``module.qualname`` of a task function."""
-    return f"{getattr(func, '__module__', '?')}.{getattr(func, '__qualname__', repr(func))}"
 
 
 def _now() -> str:
@@ -257,7 +250,8 @@ class ChunkStore:
         IstlungError
             The stored runs differ (task, number of items, chunk size or items).
         """
-        runs = canonical(dict(task=task_name(func), n_items=len(keys), chunk_size=size,
+        task = f"{getattr(func, '__module__', '?')}.{getattr(func, '__qualname__', repr(func))}"
+        runs = canonical(dict(task=task, n_items=len(keys), chunk_size=size,
                               n_chunks=len(chunks), items_sha256=items_sha256(keys)))
         if self._runs is None:
             self._save(dict(self._fp, runs=runs))

@@ -13,16 +13,14 @@ from __future__ import annotations
 
 import importlib
 
-__all__ = ["morris_study", "regression_study", "heterogeneity_study", "compare_study",
-           "reproduce", "RunOptions", "Study", "run_study"]
+#: Where each public name is defined (imported lazily: the CLI imports this at start-up).
+_HOME = {"morris_study": "morris", "regression_study": "regression",
+         "heterogeneity_study": "heterogeneity", "compare_study": "compare",
+         "reproduce": "reproduce", "RunOptions": "engine", "Study": "engine", "run_study": "engine"}
+__all__ = list(_HOME)
 
 
 def __getattr__(name: str):
-    # lazy: importing istlung.studies stays cheap (the CLI imports it at start-up)
-    mods = {"morris_study": "morris", "regression_study": "regression",
-            "heterogeneity_study": "heterogeneity", "compare_study": "compare",
-            "reproduce": "reproduce", "RunOptions": "engine", "Study": "engine",
-            "run_study": "engine"}
-    if name in mods:
-        return getattr(importlib.import_module(f"istlung.studies.{mods[name]}"), name)
+    if name in _HOME:
+        return getattr(importlib.import_module(f"istlung.studies.{_HOME[name]}"), name)
     raise AttributeError(f"module 'istlung.studies' has no attribute {name!r}")

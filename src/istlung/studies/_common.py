@@ -25,9 +25,7 @@ def _subject(params):
         return params
     p = dict(params)
     body = p.pop("body", None)
-    if isinstance(body, dict):
-        body = Body(**body)
-    return Subject(**p, body=body)
+    return Subject(**p, body=Body(**body) if isinstance(body, dict) else body)
 
 
 def analyse_one(rec, period: float, opts: dict, keep: tuple = ()):

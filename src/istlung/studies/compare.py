@@ -120,7 +120,6 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
     method, discard, window = sim.check_analysis(method, discard, window)
     if not (isinstance(delay, str) and delay.strip().lower() == "auto"):
         delay = ck.bounded("delay", delay, 0.0, 10.0)
-    chunk_size = ck.count("chunk_size", chunk_size, 1)
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress, executor)
     m = read_manifest(manifest_path)
     analysis = dict(method=method, discard=discard, window=window)
@@ -165,7 +164,6 @@ def _tabulate(results, m: pd.DataFrame, settings: dict) -> CompareResult:
         study="compare", **settings, groups=groups, periods_s=[float(short), float(long_)],
         design="paired (same subjects in both groups)" if paired else
         "unpaired (different subjects)", paired=paired, n_recordings=len(recs),
-        n_failed=results.n_failed, failures_by_kind=results.failure_counts(),
-        failures=results.failure_messages(), n_ratios=len(ratios))
+        n_failed=results.n_failed, failures=results.failure_messages(), n_ratios=len(ratios))
     return CompareResult(recordings=recs, ratios=ratios, tests=tests, summary=summary)
 

@@ -24,7 +24,6 @@ from istlung.errors import IstlungError, RunError
 from istlung.io._atomic import published_files, staged_folder
 from istlung.io.outputs import write_table
 from istlung.runner import WorkerPool, check_scheduler, run_tasks
-from istlung.runner.local import default_workers
 from istlung.runner.store import FINGERPRINT, ChunkStore, canonical
 from istlung.studies import _common as cm
 
@@ -132,8 +131,9 @@ class StudyResult:
     Attributes
     ----------
     summary : dict
-        Counts, failures by kind, parameters, seed, ``elapsed_s`` [s],
-        ``n_workers``, ``runner`` (how the runs were executed) and ``provenance``.
+        Counts, parameters, seed; completed by :func:`run_study` with
+        ``failures_by_kind``, ``elapsed_s`` [s], ``n_workers``, ``runner`` (how the
+        runs were executed) and ``provenance``.
     out : Path or None
         Output folder, if written.
     tables : dict of str -> DataFrame
@@ -216,8 +216,9 @@ def _summary(study: Study, summary: dict, results, elapsed: float) -> dict:
     if study.stages is not None:  # provenance.json
         return {**provenance(seed=study.seed, **summary), "run_time_s": elapsed}
     head = {"study": study.name, **study.params} if isinstance(study.params, dict) else {}
-    return {**head, **summary, "elapsed_s": elapsed, "n_workers": results.n_workers,
-            "runner": results.runner, "provenance": provenance(seed=study.seed)}
+    return {**head, **summary, "failures_by_kind": results.failure_counts(),
+            "elapsed_s": elapsed, "n_workers": results.n_workers, "runner": results.runner,
+            "provenance": provenance(seed=study.seed)}
 
 
 # ------------------------------------------------------------------------------ workers
@@ -227,10 +228,8 @@ def _summary(study: Study, summary: dict, results, elapsed: float) -> dict:
 def study_workers(executor=None, n_workers: int | None = None, scheduler: str | None = None):
     """Keyword arguments of :func:`~istlung.runner.run_tasks` saying where a study's runs go:
     one warm :class:`~istlung.runner.WorkerPool` for every stage (after
-    :func:`~istlung.studies._common.warm_up`) unless an ``executor``, a ``scheduler`` or
-    one worker (this process) is given."""
-    one = (default_workers() if n_workers is None else n_workers) == 1
-    if executor is not None or scheduler is not None or one:
+    :func:`~istlung.studies._common.warm_up`) unless an ``executor`` or a ``scheduler``."""
+    if executor is not None or scheduler is not None:
         yield dict(executor=executor, n_workers=n_workers)
     else:
         with WorkerPool(n_workers, warm_up=cm.warm_up) as pool:
@@ -291,10 +290,6 @@ class StudyFolder:
     store: object
 
 
-def _holds_chunks(path: Path) -> bool:
-    return next(path.rglob("chunk-*.parquet"), None) is not None
-
-
 @contextlib.contextmanager
 def study_output(out, *, overwrite: bool = False, resume: bool = False,
                  fingerprint: dict | None = None,
@@ -334,9 +329,10 @@ def study_output(out, *, overwrite: bool = False, resume: bool = False,
             yield StudyFolder(root=path, final=final, store=store)
     except BaseException as exc:
         study_error = isinstance(exc, IstlungError) and not isinstance(exc, RunError)
-        if created and (study_error or not _holds_chunks(path)):
+        held = next(path.rglob("chunk-*.parquet"), None) is not None  # worth a --resume
+        if created and (study_error or not held):
             shutil.rmtree(path, ignore_errors=True)
-        elif isinstance(exc, RunError) and _holds_chunks(path) and "--resume" not in str(exc):
+        elif isinstance(exc, RunError) and held and "--resume" not in str(exc):
             raise RunError(f"{exc}; the completed chunks are kept in {str(path)!r}: run the "
                            "same command with --resume to continue") from None
         raise

@@ -140,8 +140,7 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
             redraws_total=int(subjects["redraws"].sum()),
             redraws_by_group={g: int(subjects.loc[subjects["group"] == g, "redraws"].sum())
                               for g in groups},
-            n_runs=len(items), n_failed_runs=results.n_failed,
-            failures_by_kind=results.failure_counts(), rule=pop.RULE)
+            n_runs=len(items), n_failed_runs=results.n_failed, rule=pop.RULE)
         fits = fit_table(members, [per.get((m_i, "fit")) for m_i in range(len(members))],
                          fit_compartments) if fit_compartments else None
         if fits is not None:

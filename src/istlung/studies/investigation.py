@@ -59,15 +59,9 @@ def spread_order(slow: list[bool]) -> list[int]:
     heavy = [j for j, s in enumerate(slow) if s]
     if not heavy or not fast:
         return fast + heavy
-    out: list[int] = []
     step = len(fast) / len(heavy)
-    k = 0
-    for h_i, h in enumerate(heavy):
-        stop = round((h_i + 1) * step) if h_i + 1 < len(heavy) else len(fast)
-        out.append(h)
-        out.extend(fast[k:stop])
-        k = stop
-    return out
+    cuts = [round(i * step) for i in range(len(heavy))] + [len(fast)]
+    return [j for h_i, h in enumerate(heavy) for j in (h, *fast[cuts[h_i]:cuts[h_i + 1]])]
 
 
 def investigation_items(subjects: list, n_model: int, seed: int) -> tuple:

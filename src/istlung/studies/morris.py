@@ -151,7 +151,6 @@ def _analyse(problem: dict, X: np.ndarray, results, settings: dict) -> MorrisRes
     ok = runs[keep_rows]
     summary = dict(
         n_runs=len(runs), n_failed=results.n_failed,
-        failures_by_kind=results.failure_counts(),
         trajectories_kept=n_kept, trajectories_dropped=trajectories - n_kept,
         drop_rule="a trajectory with any failed run is dropped as a whole",
         mean_error_pct={o: float(ok[f"{o}_error_pct"].mean()) for o in OUTPUTS},
@@ -182,13 +181,9 @@ def _runs_table(X: np.ndarray, values: list, k: int) -> pd.DataFrame:
 def _table2(sens: pd.DataFrame, ok_runs: pd.DataFrame) -> pd.DataFrame:
     t = sens[sens["output"].isin(OUTPUTS)].copy()
     err = sens[sens["output"].isin(ERROR_OUTPUTS)].set_index(["output", "factor"])["mu"]
-    mean_err = []
-    err_mu = []
-    for o, f in zip(t["output"], t["factor"], strict=True):
-        sel = ok_runs.loc[ok_runs["moved"] == f, f"{o}_error_pct"]
-        mean_err.append(float(sel.mean()) if len(sel) else float("nan"))
-        err_mu.append(float(err.loc[(f"{o}_error_pct", f)]))
-    t["mean_error_pct"] = mean_err
-    t["error_mu_pct"] = err_mu
+    pairs = list(zip(t["output"], t["factor"], strict=True))
+    moved = [ok_runs.loc[ok_runs["moved"] == f, f"{o}_error_pct"] for o, f in pairs]
+    t["mean_error_pct"] = [float(sel.mean()) if len(sel) else float("nan") for sel in moved]
+    t["error_mu_pct"] = [float(err.loc[(f"{o}_error_pct", f)]) for o, f in pairs]
     t.insert(2, "label", [FACTOR_LABELS[f] for f in t["factor"]])
     return t.reset_index(drop=True)

@@ -133,7 +133,6 @@ def _tabulate(results, subjects, conditions) -> RegressionResult:
     failed = runs["status"] != "ok"
     summary = dict(
         n_runs=len(runs), n_failed=results.n_failed,
-        failures_by_kind=results.failure_counts(),
         failures_by_condition={label: int((failed & (runs["condition"] == label)).sum())
                                for label in labels},
         conditions=labels)

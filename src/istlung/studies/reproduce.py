@@ -122,8 +122,6 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
 
     seed = ck.count("seed", seed, 0)
     noise = DEFAULT_NOISE if noise is None else ck.bounded("noise", noise, 0.0, 0.5)
-    if n_workers is not None:
-        n_workers = ck.count("workers", n_workers, 1)
     if out is None:
         raise IstlungError("reproduce needs an output folder (out) for its studies and report")
     opts = RunOptions(out, overwrite, resume, n_workers, scheduler, None, progress)
