@@ -73,7 +73,7 @@ KNOWN_COMPLEX: dict[str, int] = {}
 #: packages shrink. It was raised once, from 5,009 to 5,105, for a new feature (the
 #: heterogeneity study's lung fits, whose task, figure and true compartments were put
 #: in analysis/ and plotting/ to keep the rise small); refactoring never raises it.
-MAX_STUDIES_RUNNER_LINES = 2565
+MAX_STUDIES_RUNNER_LINES = 2490
 
 #: Lines of each study module (as ``wc -l`` counts them): the target is
 #: :data:`MAX_STUDY_LINES` for every one; the modules above it today are listed with

@@ -173,6 +173,19 @@ def test_one_worker_pool_serves_several_runs_with_the_same_processes():
     assert shared.values == plain.values
 
 
+def test_a_worker_pool_of_one_runs_in_this_process_without_warm_up():
+    import os
+
+    from istlung.runner import WorkerPool
+
+    calls = []
+    with WorkerPool(1, warm_up=lambda: calls.append(os.getpid())) as pool:
+        res = run_tasks(pid_and_mark, range(4), executor=pool, chunk_size=1, progress=False)
+        assert pool.starts == 0 and calls == []  # no process started, nothing warmed
+    assert {p for _, p, _ in res.values} == {os.getpid()}
+    assert res.n_workers == 1 and res.backend == "local"
+
+
 def test_a_worker_pool_replaces_a_dead_worker_and_keeps_serving(tmp_path):
     from istlung.runner import WorkerPool
 

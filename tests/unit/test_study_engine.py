@@ -51,7 +51,8 @@ def test_a_study_writes_its_tables_summary_and_figure(tmp_path):
     assert (out / "table.csv").is_file() and (out / "toy.png").read_bytes()[:4] == b"\x89PNG"
     s = json.loads((out / "summary.json").read_text())
     assert list(s)[:2] == ["study", "n"] and s["n"] == 10
-    assert list(s)[2:] == ["elapsed_s", "n_workers", "runner", "provenance"]
+    assert list(s)[2:] == ["failures_by_kind", "elapsed_s", "n_workers", "runner", "provenance"]
+    assert s["failures_by_kind"] == {}
     assert s["runner"] == dict(backend="local", n_workers=1, chunk_size=3, n_chunks=4,
                                chunks_loaded=0, chunks_computed=4)
     assert s["provenance"]["seed"] == 0
@@ -83,6 +84,21 @@ def test_an_existing_folder_or_another_study_is_refused(tmp_path):
         toy_study(6, out=out, resume=True)
     with pytest.raises(IstlungError, match="exclude each other"):
         toy_study(5, out=out, resume=True, overwrite=True)
+
+
+def test_options_are_checked_when_made_and_a_stray_chunks_folder_is_refused(tmp_path):
+    out = tmp_path / "toy"
+    (out / "chunks").mkdir(parents=True)
+    with pytest.raises(IstlungError, match="already exists"):
+        RunOptions(out=out)
+    with pytest.raises(IstlungError, match="scheduler = 'nowhere' is invalid"):
+        RunOptions(scheduler="nowhere")
+    (out / "chunks" / "chunk-000000.parquet").write_bytes(b"")
+    with pytest.raises(IstlungError, match="holds chunk files but no fingerprint.json"):
+        toy_study(3, out=out, resume=True)
+    assert [p.name for p in (out / "chunks").iterdir()] == ["chunk-000000.parquet"]
+    (out / "chunks" / "chunk-000000.parquet").unlink()  # an empty chunks/: a study starts
+    assert toy_study(3, out=out, resume=True).summary["runner"]["chunks_computed"] == 3
 
 
 def test_overwrite_replaces_the_folder(tmp_path):

@@ -139,7 +139,7 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
         bar = _progress(progress and n > 0, description, n)
         stack.callback(bar.stop)
         bar.advance(0, sum(chunks[c][1] - chunks[c][0] for c in loaded))
-        _run(func, items, chunks, todo, where, _keeper(st, chunks, values), bar, int(retries))
+        _run(func, items, chunks, todo, where, st, values, bar, int(retries))
         if st is not None:
             st.finish(chunks, values)
     return TaskResults(values=values, failures=[(i, v) for i, v in enumerate(values)
@@ -208,15 +208,6 @@ def _load(st, func, items, keys, size: int, chunks: list, values: list,
     return sorted(stored)
 
 
-def _keeper(st, chunks: list, values: list) -> Callable:
-    def done(c: int, pairs: list) -> None:
-        a, b = chunks[c]
-        got = [v for _, v in pairs]
-        values[a:b] = got if st is None else st.write(c, a, b, got)
-
-    return done
-
-
 def _progress(enabled: bool, description: str, total: int) -> rp.Progress:
     console = Console(stderr=True)
     bar = rp.Progress(rp.TextColumn("{task.description}"), rp.BarColumn(),
@@ -227,9 +218,10 @@ def _progress(enabled: bool, description: str, total: int) -> rp.Progress:
     return bar
 
 
-def _run(func, items, chunks, todo, where: _Workers, done, bar, retries: int) -> None:
-    """The one submit/collect loop: two chunks per worker in flight; a broken WorkerPool is
-    restarted ``retries`` times, its unfinished chunks resubmitted."""
+def _run(func, items, chunks, todo, where: _Workers, st, values, bar, retries: int) -> None:
+    """The one submit/collect loop: two chunks per worker in flight, each result put in
+    ``values`` (as the store ``st`` decodes it); a broken WorkerPool is restarted
+    ``retries`` times, its unfinished chunks resubmitted."""
     queue, pending, breaks = deque(todo), {}, 0
     if isinstance(where.pool, WorkerPool) and where.pool.n_workers > 1:
         where.pool.start()  # with fork, every worker is started here, single-threaded
@@ -256,7 +248,10 @@ def _run(func, items, chunks, todo, where: _Workers, done, bar, retries: int) ->
                     raise where.failure(exc, pending[fut], *chunks[pending[fut]]) from None
                 if isinstance(pairs, _Bug):
                     raise pairs.error()
-                done(pending.pop(fut), pairs)
+                c = pending.pop(fut)
+                a, b = chunks[c]
+                got = [v for _, v in pairs]
+                values[a:b] = got if st is None else st.write(c, a, b, got)
                 bar.advance(0, len(pairs))
             if broken:
                 breaks += 1

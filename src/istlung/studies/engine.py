@@ -221,9 +221,6 @@ def _summary(study: Study, summary: dict, results, elapsed: float) -> dict:
             "provenance": provenance(seed=study.seed)}
 
 
-# ------------------------------------------------------------------------------ workers
-
-
 @contextlib.contextmanager
 def study_workers(executor=None, n_workers: int | None = None, scheduler: str | None = None):
     """Keyword arguments of :func:`~istlung.runner.run_tasks` saying where a study's runs go:
