@@ -14,9 +14,9 @@ from __future__ import annotations
 import importlib
 
 #: Where each public name is defined (imported lazily: the CLI imports this at start-up).
-_HOME = {"morris_study": "morris", "regression_study": "regression",
-         "heterogeneity_study": "heterogeneity", "compare_study": "compare",
-         "reproduce": "reproduce", "RunOptions": "engine", "Study": "engine", "run_study": "engine"}
+_HOME = dict(morris_study="morris", regression_study="regression",
+             heterogeneity_study="heterogeneity", compare_study="compare", reproduce="reproduce",
+             RunOptions="engine", Study="engine", run_study="engine")
 __all__ = list(_HOME)
 
 
