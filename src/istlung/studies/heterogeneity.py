@@ -108,8 +108,7 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
     method, discard, window = sim.check_analysis(method, discard, window)
     noise, groups = ck.bounded("noise", noise, 0.0, 0.5), pop.check_groups(groups)
     fit_compartments = check_compartments(fit_compartments)
-    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress,
-                      executor).checked()
+    opts = RunOptions(out, overwrite, resume, n_workers, scheduler, chunk_size, progress, executor)
     members = [dict(group=g, index=i, **d) for g in groups
                for i, d in enumerate(pop.draw_population(g, per_group, jitter, seed))]
     analysis = [dict(method=method, discard=discard, window=window)]
@@ -141,8 +140,7 @@ def heterogeneity_study(per_group: int = 100, jitter: float = 0.1, seed: int = 1
             redraws_total=int(subjects["redraws"].sum()),
             redraws_by_group={g: int(subjects.loc[subjects["group"] == g, "redraws"].sum())
                               for g in groups},
-            n_runs=len(items), n_failed_runs=results.n_failed,
-            failures_by_kind=results.failure_counts(), rule=pop.RULE)
+            n_runs=len(items), n_failed_runs=results.n_failed, rule=pop.RULE)
         fits = fit_table(members, [per.get((m_i, "fit")) for m_i in range(len(members))],
                          fit_compartments) if fit_compartments else None
         if fits is not None:
