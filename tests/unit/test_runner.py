@@ -186,6 +186,16 @@ def test_a_worker_pool_of_one_runs_in_this_process_without_warm_up():
     assert res.n_workers == 1 and res.backend == "local"
 
 
+def test_a_worker_pool_of_one_reports_an_exception_through_its_future():
+    from istlung.runner import WorkerPool
+
+    with WorkerPool(1) as pool:
+        fut = pool.submit(int, "not a number")  # raises ValueError in the call
+        with pytest.raises(ValueError, match="not a number"):
+            fut.result()
+        assert pool.submit(int, "7").result() == 7
+
+
 def test_a_worker_pool_replaces_a_dead_worker_and_keeps_serving(tmp_path):
     from istlung.runner import WorkerPool
 

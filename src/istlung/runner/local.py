@@ -337,7 +337,10 @@ class WorkerPool(Executor):
         if self.n_workers > 1:
             return self.start().submit(fn, *args, **kwargs)
         fut: Future = Future()
-        fut.set_result(fn(*args, **kwargs))  # _run_chunk returns what its tasks raise
+        try:
+            fut.set_result(fn(*args, **kwargs))
+        except Exception as exc:  # as an executor reports it: from the future, not here
+            fut.set_exception(exc)
         return fut
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
