@@ -430,12 +430,15 @@ class _Model:
         return self._mouth(_unpack(x, self.n), d, level)
 
     def _mouth(self, lung: tuple, d: _Data, level: int) -> np.ndarray:
+        return self.run(lung, d, d.signals(level))
 
+    def run(self, lung: tuple, d: _Data, sig: DrivenSignals) -> np.ndarray:
+        """Mouth concentration of ``lung`` (:func:`_unpack`) on recording ``d`` driven by
+        ``sig``, through its analyser response (the fitted samples only without one)."""
         vd, elv, qp, fv, ft, fq = lung
-        # without an analyser response to apply only the fitted samples are needed
-        fm = d.signals(level).run_lung(vd, elv, qp, body=self.body, ostwald=self.ostwald,
-                                       initial_f=d.fbar, fractions=(fv, ft, fq),
-                                       samples=d.need if not d.tau else None)
+        fm = sig.run_lung(vd, elv, qp, body=self.body, ostwald=self.ostwald,
+                          initial_f=d.fbar, fractions=(fv, ft, fq),
+                          samples=d.need if not d.tau else None)
         for stage in d.tau:
             fm = analyser(fm, d.fs, 0.0, stage)
         return fm
@@ -921,7 +924,8 @@ def _sd_indices(fv, ft, fq) -> tuple[float, float]:
     return sd_sv, sd_vq
 
 
-def _covariance(sol: _Solution, drive=None) -> tuple[np.ndarray, np.ndarray, float]:
+def _covariance(sol: _Solution, model: _Model | None = None
+                ) -> tuple[np.ndarray, np.ndarray, float]:
     """Natural coordinates at the solution and their covariance, and the scale s^2.
 
     Taken in the natural coordinates (log VD, log ELV, log Qp, fractions), not
@@ -937,9 +941,10 @@ def _covariance(sol: _Solution, drive=None) -> tuple[np.ndarray, np.ndarray, flo
     fitted means share a recorded sample, the analyser smooths the signal and
     a misfit of the model lasts for a whole expiration; with correlated
     residuals the Gauss-Newton information counts more independent samples
-    than there are, and its intervals are too narrow. ``drive``, the variance
-    of the score from the noise of the inspired drive (:func:`_drive_covariance`,
-    fit coordinates = natural ones for N = 1), is added to ``B``.
+    than there are, and its intervals are too narrow. Given the ``model`` of a
+    one-compartment fit, the variance of the score from the noise of the inspired
+    drive (:func:`_drive_covariance`, fit coordinates = natural ones for N = 1) is
+    added to ``B``.
     """
     n = sol.n
     dof = max(sol.m - sol.p, 1)
@@ -958,8 +963,8 @@ def _covariance(sol: _Solution, drive=None) -> tuple[np.ndarray, np.ndarray, flo
                              axis=0) @ dxdu
     g = scores.shape[0]
     meat = scores.T @ scores * (g / max(g - 1, 1)) + prior
-    if drive is not None:
-        meat = meat + drive
+    if model is not None and n == 1:
+        meat = meat + _drive_covariance(sol, model, s2)
     return u, h_inv @ meat @ h_inv, s2
 
 
@@ -995,7 +1000,7 @@ def _drive_covariance(sol: _Solution, model: _Model, s2: float) -> np.ndarray:
     with the drive's noise taken away 93 % (docs/heterogeneity.md).
     """
     rng = np.random.default_rng(DRIVE_SEED)
-    vd, elv, qp, fv, ft, fq = _unpack(sol.x, model.n)
+    lung = _unpack(sol.x, model.n)
     base = model.fitted(sol.x, 2)
     jac = sol.jac / s2
     acc = np.zeros((sol.p, sol.p))
@@ -1005,11 +1010,7 @@ def _drive_covariance(sol: _Solution, model: _Model, s2: float) -> np.ndarray:
         for d, fb, sd_d in zip(model.data, base, sd, strict=True):
             e = rng.standard_normal(d.t.size) * sd_d
             sig = DrivenSignals(d.t, d.flow, d.fi + e, volume_l=d.vol, max_step=JACOBIAN_STEP)
-            fm = sig.run_lung(vd, elv, qp, body=model.body, ostwald=model.ostwald,
-                              initial_f=d.fbar, fractions=(fv, ft, fq),
-                              samples=d.need if not d.tau else None)
-            for stage in d.tau:
-                fm = analyser(fm, d.fs, 0.0, stage)
+            fm = model.run(lung, d, sig)
             dr.append((fm[d.idx] - fb) * d.weight)
         score = jac.T @ np.concatenate(dr)
         acc += np.outer(score, score)
@@ -1291,9 +1292,7 @@ def _intervals(sol: _Solution, model: _Model, order: np.ndarray, va_dot: float,
     their threshold, its model runs per level)).
     """
     n = sol.n
-    u, cov, s2 = _covariance(sol)
-    if drive and n == 1 and sol.residual is not None and sol.clusters is not None:
-        u, cov, s2 = _covariance(sol, _drive_covariance(sol, model, s2))
+    u, cov, s2 = _covariance(sol, model if drive else None)
     fun = lambda v: _derived(v, n, order, va_dot)  # noqa: E731
     z = fun(u)
     g = _gradient(fun, u, h=1e-7)
