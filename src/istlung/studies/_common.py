@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from istlung.analysis.simulated import run_values
-from istlung.errors import IstlungError
+from istlung.errors import IstlungError, described, one_line
 from istlung.model import simulate
 from istlung.parameters import Body, Protocol, Subject
 from istlung.runner import Failure
@@ -34,9 +34,7 @@ def analyse_one(rec, period: float, opts: dict, keep: tuple = ()):
     try:
         return run_values(rec, period, opts, keep)
     except (IstlungError, np.linalg.LinAlgError, ArithmeticError) as exc:
-        msg = " ".join(str(exc).split())
-        if not isinstance(exc, IstlungError):
-            msg = f"{type(exc).__name__}: {msg}"
+        msg = one_line(exc) if isinstance(exc, IstlungError) else described(exc)
         return Failure(f"analysis failed: {msg}", "analysis")
 
 
