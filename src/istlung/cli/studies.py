@@ -55,11 +55,11 @@ def _run_options(out: Path, overwrite: bool = False, workers: int | None = None,
                  scheduler: str | None = None, resume: bool = False,
                  chunk_size: int | None = None, **science) -> dict:
     """The shared options checked, as keyword arguments of the study functions."""
-    # deferred: istlung.studies costs 2700 ms at import, istlung.runner 90 ms and
-    # istlung.parameters 80 ms
+    # deferred: istlung.studies.folder costs 300 ms at import (the study engine 2540 ms),
+    # istlung.runner 90 ms and istlung.parameters 80 ms
     from istlung.parameters._checks import count
     from istlung.runner import check_scheduler
-    from istlung.studies.engine import check_output
+    from istlung.studies.folder import check_output
 
     if workers is not None:
         count("workers", workers, 1)
