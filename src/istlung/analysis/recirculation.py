@@ -64,7 +64,6 @@ def _standard_body():
 
 
 def _body(body):
-
     if body is None:
         return _standard_body()
     if isinstance(body, Body):

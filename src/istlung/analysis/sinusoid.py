@@ -16,22 +16,13 @@ from istlung.analysis.recirculation import (
     transfer_diagnostics,
 )
 from istlung.errors import IstlungError
-from istlung.parameters import standard_body
 from istlung.parameters.protocol import OSTWALD_N2O
-
-_STANDARD_BODY = []
 
 
 def resolve_body(body):
-    """The Body of the recirculation correction, the standard one built once (a Body
-    is immutable); a Body or dict as :func:`~istlung.analysis.recirculation.body_transfer`
-    takes it."""
-    if body is not None:
-        return _body(body)
-    if not _STANDARD_BODY:
-
-        _STANDARD_BODY.append(standard_body())
-    return _STANDARD_BODY[0]
+    """The Body of the recirculation correction: None for the standard one (built once),
+    a Body or dict as :func:`~istlung.analysis.recirculation.body_transfer` takes it."""
+    return _body(body)
 
 
 def n_coefficients(drift: bool, others: int = 0) -> int:
