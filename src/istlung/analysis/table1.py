@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from istlung.analysis.api import analyse
+from istlung.analysis.simulated import DISCARD, WINDOW
 from istlung.errors import IstlungError
 from istlung.model import simulate
 from istlung.parameters import Protocol, Subject
@@ -61,7 +62,7 @@ def reading_ratios(params: dict, method: str = "tidal", recirculation: str = "no
     subject = Subject(**params, name=name)
     extra = {"recirculation": recirculation} if method != "model" else {}
     res = {p: analyse(simulate(subject, Protocol(period=p), truth=False), period=p,
-                      method=method, discard=180.0, window=360.0, delay=0.0,
+                      method=method, discard=DISCARD, window=WINDOW, delay=0.0,
                       response_time=0.0, flow_correction="none", strict=False, **extra)
            for p in (60.0, 180.0)}
     return {"elv_ratio": res[60.0].elv / res[180.0].elv,
