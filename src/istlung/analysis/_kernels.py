@@ -661,20 +661,18 @@ def finite_range(x, a, b):
 
 
 @njit(cache=True, error_model="numpy")
-def tidal_rows(valid, i_end, i_insp, fresh, fet, ve, vd):
-    """Rows ``n`` of the breath-pair equations of ``tidal_fit``: the ``tidal_pairs``
-    (breath and predecessor valid and contiguous) whose ``fresh[n]``, ``fet[n]``,
+def tidal_rows(pairs, fresh, fet, ve, vd):
+    """Rows ``n`` of the breath-pair equations of ``tidal_fit``: the ``pairs``
+    (:func:`~istlung.analysis.tidal.tidal_pairs`) whose ``fresh[n]``, ``fet[n]``,
     ``fet[n-1]`` and ``ve[n]`` are finite; their right-hand side
     ``ve[n] fet[n] - vd fet[n-1] - fresh[n]`` [L tracer] and first column
     ``fet[n-1] - fet[n]``."""
-    cap = max(valid.size - 1, 0)
-    rows = np.empty(cap, dtype=np.int64)
-    y = np.empty(cap)
-    col0 = np.empty(cap)
+    rows = np.empty(pairs.size, dtype=np.int64)
+    y = np.empty(pairs.size)
+    col0 = np.empty(pairs.size)
     m = 0
-    for k in range(1, valid.size):
-        if (valid[k] and valid[k - 1] and i_end[k - 1] == i_insp[k]
-                and math.isfinite(fresh[k]) and math.isfinite(fet[k])
+    for k in pairs:
+        if (math.isfinite(fresh[k]) and math.isfinite(fet[k])
                 and math.isfinite(fet[k - 1]) and math.isfinite(ve[k])):
             rows[m] = k
             y[m] = ve[k] * fet[k] - vd * fet[k - 1] - fresh[k]

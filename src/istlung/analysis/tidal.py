@@ -227,8 +227,7 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
     valid = np.asarray(table["valid"], dtype=bool)
     # the tidal_pairs with finite values, their right-hand side and first column
     n, y, col0 = _kernels.tidal_rows(
-        valid, np.asarray(table["i_end"], dtype=np.int64),
-        np.asarray(table["i_insp"], dtype=np.int64), np.asarray(fresh, dtype=float), fet,
+        tidal_pairs(table).astype(np.int64), np.asarray(fresh, dtype=float), fet,
         np.asarray(table["ve_l"], dtype=float), float(vd))
     if n.size < MIN_EQUATIONS:
         raise IstlungError(f"the tidal fit has {n.size} usable pairs of consecutive valid "
