@@ -91,7 +91,6 @@ def animal(i: int, seed: int) -> dict:
         ``mass_kg`` and, per group, the Subject keyword arguments (``body`` as
         a dict).
     """
-
     rng = np.random.default_rng([int(seed), int(i)])
     mass = MASS_KG + MASS_SD_KG * float(_trunc(rng))
     s = mass / MASS_KG
@@ -124,7 +123,6 @@ def animal(i: int, seed: int) -> dict:
 
 def write_compact_parquet(rec, path: Path) -> None:
     """Write a Recording as rounded, zstd-compressed Parquet readable by read_recording."""
-
     cols = {c: np.round(np.asarray(getattr(rec, c), dtype=float), DECIMALS[c]) for c in COLUMNS}
     table = pa.table(cols).replace_schema_metadata({META_KEY: json.dumps(_plain(rec.meta))})
     pq.write_table(table, path, compression="zstd", compression_level=9,
@@ -149,7 +147,6 @@ def make_example_dataset(folder, seed: int = 2024, n_animals: int = 5) -> pd.Dat
     DataFrame
         The manifest (``subject, group, period, path, delay_s``).
     """
-
     folder = Path(folder)
     (folder / "data").mkdir(parents=True, exist_ok=True)
     rows, truth = [], []

@@ -225,7 +225,6 @@ class Recording:
             Arrays not 1-D, of unequal length or empty, a time axis that is not
             finite and strictly increasing, infinite values, bad period or fs.
         """
-
         meta = dict(meta or {})
         for name, value in (("period", period), ("fs", fs)):
             if value is None:
@@ -251,7 +250,6 @@ def _checked_signals(time_s, flow_l_s, fn2o, volume_l=None, *, source: str, wher
     ``where`` names a position in messages: "data row" counts from 1,
     "index" from 0. The volume is integrated from flow when None.
     """
-
     base = 1 if where == "data row" else 0
     arrays = {}
     for name, value in (("time", time_s), ("flow", flow_l_s), ("N2O", fn2o),

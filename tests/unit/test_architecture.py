@@ -72,10 +72,8 @@ KNOWN_COMPLEX: dict[str, int] = {}
 #: budget they may not exceed. The target is 2,500; lower this number whenever the two
 #: packages shrink. It was raised once, from 5,009 to 5,105, for a new feature (the
 #: heterogeneity study's lung fits, whose task, figure and true compartments were put
-#: in analysis/ and plotting/ to keep the rise small), and by 9 lines (2,490 -> 2,499) for
-#: the module docstring and imports of studies/folder.py, split from the engine so that the
-#: command line checks an output folder without importing the analysis (0.8 s).
-MAX_STUDIES_RUNNER_LINES = 2499
+#: in analysis/ and plotting/ to keep the rise small); refactoring never raises it.
+MAX_STUDIES_RUNNER_LINES = 2490
 
 #: Lines of each study module (as ``wc -l`` counts them): the target is
 #: :data:`MAX_STUDY_LINES` for every one; the modules above it today are listed with

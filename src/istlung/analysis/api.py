@@ -596,7 +596,6 @@ def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None) -
     t, q, f = _signals(recording)
     w0, w1 = win
     if meth == "model":
-
         t0 = float(t[0])
         return model_fit(recording, period=p, discard=w0 - t0, window=w1 - w0, ostwald=lam,
                          **options)

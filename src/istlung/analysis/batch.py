@@ -90,7 +90,6 @@ def analyse_files(paths, period: float | None = None, *, method: str = "auto",
         ``window_end_s`` [s], ``n_breaths``, ``warnings`` (joined by
         :data:`WARNING_SEPARATOR`) and ``error`` (empty unless failed).
     """
-
     rows = []
     for k, path in enumerate(paths):
         rec = res = None
@@ -121,7 +120,6 @@ def write_table(df: pd.DataFrame, path) -> None:
     IstlungError
         The file cannot be written (naming ``path``).
     """
-
     target = Path(path)
     try:
         with atomic_path(target) as tmp:

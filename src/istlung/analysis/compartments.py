@@ -84,7 +84,6 @@ def simulate_fit(item: dict):
     IstlungError
         The fit fails (a numerical failure included).
     """
-
     subject = Subject(**item["subject"])
     recs = [simulate(subject, Protocol(**p), seed=sd, truth=False)
             for p, sd in zip(item["protocols"], item["seeds"], strict=True)]
@@ -127,7 +126,6 @@ def fit_table(members: list, fits: list, n: int):
         indices [-] and, with ``n`` of them, the fractions), the fit's columns
         (``fit_...``), status and message.
     """
-
     rows = []
     for m_i, m in enumerate(members):
         p = m["params"]

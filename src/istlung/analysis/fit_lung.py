@@ -219,7 +219,6 @@ class _Data:
         :data:`JACOBIAN_STEP`; each laid out once.
         """
         if level not in self._layouts:
-
             step = (MAX_STEP, COARSE_STEP, JACOBIAN_STEP)[level]
             if level == 0:
                 self._layouts[0] = DrivenSignals(self.t, self.flow, self.fi, volume_l=self.vol,
@@ -418,7 +417,6 @@ class _Model:
         self._last: dict = {}  # per level, the last two evaluations (a step and its trial)
 
     def subject(self, x):
-
         vd, elv, qp, fv, ft, fq = _unpack(x, self.n)
         return Subject(vd=vd, va=elv, vt=min(2.0 * vd + 0.1, 4.9), ti=0.5, rr=30.0, gamma=1.0,
                        shunt=0.0, cardiac_output=qp, tidal_fraction=tuple(ft),
@@ -742,7 +740,6 @@ def _expirations(data: list[_Data]) -> np.ndarray:
 
 
 def _dot_self(r: np.ndarray) -> float:
-
     return float(_dot(r, r))
 
 
@@ -1383,7 +1380,6 @@ def _result(sol: _Solution, sols: dict, model: _Model, ratios: bool,
 
 
 def _as_list(recordings) -> list:
-
     if isinstance(recordings, Recording) or not isinstance(recordings, (list, tuple)):
         return [recordings]
     return list(recordings)
@@ -1689,7 +1685,6 @@ def _tidal_start(recording, period, discard, window, ostwald):
 
 def _start(rec, period, conds: list[dict], ostwald: float) -> tuple[float, float, float]:
     """(VD, ELV, Qp) to start from: the tidal method on the first recording."""
-
     w0, w1 = conds[0]["drive"].window
     t0 = float(np.asarray(rec.time_s)[0])
     vd, elv, qp = _tidal_start(rec, period, w0 - t0, w1 - w0, ostwald)

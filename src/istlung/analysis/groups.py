@@ -46,7 +46,6 @@ def group_statistics(table: pd.DataFrame, groups, *, group_col: str = "group",
     IstlungError
         A group with fewer than 2 subjects with finite ratios.
     """
-
     ok = table[table["status"] == "ok"]
     a_rows, t_rows, g_rows = [], [], []
     for col, label in ratios:
@@ -107,7 +106,6 @@ def group_tests(ratios: pd.DataFrame, groups: list, paired: bool,
     IstlungError
         Fewer than 2 pairs (paired) or 2 subjects per group (unpaired), or non-finite values.
     """
-
     a_name, b_name = groups
     rows = []
     for col, label in labels:

@@ -83,7 +83,6 @@ def run_ist(subject: Subject | str = "normal", periods: Sequence[float] = (60.0,
     -------
     ISTRun
     """
-
     subj = load_subject(subject)
     base = protocol or Protocol()
     results = {}

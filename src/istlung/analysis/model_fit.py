@@ -296,7 +296,6 @@ def _table_start(t, flow, f, table, ostwald):
     costs the regressions only. Falls back to (0.15, 2.5, 5) where they fail
     or leave the bounds.
     """
-
     default = (0.15, 2.5, 5.0)
     if int(table["valid"].sum()) < MIN_EQUATIONS + 1:
         return default
@@ -614,7 +613,6 @@ def model_fit(recording: Recording, period: float | None = None, discard: float 
     to apply only the fitted samples are evaluated. The solver is
     :func:`gauss_newton`.
     """
-
     taus = time_constants(response_time)
     d = prepare_drive(recording, discard, window, taus)
     t, use, target = d.t, d.use, d.target
@@ -689,7 +687,6 @@ def _start_and_bounds(x0, min_elv, response_time, fit_analyser):
 
 def _result(sol, d: Drive, table, lo, hi, period, fit_analyser, response_time):
     """The ISTResult of a solved fit: standard errors, warnings, breath table."""
-
     warnings = d.warnings
     x = sol.x
     m = d.target.size

@@ -91,7 +91,6 @@ def morris_statistics(problem: dict, X: np.ndarray, outputs: dict, *, seed: int 
     IstlungError
         Non-finite outputs (NaN never reaches SALib) or fewer than 2 trajectories.
     """
-
     k = int(problem["num_vars"])
     if X.shape[0] % (k + 1) or X.shape[0] // (k + 1) < 2:
         raise IstlungError(f"the Morris analysis needs at least 2 complete trajectories of "

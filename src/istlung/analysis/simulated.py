@@ -58,7 +58,6 @@ def run_values(rec, period: float, opts: dict, keep: tuple = ()) -> dict:
     IstlungError, numpy.linalg.LinAlgError, ArithmeticError
         The analysis failed, or gave a non-finite value (``non-finite vd``).
     """
-
     opts = dict(opts)
     method = opts.pop("method", "tidal")
     if method in ("tidal", "sinusoid"):

@@ -58,7 +58,6 @@ def reading_ratios(params: dict, method: str = "tidal", recirculation: str = "no
     IstlungError
         The reading is not a valid subject, or an analysis fails.
     """
-
     subject = Subject(**params, name=name)
     extra = {"recirculation": recirculation} if method != "model" else {}
     res = {p: analyse(simulate(subject, Protocol(period=p), truth=False), period=p,

@@ -69,7 +69,6 @@ def read_csv(path: str | PathLike, **options) -> Recording:
     Also ``delimiter`` (``','``, ``';'``, ``'tab'``, ``'whitespace'``) and
     ``decimal`` (``'.'`` or ``','``) override the detection.
     """
-
     p = Path(path)
     options = check_options(options, TABLE_OPTIONS + TEXT_OPTIONS)
     unit_options(options)
@@ -105,7 +104,6 @@ def _map_columns(p: Path, lay, options: dict) -> tuple[dict, dict]:
     In a LabChart export the units come from its ``UnitName=`` line, and a time
     column without one is in the unit of its ``Interval=`` line.
     """
-
     lab = lay.labchart
     if lab is None:
         return C.map_columns(lay.header, options, source=p.name, units_row=lay.units_row)
@@ -123,7 +121,6 @@ def _map_columns(p: Path, lay, options: dict) -> tuple[dict, dict]:
 
 def _read_record(lay, warnings: list[str]) -> dict:
     """What was detected, for ``meta["read"]`` (``warnings`` is filled later)."""
-
     lab = lay.labchart
     return {
         "format": "labchart" if lab else "text",
@@ -250,7 +247,6 @@ def _parse_slow(p, lay, roles, idx, header, warnings, kw):
 
 def _last_line_short(p: Path, lay) -> bool:
     """True if the file's last non-empty line has fewer fields than the data rows."""
-
     with open(p, "rb") as fh:
         fh.seek(0, 2)
         size = fh.tell()

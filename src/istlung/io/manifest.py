@@ -148,7 +148,6 @@ def _check_duplicates(m: pd.DataFrame, name: str) -> None:
 def inputs_sha256(manifest_path, files) -> str:
     """SHA-256 [hex] over the manifest and every recording it lists (in order): what a
     resumed comparison must find unchanged."""
-
     h = hashlib.sha256()
     for f in [Path(manifest_path), *(Path(x) for x in files)]:
         h.update(str(f.name).encode() + b"\0")

@@ -260,7 +260,6 @@ def optional_library(module: str, what: str):
     IstlungError
         The library is not installed; the message says how to install it.
     """
-
     try:
         return importlib.import_module(module)
     except ImportError:

@@ -184,7 +184,6 @@ def save_figure(fig, path: str | PathLike) -> None:
     OSError
         The file cannot be written.
     """
-
     fmt = plot_format(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=fmt, dpi=120 if fmt == "png" else "figure")

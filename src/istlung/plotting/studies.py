@@ -261,7 +261,6 @@ def table2_markdown(table, output_labels: dict, summary: dict | None = None) -> 
     -------
     str
     """
-
     lines = ["# Morris sensitivity analysis (Table 2 equivalent)", ""]
     if summary:
         lines += [f"Method `{summary['method']}`, {summary['trajectories']} trajectories "

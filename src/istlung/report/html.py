@@ -111,7 +111,6 @@ def render_report(result, figures_from) -> str:
     str
         A complete HTML document with no external resources.
     """
-
     figs = Path(figures_from)
     prov = result.provenance
     st = result.studies

@@ -76,7 +76,6 @@ def _new_figure(n: int, height: float = 2.3, sharex: bool = True):
 
 def _conditioned(recording, result, flow_correction: str):
     """The conditioned recording the analysis used (delay and response as found)."""
-
     # a delay refined by the model-based fit (fit_analyser) is applied inside the fit
     delay = float(result.delay_s) - float(result.diagnostics.get("delay_adjust_s", 0.0))
     return condition(recording, float(result.period), delay=max(delay, 0.0),
@@ -146,7 +145,6 @@ def _breaths_figure(rec, b: pd.DataFrame, span) -> str:
 
 def _tidal_equations(res, ostwald: float):
     """Breath-pair equations of a tidal result: times, recorded and predicted [L tracer]."""
-
     b = res.breaths
     if b is None or "fresh_l" not in b:
         return None
@@ -199,7 +197,6 @@ def _model_prediction(rec, res, tau, ostwald: float, body=None):
     """Mouth N2O predicted by the fitted one-compartment model, driven as the fit is
     (:func:`istlung.analysis.model_fit.prepare_drive`), with the analyser response
     and any residual delay the fit applied."""
-
     t0 = float(rec.time_s[0])
     w0, w1 = res.window
     d = prepare_drive(rec, w0 - t0, w1 - w0, tau)
@@ -382,7 +379,6 @@ def render_report(result, recording, *, title: str | None = None,
 
 def _tidal_for_report(rec, res):
     """The tidal analysis of the same conditioned window (for its regression figure)."""
-
     t0 = float(rec.time_s[0])
     try:
         return analyse(rec, period=res.period, method="tidal", discard=res.window[0] - t0,

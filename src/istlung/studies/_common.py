@@ -63,7 +63,6 @@ def simulate_analyse(item: dict):
         The subject or protocol is invalid (recorded by the runner as an
         ``"invalid"`` failure).
     """
-
     subject = _subject(item["subject"])
     protocol = Protocol(**item.get("protocol", {}))
     rec = simulate(subject, protocol, seed=item.get("seed"), truth=False)
@@ -75,7 +74,6 @@ def warm_up() -> None:
     """Run the model and the classic analyses once on a short recording (results discarded):
     the compiled kernels loaded (or compiled) here, so that worker processes forked
     afterwards start ready (:class:`~istlung.runner.WorkerPool` ``warm_up``; ~0.5 s)."""
-
     rec = simulate("normal", Protocol(period=60.0, duration=240.0), truth=False)
     for method in ("tidal", "sinusoid"):
         analyse_one(rec, 60.0, dict(method=method, discard=60.0, window=180.0))

@@ -44,7 +44,6 @@ def analyse_file(item: dict):
         plus ``delay_s`` (the delay removed); a Failure when the file cannot be
         read or analysed.
     """
-
     try:
         rec = read_recording(item["file"])
     except IstlungError as exc:

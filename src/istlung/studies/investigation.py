@@ -85,7 +85,6 @@ def investigation_items(subjects: list, n_model: int, seed: int) -> tuple:
         Per item: (variant index, ``"sample"`` or the nominal subject, subject
         index, period [s]), for :func:`investigation_table`.
     """
-
     nominal = {g: {k: v for k, v in SUBJECTS[g].items() if k != "source"} | {"name": g}
                for g in ("emphysema", "embolism")}
     items, where = [], []
@@ -113,7 +112,6 @@ def investigation_items(subjects: list, n_model: int, seed: int) -> tuple:
 
 def _variant_values(subjects: list, got: list) -> dict:
     """The investigation's numbers of one variant from its runs ``(where, value)``."""
-
     samp = [(subjects[w[2]], v) for w, v in got if w[1] == "sample"]
     ok = [(s, v) for s, v in samp if not isinstance(v, Failure)]
     row = dict(n=len(samp), n_failed=len(samp) - len(ok))

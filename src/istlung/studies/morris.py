@@ -98,7 +98,6 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-
     trajectories = ck.count("trajectories", trajectories, 2)
     seed = ck.count("seed", seed, 0)
     method, discard, window = sim.check_analysis(method, discard, window)

@@ -147,7 +147,6 @@ def fit_table(runs: pd.DataFrame, conditions) -> pd.DataFrame:
     IstlungError
         Fewer than 3 successful runs, or no spread of the input, in a condition.
     """
-
     rows = []
     for label in conditions:
         sub = runs[(runs["condition"] == label) & (runs["status"] == "ok")]

@@ -119,7 +119,6 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
     RunError
         The Dask cluster cannot be reached or was lost (stored chunks are kept).
     """
-
     seed = ck.count("seed", seed, 0)
     noise = DEFAULT_NOISE if noise is None else ck.bounded("noise", noise, 0.0, 0.5)
     if out is None:
@@ -166,7 +165,6 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
 
 def _stages(root: Path, kw: dict, sizes: dict, seed: int, noise: float) -> dict:
     """The paper's studies in sub-folders of ``root`` with the workers of ``kw``, timed [s]."""
-
     started = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     studies, timings = {}, {}
 

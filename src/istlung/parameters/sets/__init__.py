@@ -39,7 +39,6 @@ MORRIS_RANGES: dict[str, tuple[float, float]] = {
 
 def builtin_subject(name: str) -> Subject:
     """Return a built-in subject by name (``normal``, ``emphysema``, ``embolism``)."""
-
     key = name.strip().lower()
     if key not in SUBJECTS:
         raise IstlungError(
