@@ -113,14 +113,16 @@ def test_the_one_flow_pass_is_its_separate_definitions(gappy):
         inc, fin, *_ = flow_pass(tt, qq, vol, True, f, True)
         assert inc == bool(np.all(np.diff(tt) > 0.0))
         assert fin == bool(np.isfinite(qq).all())
-    _, _, cv, srr, srf, sff, cf, cn = flow_pass(t, q, vol, True, f, True)
+    _, _, cv, srr, srf, sff, cf, cn, _, fstats = flow_pass(t, q, vol, True, f, True)
     np.testing.assert_array_equal(cv, _integrate(t, q))
+    fin_f = np.isfinite(f)
+    assert fstats == (fin_f.sum(), (fin_f & (f < 0.0)).sum(), f[fin_f].max())
     assert np.isnan([srr, srf]).all() and np.isfinite(sff)   # a volume gap, not a flow one
     fz = np.where(np.isfinite(f), f, 0.0)
     np.testing.assert_array_equal(cf, np.concatenate(([0.0], np.cumsum(fz))))
     np.testing.assert_array_equal(cn, np.concatenate(([0], np.cumsum(np.isfinite(f)))))
     v = np.nan_to_num(vol)
-    _, _, cv, srr, srf, sff, cf, _ = flow_pass(t, q, v, True, t, False)
+    _, _, cv, srr, srf, sff, cf, _, _, _ = flow_pass(t, q, v, True, t, False)
     np.testing.assert_array_equal(cv, _integrate(t, q))
     dv, dc = np.diff(v), np.diff(cv)
     # a running sum against numpy's pairwise dot: the same terms in another order
@@ -283,3 +285,52 @@ def test_sign_check_is_its_numpy_formulation(case):
     # design instead of the pseudo-inverse: the same ratio to rounding (the realistic
     # cases differ by 4e-12 at most)
     assert ratio == pytest.approx(_check_sign_numpy(t, f, w, ph), rel=1e-10)
+
+
+def test_the_flow_pass_counts_the_intervals_as_interval_counts(gappy):
+    """The first ``m`` intervals of the fused pass, counted about a bracket, are
+    :func:`interval_counts`' (the median interval's counting pass), for brackets
+    below, around and above the intervals, with NaN and non-increasing times;
+    and without a finite concentration its largest value is -inf."""
+    from istlung.analysis._flow_kernels import flow_pass, interval_counts
+
+    t, q, vol = gappy
+    tn = t.copy()
+    tn[[50, 51, 900]] = [np.nan, tn[49], tn[899] - 1.0]
+    d = np.diff(t)
+    for tt in (t, tn):
+        for lo, hi in ((d.min(), d.max()), (np.median(d), np.median(d)),
+                       (-1.0, d.min() / 2), (d.max() * 2, d.max() * 3)):
+            for m in (0, 1, 517, tt.size - 1):
+                got = flow_pass(tt, q, vol, True, q, True, m, lo, hi)[8]
+                assert got == interval_counts(tt, m, lo, hi), (m, lo, hi)
+    fstats = flow_pass(t, q, vol, True, np.full(t.size, np.nan), True)[9]
+    assert fstats == (0, 0, -np.inf)
+
+
+def test_the_first_pass_gives_the_separate_checks_numbers(gappy):
+    """:func:`_first_pass` feeds the median interval, the concentration check and
+    the flow pass: the same numbers as each check's own pass."""
+    from istlung.analysis.conditioning import (
+        _finite_stats,
+        _first_pass,
+        _flow_results,
+        _median_dt,
+    )
+
+    t, q, vol = gappy
+    f = np.abs(np.sin(t / 7.0)) * 0.01
+    f[[5, 2_000]] = np.nan
+    for n in (100_000, 2_000, 100):
+        first = _first_pass(t, q, f, vol, n)
+        assert _median_dt(t, n, first) == _median_dt(t, n) == np.median(np.diff(t[:n + 1]))
+        assert first.stats == _finite_stats(f)
+    for scaled in (False, True):
+        a = _flow_results(t, q, f, vol, first, scaled)
+        b = _flow_results(t, q, f, vol, None, False)
+        assert a[:2] == b[:2]
+        np.testing.assert_array_equal(a[3], b[3])     # NaN where the volume has a gap
+        np.testing.assert_array_equal(a[2], b[2])
+        for x, y in zip(a[4], b[4], strict=True):
+            np.testing.assert_array_equal(x, y)
+    assert _first_pass(t, q[:-1], f, vol, 100) is None

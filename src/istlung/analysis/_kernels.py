@@ -100,30 +100,34 @@ def _tails(x, n, need_lo, need_hi):
     nh = 0
     el = 0
     eh = 0
-    for k in range(x.size):  # vectorised counts of the ties (NaN is equal to nothing)
-        el += x[k] == t_lo
-        eh += x[k] == t_hi
     # the values beyond the thresholds, by whole blocks of 16 (fixed bounds: the test
     # unrolls) then the rest: a block without one (most of them) is passed over after
-    # a vectorised test
+    # a vectorised test, which counts the ties in the same pass (NaN equals nothing)
     n_full = x.size - x.size % 16
     for k0 in range(0, n_full, 16):
         hit = 0
         for k in range(k0, k0 + 16):
             v = x[k]
             hit += (v < t_lo) + (v > t_hi)
+            el += v == t_lo
+            eh += v == t_hi
         if hit:
             nl, nh = _collect(x, k0, k0 + 16, t_lo, t_hi, low, nl, high, nh)
+    for k in range(n_full, x.size):
+        el += x[k] == t_lo
+        eh += x[k] == t_hi
     nl, nh = _collect(x, n_full, x.size, t_lo, t_hi, low, nl, high, nh)
     ok = (nl <= cap_lo and nh <= cap_hi and nl + el >= need_lo and nh + eh >= need_hi)
     return ok, low, nl, t_lo, high, nh, t_hi
 
 
 @njit(cache=True, error_model="numpy")
-def finite_percentiles(x, p_lo, p_hi):
+def finite_percentiles(x, p_lo, p_hi, n_finite=-1):
     """Number of finite values of ``x`` and their ``p_lo``-th and ``p_hi``-th
     percentiles [same unit as ``x``], as ``numpy.percentile`` (method
     ``"linear"``) of the finite values; NaN percentiles when none is finite.
+    ``n_finite``: that number when known (``x.size`` for a flow known to be
+    finite, which saves the counting pass); -1: counted here.
 
     Instead of a sort or a selection over all values: thresholds from a sorted
     subsample of about 2000 values, then one pass that keeps the values
@@ -132,9 +136,11 @@ def finite_percentiles(x, p_lo, p_hi):
     ``x``, and where they miss (a tail not below the threshold) all finite
     values are sorted instead.
     """
-    n = 0
-    for k in range(x.size):
-        n += math.isfinite(x[k])
+    n = n_finite
+    if n < 0:
+        n = 0
+        for k in range(x.size):
+            n += math.isfinite(x[k])
     if n == 0:
         return 0, np.nan, np.nan
     vi = np.array([(n - 1) * (p_lo / 100.0), (n - 1) * (p_hi / 100.0)])
@@ -307,11 +313,12 @@ def detect(t, q, h, min_phase_s):
 
 
 @njit(cache=True, error_model="numpy")
-def hysteresis_detect(t, q, h, fraction, min_phase_s):
+def hysteresis_detect(t, q, h, fraction, min_phase_s, n_finite=-1):
     """:func:`detect` with the default hysteresis when ``h`` is NaN: ``fraction``
     times the 1st-99th percentile range of the finite flow. Returns the breaths,
-    the hysteresis used and the number of finite flow samples."""
-    n_finite, lo, hi = finite_percentiles(q, 1.0, 99.0)
+    the hysteresis used and the number of finite flow samples (``n_finite``
+    when known, see :func:`finite_percentiles`)."""
+    n_finite, lo, hi = finite_percentiles(q, 1.0, 99.0, n_finite)
     if math.isnan(h):
         h = fraction * (hi - lo) if n_finite > 0 else 0.0
     if n_finite == 0:

@@ -271,8 +271,9 @@ def _phase_arrays(t: np.ndarray, q: np.ndarray, checked=None) -> _Phases:
     if not increasing:
         raise IstlungError("time_s must be finite and strictly increasing")
     qz = q if finite else np.where(np.isfinite(q), q, 0.0)
+    # every sample of qz is finite: no counting pass
     i0, i1, i2, h, _ = hysteresis_detect(t, qz, float("nan"), HYSTERESIS_FRACTION,
-                                         MIN_PHASE_S)
+                                         MIN_PHASE_S, qz.size)
     return _Phases(i0, i1, i2, h, finite)
 
 
@@ -297,7 +298,7 @@ def _integrate(t, q):
 CHECK_INTERVALS = 2_000
 
 
-def _median_dt(t: np.ndarray, n: int = 100_000) -> float:
+def _median_dt(t: np.ndarray, n: int = 100_000, first=None) -> float:
     """Median sample interval [s] of the first ``n`` intervals (100,000: enough, and
     cheap): exactly ``np.median(np.diff(t[:n + 1]))``.
 
@@ -307,32 +308,55 @@ def _median_dt(t: np.ndarray, n: int = 100_000) -> float:
     compiled pass counts the intervals below, at, between and above them
     (:func:`~istlung.analysis._flow_kernels.interval_counts`), and the middle
     order statistics are read off the counts and the sorted few between;
-    numpy's median where the bracket misses or holds too many.
+    numpy's median where the bracket misses or holds too many. ``first``:
+    the :class:`_FirstPass` of ``t`` and ``n``, whose pass counted them already.
     """
     t = np.asarray(t, dtype=float)
     m = min(int(n), t.size - 1)
-    if t.ndim == 1 and m >= 8 * 64:
-        step = max(m // MEDIAN_SUBSAMPLE, 8)      # a subsample of at most 1/8
-        sub = np.sort(t[1:m + 1:step] - t[:m:step])
-        ns = sub.size
-        centre = ((m - 1) // 2) * ns // m
-        width = int(2.0 * math.sqrt(ns)) + 4
-        lo, hi = float(sub[max(centre - width, 0)]), float(sub[min(centre + width, ns - 1)])
+    bracket = _interval_bracket(t, m) if first is None else first.bracket
+    if bracket is not None:
+        lo, hi = bracket
         tc = np.ascontiguousarray(t)
-        n_lt, n_lo, n_mid, n_hi, n_gt, n_nan = interval_counts(tc, m, lo, hi)
-        r_lo, r_hi = (m - 1) // 2, m // 2   # ranks of the middle order statistics
-        if n_nan:
-            return float("nan")
-        if n_lt <= r_lo and n_gt <= m - 1 - r_hi and n_mid <= max(m // 4, 4096):
-            between = np.sort(intervals_between(tc, m, lo, hi, n_mid)) if n_mid else sub[:0]
-
-            def value(j):
-                j -= n_lt
-                return lo if j < n_lo else (float(between[j - n_lo]) if j - n_lo < n_mid
-                                            else hi)
-
-            return (value(r_lo) + value(r_hi)) / 2.0
+        counts = interval_counts(tc, m, lo, hi) if first is None else first.counts
+        value = _median_from_counts(tc, m, lo, hi, counts)
+        if value is not None:
+            return value
     return float(np.median(np.diff(t[:n + 1])))
+
+
+def _interval_bracket(t: np.ndarray, m: int) -> tuple[float, float] | None:
+    """Two sample intervals [s] that bracket the median of the first ``m`` intervals
+    of ``t`` (from a sorted subsample, :func:`_median_dt`), or None below 512
+    intervals."""
+    if not (t.ndim == 1 and m >= 8 * 64):
+        return None
+    step = max(m // MEDIAN_SUBSAMPLE, 8)      # a subsample of at most 1/8
+    sub = np.sort(t[1:m + 1:step] - t[:m:step])
+    ns = sub.size
+    centre = ((m - 1) // 2) * ns // m
+    width = int(2.0 * math.sqrt(ns)) + 4
+    return float(sub[max(centre - width, 0)]), float(sub[min(centre + width, ns - 1)])
+
+
+def _median_from_counts(t: np.ndarray, m: int, lo: float, hi: float,
+                        counts: tuple) -> float | None:
+    """The median of the first ``m`` intervals of ``t`` from the
+    :func:`~istlung.analysis._flow_kernels.interval_counts` of the bracket ``[lo,
+    hi]`` [s]; NaN with a NaN interval, None when the bracket misses the median or
+    holds too many intervals (:func:`_median_dt`)."""
+    n_lt, n_lo, n_mid, n_hi, n_gt, n_nan = counts
+    r_lo, r_hi = (m - 1) // 2, m // 2   # ranks of the middle order statistics
+    if n_nan:
+        return float("nan")
+    if not (n_lt <= r_lo and n_gt <= m - 1 - r_hi and n_mid <= max(m // 4, 4096)):
+        return None
+    between = np.sort(intervals_between(t, m, lo, hi, n_mid)) if n_mid else t[:0]
+
+    def value(j):
+        j -= n_lt
+        return lo if j < n_lo else (float(between[j - n_lo]) if j - n_lo < n_mid else hi)
+
+    return (value(r_lo) + value(r_hi)) / 2.0
 
 
 #: Subsample of the sample intervals in :func:`_median_dt`.
@@ -356,6 +380,46 @@ def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
     return fs
 
 
+class _FirstPass:
+    """What the one pass of the flow checks learnt of a recording's samples before
+    any check ran (:func:`_first_pass`): the median interval's ``bracket`` and
+    ``counts``, the concentration's ``stats`` (:func:`_finite_stats`) and
+    :func:`~istlung.analysis._flow_kernels.flow_pass`'s ``flow`` results
+    (``increasing, finite, integral, sums, running sums of f``) of the
+    contiguous ``t``, ``q``, ``vol`` (``has_vol``) and ``f``."""
+
+    __slots__ = ("bracket", "counts", "stats", "flow", "has_vol")
+
+    def __init__(self, bracket, counts, stats, flow, has_vol: bool) -> None:
+        self.bracket, self.counts, self.stats = bracket, counts, stats
+        self.flow, self.has_vol = flow, has_vol
+
+
+def _first_pass(t, q, f, vol, n: int) -> _FirstPass | None:
+    """The time axis's, concentration's and flow's passes of :func:`condition`
+    (flow corrections on) as one: the sample intervals counted about the
+    median's bracket (``n`` intervals, :func:`_median_dt`), the concentration's
+    finite, negative and largest values, and :func:`_correct_flow`'s flow pass.
+    None for samples of other shapes (each check then makes its own pass and
+    message)."""
+    tc = np.ascontiguousarray(t, dtype=float)
+    qc = np.ascontiguousarray(q, dtype=float)
+    fc = np.ascontiguousarray(f, dtype=float)
+    if tc.ndim != 1 or tc.size < 3 or qc.shape != tc.shape or fc.shape != tc.shape:
+        return None
+    has_vol = vol.shape == tc.shape
+    vc = np.ascontiguousarray(vol, dtype=float) if has_vol else tc
+    m = min(int(n), tc.size - 1)
+    bracket = _interval_bracket(tc, m)
+    lo, hi = bracket if bracket is not None else (0.0, 0.0)
+    (inc, fin, cv, srr, srf, sff, cf, cn, counts,
+     (n_fin, n_neg, top)) = flow_pass(tc, qc, vc, has_vol, fc, True,
+                                      m if bracket is not None else 0, lo, hi)
+    stats = (int(n_fin), float(top), int(n_neg))
+    return _FirstPass(bracket, counts, stats, (inc, fin, cv, (srr, srf, sff), (cf, cn)),
+                      has_vol)
+
+
 def _finite_stats(f: np.ndarray) -> tuple[int, float, int]:
     """Count of the finite samples of ``f``, their maximum (-inf without any) and
     the count of the negative ones (vectorised passes)."""
@@ -367,9 +431,11 @@ def _finite_stats(f: np.ndarray) -> tuple[int, float, int]:
     return int(n_fin), float(top), int(n_neg)
 
 
-def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarray, float]:
-    """Return the concentration as a fraction and the scale applied."""
-    n_fin, fmax, n_neg = _finite_stats(f)
+def check_concentration(recording, f: np.ndarray, notes: list,
+                        stats=None) -> tuple[np.ndarray, float]:
+    """Return the concentration as a fraction and the scale applied (``stats``: the
+    :func:`_finite_stats` of ``f`` when known)."""
+    n_fin, fmax, n_neg = _finite_stats(f) if stats is None else stats
     if n_fin == 0:
         raise IstlungError("fn2o has no finite samples")
     fmax = float(fmax)
@@ -1217,24 +1283,42 @@ def _number_or_auto(name: str, value, hi: float) -> float | None:
     return v
 
 
+def _flow_results(t, q, f, vol, first: _FirstPass | None, scaled: bool):
+    """:func:`~istlung.analysis._flow_kernels.flow_pass`'s ``(increasing, finite,
+    integral, sums, running sums of f or None)`` for :func:`_correct_flow`: of
+    the first pass when made (the running sums again when ``f`` was rescaled
+    since), else of a pass made here (the running sums only when ``f`` has the
+    samples' shape)."""
+    if first is not None:
+        inc, fin, cv, sums, fsums = first.flow
+        if scaled:
+            fsums = running_sums(np.ascontiguousarray(f, dtype=float))
+        return inc, fin, cv, sums, fsums
+    tc = np.ascontiguousarray(t, dtype=float)
+    vc = np.ascontiguousarray(vol, dtype=float) if vol.shape == t.shape else tc
+    fc = np.ascontiguousarray(f, dtype=float)
+    with_f = fc.shape == t.shape
+    inc, fin, cv, srr, srf, sff, cf, cn, _, _ = flow_pass(
+        tc, np.ascontiguousarray(q, dtype=float), vc, vol.shape == t.shape,
+        fc if with_f else tc, with_f)
+    return inc, fin, cv, (srr, srf, sff), ((cf, cn) if with_f else None)
+
+
 def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: list,
-                  info: dict):
+                  info: dict, first: _FirstPass | None = None, scaled: bool = False):
     """Checks 3-5 and 6 of the module notes: inspiration sign, flow scale,
     volume column, volume balance. Returns the flow [L/s], the volume [L],
     the inspiration sign, the breaths of the returned flow (None when they
     must be detected again) and the running sums of ``f`` (None when ``f``
-    has not the samples' shape)."""
+    has not the samples' shape). ``first``: the :func:`_first_pass` of the
+    samples when made (``scaled``: ``f`` was rescaled since)."""
     tc = np.ascontiguousarray(t, dtype=float)
     qc = np.ascontiguousarray(q, dtype=float)
     _valid_shapes(tc, qc)
     has_vol = vol.shape == t.shape
-    vc = np.ascontiguousarray(vol, dtype=float) if has_vol else tc
-    fc = np.ascontiguousarray(f, dtype=float)
     # the time axis's and flow's checks, the flow's integral and the concentration's
     # running sums in one pass (independent chains of additions overlap)
-    with_f = fc.shape == t.shape
-    inc, fin, cv, *rest = flow_pass(tc, qc, vc, has_vol, fc if with_f else tc, with_f)
-    sums, fsums = rest[:3], (tuple(rest[3:]) if with_f else None)
+    inc, fin, cv, sums, fsums = _flow_results(tc, qc, f, vol, first, scaled)
     breaths = _phase_arrays(tc, qc, (inc, fin))
     sign, ratio = check_sign(tc, qc, f, 2.0 * math.pi / period, breaths, sums=fsums)
     info["sign_ratio"] = ratio
@@ -1379,14 +1463,18 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     # neither runs it only gives the sampling rate checked here
     only_checked = (d_given is not None and r_given is not None
                     and max(np.atleast_1d(r_given)) < MIN_RESPONSE_S)
-    dt0 = _median_dt(t, CHECK_INTERVALS if only_checked else 100_000)
+    n_dt = CHECK_INTERVALS if only_checked else 100_000
+    # the checks' passes over the samples as one, before the first check
+    first = _first_pass(t, q, f, vol, n_dt) if flow_correction == "auto" else None
+    dt0 = _median_dt(t, n_dt, first)
     check_time_axis(t, dt0)
-    f, fscale = check_concentration(recording, f, warns)
+    f, fscale = check_concentration(recording, f, warns,
+                                    first.stats if first is not None else None)
     info["concentration_scale"] = fscale
     sign, breaths, fsums = 1, None, None
     if flow_correction == "auto":
         q, vol, sign, breaths, fsums = _correct_flow(recording, t, q, f, vol, period, notes,
-                                                     warns, info)
+                                                     warns, info, first, fscale != 1.0)
     info["inspiration_sign"] = sign
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
     d, taus = _analyser(rec, d_given, r_given, breaths, dt0, info, notes, warns)
