@@ -113,7 +113,7 @@ def test_the_one_flow_pass_is_its_separate_definitions(gappy):
         inc, fin, *_ = flow_pass(tt, qq, vol, True, f, True)
         assert inc == bool(np.all(np.diff(tt) > 0.0))
         assert fin == bool(np.isfinite(qq).all())
-    _, _, cv, srr, srf, sff, cf, cn, _, fstats = flow_pass(t, q, vol, True, f, True)
+    _, _, cv, srr, srf, sff, cf, cn, fstats = flow_pass(t, q, vol, True, f, True)
     np.testing.assert_array_equal(cv, _integrate(t, q))
     fin_f = np.isfinite(f)
     assert fstats == (fin_f.sum(), (fin_f & (f < 0.0)).sum(), f[fin_f].max())
@@ -122,7 +122,7 @@ def test_the_one_flow_pass_is_its_separate_definitions(gappy):
     np.testing.assert_array_equal(cf, np.concatenate(([0.0], np.cumsum(fz))))
     np.testing.assert_array_equal(cn, np.concatenate(([0], np.cumsum(np.isfinite(f)))))
     v = np.nan_to_num(vol)
-    _, _, cv, srr, srf, sff, cf, _, _, _ = flow_pass(t, q, v, True, t, False)
+    _, _, cv, srr, srf, sff, cf, _, _ = flow_pass(t, q, v, True, t, False)
     np.testing.assert_array_equal(cv, _integrate(t, q))
     dv, dc = np.diff(v), np.diff(cv)
     # a running sum against numpy's pairwise dot: the same terms in another order
@@ -287,25 +287,13 @@ def test_sign_check_is_its_numpy_formulation(case):
     assert ratio == pytest.approx(_check_sign_numpy(t, f, w, ph), rel=1e-10)
 
 
-def test_the_flow_pass_counts_the_intervals_as_interval_counts(gappy):
-    """The first ``m`` intervals of the fused pass, counted about a bracket, are
-    :func:`interval_counts`' (the median interval's counting pass), for brackets
-    below, around and above the intervals, with NaN and non-increasing times;
-    and without a finite concentration its largest value is -inf."""
-    from istlung.analysis._flow_kernels import flow_pass, interval_counts
+def test_the_flow_pass_without_a_finite_concentration():
+    """Without a finite concentration the flow pass counts none, and none negative,
+    and its largest value is -inf (as :func:`_finite_stats`)."""
+    from istlung.analysis._flow_kernels import flow_pass
 
-    t, q, vol = gappy
-    tn = t.copy()
-    tn[[50, 51, 900]] = [np.nan, tn[49], tn[899] - 1.0]
-    d = np.diff(t)
-    for tt in (t, tn):
-        for lo, hi in ((d.min(), d.max()), (np.median(d), np.median(d)),
-                       (-1.0, d.min() / 2), (d.max() * 2, d.max() * 3)):
-            for m in (0, 1, 517, tt.size - 1):
-                got = flow_pass(tt, q, vol, True, q, True, m, lo, hi)[8]
-                assert got == interval_counts(tt, m, lo, hi), (m, lo, hi)
-    fstats = flow_pass(t, q, vol, True, np.full(t.size, np.nan), True)[9]
-    assert fstats == (0, 0, -np.inf)
+    t = np.arange(100.0)
+    assert flow_pass(t, np.sin(t), t, True, np.full(t.size, np.nan), True)[8] == (0, 0, -np.inf)
 
 
 def test_the_first_pass_gives_the_separate_checks_numbers(gappy):

@@ -67,27 +67,19 @@ def intervals_between(t, m, lo, hi, n_mid):
     return out
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _interval_step(d, inm, lo, hi, c):
-    """:func:`interval_counts`' counts ``c`` with the interval ``d`` added when ``inm``
-    (branch-free)."""
-    return (c[0] + (inm & (d < lo)), c[1] + (inm & (d == lo)),
-            c[2] + (inm & (d > lo) & (d < hi)), c[3] + (inm & (d == hi) & (hi > lo)),
-            c[4] + (inm & (d > hi)), c[5] + (inm & (d != d)))
-
-
 @njit(cache=True, error_model="numpy")
-def flow_pass(t, q, vol, with_vol, f, with_f, m=0, lo=0.0, hi=0.0):
+def flow_pass(t, q, vol, with_vol, f, with_f):
     """One pass over the samples: whether ``t`` is strictly increasing (and
     finite) and ``q`` finite, :func:`integrate_against`'s integral and sums
     and, when ``with_f``, :func:`running_sums` of ``f`` (same length as
     ``t``; else arrays of one element) with :func:`finite_negative_counts` of
-    ``f`` and its largest finite value (-inf without any), and
-    :func:`interval_counts` of the first ``m`` intervals of ``t``. The running
-    sums and counts are independent chains of additions, each in its own
-    order: one pass overlaps them, and reads each sample once.
+    ``f`` and its largest finite value (-inf without any). The running sums
+    and counts are independent chains of additions, each in its own order:
+    one pass overlaps them, and reads each sample once. (The sample
+    intervals' counts of :func:`interval_counts` cost more in this loop than
+    in their own pass.)
 
-    Returns ``(increasing, finite, integral, srr, srf, sff, cf, cn, counts,
+    Returns ``(increasing, finite, integral, srr, srf, sff, cf, cn,
     (n_finite_f, n_negative_f, max_f))``."""
     n = t.size
     out = np.empty(n)
@@ -99,9 +91,8 @@ def flow_pass(t, q, vol, with_vol, f, with_f, m=0, lo=0.0, hi=0.0):
     srr = 0.0
     srf = 0.0
     sff = 0.0
-    counts = (0, 0, 0, 0, 0, 0)
     if n == 0:
-        return True, True, out, srr, srf, sff, cf, cn, counts, (0, 0, -np.inf)
+        return True, True, out, srr, srf, sff, cf, cn, (0, 0, -np.inf)
     out[0] = 0.0
     inc = True
     fin = math.isfinite(q[0])
@@ -126,7 +117,6 @@ def flow_pass(t, q, vol, with_vol, f, with_f, m=0, lo=0.0, hi=0.0):
         fin &= qf
         dt = t[k] - t[k - 1]
         inc &= dt > 0.0
-        counts = _interval_step(dt, k <= m, lo, hi, counts)
         cur = qk if qf else 0.0
         new = acc + 0.5 * (cur + prev) * dt
         out[k] = new
@@ -147,7 +137,7 @@ def flow_pass(t, q, vol, with_vol, f, with_f, m=0, lo=0.0, hi=0.0):
             top = max(top, v) if ff else top
             cf[k + 1] = fa
             cn[k + 1] = c
-    return inc, fin, out, srr, srf, sff, cf, cn, counts, (c, neg, top)
+    return inc, fin, out, srr, srf, sff, cf, cn, (c, neg, top)
 
 
 @njit(cache=True, error_model="numpy")
@@ -155,7 +145,7 @@ def integrate_against(t, q, vol, with_vol):
     """Running trapezoidal integral ``cv`` of ``q`` over ``t`` from 0 (NaN read as
     0) and, when ``with_vol``, the sums of ``dvol^2``, ``dvol dcv`` and ``dcv^2``
     over the increments (NaN when ``vol`` has a gap): :func:`flow_pass`."""
-    _, _, out, srr, srf, sff, _, _, _, _ = flow_pass(t, q, vol, with_vol, t, False)
+    _, _, out, srr, srf, sff, _, _, _ = flow_pass(t, q, vol, with_vol, t, False)
     return out, srr, srf, sff
 
 

@@ -397,9 +397,10 @@ class _FirstPass:
 
 def _first_pass(t, q, f, vol, n: int) -> _FirstPass | None:
     """The time axis's, concentration's and flow's passes of :func:`condition`
-    (flow corrections on) as one: the sample intervals counted about the
-    median's bracket (``n`` intervals, :func:`_median_dt`), the concentration's
-    finite, negative and largest values, and :func:`_correct_flow`'s flow pass.
+    (flow corrections on), before any check: the sample intervals counted
+    about the median's bracket (``n`` intervals, :func:`_median_dt`), and in
+    one pass the concentration's finite, negative and largest values and
+    :func:`_correct_flow`'s flow pass.
     None for samples of other shapes (each check then makes its own pass and
     message)."""
     tc = np.ascontiguousarray(t, dtype=float)
@@ -412,9 +413,9 @@ def _first_pass(t, q, f, vol, n: int) -> _FirstPass | None:
     m = min(int(n), tc.size - 1)
     bracket = _interval_bracket(tc, m)
     lo, hi = bracket if bracket is not None else (0.0, 0.0)
-    (inc, fin, cv, srr, srf, sff, cf, cn, counts,
-     (n_fin, n_neg, top)) = flow_pass(tc, qc, vc, has_vol, fc, True,
-                                      m if bracket is not None else 0, lo, hi)
+    (inc, fin, cv, srr, srf, sff, cf, cn,
+     (n_fin, n_neg, top)) = flow_pass(tc, qc, vc, has_vol, fc, True)
+    counts = interval_counts(tc, m, lo, hi) if bracket is not None else None
     stats = (int(n_fin), float(top), int(n_neg))
     return _FirstPass(bracket, counts, stats, (inc, fin, cv, (srr, srf, sff), (cf, cn)),
                       has_vol)
@@ -1298,7 +1299,7 @@ def _flow_results(t, q, f, vol, first: _FirstPass | None, scaled: bool):
     vc = np.ascontiguousarray(vol, dtype=float) if vol.shape == t.shape else tc
     fc = np.ascontiguousarray(f, dtype=float)
     with_f = fc.shape == t.shape
-    inc, fin, cv, srr, srf, sff, cf, cn, _, _ = flow_pass(
+    inc, fin, cv, srr, srf, sff, cf, cn, _ = flow_pass(
         tc, np.ascontiguousarray(q, dtype=float), vc, vol.shape == t.shape,
         fc if with_f else tc, with_f)
     return inc, fin, cv, (srr, srf, sff), ((cf, cn) if with_f else None)
