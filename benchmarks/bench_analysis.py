@@ -5,10 +5,12 @@ load; each time is the **median** over ``--repeats`` rounds (the plain RK45
 reference over ``--reference-runs``), and each ratio is to the median of the
 default ``istlung.simulate`` measured in the same run (BLAS on one thread, as
 the simulation kernel runs on one). Each round runs every slow call once,
-then the sub-millisecond ones (simulate, tidal and sinusoid without
-conditioning) :data:`FAST_ROTATIONS` times in rotation, each round starting
-with the next of them: the call right after a second-long one runs on cold
-caches, and every fast call takes that turn equally often.
+then the millisecond ones (simulate, and tidal and sinusoid with and without
+conditioning: the calls the targets compare) :data:`FAST_ROTATIONS` times in
+rotation, each round starting with the next of them: the call right after a
+slow one runs on cold caches, and every fast call takes that turn equally
+often. (A call measured only right after a model fit, whose 20 ms evict the
+caches, would be compared with a simulate measured on warm ones.)
 
 * ``istlung.simulate(subject, Protocol(period=180.0))`` (default, the unit);
 * one plain solve_ivp RK45 run of ``tests/reference_model.py``
@@ -60,7 +62,7 @@ ANALYSER = (0.3, 0.1)
 PLAIN = dict(delay=0, response_time=0, flow_correction="none")
 TARGETS = {"tidal": 1.0, "sinusoid": 1.0, "model": 20.0}
 
-#: Calls of each sub-millisecond case (simulate, tidal and sinusoid without
+#: Calls of each millisecond case (simulate, tidal and sinusoid with and without
 #: conditioning) per round, rotating among themselves.
 FAST_ROTATIONS = 5
 
@@ -83,8 +85,9 @@ def main() -> None:
     for method in ("tidal", "sinusoid", "model", "auto"):
         plain = lambda m=method: istlung.analyse(rec, method=m, **PLAIN)  # noqa: E731
         default = lambda m=method: istlung.analyse(rec, method=m)  # noqa: E731
-        (fast if method in ("tidal", "sinusoid") else slow)[f"{method}, no conditioning"] = plain
-        slow[f"{method}, default"] = default
+        classic = method in ("tidal", "sinusoid")
+        (fast if classic else slow)[f"{method}, no conditioning"] = plain
+        (fast if classic else slow)[f"{method}, default"] = default
         if method in ("tidal", "sinusoid"):
             slow[f"{method}, default, analyser"] = \
                 lambda m=method: istlung.analyse(lab, method=m)  # noqa: E731
@@ -105,7 +108,7 @@ def main() -> None:
         if k < args.repeats:
             for name, fn in slow.items():
                 timed(name, fn)
-            # the sub-millisecond calls rotate FAST_ROTATIONS times after the slow ones,
+            # the millisecond calls rotate FAST_ROTATIONS times after the slow ones,
             # starting each round with the next one: right after a call of a second the
             # caches are cold for whichever call comes first, and each takes that turn
             order = list(fast.items())
@@ -121,7 +124,7 @@ def main() -> None:
     unit = med["simulate (default)"]
     print(f"540 s, 100 Hz recording of 'normal' (period {PERIOD:g} s); medians of "
           f"{args.repeats} interleaved rounds ({FAST_ROTATIONS} calls per round of the "
-          f"sub-millisecond cases, {args.reference_runs} RK45 runs)")
+          f"millisecond cases, {args.reference_runs} RK45 runs)")
     print(f"{'':32s} {'median':>11s} {'/ simulate':>11s}   recovered")
     for name, dt in med.items():
         line = f"{name:32s} {dt * 1e3:8.3f} ms {dt / unit:10.2f}x"
