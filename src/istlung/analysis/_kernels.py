@@ -100,22 +100,20 @@ def _tails(x, n, need_lo, need_hi):
     nh = 0
     el = 0
     eh = 0
+    for k in range(x.size):  # vectorised counts of the ties (NaN is equal to nothing)
+        el += x[k] == t_lo
+        eh += x[k] == t_hi
     # the values beyond the thresholds, by whole blocks of 16 (fixed bounds: the test
     # unrolls) then the rest: a block without one (most of them) is passed over after
-    # a vectorised test, which counts the ties in the same pass (NaN equals nothing)
+    # a vectorised test
     n_full = x.size - x.size % 16
     for k0 in range(0, n_full, 16):
         hit = 0
         for k in range(k0, k0 + 16):
             v = x[k]
             hit += (v < t_lo) + (v > t_hi)
-            el += v == t_lo
-            eh += v == t_hi
         if hit:
             nl, nh = _collect(x, k0, k0 + 16, t_lo, t_hi, low, nl, high, nh)
-    for k in range(n_full, x.size):
-        el += x[k] == t_lo
-        eh += x[k] == t_hi
     nl, nh = _collect(x, n_full, x.size, t_lo, t_hi, low, nl, high, nh)
     ok = (nl <= cap_lo and nh <= cap_hi and nl + el >= need_lo and nh + eh >= need_hi)
     return ok, low, nl, t_lo, high, nh, t_hi
