@@ -120,7 +120,7 @@ def test_the_one_flow_pass_is_its_separate_definitions(gappy):
     assert np.isnan([srr, srf]).all() and np.isfinite(sff)   # a volume gap, not a flow one
     fz = np.where(np.isfinite(f), f, 0.0)
     np.testing.assert_array_equal(cf, np.concatenate(([0.0], np.cumsum(fz))))
-    np.testing.assert_array_equal(cn, np.concatenate(([0], np.cumsum(np.isfinite(f)))))
+    np.testing.assert_array_equal(cn, np.concatenate(([0], np.cumsum(np.isfinite(f)))))  # NaN: kept
     v = np.nan_to_num(vol)
     _, _, cv, srr, srf, sff, cf, _, _ = flow_pass(t, q, v, True, t, False)
     np.testing.assert_array_equal(cv, _integrate(t, q))
@@ -322,3 +322,37 @@ def test_the_first_pass_gives_the_separate_checks_numbers(gappy):
         for x, y in zip(a[4], b[4], strict=True):
             np.testing.assert_array_equal(x, y)
     assert _first_pass(t, q[:-1], f, vol, 100) is None
+
+
+def test_the_running_count_of_a_finite_concentration_is_the_sample_number(gappy):
+    """The flow pass stores the running count of the finite concentration only from
+    its first non-finite sample on; empty, it reads as the sample number, and the
+    sign check's phase amplitudes are those of the stored count."""
+    from istlung.analysis._flow_kernels import (
+        count_at,
+        flow_pass,
+        phase_amplitudes,
+        running_sums,
+    )
+
+    t, gappy_q, vol = gappy
+    f = 0.02 + 0.01 * np.sin(2.0 * np.pi * t / 60.0)
+    # the count is stored when a flow or concentration sample is not finite
+    for q, gaps in ((np.nan_to_num(gappy_q), False), (gappy_q, True)):
+        for where in ([], [0], [1], [t.size - 1], [17, 18, 4000]):
+            g = f.copy()
+            g[where] = np.nan
+            cf, cn = flow_pass(t, q, vol, True, g, True)[6:8]
+            rf, rn = running_sums(g)
+            np.testing.assert_array_equal(cf, rf)
+            assert cn.size == (rn.size if where or gaps else 0)
+            assert [count_at(cn, i) for i in range(rn.size)] == rn.tolist()
+    cf, cn = flow_pass(t, np.nan_to_num(gappy_q), vol, True, f, True)[6:8]
+    assert cn.size == 0
+    i0 = np.arange(100, t.size - 600, 500, dtype=np.int64)
+    i1 = i0 + 200
+    for a, b in ((i0, i1), (i1, i0 + 500)):
+        got = phase_amplitudes(t, cf, cn, a, b, 40, 10, 2.0 * np.pi / 60.0)
+        want = phase_amplitudes(t, *running_sums(f), a, b, 40, 10, 2.0 * np.pi / 60.0)
+        assert got.size > 0
+        np.testing.assert_array_equal(got, want)

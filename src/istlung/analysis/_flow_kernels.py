@@ -79,21 +79,83 @@ def flow_pass(t, q, vol, with_vol, f, with_f):
     intervals' counts of :func:`interval_counts` cost more in this loop than
     in their own pass.)
 
+    The pass first takes every flow and concentration sample as finite (no
+    tests, no selections, no running count: for a finite ``f`` it is the
+    sample number, and ``cn`` is returned without elements, see
+    :func:`count_at`); a NaN or an infinity in either makes its running sum
+    non-finite, and only then is the pass made again with the tests. A finite
+    sum means the numbers of the tested pass. The count's stores cost as much
+    as the rest of the pass.
+
     Returns ``(increasing, finite, integral, srr, srf, sff, cf, cn,
     (n_finite_f, n_negative_f, max_f))``."""
     n = t.size
     out = np.empty(n)
-    mf = n + 1 if with_f else 1
-    cf = np.empty(mf)
-    cn = np.empty(mf, dtype=np.int64)
+    cf = np.empty(n + 1 if with_f else 1)
     cf[0] = 0.0
-    cn[0] = 0
+    cn = np.zeros(0 if with_f else 1, dtype=np.int64)
+    if n == 0:
+        return True, True, out, 0.0, 0.0, 0.0, cf, np.zeros(1, dtype=np.int64), (0, 0, -np.inf)
+    out[0] = 0.0
+    r = _flow_finite(t, q, vol, with_vol, f, with_f, out, cf)
+    if not r[1]:
+        cn = np.empty(cf.size, dtype=np.int64)
+        cn[0] = 0
+        r = _flow_tested(t, q, vol, with_vol, f, with_f, out, cf, cn)
+    inc, fin, srr, srf, sff, fstats = r
+    return inc, fin, out, srr, srf, sff, cf, cn, fstats
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _flow_finite(t, q, vol, with_vol, f, with_f, out, cf):
+    """:func:`flow_pass` for finite flow and concentration samples (``out[0]`` and
+    ``cf[0]`` set); ``finite`` False when the sums say one was not."""
+    n = t.size
+    inc = True
+    acc = 0.0
+    prev = q[0]
+    fa = f[0] if with_f else 0.0
+    neg = int(with_f and fa < 0.0)
+    top = fa if with_f else -np.inf
     srr = 0.0
     srf = 0.0
     sff = 0.0
-    if n == 0:
-        return True, True, out, srr, srf, sff, cf, cn, (0, 0, -np.inf)
-    out[0] = 0.0
+    if with_f:
+        cf[1] = fa
+    for k in range(1, n):
+        dt = t[k] - t[k - 1]
+        inc &= dt > 0.0
+        cur = q[k]
+        new = acc + 0.5 * (cur + prev) * dt
+        out[k] = new
+        if with_vol:
+            da = vol[k] - vol[k - 1]
+            db = new - acc
+            srr += da * da
+            srf += da * db
+            sff += db * db
+        acc = new
+        prev = cur
+        if with_f:
+            v = f[k]
+            fa = fa + v
+            neg += v < 0.0
+            top = max(top, v)
+            cf[k + 1] = fa
+    # a NaN or infinity of the flow (or of the time) makes the integral's end
+    # non-finite, one of the concentration its sum (inf - inf is NaN)
+    ok = math.isfinite(acc) and math.isfinite(prev) and math.isfinite(fa)
+    return inc, ok, srr, srf, sff, (n if with_f else 0, neg, top)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _flow_tested(t, q, vol, with_vol, f, with_f, out, cf, cn):
+    """:func:`flow_pass` with every flow and concentration sample tested (NaN and
+    infinity read as 0 and not counted; the count in ``cn``)."""
+    n = t.size
+    srr = 0.0
+    srf = 0.0
+    sff = 0.0
     inc = True
     fin = math.isfinite(q[0])
     acc = 0.0
@@ -137,7 +199,14 @@ def flow_pass(t, q, vol, with_vol, f, with_f):
             top = max(top, v) if ff else top
             cf[k + 1] = fa
             cn[k + 1] = c
-    return inc, fin, out, srr, srf, sff, cf, cn, (c, neg, top)
+    return inc, fin, srr, srf, sff, (c, neg, top)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def count_at(cn, i):
+    """The running count ``cn`` of :func:`running_sums` at ``i``: ``i`` for the
+    empty ``cn`` of :func:`flow_pass` (every sample finite)."""
+    return i if cn.size == 0 else cn[i]
 
 
 @njit(cache=True, error_model="numpy")
@@ -239,7 +308,7 @@ def shifted_keep(cn, lo, hi, k_max, k_step, n):
     for j in range(lo.size):
         ok = hi[j] + k_max <= n
         for k in range(0, k_max + 1, k_step):
-            ok &= (cn[min(hi[j] + k, n)] - cn[min(lo[j] + k, n)]) > 0
+            ok &= (count_at(cn, min(hi[j] + k, n)) - count_at(cn, min(lo[j] + k, n))) > 0
         keep[j] = ok
     return keep
 
@@ -253,7 +322,8 @@ def shifted_means(cf, cn, lo, hi, k_max, k_step):
     for i in range(out.shape[0]):
         k = i * k_step
         for j in range(lo.size):
-            out[i, j] = (cf[hi[j] + k] - cf[lo[j] + k]) / (cn[hi[j] + k] - cn[lo[j] + k])
+            out[i, j] = ((cf[hi[j] + k] - cf[lo[j] + k])
+                         / (count_at(cn, hi[j] + k) - count_at(cn, lo[j] + k)))
     return out
 
 

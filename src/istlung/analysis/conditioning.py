@@ -139,7 +139,9 @@ class Conditioned:
     fn2o_sums : tuple or None
         ``(cf, cn)``: the running sums of the finite values of the input
         recording's ``fn2o`` and of their count
-        (:func:`~istlung.analysis._flow_kernels.running_sums`), when the
+        (:func:`~istlung.analysis._flow_kernels.running_sums`; an empty
+        ``cn`` when every sample is finite, see
+        :func:`~istlung.analysis._flow_kernels.count_at`), when the
         checks computed them on that concentration as it was given (not
         rescaled from percent); else None.
     """

@@ -156,7 +156,8 @@ def _phase_series(t, sums, a, b, shift: int = 0):
     lo = np.minimum(a + np.floor(0.2 * n).astype(np.int64) + shift, cf.size - 1)
     hi = np.minimum(np.maximum(a + np.ceil(0.8 * n).astype(np.int64), a + 1) + shift,
                     cf.size - 1)
-    count = cn[hi] - cn[lo]
+    # an empty count: every sample finite (the flow checks' pass, :func:`count_at`)
+    count = cn[hi] - cn[lo] if cn.size else hi - lo
     ok = count > 0
     mean = (cf[hi] - cf[lo])[ok] / count[ok]
     tm = 0.5 * (t[a[ok]] + t[np.maximum(b[ok] - 1, a[ok])])
