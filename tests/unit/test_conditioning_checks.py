@@ -356,3 +356,36 @@ def test_the_running_count_of_a_finite_concentration_is_the_sample_number(gappy)
         want = phase_amplitudes(t, *running_sums(f), a, b, 40, 10, 2.0 * np.pi / 60.0)
         assert got.size > 0
         np.testing.assert_array_equal(got, want)
+
+
+def test_the_flow_pass_for_finite_samples_is_the_tested_pass():
+    """The untested first pass of :func:`flow_pass` gives the tested pass's numbers,
+    and hands over to it for any NaN or infinity of the time, flow or
+    concentration (random short recordings; the volume's NaN stays in its sums)."""
+    from istlung.analysis._flow_kernels import _flow_tested, flow_pass
+
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        m = int(rng.integers(1, 200))
+        t = np.cumsum(rng.uniform(0.005, 0.015, m))
+        q, f = rng.standard_normal(m), rng.uniform(-0.01, 0.05, m)
+        vol = np.cumsum(q) * 0.01
+        for arr in (q, f, t, vol):
+            if rng.random() < 0.3:
+                arr[rng.integers(0, m)] = rng.choice([np.nan, np.inf, -np.inf])
+        for with_f in (True, False):
+            got = flow_pass(t, q, vol, True, f if with_f else t, with_f)
+            out, cf = np.empty(m), np.empty(m + 1 if with_f else 1)
+            cn = np.zeros(cf.size, dtype=np.int64)
+            out[0] = cf[0] = 0.0
+            inc, fin, srr, srf, sff, fstats = _flow_tested(t, q, vol, True, f if with_f else t,
+                                                           with_f, out, cf, cn)
+            assert got[:2] == (inc, fin)
+            np.testing.assert_array_equal(got[2], out)
+            np.testing.assert_array_equal(got[3:6], (srr, srf, sff))
+            np.testing.assert_array_equal(got[6], cf)
+            np.testing.assert_array_equal(got[8], fstats)
+            if with_f and got[7].size == 0:      # untested: every sample finite
+                np.testing.assert_array_equal(cn, np.arange(m + 1))
+            elif with_f:
+                np.testing.assert_array_equal(got[7], cn)
