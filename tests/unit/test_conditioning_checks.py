@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -389,3 +390,41 @@ def test_the_flow_pass_for_finite_samples_is_the_tested_pass():
                 np.testing.assert_array_equal(cn, np.arange(m + 1))
             elif with_f:
                 np.testing.assert_array_equal(got[7], cn)
+
+
+def _contrast_reference(ap, an):
+    """The sign check's deciding ratio, written out: the first largest |log ratio|."""
+    best, ratio = -1.0, float("nan")
+    for a, b in zip(ap.tolist(), an.tolist(), strict=True):
+        if not (math.isfinite(a) and math.isfinite(b)) or a <= 0.0 or b <= 0.0:
+            continue
+        if abs(math.log(b / a)) > best:
+            best, ratio = abs(math.log(b / a)), b / a
+    return ratio
+
+
+def test_the_sign_contrast_is_the_ratio_at_the_largest_log_contrast():
+    """:func:`sign_contrast` is the ratio of the two phases' amplitudes at the advance
+    of the largest |log ratio| (the first of equal ones), from
+    :func:`phase_amplitudes`; NaN when either has none."""
+    from istlung.analysis._flow_kernels import phase_amplitudes, running_sums, sign_contrast
+
+    rng = np.random.default_rng(3)
+    t = np.arange(6000) * 0.01
+    decided = 0
+    for trial in range(40):
+        f = 0.02 + 0.01 * np.sin(2.0 * np.pi * t / 20.0) + 0.002 * rng.standard_normal(t.size)
+        if trial % 4 == 0:
+            f[rng.integers(0, t.size, 200)] = np.nan
+        cf, cn = running_sums(f)
+        i0 = np.sort(rng.choice(np.arange(10, t.size - 800), 14, replace=False)).astype(np.int64)
+        i0 = i0[np.diff(i0, prepend=-100) > 60][: 8 + trial % 8]
+        i1, i2 = i0 + 30 + trial, i0 + 60 + 2 * trial
+        om = 2.0 * np.pi / 20.0
+        ap = phase_amplitudes(t, cf, cn, i0, i1, 40, 10, om)
+        an = phase_amplitudes(t, cf, cn, i1, i2, 40, 10, om)
+        got = sign_contrast(t, cf, cn, i0, i1, i2, 40, 10, om)
+        want = _contrast_reference(ap, an) if ap.size and an.size else float("nan")
+        np.testing.assert_array_equal(got, want)
+        decided += math.isfinite(got)
+    assert decided >= 30       # most draws have phases enough to decide

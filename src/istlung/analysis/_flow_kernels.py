@@ -12,6 +12,7 @@
   phase means of the inspiration-sign check at every analyser advance tried;
   :func:`sine_amplitudes`: the forcing sine's amplitude in each advance's means;
   :func:`phase_amplitudes`: all of it for one set of phases;
+  :func:`sign_contrast`: the ratio of the two phases' at the deciding advance;
   :func:`shorter_median_phase`: the shorter of the median phase durations;
   :func:`median_difference`: the median inspired volume (the flow-scale check).
 * :func:`integrate_against`: the flow's running trapezoidal integral and, in
@@ -414,6 +415,30 @@ def phase_amplitudes(t, cf, cn, a, b, k_max, k_step, omega):
     for j in range(lo.size):
         tm[j] = 0.5 * (t[lo[j]] + t[min(hi[j], n - 1)])
     return sine_amplitudes(tm, omega, shifted_means(cf, cn, lo, hi, k_max, k_step))
+
+
+@njit(cache=True, error_model="numpy")
+def sign_contrast(t, cf, cn, i0, i1, i2, k_max, k_step, omega):
+    """The inspiration-sign check's amplitude ratio (negative / positive phases,
+    :func:`phase_amplitudes` of ``[i0, i1)`` and ``[i1, i2)``) at the advance where
+    the two differ most (the first largest ``|log ratio|`` of the advances whose
+    amplitudes are finite and positive); NaN without one."""
+    ap = phase_amplitudes(t, cf, cn, i0, i1, k_max, k_step, omega)
+    an = phase_amplitudes(t, cf, cn, i1, i2, k_max, k_step, omega)
+    best = -1.0
+    ratio = np.nan
+    if ap.size == 0 or an.size == 0:
+        return ratio
+    for k in range(ap.size):
+        a = ap[k]
+        b = an[k]
+        if not (math.isfinite(a) and math.isfinite(b)) or a <= 0.0 or b <= 0.0:
+            continue
+        contrast = abs(math.log(b / a))
+        if contrast > best:
+            best = contrast
+            ratio = b / a
+    return ratio
 
 
 @njit(cache=True, error_model="numpy")

@@ -58,9 +58,9 @@ from istlung.analysis._flow_kernels import (
     interval_counts,
     intervals_between,
     median_difference,
-    phase_amplitudes,
     running_sums,
     shorter_median_phase,
+    sign_contrast,
 )
 from istlung.analysis._kernels import hysteresis_detect
 from istlung.analysis.breaths import (
@@ -506,17 +506,7 @@ def check_sign(t, q, f, omega: float, breaths=None,
     # running sums of the finite samples and their count, then per phase sign the
     # sine's amplitude in the means of the same phases at every advance (compiled)
     cf, cn = running_sums(np.ascontiguousarray(f, dtype=float)) if sums is None else sums
-    phases = [phase_amplitudes(tc, cf, cn, a, b, k_max, k_step, float(omega))
-              for a, b in ((i0, i1), (i1, i2))]
-    if phases[0].size == 0 or phases[1].size == 0:
-        return 1, float("nan")
-    best, best_ratio = -1.0, float("nan")
-    for ap, an in zip(phases[0].tolist(), phases[1].tolist(), strict=True):
-        if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0 or an <= 0.0:
-            continue
-        contrast = abs(math.log(an / ap))
-        if contrast > best:
-            best, best_ratio = contrast, an / ap
+    best_ratio = float(sign_contrast(tc, cf, cn, i0, i1, i2, k_max, k_step, float(omega)))
     if not math.isfinite(best_ratio):
         return 1, float("nan")
     return (-1 if best_ratio > SIGN_RATIO else 1), best_ratio
