@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -113,14 +114,16 @@ def test_the_one_flow_pass_is_its_separate_definitions(gappy):
         inc, fin, *_ = flow_pass(tt, qq, vol, True, f, True)
         assert inc == bool(np.all(np.diff(tt) > 0.0))
         assert fin == bool(np.isfinite(qq).all())
-    _, _, cv, srr, srf, sff, cf, cn = flow_pass(t, q, vol, True, f, True)
+    _, _, cv, srr, srf, sff, cf, cn, fstats = flow_pass(t, q, vol, True, f, True)
     np.testing.assert_array_equal(cv, _integrate(t, q))
+    fin_f = np.isfinite(f)
+    assert fstats == (fin_f.sum(), (fin_f & (f < 0.0)).sum(), f[fin_f].max())
     assert np.isnan([srr, srf]).all() and np.isfinite(sff)   # a volume gap, not a flow one
     fz = np.where(np.isfinite(f), f, 0.0)
     np.testing.assert_array_equal(cf, np.concatenate(([0.0], np.cumsum(fz))))
-    np.testing.assert_array_equal(cn, np.concatenate(([0], np.cumsum(np.isfinite(f)))))
+    np.testing.assert_array_equal(cn, np.concatenate(([0], np.cumsum(np.isfinite(f)))))  # NaN: kept
     v = np.nan_to_num(vol)
-    _, _, cv, srr, srf, sff, cf, _ = flow_pass(t, q, v, True, t, False)
+    _, _, cv, srr, srf, sff, cf, _, _ = flow_pass(t, q, v, True, t, False)
     np.testing.assert_array_equal(cv, _integrate(t, q))
     dv, dc = np.diff(v), np.diff(cv)
     # a running sum against numpy's pairwise dot: the same terms in another order
@@ -283,3 +286,145 @@ def test_sign_check_is_its_numpy_formulation(case):
     # design instead of the pseudo-inverse: the same ratio to rounding (the realistic
     # cases differ by 4e-12 at most)
     assert ratio == pytest.approx(_check_sign_numpy(t, f, w, ph), rel=1e-10)
+
+
+def test_the_flow_pass_without_a_finite_concentration():
+    """Without a finite concentration the flow pass counts none, and none negative,
+    and its largest value is -inf (as :func:`_finite_stats`)."""
+    from istlung.analysis._flow_kernels import flow_pass
+
+    t = np.arange(100.0)
+    assert flow_pass(t, np.sin(t), t, True, np.full(t.size, np.nan), True)[8] == (0, 0, -np.inf)
+
+
+def test_the_first_pass_gives_the_separate_checks_numbers(gappy):
+    """:func:`_first_pass` feeds the median interval, the concentration check and
+    the flow pass: the same numbers as each check's own pass."""
+    from istlung.analysis.conditioning import (
+        _finite_stats,
+        _first_pass,
+        _flow_results,
+        _median_dt,
+    )
+
+    t, q, vol = gappy
+    f = np.abs(np.sin(t / 7.0)) * 0.01
+    f[[5, 2_000]] = np.nan
+    for n in (100_000, 2_000, 100):
+        first = _first_pass(t, q, f, vol, n)
+        assert _median_dt(t, n, first) == _median_dt(t, n) == np.median(np.diff(t[:n + 1]))
+        assert first.stats == _finite_stats(f)
+    for scaled in (False, True):
+        a = _flow_results(t, q, f, vol, first, scaled)
+        b = _flow_results(t, q, f, vol, None, False)
+        assert a[:2] == b[:2]
+        np.testing.assert_array_equal(a[3], b[3])     # NaN where the volume has a gap
+        np.testing.assert_array_equal(a[2], b[2])
+        for x, y in zip(a[4], b[4], strict=True):
+            np.testing.assert_array_equal(x, y)
+    assert _first_pass(t, q[:-1], f, vol, 100) is None
+
+
+def test_the_running_count_of_a_finite_concentration_is_the_sample_number(gappy):
+    """The flow pass stores the running count of the finite concentration only from
+    its first non-finite sample on; empty, it reads as the sample number, and the
+    sign check's phase amplitudes are those of the stored count."""
+    from istlung.analysis._flow_kernels import (
+        count_at,
+        flow_pass,
+        phase_amplitudes,
+        running_sums,
+    )
+
+    t, gappy_q, vol = gappy
+    f = 0.02 + 0.01 * np.sin(2.0 * np.pi * t / 60.0)
+    # the count is stored when a flow or concentration sample is not finite
+    for q, gaps in ((np.nan_to_num(gappy_q), False), (gappy_q, True)):
+        for where in ([], [0], [1], [t.size - 1], [17, 18, 4000]):
+            g = f.copy()
+            g[where] = np.nan
+            cf, cn = flow_pass(t, q, vol, True, g, True)[6:8]
+            rf, rn = running_sums(g)
+            np.testing.assert_array_equal(cf, rf)
+            assert cn.size == (rn.size if where or gaps else 0)
+            assert [count_at(cn, i) for i in range(rn.size)] == rn.tolist()
+    cf, cn = flow_pass(t, np.nan_to_num(gappy_q), vol, True, f, True)[6:8]
+    assert cn.size == 0
+    i0 = np.arange(100, t.size - 600, 500, dtype=np.int64)
+    i1 = i0 + 200
+    for a, b in ((i0, i1), (i1, i0 + 500)):
+        got = phase_amplitudes(t, cf, cn, a, b, 40, 10, 2.0 * np.pi / 60.0)
+        want = phase_amplitudes(t, *running_sums(f), a, b, 40, 10, 2.0 * np.pi / 60.0)
+        assert got.size > 0
+        np.testing.assert_array_equal(got, want)
+
+
+def test_the_flow_pass_for_finite_samples_is_the_tested_pass():
+    """The untested first pass of :func:`flow_pass` gives the tested pass's numbers,
+    and hands over to it for any NaN or infinity of the time, flow or
+    concentration (random short recordings; the volume's NaN stays in its sums)."""
+    from istlung.analysis._flow_kernels import _flow_tested, flow_pass
+
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        m = int(rng.integers(1, 200))
+        t = np.cumsum(rng.uniform(0.005, 0.015, m))
+        q, f = rng.standard_normal(m), rng.uniform(-0.01, 0.05, m)
+        vol = np.cumsum(q) * 0.01
+        for arr in (q, f, t, vol):
+            if rng.random() < 0.3:
+                arr[rng.integers(0, m)] = rng.choice([np.nan, np.inf, -np.inf])
+        for with_f in (True, False):
+            got = flow_pass(t, q, vol, True, f if with_f else t, with_f)
+            out, cf = np.empty(m), np.empty(m + 1 if with_f else 1)
+            cn = np.zeros(cf.size, dtype=np.int64)
+            out[0] = cf[0] = 0.0
+            inc, fin, srr, srf, sff, fstats = _flow_tested(t, q, vol, True, f if with_f else t,
+                                                           with_f, out, cf, cn)
+            assert got[:2] == (inc, fin)
+            np.testing.assert_array_equal(got[2], out)
+            np.testing.assert_array_equal(got[3:6], (srr, srf, sff))
+            np.testing.assert_array_equal(got[6], cf)
+            np.testing.assert_array_equal(got[8], fstats)
+            if with_f and got[7].size == 0:      # untested: every sample finite
+                np.testing.assert_array_equal(cn, np.arange(m + 1))
+            elif with_f:
+                np.testing.assert_array_equal(got[7], cn)
+
+
+def _contrast_reference(ap, an):
+    """The sign check's deciding ratio, written out: the first largest |log ratio|."""
+    best, ratio = -1.0, float("nan")
+    for a, b in zip(ap.tolist(), an.tolist(), strict=True):
+        if not (math.isfinite(a) and math.isfinite(b)) or a <= 0.0 or b <= 0.0:
+            continue
+        if abs(math.log(b / a)) > best:
+            best, ratio = abs(math.log(b / a)), b / a
+    return ratio
+
+
+def test_the_sign_contrast_is_the_ratio_at_the_largest_log_contrast():
+    """:func:`sign_contrast` is the ratio of the two phases' amplitudes at the advance
+    of the largest |log ratio| (the first of equal ones), from
+    :func:`phase_amplitudes`; NaN when either has none."""
+    from istlung.analysis._flow_kernels import phase_amplitudes, running_sums, sign_contrast
+
+    rng = np.random.default_rng(3)
+    t = np.arange(6000) * 0.01
+    decided = 0
+    for trial in range(40):
+        f = 0.02 + 0.01 * np.sin(2.0 * np.pi * t / 20.0) + 0.002 * rng.standard_normal(t.size)
+        if trial % 4 == 0:
+            f[rng.integers(0, t.size, 200)] = np.nan
+        cf, cn = running_sums(f)
+        i0 = np.sort(rng.choice(np.arange(10, t.size - 800), 14, replace=False)).astype(np.int64)
+        i0 = i0[np.diff(i0, prepend=-100) > 60][: 8 + trial % 8]
+        i1, i2 = i0 + 30 + trial, i0 + 60 + 2 * trial
+        om = 2.0 * np.pi / 20.0
+        ap = phase_amplitudes(t, cf, cn, i0, i1, 40, 10, om)
+        an = phase_amplitudes(t, cf, cn, i1, i2, 40, 10, om)
+        got = sign_contrast(t, cf, cn, i0, i1, i2, 40, 10, om)
+        want = _contrast_reference(ap, an) if ap.size and an.size else float("nan")
+        np.testing.assert_array_equal(got, want)
+        decided += math.isfinite(got)
+    assert decided >= 30       # most draws have phases enough to decide

@@ -12,6 +12,7 @@
   phase means of the inspiration-sign check at every analyser advance tried;
   :func:`sine_amplitudes`: the forcing sine's amplitude in each advance's means;
   :func:`phase_amplitudes`: all of it for one set of phases;
+  :func:`sign_contrast`: the ratio of the two phases' at the deciding advance;
   :func:`shorter_median_phase`: the shorter of the median phase durations;
   :func:`median_difference`: the median inspired volume (the flow-scale check).
 * :func:`integrate_against`: the flow's running trapezoidal integral and, in
@@ -72,32 +73,105 @@ def flow_pass(t, q, vol, with_vol, f, with_f):
     """One pass over the samples: whether ``t`` is strictly increasing (and
     finite) and ``q`` finite, :func:`integrate_against`'s integral and sums
     and, when ``with_f``, :func:`running_sums` of ``f`` (same length as
-    ``t``; else arrays of one element). The running sums are independent
-    chains of additions, each in its own order: one pass overlaps them."""
+    ``t``; else arrays of one element) with :func:`finite_negative_counts` of
+    ``f`` and its largest finite value (-inf without any). The running sums
+    and counts are independent chains of additions, each in its own order:
+    one pass overlaps them, and reads each sample once. (The sample
+    intervals' counts of :func:`interval_counts` cost more in this loop than
+    in their own pass.)
+
+    The pass first takes every flow and concentration sample as finite (no
+    tests, no selections, no running count: for a finite ``f`` it is the
+    sample number, and ``cn`` is returned without elements, see
+    :func:`count_at`); a NaN or an infinity in either makes its running sum
+    non-finite, and only then is the pass made again with the tests. A finite
+    sum means the numbers of the tested pass. The count's stores cost as much
+    as the rest of the pass.
+
+    Returns ``(increasing, finite, integral, srr, srf, sff, cf, cn,
+    (n_finite_f, n_negative_f, max_f))``."""
     n = t.size
     out = np.empty(n)
-    m = n + 1 if with_f else 1
-    cf = np.empty(m)
-    cn = np.empty(m, dtype=np.int64)
+    cf = np.empty(n + 1 if with_f else 1)
     cf[0] = 0.0
-    cn[0] = 0
+    cn = np.zeros(0 if with_f else 1, dtype=np.int64)
+    if n == 0:
+        return True, True, out, 0.0, 0.0, 0.0, cf, np.zeros(1, dtype=np.int64), (0, 0, -np.inf)
+    out[0] = 0.0
+    r = _flow_finite(t, q, vol, with_vol, f, with_f, out, cf)
+    if not r[1]:
+        cn = np.empty(cf.size, dtype=np.int64)
+        cn[0] = 0
+        r = _flow_tested(t, q, vol, with_vol, f, with_f, out, cf, cn)
+    inc, fin, srr, srf, sff, fstats = r
+    return inc, fin, out, srr, srf, sff, cf, cn, fstats
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _flow_finite(t, q, vol, with_vol, f, with_f, out, cf):
+    """:func:`flow_pass` for finite flow and concentration samples (``out[0]`` and
+    ``cf[0]`` set); ``finite`` False when the sums say one was not."""
+    n = t.size
+    inc = True
+    acc = 0.0
+    prev = q[0]
+    fa = f[0] if with_f else 0.0
+    neg = int(with_f and fa < 0.0)
+    top = fa if with_f else -np.inf
     srr = 0.0
     srf = 0.0
     sff = 0.0
-    if n == 0:
-        return True, True, out, srr, srf, sff, cf, cn
-    out[0] = 0.0
+    if with_f:
+        cf[1] = fa
+    for k in range(1, n):
+        dt = t[k] - t[k - 1]
+        inc &= dt > 0.0
+        cur = q[k]
+        new = acc + 0.5 * (cur + prev) * dt
+        out[k] = new
+        if with_vol:
+            da = vol[k] - vol[k - 1]
+            db = new - acc
+            srr += da * da
+            srf += da * db
+            sff += db * db
+        acc = new
+        prev = cur
+        if with_f:
+            v = f[k]
+            fa = fa + v
+            neg += v < 0.0
+            top = max(top, v)
+            cf[k + 1] = fa
+    # a NaN or infinity of the flow (or of the time) makes the integral's end
+    # non-finite, one of the concentration its sum (inf - inf is NaN)
+    ok = math.isfinite(acc) and math.isfinite(prev) and math.isfinite(fa)
+    return inc, ok, srr, srf, sff, (n if with_f else 0, neg, top)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _flow_tested(t, q, vol, with_vol, f, with_f, out, cf, cn):
+    """:func:`flow_pass` with every flow and concentration sample tested (NaN and
+    infinity read as 0 and not counted; the count in ``cn``)."""
+    n = t.size
+    srr = 0.0
+    srf = 0.0
+    sff = 0.0
     inc = True
     fin = math.isfinite(q[0])
     acc = 0.0
     prev = q[0] if fin else 0.0
     fa = 0.0
     c = 0
+    neg = 0
+    top = -np.inf
     if with_f:
         v = f[0]
         ff = math.isfinite(v)
         fa = v if ff else 0.0
         c = ff
+        neg = ff & (v < 0.0)
+        top = v if ff else top
         cf[1] = fa
         cn[1] = c
     for k in range(1, n):
@@ -122,9 +196,18 @@ def flow_pass(t, q, vol, with_vol, f, with_f):
             ff = math.isfinite(v)
             fa = fa + (v if ff else 0.0)
             c += ff
+            neg += ff & (v < 0.0)
+            top = max(top, v) if ff else top
             cf[k + 1] = fa
             cn[k + 1] = c
-    return inc, fin, out, srr, srf, sff, cf, cn
+    return inc, fin, srr, srf, sff, (c, neg, top)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def count_at(cn, i):
+    """The running count ``cn`` of :func:`running_sums` at ``i``: ``i`` for the
+    empty ``cn`` of :func:`flow_pass` (every sample finite)."""
+    return i if cn.size == 0 else cn[i]
 
 
 @njit(cache=True, error_model="numpy")
@@ -132,7 +215,7 @@ def integrate_against(t, q, vol, with_vol):
     """Running trapezoidal integral ``cv`` of ``q`` over ``t`` from 0 (NaN read as
     0) and, when ``with_vol``, the sums of ``dvol^2``, ``dvol dcv`` and ``dcv^2``
     over the increments (NaN when ``vol`` has a gap): :func:`flow_pass`."""
-    _, _, out, srr, srf, sff, _, _ = flow_pass(t, q, vol, with_vol, t, False)
+    _, _, out, srr, srf, sff, _, _, _ = flow_pass(t, q, vol, with_vol, t, False)
     return out, srr, srf, sff
 
 
@@ -226,7 +309,7 @@ def shifted_keep(cn, lo, hi, k_max, k_step, n):
     for j in range(lo.size):
         ok = hi[j] + k_max <= n
         for k in range(0, k_max + 1, k_step):
-            ok &= (cn[min(hi[j] + k, n)] - cn[min(lo[j] + k, n)]) > 0
+            ok &= (count_at(cn, min(hi[j] + k, n)) - count_at(cn, min(lo[j] + k, n))) > 0
         keep[j] = ok
     return keep
 
@@ -240,7 +323,8 @@ def shifted_means(cf, cn, lo, hi, k_max, k_step):
     for i in range(out.shape[0]):
         k = i * k_step
         for j in range(lo.size):
-            out[i, j] = (cf[hi[j] + k] - cf[lo[j] + k]) / (cn[hi[j] + k] - cn[lo[j] + k])
+            out[i, j] = ((cf[hi[j] + k] - cf[lo[j] + k])
+                         / (count_at(cn, hi[j] + k) - count_at(cn, lo[j] + k)))
     return out
 
 
@@ -331,6 +415,30 @@ def phase_amplitudes(t, cf, cn, a, b, k_max, k_step, omega):
     for j in range(lo.size):
         tm[j] = 0.5 * (t[lo[j]] + t[min(hi[j], n - 1)])
     return sine_amplitudes(tm, omega, shifted_means(cf, cn, lo, hi, k_max, k_step))
+
+
+@njit(cache=True, error_model="numpy")
+def sign_contrast(t, cf, cn, i0, i1, i2, k_max, k_step, omega):
+    """The inspiration-sign check's amplitude ratio (negative / positive phases,
+    :func:`phase_amplitudes` of ``[i0, i1)`` and ``[i1, i2)``) at the advance where
+    the two differ most (the first largest ``|log ratio|`` of the advances whose
+    amplitudes are finite and positive); NaN without one."""
+    ap = phase_amplitudes(t, cf, cn, i0, i1, k_max, k_step, omega)
+    an = phase_amplitudes(t, cf, cn, i1, i2, k_max, k_step, omega)
+    best = -1.0
+    ratio = np.nan
+    if ap.size == 0 or an.size == 0:
+        return ratio
+    for k in range(ap.size):
+        a = ap[k]
+        b = an[k]
+        if not (math.isfinite(a) and math.isfinite(b)) or a <= 0.0 or b <= 0.0:
+            continue
+        contrast = abs(math.log(b / a))
+        if contrast > best:
+            best = contrast
+            ratio = b / a
+    return ratio
 
 
 @njit(cache=True, error_model="numpy")
