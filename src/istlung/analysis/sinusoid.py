@@ -6,10 +6,12 @@ import math
 
 import numpy as np
 
-from istlung.analysis import _kernels
+from istlung.analysis import _fit_kernels, _kernels
 from istlung.analysis.breaths import fresh_per_row
 from istlung.analysis.recirculation import (
+    _SCALAR_COMPARTMENTS,
     _body,
+    _flowing,
     body_transfer_slope,
     check_mode,
     solve_with_recirculation,
@@ -40,8 +42,9 @@ def _cond_sym(a: np.ndarray) -> float:
 
 #: Frobenius condition bound ``|A|_F |A⁻¹|_F`` below which :func:`_conditioned_inverse`
 #: takes a matrix as conditioned without its eigenvalues (100 times below the
-#: limit of 1e12: the computed inverse is accurate to far better than that).
-FROBENIUS_BOUND = 1e10
+#: limit of 1e12: the computed inverse is accurate to far better than that); the
+#: compiled fit's (:data:`istlung.analysis._fit_kernels.FROBENIUS_BOUND`).
+FROBENIUS_BOUND = _fit_kernels.FROBENIUS_BOUND
 
 
 def _conditioned_inverse(a: np.ndarray, limit: float = 1e12) -> np.ndarray | None:
@@ -97,6 +100,16 @@ def fit_sine(t, y, omega: float, *, drift: bool = True, others=()) -> dict:
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     p = n_coefficients(drift, len(others))
+    if (_fit_kernels.AVAILABLE and t.ndim == 1 and y.shape == t.shape
+            and t.flags.c_contiguous and y.flags.c_contiguous):
+        # compiled: one call instead of some twenty small NumPy operations, the same
+        # numbers; where it finds too few values or a design it cannot take as
+        # conditioned, the NumPy code below decides (and raises)
+        status, coef, unit, rss, sst = _fit_kernels.sine_fit(
+            _fit_kernels.BLAS, t, y, float(omega), bool(drift),
+            np.asarray(others, dtype=float).reshape(-1))
+        if status == _fit_kernels.OK:
+            return _sine_result(coef, unit, rss, sst, t.size, p)
     cols = [np.ones_like(t), np.sin(omega * t), np.cos(omega * t)]
     if drift:
         cols.append(t - t.mean())
@@ -110,13 +123,19 @@ def fit_sine(t, y, omega: float, *, drift: bool = True, others=()) -> dict:
                            f"forcing period; got {t.size}")
     coef = unit @ (x.T @ y)
     resid = y - x @ coef
-    rss = float(resid @ resid)
-    s2 = rss / (t.size - p)
-    sst = float(np.sum((y - y.mean()) ** 2))
+    return _sine_result(coef, unit, float(resid @ resid), float(np.sum((y - y.mean()) ** 2)),
+                        t.size, p)
+
+
+def _sine_result(coef: np.ndarray, unit: np.ndarray, rss: float, sst: float, n: int,
+                 p: int) -> dict:
+    """The dict of :func:`fit_sine` from its coefficients, ``(XᵀX)⁻¹`` and the
+    residual and centred sums of squares of ``n`` values and ``p`` coefficients."""
+    s2 = rss / (n - p)
     a, b = float(coef[1]), float(coef[2])
     return dict(coef=coef, cov=s2 * unit, amplitude=math.hypot(a, b), phase=math.atan2(b, a),
                 r2=1.0 - rss / sst if sst > 0.0 else float("nan"),
-                rmse=math.sqrt(rss / t.size), n=int(t.size))
+                rmse=math.sqrt(rss / n), n=int(n))
 
 
 def _lu_2x2(a00: float, a01: float, a10: float, a11: float):
@@ -167,6 +186,9 @@ def inverse_2x2(a00: float, a01: float, a10: float, a11: float) -> np.ndarray:
         cols.append(((b0 - u01 * x1) * d0, x1))
     return np.array([[cols[0][0], cols[1][0]], [cols[0][1], cols[1][1]]])
 
+
+#: The compartments of no body (``recirculation="none"``).
+_NO_BODY = np.zeros(0)
 
 #: Allowed time stamps of the inspired series.
 INSPIRED_TIMES = ("mid_breath", "mid_inspiration")
@@ -442,6 +464,12 @@ def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, d
     fresh = fresh_per_row(fresh, table)
     cols = ("t_start", "t_exp", "t_end", "fet", "vi_l", "duration_s")
     v = {c: np.asarray(table[c], dtype=float) for c in cols}
+    if not others and _fit_kernels.AVAILABLE:
+        out = _compiled_per_breath(np.asarray(table["valid"], dtype=bool), v, fresh, period, vd,
+                                   ostwald=ostwald, drift=drift, vd_se=vd_se,
+                                   recirculation=recirculation, body=body)
+        if out is not None:
+            return out
     # the valid, finite breaths with vi > vd, the time and level of their fresh gas
     rows, t_fresh, f_fresh = _kernels.per_breath_rows(
         np.asarray(table["valid"], dtype=bool), *v.values(), fresh, float(vd))
@@ -504,4 +532,43 @@ def _per_breath_fit(table, fresh, period: float, vd: float, *, ostwald: float, d
         lung_model="per_breath",
         **transfer_diagnostics(mode, h, iterations),
         warnings=[warning] if warning else [],
+    )
+
+
+def _compiled_per_breath(valid: np.ndarray, v: dict, fresh: np.ndarray, period: float,
+                         vd: float, *, ostwald: float, drift: bool, vd_se: float,
+                         recirculation: str, body) -> dict | None:
+    """:func:`_per_breath_fit` of one forcing period in one compiled call
+    (:func:`istlung.analysis._fit_kernels.per_breath_kernel`), or None where the
+    Python code must decide (and raise or warn in its order): a degenerate fit, no
+    oscillation, a singular solution, an option or body it refuses, a ``Q_P <= 0``
+    or no convergence of the correction."""
+    frac = vstar = _NO_BODY
+    try:
+        mode = check_mode(recirculation)
+        if mode == "standard":
+            frac, vstar = _flowing(_body(body))
+    except (IstlungError, TypeError, ValueError):
+        return None
+    if frac.size > _SCALAR_COMPARTMENTS:
+        return None
+    status, res = _fit_kernels.per_breath_kernel(
+        _fit_kernels.BLAS, valid, v["t_start"], v["t_exp"], v["t_end"], v["fet"], v["vi_l"],
+        v["duration_s"], fresh, float(vd), 2.0 * math.pi / period, float(ostwald), bool(drift),
+        float(vd_se) ** 2, mode == "standard", frac, vstar)
+    if status != _fit_kernels.OK:
+        return None
+    (elv, qp, elv_se, qp_se, hr, hi, iterations, ae, be, ai, bi, tb, vt, _,
+     rss_e, sst_e, n_e, rss_f, sst_f, _) = res.tolist()
+    amp_e, amp_f = math.hypot(ae, be), math.hypot(ai, bi)
+    phi = (math.atan2(bi, ai) - math.atan2(be, ae) + math.pi) % (2.0 * math.pi) - math.pi
+    return dict(
+        elv=elv, qp=qp * 60.0, elv_se=elv_se, qp_se=qp_se,
+        ratio=amp_e / amp_f, phase_lag=phi, va_dot=(vt - vd) / tb * 60.0,
+        rr=60.0 / tb, vt=vt, r2_et=1.0 - rss_e / sst_e if sst_e > 0.0 else float("nan"),
+        r2_insp=1.0 - rss_f / sst_f if sst_f > 0.0 else float("nan"),
+        rmse_et=math.sqrt(rss_e / n_e), n=int(n_e), amplitude_et=amp_e,
+        amplitude_insp=amp_f, lung_model="per_breath",
+        **transfer_diagnostics(mode, complex(hr, hi), int(iterations)),
+        warnings=[],
     )

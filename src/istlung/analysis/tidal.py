@@ -6,9 +6,11 @@ import math
 
 import numpy as np
 
-from istlung.analysis import _kernels
+from istlung.analysis import _fit_kernels, _kernels
 from istlung.analysis.breaths import fresh_per_row
 from istlung.analysis.recirculation import (
+    _SCALAR_COMPARTMENTS,
+    _flowing,
     body_transfer_slope,
     check_mode,
     solve_with_recirculation,
@@ -41,13 +43,9 @@ def tidal_pairs(table) -> np.ndarray:
     Contiguous means the predecessor ends where breath n starts
     (``i_end[n-1] == i_insp[n]``), so no breath was lost between them.
     """
-    valid = np.asarray(table["valid"], dtype=bool)
-    if valid.size < 2:
-        return np.zeros(0, dtype=np.int64)
-    i_end = np.asarray(table["i_end"])
-    i_insp = np.asarray(table["i_insp"])
-    ok = valid[1:] & valid[:-1] & (i_end[:-1] == i_insp[1:])
-    return np.flatnonzero(ok) + 1
+    return _fit_kernels.contiguous_pairs(np.asarray(table["valid"], dtype=bool),
+                                         np.asarray(table["i_end"]),
+                                         np.asarray(table["i_insp"]))
 
 
 def mixed_venous_levels(table, period: float, h: complex, others=()) -> dict:
@@ -214,17 +212,14 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
     """
     mode = check_mode(recirculation)
     fresh = fresh_per_row(fresh, table)
-    omega = float("nan")
-    if mode == "standard" or others:
-        if period is None:
-            raise IstlungError("tidal_fit with recirculation='standard' needs the forcing "
-                               "period [s]; pass period=..., or recirculation='none'")
-        omega = 2.0 * math.pi / float(period)
-        if not (math.isfinite(omega) and omega > 0.0):
-            raise fail("period", period, "must be a finite number > 0 [s]")
+    omega = _omega(period) if mode == "standard" or others else float("nan")
     fet = np.asarray(table["fet"], dtype=float)
     dur = np.asarray(table["duration_s"], dtype=float)
     valid = np.asarray(table["valid"], dtype=bool)
+    if mode == "standard" and not others and _fit_kernels.AVAILABLE:
+        out = _compiled_fit(table, valid, fresh, fet, dur, vd, ostwald, omega, body)
+        if out is not None:
+            return out
     # the tidal_pairs with finite values, their right-hand side and first column
     n, y, col0 = _kernels.tidal_rows(
         tidal_pairs(table).astype(np.int64), np.asarray(fresh, dtype=float), fet,
@@ -307,6 +302,45 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
     )
     out.update(transfer_diagnostics(mode, h, iterations))
     out["warnings"] = [warning] if warning else []
+    return out
+
+
+def _omega(period) -> float:
+    """``ω = 2π / period`` [rad/s] of the recirculation correction (or a
+    multi-forcing fit), or the error of a missing or invalid period."""
+    if period is None:
+        raise IstlungError("tidal_fit with recirculation='standard' needs the forcing "
+                           "period [s]; pass period=..., or recirculation='none'")
+    omega = 2.0 * math.pi / float(period)
+    if not (math.isfinite(omega) and omega > 0.0):
+        raise fail("period", period, "must be a finite number > 0 [s]")
+    return omega
+
+
+def _compiled_fit(table, valid: np.ndarray, fresh: np.ndarray, fet: np.ndarray,
+                  dur: np.ndarray, vd: float, ostwald: float, omega: float,
+                  body) -> dict | None:
+    """:func:`tidal_fit` with the standard correction at one forcing period in one
+    compiled call (:func:`istlung.analysis._fit_kernels.tidal_kernel`), or None where
+    the Python code must decide (and raise or warn in its order): too few pairs, a
+    degenerate sine fit or singular system, a body it refuses, a ``Q_P <= 0`` or no
+    convergence of the correction."""
+    try:
+        frac, vstar = _flowing(resolve_body(body))
+    except (IstlungError, TypeError, ValueError):
+        return None
+    if frac.size > _SCALAR_COMPARTMENTS:
+        return None
+    ve, ts, te = (np.asarray(table[c], dtype=float) for c in ("ve_l", "t_start", "t_end"))
+    status, res = _fit_kernels.tidal_kernel(
+        _fit_kernels.BLAS, valid, np.asarray(table["i_end"]), np.asarray(table["i_insp"]),
+        fresh, fet, ve, ts, te, dur, float(vd), float(ostwald), omega, frac, vstar)
+    if status != _fit_kernels.OK:
+        return None
+    elv, qp, elv_se, qp_se, r2, rmse, n, fv, hr, hi, iterations = res.tolist()
+    out = dict(elv=elv, qp=qp, elv_se=elv_se, qp_se=qp_se, r2=r2, rmse=rmse, n=int(n), fv=fv)
+    out.update(transfer_diagnostics("standard", complex(hr, hi), int(iterations)))
+    out["warnings"] = []
     return out
 
 
