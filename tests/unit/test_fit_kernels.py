@@ -176,21 +176,25 @@ TABLES = _tables()
 
 @needs_blas
 @pytest.mark.parametrize("case", range(len(TABLES)))
-def test_tidal_fit_has_the_bits_of_the_numpy_fit(numpy_only, case):
+@pytest.mark.parametrize("recirculation", ["standard", "none"])
+def test_tidal_fit_has_the_bits_of_the_numpy_fit(numpy_only, case, recirculation):
     table, fresh, vd, _, period, lam = TABLES[case]
-    want = numpy_only(tidal_fit, table, fresh, vd, ostwald=lam, period=period)
-    got = tidal_fit(table, fresh, vd, ostwald=lam, period=period)
+    kw = dict(ostwald=lam, period=period, recirculation=recirculation)
+    want = numpy_only(tidal_fit, table, fresh, vd, **kw)
+    got = tidal_fit(table, fresh, vd, **kw)
     assert list(got) == list(want) and all(_same(got[k], want[k]) for k in want), (got, want)
-    assert got["recirculation_iterations"] >= 2
-    assert _tidal_kernel(table, fresh, vd, lam, period)[0] == fk.OK   # computed, not handed back
+    standard = recirculation == "standard"
+    assert (got["recirculation_iterations"] >= 2) == standard
+    # computed by the kernel, not handed back
+    assert _tidal_kernel(table, fresh, vd, lam, period, standard)[0] == fk.OK
 
 
-def _tidal_kernel(table, fresh, vd, lam, period):
+def _tidal_kernel(table, fresh, vd, lam, period, standard=True):
     return fk.tidal_kernel(
         fk.BLAS, np.asarray(table["valid"], dtype=bool), np.asarray(table["i_end"]),
         np.asarray(table["i_insp"]), fresh, *(np.asarray(table[c], dtype=float) for c in (
             "fet", "ve_l", "t_start", "t_end", "duration_s")), vd, lam, 2 * math.pi / period,
-        *rc._flowing(standard_body()))
+        *rc._flowing(standard_body()), standard)
 
 
 @needs_blas

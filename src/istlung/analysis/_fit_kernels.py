@@ -641,10 +641,27 @@ def fixed_point_tidal(g, omega, frac, vstar):
 
 
 @njit(cache=True, error_model="numpy")
+def _recirculating_venous(blas, valid, fet, ts, te, n, omega, lam_dur, fet_n, col0, y, frac,
+                          vstar):
+    """The mixed-venous levels ``F_v̄,n = M_A + Re{H z_n}`` of the rows ``n`` at the
+    fixed point of the correction (:func:`~istlung.analysis.tidal.tidal_fit`, its
+    iteration on the normal sums): ``(status, fv, Re H, Im H, iterations, z)``."""
+    st, m_a, zr, zi = _venous_phasors(blas, valid, fet, ts, te, n, omega)
+    fv = np.empty(n.size)
+    if st != OK:
+        return st, fv, 0.0, 0.0, 0, zr, zi
+    g = _gram5(blas, col0, lam_dur * (m_a - fet_n), lam_dur * zr, lam_dur * zi, y)
+    st, _, hr, hi, it = fixed_point_tidal(g, omega, frac, vstar)
+    for k in range(n.size):
+        fv[k] = m_a + _cmul(hr, hi, zr[k], zi[k])[0]
+    return st, fv, hr, hi, it, zr, zi
+
+
+@njit(cache=True, error_model="numpy")
 def tidal_kernel(blas, valid, i_end, i_insp, fresh, fet, ve, ts, te, dur, vd, ostwald, omega,
-                 frac, vstar):
-    """:func:`~istlung.analysis.tidal.tidal_fit` with the standard recirculation and
-    one forcing period.
+                 frac, vstar, standard):
+    """:func:`~istlung.analysis.tidal.tidal_fit` at one forcing period, with the
+    standard recirculation (``standard``) or none.
 
     Returns ``(status, out)`` with ``out`` = ``elv`` [L], ``qp`` [L/min],
     ``elv_se`` [L], ``qp_se`` [L/min], ``r2``, ``rmse``, ``n``, ``fv``,
@@ -655,21 +672,23 @@ def tidal_kernel(blas, valid, i_end, i_insp, fresh, fet, ve, ts, te, dur, vd, os
     m = n.size
     if m < 3:
         return FEW, out
-    st, m_a, zr, zi = _venous_phasors(blas, valid, fet, ts, te, n, omega)
-    if st != OK:
-        return st, out
     lam_dur = ostwald * dur[n]
     fet_n = fet[n]
-    g = _gram5(blas, col0, lam_dur * (m_a - fet_n), lam_dur * zr, lam_dur * zi, y)
-    st, _, hr, hi, it = fixed_point_tidal(g, omega, frac, vstar)
-    if st != OK:
-        return st, out
-    # the last fit again on the arrays, for its residuals
-    fv = np.empty(m)
-    col1 = np.empty(m)
-    for k in range(m):
-        fv[k] = m_a + _cmul(hr, hi, zr[k], zi[k])[0]
-        col1[k] = lam_dur[k] * (fv[k] - fet_n[k])
+    if standard:
+        st, fv, hr, hi, it, zr, zi = _recirculating_venous(
+            blas, valid, fet, ts, te, n, omega, lam_dur, fet_n, col0, y, frac, vstar)
+        if st != OK:
+            return st, out
+        fv_mean = pairwise_sum(fv) / m
+    else:
+        # the classic constant: np.mean of the valid breaths' end-tidal values
+        known = fet[valid & np.isfinite(fet)]
+        fv_mean = pairwise_sum(known) / known.size
+        fv = np.full(m, fv_mean)
+        hr, hi, it = 0.0, 0.0, 1
+        zr = zi = np.zeros(m)
+    # the last fit on the arrays, for its residuals
+    col1 = lam_dur * (fv - fet_n)
     s00, r0 = _dot(blas, col0, col0), _dot(blas, col0, y)
     s01, s11, r1 = _dot(blas, col0, col1), _dot(blas, col1, col1), _dot(blas, col1, y)
     det = _det_2x2(s00, s01, s11)
@@ -688,7 +707,7 @@ def tidal_kernel(blas, valid, i_end, i_insp, fresh, fet, ve, ts, te, dur, vd, os
     out[0], out[1] = c0, c1 * 60.0
     out[2], out[3] = math.sqrt(s2 * u00), math.sqrt(s2 * u11) * 60.0
     out[4] = 1.0 - rss / sst if sst > 0.0 else math.nan
-    out[5], out[6], out[7] = math.sqrt(rss / m), m, pairwise_sum(fv) / m
+    out[5], out[6], out[7] = math.sqrt(rss / m), m, fv_mean
     out[8], out[9], out[10] = hr, hi, it
     return OK, out
 

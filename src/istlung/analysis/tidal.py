@@ -20,6 +20,9 @@ from istlung.analysis.sinusoid import fit_sine, inverse_2x2, resolve_body
 from istlung.errors import IstlungError, fail
 from istlung.parameters.protocol import OSTWALD_N2O
 
+#: The compartments of no body (``recirculation="none"``).
+_NO_BODY = np.zeros(0)
+
 #: Fewest breath-pair equations the tidal fit accepts (2 unknowns + 1 residual dof).
 MIN_EQUATIONS = 3
 
@@ -216,8 +219,8 @@ def tidal_fit(table, fresh, vd: float, *, ostwald: float = OSTWALD_N2O,
     fet = np.asarray(table["fet"], dtype=float)
     dur = np.asarray(table["duration_s"], dtype=float)
     valid = np.asarray(table["valid"], dtype=bool)
-    if mode == "standard" and not others and _fit_kernels.AVAILABLE:
-        out = _compiled_fit(table, valid, fresh, fet, dur, vd, ostwald, omega, body)
+    if not others and _fit_kernels.AVAILABLE:
+        out = _compiled_fit(table, valid, fresh, fet, dur, vd, ostwald, omega, body, mode)
         if out is not None:
             return out
     # the tidal_pairs with finite values, their right-hand side and first column
@@ -319,27 +322,30 @@ def _omega(period) -> float:
 
 def _compiled_fit(table, valid: np.ndarray, fresh: np.ndarray, fet: np.ndarray,
                   dur: np.ndarray, vd: float, ostwald: float, omega: float,
-                  body) -> dict | None:
-    """:func:`tidal_fit` with the standard correction at one forcing period in one
-    compiled call (:func:`istlung.analysis._fit_kernels.tidal_kernel`), or None where
-    the Python code must decide (and raise or warn in its order): too few pairs, a
-    degenerate sine fit or singular system, a body it refuses, a ``Q_P <= 0`` or no
-    convergence of the correction."""
-    try:
-        frac, vstar = _flowing(resolve_body(body))
-    except (IstlungError, TypeError, ValueError):
-        return None
-    if frac.size > _SCALAR_COMPARTMENTS:
-        return None
+                  body, mode: str) -> dict | None:
+    """:func:`tidal_fit` at one forcing period in one compiled call
+    (:func:`istlung.analysis._fit_kernels.tidal_kernel`), or None where the Python
+    code must decide (and raise or warn in its order): too few pairs, a degenerate
+    sine fit or singular system, a body it refuses, a ``Q_P <= 0`` or no convergence
+    of the correction."""
+    frac = vstar = _NO_BODY
+    if mode == "standard":
+        try:
+            frac, vstar = _flowing(resolve_body(body))
+        except (IstlungError, TypeError, ValueError):
+            return None
+        if frac.size > _SCALAR_COMPARTMENTS:
+            return None
     ve, ts, te = (np.asarray(table[c], dtype=float) for c in ("ve_l", "t_start", "t_end"))
     status, res = _fit_kernels.tidal_kernel(
         _fit_kernels.BLAS, valid, np.asarray(table["i_end"]), np.asarray(table["i_insp"]),
-        fresh, fet, ve, ts, te, dur, float(vd), float(ostwald), omega, frac, vstar)
+        fresh, fet, ve, ts, te, dur, float(vd), float(ostwald), omega, frac, vstar,
+        mode == "standard")
     if status != _fit_kernels.OK:
         return None
     elv, qp, elv_se, qp_se, r2, rmse, n, fv, hr, hi, iterations = res.tolist()
     out = dict(elv=elv, qp=qp, elv_se=elv_se, qp_se=qp_se, r2=r2, rmse=rmse, n=int(n), fv=fv)
-    out.update(transfer_diagnostics("standard", complex(hr, hi), int(iterations)))
+    out.update(transfer_diagnostics(mode, complex(hr, hi), int(iterations)))
     out["warnings"] = []
     return out
 
