@@ -118,9 +118,10 @@ def test_contiguous_pairs_equal_the_numpy_rule():
         i_end[rng.random(n) < 0.1] += 7                # a breath lost after these
         ok = valid[1:] & valid[:-1] & (i_end[:-1] == i_insp[1:])
         want = np.flatnonzero(ok) + 1 if n >= 2 else np.zeros(0, dtype=np.int64)
-        got = tidal_pairs({"valid": valid, "i_end": i_end, "i_insp": i_insp})
-        np.testing.assert_array_equal(got, want)
-        assert got.dtype == np.int64
+        for ends in (i_end, i_end.astype(float), i_end.astype(object)):  # compiled or not
+            got = tidal_pairs({"valid": valid, "i_end": ends, "i_insp": i_insp})
+            np.testing.assert_array_equal(got, want)
+            assert got.dtype == np.int64
 
 
 @needs_blas

@@ -548,14 +548,15 @@ def _compiled_per_breath(valid: np.ndarray, v: dict, fresh: np.ndarray, period: 
         mode = check_mode(recirculation)
         if mode == "standard":
             frac, vstar = _flowing(_body(body))
+        var_vd, lam = float(vd_se) ** 2, float(ostwald)
     except (IstlungError, TypeError, ValueError):
         return None
     if frac.size > _SCALAR_COMPARTMENTS:
         return None
     status, res = _fit_kernels.per_breath_kernel(
         _fit_kernels.BLAS, valid, v["t_start"], v["t_exp"], v["t_end"], v["fet"], v["vi_l"],
-        v["duration_s"], fresh, float(vd), 2.0 * math.pi / period, float(ostwald), bool(drift),
-        float(vd_se) ** 2, mode == "standard", frac, vstar)
+        v["duration_s"], fresh, float(vd), 2.0 * math.pi / period, lam, bool(drift),
+        var_vd, mode == "standard", frac, vstar)
     if status != _fit_kernels.OK:
         return None
     (elv, qp, elv_se, qp_se, hr, hi, iterations, ae, be, ai, bi, tb, vt, _,

@@ -46,9 +46,16 @@ def tidal_pairs(table) -> np.ndarray:
     Contiguous means the predecessor ends where breath n starts
     (``i_end[n-1] == i_insp[n]``), so no breath was lost between them.
     """
-    return _fit_kernels.contiguous_pairs(np.asarray(table["valid"], dtype=bool),
-                                         np.asarray(table["i_end"]),
-                                         np.asarray(table["i_insp"]))
+    valid = np.asarray(table["valid"], dtype=bool)
+    i_end = np.asarray(table["i_end"])
+    i_insp = np.asarray(table["i_insp"])
+    if (valid.ndim == 1 and i_end.shape == i_insp.shape == valid.shape
+            and i_end.dtype.kind in "iuf" and i_insp.dtype.kind in "iuf"):
+        return _fit_kernels.contiguous_pairs(valid, i_end, i_insp)  # compiled, the same rows
+    if valid.size < 2:
+        return np.zeros(0, dtype=np.int64)
+    ok = valid[1:] & valid[:-1] & (i_end[:-1] == i_insp[1:])
+    return np.flatnonzero(ok) + 1
 
 
 def mixed_venous_levels(table, period: float, h: complex, others=()) -> dict:
@@ -329,18 +336,20 @@ def _compiled_fit(table, valid: np.ndarray, fresh: np.ndarray, fet: np.ndarray,
     sine fit or singular system, a body it refuses, a ``Q_P <= 0`` or no convergence
     of the correction."""
     frac = vstar = _NO_BODY
-    if mode == "standard":
-        try:
+    try:
+        lam = float(ostwald)
+        if mode == "standard":
             frac, vstar = _flowing(resolve_body(body))
-        except (IstlungError, TypeError, ValueError):
-            return None
-        if frac.size > _SCALAR_COMPARTMENTS:
-            return None
-    ve, ts, te = (np.asarray(table[c], dtype=float) for c in ("ve_l", "t_start", "t_end"))
+        i_end, i_insp = np.asarray(table["i_end"]), np.asarray(table["i_insp"])
+        ve, ts, te = (np.asarray(table[c], dtype=float) for c in ("ve_l", "t_start", "t_end"))
+    except (IstlungError, TypeError, ValueError, KeyError):
+        return None
+    if frac.size > _SCALAR_COMPARTMENTS or not (i_end.dtype.kind in "iuf"
+                                               and i_insp.dtype.kind in "iuf"):
+        return None
     status, res = _fit_kernels.tidal_kernel(
-        _fit_kernels.BLAS, valid, np.asarray(table["i_end"]), np.asarray(table["i_insp"]),
-        fresh, fet, ve, ts, te, dur, float(vd), float(ostwald), omega, frac, vstar,
-        mode == "standard")
+        _fit_kernels.BLAS, valid, i_end, i_insp, fresh, fet, ve, ts, te, dur, float(vd), lam,
+        omega, frac, vstar, mode == "standard")
     if status != _fit_kernels.OK:
         return None
     elv, qp, elv_se, qp_se, r2, rmse, n, fv, hr, hi, iterations = res.tolist()
