@@ -229,17 +229,24 @@ def step_times(t, q, vol, has_vol, i0, i1):
         if b - a < 3:
             t0[j] = mid
             continue
+        # the first largest flow, and the largest rise before it (values kept
+        # in registers: the same comparisons as against q[top], q[k - 1])
         top = a
-        for k in range(a, b):
-            if q[k] > q[top]:
+        peak = q[a]
+        for k in range(a + 1, b):
+            v = q[k]
+            if v > peak:
+                peak = v
                 top = k
-        peak = q[top]
         kj = a
         inc = q[a] - q[a - 1]
+        prev = q[a]
         for k in range(a + 1, top + 1):
-            if q[k] - q[k - 1] > inc:
-                inc = q[k] - q[k - 1]
+            v = q[k]
+            if v - prev > inc:
+                inc = v - prev
                 kj = k
+            prev = v
         if inc > 0.5 * peak:
             dtk = t[kj] - t[kj - 1]
             qa, qb = q[kj - 1], q[kj]
@@ -274,6 +281,61 @@ def step_times(t, q, vol, has_vol, i0, i1):
             speak = max(speak, sm[k])
         t0[j] = _hinge_start(t, q, a, top, speak, sm, first)
     return t0, spread, located_at
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _round_half_even(y):
+    """``y`` rounded to the nearest integer, ties to even (NumPy's ``round``)."""
+    fl = math.floor(y)
+    r = y - fl            # exact: y and its floor are within a factor of two
+    if r > 0.5 or (r == 0.5 and fl % 2.0 != 0.0):
+        return int(fl) + 1
+    return int(fl)
+
+
+@njit(cache=True, error_model="numpy")
+def spread_rows(n, n_max):
+    """``np.linspace(0, n - 1, n_max).round().astype(int)`` for ``n > n_max``:
+    ``n_max`` of ``n`` rows spread evenly, the first and the last included."""
+    out = np.empty(max(n_max, 0), dtype=np.int64)
+    if n_max == 1:
+        out[0] = 0
+    elif n_max > 1:
+        step = float(n - 1) / (n_max - 1)
+        for j in range(n_max - 1):
+            out[j] = _round_half_even(j * step)
+        out[n_max - 1] = n - 1
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def usable_steps(t, qz, vol, has_vol, i0, i1, max_delay, n_max):
+    """The steps of up to ``n_max`` inspirations ``[i0, i1)`` spread over the
+    recording (see ``conditioning._step_windows``): those starting more than
+    0.5 s after the first sample whose end (the flow's zero crossing in
+    ``[i1 - 1, i1]``, interpolated linearly) lies more than ``max_delay``
+    before the last; ``n_max`` of them, evenly spread, when there are more.
+    Returns the step time, spread and whether the volume located it
+    (:func:`step_times`) and the inspiration's duration from the step [s]."""
+    nb = i0.size
+    t1 = np.empty(nb)
+    keep = np.empty(nb, dtype=np.int64)
+    nk = 0
+    for j in range(nb):
+        k = i1[j]
+        qa, qb = qz[k - 1], qz[k]
+        den = qa - qb
+        frac = qa / den if den != 0.0 else 0.0
+        frac = 0.0 if frac < 0.0 else (1.0 if frac > 1.0 else frac)
+        t1[j] = t[k - 1] + (t[k] - t[k - 1]) * frac
+        if t[i0[j]] - 0.5 > t[0] and t1[j] + max_delay < t[t.size - 1]:
+            keep[nk] = j
+            nk += 1
+    rows = keep[:nk]
+    if nk > n_max:
+        rows = rows[spread_rows(nk, n_max)]
+    t0, spread, located = step_times(t, qz, vol, has_vol, i0[rows], i1[rows])
+    return t0, spread, t1[rows] - t0, located
 
 
 @njit(cache=True)
@@ -394,7 +456,131 @@ def step_windows(t, f, k0, t0, end, lo, n_pre, n_post):
     return rows, r, m, rc, yp, n, srr, syy
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
+def _window_bounds(t, k0, t0, end, lo, n_pre, n_post, last):
+    """First and last sample ``a, b`` of a window of :func:`rss_no_response`
+    (``lo <= t - t0 < end`` within ``k0 - n_pre .. k0 + n_post``), and how
+    often the window holds each (a window clipped at an end of the recording
+    repeats its end sample, as :func:`step_windows` does)."""
+    a = max(k0 - n_pre, 0)
+    b = min(k0 + n_post, last)
+    wa = 1 + max(n_pre - k0, 0)
+    wb = 1 + max(k0 + n_post - last, 0)
+    while a <= b and t[a] - t0 < lo:
+        a += 1
+        wa = 1
+    while b >= a and not t[b] - t0 < end:
+        b -= 1
+        wb = 1
+    return a, b, wa, wb
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _sharp_sample(s, x, y, c):
+    """Add one sample of weight ``c`` to the moments ``s`` of :func:`_sharp_sums`."""
+    cnt, sx, sy, sxx, sxy, syy, cu, sux, suy = s
+    cx = c * x
+    cy = c * y
+    if x >= 0.0:
+        return (cnt + c, sx + cx, sy + cy, sxx + cx * x, sxy + cx * y, syy + cy * y,
+                cu + c, sux + cx, suy + cy)
+    return cnt + c, sx + cx, sy + cy, sxx + cx * x, sxy + cx * y, syy + cy * y, cu, sux, suy
+
+
+@njit(cache=True, error_model="numpy")
+def _sharp_sums(t, f, a, b, wa, wb, t0, y0):
+    """Moments of the samples ``a..b`` for :func:`rss_no_response` at a sharp
+    step (``u = 1`` from ``t0`` on, 0 before), in the order of the samples:
+    ``ok`` (all finite), the count ``n``, ``sx, sy, sxx, sxy, syy``, ``su``
+    (= ``suu``), ``sux, suy``. The sums of whole weights (``n``, ``su``) are
+    exact as integers, and the terms ``u x``, ``u y`` before the step are
+    zeros that change no sum: the interior skips both (the same numbers as
+    the general sums, in half the time)."""
+    s = (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0)
+    if a > b:
+        return True, s
+    y = f[a] - y0
+    if not math.isfinite(y):
+        return False, s
+    s = _sharp_sample(s, t[a] - t0, y, wa)
+    cnt, sx, sy, sxx, sxy, syy, cu, sux, suy = s
+    for k in range(a + 1, b):
+        y = f[k] - y0
+        if not math.isfinite(y):
+            return False, s
+        x = t[k] - t0
+        cnt += 1
+        sx += x
+        sy += y
+        sxx += x * x
+        sxy += x * y
+        syy += y * y
+        if x >= 0.0:
+            cu += 1
+            sux += x
+            suy += y
+    s = (cnt, sx, sy, sxx, sxy, syy, cu, sux, suy)
+    if b > a:
+        y = f[b] - y0
+        if not math.isfinite(y):
+            return False, s
+        s = _sharp_sample(s, t[b] - t0, y, wb)
+    return True, s
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _spread_sample(s, x, y, c, w):
+    """Add one sample of weight ``c`` to the moments ``s`` of :func:`_spread_sums`."""
+    cnt, sx, sy, sxx, sxy, syy, su, sux, suy, suu = s
+    u = min(max(x + 0.5 * w, 0.0) / w, 1.0)
+    return (cnt + c, sx + c * x, sy + c * y, sxx + c * x * x, sxy + c * x * y,
+            syy + c * y * y, su + c * u, sux + c * u * x, suy + c * u * y, suu + c * u * u)
+
+
+@njit(cache=True, error_model="numpy")
+def _spread_sums(t, f, a, b, wa, wb, t0, y0, w):
+    """Moments of the samples ``a..b`` for :func:`rss_no_response` at a step
+    spread over ``w > 0`` around ``t0`` (``u`` rising from 0 to 1 across it),
+    in the order of the samples: ``ok``, the count ``n``, ``sx, sy, sxx,
+    sxy, syy, su, sux, suy, suu``. The terms of ``u`` before the spread are
+    zeros that change no sum and are skipped."""
+    s = (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    if a > b:
+        return True, s
+    y = f[a] - y0
+    if not math.isfinite(y):
+        return False, s
+    s = _spread_sample(s, t[a] - t0, y, wa, w)
+    cnt, sx, sy, sxx, sxy, syy, su, sux, suy, suu = s
+    h = 0.5 * w
+    for k in range(a + 1, b):
+        y = f[k] - y0
+        if not math.isfinite(y):
+            return False, s
+        x = t[k] - t0
+        cnt += 1
+        sx += x
+        sy += y
+        sxx += x * x
+        sxy += x * y
+        syy += y * y
+        z = x + h
+        if not z <= 0.0:
+            u = min(max(z, 0.0) / w, 1.0)
+            su += u
+            sux += u * x
+            suy += u * y
+            suu += u * u
+    s = (cnt, sx, sy, sxx, sxy, syy, su, sux, suy, suu)
+    if b > a:
+        y = f[b] - y0
+        if not math.isfinite(y):
+            return False, s
+        s = _spread_sample(s, t[b] - t0, y, wb, w)
+    return True, s
+
+
+@njit(cache=True, error_model="numpy")
 def rss_no_response(t, f, k0, t0, end, lo, n_pre, n_post, width):
     """The step fit's summed residual at no delay and no response, and the
     windows' summed variance (the ``rss_table`` entry at ``d = tau = 0`` and
@@ -405,53 +591,20 @@ def rss_no_response(t, f, k0, t0, end, lo, n_pre, n_post, width):
     rss = 0.0
     total = 0.0
     for i in range(k0.size):
-        a = max(k0[i] - n_pre, 0)
-        b = min(k0[i] + n_post, last)
-        # how often the window holds each end sample: the indices clipped to it
-        wa = 1 + max(n_pre - k0[i], 0)
-        wb = 1 + max(k0[i] + n_post - last, 0)
-        while a <= b and t[a] - t0[i] < lo:
-            a += 1
-            wa = 1
-        while b >= a and not t[b] - t0[i] < end[i]:
-            b -= 1
-            wb = 1
+        a, b, wa, wb = _window_bounds(t, k0[i], t0[i], end[i], lo, n_pre, n_post, last)
         # moments about the window's first sample (its values are then of the
         # size of the step, and the centred sums lose no significant digits)
         y0 = f[a] if a <= b else 0.0
-        sn = 0.0
-        sx = 0.0
-        sy = 0.0
-        sxx = 0.0
-        sxy = 0.0
-        syy = 0.0
-        su = 0.0
-        sux = 0.0
-        suy = 0.0
-        suu = 0.0
-        ok = True
         w = width[i]
-        for k in range(a, b + 1):
-            c = wa if k == a else (wb if k == b else 1)
-            y = f[k] - y0
-            if not math.isfinite(y):
-                ok = False
-                break
-            x = t[k] - t0[i]
-            if w > 0.0:
-                u = min(max(x + 0.5 * w, 0.0) / w, 1.0)
-            else:
-                u = 1.0 if x >= 0.0 else 0.0
-            sn += c
-            sx += c * x
-            sy += c * y
-            sxx += c * x * x
-            sxy += c * x * y
-            syy += c * y * y
-            su += c * u
-            sux += c * u * x
-            suy += c * u * y
-            suu += c * u * u
+        if w > 0.0:
+            ok, s = _spread_sums(t, f, a, b, wa, wb, t0[i], y0, w)
+            cnt, sx, sy, sxx, sxy, syy, su, sux, suy, suu = s
+        else:
+            ok, s = _sharp_sums(t, f, a, b, wa, wb, t0[i], y0)
+            cnt, sx, sy, sxx, sxy, syy, cu, sux, suy = s
+            su = float(cu)
+            suu = su
+        sn = float(cnt)
         if not ok or sn < 4:
             continue
         # centred, then the slope projected out (as step_windows does)
@@ -464,6 +617,19 @@ def rss_no_response(t, f, k0, t0, end, lo, n_pre, n_post, width):
         rss += _breath_rss(su, s_ur, s_uy, suu, sn, s_rr, s_yy)
         total += s_yy
     return rss, total
+
+
+@njit(cache=True, error_model="numpy")
+def residual_at_zero(t, f, t0, width, ti_n, pre, dt):
+    """:func:`rss_no_response` of the step fit's windows (``conditioning._step_sums``
+    at no shift) for the steps ``t0`` [s] of spread ``width`` [s] and the
+    inspiratory durations ``ti_n`` [s] after them: from ``pre`` before each
+    step to the end of its inspiration (at least 3 sample intervals ``dt``)."""
+    end = np.maximum(ti_n, 3 * dt)
+    n_pre = int(math.ceil(pre / dt)) + 1
+    n_post = int(math.ceil(end.max() / dt)) + 1 if end.size else 1
+    return rss_no_response(t, f, np.searchsorted(t, t0), t0, end, -pre, n_pre, n_post,
+                           width)
 
 
 @njit(cache=True)

@@ -67,7 +67,6 @@ from istlung.analysis.breaths import (
     HYSTERESIS_FRACTION,
     breaths_frame,
     detect_breaths,
-    zero_crossing,
 )
 from istlung.errors import IstlungError
 from istlung.recording import Recording
@@ -519,19 +518,17 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None,
     known = isinstance(breaths, _TableView) and breaths.finite
     qz = q if known or kern.all_finite(q) else np.where(np.isfinite(q), q, 0.0)
 
-    t1 = zero_crossing(t, qz, i1)
-    keep = np.flatnonzero((t[i0] - 0.5 > t[0]) & (t1 + max_delay < t[-1]))
-    if keep.size > n_max:
-        keep = keep[np.linspace(0, keep.size - 1, n_max).round().astype(int)]
-    i0, i1, t1 = i0[keep], i1[keep], t1[keep]
     has_vol = vol is not None and vol.shape == t.shape
     v = np.ascontiguousarray(vol if has_vol else t, dtype=float)
-    t0, spread, located = kern.step_times(np.ascontiguousarray(t, dtype=float),
-                                          np.ascontiguousarray(qz, dtype=float), v, has_vol,
-                                          i0.astype(np.int64), i1.astype(np.int64))
+    # the inspirations' ends (the flow's zero crossings), the selection and the
+    # step times in one compiled pass
+    t0, spread, ti_n, located = kern.usable_steps(
+        np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(qz, dtype=float), v,
+        has_vol, np.ascontiguousarray(i0, dtype=np.int64),
+        np.ascontiguousarray(i1, dtype=np.int64), float(max_delay), int(n_max))
     if with_located:
-        return t0, spread, t1 - t0, located
-    return t0, spread, t1 - t0
+        return t0, spread, ti_n, located
+    return t0, spread, ti_n
 
 
 def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
@@ -620,12 +617,10 @@ NO_RESPONSE_BEND = 1e-3
 def _residual_at_zero(t, f, t0, width, ti_n, pre: float, dt: float) -> float:
     """The relative residual of the step fit (:func:`_step_sums`) at no delay
     and no response."""
-    end = np.maximum(ti_n, 3 * dt)
-    rss, total = kern.rss_no_response(
+    rss, total = kern.residual_at_zero(
         np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float),
-        np.searchsorted(t, t0).astype(np.int64), np.ascontiguousarray(t0, dtype=float),
-        np.ascontiguousarray(end, dtype=float), -float(pre), int(math.ceil(pre / dt)) + 1,
-        int(math.ceil(float(end.max()) / dt)) + 1, np.ascontiguousarray(width, dtype=float))
+        np.ascontiguousarray(t0, dtype=float), np.ascontiguousarray(width, dtype=float),
+        np.ascontiguousarray(ti_n, dtype=float), float(pre), float(dt))
     return float(rss / max(total, 1e-300))
 
 
