@@ -136,3 +136,24 @@ def test_usable_steps_are_the_numpy_selection_bit_for_bit(case, n_max):
         args = (t, q, vol, vol is not t, i0, i1, max_delay, n_max)
         got, want = kern.usable_steps(*args), _usable_steps(*args)
         assert all(g.tobytes() == w.tobytes() for g, w in zip(got, want, strict=True))
+
+
+def _first_largest(q, a, b):
+    top = a
+    for k in range(a, b):
+        if q[k] > q[top]:
+            top = k
+    return top
+
+
+def test_first_largest_is_the_running_comparison():
+    rng = np.random.default_rng(5)
+    for trial in range(3000):
+        n = int(rng.integers(1, 40))
+        q = rng.integers(-3, 4, n).astype(float) * (0.5 if trial % 2 else 1.0)
+        q[rng.random(n) < 0.15] = np.nan
+        q[rng.random(n) < 0.1] = -0.0
+        q[rng.random(n) < 0.05] = -np.inf
+        a = int(rng.integers(0, n))
+        b = int(rng.integers(a + 1, n + 1))
+        assert kern._first_largest(q, a, b) == _first_largest(q, a, b), (q, a, b)

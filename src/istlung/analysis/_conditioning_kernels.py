@@ -206,6 +206,36 @@ def _hinge_start(t, q, a, top, peak, sm, t_first):
     return t_s
 
 
+@njit(cache=True, error_model="numpy")
+def _first_largest(q, a, b):
+    """The first index of the largest of ``q[a:b]`` (``a < b``; a NaN is never
+    the largest, ``a`` when ``q[a]`` is NaN): the ``top`` of
+    ``for k in range(a, b): if q[k] > q[top]: top = k`` from ``top = a``.
+
+    The largest value comes from four running maxima (the largest of a set
+    is the same in any order; one running maximum is a chain of dependent
+    comparisons), its first index from a scan that stops there."""
+    p0 = p1 = p2 = p3 = q[a]
+    k = a + 1
+    while k + 3 < b:
+        v0, v1, v2, v3 = q[k], q[k + 1], q[k + 2], q[k + 3]
+        p0 = v0 if v0 > p0 else p0
+        p1 = v1 if v1 > p1 else p1
+        p2 = v2 if v2 > p2 else p2
+        p3 = v3 if v3 > p3 else p3
+        k += 4
+    while k < b:
+        p0 = q[k] if q[k] > p0 else p0
+        k += 1
+    p0 = p1 if p1 > p0 else p0
+    p2 = p3 if p3 > p2 else p2
+    peak = p2 if p2 > p0 else p0
+    for k in range(a, b):
+        if q[k] == peak:
+            return k
+    return a   # q[a] is NaN: nothing compares larger
+
+
 @njit(cache=True)
 def step_times(t, q, vol, has_vol, i0, i1):
     """Step time [s], spread [s] and whether the volume located it, for each
@@ -229,15 +259,10 @@ def step_times(t, q, vol, has_vol, i0, i1):
         if b - a < 3:
             t0[j] = mid
             continue
-        # the first largest flow, and the largest rise before it (values kept
-        # in registers: the same comparisons as against q[top], q[k - 1])
-        top = a
-        peak = q[a]
-        for k in range(a + 1, b):
-            v = q[k]
-            if v > peak:
-                peak = v
-                top = k
+        # the first largest flow, and the largest rise before it (the previous
+        # value kept in a register: the same comparisons as against q[k - 1])
+        top = _first_largest(q, a, b)
+        peak = q[top]
         kj = a
         inc = q[a] - q[a - 1]
         prev = q[a]
