@@ -75,6 +75,9 @@ def _windows_case(seed):
     t = np.cumsum(steps) - 3 * dt
     f = rng.normal(0.05, 0.01, n)
     f[rng.integers(0, n, seed % 3)] = np.nan          # gaps drop windows
+    if seed % 5 == 4:
+        f[: n // 2] *= 1e160                           # squares beyond the largest float
+        f[n // 2] = np.inf
     nb = int(rng.integers(3, 25))
     # steps near both ends (windows clipped there), some on samples
     t0 = np.sort(rng.uniform(t[0] - 0.3, t[-1] + 0.3, nb))

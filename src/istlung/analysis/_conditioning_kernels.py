@@ -513,14 +513,9 @@ def _sharp_sample(s, x, y, c):
 
 
 @njit(cache=True, error_model="numpy")
-def _sharp_sums(t, f, a, b, wa, wb, t0, y0):
-    """Moments of the samples ``a..b`` for :func:`rss_no_response` at a sharp
-    step (``u = 1`` from ``t0`` on, 0 before), in the order of the samples:
-    ``ok`` (all finite), the count ``n``, ``sx, sy, sxx, sxy, syy``, ``su``
-    (= ``suu``), ``sux, suy``. The sums of whole weights (``n``, ``su``) are
-    exact as integers, and the terms ``u x``, ``u y`` before the step are
-    zeros that change no sum: the interior skips both (the same numbers as
-    the general sums, in half the time)."""
+def _sharp_sums_checked(t, f, a, b, wa, wb, t0, y0):
+    """:func:`_sharp_sums` with every concentration sample checked as it is
+    added (``ok`` False at the first one not finite)."""
     s = (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0)
     if a > b:
         return True, s
@@ -550,6 +545,43 @@ def _sharp_sums(t, f, a, b, wa, wb, t0, y0):
         if not math.isfinite(y):
             return False, s
         s = _sharp_sample(s, t[b] - t0, y, wb)
+    return True, s
+
+
+@njit(cache=True, error_model="numpy")
+def _sharp_sums(t, f, a, b, wa, wb, t0, y0):
+    """Moments of the samples ``a..b`` for :func:`rss_no_response` at a sharp
+    step (``u = 1`` from ``t0`` on, 0 before), in the order of the samples:
+    ``ok`` (all concentrations finite), the count ``n``, ``sx, sy, sxx, sxy,
+    syy``, ``su`` (= ``suu``), ``sux, suy``. The sums of whole weights
+    (``n``, ``su``) are exact as integers, and the terms ``u x``, ``u y``
+    before the step are zeros that change no sum: the interior skips both
+    (the same numbers as the general sums, in half the time).
+
+    The interior adds without checking each sample: ``syy`` sums squares, so
+    it is finite only when every sample is; otherwise the window is summed
+    again, checked (:func:`_sharp_sums_checked`), for the exact ``ok`` and
+    sums."""
+    if a >= b:
+        return _sharp_sums_checked(t, f, a, b, wa, wb, t0, y0)
+    s = _sharp_sample((0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0), t[a] - t0, f[a] - y0, wa)
+    cnt, sx, sy, sxx, sxy, syy, cu, sux, suy = s
+    for k in range(a + 1, b):
+        x = t[k] - t0
+        y = f[k] - y0
+        cnt += 1
+        sx += x
+        sy += y
+        sxx += x * x
+        sxy += x * y
+        syy += y * y
+        if x >= 0.0:
+            cu += 1
+            sux += x
+            suy += y
+    s = _sharp_sample((cnt, sx, sy, sxx, sxy, syy, cu, sux, suy), t[b] - t0, f[b] - y0, wb)
+    if not math.isfinite(s[5]):
+        return _sharp_sums_checked(t, f, a, b, wa, wb, t0, y0)
     return True, s
 
 
