@@ -1,7 +1,11 @@
 """Compiled kernels of the signal conditioning (:mod:`istlung.analysis.conditioning`).
 
-* :func:`step_times`: where each inspiration's gas step happens, from the
-  flow (and the volume where the flow jumps between samples).
+* :func:`usable_steps`, :func:`step_times`: which inspirations the analyser
+  estimate uses and where each one's gas step happens, from the flow (and
+  the volume where the flow jumps between samples).
+* :func:`steps_at_samples`, :func:`residual_at_zero`: whether the steps show
+  no analyser response at all, and the step fit's residual there (one pass
+  over the windows, :func:`rss_no_response`).
 * :func:`static_sums`, :func:`rss_table`: the residual of the analyser step
   fit for many delays at one time constant, from suffix sums along each
   breath's window (the first-order response after the step is
