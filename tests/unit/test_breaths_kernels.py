@@ -202,3 +202,102 @@ def test_result_builds_its_table_on_first_access():
     tab = res.breaths
     assert tab is res.breaths and "fresh_l" in tab.columns
     assert len(tab) == res.n_breaths == int(tab["valid"].sum())
+
+
+# ---------------------------------------------------------------- the shortcuts of the kernels
+
+
+def _random_signals(rng, k):
+    """Random flow, F and volume for trial ``k``: every fourth with NaN or
+    infinite samples in one of them."""
+    t, q = ref.awkward_flow(rng, k)
+    q = np.nan_to_num(q)
+    n = t.size
+    f = 0.06 + 0.03 * np.sin(t / 7.0) + rng.normal(0.0, 0.001, n)
+    v = np.cumsum(q) * 0.01 + rng.normal(0.0, 1e-4, n)
+    if k % 4 == 1:
+        x = (q, f, v)[k % 3]
+        x[rng.integers(0, n, 1 + k % 3)] = (np.nan, np.inf, -np.inf)[k % 3]
+    return t, q, f, v
+
+
+def test_cumulative_equals_the_checked_loop():
+    """The untested loop gives the checked loop's integrals, and leaves any gap to it."""
+    rng = np.random.default_rng(11)
+    for k in range(120):
+        t, q, f, v = _random_signals(rng, k)
+        for use_v in (False, True):
+            stop = int(rng.integers(1, t.size + 1))
+            cq, cqf, bad = _kernels.cumulative(t, q, f, v, use_v, stop)
+            cq0, cqf0 = np.empty(stop), np.empty(stop)
+            bad0 = np.empty(t.size, dtype=np.int64)
+            nbad = _kernels._cumulative_loop(t, q, f, v, use_v, cq0, cqf0, bad0)
+            np.testing.assert_array_equal(cq, cq0, err_msg=str((k, use_v)))
+            np.testing.assert_array_equal(cqf, cqf0, err_msg=str((k, use_v)))
+            np.testing.assert_array_equal(bad, bad0[:nbad])
+
+
+def _tail_mean_scan(f, cq, a, b, base, volume, fraction, sign, guard):
+    """The end-tidal mean sample by sample (the kernel before its counts)."""
+    last = max(b - 1 - guard, a)
+    tot, cnt = 0.0, 0
+    lim = (1.0 - fraction) * volume
+    for k in range(a, last):
+        if sign * (cq[k] - base) >= lim:
+            tot += f[k] if np.isfinite(f[k]) else 0.0
+            cnt += 1
+    tot += f[last] if np.isfinite(f[last]) else 0.0
+    return tot / (cnt + 1)
+
+
+def test_tail_mean_equals_the_scan():
+    """Counted tails (monotone or not, with NaN volumes) average what the scan does."""
+    rng = np.random.default_rng(12)
+    for k in range(300):
+        n = int(rng.integers(1, 60))
+        cq = np.cumsum(rng.uniform(0.0, 1.0, n) - (0.3 if k % 3 == 0 else 0.0))
+        f = rng.normal(0.05, 0.01, n)
+        if k % 5 == 0:
+            cq[rng.integers(0, n)] = np.nan
+            f[rng.integers(0, n)] = np.nan
+        a = int(rng.integers(0, n))
+        b = int(rng.integers(a + 1, n + 1))
+        sign = 1.0 if k % 2 else -1.0
+        args = (f, cq, a, b, float(cq[a]), float(rng.uniform(0.1, 5.0)),
+                float(rng.uniform(0.01, 1.0)), sign, int(k % 3 == 0))
+        assert _kernels._tail_mean(*args) == _tail_mean_scan(*args), k
+
+
+def test_fresh_equals_the_node_by_node_scan():
+    """The counted fresh-gas node equals the scan's, breath by breath, on flows with
+    inspirations whose volume falls back (noise), gaps and both volume sources."""
+    rng = np.random.default_rng(13)
+    fast = slow = 0
+    for k in range(60):
+        t, q, f, v = _random_signals(rng, k)
+        i0, i1, i2, _ = breaths.detect_breath_arrays(t, q, hysteresis=0.05)
+        if i0.size == 0:
+            continue
+        for use_v in (False, True):
+            cq, cqf, bad = _kernels.cumulative(t, q, f, v, use_v, t.size)
+            for vd in (0.0, 0.05, -0.01, 10.0):
+                got = _kernels.fresh(t, q, f, v, use_v, cq, cqf, bad, i0, i1, i2, vd)
+                for b in range(i0.size):
+                    a, e = i0[b], i1[b]
+                    if _kernels._n_bad(bad, a - 1, i2[b]):
+                        assert np.isnan(got[b])
+                        continue
+                    c0 = _kernels._crossing(t, q, f, a)
+                    c1 = _kernels._crossing(t, q, f, e)
+                    vi, fi = _kernels._between(t, q, f, v, use_v, cq, cqf, a, c0, e, c1)
+                    if vi <= vd:
+                        assert got[b] == 0.0
+                        continue
+                    bq, bf = _kernels._at_crossing(t, q, f, v, use_v, cq, cqf, a, c0)
+                    x = max(vi - max(vd, 0.0), 0.0)
+                    want = _kernels._fresh_scan(cq, cqf, a, e, bq, bf, vi, fi, x)
+                    assert got[b] == want or (np.isnan(got[b]) and np.isnan(want)), (k, b)
+                    counted = _kernels._first_above(cq, a, e, bq, x) >= 0
+                    fast += counted
+                    slow += not counted
+    assert fast > 100 and slow > 10   # both ways were taken

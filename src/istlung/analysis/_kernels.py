@@ -403,14 +403,62 @@ def _cumulative_loop(t, q, f, v, use_v, cq, cqf, bad):
 
 
 @njit(cache=True, error_model="numpy")
+def _cumulative_finite(t, q, f, v, use_v, cq, cqf):
+    """Fill ``cq`` and ``cqf`` as :func:`_cumulative_loop` does when every flow,
+    F and volume change is finite, without testing a sample; returns whether
+    they all were (else the arrays hold garbage).
+
+    The test is the sums themselves: a NaN or infinity in the flow, F or a
+    volume change makes the running sum it enters (with a volume signal the
+    flow enters a sum of its own) NaN or infinite from there on, and a sum
+    that overflows is sent to the checked loop too, which gives the same."""
+    stop = cq.size
+    cq[0] = 0.0
+    cqf[0] = 0.0
+    sq = 0.0
+    sqf = 0.0
+    qa = q[0]
+    fa = f[0]
+    sqq = qa + fa
+    if use_v:
+        for k in range(1, stop):
+            fb = f[k]
+            d = v[k] - v[k - 1]
+            sq += d
+            sqf += 0.5 * (fb + fa) * d
+            sqq += q[k]
+            cq[k] = sq
+            cqf[k] = sqf
+            fa = fb
+    else:
+        qfa = qa * fa
+        for k in range(1, stop):
+            qb = q[k]
+            qfb = qb * f[k]
+            w = 0.5 * (t[k] - t[k - 1])
+            sq += w * (qb + qa)
+            sqf += w * (qfb + qfa)
+            cq[k] = sq
+            cqf[k] = sqf
+            qa = qb
+            qfa = qfb
+    return math.isfinite(sq) and math.isfinite(sqf) and math.isfinite(sqq)
+
+
+@njit(cache=True, error_model="numpy")
 def cumulative(t, q, f, v, use_v, stop):
     """Cumulative integrals ``cq`` [L] and ``cqf`` [L tracer] from sample 0 to each
     sample ``k < stop`` (non-finite flow or F counted as zero), and the sorted
-    sample numbers where flow or F is not finite."""
+    sample numbers where flow or F is not finite.
+
+    A recording without a gap takes the loop without tests
+    (:func:`_cumulative_finite`, half the time); the same numbers."""
     cq = np.empty(stop)
     cqf = np.empty(stop)
     bad = np.empty(16, dtype=np.int64)
     if stop == 0:
+        return cq, cqf, bad[:0]
+    if _cumulative_finite(t, q, f, v, use_v, cq, cqf):
         return cq, cqf, bad[:0]
     nbad = _cumulative_loop(t, q, f, v, use_v, cq, cqf, bad)
     if nbad > bad.size:
@@ -480,21 +528,51 @@ def _n_bad(bad, a, b):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
+def _count_beyond(cq, a, b, base, sign, lim):
+    """How many samples ``k`` in ``a .. b-1`` have ``sign * (cq[k] - base) >= lim``.
+
+    Indexed through a slice from 0, so that the loop reads the array in
+    vector loads: a loop index that could be negative makes every access go
+    through the negative-index wraparound, which the vectoriser turns into
+    gathers."""
+    seg = cq[a:b]
+    n = 0
+    for j in range(seg.size):
+        n += sign * (seg[j] - base) >= lim
+    return n
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _finite_sum(f, a, b, tot):
+    """``tot`` plus the finite values of ``f[a:b]``, added in order (non-finite
+    ones as 0)."""
+    for k in range(a, b):
+        fk = f[k]
+        tot += fk if math.isfinite(fk) else 0.0
+    return tot
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _tail_mean(f, cq, a, b, base, volume, fraction, sign, guard):
     """Mean F of the samples ``a .. b-1`` in the last ``fraction`` of the phase's
-    volume (the last ``guard`` samples left out, the last one kept always in)."""
+    volume (the last ``guard`` samples left out, the last one kept always in).
+
+    The samples in the tail are counted first; when they are the last ones of
+    the phase (the volume moves one way), only those are summed, else every
+    sample is tested again in order. The same sum either way."""
     last = max(b - 1 - guard, a)
-    tot = 0.0
-    cnt = 0
     lim = (1.0 - fraction) * volume
-    for k in range(a, last):
-        if sign * (cq[k] - base) >= lim:
-            fk = f[k]
-            tot += fk if math.isfinite(fk) else 0.0
-            cnt += 1
-    fk = f[last]
-    tot += fk if math.isfinite(fk) else 0.0
-    return tot / (cnt + 1)
+    cnt = _count_beyond(cq, a, last, base, sign, lim)
+    start = last - cnt
+    if _count_beyond(cq, start, last, base, sign, lim) == cnt:
+        tot = _finite_sum(f, start, last, 0.0)
+    else:
+        tot = 0.0
+        for k in range(a, last):
+            if sign * (cq[k] - base) >= lim:
+                fk = f[k]
+                tot += fk if math.isfinite(fk) else 0.0
+    return _finite_sum(f, last, last + 1, tot) / (cnt + 1)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -545,17 +623,25 @@ def table(t, q, f, v, use_v, cq, cqf, bad, i0, i1, i2, etf, eif, guard):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _fresh_one(t, q, f, v, use_v, cq, cqf, a, e, vd):
-    """Tracer [L] inspired with the first ``V_I - V_D`` litres of the inspiration
-    ``a .. e-1`` (``np.interp`` on the running-maximum volume axis)."""
-    c0 = _crossing(t, q, f, a)
-    c1 = _crossing(t, q, f, e)
-    vi, fi_int = _between(t, q, f, v, use_v, cq, cqf, a, c0, e, c1)
-    if vi <= vd:
-        return 0.0
-    base_q, base_f = _at_crossing(t, q, f, v, use_v, cq, cqf, a, c0)
-    x = max(vi - max(vd, 0.0), 0.0)
-    # nodes: the start crossing (0, 0), samples a .. e-1, the end crossing (vi, fi_int)
+def _fresh_at(ax0, g0, ax1, g1, x):
+    """Tracer [L] at the volume ``x`` between the nodes ``(ax0, g0)`` and
+    ``(ax1, g1)`` of the fresh-gas interpolation (``ax0 <= x < ax1``)."""
+    if ax0 == x:
+        return g0
+    slope = (g1 - g0) / (ax1 - ax0)
+    res = slope * (x - ax0) + g0
+    if math.isnan(res):
+        res = slope * (x - ax1) + g1
+        if math.isnan(res) and g0 == g1:
+            res = g0
+    return res
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _fresh_scan(cq, cqf, a, e, base_q, base_f, vi, fi_int, x):
+    """:func:`_fresh_one` node by node: the running-maximum volume axis from the
+    start crossing ``(0, 0)`` over the samples ``a .. e-1`` to the end crossing
+    ``(vi, fi_int)``, interpolated where it passes ``x`` [L]."""
     ax0 = 0.0
     g0 = 0.0
     for k in range(a, e + 1):
@@ -567,18 +653,73 @@ def _fresh_one(t, q, f, v, use_v, cq, cqf, a, e, vd):
             gk = fi_int
         ax1 = max(ax0, max(vk, 0.0))
         if ax1 > x:
-            if ax0 == x:
-                return g0
-            slope = (gk - g0) / (ax1 - ax0)
-            res = slope * (x - ax0) + g0
-            if math.isnan(res):
-                res = slope * (x - ax1) + gk
-                if math.isnan(res) and g0 == gk:
-                    res = g0
-            return res
+            return _fresh_at(ax0, g0, ax1, gk, x)
         ax0 = ax1
         g0 = gk
     return g0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _first_above(cq, a, e, base_q, x):
+    """The first sample ``k`` of ``a .. e-1`` whose volume ``cq[k] - base_q`` passes
+    ``x`` (``e``: none does) when the volume does not fall before it and every
+    later sample is beyond ``x`` too (an inspiration's volume rises); -1 when
+    that is not so or not known (NaN)."""
+    seg = cq[a:e]
+    n_above = 0
+    for j in range(seg.size):
+        n_above += seg[j] - base_q > x
+    s = seg.size - n_above
+    late = seg[s:]
+    n_late = 0
+    for j in range(late.size):
+        n_late += late[j] - base_q > x
+    early = seg[:s]
+    n_fall = 0
+    for j in range(1, early.size):
+        n_fall += not (early[j] >= early[j - 1])
+    if n_late != n_above or n_fall or (early.size and not early[0] == early[0]):
+        return -1
+    return a + s
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _fresh_one(t, q, f, v, use_v, cq, cqf, a, e, vd):
+    """Tracer [L] inspired with the first ``V_I - V_D`` litres of the inspiration
+    ``a .. e-1`` (``np.interp`` on the running-maximum volume axis).
+
+    Mostly the volume rises through the inspiration: the node where it passes
+    ``x = V_I - V_D`` is then found by vectorised counts (:func:`_first_above`),
+    and the running maximum before it is the volume of the node before;
+    otherwise node by node (:func:`_fresh_scan`). The same numbers."""
+    c0 = _crossing(t, q, f, a)
+    c1 = _crossing(t, q, f, e)
+    vi, fi_int = _between(t, q, f, v, use_v, cq, cqf, a, c0, e, c1)
+    if vi <= vd:
+        return 0.0
+    base_q, base_f = _at_crossing(t, q, f, v, use_v, cq, cqf, a, c0)
+    x = max(vi - max(vd, 0.0), 0.0)
+    k = -1
+    if (math.isfinite(x) and math.isfinite(base_q) and math.isfinite(base_f)
+            and math.isfinite(vi) and math.isfinite(fi_int)):
+        k = _first_above(cq, a, e, base_q, x)
+    if k < 0:
+        return _fresh_scan(cq, cqf, a, e, base_q, base_f, vi, fi_int, x)
+    ax0 = 0.0
+    g0 = 0.0
+    if k > a:   # the node before: the running maximum of a volume that does not fall
+        ax0 = max(ax0, max(cq[k - 1] - base_q, 0.0))
+        g0 = cqf[k - 1] - base_f
+    if k < e:
+        vk = cq[k] - base_q
+        gk = cqf[k] - base_f
+    else:
+        vk = vi
+        gk = fi_int
+    ax1 = max(ax0, max(vk, 0.0))
+    if ax1 > x:
+        return _fresh_at(ax0, g0, ax1, gk, x)
+    return gk
 
 
 @njit(cache=True, error_model="numpy")
