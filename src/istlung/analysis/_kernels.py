@@ -77,6 +77,24 @@ def _collect(x, k0, k1, t_lo, t_hi, low, nl, high, nh):
     return nl, nh
 
 
+#: Samples per block of the scans that pass over blocks without a hit.
+_BLOCK = 64
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _n_outside(seg, t_lo, t_hi):
+    """Values of ``seg`` below ``t_lo`` or above ``t_hi``.
+
+    ``seg`` is a slice, indexed from 0: with a loop index that could be negative
+    every access goes through the negative-index wraparound, which the
+    vectoriser turns into gathers (or leaves the loop scalar)."""
+    hit = 0
+    for j in range(seg.size):
+        v = seg[j]
+        hit += (v < t_lo) + (v > t_hi)
+    return hit
+
+
 @njit(cache=True, error_model="numpy")
 def _tails(x, n, need_lo, need_hi):
     """The ``need_lo`` smallest and ``need_hi`` largest finite values of ``x``, in
@@ -103,18 +121,12 @@ def _tails(x, n, need_lo, need_hi):
     for k in range(x.size):  # vectorised counts of the ties (NaN is equal to nothing)
         el += x[k] == t_lo
         eh += x[k] == t_hi
-    # the values beyond the thresholds, by whole blocks of 16 (fixed bounds: the test
-    # unrolls) then the rest: a block without one (most of them) is passed over after
-    # a vectorised test
-    n_full = x.size - x.size % 16
-    for k0 in range(0, n_full, 16):
-        hit = 0
-        for k in range(k0, k0 + 16):
-            v = x[k]
-            hit += (v < t_lo) + (v > t_hi)
-        if hit:
-            nl, nh = _collect(x, k0, k0 + 16, t_lo, t_hi, low, nl, high, nh)
-    nl, nh = _collect(x, n_full, x.size, t_lo, t_hi, low, nl, high, nh)
+    # the values beyond the thresholds, by blocks of 64: a block without one (most of
+    # them) is passed over after a vectorised count
+    for k0 in range(0, x.size, _BLOCK):
+        k1 = min(k0 + _BLOCK, x.size)
+        if _n_outside(x[k0:k1], t_lo, t_hi):
+            nl, nh = _collect(x, k0, k1, t_lo, t_hi, low, nl, high, nh)
     ok = (nl <= cap_lo and nh <= cap_hi and nl + el >= need_lo and nh + eh >= need_hi)
     return ok, low, nl, t_lo, high, nh, t_hi
 
@@ -176,17 +188,37 @@ def _run_start(q, k, sign):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
+def _n_below(seg, lo):
+    """Values of the slice ``seg`` below ``lo`` (vectorised, see :func:`_n_outside`)."""
+    hit = 0
+    for j in range(seg.size):
+        hit += seg[j] < lo
+    return hit
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _n_above(seg, hi):
+    """Values of the slice ``seg`` above ``hi``."""
+    hit = 0
+    for j in range(seg.size):
+        hit += seg[j] > hi
+    return hit
+
+
+#: Samples per block of the threshold scans of the detection.
+_SCAN = 32
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _next_below(q, k, lo):
-    """First sample from ``k`` on with ``q < lo`` (``q.size`` without one): whole
-    blocks of 16 without one are passed over after a vectorised count."""
+    """First sample from ``k`` on with ``q < lo`` (``q.size`` without one): blocks
+    without one are passed over after a vectorised count."""
     n = q.size
-    while k + 16 <= n:
-        hit = 0
-        for j in range(k, k + 16):
-            hit += q[j] < lo
-        if hit:
+    while k < n:
+        k1 = min(k + _SCAN, n)
+        if _n_below(q[k:k1], lo):
             break
-        k += 16
+        k = k1
     while k < n and not (q[k] < lo):
         k += 1
     return k
@@ -196,13 +228,11 @@ def _next_below(q, k, lo):
 def _next_above(q, k, hi):
     """First sample from ``k`` on with ``q > hi`` (as :func:`_next_below`)."""
     n = q.size
-    while k + 16 <= n:
-        hit = 0
-        for j in range(k, k + 16):
-            hit += q[j] > hi
-        if hit:
+    while k < n:
+        k1 = min(k + _SCAN, n)
+        if _n_above(q[k:k1], hi):
             break
-        k += 16
+        k = k1
     while k < n and not (q[k] > hi):
         k += 1
     return k
