@@ -301,3 +301,67 @@ def test_fresh_equals_the_node_by_node_scan():
                     fast += counted
                     slow += not counted
     assert fast > 100 and slow > 10   # both ways were taken
+
+
+def test_finite_range_equals_the_loop():
+    """The order-key extremes equal the value by value loop's, with NaNs, infinities,
+    signed zeros and empty or clipped ranges."""
+    rng = np.random.default_rng(14)
+    for k in range(400):
+        n = int(rng.integers(0, 300))
+        x = rng.normal(0.0, 1.0, n) * 10.0 ** rng.integers(-300, 300)
+        if k % 3 == 0:
+            x = np.abs(x)
+        if k % 4 == 1 and n:
+            x[rng.integers(0, n, 3)] = rng.choice([np.nan, np.inf, -np.inf, -np.nan])
+        if k % 5 == 2 and n:
+            x[rng.integers(0, n, 2)] = rng.choice([0.0, -0.0])
+        if k % 7 == 3:
+            x[:] = rng.choice([0.0, -0.0, np.nan, 0.5])
+        a, b = (int(i) for i in rng.integers(-5, n + 6, 2))
+        got = _kernels.finite_range(x, a, b)
+        want = _kernels._finite_range_scan(x, max(a, 0), min(b, n))
+        assert got[0] == want[0] and np.array_equal(got[1:], want[1:]), k
+        assert np.signbit(got[1:]).tolist() == np.signbit(want[1:]).tolist(), k
+
+
+def _bohr_numpy(table):
+    """The Bohr regression in NumPy (the formulation before its compiled terms)."""
+    ve, fet, fem, fie = (np.asarray(table[c], dtype=float)
+                         for c in ("ve_l", "fet", "fe_mixed", "fi_end"))
+    y = ve * (fet - fem)
+    x = fet - fie
+    ok = np.asarray(table["valid"], dtype=bool) & np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    sxx = float(x @ x)
+    vd = float(x @ y) / sxx
+    resid = y - vd * x
+    return vd, float(np.sqrt(float(resid @ resid) / (x.size - 1) / sxx))
+
+
+def test_bohr_deadspace_equals_numpy():
+    from istlung.analysis.deadspace import bohr_deadspace
+
+    rng = np.random.default_rng(15)
+    for k in range(200):
+        n = int(rng.integers(3, 300))
+        tab = {"ve_l": rng.uniform(0.3, 1.0, n), "fet": rng.uniform(0.02, 0.1, n),
+               "fe_mixed": rng.uniform(0.02, 0.1, n), "fi_end": rng.uniform(0.02, 0.1, n),
+               "valid": rng.random(n) < 0.9}
+        tab["valid"][:2] = True
+        if k % 3 == 0:
+            tab[("fet", "fe_mixed", "fi_end", "ve_l")[k % 4]][rng.integers(2, n)] = (
+                np.nan if k % 2 else np.inf)
+        assert bohr_deadspace(tab) == _bohr_numpy(tab), k
+
+
+def test_window_means_equal_numpy():
+    from istlung.analysis.api import _mean, _mean_cv
+
+    rng = np.random.default_rng(16)
+    for n in list(range(1, 300)) + [1000, 4097]:
+        x = rng.uniform(0.2, 1.0, n) * 10.0 ** rng.integers(-3, 4)
+        assert _mean(x) == float(np.mean(x))
+        mean, cv = _mean_cv(x)
+        assert mean == float(x.mean())
+        assert cv == (float(x.std(ddof=1) / x.mean()) if n > 1 else 0.0), n

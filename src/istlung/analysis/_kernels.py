@@ -812,20 +812,77 @@ def strictly_increasing(t):
     return n == 0
 
 
-@njit(cache=True, error_model="numpy")
-def finite_range(x, a, b):
-    """Number, smallest and largest of the finite values of ``x[a:b]`` (``inf`` and
-    ``-inf`` without any)."""
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _finite_range_scan(x, a, b):
+    """:func:`finite_range` value by value."""
     n = 0
     lo = np.inf
     hi = -np.inf
-    for k in range(max(a, 0), min(b, x.size)):
+    for k in range(a, b):
         v = x[k]
         if math.isfinite(v):
             n += 1
             lo = min(lo, v)
             hi = max(hi, v)
     return n, lo, hi
+
+
+#: Bits below the sign of a float64: flipped for negative values, they order
+#: the bit patterns as the numbers (:func:`finite_range`).
+_MAGNITUDE = np.int64(0x7FFFFFFFFFFFFFFF)
+
+
+@njit(cache=True, error_model="numpy")
+def finite_range(x, a, b):
+    """Number, smallest and largest of the finite values of ``x[a:b]`` (``inf`` and
+    ``-inf`` without any).
+
+    First a vectorised pass over the bit patterns as order keys (the sign bit
+    set: the other bits flipped), whose smallest and largest are the extremes;
+    a NaN or an infinity makes an extreme non-finite. Extremes that are finite
+    and not zero are those of the value by value loop
+    (:func:`_finite_range_scan`, used otherwise: which zero is the extreme
+    depends on the order)."""
+    a = max(a, 0)
+    b = min(b, x.size)
+    if b <= a:
+        return 0, np.inf, -np.inf
+    bits = x[a:b].view(np.int64)
+    lo = _MAGNITUDE
+    hi = -_MAGNITUDE - 1
+    for j in range(bits.size):
+        key = bits[j] ^ ((bits[j] >> 63) & _MAGNITUDE)
+        lo = min(lo, key)
+        hi = max(hi, key)
+    ends = np.empty(2, dtype=np.int64)
+    ends[0] = lo ^ ((lo >> 63) & _MAGNITUDE)
+    ends[1] = hi ^ ((hi >> 63) & _MAGNITUDE)
+    vals = ends.view(np.float64)
+    if (math.isfinite(vals[0]) and math.isfinite(vals[1]) and vals[0] != 0.0
+            and vals[1] != 0.0):
+        return b - a, vals[0], vals[1]
+    return _finite_range_scan(x, a, b)
+
+
+# --------------------------------------------------------------------------- deadspace
+
+
+@njit(cache=True, error_model="numpy")
+def bohr_terms(ve, fet, fem, fie, valid):
+    """The regressor ``x = fet - fie`` and response ``y = ve (fet - fem)`` of the
+    Bohr regression (``bohr_deadspace``) for the valid breaths where both are
+    finite, in breath order."""
+    x = np.empty(ve.size)
+    y = np.empty(ve.size)
+    m = 0
+    for k in range(ve.size):
+        xk = fet[k] - fie[k]
+        yk = ve[k] * (fet[k] - fem[k])
+        if valid[k] and math.isfinite(xk) and math.isfinite(yk):
+            x[m] = xk
+            y[m] = yk
+            m += 1
+    return x[:m], y[:m]
 
 
 # --------------------------------------------------------------------------- tidal fit

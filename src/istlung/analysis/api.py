@@ -161,6 +161,12 @@ _EPS = 1e-9
 
 def _meta_periods(recording) -> tuple[float, ...] | None:
     """The forcing periods in ``recording.meta`` [s], or None."""
+    if type(recording) is Recording:
+        # one float period (a simulation's): Recording.periods without its conversions
+        meta = recording.meta
+        p = meta.get("period") if type(meta) is dict else None
+        if type(p) is float:
+            return (p,)
     periods = getattr(recording, "periods", None)
     if periods is None and (getattr(recording, "meta", None) or {}).get("period") is not None:
         periods = tuple(float(x) for x in np.atleast_1d(recording.meta["period"]))
@@ -660,6 +666,8 @@ class WindowBreaths:
 def _fractions(options: dict) -> tuple[float, float]:
     etf = options.get("end_tidal_fraction", END_TIDAL_FRACTION)
     eif = options.get("end_inspired_fraction", END_TIDAL_FRACTION)
+    if type(etf) is float and type(eif) is float and 0.0 < etf <= 1.0 and 0.0 < eif <= 1.0:
+        return etf, eif
     for name, frac in (("end_tidal_fraction", etf), ("end_inspired_fraction", eif)):
         if not (np.isfinite(frac) and 0.0 < frac <= 1.0):
             raise IstlungError(f"{name} = {frac!r} is invalid: must lie in (0, 1]")
@@ -710,15 +718,7 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
 
 
 def _finite_range(f, a: int, b: int) -> tuple[int, float, float]:
-    """:func:`~istlung.analysis._kernels.finite_range` of ``f[a:b]``: from NumPy's
-    vectorised minimum and maximum when both are finite and not zero (then every
-    value is finite, and the extremes do not depend on the order of the values),
-    else from the compiled pass."""
-    seg = np.asarray(f, dtype=float)[max(int(a), 0):max(int(b), 0)]
-    if seg.size:
-        lo, hi = float(seg.min()), float(seg.max())
-        if math.isfinite(lo) and math.isfinite(hi) and lo != 0.0 and hi != 0.0:
-            return seg.size, lo, hi
+    """:func:`~istlung.analysis._kernels.finite_range` of ``f[a:b]``."""
     return _kernels.finite_range(np.ascontiguousarray(f, dtype=float), int(a), int(b))
 
 
@@ -731,6 +731,27 @@ def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
         raise IstlungError(f"fn2o is constant ({lo:g}) in the analysis window [{w0:g}, "
                            f"{w1:g}] s: the IST needs a sinusoidally forced inspired "
                            "concentration")
+
+
+def _mean(x: np.ndarray) -> float:
+    """``float(np.mean(x))`` of a 1-D float array, without the wrapper: NumPy's
+    sum (pairwise) divided by the count."""
+    return float(_ADD(x)) / x.size
+
+
+def _mean_cv(x: np.ndarray) -> tuple[float, float]:
+    """Mean of ``x`` and its coefficient of variation ``x.std(ddof=1) / mean`` (0
+    for one value), the numbers of NumPy's ``mean`` and ``std`` (sum, squared
+    deviations from the mean, sum, division, square root) without their wrappers."""
+    mean = _mean(x)
+    if x.size < 2:
+        return mean, 0.0
+    dev = x - mean
+    np.multiply(dev, dev, out=dev)
+    return mean, math.sqrt(float(_ADD(dev)) / (x.size - 1)) / mean
+
+
+_ADD = np.add.reduce
 
 
 def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
@@ -757,7 +778,7 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"method needs at least {need}")
     if others:
         _check_forcing(wb.table, valid, period, others)
-    tb_mean = float(np.mean(wb.table["duration_s"][valid]))
+    tb_mean = _mean(wb.table["duration_s"][valid])
     wlen = w1 - w0
     if period > wlen + tol:
         raise IstlungError(f"period = {period:g} s is longer than the analysis window "
@@ -802,9 +823,7 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     if n_periods < MIN_PERIODS - 1e-9:
         warns.append(f"the window holds {n_periods:.3g} forcing periods ({wlen:g} s / "
                      f"{period:g} s): at least {MIN_PERIODS:g} are recommended")
-    vi = table["vi_l"][valid]
-    vt_mean = float(vi.mean())
-    vt_cv = float(vi.std(ddof=1) / vt_mean) if vi.size > 1 else 0.0
+    vt_mean, vt_cv = _mean_cv(table["vi_l"][valid])
     if vt_cv > MAX_VT_CV:
         warns.append(f"unstable tidal volume: the coefficient of variation of the inspired "
                      f"volume is {100 * vt_cv:.1f} % (above {100 * MAX_VT_CV:g} %)")

@@ -351,14 +351,17 @@ def table_arrays(i0, i1, i2, vals, valid, end_tidal_fraction: float,
     """The :class:`BreathArrays` of the kernel's per-breath floats ``vals``
     (rows :data:`~istlung.analysis._kernels.TABLE_FLOATS`) and validity."""
     cols = {"i_insp": i0, "i_exp": i1, "i_end": i2}
-    rows = dict(zip(K.TABLE_FLOATS, vals, strict=True))
-    cols.update(t_start=rows["t_start"], t_exp=rows["t_exp"], t_end=rows["t_end"],
-                duration_s=rows["t_end"] - rows["t_start"])
-    for name in K.TABLE_FLOATS[3:]:
-        cols[name] = rows[name]
+    for name, row in _TABLE_ROWS:
+        cols[name] = vals[row] if row >= 0 else cols["t_end"] - cols["t_start"]
     cols["valid"] = valid
     return BreathArrays(cols, {"end_tidal_fraction": float(end_tidal_fraction),
                                "end_inspired_fraction": float(end_inspired_fraction)})
+
+
+# the float columns of the table in order, each with its row of the kernel's block
+# (-1: the duration, computed from the times before it)
+_TABLE_ROWS = tuple((name, K.TABLE_FLOATS.index(name) if name != "duration_s" else -1)
+                    for name in TABLE_COLUMNS[3:-1])
 
 
 def _fractions(end_tidal_fraction: float, end_inspired_fraction: float) -> None:

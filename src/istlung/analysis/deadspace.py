@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from istlung.analysis import _kernels
 from istlung.errors import IstlungError
 
 
@@ -46,14 +49,11 @@ def bohr_deadspace(table) -> tuple[float, float]:
     ----------
     Bohr C., Skand Arch Physiol 1891; docs/model.md §10.3.
     """
-    ve = np.asarray(table["ve_l"], dtype=float)
-    fet = np.asarray(table["fet"], dtype=float)
-    fem = np.asarray(table["fe_mixed"], dtype=float)
-    fie = np.asarray(table["fi_end"], dtype=float)
-    y = ve * (fet - fem)
-    x = fet - fie
-    ok = np.asarray(table["valid"], dtype=bool) & np.isfinite(x) & np.isfinite(y)
-    x, y = x[ok], y[ok]
+    # the terms in one compiled pass (the elementwise NumPy expressions); the sums
+    # stay NumPy's (BLAS dot products)
+    x, y = _kernels.bohr_terms(*(np.ascontiguousarray(table[c], dtype=float)
+                                 for c in ("ve_l", "fet", "fe_mixed", "fi_end")),
+                               np.ascontiguousarray(table["valid"], dtype=bool))
     if x.size < 2:
         raise IstlungError(f"the Bohr deadspace regression has {x.size} usable breath(s): it "
                            "needs at least 2")
@@ -64,4 +64,4 @@ def bohr_deadspace(table) -> tuple[float, float]:
     vd = float(x @ y) / sxx
     resid = y - vd * x
     s2 = float(resid @ resid) / (x.size - 1)
-    return vd, float(np.sqrt(s2 / sxx))
+    return vd, math.sqrt(s2 / sxx)
