@@ -355,13 +355,21 @@ def test_bohr_deadspace_equals_numpy():
         assert bohr_deadspace(tab) == _bohr_numpy(tab), k
 
 
-def test_window_means_equal_numpy():
-    from istlung.analysis.api import _mean, _mean_cv
-
+def test_window_stats_equal_numpy():
+    """The window's means are NumPy's (the pairwise sums), for every size of window."""
     rng = np.random.default_rng(16)
-    for n in list(range(1, 300)) + [1000, 4097]:
-        x = rng.uniform(0.2, 1.0, n) * 10.0 ** rng.integers(-3, 4)
-        assert _mean(x) == float(np.mean(x))
-        mean, cv = _mean_cv(x)
-        assert mean == float(x.mean())
-        assert cv == (float(x.std(ddof=1) / x.mean()) if n > 1 else 0.0), n
+    for n in list(range(0, 300)) + [1000, 1024, 4097, 20000]:
+        dur = rng.uniform(2.0, 6.0, n)
+        vi = rng.uniform(0.2, 1.0, n) * 10.0 ** rng.integers(-3, 4)
+        valid = rng.random(n) < 0.9
+        got = _kernels.window_stats(valid, dur, vi)
+        x = vi[valid]
+        assert got[0] == x.size
+        if x.size == 0:
+            assert np.isnan(got[1]) and np.isnan(got[2])
+            continue
+        assert got[1] == float(np.mean(dur[valid])) and got[2] == float(x.mean()), n
+        assert got[3] == (float(x.std(ddof=1) / x.mean()) if x.size > 1 else 0.0), n
+    zero = np.array([-0.0])
+    assert _kernels._np_sum(zero) == np.add.reduce(zero)
+    assert np.signbit(_kernels._np_sum(zero)) == np.signbit(np.add.reduce(zero))

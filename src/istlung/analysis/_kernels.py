@@ -82,17 +82,21 @@ _BLOCK = 64
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _n_outside(seg, t_lo, t_hi):
-    """Values of ``seg`` below ``t_lo`` or above ``t_hi``.
+def _block_counts(seg, t_lo, t_hi):
+    """Values of ``seg`` below ``t_lo`` or above ``t_hi``, and equal to each.
 
     ``seg`` is a slice, indexed from 0: with a loop index that could be negative
     every access goes through the negative-index wraparound, which the
     vectoriser turns into gathers (or leaves the loop scalar)."""
     hit = 0
+    e_lo = 0
+    e_hi = 0
     for j in range(seg.size):
         v = seg[j]
         hit += (v < t_lo) + (v > t_hi)
-    return hit
+        e_lo += v == t_lo
+        e_hi += v == t_hi
+    return hit, e_lo, e_hi
 
 
 @njit(cache=True, error_model="numpy")
@@ -118,14 +122,15 @@ def _tails(x, n, need_lo, need_hi):
     nh = 0
     el = 0
     eh = 0
-    for k in range(x.size):  # vectorised counts of the ties (NaN is equal to nothing)
-        el += x[k] == t_lo
-        eh += x[k] == t_hi
     # the values beyond the thresholds, by blocks of 64: a block without one (most of
-    # them) is passed over after a vectorised count
+    # them) is passed over after a vectorised count, which counts the ties too (NaN
+    # is equal to nothing)
     for k0 in range(0, x.size, _BLOCK):
         k1 = min(k0 + _BLOCK, x.size)
-        if _n_outside(x[k0:k1], t_lo, t_hi):
+        hit, e_lo, e_hi = _block_counts(x[k0:k1], t_lo, t_hi)
+        el += e_lo
+        eh += e_hi
+        if hit:
             nl, nh = _collect(x, k0, k1, t_lo, t_hi, low, nl, high, nh)
     ok = (nl <= cap_lo and nh <= cap_hi and nl + el >= need_lo and nh + eh >= need_hi)
     return ok, low, nl, t_lo, high, nh, t_hi
@@ -189,7 +194,7 @@ def _run_start(q, k, sign):
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _n_below(seg, lo):
-    """Values of the slice ``seg`` below ``lo`` (vectorised, see :func:`_n_outside`)."""
+    """Values of the slice ``seg`` below ``lo`` (vectorised, see :func:`_block_counts`)."""
     hit = 0
     for j in range(seg.size):
         hit += seg[j] < lo
@@ -862,6 +867,115 @@ def finite_range(x, a, b):
             and vals[1] != 0.0):
         return b - a, vals[0], vals[1]
     return _finite_range_scan(x, a, b)
+
+
+# --------------------------------------------------------------------------- window means
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _block_sum(a, lo, n):
+    """NumPy's pairwise sum of ``a[lo:lo+n]`` for ``n <= 128``: below 8 values in
+    order from -0.0, else eight interleaved partial sums, combined pairwise,
+    then the rest in order."""
+    if n < 8:
+        res = -0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = lo + 8
+    end8 = lo + n - n % 8
+    while i < end8:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for k in range(i, lo + n):
+        res += a[k]
+    return res
+
+
+@njit(cache=True, error_model="numpy")
+def _pairwise_sum(a):
+    """NumPy's pairwise sum of the contiguous float64 array ``a``: blocks of up
+    to 128 values (:func:`_block_sum`), a longer range the sum of its two
+    halves (split at a multiple of 8), left plus right.
+
+    The halving runs on an explicit stack (a cached recursive kernel crashes
+    when loaded from the cache): frames ``(start, length, stage)``, stage 0
+    not split yet, 1 left half pushed, 2 both pushed; the values of finished
+    ranges on a second stack."""
+    lo = np.empty(64, dtype=np.int64)
+    ln = np.empty(64, dtype=np.int64)
+    stage = np.empty(64, dtype=np.int64)
+    vals = np.empty(64)
+    sp = 1
+    nv = 0
+    lo[0], ln[0], stage[0] = 0, a.size, 0
+    while sp:
+        top = sp - 1
+        n = ln[top]
+        if n <= 128:
+            vals[nv] = _block_sum(a, lo[top], n)
+            nv += 1
+            sp -= 1
+            continue
+        n2 = n // 2
+        n2 -= n2 % 8
+        if stage[top] < 2:
+            stage[top] += 1
+            first = stage[top] == 1
+            lo[sp] = lo[top] if first else lo[top] + n2
+            ln[sp] = n2 if first else n - n2
+            stage[sp] = 0
+            sp += 1
+            continue
+        vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+        nv -= 1
+        sp -= 1
+    return vals[0]
+
+
+@njit(cache=True, error_model="numpy")
+def _np_sum(a):
+    """``numpy.add.reduce(a)``: the identity 0.0 plus the pairwise sum."""
+    return 0.0 + _pairwise_sum(a)
+
+
+@njit(cache=True, error_model="numpy")
+def window_stats(valid, duration, vi):
+    """Valid breaths of a window, their mean duration [s], mean inspired volume
+    [L] and its coefficient of variation (``std(ddof=1) / mean``, 0 for one
+    breath): the numbers of ``np.mean`` and ``np.std`` of the valid values (the
+    same sums and divisions); NaN means without a valid breath."""
+    n = 0
+    for k in range(valid.size):
+        n += valid[k]
+    d = np.empty(n)
+    x = np.empty(n)
+    m = 0
+    for k in range(valid.size):
+        if valid[k]:
+            d[m] = duration[k]
+            x[m] = vi[k]
+            m += 1
+    if n == 0:
+        return 0, np.nan, np.nan, 0.0
+    tb_mean = _np_sum(d) / n
+    vt_mean = _np_sum(x) / n
+    if n < 2:
+        return n, tb_mean, vt_mean, 0.0
+    for k in range(n):
+        dev = x[k] - vt_mean
+        x[k] = dev * dev
+    return n, tb_mean, vt_mean, math.sqrt(_np_sum(x) / (n - 1)) / vt_mean
 
 
 # --------------------------------------------------------------------------- deadspace

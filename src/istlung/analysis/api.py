@@ -733,32 +733,13 @@ def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
                            "concentration")
 
 
-def _mean(x: np.ndarray) -> float:
-    """``float(np.mean(x))`` of a 1-D float array, without the wrapper: NumPy's
-    sum (pairwise) divided by the count."""
-    return float(_ADD(x)) / x.size
-
-
-def _mean_cv(x: np.ndarray) -> tuple[float, float]:
-    """Mean of ``x`` and its coefficient of variation ``x.std(ddof=1) / mean`` (0
-    for one value), the numbers of NumPy's ``mean`` and ``std`` (sum, squared
-    deviations from the mean, sum, division, square root) without their wrappers."""
-    mean = _mean(x)
-    if x.size < 2:
-        return mean, 0.0
-    dev = x - mean
-    np.multiply(dev, dev, out=dev)
-    return mean, math.sqrt(float(_ADD(dev)) / (x.size - 1)) / mean
-
-
-_ADD = np.add.reduce
-
-
 def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
-                   options: dict, others=()) -> tuple[np.ndarray, int, float]:
-    """Validity mask, valid count and mean breath duration of the window; the
-    errors of too few breaths, a sine of a multi-forcing test that is absent
-    (``others``: its other periods), or a period the breaths cannot resolve."""
+                   options: dict, others=()) -> tuple[np.ndarray, int, float, float, float]:
+    """Validity mask, valid count, mean breath duration [s], mean inspired volume
+    [L] and its coefficient of variation of the window
+    (:func:`~istlung.analysis._kernels.window_stats`); the errors of too few
+    breaths, a sine of a multi-forcing test that is absent (``others``: its
+    other periods), or a period the breaths cannot resolve."""
     w0, w1 = win
     h = wb.hysteresis
     if wb.n_recording == 0:
@@ -766,8 +747,11 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"above +{h:.3g} L/s (inspiration) and fall below -{h:.3g} L/s "
                            "(expiration), each phase lasting at least "
                            f"{options.get('min_phase_s', 0.2):g} s")
-    valid = np.asarray(wb.table["valid"], dtype=bool)
-    n_valid = int(np.count_nonzero(valid))
+    table = wb.table
+    valid = np.asarray(table["valid"], dtype=bool)
+    n_valid, tb_mean, vt_mean, vt_cv = _kernels.window_stats(
+        valid, np.ascontiguousarray(table["duration_s"], dtype=float),
+        np.ascontiguousarray(table["vi_l"], dtype=float))
     drift = bool(options.get("drift", True))
     need = MIN_EQUATIONS + 1 if meth == "tidal" else n_coefficients(drift, len(others)) + 1
     if others and meth == "tidal":
@@ -778,7 +762,6 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"method needs at least {need}")
     if others:
         _check_forcing(wb.table, valid, period, others)
-    tb_mean = _mean(wb.table["duration_s"][valid])
     wlen = w1 - w0
     if period > wlen + tol:
         raise IstlungError(f"period = {period:g} s is longer than the analysis window "
@@ -788,7 +771,7 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"{MIN_BREATHS_PER_PERIOD:g} breaths (mean breath {tb_mean:.3g} s, "
                            f"so at least {MIN_BREATHS_PER_PERIOD * tb_mean:.3g} s): the "
                            "breath-by-breath series cannot resolve the forcing")
-    return valid, n_valid, tb_mean
+    return valid, n_valid, tb_mean, vt_mean, vt_cv
 
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
@@ -813,7 +796,8 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     wb = breaths if breaths is not None else window_breaths(t, q, f, v, options, w0 - tol,
                                                             w1 + tol, guard, detected)
     table = wb.table
-    valid, n_valid, tb_mean = _check_breaths(meth, period, win, tol, wb, options, others)
+    valid, n_valid, tb_mean, vt_mean, vt_cv = _check_breaths(meth, period, win, tol, wb,
+                                                             options, others)
     n_invalid = len(table) - n_valid
     if n_invalid:
         warns.append(f"{n_invalid} invalid breath(s) dropped from the window (non-finite "
@@ -823,7 +807,6 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     if n_periods < MIN_PERIODS - 1e-9:
         warns.append(f"the window holds {n_periods:.3g} forcing periods ({wlen:g} s / "
                      f"{period:g} s): at least {MIN_PERIODS:g} are recommended")
-    vt_mean, vt_cv = _mean_cv(table["vi_l"][valid])
     if vt_cv > MAX_VT_CV:
         warns.append(f"unstable tidal volume: the coefficient of variation of the inspired "
                      f"volume is {100 * vt_cv:.1f} % (above {100 * MAX_VT_CV:g} %)")
