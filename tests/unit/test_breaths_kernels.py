@@ -373,3 +373,26 @@ def test_window_stats_equal_numpy():
     zero = np.array([-0.0])
     assert _kernels._np_sum(zero) == np.add.reduce(zero)
     assert np.signbit(_kernels._np_sum(zero)) == np.signbit(np.add.reduce(zero))
+
+
+def test_window_range_equals_searchsorted():
+    """The window's bisection is NumPy's, on sorted times, ties, NaNs and unsorted ones."""
+    rng = np.random.default_rng(17)
+    for k in range(400):
+        n = int(rng.integers(0, 60))
+        t = np.sort(np.round(rng.uniform(0.0, 10.0, n), 0 if k % 3 == 0 else 6))
+        if k % 4 == 1 and n:
+            t[rng.integers(0, n, 2)] = np.nan
+        if k % 5 == 2:
+            rng.shuffle(t)
+        f = rng.normal(0.05, 0.01, n)
+        lo, hi = np.sort(rng.uniform(-1.0, 11.0, 2))
+        if k % 7 == 3:
+            lo = hi = float(t[0]) if n and np.isfinite(t[0]) else lo
+        if k % 11 == 5:
+            hi = np.nan
+        a = int(np.searchsorted(t, lo, side="left"))
+        b = int(np.searchsorted(t, hi, side="right"))
+        got = _kernels.window_range(t, f, lo, hi)
+        assert got[:2] == (a, b), k
+        assert got[2:] == _kernels.finite_range(f, a, b), k

@@ -869,6 +869,39 @@ def finite_range(x, a, b):
     return _finite_range_scan(x, a, b)
 
 
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _less(a, b):
+    """NumPy's sort order of floats: ``a < b``, NaN after everything."""
+    return a < b or (b != b and a == a)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _search(t, key, right):
+    """``numpy.searchsorted(t, key, side="right" if right else "left")`` of one
+    key: NumPy's bisection, step for step (so the same index for an unsorted
+    ``t`` or NaNs too)."""
+    lo = 0
+    hi = t.size
+    while lo < hi:
+        mid = lo + ((hi - lo) >> 1)
+        if (not _less(key, t[mid])) if right else _less(t[mid], key):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, error_model="numpy")
+def window_range(t, f, t_lo, t_hi):
+    """The samples ``a .. b-1`` of the window ``[t_lo, t_hi]`` [s]
+    (``searchsorted`` left of ``t_lo``, right of ``t_hi``) and the
+    :func:`finite_range` of ``f`` there: ``(a, b, n, lo, hi)``."""
+    a = _search(t, t_lo, False)
+    b = _search(t, t_hi, True)
+    n, lo, hi = finite_range(f, a, b)
+    return a, b, n, lo, hi
+
+
 # --------------------------------------------------------------------------- window means
 
 

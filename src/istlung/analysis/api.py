@@ -723,7 +723,12 @@ def _finite_range(f, a: int, b: int) -> tuple[int, float, float]:
 
 
 def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
-    n, lo, hi = _finite_range(f, a, b)
+    _fn2o_varies(*_finite_range(f, a, b), w0, w1)
+
+
+def _fn2o_varies(n: int, lo: float, hi: float, w0: float, w1: float) -> None:
+    """The errors of a window [s] whose ``n`` finite fn2o samples, from ``lo`` to
+    ``hi``, are none or do not vary."""
     if n == 0:
         raise IstlungError(f"fn2o has no finite samples in the analysis window [{w0:g}, "
                            f"{w1:g}] s")
@@ -790,9 +795,9 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     w0, w1 = win
     warns: list[str] = []
     tol = _EPS * max(1.0, abs(w1))
-    a = int(np.searchsorted(t, w0 - tol, side="left"))
-    b = int(np.searchsorted(t, w1 + tol, side="right"))
-    _check_fn2o(f, a, b, w0, w1)
+    # the window's samples (np.searchsorted) and the range of fn2o there, in one call
+    _fn2o_varies(*_kernels.window_range(t, np.ascontiguousarray(f, dtype=float), w0 - tol,
+                                        w1 + tol)[2:], w0, w1)
     wb = breaths if breaths is not None else window_breaths(t, q, f, v, options, w0 - tol,
                                                             w1 + tol, guard, detected)
     table = wb.table
