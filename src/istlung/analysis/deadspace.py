@@ -57,11 +57,12 @@ def bohr_deadspace(table) -> tuple[float, float]:
     if x.size < 2:
         raise IstlungError(f"the Bohr deadspace regression has {x.size} usable breath(s): it "
                            "needs at least 2")
-    sxx = float(x @ x)
+    # np.dot: the BLAS dot product of `@`, with less dispatch
+    sxx = float(np.dot(x, x))
     if sxx <= 0.0:
         raise IstlungError("the Bohr deadspace regression has no contrast: end-tidal and "
                            "end-inspired concentrations are equal in every breath")
-    vd = float(x @ y) / sxx
+    vd = float(np.dot(x, y)) / sxx
     resid = y - vd * x
-    s2 = float(resid @ resid) / (x.size - 1)
+    s2 = float(np.dot(resid, resid)) / (x.size - 1)
     return vd, math.sqrt(s2 / sxx)
