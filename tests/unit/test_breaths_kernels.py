@@ -202,3 +202,197 @@ def test_result_builds_its_table_on_first_access():
     tab = res.breaths
     assert tab is res.breaths and "fresh_l" in tab.columns
     assert len(tab) == res.n_breaths == int(tab["valid"].sum())
+
+
+# ---------------------------------------------------------------- the shortcuts of the kernels
+
+
+def _random_signals(rng, k):
+    """Random flow, F and volume for trial ``k``: every fourth with NaN or
+    infinite samples in one of them."""
+    t, q = ref.awkward_flow(rng, k)
+    q = np.nan_to_num(q)
+    n = t.size
+    f = 0.06 + 0.03 * np.sin(t / 7.0) + rng.normal(0.0, 0.001, n)
+    v = np.cumsum(q) * 0.01 + rng.normal(0.0, 1e-4, n)
+    if k % 4 == 1:
+        x = (q, f, v)[k % 3]
+        x[rng.integers(0, n, 1 + k % 3)] = (np.nan, np.inf, -np.inf)[k % 3]
+    return t, q, f, v
+
+
+def test_cumulative_equals_the_checked_loop():
+    """The untested loop gives the checked loop's integrals, and leaves any gap to it."""
+    rng = np.random.default_rng(11)
+    for k in range(120):
+        t, q, f, v = _random_signals(rng, k)
+        for use_v in (False, True):
+            stop = int(rng.integers(1, t.size + 1))
+            cq, cqf, bad = _kernels.cumulative(t, q, f, v, use_v, stop)
+            cq0, cqf0 = np.empty(stop), np.empty(stop)
+            bad0 = np.empty(t.size, dtype=np.int64)
+            nbad = _kernels._cumulative_loop(t, q, f, v, use_v, cq0, cqf0, bad0)
+            np.testing.assert_array_equal(cq, cq0, err_msg=str((k, use_v)))
+            np.testing.assert_array_equal(cqf, cqf0, err_msg=str((k, use_v)))
+            np.testing.assert_array_equal(bad, bad0[:nbad])
+
+
+def _tail_mean_scan(f, cq, a, b, base, volume, fraction, sign, guard):
+    """The end-tidal mean sample by sample (the kernel before its counts)."""
+    last = max(b - 1 - guard, a)
+    tot, cnt = 0.0, 0
+    lim = (1.0 - fraction) * volume
+    for k in range(a, last):
+        if sign * (cq[k] - base) >= lim:
+            tot += f[k] if np.isfinite(f[k]) else 0.0
+            cnt += 1
+    tot += f[last] if np.isfinite(f[last]) else 0.0
+    return tot / (cnt + 1)
+
+
+def test_tail_mean_equals_the_scan():
+    """Counted tails (monotone or not, with NaN volumes) average what the scan does."""
+    rng = np.random.default_rng(12)
+    for k in range(300):
+        n = int(rng.integers(1, 60))
+        cq = np.cumsum(rng.uniform(0.0, 1.0, n) - (0.3 if k % 3 == 0 else 0.0))
+        f = rng.normal(0.05, 0.01, n)
+        if k % 5 == 0:
+            cq[rng.integers(0, n)] = np.nan
+            f[rng.integers(0, n)] = np.nan
+        a = int(rng.integers(0, n))
+        b = int(rng.integers(a + 1, n + 1))
+        sign = 1.0 if k % 2 else -1.0
+        args = (f, cq, a, b, float(cq[a]), float(rng.uniform(0.1, 5.0)),
+                float(rng.uniform(0.01, 1.0)), sign, int(k % 3 == 0))
+        assert _kernels._tail_mean(*args) == _tail_mean_scan(*args), k
+
+
+def test_fresh_equals_the_node_by_node_scan():
+    """The counted fresh-gas node equals the scan's, breath by breath, on flows with
+    inspirations whose volume falls back (noise), gaps and both volume sources."""
+    rng = np.random.default_rng(13)
+    fast = slow = 0
+    for k in range(60):
+        t, q, f, v = _random_signals(rng, k)
+        i0, i1, i2, _ = breaths.detect_breath_arrays(t, q, hysteresis=0.05)
+        if i0.size == 0:
+            continue
+        for use_v in (False, True):
+            cq, cqf, bad = _kernels.cumulative(t, q, f, v, use_v, t.size)
+            for vd in (0.0, 0.05, -0.01, 10.0):
+                got = _kernels.fresh(t, q, f, v, use_v, cq, cqf, bad, i0, i1, i2, vd)
+                for b in range(i0.size):
+                    a, e = i0[b], i1[b]
+                    if _kernels._n_bad(bad, a - 1, i2[b]):
+                        assert np.isnan(got[b])
+                        continue
+                    c0 = _kernels._crossing(t, q, f, a)
+                    c1 = _kernels._crossing(t, q, f, e)
+                    vi, fi = _kernels._between(t, q, f, v, use_v, cq, cqf, a, c0, e, c1)
+                    if vi <= vd:
+                        assert got[b] == 0.0
+                        continue
+                    bq, bf = _kernels._at_crossing(t, q, f, v, use_v, cq, cqf, a, c0)
+                    x = max(vi - max(vd, 0.0), 0.0)
+                    want = _kernels._fresh_scan(cq, cqf, a, e, bq, bf, vi, fi, x)
+                    assert got[b] == want or (np.isnan(got[b]) and np.isnan(want)), (k, b)
+                    counted = _kernels._first_above(cq, a, e, bq, x) >= 0
+                    fast += counted
+                    slow += not counted
+    assert fast > 100 and slow > 10   # both ways were taken
+
+
+def test_finite_range_equals_the_loop():
+    """The order-key extremes equal the value by value loop's, with NaNs, infinities,
+    signed zeros and empty or clipped ranges."""
+    rng = np.random.default_rng(14)
+    for k in range(400):
+        n = int(rng.integers(0, 300))
+        x = rng.normal(0.0, 1.0, n) * 10.0 ** rng.integers(-300, 300)
+        if k % 3 == 0:
+            x = np.abs(x)
+        if k % 4 == 1 and n:
+            x[rng.integers(0, n, 3)] = rng.choice([np.nan, np.inf, -np.inf, -np.nan])
+        if k % 5 == 2 and n:
+            x[rng.integers(0, n, 2)] = rng.choice([0.0, -0.0])
+        if k % 7 == 3:
+            x[:] = rng.choice([0.0, -0.0, np.nan, 0.5])
+        a, b = (int(i) for i in rng.integers(-5, n + 6, 2))
+        got = _kernels.finite_range(x, a, b)
+        want = _kernels._finite_range_scan(x, max(a, 0), min(b, n))
+        assert got[0] == want[0] and np.array_equal(got[1:], want[1:]), k
+        assert np.signbit(got[1:]).tolist() == np.signbit(want[1:]).tolist(), k
+
+
+def _bohr_numpy(table):
+    """The Bohr regression in NumPy (the formulation before its compiled terms)."""
+    ve, fet, fem, fie = (np.asarray(table[c], dtype=float)
+                         for c in ("ve_l", "fet", "fe_mixed", "fi_end"))
+    y = ve * (fet - fem)
+    x = fet - fie
+    ok = np.asarray(table["valid"], dtype=bool) & np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    sxx = float(x @ x)
+    vd = float(x @ y) / sxx
+    resid = y - vd * x
+    return vd, float(np.sqrt(float(resid @ resid) / (x.size - 1) / sxx))
+
+
+def test_bohr_deadspace_equals_numpy():
+    from istlung.analysis.deadspace import bohr_deadspace
+
+    rng = np.random.default_rng(15)
+    for k in range(200):
+        n = int(rng.integers(3, 300))
+        tab = {"ve_l": rng.uniform(0.3, 1.0, n), "fet": rng.uniform(0.02, 0.1, n),
+               "fe_mixed": rng.uniform(0.02, 0.1, n), "fi_end": rng.uniform(0.02, 0.1, n),
+               "valid": rng.random(n) < 0.9}
+        tab["valid"][:2] = True
+        if k % 3 == 0:
+            tab[("fet", "fe_mixed", "fi_end", "ve_l")[k % 4]][rng.integers(2, n)] = (
+                np.nan if k % 2 else np.inf)
+        assert bohr_deadspace(tab) == _bohr_numpy(tab), k
+
+
+def test_window_stats_equal_numpy():
+    """The window's means are NumPy's (the pairwise sums), for every size of window."""
+    rng = np.random.default_rng(16)
+    for n in list(range(0, 300)) + [1000, 1024, 4097, 20000]:
+        dur = rng.uniform(2.0, 6.0, n)
+        vi = rng.uniform(0.2, 1.0, n) * 10.0 ** rng.integers(-3, 4)
+        valid = rng.random(n) < 0.9
+        got = _kernels.window_stats(valid, dur, vi)
+        x = vi[valid]
+        assert got[0] == x.size
+        if x.size == 0:
+            assert np.isnan(got[1]) and np.isnan(got[2])
+            continue
+        assert got[1] == float(np.mean(dur[valid])) and got[2] == float(x.mean()), n
+        assert got[3] == (float(x.std(ddof=1) / x.mean()) if x.size > 1 else 0.0), n
+    zero = np.array([-0.0])
+    assert _kernels._np_sum(zero) == np.add.reduce(zero)
+    assert np.signbit(_kernels._np_sum(zero)) == np.signbit(np.add.reduce(zero))
+
+
+def test_window_range_equals_searchsorted():
+    """The window's bisection is NumPy's, on sorted times, ties, NaNs and unsorted ones."""
+    rng = np.random.default_rng(17)
+    for k in range(400):
+        n = int(rng.integers(0, 60))
+        t = np.sort(np.round(rng.uniform(0.0, 10.0, n), 0 if k % 3 == 0 else 6))
+        if k % 4 == 1 and n:
+            t[rng.integers(0, n, 2)] = np.nan
+        if k % 5 == 2:
+            rng.shuffle(t)
+        f = rng.normal(0.05, 0.01, n)
+        lo, hi = np.sort(rng.uniform(-1.0, 11.0, 2))
+        if k % 7 == 3:
+            lo = hi = float(t[0]) if n and np.isfinite(t[0]) else lo
+        if k % 11 == 5:
+            hi = np.nan
+        a = int(np.searchsorted(t, lo, side="left"))
+        b = int(np.searchsorted(t, hi, side="right"))
+        got = _kernels.window_range(t, f, lo, hi)
+        assert got[:2] == (a, b), k
+        assert got[2:] == _kernels.finite_range(f, a, b), k

@@ -77,6 +77,28 @@ def _collect(x, k0, k1, t_lo, t_hi, low, nl, high, nh):
     return nl, nh
 
 
+#: Samples per block of the scans that pass over blocks without a hit.
+_BLOCK = 64
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _block_counts(seg, t_lo, t_hi):
+    """Values of ``seg`` below ``t_lo`` or above ``t_hi``, and equal to each.
+
+    ``seg`` is a slice, indexed from 0: with a loop index that could be negative
+    every access goes through the negative-index wraparound, which the
+    vectoriser turns into gathers (or leaves the loop scalar)."""
+    hit = 0
+    e_lo = 0
+    e_hi = 0
+    for j in range(seg.size):
+        v = seg[j]
+        hit += (v < t_lo) + (v > t_hi)
+        e_lo += v == t_lo
+        e_hi += v == t_hi
+    return hit, e_lo, e_hi
+
+
 @njit(cache=True, error_model="numpy")
 def _tails(x, n, need_lo, need_hi):
     """The ``need_lo`` smallest and ``need_hi`` largest finite values of ``x``, in
@@ -100,21 +122,16 @@ def _tails(x, n, need_lo, need_hi):
     nh = 0
     el = 0
     eh = 0
-    for k in range(x.size):  # vectorised counts of the ties (NaN is equal to nothing)
-        el += x[k] == t_lo
-        eh += x[k] == t_hi
-    # the values beyond the thresholds, by whole blocks of 16 (fixed bounds: the test
-    # unrolls) then the rest: a block without one (most of them) is passed over after
-    # a vectorised test
-    n_full = x.size - x.size % 16
-    for k0 in range(0, n_full, 16):
-        hit = 0
-        for k in range(k0, k0 + 16):
-            v = x[k]
-            hit += (v < t_lo) + (v > t_hi)
+    # the values beyond the thresholds, by blocks of 64: a block without one (most of
+    # them) is passed over after a vectorised count, which counts the ties too (NaN
+    # is equal to nothing)
+    for k0 in range(0, x.size, _BLOCK):
+        k1 = min(k0 + _BLOCK, x.size)
+        hit, e_lo, e_hi = _block_counts(x[k0:k1], t_lo, t_hi)
+        el += e_lo
+        eh += e_hi
         if hit:
-            nl, nh = _collect(x, k0, k0 + 16, t_lo, t_hi, low, nl, high, nh)
-    nl, nh = _collect(x, n_full, x.size, t_lo, t_hi, low, nl, high, nh)
+            nl, nh = _collect(x, k0, k1, t_lo, t_hi, low, nl, high, nh)
     ok = (nl <= cap_lo and nh <= cap_hi and nl + el >= need_lo and nh + eh >= need_hi)
     return ok, low, nl, t_lo, high, nh, t_hi
 
@@ -180,17 +197,37 @@ def _run_start(q, k, sign):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
+def _n_below(seg, lo):
+    """Values of the slice ``seg`` below ``lo`` (vectorised, see :func:`_block_counts`)."""
+    hit = 0
+    for j in range(seg.size):
+        hit += seg[j] < lo
+    return hit
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _n_above(seg, hi):
+    """Values of the slice ``seg`` above ``hi``."""
+    hit = 0
+    for j in range(seg.size):
+        hit += seg[j] > hi
+    return hit
+
+
+#: Samples per block of the threshold scans of the detection.
+_SCAN = 32
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _next_below(q, k, lo):
-    """First sample from ``k`` on with ``q < lo`` (``q.size`` without one): whole
-    blocks of 16 without one are passed over after a vectorised count."""
+    """First sample from ``k`` on with ``q < lo`` (``q.size`` without one): blocks
+    without one are passed over after a vectorised count."""
     n = q.size
-    while k + 16 <= n:
-        hit = 0
-        for j in range(k, k + 16):
-            hit += q[j] < lo
-        if hit:
+    while k < n:
+        k1 = min(k + _SCAN, n)
+        if _n_below(q[k:k1], lo):
             break
-        k += 16
+        k = k1
     while k < n and not (q[k] < lo):
         k += 1
     return k
@@ -200,13 +237,11 @@ def _next_below(q, k, lo):
 def _next_above(q, k, hi):
     """First sample from ``k`` on with ``q > hi`` (as :func:`_next_below`)."""
     n = q.size
-    while k + 16 <= n:
-        hit = 0
-        for j in range(k, k + 16):
-            hit += q[j] > hi
-        if hit:
+    while k < n:
+        k1 = min(k + _SCAN, n)
+        if _n_above(q[k:k1], hi):
             break
-        k += 16
+        k = k1
     while k < n and not (q[k] > hi):
         k += 1
     return k
@@ -408,14 +443,62 @@ def _cumulative_loop(t, q, f, v, use_v, cq, cqf, bad):
 
 
 @njit(cache=True, error_model="numpy")
+def _cumulative_finite(t, q, f, v, use_v, cq, cqf):
+    """Fill ``cq`` and ``cqf`` as :func:`_cumulative_loop` does when every flow,
+    F and volume change is finite, without testing a sample; returns whether
+    they all were (else the arrays hold garbage).
+
+    The test is the sums themselves: a NaN or infinity in the flow, F or a
+    volume change makes the running sum it enters (with a volume signal the
+    flow enters a sum of its own) NaN or infinite from there on, and a sum
+    that overflows is sent to the checked loop too, which gives the same."""
+    stop = cq.size
+    cq[0] = 0.0
+    cqf[0] = 0.0
+    sq = 0.0
+    sqf = 0.0
+    qa = q[0]
+    fa = f[0]
+    sqq = qa + fa
+    if use_v:
+        for k in range(1, stop):
+            fb = f[k]
+            d = v[k] - v[k - 1]
+            sq += d
+            sqf += 0.5 * (fb + fa) * d
+            sqq += q[k]
+            cq[k] = sq
+            cqf[k] = sqf
+            fa = fb
+    else:
+        qfa = qa * fa
+        for k in range(1, stop):
+            qb = q[k]
+            qfb = qb * f[k]
+            w = 0.5 * (t[k] - t[k - 1])
+            sq += w * (qb + qa)
+            sqf += w * (qfb + qfa)
+            cq[k] = sq
+            cqf[k] = sqf
+            qa = qb
+            qfa = qfb
+    return math.isfinite(sq) and math.isfinite(sqf) and math.isfinite(sqq)
+
+
+@njit(cache=True, error_model="numpy")
 def cumulative(t, q, f, v, use_v, stop):
     """Cumulative integrals ``cq`` [L] and ``cqf`` [L tracer] from sample 0 to each
     sample ``k < stop`` (non-finite flow or F counted as zero), and the sorted
-    sample numbers where flow or F is not finite."""
+    sample numbers where flow or F is not finite.
+
+    A recording without a gap takes the loop without tests
+    (:func:`_cumulative_finite`, half the time); the same numbers."""
     cq = np.empty(stop)
     cqf = np.empty(stop)
     bad = np.empty(16, dtype=np.int64)
     if stop == 0:
+        return cq, cqf, bad[:0]
+    if _cumulative_finite(t, q, f, v, use_v, cq, cqf):
         return cq, cqf, bad[:0]
     nbad = _cumulative_loop(t, q, f, v, use_v, cq, cqf, bad)
     if nbad > bad.size:
@@ -485,21 +568,51 @@ def _n_bad(bad, a, b):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
+def _count_beyond(cq, a, b, base, sign, lim):
+    """How many samples ``k`` in ``a .. b-1`` have ``sign * (cq[k] - base) >= lim``.
+
+    Indexed through a slice from 0, so that the loop reads the array in
+    vector loads: a loop index that could be negative makes every access go
+    through the negative-index wraparound, which the vectoriser turns into
+    gathers."""
+    seg = cq[a:b]
+    n = 0
+    for j in range(seg.size):
+        n += sign * (seg[j] - base) >= lim
+    return n
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _finite_sum(f, a, b, tot):
+    """``tot`` plus the finite values of ``f[a:b]``, added in order (non-finite
+    ones as 0)."""
+    for k in range(a, b):
+        fk = f[k]
+        tot += fk if math.isfinite(fk) else 0.0
+    return tot
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _tail_mean(f, cq, a, b, base, volume, fraction, sign, guard):
     """Mean F of the samples ``a .. b-1`` in the last ``fraction`` of the phase's
-    volume (the last ``guard`` samples left out, the last one kept always in)."""
+    volume (the last ``guard`` samples left out, the last one kept always in).
+
+    The samples in the tail are counted first; when they are the last ones of
+    the phase (the volume moves one way), only those are summed, else every
+    sample is tested again in order. The same sum either way."""
     last = max(b - 1 - guard, a)
-    tot = 0.0
-    cnt = 0
     lim = (1.0 - fraction) * volume
-    for k in range(a, last):
-        if sign * (cq[k] - base) >= lim:
-            fk = f[k]
-            tot += fk if math.isfinite(fk) else 0.0
-            cnt += 1
-    fk = f[last]
-    tot += fk if math.isfinite(fk) else 0.0
-    return tot / (cnt + 1)
+    cnt = _count_beyond(cq, a, last, base, sign, lim)
+    start = last - cnt
+    if _count_beyond(cq, start, last, base, sign, lim) == cnt:
+        tot = _finite_sum(f, start, last, 0.0)
+    else:
+        tot = 0.0
+        for k in range(a, last):
+            if sign * (cq[k] - base) >= lim:
+                fk = f[k]
+                tot += fk if math.isfinite(fk) else 0.0
+    return _finite_sum(f, last, last + 1, tot) / (cnt + 1)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -550,17 +663,25 @@ def table(t, q, f, v, use_v, cq, cqf, bad, i0, i1, i2, etf, eif, guard):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _fresh_one(t, q, f, v, use_v, cq, cqf, a, e, vd):
-    """Tracer [L] inspired with the first ``V_I - V_D`` litres of the inspiration
-    ``a .. e-1`` (``np.interp`` on the running-maximum volume axis)."""
-    c0 = _crossing(t, q, f, a)
-    c1 = _crossing(t, q, f, e)
-    vi, fi_int = _between(t, q, f, v, use_v, cq, cqf, a, c0, e, c1)
-    if vi <= vd:
-        return 0.0
-    base_q, base_f = _at_crossing(t, q, f, v, use_v, cq, cqf, a, c0)
-    x = max(vi - max(vd, 0.0), 0.0)
-    # nodes: the start crossing (0, 0), samples a .. e-1, the end crossing (vi, fi_int)
+def _fresh_at(ax0, g0, ax1, g1, x):
+    """Tracer [L] at the volume ``x`` between the nodes ``(ax0, g0)`` and
+    ``(ax1, g1)`` of the fresh-gas interpolation (``ax0 <= x < ax1``)."""
+    if ax0 == x:
+        return g0
+    slope = (g1 - g0) / (ax1 - ax0)
+    res = slope * (x - ax0) + g0
+    if math.isnan(res):
+        res = slope * (x - ax1) + g1
+        if math.isnan(res) and g0 == g1:
+            res = g0
+    return res
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _fresh_scan(cq, cqf, a, e, base_q, base_f, vi, fi_int, x):
+    """:func:`_fresh_one` node by node: the running-maximum volume axis from the
+    start crossing ``(0, 0)`` over the samples ``a .. e-1`` to the end crossing
+    ``(vi, fi_int)``, interpolated where it passes ``x`` [L]."""
     ax0 = 0.0
     g0 = 0.0
     for k in range(a, e + 1):
@@ -572,18 +693,73 @@ def _fresh_one(t, q, f, v, use_v, cq, cqf, a, e, vd):
             gk = fi_int
         ax1 = max(ax0, max(vk, 0.0))
         if ax1 > x:
-            if ax0 == x:
-                return g0
-            slope = (gk - g0) / (ax1 - ax0)
-            res = slope * (x - ax0) + g0
-            if math.isnan(res):
-                res = slope * (x - ax1) + gk
-                if math.isnan(res) and g0 == gk:
-                    res = g0
-            return res
+            return _fresh_at(ax0, g0, ax1, gk, x)
         ax0 = ax1
         g0 = gk
     return g0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _first_above(cq, a, e, base_q, x):
+    """The first sample ``k`` of ``a .. e-1`` whose volume ``cq[k] - base_q`` passes
+    ``x`` (``e``: none does) when the volume does not fall before it and every
+    later sample is beyond ``x`` too (an inspiration's volume rises); -1 when
+    that is not so or not known (NaN)."""
+    seg = cq[a:e]
+    n_above = 0
+    for j in range(seg.size):
+        n_above += seg[j] - base_q > x
+    s = seg.size - n_above
+    late = seg[s:]
+    n_late = 0
+    for j in range(late.size):
+        n_late += late[j] - base_q > x
+    early = seg[:s]
+    n_fall = 0
+    for j in range(1, early.size):
+        n_fall += not (early[j] >= early[j - 1])
+    if n_late != n_above or n_fall or (early.size and not early[0] == early[0]):
+        return -1
+    return a + s
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _fresh_one(t, q, f, v, use_v, cq, cqf, a, e, vd):
+    """Tracer [L] inspired with the first ``V_I - V_D`` litres of the inspiration
+    ``a .. e-1`` (``np.interp`` on the running-maximum volume axis).
+
+    Mostly the volume rises through the inspiration: the node where it passes
+    ``x = V_I - V_D`` is then found by vectorised counts (:func:`_first_above`),
+    and the running maximum before it is the volume of the node before;
+    otherwise node by node (:func:`_fresh_scan`). The same numbers."""
+    c0 = _crossing(t, q, f, a)
+    c1 = _crossing(t, q, f, e)
+    vi, fi_int = _between(t, q, f, v, use_v, cq, cqf, a, c0, e, c1)
+    if vi <= vd:
+        return 0.0
+    base_q, base_f = _at_crossing(t, q, f, v, use_v, cq, cqf, a, c0)
+    x = max(vi - max(vd, 0.0), 0.0)
+    k = -1
+    if (math.isfinite(x) and math.isfinite(base_q) and math.isfinite(base_f)
+            and math.isfinite(vi) and math.isfinite(fi_int)):
+        k = _first_above(cq, a, e, base_q, x)
+    if k < 0:
+        return _fresh_scan(cq, cqf, a, e, base_q, base_f, vi, fi_int, x)
+    ax0 = 0.0
+    g0 = 0.0
+    if k > a:   # the node before: the running maximum of a volume that does not fall
+        ax0 = max(ax0, max(cq[k - 1] - base_q, 0.0))
+        g0 = cqf[k - 1] - base_f
+    if k < e:
+        vk = cq[k] - base_q
+        gk = cqf[k] - base_f
+    else:
+        vk = vi
+        gk = fi_int
+    ax1 = max(ax0, max(vk, 0.0))
+    if ax1 > x:
+        return _fresh_at(ax0, g0, ax1, gk, x)
+    return gk
 
 
 @njit(cache=True, error_model="numpy")
@@ -646,20 +822,219 @@ def strictly_increasing(t):
     return n == 0
 
 
-@njit(cache=True, error_model="numpy")
-def finite_range(x, a, b):
-    """Number, smallest and largest of the finite values of ``x[a:b]`` (``inf`` and
-    ``-inf`` without any)."""
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _finite_range_scan(x, a, b):
+    """:func:`finite_range` value by value."""
     n = 0
     lo = np.inf
     hi = -np.inf
-    for k in range(max(a, 0), min(b, x.size)):
+    for k in range(a, b):
         v = x[k]
         if math.isfinite(v):
             n += 1
             lo = min(lo, v)
             hi = max(hi, v)
     return n, lo, hi
+
+
+#: Bits below the sign of a float64: flipped for negative values, they order
+#: the bit patterns as the numbers (:func:`finite_range`).
+_MAGNITUDE = np.int64(0x7FFFFFFFFFFFFFFF)
+
+
+@njit(cache=True, error_model="numpy")
+def finite_range(x, a, b):
+    """Number, smallest and largest of the finite values of ``x[a:b]`` (``inf`` and
+    ``-inf`` without any).
+
+    First a vectorised pass over the bit patterns as order keys (the sign bit
+    set: the other bits flipped), whose smallest and largest are the extremes;
+    a NaN or an infinity makes an extreme non-finite. Extremes that are finite
+    and not zero are those of the value by value loop
+    (:func:`_finite_range_scan`, used otherwise: which zero is the extreme
+    depends on the order)."""
+    a = max(a, 0)
+    b = min(b, x.size)
+    if b <= a:
+        return 0, np.inf, -np.inf
+    bits = x[a:b].view(np.int64)
+    lo = _MAGNITUDE
+    hi = -_MAGNITUDE - 1
+    for j in range(bits.size):
+        key = bits[j] ^ ((bits[j] >> 63) & _MAGNITUDE)
+        lo = min(lo, key)
+        hi = max(hi, key)
+    ends = np.empty(2, dtype=np.int64)
+    ends[0] = lo ^ ((lo >> 63) & _MAGNITUDE)
+    ends[1] = hi ^ ((hi >> 63) & _MAGNITUDE)
+    vals = ends.view(np.float64)
+    if (math.isfinite(vals[0]) and math.isfinite(vals[1]) and vals[0] != 0.0
+            and vals[1] != 0.0):
+        return b - a, vals[0], vals[1]
+    return _finite_range_scan(x, a, b)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _less(a, b):
+    """NumPy's sort order of floats: ``a < b``, NaN after everything."""
+    return a < b or (b != b and a == a)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _search(t, key, right):
+    """``numpy.searchsorted(t, key, side="right" if right else "left")`` of one
+    key: NumPy's bisection, step for step (so the same index for an unsorted
+    ``t`` or NaNs too)."""
+    lo = 0
+    hi = t.size
+    while lo < hi:
+        mid = lo + ((hi - lo) >> 1)
+        if (not _less(key, t[mid])) if right else _less(t[mid], key):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, error_model="numpy")
+def window_range(t, f, t_lo, t_hi):
+    """The samples ``a .. b-1`` of the window ``[t_lo, t_hi]`` [s]
+    (``searchsorted`` left of ``t_lo``, right of ``t_hi``) and the
+    :func:`finite_range` of ``f`` there: ``(a, b, n, lo, hi)``."""
+    a = _search(t, t_lo, False)
+    b = _search(t, t_hi, True)
+    n, lo, hi = finite_range(f, a, b)
+    return a, b, n, lo, hi
+
+
+# --------------------------------------------------------------------------- window means
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _block_sum(a, lo, n):
+    """NumPy's pairwise sum of ``a[lo:lo+n]`` for ``n <= 128``: below 8 values in
+    order from -0.0, else eight interleaved partial sums, combined pairwise,
+    then the rest in order."""
+    if n < 8:
+        res = -0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = lo + 8
+    end8 = lo + n - n % 8
+    while i < end8:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for k in range(i, lo + n):
+        res += a[k]
+    return res
+
+
+@njit(cache=True, error_model="numpy")
+def _pairwise_sum(a):
+    """NumPy's pairwise sum of the contiguous float64 array ``a``: blocks of up
+    to 128 values (:func:`_block_sum`), a longer range the sum of its two
+    halves (split at a multiple of 8), left plus right.
+
+    The halving runs on an explicit stack (a cached recursive kernel crashes
+    when loaded from the cache): frames ``(start, length, stage)``, stage 0
+    not split yet, 1 left half pushed, 2 both pushed; the values of finished
+    ranges on a second stack."""
+    lo = np.empty(64, dtype=np.int64)
+    ln = np.empty(64, dtype=np.int64)
+    stage = np.empty(64, dtype=np.int64)
+    vals = np.empty(64)
+    sp = 1
+    nv = 0
+    lo[0], ln[0], stage[0] = 0, a.size, 0
+    while sp:
+        top = sp - 1
+        n = ln[top]
+        if n <= 128:
+            vals[nv] = _block_sum(a, lo[top], n)
+            nv += 1
+            sp -= 1
+            continue
+        n2 = n // 2
+        n2 -= n2 % 8
+        if stage[top] < 2:
+            stage[top] += 1
+            first = stage[top] == 1
+            lo[sp] = lo[top] if first else lo[top] + n2
+            ln[sp] = n2 if first else n - n2
+            stage[sp] = 0
+            sp += 1
+            continue
+        vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+        nv -= 1
+        sp -= 1
+    return vals[0]
+
+
+@njit(cache=True, error_model="numpy")
+def _np_sum(a):
+    """``numpy.add.reduce(a)``: the identity 0.0 plus the pairwise sum."""
+    return 0.0 + _pairwise_sum(a)
+
+
+@njit(cache=True, error_model="numpy")
+def window_stats(valid, duration, vi):
+    """Valid breaths of a window, their mean duration [s], mean inspired volume
+    [L] and its coefficient of variation (``std(ddof=1) / mean``, 0 for one
+    breath): the numbers of ``np.mean`` and ``np.std`` of the valid values (the
+    same sums and divisions); NaN means without a valid breath."""
+    n = 0
+    for k in range(valid.size):
+        n += valid[k]
+    d = np.empty(n)
+    x = np.empty(n)
+    m = 0
+    for k in range(valid.size):
+        if valid[k]:
+            d[m] = duration[k]
+            x[m] = vi[k]
+            m += 1
+    if n == 0:
+        return 0, np.nan, np.nan, 0.0
+    tb_mean = _np_sum(d) / n
+    vt_mean = _np_sum(x) / n
+    if n < 2:
+        return n, tb_mean, vt_mean, 0.0
+    for k in range(n):
+        dev = x[k] - vt_mean
+        x[k] = dev * dev
+    return n, tb_mean, vt_mean, math.sqrt(_np_sum(x) / (n - 1)) / vt_mean
+
+
+# --------------------------------------------------------------------------- deadspace
+
+
+@njit(cache=True, error_model="numpy")
+def bohr_terms(ve, fet, fem, fie, valid):
+    """The regressor ``x = fet - fie`` and response ``y = ve (fet - fem)`` of the
+    Bohr regression (``bohr_deadspace``) for the valid breaths where both are
+    finite, in breath order."""
+    x = np.empty(ve.size)
+    y = np.empty(ve.size)
+    m = 0
+    for k in range(ve.size):
+        xk = fet[k] - fie[k]
+        yk = ve[k] * (fet[k] - fem[k])
+        if valid[k] and math.isfinite(xk) and math.isfinite(yk):
+            x[m] = xk
+            y[m] = yk
+            m += 1
+    return x[:m], y[:m]
 
 
 # --------------------------------------------------------------------------- tidal fit

@@ -161,6 +161,12 @@ _EPS = 1e-9
 
 def _meta_periods(recording) -> tuple[float, ...] | None:
     """The forcing periods in ``recording.meta`` [s], or None."""
+    if type(recording) is Recording:
+        # one float period (a simulation's): Recording.periods without its conversions
+        meta = recording.meta
+        p = meta.get("period") if type(meta) is dict else None
+        if type(p) is float:
+            return (p,)
     periods = getattr(recording, "periods", None)
     if periods is None and (getattr(recording, "meta", None) or {}).get("period") is not None:
         periods = tuple(float(x) for x in np.atleast_1d(recording.meta["period"]))
@@ -660,6 +666,8 @@ class WindowBreaths:
 def _fractions(options: dict) -> tuple[float, float]:
     etf = options.get("end_tidal_fraction", END_TIDAL_FRACTION)
     eif = options.get("end_inspired_fraction", END_TIDAL_FRACTION)
+    if type(etf) is float and type(eif) is float and 0.0 < etf <= 1.0 and 0.0 < eif <= 1.0:
+        return etf, eif
     for name, frac in (("end_tidal_fraction", etf), ("end_inspired_fraction", eif)):
         if not (np.isfinite(frac) and 0.0 < frac <= 1.0):
             raise IstlungError(f"{name} = {frac!r} is invalid: must lie in (0, 1]")
@@ -710,20 +718,17 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
 
 
 def _finite_range(f, a: int, b: int) -> tuple[int, float, float]:
-    """:func:`~istlung.analysis._kernels.finite_range` of ``f[a:b]``: from NumPy's
-    vectorised minimum and maximum when both are finite and not zero (then every
-    value is finite, and the extremes do not depend on the order of the values),
-    else from the compiled pass."""
-    seg = np.asarray(f, dtype=float)[max(int(a), 0):max(int(b), 0)]
-    if seg.size:
-        lo, hi = float(seg.min()), float(seg.max())
-        if math.isfinite(lo) and math.isfinite(hi) and lo != 0.0 and hi != 0.0:
-            return seg.size, lo, hi
+    """:func:`~istlung.analysis._kernels.finite_range` of ``f[a:b]``."""
     return _kernels.finite_range(np.ascontiguousarray(f, dtype=float), int(a), int(b))
 
 
 def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
-    n, lo, hi = _finite_range(f, a, b)
+    _fn2o_varies(*_finite_range(f, a, b), w0, w1)
+
+
+def _fn2o_varies(n: int, lo: float, hi: float, w0: float, w1: float) -> None:
+    """The errors of a window [s] whose ``n`` finite fn2o samples, from ``lo`` to
+    ``hi``, are none or do not vary."""
     if n == 0:
         raise IstlungError(f"fn2o has no finite samples in the analysis window [{w0:g}, "
                            f"{w1:g}] s")
@@ -734,10 +739,12 @@ def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
 
 
 def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
-                   options: dict, others=()) -> tuple[np.ndarray, int, float]:
-    """Validity mask, valid count and mean breath duration of the window; the
-    errors of too few breaths, a sine of a multi-forcing test that is absent
-    (``others``: its other periods), or a period the breaths cannot resolve."""
+                   options: dict, others=()) -> tuple[np.ndarray, int, float, float, float]:
+    """Validity mask, valid count, mean breath duration [s], mean inspired volume
+    [L] and its coefficient of variation of the window
+    (:func:`~istlung.analysis._kernels.window_stats`); the errors of too few
+    breaths, a sine of a multi-forcing test that is absent (``others``: its
+    other periods), or a period the breaths cannot resolve."""
     w0, w1 = win
     h = wb.hysteresis
     if wb.n_recording == 0:
@@ -745,8 +752,11 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"above +{h:.3g} L/s (inspiration) and fall below -{h:.3g} L/s "
                            "(expiration), each phase lasting at least "
                            f"{options.get('min_phase_s', 0.2):g} s")
-    valid = np.asarray(wb.table["valid"], dtype=bool)
-    n_valid = int(np.count_nonzero(valid))
+    table = wb.table
+    valid = np.asarray(table["valid"], dtype=bool)
+    n_valid, tb_mean, vt_mean, vt_cv = _kernels.window_stats(
+        valid, np.ascontiguousarray(table["duration_s"], dtype=float),
+        np.ascontiguousarray(table["vi_l"], dtype=float))
     drift = bool(options.get("drift", True))
     need = MIN_EQUATIONS + 1 if meth == "tidal" else n_coefficients(drift, len(others)) + 1
     if others and meth == "tidal":
@@ -757,7 +767,6 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"method needs at least {need}")
     if others:
         _check_forcing(wb.table, valid, period, others)
-    tb_mean = float(np.mean(wb.table["duration_s"][valid]))
     wlen = w1 - w0
     if period > wlen + tol:
         raise IstlungError(f"period = {period:g} s is longer than the analysis window "
@@ -767,7 +776,7 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"{MIN_BREATHS_PER_PERIOD:g} breaths (mean breath {tb_mean:.3g} s, "
                            f"so at least {MIN_BREATHS_PER_PERIOD * tb_mean:.3g} s): the "
                            "breath-by-breath series cannot resolve the forcing")
-    return valid, n_valid, tb_mean
+    return valid, n_valid, tb_mean, vt_mean, vt_cv
 
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
@@ -786,13 +795,14 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     w0, w1 = win
     warns: list[str] = []
     tol = _EPS * max(1.0, abs(w1))
-    a = int(np.searchsorted(t, w0 - tol, side="left"))
-    b = int(np.searchsorted(t, w1 + tol, side="right"))
-    _check_fn2o(f, a, b, w0, w1)
+    # the window's samples (np.searchsorted) and the range of fn2o there, in one call
+    _fn2o_varies(*_kernels.window_range(t, np.ascontiguousarray(f, dtype=float), w0 - tol,
+                                        w1 + tol)[2:], w0, w1)
     wb = breaths if breaths is not None else window_breaths(t, q, f, v, options, w0 - tol,
                                                             w1 + tol, guard, detected)
     table = wb.table
-    valid, n_valid, tb_mean = _check_breaths(meth, period, win, tol, wb, options, others)
+    valid, n_valid, tb_mean, vt_mean, vt_cv = _check_breaths(meth, period, win, tol, wb,
+                                                             options, others)
     n_invalid = len(table) - n_valid
     if n_invalid:
         warns.append(f"{n_invalid} invalid breath(s) dropped from the window (non-finite "
@@ -802,9 +812,6 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     if n_periods < MIN_PERIODS - 1e-9:
         warns.append(f"the window holds {n_periods:.3g} forcing periods ({wlen:g} s / "
                      f"{period:g} s): at least {MIN_PERIODS:g} are recommended")
-    vi = table["vi_l"][valid]
-    vt_mean = float(vi.mean())
-    vt_cv = float(vi.std(ddof=1) / vt_mean) if vi.size > 1 else 0.0
     if vt_cv > MAX_VT_CV:
         warns.append(f"unstable tidal volume: the coefficient of variation of the inspired "
                      f"volume is {100 * vt_cv:.1f} % (above {100 * MAX_VT_CV:g} %)")
