@@ -6,11 +6,12 @@ reference over ``--reference-runs``), and each ratio is to the median of the
 default ``istlung.simulate`` measured in the same run (BLAS on one thread, as
 the simulation kernel runs on one). Each round runs every slow call once,
 then the millisecond ones (simulate, and tidal and sinusoid with and without
-conditioning: the calls the targets compare) :data:`FAST_ROTATIONS` times in
-rotation, each round starting with the next of them: the call right after a
-slow one runs on cold caches, and every fast call takes that turn equally
-often. (A call measured only right after a model fit, whose 20 ms evict the
-caches, would be compared with a simulate measured on warm ones.)
+conditioning: the calls the targets compare) :data:`FAST_ROTATIONS` times,
+each time in a new (seeded) random order: a call runs on the caches its
+predecessor left, and so each follows each of the others, the simulate and a
+slow call equally often. (In a fixed rotation one analysis would always run
+right after the simulate, on the caches its fresh arrays evicted; a call timed
+only after a model fit would be compared with a simulate timed on warm caches.)
 
 * ``istlung.simulate(subject, Protocol(period=180.0))`` (default, the unit);
 * one plain solve_ivp RK45 run of ``tests/reference_model.py``
@@ -52,6 +53,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
+import numpy as np  # noqa: E402
+
 import istlung  # noqa: E402
 from istlung.model.artefacts import analyser  # noqa: E402
 from reference_model import reference_simulate  # noqa: E402
@@ -63,8 +66,11 @@ PLAIN = dict(delay=0, response_time=0, flow_correction="none")
 TARGETS = {"tidal": 1.0, "sinusoid": 1.0, "model": 20.0}
 
 #: Calls of each millisecond case (simulate, tidal and sinusoid with and without
-#: conditioning) per round, rotating among themselves.
+#: conditioning) per round, in a new order each time.
 FAST_ROTATIONS = 5
+
+#: Seed of the order of the millisecond calls in each rotation.
+SHUFFLE_SEED = 20261225
 
 
 def main() -> None:
@@ -99,6 +105,8 @@ def main() -> None:
     times: dict[str, list[float]] = {name: [] for name in cases}
     times["plain RK45 (rtol 1e-6)"] = []
 
+    shuffle = np.random.default_rng(SHUFFLE_SEED)
+
     def timed(name, fn):
         t0 = time.perf_counter()
         fn()
@@ -108,14 +116,13 @@ def main() -> None:
         if k < args.repeats:
             for name, fn in slow.items():
                 timed(name, fn)
-            # the millisecond calls rotate FAST_ROTATIONS times after the slow ones,
-            # starting each round with the next one: right after a call of a second the
-            # caches are cold for whichever call comes first, and each takes that turn
-            order = list(fast.items())
-            order = order[k % len(order):] + order[:k % len(order)]
+            # the millisecond calls FAST_ROTATIONS times after the slow ones, each time
+            # in a new order: a call runs on the caches its predecessor left (the
+            # simulate's 8 MB of fresh arrays evict the recording the analyses read),
+            # and in a fixed rotation one call would always follow the simulate
             for _ in range(FAST_ROTATIONS):
-                for name, fn in order:
-                    timed(name, fn)
+                for i in shuffle.permutation(len(fast)):
+                    timed(*list(fast.items())[i])
         if k < args.reference_runs:
             timed("plain RK45 (rtol 1e-6)",
                   lambda: reference_simulate(subject, method="RK45", rtol=1e-6, atol=1e-9))
