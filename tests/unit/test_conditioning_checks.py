@@ -114,7 +114,7 @@ def test_the_one_flow_pass_is_its_separate_definitions(gappy):
         inc, fin, *_ = flow_pass(tt, qq, vol, True, f, True)
         assert inc == bool(np.all(np.diff(tt) > 0.0))
         assert fin == bool(np.isfinite(qq).all())
-    _, _, cv, srr, srf, sff, cf, cn, fstats = flow_pass(t, q, vol, True, f, True)
+    _, _, cv, srr, srf, sff, cf, cn, fstats, _ = flow_pass(t, q, vol, True, f, True)
     np.testing.assert_array_equal(cv, _integrate(t, q))
     fin_f = np.isfinite(f)
     assert fstats == (fin_f.sum(), (fin_f & (f < 0.0)).sum(), f[fin_f].max())
@@ -123,7 +123,7 @@ def test_the_one_flow_pass_is_its_separate_definitions(gappy):
     np.testing.assert_array_equal(cf, np.concatenate(([0.0], np.cumsum(fz))))
     np.testing.assert_array_equal(cn, np.concatenate(([0], np.cumsum(np.isfinite(f)))))  # NaN: kept
     v = np.nan_to_num(vol)
-    _, _, cv, srr, srf, sff, cf, _, _ = flow_pass(t, q, v, True, t, False)
+    _, _, cv, srr, srf, sff, cf, _, _, _ = flow_pass(t, q, v, True, t, False)
     np.testing.assert_array_equal(cv, _integrate(t, q))
     dv, dc = np.diff(v), np.diff(cv)
     # a running sum against numpy's pairwise dot: the same terms in another order
@@ -428,3 +428,39 @@ def test_the_sign_contrast_is_the_ratio_at_the_largest_log_contrast():
         np.testing.assert_array_equal(got, want)
         decided += math.isfinite(got)
     assert decided >= 30       # most draws have phases enough to decide
+
+
+def test_the_checks_pass_gives_the_breath_tables_integrals_of_unchanged_samples():
+    """:attr:`Conditioned.cumulative` is the breath table's cumulative integrals of the
+    conditioned recording (:func:`cumulative` with its volume) when the checks
+    changed nothing, and None when they changed the flow, the volume or the
+    concentration, or a sample is not finite."""
+    from istlung.analysis._kernels import cumulative
+    from istlung.analysis.conditioning import condition
+    from istlung.model.artefacts import analyser
+
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, duration=300.0))
+    f_gap = rec.fn2o.copy()
+    f_gap[4000] = np.nan
+    cases = {
+        "clean": (rec, True),
+        "analyser": (dataclasses.replace(rec, fn2o=analyser(rec.fn2o, 100.0, 0.3, 0.1)), False),
+        "inverted": (dataclasses.replace(rec, flow_l_s=-rec.flow_l_s, volume_l=-rec.volume_l),
+                     False),
+        "percent": (dataclasses.replace(rec, fn2o=rec.fn2o * 100.0), False),
+        "no volume": (dataclasses.replace(rec, volume_l=None), False),
+        "leak": (dataclasses.replace(rec, volume_l=None, flow_l_s=np.where(
+            rec.flow_l_s < 0, 0.9 * rec.flow_l_s, rec.flow_l_s)), False),
+        "gap": (dataclasses.replace(rec, fn2o=f_gap), False),
+    }
+    for name, (r, kept) in cases.items():
+        c = condition(r, 180.0)
+        assert (c.cumulative is not None) == kept, name
+        if kept:
+            t, q, f, v = (np.asarray(getattr(c.recording, a), dtype=float)
+                          for a in ("time_s", "flow_l_s", "fn2o", "volume_l"))
+            cq, cqf, bad = cumulative(t, q, f, v, True, t.size)
+            assert bad.size == 0
+            np.testing.assert_array_equal(c.cumulative[0], cq)
+            np.testing.assert_array_equal(c.cumulative[1], cqf)
+    assert condition(rec, 180.0, flow_correction="none").cumulative is None

@@ -69,7 +69,7 @@ def intervals_between(t, m, lo, hi, n_mid):
 
 
 @njit(cache=True, error_model="numpy")
-def flow_pass(t, q, vol, with_vol, f, with_f):
+def flow_pass(t, q, vol, with_vol, f, with_f, with_cum=False):
     """One pass over the samples: whether ``t`` is strictly increasing (and
     finite) and ``q`` finite, :func:`integrate_against`'s integral and sums
     and, when ``with_f``, :func:`running_sums` of ``f`` (same length as
@@ -88,30 +88,52 @@ def flow_pass(t, q, vol, with_vol, f, with_f):
     sum means the numbers of the tested pass. The count's stores cost as much
     as the rest of the pass.
 
+    ``with_cum`` (with ``with_vol`` and ``with_f``): the untested pass also
+    integrates the volume's increments and ``F`` over them, the breath table's
+    cumulative integrals ``cq`` [L] and ``cqf`` [L tracer] from sample 0
+    (:func:`~istlung.analysis._kernels.cumulative` with the volume signal, the
+    same numbers) while the samples are read anyway; empty unless every flow,
+    concentration and volume change is finite.
+
     Returns ``(increasing, finite, integral, srr, srf, sff, cf, cn,
-    (n_finite_f, n_negative_f, max_f))``."""
+    (n_finite_f, n_negative_f, max_f), (cq, cqf))``."""
     n = t.size
     out = np.empty(n)
     cf = np.empty(n + 1 if with_f else 1)
     cf[0] = 0.0
     cn = np.zeros(0 if with_f else 1, dtype=np.int64)
+    m = n if with_cum and with_vol and with_f and n > 1 else 0
+    cq = np.empty(m)
+    cqf = np.empty(m)
     if n == 0:
-        return True, True, out, 0.0, 0.0, 0.0, cf, np.zeros(1, dtype=np.int64), (0, 0, -np.inf)
+        return (True, True, out, 0.0, 0.0, 0.0, cf, np.zeros(1, dtype=np.int64),
+                (0, 0, -np.inf), (cq, cqf))
     out[0] = 0.0
-    r = _flow_finite(t, q, vol, with_vol, f, with_f, out, cf)
+    r = _flow_finite(t, q, vol, with_vol, f, with_f, out, cf, cq, cqf)
     if not r[1]:
         cn = np.empty(cf.size, dtype=np.int64)
         cn[0] = 0
-        r = _flow_tested(t, q, vol, with_vol, f, with_f, out, cf, cn)
-    inc, fin, srr, srf, sff, fstats = r
-    return inc, fin, out, srr, srf, sff, cf, cn, fstats
+        r = _flow_tested(t, q, vol, with_vol, f, with_f, out, cf, cn) + (False,)
+    inc, fin, srr, srf, sff, fstats, cum_ok = r
+    if not cum_ok:
+        cq, cqf = cq[:0], cqf[:0]
+    return inc, fin, out, srr, srf, sff, cf, cn, fstats, (cq, cqf)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _flow_finite(t, q, vol, with_vol, f, with_f, out, cf):
+def _flow_finite(t, q, vol, with_vol, f, with_f, out, cf, cq, cqf):
     """:func:`flow_pass` for finite flow and concentration samples (``out[0]`` and
-    ``cf[0]`` set); ``finite`` False when the sums say one was not."""
+    ``cf[0]`` set), and the cumulative integrals ``cq``, ``cqf`` when they have
+    the samples' length; ``finite`` False when the sums say a flow or
+    concentration sample was not, the last value whether the integrals hold
+    (every volume change finite)."""
     n = t.size
+    cum = cq.size == n
+    sq = 0.0
+    sqf = 0.0
+    if cum:
+        cq[0] = 0.0
+        cqf[0] = 0.0
     inc = True
     acc = 0.0
     prev = q[0]
@@ -129,6 +151,7 @@ def _flow_finite(t, q, vol, with_vol, f, with_f, out, cf):
         cur = q[k]
         new = acc + 0.5 * (cur + prev) * dt
         out[k] = new
+        da = 0.0
         if with_vol:
             da = vol[k] - vol[k - 1]
             db = new - acc
@@ -139,14 +162,21 @@ def _flow_finite(t, q, vol, with_vol, f, with_f, out, cf):
         prev = cur
         if with_f:
             v = f[k]
+            if cum:    # the breath table's integrals, in its order (cumulative)
+                sq += da
+                sqf += 0.5 * (v + f[k - 1]) * da
+                cq[k] = sq
+                cqf[k] = sqf
             fa = fa + v
             neg += v < 0.0
             top = max(top, v)
             cf[k + 1] = fa
     # a NaN or infinity of the flow (or of the time) makes the integral's end
-    # non-finite, one of the concentration its sum (inf - inf is NaN)
+    # non-finite, one of the concentration its sum (inf - inf is NaN), one of the
+    # volume's changes their sum
     ok = math.isfinite(acc) and math.isfinite(prev) and math.isfinite(fa)
-    return inc, ok, srr, srf, sff, (n if with_f else 0, neg, top)
+    return (inc, ok, srr, srf, sff, (n if with_f else 0, neg, top),
+            cum and ok and math.isfinite(sq) and math.isfinite(sqf))
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -215,7 +245,7 @@ def integrate_against(t, q, vol, with_vol):
     """Running trapezoidal integral ``cv`` of ``q`` over ``t`` from 0 (NaN read as
     0) and, when ``with_vol``, the sums of ``dvol^2``, ``dvol dcv`` and ``dcv^2``
     over the increments (NaN when ``vol`` has a gap): :func:`flow_pass`."""
-    _, _, out, srr, srf, sff, _, _, _ = flow_pass(t, q, vol, with_vol, t, False)
+    _, _, out, srr, srf, sff, _, _, _, _ = flow_pass(t, q, vol, with_vol, t, False)
     return out, srr, srf, sff
 
 

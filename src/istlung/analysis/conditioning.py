@@ -144,6 +144,12 @@ class Conditioned:
         :func:`~istlung.analysis._flow_kernels.count_at`), when the
         checks computed them on that concentration as it was given (not
         rescaled from percent); else None.
+    cumulative : tuple or None
+        ``(cq, cqf)``: the breath table's cumulative integrals [L], [L
+        tracer] of :attr:`recording` from sample 0 with its volume signal
+        (:func:`~istlung.analysis._kernels.cumulative`, over every sample),
+        computed in the checks' pass when no check changed the samples and
+        every one is finite; else None.
     """
 
     recording: Recording
@@ -153,6 +159,7 @@ class Conditioned:
     warnings: list[str] = field(default_factory=list)
     breaths: tuple | None = None
     fn2o_sums: tuple | None = None
+    cumulative: tuple | None = None
 
 
 # --------------------------------------------------------------------------- helpers
@@ -385,16 +392,18 @@ def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
 class _FirstPass:
     """What the one pass of the flow checks learnt of a recording's samples before
     any check ran (:func:`_first_pass`): the median interval's ``bracket`` and
-    ``counts``, the concentration's ``stats`` (:func:`_finite_stats`) and
+    ``counts``, the concentration's ``stats`` (:func:`_finite_stats`),
     :func:`~istlung.analysis._flow_kernels.flow_pass`'s ``flow`` results
     (``increasing, finite, integral, sums, running sums of f``) of the
-    contiguous ``t``, ``q``, ``vol`` (``has_vol``) and ``f``."""
+    contiguous ``t``, ``q``, ``vol`` (``has_vol``) and ``f``, and the breath
+    table's cumulative integrals of these samples with the volume signal
+    (``cumulative``: ``(cq, cqf)``, None unless every sample is finite)."""
 
-    __slots__ = ("bracket", "counts", "stats", "flow", "has_vol")
+    __slots__ = ("bracket", "counts", "stats", "flow", "has_vol", "cumulative")
 
-    def __init__(self, bracket, counts, stats, flow, has_vol: bool) -> None:
+    def __init__(self, bracket, counts, stats, flow, has_vol: bool, cumulative) -> None:
         self.bracket, self.counts, self.stats = bracket, counts, stats
-        self.flow, self.has_vol = flow, has_vol
+        self.flow, self.has_vol, self.cumulative = flow, has_vol, cumulative
 
 
 def _first_pass(t, q, f, vol, n: int) -> _FirstPass | None:
@@ -415,12 +424,12 @@ def _first_pass(t, q, f, vol, n: int) -> _FirstPass | None:
     m = min(int(n), tc.size - 1)
     bracket = _interval_bracket(tc, m)
     lo, hi = bracket if bracket is not None else (0.0, 0.0)
-    (inc, fin, cv, srr, srf, sff, cf, cn,
-     (n_fin, n_neg, top)) = flow_pass(tc, qc, vc, has_vol, fc, True)
+    (inc, fin, cv, srr, srf, sff, cf, cn, (n_fin, n_neg, top),
+     cum) = flow_pass(tc, qc, vc, has_vol, fc, True, True)
     counts = interval_counts(tc, m, lo, hi) if bracket is not None else None
     stats = (int(n_fin), float(top), int(n_neg))
     return _FirstPass(bracket, counts, stats, (inc, fin, cv, (srr, srf, sff), (cf, cn)),
-                      has_vol)
+                      has_vol, cum if cum[0].size else None)
 
 
 def _finite_stats(f: np.ndarray) -> tuple[int, float, int]:
@@ -1291,7 +1300,7 @@ def _flow_results(t, q, f, vol, first: _FirstPass | None, scaled: bool):
     vc = np.ascontiguousarray(vol, dtype=float) if vol.shape == t.shape else tc
     fc = np.ascontiguousarray(f, dtype=float)
     with_f = fc.shape == t.shape
-    inc, fin, cv, srr, srf, sff, cf, cn, _ = flow_pass(
+    inc, fin, cv, srr, srf, sff, cf, cn, _, _ = flow_pass(
         tc, np.ascontiguousarray(q, dtype=float), vc, vol.shape == t.shape,
         fc if with_f else tc, with_f)
     return inc, fin, cv, (srr, srf, sff), ((cf, cn) if with_f else None)
@@ -1302,13 +1311,15 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     """Checks 3-5 and 6 of the module notes: inspiration sign, flow scale,
     volume column, volume balance. Returns the flow [L/s], the volume [L],
     the inspiration sign, the breaths of the returned flow (None when they
-    must be detected again) and the running sums of ``f`` (None when ``f``
-    has not the samples' shape). ``first``: the :func:`_first_pass` of the
-    samples when made (``scaled``: ``f`` was rescaled since)."""
+    must be detected again), the running sums of ``f`` (None when ``f``
+    has not the samples' shape) and whether the flow and volume returned are
+    those given. ``first``: the :func:`_first_pass` of the samples when made
+    (``scaled``: ``f`` was rescaled since)."""
     tc = np.ascontiguousarray(t, dtype=float)
     qc = np.ascontiguousarray(q, dtype=float)
     _valid_shapes(tc, qc)
     has_vol = vol.shape == t.shape
+    q_in, vol_in = q, vol
     # the time axis's and flow's checks, the flow's integral and the concentration's
     # running sums in one pass (independent chains of additions overlap)
     inc, fin, cv, sums, fsums = _flow_results(tc, qc, f, vol, first, scaled)
@@ -1340,7 +1351,7 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     q, vol = balance_flow(t, q, vol, notes, warns, info, breaths, finite)
     if info.get("balance_correction", "none") != "none":
         breaths = None   # the corrected flow crosses zero elsewhere: detect again
-    return q, vol, sign, breaths, fsums
+    return q, vol, sign, breaths, fsums, q is q_in and vol is vol_in
 
 
 def _response_or_auto(value):
@@ -1464,10 +1475,10 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     f, fscale = check_concentration(recording, f, warns,
                                     first.stats if first is not None else None)
     info["concentration_scale"] = fscale
-    sign, breaths, fsums = 1, None, None
+    sign, breaths, fsums, unchanged = 1, None, None, False
     if flow_correction == "auto":
-        q, vol, sign, breaths, fsums = _correct_flow(recording, t, q, f, vol, period, notes,
-                                                     warns, info, first, fscale != 1.0)
+        q, vol, sign, breaths, fsums, unchanged = _correct_flow(
+            recording, t, q, f, vol, period, notes, warns, info, first, fscale != 1.0)
     info["inspiration_sign"] = sign
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
     d, taus = _analyser(rec, d_given, r_given, breaths, dt0, info, notes, warns)
@@ -1485,9 +1496,14 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
                                   meta=dict(aligned.meta, delay_corrected_s=float(d + lag)))
     else:
         rec = aligned
+    # the first pass's cumulative integrals are those of the returned samples when the
+    # checks changed none of them (no flow or volume correction, no rescaling, no
+    # analyser correction)
+    same = unchanged and fscale == 1.0 and d + lag <= 0.0 and not taus
     return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns,
                        breaths=_reusable(breaths, float(d + lag)),
-                       fn2o_sums=fsums if fscale == 1.0 else None)
+                       fn2o_sums=fsums if fscale == 1.0 else None,
+                       cumulative=first.cumulative if same and first is not None else None)
 
 
 def _reusable(breaths: _Phases | None, advanced: float) -> tuple | None:
