@@ -161,9 +161,20 @@ def test_the_checks_breaths_are_those_of_the_conditioned_flow():
     args = (out.time_s, out.flow_l_s, out.fn2o, out.volume_l)
     fresh = window_breaths(*args, {}, 180.0, 540.0)
     reused = window_breaths(*args, {}, 180.0, 540.0, detected=cond.breaths)
+    # and the breath table's integrals of the checks' pass
+    assert cond.cumulative is not None
+    both = window_breaths(*args, {}, 180.0, 540.0, detected=cond.breaths,
+                          cumulative=cond.cumulative)
     for c in fresh.table.keys():
         np.testing.assert_array_equal(reused.table[c], fresh.table[c])
+        np.testing.assert_array_equal(both.table[c], fresh.table[c])
     assert (reused.n_recording, reused.hysteresis) == (fresh.n_recording, fresh.hysteresis)
+    i = fresh.table["i_insp"]
+    vd = 0.15
+    np.testing.assert_array_equal(both.integrals.fresh(i, fresh.table["i_exp"],
+                                                       fresh.table["i_end"], vd),
+                                  fresh.integrals.fresh(i, fresh.table["i_exp"],
+                                                        fresh.table["i_end"], vd))
     # other detection options detect again
     own = window_breaths(*args, {"min_phase_s": 0.5}, 180.0, 540.0, detected=([], [], [], 0))
     assert own.n_recording == fresh.n_recording
@@ -464,3 +475,21 @@ def test_the_checks_pass_gives_the_breath_tables_integrals_of_unchanged_samples(
             np.testing.assert_array_equal(c.cumulative[0], cq)
             np.testing.assert_array_equal(c.cumulative[1], cqf)
     assert condition(rec, 180.0, flow_correction="none").cumulative is None
+
+
+def test_the_default_analysis_takes_the_checks_integrals(monkeypatch):
+    """On a recording the checks leave as it is, the default tidal analysis tabulates
+    the window from the checks' cumulative integrals (no second pass): with the
+    breath table's own pass disabled it gives the same result."""
+    from istlung.analysis import _kernels
+    from istlung.analysis.api import analyse
+
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, duration=540.0))
+    want = analyse(rec, method="tidal")
+
+    def refuse(*args):
+        raise AssertionError("the cumulative integrals were computed again")
+
+    monkeypatch.setattr(_kernels, "window_table", refuse)
+    got = analyse(rec, method="tidal")
+    assert (got.vd, got.elv, got.qp, got.qp_se) == (want.vd, want.elv, want.qp, want.qp_se)

@@ -800,14 +800,34 @@ def window_table(t, q, f, v, use_v, i0, i1, i2, w0, w1, etf, eif, guard):
     one-past-last breath inside, the cumulative integrals and bad samples up
     to the last breath inside, and its :func:`table`.
     """
+    first, stop = window_span(t, i0, i2, w0, w1)
+    n_cum = i2[stop - 1] + 1 if stop > first else 0
+    cq, cqf, bad = cumulative(t, q, f, v, use_v, n_cum)
+    vals, valid = table(t, q, f, v, use_v, cq, cqf, bad, i0[first:stop], i1[first:stop],
+                        i2[first:stop], etf, eif, guard)
+    return first, stop, cq, cqf, bad, vals, valid
+
+
+@njit(cache=True, error_model="numpy")
+def window_span(t, i0, i2, w0, w1):
+    """The first and one-past-last of the breaths ``(i0, ..., i2)`` inside ``[w0, w1]``
+    [s] (:func:`window_table`)."""
     first = 0
     while first < i0.size and not (t[i0[first]] >= w0 and t[i2[first]] <= w1):
         first += 1
     stop = first
     while stop < i0.size and t[i0[stop]] >= w0 and t[i2[stop]] <= w1:
         stop += 1
-    n_cum = i2[stop - 1] + 1 if stop > first else 0
-    cq, cqf, bad = cumulative(t, q, f, v, use_v, n_cum)
+    return first, stop
+
+
+@njit(cache=True, error_model="numpy")
+def window_table_of(t, q, f, v, use_v, cq, cqf, i0, i1, i2, w0, w1, etf, eif, guard):
+    """:func:`window_table` with the cumulative integrals ``cq``, ``cqf`` given: those
+    of :func:`cumulative` over at least the window's breaths, of samples that are all
+    finite (no bad sample). Returns them as they are."""
+    first, stop = window_span(t, i0, i2, w0, w1)
+    bad = np.zeros(0, dtype=np.int64)
     vals, valid = table(t, q, f, v, use_v, cq, cqf, bad, i0[first:stop], i1[first:stop],
                         i2[first:stop], etf, eif, guard)
     return first, stop, cq, cqf, bad, vals, valid

@@ -409,12 +409,14 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         taus = analyser_time_constants(cond.info)
         model_in = (cond.aligned, taus[0] if len(taus) == 1 else taus)
         if meth == "auto":
-            res = _auto(rec, model_in, p, (w0, w1), lam, options, cond.breaths)
+            res = _auto(rec, model_in, p, (w0, w1), lam, options, cond.breaths,
+                        cond.cumulative)
         else:
             res = _dispatch(model_in[0], "model", p, (w0, w1), lam,
                             dict(options, response_time=model_in[1]))
     else:
-        res = _dispatch(rec, meth, p, (w0, w1), lam, options, others, cond.breaths)
+        res = _dispatch(rec, meth, p, (w0, w1), lam, options, others, cond.breaths,
+                        cond.cumulative)
     res.conditioning = dict(cond.info)
     if res.method == "model" and options.get("fit_analyser"):
         res.conditioning["delay_s"] = (cond.info.get("delay_s", 0.0)
@@ -546,19 +548,21 @@ def window_slack(t: np.ndarray, period: float, increasing: bool | None = None) -
     return max(base, 2.0 * float(np.median(np.diff(t))))
 
 
-def _auto(rec, model_in, p, win, lam, options, detected=None) -> ISTResult:
+def _auto(rec, model_in, p, win, lam, options, detected=None, cumulative=None) -> ISTResult:
     """Model-based result with the tidal one beside it (method ``"auto"``).
 
     ``model_in`` is the recording the model-based fit gets and the analyser
-    response time it models; ``detected`` the breaths of ``rec``'s flow when
-    known.
+    response time it models; ``detected`` the breaths of ``rec``'s flow and
+    ``cumulative`` its breath-table integrals when known (see
+    :func:`window_breaths`).
     """
     classic = {k: v for k, v in options.items() if k in _OPTIONS["tidal"]}
     model_opts = {k: v for k, v in options.items() if k in _MODEL_OPTIONS}
     model_opts["response_time"] = model_in[1]
     tidal = None
     try:
-        tidal = _dispatch(rec, "tidal", p, win, lam, classic, detected=detected)
+        tidal = _dispatch(rec, "tidal", p, win, lam, classic, detected=detected,
+                          cumulative=cumulative)
     except IstlungError as exc:
         tidal_error = str(exc)
     if tidal is not None and "x0" not in model_opts:
@@ -596,9 +600,11 @@ def _auto(rec, model_in, p, win, lam, options, detected=None) -> ISTResult:
     return model
 
 
-def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None) -> ISTResult:
+def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None,
+              cumulative=None) -> ISTResult:
     """Run ``meth`` on the window ``win`` [s]; ``detected``: the breaths of the
-    recording's flow when known (see :func:`window_breaths`)."""
+    recording's flow, ``cumulative`` its breath-table integrals, when known (see
+    :func:`window_breaths`)."""
     t, q, f = _signals(recording)
     w0, w1 = win
     if meth == "model":
@@ -607,7 +613,7 @@ def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None) -
                          **options)
     guard = int(bool((recording.meta or {}).get("delay_corrected_s")))
     return _classic(t, q, f, meth, p, (w0, w1), lam, options, _volume(recording, t), guard,
-                    others=others, detected=detected)
+                    others=others, detected=detected, cumulative=cumulative)
 
 
 #: Smallest inspired amplitude at a period of a multi-forcing test, as a share of
@@ -675,7 +681,7 @@ def _fractions(options: dict) -> tuple[float, float]:
 
 
 def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
-                   guard: int = 0, detected=None) -> WindowBreaths:
+                   guard: int = 0, detected=None, cumulative=None) -> WindowBreaths:
     """Detect the breaths of a recording and tabulate those inside ``[w0, w1]`` [s].
 
     One compiled pass (:func:`istlung.analysis._kernels.classic_pass`): the
@@ -689,7 +695,11 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     :func:`~istlung.analysis.breaths.detect_breaths` breaths of this ``t`` and
     ``q`` with the default hysteresis and shortest phase, when known (the
     conditioning detected them); used only when ``options`` ask for those
-    defaults.
+    defaults. ``cumulative``: ``(cq, cqf)``, the
+    :func:`~istlung.analysis._kernels.cumulative` integrals of these samples
+    with the volume signal ``v`` over the whole recording, all finite, when
+    known (:attr:`~istlung.analysis.conditioning.Conditioned.cumulative`);
+    used with ``detected`` when ``v`` is the signal integrated.
     """
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
@@ -704,8 +714,13 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     min_phase = float(options.get("min_phase_s", 0.2))
     if detected is not None and math.isnan(h) and min_phase == DEFAULT_MIN_PHASE_S:
         i0, i1, i2, h = detected
-        first, stop, cq, cqf, bad, vals, valid = _kernels.window_table(
-            t, q, f, vol, use_v, i0, i1, i2, float(w0), float(w1), etf, eif, int(guard))
+        if cumulative is not None and use_v and cumulative[0].size == t.size:
+            first, stop, cq, cqf, bad, vals, valid = _kernels.window_table_of(
+                t, q, f, vol, use_v, *cumulative, i0, i1, i2, float(w0), float(w1), etf, eif,
+                int(guard))
+        else:
+            first, stop, cq, cqf, bad, vals, valid = _kernels.window_table(
+                t, q, f, vol, use_v, i0, i1, i2, float(w0), float(w1), etf, eif, int(guard))
     else:
         (i0, i1, i2, h, first, stop, cq, cqf, bad, vals,
          valid) = _kernels.classic_pass(t, q, f, vol, use_v, h, HYSTERESIS_FRACTION,
@@ -781,7 +796,8 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
              options: dict, v=None, guard: int = 0,
-             breaths: WindowBreaths | None = None, others=(), detected=None) -> ISTResult:
+             breaths: WindowBreaths | None = None, others=(), detected=None,
+             cumulative=None) -> ISTResult:
     """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings.
 
     ``others``: the other forcing periods of a multi-forcing test [s]; the
@@ -790,7 +806,7 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     ``breaths``: the :func:`window_breaths` of this window, when the caller
     has them already (a trend detects and tabulates the breaths once for the
     whole recording); default: computed here, from the breaths ``detected``
-    when known (see :func:`window_breaths`).
+    and the integrals ``cumulative`` when known (see :func:`window_breaths`).
     """
     w0, w1 = win
     warns: list[str] = []
@@ -799,7 +815,8 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     _fn2o_varies(*_kernels.window_range(t, np.ascontiguousarray(f, dtype=float), w0 - tol,
                                         w1 + tol)[2:], w0, w1)
     wb = breaths if breaths is not None else window_breaths(t, q, f, v, options, w0 - tol,
-                                                            w1 + tol, guard, detected)
+                                                            w1 + tol, guard, detected,
+                                                            cumulative)
     table = wb.table
     valid, n_valid, tb_mean, vt_mean, vt_cv = _check_breaths(meth, period, win, tol, wb,
                                                              options, others)
