@@ -120,6 +120,13 @@ def flow_pass(t, q, vol, with_vol, f, with_f, with_cum=False):
     return inc, fin, out, srr, srf, sff, cf, cn, fstats, (cq, cqf)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _products(da, db, srr, srf, sff):
+    """The sums ``srr``, ``srf``, ``sff`` of :func:`flow_pass` with the increments
+    ``da`` (volume) and ``db`` (integrated flow) added."""
+    return srr + da * da, srf + da * db, sff + db * db
+
+
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _flow_finite(t, q, vol, with_vol, f, with_f, out, cf, cq, cqf):
     """:func:`flow_pass` for finite flow and concentration samples (``out[0]`` and
@@ -151,13 +158,9 @@ def _flow_finite(t, q, vol, with_vol, f, with_f, out, cf, cq, cqf):
         cur = q[k]
         new = acc + 0.5 * (cur + prev) * dt
         out[k] = new
-        da = 0.0
+        da = vol[k] - vol[k - 1] if with_vol else 0.0
         if with_vol:
-            da = vol[k] - vol[k - 1]
-            db = new - acc
-            srr += da * da
-            srf += da * db
-            sff += db * db
+            srr, srf, sff = _products(da, new - acc, srr, srf, sff)
         acc = new
         prev = cur
         if with_f:
@@ -214,11 +217,7 @@ def _flow_tested(t, q, vol, with_vol, f, with_f, out, cf, cn):
         new = acc + 0.5 * (cur + prev) * dt
         out[k] = new
         if with_vol:
-            da = vol[k] - vol[k - 1]
-            db = new - acc
-            srr += da * da
-            srf += da * db
-            sff += db * db
+            srr, srf, sff = _products(vol[k] - vol[k - 1], new - acc, srr, srf, sff)
         acc = new
         prev = cur
         if with_f:
