@@ -270,25 +270,6 @@ def test_fit_sine_refuses_a_degenerate_design():
         fit_sine(t, np.sin(t), 2 * np.pi / 180.0)
 
 
-
-def test_window_range_of_fn2o_is_the_compiled_passes():
-    # the vectorised minimum and maximum stand in for the compiled pass only where
-    # they cannot differ from it: NaN, infinities and signed zeros go to the pass
-    from istlung.analysis._kernels import finite_range
-    from istlung.analysis.api import _finite_range
-
-    rng = np.random.default_rng(3)
-    values = [0.0, -0.0, 1.5, -2.0, np.nan, np.inf, -np.inf, 0.3, 5e-324]
-    for trial in range(2000):
-        n = int(rng.integers(0, 40))
-        x = rng.choice(values, n) if trial % 2 else rng.normal(size=n)
-        a, b = int(rng.integers(-3, n + 3)), int(rng.integers(-3, n + 5))
-        got, want = _finite_range(x, a, b), finite_range(np.ascontiguousarray(x), a, b)
-        assert int(got[0]) == int(want[0])
-        assert repr(float(got[1])) == repr(float(want[1]))
-        assert repr(float(got[2])) == repr(float(want[2]))
-
-
 # --------------------------------------------------------------------------- analyse()
 
 

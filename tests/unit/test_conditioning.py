@@ -471,3 +471,11 @@ def test_steps_lost_in_noise_are_not_used_for_the_analyser():
     quiet = condition(rec, 180.0)
     assert quiet.info["delay_s"] == pytest.approx(0.3, abs=0.02)
     assert not any("lost in noise" in w for w in quiet.warnings)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf")])
+def test_estimate_response_refuses_an_impossible_sample_interval(dt):
+    rec = istlung.simulate("normal", istlung.Protocol(period=180.0, duration=200.0),
+                           truth=False)
+    with pytest.raises(istlung.IstlungError, match="sample_interval .* is invalid"):
+        istlung.analysis.conditioning.estimate_response(rec, sample_interval=dt)

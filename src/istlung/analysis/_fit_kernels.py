@@ -13,8 +13,9 @@ oscillation, a ``Q_P <= 0`` or a fixed point that does not converge).
 
 Arithmetic: the same floating-point numbers as the NumPy code. Elementwise
 expressions are written in the order of the NumPy formulation (no fast-math);
-NumPy's complex multiply rounds each part once with a fused multiply-add, so
-:func:`_cmul` does too, while Python's scalar complex arithmetic
+NumPy's complex multiply (its AVX2 and AVX-512 loops) rounds each part once
+with a fused multiply-add, so :func:`_cmul` does too (the kernels run only
+where NumPy does so, :data:`AVAILABLE`), while Python's scalar complex arithmetic
 (:func:`_cprod`, :func:`_cquot`) does not. Sums and means that NumPy takes
 with ``np.sum`` / ``np.mean`` use its pairwise summation
 (:func:`pairwise_sum`), the body's transfer function the order of
@@ -33,6 +34,7 @@ import ctypes
 import glob
 import math
 import os
+import sys
 
 import numpy as np
 from llvmlite import ir
@@ -74,7 +76,8 @@ def _numpy_blas() -> dict:
     if len(found) != 1:
         return {}
     try:
-        lib = ctypes.CDLL(found[0])
+        # the library NumPy loaded, or none (RTLD_NOLOAD: never a second copy)
+        lib = ctypes.CDLL(found[0], mode=getattr(os, "RTLD_NOLOAD", 0) | ctypes.RTLD_LOCAL)
         return {name: ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value
                 for name, symbol in (("ddot", "scipy_cblas_ddot64_"),
                                      ("dgemv", "scipy_cblas_dgemv64_"),
@@ -84,10 +87,34 @@ def _numpy_blas() -> dict:
         return {}
 
 
+def _numpy_multiplies_fused() -> bool:
+    """Whether NumPy multiplies a complex scalar into a complex array with one fused
+    multiply-add per part (its AVX2 and AVX-512 loops do; others round twice), as
+    :func:`_cmul` does: checked on values where the two roundings differ, against
+    the exact products (fractions)."""
+    from fractions import Fraction
+
+    rng = np.random.default_rng(0)
+    for n in (5, 100):
+        z = rng.standard_normal(n) + 1j * rng.standard_normal(n)
+        h = complex(0.1 + 1e-9, -0.3 - 1e-9)
+        got = h * z
+        for zk, gk in zip(z.tolist(), got.tolist(), strict=True):
+            re = float(Fraction(h.real) * Fraction(zk.real) - Fraction(h.imag * zk.imag))
+            im = float(Fraction(h.real) * Fraction(zk.imag) + Fraction(h.imag * zk.real))
+            if (re, im) != (gk.real, gk.imag):
+                return False
+    return True
+
+
 _BLAS = _numpy_blas()
 
-#: Whether the kernels can run (NumPy's BLAS is bound); else the Python code runs.
-AVAILABLE = len(_BLAS) == 4
+#: Whether the kernels can run: NumPy's BLAS is bound, NumPy's complex products are
+#: fused (:func:`_numpy_multiplies_fused`), and Python's mixed real-complex
+#: arithmetic is that of Python 3.11-3.13 (a float promoted to a complex with a zero
+#: imaginary part, which :func:`_cprod` and :func:`_cquot` follow; Python 3.14
+#: follows the C rules instead); else the Python code runs, with the same numbers.
+AVAILABLE = len(_BLAS) == 4 and sys.version_info < (3, 14) and _numpy_multiplies_fused()
 
 #: The routines' addresses, passed to the kernels (0 when not bound).
 BLAS = np.array([_BLAS.get(k, 0) for k in ("ddot", "dgemv", "dsyrk", "dgesv")],
@@ -209,8 +236,9 @@ def _fma(typingctx, a, b, c):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _cmul(ar, ai, br, bi):
-    """``(ar + i ai) (br + i bi)`` as NumPy multiplies complex arrays (each part
-    one fused multiply-add)."""
+    """``(ar + i ai) (br + i bi)`` as NumPy multiplies complex arrays in its AVX2 and
+    AVX-512 loops (each part one fused multiply-add; the kernels run only where
+    NumPy does so, see :data:`AVAILABLE`)."""
     return _fma(ar, br, -(ai * bi)), _fma(ar, bi, ai * br)
 
 

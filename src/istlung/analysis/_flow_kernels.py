@@ -77,16 +77,16 @@ def flow_pass(t, q, vol, with_vol, f, with_f, with_cum=False):
     ``f`` and its largest finite value (-inf without any). The running sums
     and counts are independent chains of additions, each in its own order:
     one pass overlaps them, and reads each sample once. (The sample
-    intervals' counts of :func:`interval_counts` cost more in this loop than
-    in their own pass.)
+    intervals' counts of :func:`interval_counts` are a pass of their own: in
+    this loop they would slow it by more than that pass costs.)
 
     The pass first takes every flow and concentration sample as finite (no
     tests, no selections, no running count: for a finite ``f`` it is the
     sample number, and ``cn`` is returned without elements, see
     :func:`count_at`); a NaN or an infinity in either makes its running sum
     non-finite, and only then is the pass made again with the tests. A finite
-    sum means the numbers of the tested pass. The count's stores cost as much
-    as the rest of the pass.
+    sum means the numbers of the tested pass. (The count's stores would cost
+    about as much as the rest of the pass.)
 
     ``with_cum`` (with ``with_vol`` and ``with_f``): the untested pass also
     integrates the volume's increments and ``F`` over them, the breath table's

@@ -684,7 +684,10 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
                    guard: int = 0, detected=None, cumulative=None) -> WindowBreaths:
     """Detect the breaths of a recording and tabulate those inside ``[w0, w1]`` [s].
 
-    One compiled pass (:func:`istlung.analysis._kernels.classic_pass`): the
+    One compiled call (:func:`istlung.analysis._kernels.classic_pass`; with the
+    breaths known :func:`~istlung.analysis._kernels.window_table`, with the
+    cumulative integrals known too
+    :func:`~istlung.analysis._kernels.window_table_of`): the
     numbers of :func:`~istlung.analysis.breaths.detect_breaths` and
     :func:`~istlung.analysis.breaths.breath_table` (options ``hysteresis``,
     ``min_phase_s``, ``end_tidal_fraction``, ``end_inspired_fraction``; ``v``
@@ -732,15 +735,6 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     return WindowBreaths(table, ig, i0.size, h)
 
 
-def _finite_range(f, a: int, b: int) -> tuple[int, float, float]:
-    """:func:`~istlung.analysis._kernels.finite_range` of ``f[a:b]``."""
-    return _kernels.finite_range(np.ascontiguousarray(f, dtype=float), int(a), int(b))
-
-
-def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
-    _fn2o_varies(*_finite_range(f, a, b), w0, w1)
-
-
 def _fn2o_varies(n: int, lo: float, hi: float, w0: float, w1: float) -> None:
     """The errors of a window [s] whose ``n`` finite fn2o samples, from ``lo`` to
     ``hi``, are none or do not vary."""
@@ -769,6 +763,7 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"{options.get('min_phase_s', 0.2):g} s")
     table = wb.table
     valid = np.asarray(table["valid"], dtype=bool)
+    # the window's breath table (its columns of one length)
     n_valid, tb_mean, vt_mean, vt_cv = _kernels.window_stats(
         valid, np.ascontiguousarray(table["duration_s"], dtype=float),
         np.ascontiguousarray(table["vi_l"], dtype=float))

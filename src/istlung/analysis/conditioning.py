@@ -158,7 +158,7 @@ class Conditioned:
     warnings: list[str] = field(default_factory=list)
     breaths: tuple | None = None
     fn2o_sums: tuple | None = None
-    cumulative: tuple | None = None
+    cumulative: tuple | None = field(default=None, repr=False, compare=False)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -502,8 +502,8 @@ def check_sign(t, q, f, omega: float, breaths=None,
     carry the larger forcing sine by more than :data:`SIGN_RATIO`, and
     ``ratio`` is that amplitude ratio (negative / positive phases) at the
     deciding advance. ``sums``: the running sums of the finite ``f`` and of
-    their count (:func:`~istlung.analysis._flow_kernels.running_sums`), when
-    known.
+    their count (:func:`~istlung.analysis._flow_kernels.running_sums`; an
+    empty count when every sample is finite), when known.
     """
     breaths = _phase_arrays(t, q) if breaths is None else breaths
     if len(breaths) < 6:
@@ -1044,6 +1044,12 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
     if len(breaths) < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
     dt = _median_dt(t) if sample_interval is None else float(sample_interval)
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise IstlungError(
+            f"sample_interval = {sample_interval!r} is invalid: must be a finite number of "
+            "seconds > 0" if sample_interval is not None else
+            f"the time axis has a median sample interval of {dt:g} s: it must be finite "
+            "and strictly increasing")
     t_insp = float(median_difference(np.ascontiguousarray(t),
                                      *(np.ascontiguousarray(breaths[c].to_numpy(), dtype=np.int64)
                                        for c in ("i_exp", "i_insp"))))

@@ -51,9 +51,14 @@ def bohr_deadspace(table) -> tuple[float, float]:
     """
     # the terms in one compiled pass (the elementwise NumPy expressions); the sums
     # stay NumPy's (BLAS dot products)
-    x, y = _kernels.bohr_terms(*(np.ascontiguousarray(table[c], dtype=float)
-                                 for c in ("ve_l", "fet", "fe_mixed", "fi_end")),
-                               np.ascontiguousarray(table["valid"], dtype=bool))
+    cols = [np.ascontiguousarray(table[c], dtype=float)
+            for c in ("ve_l", "fet", "fe_mixed", "fi_end")]
+    cols.append(np.ascontiguousarray(table["valid"], dtype=bool))
+    if any(c.shape != cols[0].shape or c.ndim != 1 for c in cols):
+        # columns of other shapes broadcast as in NumPy's expressions (or are refused
+        # there); the kernel reads each at every row
+        cols = [np.ascontiguousarray(c) for c in np.broadcast_arrays(*cols)]
+    x, y = _kernels.bohr_terms(*cols)
     if x.size < 2:
         raise IstlungError(f"the Bohr deadspace regression has {x.size} usable breath(s): it "
                            "needs at least 2")

@@ -149,7 +149,8 @@ class PeriodEstimate:
 def _phase_series(t, sums, a, b, shift: int = 0):
     """Mid-times [s] and mean concentrations of the middle 60 % of the phases
     ``[a, b)`` (sample indices), the concentration advanced by ``shift``
-    samples; ``sums``: the :func:`running_sums` of the concentration. Phases
+    samples; ``sums``: the :func:`running_sums` of the concentration (an empty
+    count: every sample finite). Phases
     without a finite sample are dropped."""
     cf, cn = sums
     n = b - a
@@ -475,7 +476,9 @@ def check_period(recording, period: float, breaths=None, sums=None) -> str | Non
     sums : tuple of ndarray, optional
         The running sums of the recording's ``fn2o`` (its finite values, NaN
         and inf read as 0) and of their count, when known
-        (:func:`~istlung.analysis._flow_kernels.running_sums`).
+        (:func:`~istlung.analysis._flow_kernels.running_sums`; an empty count
+        when every sample is finite, see
+        :func:`~istlung.analysis._flow_kernels.count_at`).
 
     Returns
     -------

@@ -551,7 +551,10 @@ def _compiled_per_breath(valid: np.ndarray, v: dict, fresh: np.ndarray, period: 
         var_vd, lam = float(vd_se) ** 2, float(ostwald)
     except (IstlungError, TypeError, ValueError):
         return None
-    if frac.size > _SCALAR_COMPARTMENTS:
+    # the kernel reads every column at the table's rows (no bounds checks): columns
+    # of other shapes are for the NumPy code to refuse
+    if frac.size > _SCALAR_COMPARTMENTS or any(
+            x.shape != valid.shape for x in (*v.values(), np.asarray(fresh))):
         return None
     status, res = _fit_kernels.per_breath_kernel(
         _fit_kernels.BLAS, valid, v["t_start"], v["t_exp"], v["t_end"], v["fet"], v["vi_l"],

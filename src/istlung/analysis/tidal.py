@@ -347,6 +347,10 @@ def _compiled_fit(table, valid: np.ndarray, fresh: np.ndarray, fet: np.ndarray,
     if frac.size > _SCALAR_COMPARTMENTS or not (i_end.dtype.kind in "iuf"
                                                and i_insp.dtype.kind in "iuf"):
         return None
+    # the kernel reads every column at the table's rows (no bounds checks): columns
+    # of other shapes are for the NumPy code to refuse
+    if any(x.shape != valid.shape for x in (i_end, i_insp, fresh, fet, ve, ts, te, dur)):
+        return None
     status, res = _fit_kernels.tidal_kernel(
         _fit_kernels.BLAS, valid, i_end, i_insp, fresh, fet, ve, ts, te, dur, float(vd), lam,
         omega, frac, vstar, mode == "standard")
