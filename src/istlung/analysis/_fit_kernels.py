@@ -35,6 +35,7 @@ import glob
 import math
 import os
 import sys
+from fractions import Fraction
 
 import numpy as np
 from llvmlite import ir
@@ -92,8 +93,6 @@ def _numpy_multiplies_fused() -> bool:
     multiply-add per part (its AVX2 and AVX-512 loops do; others round twice), as
     :func:`_cmul` does: checked on values where the two roundings differ, against
     the exact products (fractions)."""
-    from fractions import Fraction
-
     rng = np.random.default_rng(0)
     for n in (5, 100):
         z = rng.standard_normal(n) + 1j * rng.standard_normal(n)

@@ -559,6 +559,19 @@ def check_flow_scale(t, q, breaths=None, cv=None) -> float:
 # --------------------------------------------------------------------------- analyser
 
 
+def _sample_interval(t: np.ndarray, given) -> float:
+    """The sample interval [s] of :func:`estimate_response`: ``given``, else the
+    median of ``t``'s; refused unless finite and > 0."""
+    dt = _median_dt(t) if given is None else float(given)
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise IstlungError(
+            f"sample_interval = {given!r} is invalid: must be a finite number of seconds > 0"
+            if given is not None else
+            f"the time axis has a median sample interval of {dt:g} s: it must be finite and "
+            "strictly increasing")
+    return dt
+
+
 def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None,
                   with_located: bool = False):
     """Step times, spreads and inspiratory durations of up to ``n_max`` usable
@@ -1043,13 +1056,7 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
     breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
-    dt = _median_dt(t) if sample_interval is None else float(sample_interval)
-    if not (math.isfinite(dt) and dt > 0.0):
-        raise IstlungError(
-            f"sample_interval = {sample_interval!r} is invalid: must be a finite number of "
-            "seconds > 0" if sample_interval is not None else
-            f"the time axis has a median sample interval of {dt:g} s: it must be finite "
-            "and strictly increasing")
+    dt = _sample_interval(t, sample_interval)
     t_insp = float(median_difference(np.ascontiguousarray(t),
                                      *(np.ascontiguousarray(breaths[c].to_numpy(), dtype=np.int64)
                                        for c in ("i_exp", "i_insp"))))
