@@ -161,6 +161,12 @@ _EPS = 1e-9
 
 def _meta_periods(recording) -> tuple[float, ...] | None:
     """The forcing periods in ``recording.meta`` [s], or None."""
+    if type(recording) is Recording:
+        # one float period (a simulation's): Recording.periods without its conversions
+        meta = recording.meta
+        p = meta.get("period") if type(meta) is dict else None
+        if type(p) is float:
+            return (p,)
     periods = getattr(recording, "periods", None)
     if periods is None and (getattr(recording, "meta", None) or {}).get("period") is not None:
         periods = tuple(float(x) for x in np.atleast_1d(recording.meta["period"]))
@@ -403,12 +409,14 @@ def analyse(recording, period: float | None = None, method: str = "auto",
         taus = analyser_time_constants(cond.info)
         model_in = (cond.aligned, taus[0] if len(taus) == 1 else taus)
         if meth == "auto":
-            res = _auto(rec, model_in, p, (w0, w1), lam, options, cond.breaths)
+            res = _auto(rec, model_in, p, (w0, w1), lam, options, cond.breaths,
+                        cond.cumulative)
         else:
             res = _dispatch(model_in[0], "model", p, (w0, w1), lam,
                             dict(options, response_time=model_in[1]))
     else:
-        res = _dispatch(rec, meth, p, (w0, w1), lam, options, others, cond.breaths)
+        res = _dispatch(rec, meth, p, (w0, w1), lam, options, others, cond.breaths,
+                        cond.cumulative)
     res.conditioning = dict(cond.info)
     if res.method == "model" and options.get("fit_analyser"):
         res.conditioning["delay_s"] = (cond.info.get("delay_s", 0.0)
@@ -540,19 +548,21 @@ def window_slack(t: np.ndarray, period: float, increasing: bool | None = None) -
     return max(base, 2.0 * float(np.median(np.diff(t))))
 
 
-def _auto(rec, model_in, p, win, lam, options, detected=None) -> ISTResult:
+def _auto(rec, model_in, p, win, lam, options, detected=None, cumulative=None) -> ISTResult:
     """Model-based result with the tidal one beside it (method ``"auto"``).
 
     ``model_in`` is the recording the model-based fit gets and the analyser
-    response time it models; ``detected`` the breaths of ``rec``'s flow when
-    known.
+    response time it models; ``detected`` the breaths of ``rec``'s flow and
+    ``cumulative`` its breath-table integrals when known (see
+    :func:`window_breaths`).
     """
     classic = {k: v for k, v in options.items() if k in _OPTIONS["tidal"]}
     model_opts = {k: v for k, v in options.items() if k in _MODEL_OPTIONS}
     model_opts["response_time"] = model_in[1]
     tidal = None
     try:
-        tidal = _dispatch(rec, "tidal", p, win, lam, classic, detected=detected)
+        tidal = _dispatch(rec, "tidal", p, win, lam, classic, detected=detected,
+                          cumulative=cumulative)
     except IstlungError as exc:
         tidal_error = str(exc)
     if tidal is not None and "x0" not in model_opts:
@@ -590,9 +600,11 @@ def _auto(rec, model_in, p, win, lam, options, detected=None) -> ISTResult:
     return model
 
 
-def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None) -> ISTResult:
+def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None,
+              cumulative=None) -> ISTResult:
     """Run ``meth`` on the window ``win`` [s]; ``detected``: the breaths of the
-    recording's flow when known (see :func:`window_breaths`)."""
+    recording's flow, ``cumulative`` its breath-table integrals, when known (see
+    :func:`window_breaths`)."""
     t, q, f = _signals(recording)
     w0, w1 = win
     if meth == "model":
@@ -601,7 +613,7 @@ def _dispatch(recording, meth, p, win, lam, options, others=(), detected=None) -
                          **options)
     guard = int(bool((recording.meta or {}).get("delay_corrected_s")))
     return _classic(t, q, f, meth, p, (w0, w1), lam, options, _volume(recording, t), guard,
-                    others=others, detected=detected)
+                    others=others, detected=detected, cumulative=cumulative)
 
 
 #: Smallest inspired amplitude at a period of a multi-forcing test, as a share of
@@ -660,6 +672,8 @@ class WindowBreaths:
 def _fractions(options: dict) -> tuple[float, float]:
     etf = options.get("end_tidal_fraction", END_TIDAL_FRACTION)
     eif = options.get("end_inspired_fraction", END_TIDAL_FRACTION)
+    if type(etf) is float and type(eif) is float and 0.0 < etf <= 1.0 and 0.0 < eif <= 1.0:
+        return etf, eif
     for name, frac in (("end_tidal_fraction", etf), ("end_inspired_fraction", eif)):
         if not (np.isfinite(frac) and 0.0 < frac <= 1.0):
             raise IstlungError(f"{name} = {frac!r} is invalid: must lie in (0, 1]")
@@ -667,10 +681,13 @@ def _fractions(options: dict) -> tuple[float, float]:
 
 
 def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
-                   guard: int = 0, detected=None) -> WindowBreaths:
+                   guard: int = 0, detected=None, cumulative=None) -> WindowBreaths:
     """Detect the breaths of a recording and tabulate those inside ``[w0, w1]`` [s].
 
-    One compiled pass (:func:`istlung.analysis._kernels.classic_pass`): the
+    One compiled call (:func:`istlung.analysis._kernels.classic_pass`; with the
+    breaths known :func:`~istlung.analysis._kernels.window_table`, with the
+    cumulative integrals known too
+    :func:`~istlung.analysis._kernels.window_table_of`): the
     numbers of :func:`~istlung.analysis.breaths.detect_breaths` and
     :func:`~istlung.analysis.breaths.breath_table` (options ``hysteresis``,
     ``min_phase_s``, ``end_tidal_fraction``, ``end_inspired_fraction``; ``v``
@@ -681,7 +698,11 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     :func:`~istlung.analysis.breaths.detect_breaths` breaths of this ``t`` and
     ``q`` with the default hysteresis and shortest phase, when known (the
     conditioning detected them); used only when ``options`` ask for those
-    defaults.
+    defaults. ``cumulative``: ``(cq, cqf)``, the
+    :func:`~istlung.analysis._kernels.cumulative` integrals of these samples
+    with the volume signal ``v`` over the whole recording, all finite, when
+    known (:attr:`~istlung.analysis.conditioning.Conditioned.cumulative`);
+    used with ``detected`` when ``v`` is the signal integrated.
     """
     t = np.ascontiguousarray(t, dtype=float)
     q = np.ascontiguousarray(q, dtype=float)
@@ -696,8 +717,13 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     min_phase = float(options.get("min_phase_s", 0.2))
     if detected is not None and math.isnan(h) and min_phase == DEFAULT_MIN_PHASE_S:
         i0, i1, i2, h = detected
-        first, stop, cq, cqf, bad, vals, valid = _kernels.window_table(
-            t, q, f, vol, use_v, i0, i1, i2, float(w0), float(w1), etf, eif, int(guard))
+        if cumulative is not None and use_v and cumulative[0].size == t.size:
+            first, stop, cq, cqf, bad, vals, valid = _kernels.window_table_of(
+                t, q, f, vol, use_v, *cumulative, i0, i1, i2, float(w0), float(w1), etf, eif,
+                int(guard))
+        else:
+            first, stop, cq, cqf, bad, vals, valid = _kernels.window_table(
+                t, q, f, vol, use_v, i0, i1, i2, float(w0), float(w1), etf, eif, int(guard))
     else:
         (i0, i1, i2, h, first, stop, cq, cqf, bad, vals,
          valid) = _kernels.classic_pass(t, q, f, vol, use_v, h, HYSTERESIS_FRACTION,
@@ -709,21 +735,9 @@ def window_breaths(t, q, f, v, options: dict, w0: float, w1: float,
     return WindowBreaths(table, ig, i0.size, h)
 
 
-def _finite_range(f, a: int, b: int) -> tuple[int, float, float]:
-    """:func:`~istlung.analysis._kernels.finite_range` of ``f[a:b]``: from NumPy's
-    vectorised minimum and maximum when both are finite and not zero (then every
-    value is finite, and the extremes do not depend on the order of the values),
-    else from the compiled pass."""
-    seg = np.asarray(f, dtype=float)[max(int(a), 0):max(int(b), 0)]
-    if seg.size:
-        lo, hi = float(seg.min()), float(seg.max())
-        if math.isfinite(lo) and math.isfinite(hi) and lo != 0.0 and hi != 0.0:
-            return seg.size, lo, hi
-    return _kernels.finite_range(np.ascontiguousarray(f, dtype=float), int(a), int(b))
-
-
-def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
-    n, lo, hi = _finite_range(f, a, b)
+def _fn2o_varies(n: int, lo: float, hi: float, w0: float, w1: float) -> None:
+    """The errors of a window [s] whose ``n`` finite fn2o samples, from ``lo`` to
+    ``hi``, are none or do not vary."""
     if n == 0:
         raise IstlungError(f"fn2o has no finite samples in the analysis window [{w0:g}, "
                            f"{w1:g}] s")
@@ -734,10 +748,12 @@ def _check_fn2o(f, a: int, b: int, w0: float, w1: float) -> None:
 
 
 def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
-                   options: dict, others=()) -> tuple[np.ndarray, int, float]:
-    """Validity mask, valid count and mean breath duration of the window; the
-    errors of too few breaths, a sine of a multi-forcing test that is absent
-    (``others``: its other periods), or a period the breaths cannot resolve."""
+                   options: dict, others=()) -> tuple[np.ndarray, int, float, float, float]:
+    """Validity mask, valid count, mean breath duration [s], mean inspired volume
+    [L] and its coefficient of variation of the window
+    (:func:`~istlung.analysis._kernels.window_stats`); the errors of too few
+    breaths, a sine of a multi-forcing test that is absent (``others``: its
+    other periods), or a period the breaths cannot resolve."""
     w0, w1 = win
     h = wb.hysteresis
     if wb.n_recording == 0:
@@ -745,8 +761,12 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"above +{h:.3g} L/s (inspiration) and fall below -{h:.3g} L/s "
                            "(expiration), each phase lasting at least "
                            f"{options.get('min_phase_s', 0.2):g} s")
-    valid = np.asarray(wb.table["valid"], dtype=bool)
-    n_valid = int(np.count_nonzero(valid))
+    table = wb.table
+    valid = np.asarray(table["valid"], dtype=bool)
+    # the window's breath table (its columns of one length)
+    n_valid, tb_mean, vt_mean, vt_cv = _kernels.window_stats(
+        valid, np.ascontiguousarray(table["duration_s"], dtype=float),
+        np.ascontiguousarray(table["vi_l"], dtype=float))
     drift = bool(options.get("drift", True))
     need = MIN_EQUATIONS + 1 if meth == "tidal" else n_coefficients(drift, len(others)) + 1
     if others and meth == "tidal":
@@ -757,7 +777,6 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"method needs at least {need}")
     if others:
         _check_forcing(wb.table, valid, period, others)
-    tb_mean = float(np.mean(wb.table["duration_s"][valid]))
     wlen = w1 - w0
     if period > wlen + tol:
         raise IstlungError(f"period = {period:g} s is longer than the analysis window "
@@ -767,12 +786,13 @@ def _check_breaths(meth: str, period: float, win, tol: float, wb: WindowBreaths,
                            f"{MIN_BREATHS_PER_PERIOD:g} breaths (mean breath {tb_mean:.3g} s, "
                            f"so at least {MIN_BREATHS_PER_PERIOD * tb_mean:.3g} s): the "
                            "breath-by-breath series cannot resolve the forcing")
-    return valid, n_valid, tb_mean
+    return valid, n_valid, tb_mean, vt_mean, vt_cv
 
 
 def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: float,
              options: dict, v=None, guard: int = 0,
-             breaths: WindowBreaths | None = None, others=(), detected=None) -> ISTResult:
+             breaths: WindowBreaths | None = None, others=(), detected=None,
+             cumulative=None) -> ISTResult:
     """Tidal and sinusoid methods: breaths, Bohr deadspace, fit, warnings.
 
     ``others``: the other forcing periods of a multi-forcing test [s]; the
@@ -781,18 +801,20 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     ``breaths``: the :func:`window_breaths` of this window, when the caller
     has them already (a trend detects and tabulates the breaths once for the
     whole recording); default: computed here, from the breaths ``detected``
-    when known (see :func:`window_breaths`).
+    and the integrals ``cumulative`` when known (see :func:`window_breaths`).
     """
     w0, w1 = win
     warns: list[str] = []
     tol = _EPS * max(1.0, abs(w1))
-    a = int(np.searchsorted(t, w0 - tol, side="left"))
-    b = int(np.searchsorted(t, w1 + tol, side="right"))
-    _check_fn2o(f, a, b, w0, w1)
+    # the window's samples (np.searchsorted) and the range of fn2o there, in one call
+    _fn2o_varies(*_kernels.window_range(t, np.ascontiguousarray(f, dtype=float), w0 - tol,
+                                        w1 + tol)[2:], w0, w1)
     wb = breaths if breaths is not None else window_breaths(t, q, f, v, options, w0 - tol,
-                                                            w1 + tol, guard, detected)
+                                                            w1 + tol, guard, detected,
+                                                            cumulative)
     table = wb.table
-    valid, n_valid, tb_mean = _check_breaths(meth, period, win, tol, wb, options, others)
+    valid, n_valid, tb_mean, vt_mean, vt_cv = _check_breaths(meth, period, win, tol, wb,
+                                                             options, others)
     n_invalid = len(table) - n_valid
     if n_invalid:
         warns.append(f"{n_invalid} invalid breath(s) dropped from the window (non-finite "
@@ -802,9 +824,6 @@ def _classic(t, q, f, meth: str, period: float, win: tuple[float, float], lam: f
     if n_periods < MIN_PERIODS - 1e-9:
         warns.append(f"the window holds {n_periods:.3g} forcing periods ({wlen:g} s / "
                      f"{period:g} s): at least {MIN_PERIODS:g} are recommended")
-    vi = table["vi_l"][valid]
-    vt_mean = float(vi.mean())
-    vt_cv = float(vi.std(ddof=1) / vt_mean) if vi.size > 1 else 0.0
     if vt_cv > MAX_VT_CV:
         warns.append(f"unstable tidal volume: the coefficient of variation of the inspired "
                      f"volume is {100 * vt_cv:.1f} % (above {100 * MAX_VT_CV:g} %)")

@@ -58,16 +58,15 @@ from istlung.analysis._flow_kernels import (
     interval_counts,
     intervals_between,
     median_difference,
-    phase_amplitudes,
     running_sums,
     shorter_median_phase,
+    sign_contrast,
 )
 from istlung.analysis._kernels import hysteresis_detect
 from istlung.analysis.breaths import (
     HYSTERESIS_FRACTION,
     breaths_frame,
     detect_breaths,
-    zero_crossing,
 )
 from istlung.errors import IstlungError
 from istlung.recording import Recording
@@ -139,9 +138,17 @@ class Conditioned:
     fn2o_sums : tuple or None
         ``(cf, cn)``: the running sums of the finite values of the input
         recording's ``fn2o`` and of their count
-        (:func:`~istlung.analysis._flow_kernels.running_sums`), when the
+        (:func:`~istlung.analysis._flow_kernels.running_sums`; an empty
+        ``cn`` when every sample is finite, see
+        :func:`~istlung.analysis._flow_kernels.count_at`), when the
         checks computed them on that concentration as it was given (not
         rescaled from percent); else None.
+    cumulative : tuple or None
+        ``(cq, cqf)``: the breath table's cumulative integrals [L], [L
+        tracer] of :attr:`recording` from sample 0 with its volume signal
+        (:func:`~istlung.analysis._kernels.cumulative`, over every sample),
+        computed in the checks' pass when no check changed the samples and
+        every one is finite; else None.
     """
 
     recording: Recording
@@ -151,6 +158,7 @@ class Conditioned:
     warnings: list[str] = field(default_factory=list)
     breaths: tuple | None = None
     fn2o_sums: tuple | None = None
+    cumulative: tuple | None = field(default=None, repr=False, compare=False)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -271,8 +279,9 @@ def _phase_arrays(t: np.ndarray, q: np.ndarray, checked=None) -> _Phases:
     if not increasing:
         raise IstlungError("time_s must be finite and strictly increasing")
     qz = q if finite else np.where(np.isfinite(q), q, 0.0)
+    # every sample of qz is finite: no counting pass
     i0, i1, i2, h, _ = hysteresis_detect(t, qz, float("nan"), HYSTERESIS_FRACTION,
-                                         MIN_PHASE_S)
+                                         MIN_PHASE_S, qz.size)
     return _Phases(i0, i1, i2, h, finite)
 
 
@@ -297,7 +306,7 @@ def _integrate(t, q):
 CHECK_INTERVALS = 2_000
 
 
-def _median_dt(t: np.ndarray, n: int = 100_000) -> float:
+def _median_dt(t: np.ndarray, n: int = 100_000, first=None) -> float:
     """Median sample interval [s] of the first ``n`` intervals (100,000: enough, and
     cheap): exactly ``np.median(np.diff(t[:n + 1]))``.
 
@@ -307,32 +316,55 @@ def _median_dt(t: np.ndarray, n: int = 100_000) -> float:
     compiled pass counts the intervals below, at, between and above them
     (:func:`~istlung.analysis._flow_kernels.interval_counts`), and the middle
     order statistics are read off the counts and the sorted few between;
-    numpy's median where the bracket misses or holds too many.
+    numpy's median where the bracket misses or holds too many. ``first``:
+    the :class:`_FirstPass` of ``t`` and ``n``, whose pass counted them already.
     """
     t = np.asarray(t, dtype=float)
     m = min(int(n), t.size - 1)
-    if t.ndim == 1 and m >= 8 * 64:
-        step = max(m // MEDIAN_SUBSAMPLE, 8)      # a subsample of at most 1/8
-        sub = np.sort(t[1:m + 1:step] - t[:m:step])
-        ns = sub.size
-        centre = ((m - 1) // 2) * ns // m
-        width = int(2.0 * math.sqrt(ns)) + 4
-        lo, hi = float(sub[max(centre - width, 0)]), float(sub[min(centre + width, ns - 1)])
+    bracket = _interval_bracket(t, m) if first is None else first.bracket
+    if bracket is not None:
+        lo, hi = bracket
         tc = np.ascontiguousarray(t)
-        n_lt, n_lo, n_mid, n_hi, n_gt, n_nan = interval_counts(tc, m, lo, hi)
-        r_lo, r_hi = (m - 1) // 2, m // 2   # ranks of the middle order statistics
-        if n_nan:
-            return float("nan")
-        if n_lt <= r_lo and n_gt <= m - 1 - r_hi and n_mid <= max(m // 4, 4096):
-            between = np.sort(intervals_between(tc, m, lo, hi, n_mid)) if n_mid else sub[:0]
-
-            def value(j):
-                j -= n_lt
-                return lo if j < n_lo else (float(between[j - n_lo]) if j - n_lo < n_mid
-                                            else hi)
-
-            return (value(r_lo) + value(r_hi)) / 2.0
+        counts = interval_counts(tc, m, lo, hi) if first is None else first.counts
+        value = _median_from_counts(tc, m, lo, hi, counts)
+        if value is not None:
+            return value
     return float(np.median(np.diff(t[:n + 1])))
+
+
+def _interval_bracket(t: np.ndarray, m: int) -> tuple[float, float] | None:
+    """Two sample intervals [s] that bracket the median of the first ``m`` intervals
+    of ``t`` (from a sorted subsample, :func:`_median_dt`), or None below 512
+    intervals."""
+    if not (t.ndim == 1 and m >= 8 * 64):
+        return None
+    step = max(m // MEDIAN_SUBSAMPLE, 8)      # a subsample of at most 1/8
+    sub = np.sort(t[1:m + 1:step] - t[:m:step])
+    ns = sub.size
+    centre = ((m - 1) // 2) * ns // m
+    width = int(2.0 * math.sqrt(ns)) + 4
+    return float(sub[max(centre - width, 0)]), float(sub[min(centre + width, ns - 1)])
+
+
+def _median_from_counts(t: np.ndarray, m: int, lo: float, hi: float,
+                        counts: tuple) -> float | None:
+    """The median of the first ``m`` intervals of ``t`` from the
+    :func:`~istlung.analysis._flow_kernels.interval_counts` of the bracket ``[lo,
+    hi]`` [s]; NaN with a NaN interval, None when the bracket misses the median or
+    holds too many intervals (:func:`_median_dt`)."""
+    n_lt, n_lo, n_mid, n_hi, n_gt, n_nan = counts
+    r_lo, r_hi = (m - 1) // 2, m // 2   # ranks of the middle order statistics
+    if n_nan:
+        return float("nan")
+    if not (n_lt <= r_lo and n_gt <= m - 1 - r_hi and n_mid <= max(m // 4, 4096)):
+        return None
+    between = np.sort(intervals_between(t, m, lo, hi, n_mid)) if n_mid else t[:0]
+
+    def value(j):
+        j -= n_lt
+        return lo if j < n_lo else (float(between[j - n_lo]) if j - n_lo < n_mid else hi)
+
+    return (value(r_lo) + value(r_hi)) / 2.0
 
 
 #: Subsample of the sample intervals in :func:`_median_dt`.
@@ -356,6 +388,49 @@ def check_time_axis(t: np.ndarray, dt: float | None = None) -> float:
     return fs
 
 
+class _FirstPass:
+    """What the one pass of the flow checks learnt of a recording's samples before
+    any check ran (:func:`_first_pass`): the median interval's ``bracket`` and
+    ``counts``, the concentration's ``stats`` (:func:`_finite_stats`),
+    :func:`~istlung.analysis._flow_kernels.flow_pass`'s ``flow`` results
+    (``increasing, finite, integral, sums, running sums of f``) of the
+    contiguous ``t``, ``q``, ``vol`` (``has_vol``) and ``f``, and the breath
+    table's cumulative integrals of these samples with the volume signal
+    (``cumulative``: ``(cq, cqf)``, None unless every sample is finite)."""
+
+    __slots__ = ("bracket", "counts", "stats", "flow", "has_vol", "cumulative")
+
+    def __init__(self, bracket, counts, stats, flow, has_vol: bool, cumulative) -> None:
+        self.bracket, self.counts, self.stats = bracket, counts, stats
+        self.flow, self.has_vol, self.cumulative = flow, has_vol, cumulative
+
+
+def _first_pass(t, q, f, vol, n: int) -> _FirstPass | None:
+    """The time axis's, concentration's and flow's passes of :func:`condition`
+    (flow corrections on), before any check: the sample intervals counted
+    about the median's bracket (``n`` intervals, :func:`_median_dt`), and in
+    one pass the concentration's finite, negative and largest values and
+    :func:`_correct_flow`'s flow pass.
+    None for samples of other shapes (each check then makes its own pass and
+    message)."""
+    tc = np.ascontiguousarray(t, dtype=float)
+    qc = np.ascontiguousarray(q, dtype=float)
+    fc = np.ascontiguousarray(f, dtype=float)
+    if tc.ndim != 1 or tc.size < 3 or qc.shape != tc.shape or fc.shape != tc.shape:
+        return None
+    has_vol = vol.shape == tc.shape
+    vc = np.ascontiguousarray(vol, dtype=float) if has_vol else tc
+    m = min(int(n), tc.size - 1)
+    bracket = _interval_bracket(tc, m)
+    lo, hi = bracket if bracket is not None else (0.0, 0.0)
+    (inc, fin, cv, srr, srf, sff, cf, cn, (n_fin, n_neg, top),
+     cum) = flow_pass(tc, qc, vc, has_vol, fc, True, True)
+    counts = interval_counts(tc, m, lo, hi) if bracket is not None else None
+    stats = (int(n_fin), float(top), int(n_neg))
+    return _FirstPass(bracket, counts, stats, (inc, fin, cv, (srr, srf, sff), (cf, cn)),
+                      has_vol, cum if cum[0].size else None)
+
+
 def _finite_stats(f: np.ndarray) -> tuple[int, float, int]:
     """Count of the finite samples of ``f``, their maximum (-inf without any) and
     the count of the negative ones (vectorised passes)."""
@@ -367,9 +442,11 @@ def _finite_stats(f: np.ndarray) -> tuple[int, float, int]:
     return int(n_fin), float(top), int(n_neg)
 
 
-def check_concentration(recording, f: np.ndarray, notes: list) -> tuple[np.ndarray, float]:
-    """Return the concentration as a fraction and the scale applied."""
-    n_fin, fmax, n_neg = _finite_stats(f)
+def check_concentration(recording, f: np.ndarray, notes: list,
+                        stats=None) -> tuple[np.ndarray, float]:
+    """Return the concentration as a fraction and the scale applied (``stats``: the
+    :func:`_finite_stats` of ``f`` when known)."""
+    n_fin, fmax, n_neg = _finite_stats(f) if stats is None else stats
     if n_fin == 0:
         raise IstlungError("fn2o has no finite samples")
     fmax = float(fmax)
@@ -425,8 +502,8 @@ def check_sign(t, q, f, omega: float, breaths=None,
     carry the larger forcing sine by more than :data:`SIGN_RATIO`, and
     ``ratio`` is that amplitude ratio (negative / positive phases) at the
     deciding advance. ``sums``: the running sums of the finite ``f`` and of
-    their count (:func:`~istlung.analysis._flow_kernels.running_sums`), when
-    known.
+    their count (:func:`~istlung.analysis._flow_kernels.running_sums`; an
+    empty count when every sample is finite), when known.
     """
     breaths = _phase_arrays(t, q) if breaths is None else breaths
     if len(breaths) < 6:
@@ -437,17 +514,7 @@ def check_sign(t, q, f, omega: float, breaths=None,
     # running sums of the finite samples and their count, then per phase sign the
     # sine's amplitude in the means of the same phases at every advance (compiled)
     cf, cn = running_sums(np.ascontiguousarray(f, dtype=float)) if sums is None else sums
-    phases = [phase_amplitudes(tc, cf, cn, a, b, k_max, k_step, float(omega))
-              for a, b in ((i0, i1), (i1, i2))]
-    if phases[0].size == 0 or phases[1].size == 0:
-        return 1, float("nan")
-    best, best_ratio = -1.0, float("nan")
-    for ap, an in zip(phases[0].tolist(), phases[1].tolist(), strict=True):
-        if not (math.isfinite(ap) and math.isfinite(an)) or ap <= 0.0 or an <= 0.0:
-            continue
-        contrast = abs(math.log(an / ap))
-        if contrast > best:
-            best, best_ratio = contrast, an / ap
+    best_ratio = float(sign_contrast(tc, cf, cn, i0, i1, i2, k_max, k_step, float(omega)))
     if not math.isfinite(best_ratio):
         return 1, float("nan")
     return (-1 if best_ratio > SIGN_RATIO else 1), best_ratio
@@ -492,6 +559,19 @@ def check_flow_scale(t, q, breaths=None, cv=None) -> float:
 # --------------------------------------------------------------------------- analyser
 
 
+def _sample_interval(t: np.ndarray, given) -> float:
+    """The sample interval [s] of :func:`estimate_response`: ``given``, else the
+    median of ``t``'s; refused unless finite and > 0."""
+    dt = _median_dt(t) if given is None else float(given)
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise IstlungError(
+            f"sample_interval = {given!r} is invalid: must be a finite number of seconds > 0"
+            if given is not None else
+            f"the time axis has a median sample interval of {dt:g} s: it must be finite and "
+            "strictly increasing")
+    return dt
+
+
 def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None,
                   with_located: bool = False):
     """Step times, spreads and inspiratory durations of up to ``n_max`` usable
@@ -519,19 +599,17 @@ def _step_windows(t, q, breaths, max_delay: float, n_max: int = 60, vol=None,
     known = isinstance(breaths, _TableView) and breaths.finite
     qz = q if known or kern.all_finite(q) else np.where(np.isfinite(q), q, 0.0)
 
-    t1 = zero_crossing(t, qz, i1)
-    keep = np.flatnonzero((t[i0] - 0.5 > t[0]) & (t1 + max_delay < t[-1]))
-    if keep.size > n_max:
-        keep = keep[np.linspace(0, keep.size - 1, n_max).round().astype(int)]
-    i0, i1, t1 = i0[keep], i1[keep], t1[keep]
     has_vol = vol is not None and vol.shape == t.shape
     v = np.ascontiguousarray(vol if has_vol else t, dtype=float)
-    t0, spread, located = kern.step_times(np.ascontiguousarray(t, dtype=float),
-                                          np.ascontiguousarray(qz, dtype=float), v, has_vol,
-                                          i0.astype(np.int64), i1.astype(np.int64))
+    # the inspirations' ends (the flow's zero crossings), the selection and the
+    # step times in one compiled pass
+    t0, spread, ti_n, located = kern.usable_steps(
+        np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(qz, dtype=float), v,
+        has_vol, np.ascontiguousarray(i0, dtype=np.int64),
+        np.ascontiguousarray(i1, dtype=np.int64), float(max_delay), int(n_max))
     if with_located:
-        return t0, spread, t1 - t0, located
-    return t0, spread, t1 - t0
+        return t0, spread, ti_n, located
+    return t0, spread, ti_n
 
 
 def _step_response(x: np.ndarray, tau: float, width) -> np.ndarray:
@@ -620,12 +698,10 @@ NO_RESPONSE_BEND = 1e-3
 def _residual_at_zero(t, f, t0, width, ti_n, pre: float, dt: float) -> float:
     """The relative residual of the step fit (:func:`_step_sums`) at no delay
     and no response."""
-    end = np.maximum(ti_n, 3 * dt)
-    rss, total = kern.rss_no_response(
+    rss, total = kern.residual_at_zero(
         np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(f, dtype=float),
-        np.searchsorted(t, t0).astype(np.int64), np.ascontiguousarray(t0, dtype=float),
-        np.ascontiguousarray(end, dtype=float), -float(pre), int(math.ceil(pre / dt)) + 1,
-        int(math.ceil(float(end.max()) / dt)) + 1, np.ascontiguousarray(width, dtype=float))
+        np.ascontiguousarray(t0, dtype=float), np.ascontiguousarray(width, dtype=float),
+        np.ascontiguousarray(ti_n, dtype=float), float(pre), float(dt))
     return float(rss / max(total, 1e-300))
 
 
@@ -980,7 +1056,7 @@ def estimate_response(recording: Recording, *, delay: float | None = None,
     breaths = _phases(t, q) if breaths is None else breaths
     if len(breaths) < 3:
         raise IstlungError("cannot estimate the analyser delay: fewer than 3 complete breaths")
-    dt = _median_dt(t) if sample_interval is None else float(sample_interval)
+    dt = _sample_interval(t, sample_interval)
     t_insp = float(median_difference(np.ascontiguousarray(t),
                                      *(np.ascontiguousarray(breaths[c].to_numpy(), dtype=np.int64)
                                        for c in ("i_exp", "i_insp"))))
@@ -1217,24 +1293,44 @@ def _number_or_auto(name: str, value, hi: float) -> float | None:
     return v
 
 
+def _flow_results(t, q, f, vol, first: _FirstPass | None, scaled: bool):
+    """:func:`~istlung.analysis._flow_kernels.flow_pass`'s ``(increasing, finite,
+    integral, sums, running sums of f or None)`` for :func:`_correct_flow`: of
+    the first pass when made (the running sums again when ``f`` was rescaled
+    since), else of a pass made here (the running sums only when ``f`` has the
+    samples' shape)."""
+    if first is not None:
+        inc, fin, cv, sums, fsums = first.flow
+        if scaled:
+            fsums = running_sums(np.ascontiguousarray(f, dtype=float))
+        return inc, fin, cv, sums, fsums
+    tc = np.ascontiguousarray(t, dtype=float)
+    vc = np.ascontiguousarray(vol, dtype=float) if vol.shape == t.shape else tc
+    fc = np.ascontiguousarray(f, dtype=float)
+    with_f = fc.shape == t.shape
+    inc, fin, cv, srr, srf, sff, cf, cn, _, _ = flow_pass(
+        tc, np.ascontiguousarray(q, dtype=float), vc, vol.shape == t.shape,
+        fc if with_f else tc, with_f)
+    return inc, fin, cv, (srr, srf, sff), ((cf, cn) if with_f else None)
+
+
 def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: list,
-                  info: dict):
+                  info: dict, first: _FirstPass | None = None, scaled: bool = False):
     """Checks 3-5 and 6 of the module notes: inspiration sign, flow scale,
     volume column, volume balance. Returns the flow [L/s], the volume [L],
     the inspiration sign, the breaths of the returned flow (None when they
-    must be detected again) and the running sums of ``f`` (None when ``f``
-    has not the samples' shape)."""
+    must be detected again), the running sums of ``f`` (None when ``f``
+    has not the samples' shape) and whether the flow and volume returned are
+    those given. ``first``: the :func:`_first_pass` of the samples when made
+    (``scaled``: ``f`` was rescaled since)."""
     tc = np.ascontiguousarray(t, dtype=float)
     qc = np.ascontiguousarray(q, dtype=float)
     _valid_shapes(tc, qc)
     has_vol = vol.shape == t.shape
-    vc = np.ascontiguousarray(vol, dtype=float) if has_vol else tc
-    fc = np.ascontiguousarray(f, dtype=float)
+    q_in, vol_in = q, vol
     # the time axis's and flow's checks, the flow's integral and the concentration's
     # running sums in one pass (independent chains of additions overlap)
-    with_f = fc.shape == t.shape
-    inc, fin, cv, *rest = flow_pass(tc, qc, vc, has_vol, fc if with_f else tc, with_f)
-    sums, fsums = rest[:3], (tuple(rest[3:]) if with_f else None)
+    inc, fin, cv, sums, fsums = _flow_results(tc, qc, f, vol, first, scaled)
     breaths = _phase_arrays(tc, qc, (inc, fin))
     sign, ratio = check_sign(tc, qc, f, 2.0 * math.pi / period, breaths, sums=fsums)
     info["sign_ratio"] = ratio
@@ -1263,7 +1359,7 @@ def _correct_flow(recording, t, q, f, vol, period: float, notes: list, warns: li
     q, vol = balance_flow(t, q, vol, notes, warns, info, breaths, finite)
     if info.get("balance_correction", "none") != "none":
         breaths = None   # the corrected flow crosses zero elsewhere: detect again
-    return q, vol, sign, breaths, fsums
+    return q, vol, sign, breaths, fsums, q is q_in and vol is vol_in
 
 
 def _response_or_auto(value):
@@ -1379,14 +1475,18 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
     # neither runs it only gives the sampling rate checked here
     only_checked = (d_given is not None and r_given is not None
                     and max(np.atleast_1d(r_given)) < MIN_RESPONSE_S)
-    dt0 = _median_dt(t, CHECK_INTERVALS if only_checked else 100_000)
+    n_dt = CHECK_INTERVALS if only_checked else 100_000
+    # the checks' passes over the samples as one, before the first check
+    first = _first_pass(t, q, f, vol, n_dt) if flow_correction == "auto" else None
+    dt0 = _median_dt(t, n_dt, first)
     check_time_axis(t, dt0)
-    f, fscale = check_concentration(recording, f, warns)
+    f, fscale = check_concentration(recording, f, warns,
+                                    first.stats if first is not None else None)
     info["concentration_scale"] = fscale
-    sign, breaths, fsums = 1, None, None
+    sign, breaths, fsums, unchanged = 1, None, None, False
     if flow_correction == "auto":
-        q, vol, sign, breaths, fsums = _correct_flow(recording, t, q, f, vol, period, notes,
-                                                     warns, info)
+        q, vol, sign, breaths, fsums, unchanged = _correct_flow(
+            recording, t, q, f, vol, period, notes, warns, info, first, fscale != 1.0)
     info["inspiration_sign"] = sign
     rec = dataclasses.replace(recording, flow_l_s=q, fn2o=f, volume_l=vol, truth=None)
     d, taus = _analyser(rec, d_given, r_given, breaths, dt0, info, notes, warns)
@@ -1404,9 +1504,14 @@ def condition(recording: Recording, period: float, *, delay="auto", response_tim
                                   meta=dict(aligned.meta, delay_corrected_s=float(d + lag)))
     else:
         rec = aligned
+    # the first pass's cumulative integrals are those of the returned samples when the
+    # checks changed none of them (no flow or volume correction, no rescaling, no
+    # analyser correction)
+    same = unchanged and fscale == 1.0 and d + lag <= 0.0 and not taus
     return Conditioned(recording=rec, aligned=aligned, info=info, notes=notes, warnings=warns,
                        breaths=_reusable(breaths, float(d + lag)),
-                       fn2o_sums=fsums if fscale == 1.0 else None)
+                       fn2o_sums=fsums if fscale == 1.0 else None,
+                       cumulative=first.cumulative if same and first is not None else None)
 
 
 def _reusable(breaths: _Phases | None, advanced: float) -> tuple | None:
