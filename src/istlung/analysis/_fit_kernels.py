@@ -42,7 +42,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-from istlung.analysis._kernels import per_breath_rows, tidal_rows
+from istlung.analysis._kernels import _np_sum, per_breath_rows, tidal_rows
 from istlung.analysis.recirculation import MAX_ITERATIONS, QP_TOL
 
 #: Frobenius condition bound ``|A|_F |A⁻¹|_F`` below which a sine fit's normal matrix is
@@ -263,79 +263,9 @@ def _cquot(ar, ai, br, bi):
 # --------------------------------------------------------------------------- sums
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _pairwise_block(a, lo, n):
-    """NumPy's pairwise sum of ``a[lo:lo + n]`` for ``n <= 128`` (one block: eight
-    running sums)."""
-    if n < 8:
-        res = -0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    stop = n - n % 8
-    while i < stop:
-        r0 += a[lo + i]
-        r1 += a[lo + i + 1]
-        r2 += a[lo + i + 2]
-        r3 += a[lo + i + 3]
-        r4 += a[lo + i + 4]
-        r5 += a[lo + i + 5]
-        r6 += a[lo + i + 6]
-        r7 += a[lo + i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit(cache=True, error_model="numpy")
-def _pairwise(a, lo, n):
-    """NumPy's pairwise sum of ``a[lo:lo + n]`` (``DOUBLE_pairwise_sum``): above 128
-    values the sum of the two halves (the first a multiple of 8 long), evaluated
-    here with an explicit stack (a compiled function cached on disk cannot recurse)."""
-    if n <= 128:
-        return _pairwise_block(a, lo, n)
-    los = np.empty(64, dtype=np.int64)
-    ns = np.empty(64, dtype=np.int64)
-    left = np.empty(64)
-    done_left = np.zeros(64, dtype=np.bool_)
-    top = 0
-    los[0], ns[0] = lo, n
-    while True:
-        l, m = los[top], ns[top]
-        if m > 128:             # descend into the left half
-            h = m // 2
-            h -= h % 8
-            top += 1
-            los[top], ns[top], done_left[top] = l, h, False
-            continue
-        v = _pairwise_block(a, l, m)
-        # hand v to the parents: a left half waits for its right half
-        while True:
-            if top == 0:
-                return v
-            top -= 1
-            if not done_left[top]:
-                done_left[top] = True
-                left[top] = v
-                h = ns[top] // 2
-                h -= h % 8
-                top += 1
-                los[top], ns[top], done_left[top] = los[top - 1] + h, ns[top - 1] - h, False
-                break
-            v = left[top] + v
-
-
-@njit(cache=True, error_model="numpy")
-def pairwise_sum(a):
-    """``np.sum(a)`` of a 1-D float array, the same bits (the reduction starts
-    from the identity 0.0, then adds the pairwise sum)."""
-    return 0.0 + _pairwise(a, 0, a.size)
+#: NumPy's ``np.sum`` of a contiguous float64 array, bit for bit: the breath
+#: kernels' pairwise sum (:func:`istlung.analysis._kernels._np_sum`).
+pairwise_sum = _np_sum
 
 
 @njit(cache=True, error_model="numpy")
