@@ -46,8 +46,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-#: The ``istlung`` command run by a fresh interpreter (no console script needed).
-CLI = [sys.executable, "-c", "from istlung.cli import app; app()"]
+#: The ``istlung`` command run by a fresh interpreter: the console script's entry point
+#: (no console script needed).
+CLI = [sys.executable, "-c", "from istlung.cli import main; main()"]
 
 
 def rk45_once() -> float:

@@ -134,3 +134,20 @@ def test_dominant_factors_at_reduced_size():
     assert t.loc[("elv", "va"), "rank"] == 1
     assert t.loc[("qp", "cardiac_output"), "rank"] == 1
     assert t.loc[("elv", "va"), "relationship"] == "L"
+
+
+def test_the_mu_sigma_figure_labels_its_decades_in_plain_text():
+    # mathtext labels (matplotlib's default on log axes) cost 0.2-0.3 s to parse per process
+    import pandas as pd
+
+    from istlung.plotting.studies import plot_mu_sigma
+    from istlung.studies.morris import CLASS_BOUNDS, OUTPUT_LABELS, OUTPUTS
+
+    table = pd.DataFrame([dict(output=o, factor=f, mu_star=m, sigma=0.3 * m)
+                          for o in OUTPUTS for f, m in (("vd", 1e-3), ("va", 0.2), ("rr", 5.0))])
+    fig = plot_mu_sigma(table, OUTPUTS, OUTPUT_LABELS, CLASS_BOUNDS)
+    fig.canvas.draw()
+    labels = [t.get_text() for ax in fig.axes
+              for t in ax.get_xticklabels() + ax.get_yticklabels() if t.get_text()]
+    assert labels and not any("$" in t for t in labels), labels
+    assert {"0.001", "0.01", "0.1", "1"} <= set(labels)  # the decades, as numbers

@@ -284,3 +284,83 @@ def test_a_bug_stops_its_chunk_and_comes_back_as_a_value():
     bug = _run_chunk(task, [(5, 0), (6, 2), (7, 3)])
     assert isinstance(bug, _Bug) and bug.index == 6 and "ZeroDivisionError: a bug" in bug.text
     assert "task for item 6 raised an unexpected exception" in str(bug.error())
+
+
+def doubled(x: int) -> int:
+    return 2 * x
+
+
+def test_meanwhile_runs_on_the_executor_or_here_and_here_when_the_workers_are_lost():
+    import os
+    import threading
+    from concurrent.futures import CancelledError, Future, ThreadPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    from istlung.runner import WorkerPool
+    from istlung.runner.local import meanwhile
+
+    calls = []
+
+    def counted(x):
+        calls.append(threading.get_ident())
+        return doubled(x)
+
+    later = meanwhile(None, counted, 4)  # no executor: here, when asked, once
+    assert calls == []
+    assert later() == 8 and later() == 8 and calls == [threading.get_ident()]
+    with ThreadPoolExecutor(1) as ex:
+        calls.clear()
+        assert meanwhile(ex, counted, 5)() == 10 and calls != [threading.get_ident()]
+        with pytest.raises(ValueError, match="not a number"):  # the task's own error
+            meanwhile(ex, int, "not a number")()
+    with WorkerPool(2) as pool:  # another process
+        assert meanwhile(pool, os.getpid)() != os.getpid()
+
+    class Lost:
+        """An executor whose task was cancelled (a pool restarted) or whose worker died."""
+
+        def __init__(self, how):
+            self.how = how
+
+        def submit(self, fn, /, *args):
+            fut = Future()
+            if self.how == "cancelled":
+                fut.cancel()
+            else:
+                fut.set_exception(BrokenProcessPool("a worker died"))
+            return fut
+
+    for how in ("cancelled", "broken"):
+        calls.clear()
+        assert meanwhile(Lost(how), counted, 6)() == 12 and calls == [threading.get_ident()]
+    with pytest.raises(CancelledError):  # what is lost really is (the double checked)
+        f = Future()
+        f.cancel()
+        f.result()
+
+
+def test_a_worker_pool_keeps_frozen_what_its_process_froze_and_thaws_its_own_freeze():
+    import subprocess
+    import sys
+
+    code = """
+import gc, os
+from istlung.runner import WorkerPool
+frozen = gc.get_freeze_count()
+with WorkerPool(2) as pool:
+    pool.submit(os.getpid).result()
+    thawed = gc.get_freeze_count()
+gc.freeze()
+before = gc.get_freeze_count()
+keep = [[] for _ in range(1000)]  # tracked objects made after the freeze (the warm-up's)
+with WorkerPool(2) as pool:
+    pool.submit(os.getpid).result()
+    kept = gc.get_freeze_count()
+print(frozen, thawed, before > 0, kept >= before + 1000, pool.start_method)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120).stdout.split()
+    # a process that froze nothing gets nothing frozen by a pool (its freeze is for the fork)
+    assert out[:2] == ["0", "0"]
+    # one that froze its objects keeps them, and the pool's, frozen (the CLI's process)
+    assert out[2:4] == ["True", "True"] and out[4] == "fork"

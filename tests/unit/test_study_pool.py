@@ -27,10 +27,30 @@ def test_spread_order_is_a_permutation_keeping_each_kind_in_order(slow):
         assert all(abs(g - even) <= 1.0 for g in gaps), gaps  # evenly spaced, not bunched
 
 
+_SIDE = {}
+
+
+def side_noting_its_process(data):
+    """reproduce's side work (pig data, Table 1), noting the process that ran it."""
+    import os
+
+    readings = _SIDE["work"](data)
+    (data / "side.pid").write_text(str(os.getpid()))
+    return readings
+
+
 def test_reproduce_starts_one_pool_for_all_its_stages(tmp_path, monkeypatch):
+    import os
+
+    import pandas as pd
+
+    from istlung.analysis import table1
+    from istlung.datasets import make_example_dataset
     from istlung.runner import WorkerPool
     from istlung.studies import reproduce as rp
 
+    _SIDE["work"] = rp._side_work
+    monkeypatch.setattr(rp, "_side_work", side_noting_its_process)
     pools = []
     init = WorkerPool.__init__
 
@@ -44,3 +64,11 @@ def test_reproduce_starts_one_pool_for_all_its_stages(tmp_path, monkeypatch):
     runner = [r.summary["runner"] for r in res.studies.values()]
     assert all(r["backend"] == "local" and r["n_workers"] == 2 for r in runner)
     assert all(r["chunks_computed"] > 0 for r in runner)
+    # the pig data and the Table 1 readings were computed by a worker while the stages ran,
+    # the same as here
+    data = tmp_path / "r" / "compare-data"
+    assert int((data / "side.pid").read_text()) != os.getpid()
+    pd.testing.assert_frame_equal(res.table1, table1.investigate_table1())
+    make_example_dataset(tmp_path / "here", seed=rp.EXAMPLE_SEED)
+    for f in sorted((tmp_path / "here").rglob("*.*")):
+        assert f.read_bytes() == (data / f.relative_to(tmp_path / "here")).read_bytes(), f

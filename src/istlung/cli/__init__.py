@@ -22,6 +22,7 @@ import typer
 
 from istlung._json import dumps
 from istlung._version import __version__
+from istlung.cli import _process
 from istlung.errors import EXIT_BAD_INPUT, IstlungError, one_line
 from istlung.io import _format as recording_format
 from istlung.io import read_recording
@@ -809,6 +810,8 @@ def _is_number(text: str) -> bool:
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point (``istlung``, ``python -m istlung``): the command runs
+    in a process of its own (:func:`istlung.cli._process.own`)."""
+    _process.own()
     app(args=expand_multi_value(sys.argv[1:]), prog_name="istlung")
 

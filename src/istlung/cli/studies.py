@@ -21,6 +21,7 @@ from typing import Annotated
 
 import typer
 
+from istlung.cli import _process
 from istlung.errors import IstlungError
 
 EXIT_BAD_INPUT = 2
@@ -102,7 +103,9 @@ def study_command(app: typer.Typer, *, without: tuple = ()):
 
 
 def _run(call):
-    """Run a study call; IstlungError/OSError become the one-line error and exit 2."""
+    """Run a study call (its modules imported: :func:`~istlung.cli._process.settle`);
+    IstlungError/OSError become the one-line error and exit 2."""
+    _process.settle()
     try:
         return call()
     except IstlungError as exc:

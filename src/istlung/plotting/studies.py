@@ -64,9 +64,9 @@ def plot_mu_sigma(table, outputs, labels: dict, bounds):
     -------
     matplotlib.figure.Figure
     """
-    from matplotlib.ticker import LogLocator, NullFormatter
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
-    fig, axes = panel_figure(13, 4.6, len(outputs), right=0.6)
+    fig, axes = panel_figure(13, 4.6, len(outputs), left=0.95, right=0.6, gap=1.05)
     for ax, o in zip(axes, outputs, strict=True):
         t = table[table["output"] == o]
         ms, sg = t["mu_star"].to_numpy(float), t["sigma"].to_numpy(float)
@@ -93,6 +93,9 @@ def plot_mu_sigma(table, outputs, labels: dict, bounds):
         for axis in (ax.xaxis, ax.yaxis):  # minor ticks at 2 and 5 only (each tick costs)
             axis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
             axis.set_minor_formatter(NullFormatter())
+            # decades as plain text ("0.01", "1e-05"): the default labels are mathtext,
+            # whose parser costs 0.2-0.3 s to build in each process
+            axis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
     return fig
 
 

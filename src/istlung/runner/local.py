@@ -10,6 +10,7 @@ What the studies rely on: docs/studies.md, "The runner" and "When things fail".
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
 import math
 import multiprocessing
@@ -21,6 +22,7 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import (
     FIRST_COMPLETED,
     BrokenExecutor,
+    CancelledError,
     Executor,
     Future,
     ProcessPoolExecutor,
@@ -147,6 +149,22 @@ def run_tasks(func: Callable, items: Iterable, *, chunk_size: int | None = None,
                        elapsed=time.perf_counter() - t0, n_workers=workers, backend=backend,
                        chunk_size=size, n_chunks=len(chunks), chunks_loaded=loaded,
                        chunks_computed=todo)
+
+
+def meanwhile(executor: Executor | None, fn: Callable, *args) -> Callable:
+    """Start ``fn(*args)`` (picklable) on a worker of ``executor`` while this process goes
+    on (None: in this process, when asked); return a callable giving its result, waited
+    for and kept (computed here if the workers were lost or the task cancelled)."""
+    fut = None if executor is None else executor.submit(fn, *args)
+
+    @functools.cache
+    def result():
+        with contextlib.suppress(BrokenExecutor, CancelledError):
+            if fut is not None:
+                return fut.result()
+        return fn(*args)
+
+    return result
 
 
 def _check(n_workers, chunk_size, retries, executor, scheduler) -> str | None:
@@ -314,6 +332,8 @@ class WorkerPool(Executor):
                 warm()
             ctx = _context()
             forking = ctx.get_start_method() == "fork"
+            # a process that froze its objects (the CLI does) keeps the warm-up's frozen too
+            thaw = forking and gc.get_freeze_count() == 0
             if forking:
                 # forked workers share this process's heap; frozen objects are skipped
                 # by their garbage collector, so it does not write to, and copy, those pages
@@ -324,7 +344,7 @@ class WorkerPool(Executor):
                 # the first task starts every worker with fork (and one with the others)
                 ex.submit(os.getpid).result()
             finally:
-                if forking:
+                if thaw:
                     gc.unfreeze()
             self._executor = ex
             self.starts += 1

@@ -140,8 +140,7 @@ def compare_study(manifest_path, out=None, method: str = "tidal", *, delay="auto
                   {"compare.png": lambda r: plot_compare(
                       r.ratios, r.tests, r.summary["groups"], r.summary["periods_s"],
                       r.summary["paired"], (("elv_ratio", "ELV"), ("qp_ratio", "Qp")))},
-                  f"Compare ({len(items)} recordings, {method})",
-                  task=analyse_file, keys=keys)
+                  f"Compare ({len(items)} recordings, {method})", task=analyse_file, keys=keys)
     return run_study(study, opts)
 
 

@@ -114,8 +114,7 @@ def morris_study(trajectories: int = 1000, seed: int = 1, method: str = "tidal",
                           analyses=analyses))
     settings = dict(trajectories=trajectories, factors=list(FACTORS), num_levels=NUM_LEVELS,
                     method=method, seed=seed, discard_s=discard, window_s=window,
-                    ranges={f: list(b) for f, b in zip(FACTORS, problem["bounds"],
-                                                        strict=True)},
+                    ranges={f: list(b) for f, b in zip(FACTORS, problem["bounds"], strict=True)},
                     protocol=protocol)
     study = Study("morris", seed, settings,
                   items, lambda results: _analyse(problem, X, results, settings),

@@ -120,8 +120,7 @@ def _tabulate(results, subjects, conditions) -> RegressionResult:
     rows = []
     n = len(subjects)
     for c, (label, sd) in enumerate(conditions):
-        for i, (s, v) in enumerate(zip(subjects, results.values[c * n:(c + 1) * n],
-                                       strict=True)):
+        for i, (s, v) in enumerate(zip(subjects, results.values[c * n:(c + 1) * n], strict=True)):
             truth = sim.truth_of(s)
             row = dict(subject=i, condition=label, noise_f=sd,
                        **{f: s[f] for f in SUBJECT_FACTORS}, period=PERIOD,

@@ -23,6 +23,7 @@ from istlung.errors import IstlungError
 from istlung.parameters import _checks as ck
 from istlung.report import comparison as rc
 from istlung.report.html import write_report
+from istlung.runner.local import meanwhile
 from istlung.studies.compare import compare_study
 from istlung.studies.engine import RunOptions, Study, StudyResult, run_study
 from istlung.studies.heterogeneity import heterogeneity_study
@@ -128,12 +129,12 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
     subjects = sample_subjects(sizes["inv_subjects"], seed)
     items, where = investigation_items(subjects, sizes["inv_model"], seed)
 
-    def tabulate(results, studies: dict, started: str, timings: dict,
-                 done: float) -> ReproduceResult:
+    def tabulate(results, studies: dict, started: str, timings: dict, done: float,
+                 side) -> ReproduceResult:
         timings["investigation"] = time.perf_counter() - done
         inv = investigation_table(subjects, where, results.values)
         t = time.perf_counter()
-        readings = table1.investigate_table1()
+        readings = side()  # the Table 1 readings (_side_work)
         timings["table1_readings"] = time.perf_counter() - t
         failed = {k: r.summary["n_failed_runs" if k == "heterogeneity" else "n_failed"]
                   for k, r in studies.items()}
@@ -154,8 +155,7 @@ def reproduce(out, quick: bool = False, seed: int = 1, *, overwrite: bool = Fals
 
     study = Study("reproduce", seed, dict(quick=bool(quick), sizes=dict(sizes), noise_f=noise,
                                           example_seed=EXAMPLE_SEED),
-                  items, tabulate, {}, "Investigation of unstated choices",
-                  extra=_write_report,
+                  items, tabulate, {}, "Investigation of unstated choices", extra=_write_report,
                   stages=lambda root, kw: _stages(root, kw, sizes, seed, noise))
     result = run_study(study, opts)
     for name, r in result.studies.items():
@@ -174,17 +174,25 @@ def _stages(root: Path, kw: dict, sizes: dict, seed: int, noise: float) -> dict:
         timings[name] = time.perf_counter() - t
 
     def compare(**kw):
-        make_example_dataset(root / "compare-data", seed=EXAMPLE_SEED)
+        side()  # the pig data written
         return compare_study(root / "compare-data" / "manifest.csv", **kw)
 
     timed("morris", morris_study, sizes["trajectories"], seed, "tidal")
+    side = meanwhile(kw.get("executor"), _side_work, root / "compare-data")
     timed("regression", regression_study, sizes["samples"], noise, seed, "tidal")
     timed("heterogeneity", heterogeneity_study, sizes["per_group"], 0.1, seed, "tidal")
     timed("compare", compare)
-    return dict(studies=studies, started=started, timings=timings, done=time.perf_counter())
+    return dict(studies=studies, started=started, timings=timings, done=time.perf_counter(),
+                side=side)
+
+
+def _side_work(data: Path) -> pd.DataFrame:
+    """The pig data written into ``data``, then the Table 1 readings: they use no stage's
+    result, so a worker computes them while this process tabulates and draws the stages."""
+    make_example_dataset(data, seed=EXAMPLE_SEED)
+    return table1.investigate_table1()
 
 
 def _write_report(result: ReproduceResult, folder: Path) -> None:
     # the figures are the sub-studies', in their folders beside the report
-    write_report(result, folder / "report.html",
-                 figures_from=result.studies["morris"].out.parent)
+    write_report(result, folder / "report.html", figures_from=result.studies["morris"].out.parent)
