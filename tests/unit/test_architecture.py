@@ -72,11 +72,11 @@ KNOWN_COMPLEX: dict[str, int] = {}
 #: budget they may not exceed. The target is 2,500; lower this number whenever the two
 #: packages shrink. It was raised once, from 5,009 to 5,105, for a new feature (the
 #: heterogeneity study's lung fits, whose task, figure and true compartments were put
-#: in analysis/ and plotting/ to keep the rise small), and again, from 2,490 to 2,515,
+#: in analysis/ and plotting/ to keep the rise small), and again, from 2,490 to 2,518,
 #: for the speed of ``reproduce`` (``runner.meanwhile``: the pig data and the Table 1
 #: readings on a worker while the stages are tabulated; a pool that keeps the objects its
 #: process froze); refactoring never raises it.
-MAX_STUDIES_RUNNER_LINES = 2515
+MAX_STUDIES_RUNNER_LINES = 2518
 
 #: Lines of each study module (as ``wc -l`` counts them): the target is
 #: :data:`MAX_STUDY_LINES` for every one; the modules above it today are listed with

@@ -324,13 +324,15 @@ def test_meanwhile_runs_on_the_executor_or_here_and_here_when_the_workers_are_lo
 
         def submit(self, fn, /, *args):
             fut = Future()
+            if self.how == "broken at submit":
+                raise BrokenProcessPool("a worker died since the last task")
             if self.how == "cancelled":
                 fut.cancel()
             else:
                 fut.set_exception(BrokenProcessPool("a worker died"))
             return fut
 
-    for how in ("cancelled", "broken"):
+    for how in ("cancelled", "broken", "broken at submit"):
         calls.clear()
         assert meanwhile(Lost(how), counted, 6)() == 12 and calls == [threading.get_ident()]
     with pytest.raises(CancelledError):  # what is lost really is (the double checked)

@@ -155,7 +155,10 @@ def meanwhile(executor: Executor | None, fn: Callable, *args) -> Callable:
     """Start ``fn(*args)`` (picklable) on a worker of ``executor`` while this process goes
     on (None: in this process, when asked); return a callable giving its result, waited
     for and kept (computed here if the workers were lost or the task cancelled)."""
-    fut = None if executor is None else executor.submit(fn, *args)
+    try:
+        fut = None if executor is None else executor.submit(fn, *args)
+    except BrokenExecutor:  # a pool whose worker died since its last task
+        fut = None
 
     @functools.cache
     def result():
